@@ -1,0 +1,3 @@
+from dockpose.cli.main import main
+
+main()

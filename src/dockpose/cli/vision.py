@@ -1,0 +1,18 @@
+"""``dockpose vision ...``: render images, measure poses, calibrate the camera."""
+
+from dockpose.cli.lazy import lazy_group
+
+_C = "dockpose.cli."
+vision = lazy_group(
+    "vision",
+    {
+        "render": (_C + "vision_render", "render", "Render petal images, frames and truth files."),
+        "calibrate": (
+            _C + "vision_render",
+            "calibrate",
+            "Calibrate camera intrinsics from chessboard images.",
+        ),
+        "measure": (_C + "vision_measure", "measure", "Measure P2A from the frames file."),
+    },
+    help="Monocular vision of the docking mechanisms' guide petals (paper 001).",
+)

@@ -1,0 +1,1 @@
+"""Matplotlib figures (Agg backend only; never imported by models or solvers)."""
