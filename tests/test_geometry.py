@@ -122,3 +122,22 @@ def test_plane_frame_change_keeps_points_on_plane(rng):
     x_b = a2b.apply(x_a)
     assert abs(plane_b[:3] @ x_b + plane_b[3]) < 1e-9
     assert np.isclose(np.linalg.norm(plane_b[:3]), 1.0)
+
+
+def test_pose_series_interpolation_exact_at_knots_and_smooth():
+    from dockpose.geometry.series import PoseSeries
+
+    times = np.linspace(0.0, 10.0, 11)
+    rows = np.stack(
+        [100 * times, 50 * np.sin(times), 0 * times, 2 * times, -times, 10 * np.sin(times / 3)],
+        axis=1,
+    )
+    s = PoseSeries.from_xyz_euler_deg(times, rows)
+    np.testing.assert_allclose(s.interpolate(times).xyz_euler_deg(), rows, atol=1e-9)
+    mid = s.interpolate([0.5, 5.5])
+    np.testing.assert_allclose(mid.t_mm[:, 0], [50.0, 550.0], atol=1e-9)  # linear x
+    assert np.all(np.abs(mid.xyz_euler_deg()[:, 3] - [1.0, 11.0]) < 0.05)
+    import pytest
+
+    with pytest.raises(ValueError, match="outside"):
+        s.interpolate([11.0])
