@@ -1,0 +1,173 @@
+"""Helpers shared by the file readers and writers: YAML loading, key checks, CSV.
+
+Every problem becomes a one-line :class:`dockpose.errors.InputError` naming the
+file and the line (1-based, header is line 1) or the key (a YAML path such as
+``transmitters[2].position``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from dockpose.errors import InputError
+
+
+def load_yaml(path) -> object:
+    """Parse a YAML file; syntax errors name the file and the line.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    The parsed document (dict, list, ...).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("file not found", source=str(path)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read file: {exc}", source=str(path)) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+        line = mark.line + 1 if mark is not None else None
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise InputError(f"YAML syntax error: {problem}", source=str(path), line=line) from None
+
+
+def dump_yaml(path, data, header: str | None = None) -> None:
+    """Write ``data`` as block-style YAML (floats in full precision), optional comment header."""
+    text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
+    if header:
+        text = "".join(f"# {line}\n" for line in header.splitlines()) + text
+    Path(path).write_text(text, encoding="utf-8")
+
+
+def require_mapping(value, source, key: str, what: str) -> dict:
+    """``value`` if it is a mapping, else an InputError naming ``key``."""
+    if not isinstance(value, dict):
+        raise InputError(f"{what} must be a mapping", source=source, key=key)
+    return value
+
+
+def require_list(value, source, key: str, what: str, non_empty: bool = True) -> list:
+    """``value`` if it is a (non-empty) list, else an InputError naming ``key``."""
+    if not isinstance(value, list):
+        raise InputError(f"{what} must be a list", source=source, key=key)
+    if non_empty and not value:
+        raise InputError(f"{what} is empty", source=source, key=key)
+    return value
+
+
+def get_key(mapping: dict, name: str, source, key_prefix: str, who: str):
+    """``mapping[name]``; missing -> ``InputError("<who>: missing key '<name>'")``."""
+    if name not in mapping or mapping[name] is None:
+        raise InputError(f"{who}: missing key '{name}'", source=source, key=f"{key_prefix}.{name}")
+    return mapping[name]
+
+
+def as_id(value, source, key: str, who: str) -> str:
+    """An id string (YAML ints are accepted and turned into their decimal text)."""
+    if isinstance(value, bool) or not isinstance(value, str | int):
+        raise InputError(f"{who}: id must be a string, got {value!r}", source=source, key=key)
+    text = str(value).strip()
+    if not text:
+        raise InputError(f"{who}: id is empty", source=source, key=key)
+    return text
+
+
+def as_float_array(value, shape: tuple[int, ...], source, key: str, who: str) -> np.ndarray:
+    """A finite float array of exactly ``shape`` from nested YAML lists.
+
+    Raises
+    ------
+    InputError
+        Naming ``key`` when the value is not numeric, not finite or of another shape.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{who}: expected numbers of shape {shape}, got {value!r}", source=source, key=key
+        ) from None
+    if arr.shape != shape:
+        raise InputError(
+            f"{who}: expected shape {shape}, got {arr.shape}", source=source, key=key
+        ) from None
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{who}: values must be finite", source=source, key=key)
+    return arr
+
+
+def as_float(value, source, key: str, who: str, allow_inf: bool = False) -> float:
+    """One number (bool rejected); must be finite unless ``allow_inf``."""
+    if isinstance(value, bool):
+        raise InputError(f"{who}: expected a number, got {value!r}", source=source, key=key)
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{who}: expected a number, got {value!r}", source=source, key=key
+        ) from None
+    if math.isnan(x) or (math.isinf(x) and not allow_inf):
+        raise InputError(f"{who}: value must be finite, got {value!r}", source=source, key=key)
+    return x
+
+
+def open_text(path, mode: str = "r"):
+    """Open a text file (newline='' for csv), turning a missing file into an InputError."""
+    try:
+        return open(path, mode, encoding="utf-8", newline="")
+    except FileNotFoundError:
+        raise InputError("file not found", source=str(path)) from None
+    except OSError as exc:
+        raise InputError(f"cannot open file: {exc}", source=str(path)) from None
+
+
+def csv_rows(path) -> Iterator[tuple[int, list[str]]]:
+    """Rows of a small CSV file as ``(line_number, fields)``; blank lines skipped.
+
+    The first yielded row is the header (line 1 if the file starts with it).
+    """
+    with open_text(path) as fh:
+        reader = csv.reader(fh)
+        try:
+            for fields in reader:
+                if not fields or all(not f.strip() for f in fields):
+                    continue
+                yield reader.line_num, [f.strip() for f in fields]
+        except csv.Error as exc:
+            raise InputError(f"CSV error: {exc}", source=str(path), line=reader.line_num) from None
+
+
+def parse_float_field(text: str, source, line: int, column: str, allow_empty: bool = False):
+    """A finite float from a CSV field; empty -> NaN if ``allow_empty``."""
+    if text == "":
+        if allow_empty:
+            return math.nan
+        raise InputError(f"empty value in column '{column}'", source=source, line=line)
+    try:
+        x = float(text)
+    except ValueError:
+        raise InputError(
+            f"column '{column}': not a number: {text!r}", source=source, line=line
+        ) from None
+    if not math.isfinite(x):
+        raise InputError(f"column '{column}': not finite: {text!r}", source=source, line=line)
+    return x
+
+
+def format_fixed(values: np.ndarray, decimals: int) -> list[str]:
+    """Fixed-point text of each value (``'%.<decimals>f'``); NaN -> empty string."""
+    fmt = f"{{:.{decimals}f}}"
+    return ["" if not math.isfinite(v) else fmt.format(v) for v in np.asarray(values, float)]

@@ -1,0 +1,724 @@
+"""wMPS files (spec ``wmps-data.md``): network and body YAML, events CSV/Parquet.
+
+The truth and poses CSV files (shared by both specs) live in
+:mod:`dockpose.io.poses_csv` and are re-exported here, so a wMPS tool needs only
+``from dockpose.io.wmps_files import ...``.
+
+Every reader checks its input completely and raises a one-line
+:class:`dockpose.errors.InputError` naming the file and the line (CSV, header is
+line 1; Parquet: data row, first is row 1) or the key (YAML path, e.g.
+``transmitters[2].position``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dockpose.errors import InputError
+from dockpose.io.common import (
+    as_float,
+    as_float_array,
+    as_id,
+    dump_yaml,
+    get_key,
+    load_yaml,
+    require_list,
+    require_mapping,
+)
+from dockpose.io.poses_csv import PosesTable, read_poses, read_truth, write_poses, write_truth
+from dockpose.wmps.body import Body
+from dockpose.wmps.network import Network
+from dockpose.wmps.observations import KIND_NAMES, EventTable
+from dockpose.wmps.transmitter import CoverageModel, Transmitter
+
+__all__ = [
+    "EVENT_COLUMNS",
+    "PosesTable",
+    "ReadReport",
+    "read_body",
+    "read_events",
+    "read_network",
+    "read_poses",
+    "read_truth",
+    "write_body",
+    "write_events",
+    "write_network",
+    "write_poses",
+    "write_truth",
+]
+
+EVENT_COLUMNS = ("time_s", "receiver", "transmitter", "kind")
+ROTATION_TOL = 1e-6
+# coverage keys in the file (degrees, mm) -> CoverageModel fields (radians, mm)
+_COVERAGE_DEG = {
+    "cone_half_angle_deg": "cone_half_angle_rad",
+    "blind_half_angle_deg": "blind_half_angle_rad",
+    "elev_min_deg": "elev_min_rad",
+    "elev_max_deg": "elev_max_rad",
+}
+_COVERAGE_PLAIN = ("range_min_mm", "range_max_mm", "axis_sign")
+
+
+# --------------------------------------------------------------------------- network
+
+
+def _read_coverage(raw, kind, source, key, who) -> CoverageModel:
+    cov = require_mapping(raw, source, key, f"{who}: coverage")
+    model = CoverageModel.default_for(kind)
+    changes = {}
+    for name, attr in _COVERAGE_DEG.items():
+        if name in cov:
+            deg = as_float(cov[name], source, f"{key}.{name}", who)
+            changes[attr] = math.radians(deg)
+    for name in _COVERAGE_PLAIN:
+        if name in cov:
+            changes[name] = as_float(
+                cov[name], source, f"{key}.{name}", who, allow_inf=(name == "range_max_mm")
+            )
+    if "axis_sign" in changes and changes["axis_sign"] not in (1.0, -1.0):
+        raise InputError(f"{who}: axis_sign must be 1 or -1", source=source, key=f"{key}.axis_sign")
+    return dataclasses.replace(model, **changes)
+
+
+def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray | None]:
+    prefix = f"transmitters[{k}]"
+    raw = require_mapping(raw, source, prefix, f"transmitter #{k + 1}")
+    who = f"transmitter #{k + 1}"
+    tid = as_id(get_key(raw, "id", source, prefix, who), source, f"{prefix}.id", who)
+    who = f"transmitter '{tid}'"
+    speed = as_float(get_key(raw, "speed_rev_s", source, prefix, who), source, prefix, who)
+    if speed <= 0:
+        raise InputError(
+            f"{who}: speed_rev_s must be > 0, got {speed}",
+            source=source,
+            key=f"{prefix}.speed_rev_s",
+        )
+    planes = as_float_array(
+        get_key(raw, "planes", source, prefix, who), (2, 4), source, f"{prefix}.planes", who
+    )
+    norms = np.linalg.norm(planes[:, :3], axis=1)
+    for i in range(2):
+        if norms[i] < 1e-12:
+            raise InputError(
+                f"{who}: plane {i + 1} has a zero normal",
+                source=source,
+                key=f"{prefix}.planes[{i}]",
+            )
+    R = as_float_array(
+        get_key(raw, "rotation", source, prefix, who), (3, 3), source, f"{prefix}.rotation", who
+    )
+    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    det = float(np.linalg.det(R))
+    if ortho > ROTATION_TOL or abs(det - 1.0) > ROTATION_TOL:
+        raise InputError(
+            f"{who}: rotation is not a proper rotation (max |R^T R - I| = {ortho:.3g}, "
+            f"det = {det:.9g}; tolerance {ROTATION_TOL:g})",
+            source=source,
+            key=f"{prefix}.rotation",
+        )
+    p = as_float_array(
+        get_key(raw, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+    )
+    kind = raw.get("kind")
+    if kind is not None and kind not in ("roof", "floor"):
+        raise InputError(
+            f"{who}: kind must be 'roof' or 'floor', got {kind!r}",
+            source=source,
+            key=f"{prefix}.kind",
+        )
+    if raw.get("coverage") is not None:
+        coverage = _read_coverage(raw["coverage"], kind, source, f"{prefix}.coverage", who)
+    else:
+        coverage = None
+    sigma = raw.get("sigma")
+    t = Transmitter(
+        id=tid,
+        speed_rev_s=speed,
+        planes_lcs=planes / norms[:, None],
+        R_lcs2gcs=R,
+        p_lcs_in_gcs_mm=p,
+        kind=kind,
+        coverage=coverage,
+    )
+    return t, sigma
+
+
+def read_network(path) -> Network:
+    """Read a network file (YAML, spec "network file").
+
+    Plane normals are normalised on read; rotations must be proper within 1e-6;
+    ``kind`` (roof|floor) and ``coverage`` are optional; unknown keys (e.g. the
+    ``sigma`` block of :func:`write_network`) are ignored.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Network
+        Transmitters in file order; ``R_lcs2gcs`` maps LCS into GCS, positions mm.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the key (or the line for YAML syntax errors).
+    """
+    source = str(path)
+    doc = require_mapping(load_yaml(path), source, "transmitters", "network file")
+    raw = require_list(
+        get_key(doc, "transmitters", source, "network", "network file"),
+        source,
+        "transmitters",
+        "transmitters",
+    )
+    transmitters = []
+    seen: dict[str, int] = {}
+    for k, entry in enumerate(raw):
+        t, _ = _read_transmitter(entry, k, source)
+        if t.id in seen:
+            raise InputError(
+                f"duplicate transmitter id '{t.id}' (also transmitters[{seen[t.id]}])",
+                source=source,
+                key=f"transmitters[{k}].id",
+            )
+        seen[t.id] = k
+        transmitters.append(t)
+    return Network(transmitters)
+
+
+def _floats(a) -> list:
+    return np.asarray(a, dtype=float).tolist()
+
+
+def write_network(path, network: Network, sigmas: dict | None = None) -> None:
+    """Write a network file (YAML) that :func:`read_network` reads back exactly.
+
+    Parameters
+    ----------
+    path : str or Path
+    network : Network
+    sigmas : dict, optional
+        ``{transmitter_id: mapping}`` of uncertainty figures (e.g.
+        ``{"position_mm": [..], "rotation_deg": [..]}``), written under an extra
+        key ``sigma`` that readers ignore.  Numpy values are turned into lists.
+    """
+    out = []
+    for t in network:
+        entry = {
+            "id": t.id,
+            "speed_rev_s": float(t.speed_rev_s),
+            "planes": _floats(t.planes_lcs),
+            "rotation": _floats(t.R_lcs2gcs),
+            "position": _floats(t.p_lcs_in_gcs_mm),
+        }
+        if t.kind is not None:
+            entry["kind"] = t.kind
+        if t.coverage != CoverageModel.default_for(t.kind):
+            c = t.coverage
+            cov = {name: math.degrees(getattr(c, attr)) for name, attr in _COVERAGE_DEG.items()}
+            cov.update({name: float(getattr(c, name)) for name in _COVERAGE_PLAIN})
+            entry["coverage"] = cov
+        if sigmas and t.id in sigmas:
+            entry["sigma"] = _plain(sigmas[t.id])
+        out.append(entry)
+    dump_yaml(path, {"transmitters": out})
+
+
+def _plain(value):
+    """YAML-safe copy of a value (numpy arrays/scalars -> lists/floats)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+# --------------------------------------------------------------------------- body
+
+
+def read_body(path) -> Body:
+    """Read a body file (YAML, spec "body file").
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Body
+        Receivers in file order, positions in the BCS, mm; ``sigma_bcs_mm``
+        (shape (M, 3), mm) when every receiver has a ``sigma`` entry, else None.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the key.
+    """
+    source = str(path)
+    doc = require_mapping(load_yaml(path), source, "receivers", "body file")
+    raw = require_list(
+        get_key(doc, "receivers", source, "body", "body file"), source, "receivers", "receivers"
+    )
+    ids, pos, sig = [], [], []
+    seen: dict[str, int] = {}
+    for k, entry in enumerate(raw):
+        prefix = f"receivers[{k}]"
+        who = f"receiver #{k + 1}"
+        entry = require_mapping(entry, source, prefix, who)
+        rid = as_id(get_key(entry, "id", source, prefix, who), source, f"{prefix}.id", who)
+        who = f"receiver '{rid}'"
+        if rid in seen:
+            raise InputError(
+                f"duplicate receiver id '{rid}' (also receivers[{seen[rid]}])",
+                source=source,
+                key=f"{prefix}.id",
+            )
+        seen[rid] = k
+        p = as_float_array(
+            get_key(entry, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+        )
+        s = entry.get("sigma")
+        if s is not None:
+            s = as_float_array(s, (3,), source, f"{prefix}.sigma", who)
+            if np.any(s < 0):
+                raise InputError(f"{who}: sigma must be >= 0", source=source, key=f"{prefix}.sigma")
+        ids.append(rid)
+        pos.append(p)
+        sig.append(s)
+    have = [s is not None for s in sig]
+    if any(have) and not all(have):
+        k = have.index(False)
+        raise InputError(
+            f"receiver '{ids[k]}': missing key 'sigma' (other receivers have one)",
+            source=source,
+            key=f"receivers[{k}].sigma",
+        )
+    sigma = np.array(sig) if all(have) else None
+    return Body(ids, np.array(pos), sigma)
+
+
+def write_body(path, body: Body) -> None:
+    """Write a body file (YAML) that :func:`read_body` reads back exactly.
+
+    ``sigma`` (3 numbers, mm) is written per receiver when ``body.sigma_bcs_mm``
+    is set.
+    """
+    out = []
+    for k, rid in enumerate(body.receiver_ids):
+        entry = {"id": rid, "position": _floats(body.positions_bcs_mm[k])}
+        if body.sigma_bcs_mm is not None:
+            entry["sigma"] = _floats(body.sigma_bcs_mm[k])
+        out.append(entry)
+    dump_yaml(path, {"receivers": out})
+
+
+# --------------------------------------------------------------------------- events
+
+
+@dataclass
+class ReadReport:
+    """What :func:`read_events` read.
+
+    Attributes
+    ----------
+    n_rows : int
+        Data rows in the file (blank lines not counted).
+    n_skipped : int
+        Bad rows dropped (only with ``skip_bad_rows=True``; else 0).
+    first_problems : list of str
+        One-line messages for the first few skipped rows (file, line, reason).
+    """
+
+    n_rows: int = 0
+    n_skipped: int = 0
+    first_problems: list[str] = field(default_factory=list)
+
+
+MAX_PROBLEMS = 20
+
+
+def _codes_of(column, ids: tuple[str, ...]) -> np.ndarray:
+    """Index in ``ids`` of each value of an arrow string/dictionary column; -1 if absent."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    value_set = pa.array(list(ids), type=pa.string())
+    chunks = column.chunks if isinstance(column, pa.ChunkedArray) else [column]
+    out = []
+    for chunk in chunks:
+        if pa.types.is_dictionary(chunk.type):
+            dictionary = chunk.dictionary
+            if not pa.types.is_string(dictionary.type):
+                dictionary = pc.cast(dictionary, pa.string())
+            dict_codes = pc.index_in(pc.utf8_trim_whitespace(dictionary), value_set=value_set)
+            dict_codes = dict_codes.fill_null(-1).to_numpy(zero_copy_only=False)
+            idx = chunk.indices.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
+            codes = np.where(
+                idx >= 0, dict_codes[np.maximum(idx, 0)] if len(dict_codes) else -1, -1
+            )
+        else:
+            if not pa.types.is_string(chunk.type) and not pa.types.is_large_string(chunk.type):
+                chunk = pc.cast(chunk, pa.string())
+            codes = pc.index_in(pc.utf8_trim_whitespace(chunk), value_set=value_set)
+            codes = codes.fill_null(-1).to_numpy(zero_copy_only=False)
+        out.append(np.asarray(codes, dtype=np.int64))
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+
+
+def _strings_of(column) -> list[str]:
+    return [("" if v is None else str(v)) for v in column.to_pylist()]
+
+
+def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
+    """Float times and a bool mask of the rows whose time is missing/non-numeric/non-finite."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if pa.types.is_floating(column.type) or pa.types.is_integer(column.type):
+        t = pc.cast(column, pa.float64()).fill_null(np.nan).to_numpy()
+        t = np.asarray(t, dtype=np.float64)
+        return t, ~np.isfinite(t)
+    try:
+        t = pc.cast(column, pa.float64()).fill_null(np.nan).to_numpy()
+        t = np.asarray(t, dtype=np.float64)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        # slow path, only when something is bad: convert value by value
+        vals = _strings_of(column)
+        t = np.empty(len(vals))
+        for i, v in enumerate(vals):
+            try:
+                t[i] = float(v)
+            except ValueError:
+                t[i] = np.nan
+    return t, ~np.isfinite(t)
+
+
+def _order_bad(t: np.ndarray) -> np.ndarray:
+    """Rows that break the time order (among rows already valid), as a bool mask.
+
+    An isolated outlier (a row out of order with both its neighbours while the
+    neighbours are in order with each other) is the bad row; otherwise a row
+    earlier than the latest time before it is bad.
+    """
+    n = len(t)
+    bad = np.zeros(n, dtype=bool)
+    if n < 2:
+        return bad
+    d = np.diff(t)
+    if np.all(d >= 0):
+        return bad
+    if n >= 3:
+        prev, cur, nxt = t[:-2], t[1:-1], t[2:]
+        iso = (prev <= nxt) & ((cur < prev) | (cur > nxt))
+        bad[1:-1] = iso
+    keep = np.flatnonzero(~bad)
+    tk = t[keep]
+    cm = np.maximum.accumulate(tk)
+    late = np.zeros(len(tk), dtype=bool)
+    late[1:] = tk[1:] < cm[:-1]
+    bad[keep[late]] = True
+    return bad
+
+
+def _first_order_break(t: np.ndarray) -> int | None:
+    d = np.diff(t)
+    idx = np.flatnonzero(d < 0)
+    return int(idx[0]) + 1 if len(idx) else None
+
+
+def _read_events_table(path: Path, source: str):
+    """Arrow table of the four columns and the wrong-field-count rows ``[(line, msg)]``."""
+    import pyarrow as pa
+
+    suffix = path.suffix.lower()
+    if not path.is_file():
+        raise InputError("file not found", source=source)
+    if suffix in (".parquet", ".pq"):
+        import pyarrow.parquet as pq
+
+        try:
+            table = pq.read_table(path)
+        except (pa.ArrowException, OSError) as exc:
+            raise InputError(f"cannot read Parquet file: {exc}", source=source) from None
+        missing = [c for c in EVENT_COLUMNS if c not in table.column_names]
+        if missing:
+            raise InputError(f"missing column '{missing[0]}'", source=source, key=missing[0])
+        return table.select(list(EVENT_COLUMNS)), [], None
+    import pyarrow.csv as pcsv
+
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+    if not head.strip():
+        raise InputError("empty events file (no header)", source=source, line=1)
+    first = head.splitlines()[0].decode("utf-8", errors="replace")
+    names = [c.strip().strip('"') for c in first.split(",")]
+    missing = [c for c in EVENT_COLUMNS if c not in names]
+    if missing:
+        raise InputError(
+            f"missing column '{missing[0]}' in header {first.strip()!r}",
+            source=source,
+            line=1,
+            key=missing[0],
+        )
+    invalid: list[tuple[int, str]] = []
+
+    def on_invalid(row):
+        text = row.text or ""
+        if text.strip() == "":
+            return "skip"  # blank line: not data
+        invalid.append(
+            (
+                row.number,
+                f"wrong number of fields: {row.actual_columns} instead of "
+                f"{row.expected_columns}: {text[:60]!r}",
+            )
+        )
+        return "skip"
+
+    column_types = {c: pa.string() for c in names}
+    for c in EVENT_COLUMNS[1:]:
+        column_types[c] = pa.dictionary(pa.int32(), pa.string())
+    try:
+        table = pcsv.read_csv(
+            path,
+            read_options=pcsv.ReadOptions(use_threads=False, block_size=1 << 24),
+            parse_options=pcsv.ParseOptions(
+                invalid_row_handler=on_invalid, ignore_empty_lines=False
+            ),
+            convert_options=pcsv.ConvertOptions(
+                column_types=column_types,
+                include_columns=list(EVENT_COLUMNS),
+                strings_can_be_null=False,
+                quoted_strings_can_be_null=False,
+            ),
+        )
+    except pa.ArrowInvalid as exc:
+        raise InputError(f"cannot parse CSV: {exc}", source=source) from None
+    return table, invalid, names
+
+
+def read_events(
+    path, network: Network, body: Body, skip_bad_rows: bool = False
+) -> tuple[EventTable, ReadReport]:
+    """Read an events file (``.csv`` with header, or ``.parquet``), spec "events file".
+
+    Columns ``time_s, receiver, transmitter, kind`` (others ignored).  Bad rows
+    are: non-numeric or non-finite time, a receiver id not in ``body``, a
+    transmitter id not in ``network``, a kind other than sync/plane1/plane2, a
+    wrong number of fields, a time earlier than the row before (equal allowed).
+    Blank lines are not data and are ignored.
+
+    Parameters
+    ----------
+    path : str or Path
+    network : Network
+        Transmitter ids; ``EventTable.transmitter_index`` indexes ``network``.
+    body : Body
+        Receiver ids; ``EventTable.receiver_index`` indexes ``body``.
+    skip_bad_rows : bool
+        False (default): the first bad row raises an InputError naming the file
+        and the 1-based line (header = line 1; Parquet: data row number).
+        True: bad rows are dropped and counted in the report.
+
+    Returns
+    -------
+    events : EventTable
+        Times in s, in file order.
+    report : ReadReport
+
+    Raises
+    ------
+    InputError
+        Bad row (unless skipped), missing column, empty file (no header or no rows).
+    """
+    path = Path(path)
+    source = str(path)
+    table, invalid, _ = _read_events_table(path, source)
+    is_parquet = path.suffix.lower() in (".parquet", ".pq")
+    n = table.num_rows
+
+    t, bad_time = _times_of(table.column("time_s"))
+    rcv = _codes_of(table.column("receiver"), body.receiver_ids)
+    trm = _codes_of(table.column("transmitter"), tuple(network.ids))
+    knd = _codes_of(table.column("kind"), KIND_NAMES)
+    # rows that are entirely empty (blank lines, kept by ignore_empty_lines=False)
+    blank = np.zeros(n, dtype=bool)
+    if not is_parquet and np.any(bad_time):
+        cand = np.flatnonzero(bad_time & (rcv < 0) & (trm < 0) & (knd < 0))
+        if len(cand):
+            tc = table.take(cand)
+            allempty = np.ones(len(cand), dtype=bool)
+            for c in EVENT_COLUMNS:
+                vals = _strings_of(tc.column(c))
+                allempty &= np.array([v.strip() == "" for v in vals], dtype=bool)
+            blank[cand[allempty]] = True
+
+    # 1-based line of each table row: rows are consecutive physical lines after the
+    # header, except the wrong-field-count rows that the parser dropped.
+    inv_lines = np.array(sorted(ln for ln, _ in invalid), dtype=np.int64)
+
+    def line_of(rows: np.ndarray) -> np.ndarray:
+        rows = np.asarray(rows, dtype=np.int64)
+        line = rows + 2
+        # shift by the number of dropped lines at or before each line (fixed point)
+        for _ in range(len(inv_lines)):
+            shifted = rows + 2 + np.searchsorted(inv_lines, line, side="right")
+            if np.array_equal(shifted, line):
+                break
+            line = shifted
+        return line
+
+    def where(rows: np.ndarray) -> list[int]:
+        return (rows + 1 if is_parquet else line_of(rows)).tolist()
+
+    reasons = np.zeros(n, dtype=np.int8)  # 0 ok, 1 time, 2 receiver, 3 transmitter, 4 kind, 5 order
+    reasons[(knd < 0)] = 4
+    reasons[(trm < 0)] = 3
+    reasons[(rcv < 0)] = 2
+    reasons[bad_time] = 1
+    reasons[blank] = 0
+    valid = (reasons == 0) & ~blank
+    vidx = np.flatnonzero(valid)
+    if skip_bad_rows:
+        order_bad = _order_bad(t[vidx])
+        reasons[vidx[order_bad]] = 5
+    else:
+        k = _first_order_break(t[vidx])
+        if k is not None:
+            reasons[vidx[k]] = 5
+    bad_rows = np.flatnonzero(reasons > 0)
+    n_rows = n - int(blank.sum()) + len(invalid)
+    if n_rows == 0:
+        raise InputError("events file has a header but no rows", source=source)
+
+    def message(row: int) -> str:
+        code = reasons[row]
+        if code == 1:
+            raw = table.column("time_s").slice(row, 1).to_pylist()[0]
+            return f"time_s is not a finite number: {raw!r}"
+        if code == 2:
+            raw = table.column("receiver").slice(row, 1).to_pylist()[0]
+            return f"unknown receiver id {raw!r} (not in the body file)"
+        if code == 3:
+            raw = table.column("transmitter").slice(row, 1).to_pylist()[0]
+            return f"unknown transmitter id {raw!r} (not in the network file)"
+        if code == 4:
+            raw = table.column("kind").slice(row, 1).to_pylist()[0]
+            return f"unknown kind {raw!r} (expected sync, plane1 or plane2)"
+        before = t[vidx[vidx < row][-1]] if np.any(vidx < row) else float("nan")
+        return f"time goes backwards: {t[row]!r} s after {before!r} s (rows must be in time order)"
+
+    problems = [(ln, msg) for ln, msg in invalid]
+    if len(bad_rows):
+        first_rows = bad_rows[: MAX_PROBLEMS + 1]
+        problems += list(zip(where(first_rows), [message(r) for r in first_rows], strict=True))
+    problems.sort(key=lambda p: p[0])
+
+    def fmt(ln: int, msg: str) -> str:
+        return str(
+            InputError(f"row {ln}: {msg}", source=source)
+            if is_parquet
+            else InputError(msg, source=source, line=ln)
+        )
+
+    if problems and not skip_bad_rows:
+        ln, msg = problems[0]
+        if is_parquet:
+            raise InputError(f"row {ln}: {msg}", source=source)
+        raise InputError(msg, source=source, line=ln)
+
+    keep = valid & (reasons == 0)
+    report = ReadReport(
+        n_rows=n_rows,
+        n_skipped=int(len(bad_rows) + len(invalid)),
+        first_problems=[fmt(ln, msg) for ln, msg in problems[:MAX_PROBLEMS]],
+    )
+    events = EventTable(
+        t[keep],
+        rcv[keep],
+        trm[keep],
+        knd[keep].astype(np.int8),
+        body.receiver_ids,
+        tuple(network.ids),
+    )
+    return events, report
+
+
+def _time_strings(times_s: np.ndarray, decimals: int):
+    """Arrow strings of ``times_s`` with exactly ``decimals`` decimals (vectorised)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    t = np.asarray(times_s, dtype=np.float64)
+    if not np.all(np.isfinite(t)):
+        raise ValueError("write_events: times must be finite")
+    neg = t < 0
+    a = np.abs(t)
+    ip = np.floor(a)
+    scale = 10.0**decimals
+    frac = np.rint((a - ip) * scale).astype(np.int64)
+    ipi = ip.astype(np.int64)
+    carry = frac >= int(scale)
+    ipi[carry] += 1
+    frac[carry] -= int(scale)
+    whole = pc.cast(pa.array(ipi), pa.string())
+    if np.any(neg):
+        sign = pa.array(np.where(neg, "-", ""), type=pa.string())
+        whole = pc.binary_join_element_wise(sign, whole, "")
+    fr = pc.utf8_lpad(pc.cast(pa.array(frac), pa.string()), decimals, "0")
+    return pc.binary_join_element_wise(whole, fr, ".")
+
+
+def write_events(path, events: EventTable, decimals: int = 12) -> None:
+    """Write an events file: CSV (``.csv``) or Parquet (``.parquet``) by extension.
+
+    Parameters
+    ----------
+    path : str or Path
+    events : EventTable
+        Ids are written from ``events.receiver_ids`` / ``transmitter_ids``.
+    decimals : int
+        Decimals of ``time_s`` in CSV (>= 9, spec; default 12, i.e. 1 ps, so
+        that noise-free data survive the file).  Parquet stores float64 exactly.
+    """
+    import pyarrow as pa
+
+    path = Path(path)
+    if decimals < 9:
+        raise ValueError("write_events: the spec asks for at least 9 decimals of time")
+    if len(events) > 1 and np.any(np.diff(events.times_s) < 0):
+        raise ValueError("write_events: events must be in time order")
+
+    def dict_col(index, names):
+        return pa.DictionaryArray.from_arrays(
+            pa.array(np.asarray(index, dtype=np.int32)), pa.array(list(names), type=pa.string())
+        )
+
+    columns = {
+        "receiver": dict_col(events.receiver_index, events.receiver_ids),
+        "transmitter": dict_col(events.transmitter_index, events.transmitter_ids),
+        "kind": dict_col(events.kind, KIND_NAMES),
+    }
+    if path.suffix.lower() in (".parquet", ".pq"):
+        import pyarrow.parquet as pq
+
+        table = pa.table({"time_s": pa.array(events.times_s, type=pa.float64()), **columns})
+        pq.write_table(table, path)
+        return
+    import pyarrow.csv as pcsv
+
+    table = pa.table({"time_s": _time_strings(events.times_s, decimals), **columns})
+    with open(path, "wb") as fh:
+        fh.write((",".join(EVENT_COLUMNS) + "\n").encode())
+        if len(events):
+            pcsv.write_csv(table, fh, pcsv.WriteOptions(include_header=False, quoting_style="none"))
