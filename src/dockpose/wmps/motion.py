@@ -1,0 +1,497 @@
+"""Continuous-time pose estimation: pose and twist at a time node from hits around it.
+
+Beyond paper 000 (which re-times scan angles, section 4): every constraint is
+used at its own hit time, and the body pose at that time is the node pose
+advanced by a short-window motion model.  With ``dt = t_hit - t_node``::
+
+    u(dt)  = omega dt + 1/2 alpha dt^2                 (rad, GCS axes)
+    R(dt)  = Exp(u(dt)) @ R_node                       (BCS -> GCS)
+    p(dt)  = p_node + v dt + 1/2 a dt^2                (mm, body origin in GCS)
+    residual = n_g . (R(dt) x_b + p(dt)) + d_g         (mm, point-to-plane)
+
+``model="static"`` keeps only ``(R_node, p_node)`` (used for the ``none`` and
+Lagrange modes, whose constraints all have ``dt = 0``), ``"velocity"`` adds the
+twist ``(omega, v)`` (constant over the window), ``"accel"`` adds
+``(alpha, a)``.  The fit is Gauss-Newton with Levenberg damping on a left
+perturbation of ``R_node``; residuals are exact, the Jacobian is the
+first-order one in ``u`` (|u| is milliradians over a window), so the fixed
+point is the exact least-squares solution.
+
+Initial values: the previous node's estimate advanced by its twist (tracking),
+or, when there is none or it fits badly, a fresh start: each receiver is
+located from its planes (>= 3 planes, i.e. >= 2 transmitters) and the body
+points are fitted to those locations (Kabsch, through scipy's
+``Rotation.align_vectors``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dockpose.geometry.transforms import Pose
+from dockpose.wmps.body import Body
+from dockpose.wmps.network import Network
+from dockpose.wmps.observations import Hits
+from dockpose.wmps.sync import (
+    SYNC_MODES,
+    Constraints,
+    constraints_lagrange,
+    constraints_latest,
+    constraints_window,
+)
+
+MODELS = {"static": 6, "velocity": 12, "accel": 18}
+
+STATUS_OK = "ok"
+STATUS_TOO_FEW = "too_few_constraints"
+STATUS_NO_INIT = "no_initial_value"
+STATUS_BAD_FIT = "bad_fit"
+STATUS_NOT_CONVERGED = "not_converged"
+
+
+def _skew_cross_rows(y, n):
+    """``y x n`` per row: d(n . (delta x y)) / d delta."""
+    return np.cross(y, n)
+
+
+@dataclass
+class NodeFit:
+    """One node's estimate.
+
+    Attributes
+    ----------
+    pose : Pose
+        BCS -> GCS at the node time.
+    omega_rad_s, v_mm_s : ndarray, shape (3,)
+        Angular velocity (GCS axes) and body-origin velocity (zeros for ``static``).
+    alpha_rad_s2, a_mm_s2 : ndarray, shape (3,)
+    residual_rms_mm : float
+    n_constraints : int
+    std6 : ndarray, shape (6,)
+        1-sigma of (rotation vector of the left perturbation, rad; position, mm),
+        from the residual scatter and the Jacobian.
+    status : str
+    iterations : int
+    """
+
+    pose: Pose | None
+    omega_rad_s: np.ndarray
+    v_mm_s: np.ndarray
+    alpha_rad_s2: np.ndarray
+    a_mm_s2: np.ndarray
+    residual_rms_mm: float
+    n_constraints: int
+    std6: np.ndarray
+    status: str
+    iterations: int = 0
+
+
+def _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model):
+    u = np.zeros((len(dt), 3))
+    p = np.broadcast_to(p_node, (len(dt), 3)).copy()
+    if model != "static":
+        u += params[6:9] * dt[:, None]
+        p += params[9:12] * dt[:, None]
+    if model == "accel":
+        u += 0.5 * params[12:15] * dt[:, None] ** 2
+        p += 0.5 * params[15:18] * dt[:, None] ** 2
+    y0 = x_b @ R_node.T
+    y = Rotation.from_rotvec(u).apply(y0) if model != "static" else y0
+    r = np.einsum("ci,ci->c", n_g, y + p) + d_g
+    return r, y
+
+
+def _jacobian(y, n_g, dt, model):
+    yxn = _skew_cross_rows(y, n_g)
+    cols = [yxn, n_g]
+    if model != "static":
+        cols += [yxn * dt[:, None], n_g * dt[:, None]]
+    if model == "accel":
+        h = 0.5 * dt[:, None] ** 2
+        cols += [yxn * h, n_g * h]
+    return np.concatenate(cols, axis=1)
+
+
+def fit_node(
+    x_b_mm,
+    plane_gcs,
+    dt_s,
+    init: Pose,
+    model: str = "velocity",
+    init_twist=None,
+    max_iter: int = 30,
+) -> NodeFit:
+    """Fit pose (and twist) at one node to its plane constraints.
+
+    Parameters
+    ----------
+    x_b_mm : ndarray, shape (C, 3)
+        The constrained receiver of each row, body frame, mm.
+    plane_gcs : ndarray, shape (C, 4)
+        The row's plane in the GCS (unit normal).
+    dt_s : ndarray, shape (C,)
+        Row time minus node time, s.
+    init : Pose
+        Initial BCS -> GCS pose at the node.
+    model : {"static", "velocity", "accel"}
+    init_twist : ndarray, shape (6,), optional
+        Initial ``(omega_rad_s, v_mm_s)``.
+
+    Returns
+    -------
+    NodeFit
+    """
+    npar = MODELS[model]
+    x_b = np.asarray(x_b_mm, float)
+    n_g = np.asarray(plane_gcs, float)[:, :3]
+    d_g = np.asarray(plane_gcs, float)[:, 3]
+    dt = np.asarray(dt_s, float)
+    zeros = np.zeros(3)
+    if len(dt) < npar + 1:
+        return NodeFit(
+            None, zeros, zeros, zeros, zeros, np.nan, len(dt), np.full(6, np.nan), STATUS_TOO_FEW
+        )
+    R_node = init.R.copy()
+    p_node = init.t_mm.copy()
+    params = np.zeros(npar)
+    if init_twist is not None and model != "static":
+        params[6:12] = np.asarray(init_twist, float)
+    r, y = _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model)
+    cost = float(r @ r)
+    mu = 1e-9
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        J = _jacobian(y, n_g, dt, model)
+        JtJ = J.T @ J
+        g = J.T @ r
+        diag = np.diag(JtJ).copy()
+        diag[diag <= 0] = 1.0
+        accepted = False
+        for _ in range(12):
+            try:
+                step = -np.linalg.solve(JtJ + mu * np.diag(diag), g)
+            except np.linalg.LinAlgError:
+                mu *= 100.0
+                continue
+            R_try = Rotation.from_rotvec(step[0:3]).as_matrix() @ R_node
+            p_try = p_node + step[3:6]
+            par_try = params.copy()
+            par_try[6:] += step[6:]
+            r_try, y_try = _residuals(R_try, p_try, par_try, x_b, n_g, d_g, dt, model)
+            cost_try = float(r_try @ r_try)
+            if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
+                accepted = True
+                break
+            mu = max(mu * 10.0, 1e-6)
+        if not accepted:
+            break
+        R_node, p_node, params = R_try, p_try, par_try
+        r, y, cost = r_try, y_try, cost_try
+        mu = max(mu / 10.0, 1e-12)
+        if np.linalg.norm(step[0:3]) < 1e-11 and np.linalg.norm(step[3:6]) < 1e-8:
+            converged = True
+            break
+    # a stalled step at the exact optimum is convergence too
+    if not converged:
+        J = _jacobian(y, n_g, dt, model)
+        converged = bool(np.linalg.norm(J.T @ r) <= 1e-9 * max(1.0, np.linalg.norm(J) ** 2))
+    J = _jacobian(y, n_g, dt, model)
+    dof = max(len(r) - npar, 1)
+    sigma2 = cost / dof
+    try:
+        cov = np.linalg.inv(J.T @ J) * sigma2
+        std6 = np.sqrt(np.clip(np.diag(cov)[:6], 0, None))
+    except np.linalg.LinAlgError:
+        std6 = np.full(6, np.nan)
+    full = np.zeros(18)
+    full[:npar] = params
+    rms = float(np.sqrt(cost / len(r)))
+    status = STATUS_OK if converged else STATUS_NOT_CONVERGED
+    return NodeFit(
+        Pose(R_node, p_node),
+        full[6:9].copy(),
+        full[9:12].copy(),
+        full[12:15].copy(),
+        full[15:18].copy(),
+        rms,
+        len(r),
+        std6,
+        status,
+        it,
+    )
+
+
+def init_from_point_fixes(x_b_mm, plane_gcs, receiver_index) -> Pose | None:
+    """A starting pose: locate each receiver from its planes, then fit the body to them.
+
+    Parameters
+    ----------
+    x_b_mm : ndarray, shape (M, 3)
+        All receivers' body positions, mm.
+    plane_gcs : ndarray, shape (C, 4)
+    receiver_index : ndarray, shape (C,)
+
+    Returns
+    -------
+    Pose or None
+        None when fewer than three receivers can be located (>= 3 independent planes).
+    """
+    located, body_pts = [], []
+    for m in np.unique(receiver_index):
+        P = plane_gcs[receiver_index == m]
+        if len(P) < 3:
+            continue
+        A, b = P[:, :3], -P[:, 3]
+        sv = np.linalg.svd(A, compute_uv=False)
+        if sv[-1] < 1e-3 * sv[0]:
+            continue
+        x, *_ = np.linalg.lstsq(A, b, rcond=None)
+        located.append(x)
+        body_pts.append(x_b_mm[m])
+    if len(located) < 3:
+        return None
+    G = np.asarray(located)
+    B = np.asarray(body_pts)
+    gc, bc = G.mean(0), B.mean(0)
+    if np.linalg.matrix_rank(B - bc, tol=1e-6 * max(1.0, np.abs(B).max())) < 2:
+        return None
+    rot, _ = Rotation.align_vectors(G - gc, B - bc)
+    R = rot.as_matrix()
+    return Pose(R, gc - R @ bc)
+
+
+@dataclass
+class MotionSeries:
+    """Estimates at every time node.
+
+    Attributes
+    ----------
+    times_s : ndarray, shape (K,)
+    t_mm : ndarray, shape (K, 3)
+        BCS origin in the GCS (NaN only where ``status != "ok"``).
+    R : ndarray, shape (K, 3, 3)
+    omega_rad_s, v_mm_s : ndarray, shape (K, 3)
+    residual_rms_mm : ndarray, shape (K,)
+    n_constraints : ndarray, shape (K,)
+    std6 : ndarray, shape (K, 6)
+    status : list of str
+    mode : str
+    model : str
+    latency_s : float
+        The latency bound of the constraints (``inf``: smoothing).
+    max_lookahead_s : float
+        The largest ``t_hit - t_node`` actually used.
+    """
+
+    times_s: np.ndarray
+    t_mm: np.ndarray
+    R: np.ndarray
+    omega_rad_s: np.ndarray
+    v_mm_s: np.ndarray
+    residual_rms_mm: np.ndarray
+    n_constraints: np.ndarray
+    std6: np.ndarray
+    status: list
+    mode: str
+    model: str
+    latency_s: float
+    max_lookahead_s: float
+
+    @property
+    def ok(self) -> np.ndarray:
+        return np.array([s == STATUS_OK for s in self.status], dtype=bool)
+
+    def pose(self, k: int) -> Pose:
+        return Pose(self.R[k], self.t_mm[k])
+
+
+def fit_constraints(
+    constraints: Constraints,
+    body: Body,
+    model: str = "velocity",
+    bad_fit_rms_mm: float = 2.0,
+) -> MotionSeries:
+    """Fit every node of a :class:`Constraints` set, tracking from node to node.
+
+    Parameters
+    ----------
+    constraints : Constraints
+    body : Body
+    model : {"static", "velocity", "accel"}
+    bad_fit_rms_mm : float
+        A node whose residual RMS exceeds this after a fresh start is
+        reported as ``bad_fit``.
+
+    Returns
+    -------
+    MotionSeries
+    """
+    K = len(constraints.node_times_s)
+    b = constraints.bounds()
+    x_all = body.positions_bcs_mm
+    t_out = np.full((K, 3), np.nan)
+    R_out = np.full((K, 3, 3), np.nan)
+    om = np.full((K, 3), np.nan)
+    vel = np.full((K, 3), np.nan)
+    rms = np.full(K, np.nan)
+    ncon = np.zeros(K, dtype=int)
+    std = np.full((K, 6), np.nan)
+    status = []
+    prev: NodeFit | None = None
+    prev_t = None
+    for k in range(K):
+        sl = slice(b[k], b[k + 1])
+        rx = constraints.receiver_index[sl]
+        planes = constraints.plane_gcs[sl]
+        dt = constraints.dt_s[sl]
+        x_b = x_all[rx]
+        ncon[k] = len(rx)
+        fit = None
+        tried_fresh = False
+        if prev is not None and prev.pose is not None and prev_t is not None:
+            h = constraints.node_times_s[k] - prev_t
+            if h < 0.5:
+                Rp = Rotation.from_rotvec(prev.omega_rad_s * h).as_matrix() @ prev.pose.R
+                tp = prev.pose.t_mm + prev.v_mm_s * h
+                twist = np.concatenate([prev.omega_rad_s, prev.v_mm_s])
+                fit = fit_node(x_b, planes, dt, Pose(Rp, tp), model, init_twist=twist)
+        if fit is None or fit.status != STATUS_OK or fit.residual_rms_mm > bad_fit_rms_mm:
+            if len(rx) < MODELS[model] + 1:
+                fit = NodeFit(
+                    None,
+                    np.zeros(3),
+                    np.zeros(3),
+                    np.zeros(3),
+                    np.zeros(3),
+                    np.nan,
+                    len(rx),
+                    np.full(6, np.nan),
+                    STATUS_TOO_FEW,
+                )
+            else:
+                near = np.abs(dt) <= (np.min(np.abs(dt)) + 0.05) if len(dt) else dt > 0
+                init = init_from_point_fixes(x_all, planes[near], rx[near])
+                tried_fresh = True
+                if init is None:
+                    fit = NodeFit(
+                        None,
+                        np.zeros(3),
+                        np.zeros(3),
+                        np.zeros(3),
+                        np.zeros(3),
+                        np.nan,
+                        len(rx),
+                        np.full(6, np.nan),
+                        STATUS_NO_INIT,
+                    )
+                else:
+                    fit = fit_node(x_b, planes, dt, init, model)
+        if fit.status == STATUS_OK and fit.residual_rms_mm > bad_fit_rms_mm and tried_fresh:
+            fit.status = STATUS_BAD_FIT
+        status.append(fit.status)
+        if fit.status == STATUS_OK:
+            t_out[k] = fit.pose.t_mm
+            R_out[k] = fit.pose.R
+            om[k] = fit.omega_rad_s
+            vel[k] = fit.v_mm_s
+            rms[k] = fit.residual_rms_mm
+            std[k] = fit.std6
+            prev, prev_t = fit, constraints.node_times_s[k]
+        else:
+            prev, prev_t = None, None
+    return MotionSeries(
+        times_s=constraints.node_times_s.copy(),
+        t_mm=t_out,
+        R=R_out,
+        omega_rad_s=om,
+        v_mm_s=vel,
+        residual_rms_mm=rms,
+        n_constraints=ncon,
+        std6=std,
+        status=status,
+        mode=constraints.mode,
+        model=model,
+        latency_s=constraints.latency_s,
+        max_lookahead_s=constraints.max_lookahead_s(),
+    )
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    """How to refer constraints to the nodes, and with what latency.
+
+    Attributes
+    ----------
+    mode : {"none", "lagrange1", "lagrange2", "motion"}
+    causal : bool
+        True: only hits up to ``t_node + latency_s`` (real time).  False:
+        smoothing (Lagrange stencils centred on the node; the motion window
+        symmetric, ``after = window_s / 2``).
+    latency_s : float
+        The look-ahead a causal estimate may use, s.
+    window_s : float
+        Motion window length, s (causal: ``[t - window + latency, t + latency]``).
+    model : {"velocity", "accel"}
+        Motion model of the ``motion`` mode.
+    """
+
+    mode: str = "motion"
+    causal: bool = False
+    latency_s: float = 0.0
+    window_s: float = 0.2
+    model: str = "velocity"
+
+    def __post_init__(self):
+        if self.mode not in SYNC_MODES:
+            raise ValueError(f"unknown sync mode '{self.mode}' (use one of {SYNC_MODES})")
+        if self.model not in ("velocity", "accel"):
+            raise ValueError(f"unknown motion model '{self.model}'")
+
+    @property
+    def effective_latency_s(self) -> float:
+        """The look-ahead bound this setting imposes (``inf`` = none for Lagrange smoothing)."""
+        if self.causal:
+            return self.latency_s
+        if self.mode == "motion":
+            return self.window_s / 2
+        if self.mode == "none":
+            return 0.0
+        return np.inf
+
+
+def build_constraints(hits: Hits, network: Network, node_times_s, settings: SyncSettings):
+    """The constraints of every node under ``settings`` (see :mod:`dockpose.wmps.sync`)."""
+    lat = settings.effective_latency_s
+    if settings.mode == "none":
+        return constraints_latest(hits, network, node_times_s, latency_s=lat)
+    if settings.mode in ("lagrange1", "lagrange2"):
+        order = int(settings.mode[-1])
+        return constraints_lagrange(hits, network, node_times_s, order=order, latency_s=lat)
+    before = settings.window_s - lat if settings.causal else settings.window_s / 2
+    return constraints_window(hits, network, node_times_s, before_s=before, after_s=lat)
+
+
+def measure_synced(
+    hits: Hits, network: Network, body: Body, node_times_s, settings: SyncSettings
+) -> MotionSeries:
+    """Body poses at the time nodes under a synchronisation setting.
+
+    Parameters
+    ----------
+    hits : Hits
+        From :func:`dockpose.wmps.angles.hits_from_events` (spec angle rule).
+    network, body
+    node_times_s : ndarray, shape (K,)
+    settings : SyncSettings
+
+    Returns
+    -------
+    MotionSeries (``mode`` / ``model`` record what was used; every node has a status).
+    """
+    cons = build_constraints(hits, network, node_times_s, settings)
+    model = settings.model if settings.mode == "motion" else "static"
+    return fit_constraints(cons, body, model=model)

@@ -1,0 +1,410 @@
+"""Transmitter synchronisation: time nodes and the constraints referred to them.
+
+Paper 000, section 4.  A moving body is scanned by every transmitter at a
+different instant, so constraints taken "as they come" describe the body at
+different times (the paper's *dynamic error*).  This module builds, for every
+time node of a timed shaft (fig. 7), the set of plane constraints a solver
+uses at that node, in one of three ways:
+
+``none``
+    The latest hit of every receiver x transmitter x plane at or before the
+    node (plus the allowed latency), taken as simultaneous at the node: the
+    paper's "without synchronisation".
+``lagrange1`` / ``lagrange2``
+    The paper's method (eq. 4.1-4.7): the scan-angle sequence ``theta_j(t_j)``
+    of every receiver x transmitter x plane, unwrapped across revolutions, is
+    interpolated by a Lagrange polynomial of order 1 or 2 to the node time, so
+    that every constraint refers to the node instant.
+``motion``
+    Every hit in a window around the node, each kept at its own hit time
+    (``dt_s = t_hit - t_node``); :mod:`dockpose.wmps.motion` fits pose *and*
+    twist to them.
+
+Causal versus smoothing: a real-time path may only use hits up to
+``t_node + latency_s``.  Every builder takes ``latency_s`` and never looks at
+a hit later than that (``latency_s = inf`` is smoothing; the Lagrange builder
+then centres its stencil on the node).
+
+Frames and units: planes are in the GCS with unit normals, so
+``plane . [x_gcs_mm, 1]`` is a signed distance in mm; times in s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dockpose.wmps.network import Network
+from dockpose.wmps.observations import Hits
+
+TWO_PI = 2.0 * np.pi
+
+SYNC_MODES = ("none", "lagrange1", "lagrange2", "motion")
+
+
+def node_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray:
+    """The time nodes of the timed shaft (paper fig. 7): ``t_start + k / rate``.
+
+    Parameters
+    ----------
+    t_start_s, t_end_s : float
+        First node and the last time a node may take, s.
+    rate_hz : float
+        Measurement frequency (the paper: 20 Hz).
+
+    Returns
+    -------
+    ndarray, shape (K,)
+    """
+    if rate_hz <= 0:
+        raise ValueError("rate_hz must be positive")
+    n = int(np.floor((t_end_s - t_start_s) * rate_hz + 1e-9)) + 1
+    return t_start_s + np.arange(max(n, 0)) / rate_hz
+
+
+def lagrange_at(t_s, t_samples_s, values) -> np.ndarray:
+    """Lagrange polynomial through ``(t_j, values_j)`` evaluated at ``t`` (eq. 4.1).
+
+    Parameters
+    ----------
+    t_s : float or ndarray, shape (...)
+        Where to evaluate, s.
+    t_samples_s : ndarray, shape (..., n + 1)
+        Sample times (distinct), broadcast against ``t_s[..., None]``.
+    values : ndarray, shape (..., n + 1)
+        Sample values (e.g. unwrapped scan angles, rad).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        ``L_n(t) = sum_j values_j prod_{i != j} (t - t_i) / (t_j - t_i)``.
+    """
+    ts = np.asarray(t_samples_s, dtype=float)
+    v = np.asarray(values, dtype=float)
+    t = np.asarray(t_s, dtype=float)[..., None]
+    m = ts.shape[-1]
+    out = np.zeros(np.broadcast_shapes(t.shape, ts.shape, v.shape)[:-1])
+    for j in range(m):
+        lj = np.ones_like(out)
+        for i in range(m):
+            if i != j:
+                lj = lj * (t[..., 0] - ts[..., i]) / (ts[..., j] - ts[..., i])
+        out = out + lj * v[..., j]
+    return out
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """Plane constraints for a set of time nodes, flat and grouped by node.
+
+    Row ``r`` says: receiver ``receiver_index[r]`` lay on ``plane_gcs[r]`` at time
+    ``t_node[node_index[r]] + dt_s[r]``.
+
+    Attributes
+    ----------
+    node_times_s : ndarray, shape (K,)
+    node_index : ndarray, shape (C,), int, non-decreasing
+    receiver_index, transmitter_index, plane_index : ndarray, shape (C,), int
+    theta_rad : ndarray, shape (C,)
+        Head angle of the constraint (interpolated for the Lagrange modes).
+    plane_gcs : ndarray, shape (C, 4)
+        ``(a, b, c, d)`` in the GCS, unit normal.
+    dt_s : ndarray, shape (C,)
+        Constraint time minus node time (0 for ``none`` and Lagrange modes).
+    latest_used_s : ndarray, shape (C,)
+        The latest hit time this constraint was made from (for latency checks).
+    mode : str
+    latency_s : float
+        The latency bound the builder obeyed (``inf`` for smoothing).
+    """
+
+    node_times_s: np.ndarray
+    node_index: np.ndarray
+    receiver_index: np.ndarray
+    transmitter_index: np.ndarray
+    plane_index: np.ndarray
+    theta_rad: np.ndarray
+    plane_gcs: np.ndarray
+    dt_s: np.ndarray
+    latest_used_s: np.ndarray
+    mode: str
+    latency_s: float
+
+    def __len__(self) -> int:
+        return len(self.node_index)
+
+    def bounds(self) -> np.ndarray:
+        """Row ranges per node: node ``k`` owns rows ``b[k]:b[k+1]``; shape (K + 1,)."""
+        return np.searchsorted(self.node_index, np.arange(len(self.node_times_s) + 1))
+
+    def max_lookahead_s(self) -> float:
+        """Largest ``latest_used - t_node`` over all rows (the latency actually used)."""
+        if len(self) == 0:
+            return 0.0
+        return float(np.max(self.latest_used_s - self.node_times_s[self.node_index]))
+
+
+def planes_gcs_from_angles(
+    network: Network, transmitter_index, plane_index, theta_rad
+) -> np.ndarray:
+    """GCS planes of the given transmitters' planes at head angles ``theta``.
+
+    ``n_g = R_k Rz(theta) n_l``, ``d_g = d_l - n_g . p_k`` (paper eq. 2.2, 3.3).
+
+    Parameters
+    ----------
+    network : Network
+    transmitter_index, plane_index : ndarray, shape (C,), int
+    theta_rad : ndarray, shape (C,)
+
+    Returns
+    -------
+    ndarray, shape (C, 4)
+    """
+    ti = np.asarray(transmitter_index, dtype=int)
+    pi = np.asarray(plane_index, dtype=int)
+    th = np.asarray(theta_rad, dtype=float)
+    planes = np.stack([t.planes_lcs for t in network.transmitters])  # (T, 2, 4)
+    Rk = np.stack([t.R_lcs2gcs for t in network.transmitters])  # (T, 3, 3)
+    pk = np.stack([t.p_lcs_in_gcs_mm for t in network.transmitters])  # (T, 3)
+    pl = planes[ti, pi]  # (C, 4)
+    c, s = np.cos(th), np.sin(th)
+    n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s, pl[:, 0] * s + pl[:, 1] * c, pl[:, 2]], axis=1)
+    n_g = np.einsum("cij,cj->ci", Rk[ti], n_l)
+    d_g = pl[:, 3] - np.einsum("ci,ci->c", n_g, pk[ti])
+    return np.concatenate([n_g, d_g[:, None]], axis=1)
+
+
+@dataclass(frozen=True)
+class _Series:
+    """The hits of one receiver x transmitter x plane, time-sorted, angles unwrapped."""
+
+    receiver: int
+    transmitter: int
+    plane: int
+    times_s: np.ndarray
+    theta_unwrapped_rad: np.ndarray
+
+
+def hit_series(hits: Hits) -> list[_Series]:
+    """Group hits by receiver x transmitter x plane; unwrap each angle sequence.
+
+    The head angle of one receiver changes little from one revolution to the
+    next, but may cross the 0 / 2 pi seam; ``np.unwrap`` makes the sequence
+    continuous so that polynomial interpolation is meaningful.
+    """
+    key = (
+        np.asarray(hits.receiver_index) * 1_000_000
+        + np.asarray(hits.transmitter_index) * 10
+        + np.asarray(hits.plane_index)
+    )
+    order = np.lexsort((hits.times_s, key))
+    ks = key[order]
+    cuts = np.flatnonzero(np.diff(ks)) + 1
+    out = []
+    for grp in np.split(order, cuts):
+        if len(grp) == 0:
+            continue
+        t = hits.times_s[grp]
+        th = np.unwrap(hits.theta_rad[grp])
+        out.append(
+            _Series(
+                int(hits.receiver_index[grp[0]]),
+                int(hits.transmitter_index[grp[0]]),
+                int(hits.plane_index[grp[0]]),
+                t,
+                th,
+            )
+        )
+    return out
+
+
+def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
+    k = len(node_times_s)
+    if parts:
+        cat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+    else:
+        cat = {
+            name: np.zeros(0, dtype=int if name in ("node", "rx", "tx", "pl") else float)
+            for name in ("node", "rx", "tx", "pl", "theta", "dt", "latest")
+        }
+    order = np.lexsort((cat["pl"], cat["tx"], cat["rx"], cat["node"]))
+    cat = {name: v[order] for name, v in cat.items()}
+    planes = (
+        planes_gcs_from_angles(network, cat["tx"], cat["pl"], np.mod(cat["theta"], TWO_PI))
+        if len(order)
+        else np.zeros((0, 4))
+    )
+    del k
+    return Constraints(
+        node_times_s=np.asarray(node_times_s, dtype=float),
+        node_index=cat["node"].astype(int),
+        receiver_index=cat["rx"].astype(int),
+        transmitter_index=cat["tx"].astype(int),
+        plane_index=cat["pl"].astype(int),
+        theta_rad=cat["theta"],
+        plane_gcs=planes,
+        dt_s=cat["dt"],
+        latest_used_s=cat["latest"],
+        mode=mode,
+        latency_s=float(latency_s),
+    )
+
+
+def constraints_latest(
+    hits: Hits,
+    network: Network,
+    node_times_s,
+    latency_s: float = 0.0,
+    max_age_s: float = 0.1,
+) -> Constraints:
+    """``none``: the latest hit of every series, taken as simultaneous with the node.
+
+    Parameters
+    ----------
+    hits : Hits
+    network : Network
+    node_times_s : ndarray, shape (K,)
+    latency_s : float
+        Hits up to ``t_node + latency_s`` are eligible (0: strictly real time).
+    max_age_s : float
+        A hit older than this before the node is not used (a transmitter the
+        receiver no longer sees).
+
+    Returns
+    -------
+    Constraints with ``dt_s = 0``.
+    """
+    nodes = np.asarray(node_times_s, dtype=float)
+    parts = []
+    for s in hit_series(hits):
+        j = np.searchsorted(s.times_s, nodes + latency_s, side="right") - 1
+        ok = j >= 0
+        jj = np.clip(j, 0, None)
+        ok &= s.times_s[jj] >= nodes - max_age_s
+        if not ok.any():
+            continue
+        idx = np.flatnonzero(ok)
+        jj = jj[ok]
+        parts.append(_part(idx, s, s.theta_unwrapped_rad[jj], np.zeros(len(idx)), s.times_s[jj]))
+    return _assemble(network, nodes, parts, "none", latency_s)
+
+
+def _part(node_idx, s: _Series, theta, dt, latest):
+    n = len(node_idx)
+    return {
+        "node": np.asarray(node_idx, dtype=int),
+        "rx": np.full(n, s.receiver),
+        "tx": np.full(n, s.transmitter),
+        "pl": np.full(n, s.plane),
+        "theta": np.asarray(theta, dtype=float),
+        "dt": np.asarray(dt, dtype=float),
+        "latest": np.asarray(latest, dtype=float),
+    }
+
+
+def constraints_lagrange(
+    hits: Hits,
+    network: Network,
+    node_times_s,
+    order: int = 1,
+    latency_s: float = np.inf,
+    max_span_s: float = 0.25,
+) -> Constraints:
+    """Lagrange re-timing (paper eq. 4.1-4.7): every series' angle at the node time.
+
+    For each receiver x transmitter x plane the stencil is ``order + 1``
+    consecutive hits, chosen as centred on the node as the latency allows: for
+    order 1 the two hits bracketing the node (linear interpolation, eq. 4.6),
+    for order 2 those two and the nearer neighbour (eq. 4.7).  When the latency
+    forbids the hit after the node the stencil ends at the latest allowed hit
+    and the polynomial extrapolates.
+
+    Parameters
+    ----------
+    hits : Hits
+    network : Network
+    node_times_s : ndarray, shape (K,)
+    order : int
+        1 or 2 (any n >= 1 works).
+    latency_s : float
+        Hits up to ``t_node + latency_s`` are eligible; ``inf`` for smoothing.
+    max_span_s : float
+        A stencil reaching further than this from the node is not used.
+
+    Returns
+    -------
+    Constraints with ``dt_s = 0`` and ``theta_rad`` the re-timed angles.
+    """
+    if order < 1:
+        raise ValueError("Lagrange order must be >= 1")
+    nodes = np.asarray(node_times_s, dtype=float)
+    m = order + 1
+    parts = []
+    for s in hit_series(hits):
+        n_s = len(s.times_s)
+        if n_s < m:
+            continue
+        k = np.searchsorted(s.times_s, nodes, side="right")  # first hit after the node
+        # centred stencil start: [k - 1, k + 1) for order 1; order 2 picks the nearer side
+        start = k - (m // 2)
+        if m % 2 == 1:  # odd number of points: the extra one on the nearer side
+            after = s.times_s[np.clip(k + m // 2, 0, n_s - 1)] - nodes
+            before = nodes - s.times_s[np.clip(k - m // 2 - 1, 0, n_s - 1)]
+            start = np.where(after < before, k - m // 2, k - m // 2 - 1)
+        # latency: the stencil may not end after the last allowed hit
+        n_allowed = np.searchsorted(s.times_s, nodes + latency_s, side="right")
+        start = np.minimum(start, n_allowed - m)
+        start = np.clip(start, 0, n_s - m)
+        ok = start + m <= n_allowed
+        idx = start[:, None] + np.arange(m)[None, :]
+        ts = s.times_s[idx]
+        ok &= (nodes - ts[:, 0] <= max_span_s) & (ts[:, -1] - nodes <= max_span_s)
+        if not ok.any():
+            continue
+        sel = np.flatnonzero(ok)
+        theta = lagrange_at(nodes[sel], ts[sel], s.theta_unwrapped_rad[idx[sel]])
+        parts.append(_part(sel, s, theta, np.zeros(len(sel)), ts[sel, -1]))
+    return _assemble(network, nodes, parts, f"lagrange{order}", latency_s)
+
+
+def constraints_window(
+    hits: Hits,
+    network: Network,
+    node_times_s,
+    before_s: float = 0.1,
+    after_s: float = 0.1,
+) -> Constraints:
+    """``motion``: every hit in ``[t_node - before_s, t_node + after_s]``, at its own time.
+
+    ``after_s`` is the latency (0 for a causal estimate at the window's end).
+
+    Returns
+    -------
+    Constraints with ``dt_s = t_hit - t_node``.
+    """
+    nodes = np.asarray(node_times_s, dtype=float)
+    order = np.argsort(hits.times_s, kind="stable")
+    t = hits.times_s[order]
+    lo = np.searchsorted(t, nodes - before_s, side="left")
+    hi = np.searchsorted(t, nodes + after_s, side="right")
+    counts = hi - lo
+    node_idx = np.repeat(np.arange(len(nodes)), counts)
+    rows = (
+        np.concatenate([np.arange(a, b) for a, b in zip(lo, hi, strict=True)])
+        if len(nodes)
+        else np.zeros(0, int)
+    )
+    rows = rows.astype(int)
+    h = order[rows]
+    part = {
+        "node": node_idx,
+        "rx": hits.receiver_index[h],
+        "tx": hits.transmitter_index[h],
+        "pl": hits.plane_index[h],
+        "theta": hits.theta_rad[h],
+        "dt": hits.times_s[h] - nodes[node_idx],
+        "latest": hits.times_s[h],
+    }
+    return _assemble(network, nodes, [part], "motion", after_s)

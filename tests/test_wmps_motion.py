@@ -1,0 +1,144 @@
+"""Continuous-time pose + twist estimation and the four sync modes on moving bodies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from dockpose.geometry.transforms import Pose
+from dockpose.wmps.body import Body
+from dockpose.wmps.motion import (
+    STATUS_OK,
+    STATUS_TOO_FEW,
+    SyncSettings,
+    fit_node,
+    init_from_point_fixes,
+    measure_synced,
+)
+from dockpose.wmps.sync import node_times
+from tests.conftest import assert_pose_close
+from tests.test_wmps_sync import _network, make_hits
+
+XB = np.array(
+    [
+        [600.0, 0.0, 1300.0],
+        [300.0, 520.0, 1700.0],
+        [-300.0, 520.0, 1400.0],
+        [-600.0, 0.0, 1750.0],
+        [-300.0, -520.0, 1350.0],
+        [300.0, -520.0, 1650.0],
+    ]
+)
+BODY = Body([f"R{i + 1}" for i in range(6)], XB)
+
+
+def constant_twist(R0, p0, omega, v):
+    """R(t) = Exp(omega t) R0, p(t) = p0 + v t: the motion model with constant twist."""
+
+    def pose_at(t):
+        t = np.atleast_1d(np.asarray(t, float))
+        R = Rotation.from_rotvec(t[:, None] * omega).as_matrix() @ R0
+        return R, p0 + t[:, None] * v
+
+    return pose_at
+
+
+def constant_accel(R0, p0, omega, v, alpha, a):
+    def pose_at(t):
+        t = np.atleast_1d(np.asarray(t, float))
+        u = t[:, None] * omega + 0.5 * t[:, None] ** 2 * alpha
+        R = Rotation.from_rotvec(u).as_matrix() @ R0
+        return R, p0 + t[:, None] * v + 0.5 * t[:, None] ** 2 * a
+
+    return pose_at
+
+
+R0 = Rotation.from_euler("ZYX", [0.7, 0.004, -0.003]).as_matrix()
+P0 = np.array([3500.0, 4200.0, 5.0])
+OMEGA = np.array([0.001, -0.002, 0.05])
+V = np.array([180.0, -90.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def moving_hits():
+    net = _network()
+    pose_at = constant_twist(R0, P0, OMEGA, V)
+    return net, pose_at, make_hits(net, XB, pose_at, 0.0, 1.2)
+
+
+@pytest.mark.parametrize("causal", [False, True])
+def test_motion_exact_on_noise_free_constant_twist(moving_hits, causal):
+    net, pose_at, hits = moving_hits
+    nodes = node_times(0.3, 0.9, 20.0)
+    s = SyncSettings(mode="motion", causal=causal, latency_s=0.0, window_s=0.2)
+    est = measure_synced(hits, net, BODY, nodes, s)
+    assert all(st == STATUS_OK for st in est.status)
+    R, p = pose_at(nodes)
+    for k in range(len(nodes)):
+        assert_pose_close(est.pose(k), Pose(R[k], p[k]), atol_mm=1e-6, atol_deg=1e-7)
+    np.testing.assert_allclose(est.v_mm_s, np.tile(V, (len(nodes), 1)), atol=1e-4)
+    np.testing.assert_allclose(est.omega_rad_s, np.tile(OMEGA, (len(nodes), 1)), atol=1e-7)
+    if causal:
+        assert est.max_lookahead_s <= 1e-12
+    assert np.all(est.residual_rms_mm < 1e-6)
+
+
+def test_accel_model_exact_on_constant_acceleration():
+    net = _network()
+    pose_at = constant_accel(R0, P0, OMEGA, V, np.array([0.0, 0.0, 0.2]), np.array([300, 0, 0]))
+    hits = make_hits(net, XB, pose_at, 0.0, 0.8)
+    nodes = node_times(0.3, 0.5, 20.0)
+    est = measure_synced(hits, net, BODY, nodes, SyncSettings(model="accel", window_s=0.3))
+    R, p = pose_at(nodes)
+    for k in range(len(nodes)):
+        assert_pose_close(est.pose(k), Pose(R[k], p[k]), atol_mm=1e-6, atol_deg=1e-7)
+
+
+def test_static_modes_exact_on_static_body():
+    net = _network()
+    pose_at = constant_twist(R0, P0, np.zeros(3), np.zeros(3))
+    hits = make_hits(net, XB, pose_at, 0.0, 0.6)
+    nodes = node_times(0.2, 0.4, 20.0)
+    for mode in ("none", "lagrange1", "lagrange2", "motion"):
+        est = measure_synced(hits, net, BODY, nodes, SyncSettings(mode=mode))
+        for k in range(len(nodes)):
+            assert_pose_close(est.pose(k), Pose(R0, P0), atol_mm=1e-6, atol_deg=1e-7, msg=mode)
+
+
+def test_modes_ranked_on_moving_body(moving_hits):
+    # no sync shows the dynamic error; Lagrange removes most of it; motion all of it
+    net, pose_at, hits = moving_hits
+    nodes = node_times(0.3, 0.9, 20.0)
+    R, p = pose_at(nodes)
+    err = {}
+    for mode in ("none", "lagrange1", "lagrange2", "motion"):
+        est = measure_synced(hits, net, BODY, nodes, SyncSettings(mode=mode))
+        err[mode] = np.sqrt(np.mean(np.sum((est.t_mm - p) ** 2, axis=1)))
+    assert err["none"] > 1.0  # mm: scans up to a revolution apart at 0.2 m/s
+    assert err["lagrange1"] < 0.05 * err["none"]
+    assert err["motion"] < 1e-6
+
+
+def test_too_few_constraints_reported():
+    fit = fit_node(XB[:2], np.tile([0, 0, 1, -1.0], (2, 1)), np.zeros(2), Pose.identity())
+    assert fit.status == STATUS_TOO_FEW and fit.pose is None
+
+
+def test_unsolvable_node_has_status_not_stale_pose(moving_hits):
+    net, pose_at, hits = moving_hits
+    nodes = np.array([0.5, 5.0])  # the second node is long after the data end
+    est = measure_synced(hits, net, BODY, nodes, SyncSettings(mode="motion"))
+    assert est.status[0] == STATUS_OK and est.status[1] != STATUS_OK
+    assert np.all(np.isnan(est.t_mm[1]))
+
+
+def test_init_from_point_fixes_exact(moving_hits):
+    net, pose_at, hits = moving_hits
+    static = constant_twist(R0, P0, np.zeros(3), np.zeros(3))
+    h = make_hits(net, XB, static, 0.0, 0.1)
+    from dockpose.wmps.sync import planes_gcs_from_angles
+
+    planes = planes_gcs_from_angles(net, h.transmitter_index, h.plane_index, h.theta_rad)
+    pose = init_from_point_fixes(XB, planes, h.receiver_index)
+    assert_pose_close(pose, Pose(R0, P0), atol_mm=1e-6, atol_deg=1e-6)
