@@ -1,0 +1,215 @@
+"""Vision file formats: exact round trips and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dockpose.errors import InputError
+from dockpose.geometry.transforms import Pose
+from dockpose.io import vision_files as vf
+from dockpose.vision.camera import Camera
+from dockpose.vision.mechanism import default_active, default_passive
+
+
+def _cam():
+    K = [[1400.25, 0.5, 1010.125], [0, 1401.5, 1030.75], [0, 0, 1]]
+    pose = Pose.from_euler_deg([1.5, -2.25, 401.0], [0.3, -0.2, 12.0])
+    return Camera(2048, 1536, K, [-0.12, 0.03, 1e-4, -2e-4, 0.001], pose)
+
+
+def test_camera_round_trip(tmp_path):
+    cam = _cam()
+    vf.write_camera(tmp_path / "c.yaml", cam)
+    back = vf.read_camera(tmp_path / "c.yaml")
+    assert (back.width, back.height) == (2048, 1536)
+    np.testing.assert_array_equal(back.K, cam.K)
+    np.testing.assert_array_equal(back.dist, cam.dist)
+    np.testing.assert_allclose(back.A_home2C.matrix4(), cam.A_home2C.matrix4(), atol=1e-12)
+
+
+def test_spec_example_camera(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text(
+        "width: 2048\nheight: 2048\n"
+        "K: [[1454.545, 0, 1023.5], [0, 1454.545, 1023.5], [0, 0, 1]]   # pixels\n"
+        "dist: [0, 0, 0, 0, 0]\n"
+        "A_home2C:\n  rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n  translation: [0, 0, 400]\n"
+    )
+    cam = vf.read_camera(p)
+    assert cam.K[0, 0] == 1454.545 and not cam.has_distortion
+    np.testing.assert_array_equal(cam.A_home2C.t_mm, [0, 0, 400])
+
+
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        ("height: 10\nK: [[1,0,0],[0,1,0],[0,0,1]]\nA_home2C: {}\n", "key 'width'"),
+        ("width: 10\nheight: 10\nK: [[1,0],[0,1]]\nA_home2C: {}\n", "key 'K'"),
+        ("width: 10\nheight: 10\nK: [[1,0,0],[0,1,0],[0,0,1]]\n", "key 'A_home2C'"),
+        (
+            "width: 10\nheight: 10\nK: [[1,0,0],[0,1,0],[0,0,1]]\n"
+            "A_home2C: {rotation: [[1,0,0],[0,2,0],[0,0,1]], translation: [0,0,1]}\n",
+            "key 'A_home2C.rotation'",
+        ),
+        (
+            "width: 10\nheight: 10\nK: [[1,0,0],[0,1,0],[0,0,1]]\n"
+            "A_home2C: {rotation: [[1,0,0],[0,1,0],[0,0,1]]}\n",
+            "key 'A_home2C.translation'",
+        ),
+        ("width: 10\nheight: [1\n", "line"),
+    ],
+)
+def test_camera_bad_input(tmp_path, text, where):
+    p = tmp_path / "bad.yaml"
+    p.write_text(text)
+    with pytest.raises(InputError) as exc:
+        vf.read_camera(p)
+    msg = str(exc.value)
+    assert "bad.yaml" in msg and where in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("mech", [default_active(), default_passive()])
+def test_mechanism_round_trip(tmp_path, mech):
+    vf.write_mechanism(tmp_path / "m.yaml", mech)
+    back = vf.read_mechanism(tmp_path / "m.yaml")
+    assert back.id == mech.id and back.petal_ids == mech.petal_ids
+    for a, b in zip(back.petals, mech.petals, strict=True):
+        np.testing.assert_array_equal(a.outline_mm, b.outline_mm)
+        assert a.bar_width_mm == b.bar_width_mm
+
+
+@pytest.mark.parametrize(
+    "petal, key",
+    [
+        ("{id: P2, bar_width_mm: 8}", "petals[0].outline"),
+        ("{id: P2, outline: [[0,0,0],[1,0,0],[1,1,0]], bar_width_mm: 8}", "petals[0].outline"),
+        (
+            "{id: P2, outline: [[0,0,0],[1,0,0],[1,1,0],[0,1,5]], bar_width_mm: 8}",
+            "petals[0].outline",
+        ),
+        ("{id: P2, outline: [[0,0,0],[1,0,0],[1,1,0],[0,1,0]], bar_width_mm: -1}", "bar_width_mm"),
+        ("{outline: [[0,0,0],[1,0,0],[1,1,0],[0,1,0]], bar_width_mm: 8}", "petals[0].id"),
+    ],
+)
+def test_mechanism_bad_input(tmp_path, petal, key):
+    p = tmp_path / "m.yaml"
+    p.write_text(f"id: passive\npetals:\n  - {petal}\n")
+    with pytest.raises(InputError, match=key.replace("[", r"\[").replace("]", r"\]")):
+        vf.read_mechanism(p)
+
+
+def _poses(rng, n):
+    return [Pose.from_euler_deg(rng.normal(0, 20, 3), rng.uniform(-5, 5, 3)) for _ in range(n)]
+
+
+def test_frames_round_trip(tmp_path, rng):
+    n = 4
+    imgs = []
+    for i in range(n):
+        p = tmp_path / "img" / f"f{i:03d}.png"
+        vf.write_image(p, np.full((4, 5), i, np.uint8))
+        imgs.append(p)
+    A, P = _poses(rng, n), _poses(rng, n)
+    times = rng.uniform(0, 10, n)
+    vf.write_frames(tmp_path / "frames.csv", list(range(n)), times, imgs, A, P)
+    text = (tmp_path / "frames.csv").read_text().splitlines()
+    assert text[0] == ",".join(vf.FRAMES_COLUMNS)
+    assert text[1].split(",")[2] == "img/f000.png"
+    t = vf.read_frames(tmp_path / "frames.csv")
+    assert list(t.frames) == list(range(n))
+    np.testing.assert_array_equal(t.times_s, times)
+    assert [p.resolve() for p in imgs] == t.images
+    for a, b in zip(t.A2A_home, A, strict=True):
+        np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-12)
+    for a, b in zip(t.P2A, P, strict=True):
+        np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-12)
+
+
+def _frames_text(header=None, row=None):
+    h = header or ",".join(vf.FRAMES_COLUMNS)
+    r = row or "0,0.0,a.png,0,0,0,0,0,0,0,0,110,0,0,0"
+    return h + "\n" + r + "\n"
+
+
+@pytest.mark.parametrize(
+    "header, row, where",
+    [
+        (None, "0,0.0,missing.png,0,0,0,0,0,0,0,0,110,0,0,0", "line 2"),
+        (None, "0,0.0,a.png,0,0,x,0,0,0,0,0,110,0,0,0", "key 'az_mm'"),
+        (None, "0,0.0,a.png,0,0,0,0,0,0,0,0,110,0,0", "line 2"),
+        (",".join(vf.FRAMES_COLUMNS[:-1]), "0,0.0,a.png,0,0,0,0,0,0,0,0,110,0,0", "key 'prz_deg'"),
+        (",".join(vf.FRAMES_COLUMNS + ["bogus"]), "0,0,a.png,0,0,0,0,0,0,0,0,110,0,0,0,1", "bogus"),
+        (None, "zero,0.0,a.png,0,0,0,0,0,0,0,0,110,0,0,0", "key 'frame'"),
+    ],
+)
+def test_frames_bad_input(tmp_path, header, row, where):
+    vf.write_image(tmp_path / "a.png", np.zeros((3, 3), np.uint8))
+    p = tmp_path / "frames.csv"
+    p.write_text(_frames_text(header, row))
+    with pytest.raises(InputError) as exc:
+        vf.read_frames(p)
+    assert "frames.csv" in str(exc.value) and where in str(exc.value)
+
+
+def test_truth_round_trip(tmp_path, rng):
+    n = 3
+    P2A, A2C, P2C = _poses(rng, n), _poses(rng, n), _poses(rng, n)
+    vf.write_truth(tmp_path / "t.csv", [5, 6, 7], [0.0, 0.1, 0.2], P2A, A2C, P2C)
+    t = vf.read_truth(tmp_path / "t.csv")
+    assert list(t.frames) == [5, 6, 7]
+    for got, want in ((t.P2A, P2A), (t.A2C, A2C), (t.P2C, P2C)):
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-12)
+    vf.write_truth(tmp_path / "t2.csv", [1], [0.0], P2A[:1])
+    t2 = vf.read_truth(tmp_path / "t2.csv")
+    assert t2.A2C is None and t2.P2C is None
+    (tmp_path / "t3.csv").write_text("frame,time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg\n1,0,0,0,0,0,0\n")
+    with pytest.raises(InputError, match="rz_deg"):
+        vf.read_truth(tmp_path / "t3.csv")
+
+
+def test_poses_round_trip_with_unmeasured_rows(tmp_path):
+    xyz = np.array([[1.0, 2.0, 3.0, 0.1, 0.2, 0.3], [np.nan] * 6, [4.0, 5, 6, 0, 0, 0]])
+    status = ["ok", "too_few_vertices", "ok"]
+    extra = {"n_vertices_active": [6, 3, 6], "rms_px": [0.2, np.nan, 0.3]}
+    vf.write_poses(tmp_path / "p.csv", [0, 1, 2], [0.0, 0.5, 1.0], xyz, status, extra)
+    lines = (tmp_path / "p.csv").read_text().splitlines()
+    assert lines[0] == ",".join(vf.POSES_COLUMNS + ["status", "n_vertices_active", "rms_px"])
+    assert lines[2] == "1,0.5,,,,,,,too_few_vertices,3,"
+    t = vf.read_poses(tmp_path / "p.csv")
+    np.testing.assert_array_equal(t.xyz_euler_deg, xyz)
+    assert t.status == status and list(t.measured) == [True, False, True]
+    np.testing.assert_array_equal(t.extra["rms_px"], [0.2, np.nan, 0.3])
+    assert t.pose(1) is None and t.pose(0) is not None
+    (tmp_path / "bad.csv").write_text("frame,time_s,y_mm,x_mm,z_mm,rx_deg,ry_deg,rz_deg\n")
+    with pytest.raises(InputError, match="bad.csv"):
+        vf.read_poses(tmp_path / "bad.csv")
+    (tmp_path / "half.csv").write_text(",".join(vf.POSES_COLUMNS) + "\n0,0,1,,,,,\n")
+    with pytest.raises(InputError, match="line 2"):
+        vf.read_poses(tmp_path / "half.csv")
+
+
+@pytest.mark.parametrize("dtype, scale", [(np.uint8, 255.0), (np.uint16, 65535.0)])
+def test_image_round_trip(tmp_path, rng, dtype, scale):
+    img = rng.integers(0, int(scale) + 1, size=(7, 9)).astype(dtype)
+    vf.write_image(tmp_path / "i.png", img)
+    back, bits = vf.read_image(tmp_path / "i.png", return_bits=True)
+    assert back.dtype == np.float32 and bits == (8 if dtype == np.uint8 else 16)
+    np.testing.assert_allclose(back * scale, img, atol=1e-2)
+
+
+def test_image_bad_input(tmp_path):
+    import cv2
+
+    with pytest.raises(InputError, match="not found"):
+        vf.read_image(tmp_path / "none.png")
+    cv2.imwrite(str(tmp_path / "rgb.png"), np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(InputError, match="rgb.png"):
+        vf.read_image(tmp_path / "rgb.png")
+    cv2.imwrite(str(tmp_path / "f.tiff"), np.zeros((4, 4), np.float32))
+    with pytest.raises(InputError, match="bit depth"):
+        vf.read_image(tmp_path / "f.tiff")
+    (tmp_path / "junk.png").write_text("not a png")
+    with pytest.raises(InputError, match="junk.png"):
+        vf.read_image(tmp_path / "junk.png")
