@@ -118,3 +118,17 @@ def test_every_outline_point_in_image_for_the_whole_grid():
 def test_empty_mechanism():
     m = Mechanism("none", [])
     assert m.vertices_mm().shape == (0, 3)
+
+
+def test_builtin_configs_are_the_defaults():
+    from dockpose.configs import config_path
+    from dockpose.io.vision_files import read_camera, read_mechanism
+
+    cam = read_camera(config_path("vision/paper_camera.yaml"))
+    ref = Camera.paper_default()
+    np.testing.assert_allclose(cam.K, ref.K)
+    np.testing.assert_allclose(cam.A_home2C.t_mm, [0, 0, 400])
+    for name, mech in (("active", default_active()), ("passive", default_passive())):
+        m = read_mechanism(config_path(f"vision/default_{name}.yaml"))
+        assert m.id == name and m.petal_ids == mech.petal_ids
+        np.testing.assert_allclose(m.vertices_mm(), mech.vertices_mm(), atol=1e-12)
