@@ -176,7 +176,7 @@ def test_causal_builders_never_look_past_latency(latency, rng):
         constraints_latest(hits, net, nodes, latency_s=latency),
         constraints_lagrange(hits, net, nodes, order=1, latency_s=latency),
         constraints_lagrange(hits, net, nodes, order=2, latency_s=latency),
-        constraints_window(hits, net, nodes, before_s=0.2, after_s=latency),
+        constraints_window(hits, net, nodes, before_s=0.2, after_s=latency, latency_s=latency),
     ):
         assert len(c) > 0
         assert c.max_lookahead_s() <= latency + 1e-12

@@ -428,9 +428,10 @@ class SyncSettings:
     ----------
     mode : {"none", "lagrange1", "lagrange2", "motion"}
     causal : bool
-        True: only hits up to ``t_node + latency_s`` (real time).  False:
-        smoothing (Lagrange stencils centred on the node; the motion window
-        symmetric, ``after = window_s / 2``).
+        True: only hits available (closing sync arrived) by
+        ``t_node + latency_s`` (real time).  False: smoothing (``none`` takes
+        the latest hit at or before the node, Lagrange stencils are centred on
+        the node, the motion window is symmetric).
     latency_s : float
         The look-ahead a causal estimate may use, s.
     window_s : float
@@ -456,10 +457,6 @@ class SyncSettings:
         """The look-ahead bound this setting imposes (``inf`` = none for Lagrange smoothing)."""
         if self.causal:
             return self.latency_s
-        if self.mode == "motion":
-            return self.window_s / 2
-        if self.mode == "none":
-            return 0.0
         return np.inf
 
 
@@ -467,12 +464,18 @@ def build_constraints(hits: Hits, network: Network, node_times_s, settings: Sync
     """The constraints of every node under ``settings`` (see :mod:`dockpose.wmps.sync`)."""
     lat = settings.effective_latency_s
     if settings.mode == "none":
-        return constraints_latest(hits, network, node_times_s, latency_s=lat)
+        # without synchronisation the latest hits *at or before* the node are used
+        return constraints_latest(hits, network, node_times_s, latency_s=lat, lookahead_s=0.0)
     if settings.mode in ("lagrange1", "lagrange2"):
         order = int(settings.mode[-1])
         return constraints_lagrange(hits, network, node_times_s, order=order, latency_s=lat)
-    before = settings.window_s - lat if settings.causal else settings.window_s / 2
-    return constraints_window(hits, network, node_times_s, before_s=before, after_s=lat)
+    if settings.causal:
+        before = settings.window_s - lat
+        return constraints_window(
+            hits, network, node_times_s, before_s=before, after_s=lat, latency_s=lat
+        )
+    half = settings.window_s / 2
+    return constraints_window(hits, network, node_times_s, before_s=half, after_s=half)
 
 
 def measure_synced(

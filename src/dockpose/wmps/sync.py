@@ -20,10 +20,13 @@ uses at that node, in one of three ways:
     (``dt_s = t_hit - t_node``); :mod:`dockpose.wmps.motion` fits pose *and*
     twist to them.
 
-Causal versus smoothing: a real-time path may only use hits up to
-``t_node + latency_s``.  Every builder takes ``latency_s`` and never looks at
-a hit later than that (``latency_s = inf`` is smoothing; the Lagrange builder
-then centres its stencil on the node).
+Causal versus smoothing: a real-time path may only use data up to
+``t_node + latency_s``.  A hit's head angle is final only once the sync that
+closes its revolution has arrived (the spec's rule divides by ``s1 - s0``), so
+a hit is *available* at ``max(t_hit, s0 + period)``.  Every builder takes
+``latency_s`` and never uses a hit available later than ``t_node +
+latency_s`` (``latency_s = inf`` is smoothing; the Lagrange builder then
+centres its stencil on the node).
 
 Frames and units: planes are in the GCS with unit normals, so
 ``plane . [x_gcs_mm, 1]`` is a signed distance in mm; times in s.
@@ -113,7 +116,8 @@ class Constraints:
     dt_s : ndarray, shape (C,)
         Constraint time minus node time (0 for ``none`` and Lagrange modes).
     latest_used_s : ndarray, shape (C,)
-        The latest hit time this constraint was made from (for latency checks).
+        When the latest hit this constraint was made from became available
+        (its closing sync), s; for latency checks.
     mode : str
     latency_s : float
         The latency bound the builder obeyed (``inf`` for smoothing).
@@ -185,6 +189,12 @@ class _Series:
     plane: int
     times_s: np.ndarray
     theta_unwrapped_rad: np.ndarray
+    available_s: np.ndarray
+
+
+def hit_available_s(hits: Hits) -> np.ndarray:
+    """When each hit's angle is final: ``max(t_hit, s0 + period)``, shape (H,), s."""
+    return np.maximum(hits.times_s, hits.sync_s + hits.period_s)
 
 
 def hit_series(hits: Hits) -> list[_Series]:
@@ -200,6 +210,7 @@ def hit_series(hits: Hits) -> list[_Series]:
         + np.asarray(hits.plane_index)
     )
     order = np.lexsort((hits.times_s, key))
+    avail = hit_available_s(hits)
     ks = key[order]
     cuts = np.flatnonzero(np.diff(ks)) + 1
     out = []
@@ -208,6 +219,7 @@ def hit_series(hits: Hits) -> list[_Series]:
             continue
         t = hits.times_s[grp]
         th = np.unwrap(hits.theta_rad[grp])
+        av = np.maximum.accumulate(avail[grp])
         out.append(
             _Series(
                 int(hits.receiver_index[grp[0]]),
@@ -215,6 +227,7 @@ def hit_series(hits: Hits) -> list[_Series]:
                 int(hits.plane_index[grp[0]]),
                 t,
                 th,
+                av,
             )
         )
     return out
@@ -256,8 +269,9 @@ def constraints_latest(
     hits: Hits,
     network: Network,
     node_times_s,
-    latency_s: float = 0.0,
+    latency_s: float = np.inf,
     max_age_s: float = 0.1,
+    lookahead_s: float = 0.0,
 ) -> Constraints:
     """``none``: the latest hit of every series, taken as simultaneous with the node.
 
@@ -267,7 +281,11 @@ def constraints_latest(
     network : Network
     node_times_s : ndarray, shape (K,)
     latency_s : float
-        Hits up to ``t_node + latency_s`` are eligible (0: strictly real time).
+        Only hits available (closing sync arrived) by ``t_node + latency_s``
+        (``inf``: smoothing, any hit at or before the node).
+    lookahead_s : float
+        Hits up to ``t_node + lookahead_s`` (by hit time) are eligible; the
+        paper's "latest angles at the node" is 0.
     max_age_s : float
         A hit older than this before the node is not used (a transmitter the
         receiver no longer sees).
@@ -279,7 +297,10 @@ def constraints_latest(
     nodes = np.asarray(node_times_s, dtype=float)
     parts = []
     for s in hit_series(hits):
-        j = np.searchsorted(s.times_s, nodes + latency_s, side="right") - 1
+        j = np.searchsorted(s.available_s, nodes + latency_s, side="right") - 1
+        j = np.minimum(
+            j, np.searchsorted(s.times_s, nodes + min(lookahead_s, latency_s), side="right") - 1
+        )
         ok = j >= 0
         jj = np.clip(j, 0, None)
         ok &= s.times_s[jj] >= nodes - max_age_s
@@ -287,7 +308,9 @@ def constraints_latest(
             continue
         idx = np.flatnonzero(ok)
         jj = jj[ok]
-        parts.append(_part(idx, s, s.theta_unwrapped_rad[jj], np.zeros(len(idx)), s.times_s[jj]))
+        parts.append(
+            _part(idx, s, s.theta_unwrapped_rad[jj], np.zeros(len(idx)), s.available_s[jj])
+        )
     return _assemble(network, nodes, parts, "none", latency_s)
 
 
@@ -354,7 +377,7 @@ def constraints_lagrange(
             before = nodes - s.times_s[np.clip(k - m // 2 - 1, 0, n_s - 1)]
             start = np.where(after < before, k - m // 2, k - m // 2 - 1)
         # latency: the stencil may not end after the last allowed hit
-        n_allowed = np.searchsorted(s.times_s, nodes + latency_s, side="right")
+        n_allowed = np.searchsorted(s.available_s, nodes + latency_s, side="right")
         start = np.minimum(start, n_allowed - m)
         start = np.clip(start, 0, n_s - m)
         ok = start + m <= n_allowed
@@ -365,7 +388,7 @@ def constraints_lagrange(
             continue
         sel = np.flatnonzero(ok)
         theta = lagrange_at(nodes[sel], ts[sel], s.theta_unwrapped_rad[idx[sel]])
-        parts.append(_part(sel, s, theta, np.zeros(len(sel)), ts[sel, -1]))
+        parts.append(_part(sel, s, theta, np.zeros(len(sel)), s.available_s[idx[sel, -1]]))
     return _assemble(network, nodes, parts, f"lagrange{order}", latency_s)
 
 
@@ -375,10 +398,18 @@ def constraints_window(
     node_times_s,
     before_s: float = 0.1,
     after_s: float = 0.1,
+    latency_s: float = np.inf,
 ) -> Constraints:
     """``motion``: every hit in ``[t_node - before_s, t_node + after_s]``, at its own time.
 
-    ``after_s`` is the latency (0 for a causal estimate at the window's end).
+    Parameters
+    ----------
+    hits, network, node_times_s
+    before_s, after_s : float
+        The window around each node, by hit time, s.
+    latency_s : float
+        Only hits available (closing sync arrived) by ``t_node + latency_s``;
+        ``inf`` for smoothing.  A causal estimate uses ``after_s = latency_s``.
 
     Returns
     -------
@@ -398,6 +429,9 @@ def constraints_window(
     )
     rows = rows.astype(int)
     h = order[rows]
+    avail = hit_available_s(hits)[h]
+    keep = avail <= nodes[node_idx] + latency_s
+    h, node_idx = h[keep], node_idx[keep]
     part = {
         "node": node_idx,
         "rx": hits.receiver_index[h],
@@ -405,6 +439,6 @@ def constraints_window(
         "pl": hits.plane_index[h],
         "theta": hits.theta_rad[h],
         "dt": hits.times_s[h] - nodes[node_idx],
-        "latest": hits.times_s[h],
+        "latest": avail[keep],
     }
-    return _assemble(network, nodes, [part], "motion", after_s)
+    return _assemble(network, nodes, [part], "motion", min(after_s, latency_s))
