@@ -1,0 +1,267 @@
+"""Accuracy of measured poses against a reference trajectory (paper 000, Table 2).
+
+Pure functions, no file formats.  The truth (a :class:`PoseSeries`, e.g. the
+laser tracker's or a simulator's) is interpolated to the measured time nodes
+(only inside its time span; poses outside are counted as not evaluated).  The
+error of each evaluated pose is ``estimate - truth``, per axis:
+
+- position x, y, z in mm;
+- orientation as the difference of the paper's Euler angles rx, ry, rz
+  (``R = Rz(rz) @ Ry(ry) @ Rx(rx)``) in degrees, wrapped to [-180, 180).
+
+The summary gives, per axis, the signed max, min and mean (Table 2), the RMSE
+(eq. 5.1) and the standard deviation (population, ``ddof = 0``, so that
+``rmse**2 = mean**2 + std**2``), and the total position RMSE
+``sqrt(mse_x + mse_y + mse_z)`` (the RMS of the 3-D position error; the paper's
+0.65 mm against per-axis 0.31/0.42/0.38 mm fits this).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from dockpose.geometry.rotations import euler_zyx_from_R
+from dockpose.geometry.series import PoseSeries
+
+AXES = ("rx", "ry", "rz", "x", "y", "z")
+AXIS_LABELS = {
+    "rx": "Orientation in X (deg)",
+    "ry": "Orientation in Y (deg)",
+    "rz": "Orientation in Z (deg)",
+    "x": "Position in X (mm)",
+    "y": "Position in Y (mm)",
+    "z": "Position in Z (mm)",
+}
+TIME_TOL_S = 1e-9
+
+
+@dataclass(frozen=True)
+class PoseErrors:
+    """Per-pose errors ``estimate - truth`` at the evaluated time nodes.
+
+    Attributes
+    ----------
+    times_s : ndarray, shape (K,)
+    index : ndarray of int, shape (K,)
+        Row of each evaluated pose in the input arrays.
+    d_xyz_mm : ndarray, shape (K, 3)
+        Position error, mm.
+    d_rxryrz_deg : ndarray, shape (K, 3)
+        Euler-angle error, deg, wrapped to [-180, 180).
+    n_poses : int
+        Rows given.
+    n_unsolved : int
+        Rows not ok (no measured pose).
+    n_outside : int
+        Ok rows outside the truth's time span (not evaluated).
+    """
+
+    times_s: np.ndarray
+    index: np.ndarray
+    d_xyz_mm: np.ndarray
+    d_rxryrz_deg: np.ndarray
+    n_poses: int
+    n_unsolved: int
+    n_outside: int
+
+    @property
+    def n_evaluated(self) -> int:
+        return len(self.times_s)
+
+
+@dataclass(frozen=True)
+class AxisStats:
+    """Error statistics of one axis (unit: deg for rx/ry/rz, mm for x/y/z)."""
+
+    axis: str
+    unit: str
+    max: float
+    min: float
+    mean: float
+    rmse: float
+    std: float
+
+
+@dataclass(frozen=True)
+class EvaluationSummary:
+    """Table 2 of paper 000 plus RMSEs.
+
+    Attributes
+    ----------
+    axes : tuple of AxisStats
+        In the order rx, ry, rz, x, y, z (NaN statistics when nothing evaluated).
+    position_rmse_mm : float
+        ``sqrt(mse_x + mse_y + mse_z)``.
+    orientation_rmse_deg : float
+        ``sqrt(mse_rx + mse_ry + mse_rz)`` (same rule for the angles).
+    n_poses, n_evaluated, n_unsolved, n_outside : int
+    """
+
+    axes: tuple[AxisStats, ...]
+    position_rmse_mm: float
+    orientation_rmse_deg: float
+    n_poses: int
+    n_evaluated: int
+    n_unsolved: int
+    n_outside: int
+
+    def axis(self, name: str) -> AxisStats:
+        """The statistics of axis ``name`` (one of rx, ry, rz, x, y, z)."""
+        for a in self.axes:
+            if a.axis == name:
+                return a
+        raise KeyError(name)
+
+    def to_dict(self) -> dict:
+        """Plain dict (JSON-ready; NaN stays NaN)."""
+        d = asdict(self)
+        d["axes"] = {a.axis: {k: v for k, v in asdict(a).items() if k != "axis"} for a in self.axes}
+        return d
+
+
+def wrap_deg(angle_deg) -> np.ndarray:
+    """Wrap angles (deg) to [-180, 180)."""
+    a = np.asarray(angle_deg, dtype=float)
+    return np.mod(a + 180.0, 360.0) - 180.0
+
+
+def pose_errors(times_s, xyz_euler_deg, ok, truth: PoseSeries) -> PoseErrors:
+    """Errors of measured poses against the truth interpolated at their times.
+
+    Parameters
+    ----------
+    times_s : array_like, shape (N,)
+        Time node of each measured pose, s (same clock as the truth).
+    xyz_euler_deg : array_like, shape (N, 6)
+        Measured ``[x_mm, y_mm, z_mm, rx_deg, ry_deg, rz_deg]``; rows not ``ok``
+        may be NaN.
+    ok : array_like of bool, shape (N,)
+        Rows that hold a measured pose.
+    truth : PoseSeries
+        Reference poses (same frames as the measurement), interpolated by
+        :meth:`PoseSeries.interpolate` (cubic position, rotation spline).
+
+    Returns
+    -------
+    PoseErrors
+    """
+    times = np.asarray(times_s, dtype=float).reshape(-1)
+    rows = np.asarray(xyz_euler_deg, dtype=float).reshape(-1, 6)
+    ok = np.asarray(ok, dtype=bool).reshape(-1)
+    if not (len(times) == len(rows) == len(ok)):
+        raise ValueError("times_s, xyz_euler_deg and ok differ in length")
+    if np.any(ok & ~np.all(np.isfinite(rows), axis=1)):
+        raise ValueError("a row marked ok has a non-finite pose")
+    lo, hi = truth.times_s[0], truth.times_s[-1]
+    inside = (times >= lo - TIME_TOL_S) & (times <= hi + TIME_TOL_S)
+    use = ok & inside
+    idx = np.flatnonzero(use)
+    if len(idx):
+        # PoseSeries wants strictly increasing times: interpolate each distinct time once
+        t_unique, inverse = np.unique(np.clip(times[idx], lo, hi), return_inverse=True)
+        ref = truth.interpolate(t_unique)
+        d_xyz = rows[idx, :3] - ref.t_mm[inverse]
+        ref_euler_deg = np.rad2deg(euler_zyx_from_R(ref.R)).reshape(-1, 3)[inverse]
+        d_ang = wrap_deg(rows[idx, 3:] - ref_euler_deg)
+    else:
+        d_xyz = np.zeros((0, 3))
+        d_ang = np.zeros((0, 3))
+    return PoseErrors(
+        times_s=times[idx],
+        index=idx,
+        d_xyz_mm=d_xyz,
+        d_rxryrz_deg=d_ang,
+        n_poses=len(times),
+        n_unsolved=int(np.sum(~ok)),
+        n_outside=int(np.sum(ok & ~inside)),
+    )
+
+
+def _stats(name: str, unit: str, e: np.ndarray) -> AxisStats:
+    if len(e) == 0:
+        nan = float("nan")
+        return AxisStats(name, unit, nan, nan, nan, nan, nan)
+    return AxisStats(
+        axis=name,
+        unit=unit,
+        max=float(np.max(e)),
+        min=float(np.min(e)),
+        mean=float(np.mean(e)),
+        rmse=float(np.sqrt(np.mean(e**2))),
+        std=float(np.std(e)),
+    )
+
+
+def summarize(errors: PoseErrors) -> EvaluationSummary:
+    """Table-2 statistics of a set of pose errors.
+
+    Parameters
+    ----------
+    errors : PoseErrors
+
+    Returns
+    -------
+    EvaluationSummary
+    """
+    axes = [_stats(a, "deg", errors.d_rxryrz_deg[:, k]) for k, a in enumerate(AXES[:3])]
+    axes += [_stats(a, "mm", errors.d_xyz_mm[:, k]) for k, a in enumerate(AXES[3:])]
+    if errors.n_evaluated:
+        pos = float(np.sqrt(np.sum(np.mean(errors.d_xyz_mm**2, axis=0))))
+        ang = float(np.sqrt(np.sum(np.mean(errors.d_rxryrz_deg**2, axis=0))))
+    else:
+        pos = ang = float("nan")
+    return EvaluationSummary(
+        axes=tuple(axes),
+        position_rmse_mm=pos,
+        orientation_rmse_deg=ang,
+        n_poses=errors.n_poses,
+        n_evaluated=errors.n_evaluated,
+        n_unsolved=errors.n_unsolved,
+        n_outside=errors.n_outside,
+    )
+
+
+def evaluate_poses(times_s, xyz_euler_deg, ok, truth: PoseSeries):
+    """:func:`pose_errors` then :func:`summarize`.
+
+    Returns
+    -------
+    errors : PoseErrors
+    summary : EvaluationSummary
+    """
+    errors = pose_errors(times_s, xyz_euler_deg, ok, truth)
+    return errors, summarize(errors)
+
+
+def format_summary(summary: EvaluationSummary, digits: int = 4) -> str:
+    """The summary as a plain-text table (one row per axis, Table-2 layout).
+
+    Parameters
+    ----------
+    summary : EvaluationSummary
+    digits : int
+        Decimals printed.
+
+    Returns
+    -------
+    str
+        Several lines, no trailing newline.
+    """
+    cols = ("Max", "Min", "Mean", "RMSE", "Std")
+    label_w = max(len(v) for v in AXIS_LABELS.values())
+    width = max(digits + 6, 9)
+    lines = [" " * label_w + "".join(f"{c:>{width}}" for c in cols)]
+    for a in summary.axes:
+        vals = (a.max, a.min, a.mean, a.rmse, a.std)
+        lines.append(
+            f"{AXIS_LABELS[a.axis]:<{label_w}}" + "".join(f"{v:>{width}.{digits}f}" for v in vals)
+        )
+    lines.append(f"Total position RMSE (mm): {summary.position_rmse_mm:.{digits}f}")
+    lines.append(f"Total orientation RMSE (deg): {summary.orientation_rmse_deg:.{digits}f}")
+    lines.append(
+        f"Poses: {summary.n_poses}, evaluated: {summary.n_evaluated}, "
+        f"unsolved: {summary.n_unsolved}, outside the truth's time span: {summary.n_outside}"
+    )
+    return "\n".join(lines)

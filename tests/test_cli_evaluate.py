@@ -1,0 +1,114 @@
+"""``dockpose evaluate`` run for real on small files."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dockpose.cli.main import main
+from dockpose.geometry.series import PoseSeries
+from dockpose.io.poses_csv import write_poses, write_truth
+
+
+@pytest.fixture
+def files(tmp_path):
+    times = np.linspace(0.0, 2.0, 41)
+    rows = np.column_stack(
+        [100 * times, 50 * times, 3000 + 0 * times, 1 + times, 2 - times, 90 + 3 * times]
+    )
+    write_truth(tmp_path / "truth.csv", PoseSeries.from_xyz_euler_deg(times, rows))
+    est = rows[::2].copy()
+    est[:, 1] += 0.5  # +0.5 mm in y
+    est[:, 5] -= 0.01  # -0.01 deg in rz
+    status = ["ok"] * len(est)
+    est[3] = np.nan
+    status[3] = "too_few_constraints"
+    write_poses(tmp_path / "poses.csv", times[::2], est, status, {"rms_mm": np.full(len(est), 0.1)})
+    return tmp_path
+
+
+def run(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    out = capsys.readouterr()
+    return e.value.code, out.out, out.err
+
+
+def test_evaluate_prints_table_and_json(files, capsys):
+    code, out, err = run(
+        [
+            "evaluate",
+            "--truth", str(files / "truth.csv"),
+            "--poses", str(files / "poses.csv"),
+            "--json", str(files / "s.json"),
+        ],
+        capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    y_line = next(ln for ln in out.splitlines() if ln.startswith("Position in Y (mm)"))
+    assert y_line.split()[-5:] == ["0.5000", "0.5000", "0.5000", "0.5000", "0.0000"]
+    rz_line = next(ln for ln in out.splitlines() if ln.startswith("Orientation in Z (deg)"))
+    assert rz_line.split()[-5:] == ["-0.0100", "-0.0100", "-0.0100", "0.0100", "0.0000"]
+    assert "Total position RMSE (mm): 0.5000" in out
+    assert "evaluated: 20" in out and "unsolved: 1" in out
+    data = json.loads((files / "s.json").read_text())
+    assert data["n_evaluated"] == 20 and data["n_unsolved"] == 1
+    assert data["axes"]["y"]["mean"] == pytest.approx(0.5, abs=1e-9)
+    assert data["axes"]["rz"]["mean"] == pytest.approx(-0.01, abs=1e-9)
+    assert data["position_rmse_mm"] == pytest.approx(0.5, abs=1e-9)
+
+
+def test_evaluate_bad_poses_file_one_line_exit_1(files, capsys):
+    bad = files / "bad.csv"
+    bad.write_text(
+        "time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\n0.0,1,2,3,4,5,6\n0.1,1,2,oops,4,5,6\n"
+    )
+    code, out, err = run(
+        ["evaluate", "--truth", str(files / "truth.csv"), "--poses", str(bad)], capsys
+    )
+    assert code == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0].startswith("error: ") and str(bad) in lines[0] and "line 3" in lines[0]
+
+
+def test_evaluate_missing_truth_file(files, capsys):
+    code, _, err = run(
+        ["evaluate", "--truth", str(files / "nope.csv"), "--poses", str(files / "poses.csv")],
+        capsys,
+    )
+    assert code == 1 and "nope.csv" in err and err.startswith("error:")
+
+
+def test_evaluate_nothing_inside_truth_span(files, capsys):
+    write_poses(files / "late.csv", [10.0, 11.0], np.zeros((2, 6)), "ok")
+    code, _, err = run(
+        ["evaluate", "--truth", str(files / "truth.csv"), "--poses", str(files / "late.csv")],
+        capsys,
+    )
+    assert code == 1 and "outside the truth's time span" in err
+
+
+def test_evaluate_subprocess(files):
+    exe = Path(sys.executable).parent / "dockpose"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "dockpose"]
+    res = subprocess.run(
+        [
+            *cmd,
+            "evaluate",
+            "--truth",
+            str(files / "truth.csv"),
+            "--poses",
+            str(files / "poses.csv"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "Total position RMSE (mm): 0.5000" in res.stdout
