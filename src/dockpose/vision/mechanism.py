@@ -13,9 +13,15 @@ Half-size mechanisms like the paper's test platform, three petals each:
 
 - petal base centre line at ``R_BASE_MM = 170`` mm from the axis (the ring),
   base width ``BASE_WIDTH_MM = 120`` mm, tip width ``TIP_WIDTH_MM = 40`` mm,
-  petal length ``PETAL_LENGTH_MM = 80`` mm measured in the petal plane, leaning
-  inwards by ``LEAN_DEG = 30`` deg from the mechanism axis (tips at 130 mm from
-  the axis, 69.3 mm above the ring plane), bars ``BAR_WIDTH_MM = 8`` mm wide.
+  petal length ``PETAL_LENGTH_MM = 80`` mm measured in the petal plane, tips
+  69.3 mm from the ring plane, bars ``BAR_WIDTH_MM = 8`` mm wide.
+- active petals lean inwards by ``LEAN_DEG = 30`` deg from the axis (tips 130 mm
+  from the axis); passive petals flare outwards by 30 deg
+  (``PASSIVE_LEAN_DEG = -30``, tips 210 mm from the axis), forming the capture
+  funnel.  Why not inwards: seen from the camera on the active axis, inward
+  leaning passive petals would be almost edge-on (about 12 deg between their
+  plane and the line of sight, the side bars foreshortened 4.5x); flared they
+  are seen at about 47 deg.
 - active mechanism A: petals ``A1, A3, A5`` at azimuths -30, 90, 210 deg about
   +z (azimuth measured from +x towards +y), so that +Y passes through petal 3
   (paper Table 1); they point along +z (the closing direction).
@@ -36,9 +42,10 @@ default camera mounting puts the active ring 400 mm in front of the camera
 along +z through the ring).  The passive mechanism stays fixed at 110 mm from
 the active home position (see :mod:`dockpose.vision.grid`), so it is seen at
 z = 441..510 mm, and the active petals at z = 400..540 mm over the Table 3 poses.
-The outermost petal point (a base corner, 183.5 mm from the axis) plus the
+The outermost active petal point (a base corner, 183.5 mm from the axis) plus the
 largest lateral offset of the active mechanism over the grid (about 35 mm)
-gives ``r / z <= 219 / 400 = 0.55`` (800 px from the centre): every outline
+gives ``r / z <= 219 / 400 = 0.55`` (800 px from the centre); the passive
+tips reach ``211 / 441 = 0.48``.  Every outline
 point of both mechanisms stays more than 150 px inside the image for every
 Table 3 pose (tested in ``tests/test_vision_mechanism.py``).  Each petal spans
 about +-19 deg of azimuth at its base and +-9 deg at its tip, while the petals of
@@ -56,6 +63,7 @@ BASE_WIDTH_MM = 120.0
 TIP_WIDTH_MM = 40.0
 PETAL_LENGTH_MM = 80.0
 LEAN_DEG = 30.0
+PASSIVE_LEAN_DEG = -30.0
 BAR_WIDTH_MM = 8.0
 ACTIVE_AZIMUTHS_DEG = (-30.0, 90.0, 210.0)
 PASSIVE_AZIMUTHS_DEG = (30.0, 150.0, 270.0)
@@ -286,7 +294,8 @@ def petal_outline_mm(
     length_mm : float
         Distance from base to tip measured in the petal plane.
     lean_rad : float
-        Inward lean of the petal plane from the mechanism axis.
+        Inward lean of the petal plane from the mechanism axis (negative: flared
+        outwards).
 
     Returns
     -------
@@ -318,10 +327,17 @@ def default_active() -> Mechanism:
 
 
 def default_passive() -> Mechanism:
-    """Default passive mechanism (frame P): petals P2, P4, P6 at 30, 150, 270 deg, along -z."""
+    """Default passive mechanism (frame P): petals P2, P4, P6 at 30, 150, 270 deg, along -z.
+
+    The petals flare outwards by 30 deg (see the module docstring).
+    """
     ids = ("P2", "P4", "P6")
     petals = [
-        Petal(i, petal_outline_mm(np.deg2rad(az), -1.0), BAR_WIDTH_MM)
+        Petal(
+            i,
+            petal_outline_mm(np.deg2rad(az), -1.0, lean_rad=np.deg2rad(PASSIVE_LEAN_DEG)),
+            BAR_WIDTH_MM,
+        )
         for i, az in zip(ids, PASSIVE_AZIMUTHS_DEG, strict=True)
     ]
     return Mechanism("passive", petals)
