@@ -90,24 +90,28 @@ class NodeFit:
 
 
 def _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model):
-    u = np.zeros((len(dt), 3))
+    """Residuals (C,), rotated body vectors ``y = R(dt) x_b`` (C, 3), ``Exp(u)^T n`` (C, 3)."""
     p = np.broadcast_to(p_node, (len(dt), 3)).copy()
-    if model != "static":
-        u += params[6:9] * dt[:, None]
-        p += params[9:12] * dt[:, None]
+    y0 = x_b @ R_node.T
+    if model == "static":
+        r = np.einsum("ci,ci->c", n_g, y0 + p) + d_g
+        return r, y0, n_g, y0
+    u = params[6:9] * dt[:, None]
+    p += params[9:12] * dt[:, None]
     if model == "accel":
         u += 0.5 * params[12:15] * dt[:, None] ** 2
         p += 0.5 * params[15:18] * dt[:, None] ** 2
-    y0 = x_b @ R_node.T
-    y = Rotation.from_rotvec(u).apply(y0) if model != "static" else y0
+    rot = Rotation.from_rotvec(u)
+    y = rot.apply(y0)
     r = np.einsum("ci,ci->c", n_g, y + p) + d_g
-    return r, y
+    return r, y, rot.apply(n_g, inverse=True), y0
 
 
-def _jacobian(y, n_g, dt, model):
-    yxn = _skew_cross_rows(y, n_g)
-    cols = [yxn, n_g]
+def _jacobian(y, nb, y0, n_g, dt, model):
+    """Columns: node rotation (exact), node position, then twist (first order in u)."""
+    cols = [np.cross(y0, nb), n_g]
     if model != "static":
+        yxn = np.cross(y, n_g)
         cols += [yxn * dt[:, None], n_g * dt[:, None]]
     if model == "accel":
         h = 0.5 * dt[:, None] ** 2
@@ -159,13 +163,13 @@ def fit_node(
     params = np.zeros(npar)
     if init_twist is not None and model != "static":
         params[6:12] = np.asarray(init_twist, float)
-    r, y = _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model)
+    r, y, nb, y0 = _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model)
     cost = float(r @ r)
     mu = 1e-9
     converged = False
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007
-        J = _jacobian(y, n_g, dt, model)
+        J = _jacobian(y, nb, y0, n_g, dt, model)
         JtJ = J.T @ J
         g = J.T @ r
         diag = np.diag(JtJ).copy()
@@ -181,25 +185,32 @@ def fit_node(
             p_try = p_node + step[3:6]
             par_try = params.copy()
             par_try[6:] += step[6:]
-            r_try, y_try = _residuals(R_try, p_try, par_try, x_b, n_g, d_g, dt, model)
+            r_try, y_try, nb_try, y0_try = _residuals(
+                R_try, p_try, par_try, x_b, n_g, d_g, dt, model
+            )
             cost_try = float(r_try @ r_try)
             if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
                 accepted = True
+                break
+            if cost_try <= cost * (1 + 1e-9) and np.linalg.norm(step[3:6]) < 1e-5:
+                # no decrease left at the optimum (the twist Jacobian is first order)
+                converged = True
                 break
             mu = max(mu * 10.0, 1e-6)
         if not accepted:
             break
         R_node, p_node, params = R_try, p_try, par_try
-        r, y, cost = r_try, y_try, cost_try
+        gain = cost - cost_try
+        r, y, nb, y0, cost = r_try, y_try, nb_try, y0_try, cost_try
         mu = max(mu / 10.0, 1e-12)
-        if np.linalg.norm(step[0:3]) < 1e-11 and np.linalg.norm(step[3:6]) < 1e-8:
+        small = np.linalg.norm(step[0:3]) < 1e-10 and np.linalg.norm(step[3:6]) < 1e-7
+        if small or gain <= 1e-10 * cost:
             converged = True
             break
     # a stalled step at the exact optimum is convergence too
+    J = _jacobian(y, nb, y0, n_g, dt, model)
     if not converged:
-        J = _jacobian(y, n_g, dt, model)
         converged = bool(np.linalg.norm(J.T @ r) <= 1e-9 * max(1.0, np.linalg.norm(J) ** 2))
-    J = _jacobian(y, n_g, dt, model)
     dof = max(len(r) - npar, 1)
     sigma2 = cost / dof
     try:
