@@ -72,7 +72,8 @@ def require_list(value, source, key: str, what: str, non_empty: bool = True) -> 
 def get_key(mapping: dict, name: str, source, key_prefix: str, who: str):
     """``mapping[name]``; missing -> ``InputError("<who>: missing key '<name>'")``."""
     if name not in mapping or mapping[name] is None:
-        raise InputError(f"{who}: missing key '{name}'", source=source, key=f"{key_prefix}.{name}")
+        key = f"{key_prefix}.{name}" if key_prefix else name
+        raise InputError(f"{who}: missing key '{name}'", source=source, key=key)
     return mapping[name]
 
 

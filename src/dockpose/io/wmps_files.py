@@ -91,7 +91,9 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
     who = f"transmitter #{k + 1}"
     tid = as_id(get_key(raw, "id", source, prefix, who), source, f"{prefix}.id", who)
     who = f"transmitter '{tid}'"
-    speed = as_float(get_key(raw, "speed_rev_s", source, prefix, who), source, prefix, who)
+    speed = as_float(
+        get_key(raw, "speed_rev_s", source, prefix, who), source, f"{prefix}.speed_rev_s", who
+    )
     if speed <= 0:
         raise InputError(
             f"{who}: speed_rev_s must be > 0, got {speed}",
@@ -172,7 +174,7 @@ def read_network(path) -> Network:
     source = str(path)
     doc = require_mapping(load_yaml(path), source, "transmitters", "network file")
     raw = require_list(
-        get_key(doc, "transmitters", source, "network", "network file"),
+        get_key(doc, "transmitters", source, "", "network file"),
         source,
         "transmitters",
         "transmitters",
@@ -267,7 +269,7 @@ def read_body(path) -> Body:
     source = str(path)
     doc = require_mapping(load_yaml(path), source, "receivers", "body file")
     raw = require_list(
-        get_key(doc, "receivers", source, "body", "body file"), source, "receivers", "receivers"
+        get_key(doc, "receivers", source, "", "body file"), source, "receivers", "receivers"
     )
     ids, pos, sig = [], [], []
     seen: dict[str, int] = {}
@@ -375,6 +377,16 @@ def _codes_of(column, ids: tuple[str, ...]) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
 
 
+_FLOAT_RE = r"^[+-]?([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?$"
+
+
+def _to_float(text) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 def _strings_of(column) -> list[str]:
     return [("" if v is None else str(v)) for v in column.to_pylist()]
 
@@ -388,18 +400,19 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
         t = pc.cast(column, pa.float64()).fill_null(np.nan).to_numpy()
         t = np.asarray(t, dtype=np.float64)
         return t, ~np.isfinite(t)
+    column = pc.utf8_trim_whitespace(column)
     try:
-        t = pc.cast(column, pa.float64()).fill_null(np.nan).to_numpy()
-        t = np.asarray(t, dtype=np.float64)
+        t = pc.cast(column, pa.float64())
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-        # slow path, only when something is bad: convert value by value
-        vals = _strings_of(column)
-        t = np.empty(len(vals))
-        for i, v in enumerate(vals):
-            try:
-                t[i] = float(v)
-            except ValueError:
-                t[i] = np.nan
+        # only when something is bad: blank out the values that are not plain decimal
+        # numbers (vectorised regex), then convert the rest
+        looks_numeric = pc.match_substring_regex(column, _FLOAT_RE)
+        column = pc.if_else(looks_numeric, column, pa.scalar(None, type=pa.string()))
+        try:
+            t = pc.cast(column, pa.float64())
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError):  # e.g. out of range
+            t = pa.array([_to_float(v) for v in column.to_pylist()], type=pa.float64())
+    t = np.asarray(t.fill_null(np.nan).to_numpy(), dtype=np.float64)
     return t, ~np.isfinite(t)
 
 
@@ -460,7 +473,7 @@ def _read_events_table(path: Path, source: str):
         head = fh.read(65536)
     if not head.strip():
         raise InputError("empty events file (no header)", source=source, line=1)
-    first = head.splitlines()[0].decode("utf-8", errors="replace")
+    first = head.splitlines()[0].decode("utf-8", errors="replace").lstrip("\ufeff")
     names = [c.strip().strip('"') for c in first.split(",")]
     missing = [c for c in EVENT_COLUMNS if c not in names]
     if missing:
@@ -599,7 +612,8 @@ def read_events(
     bad_rows = np.flatnonzero(reasons > 0)
     n_rows = n - int(blank.sum()) + len(invalid)
     if n_rows == 0:
-        raise InputError("events file has a header but no rows", source=source)
+        what = "no rows" if is_parquet else "a header but no rows"
+        raise InputError(f"events file has {what}", source=source)
 
     def message(row: int) -> str:
         code = reasons[row]
