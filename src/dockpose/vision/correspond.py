@@ -1,0 +1,314 @@
+"""Line-to-side correspondence (paper 001, section 4.2.1), predicted from the commanded poses.
+
+The paper assigns each Hough line of a ROI to a petal side by a fixed angular
+range of its ``theta`` (e.g. ``L1 in [1.0, 2.1] rad``).  Here the ranges are
+*predicted*: the commanded poses put each side's two edges and centre line into
+the image, and a detected line belongs to side ``k`` when its angle is within
+``angle_tol_rad`` of the predicted centre line's and it lies within
+``offset_tol_px`` of it.  The two edges of the side are then the pair of such
+lines whose spacing is closest to the predicted bar width in pixels.  This works
+for any mechanism file, and a side that is hidden or out of the image simply
+yields no pair (its vertices are dropped, the others are still measured).
+
+Lines are ``(theta, rho)`` with ``u cos(theta) + v sin(theta) = rho`` in full-image
+pixels (OpenCV's ``HoughLines`` form, paper eq. 14-15).  Side ``k`` of a petal
+runs from ``outline[k]`` to ``outline[k + 1]`` (k = 0, 1, 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dockpose.geometry.transforms import Pose
+
+DEFAULT_ANGLE_TOL_RAD = 0.12
+"""Half-width of a side's predicted angular range, rad (about 7 deg): covers the
+image-angle change of a side for a few degrees of commanded-pose error."""
+
+
+@dataclass(frozen=True)
+class PredictedPetal:
+    """A petal's sides as predicted in the image from a mechanism pose.
+
+    All image quantities are ideal (undistorted) pixels: ``K @ (x/z, y/z, 1)``.
+
+    Attributes
+    ----------
+    centre_ends_px : ndarray, shape (3, 2, 2)
+        Start and end image points of each side's centre line.
+    edge_ends_px : ndarray, shape (3, 2, 2, 2)
+        ``[side, edge (-/+), end, uv]``: image end points of the two edges.
+    theta_rad, rho_px : ndarray, shape (3,)
+        Each side's predicted centre line (``theta`` in [0, pi)).
+    half_width_px : ndarray, shape (3,)
+        Half the bar width of each side in the image (at the side's midpoint), px.
+    length_px : ndarray, shape (3,)
+        Image length of each side's centre line, px.
+    vertices_px : ndarray, shape (2, 2)
+        Projections of ``outline[1]`` and ``outline[2]``.
+    """
+
+    centre_ends_px: np.ndarray
+    edge_ends_px: np.ndarray
+    theta_rad: np.ndarray
+    rho_px: np.ndarray
+    half_width_px: np.ndarray
+    length_px: np.ndarray
+    vertices_px: np.ndarray
+
+
+def petal_plane_normal(outline_mm) -> np.ndarray:
+    """Unit normal of the plane through a petal's four outline points (least squares), (3,)."""
+    p = np.asarray(outline_mm, dtype=float).reshape(4, 3)
+    n = np.cross(p[2] - p[0], p[3] - p[1])
+    norm = np.linalg.norm(n)
+    if norm < 1e-12:  # degenerate (collinear diagonals): fall back to SVD
+        _, _, vt = np.linalg.svd(p - p.mean(axis=0))
+        return vt[-1]
+    return n / norm
+
+
+def bar_edges_mm(outline_mm, bar_width_mm: float) -> np.ndarray:
+    """3-D end points of the two edges of each side's bar, ``(3, 2, 2, 3)`` mm.
+
+    ``[side, edge, end, xyz]``; edge 0 lies ``-bar_width/2`` and edge 1
+    ``+bar_width/2`` along ``normal x side_direction`` in the petal plane.
+    """
+    p = np.asarray(outline_mm, dtype=float).reshape(4, 3)
+    n = petal_plane_normal(p)
+    out = np.empty((3, 2, 2, 3))
+    for k in range(3):
+        d = p[k + 1] - p[k]
+        e = np.cross(n, d)
+        e /= np.linalg.norm(e)
+        for j, s in enumerate((-0.5, 0.5)):
+            out[k, j, 0] = p[k] + s * bar_width_mm * e
+            out[k, j, 1] = p[k + 1] + s * bar_width_mm * e
+    return out
+
+
+def ideal_px_from_camera_mm(K: np.ndarray, x_C_mm) -> np.ndarray:
+    """Pinhole projection without distortion, (N, 3) mm -> (N, 2) ideal px."""
+    x = np.asarray(x_C_mm, dtype=float).reshape(-1, 3)
+    xy = x[:, :2] / x[:, 2:3]
+    return xy @ K[:2, :2].T + K[:2, 2]
+
+
+def line_through(a, b) -> tuple[float, float]:
+    """``(theta, rho)`` of the line through image points a and b, ``theta`` in [0, pi)."""
+    a = np.asarray(a, dtype=float)
+    d = np.asarray(b, dtype=float) - a
+    theta = float(np.arctan2(d[0], -d[1]))  # normal (cos, sin) is perpendicular to d
+    theta %= np.pi
+    rho = float(np.cos(theta) * a[0] + np.sin(theta) * a[1])
+    return theta, rho
+
+
+@dataclass(frozen=True)
+class MechanismGeometry:
+    """A mechanism's petal geometry in its own frame, precomputed once (mm).
+
+    Attributes
+    ----------
+    outline_mm : ndarray, shape (n, 4, 3)
+    edges_mm : ndarray, shape (n, 3, 2, 2, 3)
+        ``[petal, side, edge, end, xyz]`` (see :func:`bar_edges_mm`).
+    centre_mm : ndarray, shape (n, 3)
+        Geometric centres (mean of the outline points).
+    extent_mm : ndarray, shape (n,)
+        Largest distance between two outline points of each petal.
+    bar_width_mm : ndarray, shape (n,)
+    vertices_mm : ndarray, shape (2 n, 3)
+        ``outline[1], outline[2]`` of each petal, petal order.
+    """
+
+    outline_mm: np.ndarray
+    edges_mm: np.ndarray
+    centre_mm: np.ndarray
+    extent_mm: np.ndarray
+    bar_width_mm: np.ndarray
+    vertices_mm: np.ndarray
+
+    @property
+    def n_petals(self) -> int:
+        return len(self.outline_mm)
+
+
+_GEOMETRY_CACHE: dict[int, tuple[object, MechanismGeometry]] = {}
+
+
+def mechanism_geometry(mechanism) -> MechanismGeometry:
+    """The :class:`MechanismGeometry` of a mechanism (cached per mechanism object)."""
+    hit = _GEOMETRY_CACHE.get(id(mechanism))
+    if hit is not None and hit[0] is mechanism:
+        return hit[1]
+    geom = geometry_from_petals(mechanism.petals)
+    if len(_GEOMETRY_CACHE) > 32:
+        _GEOMETRY_CACHE.clear()
+    _GEOMETRY_CACHE[id(mechanism)] = (mechanism, geom)
+    return geom
+
+
+def geometry_from_petals(petals) -> MechanismGeometry:
+    """:class:`MechanismGeometry` of a sequence of petals (not cached)."""
+    petals = list(petals)
+    n = len(petals)
+    outline = np.array([np.asarray(p.outline_mm, dtype=float) for p in petals]).reshape(n, 4, 3)
+    widths = np.array([float(p.bar_width_mm) for p in petals])
+    edges = np.array([bar_edges_mm(o, w) for o, w in zip(outline, widths, strict=True)])
+    edges = edges.reshape(n, 3, 2, 2, 3)
+    d = outline[:, :, None, :] - outline[:, None, :, :]
+    extent = np.sqrt((d * d).sum(axis=3)).reshape(n, -1).max(axis=1) if n else np.zeros(0)
+    return MechanismGeometry(
+        outline, edges, outline.mean(axis=1), extent, widths, outline[:, 1:3].reshape(-1, 3)
+    )
+
+
+def lines_through(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised :func:`line_through`: points ``(..., 2)`` -> ``theta, rho`` of shape ``(...)``."""
+    a = np.asarray(a, dtype=float)
+    d = np.asarray(b, dtype=float) - a
+    theta = np.arctan2(d[..., 0], -d[..., 1]) % np.pi
+    rho = np.cos(theta) * a[..., 0] + np.sin(theta) * a[..., 1]
+    return theta, rho
+
+
+def predict_petals(K: np.ndarray, geom: MechanismGeometry, M2C: Pose) -> list[PredictedPetal]:
+    """Predict every petal's side lines in the image from a mechanism pose.
+
+    Parameters
+    ----------
+    K : ndarray, shape (3, 3)
+        Camera intrinsics, px.
+    geom : MechanismGeometry
+        From :func:`mechanism_geometry`.
+    M2C : Pose
+        Mechanism pose in the camera frame (commanded, or estimated).
+
+    Returns
+    -------
+    list of PredictedPetal
+        One per petal, in the mechanism's order (ideal px).
+    """
+    n = geom.n_petals
+    pts3 = np.concatenate([geom.outline_mm.reshape(-1, 3), geom.edges_mm.reshape(-1, 3)])
+    uv = ideal_px_from_camera_mm(K, M2C.apply(pts3))
+    pts = uv[: 4 * n].reshape(n, 4, 2)
+    edge_px = uv[4 * n :].reshape(n, 3, 2, 2, 2)
+    ends = np.stack([pts[:, :3], pts[:, 1:]], axis=2)  # (n, 3, 2, 2)
+    theta, rho = lines_through(ends[:, :, 0], ends[:, :, 1])
+    mids = edge_px.mean(axis=3)  # (n, 3, 2, 2): mid point of each edge
+    half = 0.5 * np.linalg.norm(mids[:, :, 1] - mids[:, :, 0], axis=2)
+    length = np.linalg.norm(ends[:, :, 1] - ends[:, :, 0], axis=2)
+    return [
+        PredictedPetal(ends[i], edge_px[i], theta[i], rho[i], half[i], length[i], pts[i, 1:3])
+        for i in range(n)
+    ]
+
+
+def predict_petal(K: np.ndarray, petal, M2C: Pose) -> PredictedPetal:
+    """Predict one petal's side lines in the image from a mechanism pose.
+
+    Parameters
+    ----------
+    K : ndarray, shape (3, 3)
+        Camera intrinsics, px.
+    petal : Petal
+        ``outline_mm`` (4, 3) mm in the mechanism frame and ``bar_width_mm``.
+    M2C : Pose
+        Mechanism pose in the camera frame.
+
+    Returns
+    -------
+    PredictedPetal
+    """
+    return predict_petals(K, geometry_from_petals([petal]), M2C)[0]
+
+
+def wrap_half_pi(a):
+    """Wrap an angle difference into [-pi/2, pi/2) (lines are undirected)."""
+    return (np.asarray(a) + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+
+
+def signed_offset_px(theta, rho, ref_theta, ref_point) -> np.ndarray:
+    """Signed distance from ``ref_point`` to lines ``(theta, rho)``, along the reference normal.
+
+    Positive when the line lies on the ``(cos ref_theta, sin ref_theta)`` side of the point.
+    """
+    theta = np.asarray(theta, dtype=float)
+    rho = np.asarray(rho, dtype=float)
+    c, s = np.cos(theta), np.sin(theta)
+    sign = np.where(c * np.cos(ref_theta) + s * np.sin(ref_theta) >= 0, 1.0, -1.0)
+    return sign * (rho - (c * ref_point[0] + s * ref_point[1]))
+
+
+def match_side_edges(
+    lines_theta_rho,
+    predicted: PredictedPetal,
+    angle_tol_rad: float = DEFAULT_ANGLE_TOL_RAD,
+    offset_tol_px: float = 30.0,
+    width_tol: float = 0.4,
+) -> list[tuple[int, int] | None]:
+    """Assign detected lines to the petal's sides and pick each side's two edges.
+
+    Parameters
+    ----------
+    lines_theta_rho : ndarray, shape (N, 2), or list of 3 such arrays
+        Detected lines ``(theta, rho)`` in full-image px, strongest first (as
+        ``cv2.HoughLines`` returns them); one array for all sides, or one per
+        side (e.g. from a Hough transform restricted to the side's angular range).
+        Returned indices refer to the array used for the side.
+    predicted : PredictedPetal
+        The petal's predicted sides.
+    angle_tol_rad : float
+        Half-width of each side's angular range around its predicted angle.
+    offset_tol_px : float
+        Largest distance of a line from the side's predicted centre line (at its
+        midpoint), px; from the commanded-pose margin.
+    width_tol : float
+        Accepted relative deviation of the pair's spacing from the predicted bar
+        width.
+
+    Returns
+    -------
+    list of (int, int) or None
+        For each side, the indices ``(i_minus, i_plus)`` of its two edge lines
+        (``i_minus`` on the ``-normal`` side of the centre line), or None.
+    """
+    per_side = isinstance(lines_theta_rho, (list, tuple))
+    out: list[tuple[int, int] | None] = []
+    for k in range(3):
+        src = lines_theta_rho[k] if per_side else lines_theta_rho
+        arr = np.asarray(src, dtype=float)
+        arr = arr.reshape(-1, arr.shape[-1] if arr.ndim == 2 and arr.shape[-1] in (2, 3) else 2)
+        if len(arr) < 2:
+            out.append(None)
+            continue
+        lines = arr[:, :2]
+        # without votes, rank by order (strongest first)
+        votes = arr[:, 2] if arr.shape[1] == 3 else np.arange(len(arr), 0, -1, dtype=float)
+        ref_t = predicted.theta_rad[k]
+        mid = predicted.centre_ends_px[k].mean(axis=0)
+        dang = np.abs(wrap_half_pi(lines[:, 0] - ref_t))
+        off = signed_offset_px(lines[:, 0], lines[:, 1], ref_t, mid)
+        cand = np.flatnonzero((dang <= angle_tol_rad) & (np.abs(off) <= offset_tol_px))
+        if len(cand) < 2:
+            out.append(None)
+            continue
+        width = 2.0 * predicted.half_width_px[k]
+        ia, ib = np.meshgrid(cand, cand, indexing="ij")
+        sep = off[ib] - off[ia]  # > 0: b on the + side of a
+        ok = sep > 0
+        ok &= np.abs(sep - width) <= width_tol * width
+        ok &= np.abs(wrap_half_pi(lines[ib, 0] - lines[ia, 0])) <= 0.5 * angle_tol_rad
+        if not ok.any():
+            out.append(None)
+            continue
+        # both edges must be strong: the weaker edge's votes, then the sum, decide
+        score = np.minimum(votes[ia], votes[ib]) * 1e3 + votes[ia] + votes[ib]
+        score = np.where(ok, score, -np.inf)
+        j = int(np.argmax(score))
+        out.append((int(ia.flat[j]), int(ib.flat[j])))
+    return out

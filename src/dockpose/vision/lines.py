@@ -1,0 +1,331 @@
+"""Edge lines inside one ROI (paper 001, section 4.1.2) and their sub-pixel refinement.
+
+Paper steps, per ROI sub-image:
+
+1. median filter (eq. 12), 3x3 or 5x5 (:func:`median_filtered`);
+2. Canny edges with thresholds *relative to the ROI's contrast*
+   (:func:`canny_thresholds`): with ``c = p98 - p2`` the grey-level spread of the
+   (filtered) ROI, ``high = 1.0 c`` and ``low = 0.4 c`` in units of OpenCV's 3x3
+   Sobel gradient (whose peak on a sharp step of height ``c`` is ``4 c``, and about
+   ``2 c`` on a step blurred by 1 px), so the thresholds follow the illumination;
+3. standard Hough transform ``cv2.HoughLines`` in the ``(theta, rho)`` form
+   (:func:`hough_lines`).
+
+Beyond the paper, :func:`refine_edge_lines` moves each chosen Hough line to the
+sub-pixel edge.  Along the line it samples the image (bilinear) on short profiles
+across the line, finds on each profile the edge position by the step-integral
+(moment) estimate ``s_e = s_end - integral((I - a) / (b - a)) ds`` -- exact for any
+symmetric blur when the profile is centred on the edge, and linear in the noise --
+and fits a straight line to those points by total least squares with 3-sigma
+rejection; two passes re-centre the profiles on the fitted line.  The Hough grid
+(1 px, 0.5 deg) alone limits the edge to about +-0.5 px.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+def median_filtered(roi: np.ndarray, ksize: int = 3) -> np.ndarray:
+    """Median filter (paper eq. 12) of a ROI; ``ksize`` 3 or 5 (any dtype cv2 accepts)."""
+    if ksize <= 1:
+        return roi
+    return cv2.medianBlur(np.ascontiguousarray(roi), ksize)
+
+
+def to_uint8(roi: np.ndarray) -> np.ndarray:
+    """A uint8 ROI for Canny: 8-bit input unchanged, 16-bit or float stretched to 0..255."""
+    if roi.dtype == np.uint8:
+        return roi
+    lo, hi = np.percentile(roi[::2, ::2], [0.5, 99.5])
+    scale = 255.0 / max(float(hi - lo), 1e-9)
+    return np.clip((roi.astype(np.float32) - lo) * scale, 0, 255).astype(np.uint8)
+
+
+def canny_thresholds(roi_u8: np.ndarray, low_ratio: float = 0.4, high_ratio: float = 1.0):
+    """Canny hysteresis thresholds from the ROI's contrast.
+
+    Parameters
+    ----------
+    roi_u8 : ndarray, uint8, shape (h, w)
+        Filtered ROI.
+    low_ratio, high_ratio : float
+        Thresholds as multiples of the contrast ``c = p98 - p2`` (grey levels),
+        compared with the 3x3 Sobel gradient magnitude (L2).
+
+    Returns
+    -------
+    (low, high) : tuple of float
+    """
+    # sample every 4th pixel: the percentiles need no more and this is 16x cheaper
+    sample = roi_u8[::4, ::4]
+    lo, hi = np.percentile(sample, [2.0, 98.0])
+    c = max(float(hi - lo), 4.0)
+    return low_ratio * c, high_ratio * c
+
+
+def canny_edges(roi_u8: np.ndarray, low_ratio: float = 0.4, high_ratio: float = 1.0):
+    """Binary edge image (uint8 0/255) of a filtered ROI with contrast-relative thresholds."""
+    low, high = canny_thresholds(roi_u8, low_ratio, high_ratio)
+    return cv2.Canny(roi_u8, low, high, apertureSize=3, L2gradient=True)
+
+
+def hough_lines(
+    edges: np.ndarray,
+    threshold: int,
+    rho_res_px: float = 1.0,
+    theta_res_rad: float = np.deg2rad(0.5),
+    max_lines: int = 60,
+) -> np.ndarray:
+    """Standard Hough lines of a binary edge image, strongest first.
+
+    Parameters
+    ----------
+    edges : ndarray, uint8
+        Canny output of the ROI.
+    threshold : int
+        Minimum votes (edge pixels on the line).
+    rho_res_px, theta_res_rad : float
+        Accumulator resolution.
+    max_lines : int
+        Keep at most this many lines.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        ``(theta_rad, rho_px)`` in the ROI's pixel coordinates,
+        ``u cos(theta) + v sin(theta) = rho``.
+    """
+    found = cv2.HoughLines(edges, rho_res_px, theta_res_rad, int(max(threshold, 2)))
+    if found is None or len(found) == 0:
+        return np.empty((0, 2))
+    rt = found.reshape(-1, found.shape[-1])[:max_lines, :2]
+    return np.stack([rt[:, 1], rt[:, 0]], axis=1).astype(float)
+
+
+def hough_lines_in_range(
+    edges: np.ndarray,
+    theta_centre_rad: float,
+    theta_tol_rad: float,
+    threshold: int,
+    rho_res_px: float = 1.0,
+    theta_res_rad: float = np.deg2rad(0.5),
+    max_lines: int = 30,
+) -> np.ndarray:
+    """Standard Hough lines whose angle lies within ``theta_centre +- theta_tol``.
+
+    The accumulator spans only that angular range (split in two where it wraps
+    through 0 / pi), so one petal side costs a small fraction of a full
+    transform.  Lines come strongest first (by votes).
+
+    Parameters
+    ----------
+    edges : ndarray, uint8
+        Binary edge image.
+    theta_centre_rad : float
+        Predicted line angle, [0, pi).
+    theta_tol_rad : float
+        Half-width of the angular range (< pi / 2).
+    threshold : int
+        Minimum votes.
+    rho_res_px, theta_res_rad : float
+        Accumulator resolution.
+    max_lines : int
+        Keep at most this many lines.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        ``(theta_rad, rho_px, votes)`` in the image's coordinates, theta in [0, pi).
+    """
+    lo = theta_centre_rad - theta_tol_rad
+    hi = theta_centre_rad + theta_tol_rad
+    if lo < 0.0:
+        ranges = [(0.0, hi), (np.pi + lo, np.pi)]
+    elif hi > np.pi:
+        ranges = [(lo, np.pi), (0.0, hi - np.pi)]
+    else:
+        ranges = [(lo, hi)]
+    found = []
+    for a, b in ranges:
+        if b - a < theta_res_rad:
+            continue
+        res = cv2.HoughLinesWithAccumulator(
+            edges, rho_res_px, theta_res_rad, int(max(threshold, 2)), min_theta=a, max_theta=b
+        )
+        if res is not None and len(res):
+            found.append(res.reshape(-1, 3))
+    if not found:
+        return np.empty((0, 3))
+    rtv = np.concatenate(found, axis=0)
+    if len(found) > 1:
+        rtv = rtv[np.argsort(-rtv[:, 2], kind="stable")]
+    rtv = rtv[:max_lines]
+    return np.stack([rtv[:, 1], rtv[:, 0], rtv[:, 2]], axis=1).astype(float)
+
+
+@dataclass(frozen=True)
+class EdgeFit:
+    """Sub-pixel edge lines fitted in one ROI.
+
+    Attributes
+    ----------
+    normal : ndarray, shape (E, 2)
+        Unit normal of each line.
+    offset_px : ndarray, shape (E,)
+        ``normal . p = offset`` for the points p of the line (ROI pixel coordinates).
+    rms_px : ndarray, shape (E,)
+        RMS distance of the accepted edge points from the line.
+    n_points : ndarray of int, shape (E,)
+        Accepted edge points (0: the fit failed).
+    points_px : ndarray, shape (E, K, 2)
+        The edge points (ROI pixels; NaN where rejected).
+    """
+
+    normal: np.ndarray
+    offset_px: np.ndarray
+    rms_px: np.ndarray
+    n_points: np.ndarray
+    points_px: np.ndarray
+
+
+def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
+    """Weighted total-least-squares lines of point sets.
+
+    Parameters
+    ----------
+    pts : ndarray, shape (E, K, 2)
+        Points of E lines, px (any value where the weight is 0).
+    w : ndarray, shape (E, K)
+        Weights (0: not used).
+
+    Returns
+    -------
+    normal : ndarray, shape (E, 2)
+    offset : ndarray, shape (E,)
+        ``normal . p = offset``.
+    resid : ndarray, shape (E, K)
+        Signed point-to-line distances (meaningless where ``w == 0``).
+    """
+    sw = w.sum(axis=1)
+    sw_safe = np.where(sw > 0, sw, 1.0)
+    p = np.where(w[..., None] > 0, pts, 0.0)
+    m = (p * w[..., None]).sum(axis=1) / sw_safe[:, None]
+    d = np.where(w[..., None] > 0, pts - m[:, None, :], 0.0)
+    sxx = (w * d[..., 0] ** 2).sum(axis=1)
+    syy = (w * d[..., 1] ** 2).sum(axis=1)
+    sxy = (w * d[..., 0] * d[..., 1]).sum(axis=1)
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of largest spread
+    normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
+    offset = (normal * m).sum(axis=1)
+    resid = np.einsum("ekj,ej->ek", np.where(w[..., None] > 0, pts, 0.0), normal) - offset[:, None]
+    return normal, offset, resid
+
+
+def refine_edge_lines(
+    roi_f32: np.ndarray,
+    normal,
+    offset_px,
+    t_range_px,
+    half_window_px,
+    step_px: float = 1.0,
+    profile_step_px: float = 0.5,
+    passes: int = 2,
+    reject_sigma: float = 3.0,
+) -> EdgeFit:
+    """Refine edge lines of one ROI to sub-pixel accuracy from 1-D edge profiles.
+
+    Parameters
+    ----------
+    roi_f32 : ndarray, float32, shape (h, w)
+        The ROI grey levels (unfiltered: the filter would shift nothing but
+        costs resolution).
+    normal : array_like, shape (E, 2)
+        Initial unit normals (from Hough).
+    offset_px : array_like, shape (E,)
+        Initial offsets, ``normal . p = offset`` in ROI pixels.
+    t_range_px : array_like, shape (E, 2)
+        Range of the line parameter ``t`` (position along the direction
+        ``(-n_y, n_x)`` from the foot point ``offset * normal``) to sample.
+    half_window_px : array_like, shape (E,)
+        Half-length of each profile across the line, px (keep it inside the bar
+        and away from other edges).
+    step_px : float
+        Spacing of the profiles along the line.
+    profile_step_px : float
+        Sample spacing along each profile.
+    passes : int
+        Re-centring passes.
+    reject_sigma : float
+        Points farther than this many RMS from the line are rejected.
+
+    Returns
+    -------
+    EdgeFit
+    """
+    n = np.array(normal, dtype=float).reshape(-1, 2)
+    c = np.array(offset_px, dtype=float).reshape(-1)
+    tr = np.asarray(t_range_px, dtype=float).reshape(-1, 2)
+    hw = np.asarray(half_window_px, dtype=float).reshape(-1)
+    E = len(n)
+    h, w_img = roi_f32.shape
+    lengths = np.maximum(tr[:, 1] - tr[:, 0], 0.0)
+    K = int(max(np.ceil(lengths.max() / step_px) + 1, 2)) if E else 2
+    j = np.arange(K) * step_px
+    t = tr[:, :1] + j[None, :]  # (E, K)
+    valid_t = j[None, :] <= lengths[:, None]
+    S = int(np.ceil(hw.max() / profile_step_px)) if E else 1
+    s_unit = np.arange(-S, S + 1) * profile_step_px  # (P,)
+    rms = np.full(E, np.inf)
+    npts = np.zeros(E, dtype=int)
+    pts = np.full((E, K, 2), np.nan)
+    for _ in range(max(passes, 1)):
+        d = np.stack([-n[:, 1], n[:, 0]], axis=1)
+        base = c[:, None, None] * n[:, None, :] + t[..., None] * d[:, None, :]  # (E, K, 2)
+        # each edge's profile spans its own half window: scale the unit offsets
+        scale = hw / (S * profile_step_px)
+        s = s_unit[None, :] * scale[:, None]  # (E, P)
+        xy = base[:, :, None, :] + s[:, None, :, None] * n[:, None, None, :]  # (E, K, P, 2)
+        mapx = xy[..., 0].astype(np.float32).reshape(E * K, -1)
+        mapy = xy[..., 1].astype(np.float32).reshape(E * K, -1)
+        prof = cv2.remap(roi_f32, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        prof = prof.reshape(E, K, -1).astype(float)
+        inside = (
+            (xy[..., 0] >= 0)
+            & (xy[..., 0] <= w_img - 1)
+            & (xy[..., 1] >= 0)
+            & (xy[..., 1] <= h - 1)
+        ).all(axis=2)
+        a = prof[..., :2].mean(axis=2)
+        b = prof[..., -2:].mean(axis=2)
+        contrast = b - a
+        frac = (prof - a[..., None]) / np.where(np.abs(contrast) > 1e-9, contrast, 1.0)[..., None]
+        ds = s[:, 1] - s[:, 0]  # (E,)
+        integral = ds[:, None] * (frac.sum(axis=2) - 0.5 * (frac[..., 0] + frac[..., -1]))
+        s_e = s[:, -1][:, None] - integral  # (E, K)
+        typical = np.median(np.abs(contrast), axis=1, keepdims=True)
+        good = valid_t & inside & (np.abs(contrast) > 0.25 * typical) & (np.abs(s_e) < hw[:, None])
+        p = base + s_e[..., None] * n[:, None, :]
+        wts = good.astype(float)
+        n_new, c_new, resid = fit_lines_tls(p, wts)
+        for _rej in range(2):
+            cnt = wts.sum(axis=1)
+            r = np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0))
+            keep = good & (np.abs(resid) <= reject_sigma * np.maximum(r, 0.05)[:, None])
+            wts = keep.astype(float)
+            n_new, c_new, resid = fit_lines_tls(p, wts)
+        cnt = wts.sum(axis=1)
+        ok = cnt >= 3
+        # keep the normals' orientation of the input
+        flip = (n_new * n).sum(axis=1) < 0
+        n_new[flip] *= -1.0
+        c_new[flip] *= -1.0
+        n = np.where(ok[:, None], n_new, n)
+        c = np.where(ok, c_new, c)
+        rms = np.where(ok, np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0)), np.inf)
+        npts = np.where(ok, cnt.astype(int), 0)
+        pts = np.where((wts > 0)[..., None], p, np.nan)
+    return EdgeFit(n, c, rms, npts, pts)

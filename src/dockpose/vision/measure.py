@@ -1,0 +1,556 @@
+"""The per-frame measurement of ``P2A`` (paper 001, section 4) and the batch over frames.
+
+One frame (:func:`measure_frame`):
+
+1. ROI prediction from the commanded poses (:mod:`dockpose.vision.roi`, eq. 6-11);
+2. per ROI: median filter, Canny, standard Hough (:mod:`dockpose.vision.lines`);
+   to keep the cost independent of the ROI size these run on the ROI reduced by
+   an integer factor (``INTER_AREA``) such that its side is at most
+   ``params.work_side_px`` and the bar stays at least ``params.min_bar_work_px``
+   wide: the Hough lines only seed the sub-pixel fit, which uses the full
+   resolution ROI;
+3. correspondence of the lines to the petal sides by predicted angular ranges
+   (:mod:`dockpose.vision.correspond`, sec. 4.2.1), sub-pixel refinement of each
+   edge, centre lines (eq. 13) and vertices (eq. 15-16,
+   :mod:`dockpose.vision.vertices`), in ideal (undistorted) pixels;
+4. PnP per mechanism (:func:`dockpose.vision.pnp.solve_pnp`, 4..6 vertices);
+   optionally the perspective centre-line bias is predicted from that pose,
+   subtracted from the vertices and the PnP solved again (one iteration);
+5. ``P2A = inverse(A2C) @ P2C`` with its covariance (eq. 21,
+   :mod:`dockpose.vision.relative`).
+
+A frame that cannot be measured returns a status (see :data:`STATUSES`) and no
+pose.  This module reads no files: :func:`measure_frames` takes the frames as an
+iterable and an image loader (the CLI passes :mod:`dockpose.io.vision_files`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from dockpose.geometry.transforms import Pose
+from dockpose.vision.correspond import (
+    DEFAULT_ANGLE_TOL_RAD,
+    PredictedPetal,
+    match_side_edges,
+    mechanism_geometry,
+    predict_petals,
+)
+from dockpose.vision.lines import (
+    canny_thresholds,
+    fit_lines_tls,
+    hough_lines_in_range,
+    median_filtered,
+    refine_edge_lines,
+    to_uint8,
+)
+from dockpose.vision.pnp import solve_pnp
+from dockpose.vision.relative import relative_pose
+from dockpose.vision.roi import (
+    DEFAULT_MARGIN_MM,
+    PetalROI,
+    camera_poses_from_commanded,
+    predict_rois,
+)
+from dockpose.vision.vertices import (
+    centre_line,
+    centre_line_bias_all_px,
+    vertices_from_centre_lines,
+)
+
+STATUSES = (
+    "ok",
+    "roi_outside_image",
+    "too_few_vertices_active",
+    "too_few_vertices_passive",
+    "pnp_failed_active",
+    "pnp_failed_passive",
+    "relative_failed",
+)
+
+STEPS = ("roi", "filter", "canny", "hough", "correspond", "refine", "vertices", "pnp", "relative")
+
+
+@dataclass(frozen=True)
+class MeasureParams:
+    """Parameters of the measurement (defaults used by the CLI and the experiment).
+
+    Attributes
+    ----------
+    margin_mm : float
+        ROI margin per side for the commanded-pose error, mm (:mod:`~dockpose.vision.roi`).
+    median_ksize : int
+        Median filter size, 3 or 5 (1: none).
+    canny_low_ratio, canny_high_ratio : float
+        Canny thresholds relative to the ROI contrast
+        (:func:`~dockpose.vision.lines.canny_thresholds`).
+    hough_rho_px, hough_theta_rad : float
+        Hough accumulator resolution (at the reduced ROI scale).
+    hough_vote_ratio : float
+        Hough threshold as a fraction of the shortest predicted side (reduced px).
+    work_side_px, min_bar_work_px : int, float
+        Reduction of the ROI for filter/Canny/Hough (see the module docstring).
+    angle_tol_rad : float
+        Half-width of the predicted angular range of each side.
+    subpixel : bool
+        Refine the edges to sub-pixel accuracy (False: the paper's Hough lines).
+    profile_half_px, profile_step_px, profile_spacing_px, refine_passes
+        Sub-pixel fit: half-length of each profile across the edge (at most), its
+        sample step, the spacing of the profiles along the edge, and the
+        re-centring passes (:func:`~dockpose.vision.lines.refine_edge_lines`).
+    bias_correction : bool
+        Subtract the predicted perspective centre-line bias and solve again.
+    pnp_refine : str
+        ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
+    min_sigma_px : float
+        Floor of the vertex noise estimate given to the PnP covariance, px.
+    """
+
+    margin_mm: float = DEFAULT_MARGIN_MM
+    median_ksize: int = 3
+    canny_low_ratio: float = 0.4
+    canny_high_ratio: float = 1.0
+    hough_rho_px: float = 1.0
+    hough_theta_rad: float = float(np.deg2rad(0.5))
+    hough_vote_ratio: float = 0.3
+    work_side_px: int = 160
+    min_bar_work_px: float = 5.0
+    angle_tol_rad: float = DEFAULT_ANGLE_TOL_RAD
+    subpixel: bool = True
+    profile_half_px: float = 4.0
+    profile_step_px: float = 1.0
+    profile_spacing_px: float = 2.0
+    refine_passes: int = 2
+    bias_correction: bool = True
+    pnp_refine: str | None = "gn"
+    min_sigma_px: float = 0.01
+
+
+@dataclass
+class MechanismMeasurement:
+    """Vertices and pose of one mechanism in one frame.
+
+    Attributes
+    ----------
+    status : str
+        ``"ok"``, ``"roi_outside_image"``, ``"too_few_vertices"`` or ``"pnp_failed"``.
+    vertices_px : ndarray, shape (2 * n_petals, 2)
+        Measured vertices in ideal (undistorted) px, rows as
+        ``Mechanism.vertices_mm()``; NaN where not found.
+    n_vertices : int
+        Vertices found.
+    pose_M2C : Pose or None
+        Mechanism pose in the camera frame.
+    cov_6x6 : ndarray or None
+        Its covariance (left perturbation in C, ``(dtheta rad, dt mm)``).
+    rms_px : float
+        Reprojection RMS of the vertices, px (NaN without a pose).
+    sigma_px : float
+        Vertex noise estimate from the edge fits, px.
+    rois : list of PetalROI
+    """
+
+    status: str
+    vertices_px: np.ndarray
+    n_vertices: int = 0
+    pose_M2C: Pose | None = None
+    cov_6x6: np.ndarray | None = None
+    rms_px: float = float("nan")
+    sigma_px: float = float("nan")
+    rois: list = field(default_factory=list)
+
+
+@dataclass
+class FrameMeasurement:
+    """The measurement of one frame.
+
+    Attributes
+    ----------
+    status : str
+        One of :data:`STATUSES`.
+    P2A : Pose or None
+        Measured passive mechanism in the active frame (None unless ``ok``).
+    cov_6x6 : ndarray or None
+        Covariance of ``P2A``: left perturbation in frame A, ``(dtheta rad, dt mm)``
+        (see :func:`dockpose.vision.relative.relative_pose`).
+    active, passive : MechanismMeasurement
+    std_user : ndarray, shape (6,), or None
+        Standard deviations of ``(x, y, z mm, rx, ry, rz deg)``.
+    """
+
+    status: str
+    P2A: Pose | None
+    cov_6x6: np.ndarray | None
+    active: MechanismMeasurement
+    passive: MechanismMeasurement
+    std_user: np.ndarray | None = None
+
+    def std_xyz_mm_rxyz_deg(self) -> np.ndarray:
+        """Standard deviations of ``(x, y, z mm, rx, ry, rz deg)`` of ``P2A``; NaN without."""
+        if self.std_user is None:
+            return np.full(6, np.nan)
+        return np.asarray(self.std_user, dtype=float)
+
+
+class _Timer:
+    """Accumulates wall time per step into a dict (or does nothing)."""
+
+    def __init__(self, sink: dict | None):
+        self.sink = sink
+        self.t = time.perf_counter()
+
+    def lap(self, step: str):
+        if self.sink is None:
+            return
+        now = time.perf_counter()
+        self.sink[step] = self.sink.get(step, 0.0) + (now - self.t)
+        self.t = now
+
+
+def _work_factor(roi: PetalROI, pred: PredictedPetal, params: MeasureParams) -> int:
+    bar_px = 2.0 * float(pred.half_width_px.min())
+    by_side = roi.side_px / params.work_side_px
+    by_bar = bar_px / params.min_bar_work_px
+    return int(max(1, np.floor(min(by_side, by_bar))))
+
+
+def _ideal_from_pixels(camera, uv_px: np.ndarray) -> np.ndarray:
+    """Distorted pixels (N, 2) -> ideal pixels ``K @ normalised`` (N, 2)."""
+    if not camera.has_distortion:
+        return uv_px
+    xy = camera.normalized_from_pixels(uv_px)
+    return xy @ camera.K[:2, :2].T + camera.K[:2, 2]
+
+
+def petal_centre_lines(
+    image: np.ndarray, camera, roi: PetalROI, pred: PredictedPetal, params, timer=None
+):
+    """Centre lines of a petal's three sides measured in its ROI.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        The whole grey-level frame (uint8, uint16 or float).
+    camera : Camera
+    roi : PetalROI
+    pred : PredictedPetal
+        The petal's sides predicted from the commanded pose (ideal px).
+    params : MeasureParams
+    timer : _Timer, optional
+
+    Returns
+    -------
+    lines : list of 3 (theta_rad, rho_px) or None
+        Centre lines in full-image ideal px; None for a side not found.
+    sigma_line_px : ndarray, shape (3,)
+        Standard deviation of each centre line's offset, px (NaN: none).
+    """
+    timer = timer or _Timer(None)
+    sub = roi.crop(image)
+    s = _work_factor(roi, pred, params)
+    if s > 1:
+        hs, ws = sub.shape[0] // s, sub.shape[1] // s
+        work = cv2.resize(sub[: hs * s, : ws * s], (ws, hs), interpolation=cv2.INTER_AREA)
+    else:
+        work = sub
+    work = median_filtered(to_uint8(work), params.median_ksize)
+    timer.lap("filter")
+    low, high = canny_thresholds(work, params.canny_low_ratio, params.canny_high_ratio)
+    edges = cv2.Canny(work, low, high, apertureSize=3, L2gradient=True)
+    timer.lap("canny")
+    # one Hough transform per side, over the side's predicted angular range only;
+    # lines map back from reduced ROI px: u = s u_w + (s - 1) / 2 + x0
+    x0, y0 = roi.offset_px
+    off0 = 0.5 * (s - 1)
+    per_side = []
+    for k in range(3):
+        votes = params.hough_vote_ratio * float(pred.length_px[k]) / s
+        hl = hough_lines_in_range(
+            edges,
+            float(pred.theta_rad[k]),
+            params.angle_tol_rad,
+            int(votes),
+            params.hough_rho_px,
+            params.hough_theta_rad,
+        )
+        th = hl[:, 0]
+        rho_full = s * hl[:, 1] + (off0 + x0) * np.cos(th) + (off0 + y0) * np.sin(th)
+        per_side.append(np.stack([th, rho_full, hl[:, 2]], axis=1))
+    timer.lap("hough")
+    depth = max(roi.depth_mm, 1e-6)
+    margin_px = params.margin_mm * camera.focal_px / depth
+    offset_tol = margin_px + 2.0 * float(pred.half_width_px.max())
+    pairs = match_side_edges(per_side, pred, params.angle_tol_rad, offset_tol)
+    timer.lap("correspond")
+    none = [None, None, None], np.full(3, np.nan)
+    found = [k for k in range(3) if pairs[k] is not None]
+    if not found:
+        return none
+    sel = np.array([per_side[k][i, :2] for k in found for i in pairs[k]])  # (E, 2)
+    normal = np.stack([np.cos(sel[:, 0]), np.sin(sel[:, 0])], axis=1)
+    rho_roi = sel[:, 1] - normal @ np.array([x0, y0])
+    sigma_edge = np.full(len(sel), 0.5 * s)  # Hough grid: +-half a (reduced) pixel
+    if params.subpixel:
+        # extent along each line: the predicted side, trimmed at both ends so the
+        # profiles stay clear of the neighbouring bars and the square base ends
+        d = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
+        ends = np.array([pred.edge_ends_px[k, e] for k in found for e in range(2)])
+        ends = ends - np.array([x0, y0])  # (E, 2 ends, 2) ROI px
+        t_ends = np.einsum("ekj,ej->ek", ends, d)
+        hw = np.repeat([pred.half_width_px[k] for k in found], 2)
+        trim = 3.0 * hw + 3.0 + 0.25 * margin_px
+        t_range = np.stack([t_ends.min(axis=1) + trim, t_ends.max(axis=1) - trim], axis=1)
+        half_window = np.clip(0.6 * hw, 1.5, params.profile_half_px)
+        fit = refine_edge_lines(
+            sub if sub.dtype == np.float32 else sub.astype(np.float32),
+            normal,
+            rho_roi,
+            t_range,
+            half_window,
+            step_px=params.profile_spacing_px,
+            profile_step_px=params.profile_step_px,
+            passes=params.refine_passes,
+        )
+        normal, rho_roi = fit.normal, fit.offset_px
+        if camera.has_distortion:
+            pts = fit.points_px + np.array([x0, y0])
+            flat = pts.reshape(-1, 2)
+            okp = np.isfinite(flat).all(axis=1)
+            ideal = np.full_like(flat, np.nan)
+            ideal[okp] = _ideal_from_pixels(camera, flat[okp])
+            ideal = ideal.reshape(pts.shape)
+            w = np.isfinite(ideal).all(axis=2).astype(float)
+            normal, rho_full_fit, _ = fit_lines_tls(np.nan_to_num(ideal), w)
+            rho_roi = rho_full_fit - normal @ np.array([x0, y0])
+        good = fit.n_points >= 3
+        sigma_edge = np.where(good, fit.rms_px / np.sqrt(np.maximum(fit.n_points, 1)), np.nan)
+        sigma_edge = np.maximum(sigma_edge, 1e-3)
+    timer.lap("refine")
+    rho_full = rho_roi + normal @ np.array([x0, y0])
+    theta = np.arctan2(normal[:, 1], normal[:, 0])
+    out: list = [None, None, None]
+    sig = np.full(3, np.nan)
+    for j, k in enumerate(found):
+        a, b = 2 * j, 2 * j + 1
+        if not (np.isfinite(sigma_edge[a]) and np.isfinite(sigma_edge[b])):
+            continue
+        out[k] = centre_line((theta[a], rho_full[a]), (theta[b], rho_full[b]))
+        sig[k] = 0.5 * np.hypot(sigma_edge[a], sigma_edge[b])
+    return out, sig
+
+
+def measure_mechanism_vertices(
+    image, camera, mechanism, M2C_pred: Pose, params: MeasureParams, timer=None
+):
+    """Vertices of one mechanism's petals in a frame.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+    camera : Camera
+    mechanism : Mechanism
+    M2C_pred : Pose
+        Mechanism pose in the camera frame predicted from the commanded poses.
+    params : MeasureParams
+    timer : _Timer, optional
+
+    Returns
+    -------
+    vertices_px : ndarray, shape (2 * n_petals, 2)
+        Ideal px, rows as ``mechanism.vertices_mm()``; NaN where not found.
+    sigma_px : ndarray, shape (2 * n_petals,)
+        Vertex position standard deviation estimate, px.
+    rois : list of PetalROI
+    """
+    timer = timer or _Timer(None)
+    geom = mechanism_geometry(mechanism)
+    rois = predict_rois(camera, mechanism, M2C_pred, params.margin_mm, mechanism.id)
+    preds = predict_petals(camera.K, geom, M2C_pred)
+    timer.lap("roi")
+    n = geom.n_petals
+    verts = np.full((2 * n, 2), np.nan)
+    sig = np.full(2 * n, np.nan)
+    for i, (pred, roi) in enumerate(zip(preds, rois, strict=True)):
+        if not roi.inside:
+            continue
+        lines, sl = petal_centre_lines(image, camera, roi, pred, params, timer)
+        verts[2 * i : 2 * i + 2] = vertices_from_centre_lines(lines)
+        # a vertex from two lines crossing at angle a: sigma ~ hypot(s1, s2) / sin(a)
+        for j, (k1, k2) in enumerate(((0, 1), (1, 2))):
+            if lines[k1] is not None and lines[k2] is not None:
+                sin_a = abs(np.sin(lines[k1][0] - lines[k2][0]))
+                sig[2 * i + j] = np.hypot(sl[k1], sl[k2]) / max(sin_a, 0.1)
+        timer.lap("vertices")
+    return verts, sig, rois
+
+
+def _solve_mechanism(mechanism, verts, sig, camera, params):
+    """PnP on the found vertices (with the optional bias correction)."""
+    geom = mechanism_geometry(mechanism)
+    ok = np.isfinite(verts).all(axis=1)
+    n_found = int(ok.sum())
+    P = geom.vertices_mm[ok]
+    Kinv = np.linalg.inv(camera.K)
+
+    def normalised(uv):
+        h = np.concatenate([uv, np.ones((len(uv), 1))], axis=1) @ Kinv.T
+        return h[:, :2] / h[:, 2:3]
+
+    sigma = float(np.nanmedian(sig[ok])) if n_found else float("nan")
+    sigma = max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
+    res = solve_pnp(
+        P, normalised(verts[ok]), refine=params.pnp_refine, sigma_px=sigma, focal_px=camera.focal_px
+    )
+    if res.status != "ok" or not params.bias_correction:
+        return res, verts, sigma
+    corrected = verts - centre_line_bias_all_px(camera.K, geom, res.pose_obj2C)
+    res2 = solve_pnp(
+        P,
+        normalised(corrected[ok]),
+        refine=params.pnp_refine,
+        sigma_px=sigma,
+        focal_px=camera.focal_px,
+    )
+    if res2.status == "ok":
+        return res2, corrected, sigma
+    return res, verts, sigma
+
+
+def measure_frame(
+    image: np.ndarray,
+    camera,
+    active,
+    passive,
+    A2A_home: Pose,
+    P2A_expected: Pose,
+    params: MeasureParams | None = None,
+    timings: dict | None = None,
+) -> FrameMeasurement:
+    """Measure ``P2A`` in one frame (paper 001, section 4).
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W), uint8 or uint16
+        The grey-level frame.
+    camera : dockpose.vision.camera.Camera
+        Intrinsics, distortion and ``A_home2C``.
+    active, passive : Mechanism
+        The two mechanisms (frames A and P, mm).
+    A2A_home : Pose
+        Commanded active pose (frames file ``a*``), mm.
+    P2A_expected : Pose
+        Expected ``P2A`` (frames file ``p*``), mm; used only for the ROIs.
+    params : MeasureParams, optional
+    timings : dict, optional
+        When given, wall time per step (:data:`STEPS`) is added to it, s.
+
+    Returns
+    -------
+    FrameMeasurement
+    """
+    params = params or MeasureParams()
+    timer = _Timer(timings)
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"measure_frame: need a grey-level (H, W) image, got shape {img.shape}")
+    A2C_pred, P2C_pred = camera_poses_from_commanded(camera.A_home2C, A2A_home, P2A_expected)
+    timer.lap("roi")
+    results = {}
+    for name, mech, M2C in (("active", active, A2C_pred), ("passive", passive, P2C_pred)):
+        verts, sig, rois = measure_mechanism_vertices(img, camera, mech, M2C, params, timer)
+        n_found = int(np.isfinite(verts).all(axis=1).sum())
+        n_inside = sum(r.inside for r in rois)
+        if 2 * n_inside < 4:
+            results[name] = MechanismMeasurement("roi_outside_image", verts, n_found, rois=rois)
+            continue
+        if n_found < 4:
+            results[name] = MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
+            continue
+        res, used, sigma = _solve_mechanism(mech, verts, sig, camera, params)
+        timer.lap("pnp")
+        if res.status != "ok":
+            results[name] = MechanismMeasurement(
+                "pnp_failed", used, n_found, rms_px=np.nan, sigma_px=sigma, rois=rois
+            )
+            continue
+        results[name] = MechanismMeasurement(
+            "ok", used, n_found, res.pose_obj2C, res.cov_6x6, float(res.rms_px), sigma, rois
+        )
+    a, p = results["active"], results["passive"]
+    status = "ok"
+    for m, name in ((a, "active"), (p, "passive")):
+        if m.status != "ok" and status == "ok":
+            status = (
+                "roi_outside_image" if m.status == "roi_outside_image" else f"{m.status}_{name}"
+            )
+    if status != "ok":
+        return FrameMeasurement(status, None, None, a, p)
+    rel = relative_pose(a.pose_M2C, p.pose_M2C, a.cov_6x6, p.cov_6x6)
+    timer.lap("relative")
+    if rel.status != "ok" or rel.pose_P2A is None:
+        return FrameMeasurement("relative_failed", None, None, a, p)
+    return FrameMeasurement("ok", rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user)
+
+
+@dataclass(frozen=True)
+class FrameInput:
+    """One row of a frames file: the image reference and the commanded poses."""
+
+    frame: int
+    time_s: float
+    image: object  # a path for the loader, or an in-memory ndarray
+    A2A_home: Pose
+    P2A_expected: Pose
+
+
+def measure_frames(
+    frames: Iterable[FrameInput],
+    camera,
+    active,
+    passive,
+    load_image: Callable[[object], np.ndarray] | None = None,
+    params: MeasureParams | None = None,
+    progress: Callable[[int], None] | None = None,
+    timings: dict | None = None,
+) -> list[tuple[FrameInput, FrameMeasurement]]:
+    """Measure every frame of a sequence; one result per input frame, in order.
+
+    Parameters
+    ----------
+    frames : iterable of FrameInput
+    camera, active, passive
+        As :func:`measure_frame`.
+    load_image : callable, optional
+        ``load_image(frame.image) -> ndarray``; None when ``image`` is already an array.
+    params : MeasureParams, optional
+    progress : callable, optional
+        Called with 1 after each frame (e.g. a rich progress bar's advance).
+    timings : dict, optional
+        Per-step wall time, s (see :func:`measure_frame`), plus ``"load"``.
+
+    Returns
+    -------
+    list of (FrameInput, FrameMeasurement)
+    """
+    out = []
+    for fr in frames:
+        t0 = time.perf_counter()
+        img = load_image(fr.image) if load_image is not None else fr.image
+        if timings is not None:
+            timings["load"] = timings.get("load", 0.0) + time.perf_counter() - t0
+        out.append(
+            (
+                fr,
+                measure_frame(
+                    img, camera, active, passive, fr.A2A_home, fr.P2A_expected, params, timings
+                ),
+            )
+        )
+        if progress is not None:
+            progress(1)
+    return out
