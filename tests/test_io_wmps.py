@@ -651,3 +651,74 @@ def test_tum_bad_line(tmp_path):
     with pytest.raises(InputError) as e:
         read_tum(path)
     assert_error(e, path, line=3, text="8 values")
+
+
+# ---------------------------------------------------------------- events: text details
+
+
+def test_events_crlf_bom_spaces_and_quoted_header(tmp_path, net, body):
+    text = (
+        '\ufeff"time_s","receiver","transmitter","kind"\r\n'
+        "0.1, R1 ,T1,sync\r\n 0.2,R2,T1 ,plane1\r\n"
+    )
+    path = tmp_path / "e.csv"
+    path.write_bytes(text.encode("utf-8"))
+    ev, report = read_events(path, net, body)
+    np.testing.assert_array_equal(ev.times_s, [0.1, 0.2])
+    np.testing.assert_array_equal(ev.receiver_index, [0, 1])
+    assert report.n_rows == 2
+
+
+@pytest.mark.parametrize("bad", ["1e999", "-", "0x10", "1,5"])
+def test_events_odd_time_texts(tmp_path, net, body, bad):
+    rows = ["0.1,R1,T1,sync", f"{bad},R1,T1,sync", "0.3,R1,T1,sync"]
+    path = write_text(tmp_path / "e.csv", "time_s,receiver,transmitter,kind\n" + "\n".join(rows))
+    with pytest.raises(InputError) as e:
+        read_events(path, net, body)
+    assert_error(e, path, line=3)
+    ev, report = read_events(path, net, body, skip_bad_rows=True)
+    assert report.n_skipped == 1 and len(ev) == 2
+
+
+def test_events_accepts_exponent_and_sign(tmp_path, net, body):
+    rows = ["-1.5e-3,R1,T1,sync", "+2.,R1,T1,sync", ".5e1,R1,T1,sync"]
+    path = write_text(tmp_path / "e.csv", "time_s,receiver,transmitter,kind\n" + "\n".join(rows))
+    ev, _ = read_events(path, net, body)
+    np.testing.assert_array_equal(ev.times_s, [-1.5e-3, 2.0, 5.0])
+
+
+def test_events_bad_row_far_into_a_large_file(tmp_path, rng, net, body):
+    n = 200_000
+    ev = EventTable(
+        np.sort(rng.uniform(0, 100, n)),
+        rng.integers(0, len(body), n),
+        rng.integers(0, len(net), n),
+        rng.integers(0, 3, n),
+        body.receiver_ids,
+        net.ids,
+    )
+    path = tmp_path / "e.csv"
+    write_events(path, ev)
+    lines = path.read_text().splitlines()
+    lines[150_001] = lines[150_001].replace(",plane1", ",plane9").replace(",sync", ",plane9")
+    lines[150_001] = lines[150_001].replace(",plane2", ",plane9")
+    lines.insert(170_000, "1,2,3,4,5")
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as e:
+        read_events(path, net, body)
+    assert_error(e, path, line=150_002, text="unknown kind 'plane9'")
+    back, report = read_events(path, net, body, skip_bad_rows=True)
+    assert report.n_rows == n + 1 and report.n_skipped == 2 and len(back) == n - 1
+    assert "line 150002" in report.first_problems[0]
+    assert "line 170001" in report.first_problems[1]
+    keep = np.ones(n, bool)
+    keep[150_000] = False
+    assert_events_equal(back, ev.select(keep), atol=0.5e-12 + 1e-13)
+
+
+def test_events_empty_write_and_read(tmp_path, net, body):
+    ev = EventTable([], [], [], [], body.receiver_ids, net.ids)
+    write_events(tmp_path / "e.csv", ev)
+    assert (tmp_path / "e.csv").read_text() == "time_s,receiver,transmitter,kind\n"
+    with pytest.raises(InputError, match="no rows"):
+        read_events(tmp_path / "e.csv", net, body)
