@@ -114,22 +114,6 @@ def _fail(status: str, n: int) -> PnPResult:
     return PnPResult(status, None, None, None, None, n, 0)
 
 
-def _orthonormal_completion(a) -> np.ndarray:
-    """Rotation matrix (3, 3) whose first column is the unit vector ``a`` (3,)."""
-    ax, ay, az = (float(c) for c in a)
-    # start from the coordinate axis least aligned with a
-    if abs(ax) <= abs(ay) and abs(ax) <= abs(az):
-        bx, by, bz = 1.0 - ax * ax, -ax * ay, -ax * az
-    elif abs(ay) <= abs(az):
-        bx, by, bz = -ay * ax, 1.0 - ay * ay, -ay * az
-    else:
-        bx, by, bz = -az * ax, -az * ay, 1.0 - az * az
-    nb = (bx * bx + by * by + bz * bz) ** 0.5
-    bx, by, bz = bx / nb, by / nb, bz / nb
-    gx, gy, gz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    return np.array([[ax, bx, gx], [ay, by, gy], [az, bz, gz]])
-
-
 def _quartics(cLR, cLk, cRk, K1, K2):
     """Quartics ``f_k(x)``, ``x = t_R / t_L``, of the triples ``{L, R, k}`` (eq. 17).
 
@@ -220,75 +204,121 @@ def _candidate_ratios(quartics) -> list:
     return xs
 
 
-def _rays(xy: np.ndarray) -> np.ndarray:
-    h = np.empty((len(xy), 3))
-    h[:, :2] = xy
-    h[:, 2] = 1.0
-    return h / np.sqrt(np.sum(h * h, axis=1))[:, None]
+def _mat3_T_vec(R, v):
+    """``R^T v`` for a row-major 3x3 tuple R and a 3-sequence v."""
+    return (
+        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
+    )
 
 
-def _candidates_for_pair(P, xy, v, iL, iR, BtB_inv):
-    """Candidate poses ``O2C`` (R (m, 3, 3), t (m, 3)) with the axis pair (L, R), or None."""
-    n = len(P)
-    others = [k for k in range(n) if k != iL and k != iR]
-    vL, vR = v[iL], v[iR]
-    vk = v[others]
-    cLR = float(vL @ vR)
-    dLR2 = float(np.sum((P[iL] - P[iR]) ** 2))
-    K1 = (np.sum((P[others] - P[iL]) ** 2, axis=1) / dLR2).tolist()
-    K2 = (np.sum((P[others] - P[iR]) ** 2, axis=1) / dLR2).tolist()
-    quartics = _quartics(cLR, (vk @ vL).tolist(), (vk @ vR).tolist(), K1, K2)
-    xs = _candidate_ratios(quartics)
+def _completion(ax, ay, az):
+    """Columns (a, b, g) of a rotation whose first column is the unit vector a."""
+    if abs(ax) <= abs(ay) and abs(ax) <= abs(az):
+        bx, by, bz = 1.0 - ax * ax, -ax * ay, -ax * az
+    elif abs(ay) <= abs(az):
+        bx, by, bz = -ay * ax, 1.0 - ay * ay, -ay * az
+    else:
+        bx, by, bz = -az * ax, -az * ay, 1.0 - az * az
+    nb = (bx * bx + by * by + bz * bz) ** 0.5
+    bx, by, bz = bx / nb, by / nb, bz / nb
+    return (ax, ay, az), (bx, by, bz), (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+
+
+def _candidates_for_pair(Pl, xyl, rays, iL, iR, BtB_inv):
+    """Closed-form candidate poses ``O2C`` with the axis pair (L, R).
+
+    Plain Python floats for the per-point arithmetic (N is a handful: numpy's
+    per-call overhead would dominate); LAPACK/OpenCV for the eigen- and SVD steps.
+
+    Returns a list of ``(cost, R (3, 3) ndarray, t (3,) ndarray)``; cost is the
+    sum of squared normalised residuals, ``inf`` if a point falls behind the camera.
+    """
+    n = len(Pl)
+    PL, PR = Pl[iL], Pl[iR]
+    vL, vR = rays[iL], rays[iR]
+    cLR = vL[0] * vR[0] + vL[1] * vR[1] + vL[2] * vR[2]
+    dx, dy, dz = PR[0] - PL[0], PR[1] - PL[1], PR[2] - PL[2]
+    dLR2 = dx * dx + dy * dy + dz * dz
+    cLk, cRk, K1, K2 = [], [], [], []
+    for k in range(n):
+        if k == iL or k == iR:
+            continue
+        vk, Pk = rays[k], Pl[k]
+        cLk.append(vL[0] * vk[0] + vL[1] * vk[1] + vL[2] * vk[2])
+        cRk.append(vR[0] * vk[0] + vR[1] * vk[1] + vR[2] * vk[2])
+        K1.append(((Pk[0] - PL[0]) ** 2 + (Pk[1] - PL[1]) ** 2 + (Pk[2] - PL[2]) ** 2) / dLR2)
+        K2.append(((Pk[0] - PR[0]) ** 2 + (Pk[1] - PR[1]) ** 2 + (Pk[2] - PR[2]) ** 2) / dLR2)
+    xs = _candidate_ratios(_quartics(cLR, cLk, cRk, K1, K2))
     if not xs:
-        return None
-    xs = np.array(xs)
+        return []
     # intermediate frame M: origin at the midpoint of L R, X_med along L -> R
-    d_obj = P[iR] - P[iL]
-    R_M2O = _orthonormal_completion(d_obj / np.sqrt(dLR2))
-    mid = 0.5 * (P[iL] + P[iR])
-    Pm = (P - mid) @ R_M2O
-    X, Y, Z = Pm[:, 0], Pm[:, 1], Pm[:, 2]
-    u, w = xy[:, 0], xy[:, 1]
-    # depths of L and R and the axis X_med in C, one per candidate
-    tL = np.sqrt(dLR2 / (xs * xs - 2.0 * cLR * xs + 1.0))
-    axes = (xs * tL)[:, None] * vR - tL[:, None] * vL
-    axes /= np.sqrt(np.sum(axes * axes, axis=1))[:, None]
-    m = len(xs)
-    R0s = np.array([_orthonormal_completion(axes[j]) for j in range(m)])
-    a, b, g = R0s[:, :, 0], R0s[:, :, 1], R0s[:, :, 2]  # (m, 3) columns of R0
-    # R_M2C X = X a + c (Y b + Z g) + s (Y g - Z b)          (eq. 18-19)
-    Cc = Y[None, :, None] * b[:, None, :] + Z[None, :, None] * g[:, None, :]  # (m, n, 3)
-    Cs = Y[None, :, None] * g[:, None, :] - Z[None, :, None] * b[:, None, :]
-    C0 = X[None, :, None] * a[:, None, :]
-    # eq. 20: rows u p_z - p_x = 0 and v p_z - p_y = 0 in [c, s, tx, ty, tz, 1]
-    A = np.zeros((m, 2 * n, 6))
-    A[:, :n, 0] = u * Cc[:, :, 2] - Cc[:, :, 0]
-    A[:, n:, 0] = w * Cc[:, :, 2] - Cc[:, :, 1]
-    A[:, :n, 1] = u * Cs[:, :, 2] - Cs[:, :, 0]
-    A[:, n:, 1] = w * Cs[:, :, 2] - Cs[:, :, 1]
-    A[:, :n, 2] = -1.0
-    A[:, n:, 3] = -1.0
-    A[:, :n, 4] = u
-    A[:, n:, 4] = w
-    A[:, :n, 5] = u * C0[:, :, 2] - C0[:, :, 0]
-    A[:, n:, 5] = w * C0[:, :, 2] - C0[:, :, 1]
-    sol = np.linalg.svd(A)[2][:, -1, :]  # (m, 6) right singular vectors
-    cs = sol[:, :2] * np.where(sol[:, 5] < 0.0, -1.0, 1.0)[:, None]
-    cs /= np.sqrt(np.sum(cs * cs, axis=1))[:, None]
-    c, s = cs[:, 0:1], cs[:, 1:2]
-    R_M2C = np.empty((m, 3, 3))
-    R_M2C[:, :, 0] = a
-    R_M2C[:, :, 1] = c * b + s * g
-    R_M2C[:, :, 2] = c * g - s * b
-    Rs = R_M2C @ R_M2O.T  # O2C
-    # translation by linear least squares with the rotation fixed:
-    # -tx + u tz = q_x - u q_z ; -ty + w tz = q_y - w q_z
-    q = P @ Rs.transpose(0, 2, 1)  # (m, n, 3)
-    rx = q[:, :, 0] - u * q[:, :, 2]
-    ry = q[:, :, 1] - w * q[:, :, 2]
-    Btr = np.stack([-rx.sum(axis=1), -ry.sum(axis=1), rx @ u + ry @ w], axis=1)
-    ts = Btr @ BtB_inv.T
-    return Rs, ts
+    d = dLR2**0.5
+    ea, eb, eg = _completion(dx / d, dy / d, dz / d)  # columns of R_M2O
+    R_M2O = (ea[0], eb[0], eg[0], ea[1], eb[1], eg[1], ea[2], eb[2], eg[2])
+    mx, my, mz = 0.5 * (PL[0] + PR[0]), 0.5 * (PL[1] + PR[1]), 0.5 * (PL[2] + PR[2])
+    Pm = [_mat3_T_vec(R_M2O, (p[0] - mx, p[1] - my, p[2] - mz)) for p in Pl]
+    out = []
+    for x in xs:
+        tL = (dLR2 / (x * x - 2.0 * cLR * x + 1.0)) ** 0.5
+        tR = x * tL
+        ax, ay, az = tR * vR[0] - tL * vL[0], tR * vR[1] - tL * vL[1], tR * vR[2] - tL * vL[2]
+        na = (ax * ax + ay * ay + az * az) ** 0.5
+        a, b, g = _completion(ax / na, ay / na, az / na)  # columns of R0 (eq. 18)
+        # eq. 19-20: R_M2C X = X a + c (Y b + Z g) + s (Y g - Z b);
+        # rows u p_z - p_x = 0 and v p_z - p_y = 0 in [c, s, tx, ty, tz, 1]
+        rows = []
+        for (X, Y, Z), (u, w) in zip(Pm, xyl, strict=True):
+            cc0, cc1, cc2 = Y * b[0] + Z * g[0], Y * b[1] + Z * g[1], Y * b[2] + Z * g[2]
+            cs0, cs1, cs2 = Y * g[0] - Z * b[0], Y * g[1] - Z * b[1], Y * g[2] - Z * b[2]
+            k0, k1, k2 = X * a[0], X * a[1], X * a[2]
+            rows.append([u * cc2 - cc0, u * cs2 - cs0, -1.0, 0.0, u, u * k2 - k0])
+            rows.append([w * cc2 - cc1, w * cs2 - cs1, 0.0, -1.0, w, w * k2 - k1])
+        vt = cv2.SVDecomp(np.array(rows), flags=cv2.SVD_MODIFY_A)[2]
+        c, s, last = float(vt[5, 0]), float(vt[5, 1]), float(vt[5, 5])
+        if last < 0.0:
+            c, s = -c, -s
+        ncs = (c * c + s * s) ** 0.5
+        if ncs == 0.0:
+            continue
+        c, s = c / ncs, s / ncs
+        # R_M2C columns, then R_O2C = R_M2C R_M2O^T
+        c1 = (c * b[0] + s * g[0], c * b[1] + s * g[1], c * b[2] + s * g[2])
+        c2 = (c * g[0] - s * b[0], c * g[1] - s * b[1], c * g[2] - s * b[2])
+        R = [0.0] * 9
+        for i in range(3):
+            for j in range(3):
+                R[3 * i + j] = (
+                    a[i] * R_M2O[3 * j] + c1[i] * R_M2O[3 * j + 1] + c2[i] * R_M2O[3 * j + 2]
+                )
+        # translation by linear least squares with the rotation fixed:
+        # -tx + u tz = q_x - u q_z ;  -ty + w tz = q_y - w q_z
+        q = []
+        bx = by = bz = 0.0
+        for (X, Y, Z), (u, w) in zip(Pl, xyl, strict=True):
+            qx = R[0] * X + R[1] * Y + R[2] * Z
+            qy = R[3] * X + R[4] * Y + R[5] * Z
+            qz = R[6] * X + R[7] * Y + R[8] * Z
+            q.append((qx, qy, qz))
+            ex, ey = qx - u * qz, qy - w * qz
+            bx -= ex
+            by -= ey
+            bz += u * ex + w * ey
+        Bi = BtB_inv
+        tx = Bi[0] * bx + Bi[1] * by + Bi[2] * bz
+        ty = Bi[3] * bx + Bi[4] * by + Bi[5] * bz
+        tz = Bi[6] * bx + Bi[7] * by + Bi[8] * bz
+        cost = 0.0
+        for (qx, qy, qz), (u, w) in zip(q, xyl, strict=True):
+            z = qz + tz
+            if z <= 0.0:
+                cost = np.inf
+                break
+            ex, ey = (qx + tx) / z - u, (qy + ty) / z - w
+            cost += ex * ex + ey * ey
+        out.append((cost, np.array(R).reshape(3, 3), np.array([tx, ty, tz])))
+    return out
 
 
 def reprojection_residuals(R, t, points_obj_mm, xy_normalized) -> np.ndarray:
@@ -315,43 +345,42 @@ def reprojection_residuals(R, t, points_obj_mm, xy_normalized) -> np.ndarray:
     return out
 
 
-def _costs(Rs, ts, P, xy) -> np.ndarray:
-    """Sum of squared normalised residuals of each candidate (m,); inf if behind the camera."""
-    q = P @ Rs.transpose(0, 2, 1) + ts[:, None, :]
-    z = q[:, :, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = q[:, :, :2] / z[:, :, None] - xy
-    cost = np.sum(r * r, axis=(1, 2))
-    cost[np.any(z <= 0.0, axis=1) | ~np.isfinite(cost)] = np.inf
-    return cost
+def _normal_equations(R, t, Pl, xyl):
+    """``cost, H = J^T J, g = J^T r`` for the left perturbation ``(dtheta, dt)``.
 
-
-def _normal_equations(R, t, P, xy, zeros):
-    """``cost, H = J^T J, g = J^T r`` for the left perturbation ``(dtheta, dt)``."""
-    RX = P @ R.T
-    q = RX + t
-    iz = 1.0 / q[:, 2]
-    px = q[:, 0] * iz
-    py = q[:, 1] * iz
-    rx = px - xy[:, 0]
-    ry = py - xy[:, 1]
-    a, b, c = RX[:, 0] * iz, RX[:, 1] * iz, RX[:, 2] * iz
-    # d proj / d q = iz [[1, 0, -px], [0, 1, -py]];  d q / d(dtheta, dt) = [-[RX]_x, I]
-    Jx = np.array([-px * b, c + px * a, -b, iz, zeros, -px * iz])
-    Jy = np.array([-c - py * b, py * a, a, zeros, iz, -py * iz])
-    H = Jx @ Jx.T + Jy @ Jy.T
-    g = Jx @ rx + Jy @ ry
-    cost = float(rx @ rx + ry @ ry)
-    if not (q[:, 2] > 0.0).all():
-        cost = np.inf
-    return cost, H, g
+    ``J`` is the Jacobian of the normalised residuals; ``d proj / d q =
+    [[1, 0, -px], [0, 1, -py]] / z`` and ``d q / d(dtheta, dt) = [-[R X]_x, I]``.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
+    tx, ty, tz = t.tolist()
+    J = []
+    res = []
+    cost = 0.0
+    for (X, Y, Z), (u, w) in zip(Pl, xyl, strict=True):
+        a = r00 * X + r01 * Y + r02 * Z
+        b = r10 * X + r11 * Y + r12 * Z
+        c = r20 * X + r21 * Y + r22 * Z
+        z = c + tz
+        if z <= 0.0:
+            return np.inf, None, None
+        iz = 1.0 / z
+        px, py = (a + tx) * iz, (b + ty) * iz
+        ex, ey = px - u, py - w
+        cost += ex * ex + ey * ey
+        a, b, c = a * iz, b * iz, c * iz
+        J.append((-px * b, c + px * a, -b, iz, 0.0, -px * iz))
+        J.append((-c - py * b, py * a, a, 0.0, iz, -py * iz))
+        res.append(ex)
+        res.append(ey)
+    Jn = np.array(J)
+    Jt = Jn.T
+    return cost, Jt @ Jn, Jt @ np.array(res)
 
 
 def _solve6(H, rhs):
-    rhs = rhs.reshape(6, 1)
-    ok, x = cv2.solve(H, rhs, flags=cv2.DECOMP_CHOLESKY)
+    ok, x = cv2.solve(H, rhs.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
     if not ok:
-        ok, x = cv2.solve(H, rhs, flags=cv2.DECOMP_SVD)
+        ok, x = cv2.solve(H, rhs.reshape(6, 1), flags=cv2.DECOMP_SVD)
         if not ok:
             return None
     return x.ravel()
@@ -363,42 +392,46 @@ def _exp_so3(w: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(w)[0]
 
 
-def _refine(R, t, P, xy, method: str):
+def _refine(R, t, Pl, xyl, method: str):
     """Gauss-Newton (``"gn"``) or Levenberg-Marquardt (``"lm"``) on the reprojection error.
+
+    Stops when the Gauss-Newton step would lower the squared error by less than
+    ``1e-9`` of itself (the pose is then within ~3e-5 of its noise standard
+    deviation from the minimum) or the error is nil (noise-free data).
 
     Returns ``R, t, cost, H, iterations, converged``; ``H`` is ``J^T J`` at the
     returned pose.
     """
-    zeros = np.zeros(len(P))
-    cost, H, g = _normal_equations(R, t, P, xy, zeros)
+    cost, H, g = _normal_equations(R, t, Pl, xyl)
+    if H is None:
+        return R, t, cost, H, 0, False
     lam = 0.0
-    tscale = 1.0 + float(np.max(np.abs(t)))
-    for it in range(1, _MAX_ITER + 1):
+    for it in range(_MAX_ITER + 1):
+        if cost < 1e-28:
+            return R, t, cost, H, it, True
         Hd = H + lam * np.diag(np.diag(H)) if lam > 0.0 else H
         delta = _solve6(Hd, -g)
         if delta is None:
             return R, t, cost, H, it, False
+        predicted = -float(g @ delta)  # decrease of the linearised cost
+        if lam == 0.0 and predicted <= 1e-9 * cost:
+            return R, t, cost, H, it, True
+        if it == _MAX_ITER:
+            break
         R_new = _exp_so3(delta[:3]) @ R
         t_new = t + delta[3:]
-        cost_new, H_new, g_new = _normal_equations(R_new, t_new, P, xy, zeros)
-        step = max(float(np.max(np.abs(delta[:3]))), float(np.max(np.abs(delta[3:]))) / tscale)
-        if method == "lm" and not cost_new <= cost:
-            # reject and damp; a rejected step that is already tiny means we are there
-            if step < 1e-12:
-                return R, t, cost, H, it, True
-            lam = 1e-4 if lam == 0.0 else lam * 10.0
-            if lam > 1e8:
-                return R, t, cost, H, it, False
+        cost_new, H_new, g_new = _normal_equations(R_new, t_new, Pl, xyl)
+        if cost_new <= cost or (method == "gn" and H_new is not None):
+            # plain Gauss-Newton always takes the step
+            R, t, cost, H, g = R_new, t_new, cost_new, H_new, g_new
+            lam = lam * 0.1 if lam > 1e-8 else 0.0
             continue
-        if not np.isfinite(cost_new):
-            return R, t, cost, H, it, False
-        decrease = cost - cost_new
-        R, t, cost, H, g = R_new, t_new, cost_new, H_new, g_new
-        lam = lam * 0.1 if lam > 1e-10 else 0.0
-        # converged when the error no longer falls (relative 1e-10: the pose is then
-        # within ~1e-5 of its noise standard deviation of the minimum), or is nil
-        if step < 1e-12 or decrease <= 1e-10 * cost or cost < 1e-30:
+        # Levenberg-Marquardt: reject and damp; a rejected negligible step means we are there
+        if predicted <= 1e-9 * cost:
             return R, t, cost, H, it, True
+        lam = 1e-4 if lam == 0.0 else lam * 10.0
+        if lam > 1e8:
+            break
     return R, t, cost, H, _MAX_ITER, False
 
 
@@ -455,57 +488,58 @@ def solve_pnp(
     if n < _MIN_POINTS:
         return _fail("too_few_points", n)
 
+    Pl = P.tolist()
+    xyl = xy.tolist()
     # pairs ordered by projected length, longest first (the paper's choice of axis)
-    diff = xy[:, None, :] - xy[None, :, :]
-    d2 = np.sum(diff * diff, axis=2)
-    iu, ju = np.triu_indices(n, 1)
-    order = np.argsort(-d2[iu, ju], kind="stable")
-    iL, iR = int(iu[order[0]]), int(ju[order[0]])
+    pairs = []
+    for i in range(n):
+        ui, wi = xyl[i]
+        for j in range(i + 1, n):
+            pairs.append(((xyl[j][0] - ui) ** 2 + (xyl[j][1] - wi) ** 2, i, j))
+    pairs.sort(key=lambda e: -e[0])
+    _, iL, iR = pairs[0]
     # degeneracy: all object points (or all image points) on one line
-    if _collinear(P, iL, iR) or _collinear(xy, iL, iR):
+    if _collinear(Pl, iL, iR) or _collinear(xyl, iL, iR):
         return _fail("degenerate", n)
 
-    v = _rays(xy)
-    su, sw = float(xy[:, 0].sum()), float(xy[:, 1].sum())
-    BtB = np.array([[n, 0.0, -su], [0.0, n, -sw], [-su, -sw, float(np.sum(xy * xy))]])
-    BtB_inv = np.linalg.inv(BtB)
-    best = None
-    for idx in order[:3]:
-        iL, iR = int(iu[idx]), int(ju[idx])
-        if np.sum((P[iL] - P[iR]) ** 2) == 0.0:
+    rays = []
+    su = sw = suw2 = 0.0
+    for u, w in xyl:
+        h = 1.0 / (u * u + w * w + 1.0) ** 0.5
+        rays.append((u * h, w * h, h))
+        su += u
+        sw += w
+        suw2 += u * u + w * w
+    # (B^T B)^-1 of the translation columns of eq. 20 (the same for every candidate)
+    BtB_inv = np.linalg.inv(np.array([[n, 0.0, -su], [0.0, n, -sw], [-su, -sw, suw2]]))
+    BtB_inv = BtB_inv.ravel().tolist()
+    cands = []
+    for _, iL, iR in pairs[:3]:
+        if Pl[iL] == Pl[iR]:
             continue
-        cands = _candidates_for_pair(P, xy, v, iL, iR, BtB_inv)
-        if cands is None:
-            continue
-        Rs, ts = cands
-        costs = _costs(Rs, ts, P, xy)
-        if np.isfinite(costs).any():
-            best = (Rs, ts, costs)
+        cands = [c for c in _candidates_for_pair(Pl, xyl, rays, iL, iR, BtB_inv) if c[0] < np.inf]
+        if cands:
             break
-    if best is None:
+    if not cands:
         return _fail("degenerate", n)
-    Rs, ts, costs = best
-    order_c = np.argsort(costs, kind="stable")
-    zeros = np.zeros(n)
+    cands.sort(key=lambda c: c[0])
 
     iterations = 0
     converged = True
     if refine is None:
-        j = int(order_c[0])
-        R, t = Rs[j], ts[j]
-        cost, H, _ = _normal_equations(R, t, P, xy, zeros)
+        _, R, t = cands[0]
+        cost, H, _ = _normal_equations(R, t, Pl, xyl)
     else:
         # refine the best candidate, and a runner-up whose closed-form cost is close
         # (the two-fold ambiguity of near-frontal planar targets)
-        c0 = costs[order_c[0]]
-        results = [_refine(Rs[order_c[0]], ts[order_c[0]], P, xy, refine)]
-        for j in order_c[1:3]:
-            if not costs[j] <= _AMBIGUITY_RATIO * c0 + 1e-24:
+        c0 = cands[0][0]
+        results = [_refine(cands[0][1], cands[0][2], Pl, xyl, refine)]
+        for cost_j, R_j, t_j in cands[1:3]:
+            if not cost_j <= _AMBIGUITY_RATIO * c0 + 1e-24:
                 break
-            results.append(_refine(Rs[j], ts[j], P, xy, refine))
-        k = min(range(len(results)), key=lambda i: results[i][2])
-        R, t, cost, H, iterations, converged = results[k]
-    if not np.isfinite(cost):
+            results.append(_refine(R_j, t_j, Pl, xyl, refine))
+        R, t, cost, H, iterations, converged = min(results, key=lambda res: res[2])
+    if H is None or not cost < np.inf:
         return _fail("degenerate", n)
     status = "ok" if converged else "not_converged"
     if sigma_px is not None and focal_px is not None:
@@ -514,18 +548,23 @@ def solve_pnp(
         var = cost / (2 * n - 6)
     ok, Hinv = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)
     cov = var * Hinv if ok else np.full((6, 6), np.inf)
-    rms_n = float(np.sqrt(cost / n))
+    rms_n = (cost / n) ** 0.5
     rms_px = rms_n * float(focal_px) if focal_px is not None else None
     return PnPResult(status, Pose(R, t), cov, rms_px, rms_n, n, iterations)
 
 
-def _collinear(pts: np.ndarray, iL: int, iR: int) -> bool:
+def _collinear(pts: list, iL: int, iR: int) -> bool:
     """Whether every point lies within a relative tolerance of the line through pts[iL], pts[iR]."""
-    d = pts[iR] - pts[iL]
-    dd = float(d @ d)
+    A, B = pts[iL], pts[iR]
+    d = [b - a for a, b in zip(A, B, strict=True)]
+    dd = sum(c * c for c in d)
     if dd == 0.0:
         return True
-    rel = pts - pts[iL]
-    along = rel @ d / dd
-    off = rel - along[:, None] * d
-    return float(np.max(np.sum(off * off, axis=1))) <= (_COLLINEAR_TOL**2) * dd
+    tol2 = (_COLLINEAR_TOL**2) * dd
+    for p in pts:
+        rel = [c - a for c, a in zip(p, A, strict=True)]
+        al = sum(r * e for r, e in zip(rel, d, strict=True)) / dd
+        off2 = sum((r - al * e) ** 2 for r, e in zip(rel, d, strict=True))
+        if off2 > tol2:
+            return False
+    return True
