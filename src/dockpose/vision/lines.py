@@ -183,6 +183,11 @@ class EdgeFit:
         Accepted edge points (0: the fit failed).
     points_px : ndarray, shape (E, K, 2)
         The edge points (ROI pixels; NaN where rejected).
+    contrast : ndarray, shape (E,)
+        Median grey-level step across the edge along ``+normal`` (its sign is the
+        edge's polarity).
+    n_profiles : ndarray of int, shape (E,)
+        Profiles sampled along each edge.
     """
 
     normal: np.ndarray
@@ -190,6 +195,8 @@ class EdgeFit:
     rms_px: np.ndarray
     n_points: np.ndarray
     points_px: np.ndarray
+    contrast: np.ndarray
+    n_profiles: np.ndarray
 
 
 def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
@@ -282,6 +289,7 @@ def refine_edge_lines(
     rms = np.full(E, np.inf)
     npts = np.zeros(E, dtype=int)
     pts = np.full((E, K, 2), np.nan)
+    med_contrast = np.full(E, np.nan)
     for _ in range(max(passes, 1)):
         d = np.stack([-n[:, 1], n[:, 0]], axis=1)
         base = c[:, None, None] * n[:, None, :] + t[..., None] * d[:, None, :]  # (E, K, 2)
@@ -328,4 +336,5 @@ def refine_edge_lines(
         rms = np.where(ok, np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0)), np.inf)
         npts = np.where(ok, cnt.astype(int), 0)
         pts = np.where((wts > 0)[..., None], p, np.nan)
-    return EdgeFit(n, c, rms, npts, pts)
+        med_contrast = np.nanmedian(np.where(wts > 0, contrast, np.nan), axis=1)
+    return EdgeFit(n, c, rms, npts, pts, med_contrast, valid_t.sum(axis=1))

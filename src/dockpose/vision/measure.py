@@ -103,6 +103,8 @@ class MeasureParams:
         Sub-pixel fit: half-length of each profile across the edge (at most), its
         sample step, the spacing of the profiles along the edge, and the
         re-centring passes (:func:`~dockpose.vision.lines.refine_edge_lines`).
+    min_support : float
+        Smallest share of an edge's profiles that must give an accepted edge point.
     bias_correction : bool
         Subtract the predicted perspective centre-line bias and solve again.
     pnp_refine : str
@@ -126,6 +128,7 @@ class MeasureParams:
     profile_step_px: float = 1.0
     profile_spacing_px: float = 2.0
     refine_passes: int = 2
+    min_support: float = 0.33
     bias_correction: bool = True
     pnp_refine: str | None = "gn"
     min_sigma_px: float = 0.01
@@ -267,11 +270,27 @@ def petal_centre_lines(
     # lines map back from reduced ROI px: u = s u_w + (s - 1) / 2 + x0
     x0, y0 = roi.offset_px
     off0 = 0.5 * (s - 1)
+    depth = max(roi.depth_mm, 1e-6)
+    margin_px = params.margin_mm * camera.focal_px / depth
+    offset_tol = margin_px + 2.0 * float(pred.half_width_px.max())
     per_side = []
+    side_mask = np.zeros_like(edges)
     for k in range(3):
+        # only the edge pixels in the side's predicted corridor (offset_tol either
+        # side of its centre line, margin_px beyond its ends) vote for it
+        p0, p1 = (pred.centre_ends_px[k] - np.array([x0 + off0, y0 + off0])) / s
+        d = p1 - p0
+        d /= max(float(np.hypot(d[0], d[1])), 1e-9)
+        nrm = np.array([-d[1], d[0]])
+        a, b = p0 - d * (margin_px / s), p1 + d * (margin_px / s)
+        w = nrm * (offset_tol / s)
+        quad = np.array([a - w, b - w, b + w, a + w])
+        side_mask[:] = 0
+        cv2.fillConvexPoly(side_mask, np.round(quad * 16).astype(np.int32), 255, cv2.LINE_8, 4)
+        side_edges = cv2.bitwise_and(edges, side_mask)
         votes = params.hough_vote_ratio * float(pred.length_px[k]) / s
         hl = hough_lines_in_range(
-            edges,
+            side_edges,
             float(pred.theta_rad[k]),
             params.angle_tol_rad,
             int(votes),
@@ -282,9 +301,6 @@ def petal_centre_lines(
         rho_full = s * hl[:, 1] + (off0 + x0) * np.cos(th) + (off0 + y0) * np.sin(th)
         per_side.append(np.stack([th, rho_full, hl[:, 2]], axis=1))
     timer.lap("hough")
-    depth = max(roi.depth_mm, 1e-6)
-    margin_px = params.margin_mm * camera.focal_px / depth
-    offset_tol = margin_px + 2.0 * float(pred.half_width_px.max())
     pairs = match_side_edges(per_side, pred, params.angle_tol_rad, offset_tol)
     timer.lap("correspond")
     none = [None, None, None], np.full(3, np.nan)
@@ -327,7 +343,19 @@ def petal_centre_lines(
             w = np.isfinite(ideal).all(axis=2).astype(float)
             normal, rho_full_fit, _ = fit_lines_tls(np.nan_to_num(ideal), w)
             rho_roi = rho_full_fit - normal @ np.array([x0, y0])
-        good = fit.n_points >= 3
+        # accept an edge with points on at least a third of its profiles; a side
+        # only when its two edges have opposite polarity (the two borders of
+        # one bar) and lie about a bar width apart
+        good = (fit.n_points >= 3) & (fit.n_points >= params.min_support * fit.n_profiles)
+        for j, k in enumerate(found):
+            a, b = 2 * j, 2 * j + 1
+            same = float(fit.normal[a] @ fit.normal[b])
+            pol_a = np.sign(fit.contrast[a])
+            pol_b = np.sign(fit.contrast[b]) * np.sign(same)
+            sep = abs(fit.offset_px[b] * np.sign(same) - fit.offset_px[a])
+            width = 2.0 * float(pred.half_width_px[k])
+            if not (pol_a * pol_b < 0 and abs(sep - width) <= 0.4 * width):
+                good[a] = good[b] = False
         sigma_edge = np.where(good, fit.rms_px / np.sqrt(np.maximum(fit.n_points, 1)), np.nan)
         sigma_edge = np.maximum(sigma_edge, 1e-3)
     timer.lap("refine")
