@@ -46,6 +46,7 @@ def test_evaluate_prints_table_and_json(files, capsys):
             "--truth", str(files / "truth.csv"),
             "--poses", str(files / "poses.csv"),
             "--json", str(files / "s.json"),
+            "--errors", str(files / "err.csv"),
         ],
         capsys,
     )  # fmt: skip
@@ -61,6 +62,11 @@ def test_evaluate_prints_table_and_json(files, capsys):
     assert data["axes"]["y"]["mean"] == pytest.approx(0.5, abs=1e-9)
     assert data["axes"]["rz"]["mean"] == pytest.approx(-0.01, abs=1e-9)
     assert data["position_rmse_mm"] == pytest.approx(0.5, abs=1e-9)
+    err = (files / "err.csv").read_text().splitlines()
+    assert err[0] == "time_s,dx_mm,dy_mm,dz_mm,drx_deg,dry_deg,drz_deg"
+    assert len(err) == 1 + 20
+    vals = np.array([[float(v) for v in ln.split(",")] for ln in err[1:]])
+    np.testing.assert_allclose(vals[:, 1:], [[0, 0.5, 0, 0, 0, -0.01]] * 20, atol=1e-9)
 
 
 def test_evaluate_bad_poses_file_one_line_exit_1(files, capsys):

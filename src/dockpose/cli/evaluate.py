@@ -41,8 +41,21 @@ def _json_safe(value):
     default=None,
     help="Also write the summary as JSON here.",
 )
+@click.option(
+    "--errors",
+    "errors_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write the per-pose errors (estimate - truth) as CSV here.",
+)
 @click.option("--digits", type=click.IntRange(1, 12), default=4, show_default=True)
-def evaluate(truth_path: Path, poses_path: Path, json_path: Path | None, digits: int):
+def evaluate(
+    truth_path: Path,
+    poses_path: Path,
+    json_path: Path | None,
+    errors_path: Path | None,
+    digits: int,
+):
     """Errors of measured poses against the truth interpolated to their times.
 
     Prints per axis the max, min and mean error (estimate - truth; orientation
@@ -51,11 +64,11 @@ def evaluate(truth_path: Path, poses_path: Path, json_path: Path | None, digits:
     evaluated, unsolved, or outside the truth's time span.
     """
     from dockpose.evaluate import evaluate_poses, format_summary
-    from dockpose.io.poses_csv import read_poses, read_truth
+    from dockpose.io.poses_csv import read_poses, read_truth, write_pose_errors
 
     truth = read_truth(truth_path)
     poses = read_poses(poses_path)
-    _, summary = evaluate_poses(poses.times_s, poses.xyz_euler_deg, poses.ok, truth)
+    errors, summary = evaluate_poses(poses.times_s, poses.xyz_euler_deg, poses.ok, truth)
     if summary.n_evaluated == 0:
         raise InputError(
             f"no measured pose to evaluate: {summary.n_unsolved} unsolved, "
@@ -72,3 +85,6 @@ def evaluate(truth_path: Path, poses_path: Path, json_path: Path | None, digits:
         out["poses"] = str(poses_path)
         json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
         click.echo(f"summary written to {json_path}")
+    if errors_path is not None:
+        write_pose_errors(errors_path, errors.times_s, errors.d_xyz_mm, errors.d_rxryrz_deg)
+        click.echo(f"per-pose errors written to {errors_path}")

@@ -324,3 +324,38 @@ def read_poses(path) -> PosesTable:
             vals = np.array(texts, dtype=object)
         extra[name] = vals
     return PosesTable(times, rows, status, extra, frames)
+
+
+ERROR_COLUMNS = ("time_s", "dx_mm", "dy_mm", "dz_mm", "drx_deg", "dry_deg", "drz_deg")
+
+
+def write_pose_errors(path, times_s, d_xyz_mm, d_rxryrz_deg) -> None:
+    """Write per-pose errors (estimate - truth) as CSV, for plots such as paper 000 Fig. 10.
+
+    Columns ``time_s,dx_mm,dy_mm,dz_mm,drx_deg,dry_deg,drz_deg``.
+
+    Parameters
+    ----------
+    path : str or Path
+    times_s : array_like, shape (K,)
+    d_xyz_mm : array_like, shape (K, 3)
+        Position errors, mm.
+    d_rxryrz_deg : array_like, shape (K, 3)
+        Euler-angle errors, deg.
+    """
+    times = np.asarray(times_s, dtype=float).reshape(-1)
+    d = np.concatenate(
+        [
+            np.asarray(d_xyz_mm, float).reshape(-1, 3),
+            np.asarray(d_rxryrz_deg, float).reshape(-1, 3),
+        ],
+        axis=1,
+    )
+    if len(d) != len(times):
+        raise ValueError("times_s and the errors differ in length")
+    columns = [format_fixed(times, TIME_DECIMALS)]
+    columns += [format_fixed(d[:, j], MM_DECIMALS if j < 3 else DEG_DECIMALS) for j in range(6)]
+    with open_text(path, "w") as fh:
+        fh.write(",".join(ERROR_COLUMNS) + "\n")
+        for i in range(len(times)):
+            fh.write(",".join(col[i] for col in columns) + "\n")
