@@ -35,9 +35,8 @@ def _heat(ax, amap, grid, network, cmap, vmin, vmax, label, title, discrete=Fals
     xs, ys, _ = amap.axes
     scale = 1000.0
     extent = [xs[0] / scale, xs[-1] / scale, ys[0] / scale, ys[-1] / scale]
-    cm = plt.get_cmap(cmap, int(vmax - vmin + 1) if discrete else None).copy()
-    cm.set_bad("0.75")
-    cm.set_over("black")
+    cm = plt.get_cmap(cmap, int(vmax - vmin + 1) if discrete else None)
+    cm = cm.with_extremes(bad="0.75", over="black")
     im = ax.imshow(
         np.ma.masked_invalid(grid),
         origin="lower",

@@ -200,7 +200,7 @@ def pose_information(
     R_body2gcs,
     t_body2gcs_mm,
     angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
-    chunk: int = 20000,
+    chunk: int = 4000,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fisher information of a body pose placed at many positions.
 
@@ -232,19 +232,20 @@ def pose_information(
     info = np.zeros((n, 6, 6))
     counts = np.zeros((n, m), dtype=int)
     w = 1.0 / angle_sigma_rad**2
+    K = len(network)
     for s in range(0, n, chunk):
         tc = t[s : s + chunk]
-        H = np.zeros((len(tc), len(network) * 2 * m, 6))
-        col = 0
-        for j in range(m):
-            x = tc + r_all[j]
-            for tx in network:
-                grads, hit = angle_gradients_gcs(tx, x)
-                counts[s : s + chunk, j] += hit[0] & hit[1]
-                for g in grads:
-                    H[:, col, :3] = g
-                    H[:, col, 3:] = np.cross(r_all[j], g)
-                    col += 1
+        nc = len(tc)
+        # every receiver of every position at once: (M * nc, 3)
+        x = (tc[None, :, :] + r_all[:, None, :]).reshape(-1, 3)
+        H = np.zeros((m, nc, K, 2, 6))
+        for k, tx in enumerate(network):
+            grads, hit = angle_gradients_gcs(tx, x)
+            counts[s : s + chunk] += (hit[0] & hit[1]).reshape(m, nc).T
+            g = grads.reshape(2, m, nc, 3)
+            H[:, :, k, :, :3] = g.transpose(1, 2, 0, 3)
+            H[:, :, k, :, 3:] = np.cross(r_all[None, :, None, :], g).transpose(1, 2, 0, 3)
+        H = H.transpose(1, 0, 2, 3, 4).reshape(nc, m * K * 2, 6)
         info[s : s + chunk] = w * np.matmul(H.transpose(0, 2, 1), H)
     return info, counts
 
@@ -676,6 +677,20 @@ def _keep_out_violation(problem: LayoutProblem, params) -> float:
     return v
 
 
+def _push_out_of_keep_out(problem: LayoutProblem, params) -> np.ndarray:
+    """Move start positions inside a keep-out rectangle to its nearest edge (+1 mm)."""
+    per = 2 if problem.kind == "roof" else 4
+    p = np.asarray(params, dtype=float).reshape(problem.n, per).copy()
+    for x0, x1, y0, y1 in problem.keep_out_mm:
+        for row in p:
+            x, y = row[:2]
+            if x0 < x < x1 and y0 < y < y1:
+                moves = [(x - x0, (x0 - 1.0, y)), (x1 - x, (x1 + 1.0, y))]
+                moves += [(y - y0, (x, y0 - 1.0)), (y1 - y, (x, y1 + 1.0))]
+                row[:2] = min(moves)[1]
+    return p.ravel()
+
+
 def layout_objective(
     problem: LayoutProblem,
     params,
@@ -695,8 +710,8 @@ def layout_objective(
     ``cap_mm`` (undetermined points count as the cap).  The cost is the worst
     (``objective="worst"``) or the ``percentile``-th value of ``s`` plus
     ``cap_mm`` times the share of points at the cap, so that a layout that
-    leaves fewer points unmeasured is always better; keep-out violations add
-    10 mm per metre inside a keep-out rectangle.
+    leaves fewer points unmeasured is always better.  A transmitter inside a
+    keep-out rectangle adds ``10 * cap_mm`` plus its depth inside (mm).
     """
     if _cache is not None and "pts" in _cache:
         pts = _cache["pts"]
@@ -706,10 +721,8 @@ def layout_objective(
             _cache["pts"] = pts
     net = network_from_params(problem, params)
     s = _sigma_metric(net, pts, body, R_body2gcs, angle_sigma_rad)
-    return (
-        _cost_of(s, objective, percentile, cap_mm)
-        + 10.0 * _keep_out_violation(problem, params) / 1000.0
-    )
+    v = _keep_out_violation(problem, params)
+    return _cost_of(s, objective, percentile, cap_mm) + (10.0 * cap_mm + v if v > 0 else 0.0)
 
 
 def _sigma_metric(net, pts, body, R_body2gcs, angle_sigma_rad):
@@ -850,7 +863,7 @@ def optimise_layout(
         if initial_params is None
         else np.asarray(initial_params, dtype=float).ravel()
     )
-    start = np.clip(start, lo_a, hi_a)
+    start = np.clip(_push_out_of_keep_out(problem, start), lo_a, hi_a)
     start_cost = f(start)
     best_p, best_c = start.copy(), start_cost
     if de_maxiter > 0:

@@ -1,0 +1,179 @@
+"""Network design: hit-angle gradients, information matrices, maps, optimiser."""
+
+import numpy as np
+import pytest
+
+from dockpose.configs import config_path
+from dockpose.geometry import R_from_euler_zyx
+from dockpose.io.wmps_files import read_body, read_network
+from dockpose.wmps import layout as L
+
+
+@pytest.fixture(scope="module")
+def table1():
+    return read_network(config_path("wmps/table1_roof_network.yaml"))
+
+
+@pytest.fixture(scope="module")
+def body():
+    return read_body(config_path("wmps/table3_body.yaml"))
+
+
+def _hit_angles(tx, x):
+    x_l = tx.lcs_from_gcs(x)
+    return np.stack([tx.head_angle_of_point_lcs(i, x_l) for i in (0, 1)])
+
+
+def test_angle_gradient_matches_finite_differences(table1, rng):
+    tx = table1[0]
+    x = tx.p_lcs_in_gcs_mm + np.column_stack(
+        [rng.uniform(-7000, 7000, 300), rng.uniform(-7000, 7000, 300), np.full(300, -7500.0)]
+    )
+    grads, hit = L.angle_gradients_gcs(tx, x)
+    assert hit.mean() > 0.3
+    h = 1e-3
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = h
+        fd = (_hit_angles(tx, x + e) - _hit_angles(tx, x - e)) / (2 * h)
+        ok = hit & np.isfinite(fd)
+        np.testing.assert_allclose(grads[..., j][ok], fd[ok], rtol=1e-4, atol=1e-12)
+    # no gradient where there is no hit
+    assert np.all(grads[~hit] == 0.0)
+
+
+def test_coverage_count_follows_the_coverage_model(table1):
+    tx = table1["T9"]
+    below = tx.p_lcs_in_gcs_mm - [0.0, 0.0, 7500.0]  # on the axis: blind cone
+    assert not L.reach_mask(table1, below[None])[table1.index_of("T9"), 0]
+    far = np.array([[-30000.0, -30000.0, 1500.0]])
+    assert L.coverage_count(table1, far)[0] == 0
+    x = np.array([[15000.0, 13000.0, 1500.0]])
+    expect = sum(bool(t.coverage.reaches_lcs(t.lcs_from_gcs(x[0]))) for t in table1)
+    assert L.coverage_count(table1, x)[0] == expect >= 3
+
+
+def test_point_information_is_sum_of_gradient_outer_products(table1):
+    x = np.array([[14000.0, 12000.0, 1500.0]])
+    sig = 2.0 * L.ARCSEC
+    info = L.point_information(table1, x, sig)[0]
+    J = []
+    for tx in table1:
+        g, hit = L.angle_gradients_gcs(tx, x)
+        J += [g[i, 0] for i in (0, 1) if hit[i, 0]]
+    J = np.array(J)
+    np.testing.assert_allclose(info, J.T @ J / sig**2, rtol=1e-12)
+
+
+def test_point_sigma_agrees_with_monte_carlo(table1, rng):
+    x = np.array([14000.0, 12000.0, 1500.0])
+    amap = L.accuracy_map(table1, x[None])
+    assert amap.n_tx[0] >= 3
+    mc = L.monte_carlo_point_sigma(table1, x, n_trials=300, rng=rng)
+    assert mc == pytest.approx(amap.point_sigma_mm[0], rel=0.15)
+
+
+def test_pose_information_matches_numeric_jacobian(table1, body, rng):
+    from scipy.spatial.transform import Rotation
+
+    R = R_from_euler_zyx(0.1, -0.2, 0.7)
+    t = np.array([17000.0, 14000.0, 1500.0])
+    sig = 2.0 * L.ARCSEC
+    info, counts = L.pose_information(table1, body, R, t[None], sig)
+
+    def angles(p):
+        Rp = Rotation.from_rotvec(p[3:]).as_matrix() @ R
+        xs = body.positions_bcs_mm @ Rp.T + t + p[:3]
+        return np.concatenate([_hit_angles(tx, xs).ravel() for tx in table1])
+
+    a0 = angles(np.zeros(6))
+    # keep only constraints that the coverage model admits
+    used = np.concatenate(
+        [L.angle_gradients_gcs(tx, body.positions_bcs_mm @ R.T + t)[1].ravel() for tx in table1]
+    )
+    J = np.zeros((len(a0), 6))
+    for j, h in enumerate([1e-3] * 3 + [1e-7] * 3):
+        e = np.zeros(6)
+        e[j] = h
+        J[:, j] = (angles(e) - angles(-e)) / (2 * h)
+    J = J[used]
+    num = J.T @ J / sig**2
+    np.testing.assert_allclose(info[0], num, rtol=1e-4, atol=1e-6 * np.abs(num).max())
+    assert counts.shape == (1, len(body))
+
+
+def test_singular_information_is_flagged_not_inverted():
+    info = np.zeros((3, 3, 3))
+    info[0] = np.diag([1.0, 2.0, 4.0])
+    info[1] = np.diag([1.0, 1.0, 0.0])
+    cov, ok = L.covariance_from_information(info)
+    assert ok.tolist() == [True, False, False]
+    np.testing.assert_allclose(cov[0], np.diag([1.0, 0.5, 0.25]))
+    assert np.all(np.isinf(L.rss_sigma(cov)[1:]))
+
+
+def test_table1_map_reproduces_paper_figure_4_centre(table1, body):
+    # coarse version of the paper's fig. 4 run: 1 m grid over the 40 m x 30 m platform
+    pts, axes = L.grid_points_gcs((1000, 41000, 1000, 31000), 1000, [1500.0])
+    assert pts.shape == (41 * 31, 3)
+    amap = L.accuracy_map(table1, pts, axes, body=body)
+    s = L.summarise_map(amap)
+    assert s.share_covered[1] >= s.share_covered[2] >= s.share_covered[3] >= s.share_covered[4]
+    # paper: better than 0.15 mm in most of the region, worst under 0.25 mm.  In our model
+    # (plane 2 = plane 1 turned about the axis) that holds where >= 4 transmitters reach,
+    # and for most of the >= 3 zone
+    four, three = amap.n_tx >= 4, amap.n_tx >= 3
+    assert four.mean() > 0.1
+    assert np.max(amap.point_sigma_mm[four]) < 0.15
+    assert np.mean(amap.point_sigma_mm[three] < 0.15) > 0.7
+    assert 0.05 < s.point_median_mm < 0.15
+    assert s.pose_pos_median_mm < 1.0
+
+
+def test_grid_points_order_and_extent():
+    pts, (xs, ys, zs) = L.grid_points_gcs((0, 1000, 0, 500), 250, [0.0, 100.0])
+    assert len(xs) == 5 and len(ys) == 3 and len(zs) == 2
+    assert pts.shape == (30, 3)
+    np.testing.assert_array_equal(pts[1], [250.0, 0.0, 0.0])
+    np.testing.assert_array_equal(pts[-1], [1000.0, 500.0, 100.0])
+    with pytest.raises(ValueError):
+        L.grid_points_gcs((0, -1, 0, 1), 10, [0.0])
+
+
+def test_optimiser_improves_on_its_start_and_is_seeded(table1):
+    planes = np.stack([t.planes_lcs for t in table1])
+    prob = L.LayoutProblem(
+        area_mm=(0.0, 12000.0, 0.0, 8000.0),
+        heights_mm=(1500.0,),
+        n=4,
+        planes_lcs=planes,
+        bounds_mm=(-4000.0, 16000.0, -4000.0, 12000.0),
+    )
+    # a poor start: all four in one corner
+    start = np.array([[0.0, 0.0], [1000.0, 0.0], [0.0, 1000.0], [1000.0, 1000.0]]) - 3000.0
+    kw = dict(grid_spacing_mm=2000.0, de_maxiter=2, de_popsize=2, compass_rounds=2)
+    r1 = L.optimise_layout(prob, seed=3, initial_params=start, **kw)
+    r2 = L.optimise_layout(prob, seed=3, initial_params=start, **kw)
+    assert r1.cost_mm < r1.start_cost_mm
+    np.testing.assert_array_equal(r1.params, r2.params)
+    assert len(r1.network) == 4
+    for tx in r1.network:  # roof heads look down
+        np.testing.assert_allclose(tx.R_lcs2gcs[:, 2], [0.0, 0.0, -1.0])
+        assert tx.p_lcs_in_gcs_mm[2] == 9000.0
+    pts, _ = L.grid_points_gcs(prob.area_mm, 2000.0, prob.heights_mm)
+    assert L.layout_cost(r1.network, pts) == pytest.approx(r1.cost_mm)
+
+
+def test_keep_out_is_respected(table1):
+    prob = L.LayoutProblem(
+        area_mm=(0.0, 12000.0, 0.0, 8000.0),
+        heights_mm=(1500.0,),
+        n=3,
+        keep_out_mm=((3000.0, 9000.0, 2000.0, 6000.0),),
+    )
+    r = L.optimise_layout(
+        prob, grid_spacing_mm=3000.0, de_maxiter=3, de_popsize=2, compass_rounds=2, seed=1
+    )
+    for tx in r.network:
+        x, y = tx.p_lcs_in_gcs_mm[:2]
+        assert not (3000.0 < x < 9000.0 and 2000.0 < y < 6000.0)
