@@ -1,0 +1,779 @@
+"""Single-epoch body pose from wMPS plane constraints (paper 000, section 3).
+
+A constraint says: receiver ``m`` (known position ``x_b`` in the BCS) lay on the
+GCS plane ``n_g . x + d_g = 0`` (unit normal) of transmitter ``k``'s plane ``i``
+at its measured head angle.  The body pose BCS -> GCS ``x_g = R x_b + t``
+minimises the point-to-plane distances ``e = n_g . (R x_b + t) + d_g`` (eq. 3.4).
+
+Weighting (maximum likelihood under Gaussian head-angle noise ``sigma_theta``):
+a head-angle error ``dtheta`` moves the plane past the point by
+``dtheta * d(dist)/d(theta)``, where (eq. 2.2 differentiated, mapped to the GCS)
+``d(dist)/d(theta) = (a_k x n_g) . (x_g - p_k)`` with ``a_k = R_k e_z`` the head
+axis and ``p_k`` the LCS origin.  Each distance is divided by
+``sigma_theta * |d(dist)/d(theta)|`` (floored at 1 mm/rad * sigma_theta),
+evaluated at the starting pose of the refinement and again at the solution
+for the covariance.
+
+Methods
+-------
+``"manifold"`` (default)
+    Levenberg-Marquardt on 6 parameters, a rotation-vector increment applied on
+    the left (``R <- exp([dphi]) R``, GCS axes) and the translation, with the
+    analytic Jacobian ``de/ddphi = (R x_b) x n_g``, ``de/dt = n_g``.  A lean
+    numpy loop (the real-time path).
+``"paper"``
+    The paper's parametrisation (eq. 3.5-3.8): the 12 entries of ``R`` and ``t``
+    as free unknowns, the orthogonality penalty ``lambda * sum f_j^2`` with
+    ``f_j`` the six distinct entries of ``R R^T - I`` (eq. 3.7), solved with
+    ``scipy.optimize.least_squares(method="lm")``, then ``R`` projected onto
+    SO(3).  Same ML weights as the manifold method, so the two differ only in
+    parametrisation.  ``lambda = 1e4 * sum_k (w_k L)^2`` where ``w_k`` are the
+    weights and ``L`` the rms receiver distance from the receivers' centroid:
+    a scale change ``s`` of ``R`` costs about ``s^2 sum (w L)^2`` in the data term
+    and ``12 lambda s^2`` in the penalty, so the penalty is ~1e5 times stiffer
+    than the data and the orthogonality defect left by noise is negligible
+    (and removed by the final projection anyway).
+``"scipy"``
+    The manifold problem solved by ``scipy.optimize.least_squares`` (baseline
+    for the benchmark).
+
+Initial value (section 3.3): each constraint gives one row ``[n_g (x) x_b, n_g]``
+of ``A X = -d`` in ``X = [r11..r33, tx, ty, tz]``; as in the paper the system is
+made homogeneous, ``[A | d] [X; 1] = 0``, solved by the SVD (last right
+singular vector, scaled so that its 13th entry is 1), after centring and
+scaling both frames and equilibrating the columns.  ``R`` is projected onto
+SO(3) and ``t`` re-solved by linear least squares.  A (near) coplanar body
+(smallest/largest singular value of the centred receiver positions < 0.05)
+uses the 10-unknown planar variant (first two columns of ``R`` in the body's
+principal frame; the third is their cross product).
+
+Rules: the linear initial value needs >= 12 constraints and a well separated
+null space (``s12 >= 4 s13`` and ``s12 >= 1e-8 s1`` of the equilibrated system;
+otherwise ``degenerate_geometry``); refinement from a prior pose needs >= 6
+constraints.  A receiver contributes when it has at least one constraint (paper
+section 3.2: every receiver should see at least one transmitter).  After the
+refinement the normal matrix must have full rank (smallest / largest eigenvalue
+of the diagonally scaled normal matrix >= 1e-12), else ``degenerate_geometry``
+(e.g. all receivers collinear).  A single transmitter is degenerate for the
+linear initial value (its planes all pass through its centre, which leaves a
+scale family of solutions); from a prior pose it is solved if the normal matrix
+has full rank, with the (large) covariance that geometry gives.
+
+Covariance: ``(J_w^T J_w)^-1`` at the solution with the known ``sigma_theta``
+(default 2 arcsec, the paper's angle accuracy), not scaled by the a-posteriori
+variance factor unless ``scale_by_variance_factor=True``; the factor is always
+reported (``variance_factor``).  It is in the tangent parameters
+``[dphi (rad, GCS, left), t (mm)]`` and mapped to the user's ``x, y, z`` (mm) and
+``rx, ry, rz`` (deg, ``R = Rz Ry Rx``) by the analytic Jacobian of the Euler map
+(:func:`euler_jacobian_from_R`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from dockpose.geometry.rotations import R_nearest_from_matrix, euler_zyx_from_R
+from dockpose.geometry.transforms import Pose
+from dockpose.wmps.body import Body
+from dockpose.wmps.network import Network
+
+ARCSEC_RAD = np.pi / (180.0 * 3600.0)
+DEFAULT_SIGMA_THETA_RAD = 2.0 * ARCSEC_RAD
+
+STATUS_OK = "ok"
+STATUS_TOO_FEW = "too_few_constraints"
+STATUS_DEGENERATE = "degenerate_geometry"
+STATUS_NOT_CONVERGED = "not_converged"
+STATUS_NO_DATA = "no_data"
+STATUSES = (STATUS_OK, STATUS_TOO_FEW, STATUS_DEGENERATE, STATUS_NOT_CONVERGED, STATUS_NO_DATA)
+METHODS = ("manifold", "paper", "scipy")
+
+MIN_CONSTRAINTS_LINEAR = 12
+MIN_CONSTRAINTS_PRIOR = 6
+MIN_RATE_MM_PER_RAD = 1.0
+RANK_TOL = 1e-12
+PLANAR_RATIO = 0.05
+
+
+# --------------------------------------------------------------------------- constraints
+
+
+@dataclass(frozen=True)
+class EpochConstraints:
+    """The plane constraints of one epoch (one row per plane hit used).
+
+    Attributes
+    ----------
+    planes_gcs : ndarray, shape (K, 4)
+        ``(a, b, c, d)`` in the GCS, unit normal (mm for ``d``).
+    points_bcs_mm : ndarray, shape (K, 3)
+        The constraint's receiver position in the BCS, mm.
+    sweep_gcs : ndarray, shape (K, 3)
+        ``a_k x n_g``: ``d(dist)/d(theta) = sweep . x_g - sweep_offset_mm``.
+    sweep_offset_mm : ndarray, shape (K,)
+        ``sweep . p_k``, mm.
+    receiver_index, transmitter_index : ndarray, shape (K,), int
+    """
+
+    planes_gcs: np.ndarray
+    points_bcs_mm: np.ndarray
+    sweep_gcs: np.ndarray
+    sweep_offset_mm: np.ndarray
+    receiver_index: np.ndarray
+    transmitter_index: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.planes_gcs)
+
+    @classmethod
+    def from_planes(
+        cls, network: Network, body: Body | None, planes_gcs, receiver_index, transmitter_index
+    ) -> EpochConstraints:
+        """Constraints from GCS planes and the receivers / transmitters they belong to.
+
+        Parameters
+        ----------
+        network : Network
+        body : Body or None
+            Receiver positions (None: ``points_bcs_mm`` is NaN, for point location).
+        planes_gcs : array_like, shape (K, 4), unit normals
+        receiver_index, transmitter_index : array_like of int, shape (K,)
+        """
+        planes = np.asarray(planes_gcs, dtype=float).reshape(-1, 4)
+        ri = np.asarray(receiver_index, dtype=np.int64).reshape(-1)
+        ti = np.asarray(transmitter_index, dtype=np.int64).reshape(-1)
+        axes = np.stack([tx.R_lcs2gcs[:, 2] for tx in network]) if len(network) else None
+        centres = np.stack([tx.p_lcs_in_gcs_mm for tx in network]) if len(network) else None
+        if len(planes):
+            sweep = np.cross(axes[ti], planes[:, :3])
+            offset = np.einsum("ij,ij->i", sweep, centres[ti])
+        else:
+            sweep, offset = np.zeros((0, 3)), np.zeros(0)
+        if body is None:
+            pts = np.full((len(planes), 3), np.nan)
+        else:
+            pts = body.positions_bcs_mm[ri] if len(ri) else np.zeros((0, 3))
+        return cls(planes, pts, sweep, offset, ri, ti)
+
+    def select(self, index) -> EpochConstraints:
+        """The constraints at ``index`` (bool mask or index array)."""
+        return EpochConstraints(
+            self.planes_gcs[index],
+            self.points_bcs_mm[index],
+            self.sweep_gcs[index],
+            self.sweep_offset_mm[index],
+            self.receiver_index[index],
+            self.transmitter_index[index],
+        )
+
+    def distances_mm(self, pose: Pose) -> np.ndarray:
+        """Signed point-to-plane distances at ``pose`` (BCS -> GCS), mm, shape (K,)."""
+        xg = self.points_bcs_mm @ pose.R.T + pose.t_mm
+        return np.einsum("ij,ij->i", self.planes_gcs[:, :3], xg) + self.planes_gcs[:, 3]
+
+    def sigma_mm(self, R, t_mm, sigma_theta_rad: float) -> np.ndarray:
+        """Distance standard deviation of each constraint at pose ``(R, t)``, mm, (K,)."""
+        xg = self.points_bcs_mm @ np.asarray(R).T + t_mm
+        return sigma_of_points(self, xg, sigma_theta_rad)
+
+
+def sigma_of_points(cons: EpochConstraints, x_gcs_mm, sigma_theta_rad: float) -> np.ndarray:
+    """``sigma_theta * |d(dist)/d(theta)|`` at GCS points ``x_gcs_mm`` (K, 3), mm."""
+    rate = np.abs(np.einsum("ij,ij->i", cons.sweep_gcs, x_gcs_mm) - cons.sweep_offset_mm)
+    return sigma_theta_rad * np.maximum(rate, MIN_RATE_MM_PER_RAD)
+
+
+# --------------------------------------------------------------------------- result
+
+
+@dataclass(frozen=True)
+class PoseSolution:
+    """The solved pose of one epoch.
+
+    Attributes
+    ----------
+    status : str
+        One of ``STATUSES``.
+    pose : Pose or None
+        BCS -> GCS; None unless ``status == "ok"`` (never NaN).
+    cov_tangent : ndarray, shape (6, 6) or None
+        Covariance of ``[dphi_x, dphi_y, dphi_z (rad, left, GCS), t_x, t_y, t_z (mm)]``.
+    rms_mm : float
+        RMS of the unweighted point-to-plane distances at the solution, mm (NaN if none).
+    variance_factor : float
+        A-posteriori variance factor ``sum(r_w^2) / (K - 6)`` (NaN if ``K <= 6``).
+    n_constraints, n_receivers, n_transmitters : int
+        Constraints, and distinct receivers and transmitters among them.
+    iterations : int
+        Refinement iterations (function evaluations for ``"paper"``/``"scipy"``).
+    method : str
+    used_prior : bool
+        Whether the refinement started from the given prior pose.
+    message : str
+        Why the status is not ``ok`` (empty when ok).
+    """
+
+    status: str
+    pose: Pose | None
+    cov_tangent: np.ndarray | None
+    rms_mm: float
+    variance_factor: float
+    n_constraints: int
+    n_receivers: int
+    n_transmitters: int
+    iterations: int
+    method: str
+    used_prior: bool = False
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status == STATUS_OK
+
+    def cov_user(self) -> np.ndarray | None:
+        """Covariance of ``[x, y, z (mm), rx, ry, rz (deg)]``, shape (6, 6), or None."""
+        if self.pose is None or self.cov_tangent is None:
+            return None
+        return cov_user_from_tangent(self.cov_tangent, euler_zyx_from_R(self.pose.R))
+
+    def sd_user(self) -> np.ndarray:
+        """Standard deviations of ``[x, y, z (mm), rx, ry, rz (deg)]``; NaN if no pose."""
+        c = self.cov_user()
+        if c is None:
+            return np.full(6, np.nan)
+        return np.sqrt(np.maximum(np.diag(c), 0.0))
+
+
+def euler_jacobian_from_R(R) -> np.ndarray:
+    """``d(rx, ry, rz) / d(dphi)`` for a left rotation increment ``R <- exp([dphi]) R``.
+
+    With ``R = Rz(rz) Ry(ry) Rx(rx)`` the GCS angular increment is
+    ``dphi = e_z drz + Rz e_y dry + Rz Ry e_x drx = B [drx, dry, drz]``, so the
+    Jacobian is ``B^-1``.  Singular at ``ry = +-90 deg`` (gimbal lock): there
+    the entries are inf.
+
+    Parameters
+    ----------
+    R : array_like, shape (3, 3) or (N, 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (3, 3) or (N, 3, 3), rad per rad
+    """
+    return euler_jacobian_from_euler(euler_zyx_from_R(R))
+
+
+def euler_jacobian_from_euler(rxryrz_rad) -> np.ndarray:
+    """:func:`euler_jacobian_from_R` from the angles ``(rx, ry, rz)`` (shape (..., 3), rad)."""
+    a = np.asarray(rxryrz_rad, dtype=float)
+    ry, rz = a[..., 1], a[..., 2]
+    cy, sy, cz, sz = np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
+    # closed-form inverse of B = [[cz cy, -sz, 0], [sz cy, cz, 0], [-sy, 0, 1]]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ic = np.where(np.abs(cy) < 1e-12, np.inf, 1.0 / cy)
+        out = np.empty(a.shape[:-1] + (3, 3))
+        out[..., 0, 0] = cz * ic
+        out[..., 0, 1] = sz * ic
+        out[..., 0, 2] = 0.0
+        out[..., 1, 0] = -sz
+        out[..., 1, 1] = cz
+        out[..., 1, 2] = 0.0
+        out[..., 2, 0] = cz * sy * ic
+        out[..., 2, 1] = sz * sy * ic
+        out[..., 2, 2] = 1.0
+    return out
+
+
+def cov_user_from_tangent(cov_tangent, rxryrz_rad) -> np.ndarray:
+    """Map covariances of ``[dphi (rad), t (mm)]`` to ``[x, y, z (mm), rx, ry, rz (deg)]``.
+
+    Parameters
+    ----------
+    cov_tangent : array_like, shape (..., 6, 6)
+    rxryrz_rad : array_like, shape (..., 3)
+        The poses' Euler angles (paper convention), rad.
+
+    Returns
+    -------
+    ndarray, shape (..., 6, 6)
+    """
+    C = np.asarray(cov_tangent, dtype=float)
+    E = np.rad2deg(euler_jacobian_from_euler(rxryrz_rad))
+    G = np.zeros(E.shape[:-2] + (6, 6))
+    G[..., :3, 3:] = np.eye(3)
+    G[..., 3:, :3] = E
+    return G @ C @ np.swapaxes(G, -1, -2)
+
+
+def _n_distinct(index) -> int:
+    return int(np.count_nonzero(np.bincount(index))) if len(index) else 0
+
+
+def _failed(status, cons, method, message, iterations=0, used_prior=False) -> PoseSolution:
+    return PoseSolution(
+        status=status,
+        pose=None,
+        cov_tangent=None,
+        rms_mm=float("nan"),
+        variance_factor=float("nan"),
+        n_constraints=len(cons),
+        n_receivers=_n_distinct(cons.receiver_index),
+        n_transmitters=_n_distinct(cons.transmitter_index),
+        iterations=iterations,
+        method=method,
+        used_prior=used_prior,
+        message=message,
+    )
+
+
+# --------------------------------------------------------------------------- initial value
+
+
+def _homogeneous_null(A: np.ndarray):
+    """Null vector of ``A`` (last right singular vector) after column equilibration.
+
+    Returns (vector scaled so its last entry is 1, or None; degenerate flag).
+    """
+    scale = np.linalg.norm(A, axis=0)
+    scale[scale == 0] = 1.0
+    _, s, Vt = np.linalg.svd(A / scale, full_matrices=False)
+    if len(s) < A.shape[1]:
+        return None, True
+    v = Vt[-1] / scale
+    degenerate = s[-2] < 1e-8 * s[0] or s[-2] < 4.0 * s[-1]
+    if abs(v[-1]) < 1e-300 or degenerate:
+        return None, True
+    return v / v[-1], False
+
+
+def initial_pose_linear(cons: EpochConstraints) -> tuple[Pose | None, str]:
+    """The linear initial value of section 3.3 (homogeneous ``[A | d] X = 0`` by SVD).
+
+    Parameters
+    ----------
+    cons : EpochConstraints
+
+    Returns
+    -------
+    pose : Pose or None
+        BCS -> GCS, ``R`` projected onto SO(3) and ``t`` re-solved by least squares.
+    status : str
+        ``"ok"``, ``"too_few_constraints"`` (< 12) or ``"degenerate_geometry"``.
+    """
+    K = len(cons)
+    if K < MIN_CONSTRAINTS_LINEAR:
+        return None, STATUS_TOO_FEW
+    xb = cons.points_bcs_mm
+    n = cons.planes_gcs[:, :3]
+    d = cons.planes_gcs[:, 3]
+    # centre and scale the BCS (per distinct receiver) and the GCS (transmitter side)
+    _, first = np.unique(cons.receiver_index, return_index=True)
+    uniq = xb[first]
+    c_b = uniq.mean(axis=0)
+    s_b = float(np.sqrt(np.mean(np.sum((uniq - c_b) ** 2, axis=1)))) or 1.0
+    # GCS centre: the point nearest (least squares) to all the planes lies among the
+    # receivers, so shifting the GCS there keeps the offsets of the order of the body size
+    c_g, *_ = np.linalg.lstsq(n, -d, rcond=None)
+    d_c = d + n @ c_g
+    s_g = float(np.sqrt(np.mean(d_c**2)))
+    s_g = s_g if s_g > 1e-9 * s_b else s_b
+    u = (xb - c_b) / s_b
+    dd = d_c / s_g
+    if len(uniq) >= 3:
+        sv = np.linalg.svd(uniq - c_b, compute_uv=False)
+        planar = sv[2] < PLANAR_RATIO * sv[0]
+    else:
+        planar = True
+    if not planar:
+        A = np.concatenate([(n[:, :, None] * u[:, None, :]).reshape(K, 9), n, dd[:, None]], axis=1)
+        v, degenerate = _homogeneous_null(A)
+        if degenerate:
+            return None, STATUS_DEGENERATE
+        M = v[:9].reshape(3, 3)
+        if np.linalg.det(M) <= 0:
+            return None, STATUS_DEGENERATE
+        R = R_nearest_from_matrix(M)
+    else:
+        # principal frame of the receivers: u = Q w, w_3 ~ 0
+        _, _, Vt = np.linalg.svd(uniq - c_b)
+        Q = Vt.T
+        if np.linalg.det(Q) < 0:
+            Q[:, 2] = -Q[:, 2]
+        w = u @ Q
+        A = np.concatenate([(n[:, :, None] * w[:, None, :2]).reshape(K, 6), n, dd[:, None]], axis=1)
+        v, degenerate = _homogeneous_null(A)
+        if degenerate:
+            return None, STATUS_DEGENERATE
+        m12 = v[:6].reshape(3, 2)
+        m3 = np.cross(m12[:, 0], m12[:, 1])
+        nm = np.linalg.norm(m3)
+        if nm == 0:
+            return None, STATUS_DEGENERATE
+        m3 *= np.sqrt(np.linalg.norm(m12[:, 0]) * np.linalg.norm(m12[:, 1])) / nm
+        RQ = R_nearest_from_matrix(np.column_stack([m12, m3]))
+        R = RQ @ Q.T
+    # re-solve t: n . t = -(d + n . R x_b)
+    rhs = -(d + np.einsum("ij,ij->i", n, xb @ R.T))
+    t, *_ = np.linalg.lstsq(n, rhs, rcond=None)
+    return Pose(R, t), STATUS_OK
+
+
+# --------------------------------------------------------------------------- refinement
+
+
+# Generators of so(3): _SKEW[j] @ R = [e_j]x R
+_SKEW = np.array(
+    [
+        [[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
+        [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+    ]
+)
+
+
+class _Gram:
+    """The weighted epoch problem in the 13 homogeneous unknowns, reduced to 13 x 13.
+
+    With the receivers' centroid ``c_b`` (``u = x_b - c_b``) and a reference GCS
+    point ``t0`` (the centroid's position at the starting pose), the distance is
+    linear: ``e = [n (x) u, n, d + n . t0] . [vec R, t', 1]`` with
+    ``t' = R c_b + t - t0``.  ``A_w`` (K x 13, rows divided by the distance
+    sigmas) is built once; the cost of any ``(R, t')`` is ``X^T N X`` with
+    ``N = A_w^T A_w``, so LM iterations cost O(13^2), not O(K).  Centring keeps
+    ``N`` well scaled.  The rotation increment is applied on the left with
+    ``t'`` fixed, i.e. about the receivers' centroid.
+    """
+
+    __slots__ = ("A", "N", "c_b", "t0", "w")
+
+    def __init__(self, cons: EpochConstraints, R, t, w):
+        xb = cons.points_bcs_mm
+        n = cons.planes_gcs[:, :3]
+        K = len(xb)
+        self.w = w
+        self.c_b = xb.sum(axis=0) / K
+        u = xb - self.c_b
+        self.t0 = R @ self.c_b + t
+        A = np.empty((K, 13))
+        A[:, :9] = (n[:, :, None] * u[:, None, :]).reshape(K, 9)
+        A[:, 9:12] = n
+        A[:, 12] = cons.planes_gcs[:, 3] + n @ self.t0
+        A *= w[:, None]
+        self.A = A
+        self.N = A.T @ A
+
+    def pose(self, R, tp) -> Pose:
+        return Pose(R, tp + self.t0 - R @ self.c_b)
+
+    def hessian_gradient(self, R, NX):
+        """Gauss-Newton ``H`` (6 x 6) and gradient ``g`` (6) in ``(dphi, dt')``."""
+        G = (_SKEW @ R).reshape(3, 9).T  # d vec(R) / d dphi, 9 x 3
+        N = self.N
+        NG = N[:9, :9] @ G
+        Nrt = N[:9, 9:12]
+        H = np.empty((6, 6))
+        H[:3, :3] = G.T @ NG
+        H[:3, 3:] = G.T @ Nrt
+        H[3:, :3] = H[:3, 3:].T
+        H[3:, 3:] = N[9:12, 9:12]
+        g = np.empty(6)
+        g[:3] = G.T @ NX[:9]
+        g[3:] = NX[9:12]
+        return H, g
+
+    def lever(self, R) -> np.ndarray:
+        """``M`` with ``[dphi, dt] = M [dphi, dt']`` (``dt = dt' + [R c_b]x dphi``)."""
+        M = np.eye(6)
+        c = R @ self.c_b
+        M[3:, :3] = [[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]]
+        return M
+
+
+def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm):
+    """Lean LM on ``(dphi, t')`` with the analytic Jacobian, on the 13 x 13 Gram matrix.
+
+    Returns ``(R, t, iterations, converged, extras)``; ``extras`` is
+    ``(H, M, r_w, w)`` at the solution: normal matrix in ``(dphi, dt')``, the map
+    ``M`` to ``(dphi, dt)``, weighted residuals and weights (None unless converged).
+    """
+    w = 1.0 / sigma_of_points(cons, cons.points_bcs_mm @ R.T + t, sigma_theta_rad)
+    gram = _Gram(cons, R, t, w)
+    N = gram.N
+    scale = float(np.abs(cons.points_bcs_mm - gram.c_b).max()) + 1.0
+    X = np.empty(13)
+    X[:9] = R.ravel()
+    X[9:12] = 0.0
+    X[12] = 1.0
+    NX = N @ X
+    cost = X @ NX
+    tp = np.zeros(3)
+    mu = 1e-6
+    it = 0
+    while it < max_iter:
+        it += 1
+        H, g = gram.hessian_gradient(R, NX)
+        dH = np.diag(H).copy()
+        while True:
+            _, delta, info = _dposv(H + np.diag(mu * dH), g)
+            if info != 0:  # not positive definite: rank-deficient geometry
+                return R, gram.pose(R, tp).t_mm, it, False, None
+            delta = -delta
+            ad = np.abs(delta)
+            step = max(ad[3:].max(), ad[:3].max() * scale)
+            R_new = Rotation.from_rotvec(delta[:3]).as_matrix() @ R
+            X_new = X.copy()
+            X_new[:9] = R_new.ravel()
+            X_new[9:12] = tp + delta[3:]
+            NX_new = N @ X_new
+            cost_new = X_new @ NX_new
+            if cost_new <= cost or step < xtol_mm:
+                accepted = cost_new <= cost
+                if accepted:
+                    R, X, NX, cost = R_new, X_new, NX_new, cost_new
+                    tp = X[9:12].copy()
+                    mu = max(mu * 0.1, 1e-12)
+                # Converged: the step is below xtol, or it was an (almost undamped)
+                # Gauss-Newton step whose nonlinear remainder, of the order of
+                # |dphi|^2 * body size / 2, is below xtol / 2 (linear in t').
+                quad = accepted and mu < 1e-4 and ad[:3].max() ** 2 * scale < xtol_mm
+                if step < xtol_mm or quad:
+                    pose = gram.pose(R, tp)
+                    H, _ = gram.hessian_gradient(R, NX)
+                    rw = gram.A @ X
+                    return pose.R, pose.t_mm, it, True, (H, gram.lever(R), rw, w)
+                break
+            mu *= 10.0
+            if mu > 1e10:
+                return R, gram.pose(R, tp).t_mm, it, False, None
+    return R, gram.pose(R, tp).t_mm, it, False, None
+
+
+def _scipy_manifold(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm):
+    xb = cons.points_bcs_mm
+    n = cons.planes_gcs[:, :3]
+    w = 1.0 / sigma_of_points(cons, xb @ R0.T + t0, sigma_theta_rad)
+    nw = n * w[:, None]
+    dw = cons.planes_gcs[:, 3] * w
+
+    def unpack(p):
+        return Rotation.from_rotvec(p[:3]).as_matrix() @ R0, t0 + p[3:]
+
+    def fun(p):
+        R, t = unpack(p)
+        return ((xb @ R.T) * nw).sum(axis=1) + nw @ t + dw
+
+    def jac(p):
+        R, _ = unpack(p)
+        y = xb @ R.T
+        return np.concatenate([np.cross(y, nw), nw], axis=1)
+
+    res = least_squares(
+        fun, np.zeros(6), jac=jac, method="lm", xtol=1e-14, ftol=1e-14, max_nfev=max_iter * 10
+    )
+    R, t = unpack(res.x)
+    return R, t, int(res.nfev), bool(res.status > 0), None
+
+
+def _paper_lsq(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm):
+    """Eq. 3.8: 12 unknowns, orthogonality penalty, LM, then projection onto SO(3)."""
+    xb = cons.points_bcs_mm
+    n = cons.planes_gcs[:, :3]
+    K = len(cons)
+    w = 1.0 / sigma_of_points(cons, xb @ R0.T + t0, sigma_theta_rad)
+    A = np.concatenate([(n[:, :, None] * xb[:, None, :]).reshape(K, 9), n], axis=1) * w[:, None]
+    b = cons.planes_gcs[:, 3] * w
+    _, first = np.unique(cons.receiver_index, return_index=True)
+    uniq = xb[first]
+    L = float(np.sqrt(np.mean(np.sum((uniq - uniq.mean(0)) ** 2, axis=1)))) or 1.0
+    lam = 1e4 * float(np.sum((w * L) ** 2))
+    sl = np.sqrt(lam)
+    pairs = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
+
+    def fun(X):
+        M = X[:9].reshape(3, 3)
+        MMt = M @ M.T
+        f = np.array([MMt[p, q] - (1.0 if p == q else 0.0) for p, q in pairs])
+        return np.concatenate([A @ X + b, sl * f])
+
+    def jac(X):
+        M = X[:9].reshape(3, 3)
+        Jf = np.zeros((6, 12))
+        for j, (p, q) in enumerate(pairs):
+            Jf[j, 3 * p : 3 * p + 3] += M[q]
+            Jf[j, 3 * q : 3 * q + 3] += M[p]
+        return np.concatenate([A, sl * Jf], axis=0)
+
+    X0 = np.concatenate([R0.ravel(), t0])
+    res = least_squares(
+        fun, X0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=max_iter * 20
+    )
+    R = R_nearest_from_matrix(res.x[:9].reshape(3, 3))
+    return R, res.x[9:].copy(), int(res.nfev), bool(res.status > 0), None
+
+
+_REFINERS = {"manifold": _lm_manifold, "scipy": _scipy_manifold, "paper": _paper_lsq}
+
+
+def normal_matrix(cons: EpochConstraints, pose: Pose, sigma_theta_rad: float):
+    """Gauss-Newton normal matrix of the weighted problem at ``pose``.
+
+    Returns
+    -------
+    H : ndarray, shape (6, 6)
+        ``J_w^T J_w`` in ``(dphi, dt')``: left rotation increment about the
+        receivers' centroid (rad, GCS axes) and translation (mm).
+    M : ndarray, shape (6, 6)
+        Maps ``(dphi, dt')`` to ``(dphi, dt)`` (increment of the pose's ``t_mm``).
+    r_w : ndarray, shape (K,)
+        Weighted residuals (distances / sigma).
+    w : ndarray, shape (K,)
+        Weights ``1 / sigma_mm``.
+    """
+    R, t = pose.R, pose.t_mm
+    w = 1.0 / sigma_of_points(cons, cons.points_bcs_mm @ R.T + t, sigma_theta_rad)
+    gram = _Gram(cons, R, t, w)
+    X = np.concatenate([R.ravel(), np.zeros(3), [1.0]])
+    H, _ = gram.hessian_gradient(R, gram.N @ X)
+    return H, gram.lever(R), gram.A @ X, w
+
+
+def solve_pose(
+    cons: EpochConstraints,
+    prior: Pose | None = None,
+    method: str = "manifold",
+    sigma_theta_rad: float = DEFAULT_SIGMA_THETA_RAD,
+    scale_by_variance_factor: bool = False,
+    max_iter: int = 50,
+    xtol_mm: float = 1e-6,
+    retry_chi: float = 10.0,
+) -> PoseSolution:
+    """Body pose BCS -> GCS of one epoch from its plane constraints.
+
+    Parameters
+    ----------
+    cons : EpochConstraints
+        The epoch's constraints (GCS planes, BCS receiver positions).
+    prior : Pose, optional
+        Starting pose (e.g. the previous epoch's solution: the real-time path);
+        without it the linear initial value of section 3.3 is used.  If the
+        refinement from the prior does not converge or fits badly (weighted RMS
+        > ``retry_chi``) and the linear initial value is available, it is retried
+        from the linear value and the better fit kept.
+    method : {"manifold", "paper", "scipy"}
+    sigma_theta_rad : float
+        Head-angle standard deviation, rad (default 2 arcsec).
+    scale_by_variance_factor : bool
+        Multiply the covariance by the a-posteriori variance factor.
+    max_iter : int
+    xtol_mm : float
+        Convergence: largest parameter step (rotation times body size) below this, mm.
+    retry_chi : float
+
+    Returns
+    -------
+    PoseSolution
+        ``pose`` only when ``status == "ok"``.
+    """
+    if method not in _REFINERS:
+        raise ValueError(f"unknown method '{method}' (use one of {METHODS})")
+    K = len(cons)
+    if K == 0:
+        return _failed(STATUS_NO_DATA, cons, method, "no constraints at this epoch")
+    refine = _REFINERS[method]
+    starts = []
+    if prior is not None:
+        if K < MIN_CONSTRAINTS_PRIOR:
+            return _failed(
+                STATUS_TOO_FEW, cons, method, f"{K} constraints (< {MIN_CONSTRAINTS_PRIOR})"
+            )
+        starts.append(("prior", prior))
+    elif K < MIN_CONSTRAINTS_LINEAR:
+        return _failed(
+            STATUS_TOO_FEW, cons, method, f"{K} constraints (< {MIN_CONSTRAINTS_LINEAR}, no prior)"
+        )
+    best = None
+    total_it = 0
+    lin_status = None
+    for attempt in range(2):
+        if attempt == 0 and starts:
+            start = prior
+            used_prior = True
+        else:
+            if lin_status is not None:
+                break
+            start, lin_status = initial_pose_linear(cons)
+            used_prior = False
+            if start is None:
+                if best is None:
+                    return _failed(
+                        lin_status,
+                        cons,
+                        method,
+                        "linear initial value: " + lin_status.replace("_", " "),
+                        total_it,
+                    )
+                break
+        R, t, it, converged, extras = refine(
+            cons, start.R, start.t_mm, sigma_theta_rad, max_iter, xtol_mm
+        )
+        total_it += it
+        pose = Pose(R, t)
+        if extras is None:
+            extras = normal_matrix(cons, pose, sigma_theta_rad)
+        H, M, rw, w = extras
+        cost = float(rw @ rw)
+        cand = (cost, converged, pose, H, M, rw / w, used_prior)
+        if best is None or (converged and not best[1]) or (converged == best[1] and cost < best[0]):
+            best = cand
+        chi = np.sqrt(cost / K)
+        if converged and chi <= retry_chi:
+            break
+        if K < MIN_CONSTRAINTS_LINEAR:
+            break
+    cost, converged, pose, H, M, e, used_prior = best
+    # rank check and covariance on the diagonally scaled normal matrix
+    dH = np.sqrt(np.diag(H))
+    if not np.all(np.isfinite(H)) or np.any(dH == 0):
+        return _failed(STATUS_DEGENERATE, cons, method, "normal matrix singular", total_it)
+    Hs = H / np.outer(dH, dH)
+    lam, V = np.linalg.eigh(Hs)
+    if lam[0] < RANK_TOL * lam[-1]:
+        return _failed(
+            STATUS_DEGENERATE,
+            cons,
+            method,
+            f"normal matrix rank-deficient (eigenvalue ratio {lam[0] / lam[-1]:.1e})",
+            total_it,
+            used_prior,
+        )
+    if not converged:
+        return _failed(
+            STATUS_NOT_CONVERGED,
+            cons,
+            method,
+            f"no convergence in {max_iter} iterations",
+            total_it,
+            used_prior,
+        )
+    cov = M @ ((V / lam) @ V.T / np.outer(dH, dH)) @ M.T
+    vf = cost / (K - 6) if K > 6 else float("nan")
+    if scale_by_variance_factor and np.isfinite(vf):
+        cov = cov * vf
+    return PoseSolution(
+        status=STATUS_OK,
+        pose=pose,
+        cov_tangent=cov,
+        rms_mm=float(np.sqrt(e @ e / K)),
+        variance_factor=float(vf),
+        n_constraints=K,
+        n_receivers=_n_distinct(cons.receiver_index),
+        n_transmitters=_n_distinct(cons.transmitter_index),
+        iterations=total_it,
+        method=method,
+        used_prior=used_prior,
+    )
