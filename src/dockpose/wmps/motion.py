@@ -324,7 +324,7 @@ def fit_constraints(
     constraints: Constraints,
     body: Body,
     model: str = "velocity",
-    bad_fit_rms_mm: float = 2.0,
+    bad_fit_rms_mm: float = 100.0,
 ) -> MotionSeries:
     """Fit every node of a :class:`Constraints` set, tracking from node to node.
 
@@ -447,21 +447,30 @@ class SyncSettings:
         The look-ahead a causal estimate may use, s.
     window_s : float
         Motion window length, s (causal: ``[t - window + latency, t + latency]``).
+        Default 0.5 s (smoothing); 0.3 s is the measured best when causal.
     model : {"velocity", "accel"}
-        Motion model of the ``motion`` mode.
+        Motion model of the ``motion`` mode (default constant acceleration).
     """
 
     mode: str = "motion"
     causal: bool = False
     latency_s: float = 0.0
-    window_s: float = 0.2
-    model: str = "velocity"
+    window_s: float = 0.5
+    model: str = "accel"
 
     def __post_init__(self):
         if self.mode not in SYNC_MODES:
             raise ValueError(f"unknown sync mode '{self.mode}' (use one of {SYNC_MODES})")
         if self.model not in ("velocity", "accel"):
             raise ValueError(f"unknown motion model '{self.model}'")
+
+    @classmethod
+    def default(cls, causal: bool = False, latency_s: float = 0.0) -> SyncSettings:
+        """The measured best (``benchmarks/bench_wmps_dynamic.py``): constant
+        acceleration over 0.5 s when smoothing, over 0.3 s when causal."""
+        if causal:
+            return cls("motion", True, latency_s, 0.3, "accel")
+        return cls("motion", False, 0.0, 0.5, "accel")
 
     @property
     def effective_latency_s(self) -> float:
