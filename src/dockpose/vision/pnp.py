@@ -160,21 +160,23 @@ def _derivative_poly(quartics) -> list:
     return g
 
 
-def _second_derivative_at(quartics, x: float) -> float:
-    """``sum_k (f_k'^2 + f_k f_k'')`` at x (half of F'')."""
-    total = 0.0
+def _derivatives_at(quartics, x: float) -> tuple[float, float]:
+    """``(sum_k f_k f_k', sum_k (f_k'^2 + f_k f_k''))`` at x: half of F' and of F''."""
+    d1 = d2 = 0.0
     for a4, a3, a2, a1, a0 in quartics:
         f = (((a4 * x + a3) * x + a2) * x + a1) * x + a0
         f1 = ((4.0 * a4 * x + 3.0 * a3) * x + 2.0 * a2) * x + a1
         f2 = (12.0 * a4 * x + 6.0 * a3) * x + 2.0 * a2
-        total += f1 * f1 + f * f2
-    return total
+        d1 += f * f1
+        d2 += f1 * f1 + f * f2
+    return d1, d2
 
 
 def _candidate_ratios(quartics) -> list:
     """Candidate depth ratios x: positive real roots of F' that are minima of F.
 
-    All roots come from the companion matrix (LAPACK ``dgeev``).  Near-real
+    All roots come from the companion matrix (LAPACK ``dgeev``), real ones
+    polished by Newton's method.  Near-real
     complex pairs (|Im| <= 5 % |Re|) are kept by their real part: image noise can
     turn the shallow minimum of a near-ambiguous pose into such a pair.
     """
@@ -197,8 +199,19 @@ def _candidate_ratios(quartics) -> list:
         if re <= 0.0:
             continue
         if im == 0.0:
-            if _second_derivative_at(quartics, re) >= 0.0:
-                xs.append(re)
+            # a minimum of F; polish the eigenvalue by two Newton steps on F'
+            d1, d2 = _derivatives_at(quartics, re)
+            if d2 < 0.0:
+                continue
+            for _ in range(2):
+                if d2 <= 0.0:
+                    break
+                x_new = re - d1 / d2
+                if not x_new > 0.0:
+                    break
+                re = x_new
+                d1, d2 = _derivatives_at(quartics, re)
+            xs.append(re)
         elif im > 0.0 and im <= _NEAR_REAL * re:  # one of each conjugate pair
             xs.append(re)
     return xs
