@@ -582,3 +582,47 @@ def measure_frames(
         if progress is not None:
             progress(1)
     return out
+
+
+EXTRA_COLUMNS = (
+    "n_vertices_active",
+    "n_vertices_passive",
+    "rms_px_active",
+    "rms_px_passive",
+    "std_x_mm",
+    "std_y_mm",
+    "std_z_mm",
+    "std_rx_deg",
+    "std_ry_deg",
+    "std_rz_deg",
+)
+
+
+def measurement_columns(results: list[FrameMeasurement]) -> tuple[list, list[str], dict]:
+    """Per-frame output columns of a batch of measurements.
+
+    Parameters
+    ----------
+    results : list of FrameMeasurement
+
+    Returns
+    -------
+    poses : list of (Pose or None)
+        Measured ``P2A`` (None for a frame not measured).
+    status : list of str
+    extra : dict of str -> list
+        :data:`EXTRA_COLUMNS`: vertices used per mechanism, reprojection RMS (px)
+        and the standard deviations of ``P2A`` (mm, deg); NaN where not available.
+    """
+    poses = [r.P2A for r in results]
+    status = [r.status for r in results]
+    extra: dict[str, list] = {c: [] for c in EXTRA_COLUMNS}
+    for r in results:
+        extra["n_vertices_active"].append(int(r.active.n_vertices))
+        extra["n_vertices_passive"].append(int(r.passive.n_vertices))
+        extra["rms_px_active"].append(float(r.active.rms_px))
+        extra["rms_px_passive"].append(float(r.passive.rms_px))
+        std = r.std_xyz_mm_rxyz_deg()
+        for c, v in zip(EXTRA_COLUMNS[4:], std, strict=True):
+            extra[c].append(float(v))
+    return poses, status, extra

@@ -1,0 +1,129 @@
+"""``dockpose vision measure``: measure ``P2A`` in every frame of a frames file."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import click
+
+_PATH = click.Path(dir_okay=False, path_type=Path)
+
+
+def run_measure(camera_path, active_path, passive_path, frames_path, out_path, params, progress):
+    """Read the files, measure every frame, write the poses file; returns the results."""
+    from dockpose.io.vision_files import (
+        read_camera,
+        read_frames,
+        read_image,
+        read_mechanism,
+        write_poses,
+    )
+    from dockpose.vision.measure import FrameInput, measure_frames, measurement_columns
+
+    camera = read_camera(camera_path)
+    active = read_mechanism(active_path)
+    passive = read_mechanism(passive_path)
+    table = read_frames(frames_path)
+    frames = [
+        FrameInput(int(f), float(t), img, a, p)
+        for f, t, img, a, p in zip(
+            table.frames, table.times_s, table.images, table.A2A_home, table.P2A, strict=True
+        )
+    ]
+
+    def load(path):
+        img = read_image(path)
+        if img.shape != (camera.height, camera.width):
+            from dockpose.errors import InputError
+
+            raise InputError(
+                f"image is {img.shape[1]}x{img.shape[0]} px, the camera file says "
+                f"{camera.width}x{camera.height}",
+                source=str(path),
+            )
+        return img
+
+    if progress and len(frames) >= 10:
+        from rich.progress import Progress
+
+        with Progress(transient=True) as bar:
+            task = bar.add_task("measuring", total=len(frames))
+            results = measure_frames(
+                frames,
+                camera,
+                active,
+                passive,
+                load,
+                params,
+                progress=lambda n: bar.advance(task, n),
+            )
+    else:
+        results = measure_frames(frames, camera, active, passive, load, params)
+    meas = [m for _, m in results]
+    poses, status, extra = measurement_columns(meas)
+    write_poses(
+        out_path,
+        [fr.frame for fr in frames],
+        [fr.time_s for fr in frames],
+        poses,
+        status=status,
+        extra=extra,
+    )
+    return meas
+
+
+@click.command("measure")
+@click.option("--camera", "camera_path", required=True, type=_PATH, help="Camera file (YAML).")
+@click.option("--active", "active_path", required=True, type=_PATH, help="Active mechanism file.")
+@click.option(
+    "--passive", "passive_path", required=True, type=_PATH, help="Passive mechanism file."
+)
+@click.option("--frames", "frames_path", required=True, type=_PATH, help="Frames file (CSV).")
+@click.option("--out", "out_path", required=True, type=_PATH, help="Poses file to write (CSV).")
+@click.option(
+    "--margin-mm",
+    type=float,
+    default=None,
+    help="ROI margin per side for the error of the commanded poses (default 12 mm).",
+)
+@click.option(
+    "--no-subpixel", is_flag=True, help="Use the Hough lines as they are (the paper's method)."
+)
+@click.option(
+    "--no-bias-correction", is_flag=True, help="Skip the perspective centre-line correction."
+)
+@click.option("--quiet", is_flag=True, help="No progress bar or summary.")
+def measure(
+    camera_path,
+    active_path,
+    passive_path,
+    frames_path,
+    out_path,
+    margin_mm,
+    no_subpixel,
+    no_bias_correction,
+    quiet,
+):
+    """Measure P2A (passive mechanism in the active frame) in every frame.
+
+    One output row per frame: the spec's pose columns, then status, vertices used
+    per mechanism, reprojection RMS (px) and standard deviations.  A frame that
+    cannot be measured keeps its row with its status and empty pose fields.
+    """
+    from dockpose.vision.measure import MeasureParams
+
+    kw = {}
+    if margin_mm is not None:
+        if not margin_mm >= 0:
+            raise click.BadParameter("must be >= 0", param_hint="--margin-mm")
+        kw["margin_mm"] = margin_mm
+    params = MeasureParams(subpixel=not no_subpixel, bias_correction=not no_bias_correction, **kw)
+    meas = run_measure(
+        camera_path, active_path, passive_path, frames_path, out_path, params, not quiet
+    )
+    if not quiet:
+        counts = Counter(m.status for m in meas)
+        n_ok = counts.get("ok", 0)
+        summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+        click.echo(f"{n_ok}/{len(meas)} frames measured ({summary}); wrote {out_path}")
