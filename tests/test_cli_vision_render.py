@@ -1,0 +1,178 @@
+"""``dockpose vision render`` and ``dockpose vision calibrate`` run end to end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dockpose.cli.main import main
+from dockpose.geometry.transforms import pose_error
+from dockpose.io import vision_files as vf
+from dockpose.vision.calibrate import synthetic_views
+from dockpose.vision.camera import Camera
+
+
+def _run(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+def test_render_grid_two_frames(tmp_path, capsys):
+    out = tmp_path / "run"
+    code, stdout, err = _run(
+        [
+            "vision",
+            "render",
+            "--grid",
+            "table3",
+            "--groups",
+            "8",
+            "--limit",
+            "2",
+            "--seed",
+            "3",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    for name in ("frames.csv", "truth.csv", "camera.yaml", "active.yaml", "passive.yaml"):
+        assert (out / name).is_file()
+    frames = vf.read_frames(out / "frames.csv")  # checks the images exist
+    truth = vf.read_truth(out / "truth.csv")
+    assert list(frames.frames) == [0, 1] == list(truth.frames)
+    img, bits = vf.read_image(frames.images[0], return_bits=True)
+    assert img.shape == (2048, 2048) and bits == 8
+    # commanded = Table 3 group 8 first rows; truth differs by the stated platform error
+    np.testing.assert_allclose(frames.P2A_rows[0], [-10, -10, 40, -2, -2, -2])
+    dt, dang = pose_error(truth.P2A[0], frames.P2A[0])
+    assert 0 < dt < 5.0 and 0 < np.rad2deg(dang) < 1.0
+    # true pose chain is consistent
+    cam = vf.read_camera(out / "camera.yaml")
+    for A2C, P2C, P2A in zip(truth.A2C, truth.P2C, truth.P2A, strict=True):
+        np.testing.assert_allclose((A2C.inverse() @ P2C).matrix4(), P2A.matrix4(), atol=1e-9)
+    assert cam.width == 2048
+
+
+def test_render_from_poses_file_16bit_no_noise(tmp_path, capsys):
+    poses = tmp_path / "cmd.csv"
+    vf.write_poses(poses, [7], [0.5], np.array([[3.0, -2.0, 75.0, 0.5, -0.5, 1.0]]))
+    cam_path = tmp_path / "cam.yaml"
+    cam = Camera.paper_default()
+    vf.write_camera(
+        cam_path, Camera(1024, 1024, cam.K * [[0.5], [0.5], [1]], cam.dist, cam.A_home2C)
+    )
+    out = tmp_path / "run"
+    code, _, err = _run(
+        [
+            "vision",
+            "render",
+            "--camera",
+            str(cam_path),
+            "--poses",
+            str(poses),
+            "--noise",
+            "none",
+            "--bits",
+            "16",
+            "--platform-error-mm",
+            "0",
+            "--platform-error-deg",
+            "0",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    frames = vf.read_frames(out / "frames.csv")
+    truth = vf.read_truth(out / "truth.csv")
+    assert list(frames.frames) == [7] and frames.times_s[0] == 0.5
+    np.testing.assert_allclose(truth.P2A_rows[0], [3.0, -2.0, 75.0, 0.5, -0.5, 1.0], atol=1e-9)
+    img, bits = vf.read_image(frames.images[0], return_bits=True)
+    assert bits == 16 and img.shape == (1024, 1024)
+
+
+def test_render_bad_input(tmp_path, capsys):
+    code, _, err = _run(["vision", "render", "--out", str(tmp_path / "o")], capsys)
+    assert code != 0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("id: x\n")
+    code, _, err = _run(
+        [
+            "vision",
+            "render",
+            "--grid",
+            "table3",
+            "--limit",
+            "1",
+            "--active",
+            str(bad),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capsys,
+    )
+    assert code == 1 and err.startswith("error: ") and "bad.yaml" in err and "petals" in err
+
+
+def test_calibrate_cli(tmp_path, capsys, rng):
+    cam = Camera(
+        800, 600, [[620.0, 0, 398.0], [0, 618.0, 303.0], [0, 0, 1]], [-0.06, 0.01, 0, 0, 0]
+    )
+    images, _ = synthetic_views(cam, (9, 6), 20.0, 8, rng, distance_mm=300.0)
+    for i, im in enumerate(images):
+        vf.write_image(tmp_path / "cb" / f"v{i}.png", im)
+    out = tmp_path / "cal.yaml"
+    code, stdout, err = _run(
+        [
+            "vision",
+            "calibrate",
+            "--images",
+            str(tmp_path / "cb" / "*.png"),
+            "--pattern",
+            "9x6",
+            "--square-mm",
+            "20",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    got = vf.read_camera(out)
+    np.testing.assert_allclose(got.K[[0, 1, 0, 1], [0, 1, 2, 2]], [620, 618, 398, 303], atol=1.0)
+    assert "RMS" in stdout
+    # no images / no board found: one-line errors
+    code, _, err = _run(
+        [
+            "vision",
+            "calibrate",
+            "--images",
+            str(tmp_path / "none" / "*.png"),
+            "--square-mm",
+            "20",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 1 and "no image files match" in err
+    vf.write_image(tmp_path / "blank" / "b.png", np.zeros((60, 80), np.uint8))
+    code, _, err = _run(
+        [
+            "vision",
+            "calibrate",
+            "--images",
+            str(tmp_path / "blank" / "*.png"),
+            "--square-mm",
+            "20",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 1 and "found in 0 of 1" in err and err.count("\n") == 1
