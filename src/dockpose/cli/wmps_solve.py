@@ -1,0 +1,331 @@
+"""``dockpose wmps solve`` and ``dockpose wmps locate``: poses and points from raw events."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+import numpy as np
+
+from dockpose.errors import InputError
+
+ARCSEC_RAD = np.pi / (180.0 * 3600.0)
+POSE_EXTRA = (
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "rms_mm",
+    "n_constraints",
+    "n_receivers",
+    "n_transmitters",
+    "sd_x_mm",
+    "sd_y_mm",
+    "sd_z_mm",
+    "sd_rx_deg",
+    "sd_ry_deg",
+    "sd_rz_deg",
+)
+POINT_COLUMNS = (
+    "time_s",
+    "receiver",
+    "x_mm",
+    "y_mm",
+    "z_mm",
+    "sd_x_mm",
+    "sd_y_mm",
+    "sd_z_mm",
+    "rms_mm",
+    "n_planes",
+    "n_transmitters",
+    "status",
+)
+
+
+def _common_options(f):
+    opts = [
+        click.option(
+            "--network",
+            "network_path",
+            type=click.Path(dir_okay=False),
+            required=True,
+            help="Network YAML (transmitters).",
+        ),
+        click.option(
+            "--body",
+            "body_path",
+            type=click.Path(dir_okay=False),
+            required=True,
+            help="Body YAML (receivers in the BCS).",
+        ),
+        click.option(
+            "--events",
+            "events_path",
+            type=click.Path(dir_okay=False),
+            required=True,
+            help="Events file (.csv or .parquet), spec columns time_s,receiver,transmitter,kind.",
+        ),
+        click.option(
+            "--rate",
+            type=click.FloatRange(min=0, min_open=True),
+            default=20.0,
+            show_default=True,
+            help="Time nodes per second.",
+        ),
+        click.option(
+            "--angle-sigma-arcsec",
+            type=click.FloatRange(min=0, min_open=True),
+            default=2.0,
+            show_default=True,
+            help="1-sigma head-angle noise for weights and covariance, arcsec.",
+        ),
+        click.option("--skip-bad-rows", is_flag=True, help="Skip (and count) bad event rows."),
+        click.option(
+            "--start",
+            type=float,
+            default=None,
+            help="First node, s (default: first event + the longest nominal revolution).",
+        ),
+        click.option(
+            "--end", type=float, default=None, help="Last node time, s (default: last event)."
+        ),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def _load(network_path, body_path, events_path, skip_bad_rows):
+    """Read the three inputs and compute the head angles (spec rule)."""
+    from dockpose.io.wmps_files import read_body, read_events, read_network
+    from dockpose.wmps.angles import hits_from_events
+
+    network = read_network(network_path)
+    body = read_body(body_path)
+    events, report = read_events(events_path, network, body, skip_bad_rows=skip_bad_rows)
+    if len(events) == 0:
+        raise InputError("no events to solve (the file has no data rows)", source=events_path)
+    hits = hits_from_events(events, network)
+    n_nosync = hits.dropped.get("no_sync_from_transmitter", 0)
+    if n_nosync and not skip_bad_rows:
+        n_tx = len(network)
+        key = events.receiver_index * n_tx + events.transmitter_index
+        has_sync = np.zeros(len(body) * n_tx, bool)
+        has_sync[key[events.kind == 0]] = True
+        lost = hits.dropped_event_index[~has_sync[key[hits.dropped_event_index]]]
+        row = int(lost[0])
+        raise InputError(
+            f"missing sync: receiver '{body.receiver_ids[events.receiver_index[row]]}' has "
+            f"plane hits of transmitter '{network.ids[events.transmitter_index[row]]}' but no "
+            f"sync from it ({n_nosync} such hits, first at time_s={events.times_s[row]:.9f}; "
+            "--skip-bad-rows drops them)",
+            source=events_path,
+            key="kind",
+        )
+    if len(hits) == 0:
+        raise InputError(
+            "no plane hit can be given a head angle (no sync/plane events)", source=events_path
+        )
+    return network, body, events, report, hits
+
+
+def _nodes(events, network, rate, start, end):
+    from dockpose.wmps.sync import node_times
+
+    t0 = float(events.times_s[0]) + max(tx.period_s for tx in network) if start is None else start
+    t1 = float(events.times_s[-1]) if end is None else end
+    if t1 < t0:
+        raise InputError(f"no time nodes: start {t0:.6f} s is after end {t1:.6f} s", key="--start")
+    return node_times(t0, t1, rate)
+
+
+def _progress(total: int, label: str):
+    from rich.console import Console
+    from rich.progress import Progress
+
+    return Progress(
+        *Progress.get_default_columns(),
+        console=Console(stderr=True),
+        transient=True,
+        disable=not sys.stderr.isatty() or total < 200,
+    )
+
+
+def _drop_text(hits, report) -> str:
+    parts = [f"{report.n_skipped} bad rows skipped"]
+    if hits.n_dropped:
+        why = ", ".join(f"{k} {v}" for k, v in hits.dropped.items() if v)
+        parts.append(f"{hits.n_dropped} plane hits without an angle ({why})")
+    if hits.n_bridged:
+        parts.append(f"{hits.n_bridged} hits across a missing sync")
+    return "; ".join(parts)
+
+
+@click.command("solve")
+@_common_options
+@click.option(
+    "--out", "out_path", type=click.Path(dir_okay=False), required=True, help="Poses CSV to write."
+)
+@click.option(
+    "--method",
+    type=click.Choice(["manifold", "paper"]),
+    default="manifold",
+    show_default=True,
+    help="Refinement: LM on SO(3) x R^3, or the paper's 12 unknowns + orthogonality penalty.",
+)
+@click.option(
+    "--tum",
+    "tum_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Also write a TUM trajectory (s, m, quaternion).",
+)
+@click.option(
+    "--sync",
+    type=click.Choice(["none", "lagrange1", "lagrange2", "motion"]),
+    default="none",
+    show_default=True,
+    help="Transmitter synchronisation: none = latest revolution taken as simultaneous.",
+)
+def solve(
+    network_path,
+    body_path,
+    events_path,
+    rate,
+    angle_sigma_arcsec,
+    skip_bad_rows,
+    start,
+    end,
+    out_path,
+    method,
+    tum_path,
+    sync,
+):
+    """Measure the body pose (BCS -> GCS) at time nodes from raw wMPS events.
+
+    Writes the spec's poses CSV (seven pose columns, then status, quaternion,
+    residual RMS, constraint counts and standard deviations) and prints a
+    one-line summary.
+    """
+    import functools
+
+    from dockpose.io.poses_csv import write_poses
+    from dockpose.io.tum import write_tum
+    from dockpose.wmps.epochs import measure_epochs
+
+    if sync == "motion":
+        raise InputError(
+            "sync mode 'motion' fits pose and twist and is not available in 'wmps solve' "
+            "(use none, lagrange1 or lagrange2)",
+            key="--sync",
+        )
+    builder = None
+    if sync in ("lagrange1", "lagrange2"):
+        from dockpose.wmps.sync import constraints_lagrange
+
+        builder = functools.partial(constraints_lagrange, order=int(sync[-1]))
+    network, body, events, report, hits = _load(network_path, body_path, events_path, skip_bad_rows)
+    nodes = _nodes(events, network, rate, start, end)
+    with _progress(len(nodes), "solve") as bar:
+        task = bar.add_task("solving epochs", total=len(nodes))
+        series = measure_epochs(
+            hits,
+            network,
+            body,
+            nodes,
+            method=method,
+            sigma_theta_rad=angle_sigma_arcsec * ARCSEC_RAD,
+            builder=builder,
+            progress=lambda k: bar.update(task, completed=k),
+        )
+    X = series.xyz_euler_deg()
+    q = series.quat_wxyz()
+    sd = series.sd_user()
+    ok = series.ok
+    sd[~ok] = np.nan
+    extra = {
+        "qw": q[:, 0],
+        "qx": q[:, 1],
+        "qy": q[:, 2],
+        "qz": q[:, 3],
+        "rms_mm": series.column("rms_mm").astype(float),
+        "n_constraints": series.column("n_constraints").astype(int),
+        "n_receivers": series.column("n_receivers").astype(int),
+        "n_transmitters": series.column("n_transmitters").astype(int),
+    }
+    for j, name in enumerate(POSE_EXTRA[8:]):
+        extra[name] = sd[:, j]
+    write_poses(out_path, nodes, X, series.status, extra=extra)
+    if tum_path:
+        write_tum(tum_path, nodes, series.t_mm(), q, ok=ok)
+    counts = series.status_counts()
+    by = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+    click.echo(
+        f"solved {int(ok.sum())}/{len(nodes)} epochs ({by}); method {method}, sync {sync}; "
+        f"{_drop_text(hits, report)}; wrote {out_path}"
+    )
+
+
+def _write_points_csv(path, points) -> int:
+    """The locate output: one row per node per receiver (columns ``POINT_COLUMNS``)."""
+    from dockpose.io.common import format_fixed, open_text
+
+    T, M = points.status.shape
+    sd = points.sd_mm()
+    times = format_fixed(np.repeat(points.times_s, M), 12)
+    flat = {
+        "x": points.x_gcs_mm.reshape(-1, 3),
+        "sd": sd.reshape(-1, 3),
+        "rms": points.rms_mm.reshape(-1),
+    }
+    cols = [format_fixed(flat["x"][:, j], 9) for j in range(3)]
+    cols += [format_fixed(flat["sd"][:, j], 9) for j in range(3)]
+    cols.append(format_fixed(flat["rms"], 9))
+    rx = np.tile(np.asarray(points.receiver_ids, dtype=object), T)
+    npl = points.n_planes.reshape(-1)
+    ntx = points.n_transmitters.reshape(-1)
+    st = points.status.reshape(-1)
+    with open_text(path, "w") as fh:
+        fh.write(",".join(POINT_COLUMNS) + "\n")
+        for i in range(T * M):
+            vals = [c[i] if c[i].lower() != "nan" else "" for c in cols]
+            fh.write(
+                ",".join([times[i], str(rx[i]), *vals, str(npl[i]), str(ntx[i]), str(st[i])]) + "\n"
+            )
+    return T * M
+
+
+@click.command("locate")
+@_common_options
+@click.option(
+    "--out", "out_path", type=click.Path(dir_okay=False), required=True, help="Points CSV to write."
+)
+def locate(
+    network_path,
+    body_path,
+    events_path,
+    rate,
+    angle_sigma_arcsec,
+    skip_bad_rows,
+    start,
+    end,
+    out_path,
+):
+    """GCS coordinates of every receiver at time nodes (>= 2 transmitters each).
+
+    Writes one row per node per receiver: time_s, receiver, x/y/z (mm), their
+    standard deviations, residual RMS, planes and transmitters used, status.
+    """
+    from dockpose.wmps.locate import locate_points
+
+    network, body, events, report, hits = _load(network_path, body_path, events_path, skip_bad_rows)
+    nodes = _nodes(events, network, rate, start, end)
+    pts = locate_points(
+        hits, network, nodes, angle_sigma_arcsec * ARCSEC_RAD, n_receivers=len(body)
+    )
+    n = _write_points_csv(out_path, pts)
+    ok = int(pts.ok.sum())
+    click.echo(
+        f"located {ok}/{n} receiver-nodes ({len(nodes)} nodes x {len(body)} receivers); "
+        f"{_drop_text(hits, report)}; wrote {out_path}"
+    )
