@@ -386,7 +386,7 @@ BAD_CASES = [
     ("0.125,R1,T1,plane3", "unknown kind 'plane3'"),
     ("0.125,R1,T1", "wrong number of fields"),
     ("0.125,R1,T1,sync,extra", "wrong number of fields"),
-    ("0.05,R1,T1,sync", "time goes backwards"),
+    ("0.05,R1,T1,sync", "time goes backwards|out of order"),
 ]
 
 
@@ -722,3 +722,25 @@ def test_events_empty_write_and_read(tmp_path, net, body):
     assert (tmp_path / "e.csv").read_text() == "time_s,receiver,transmitter,kind\n"
     with pytest.raises(InputError, match="no rows"):
         read_events(tmp_path / "e.csv", net, body)
+
+
+@given(st.lists(st.integers(0, 6), min_size=1, max_size=9))
+@settings(max_examples=150, deadline=None)
+def test_skip_drops_the_fewest_rows_to_restore_time_order(values):
+    from itertools import combinations
+
+    from dockpose.io.wmps_files import _order_bad
+
+    t = np.array(values, dtype=float)
+    bad = _order_bad(t)
+    kept = t[~bad]
+    assert np.all(np.diff(kept) >= 0)
+    # brute force: the longest in-order subsequence
+    n = len(t)
+    best = max(
+        k
+        for k in range(1, n + 1)
+        for c in combinations(range(n), k)
+        if np.all(np.diff(t[list(c)]) >= 0)
+    )
+    assert len(kept) == best

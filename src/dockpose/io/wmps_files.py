@@ -12,6 +12,7 @@ line 1; Parquet: data row, first is row 1) or the key (YAML path, e.g.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -416,30 +417,59 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
     return t, ~np.isfinite(t)
 
 
-def _order_bad(t: np.ndarray) -> np.ndarray:
-    """Rows that break the time order (among rows already valid), as a bool mask.
+def _longest_in_order(values: list[float]) -> list[int]:
+    """Indices of a longest non-decreasing subsequence of ``values`` (patience sort)."""
+    tails: list[float] = []  # smallest tail value of an in-order run of each length
+    tail_idx: list[int] = []
+    parent = [-1] * len(values)
+    for i, v in enumerate(values):
+        k = bisect.bisect_right(tails, v)
+        if k == len(tails):
+            tails.append(v)
+            tail_idx.append(i)
+        else:
+            tails[k] = v
+            tail_idx[k] = i
+        parent[i] = tail_idx[k - 1] if k > 0 else -1
+    out = []
+    i = tail_idx[-1] if tail_idx else -1
+    while i >= 0:
+        out.append(i)
+        i = parent[i]
+    return out[::-1]
 
-    An isolated outlier (a row out of order with both its neighbours while the
-    neighbours are in order with each other) is the bad row; otherwise a row
-    earlier than the latest time before it is bad.
+
+def _order_bad(t: np.ndarray) -> np.ndarray:
+    """Fewest rows to drop so that the rest are in time order, as a bool mask.
+
+    A row not earlier than any row before it and not later than any row after it
+    (an "anchor") is in every such choice; between anchors the rows within the
+    anchors' times are reduced to a longest non-decreasing run, the others dropped.
     """
     n = len(t)
     bad = np.zeros(n, dtype=bool)
-    if n < 2:
+    if n < 2 or np.all(np.diff(t) >= 0):
         return bad
-    d = np.diff(t)
-    if np.all(d >= 0):
-        return bad
-    if n >= 3:
-        prev, cur, nxt = t[:-2], t[1:-1], t[2:]
-        iso = (prev <= nxt) & ((cur < prev) | (cur > nxt))
-        bad[1:-1] = iso
-    keep = np.flatnonzero(~bad)
-    tk = t[keep]
-    cm = np.maximum.accumulate(tk)
-    late = np.zeros(len(tk), dtype=bool)
-    late[1:] = tk[1:] < cm[:-1]
-    bad[keep[late]] = True
+    pre = np.concatenate([[-np.inf], np.maximum.accumulate(t)[:-1]])
+    suf = np.concatenate([np.minimum.accumulate(t[::-1])[::-1][1:], [np.inf]])
+    anchor = (t >= pre) & (t <= suf)
+    loose = np.flatnonzero(~anchor)
+    # runs of consecutive non-anchor rows
+    starts = loose[np.concatenate([[True], np.diff(loose) > 1])]
+    ends = loose[np.concatenate([np.diff(loose) > 1, [True]])]
+    for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+        lo = t[a - 1] if a > 0 else -np.inf
+        hi = t[b + 1] if b + 1 < n else np.inf
+        idx = np.arange(a, b + 1)
+        seg = t[idx]
+        inside = (seg >= lo) & (seg <= hi)
+        bad[idx[~inside]] = True
+        cand = idx[inside]
+        # run backwards on the negated times: among equally long choices this keeps
+        # the earlier rows, so a row that goes back in time is the one dropped
+        m = len(cand)
+        keep = {m - 1 - k for k in _longest_in_order((-t[cand][::-1]).tolist())}
+        bad[cand[[k for k in range(len(cand)) if k not in keep]]] = True
     return bad
 
 
@@ -483,28 +513,28 @@ def _read_events_table(path: Path, source: str):
             line=1,
             key=missing[0],
         )
-    invalid: list[tuple[int, str]] = []
-
-    def on_invalid(row):
-        text = row.text or ""
-        if text.strip() == "":
-            return "skip"  # blank line: not data
-        invalid.append(
-            (
-                row.number,
-                f"wrong number of fields: {row.actual_columns} instead of "
-                f"{row.expected_columns}: {text[:60]!r}",
-            )
-        )
-        return "skip"
-
     column_types = {c: pa.string() for c in names}
     for c in EVENT_COLUMNS[1:]:
         column_types[c] = pa.dictionary(pa.int32(), pa.string())
-    try:
+
+    def parse(use_threads: bool):
+        # rows the parser drops: (line, message); message None for whitespace-only lines
+        dropped: list[tuple[int | None, str | None]] = []
+
+        def on_invalid(row):
+            text = row.text or ""
+            msg = None
+            if text.strip():
+                msg = (
+                    f"wrong number of fields: {row.actual_columns} instead of "
+                    f"{row.expected_columns}: {text[:60]!r}"
+                )
+            dropped.append((row.number, msg))
+            return "skip"
+
         table = pcsv.read_csv(
             path,
-            read_options=pcsv.ReadOptions(use_threads=False, block_size=1 << 24),
+            read_options=pcsv.ReadOptions(use_threads=use_threads, block_size=1 << 24),
             parse_options=pcsv.ParseOptions(
                 invalid_row_handler=on_invalid, ignore_empty_lines=False
             ),
@@ -515,9 +545,15 @@ def _read_events_table(path: Path, source: str):
                 quoted_strings_can_be_null=False,
             ),
         )
+        return table, dropped
+
+    try:
+        table, dropped = parse(use_threads=True)
+        if dropped:  # line numbers are only known without threads: parse again
+            table, dropped = parse(use_threads=False)
     except pa.ArrowInvalid as exc:
         raise InputError(f"cannot parse CSV: {exc}", source=source) from None
-    return table, invalid, names
+    return table, dropped, names
 
 
 def read_events(
@@ -556,7 +592,7 @@ def read_events(
     """
     path = Path(path)
     source = str(path)
-    table, invalid, _ = _read_events_table(path, source)
+    table, dropped, _ = _read_events_table(path, source)
     is_parquet = path.suffix.lower() in (".parquet", ".pq")
     n = table.num_rows
 
@@ -578,7 +614,8 @@ def read_events(
 
     # 1-based line of each table row: rows are consecutive physical lines after the
     # header, except the wrong-field-count rows that the parser dropped.
-    inv_lines = np.array(sorted(ln for ln, _ in invalid), dtype=np.int64)
+    inv_lines = np.array(sorted(ln for ln, _ in dropped), dtype=np.int64)
+    invalid = [(ln, msg) for ln, msg in dropped if msg is not None]
 
     def line_of(rows: np.ndarray) -> np.ndarray:
         rows = np.asarray(rows, dtype=np.int64)
@@ -603,8 +640,7 @@ def read_events(
     valid = (reasons == 0) & ~blank
     vidx = np.flatnonzero(valid)
     if skip_bad_rows:
-        order_bad = _order_bad(t[vidx])
-        reasons[vidx[order_bad]] = 5
+        reasons[vidx[_order_bad(t[vidx])]] = 6
     else:
         k = _first_order_break(t[vidx])
         if k is not None:
@@ -629,8 +665,19 @@ def read_events(
         if code == 4:
             raw = table.column("kind").slice(row, 1).to_pylist()[0]
             return f"unknown kind {raw!r} (expected sync, plane1 or plane2)"
-        before = t[vidx[vidx < row][-1]] if np.any(vidx < row) else float("nan")
-        return f"time goes backwards: {t[row]!r} s after {before!r} s (rows must be in time order)"
+        earlier = vidx[(vidx < row) & (reasons[vidx] == 0)]
+        later = vidx[(vidx > row) & (reasons[vidx] == 0)]
+        if code == 6:
+            around = [f"{float(t[r[0]])!r} s" for r in (earlier[-1:], later[:1]) if len(r)]
+            return (
+                f"time {float(t[row])!r} s out of order between the rows kept around it "
+                f"({' and '.join(around)}); rows must be in time order"
+            )
+        latest = float(np.max(t[earlier])) if len(earlier) else float("nan")
+        return (
+            f"time goes backwards: {float(t[row])!r} s after {latest!r} s "
+            "(rows must be in time order)"
+        )
 
     problems = [(ln, msg) for ln, msg in invalid]
     if len(bad_rows):
