@@ -744,3 +744,14 @@ def test_skip_drops_the_fewest_rows_to_restore_time_order(values):
         if np.all(np.diff(t[list(c)]) >= 0)
     )
     assert len(kept) == best
+
+
+def test_events_row_of_empty_fields_is_bad_but_blank_line_is_not(tmp_path, net, body):
+    text = "time_s,receiver,transmitter,kind\r\n0.1,R1,T1,sync\r\n\r\n,,,\r\n0.3,R1,T1,sync\r\n\r\n"
+    path = write_text(tmp_path / "e.csv", text)
+    with pytest.raises(InputError) as e:
+        read_events(path, net, body)
+    assert_error(e, path, line=4, text="not a finite number")
+    ev, report = read_events(path, net, body, skip_bad_rows=True)
+    assert report.n_rows == 3 and report.n_skipped == 1
+    np.testing.assert_array_equal(ev.times_s, [0.1, 0.3])

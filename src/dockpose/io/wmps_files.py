@@ -600,18 +600,6 @@ def read_events(
     rcv = _codes_of(table.column("receiver"), body.receiver_ids)
     trm = _codes_of(table.column("transmitter"), tuple(network.ids))
     knd = _codes_of(table.column("kind"), KIND_NAMES)
-    # rows that are entirely empty (blank lines, kept by ignore_empty_lines=False)
-    blank = np.zeros(n, dtype=bool)
-    if not is_parquet and np.any(bad_time):
-        cand = np.flatnonzero(bad_time & (rcv < 0) & (trm < 0) & (knd < 0))
-        if len(cand):
-            tc = table.take(cand)
-            allempty = np.ones(len(cand), dtype=bool)
-            for c in EVENT_COLUMNS:
-                vals = _strings_of(tc.column(c))
-                allempty &= np.array([v.strip() == "" for v in vals], dtype=bool)
-            blank[cand[allempty]] = True
-
     # 1-based line of each table row: rows are consecutive physical lines after the
     # header, except the wrong-field-count rows that the parser dropped.
     inv_lines = np.array(sorted(ln for ln, _ in dropped), dtype=np.int64)
@@ -630,6 +618,28 @@ def read_events(
 
     def where(rows: np.ndarray) -> list[int]:
         return (rows + 1 if is_parquet else line_of(rows)).tolist()
+
+    # blank lines (kept as all-empty rows by ignore_empty_lines=False) are not data;
+    # a row of empty fields such as ",,," is a bad row.  Only looked at when present.
+    blank = np.zeros(n, dtype=bool)
+    if not is_parquet and np.any(bad_time):
+        cand = np.flatnonzero(bad_time & (rcv < 0) & (trm < 0) & (knd < 0))
+        if len(cand):
+            tc = table.take(cand)
+            allempty = np.ones(len(cand), dtype=bool)
+            for c in EVENT_COLUMNS:
+                vals = _strings_of(tc.column(c))
+                allempty &= np.array([v.strip() == "" for v in vals], dtype=bool)
+            cand = cand[allempty]
+        if len(cand):
+            wanted = dict(zip(line_of(cand).tolist(), cand.tolist(), strict=True))
+            last = max(wanted)
+            with open(path, "rb") as fh:
+                for line_no, raw in enumerate(fh, start=1):
+                    if line_no in wanted and not raw.strip():
+                        blank[wanted[line_no]] = True
+                    if line_no >= last:
+                        break
 
     reasons = np.zeros(n, dtype=np.int8)  # 0 ok, 1 time, 2 receiver, 3 transmitter, 4 kind, 5 order
     reasons[(knd < 0)] = 4
