@@ -32,8 +32,10 @@ result, and compositing them together leaves no seam at the joints.
 - **Sensor.**  Electrons = irradiance * ``full_well_e``; shot noise is Poisson:
   drawn exactly for pixels with fewer than 100 expected electrons and from its
   normal approximation (mean = variance = expected count) above, which is
-  indistinguishable at those counts and 5x faster; then Gaussian read noise of
-  ``read_noise_e``; then quantisation to 8 or 16 bits (full well = full scale).
+  indistinguishable at those counts and much faster; plus Gaussian read noise
+  of ``read_noise_e`` (the normal draws come from OpenCV's ``cv2.randn``,
+  seeded from the numpy ``rng`` given, so frames are repeatable); then
+  quantisation to 8 or 16 bits (full well = full scale).
 - **Partial views.**  Whatever falls outside the image is cut; bars with a
   corner less than 1 mm in front of the camera are not drawn.
 
@@ -156,6 +158,21 @@ def _halfplane_coverage(d, a, b):
     return np.where(d >= h, 1.0, out)
 
 
+def _ideal_gradient(mx, my, yy, xx, n):
+    """``J^T n`` at real pixels ``(yy, xx)``: the gradient of ``n . ideal(u, v)``.
+
+    Central differences of the ideal-pixel map (one-sided at the image border).
+    """
+    h, w = mx.shape
+    xp, xm = np.minimum(xx + 1, w - 1), np.maximum(xx - 1, 0)
+    yp, ym = np.minimum(yy + 1, h - 1), np.maximum(yy - 1, 0)
+    dx = np.maximum(xp - xm, 1)
+    dy = np.maximum(yp - ym, 1)
+    gx = (n[0] * (mx[yy, xp] - mx[yy, xm]) + n[1] * (my[yy, xp] - my[yy, xm])) / dx
+    gy = (n[0] * (mx[yp, xx] - mx[ym, xx]) + n[1] * (my[yp, xx] - my[ym, xx])) / dy
+    return gx, gy
+
+
 def _quad_window(camera: Camera, quad_C, n_samples: int, pad: int):
     """Bounding box (x0, x1, y0, y1), end-exclusive, of a quad's image; None if invisible."""
     q = np.asarray(quad_C, dtype=float)
@@ -201,15 +218,11 @@ def quad_coverage(camera: Camera, quad_C, window, gradient: float = 0.0):
     q = np.asarray(quad_C, dtype=float)
     p = q[:, :2] / q[:, 2:3]
     p = p @ camera.K[:2, :2].T + camera.K[:2, 2]  # ideal pixel coordinates of the corners
-    if camera.has_distortion:
+    distorted = camera.has_distortion
+    if distorted:
         mx, my = ideal_pixel_map(camera)
         qx = mx[y0:y1, x0:x1]
         qy = my[y0:y1, x0:x1]
-        # Jacobian d(ideal)/d(real) by central differences (one-sided at borders)
-        jxx = np.gradient(qx, axis=1) if qx.shape[1] > 1 else np.ones_like(qx)
-        jxy = np.gradient(qx, axis=0) if qx.shape[0] > 1 else np.zeros_like(qx)
-        jyx = np.gradient(qy, axis=1) if qy.shape[1] > 1 else np.zeros_like(qy)
-        jyy = np.gradient(qy, axis=0) if qy.shape[0] > 1 else np.ones_like(qy)
     else:
         qx, qy = np.meshgrid(np.arange(x0, x1, dtype=float), np.arange(y0, y1, dtype=float))
     centre = p.mean(axis=0)
@@ -219,24 +232,23 @@ def quad_coverage(camera: Camera, quad_C, window, gradient: float = 0.0):
         n = np.array([-e[1], e[0]]) / max(np.hypot(*e), 1e-12)
         if n @ (centre - p[i]) < 0:
             n = -n
-        s = (qx - p[i, 0]) * n[0] + (qy - p[i, 1]) * n[1]
-        if camera.has_distortion:
-            gx = jxx * n[0] + jyx * n[1]
-            gy = jxy * n[0] + jyy * n[1]
-            g = np.maximum(np.hypot(gx, gy), 1e-12)
-            d = s / g
-            ax, ay = np.abs(gx) / g, np.abs(gy) / g
-            a, b = np.maximum(ax, ay), np.minimum(ax, ay)
+        s = (qx - p[i, 0]) * n[0] + (qy - p[i, 1]) * n[1]  # signed distance, ideal px
+        c = (s > 0).astype(float)
+        if distorted:
+            # real-pixel distance d = s / |J^T n| with J = d(ideal)/d(real); only the
+            # band near the edge needs it (|J^T n| < 1.6 assumed: moderate distortion)
+            iy, ix = np.nonzero(np.abs(s) < 1.2)
+            if len(iy):
+                gx, gy = _ideal_gradient(mx, my, iy + y0, ix + x0, n)
+                g = np.maximum(np.hypot(gx, gy), 1e-12)
+                d = s[iy, ix] / g
+                ax, ay = np.abs(gx) / g, np.abs(gy) / g
+                c[iy, ix] = _halfplane_coverage(d, np.maximum(ax, ay), np.minimum(ax, ay))
         else:
-            d = s
-            ax, ay = abs(n[0]), abs(n[1])
-            a, b = max(ax, ay), min(ax, ay)
-        band = np.abs(d) < 0.75
-        c = (d > 0).astype(float)
-        if np.any(band):
-            aa = a[band] if np.ndim(a) else a
-            bb = b[band] if np.ndim(b) else b
-            c[band] = _halfplane_coverage(d[band], aa, bb)
+            band = np.abs(s) < 0.75
+            if np.any(band):
+                ax, ay = abs(n[0]), abs(n[1])
+                c[band] = _halfplane_coverage(s[band], max(ax, ay), min(ax, ay))
         cov *= c
     level = None
     if gradient:
@@ -307,7 +319,7 @@ def render_patches(camera: Camera, patches, background: float, blur_sigma_px: fl
 
     Patches are composited far to near (:attr:`Patch.depth_mm`), then blurred.
     """
-    img = np.full((camera.height, camera.width), background, dtype=np.float64)
+    img = np.full((camera.height, camera.width), background, dtype=np.float32)
     pad = 2
     for patch in sorted(patches, key=lambda p: -p.depth_mm):
         quads = np.asarray(patch.quads_C, dtype=float)
@@ -335,7 +347,6 @@ def render_patches(camera: Camera, patches, background: float, blur_sigma_px: fl
             value = np.where(cov_sum > 0, val_sum / np.maximum(cov_sum, 1e-12), 0.0)
         region = img[y0:y1, x0:x1]
         img[y0:y1, x0:x1] = region * (1.0 - alpha) + alpha * value
-    img = img.astype(np.float32)
     if blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), sigmaX=blur_sigma_px, sigmaY=blur_sigma_px)
     return img
@@ -355,9 +366,12 @@ def sensor_image(irradiance, params: RenderParams, rng: np.random.Generator | No
             raise ValueError("a numpy Generator is needed for noisy images")
         fw = np.float32(params.full_well_e)
         e = np.maximum(x, 0.0) * fw
-        # shot (variance e) and read noise (variance r^2) in one normal draw
+        # shot (variance e) and read noise (variance r^2) in one normal draw; OpenCV's
+        # generator (seeded from rng, so images are repeatable) is 4x faster than numpy's
         sd = cv2.sqrt(e + np.float32(params.read_noise_e**2))
-        q = rng.standard_normal(e.shape, dtype=np.float32)
+        q = np.empty_like(e)
+        cv2.setRNGSeed(int(rng.integers(1, 2**31 - 1)))
+        cv2.randn(q, 0.0, 1.0)
         q *= sd
         q += e
         low = e < EXACT_POISSON_BELOW_E
@@ -368,9 +382,12 @@ def sensor_image(irradiance, params: RenderParams, rng: np.random.Generator | No
         q *= np.float32(top) / fw
     else:
         q = x * np.float32(top)
-    np.clip(q, 0.0, top, out=q)
+    np.maximum(q, 0.0, out=q)
+    if params.bits == 8:
+        return cv2.convertScaleAbs(q)  # rounds and saturates at 255
+    np.minimum(q, top, out=q)
     np.rint(q, out=q)
-    return q.astype(np.uint8 if params.bits == 8 else np.uint16)
+    return q.astype(np.uint16)
 
 
 def scene_poses(camera: Camera, A2A_home: Pose, P2A: Pose) -> tuple[Pose, Pose]:
