@@ -405,3 +405,74 @@ def format_accuracy(result: AccuracyResult) -> str:
     L.append("")
     L.append(f"compute time {result.seconds:.1f} s")
     return "\n".join(L)
+
+
+def save_accuracy_outputs(result: AccuracyResult, out_dir) -> list:
+    """Write the report, fig. 10 and the speed-sweep figure into ``out_dir``.
+
+    Returns
+    -------
+    list of Path
+        ``accuracy_report.txt``, ``fig10_errors.png``, ``fig10_errors_truth.png``,
+        ``speed_sweep.png`` (when a sweep was run).
+    """
+    import json
+    from pathlib import Path
+
+    from dockpose.plots.wmps_figures import fig10_error_curves, speed_sweep_figure
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    p = out / "accuracy_report.txt"
+    p.write_text(format_accuracy(result) + "\n")
+    paths.append(p)
+    shown = [lab for lab in ("none", "lagrange2", DEFAULT_MODE) if lab in result.modes]
+    for suffix, attr, who in (
+        ("", "errors_ref", "reference instrument"),
+        ("_truth", "errors_truth", "true pose"),
+    ):
+        curves = {}
+        for lab in shown:
+            e = getattr(result.modes[lab], attr)
+            curves[lab] = (e.times_s, e.d_rxryrz_deg, e.d_xyz_mm)
+        paths.append(
+            fig10_error_curves(
+                out / f"fig10_errors{suffix}.png",
+                curves,
+                f"Paper 000 fig. 10: errors against the {who}, AGV at "
+                f"{result.speed_mm_s / 1000:.2f} m/s (none = without synchronisation)",
+            )
+        )
+    summary = {
+        lab: {
+            "truth": r.summary_truth.to_dict(),
+            "reference": r.summary_ref.to_dict(),
+            "max_lookahead_s": r.series.max_lookahead_s,
+            "latency_bound_s": r.settings.effective_latency_s,
+        }
+        for lab, r in result.modes.items()
+    }
+    sw = result.sweep
+    if sw is not None:
+        paths.append(
+            speed_sweep_figure(
+                out / "speed_sweep.png",
+                sw.speeds_mm_s,
+                sw.labels,
+                sw.position_rmse_mm,
+                sw.orientation_rmse_deg,
+                sw.static_position_rmse_mm,
+            )
+        )
+        summary["speed_sweep"] = {
+            "speeds_mm_s": sw.speeds_mm_s.tolist(),
+            "labels": sw.labels,
+            "position_rmse_mm": sw.position_rmse_mm.tolist(),
+            "orientation_rmse_deg": sw.orientation_rmse_deg.tolist(),
+            "static_position_rmse_mm": sw.static_position_rmse_mm.tolist(),
+        }
+    p = out / "accuracy_summary.json"
+    p.write_text(json.dumps(summary, indent=1, default=lambda x: None if x != x else x))
+    paths.append(p)
+    return paths

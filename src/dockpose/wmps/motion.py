@@ -275,6 +275,16 @@ def init_from_point_fixes(x_b_mm, plane_gcs, receiver_index) -> Pose | None:
     return Pose(R, gc - R @ bc)
 
 
+def _linear_init(planes, x_b, rx, tx) -> Pose | None:
+    """Section 3.3's linear initial value (:func:`dockpose.wmps.solve.initial_pose_linear`)."""
+    from dockpose.wmps.solve import EpochConstraints, initial_pose_linear
+
+    z = np.zeros((len(rx), 3))
+    cons = EpochConstraints(planes, x_b, z, np.zeros(len(rx)), rx, tx)
+    pose, _status = initial_pose_linear(cons)
+    return pose
+
+
 @dataclass
 class MotionSeries:
     """Estimates at every time node.
@@ -357,6 +367,7 @@ def fit_constraints(
     for k in range(K):
         sl = slice(b[k], b[k + 1])
         rx = constraints.receiver_index[sl]
+        tx_i = constraints.transmitter_index
         planes = constraints.plane_gcs[sl]
         dt = constraints.dt_s[sl]
         x_b = x_all[rx]
@@ -386,6 +397,8 @@ def fit_constraints(
             else:
                 near = np.abs(dt) <= (np.min(np.abs(dt)) + 0.05) if len(dt) else dt > 0
                 init = init_from_point_fixes(x_all, planes[near], rx[near])
+                if init is None:  # receivers not locatable alone: the paper's linear start
+                    init = _linear_init(planes[near], x_b[near], rx[near], tx_i[sl][near])
                 tried_fresh = True
                 if init is None:
                     fit = NodeFit(
