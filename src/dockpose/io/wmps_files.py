@@ -365,10 +365,14 @@ def _codes_of(column, ids: tuple[str, ...]) -> np.ndarray:
                 dictionary = pc.cast(dictionary, pa.string())
             dict_codes = pc.index_in(pc.utf8_trim_whitespace(dictionary), value_set=value_set)
             dict_codes = dict_codes.fill_null(-1).to_numpy(zero_copy_only=False)
-            idx = chunk.indices.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
-            codes = np.where(
-                idx >= 0, dict_codes[np.maximum(idx, 0)] if len(dict_codes) else -1, -1
-            )
+            dict_codes = np.asarray(dict_codes, dtype=np.int64)
+            if chunk.indices.null_count == 0 and len(dict_codes):
+                codes = dict_codes[chunk.indices.to_numpy()]
+            else:
+                idx = chunk.indices.fill_null(-1).to_numpy(zero_copy_only=False).astype(np.int64)
+                codes = np.where(
+                    idx >= 0, dict_codes[np.maximum(idx, 0)] if len(dict_codes) else -1, -1
+                )
         else:
             if not pa.types.is_string(chunk.type) and not pa.types.is_large_string(chunk.type):
                 chunk = pc.cast(chunk, pa.string())
