@@ -1,0 +1,60 @@
+"""Paper 000 experiments through the real CLI, on tiny cases (figures written, tables printed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dockpose.cli.main import main
+from dockpose.experiments.docking import R_MOUNT, approach_legs, docking_trajectory
+
+
+def _run(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err
+
+
+def test_accuracy_cli_tiny_run_writes_pngs(tmp_path, capsys):
+    code, out, err = _run(
+        ["experiment", "accuracy", "--out", str(tmp_path), "--duration", "3", "--no-sweep"],
+        capsys,
+    )
+    assert code == 0, err
+    assert "Table 2" in out and "Total position (mm)" in out and "0.650" in out
+    for name in ("fig10_errors.png", "fig10_errors_truth.png", "accuracy_report.txt"):
+        p = tmp_path / name
+        assert p.is_file() and p.stat().st_size > 1000
+    assert (tmp_path / "fig10_errors.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the table reports every mode and its latency
+    for mode in ("none", "lagrange1", "lagrange2", "motion", "motion-causal"):
+        assert mode in out
+
+
+def test_accuracy_cli_bad_duration(capsys):
+    code, _, err = _run(["experiment", "accuracy", "--duration", "0.5"], capsys)
+    assert code == 1 and err.startswith("error:") and "--duration" in err
+
+
+def test_docking_cli_short_approach(tmp_path, capsys):
+    code, out, err = _run(
+        ["experiment", "docking", "--out", str(tmp_path), "--start-distance", "1.2"], capsys
+    )
+    assert code == 0, err
+    assert "docking command at t =" in out
+    assert (tmp_path / "fig12_docking.png").is_file()
+    rows = np.loadtxt(tmp_path / "relative_poses.csv", delimiter=",", skiprows=1)
+    assert rows.shape[1] == 8 and rows[:, 7].mean() > 0.95
+
+
+def test_docking_geometry():
+    # body Y (up in the Table 3 frame) maps to GCS Z
+    np.testing.assert_allclose(R_MOUNT @ [0, 1, 0], [0, 0, 1], atol=1e-12)
+    legs = approach_legs(39500.0)
+    assert [v for _, v in legs] == [200.0, 100.0, 30.0]
+    assert sum(L for L, _ in legs) == pytest.approx(39500.0 - 200.0)
+    traj, target = docking_trajectory(39500.0)
+    R, t = traj.pose_at([0.0, traj.base.t_end_s + 1.0])
+    d = np.linalg.norm(t - target.t_mm, axis=1)
+    assert d[0] == pytest.approx(39500.0, abs=50.0) and d[1] == pytest.approx(200.0, abs=50.0)
