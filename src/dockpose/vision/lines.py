@@ -184,7 +184,7 @@ class EdgeFit:
     points_px : ndarray, shape (E, K, 2)
         The edge points (ROI pixels; NaN where rejected).
     contrast : ndarray, shape (E,)
-        Median grey-level step across the edge along ``+normal`` (its sign is the
+        Mean grey-level step across the edge along ``+normal`` (its sign is the
         edge's polarity).
     n_profiles : ndarray of int, shape (E,)
         Profiles sampled along each edge.
@@ -336,5 +336,8 @@ def refine_edge_lines(
         rms = np.where(ok, np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0)), np.inf)
         npts = np.where(ok, cnt.astype(int), 0)
         pts = np.where((wts > 0)[..., None], p, np.nan)
-        med_contrast = np.nanmedian(np.where(wts > 0, contrast, np.nan), axis=1)
+        cnt_c = wts.sum(axis=1)
+        med_contrast = np.where(
+            cnt_c > 0, (wts * contrast).sum(axis=1) / np.maximum(cnt_c, 1.0), np.nan
+        )
     return EdgeFit(n, c, rms, npts, pts, med_contrast, valid_t.sum(axis=1))

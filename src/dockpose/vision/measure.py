@@ -125,7 +125,7 @@ class MeasureParams:
     angle_tol_rad: float = DEFAULT_ANGLE_TOL_RAD
     subpixel: bool = True
     profile_half_px: float = 4.0
-    profile_step_px: float = 1.0
+    profile_step_px: float = 0.5
     profile_spacing_px: float = 2.0
     refine_passes: int = 2
     min_support: float = 0.33

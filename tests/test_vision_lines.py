@@ -1,0 +1,169 @@
+"""Edge lines in a ROI: filter, Canny, Hough, sub-pixel refinement; centre lines and vertices."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dockpose.geometry.transforms import Pose
+from dockpose.vision.correspond import bar_edges_mm, ideal_px_from_camera_mm, line_through
+from dockpose.vision.lines import (
+    canny_edges,
+    canny_thresholds,
+    hough_lines,
+    hough_lines_in_range,
+    median_filtered,
+    refine_edge_lines,
+)
+from dockpose.vision.mechanism import Petal
+from dockpose.vision.vertices import (
+    centre_line,
+    centre_line_bias_px,
+    intersect,
+    vertices_from_centre_lines,
+)
+
+K = np.array([[1000.0, 0, 320], [0, 1000.0, 240], [0, 0, 1]])
+
+
+def bar_image(theta, c_lo, c_hi, size=120, bg=20.0, fg=200.0, ss=16, blur=0.8):
+    """Anti-aliased bright bar ``c_lo < u cos + v sin < c_hi`` (supersampled), float32."""
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    g = np.arange(size)
+    u = (g[None, :, None, None] + off[None, None, None, :]).repeat(size, 0)
+    v = (g[:, None, None, None] + off[None, None, :, None]).repeat(size, 1)
+    d = np.cos(theta) * u + np.sin(theta) * v
+    cover = ((d > c_lo) & (d < c_hi)).mean(axis=(2, 3))
+    img = (bg + (fg - bg) * cover).astype(np.float32)
+    return cv2.GaussianBlur(img, (0, 0), blur) if blur > 0 else img
+
+
+def test_median_filter_removes_salt():
+    img = np.full((40, 40), 50, np.uint8)
+    img[10, 10] = 255
+    assert median_filtered(img, 3)[10, 10] == 50
+    assert median_filtered(img, 5)[10, 10] == 50
+    assert median_filtered(img, 1) is img
+
+
+def test_canny_thresholds_follow_contrast():
+    a = bar_image(0.3, 40.0, 60.0).astype(np.uint8)
+    b = (a.astype(float) * 0.5).astype(np.uint8)
+    la, ha = canny_thresholds(a)
+    lb, hb = canny_thresholds(b)
+    assert ha == pytest.approx(2 * hb, rel=0.05) and la < ha
+    # the bar's two edges are found at both contrasts
+    for img in (a, b):
+        assert canny_edges(img).sum() > 0
+
+
+def test_hough_finds_both_edges():
+    theta = 0.7
+    img = bar_image(theta, 50.0, 62.0).astype(np.uint8)
+    edges = canny_edges(median_filtered(img, 3))
+    lines = hough_lines(edges, 30)
+    assert len(lines) >= 2
+    rhos = []
+    for t, r in lines:
+        if abs(t - theta) < np.deg2rad(1.5):
+            rhos.append(r)
+    assert min(abs(np.array(rhos) - 50.0)) < 1.5
+    assert min(abs(np.array(rhos) - 62.0)) < 1.5
+
+
+def test_hough_in_range_wraps_through_zero():
+    # a nearly vertical bar: theta close to 0 (or pi with negative rho)
+    img = bar_image(np.deg2rad(1.0), 50.0, 62.0).astype(np.uint8)
+    edges = canny_edges(img)
+    lines = hough_lines_in_range(edges, np.deg2rad(179.5), np.deg2rad(4.0), 30)
+    assert len(lines) >= 2 and lines.shape[1] == 3
+    assert np.all(np.diff(lines[:, 2]) <= 0)  # strongest first
+    d = (lines[:, 0] - np.deg2rad(179.5) + np.pi / 2) % np.pi - np.pi / 2
+    assert np.all(np.abs(d) <= np.deg2rad(4.0) + 1e-6)
+    # a range that excludes the bar finds nothing of it
+    other = hough_lines_in_range(edges, np.deg2rad(90.0), np.deg2rad(4.0), 30)
+    assert len(other) == 0
+
+
+@pytest.mark.parametrize("theta", [0.35, 1.2, 2.6])
+def test_refine_is_subpixel(theta, rng):
+    mid = 60.0 * (np.cos(theta) + np.sin(theta))  # the bar passes the image centre
+    c_lo, c_hi = mid - 6.7, mid + 6.9
+    img = bar_image(theta, c_lo, c_hi)
+    n = np.array([[np.cos(theta), np.sin(theta)]] * 2)
+    # start from lines 0.8 px and 0.4 deg off, as the Hough grid leaves them
+    dt = np.deg2rad(0.4)
+    n0 = np.array([[np.cos(theta + dt), np.sin(theta + dt)]] * 2)
+    c0 = np.array([c_lo + 0.8, c_hi - 0.8])
+    # t along the line around the image centre
+    centre = np.array([60.0, 60.0])
+    d = np.array([-n[0, 1], n[0, 0]])
+    tc = centre @ d
+    t_range = np.array([[tc - 35, tc + 35]] * 2)
+    fit = refine_edge_lines(img, n0, c0, t_range, [4.0, 4.0], step_px=1.0, profile_step_px=0.5)
+    assert np.all(fit.n_points > 40)
+    assert np.all(np.abs(fit.normal @ n[0] - 1.0) < 1e-6)
+    np.testing.assert_allclose(fit.offset_px, [c_lo, c_hi], atol=0.01)
+    assert fit.contrast[0] > 0 > fit.contrast[1]  # rising, then falling along +normal
+    # with noise: still well below a tenth of a pixel
+    noisy = img + rng.normal(0, 3.0, img.shape).astype(np.float32)
+    fit = refine_edge_lines(noisy, n0, c0, t_range, [4.0, 4.0])
+    np.testing.assert_allclose(fit.offset_px, [c_lo, c_hi], atol=0.08)
+
+
+def test_centre_line_eq13_and_wrap():
+    assert centre_line((0.5, 10.0), (0.52, 20.0)) == pytest.approx((0.51, 15.0))
+    # the same line written as (theta + pi, -rho) averages to the same centre line
+    t, r = centre_line((0.01, 10.0), (np.pi - 0.01, -20.0))
+    assert np.cos(t) * 15 / np.cos(0.0) == pytest.approx(np.cos(t) * r / np.cos(t) * 1, rel=1e-9)
+    assert t == pytest.approx(0.0, abs=1e-12) and r == pytest.approx(15.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.floats(0.0, np.pi - 1e-3),
+    st.floats(0.2, np.pi - 0.2),
+    st.floats(-500, 500),
+    st.floats(-500, 500),
+)
+def test_intersect_eq16_solves_eq15(t1, dt, r1, r2):
+    t2 = (t1 + dt) % np.pi
+    uv = intersect((t1, r1), (t2, r2))
+    A = np.array([[np.cos(t1), np.sin(t1)], [np.cos(t2), np.sin(t2)]])
+    np.testing.assert_allclose(A @ uv, [r1, r2], atol=1e-7 * (1 + abs(r1) + abs(r2)))
+
+
+def test_parallel_lines_and_missing_sides():
+    assert np.all(np.isnan(intersect((0.3, 1.0), (0.3, 5.0))))
+    a, b, c = (0.1, 5.0), (1.6, 7.0), (2.8, 1.0)
+    v = vertices_from_centre_lines([a, b, c])
+    np.testing.assert_allclose(v[0], intersect(a, b))
+    np.testing.assert_allclose(v[1], intersect(b, c))
+    v = vertices_from_centre_lines([None, b, c])
+    assert np.all(np.isnan(v[0])) and np.all(np.isfinite(v[1]))
+    assert np.all(np.isnan(vertices_from_centre_lines([a, None, c])))
+
+
+def _petal():
+    outline = np.array([[-60.0, 0, 0], [-20, 0, 80], [20, 0, 80], [60, 0, 0]])
+    return Petal("T", outline, 8.0)
+
+
+def test_perspective_bias_zero_when_fronto_parallel_and_corrects_tilt():
+    petal = _petal()
+    # petal plane y = 0 rotated to face the camera: its plane is z = const in C
+    face = Pose.from_euler_deg([0, 0, 500], [90, 0, 0])
+    np.testing.assert_allclose(centre_line_bias_px(K, petal, face), 0.0, atol=1e-9)
+    tilted = Pose.from_euler_deg([30, -20, 450], [40, 25, 10])
+    bias = centre_line_bias_px(K, petal, tilted)
+    assert np.abs(bias).max() > 0.01  # a real, sub-pixel effect
+    # average of the projected edges minus the bias = the projected vertices, exactly
+    e = ideal_px_from_camera_mm(K, tilted.apply(bar_edges_mm(petal.outline_mm, 8.0).reshape(-1, 3)))
+    e = e.reshape(3, 2, 2, 2)
+    lines = [centre_line(line_through(*e[k, 0]), line_through(*e[k, 1])) for k in range(3)]
+    v = vertices_from_centre_lines(lines) - bias
+    truth = ideal_px_from_camera_mm(K, tilted.apply(petal.outline_mm[1:3]))
+    np.testing.assert_allclose(v, truth, atol=1e-9)

@@ -1,0 +1,247 @@
+"""The per-frame measurement chain and ``dockpose vision measure`` on rendered images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dockpose.geometry.transforms import Pose
+from dockpose.vision.camera import Camera
+from dockpose.vision.correspond import ideal_px_from_camera_mm
+from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
+from dockpose.vision.measure import (
+    EXTRA_COLUMNS,
+    STEPS,
+    FrameInput,
+    MeasureParams,
+    measure_frame,
+    measure_frames,
+    measurement_columns,
+)
+from dockpose.vision.mechanism import Mechanism, default_active, default_passive
+from dockpose.vision.render import RenderParams, render_frame, scene_poses
+
+from .conftest import assert_pose_close
+
+# half the paper camera's resolution (same field of view): fast, and not the default
+F_HALF = 0.5 * 8.0 / 0.0055
+CAM = Camera(1024, 1024, [[F_HALF, 0, 511.5], [0, F_HALF, 511.5], [0, 0, 1]])
+ACT, PAS = default_active(), default_passive()
+NOISE_FREE = RenderParams().noise_free()
+
+
+def _case(group=1, i=7):
+    P2A = table3_grid([group])[i][1]
+    return A2A_home_from_P2A(P2A), P2A
+
+
+def _true_vertices(camera, A2A, P2A):
+    A2C, P2C = scene_poses(camera, A2A, P2A)
+    return (
+        ideal_px_from_camera_mm(camera.K, A2C.apply(ACT.vertices_mm())),
+        ideal_px_from_camera_mm(camera.K, P2C.apply(PAS.vertices_mm())),
+    )
+
+
+@pytest.fixture(scope="module")
+def noise_free_case():
+    A2A, P2A = _case(1, 200)
+    img = render_frame(CAM, ACT, PAS, A2A, P2A, NOISE_FREE)
+    return img, A2A, P2A
+
+
+def test_noise_free_vertices_and_pose(noise_free_case):
+    img, A2A, P2A = noise_free_case
+    timings = {}
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, timings=timings)
+    assert m.status == "ok"
+    assert m.active.n_vertices == 6 and m.passive.n_vertices == 6
+    va, vp = _true_vertices(CAM, A2A, P2A)
+    assert np.abs(m.active.vertices_px - va).max() < 0.05
+    assert np.abs(m.passive.vertices_px - vp).max() < 0.05
+    assert_pose_close(m.P2A, P2A, atol_mm=0.02, atol_deg=0.01)
+    assert m.active.rms_px < 0.05 and m.passive.rms_px < 0.05
+    assert set(timings) <= set(STEPS) and timings["hough"] > 0
+    std = m.std_xyz_mm_rxyz_deg()
+    assert np.all(np.isfinite(std)) and np.all(std > 0)
+
+
+def test_without_subpixel_and_bias_correction_it_is_worse(noise_free_case):
+    img, A2A, P2A = noise_free_case
+    va, _ = _true_vertices(CAM, A2A, P2A)
+    full = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+    hough = measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(subpixel=False))
+    nobias = measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(bias_correction=False))
+    e_full = np.abs(full.active.vertices_px - va).max()
+    e_hough = np.abs(hough.active.vertices_px - va).max()
+    e_nobias = np.abs(nobias.active.vertices_px - va).max()
+    assert e_hough > 3 * e_full
+    assert e_nobias > e_full
+
+
+def test_bit_depths_and_float_images_agree():
+    A2A, P2A = _case(4, 30)
+    img16 = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(bits=16).noise_free())
+    m16 = measure_frame(img16, CAM, ACT, PAS, A2A, P2A)
+    mf = measure_frame(img16.astype(np.float32) / 65535.0, CAM, ACT, PAS, A2A, P2A)
+    assert m16.status == mf.status == "ok"
+    assert_pose_close(m16.P2A, mf.P2A, atol_mm=1e-3, atol_deg=1e-4)
+    assert_pose_close(m16.P2A, P2A, atol_mm=0.02, atol_deg=0.01)
+
+
+def test_noisy_frame_with_commanded_pose_errors(rng):
+    A2A_cmd, P2A_cmd = _case(8, 121)
+    err = Pose.from_euler_deg([1.5, -1.0, 1.0], [0.3, -0.2, 0.25])
+    A2A_true = A2A_cmd @ err
+    P2A_true = A2A_true.inverse() @ A2A_cmd @ P2A_cmd
+    img = render_frame(CAM, ACT, PAS, A2A_true, P2A_true, RenderParams(), rng)
+    m = measure_frame(img, CAM, ACT, PAS, A2A_cmd, P2A_cmd)
+    assert m.status == "ok"
+    assert_pose_close(m.P2A, P2A_true, atol_mm=0.3, atol_deg=0.05)
+    assert not np.allclose(m.P2A.t_mm, P2A_cmd.t_mm, atol=0.5)  # it measured, not echoed
+
+
+def test_distorted_camera():
+    cam = Camera(CAM.width, CAM.height, CAM.K, [-0.1, 0.03, 1e-4, -2e-4, 0.0], CAM.A_home2C)
+    A2A, P2A = _case(2, 60)
+    img = render_frame(cam, ACT, PAS, A2A, P2A, NOISE_FREE)
+    m = measure_frame(img, cam, ACT, PAS, A2A, P2A)
+    assert m.status == "ok"
+    va, vp = _true_vertices(cam, A2A, P2A)
+    assert np.abs(m.active.vertices_px - va).max() < 0.1
+    assert np.abs(m.passive.vertices_px - vp).max() < 0.1
+    assert_pose_close(m.P2A, P2A, atol_mm=0.05, atol_deg=0.02)
+
+
+def test_missing_and_hidden_petals():
+    A2A, P2A = _case(3, 100)
+    # the passive mechanism lacks one petal in the scene: 4 passive vertices
+    two = Mechanism("passive", PAS.petals[:2])
+    img = render_frame(CAM, ACT, two, A2A, P2A, NOISE_FREE)
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+    assert m.status == "ok" and m.passive.n_vertices == 4 and m.active.n_vertices == 6
+    assert np.all(np.isnan(m.passive.vertices_px[4:]))
+    assert_pose_close(m.P2A, P2A, atol_mm=0.05, atol_deg=0.02)
+    # a dark patch over one active petal's tip side: its two vertices are lost
+    img = render_frame(CAM, ACT, PAS, A2A, P2A, NOISE_FREE)
+    A2C, _ = scene_poses(CAM, A2A, P2A)
+    tip = CAM.project(A2C.apply(ACT.petals[1].outline_mm[1:3])).mean(axis=0)
+    u, v = np.round(tip).astype(int)
+    img[v - 25 : v + 25, u - 25 : u + 25] = img.min()
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+    assert m.status == "ok" and m.active.n_vertices == 4
+    assert_pose_close(m.P2A, P2A, atol_mm=0.1, atol_deg=0.03)
+    # two passive petals missing: too few vertices, no pose
+    one = Mechanism("passive", PAS.petals[:1])
+    img = render_frame(CAM, ACT, one, A2A, P2A, NOISE_FREE)
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+    assert m.status == "too_few_vertices_passive" and m.P2A is None
+    assert m.passive.n_vertices == 2
+
+
+def test_roi_outside_image():
+    A2A, P2A = _case(1, 0)
+    img = render_frame(CAM, ACT, PAS, A2A, P2A, NOISE_FREE)
+    far = A2A @ Pose(np.eye(3), [900.0, 0.0, 0.0])  # commanded far to the side
+    m = measure_frame(img, CAM, ACT, PAS, far, P2A)
+    assert m.status == "roi_outside_image" and m.P2A is None
+
+
+def test_blank_frame_is_reported_not_solved():
+    A2A, P2A = _case()
+    m = measure_frame(np.zeros((CAM.height, CAM.width), np.uint8), CAM, ACT, PAS, A2A, P2A)
+    assert m.status == "too_few_vertices_active" and m.P2A is None
+    with pytest.raises(ValueError):
+        measure_frame(np.zeros((4, 4, 3), np.uint8), CAM, ACT, PAS, A2A, P2A)
+
+
+def test_batch_and_columns(noise_free_case):
+    img, A2A, P2A = noise_free_case
+    blank = np.zeros_like(img)
+    frames = [FrameInput(0, 0.0, img, A2A, P2A), FrameInput(1, 0.1, blank, A2A, P2A)]
+    ticks = []
+    t = {}
+    out = measure_frames(frames, CAM, ACT, PAS, progress=ticks.append, timings=t)
+    assert [fr.frame for fr, _ in out] == [0, 1] and ticks == [1, 1]
+    poses, status, extra = measurement_columns([m for _, m in out])
+    assert status == ["ok", "too_few_vertices_active"]
+    assert poses[0] is not None and poses[1] is None
+    assert list(extra) == list(EXTRA_COLUMNS)
+    assert extra["n_vertices_active"] == [6, 0]
+    assert np.isfinite(extra["std_z_mm"][0]) and np.isnan(extra["std_z_mm"][1])
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+@pytest.fixture
+def files(tmp_path, rng):
+    from dockpose.io.vision_files import write_camera, write_frames, write_image, write_mechanism
+
+    write_camera(tmp_path / "camera.yaml", CAM)
+    write_mechanism(tmp_path / "active.yaml", ACT)
+    write_mechanism(tmp_path / "passive.yaml", PAS)
+    cases = [_case(1, 13), _case(6, 222)]
+    names = []
+    for k, (A2A, P2A) in enumerate(cases):
+        write_image(
+            tmp_path / f"img{k}.png", render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
+        )
+        names.append(f"img{k}.png")
+    write_image(tmp_path / "blank.png", np.zeros((CAM.height, CAM.width), np.uint8))
+    names.append("blank.png")
+    cases.append(cases[0])
+    write_frames(
+        tmp_path / "frames.csv",
+        [0, 1, 2],
+        [0.0, 0.1, 0.2],
+        names,
+        [a for a, _ in cases],
+        [p for _, p in cases],
+    )
+    return tmp_path, cases
+
+
+def _args(d, out):
+    return [
+        "vision", "measure", "--camera", str(d / "camera.yaml"), "--active", str(d / "active.yaml"),
+        "--passive", str(d / "passive.yaml"), "--frames", str(d / "frames.csv"), "--out", str(out),
+    ]  # fmt: skip
+
+
+def test_cli_measure(files, capsys):
+    from dockpose.cli.main import main
+    from dockpose.io.vision_files import read_poses
+
+    d, cases = files
+    with pytest.raises(SystemExit) as exc:
+        main(_args(d, d / "poses.csv"))
+    assert exc.value.code == 0
+    assert "2/3 frames measured" in capsys.readouterr().out
+    table = read_poses(d / "poses.csv")
+    assert table.status == ["ok", "ok", "too_few_vertices_active"]
+    assert table.measured.tolist() == [True, True, False]
+    for i in range(2):
+        assert_pose_close(table.pose(i), cases[i][1], atol_mm=0.3, atol_deg=0.05)
+    assert table.extra["n_vertices_passive"].tolist()[:2] == [6, 6]
+    header = (d / "poses.csv").read_text().splitlines()[0].split(",")
+    assert header[:8] == ["frame", "time_s", "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"]
+    assert header[8] == "status"
+
+
+def test_cli_bad_input(files, capsys):
+    from dockpose.cli.main import main
+    from dockpose.io.vision_files import write_camera
+
+    d, _ = files
+    small = Camera(640, 480, CAM.K)
+    write_camera(d / "camera.yaml", small)
+    with pytest.raises(SystemExit) as exc:
+        main(_args(d, d / "poses.csv"))
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "img0.png" in err and len(err.strip().splitlines()) == 1
+    (d / "frames.csv").write_text("frame,time_s\n0,0\n")
+    with pytest.raises(SystemExit) as exc:
+        main(_args(d, d / "poses.csv"))
+    assert exc.value.code == 1 and "frames.csv" in capsys.readouterr().err
