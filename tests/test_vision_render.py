@@ -190,3 +190,15 @@ def test_partial_view_is_cut():
     inside = cam.in_image(cam.project_from(A2C, a.outline_points_mm()))
     assert not inside.all() and inside.any()
     assert img[:, -1].max() > 100  # the cut petal reaches the right border
+
+
+def test_ideal_pixel_map_matches_camera_undistortion(rng):
+    from dockpose.vision.render import ideal_pixel_map
+
+    cam = _distorted_camera()
+    qx, qy = ideal_pixel_map(cam)
+    iy, ix = rng.integers(0, cam.height, 500), rng.integers(0, cam.width, 500)
+    xn = cam.normalized_from_pixels(np.stack([ix, iy], axis=1).astype(float))
+    ideal = xn @ cam.K[:2, :2].T + cam.K[:2, 2]
+    assert np.abs(qx[iy, ix] - ideal[:, 0]).max() < 1e-5
+    assert np.abs(qy[iy, ix] - ideal[:, 1]).max() < 1e-5
