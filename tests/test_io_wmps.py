@@ -140,6 +140,17 @@ def test_network_round_trip_with_coverage_and_sigma(tmp_path, net):
     assert back[1].coverage == CoverageModel.default_for("floor")
 
 
+def test_network_coverage_kind_without_transmitter_kind(tmp_path, net):
+    t0 = net[0]
+    cov = CoverageModel(kind="roof", cone_half_angle_rad=0.5, axis_sign=-1.0)
+    t = Transmitter(t0.id, 30.0, t0.planes_lcs, t0.R_lcs2gcs, t0.p_lcs_in_gcs_mm, None, cov)
+    write_network(tmp_path / "n.yaml", Network([t]))
+    back = read_network(tmp_path / "n.yaml")[0]
+    assert back.kind is None
+    assert back.coverage.kind == "roof" and back.coverage.axis_sign == -1.0
+    assert back.coverage.cone_half_angle_rad == pytest.approx(0.5, abs=1e-15)
+
+
 def test_network_coverage_keys(tmp_path):
     text = SPEC_NETWORK + (
         "    coverage: {cone_half_angle_deg: 50, blind_half_angle_deg: 10,\n"

@@ -70,8 +70,15 @@ _COVERAGE_PLAIN = ("range_min_mm", "range_max_mm", "axis_sign")
 
 def _read_coverage(raw, kind, source, key, who) -> CoverageModel:
     cov = require_mapping(raw, source, key, f"{who}: coverage")
+    cov_kind = cov.get("kind", kind)
+    if cov_kind is not None and cov_kind not in ("roof", "floor"):
+        raise InputError(
+            f"{who}: coverage kind must be 'roof' or 'floor', got {cov_kind!r}",
+            source=source,
+            key=f"{key}.kind",
+        )
     model = CoverageModel.default_for(kind)
-    changes = {}
+    changes = {"kind": cov_kind or model.kind}
     for name, attr in _COVERAGE_DEG.items():
         if name in cov:
             deg = as_float(cov[name], source, f"{key}.{name}", who)
@@ -226,6 +233,8 @@ def write_network(path, network: Network, sigmas: dict | None = None) -> None:
             c = t.coverage
             cov = {name: math.degrees(getattr(c, attr)) for name, attr in _COVERAGE_DEG.items()}
             cov.update({name: float(getattr(c, name)) for name in _COVERAGE_PLAIN})
+            if c.kind != CoverageModel.default_for(t.kind).kind:
+                cov["kind"] = c.kind
             entry["coverage"] = cov
         if sigmas and t.id in sigmas:
             entry["sigma"] = _plain(sigmas[t.id])
