@@ -15,7 +15,10 @@ Events, for every revolution of every transmitter and every receiver:
 - ``plane1`` / ``plane2``: at the exact instant the rotating fan passes the
   *moving* receiver, i.e. the root of ``plane_i(theta(t)) . [x_lcs(t), 1] = 0``
   inside the revolution, kept when the receiver is inside the coverage at that
-  instant (then hit jitter, dropouts and occlusions are applied).
+  instant (then hit jitter, dropouts and occlusions are applied).  Crossings are
+  solved only in revolutions where the receiver is inside the coverage at one of
+  the two syncs: a receiver entering *and* leaving the coverage within one
+  revolution (tens of ms) is not seen.
 
 Root finding, vectorised over all revolutions and receivers of a transmitter:
 the crossings in revolution ``r`` are where ``theta(t) = theta*(t) (mod 2 pi)``,
@@ -84,7 +87,10 @@ class SimulationStats:
     occluded : int
         Events (syncs and hits) lost inside occlusion windows.
     out_of_coverage_hits : int
-        Plane crossings outside the coverage volume (never recorded).
+        Plane crossings outside the coverage volume (never recorded).  Those of
+        revolutions with the receiver outside the coverage at both syncs are
+        counted without being solved (so a receiver that enters and leaves the
+        coverage within one revolution, tens of ms, is missed).
     unconverged : int
         Crossings whose root iteration did not converge (not recorded; 0 in
         every case we have seen).
@@ -161,6 +167,7 @@ def _crossings(
     pos_bcs: np.ndarray,
     bounds: np.ndarray,
     theta_b: np.ndarray,
+    near: np.ndarray,
 ):
     """Exact crossing times of one plane with every receiver in every revolution.
 
@@ -171,6 +178,8 @@ def _crossings(
         Revolution boundaries, s.
     theta_b : ndarray, shape (R + 1, M)
         Fixed-point head angle of each receiver at each boundary (NaN: never hit).
+    near : ndarray of bool, shape (R, M)
+        Revolutions worth solving (receiver inside the coverage at either sync).
 
     Returns
     -------
@@ -180,6 +189,8 @@ def _crossings(
     x_lcs : ndarray, shape (H, 3)
         Receiver position at the crossing, LCS, mm.
     n_unconverged : int
+    n_skipped : int
+        Crossings not solved because ``near`` is False.
     """
     a = theta_b[:-1]
     b = theta_b[1:]
@@ -188,9 +199,11 @@ def _crossings(
     b = a + _wrap_pi(b - a)
     slope = 1.0 - (b - a) / TWO_PI  # theta* ~ a + (b - a) theta / 2 pi
     revs, rcvs, th0 = [], [], []
+    n_skipped = 0
     for n_turn, valid in ((0, b < TWO_PI), (1, b < 0.0)):
         valid = valid & np.isfinite(a)
-        r, m = np.nonzero(valid)
+        n_skipped += int(np.count_nonzero(valid & ~near))
+        r, m = np.nonzero(valid & near)
         revs.append(r)
         rcvs.append(m)
         th0.append((a[r, m] + TWO_PI * n_turn) / slope[r, m])
@@ -219,7 +232,7 @@ def _crossings(
     n_unconverged = int(len(active))
     t_hit = s0 + theta / TWO_PI * period
     keep = ok & (theta >= 0.0) & (theta < TWO_PI)
-    return rev[keep], rcv[keep], t_hit[keep], x_lcs[keep], n_unconverged
+    return rev[keep], rcv[keep], t_hit[keep], x_lcs[keep], n_unconverged, n_skipped
 
 
 def _occlusion_mask(noise, body, network, times, rcv, k):
@@ -296,6 +309,7 @@ def simulate_events(
         xl_b = tx.lcs_from_gcs(xg_b).reshape(nb, M, 3)
         # --- syncs
         cov_b = tx.coverage.reaches_lcs(xl_b)
+        near = cov_b[:-1] | cov_b[1:]
         in_win = (bounds >= t_start_s) & (bounds <= t_end_s)
         r_idx, m_idx = np.nonzero(cov_b & in_win[:, None])
         ts = bounds[r_idx].copy()
@@ -315,8 +329,11 @@ def simulate_events(
         # --- plane hits
         for plane in (0, 1):
             theta_b = tx.head_angle_of_point_lcs(plane, xl_b)
-            rev, rcv, th, xl, n_unc = _crossings(tx, plane, trajectory, pos_bcs, bounds, theta_b)
+            rev, rcv, th, xl, n_unc, n_skip = _crossings(
+                tx, plane, trajectory, pos_bcs, bounds, theta_b, near
+            )
             unconverged += n_unc
+            out_cov += n_skip
             in_win = (th >= t_start_s) & (th <= t_end_s)
             cov = tx.coverage.reaches_lcs(xl)
             out_cov += int(np.count_nonzero(~cov & in_win))

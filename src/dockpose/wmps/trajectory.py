@@ -52,12 +52,29 @@ def _axis_matrices(axis: int, angles_rad) -> np.ndarray:
     return Rotation.from_rotvec(rv).as_matrix()
 
 
+def _apply(M, x) -> np.ndarray:
+    """``M @ x`` row by row: M (K, 3, 3) or (3, 3), x (K, 3)."""
+    if M.ndim == 2:
+        return x @ M.T
+    return np.einsum("kij,kj->ki", M, x)
+
+
 class Trajectory:
     """Base class: a body pose (BCS -> GCS) as a function of time.
 
-    Subclasses implement :meth:`pose_at`; :meth:`velocity_at` defaults to a
-    central difference of :meth:`pose_at` (step ``1e-4`` s).
+    Subclasses implement ``_origin(t)`` (BCS origin in the GCS, (K, 3)) and
+    ``_factors(t)``: rotations ``[A, B, ...]`` (each (3, 3) or (K, 3, 3)) with
+    ``R_body2gcs = A @ B @ ...``, so that :meth:`positions_gcs` applies them to
+    points one by one (stacked 3x3 matrix products are slow in NumPy).
+    :meth:`velocity_at` defaults to a central difference of :meth:`pose_at`
+    (step ``1e-4`` s).
     """
+
+    def _origin(self, t: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _factors(self, t: np.ndarray) -> list[np.ndarray]:
+        raise NotImplementedError
 
     #: interval (s) on which the model is defined; (-inf, inf) when unbounded
     time_range_s: tuple[float, float] = (-np.inf, np.inf)
@@ -75,7 +92,11 @@ class Trajectory:
         t_mm : ndarray, shape (K, 3)
             BCS origin in the GCS, mm.
         """
-        raise NotImplementedError
+        t = _times(times_s)
+        R = np.broadcast_to(np.eye(3), (len(t), 3, 3))
+        for F in self._factors(t):
+            R = R @ F
+        return np.ascontiguousarray(R), self._origin(t)
 
     def velocity_at(self, times_s, step_s: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
         """Linear and angular velocity at ``times_s``.
@@ -114,9 +135,11 @@ class Trajectory:
         -------
         ndarray, shape (K, 3), mm
         """
-        R, t = self.pose_at(times_s)
-        x = np.broadcast_to(np.asarray(x_bcs_mm, dtype=float), t.shape)
-        return np.einsum("kij,kj->ki", R, x) + t
+        t = _times(times_s)
+        x = np.broadcast_to(np.asarray(x_bcs_mm, dtype=float), (len(t), 3))
+        for F in reversed(self._factors(t)):
+            x = _apply(F, x)
+        return x + self._origin(t)
 
     def pose_series(self, times_s) -> PoseSeries:
         """The model sampled at ``times_s`` (strictly increasing), as a PoseSeries."""
@@ -146,9 +169,11 @@ class StaticTrajectory(Trajectory):
     def __init__(self, pose: Pose):
         self.pose = pose
 
-    def pose_at(self, times_s):
-        n = len(_times(times_s))
-        return np.tile(self.pose.R, (n, 1, 1)), np.tile(self.pose.t_mm, (n, 1))
+    def _origin(self, t):
+        return np.tile(self.pose.t_mm, (len(t), 1))
+
+    def _factors(self, t):
+        return [self.pose.R]
 
     def velocity_at(self, times_s, step_s: float = 1e-4):
         n = len(_times(times_s))
@@ -183,24 +208,34 @@ class SeriesTrajectory(Trajectory):
             self._rot = RotationSpline(series.times_s, self._rots)
             self._knot_R = self._rot.rotations.as_matrix()
 
-    def pose_at(self, times_s):
-        t = _times(times_s)
+    def _clip(self, t):
+        return np.clip(t, self.series.times_s[0], self.series.times_s[-1])
+
+    def _origin(self, t):
         s = self.series
         if len(s) == 1:
-            return np.tile(s.R[0], (len(t), 1, 1)), np.tile(s.t_mm[0], (len(t), 1))
-        tc = np.clip(t, s.times_s[0], s.times_s[-1])
+            return np.tile(s.t_mm[0], (len(t), 1))
+        tc = self._clip(t)
         if len(s) == 2:
             w = ((tc - s.times_s[0]) / (s.times_s[1] - s.times_s[0]))[:, None]
-            pos = (1 - w) * s.t_mm[0] + w * s.t_mm[1]
+            return (1 - w) * s.t_mm[0] + w * s.t_mm[1]
+        return self._pos(tc)
+
+    def _factors(self, t):
+        s = self.series
+        if len(s) == 1:
+            return [s.R[0]]
+        tc = self._clip(t)
+        if len(s) == 2:
+            w = ((tc - s.times_s[0]) / (s.times_s[1] - s.times_s[0]))[:, None]
             rel = (self._rots[0].inv() * self._rots[1]).as_rotvec()
-            R = (self._rots[0] * Rotation.from_rotvec(w * rel)).as_matrix()
-            return R.reshape(-1, 3, 3), pos
-        # RotationSpline(tc) is rotations[i] * from_rotvec(interpolator(tc)); composed
-        # here as matrices, because scipy's Rotation product is slow on large stacks
+            return [s.R[0], Rotation.from_rotvec(w * rel).as_matrix().reshape(-1, 3, 3)]
+        # RotationSpline(tc) is rotations[i] * from_rotvec(interpolator(tc)); kept as
+        # two factors, because scipy's Rotation product is slow on large stacks
         knots = self._rot.times
         i = np.clip(np.searchsorted(knots, tc, side="right") - 1, 0, len(knots) - 2)
         R_rel = Rotation.from_rotvec(self._rot.interpolator(tc)).as_matrix()
-        return self._knot_R[i] @ R_rel, self._pos(tc)
+        return [self._knot_R[i], R_rel.reshape(-1, 3, 3)]
 
 
 class CurvilinearTrajectory(Trajectory):
@@ -267,20 +302,15 @@ class CurvilinearTrajectory(Trajectory):
             return np.mod(s, self.length_mm)
         return np.clip(s, 0.0, self.length_mm)
 
-    def pose_at(self, times_s):
-        t = _times(times_s)
-        u = self._u_of_s(self._arc(t))
-        xy = self._curve(u)
-        d = self._curve(u, 1)
+    def _origin(self, t):
+        xy = self._curve(self._u_of_s(self._arc(t)))
+        return np.column_stack([xy, np.full(len(t), self.z_mm)])
+
+    def _factors(self, t):
+        d = self._curve(self._u_of_s(self._arc(t)), 1)
         heading = np.arctan2(d[:, 1], d[:, 0])
-        c, s = np.cos(heading), np.sin(heading)
-        Rz = np.zeros((len(t), 3, 3))
-        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = c, -s, s, c
-        Rz[:, 2, 2] = 1.0
-        # tilt and yaw offset in the body: R = Rz(heading) @ [Rz(yaw) Ry Rx]
-        R = Rz @ self._R_offset
-        pos = np.column_stack([xy, np.full(len(t), self.z_mm)])
-        return R, pos
+        # R = Rz(heading) @ [Rz(yaw_offset) Ry(tilt_y) Rx(tilt_x)]
+        return [_axis_matrices(2, heading), self._R_offset]
 
 
 class ApproachTrajectory(Trajectory):
@@ -293,9 +323,11 @@ class ApproachTrajectory(Trajectory):
     (``accel_mm_s2``) at the start of the next leg.  With ``stop_at_end`` the
     last leg ends with a ramp to rest; the body then stays at the end.
 
-    Attitude: ``R = Rz(heading) @ R_from_euler_zyx(wobble(t))``, where
-    ``heading`` makes the body x axis point along the horizontal part of
-    ``direction`` (plus ``yaw_offset_rad``) and the wobble is
+    Attitude: ``R = Rz(heading) @ R_from_euler_zyx(wobble(t)) @ R_mount``, where
+    ``heading`` makes the (mounted) body x axis point along the horizontal part of
+    ``direction`` (plus ``yaw_offset_rad``), ``R_mount`` is a constant rotation of
+    the BCS (e.g. ``R_from_euler_zyx(pi/2, 0, 0)`` for a body frame whose y
+    axis is vertical, like paper 000's Table 3 tracker frame) and the wobble is
     ``wobble_amp_rad[j] * sin(2 pi t / wobble_period_s[j])`` about x, y, z.
     A lateral sway ``sway_mm * sin(2 pi t / sway_period_s)`` is added along the
     horizontal normal of ``direction``.
@@ -309,6 +341,7 @@ class ApproachTrajectory(Trajectory):
     stop_at_end : bool
     t0_s : float
     yaw_offset_rad : float
+    R_mount : array_like, shape (3, 3), optional
     wobble_amp_rad : array_like, shape (3,)
     wobble_period_s : array_like, shape (3,)
     sway_mm, sway_period_s : float
@@ -323,6 +356,7 @@ class ApproachTrajectory(Trajectory):
         stop_at_end: bool = True,
         t0_s: float = 0.0,
         yaw_offset_rad: float = 0.0,
+        R_mount=None,
         wobble_amp_rad=(0.0, 0.0, 0.0),
         wobble_period_s=(37.0, 53.0, 71.0),
         sway_mm: float = 0.0,
@@ -370,7 +404,8 @@ class ApproachTrajectory(Trajectory):
         self.time_range_s = (self.t0_s, np.inf)
         horiz = self.direction[:2]
         self._heading = float(np.arctan2(horiz[1], horiz[0])) + yaw_offset_rad
-        self._R_heading = R_from_euler_zyx(0.0, 0.0, self._heading)
+        self._R_mount = np.eye(3) if R_mount is None else np.asarray(R_mount, float).reshape(3, 3)
+        self._R_heading = R_from_euler_zyx(0.0, 0.0, self._heading) @ self._R_mount
         nh = np.array([-horiz[1], horiz[0], 0.0])
         self._sway_dir = nh / (np.linalg.norm(nh) or 1.0)
         self.wobble_amp_rad = np.asarray(wobble_amp_rad, dtype=float).reshape(3)
@@ -388,22 +423,24 @@ class ApproachTrajectory(Trajectory):
         v = ph[i, 2] + ph[i, 3] * dt
         return s, v
 
-    def pose_at(self, times_s):
-        t = _times(times_s)
+    def _origin(self, t):
         s, _ = self.distance_at(t)
         pos = self.start_mm + s[:, None] * self.direction
         if self.sway_mm:
-            pos = (
-                pos
-                + (self.sway_mm * np.sin(2 * np.pi * t / self.sway_period_s))[:, None]
-                * self._sway_dir
-            )
+            sway = self.sway_mm * np.sin(2 * np.pi * t / self.sway_period_s)
+            pos = pos + sway[:, None] * self._sway_dir
+        return pos
+
+    def _factors(self, t):
         if not np.any(self.wobble_amp_rad):
-            return np.tile(self._R_heading, (len(t), 1, 1)), pos
+            return [self._R_heading]
         w = self.wobble_amp_rad[None, :] * np.sin(
             2 * np.pi * t[:, None] / self.wobble_period_s[None, :]
         )
-        # Rz(heading + wz) @ Ry(wy) @ Rx(wx); per-axis matrices from scipy (its Euler
-        # and composition paths are ~20x slower on large stacks)
-        R = _axis_matrices(2, self._heading + w[:, 2]) @ _axis_matrices(1, w[:, 1])
-        return R @ _axis_matrices(0, w[:, 0]), pos
+        # Rz(heading + wz) @ Ry(wy) @ Rx(wx) @ R_mount, per-axis matrices from scipy
+        return [
+            _axis_matrices(2, self._heading + w[:, 2]),
+            _axis_matrices(1, w[:, 1]),
+            _axis_matrices(0, w[:, 0]),
+            self._R_mount,
+        ]
