@@ -58,3 +58,33 @@ def test_docking_geometry():
     R, t = traj.pose_at([0.0, traj.base.t_end_s + 1.0])
     d = np.linalg.norm(t - target.t_mm, axis=1)
     assert d[0] == pytest.approx(39500.0, abs=50.0) and d[1] == pytest.approx(200.0, abs=50.0)
+
+
+@pytest.mark.parametrize("latency", [None, "0"])
+def test_wmps_solve_sync_motion(tmp_path, capsys, latency):
+    from dockpose.configs import config_path
+    from dockpose.experiments.accuracy import agv_trajectory
+    from dockpose.io.wmps_files import read_body, read_network, write_events
+    from dockpose.wmps.simulate import simulate_events
+
+    net_p = config_path("wmps/accuracy_8x8_network.yaml")
+    body_p = config_path("wmps/agv_accuracy_body.yaml")
+    net, body = read_network(net_p), read_body(body_p)
+    traj = agv_trajectory(200.0)
+    sim = simulate_events(net, body, traj, 0.0, 2.0, rng=np.random.default_rng(5))
+    ev = tmp_path / "events.csv"
+    write_events(ev, sim.events)
+    out = tmp_path / "poses.csv"
+    argv = ["wmps", "solve", "--network", str(net_p), "--body", str(body_p)]
+    argv += ["--events", str(ev), "--sync", "motion", "--out", str(out)]
+    if latency is not None:
+        argv += ["--latency", latency]
+    code, text, err = _run(argv, capsys)
+    assert code == 0, err
+    assert ("causal" in text) == (latency is not None)
+    rows = np.genfromtxt(out, delimiter=",", names=True, dtype=None, encoding="utf-8")
+    ok = rows["status"] == "ok"
+    assert ok.sum() >= len(rows) - 3
+    R, t = traj.pose_at(rows["time_s"][ok])
+    xyz = np.column_stack([rows["x_mm"][ok], rows["y_mm"][ok], rows["z_mm"][ok]])
+    assert np.sqrt(np.mean(np.sum((xyz - t) ** 2, axis=1))) < 0.5  # mm, moving at 0.2 m/s

@@ -56,3 +56,40 @@ def docking(out_dir, seed, start_distance, causal):
     click.echo(format_docking(result))
     for p in save_docking_outputs(result, out_dir):
         click.echo(f"wrote {p}")
+
+
+def write_motion_poses(hits, network, body, nodes, out_path, latency_s=None) -> str:
+    """``wmps solve --sync motion``: pose + twist per node, written as a poses CSV.
+
+    ``latency_s`` None is smoothing (window centred on the node); a number is the
+    causal path with that look-ahead.  Returns the one-line summary.
+    """
+    import numpy as np
+
+    from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
+    from dockpose.io.poses_csv import write_poses
+    from dockpose.wmps.motion import SyncSettings, measure_synced
+
+    st = SyncSettings.default(causal=latency_s is not None, latency_s=latency_s or 0.0)
+    s = measure_synced(hits, network, body, nodes, st)
+    ok = s.ok
+    X = np.full((len(nodes), 6), np.nan)
+    q = np.full((len(nodes), 4), np.nan)
+    if ok.any():
+        X[ok, :3] = s.t_mm[ok]
+        X[ok, 3:] = np.rad2deg(euler_zyx_from_R(s.R[ok])).reshape(-1, 3)
+        q[ok] = quat_wxyz_from_R(s.R[ok]).reshape(-1, 4)
+    extra = {"qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3]}
+    extra["rms_mm"] = s.residual_rms_mm
+    extra["n_constraints"] = s.n_constraints
+    for j, name in enumerate(("vx_mm_s", "vy_mm_s", "vz_mm_s")):
+        extra[name] = np.where(ok, s.v_mm_s[:, j], np.nan)
+    for j, name in enumerate(("wx_rad_s", "wy_rad_s", "wz_rad_s")):
+        extra[name] = np.where(ok, s.omega_rad_s[:, j], np.nan)
+    write_poses(out_path, nodes, X, s.status, extra=extra)
+    lat = "smoothing" if latency_s is None else f"causal latency {latency_s:g} s"
+    return (
+        f"solved {int(ok.sum())}/{len(nodes)} epochs; sync motion ({st.model}, window "
+        f"{st.window_s:g} s, {lat}, largest look-ahead used {s.max_lookahead_s:.4f} s); "
+        f"wrote {out_path}"
+    )

@@ -187,6 +187,12 @@ def _drop_text(hits, report) -> str:
     show_default=True,
     help="Transmitter synchronisation: none = latest revolution taken as simultaneous.",
 )
+@click.option(
+    "--latency",
+    type=float,
+    default=None,
+    help="--sync motion only: causal look-ahead, s (default: smoothing).",
+)
 def solve(
     network_path,
     body_path,
@@ -200,6 +206,7 @@ def solve(
     method,
     tum_path,
     sync,
+    latency,
 ):
     """Measure the body pose (BCS -> GCS) at time nodes from raw wMPS events.
 
@@ -213,12 +220,15 @@ def solve(
     from dockpose.io.tum import write_tum
     from dockpose.wmps.epochs import measure_epochs
 
-    if sync == "motion":
-        raise InputError(
-            "sync mode 'motion' fits pose and twist and is not available in 'wmps solve' "
-            "(use none, lagrange1 or lagrange2)",
-            key="--sync",
+    if sync == "motion":  # pose + twist per node (dockpose.wmps.motion)
+        from dockpose.cli.experiment_wmps import write_motion_poses
+
+        network, body, events, report, hits = _load(
+            network_path, body_path, events_path, skip_bad_rows
         )
+        nodes = _nodes(events, network, rate, start, end)
+        click.echo(write_motion_poses(hits, network, body, nodes, out_path, latency))
+        return
     builder = None
     if sync in ("lagrange1", "lagrange2"):
         from dockpose.wmps.sync import constraints_lagrange
