@@ -61,6 +61,7 @@ _MAX_ITER = 30
 _COLLINEAR_TOL = 1e-9  # relative off-line spread below which points count as collinear
 _NEAR_REAL = 0.05  # |Im| / |Re| up to which a root of F' is still taken as a candidate
 _AMBIGUITY_RATIO = 4.0  # also refine a runner-up whose closed-form cost is within this factor
+_F_PRUNE = 1e4  # keep minima of F up to this multiple of the least one
 
 
 @dataclass(frozen=True)
@@ -148,16 +149,20 @@ def _quartics(cLR, cLk, cRk, K1, K2):
     return out
 
 
-def _derivative_poly(quartics) -> list:
-    """Coefficients (highest first, degree 7) of ``F'/2 = sum_k f_k f_k'``."""
-    g = [0.0] * 8
-    for f in quartics:
-        d = (4.0 * f[0], 3.0 * f[1], 2.0 * f[2], f[3])
-        for i in range(5):
-            fi = f[i]
-            for j in range(4):
-                g[i + j] += fi * d[j]
-    return g
+def _F_poly(quartics) -> list:
+    """Coefficients (highest first, degree 8) of ``F = sum_k f_k^2``."""
+    F = [0.0] * 9
+    for f0, f1, f2, f3, f4 in quartics:
+        F[0] += f0 * f0
+        F[1] += 2.0 * f0 * f1
+        F[2] += 2.0 * f0 * f2 + f1 * f1
+        F[3] += 2.0 * (f0 * f3 + f1 * f2)
+        F[4] += 2.0 * (f0 * f4 + f1 * f3) + f2 * f2
+        F[5] += 2.0 * (f1 * f4 + f2 * f3)
+        F[6] += 2.0 * f2 * f4 + f3 * f3
+        F[7] += 2.0 * f3 * f4
+        F[8] += f4 * f4
+    return F
 
 
 def _derivatives_at(quartics, x: float) -> tuple[float, float]:
@@ -172,48 +177,79 @@ def _derivatives_at(quartics, x: float) -> tuple[float, float]:
     return d1, d2
 
 
+def _F_at(quartics, x: float) -> float:
+    """``F(x) = sum_k f_k(x)^2`` from the quartics (no cancellation, never negative)."""
+    total = 0.0
+    for a4, a3, a2, a1, a0 in quartics:
+        f = (((a4 * x + a3) * x + a2) * x + a1) * x + a0
+        total += f * f
+    return total
+
+
+def _horner(c, x: float) -> float:
+    v = 0.0
+    for ci in c:
+        v = v * x + ci
+    return v
+
+
 def _candidate_ratios(quartics) -> list:
     """Candidate depth ratios x: positive real roots of F' that are minima of F.
 
-    All roots come from the companion matrix (LAPACK ``dgeev``), real ones
-    polished by Newton's method.  Near-real
-    complex pairs (|Im| <= 5 % |Re|) are kept by their real part: image noise can
-    turn the shallow minimum of a near-ambiguous pose into such a pair.
+    ``F = sum f_k^2`` (degree 8); ``F' = 2 sum f_k f_k'`` (degree 7).  All roots
+    of F' come from its companion matrix (LAPACK ``dgeev``).  Near-real complex
+    pairs (|Im| <= 5 % |Re|) are kept by their real part: image noise can turn
+    the shallow minimum of a near-ambiguous pose into such a pair.  Minima whose
+    F exceeds ``_F_PRUNE`` times the least one are dropped (on the benchmark
+    poses the finally chosen candidate never had more than ~400 times the least
+    F); the surviving real roots are polished by two Newton steps on F'.
     """
-    g = _derivative_poly(quartics)
+    Fc = _F_poly(quartics)
+    g = [(8 - i) * Fc[i] for i in range(8)]  # F'
+    dg = [(7 - i) * g[i] for i in range(7)]  # F''
     scale = max(abs(c) for c in g)
     if scale == 0.0:
         return []
-    while g and abs(g[0]) <= 1e-13 * scale:
-        g = g[1:]
-    deg = len(g) - 1
+    lead = 0
+    while abs(g[lead]) <= 1e-13 * scale:
+        lead += 1
+    gl = g[lead:]
+    deg = len(gl) - 1
     if deg < 1:
         return []
     comp = np.zeros((deg, deg))
-    comp[0, :] = [-c / g[0] for c in g[1:]]
+    comp[0, :] = [-c / gl[0] for c in gl[1:]]
     for i in range(1, deg):
         comp[i, i - 1] = 1.0
     wr, wi = lapack.dgeev(comp, compute_vl=0, compute_vr=0)[:2]
-    xs = []
+    cands = []
     for re, im in zip(wr.tolist(), wi.tolist(), strict=True):
         if re <= 0.0:
             continue
         if im == 0.0:
-            # a minimum of F; polish the eigenvalue by two Newton steps on F'
-            d1, d2 = _derivatives_at(quartics, re)
-            if d2 < 0.0:
-                continue
+            if _horner(dg, re) >= 0.0:  # a minimum of F
+                cands.append((_F_at(quartics, re), re, True))
+        elif im > 0.0 and im <= _NEAR_REAL * re:  # one of each conjugate pair
+            cands.append((_F_at(quartics, re), re, False))
+    if not cands:
+        return []
+    F_min = min(c[0] for c in cands)
+    xs = []
+    for F, x, real in cands:
+        if F > _F_PRUNE * F_min + 1e-20:
+            continue
+        if real:
+            # derivatives from the quartics themselves: the expanded F' cancels badly
+            # where F is flat
             for _ in range(2):
+                d1, d2 = _derivatives_at(quartics, x)
                 if d2 <= 0.0:
                     break
-                x_new = re - d1 / d2
+                x_new = x - d1 / d2
                 if not x_new > 0.0:
                     break
-                re = x_new
-                d1, d2 = _derivatives_at(quartics, re)
-            xs.append(re)
-        elif im > 0.0 and im <= _NEAR_REAL * re:  # one of each conjugate pair
-            xs.append(re)
+                x = x_new
+        xs.append(x)
     return xs
 
 
@@ -282,12 +318,15 @@ def _candidates_for_pair(Pl, xyl, rays, iL, iR, BtB_inv):
         # eq. 19-20: R_M2C X = X a + c (Y b + Z g) + s (Y g - Z b);
         # rows u p_z - p_x = 0 and v p_z - p_y = 0 in [c, s, tx, ty, tz, 1]
         rows = []
+        a0, a1, a2 = a
+        b0, b1, b2 = b
+        g0, g1, g2 = g
         for (X, Y, Z), (u, w) in zip(Pm, xyl, strict=True):
-            cc0, cc1, cc2 = Y * b[0] + Z * g[0], Y * b[1] + Z * g[1], Y * b[2] + Z * g[2]
-            cs0, cs1, cs2 = Y * g[0] - Z * b[0], Y * g[1] - Z * b[1], Y * g[2] - Z * b[2]
-            k0, k1, k2 = X * a[0], X * a[1], X * a[2]
-            rows.append([u * cc2 - cc0, u * cs2 - cs0, -1.0, 0.0, u, u * k2 - k0])
-            rows.append([w * cc2 - cc1, w * cs2 - cs1, 0.0, -1.0, w, w * k2 - k1])
+            # rho . v = u v_z - v_x (x row) and w v_z - v_y (y row)
+            rb, rg = u * b2 - b0, u * g2 - g0
+            rows.append([Y * rb + Z * rg, Y * rg - Z * rb, -1.0, 0.0, u, X * (u * a2 - a0)])
+            rb, rg = w * b2 - b1, w * g2 - g1
+            rows.append([Y * rb + Z * rg, Y * rg - Z * rb, 0.0, -1.0, w, X * (w * a2 - a1)])
         vt = cv2.SVDecomp(np.array(rows), flags=cv2.SVD_MODIFY_A)[2]
         c, s, last = float(vt[5, 0]), float(vt[5, 1]), float(vt[5, 5])
         if last < 0.0:
@@ -299,12 +338,12 @@ def _candidates_for_pair(Pl, xyl, rays, iL, iR, BtB_inv):
         # R_M2C columns, then R_O2C = R_M2C R_M2O^T
         c1 = (c * b[0] + s * g[0], c * b[1] + s * g[1], c * b[2] + s * g[2])
         c2 = (c * g[0] - s * b[0], c * g[1] - s * b[1], c * g[2] - s * b[2])
-        R = [0.0] * 9
-        for i in range(3):
-            for j in range(3):
-                R[3 * i + j] = (
-                    a[i] * R_M2O[3 * j] + c1[i] * R_M2O[3 * j + 1] + c2[i] * R_M2O[3 * j + 2]
-                )
+        # R[i][j] = a_i M[j][0] + c1_i M[j][1] + c2_i M[j][2] with M = R_M2O
+        R = [
+            a[i] * R_M2O[3 * j] + c1[i] * R_M2O[3 * j + 1] + c2[i] * R_M2O[3 * j + 2]
+            for i in range(3)
+            for j in range(3)
+        ]
         # translation by linear least squares with the rotation fixed:
         # -tx + u tz = q_x - u q_z ;  -ty + w tz = q_y - w q_z
         q = []
@@ -524,8 +563,7 @@ def solve_pnp(
         sw += w
         suw2 += u * u + w * w
     # (B^T B)^-1 of the translation columns of eq. 20 (the same for every candidate)
-    BtB_inv = np.linalg.inv(np.array([[n, 0.0, -su], [0.0, n, -sw], [-su, -sw, suw2]]))
-    BtB_inv = BtB_inv.ravel().tolist()
+    BtB_inv = _inv_sym3(float(n), 0.0, -su, float(n), -sw, suw2)
     cands = []
     for _, iL, iR in pairs[:3]:
         if Pl[iL] == Pl[iR]:
@@ -564,6 +602,18 @@ def solve_pnp(
     rms_n = (cost / n) ** 0.5
     rms_px = rms_n * float(focal_px) if focal_px is not None else None
     return PnPResult(status, Pose(R, t), cov, rms_px, rms_n, n, iterations)
+
+
+def _inv_sym3(a, b, c, d, e, f):
+    """Inverse of the symmetric ``[[a, b, c], [b, d, e], [c, e, f]]`` as a row-major 9-list."""
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    D = a * f - c * c
+    E = b * c - a * e
+    F = a * d - b * b
+    det = a * A + b * B + c * C
+    return [A / det, B / det, C / det, B / det, D / det, E / det, C / det, E / det, F / det]
 
 
 def _collinear(pts: list, iL: int, iR: int) -> bool:
