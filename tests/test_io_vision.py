@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dockpose.errors import InputError
 from dockpose.geometry.transforms import Pose
@@ -213,3 +215,54 @@ def test_image_bad_input(tmp_path):
     (tmp_path / "junk.png").write_text("not a png")
     with pytest.raises(InputError, match="junk.png"):
         vf.read_image(tmp_path / "junk.png")
+
+
+_finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+
+
+def test_poses_round_trip_property(tmp_path_factory):
+    d = tmp_path_factory.mktemp("prop")
+
+    @settings(max_examples=40, deadline=None)
+    @given(
+        st.lists(
+            st.tuples(st.lists(_finite, min_size=6, max_size=6), st.booleans()),
+            min_size=1,
+            max_size=5,
+        ),
+        st.lists(_finite, min_size=5, max_size=5),
+    )
+    def check(rows, times):
+        n = len(rows)
+        xyz = np.array([r if ok else [np.nan] * 6 for r, ok in rows], dtype=float)
+        t = np.array((times * 2)[:n])
+        status = ["ok" if ok else "no_vertices" for _, ok in rows]
+        vf.write_poses(d / "p.csv", list(range(n)), t, xyz, status)
+        back = vf.read_poses(d / "p.csv")
+        np.testing.assert_array_equal(back.xyz_euler_deg, xyz)
+        np.testing.assert_array_equal(back.times_s, t)
+        assert back.status == status
+
+    check()
+
+
+def test_mechanism_round_trip_property(tmp_path_factory):
+    from dockpose.vision.mechanism import Mechanism, Petal, petal_outline_mm
+
+    d = tmp_path_factory.mktemp("mech")
+
+    @settings(max_examples=25, deadline=None)
+    @given(
+        st.floats(-np.pi, np.pi),
+        st.floats(50, 500),
+        st.floats(0.5, 30),
+        st.floats(-0.7, 0.7),
+    )
+    def check(az, r, w, lean):
+        m = Mechanism("m", [Petal("X1", petal_outline_mm(az, 1.0, r, lean_rad=lean), w)])
+        vf.write_mechanism(d / "m.yaml", m)
+        back = vf.read_mechanism(d / "m.yaml")
+        np.testing.assert_array_equal(back.petals[0].outline_mm, m.petals[0].outline_mm)
+        assert back.petals[0].bar_width_mm == w
+
+    check()
