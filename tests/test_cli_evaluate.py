@@ -118,3 +118,22 @@ def test_evaluate_subprocess(files):
     )
     assert res.returncode == 0, res.stderr
     assert "Total position RMSE (mm): 0.5000" in res.stdout
+
+
+def test_evaluate_vision_style_files_with_frame_column(tmp_path, capsys):
+    (tmp_path / "t.csv").write_text(
+        "frame,time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,ax_mm\n"
+        "0,0.0,0,0,300,0,0,0,1\n1,0.5,0,0,250,0,0,0,1\n2,1.0,0,0,200,0,0,0,1\n"
+    )
+    (tmp_path / "p.csv").write_text(
+        "frame,time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,status,rms_px\n"
+        "0,0.0,0.1,0,300,0,0,0,ok,0.2\n1,0.5,,,,,,,no_vertices,\n2,1.0,-0.1,0,200,0,0,0,ok,0.3\n"
+    )
+    code, out, err = run(
+        ["evaluate", "--truth", str(tmp_path / "t.csv"), "--poses", str(tmp_path / "p.csv")],
+        capsys,
+    )
+    assert code == 0, err
+    x_line = next(ln for ln in out.splitlines() if ln.startswith("Position in X (mm)"))
+    assert x_line.split()[-5:] == ["0.1000", "-0.1000", "0.0000", "0.1000", "0.1000"]
+    assert "evaluated: 2" in out and "unsolved: 1" in out
