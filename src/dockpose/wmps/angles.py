@@ -13,9 +13,10 @@ Two situations the rule does not cover are handled, counted and reported
   has no angle: it is dropped, reason ``"no_sync_before"`` (or
   ``"no_sync_from_transmitter"`` when that receiver never saw a sync of that
   transmitter at all);
-* a missing sync (``s1 - s0`` spanning ``n >= 2`` revolutions, judged against the
-  median sync interval of the group) is bridged by dividing the interval into
-  ``n`` equal revolutions; such hits are counted in ``n_bridged``.  A hit more
+* a missing sync (``s1 - s0`` within 10 % of a whole number ``n >= 2`` of the
+  group's median sync interval) is bridged by dividing the interval into ``n``
+  equal revolutions (the speed wander is ~0.1 %, so no real interval is
+  mistaken for one); such hits are counted in ``n_bridged``.  A hit more
   than one revolution after the last sync, with no later sync, is dropped,
   reason ``"beyond_last_sync"``.
 
@@ -125,7 +126,10 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         s1 = S[np.minimum(jj + 1, len(S) - 1)]
         prev_period = np.where(jj >= 1, s0 - S[np.maximum(jj - 1, 0)], nominal_period[tx])
         period = np.where(has_next, s1 - s0, prev_period)
-        n_rev = np.maximum(np.rint(period / ref), 1.0)
+        ratio = period / ref
+        n_rev = np.rint(ratio)
+        # a missing sync: the interval is close to a whole number (>= 2) of revolutions
+        n_rev = np.where((n_rev >= 2) & (np.abs(ratio - n_rev) < 0.1), n_rev, 1.0)
         period = period / n_rev
         phase = (th_t - s0) / period
         n_skip = np.floor(phase)

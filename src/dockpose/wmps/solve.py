@@ -55,9 +55,11 @@ section 3.2: every receiver should see at least one transmitter).  After the
 refinement the normal matrix must have full rank (smallest / largest eigenvalue
 of the diagonally scaled normal matrix >= 1e-12), else ``degenerate_geometry``
 (e.g. all receivers collinear).  A single transmitter is degenerate for the
-linear initial value (its planes all pass through its centre, which leaves a
-scale family of solutions); from a prior pose it is solved if the normal matrix
-has full rank, with the (large) covariance that geometry gives.
+linear initial value (its planes pass through, or within a fraction of a
+millimetre of, its centre, which leaves a scale family of solutions
+``(s R, s (t - p) + p)``), and the nonlinear problem is then PnP-like (range
+fixed only through the body size); by rule a pose needs constraints from at
+least 2 transmitters, else ``degenerate_geometry``.
 
 Covariance: ``(J_w^T J_w)^-1`` at the solution with the known ``sigma_theta``
 (default 2 arcsec, the paper's angle accuracy), not scaled by the a-posteriori
@@ -159,6 +161,16 @@ class EpochConstraints:
         else:
             pts = body.positions_bcs_mm[ri] if len(ri) else np.zeros((0, 3))
         return cls(planes, pts, sweep, offset, ri, ti)
+
+    @classmethod
+    def from_hits(cls, hits, network: Network, body: Body | None) -> EpochConstraints:
+        """All hits of a :class:`~dockpose.wmps.observations.Hits` as one epoch's constraints."""
+        from dockpose.wmps.sync import planes_gcs_from_angles
+
+        planes = planes_gcs_from_angles(
+            network, hits.transmitter_index, hits.plane_index, hits.theta_rad
+        )
+        return cls.from_planes(network, body, planes, hits.receiver_index, hits.transmitter_index)
 
     def select(self, index) -> EpochConstraints:
         """The constraints at ``index`` (bool mask or index array)."""
@@ -695,6 +707,14 @@ def solve_pose(
     elif K < MIN_CONSTRAINTS_LINEAR:
         return _failed(
             STATUS_TOO_FEW, cons, method, f"{K} constraints (< {MIN_CONSTRAINTS_LINEAR}, no prior)"
+        )
+    if _n_distinct(cons.transmitter_index) < 2:
+        return _failed(
+            STATUS_DEGENERATE,
+            cons,
+            method,
+            "constraints from a single transmitter (PnP-like: the range is fixed only through "
+            "the body size; not solved, rule: >= 2 transmitters)",
         )
     best = None
     total_it = 0
