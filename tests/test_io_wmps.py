@@ -18,6 +18,7 @@ from dockpose.io.wmps_files import (
     read_body,
     read_events,
     read_network,
+    read_network_sigmas,
     read_poses,
     read_truth,
     write_body,
@@ -126,6 +127,7 @@ def test_network_round_trip_with_coverage_and_sigma(tmp_path, net):
     path = tmp_path / "net.yaml"
     write_network(path, network, sigmas={"T2": {"position_mm": np.array([0.1, 0.2, 0.3])}})
     assert "sigma" in path.read_text()
+    assert read_network_sigmas(path) == {"T2": {"position_mm": [0.1, 0.2, 0.3]}}
     back = read_network(path)
     assert back.ids == network.ids
     for a, b in zip(network, back, strict=True):

@@ -44,6 +44,7 @@ __all__ = [
     "read_body",
     "read_events",
     "read_network",
+    "read_network_sigmas",
     "read_poses",
     "read_truth",
     "write_body",
@@ -200,6 +201,21 @@ def read_network(path) -> Network:
         seen[t.id] = k
         transmitters.append(t)
     return Network(transmitters)
+
+
+def read_network_sigmas(path) -> dict:
+    """The optional ``sigma`` blocks of a network file, ``{transmitter_id: mapping}``.
+
+    :func:`read_network` ignores them; this returns what :func:`write_network`
+    stored (lists of numbers stay lists).  Transmitters without one are absent.
+    """
+    network = read_network(path)  # full validation first
+    doc = load_yaml(path)
+    out = {}
+    for t, entry in zip(network, doc["transmitters"], strict=True):
+        if entry.get("sigma") is not None:
+            out[t.id] = entry["sigma"]
+    return out
 
 
 def _floats(a) -> list:
