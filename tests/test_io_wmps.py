@@ -470,6 +470,9 @@ def test_events_parquet_bad_rows(tmp_path, net, body):
     assert_error(e, tmp_path / "e.parquet", text="row 3: time_s is not a finite number")
     ev, report = read_events(tmp_path / "e.parquet", net, body, skip_bad_rows=True)
     assert report.n_skipped == 2 and len(ev) == 2
+    pq.write_table(table.set_column(3, "kind", pa.array([1, 2, 3, 4])), tmp_path / "k.parquet")
+    with pytest.raises(InputError, match="column 'kind' has type int64"):
+        read_events(tmp_path / "k.parquet", net, body)
     pq.write_table(table.drop_columns(["kind"]), tmp_path / "m.parquet")
     with pytest.raises(InputError, match="missing column 'kind'"):
         read_events(tmp_path / "m.parquet", net, body)

@@ -525,7 +525,19 @@ def _read_events_table(path: Path, source: str):
         missing = [c for c in EVENT_COLUMNS if c not in table.column_names]
         if missing:
             raise InputError(f"missing column '{missing[0]}'", source=source, key=missing[0])
-        return table.select(list(EVENT_COLUMNS)), [], None
+        table = table.select(list(EVENT_COLUMNS))
+        for name in EVENT_COLUMNS:
+            typ = table.schema.field(name).type
+            if pa.types.is_dictionary(typ):
+                typ = typ.value_type
+            textual = pa.types.is_string(typ) or pa.types.is_large_string(typ)
+            numeric = pa.types.is_floating(typ) or pa.types.is_integer(typ)
+            if not (textual or (name == "time_s" and numeric)):
+                want = "numbers or text" if name == "time_s" else "text"
+                raise InputError(
+                    f"column '{name}' has type {typ}, expected {want}", source=source, key=name
+                )
+        return table, [], None
     import pyarrow.csv as pcsv
 
     with open(path, "rb") as fh:
