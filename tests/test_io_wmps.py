@@ -771,3 +771,32 @@ def test_events_row_of_empty_fields_is_bad_but_blank_line_is_not(tmp_path, net, 
     ev, report = read_events(path, net, body, skip_bad_rows=True)
     assert report.n_rows == 3 and report.n_skipped == 1
     np.testing.assert_array_equal(ev.times_s, [0.1, 0.3])
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-1e5, 1e5, allow_nan=False),
+            st.floats(-179.0, 179.0, allow_nan=False),
+            st.booleans(),
+        ),
+        min_size=1,
+        max_size=12,
+    )
+)
+@settings(max_examples=40, deadline=None)
+def test_poses_round_trip_property(tmp_path_factory, items):
+    n = len(items)
+    times = np.arange(n) * 0.05 + 1000.0
+    rows = np.array([[v, -v, v / 3, a, a / 2, -a] for v, a, _ in items])
+    status = ["ok" if ok else "no_solution" for _, _, ok in items]
+    rows[[not ok for _, _, ok in items]] = np.nan
+    path = tmp_path_factory.mktemp("poses") / "p.csv"
+    write_poses(path, times, rows, status, {"n_constraints": np.arange(n)})
+    back = read_poses(path)
+    assert back.status == status
+    np.testing.assert_allclose(back.times_s, times, rtol=0, atol=0.5e-12 + 1e-12)
+    np.testing.assert_allclose(back.xyz_euler_deg[:, :3], rows[:, :3], rtol=0, atol=0.5e-9 + 1e-11)
+    np.testing.assert_allclose(back.xyz_euler_deg[:, 3:], rows[:, 3:], rtol=0, atol=0.5e-12 + 1e-13)
+    np.testing.assert_array_equal(np.isnan(back.xyz_euler_deg), np.isnan(rows))
+    np.testing.assert_array_equal(back.extra["n_constraints"], np.arange(n))
