@@ -94,6 +94,7 @@ def test_render_from_poses_file_16bit_no_noise(tmp_path, capsys):
     np.testing.assert_allclose(truth.P2A_rows[0], [3.0, -2.0, 75.0, 0.5, -0.5, 1.0], atol=1e-9)
     img, bits = vf.read_image(frames.images[0], return_bits=True)
     assert bits == 16 and img.shape == (1024, 1024)
+    assert (out / "camera.yaml").read_bytes() == cam_path.read_bytes()
 
 
 def test_render_bad_input(tmp_path, capsys):

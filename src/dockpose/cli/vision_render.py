@@ -2,7 +2,7 @@
 
 ``render`` writes, in ``--out``: ``images/frame_NNNNNN.png``, ``frames.csv``
 (commanded poses, as a platform would report them), ``truth.csv`` (true
-``P2A``, ``A2C``, ``P2C``), copies of the camera and mechanism files
+``P2A``, ``A2C``, ``P2C``), byte copies of the camera and mechanism files
 (``camera.yaml``, ``active.yaml``, ``passive.yaml``) and ``render.yaml`` (the
 settings used).
 
@@ -18,6 +18,7 @@ mechanism is fixed (see :mod:`dockpose.vision.grid`), so the true active pose is
 from __future__ import annotations
 
 import glob as globlib
+import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -127,9 +128,12 @@ def render(
 
     if (poses_path is None) == (grid is None):
         raise click.UsageError("give exactly one of --poses or --grid")
-    camera = vf.read_camera(camera_path or config_path("vision/paper_camera.yaml"))
-    active = vf.read_mechanism(active_path or config_path("vision/default_active.yaml"))
-    passive = vf.read_mechanism(passive_path or config_path("vision/default_passive.yaml"))
+    camera_path = Path(camera_path or config_path("vision/paper_camera.yaml"))
+    active_path = Path(active_path or config_path("vision/default_active.yaml"))
+    passive_path = Path(passive_path or config_path("vision/default_passive.yaml"))
+    camera = vf.read_camera(camera_path)
+    active = vf.read_mechanism(active_path)
+    passive = vf.read_mechanism(passive_path)
 
     if grid is not None:
         try:
@@ -198,9 +202,15 @@ def render(
             p2c_true.append(P2C)
     vf.write_frames(out / "frames.csv", frame_ids, times, images, a_cmd, p_cmd)
     vf.write_truth(out / "truth.csv", frame_ids, times, p_true, a2c_true, p2c_true)
-    vf.write_camera(out / "camera.yaml", camera)
-    vf.write_mechanism(out / "active.yaml", active)
-    vf.write_mechanism(out / "passive.yaml", passive)
+    # byte copies of the inputs (comments kept), unless they already are the outputs
+    for src, name in (
+        (camera_path, "camera.yaml"),
+        (active_path, "active.yaml"),
+        (passive_path, "passive.yaml"),
+    ):
+        dst = out / name
+        if not (dst.exists() and dst.resolve() == src.resolve()):
+            shutil.copyfile(src, dst)
     settings = {
         "renderer": "dockpose.vision.render",
         "seed": seed,
