@@ -233,7 +233,7 @@ def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
 
 
 def refine_edge_lines(
-    roi_f32: np.ndarray,
+    image: np.ndarray,
     normal,
     offset_px,
     t_range_px,
@@ -242,14 +242,16 @@ def refine_edge_lines(
     profile_step_px: float = 0.5,
     passes: int = 2,
     reject_sigma: float = 3.0,
+    coarse_factor: int = 3,
 ) -> EdgeFit:
     """Refine edge lines of one ROI to sub-pixel accuracy from 1-D edge profiles.
 
     Parameters
     ----------
-    roi_f32 : ndarray, float32, shape (h, w)
-        The ROI grey levels (unfiltered: the filter would shift nothing but
-        costs resolution).
+    image : ndarray, uint8, uint16 or float32, shape (h, w)
+        The grey levels (unfiltered: the filter would shift nothing but costs
+        resolution); a ROI or the whole frame, in whose pixel coordinates the
+        lines are given.
     normal : array_like, shape (E, 2)
         Initial unit normals (from Hough).
     offset_px : array_like, shape (E,)
@@ -265,9 +267,12 @@ def refine_edge_lines(
     profile_step_px : float
         Sample spacing along each profile.
     passes : int
-        Re-centring passes.
+        Passes; all but the last re-centre the profiles on a fit from every
+        ``coarse_factor``-th profile.
     reject_sigma : float
         Points farther than this many RMS from the line are rejected.
+    coarse_factor : int
+        Profile thinning of the re-centring passes.
 
     Returns
     -------
@@ -278,48 +283,60 @@ def refine_edge_lines(
     tr = np.asarray(t_range_px, dtype=float).reshape(-1, 2)
     hw = np.asarray(half_window_px, dtype=float).reshape(-1)
     E = len(n)
-    h, w_img = roi_f32.shape
+    h, w_img = image.shape
     lengths = np.maximum(tr[:, 1] - tr[:, 0], 0.0)
-    K = int(max(np.ceil(lengths.max() / step_px) + 1, 2)) if E else 2
-    j = np.arange(K) * step_px
-    t = tr[:, :1] + j[None, :]  # (E, K)
-    valid_t = j[None, :] <= lengths[:, None]
     S = int(np.ceil(hw.max() / profile_step_px)) if E else 1
     s_unit = np.arange(-S, S + 1) * profile_step_px  # (P,)
+    # each edge's profile spans its own half window: scale the unit offsets
+    s = (s_unit[None, :] * (hw / (S * profile_step_px))[:, None]).astype(np.float32)  # (E, P)
+    ds = (s[:, 1] - s[:, 0]).astype(float)  # (E,)
     rms = np.full(E, np.inf)
     npts = np.zeros(E, dtype=int)
-    pts = np.full((E, K, 2), np.nan)
     med_contrast = np.full(E, np.nan)
-    for _ in range(max(passes, 1)):
+    n_passes = max(passes, 1)
+    for ip in range(n_passes):
+        final = ip == n_passes - 1
+        # re-centring passes use every coarse_factor-th profile only
+        spacing = step_px if final else step_px * coarse_factor
+        K = int(max(np.ceil(lengths.max() / spacing) + 1, 2)) if E else 2
+        j = np.arange(K) * spacing
+        t = tr[:, :1] + j[None, :]  # (E, K)
+        valid_t = j[None, :] <= lengths[:, None]
         d = np.stack([-n[:, 1], n[:, 0]], axis=1)
         base = c[:, None, None] * n[:, None, :] + t[..., None] * d[:, None, :]  # (E, K, 2)
-        # each edge's profile spans its own half window: scale the unit offsets
-        scale = hw / (S * profile_step_px)
-        s = s_unit[None, :] * scale[:, None]  # (E, P)
-        xy = base[:, :, None, :] + s[:, None, :, None] * n[:, None, None, :]  # (E, K, P, 2)
-        mapx = xy[..., 0].astype(np.float32).reshape(E * K, -1)
-        mapy = xy[..., 1].astype(np.float32).reshape(E * K, -1)
-        prof = cv2.remap(roi_f32, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        prof = prof.reshape(E, K, -1).astype(float)
+        b32 = base.astype(np.float32)
+        n32 = n.astype(np.float32)
+        mapx = b32[:, :, None, 0] + s[:, None, :] * n32[:, None, None, 0]  # (E, K, P)
+        mapy = b32[:, :, None, 1] + s[:, None, :] * n32[:, None, None, 1]
+        prof = cv2.remap(
+            image,
+            mapx.reshape(E * K, -1),
+            mapy.reshape(E * K, -1),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        prof = prof.reshape(E, K, -1).astype(np.float32)
         inside = (
-            (xy[..., 0] >= 0)
-            & (xy[..., 0] <= w_img - 1)
-            & (xy[..., 1] >= 0)
-            & (xy[..., 1] <= h - 1)
-        ).all(axis=2)
+            (mapx.min(axis=2) >= 0)
+            & (mapx.max(axis=2) <= w_img - 1)
+            & (mapy.min(axis=2) >= 0)
+            & (mapy.max(axis=2) <= h - 1)
+        )
         a = prof[..., :2].mean(axis=2)
         b = prof[..., -2:].mean(axis=2)
         contrast = b - a
-        frac = (prof - a[..., None]) / np.where(np.abs(contrast) > 1e-9, contrast, 1.0)[..., None]
-        ds = s[:, 1] - s[:, 0]  # (E,)
-        integral = ds[:, None] * (frac.sum(axis=2) - 0.5 * (frac[..., 0] + frac[..., -1]))
-        s_e = s[:, -1][:, None] - integral  # (E, K)
+        inv = 1.0 / np.where(np.abs(contrast) > 1e-9, contrast, 1.0)
+        # trapezoid integral of (I - a) / (b - a) over the profile
+        total = prof.sum(axis=2) - 0.5 * (prof[..., 0] + prof[..., -1])
+        P = prof.shape[2]
+        integral = ds[:, None] * (total - (P - 1) * a) * inv
+        s_e = s[:, -1].astype(float)[:, None] - integral  # (E, K)
         typical = np.median(np.abs(contrast), axis=1, keepdims=True)
         good = valid_t & inside & (np.abs(contrast) > 0.25 * typical) & (np.abs(s_e) < hw[:, None])
         p = base + s_e[..., None] * n[:, None, :]
         wts = good.astype(float)
         n_new, c_new, resid = fit_lines_tls(p, wts)
-        for _rej in range(2):
+        for _rej in range(2 if final else 1):
             cnt = wts.sum(axis=1)
             r = np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0))
             keep = good & (np.abs(resid) <= reject_sigma * np.maximum(r, 0.05)[:, None])
@@ -333,11 +350,8 @@ def refine_edge_lines(
         c_new[flip] *= -1.0
         n = np.where(ok[:, None], n_new, n)
         c = np.where(ok, c_new, c)
-        rms = np.where(ok, np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0)), np.inf)
-        npts = np.where(ok, cnt.astype(int), 0)
-        pts = np.where((wts > 0)[..., None], p, np.nan)
-        cnt_c = wts.sum(axis=1)
-        med_contrast = np.where(
-            cnt_c > 0, (wts * contrast).sum(axis=1) / np.maximum(cnt_c, 1.0), np.nan
-        )
+    rms = np.where(ok, np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0)), np.inf)
+    npts = np.where(ok, cnt.astype(int), 0)
+    pts = np.where((wts > 0)[..., None], p, np.nan)
+    med_contrast = np.where(cnt > 0, (wts * contrast).sum(axis=1) / np.maximum(cnt, 1.0), np.nan)
     return EdgeFit(n, c, rms, npts, pts, med_contrast, valid_t.sum(axis=1))

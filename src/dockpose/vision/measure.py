@@ -105,8 +105,12 @@ class MeasureParams:
         re-centring passes (:func:`~dockpose.vision.lines.refine_edge_lines`).
     min_support : float
         Smallest share of an edge's profiles that must give an accepted edge point.
-    bias_correction : bool
-        Subtract the predicted perspective centre-line bias and solve again.
+    bias_correction : {"commanded", "estimate", False}
+        Perspective centre-line bias: subtract it as predicted from the commanded
+        pose before the PnP (``"commanded"``, one PnP), or from a first PnP
+        estimate and solve again (``"estimate"`` or True, two PnPs), or not at all.
+    hough_max_lines : int
+        Strongest Hough lines kept per side.
     pnp_refine : str
         ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
     min_sigma_px : float
@@ -129,7 +133,8 @@ class MeasureParams:
     profile_spacing_px: float = 2.0
     refine_passes: int = 2
     min_support: float = 0.33
-    bias_correction: bool = True
+    hough_max_lines: int = 16
+    bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
     min_sigma_px: float = 0.01
 
@@ -230,10 +235,36 @@ def _ideal_from_pixels(camera, uv_px: np.ndarray) -> np.ndarray:
     return xy @ camera.K[:2, :2].T + camera.K[:2, 2]
 
 
-def petal_centre_lines(
+@dataclass
+class PetalEdges:
+    """The Hough seeds of one petal's side edges (phase 1 of a frame).
+
+    Attributes
+    ----------
+    sides : list of int
+        Sides (0, 1, 2) whose two edges were found, each giving two seeds in order.
+    normal : ndarray, shape (2 * len(sides), 2)
+        Seed line normals (full image px), ``normal . p = offset``.
+    offset_px : ndarray, shape (2 * len(sides),)
+    t_range_px : ndarray, shape (2 * len(sides), 2)
+        Sampled range along each line (see :func:`~dockpose.vision.lines.refine_edge_lines`).
+    half_window_px : ndarray, shape (2 * len(sides),)
+    hough_sigma_px : float
+        Seed position uncertainty (half a Hough cell), px.
+    """
+
+    sides: list
+    normal: np.ndarray
+    offset_px: np.ndarray
+    t_range_px: np.ndarray
+    half_window_px: np.ndarray
+    hough_sigma_px: float
+
+
+def detect_petal_edges(
     image: np.ndarray, camera, roi: PetalROI, pred: PredictedPetal, params, timer=None
-):
-    """Centre lines of a petal's three sides measured in its ROI.
+) -> PetalEdges:
+    """Median filter, Canny and per-side Hough in one ROI, and the edge pairs of each side.
 
     Parameters
     ----------
@@ -248,10 +279,8 @@ def petal_centre_lines(
 
     Returns
     -------
-    lines : list of 3 (theta_rad, rho_px) or None
-        Centre lines in full-image ideal px; None for a side not found.
-    sigma_line_px : ndarray, shape (3,)
-        Standard deviation of each centre line's offset, px (NaN: none).
+    PetalEdges
+        Seeds in full-image px.
     """
     timer = timer or _Timer(None)
     sub = roi.crop(image)
@@ -266,8 +295,8 @@ def petal_centre_lines(
     low, high = canny_thresholds(work, params.canny_low_ratio, params.canny_high_ratio)
     edges = cv2.Canny(work, low, high, apertureSize=3, L2gradient=True)
     timer.lap("canny")
-    # one Hough transform per side, over the side's predicted angular range only;
-    # lines map back from reduced ROI px: u = s u_w + (s - 1) / 2 + x0
+    # one Hough transform per side, over the side's predicted angular range and
+    # corridor only; lines map back from reduced ROI px: u = s u_w + (s - 1) / 2 + x0
     x0, y0 = roi.offset_px
     off0 = 0.5 * (s - 1)
     depth = max(roi.depth_mm, 1e-6)
@@ -276,8 +305,6 @@ def petal_centre_lines(
     per_side = []
     side_mask = np.zeros_like(edges)
     for k in range(3):
-        # only the edge pixels in the side's predicted corridor (offset_tol either
-        # side of its centre line, margin_px beyond its ends) vote for it
         p0, p1 = (pred.centre_ends_px[k] - np.array([x0 + off0, y0 + off0])) / s
         d = p1 - p0
         d /= max(float(np.hypot(d[0], d[1])), 1e-9)
@@ -296,130 +323,174 @@ def petal_centre_lines(
             int(votes),
             params.hough_rho_px,
             params.hough_theta_rad,
+            max_lines=params.hough_max_lines,
         )
         th = hl[:, 0]
         rho_full = s * hl[:, 1] + (off0 + x0) * np.cos(th) + (off0 + y0) * np.sin(th)
         per_side.append(np.stack([th, rho_full, hl[:, 2]], axis=1))
     timer.lap("hough")
     pairs = match_side_edges(per_side, pred, params.angle_tol_rad, offset_tol)
-    timer.lap("correspond")
-    none = [None, None, None], np.full(3, np.nan)
     found = [k for k in range(3) if pairs[k] is not None]
     if not found:
-        return none
+        e = np.zeros((0, 2))
+        timer.lap("correspond")
+        return PetalEdges([], e, np.zeros(0), e, np.zeros(0), 0.5 * s)
     sel = np.array([per_side[k][i, :2] for k in found for i in pairs[k]])  # (E, 2)
     normal = np.stack([np.cos(sel[:, 0]), np.sin(sel[:, 0])], axis=1)
-    rho_roi = sel[:, 1] - normal @ np.array([x0, y0])
-    sigma_edge = np.full(len(sel), 0.5 * s)  # Hough grid: +-half a (reduced) pixel
-    if params.subpixel:
-        # extent along each line: the predicted side, trimmed at both ends so the
-        # profiles stay clear of the neighbouring bars and the square base ends
-        d = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
-        ends = np.array([pred.edge_ends_px[k, e] for k in found for e in range(2)])
-        ends = ends - np.array([x0, y0])  # (E, 2 ends, 2) ROI px
-        t_ends = np.einsum("ekj,ej->ek", ends, d)
-        hw = np.repeat([pred.half_width_px[k] for k in found], 2)
-        trim = 3.0 * hw + 3.0 + 0.25 * margin_px
-        t_range = np.stack([t_ends.min(axis=1) + trim, t_ends.max(axis=1) - trim], axis=1)
-        half_window = np.clip(0.6 * hw, 1.5, params.profile_half_px)
-        fit = refine_edge_lines(
-            sub if sub.dtype == np.float32 else sub.astype(np.float32),
-            normal,
-            rho_roi,
-            t_range,
-            half_window,
-            step_px=params.profile_spacing_px,
-            profile_step_px=params.profile_step_px,
-            passes=params.refine_passes,
-        )
-        normal, rho_roi = fit.normal, fit.offset_px
-        if camera.has_distortion:
-            pts = fit.points_px + np.array([x0, y0])
-            flat = pts.reshape(-1, 2)
-            okp = np.isfinite(flat).all(axis=1)
-            ideal = np.full_like(flat, np.nan)
-            ideal[okp] = _ideal_from_pixels(camera, flat[okp])
-            ideal = ideal.reshape(pts.shape)
-            w = np.isfinite(ideal).all(axis=2).astype(float)
-            normal, rho_full_fit, _ = fit_lines_tls(np.nan_to_num(ideal), w)
-            rho_roi = rho_full_fit - normal @ np.array([x0, y0])
-        # accept an edge with points on at least a third of its profiles; a side
-        # only when its two edges have opposite polarity (the two borders of
-        # one bar) and lie about a bar width apart
-        good = (fit.n_points >= 3) & (fit.n_points >= params.min_support * fit.n_profiles)
-        for j, k in enumerate(found):
-            a, b = 2 * j, 2 * j + 1
-            same = float(fit.normal[a] @ fit.normal[b])
-            pol_a = np.sign(fit.contrast[a])
-            pol_b = np.sign(fit.contrast[b]) * np.sign(same)
-            sep = abs(fit.offset_px[b] * np.sign(same) - fit.offset_px[a])
-            width = 2.0 * float(pred.half_width_px[k])
-            if not (pol_a * pol_b < 0 and abs(sep - width) <= 0.4 * width):
-                good[a] = good[b] = False
-        sigma_edge = np.where(good, fit.rms_px / np.sqrt(np.maximum(fit.n_points, 1)), np.nan)
-        sigma_edge = np.maximum(sigma_edge, 1e-3)
-    timer.lap("refine")
-    rho_full = rho_roi + normal @ np.array([x0, y0])
-    theta = np.arctan2(normal[:, 1], normal[:, 0])
+    # extent along each line: the predicted side, trimmed at both ends so the
+    # profiles stay clear of the neighbouring bars and the square base ends
+    d = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
+    ends = np.array([pred.edge_ends_px[k, e] for k in found for e in range(2)])  # (E, 2, 2)
+    t_ends = np.einsum("ekj,ej->ek", ends, d)
+    hw = np.repeat([pred.half_width_px[k] for k in found], 2)
+    trim = 3.0 * hw + 3.0 + 0.25 * margin_px
+    t_range = np.stack([t_ends.min(axis=1) + trim, t_ends.max(axis=1) - trim], axis=1)
+    half_window = np.clip(0.6 * hw, 1.5, params.profile_half_px)
+    timer.lap("correspond")
+    return PetalEdges(found, normal, sel[:, 1], t_range, half_window, 0.5 * s)
+
+
+def _centre_lines(
+    pe: PetalEdges, normal, offset, sigma_edge, contrast, pred: PredictedPetal, origin_px
+) -> tuple[list, np.ndarray]:
+    """Centre lines (eq. 13) of the sides whose refined edge pairs pass the checks."""
     out: list = [None, None, None]
     sig = np.full(3, np.nan)
-    for j, k in enumerate(found):
+    theta = np.arctan2(normal[:, 1], normal[:, 0])
+    for j, k in enumerate(pe.sides):
         a, b = 2 * j, 2 * j + 1
         if not (np.isfinite(sigma_edge[a]) and np.isfinite(sigma_edge[b])):
             continue
-        out[k] = centre_line((theta[a], rho_full[a]), (theta[b], rho_full[b]))
+        if contrast is not None:
+            # the two borders of one bar: opposite polarity, about a bar width apart
+            same = float(normal[a] @ normal[b])
+            pol_a = np.sign(contrast[a])
+            pol_b = np.sign(contrast[b]) * np.sign(same)
+            # spacing at the middle of edge a's sampled range
+            t_mid = 0.5 * (pe.t_range_px[a, 0] + pe.t_range_px[a, 1])
+            d_a = np.array([-normal[a, 1], normal[a, 0]])
+            p_mid = offset[a] * normal[a] + t_mid * d_a
+            sep = abs(offset[b] - normal[b] @ p_mid)
+            width = 2.0 * float(pred.half_width_px[k])
+            if not (pol_a * pol_b < 0 and abs(sep - width) <= 0.4 * width):
+                continue
+        out[k] = centre_line((theta[a], offset[a]), (theta[b], offset[b]), origin_px)
         sig[k] = 0.5 * np.hypot(sigma_edge[a], sigma_edge[b])
     return out, sig
 
 
-def measure_mechanism_vertices(
-    image, camera, mechanism, M2C_pred: Pose, params: MeasureParams, timer=None
-):
-    """Vertices of one mechanism's petals in a frame.
+def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: MeasureParams):
+    """Sub-pixel refinement of every seed of a frame in one vectorised pass.
+
+    Returns, per petal, ``(normal (E, 2), offset (E,), sigma (E,), contrast (E,) or None)``
+    in full-image ideal px.
+    """
+    counts = [len(pe.offset_px) for pe in petal_edges]
+    if not params.subpixel or sum(counts) == 0:
+        return [
+            (pe.normal, pe.offset_px, np.full(len(pe.offset_px), pe.hough_sigma_px), None)
+            for pe in petal_edges
+        ]
+    normal = np.concatenate([pe.normal for pe in petal_edges if len(pe.offset_px)])
+    offset = np.concatenate([pe.offset_px for pe in petal_edges if len(pe.offset_px)])
+    t_range = np.concatenate([pe.t_range_px for pe in petal_edges if len(pe.offset_px)])
+    hw = np.concatenate([pe.half_window_px for pe in petal_edges if len(pe.offset_px)])
+    src = image if image.dtype in (np.uint8, np.uint16, np.float32) else image.astype(np.float32)
+    fit = refine_edge_lines(
+        src,
+        normal,
+        offset,
+        t_range,
+        hw,
+        step_px=params.profile_spacing_px,
+        profile_step_px=params.profile_step_px,
+        passes=params.refine_passes,
+    )
+    n_fit, c_fit = fit.normal, fit.offset_px
+    if camera.has_distortion:
+        flat = fit.points_px.reshape(-1, 2)
+        okp = np.isfinite(flat).all(axis=1)
+        ideal = np.full_like(flat, np.nan)
+        ideal[okp] = _ideal_from_pixels(camera, flat[okp])
+        ideal = ideal.reshape(fit.points_px.shape)
+        w = np.isfinite(ideal).all(axis=2).astype(float)
+        n_fit, c_fit, _ = fit_lines_tls(np.nan_to_num(ideal), w)
+        flip = (n_fit * fit.normal).sum(axis=1) < 0
+        n_fit[flip] *= -1.0
+        c_fit[flip] *= -1.0
+    good = (fit.n_points >= 3) & (fit.n_points >= params.min_support * fit.n_profiles)
+    sigma = np.where(good, fit.rms_px / np.sqrt(np.maximum(fit.n_points, 1)), np.nan)
+    sigma = np.maximum(sigma, 1e-3)
+    out = []
+    i = 0
+    for c in counts:
+        sl = slice(i, i + c)
+        out.append((n_fit[sl], c_fit[sl], sigma[sl], fit.contrast[sl]))
+        i += c
+    return out
+
+
+def _vertex_sigma(lines, sl) -> np.ndarray:
+    """Vertex standard deviations from two crossing lines: ``hypot(s1, s2) / sin(angle)``."""
+    sig = np.full(2, np.nan)
+    for j, (k1, k2) in enumerate(((0, 1), (1, 2))):
+        if lines[k1] is not None and lines[k2] is not None:
+            sin_a = abs(np.sin(lines[k1][0] - lines[k2][0]))
+            sig[j] = np.hypot(sl[k1], sl[k2]) / max(sin_a, 0.1)
+    return sig
+
+
+def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams, timer=None):
+    """Vertices of the petals of several mechanisms in one frame.
 
     Parameters
     ----------
     image : ndarray, shape (H, W)
     camera : Camera
-    mechanism : Mechanism
-    M2C_pred : Pose
-        Mechanism pose in the camera frame predicted from the commanded poses.
+    mechanisms : sequence of Mechanism
+    M2C_preds : sequence of Pose
+        Each mechanism's pose in the camera frame predicted from the commanded poses.
     params : MeasureParams
     timer : _Timer, optional
 
     Returns
     -------
-    vertices_px : ndarray, shape (2 * n_petals, 2)
-        Ideal px, rows as ``mechanism.vertices_mm()``; NaN where not found.
-    sigma_px : ndarray, shape (2 * n_petals,)
-        Vertex position standard deviation estimate, px.
-    rois : list of PetalROI
+    list of (vertices_px (2 n, 2), sigma_px (2 n,), rois)
+        Per mechanism: vertices in ideal px, rows as ``Mechanism.vertices_mm()``
+        (NaN where not found), their standard deviation estimates, the ROIs.
     """
     timer = timer or _Timer(None)
-    geom = mechanism_geometry(mechanism)
-    rois = predict_rois(camera, mechanism, M2C_pred, params.margin_mm, mechanism.id)
-    preds = predict_petals(camera.K, geom, M2C_pred)
-    timer.lap("roi")
-    n = geom.n_petals
-    verts = np.full((2 * n, 2), np.nan)
-    sig = np.full(2 * n, np.nan)
-    for i, (pred, roi) in enumerate(zip(preds, rois, strict=True)):
-        if not roi.inside:
-            continue
-        lines, sl = petal_centre_lines(image, camera, roi, pred, params, timer)
+    jobs = []  # (mechanism index, petal index, pred, PetalEdges)
+    per_mech = []
+    for mi, (mech, M2C) in enumerate(zip(mechanisms, M2C_preds, strict=True)):
+        geom = mechanism_geometry(mech)
+        rois = predict_rois(camera, mech, M2C, params.margin_mm, mech.id)
+        preds = predict_petals(camera.K, geom, M2C)
+        timer.lap("roi")
+        per_mech.append(
+            (np.full((2 * geom.n_petals, 2), np.nan), np.full(2 * geom.n_petals, np.nan), rois)
+        )
+        for i, (pred, roi) in enumerate(zip(preds, rois, strict=True)):
+            if roi.inside:
+                jobs.append(
+                    (mi, i, pred, detect_petal_edges(image, camera, roi, pred, params, timer))
+                )
+    refined = refine_frame_edges(image, camera, [j[3] for j in jobs], params)
+    timer.lap("refine")
+    for (mi, i, pred, pe), (nrm, off, sig_e, con) in zip(jobs, refined, strict=True):
+        origin = per_mech[mi][2][i].centre_uv_px
+        lines, sl = _centre_lines(pe, nrm, off, sig_e, con, pred, origin)
+        verts, sig, _ = per_mech[mi]
         verts[2 * i : 2 * i + 2] = vertices_from_centre_lines(lines)
-        # a vertex from two lines crossing at angle a: sigma ~ hypot(s1, s2) / sin(a)
-        for j, (k1, k2) in enumerate(((0, 1), (1, 2))):
-            if lines[k1] is not None and lines[k2] is not None:
-                sin_a = abs(np.sin(lines[k1][0] - lines[k2][0]))
-                sig[2 * i + j] = np.hypot(sl[k1], sl[k2]) / max(sin_a, 0.1)
-        timer.lap("vertices")
-    return verts, sig, rois
+        sig[2 * i : 2 * i + 2] = _vertex_sigma(lines, sl)
+    timer.lap("vertices")
+    return per_mech
 
 
-def _solve_mechanism(mechanism, verts, sig, camera, params):
+def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
     """PnP on the found vertices (with the optional bias correction)."""
     geom = mechanism_geometry(mechanism)
+    origins = np.array([r.centre_uv_px if r.inside else np.zeros(2) for r in rois])
     ok = np.isfinite(verts).all(axis=1)
     n_found = int(ok.sum())
     P = geom.vertices_mm[ok]
@@ -431,12 +502,15 @@ def _solve_mechanism(mechanism, verts, sig, camera, params):
 
     sigma = float(np.nanmedian(sig[ok])) if n_found else float("nan")
     sigma = max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
+    if params.bias_correction == "commanded":
+        # the bias varies slowly with the pose: the commanded pose predicts it well
+        verts = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
     res = solve_pnp(
         P, normalised(verts[ok]), refine=params.pnp_refine, sigma_px=sigma, focal_px=camera.focal_px
     )
-    if res.status != "ok" or not params.bias_correction:
+    if res.status != "ok" or params.bias_correction not in (True, "estimate"):
         return res, verts, sigma
-    corrected = verts - centre_line_bias_all_px(camera.K, geom, res.pose_obj2C)
+    corrected = verts - centre_line_bias_all_px(camera.K, geom, res.pose_obj2C, origins)
     res2 = solve_pnp(
         P,
         normalised(corrected[ok]),
@@ -463,7 +537,7 @@ def measure_frame(
 
     Parameters
     ----------
-    image : ndarray, shape (H, W), uint8 or uint16
+    image : ndarray, shape (H, W), uint8, uint16 or float32
         The grey-level frame.
     camera : dockpose.vision.camera.Camera
         Intrinsics, distortion and ``A_home2C``.
@@ -488,9 +562,11 @@ def measure_frame(
         raise ValueError(f"measure_frame: need a grey-level (H, W) image, got shape {img.shape}")
     A2C_pred, P2C_pred = camera_poses_from_commanded(camera.A_home2C, A2A_home, P2A_expected)
     timer.lap("roi")
+    per_mech = measure_vertices(img, camera, (active, passive), (A2C_pred, P2C_pred), params, timer)
     results = {}
-    for name, mech, M2C in (("active", active, A2C_pred), ("passive", passive, P2C_pred)):
-        verts, sig, rois = measure_mechanism_vertices(img, camera, mech, M2C, params, timer)
+    for name, mech, M2C, (verts, sig, rois) in zip(
+        ("active", "passive"), (active, passive), (A2C_pred, P2C_pred), per_mech, strict=True
+    ):
         n_found = int(np.isfinite(verts).all(axis=1).sum())
         n_inside = sum(r.inside for r in rois)
         if 2 * n_inside < 4:
@@ -499,7 +575,7 @@ def measure_frame(
         if n_found < 4:
             results[name] = MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
             continue
-        res, used, sigma = _solve_mechanism(mech, verts, sig, camera, params)
+        res, used, sigma = _solve_mechanism(mech, verts, sig, camera, params, M2C, rois)
         timer.lap("pnp")
         if res.status != "ok":
             results[name] = MechanismMeasurement(

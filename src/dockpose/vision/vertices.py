@@ -31,7 +31,7 @@ def align_line(theta, rho, ref_theta):
     return theta, rho
 
 
-def centre_line(edge_a, edge_b) -> tuple[float, float]:
+def centre_line(edge_a, edge_b, origin_px=(0.0, 0.0)) -> tuple[float, float]:
     """Centre line of a bar from its two edges, paper eq. 13.
 
     Parameters
@@ -39,14 +39,24 @@ def centre_line(edge_a, edge_b) -> tuple[float, float]:
     edge_a, edge_b : (theta_rad, rho_px)
         The bar's two edge lines; their normals are first brought to the same
         orientation (``(theta + pi, -rho)`` is the same line).
+    origin_px : (u, v)
+        Origin of the polar form in which ``(theta, rho)`` are averaged.  The
+        paper averages in the ROI sub-image; for two edges that are not exactly
+        parallel the average line depends on the origin at second order, so keep
+        it near the bar (e.g. the ROI centre).
 
     Returns
     -------
     (theta_rad, rho_px)
+        In the input's coordinates (origin (0, 0)).
     """
+    ou, ov = float(origin_px[0]), float(origin_px[1])
     ta, ra = float(edge_a[0]), float(edge_a[1])
     tb, rb = align_line(float(edge_b[0]), float(edge_b[1]), ta)
-    return 0.5 * (ta + tb), 0.5 * (ra + rb)
+    ra -= np.cos(ta) * ou + np.sin(ta) * ov
+    rb -= np.cos(tb) * ou + np.sin(tb) * ov
+    tm, rm = 0.5 * (ta + tb), 0.5 * (ra + rb)
+    return tm, rm + np.cos(tm) * ou + np.sin(tm) * ov
 
 
 def intersect(line_1, line_2) -> np.ndarray:
@@ -88,12 +98,13 @@ def vertices_from_centre_lines(lines) -> np.ndarray:
     return out
 
 
-def centre_line_bias_px(K: np.ndarray, petal, M2C: Pose) -> np.ndarray:
+def centre_line_bias_px(K: np.ndarray, petal, M2C: Pose, origin_px=(0.0, 0.0)) -> np.ndarray:
     """Perspective bias of the edge-average vertices, (2, 2) ideal px.
 
     For the petal at pose ``M2C``, the vertices obtained by averaging the two
     projected edges of each side (eq. 13, 15-16) minus the true projections of
     ``outline[1]`` and ``outline[2]``.  Subtract it from measured vertices.
+    ``origin_px`` is the averaging origin of :func:`centre_line`.
     """
     outline = np.asarray(petal.outline_mm, dtype=float).reshape(4, 3)
     edges = bar_edges_mm(outline, float(petal.bar_width_mm))
@@ -102,7 +113,7 @@ def centre_line_bias_px(K: np.ndarray, petal, M2C: Pose) -> np.ndarray:
     for k in range(3):
         la = line_through(e_px[k, 0, 0], e_px[k, 0, 1])
         lb = line_through(e_px[k, 1, 0], e_px[k, 1, 1])
-        lines.append(centre_line(la, lb))
+        lines.append(centre_line(la, lb, origin_px))
     v_avg = vertices_from_centre_lines(lines)
     v_true = ideal_px_from_camera_mm(K, M2C.apply(outline[1:3]))
     return v_avg - v_true
@@ -120,7 +131,7 @@ def intersect_many(t1, r1, t2, r2) -> np.ndarray:
     return out
 
 
-def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose) -> np.ndarray:
+def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose, origins_px=None) -> np.ndarray:
     """:func:`centre_line_bias_px` of every petal at once, (2 n, 2) ideal px.
 
     Parameters
@@ -129,6 +140,8 @@ def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose) -> np.ndarray:
     geom : dockpose.vision.correspond.MechanismGeometry
     M2C : Pose
         Estimated mechanism pose in the camera frame.
+    origins_px : ndarray, shape (n, 2), optional
+        Averaging origin of :func:`centre_line` per petal (default (0, 0)).
 
     Returns
     -------
@@ -143,7 +156,11 @@ def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose) -> np.ndarray:
     flip = np.cos(tb - ta) < 0
     tb = np.where(flip, np.where(tb < ta, tb + np.pi, tb - np.pi), tb)
     rb = np.where(flip, -rb, rb)
+    o = np.zeros((n, 1, 2)) if origins_px is None else np.asarray(origins_px).reshape(n, 1, 2)
+    ra = ra - (np.cos(ta) * o[..., 0] + np.sin(ta) * o[..., 1])
+    rb = rb - (np.cos(tb) * o[..., 0] + np.sin(tb) * o[..., 1])
     tc, rc = 0.5 * (ta + tb), 0.5 * (ra + rb)  # (n, 3)
+    rc = rc + np.cos(tc) * o[..., 0] + np.sin(tc) * o[..., 1]
     v1 = intersect_many(tc[:, 0], rc[:, 0], tc[:, 1], rc[:, 1])
     v2 = intersect_many(tc[:, 1], rc[:, 1], tc[:, 2], rc[:, 2])
     v_avg = np.stack([v1, v2], axis=1).reshape(-1, 2)
