@@ -81,7 +81,7 @@ class RenderParams:
     noise : bool
         Add shot and read noise (True).
     full_well_e : float
-        Electrons at full scale, sets the shot noise (10000 e-: SNR 90 on a bar).
+        Electrons at full scale, sets the shot noise (10000 e-: SNR about 85 on a bar).
     read_noise_e : float
         Read noise standard deviation, electrons (10).
     edge_samples : int
@@ -326,7 +326,9 @@ def petal_patches(mechanism: Mechanism, X2C: Pose, light_C_mm, params: RenderPar
     return out
 
 
-def render_patches(camera: Camera, patches, background: float, blur_sigma_px: float):
+def render_patches(
+    camera: Camera, patches, background: float, blur_sigma_px: float, edge_samples: int = 32
+):
     """Noise-free irradiance image of planar patches, float32 (height, width), full scale 1.
 
     Patches are composited far to near (:attr:`Patch.depth_mm`), then blurred.
@@ -337,7 +339,7 @@ def render_patches(camera: Camera, patches, background: float, blur_sigma_px: fl
         quads = np.asarray(patch.quads_C, dtype=float)
         if np.any(quads[:, :, 2] < NEAR_MM):
             continue
-        wins = [_quad_window(camera, q, 32, pad) for q in quads]
+        wins = [_quad_window(camera, q, edge_samples, pad) for q in quads]
         wins_ok = [w for w in wins if w is not None]
         if not wins_ok:
             continue
@@ -421,7 +423,9 @@ def render_irradiance(
     A2C, P2C = scene_poses(camera, A2A_home, P2A)
     light = A2C.t_mm
     patches = petal_patches(active, A2C, light, params) + petal_patches(passive, P2C, light, params)
-    return render_patches(camera, patches, params.background, params.blur_sigma_px)
+    return render_patches(
+        camera, patches, params.background, params.blur_sigma_px, params.edge_samples
+    )
 
 
 def render_frame(
@@ -517,5 +521,7 @@ def render_chessboard(
         Patch(board_C[None], np.array([white]), depth + 1.0),
         Patch(blacks_C, np.full(len(blacks_C), black), depth),
     ]
-    irr = render_patches(camera, patches, params.background, params.blur_sigma_px)
+    irr = render_patches(
+        camera, patches, params.background, params.blur_sigma_px, params.edge_samples
+    )
     return sensor_image(irr, params, rng)
