@@ -234,6 +234,25 @@ def test_network_missing_key_message_is_the_documented_one(tmp_path):
         read_network(path)
     assert e.value.bare_message == "transmitter 'T2': missing key 'position'"
     assert e.value.source == str(path) and e.value.key == "transmitters[1].position"
+    assert e.value.line == 7  # the missing key's transmitter starts there
+
+
+def test_network_key_errors_carry_the_line(tmp_path):
+    text = NETWORK_TWO.replace(
+        "[[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n    position: [1",
+        "[[1, 0, 0], [0, 1, 0], [0, 0, 2]]\n    position: [1",
+    )
+    path = write_text(tmp_path / "net.yaml", text)
+    with pytest.raises(InputError) as e:
+        read_network(path)
+    assert_error(e, path, line=10, key="transmitters[1].rotation")
+    body = write_text(
+        tmp_path / "b.yaml",
+        "receivers:\n- id: R1\n  position: [1, 2, 3]\n- id: R2\n  position: [1, 2]\n",
+    )
+    with pytest.raises(InputError) as e:
+        read_body(body)
+    assert_error(e, body, line=5, key="receivers[1].position")
 
 
 def test_yaml_syntax_error_names_the_line(tmp_path):

@@ -18,6 +18,80 @@ import yaml
 from dockpose.errors import InputError
 
 
+def load_yaml_with_lines(path) -> tuple[object, dict[str, int]]:
+    """Parse a YAML file and note the 1-based line of every key path.
+
+    Returns
+    -------
+    data : the parsed document
+    lines : dict
+        ``{"transmitters": 2, "transmitters[0]": 3, "transmitters[0].id": 3, ...}``.
+    """
+    path = Path(path)
+    text = _read_text(path)
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
+    except yaml.YAMLError as exc:
+        raise _yaml_error(exc, path) from None
+    finally:
+        loader.dispose()
+    lines: dict[str, int] = {}
+
+    def walk(n, prefix: str) -> None:
+        if isinstance(n, yaml.MappingNode):
+            for k, v in n.value:
+                name = f"{prefix}.{k.value}" if prefix else str(k.value)
+                lines.setdefault(name, k.start_mark.line + 1)
+                walk(v, name)
+        elif isinstance(n, yaml.SequenceNode):
+            for i, v in enumerate(n.value):
+                name = f"{prefix}[{i}]"
+                lines.setdefault(name, v.start_mark.line + 1)
+                walk(v, name)
+
+    if node is not None:
+        walk(node, "")
+    return data, lines
+
+
+def line_of_key(lines: dict[str, int], key: str | None) -> int | None:
+    """Line of ``key`` or of its nearest parent that is in the file (for missing keys)."""
+    while key:
+        if key in lines:
+            return lines[key]
+        cut = max(key.rfind("."), key.rfind("["))
+        key = key[:cut] if cut > 0 else ""
+    return None
+
+
+def with_line(exc: InputError, lines: dict[str, int]) -> InputError:
+    """The same error with the line of its key added (if it has a key and no line)."""
+    if exc.line is not None or exc.key is None:
+        return exc
+    line = line_of_key(lines, exc.key)
+    if line is None:
+        return exc
+    return InputError(exc.bare_message, source=exc.source, line=line, key=exc.key)
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("file not found", source=str(path)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read file: {exc}", source=str(path)) from None
+
+
+def _yaml_error(exc: Exception, path: Path) -> InputError:
+    mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
+    line = mark.line + 1 if mark is not None else None
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    return InputError(f"YAML syntax error: {problem}", source=str(path), line=line)
+
+
 def load_yaml(path) -> object:
     """Parse a YAML file; syntax errors name the file and the line.
 
@@ -30,19 +104,11 @@ def load_yaml(path) -> object:
     The parsed document (dict, list, ...).
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("file not found", source=str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read file: {exc}", source=str(path)) from None
+    text = _read_text(path)
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
-        line = mark.line + 1 if mark is not None else None
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise InputError(f"YAML syntax error: {problem}", source=str(path), line=line) from None
+        raise _yaml_error(exc, path) from None
 
 
 def dump_yaml(path, data, header: str | None = None) -> None:

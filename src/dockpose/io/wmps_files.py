@@ -28,8 +28,10 @@ from dockpose.io.common import (
     dump_yaml,
     get_key,
     load_yaml,
+    load_yaml_with_lines,
     require_list,
     require_mapping,
+    with_line,
 )
 from dockpose.io.poses_csv import PosesTable, read_poses, read_truth, write_poses, write_truth
 from dockpose.wmps.body import Body
@@ -178,10 +180,19 @@ def read_network(path) -> Network:
     Raises
     ------
     InputError
-        Naming the file and the key (or the line for YAML syntax errors).
+        Naming the file, the line and the key (the line of the key, or of its
+        nearest parent when the key is missing; the line for YAML syntax errors).
     """
     source = str(path)
-    doc = require_mapping(load_yaml(path), source, "transmitters", "network file")
+    doc, lines = load_yaml_with_lines(path)
+    try:
+        return _network_from_doc(doc, source)
+    except InputError as exc:
+        raise with_line(exc, lines) from None
+
+
+def _network_from_doc(doc, source: str) -> Network:
+    doc = require_mapping(doc, source, "transmitters", "network file")
     raw = require_list(
         get_key(doc, "transmitters", source, "", "network file"),
         source,
@@ -293,7 +304,15 @@ def read_body(path) -> Body:
         Naming the file and the key.
     """
     source = str(path)
-    doc = require_mapping(load_yaml(path), source, "receivers", "body file")
+    doc, lines = load_yaml_with_lines(path)
+    try:
+        return _body_from_doc(doc, source)
+    except InputError as exc:
+        raise with_line(exc, lines) from None
+
+
+def _body_from_doc(doc, source: str) -> Body:
+    doc = require_mapping(doc, source, "receivers", "body file")
     raw = require_list(
         get_key(doc, "receivers", source, "", "body file"), source, "receivers", "receivers"
     )
