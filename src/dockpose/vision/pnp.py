@@ -16,8 +16,12 @@ Method (paper 001 eq. 17-20, after RPnP, Li, Xu & Xie 2012; derived here):
    (eq. 17).  ``x`` is common to all triples.
 3. ``F(x) = sum f_k^2`` (each ``f_k`` scaled to unit coefficient norm) is
    minimised through ``F'(x) = sum f_k f_k' = 0``, a degree-7 polynomial.
-   Every real positive root (and every near-real one, which noise can make of a
-   shallow double minimum) is a candidate.
+   All its roots are found (companion matrix); every real positive root that is
+   a minimum of F (and every near-real one, which noise can make of a shallow
+   double minimum) is a candidate, except minima whose F exceeds 1e4 times the
+   least one.  Real roots are polished by Newton's method.
+   If the pair (L, R) yields no usable candidate, the next-longest pairs are
+   tried (up to three pairs).
 4. For each candidate the axis ``X_med`` in C follows from the two recovered
    points; ``R_M2C = R0 rot_x(alpha)`` where ``R0`` is any rotation whose
    *first* column is that axis (the paper's eq. 18 writes the axis as the third
@@ -27,7 +31,10 @@ Method (paper 001 eq. 17-20, after RPnP, Li, Xu & Xie 2012; derived here):
    squares with that rotation fixed.  ``M2C`` composed with ``O2M`` gives ``O2C``;
    the candidate with the least reprojection error is kept.
 5. Refinement (``refine="gn"`` or ``"lm"``) minimises the reprojection error in
-   normalised coordinates over a minimal 6-parameter update on SO(3) x R^3.
+   normalised coordinates over a minimal 6-parameter update on SO(3) x R^3
+   (left perturbation).  A runner-up candidate whose closed-form error is
+   within 4x of the best is refined too and the better fit kept: this resolves
+   the two-fold ambiguity of near-frontal planar targets.
 
 Covariance convention
 ---------------------
@@ -62,6 +69,7 @@ _COLLINEAR_TOL = 1e-9  # relative off-line spread below which points count as co
 _NEAR_REAL = 0.05  # |Im| / |Re| up to which a root of F' is still taken as a candidate
 _AMBIGUITY_RATIO = 4.0  # also refine a runner-up whose closed-form cost is within this factor
 _F_PRUNE = 1e4  # keep minima of F up to this multiple of the least one
+_RTOL_DECREASE = 1e-8  # stop when a Gauss-Newton step would lower the error by less
 
 
 @dataclass(frozen=True)
@@ -448,8 +456,9 @@ def _refine(R, t, Pl, xyl, method: str):
     """Gauss-Newton (``"gn"``) or Levenberg-Marquardt (``"lm"``) on the reprojection error.
 
     Stops when the Gauss-Newton step would lower the squared error by less than
-    ``1e-9`` of itself (the pose is then within ~3e-5 of its noise standard
-    deviation from the minimum) or the error is nil (noise-free data).
+    ``_RTOL_DECREASE`` (1e-8) of itself (the pose is then within ~1e-4 of its
+    noise standard deviation from the minimum) or the error is nil (noise-free
+    data).
 
     Returns ``R, t, cost, H, iterations, converged``; ``H`` is ``J^T J`` at the
     returned pose.
@@ -466,7 +475,7 @@ def _refine(R, t, Pl, xyl, method: str):
         if delta is None:
             return R, t, cost, H, it, False
         predicted = -float(g @ delta)  # decrease of the linearised cost
-        if lam == 0.0 and predicted <= 1e-9 * cost:
+        if lam == 0.0 and predicted <= _RTOL_DECREASE * cost:
             return R, t, cost, H, it, True
         if it == _MAX_ITER:
             break
@@ -479,7 +488,7 @@ def _refine(R, t, Pl, xyl, method: str):
             lam = lam * 0.1 if lam > 1e-8 else 0.0
             continue
         # Levenberg-Marquardt: reject and damp; a rejected negligible step means we are there
-        if predicted <= 1e-9 * cost:
+        if predicted <= _RTOL_DECREASE * cost:
             return R, t, cost, H, it, True
         lam = 1e-4 if lam == 0.0 else lam * 10.0
         if lam > 1e8:
@@ -617,17 +626,24 @@ def _inv_sym3(a, b, c, d, e, f):
 
 
 def _collinear(pts: list, iL: int, iR: int) -> bool:
-    """Whether every point lies within a relative tolerance of the line through pts[iL], pts[iR]."""
+    """Whether every point (2-D or 3-D) lies on the line through pts[iL] and pts[iR].
+
+    "On" means the squared distance is at most ``_COLLINEAR_TOL^2 |pts[iR] - pts[iL]|^2``;
+    returns at the first point off the line.
+    """
     A, B = pts[iL], pts[iR]
-    d = [b - a for a, b in zip(A, B, strict=True)]
-    dd = sum(c * c for c in d)
+    if len(A) == 2:
+        A, B = (A[0], A[1], 0.0), (B[0], B[1], 0.0)
+    dx, dy, dz = B[0] - A[0], B[1] - A[1], B[2] - A[2]
+    dd = dx * dx + dy * dy + dz * dz
     if dd == 0.0:
         return True
-    tol2 = (_COLLINEAR_TOL**2) * dd
+    tol2 = (_COLLINEAR_TOL * _COLLINEAR_TOL) * dd * dd
     for p in pts:
-        rel = [c - a for c, a in zip(p, A, strict=True)]
-        al = sum(r * e for r, e in zip(rel, d, strict=True)) / dd
-        off2 = sum((r - al * e) ** 2 for r, e in zip(rel, d, strict=True))
-        if off2 > tol2:
+        rx, ry = p[0] - A[0], p[1] - A[1]
+        rz = p[2] - A[2] if len(p) == 3 else 0.0
+        # |r x d|^2 = dist^2 |d|^2
+        cx, cy, cz = ry * dz - rz * dy, rz * dx - rx * dz, rx * dy - ry * dx
+        if cx * cx + cy * cy + cz * cz > tol2:
             return False
     return True
