@@ -287,3 +287,13 @@ def test_epochs_refuse_motion_builders(rng):
 def test_arcsec_constant():
     assert np.isclose(ARCSEC_RAD * 3600 * 180, np.pi)
     assert isinstance(Network, type)
+
+
+def test_exp_so3_matches_scipy(rng):
+    from dockpose.wmps.solve import _exp_so3
+
+    for scale in (0.0, 1e-9, 1e-6, 1e-3, 0.5, 3.0):
+        v = rng.normal(size=3) * scale
+        np.testing.assert_allclose(
+            _exp_so3(v), Rotation.from_rotvec(v).as_matrix(), atol=1e-15, rtol=0
+        )

@@ -52,8 +52,8 @@ null space (``s12 >= 4 s13`` and ``s12 >= 1e-8 s1`` of the equilibrated system;
 otherwise ``degenerate_geometry``); refinement from a prior pose needs >= 6
 constraints.  A receiver contributes when it has at least one constraint (paper
 section 3.2: every receiver should see at least one transmitter).  After the
-refinement the normal matrix must have full rank (smallest / largest eigenvalue
-of the diagonally scaled normal matrix >= 1e-12), else ``degenerate_geometry``
+refinement the normal matrix must have full rank (LAPACK reciprocal condition
+estimate of the diagonally scaled normal matrix >= 1e-12), else ``degenerate_geometry``
 (e.g. all receivers collinear).  A single transmitter is degenerate for the
 linear initial value (its planes pass through, or within a fraction of a
 millimetre of, its centre, which leaves a scale family of solutions
@@ -72,10 +72,14 @@ reported (``variance_factor``).  It is in the tangent parameters
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dpocon as _dpocon
 from scipy.linalg.lapack import dposv as _dposv
+from scipy.linalg.lapack import dpotrf as _dpotrf
+from scipy.linalg.lapack import dpotri as _dpotri
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
@@ -438,6 +442,33 @@ def initial_pose_linear(cons: EpochConstraints) -> tuple[Pose | None, str]:
 # --------------------------------------------------------------------------- refinement
 
 
+def _exp_so3(v) -> np.ndarray:
+    """Rotation matrix of a rotation vector (Rodrigues' closed form), for the LM loop.
+
+    Equal to ``Rotation.from_rotvec(v).as_matrix()`` to rounding (tested); used
+    only inside the real-time LM iteration, where scipy's per-call overhead
+    (~10x the arithmetic) would dominate the solve.
+    """
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-12:  # series: sin(th)/th and (1 - cos(th))/th^2 to O(th^4)
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = math.sqrt(th2)
+        a = math.sin(th) / th
+        b = (1.0 - math.cos(th)) / th2
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+            [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+            [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+        ]
+    )
+
+
+_UPPER6 = np.triu(np.ones((6, 6), bool))
+
 # Generators of so(3): _SKEW[j] @ R = [e_j]x R
 _SKEW = np.array(
     [
@@ -461,7 +492,7 @@ class _Gram:
     ``t'`` fixed, i.e. about the receivers' centroid.
     """
 
-    __slots__ = ("A", "N", "c_b", "t0", "w")
+    __slots__ = ("A", "N", "N12", "T", "c_b", "t0", "w")
 
     def __init__(self, cons: EpochConstraints, R, t, w):
         xb = cons.points_bcs_mm
@@ -469,34 +500,26 @@ class _Gram:
         K = len(xb)
         self.w = w
         self.c_b = xb.sum(axis=0) / K
-        u = xb - self.c_b
         self.t0 = R @ self.c_b + t
+        nw = n * w[:, None]
         A = np.empty((K, 13))
-        A[:, :9] = (n[:, :, None] * u[:, None, :]).reshape(K, 9)
-        A[:, 9:12] = n
-        A[:, 12] = cons.planes_gcs[:, 3] + n @ self.t0
-        A *= w[:, None]
+        np.multiply(nw[:, :, None], (xb - self.c_b)[:, None, :], out=A[:, :9].reshape(K, 3, 3))
+        A[:, 9:12] = nw
+        A[:, 12] = (cons.planes_gcs[:, 3] + n @ self.t0) * w
         self.A = A
         self.N = A.T @ A
+        self.N12 = self.N[:12, :12]
+        self.T = np.zeros((12, 6))  # d [vec R, t'] / d [dphi, dt']
+        self.T[9:, 3:] = np.eye(3)
 
     def pose(self, R, tp) -> Pose:
         return Pose(R, tp + self.t0 - R @ self.c_b)
 
     def hessian_gradient(self, R, NX):
         """Gauss-Newton ``H`` (6 x 6) and gradient ``g`` (6) in ``(dphi, dt')``."""
-        G = (_SKEW @ R).reshape(3, 9).T  # d vec(R) / d dphi, 9 x 3
-        N = self.N
-        NG = N[:9, :9] @ G
-        Nrt = N[:9, 9:12]
-        H = np.empty((6, 6))
-        H[:3, :3] = G.T @ NG
-        H[:3, 3:] = G.T @ Nrt
-        H[3:, :3] = H[:3, 3:].T
-        H[3:, 3:] = N[9:12, 9:12]
-        g = np.empty(6)
-        g[:3] = G.T @ NX[:9]
-        g[3:] = NX[9:12]
-        return H, g
+        T = self.T
+        T[:9, :3] = (_SKEW @ R).reshape(3, 9).T  # d vec(R) / d dphi
+        return T.T @ (self.N12 @ T), T.T @ NX[:12]
 
     def lever(self, R) -> np.ndarray:
         """``M`` with ``[dphi, dt] = M [dphi, dt']`` (``dt = dt' + [R c_b]x dphi``)."""
@@ -537,7 +560,7 @@ def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm):
             delta = -delta
             ad = np.abs(delta)
             step = max(ad[3:].max(), ad[:3].max() * scale)
-            R_new = Rotation.from_rotvec(delta[:3]).as_matrix() @ R
+            R_new = _exp_so3(delta[:3]) @ R
             X_new = X.copy()
             X_new[:9] = R_new.ravel()
             X_new[9:12] = tp + delta[3:]
@@ -756,18 +779,20 @@ def solve_pose(
         if K < MIN_CONSTRAINTS_LINEAR:
             break
     cost, converged, pose, H, M, e, used_prior = best
-    # rank check and covariance on the diagonally scaled normal matrix
+    # rank check (LAPACK condition estimate) and covariance on the diagonally scaled
+    # normal matrix
     dH = np.sqrt(np.diag(H))
     if not np.all(np.isfinite(H)) or np.any(dH == 0):
         return _failed(STATUS_DEGENERATE, cons, method, "normal matrix singular", total_it)
     Hs = H / np.outer(dH, dH)
-    lam, V = np.linalg.eigh(Hs)
-    if lam[0] < RANK_TOL * lam[-1]:
+    L, info = _dpotrf(Hs)
+    rcond = _dpocon(L, float(np.abs(Hs).sum(axis=0).max()))[0] if info == 0 else 0.0
+    if rcond < RANK_TOL:
         return _failed(
             STATUS_DEGENERATE,
             cons,
             method,
-            f"normal matrix rank-deficient (eigenvalue ratio {lam[0] / lam[-1]:.1e})",
+            f"normal matrix rank-deficient (reciprocal condition {rcond:.1e})",
             total_it,
             used_prior,
         )
@@ -780,7 +805,9 @@ def solve_pose(
             total_it,
             used_prior,
         )
-    cov = M @ ((V / lam) @ V.T / np.outer(dH, dH)) @ M.T
+    Ci = _dpotri(L)[0]
+    Ci = np.where(_UPPER6, Ci, Ci.T)  # dpotri fills the upper triangle
+    cov = M @ (Ci / np.outer(dH, dH)) @ M.T
     vf = cost / (K - 6) if K > 6 else float("nan")
     if scale_by_variance_factor and np.isfinite(vf):
         cov = cov * vf
