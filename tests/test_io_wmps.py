@@ -520,6 +520,16 @@ def test_events_write_refuses_unordered(tmp_path, net, body):
         write_events(tmp_path / "e.csv", ev)
 
 
+@pytest.mark.parametrize(
+    ("rec", "kind", "rids"),
+    [([0, 6], [0, 0], None), ([0, 0], [0, 3], None), ([0, 0], [0, 0], ("R,1",))],
+)
+def test_events_write_refuses_bad_indices_and_ids(tmp_path, net, body, rec, kind, rids):
+    ev = EventTable([0.1, 0.2], rec, [0, 0], kind, rids or body.receiver_ids, net.ids)
+    with pytest.raises(ValueError):
+        write_events(tmp_path / "e.csv", ev)
+
+
 # ---------------------------------------------------------------- truth and poses
 
 

@@ -829,6 +829,16 @@ def write_events(path, events: EventTable, decimals: int = 12) -> None:
         raise ValueError("write_events: the spec asks for at least 9 decimals of time")
     if len(events) > 1 and np.any(np.diff(events.times_s) < 0):
         raise ValueError("write_events: events must be in time order")
+    for name, index, ids in (
+        ("receiver", events.receiver_index, events.receiver_ids),
+        ("transmitter", events.transmitter_index, events.transmitter_ids),
+        ("kind", events.kind, KIND_NAMES),
+    ):
+        if len(index) and (index.min() < 0 or index.max() >= len(ids)):
+            raise ValueError(f"write_events: {name} index outside 0..{len(ids) - 1}")
+        bad = [i for i in ids if not i or any(ch in i for ch in ',"\n\r')]
+        if bad:
+            raise ValueError(f"write_events: {name} id {bad[0]!r} is empty or needs CSV quoting")
 
     def dict_col(index, names):
         return pa.DictionaryArray.from_arrays(
