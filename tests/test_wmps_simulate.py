@@ -439,3 +439,47 @@ def test_cli_path_too_short(tmp_path, capsys):
         capsys,
     )
     assert code == 1 and "p.csv" in err and "covers" in err
+
+
+def test_crossings_complete_against_brute_force():
+    """A receiver swaying fast across the sync direction: 0, 1 or 2 crossings per revolution.
+
+    Every sign change of wrap(theta(t) - theta*(x(t))) on a dense grid is a hit and
+    every hit is such a sign change (no missed, no duplicated crossings).
+    """
+    from dockpose.wmps.body import Body
+    from dockpose.wmps.network import Network
+    from dockpose.wmps.transmitter import Transmitter
+
+    tx = Transmitter(
+        "T1", 30.0, [[0.0, -0.866025, 0.5, 0.0], [0.433013, 0.75, 0.5, 0.12]], np.eye(3), [0, 0, 0]
+    )
+    body = Body(["R1"], [[0.0, 0.0, 0.0]])
+    traj = ApproachTrajectory(
+        [1500.0, 0.0, 100.0],
+        [1.0, 0.0, 0.0],
+        legs=[(100.0, 10.0)],
+        sway_mm=400.0,
+        sway_period_s=0.37,
+    )
+    res = simulate_events(
+        Network([tx]), body, traj, 0.0, 1.0, EXACT_WANDER, np.random.default_rng(16)
+    )
+    b = res.timings[0].sync_times_s
+    t = np.arange(0.0, 1.0, 4e-6)
+    r = np.searchsorted(b, t, side="right") - 1
+    head = TWO_PI * (t - b[r]) / (b[r + 1] - b[r])
+    x_l = tx.lcs_from_gcs(traj.positions_gcs(t, [0.0, 0.0, 0.0]))
+    ev = res.events
+    for plane, code in ((0, KIND_PLANE1), (1, KIND_PLANE2)):
+        g = np.mod(head - tx.head_angle_of_point_lcs(plane, x_l) + np.pi, TWO_PI) - np.pi
+        up = np.flatnonzero((g[:-1] < 0) & (g[1:] >= 0))
+        hits = ev.times_s[ev.kind == code]
+        assert len(hits) == len(up) > 25
+        np.testing.assert_array_less(np.abs(hits - t[up]), 4.1e-6)
+        per_rev = np.bincount(np.searchsorted(b, hits, side="right") - 1, minlength=len(b) - 1)
+        full = per_rev[1:-1]
+        if plane == 0:  # its bearing sways across head angle 0 (-17 to +13 deg)
+            assert (full == 0).any() and (full == 2).any()
+        else:  # plane 2's stays near 200 deg: one crossing every revolution
+            assert (full == 1).all()
