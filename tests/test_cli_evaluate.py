@@ -137,3 +137,10 @@ def test_evaluate_vision_style_files_with_frame_column(tmp_path, capsys):
     x_line = next(ln for ln in out.splitlines() if ln.startswith("Position in X (mm)"))
     assert x_line.split()[-5:] == ["0.1000", "-0.1000", "0.0000", "0.1000", "0.1000"]
     assert "evaluated: 2" in out and "unsolved: 1" in out
+
+
+def test_evaluate_unwritable_outputs(files, capsys):
+    base = ["evaluate", "--truth", str(files / "truth.csv"), "--poses", str(files / "poses.csv")]
+    for opt in ("--json", "--errors"):
+        code, _, err = run([*base, opt, str(files / "no_dir" / "x.out")], capsys)
+        assert code == 1 and err.startswith("error:") and "x.out" in err

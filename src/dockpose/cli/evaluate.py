@@ -83,7 +83,10 @@ def evaluate(
         out = _json_safe(summary.to_dict())
         out["truth"] = str(truth_path)
         out["poses"] = str(poses_path)
-        json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+        try:
+            json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror}", source=str(json_path)) from None
         click.echo(f"summary written to {json_path}")
     if errors_path is not None:
         write_pose_errors(errors_path, errors.times_s, errors.d_xyz_mm, errors.d_rxryrz_deg)
