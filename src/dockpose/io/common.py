@@ -196,7 +196,8 @@ def open_text(path, mode: str = "r"):
     try:
         return open(path, mode, encoding="utf-8", newline="")
     except FileNotFoundError:
-        raise InputError("file not found", source=str(path)) from None
+        what = "file not found" if "r" in mode else "cannot write: no such directory"
+        raise InputError(what, source=str(path)) from None
     except OSError as exc:
         raise InputError(f"cannot open file: {exc}", source=str(path)) from None
 
