@@ -483,3 +483,29 @@ def test_crossings_complete_against_brute_force():
             assert (full == 0).any() and (full == 2).any()
         else:  # plane 2's stays near 200 deg: one crossing every revolution
             assert (full == 1).all()
+
+
+def test_cli_truth_at_events(tmp_path, capsys):
+    from dockpose.io.wmps_files import read_events, read_truth
+
+    out = tmp_path / "sim"
+    code, _, err = run_cli(
+        [
+            "wmps",
+            "simulate",
+            "--pose",
+            "4000,3500,1000,0,0,30",
+            "--duration",
+            "0.1",
+            "--truth-at-events",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    events, _ = read_events(
+        out / "events.csv", read_network(out / "network.yaml"), read_body(out / "body.yaml")
+    )
+    truth = read_truth(out / "truth.csv")
+    np.testing.assert_allclose(truth.times_s, np.unique(events.times_s), atol=1e-11)

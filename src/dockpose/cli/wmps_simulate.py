@@ -108,6 +108,9 @@ def parse_pose(text: str):
     help="Truth sample rate.",
 )
 @click.option(
+    "--truth-at-events", is_flag=True, help="Sample the truth at every distinct event time instead."
+)
+@click.option(
     "--format",
     "fmt",
     type=click.Choice(["csv", "parquet"]),
@@ -132,6 +135,7 @@ def simulate(
     dropout,
     speed_wander_rpm,
     truth_rate_hz,
+    truth_at_events,
     fmt,
     out_dir,
 ):
@@ -184,7 +188,14 @@ def simulate(
                 f"speed wander exceeds transmitter {tx.id}'s speed", key="--speed-wander-rpm"
             )
     result = simulate_events(
-        network, body, trajectory, t0, t1, noise, np.random.default_rng(seed), truth_rate_hz
+        network,
+        body,
+        trajectory,
+        t0,
+        t1,
+        noise,
+        np.random.default_rng(seed),
+        None if truth_at_events else truth_rate_hz,
     )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
