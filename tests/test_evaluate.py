@@ -161,3 +161,16 @@ def test_format_summary_text():
     d = s.to_dict()
     assert d["axes"]["x"]["rmse"] == pytest.approx(0.25, abs=1e-9)
     assert d["n_evaluated"] == 11
+
+
+def test_geodesic_angle_error():
+    # a pure rz error of 0.3 deg: geodesic angle 0.3 deg whatever the attitude
+    truth = PoseSeries.from_xyz_euler_deg(
+        [0.0, 1.0], [[0, 0, 0, 10, -30, 50], [0, 0, 0, 10, -30, 50]]
+    )
+    est = np.array([[0, 0, 0, 10, -30, 50.3], [0, 0, 0, 10, -30, 49.6]])
+    errors, s = evaluate_poses([0.0, 1.0], est, [True, True], truth)
+    np.testing.assert_allclose(errors.d_angle_deg, [0.3, 0.4], atol=1e-9)
+    assert s.angle_max_deg == pytest.approx(0.4, abs=1e-9)
+    assert s.angle_rmse_deg == pytest.approx(np.sqrt((0.09 + 0.16) / 2), abs=1e-9)
+    assert "Rotation error angle (deg): RMSE 0.3536, max 0.4000" in format_summary(s)

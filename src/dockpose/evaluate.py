@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from dockpose.geometry.rotations import euler_zyx_from_R
+from dockpose.geometry.rotations import R_from_euler_zyx, euler_zyx_from_R, rotvec_from_R
 from dockpose.geometry.series import PoseSeries
 
 AXES = ("rx", "ry", "rz", "x", "y", "z")
@@ -56,6 +56,9 @@ class PoseErrors:
         Rows not ok (no measured pose).
     n_outside : int
         Ok rows outside the truth's time span (not evaluated).
+    d_angle_deg : ndarray, shape (K,)
+        Angle of the rotation error ``R_est @ R_truth.T`` (geodesic, frame
+        independent, >= 0), deg.
     """
 
     times_s: np.ndarray
@@ -65,6 +68,7 @@ class PoseErrors:
     n_poses: int
     n_unsolved: int
     n_outside: int
+    d_angle_deg: np.ndarray
 
     @property
     def n_evaluated(self) -> int:
@@ -97,6 +101,9 @@ class EvaluationSummary:
     orientation_rmse_deg : float
         ``sqrt(mse_rx + mse_ry + mse_rz)`` (same rule for the angles).
     n_poses, n_evaluated, n_unsolved, n_outside : int
+    angle_rmse_deg, angle_max_deg : float
+        RMS and max of the geodesic rotation error angle (not in the paper; it
+        does not depend on the Euler convention or degenerate near ry = +-90 deg).
     """
 
     axes: tuple[AxisStats, ...]
@@ -106,6 +113,8 @@ class EvaluationSummary:
     n_evaluated: int
     n_unsolved: int
     n_outside: int
+    angle_rmse_deg: float = float("nan")
+    angle_max_deg: float = float("nan")
 
     def axis(self, name: str) -> AxisStats:
         """The statistics of axis ``name`` (one of rx, ry, rz, x, y, z)."""
@@ -165,9 +174,14 @@ def pose_errors(times_s, xyz_euler_deg, ok, truth: PoseSeries) -> PoseErrors:
         d_xyz = rows[idx, :3] - ref.t_mm[inverse]
         ref_euler_deg = np.rad2deg(euler_zyx_from_R(ref.R)).reshape(-1, 3)[inverse]
         d_ang = wrap_deg(rows[idx, 3:] - ref_euler_deg)
+        rx, ry, rz = np.deg2rad(rows[idx, 3:]).T
+        R_est = R_from_euler_zyx(rx, ry, rz).reshape(-1, 3, 3)
+        dR = R_est @ np.swapaxes(ref.R[inverse], 1, 2)
+        d_geo = np.rad2deg(np.linalg.norm(rotvec_from_R(dR).reshape(-1, 3), axis=1))
     else:
         d_xyz = np.zeros((0, 3))
         d_ang = np.zeros((0, 3))
+        d_geo = np.zeros(0)
     return PoseErrors(
         times_s=times[idx],
         index=idx,
@@ -176,6 +190,7 @@ def pose_errors(times_s, xyz_euler_deg, ok, truth: PoseSeries) -> PoseErrors:
         n_poses=len(times),
         n_unsolved=int(np.sum(~ok)),
         n_outside=int(np.sum(ok & ~inside)),
+        d_angle_deg=d_geo,
     )
 
 
@@ -210,8 +225,10 @@ def summarize(errors: PoseErrors) -> EvaluationSummary:
     if errors.n_evaluated:
         pos = float(np.sqrt(np.sum(np.mean(errors.d_xyz_mm**2, axis=0))))
         ang = float(np.sqrt(np.sum(np.mean(errors.d_rxryrz_deg**2, axis=0))))
+        geo_rmse = float(np.sqrt(np.mean(errors.d_angle_deg**2)))
+        geo_max = float(np.max(errors.d_angle_deg))
     else:
-        pos = ang = float("nan")
+        pos = ang = geo_rmse = geo_max = float("nan")
     return EvaluationSummary(
         axes=tuple(axes),
         position_rmse_mm=pos,
@@ -220,6 +237,8 @@ def summarize(errors: PoseErrors) -> EvaluationSummary:
         n_evaluated=errors.n_evaluated,
         n_unsolved=errors.n_unsolved,
         n_outside=errors.n_outside,
+        angle_rmse_deg=geo_rmse,
+        angle_max_deg=geo_max,
     )
 
 
@@ -260,6 +279,10 @@ def format_summary(summary: EvaluationSummary, digits: int = 4) -> str:
         )
     lines.append(f"Total position RMSE (mm): {summary.position_rmse_mm:.{digits}f}")
     lines.append(f"Total orientation RMSE (deg): {summary.orientation_rmse_deg:.{digits}f}")
+    lines.append(
+        f"Rotation error angle (deg): RMSE {summary.angle_rmse_deg:.{digits}f}, "
+        f"max {summary.angle_max_deg:.{digits}f}"
+    )
     lines.append(
         f"Poses: {summary.n_poses}, evaluated: {summary.n_evaluated}, "
         f"unsolved: {summary.n_unsolved}, outside the truth's time span: {summary.n_outside}"
