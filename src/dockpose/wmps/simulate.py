@@ -279,6 +279,21 @@ def simulate_events(
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    ValueError
+        Empty window, a window the trajectory does not cover, a speed wander
+        larger than a nominal speed.
+    KeyError
+        An occlusion naming an unknown receiver or transmitter.
+
+    Notes
+    -----
+    Hits before a receiver's first sync of a transmitter inside the window are
+    written, as a recorder switched on mid-revolution would; the spec rule gives
+    them no angle.  Syncs and hits are independent: a receiver at the coverage
+    edge may record a hit in a revolution whose sync it missed.
     """
     if noise is None:
         noise = NoiseModel.paper()
