@@ -8,7 +8,8 @@ in front of the camera at docking-range attitudes (|rx|, |ry|, |rz| <= 5 deg,
 
 Reported per solver: median rotation error (deg), median translation error (mm),
 gross-failure rate (rotation error > 1 deg OR translation error > 5 mm, or no
-pose), and time per solve (us, best of three timing passes in this process, and
+pose), RMS rotation and translation errors over the solved poses (gross failures
+included), and time per solve (us, best of three timing passes in this process, and
 as a ratio to OpenCV IPPE).
 
 Run:  .venv/bin/python benchmarks/bench_pnp.py [--trials 2000] [--seed 1]
@@ -121,7 +122,11 @@ def evaluate(run, cases):
         rot.append(da)
         tr.append(dt)
         gross += int(da > GROSS_DEG or dt > GROSS_MM)
-    return np.median(rot), np.median(tr), gross / len(cases)
+    rot, tr = np.array(rot), np.array(tr)
+    fin = np.isfinite(rot)
+    rms_rot = np.sqrt(np.mean(rot[fin] ** 2)) if fin.any() else np.inf
+    rms_tr = np.sqrt(np.mean(tr[fin] ** 2)) if fin.any() else np.inf
+    return np.median(rot), np.median(tr), gross / len(cases), rms_rot, rms_tr
 
 
 def timing(all_runs, cases, passes=3):
@@ -158,13 +163,13 @@ def main(argv=None):
         print(f"\n{n} coplanar petal vertices")
         print(
             "| solver | median rot (deg) | median trans (mm) | gross failures | "
-            "time/solve (us) | time / IPPE |"
+            "RMS rot (deg) | RMS trans (mm) | time/solve (us) | time / IPPE |"
         )
-        print("|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|")
         for name, run in runs.items():
-            mr, mt, g = evaluate(run, cases)
+            mr, mt, g, rr, rt = evaluate(run, cases)
             print(
-                f"| {name} | {mr:.4f} | {mt:.3f} | {100 * g:.2f} % | "
+                f"| {name} | {mr:.4f} | {mt:.3f} | {100 * g:.2f} % | {rr:.4f} | {rt:.3f} | "
                 f"{times[name]:.0f} | {times[name] / base:.2f} |"
             )
 
