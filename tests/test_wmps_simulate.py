@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dockpose.configs import config_path
 from dockpose.geometry.transforms import Pose
@@ -509,3 +511,34 @@ def test_cli_truth_at_events(tmp_path, capsys):
     )
     truth = read_truth(out / "truth.csv")
     np.testing.assert_allclose(truth.times_s, np.unique(events.times_s), atol=1e-11)
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    xy=st.tuples(st.floats(1000, 7000), st.floats(1000, 7000)),
+    heading=st.floats(-np.pi, np.pi),
+    speed=st.floats(10.0, 5000.0),
+    yaw_deg=st.floats(-180, 180),
+    wobble_deg=st.floats(0.0, 20.0),
+    seed=st.integers(0, 2**31),
+)
+def test_property_spec_angles_exact_for_random_motions(
+    xy, heading, speed, yaw_deg, wobble_deg, seed
+):
+    net = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
+    body = read_body(config_path("wmps/agv_body.yaml"))
+    traj = ApproachTrajectory(
+        [xy[0], xy[1], 1000.0],
+        [np.cos(heading), np.sin(heading), 0.0],
+        legs=[(speed * 0.3, speed)],
+        accel_mm_s2=1e5,
+        stop_at_end=False,
+        yaw_offset_rad=np.deg2rad(yaw_deg),
+        wobble_amp_rad=np.deg2rad([wobble_deg, wobble_deg, 2 * wobble_deg]),
+        wobble_period_s=[0.31, 0.43, 0.57],
+    )
+    res = simulate_events(net, body, traj, 0.0, 0.25, EXACT_WANDER, np.random.default_rng(seed))
+    rows, theta = spec_angles(res.events, len(body), len(net))
+    assert len(rows) > 100
+    assert angle_errors(res.events, net, body, traj, rows, theta).max() < 1e-9
+    assert res.stats.unconverged == 0
