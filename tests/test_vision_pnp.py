@@ -275,3 +275,26 @@ def test_refinement_improves_on_the_closed_form(rng):
         errs_closed.append(pose_error(closed.pose_obj2C, truth)[0])
         errs_lm.append(pose_error(lm.pose_obj2C, truth)[0])
     assert np.median(errs_lm) <= np.median(errs_closed)
+
+
+def test_gn_and_lm_reach_the_same_minimum(rng):
+    pts = petal_vertices(5)
+    for _ in range(50):
+        truth = docking_pose(rng)
+        xy = project(truth, pts) + rng.normal(0.0, 0.1 / F_PX, (5, 2))
+        gn = solve_pnp(pts, xy, refine="gn")
+        lm = solve_pnp(pts, xy, refine="lm")
+        assert gn.ok and lm.ok
+        assert_pose_close(gn.pose_obj2C, lm.pose_obj2C, atol_mm=1e-4, atol_deg=1e-5)
+
+
+def test_iteration_limit_gives_not_converged(rng, monkeypatch):
+    import dockpose.vision.pnp as pnp
+
+    monkeypatch.setattr(pnp, "_MAX_ITER", 0)
+    pts = petal_vertices(6)
+    truth = docking_pose(rng)
+    xy = project(truth, pts) + rng.normal(0.0, 0.1 / F_PX, (6, 2))
+    res = pnp.solve_pnp(pts, xy)
+    assert res.status == "not_converged" and not res.ok
+    assert res.pose_obj2C is not None  # the last iterate, flagged
