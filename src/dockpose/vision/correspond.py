@@ -280,35 +280,36 @@ def match_side_edges(
     per_side = isinstance(lines_theta_rho, (list, tuple))
     out: list[tuple[int, int] | None] = []
     for k in range(3):
-        src = lines_theta_rho[k] if per_side else lines_theta_rho
-        arr = np.asarray(src, dtype=float)
-        arr = arr.reshape(-1, arr.shape[-1] if arr.ndim == 2 and arr.shape[-1] in (2, 3) else 2)
+        arr = np.asarray(lines_theta_rho[k] if per_side else lines_theta_rho, dtype=float)
+        if arr.ndim != 2:
+            arr = arr.reshape(-1, 2)
         if len(arr) < 2:
             out.append(None)
             continue
-        lines = arr[:, :2]
+        th, rh = arr[:, 0], arr[:, 1]
         # without votes, rank by order (strongest first)
         votes = arr[:, 2] if arr.shape[1] == 3 else np.arange(len(arr), 0, -1, dtype=float)
         ref_t = predicted.theta_rad[k]
         mid = predicted.centre_ends_px[k].mean(axis=0)
-        dang = np.abs(wrap_half_pi(lines[:, 0] - ref_t))
-        off = signed_offset_px(lines[:, 0], lines[:, 1], ref_t, mid)
-        cand = np.flatnonzero((dang <= angle_tol_rad) & (np.abs(off) <= offset_tol_px))
+        dth = (th - ref_t + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+        c, sn = np.cos(th), np.sin(th)
+        sign = np.where(np.cos(th - ref_t) >= 0, 1.0, -1.0)
+        off = sign * (rh - (c * mid[0] + sn * mid[1]))
+        cand = np.flatnonzero((np.abs(dth) <= angle_tol_rad) & (np.abs(off) <= offset_tol_px))
         if len(cand) < 2:
             out.append(None)
             continue
         width = 2.0 * predicted.half_width_px[k]
-        ia, ib = np.meshgrid(cand, cand, indexing="ij")
-        sep = off[ib] - off[ia]  # > 0: b on the + side of a
-        ok = sep > 0
-        ok &= np.abs(sep - width) <= width_tol * width
-        ok &= np.abs(wrap_half_pi(lines[ib, 0] - lines[ia, 0])) <= 0.5 * angle_tol_rad
+        oc, tc, vc = off[cand], dth[cand], votes[cand]
+        sep = oc[None, :] - oc[:, None]  # [a, b] > 0: b on the + side of a
+        ok = (sep > 0) & (np.abs(sep - width) <= width_tol * width)
+        ok &= np.abs(tc[None, :] - tc[:, None]) <= 0.5 * angle_tol_rad
         if not ok.any():
             out.append(None)
             continue
         # both edges must be strong: the weaker edge's votes, then the sum, decide
-        score = np.minimum(votes[ia], votes[ib]) * 1e3 + votes[ia] + votes[ib]
-        score = np.where(ok, score, -np.inf)
-        j = int(np.argmax(score))
-        out.append((int(ia.flat[j]), int(ib.flat[j])))
+        score = np.minimum(vc[:, None], vc[None, :]) * 1e3 + vc[:, None] + vc[None, :]
+        j = int(np.argmax(np.where(ok, score, -np.inf)))
+        ia, ib = divmod(j, len(cand))
+        out.append((int(cand[ia]), int(cand[ib])))
     return out

@@ -60,9 +60,10 @@ def canny_thresholds(roi_u8: np.ndarray, low_ratio: float = 0.4, high_ratio: flo
     -------
     (low, high) : tuple of float
     """
-    # sample every 4th pixel: the percentiles need no more and this is 16x cheaper
-    sample = roi_u8[::4, ::4]
-    lo, hi = np.percentile(sample, [2.0, 98.0])
+    # percentiles from the 256-bin histogram (exact for uint8, and cheap)
+    hist = cv2.calcHist([roi_u8], [0], None, [256], [0, 256]).ravel()
+    cum = np.cumsum(hist)
+    lo, hi = np.searchsorted(cum, [0.02 * cum[-1], 0.98 * cum[-1]])
     c = max(float(hi - lo), 4.0)
     return low_ratio * c, high_ratio * c
 
@@ -285,6 +286,11 @@ def refine_edge_lines(
     E = len(n)
     h, w_img = image.shape
     lengths = np.maximum(tr[:, 1] - tr[:, 0], 0.0)
+    # sample around a fixed anchor (the middle of the range) rather than from the
+    # foot point: when a pass rotates the line, a foot point far from the edge
+    # (large offset) would slide the sampled segment along the edge
+    d0 = np.stack([-n[:, 1], n[:, 0]], axis=1)
+    anchor = c[:, None] * n + (0.5 * (tr[:, 0] + tr[:, 1]))[:, None] * d0  # (E, 2)
     S = int(np.ceil(hw.max() / profile_step_px)) if E else 1
     s_unit = np.arange(-S, S + 1) * profile_step_px  # (P,)
     # each edge's profile spans its own half window: scale the unit offsets
@@ -300,10 +306,11 @@ def refine_edge_lines(
         spacing = step_px if final else step_px * coarse_factor
         K = int(max(np.ceil(lengths.max() / spacing) + 1, 2)) if E else 2
         j = np.arange(K) * spacing
-        t = tr[:, :1] + j[None, :]  # (E, K)
+        t = -0.5 * lengths[:, None] + j[None, :]  # (E, K), about the anchor
         valid_t = j[None, :] <= lengths[:, None]
         d = np.stack([-n[:, 1], n[:, 0]], axis=1)
-        base = c[:, None, None] * n[:, None, :] + t[..., None] * d[:, None, :]  # (E, K, 2)
+        anchor = anchor - ((anchor * n).sum(axis=1) - c)[:, None] * n  # onto the line
+        base = anchor[:, None, :] + t[..., None] * d[:, None, :]  # (E, K, 2)
         b32 = base.astype(np.float32)
         n32 = n.astype(np.float32)
         mapx = b32[:, :, None, 0] + s[:, None, :] * n32[:, None, None, 0]  # (E, K, P)

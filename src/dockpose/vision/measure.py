@@ -5,7 +5,7 @@ One frame (:func:`measure_frame`):
 1. ROI prediction from the commanded poses (:mod:`dockpose.vision.roi`, eq. 6-11);
 2. per ROI: median filter, Canny, standard Hough (:mod:`dockpose.vision.lines`);
    to keep the cost independent of the ROI size these run on the ROI reduced by
-   an integer factor (``INTER_AREA``) such that its side is at most
+   an integer factor s (every s-th pixel) such that its side is at most
    ``params.work_side_px`` and the bar stays at least ``params.min_bar_work_px``
    wide: the Hough lines only seed the sub-pixel fit, which uses the full
    resolution ROI;
@@ -111,6 +111,9 @@ class MeasureParams:
         estimate and solve again (``"estimate"`` or True, two PnPs), or not at all.
     hough_max_lines : int
         Strongest Hough lines kept per side.
+    reduce_by_area : bool
+        Reduce the ROI by pixel-area averaging (``cv2.INTER_AREA``) instead of
+        taking every s-th pixel (same accuracy, slower).
     pnp_refine : str
         ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
     min_sigma_px : float
@@ -134,6 +137,7 @@ class MeasureParams:
     refine_passes: int = 2
     min_support: float = 0.33
     hough_max_lines: int = 16
+    reduce_by_area: bool = False
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
     min_sigma_px: float = 0.01
@@ -285,20 +289,24 @@ def detect_petal_edges(
     timer = timer or _Timer(None)
     sub = roi.crop(image)
     s = _work_factor(roi, pred, params)
-    if s > 1:
+    # reduce by taking every s-th pixel (no averaging: the median filter below
+    # removes the noise, and the Hough lines only seed the full-resolution fit);
+    # reduced pixel j is full pixel s j + s // 2
+    if params.reduce_by_area and s > 1:
+        off0 = 0.5 * (s - 1)
         hs, ws = sub.shape[0] // s, sub.shape[1] // s
         work = cv2.resize(sub[: hs * s, : ws * s], (ws, hs), interpolation=cv2.INTER_AREA)
     else:
-        work = sub
-    work = median_filtered(to_uint8(work), params.median_ksize)
+        off0 = s // 2
+        work = sub[off0::s, off0::s] if s > 1 else sub
+    work = median_filtered(np.ascontiguousarray(to_uint8(work)), params.median_ksize)
     timer.lap("filter")
     low, high = canny_thresholds(work, params.canny_low_ratio, params.canny_high_ratio)
     edges = cv2.Canny(work, low, high, apertureSize=3, L2gradient=True)
     timer.lap("canny")
     # one Hough transform per side, over the side's predicted angular range and
-    # corridor only; lines map back from reduced ROI px: u = s u_w + (s - 1) / 2 + x0
+    # corridor only; lines map back from reduced ROI px: u = s u_w + s // 2 + x0
     x0, y0 = roi.offset_px
-    off0 = 0.5 * (s - 1)
     depth = max(roi.depth_mm, 1e-6)
     margin_px = params.margin_mm * camera.focal_px / depth
     offset_tol = margin_px + 2.0 * float(pred.half_width_px.max())
