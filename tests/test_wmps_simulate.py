@@ -542,3 +542,24 @@ def test_property_spec_angles_exact_for_random_motions(
     assert len(rows) > 100
     assert angle_errors(res.events, net, body, traj, rows, theta).max() < 1e-9
     assert res.stats.unconverged == 0
+
+
+def test_coverage_prefilter_loses_nothing(roof, monkeypatch):
+    """Solving every revolution (no pre-filter) gives exactly the same events."""
+    import dockpose.wmps.simulate as sim
+
+    net, body = roof
+    traj = ApproachTrajectory(
+        [34000.0, 6000.0, 1200.0],
+        [-1.0, 0.3, 0.0],
+        legs=[(8000.0, 3000.0)],
+        accel_mm_s2=1e4,
+        wobble_amp_rad=np.deg2rad([5.0, 5.0, 20.0]),
+    )
+    a = simulate_events(net, body, traj, 0.0, 1.5, EXACT, np.random.default_rng(17))
+    monkeypatch.setattr(sim, "COVERAGE_MARGIN_RAD", np.pi)
+    monkeypatch.setattr(sim, "COVERAGE_MARGIN_MM", np.inf)
+    b = simulate_events(net, body, traj, 0.0, 1.5, EXACT, np.random.default_rng(17))
+    assert b.stats.out_of_coverage_hits == a.stats.out_of_coverage_hits
+    for name in ("times_s", "receiver_index", "transmitter_index", "kind"):
+        np.testing.assert_array_equal(getattr(a.events, name), getattr(b.events, name))

@@ -16,9 +16,10 @@ Events, for every revolution of every transmitter and every receiver:
   *moving* receiver, i.e. the root of ``plane_i(theta(t)) . [x_lcs(t), 1] = 0``
   inside the revolution, kept when the receiver is inside the coverage at that
   instant (then hit jitter, dropouts and occlusions are applied).  Crossings are
-  solved only in revolutions where the receiver is inside the coverage at one of
-  the two syncs: a receiver entering *and* leaving the coverage within one
-  revolution (tens of ms) is not seen.
+  solved only in revolutions where the receiver is inside the coverage grown by
+  2 deg and 200 mm at one of the two syncs, so this is exact unless a receiver
+  moves more than 2 deg (as seen from the transmitter) within one revolution,
+  i.e. faster than about 1 m/s at 1 m range or 4 m/s at 7 m.
 
 Root finding, vectorised over all revolutions and receivers of a transmitter:
 the crossings in revolution ``r`` are where ``theta(t) = theta*(t) (mod 2 pi)``,
@@ -34,6 +35,7 @@ the papers' motions, to ``1e-12`` rad.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,10 +46,14 @@ from dockpose.wmps.network import Network
 from dockpose.wmps.noise import NoiseModel
 from dockpose.wmps.observations import KIND_PLANE1, KIND_SYNC, EventTable
 from dockpose.wmps.trajectory import Trajectory
-from dockpose.wmps.transmitter import TWO_PI, Transmitter
+from dockpose.wmps.transmitter import TWO_PI, CoverageModel, Transmitter
 
 ROOT_TOL_RAD = 1e-12
 ROOT_MAX_ITER = 30
+#: crossings are solved in revolutions where the receiver lies inside the coverage
+#: grown by these margins at either sync (the hit itself is then judged exactly)
+COVERAGE_MARGIN_RAD = np.deg2rad(2.0)
+COVERAGE_MARGIN_MM = 200.0
 
 
 @dataclass(frozen=True)
@@ -88,9 +94,8 @@ class SimulationStats:
         Events (syncs and hits) lost inside occlusion windows.
     out_of_coverage_hits : int
         Plane crossings outside the coverage volume (never recorded).  Those of
-        revolutions with the receiver outside the coverage at both syncs are
-        counted without being solved (so a receiver that enters and leaves the
-        coverage within one revolution, tens of ms, is missed).
+        revolutions with the receiver well outside the coverage at both syncs
+        are counted without being solved.
     unconverged : int
         Crossings whose root iteration did not converge (not recorded; 0 in
         every case we have seen).
@@ -179,7 +184,7 @@ def _crossings(
     theta_b : ndarray, shape (R + 1, M)
         Fixed-point head angle of each receiver at each boundary (NaN: never hit).
     near : ndarray of bool, shape (R, M)
-        Revolutions worth solving (receiver inside the coverage at either sync).
+        Revolutions worth solving (receiver near the coverage at either sync).
 
     Returns
     -------
@@ -189,8 +194,8 @@ def _crossings(
     x_lcs : ndarray, shape (H, 3)
         Receiver position at the crossing, LCS, mm.
     n_unconverged : int
-    n_skipped : int
-        Crossings not solved because ``near`` is False.
+    t_skipped : ndarray, shape (S,)
+        Linearised times of the crossings not solved because ``near`` is False.
     """
     a = theta_b[:-1]
     b = theta_b[1:]
@@ -199,10 +204,13 @@ def _crossings(
     b = a + _wrap_pi(b - a)
     slope = 1.0 - (b - a) / TWO_PI  # theta* ~ a + (b - a) theta / 2 pi
     revs, rcvs, th0 = [], [], []
-    n_skipped = 0
+    t_skipped = []
     for n_turn, valid in ((0, b < TWO_PI), (1, b < 0.0)):
         valid = valid & np.isfinite(a)
-        n_skipped += int(np.count_nonzero(valid & ~near))
+        r, m = np.nonzero(valid & ~near)
+        th_est = (a[r, m] + TWO_PI * n_turn) / slope[r, m]
+        inside = (th_est >= 0.0) & (th_est < TWO_PI)
+        t_skipped.append((bounds[r] + th_est / TWO_PI * (bounds[r + 1] - bounds[r]))[inside])
         r, m = np.nonzero(valid & near)
         revs.append(r)
         rcvs.append(m)
@@ -232,7 +240,23 @@ def _crossings(
     n_unconverged = int(len(active))
     t_hit = s0 + theta / TWO_PI * period
     keep = ok & (theta >= 0.0) & (theta < TWO_PI)
-    return rev[keep], rcv[keep], t_hit[keep], x_lcs[keep], n_unconverged, n_skipped
+    return rev[keep], rcv[keep], t_hit[keep], x_lcs[keep], n_unconverged, np.concatenate(t_skipped)
+
+
+def _widened(cov):
+    """The coverage grown by ``COVERAGE_MARGIN_RAD`` / ``_MM`` (which revolutions to solve)."""
+    if not isinstance(cov, CoverageModel):
+        return cov
+    m, r = COVERAGE_MARGIN_RAD, COVERAGE_MARGIN_MM
+    return dataclasses.replace(
+        cov,
+        elev_min_rad=cov.elev_min_rad - m,
+        elev_max_rad=cov.elev_max_rad + m,
+        cone_half_angle_rad=cov.cone_half_angle_rad + m,
+        blind_half_angle_rad=max(cov.blind_half_angle_rad - m, 0.0),
+        range_min_mm=max(cov.range_min_mm - r, 0.0),
+        range_max_mm=cov.range_max_mm + r,
+    )
 
 
 def _occlusion_mask(noise, body, network, times, rcv, k):
@@ -324,7 +348,8 @@ def simulate_events(
         xl_b = tx.lcs_from_gcs(xg_b).reshape(nb, M, 3)
         # --- syncs
         cov_b = tx.coverage.reaches_lcs(xl_b)
-        near = cov_b[:-1] | cov_b[1:]
+        cov_wide = _widened(tx.coverage).reaches_lcs(xl_b)
+        near = cov_wide[:-1] | cov_wide[1:]
         in_win = (bounds >= t_start_s) & (bounds <= t_end_s)
         r_idx, m_idx = np.nonzero(cov_b & in_win[:, None])
         ts = bounds[r_idx].copy()
@@ -344,11 +369,11 @@ def simulate_events(
         # --- plane hits
         for plane in (0, 1):
             theta_b = tx.head_angle_of_point_lcs(plane, xl_b)
-            rev, rcv, th, xl, n_unc, n_skip = _crossings(
+            rev, rcv, th, xl, n_unc, t_skip = _crossings(
                 tx, plane, trajectory, pos_bcs, bounds, theta_b, near
             )
             unconverged += n_unc
-            out_cov += n_skip
+            out_cov += int(np.count_nonzero((t_skip >= t_start_s) & (t_skip <= t_end_s)))
             in_win = (th >= t_start_s) & (th <= t_end_s)
             cov = tx.coverage.reaches_lcs(xl)
             out_cov += int(np.count_nonzero(~cov & in_win))
