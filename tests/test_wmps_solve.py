@@ -297,3 +297,47 @@ def test_exp_so3_matches_scipy(rng):
         np.testing.assert_allclose(
             _exp_so3(v), Rotation.from_rotvec(v).as_matrix(), atol=1e-15, rtol=0
         )
+
+
+def test_paper_roof_network_and_table3_body_are_exact(rng):
+    """Paper Table 1 roof network with the nearly coplanar Table 3 body."""
+    from dockpose.configs import config_path
+    from dockpose.io.wmps_files import read_body, read_network
+
+    net = read_network(config_path("wmps/table1_roof_network.yaml"))
+    body = read_body(config_path("wmps/table3_body.yaml"))
+    sv = np.linalg.svd(body.positions_bcs_mm - body.positions_bcs_mm.mean(0), compute_uv=False)
+    assert sv[2] / sv[0] < 0.05  # the planar-ish case
+    for xyz in ([20000, 15000, 1500], [12000, 20000, 800], [30000, 10000, 2000]):
+        pose = Pose.from_euler_deg(xyz, rng.uniform(-20, 20, 3) + [0, 0, 90])
+        for method in METHODS:
+            sol = solve_pose(_cons(net, body, pose), method=method)
+            assert sol.status == "ok", sol.message
+            assert_pose_close(sol.pose, pose, msg=method)
+
+
+def test_point_alignment_fallback_initial_value(rng):
+    from dockpose.wmps.solve import initial_pose_from_points
+
+    net, body, pose = random_network(rng), random_body(rng), random_pose(rng)
+    init = initial_pose_from_points(_cons(net, body, pose))
+    assert_pose_close(init, pose, atol_mm=1e-6, atol_deg=1e-7)
+    s = np.linspace(-1, 1, 4)[:, None] * [[500.0, 100.0, 0.0]]
+    line = Body([f"R{i}" for i in range(4)], s)
+    assert initial_pose_from_points(_cons(net, line, pose)) is None
+
+
+def test_not_converged_is_a_status(rng):
+    net, body, pose = random_network(rng), random_body(rng), random_pose(rng)
+    sol = solve_pose(_cons(net, body, pose, rng, SIG), max_iter=0)
+    assert sol.status == "not_converged" and sol.pose is None
+
+
+def test_a_bad_prior_is_recovered_from_the_linear_value(rng):
+    net, body, pose = random_network(rng), random_body(rng), random_pose(rng)
+    cons = _cons(net, body, pose, rng, SIG)
+    bad = Pose(Rotation.from_rotvec([0.0, 0.0, 3.0]).as_matrix() @ pose.R, pose.t_mm + 3000.0)
+    sol = solve_pose(cons, prior=bad)
+    assert sol.status == "ok"
+    assert_pose_close(sol.pose, pose, atol_mm=0.2, atol_deg=0.02)
+    assert np.sqrt(sol.variance_factor) < 2.0

@@ -42,10 +42,14 @@ of ``A X = -d`` in ``X = [r11..r33, tx, ty, tz]``; as in the paper the system is
 made homogeneous, ``[A | d] [X; 1] = 0``, solved by the SVD (last right
 singular vector, scaled so that its 13th entry is 1), after centring and
 scaling both frames and equilibrating the columns.  ``R`` is projected onto
-SO(3) and ``t`` re-solved by linear least squares.  A (near) coplanar body
-(smallest/largest singular value of the centred receiver positions < 0.05)
-uses the 10-unknown planar variant (first two columns of ``R`` in the body's
-principal frame; the third is their cross product).
+SO(3) and ``t`` re-solved by linear least squares.  A coplanar body
+(smallest/largest singular value of the centred receiver positions < 1e-3), or a
+nearly coplanar one (< 0.05) whose 13-unknown system is degenerate, uses the
+10-unknown planar variant (first two columns of ``R`` in the body's principal
+frame; the third is their cross product).
+
+If the linear value is degenerate, receivers seen by >= 2 transmitters are located
+and the body aligned to them (:func:`initial_pose_from_points`) as a fallback.
 
 Rules: the linear initial value needs >= 12 constraints and a well separated
 null space (``s12 >= 4 s13`` and ``s12 >= 1e-8 s1`` of the equilibrated system;
@@ -350,8 +354,12 @@ def _failed(status, cons, method, message, iterations=0, used_prior=False) -> Po
 # --------------------------------------------------------------------------- initial value
 
 
-def _homogeneous_null(A: np.ndarray):
+def _homogeneous_null(A: np.ndarray, separated: bool = True):
     """Null vector of ``A`` (last right singular vector) after column equilibration.
+
+    ``separated``: also require the null space to stand out (``s12 >= 4 s13``);
+    off for the planar approximation of a nearly planar body, whose model error
+    lifts the smallest singular value.
 
     Returns (vector scaled so its last entry is 1, or None; degenerate flag).
     """
@@ -361,10 +369,45 @@ def _homogeneous_null(A: np.ndarray):
     if len(s) < A.shape[1]:
         return None, True
     v = Vt[-1] / scale
-    degenerate = s[-2] < 1e-8 * s[0] or s[-2] < 4.0 * s[-1]
+    degenerate = s[-2] < 1e-8 * s[0] or (separated and s[-2] < 4.0 * s[-1])
     if abs(v[-1]) < 1e-300 or degenerate:
         return None, True
     return v / v[-1], False
+
+
+def _linear_general(n, u, dd):
+    """12 + 1 unknowns ``[vec M, tau, 1]``; ``R`` = nearest rotation of ``M`` (or None)."""
+    K = len(n)
+    A = np.concatenate([(n[:, :, None] * u[:, None, :]).reshape(K, 9), n, dd[:, None]], axis=1)
+    v, degenerate = _homogeneous_null(A)
+    if degenerate:
+        return None
+    M = v[:9].reshape(3, 3)
+    if np.linalg.det(M) <= 0:
+        return None
+    return R_nearest_from_matrix(M)
+
+
+def _linear_planar(n, u, dd, centred, strict):
+    """Planar body: first two columns of ``R Q`` (principal frame ``Q``), 9 + 1 unknowns."""
+    K = len(n)
+    _, _, Vt = np.linalg.svd(centred)
+    Q = Vt.T
+    if np.linalg.det(Q) < 0:
+        Q[:, 2] = -Q[:, 2]
+    w = u @ Q
+    A = np.concatenate([(n[:, :, None] * w[:, None, :2]).reshape(K, 6), n, dd[:, None]], axis=1)
+    v, degenerate = _homogeneous_null(A, separated=strict)
+    if degenerate:
+        return None
+    m12 = v[:6].reshape(3, 2)
+    m3 = np.cross(m12[:, 0], m12[:, 1])
+    nm = np.linalg.norm(m3)
+    if nm == 0:
+        return None
+    m3 *= np.sqrt(np.linalg.norm(m12[:, 0]) * np.linalg.norm(m12[:, 1])) / nm
+    RQ = R_nearest_from_matrix(np.column_stack([m12, m3]))
+    return RQ @ Q.T
 
 
 def initial_pose_linear(cons: EpochConstraints) -> tuple[Pose | None, str]:
@@ -402,41 +445,50 @@ def initial_pose_linear(cons: EpochConstraints) -> tuple[Pose | None, str]:
     dd = d_c / s_g
     if len(uniq) >= 3:
         sv = np.linalg.svd(uniq - c_b, compute_uv=False)
-        planar = sv[2] < PLANAR_RATIO * sv[0]
+        ratio = sv[2] / sv[0] if sv[0] > 0 else 0.0
     else:
-        planar = True
-    if not planar:
-        A = np.concatenate([(n[:, :, None] * u[:, None, :]).reshape(K, 9), n, dd[:, None]], axis=1)
-        v, degenerate = _homogeneous_null(A)
-        if degenerate:
-            return None, STATUS_DEGENERATE
-        M = v[:9].reshape(3, 3)
-        if np.linalg.det(M) <= 0:
-            return None, STATUS_DEGENERATE
-        R = R_nearest_from_matrix(M)
-    else:
-        # principal frame of the receivers: u = Q w, w_3 ~ 0
-        _, _, Vt = np.linalg.svd(uniq - c_b)
-        Q = Vt.T
-        if np.linalg.det(Q) < 0:
-            Q[:, 2] = -Q[:, 2]
-        w = u @ Q
-        A = np.concatenate([(n[:, :, None] * w[:, None, :2]).reshape(K, 6), n, dd[:, None]], axis=1)
-        v, degenerate = _homogeneous_null(A)
-        if degenerate:
-            return None, STATUS_DEGENERATE
-        m12 = v[:6].reshape(3, 2)
-        m3 = np.cross(m12[:, 0], m12[:, 1])
-        nm = np.linalg.norm(m3)
-        if nm == 0:
-            return None, STATUS_DEGENERATE
-        m3 *= np.sqrt(np.linalg.norm(m12[:, 0]) * np.linalg.norm(m12[:, 1])) / nm
-        RQ = R_nearest_from_matrix(np.column_stack([m12, m3]))
-        R = RQ @ Q.T
+        ratio = 0.0
+    R = _linear_general(n, u, dd) if ratio > 1e-3 else None
+    if R is None and ratio < PLANAR_RATIO:
+        R = _linear_planar(n, u, dd, uniq - c_b, strict=ratio < 1e-6)
+    if R is None:
+        return None, STATUS_DEGENERATE
     # re-solve t: n . t = -(d + n . R x_b)
     rhs = -(d + np.einsum("ij,ij->i", n, xb @ R.T))
     t, *_ = np.linalg.lstsq(n, rhs, rcond=None)
     return Pose(R, t), STATUS_OK
+
+
+def initial_pose_from_points(cons: EpochConstraints) -> Pose | None:
+    """Fallback initial value: locate receivers seen by >= 2 transmitters, then align.
+
+    Each such receiver's GCS point is the least-squares intersection of its
+    planes; with >= 3 non-collinear points the rotation is the best alignment
+    of the centred BCS and GCS point sets (``Rotation.align_vectors``).  None
+    if that is not possible.
+    """
+    pts_g, pts_b = [], []
+    for m in np.unique(cons.receiver_index):
+        sel = cons.receiver_index == m
+        if _n_distinct(cons.transmitter_index[sel]) < 2 or sel.sum() < 3:
+            continue
+        n = cons.planes_gcs[sel, :3]
+        F = n.T @ n
+        ev = np.linalg.eigvalsh(F)
+        if ev[0] < 1e-8 * ev[-1]:
+            continue
+        pts_g.append(np.linalg.solve(F, -(n.T @ cons.planes_gcs[sel, 3])))
+        pts_b.append(cons.points_bcs_mm[np.argmax(sel)])
+    if len(pts_g) < 3:
+        return None
+    G, B = np.array(pts_g), np.array(pts_b)
+    gc, bc = G.mean(axis=0), B.mean(axis=0)
+    sv = np.linalg.svd(B - bc, compute_uv=False)
+    if sv[1] < 1e-6 * sv[0]:
+        return None
+    rot, _ = Rotation.align_vectors(G - gc, B - bc)
+    R = rot.as_matrix()
+    return Pose(R, gc - R @ bc)
 
 
 # --------------------------------------------------------------------------- refinement
@@ -751,6 +803,8 @@ def solve_pose(
                 break
             start, lin_status = initial_pose_linear(cons)
             used_prior = False
+            if start is None and lin_status == STATUS_DEGENERATE:
+                start = initial_pose_from_points(cons)
             if start is None:
                 if best is None:
                     return _failed(
