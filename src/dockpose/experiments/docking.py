@@ -15,8 +15,15 @@ The tracker starts ``start_distance`` from the target at 0.2 m/s, slows to
 20 mm/s^2), with a small sway and attitude wobble, and would stop 0.2 m out;
 the docking command is issued at the first time node at which the MEASURED
 distance is <= 0.45 m.  The tracker's pose relative to the target is measured
-continuously on the real-time (causal) path; the comparison mode ``none``
-runs on the same raw events.
+continuously on the real-time (causal) path; the smoothed motion mode and
+the paper's ``none`` run on the same raw events for comparison.
+
+Geometry: this straight 39.5 m line is the only one in the hall along which
+every receiver sees >= 2 transmitters (a coverage scan over heights, headings
+and offsets found no other); at both ends each receiver sees exactly two
+roof transmitters whose planes are within 15 deg of vertical, so the height
+(and the pitch coupled to it) is weakly determined there: the report gives the
+predicted standard deviation (``pred sd``) per phase next to the errors.
 """
 
 from __future__ import annotations
@@ -150,10 +157,10 @@ def run_docking(
     sim_secs = time.perf_counter() - t_begin
     nodes = node_times(0.5, t_end - 0.5, rate_hz)
     primary = "motion-causal" if causal else "motion"
-    settings = {
-        primary: SyncSettings.default(causal=causal),
-        "none": SyncSettings(mode="none"),
-    }
+    settings = {primary: SyncSettings.default(causal=causal)}
+    if causal:
+        settings["motion"] = SyncSettings.default(causal=False)  # smoothed, for comparison
+    settings["none"] = SyncSettings(mode="none")
     series = {lab: measure_synced(hits, net, body, nodes, st) for lab, st in settings.items()}
     R_true, t_true = traj.pose_at(nodes)
     true_xyz = (t_true - target.t_mm) @ target.R
@@ -208,6 +215,7 @@ def format_docking(r: DockingResult) -> str:
     L.append("")
     M = r.coverage.shape[1]
     L.append("Coverage: transmitters seen per receiver per 1 s (min / mean / max over the run)")
+    L.append("RMSE of the relative pose (tracker in the target's docking frame; its y is up)")
     moving = r.coverage_bins_s <= r.times_s[-1]
     for m in range(M):
         c = r.coverage[moving, m]
@@ -226,7 +234,7 @@ def format_docking(r: DockingResult) -> str:
         d_deg = r.rel_meas_deg[lab] - r.rel_true_deg
         L.append(
             f"  {'phase':<20}{'n':>6}{'x mm':>9}{'y mm':>9}{'z mm':>9}{'total':>9}"
-            f"{'rx deg':>9}{'ry deg':>9}{'rz deg':>9}"
+            f"{'rx deg':>9}{'ry deg':>9}{'rz deg':>9}{'pred sd mm':>12}"
         )
         for name, lo, hi in PHASES:
             sel = ok & (true_dist >= lo) & (true_dist < hi)
@@ -239,6 +247,7 @@ def format_docking(r: DockingResult) -> str:
                 + "".join(f"{v:>9.4f}" for v in rm)
                 + f"{np.sqrt(np.sum(rm**2)):>9.4f}"
                 + "".join(f"{v:>9.5f}" for v in ra)
+                + f"{np.sqrt(np.mean(np.sum(s.std6[sel, 3:] ** 2, axis=1))):>12.4f}"
             )
         both = ok[1:] & ok[:-1]
         jump_meas = np.linalg.norm(np.diff(r.rel_meas_xyz_mm[lab], axis=0), axis=1)

@@ -127,6 +127,8 @@ def fit_node(
     model: str = "velocity",
     init_twist=None,
     max_iter: int = 30,
+    sweep_gcs=None,
+    sweep_offset_mm=None,
 ) -> NodeFit:
     """Fit pose (and twist) at one node to its plane constraints.
 
@@ -143,6 +145,11 @@ def fit_node(
     model : {"static", "velocity", "accel"}
     init_twist : ndarray, shape (6,), optional
         Initial ``(omega_rad_s, v_mm_s)``.
+    sweep_gcs, sweep_offset_mm : ndarray, shapes (C, 3) and (C,), optional
+        ``axis x n`` and ``(axis x n) . centre`` of each row: when given, each
+        row is weighted by ``1 / |sweep . x_g - offset|`` (its distance noise
+        per rad of head-angle noise at the initial pose), the maximum-likelihood
+        weighting for equal angle noise on every hit.
 
     Returns
     -------
@@ -163,6 +170,15 @@ def fit_node(
     params = np.zeros(npar)
     if init_twist is not None and model != "static":
         params[6:12] = np.asarray(init_twist, float)
+    if sweep_gcs is not None:
+        xg0 = x_b @ R_node.T + p_node
+        lever = np.abs(np.einsum("ci,ci->c", sweep_gcs, xg0) - sweep_offset_mm)
+        w = 1.0 / np.maximum(lever, 1.0)
+        w = w / np.sqrt(np.mean(w**2))  # keep the residual scale in mm on average
+        n_g = n_g * w[:, None]
+        d_g = d_g * w
+    else:
+        w = np.ones(len(dt))
     r, y, nb, y0 = _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model)
     cost = float(r @ r)
     mu = 1e-9
@@ -220,7 +236,7 @@ def fit_node(
         std6 = np.full(6, np.nan)
     full = np.zeros(18)
     full[:npar] = params
-    rms = float(np.sqrt(cost / len(r)))
+    rms = float(np.sqrt(np.mean((r / w) ** 2)))  # unweighted, mm
     status = STATUS_OK if converged else STATUS_NOT_CONVERGED
     return NodeFit(
         Pose(R_node, p_node),
@@ -273,6 +289,53 @@ def init_from_point_fixes(x_b_mm, plane_gcs, receiver_index) -> Pose | None:
     rot, _ = Rotation.align_vectors(G - gc, B - bc)
     R = rot.as_matrix()
     return Pose(R, gc - R @ bc)
+
+
+_SCAN_MM = tuple(float(v) for v in np.arange(-3000.0, 3001.0, 250.0) if v != 0.0)
+
+
+def _failed_fit(status, n):
+    z = np.zeros(3)
+    return NodeFit(None, z, z, z, z, np.nan, n, np.full(6, np.nan), status)
+
+
+def _fresh_fit(x_all, x_b, planes, dt, rx, tx, model, wkw, bad_fit_rms_mm) -> NodeFit:
+    """Fit a node without a prior: point-fix and linear starts, then a multi-start scan.
+
+    Roof and floor transmitters turn about (nearly) vertical axes, and with few
+    transmitters per receiver the pose along the mean axis direction is the
+    weak one: a start far off in that direction can converge to a false
+    minimum with mm-level residuals.  When both starts fit badly, starts
+    shifted along the mean axis by +-0.25..3 m are tried on the rows nearest the
+    node (static model, cheap) and the best three are refitted fully.
+    """
+    near = np.abs(dt) <= (np.min(np.abs(dt)) + 0.05)
+    starts = [init_from_point_fixes(x_all, planes[near], rx[near])]
+    starts.append(_linear_init(planes[near], x_b[near], rx[near], tx[near]))
+    starts = [s for s in starts if s is not None]
+    if not starts:
+        return _failed_fit(STATUS_NO_INIT, len(rx))
+    fits = [fit_node(x_b, planes, dt, s0, model, **wkw) for s0 in starts]
+    best = min(fits, key=lambda f: (f.status != STATUS_OK, f.residual_rms_mm))
+    if best.status == STATUS_OK and best.residual_rms_mm <= bad_fit_rms_mm:
+        return best
+    axis = np.mean(np.cross(planes[near, :3], np.cross(planes[near, :3], [0.0, 0.0, 1.0])), 0)
+    axis = np.array([0.0, 0.0, 1.0]) if np.linalg.norm(axis) < 1e-9 else axis
+    axis = axis / np.linalg.norm(axis)
+    wn = {k: v[near] for k, v in wkw.items()}
+    trials = []
+    for s0 in starts:
+        for shift in _SCAN_MM:
+            cand = Pose(s0.R, s0.t_mm + shift * axis)
+            f = fit_node(x_b[near], planes[near], dt[near], cand, "static", max_iter=15, **wn)
+            if f.pose is not None and f.status == STATUS_OK:
+                trials.append((f.residual_rms_mm, f.pose))
+    trials.sort(key=lambda z: z[0])
+    for _, pose in trials[:3]:
+        f = fit_node(x_b, planes, dt, pose, model, **wkw)
+        if f.status == STATUS_OK and f.residual_rms_mm < best.residual_rms_mm:
+            best = f
+    return best
 
 
 def _linear_init(planes, x_b, rx, tx) -> Pose | None:
@@ -334,7 +397,8 @@ def fit_constraints(
     constraints: Constraints,
     body: Body,
     model: str = "velocity",
-    bad_fit_rms_mm: float = 100.0,
+    bad_fit_rms_mm: float | None = None,
+    weighted: bool = True,
 ) -> MotionSeries:
     """Fit every node of a :class:`Constraints` set, tracking from node to node.
 
@@ -343,14 +407,22 @@ def fit_constraints(
     constraints : Constraints
     body : Body
     model : {"static", "velocity", "accel"}
-    bad_fit_rms_mm : float
-        A node whose residual RMS exceeds this after a fresh start is
-        reported as ``bad_fit``.
+    bad_fit_rms_mm : float, optional
+        A node whose residual RMS exceeds this is refitted from a fresh start
+        (with a multi-start scan along the weak direction if needed) and, if
+        still above, reported as ``bad_fit``.  Default: 3 mm (noise-level
+        residuals are expected once constraints are synchronised), 100 mm for
+        mode ``none`` (its residuals carry the dynamic error by design).
+    weighted : bool
+        Weight each row by the inverse of its lever arm (equal head-angle noise
+        on every hit: distance noise grows with the range); default True.
 
     Returns
     -------
     MotionSeries
     """
+    if bad_fit_rms_mm is None:
+        bad_fit_rms_mm = 100.0 if constraints.mode == "none" else 3.0
     K = len(constraints.node_times_s)
     b = constraints.bounds()
     x_all = body.positions_bcs_mm
@@ -372,6 +444,11 @@ def fit_constraints(
         dt = constraints.dt_s[sl]
         x_b = x_all[rx]
         ncon[k] = len(rx)
+        wkw = {}
+        if weighted and constraints.axis_gcs is not None and len(rx):
+            sweep = np.cross(constraints.axis_gcs[sl], planes[:, :3])
+            offset = np.einsum("ci,ci->c", sweep, constraints.centre_gcs_mm[sl])
+            wkw = {"sweep_gcs": sweep, "sweep_offset_mm": offset}
         fit = None
         tried_fresh = False
         if prev is not None and prev.pose is not None and prev_t is not None:
@@ -380,7 +457,7 @@ def fit_constraints(
                 Rp = Rotation.from_rotvec(prev.omega_rad_s * h).as_matrix() @ prev.pose.R
                 tp = prev.pose.t_mm + prev.v_mm_s * h
                 twist = np.concatenate([prev.omega_rad_s, prev.v_mm_s])
-                fit = fit_node(x_b, planes, dt, Pose(Rp, tp), model, init_twist=twist)
+                fit = fit_node(x_b, planes, dt, Pose(Rp, tp), model, init_twist=twist, **wkw)
         if fit is None or fit.status != STATUS_OK or fit.residual_rms_mm > bad_fit_rms_mm:
             if len(rx) < MODELS[model] + 1:
                 fit = NodeFit(
@@ -395,25 +472,8 @@ def fit_constraints(
                     STATUS_TOO_FEW,
                 )
             else:
-                near = np.abs(dt) <= (np.min(np.abs(dt)) + 0.05) if len(dt) else dt > 0
-                init = init_from_point_fixes(x_all, planes[near], rx[near])
-                if init is None:  # receivers not locatable alone: the paper's linear start
-                    init = _linear_init(planes[near], x_b[near], rx[near], tx_i[sl][near])
                 tried_fresh = True
-                if init is None:
-                    fit = NodeFit(
-                        None,
-                        np.zeros(3),
-                        np.zeros(3),
-                        np.zeros(3),
-                        np.zeros(3),
-                        np.nan,
-                        len(rx),
-                        np.full(6, np.nan),
-                        STATUS_NO_INIT,
-                    )
-                else:
-                    fit = fit_node(x_b, planes, dt, init, model)
+                fit = _fresh_fit(x_all, x_b, planes, dt, rx, tx_i[sl], model, wkw, bad_fit_rms_mm)
         if fit.status == STATUS_OK and fit.residual_rms_mm > bad_fit_rms_mm and tried_fresh:
             fit.status = STATUS_BAD_FIT
         status.append(fit.status)

@@ -121,6 +121,12 @@ class Constraints:
     mode : str
     latency_s : float
         The latency bound the builder obeyed (``inf`` for smoothing).
+    axis_gcs : ndarray, shape (C, 3)
+        Rotation axis (LCS +Z in the GCS) of the row's transmitter.
+    centre_gcs_mm : ndarray, shape (C, 3)
+        LCS origin of the row's transmitter in the GCS, mm.  With the axis it
+        gives the lever arm of a point ``x``: ``|(axis x n) . (x - centre)|`` mm
+        of distance per rad of head angle (for weighting by angle noise).
     """
 
     node_times_s: np.ndarray
@@ -134,6 +140,8 @@ class Constraints:
     latest_used_s: np.ndarray
     mode: str
     latency_s: float
+    axis_gcs: np.ndarray | None = None
+    centre_gcs_mm: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.node_index)
@@ -258,6 +266,12 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
         plane_index=cat["pl"].astype(int),
         theta_rad=cat["theta"],
         plane_gcs=planes,
+        axis_gcs=np.stack([t.R_lcs2gcs[:, 2] for t in network.transmitters])[cat["tx"]]
+        if len(order)
+        else np.zeros((0, 3)),
+        centre_gcs_mm=np.stack([t.p_lcs_in_gcs_mm for t in network.transmitters])[cat["tx"]]
+        if len(order)
+        else np.zeros((0, 3)),
         dt_s=cat["dt"],
         latest_used_s=cat["latest"],
         mode=mode,
