@@ -15,6 +15,8 @@ Run: ``.venv/bin/python benchmarks/bench_wmps_solve.py`` (about a minute;
    (``time.process_time``, one process, one core) for the lean manifold LM, the
    paper's 12-unknown penalty form (scipy LM) and the manifold problem through
    ``scipy.optimize.least_squares``, measured in the same process, with ratios.
+4. Head angles of a long recording (``hits_from_events``) and the whole node
+   pipeline (``measure_epochs``: builder, warm solves, covariances).
 """
 
 from __future__ import annotations
@@ -177,6 +179,30 @@ def speed(rng, n_epochs, repeats, moving=False):
     print(f"   manifold cold start (SVD initial value + LM): {cold * 1e6:.1f} us/solve")
 
 
+def angles_and_pipeline(rng, duration_s):
+    """Head angles for a long recording and the whole node pipeline (builder + solves)."""
+    net = random_network(rng, n_transmitters=10)
+    body = random_body(rng, n_receivers=6)
+    pose = random_pose(rng)
+    events, _ = static_events(net, body, pose, duration_s, rng, SIG, speed_wander_rev_min=1.0)
+    t0 = time.process_time()
+    hits = hits_from_events(events, net)
+    t_ang = time.process_time() - t0
+    nodes = np.arange(0.1, duration_s, 0.05)
+    t0 = time.process_time()
+    series = measure_epochs(hits, net, body, nodes, sigma_theta_rad=SIG)
+    t_pipe = time.process_time() - t0
+    print(
+        f"4. angles: {len(events):,} events ({len(hits):,} hits, 10 tx x 6 rx, "
+        f"{duration_s:.0f} s) in {t_ang:.2f} s CPU = {len(events) / t_ang / 1e6:.2f} M events/s"
+    )
+    n_ok = int(series.ok.sum())
+    print(
+        f"   measure_epochs (latest-revolution builder + warm solves, 120 constraints): "
+        f"{len(nodes)} nodes ({n_ok} ok) in {t_pipe:.2f} s CPU = {len(nodes) / t_pipe:.0f} nodes/s"
+    )
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller run")
@@ -188,6 +214,7 @@ def main():
     efficiency_simulator(rng, 10.0 if args.quick else 30.0)
     speed(rng, 500 if args.quick else 2000, 2 if args.quick else 3)
     speed(rng, 500 if args.quick else 2000, 2 if args.quick else 3, moving=True)
+    angles_and_pipeline(rng, 30.0 if args.quick else 300.0)
 
 
 if __name__ == "__main__":
