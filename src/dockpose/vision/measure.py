@@ -346,14 +346,30 @@ def detect_petal_edges(
     sel = np.array([per_side[k][i, :2] for k in found for i in pairs[k]])  # (E, 2)
     normal = np.stack([np.cos(sel[:, 0]), np.sin(sel[:, 0])], axis=1)
     # extent along each line: the predicted side, trimmed at both ends so the
-    # profiles stay clear of the neighbouring bars and the square base ends
+    # profiles stay clear of the neighbouring bar at a tip vertex (its width over
+    # the sine of the angle between the sides, plus the profile half-length) and
+    # of the square base ends, with some slack for the commanded-pose error
     d = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
     ends = np.array([pred.edge_ends_px[k, e] for k in found for e in range(2)])  # (E, 2, 2)
     t_ends = np.einsum("ekj,ej->ek", ends, d)
     hw = np.repeat([pred.half_width_px[k] for k in found], 2)
-    trim = 3.0 * hw + 3.0 + 0.25 * margin_px
-    t_range = np.stack([t_ends.min(axis=1) + trim, t_ends.max(axis=1) - trim], axis=1)
     half_window = np.clip(0.6 * hw, 1.5, params.profile_half_px)
+    slack = 2.0 + 0.1 * margin_px
+    sin_v = np.abs(np.sin(np.diff(pred.theta_rad)))  # at vertex 1 (sides 0-1), 2 (sides 1-2)
+    trim_v = (
+        2.0
+        * np.array([max(pred.half_width_px[j], pred.half_width_px[j + 1]) for j in range(2)])
+        / np.maximum(sin_v, 0.3)
+    )
+    trim = np.empty((len(found), 2))  # [side, start/end]
+    for j, k in enumerate(found):
+        trim[j, 0] = trim_v[k - 1] if k > 0 else 0.0  # start: vertex k (k >= 1) or base
+        trim[j, 1] = trim_v[k] if k < 2 else 0.0  # end: vertex k + 1 (k <= 1) or base
+    trim = np.repeat(trim, 2, axis=0) + (half_window + slack)[:, None]
+    forward = t_ends[:, 1] >= t_ends[:, 0]
+    lo = np.where(forward, t_ends[:, 0] + trim[:, 0], t_ends[:, 1] + trim[:, 1])
+    hi = np.where(forward, t_ends[:, 1] - trim[:, 1], t_ends[:, 0] - trim[:, 0])
+    t_range = np.stack([lo, hi], axis=1)
     timer.lap("correspond")
     return PetalEdges(found, normal, sel[:, 1], t_range, half_window, 0.5 * s)
 
