@@ -12,6 +12,10 @@ pose), RMS rotation and translation errors over the solved poses (gross failures
 included), and time per solve (us, best of three timing passes in this process, and
 as a ratio to OpenCV IPPE).
 
+"dockpose warm start" starts the refinement from a pose ~0.3 deg / ~2 mm off the
+truth (as the previous frame at 200 Hz would be) and falls back to the full
+solve when the chi-square test on the residual fails.
+
 Run:  .venv/bin/python benchmarks/bench_pnp.py [--trials 2000] [--seed 1]
 """
 
@@ -24,7 +28,7 @@ import cv2
 import numpy as np
 import poselib
 
-from dockpose.geometry import Pose, R_from_euler_zyx
+from dockpose.geometry import Pose, R_from_euler_zyx, R_from_rotvec
 from dockpose.geometry.transforms import pose_error
 from dockpose.vision.camera import Camera
 from dockpose.vision.pnp import solve_pnp
@@ -52,7 +56,12 @@ def make_cases(rng, n: int, trials: int, cam: Camera):
             R_from_euler_zyx(*ang), [*rng.uniform(-25.0, 25.0, 2), rng.uniform(400.0, 550.0)]
         )
         uv = cam.project_from(truth, pts) + rng.normal(0.0, SIGMA_PX, (n, 2))
-        cases.append((truth, pts, uv, cam.normalized_from_pixels(uv)))
+        # a warm start like the previous frame's pose: ~0.3 deg and ~2 mm off
+        start = Pose(
+            R_from_rotvec(rng.normal(0.0, 0.003, 3)) @ truth.R,
+            truth.t_mm + rng.normal(0.0, 1.2, 3),
+        )
+        cases.append((truth, pts, uv, cam.normalized_from_pixels(uv), start))
     return cases
 
 
@@ -69,16 +78,20 @@ def solvers(cam: Camera):
     pl_ransac = {"max_reproj_error": 1.0, "min_iterations": 20, "max_iterations": 1000}
     pl_bundle = {"loss_type": "TRIVIAL"}
 
-    def ours(pts, uv, xy):
+    def ours(pts, uv, xy, start):
         r = solve_pnp(pts, xy, refine="lm", sigma_px=SIGMA_PX, focal_px=f)
         return r.pose_obj2C if r.status == "ok" else None
 
-    def ours_closed(pts, uv, xy):
+    def ours_warm(pts, uv, xy, start):
+        r = solve_pnp(pts, xy, sigma_px=SIGMA_PX, focal_px=f, initial_pose_obj2C=start)
+        return r.pose_obj2C if r.status == "ok" else None
+
+    def ours_closed(pts, uv, xy, start):
         r = solve_pnp(pts, xy, refine=None)
         return r.pose_obj2C if r.status == "ok" else None
 
     def cv_flag(flag, lm=False):
-        def run(pts, uv, xy):
+        def run(pts, uv, xy, start):
             ok, rvec, tvec = cv2.solvePnP(pts, uv, K, None, flags=flag)
             if not ok:
                 return None
@@ -88,7 +101,7 @@ def solvers(cam: Camera):
 
         return run
 
-    def pl(pts, uv, xy):
+    def pl(pts, uv, xy, start):
         pose, info = poselib.estimate_absolute_pose(uv, pts, pl_camera, pl_ransac, pl_bundle)
         if info.get("num_inliers", 0) < 4:
             return None
@@ -97,6 +110,7 @@ def solvers(cam: Camera):
     return {
         "dockpose (paper 001, LM)": ours,
         "dockpose closed form only": ours_closed,
+        "dockpose warm start (0.3 deg, 2 mm off)": ours_warm,
         "OpenCV SOLVEPNP_SQPNP": cv_flag(cv2.SOLVEPNP_SQPNP),
         "OpenCV SOLVEPNP_IPPE": cv_flag(cv2.SOLVEPNP_IPPE),
         "OpenCV IPPE + solvePnPRefineLM": cv_flag(cv2.SOLVEPNP_IPPE, lm=True),
@@ -107,9 +121,9 @@ def solvers(cam: Camera):
 
 def evaluate(run, cases):
     rot, tr, gross = [], [], 0
-    for truth, pts, uv, xy in cases:
+    for truth, pts, uv, xy, start in cases:
         try:
-            est = run(pts, uv, xy)
+            est = run(pts, uv, xy, start)
         except cv2.error:
             est = None
         if est is None:
@@ -134,9 +148,9 @@ def timing(all_runs, cases, passes=3):
     for _ in range(passes):
         for name, run in all_runs.items():
             t0 = time.perf_counter()
-            for _truth, pts, uv, xy in cases:
+            for _truth, pts, uv, xy, start in cases:
                 try:
-                    run(pts, uv, xy)
+                    run(pts, uv, xy, start)
                 except cv2.error:
                     pass
             best[name] = min(best[name], (time.perf_counter() - t0) / len(cases) * 1e6)

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dockpose.geometry import Pose, R_from_euler_zyx, rotvec_from_R
+from dockpose.geometry import Pose, R_from_euler_zyx, R_from_rotvec, rotvec_from_R
 from dockpose.geometry.transforms import pose_error
 from dockpose.vision.pnp import STATUSES, reprojection_residuals, solve_pnp
 from tests.conftest import assert_pose_close
@@ -298,3 +298,30 @@ def test_iteration_limit_gives_not_converged(rng, monkeypatch):
     res = pnp.solve_pnp(pts, xy)
     assert res.status == "not_converged" and not res.ok
     assert res.pose_obj2C is not None  # the last iterate, flagged
+
+
+def test_warm_start_agrees_with_cold_solve(rng):
+    pts = petal_vertices(6)
+    for _ in range(60):
+        truth = docking_pose(rng)
+        xy = project(truth, pts) + rng.normal(0.0, 0.1 / F_PX, (6, 2))
+        cold = solve_pnp(pts, xy, sigma_px=0.1, focal_px=F_PX)
+        # a start a few tenths of a degree and a few mm off, like the previous frame
+        start = Pose(
+            R_from_rotvec(rng.normal(0.0, 0.005, 3)) @ truth.R, truth.t_mm + rng.normal(0, 2, 3)
+        )
+        warm = solve_pnp(pts, xy, sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=start)
+        assert warm.ok
+        assert_pose_close(warm.pose_obj2C, cold.pose_obj2C, atol_mm=1e-4, atol_deg=1e-5)
+        assert np.allclose(warm.std_6(), cold.std_6(), rtol=1e-3)
+
+
+def test_bad_warm_start_falls_back_to_the_full_solve(rng):
+    pts = petal_vertices(6)
+    truth = docking_pose(rng)
+    xy = project(truth, pts) + rng.normal(0.0, 0.1 / F_PX, (6, 2))
+    # a start behind the camera cannot be refined; the closed form takes over
+    behind = Pose(truth.R, truth.t_mm * [1, 1, -1])
+    res = solve_pnp(pts, xy, sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=behind)
+    assert res.ok
+    assert pose_error(res.pose_obj2C, truth)[0] < 1.0

@@ -52,6 +52,7 @@ variance ``sigma_n^2 = sum r^2 / (2N - 6)`` is used.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -503,6 +504,7 @@ def solve_pnp(
     refine: str | None = "lm",
     sigma_px: float | None = None,
     focal_px: float | None = None,
+    initial_pose_obj2C: Pose | None = None,
 ) -> PnPResult:
     """Pose of an object from ``N >= 4`` point correspondences (paper 001 sec. 4.2.2).
 
@@ -522,6 +524,15 @@ def solve_pnp(
         residual variance ``sum r^2 / (2N - 6)`` is used.
     focal_px : float, optional
         Focal length, px; gives ``rms_px`` and converts ``sigma_px``.
+    initial_pose_obj2C : Pose, optional
+        Warm start (e.g. the previous frame's pose, or a first solve before a
+        bias correction).  Used only with a refinement method and with
+        ``sigma_px`` and ``focal_px`` given: the refinement starts from it, and
+        its result is accepted when converged with a residual that passes a
+        chi-square test (99.9 %, ``2N - 6`` degrees of freedom); otherwise the
+        full closed-form solve runs and the better fit of the two is kept.  A
+        warm start stays on the branch of the initial pose (it cannot detect a
+        mirrored near-frontal planar pose that fits equally well).
 
     Returns
     -------
@@ -551,6 +562,13 @@ def solve_pnp(
 
     Pl = P.tolist()
     xyl = xy.tolist()
+    warm = None
+    if initial_pose_obj2C is not None and refine is not None:
+        warm = _refine(initial_pose_obj2C.R, initial_pose_obj2C.t_mm, Pl, xyl, refine)
+        if sigma_px is not None and focal_px is not None and warm[5] and warm[3] is not None:
+            sigma_n2 = (float(sigma_px) / float(focal_px)) ** 2
+            if warm[2] <= sigma_n2 * _chi2_999(2 * n - 6):
+                return _result(warm, n, sigma_px, focal_px)
     # pairs ordered by projected length, longest first (the paper's choice of axis)
     pairs = []
     for i in range(n):
@@ -598,7 +616,22 @@ def solve_pnp(
             if not cost_j <= _AMBIGUITY_RATIO * c0 + 1e-24:
                 break
             results.append(_refine(R_j, t_j, Pl, xyl, refine))
+        if warm is not None and warm[3] is not None:
+            results.append(warm)
         R, t, cost, H, iterations, converged = min(results, key=lambda res: res[2])
+    return _result((R, t, cost, H, iterations, converged), n, sigma_px, focal_px)
+
+
+@lru_cache(maxsize=64)
+def _chi2_999(dof: int) -> float:
+    """99.9 % quantile of the chi-square distribution with ``dof`` degrees of freedom."""
+    from scipy.stats import chi2  # imported on first use: scipy.stats is slow to import
+
+    return float(chi2.ppf(0.999, dof))
+
+
+def _result(refined, n, sigma_px, focal_px) -> PnPResult:
+    R, t, cost, H, iterations, converged = refined
     if H is None or not cost < np.inf:
         return _fail("degenerate", n)
     status = "ok" if converged else "not_converged"
