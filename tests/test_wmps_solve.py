@@ -57,6 +57,8 @@ def test_noise_free_poses_are_exact_cold_start(rng, method):
         assert sol.rms_mm < 1e-6
         assert sol.n_constraints == len(cons)
         assert sol.n_receivers == len(body)
+        np.testing.assert_array_equal(sol.receivers_used, np.arange(len(body)))
+        np.testing.assert_array_equal(sol.transmitters_used, np.unique(cons.transmitter_index))
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -131,6 +133,7 @@ def test_one_transmitter_is_degenerate_for_the_linear_initial_value(rng):
     sol = solve_pose(cons)
     assert sol.status == "degenerate_geometry" and sol.pose is None
     assert sol.n_transmitters == 1
+    np.testing.assert_array_equal(sol.transmitters_used, [0])
 
 
 def test_unknown_method_is_refused(rng):

@@ -77,7 +77,7 @@ reported (``variance_factor``).  It is in the tangent parameters
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg.lapack import dpocon as _dpocon
@@ -211,6 +211,13 @@ def sigma_of_points(cons: EpochConstraints, x_gcs_mm, sigma_theta_rad: float) ->
 # --------------------------------------------------------------------------- result
 
 
+_EMPTY_INT = np.zeros(0, np.int64)
+
+
+def _used(index) -> np.ndarray:
+    return np.flatnonzero(np.bincount(index)) if len(index) else _EMPTY_INT
+
+
 @dataclass(frozen=True)
 class PoseSolution:
     """The solved pose of one epoch.
@@ -236,6 +243,9 @@ class PoseSolution:
         Whether the refinement started from the given prior pose.
     message : str
         Why the status is not ``ok`` (empty when ok).
+    receivers_used, transmitters_used : ndarray of int
+        Indices (body / network order) of the receivers and transmitters that
+        have at least one constraint in this epoch.
     """
 
     status: str
@@ -250,6 +260,8 @@ class PoseSolution:
     method: str
     used_prior: bool = False
     message: str = ""
+    receivers_used: np.ndarray = field(default_factory=lambda: _EMPTY_INT)
+    transmitters_used: np.ndarray = field(default_factory=lambda: _EMPTY_INT)
 
     @property
     def ok(self) -> bool:
@@ -335,6 +347,7 @@ def _n_distinct(index) -> int:
 
 
 def _failed(status, cons, method, message, iterations=0, used_prior=False) -> PoseSolution:
+    rx, tx = _used(cons.receiver_index), _used(cons.transmitter_index)
     return PoseSolution(
         status=status,
         pose=None,
@@ -342,12 +355,14 @@ def _failed(status, cons, method, message, iterations=0, used_prior=False) -> Po
         rms_mm=float("nan"),
         variance_factor=float("nan"),
         n_constraints=len(cons),
-        n_receivers=_n_distinct(cons.receiver_index),
-        n_transmitters=_n_distinct(cons.transmitter_index),
+        n_receivers=len(rx),
+        n_transmitters=len(tx),
         iterations=iterations,
         method=method,
         used_prior=used_prior,
         message=message,
+        receivers_used=rx,
+        transmitters_used=tx,
     )
 
 
@@ -783,7 +798,8 @@ def solve_pose(
         return _failed(
             STATUS_TOO_FEW, cons, method, f"{K} constraints (< {MIN_CONSTRAINTS_LINEAR}, no prior)"
         )
-    if _n_distinct(cons.transmitter_index) < 2:
+    tx_used = _used(cons.transmitter_index)
+    if len(tx_used) < 2:
         return _failed(
             STATUS_DEGENERATE,
             cons,
@@ -863,6 +879,7 @@ def solve_pose(
     Ci = np.where(_UPPER6, Ci, Ci.T)  # dpotri fills the upper triangle
     cov = M @ (Ci / np.outer(dH, dH)) @ M.T
     vf = cost / (K - 6) if K > 6 else float("nan")
+    rx_used = _used(cons.receiver_index)
     if scale_by_variance_factor and np.isfinite(vf):
         cov = cov * vf
     return PoseSolution(
@@ -872,9 +889,11 @@ def solve_pose(
         rms_mm=float(np.sqrt(e @ e / K)),
         variance_factor=float(vf),
         n_constraints=K,
-        n_receivers=_n_distinct(cons.receiver_index),
-        n_transmitters=_n_distinct(cons.transmitter_index),
+        n_receivers=len(rx_used),
+        n_transmitters=len(tx_used),
         iterations=total_it,
         method=method,
         used_prior=used_prior,
+        receivers_used=rx_used,
+        transmitters_used=tx_used,
     )
