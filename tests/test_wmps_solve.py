@@ -344,3 +344,30 @@ def test_a_bad_prior_is_recovered_from_the_linear_value(rng):
     assert sol.status == "ok"
     assert_pose_close(sol.pose, pose, atol_mm=0.2, atol_deg=0.02)
     assert np.sqrt(sol.variance_factor) < 2.0
+
+
+def test_end_to_end_on_simulated_events_reaches_the_crb():
+    """The simulator's events (paper noise model) through angles, epochs and solver."""
+    from dockpose.configs import config_path
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.wmps.noise import NoiseModel
+    from dockpose.wmps.simulate import simulate_events
+    from dockpose.wmps.trajectory import StaticTrajectory
+
+    net = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
+    body = read_body(config_path("wmps/agv_body.yaml"))
+    pose = Pose.from_xyz_euler_deg([3500.0, 4200.0, 600.0, 1.0, -2.0, 35.0])
+    sim = simulate_events(
+        net, body, StaticTrajectory(pose), 0.0, 20.0, NoiseModel.paper(), np.random.default_rng(5)
+    )
+    hits = hits_from_events(sim.events, net)
+    nodes = np.arange(0.1, 20.0, 0.05)
+    series = measure_epochs(hits, net, body, nodes)
+    assert series.ok.all()
+    err = series.xyz_euler_deg() - pose.xyz_euler_deg()
+    err[:, 3:] = _wrap_deg(err[:, 3:])
+    crb = pose_crb(net, body, pose, SIG)
+    rmse = np.sqrt(np.mean(err**2, axis=0))
+    assert np.all(rmse <= 1.1 * np.sqrt(np.diag(crb))), rmse / np.sqrt(np.diag(crb))
+    ratio = series.sd_user().mean(axis=0) / rmse
+    assert np.all((ratio > 0.85) & (ratio < 1.15)), ratio
