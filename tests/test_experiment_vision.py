@@ -73,7 +73,7 @@ def test_noise_sweep_grows_with_noise():
     assert [r.label for r in rows] == ["low", "high"]
     assert all(r.frames == 3 for r in rows)
     assert rows[1].measured == 3
-    assert rows[1].std[:3].sum() > rows[0].std[:3].sum()
+    assert rows[1].rms[:3].sum() > rows[0].rms[:3].sum()
 
 
 def test_cli_limit_3(tmp_path, capsys):

@@ -149,7 +149,7 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
         noise_sweep_figure(
             out_dir / "noise_sweep.png",
             [r.label for r in rows],
-            [r.std for r in rows],
+            [r.rms for r in rows],
             [r.measured / max(r.frames, 1) for r in rows],
         )
         summary["noise_sweep"] = [
@@ -161,14 +161,15 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
                 "frames": r.frames,
                 "measured": r.measured,
                 "std": dict(zip(AXES, map(float, r.std), strict=True)),
+                "rms": dict(zip(AXES, map(float, r.rms), strict=True)),
                 "max_abs": dict(zip(AXES, map(float, r.max_abs), strict=True)),
             }
             for r in rows
         ]
         if not quiet:
-            click.echo("noise sweep: error std per axis (x y z mm, rx ry rz deg)")
+            click.echo("noise sweep: RMS error per axis (x y z mm, rx ry rz deg)")
             for r in rows:
-                cells = " ".join(f"{v:8.4f}" for v in r.std)
+                cells = " ".join(f"{v:8.4f}" for v in r.rms)
                 click.echo(f"  {r.label:12s} {r.measured:>3}/{r.frames:<3} {cells}")
     (out_dir / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2))
     if not quiet:

@@ -255,7 +255,7 @@ def run_vision_experiment(
 
 @dataclass
 class SweepRow:
-    """One noise-sweep level: error spread (std) and extremes per axis."""
+    """One noise-sweep level: error spread (std), RMS and extremes per axis (mm, deg)."""
 
     label: str
     read_noise_e: float
@@ -265,6 +265,7 @@ class SweepRow:
     measured: int
     std: np.ndarray  # (6,)
     max_abs: np.ndarray  # (6,)
+    rms: np.ndarray  # (6,)
 
 
 def noise_sweep(
@@ -307,5 +308,8 @@ def noise_sweep(
         e = res.errors[res.ok]
         std = e.std(axis=0) if len(e) else np.full(6, np.nan)
         mx = np.abs(e).max(axis=0) if len(e) else np.full(6, np.nan)
-        rows.append(SweepRow(label, read_e, well_e, blur, len(frames), int(res.ok.sum()), std, mx))
+        rms = np.sqrt((e**2).mean(axis=0)) if len(e) else np.full(6, np.nan)
+        rows.append(
+            SweepRow(label, read_e, well_e, blur, len(frames), int(res.ok.sum()), std, mx, rms)
+        )
     return rows

@@ -70,14 +70,14 @@ def fig11_errors(path, groups, errors, paper_ranges=None, title: str | None = No
 
 
 def noise_sweep_figure(path, labels, std, measured_share=None) -> Path:
-    """Error spread (1 sigma) per axis against the sweep level.
+    """Error size (RMS or 1 sigma) per axis against the sweep level.
 
     Parameters
     ----------
     path : path-like
     labels : sequence of str, shape (L,)
     std : ndarray, shape (L, 6)
-        Standard deviation of the errors (x, y, z mm, rx, ry, rz deg).
+        RMS (or standard deviation) of the errors (x, y, z mm, rx, ry, rz deg).
     measured_share : array_like, shape (L,), optional
         Share of frames measured, annotated above the bars.
 
@@ -89,11 +89,11 @@ def noise_sweep_figure(path, labels, std, measured_share=None) -> Path:
     x = np.arange(len(labels))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True)
     for j, name in enumerate(("x", "y", "z")):
-        a1.plot(x, std[:, j], "o-", label=f"sigma {name}")
+        a1.plot(x, std[:, j], "o-", label=f"E_{name}")
     for j, name in enumerate(("rx", "ry", "rz")):
-        a2.plot(x, std[:, 3 + j], "o-", label=f"sigma {name}")
-    a1.set_ylabel("position error std (mm)")
-    a2.set_ylabel("attitude error std (deg)")
+        a2.plot(x, std[:, 3 + j], "o-", label=f"E_{name}")
+    a1.set_ylabel("position error RMS (mm)")
+    a2.set_ylabel("attitude error RMS (deg)")
     for a in (a1, a2):
         a.set_xticks(x)
         a.set_xticklabels(labels, rotation=30, ha="right", fontsize=8)
