@@ -71,6 +71,7 @@ _NEAR_REAL = 0.05  # |Im| / |Re| up to which a root of F' is still taken as a ca
 _AMBIGUITY_RATIO = 4.0  # also refine a runner-up whose closed-form cost is within this factor
 _F_PRUNE = 1e4  # keep minima of F up to this multiple of the least one
 _RTOL_DECREASE = 1e-8  # stop when a Gauss-Newton step would lower the error by less
+_RTOL_LAST_STEP = 1e-4  # a step predicted to lower it by less is the last one
 
 
 @dataclass(frozen=True)
@@ -459,7 +460,10 @@ def _refine(R, t, Pl, xyl, method: str):
     Stops when the Gauss-Newton step would lower the squared error by less than
     ``_RTOL_DECREASE`` (1e-8) of itself (the pose is then within ~1e-4 of its
     noise standard deviation from the minimum) or the error is nil (noise-free
-    data).
+    data).  A step predicted to lower it by less than ``_RTOL_LAST_STEP``
+    (1e-4) is taken as the last one without re-evaluating (the linearisation is
+    exact to second order there, leaving ~1e-4 sigma); its cost is the
+    predicted one and ``H`` that of the point before.
 
     Returns ``R, t, cost, H, iterations, converged``; ``H`` is ``J^T J`` at the
     returned pose.
@@ -482,6 +486,10 @@ def _refine(R, t, Pl, xyl, method: str):
             break
         R_new = _exp_so3(delta[:3]) @ R
         t_new = t + delta[3:]
+        if lam == 0.0 and predicted <= _RTOL_LAST_STEP * cost:
+            # a last, tiny Gauss-Newton step: its linearised outcome is exact to
+            # second order, so take it without another evaluation (H from here)
+            return R_new, t_new, cost - predicted, H, it + 1, True
         cost_new, H_new, g_new = _normal_equations(R_new, t_new, Pl, xyl)
         if cost_new <= cost or (method == "gn" and H_new is not None):
             # plain Gauss-Newton always takes the step
