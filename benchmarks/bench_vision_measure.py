@@ -1,0 +1,130 @@
+"""Throughput, step shares and accuracy of the per-frame vision measurement.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_vision_measure.py [--frames N] [--repeats R]
+
+1. Throughput of ``measure_frame`` (ROI prediction to relative pose) on
+   in-memory 2048 x 2048 frames of the Table 3 grid (default sensor noise,
+   commanded poses with platform errors), on one core (``cv2.setNumThreads(1)``):
+   CPU time (``time.process_time``, robust to other jobs on a shared machine) and
+   wall time, each also as a ratio to a baseline run in the same process (a 3x3
+   median filter + Canny over the whole frame, what the paper's ROIs avoid).
+2. The share of each step (timings as ratios in one process).
+3. Accuracy of the variants: the paper's Hough lines, + sub-pixel edges,
+   + perspective bias correction (from the commanded pose / from a first PnP),
+   on noise-free and noisy renders: vertex error against the true projections
+   (px) and pose error (mm, deg).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+from dockpose.experiments.vision_experiment import VisionExperimentConfig, experiment_frames
+from dockpose.vision.camera import Camera
+from dockpose.vision.correspond import ideal_px_from_camera_mm
+from dockpose.vision.measure import STEPS, MeasureParams, measure_frame
+from dockpose.vision.mechanism import default_active, default_passive
+from dockpose.vision.render import RenderParams, render_frame, scene_poses
+
+
+def _timed(fn, repeats):
+    c0, w0 = time.process_time(), time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.process_time() - c0) / repeats, (time.perf_counter() - w0) / repeats
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=16, help="frames (spread over the 8 groups)")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    cam = Camera.paper_default()
+    act, pas = default_active(), default_passive()
+    per_group = max(1, int(np.ceil(args.frames / 8)))
+    frames = experiment_frames(VisionExperimentConfig(limit=per_group, seed=7))[: args.frames]
+    rng = np.random.default_rng(7)
+    noisy, clean = [], []
+    for f in frames:
+        noisy.append(render_frame(cam, act, pas, f.A2A_home_true, f.P2A_true, RenderParams(), rng))
+        clean.append(
+            render_frame(
+                cam, act, pas, f.A2A_home_true, f.P2A_true, RenderParams().noise_free(), rng
+            )
+        )
+    params = MeasureParams()
+
+    # ---- throughput
+    def run_all():
+        for f, img in zip(frames, noisy, strict=True):
+            measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, params)
+
+    def baseline():
+        for img in noisy:
+            cv2.Canny(cv2.medianBlur(img, 3), 40, 100)
+
+    run_all()  # warm-up (caches, imports)
+    cpu, wall = _timed(run_all, args.repeats)
+    bcpu, bwall = _timed(baseline, args.repeats)
+    n = len(frames)
+    print(f"{n} frames 2048x2048, {args.repeats} repeats, one OpenCV thread")
+    print(
+        f"measure_frame: {cpu / n * 1e3:.2f} ms CPU/frame = {n / cpu:.0f} frames/s CPU; "
+        f"{wall / n * 1e3:.2f} ms wall/frame = {n / wall:.0f} frames/s wall"
+    )
+    print(
+        f"baseline full-frame median 3x3 + Canny: {bcpu / n * 1e3:.2f} ms CPU/frame; "
+        f"measurement / baseline = {cpu / bcpu:.2f} (CPU), {wall / bwall:.2f} (wall)"
+    )
+    print("paper: 13.5 Hz; bar: >= 200 frames/s on one core")
+
+    # ---- step shares
+    t: dict = {}
+    for f, img in zip(frames, noisy, strict=True):
+        measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, params, timings=t)
+    tot = sum(t.values())
+    print(
+        "step shares (wall, one process): "
+        + ", ".join(f"{k} {t.get(k, 0) / tot:.2f}" for k in STEPS)
+    )
+
+    # ---- accuracy of the variants
+    variants = (
+        ("paper: Hough lines, eq. 13", MeasureParams(subpixel=False, bias_correction=False)),
+        ("+ sub-pixel edges", MeasureParams(bias_correction=False)),
+        ("+ bias from commanded pose", MeasureParams(bias_correction="commanded")),
+        ("+ bias from 1st PnP (2 PnPs)", MeasureParams(bias_correction="estimate")),
+    )
+    print("\naccuracy (vertex error vs true projection; pose error vs truth; max over frames)")
+    print(f"  {'variant':30s} {'image':10s} {'v mean px':>9s} {'v max px':>9s} "
+          f"{'max mm':>8s} {'max deg':>8s} {'ok':>5s}")  # fmt: skip
+    for name, prm in variants:
+        for label, images in (("noise-free", clean), ("noisy", noisy)):
+            ve, pe, ok = [], [], 0
+            for f, img in zip(frames, images, strict=True):
+                m = measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, prm)
+                A2C, P2C = scene_poses(cam, f.A2A_home_true, f.P2A_true)
+                for mm, mech, M2C in ((m.active, act, A2C), (m.passive, pas, P2C)):
+                    tv = ideal_px_from_camera_mm(cam.K, M2C.apply(mech.vertices_mm()))
+                    d = np.linalg.norm(mm.vertices_px - tv, axis=1)
+                    ve.extend(d[np.isfinite(d)].tolist())
+                if m.P2A is not None:
+                    ok += 1
+                    e = m.P2A.xyz_euler_deg() - f.P2A_true.xyz_euler_deg()
+                    pe.append(np.abs(e))
+            pe = np.array(pe).reshape(-1, 6)
+            print(
+                f"  {name:30s} {label:10s} {np.mean(ve):9.4f} {np.max(ve):9.4f} "
+                f"{pe[:, :3].max():8.4f} {pe[:, 3:].max():8.4f} {ok:>2}/{n}"
+            )
+
+
+if __name__ == "__main__":
+    main()
