@@ -535,6 +535,9 @@ def _exp_so3(v) -> np.ndarray:
 
 
 _UPPER6 = np.triu(np.ones((6, 6), bool))
+_EYE6 = np.eye(6)
+_T_TEMPLATE = np.zeros((12, 6))
+_T_TEMPLATE[9:, 3:] = np.eye(3)
 
 # Generators of so(3): _SKEW[j] @ R = [e_j]x R
 _SKEW = np.array(
@@ -576,8 +579,7 @@ class _Gram:
         self.A = A
         self.N = A.T @ A
         self.N12 = self.N[:12, :12]
-        self.T = np.zeros((12, 6))  # d [vec R, t'] / d [dphi, dt']
-        self.T[9:, 3:] = np.eye(3)
+        self.T = _T_TEMPLATE.copy()  # d [vec R, t'] / d [dphi, dt']
 
     def pose(self, R, tp) -> Pose:
         return Pose(R, tp + self.t0 - R @ self.c_b)
@@ -590,9 +592,11 @@ class _Gram:
 
     def lever(self, R) -> np.ndarray:
         """``M`` with ``[dphi, dt] = M [dphi, dt']`` (``dt = dt' + [R c_b]x dphi``)."""
-        M = np.eye(6)
-        c = R @ self.c_b
-        M[3:, :3] = [[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]]
+        M = _EYE6.copy()
+        c0, c1, c2 = R @ self.c_b
+        M[3, 1], M[3, 2] = -c2, c1
+        M[4, 0], M[4, 2] = c2, -c0
+        M[5, 0], M[5, 1] = -c1, c0
         return M
 
 
@@ -619,9 +623,11 @@ def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm):
     while it < max_iter:
         it += 1
         H, g = gram.hessian_gradient(R, NX)
-        dH = np.diag(H).copy()
+        dH = H.diagonal().copy()
         while True:
-            _, delta, info = _dposv(H + np.diag(mu * dH), g)
+            Hd = H.copy()
+            Hd.flat[::7] += mu * dH
+            _, delta, info = _dposv(Hd, g)
             if info != 0:  # not positive definite: rank-deficient geometry
                 return R, gram.pose(R, tp).t_mm, it, False, None
             delta = -delta
