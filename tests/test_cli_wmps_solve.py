@@ -170,3 +170,17 @@ def test_bad_input_is_one_line_and_exit_1(sim_dir, tmp_path, capsys, cmd, rows, 
     assert code == 1
     assert err.startswith("error: ") and err.count("\n") == 1, err
     assert needle in err and "events.csv" in err
+
+
+def test_skip_bad_rows_counts_them(sim_dir, tmp_path, capsys):
+    lines = (sim_dir / "events.csv").read_text().splitlines()
+    bad = lines[:3000] + ["1.0,R1,T1,bogus", "1.0,R1"] + lines[3000:]
+    ev = tmp_path / "events.csv"
+    ev.write_text("\n".join(bad) + "\n")
+    args = _args(sim_dir)
+    args[args.index("--events") + 1] = str(ev)
+    code, _, err = run(args + ["--out", str(tmp_path / "o.csv")], capsys)
+    assert code == 1 and "line 3001" in err
+    code, text, err = run(args + ["--out", str(tmp_path / "o.csv"), "--skip-bad-rows"], capsys)
+    assert code == 0, err
+    assert "2 bad rows skipped" in text
