@@ -220,16 +220,21 @@ def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
     """
     sw = w.sum(axis=1)
     sw_safe = np.where(sw > 0, sw, 1.0)
-    p = np.where(w[..., None] > 0, pts, 0.0)
-    m = (p * w[..., None]).sum(axis=1) / sw_safe[:, None]
-    d = np.where(w[..., None] > 0, pts - m[:, None, :], 0.0)
-    sxx = (w * d[..., 0] ** 2).sum(axis=1)
-    syy = (w * d[..., 1] ** 2).sum(axis=1)
-    sxy = (w * d[..., 0] * d[..., 1]).sum(axis=1)
+    x = np.where(w > 0, pts[..., 0], 0.0)
+    y = np.where(w > 0, pts[..., 1], 0.0)
+    mx = (w * x).sum(axis=1) / sw_safe
+    my = (w * y).sum(axis=1) / sw_safe
+    dx = x - mx[:, None]
+    dy = y - my[:, None]
+    wdx = w * dx
+    sxx = (wdx * dx).sum(axis=1)
+    sxy = (wdx * dy).sum(axis=1)
+    syy = (w * dy * dy).sum(axis=1)
     phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of largest spread
-    normal = np.stack([-np.sin(phi), np.cos(phi)], axis=1)
-    offset = (normal * m).sum(axis=1)
-    resid = np.einsum("ekj,ej->ek", np.where(w[..., None] > 0, pts, 0.0), normal) - offset[:, None]
+    nx, ny = -np.sin(phi), np.cos(phi)
+    normal = np.stack([nx, ny], axis=1)
+    offset = nx * mx + ny * my
+    resid = dx * nx[:, None] + dy * ny[:, None]  # = n . p - offset
     return normal, offset, resid
 
 
@@ -323,11 +328,13 @@ def refine_edge_lines(
             borderMode=cv2.BORDER_REPLICATE,
         )
         prof = prof.reshape(E, K, -1).astype(np.float32)
+        # a profile is a straight segment: inside when both its ends are
+        x_a, x_b, y_a, y_b = mapx[..., 0], mapx[..., -1], mapy[..., 0], mapy[..., -1]
         inside = (
-            (mapx.min(axis=2) >= 0)
-            & (mapx.max(axis=2) <= w_img - 1)
-            & (mapy.min(axis=2) >= 0)
-            & (mapy.max(axis=2) <= h - 1)
+            (np.minimum(x_a, x_b) >= 0)
+            & (np.maximum(x_a, x_b) <= w_img - 1)
+            & (np.minimum(y_a, y_b) >= 0)
+            & (np.maximum(y_a, y_b) <= h - 1)
         )
         a = prof[..., :2].mean(axis=2)
         b = prof[..., -2:].mean(axis=2)
@@ -343,7 +350,7 @@ def refine_edge_lines(
         p = base + s_e[..., None] * n[:, None, :]
         wts = good.astype(float)
         n_new, c_new, resid = fit_lines_tls(p, wts)
-        for _rej in range(2 if final else 1):
+        for _rej in range(1):
             cnt = wts.sum(axis=1)
             r = np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0))
             keep = good & (np.abs(resid) <= reject_sigma * np.maximum(r, 0.05)[:, None])

@@ -310,32 +310,33 @@ def detect_petal_edges(
     depth = max(roi.depth_mm, 1e-6)
     margin_px = params.margin_mm * camera.focal_px / depth
     offset_tol = margin_px + 2.0 * float(pred.half_width_px.max())
+    # corridors of the three sides at once, in reduced ROI px
+    ends = (pred.centre_ends_px - np.array([x0 + off0, y0 + off0])) / s  # (3, 2, 2)
+    d = ends[:, 1] - ends[:, 0]
+    d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
+    w = np.stack([-d[:, 1], d[:, 0]], axis=1) * (offset_tol / s)
+    a = ends[:, 0] - d * (margin_px / s)
+    b = ends[:, 1] + d * (margin_px / s)
+    quads = np.round(np.stack([a - w, b - w, b + w, a + w], axis=1) * 16).astype(np.int32)
+    votes = (params.hough_vote_ratio / s) * pred.length_px
+    shift_u, shift_v = off0 + x0, off0 + y0
     per_side = []
-    side_mask = np.zeros_like(edges)
+    side_mask = np.empty_like(edges)
     for k in range(3):
-        p0, p1 = (pred.centre_ends_px[k] - np.array([x0 + off0, y0 + off0])) / s
-        d = p1 - p0
-        d /= max(float(np.hypot(d[0], d[1])), 1e-9)
-        nrm = np.array([-d[1], d[0]])
-        a, b = p0 - d * (margin_px / s), p1 + d * (margin_px / s)
-        w = nrm * (offset_tol / s)
-        quad = np.array([a - w, b - w, b + w, a + w])
-        side_mask[:] = 0
-        cv2.fillConvexPoly(side_mask, np.round(quad * 16).astype(np.int32), 255, cv2.LINE_8, 4)
-        side_edges = cv2.bitwise_and(edges, side_mask)
-        votes = params.hough_vote_ratio * float(pred.length_px[k]) / s
+        side_mask.fill(0)
+        cv2.fillConvexPoly(side_mask, quads[k], 255, cv2.LINE_8, 4)
         hl = hough_lines_in_range(
-            side_edges,
+            cv2.bitwise_and(edges, side_mask),
             float(pred.theta_rad[k]),
             params.angle_tol_rad,
-            int(votes),
+            int(votes[k]),
             params.hough_rho_px,
             params.hough_theta_rad,
             max_lines=params.hough_max_lines,
         )
         th = hl[:, 0]
-        rho_full = s * hl[:, 1] + (off0 + x0) * np.cos(th) + (off0 + y0) * np.sin(th)
-        per_side.append(np.stack([th, rho_full, hl[:, 2]], axis=1))
+        hl[:, 1] = s * hl[:, 1] + shift_u * np.cos(th) + shift_v * np.sin(th)
+        per_side.append(hl)
     timer.lap("hough")
     pairs = match_side_edges(per_side, pred, params.angle_tol_rad, offset_tol)
     found = [k for k in range(3) if pairs[k] is not None]
