@@ -11,8 +11,10 @@ a head-angle error ``dtheta`` moves the plane past the point by
 ``d(dist)/d(theta) = (a_k x n_g) . (x_g - p_k)`` with ``a_k = R_k e_z`` the head
 axis and ``p_k`` the LCS origin.  Each distance is divided by
 ``sigma_theta * |d(dist)/d(theta)|`` (floored at 1 mm/rad * sigma_theta),
-evaluated at the starting pose of the refinement and again at the solution
-for the covariance.
+evaluated once, at the starting pose of the refinement (the prior or the
+linear value, both within about a millimetre of the solution, where the rates
+differ by ~1e-4 relative).  The manifold method's covariance uses those weights;
+the ``paper``/``scipy`` methods' covariance re-evaluates them at the solution.
 
 Methods
 -------
