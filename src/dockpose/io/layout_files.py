@@ -20,12 +20,12 @@ calibration uses its tracker noise model.  Extra columns are ignored.
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
 
 import numpy as np
 
 from dockpose.errors import InputError
 from dockpose.io.common import csv_rows, format_fixed, open_text, parse_float_field
+from dockpose.wmps.body_calibration import TrackerData
 
 
 def write_map_csv(path, amap) -> None:
@@ -55,34 +55,6 @@ def write_map_csv(path, amap) -> None:
 
 
 TRACKER_COLUMNS = ("station", "receiver", "x_mm", "y_mm", "z_mm")
-
-
-@dataclass(frozen=True)
-class TrackerData:
-    """Laser-tracker measurements of receivers at several body stations.
-
-    Attributes
-    ----------
-    station_ids : tuple of str
-        In order of first appearance.
-    receiver_ids : tuple of str
-        In order of first appearance.
-    station_index, receiver_index : ndarray of int, shape (P,)
-    points_tracker_mm : ndarray, shape (P, 3)
-        Measured coordinates in the tracker frame, mm.
-    sigma_mm : ndarray, shape (P,) or None
-        Isotropic 1-sigma per point, mm, when the file gives it.
-    """
-
-    station_ids: tuple
-    receiver_ids: tuple
-    station_index: np.ndarray
-    receiver_index: np.ndarray
-    points_tracker_mm: np.ndarray
-    sigma_mm: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return len(self.station_index)
 
 
 def read_tracker_csv(path) -> TrackerData:

@@ -1,0 +1,685 @@
+"""Network calibration with a scale bar (beyond paper 000, which takes it as given).
+
+A bar carrying two or more receivers at known separations is set up at many
+static positions ("stations") in the field; every receiver records the events
+of the transmitters that reach it.  From the head angles alone the bundle
+adjustment estimates every transmitter's pose (LCS -> GCS) and every bar
+receiver's position at every station:
+
+    unknowns   (omega_k, dp_k) for every transmitter but the anchor:
+               R_k = exp([omega_k]x) R_k0, p_k = p_k0 + dp_k;
+               X_sm (GCS, mm) for every station s and bar receiver m;
+    residuals  plane hits:  (n_g . (X_sm - p_k) + d) / (sigma_theta_eff * lever)
+               (the weighted point-to-plane distance of the solver; lever =
+               |d dist / d theta| in mm/rad at the current estimate);
+               bar:  (|X_sa - X_sb| - L_ab) / sigma_bar for every receiver pair.
+
+``scipy.optimize.least_squares`` (``trf``, ``lsmr``) with the analytic
+Jacobian in sparse form (each row touches one transmitter and one or two
+receiver positions); the weights are recomputed and the problem solved again
+(two passes).  The plane coefficients in the LCS (factory calibration) are
+kept fixed.
+
+Datum
+-----
+The anchor transmitter (default: the first of the nominal network) keeps its
+nominal pose: the GCS is defined by where that transmitter's LCS is said to be.
+The scale comes from the bar.  All other poses are relative to it.
+
+Observations
+------------
+Each station is static.  The hits of one (station, receiver, transmitter,
+plane) are averaged (circular mean of the head angles, sigma / sqrt(n)).
+Stations are separated in the events by gaps with no events longer than
+``gap_s`` (the bar is carried with the receivers switched off, or its move
+is cut out of the recording).  A station whose receivers cannot be located
+with the nominal network (fewer than 2 transmitters, no initial value) is not
+used and reported in :attr:`NetworkCalibration.skipped_stations`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
+from scipy.spatial.transform import Rotation
+
+from dockpose.errors import InputError, SolveError
+from dockpose.wmps.body import Body
+from dockpose.wmps.network import Network
+from dockpose.wmps.observations import Hits
+from dockpose.wmps.transmitter import Transmitter
+
+ARCSEC = np.pi / (180.0 * 3600.0)
+_LEVER_FLOOR_MM = 100.0  # mm/rad: a hit this close to an axis is weak anyway
+_SINGULAR = "network calibration is singular (too few or degenerate bar stations)"
+
+
+@dataclass(frozen=True)
+class BarObservations:
+    """Averaged head angles of the bar receivers at each station.
+
+    Attributes
+    ----------
+    station_index, receiver_index, transmitter_index, plane_index : ndarray of int, (H,)
+    theta_rad : ndarray, shape (H,)
+        Circular mean head angle, rad.
+    n_hits : ndarray of int, shape (H,)
+        Hits averaged.
+    station_times_s : ndarray, shape (S, 2)
+        First and last event time of each station, s.
+    n_unused_last_revolution : int
+        Hits not used because their revolution has no closing sync in the
+        station (the spec rule extrapolates its period; with speed wander its
+        angle is off by up to 2 pi * wander / speed).
+    """
+
+    station_index: np.ndarray
+    receiver_index: np.ndarray
+    transmitter_index: np.ndarray
+    plane_index: np.ndarray
+    theta_rad: np.ndarray
+    n_hits: np.ndarray
+    station_times_s: np.ndarray
+    n_unused_last_revolution: int = 0
+
+    @property
+    def n_stations(self) -> int:
+        return len(self.station_times_s)
+
+
+def station_of_times(times_s, gap_s: float = 0.5) -> np.ndarray:
+    """Station number (0, 1, ...) of each time; a new station after each gap > ``gap_s``."""
+    t = np.asarray(times_s, dtype=float)
+    if len(t) == 0:
+        return np.zeros(0, dtype=int)
+    return np.concatenate([[0], np.cumsum(np.diff(t) > gap_s)]).astype(int)
+
+
+def bar_observations(hits: Hits, event_times_s, gap_s: float = 0.5) -> BarObservations:
+    """Group hits into static stations and average each plane's head angle.
+
+    Parameters
+    ----------
+    hits : Hits
+        Head angles by the spec rule (:func:`dockpose.wmps.angles.hits_from_events`).
+    event_times_s : array_like, shape (E,)
+        All event times (sorted), used to find the gaps between stations.
+    gap_s : float
+
+    Returns
+    -------
+    BarObservations
+    """
+    ev_t = np.asarray(event_times_s, dtype=float)
+    st_ev = station_of_times(ev_t, gap_s)
+    n_st = int(st_ev[-1]) + 1 if len(st_ev) else 0
+    bounds = np.zeros((n_st, 2))
+    for s in range(n_st):
+        sel = ev_t[st_ev == s]
+        bounds[s] = sel[0], sel[-1]
+    st = np.searchsorted(bounds[:, 0], hits.times_s, side="right") - 1
+    n_tx = len(hits.transmitter_ids)
+    n_rc = len(hits.receiver_ids)
+    # the last revolution of a station has no closing sync: its period is extrapolated
+    # (spec rule) and wrong by the speed wander, so those hits are not used
+    grp = (st * n_rc + hits.receiver_index) * n_tx + hits.transmitter_index
+    ug, ginv = np.unique(grp, return_inverse=True)
+    last_sync = np.full(len(ug), -np.inf)
+    np.maximum.at(last_sync, ginv, hits.sync_s)
+    keep = hits.sync_s < last_sync[ginv]
+    n_last = int(np.sum(~keep))
+    st, grp = st[keep], grp[keep]
+    theta_in = hits.theta_rad[keep]
+    key = grp * 2 + hits.plane_index[keep]
+    uk, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    z = np.zeros(len(uk), dtype=complex)
+    np.add.at(z, inv, np.exp(1j * theta_in))
+    theta = np.mod(np.angle(z), 2 * np.pi)
+    plane = uk % 2
+    rest = uk // 2
+    tx = rest % n_tx
+    rest //= n_tx
+    rc = rest % n_rc
+    stn = rest // n_rc
+    return BarObservations(
+        station_index=stn.astype(int),
+        receiver_index=rc.astype(int),
+        transmitter_index=tx.astype(int),
+        plane_index=plane.astype(int),
+        theta_rad=theta,
+        n_hits=counts.astype(int),
+        station_times_s=bounds,
+        n_unused_last_revolution=n_last,
+    )
+
+
+@dataclass
+class NetworkCalibration:
+    """Result of :func:`calibrate_network`.
+
+    Attributes
+    ----------
+    network : Network
+        Calibrated transmitter poses (planes and ids as the nominal network).
+    sigmas : dict
+        ``{id: {"position_mm": [3], "rotation_deg": [3]}}`` 1-sigma of each
+        transmitter's position and small rotation (GCS axes); zeros for the
+        anchor (it defines the datum).
+    covariance : ndarray, shape (6 (K-1), 6 (K-1))
+        Of ``(omega_k (rad), dp_k (mm))`` of the non-anchor transmitters.
+    points_gcs_mm : ndarray, shape (S, M, 3)
+        Estimated bar receiver positions (NaN for skipped stations).
+    anchor : str
+    rms_plane_mm : float
+        RMS point-to-plane distance of the hits, mm.
+    rms_bar_mm : float
+        RMS bar length error, mm.
+    chi2_per_dof : float
+    skipped_stations : dict
+        ``{station: reason}``.
+    n_hits : int
+    iterations : int
+    """
+
+    network: Network
+    sigmas: dict
+    covariance: np.ndarray
+    points_gcs_mm: np.ndarray
+    anchor: str
+    rms_plane_mm: float
+    rms_bar_mm: float
+    chi2_per_dof: float
+    skipped_stations: dict = field(default_factory=dict)
+    n_hits: int = 0
+    iterations: int = 0
+
+
+def _locate_linear(n_g, d_g):
+    """Least-squares point on planes n . x + d = 0; None if (nearly) degenerate."""
+    F = n_g.T @ n_g
+    ev = np.linalg.eigvalsh(F)
+    if len(n_g) < 3 or ev[0] < 1e-8 * ev[-1]:
+        return None
+    return np.linalg.solve(F, -(n_g.T @ d_g))
+
+
+def _planes_gcs(Rk, pk, planes, k, i, theta):
+    pl = planes[k, i]
+    c, s = np.cos(theta), np.sin(theta)
+    n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s, pl[:, 0] * s + pl[:, 1] * c, pl[:, 2]], axis=1)
+    n_g = np.einsum("hij,hj->hi", Rk[k], n_l)
+    d_g = pl[:, 3] - np.einsum("hi,hi->h", n_g, pk[k])
+    return n_g, d_g
+
+
+def _locate_all(R, p, planes, obs, bar_ids, sigma_theta_rad, max_point_sigma_mm):
+    """Receiver positions at every station with the network (R, p); reasons for skips."""
+    S = obs.n_stations
+    M = len(bar_ids)
+    k_all = obs.transmitter_index
+    n_g, d_g = _planes_gcs(R, p, planes, k_all, obs.plane_index, obs.theta_rad)
+    X = np.full((S, M, 3), np.nan)
+    skipped = {}
+    order = np.lexsort((obs.receiver_index, obs.station_index))
+    key = obs.station_index[order] * M + obs.receiver_index[order]
+    cuts = np.flatnonzero(np.diff(key)) + 1
+    groups = dict(zip(key[np.r_[0, cuts]], np.split(order, cuts), strict=True)) if len(key) else {}
+    for s in range(S):
+        for m in range(M):
+            sel = groups.get(s * M + m, np.zeros(0, dtype=int))
+            if len(np.unique(k_all[sel])) < 2:
+                skipped[s] = f"receiver {bar_ids[m]} sees fewer than 2 transmitters"
+                break
+            x = _locate_linear(n_g[sel], d_g[sel])
+            if x is None:
+                skipped[s] = f"receiver {bar_ids[m]}: degenerate planes"
+                break
+            # predicted sigma of this fix: a poorly conditioned one is no usable start
+            ks = k_all[sel]
+            axis = R[ks][:, :, 2]
+            lev = np.abs(np.einsum("hi,hi->h", np.cross(axis, n_g[sel]), x - p[ks]))
+            wt = obs.n_hits[sel] / (sigma_theta_rad * np.maximum(lev, _LEVER_FLOOR_MM)) ** 2
+            F = (n_g[sel] * wt[:, None]).T @ n_g[sel]
+            sig = float(np.sqrt(np.trace(np.linalg.inv(F))))
+            if sig > max_point_sigma_mm:
+                skipped[s] = f"receiver {bar_ids[m]}: poorly determined ({sig:.3g} mm predicted)"
+                break
+            X[s, m] = x
+    return X, skipped
+
+
+def _bar_errors(X, ia, ib, L):
+    """Largest bar-length error of each station, mm (NaN where not located)."""
+    d = np.linalg.norm(X[:, ia] - X[:, ib], axis=2) - L[None, :]
+    return np.max(np.abs(d), axis=1)
+
+
+def _bundle(
+    obs,
+    stations,
+    R0,
+    p0,
+    planes,
+    X0,
+    free,
+    ia,
+    ib,
+    L,
+    sigma_theta_rad,
+    sigma_bar_mm,
+    max_nfev,
+    check_jacobian=False,
+):
+    """One bundle adjustment over the given stations, linearised at (R0, p0, X0)."""
+    K = len(R0)
+    M = X0.shape[1]
+    S = obs.n_stations
+    st_map = -np.ones(S, dtype=int)
+    st_map[stations] = np.arange(len(stations))
+    Su = len(stations)
+    hsel = st_map[obs.station_index] >= 0
+    hs = st_map[obs.station_index[hsel]]
+    hm = obs.receiver_index[hsel]
+    hk = obs.transmitter_index[hsel]
+    hi = obs.plane_index[hsel]
+    hth = obs.theta_rad[hsel]
+    hsig = sigma_theta_rad / np.sqrt(obs.n_hits[hsel])
+    H = len(hs)
+    col_of_tx = -np.ones(K, dtype=int)
+    col_of_tx[free] = 6 * np.arange(len(free))
+    n_tx_par = 6 * len(free)
+    n_par = n_tx_par + 3 * Su * M
+    pts_col = n_tx_par + 3 * (hs * M + hm)
+    sa, pa = np.repeat(np.arange(Su), len(ia)), np.tile(ia, Su)
+    pb_ = np.tile(ib, Su)
+    Lr = np.tile(L, Su)
+    n_bar = len(sa)
+    pl = planes[hk, hi]
+    c, s_ = np.cos(hth), np.sin(hth)
+    n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s_, pl[:, 0] * s_ + pl[:, 1] * c, pl[:, 2]], axis=1)
+    d_l = pl[:, 3]
+
+    def unpack(x):
+        R = R0.copy()
+        p = p0.copy()
+        q = x[:n_tx_par].reshape(-1, 6)
+        if len(free):
+            R[free] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ R0[free]
+            p[free] = p0[free] + q[:, 3:]
+        X = x[n_tx_par:].reshape(Su, M, 3)
+        return R, p, X
+
+    def weights(x):
+        R, p, X = unpack(x)
+        n_g = np.einsum("hij,hj->hi", R[hk], n_l)
+        v = X[hs, hm] - p[hk]
+        lev = np.abs(np.einsum("hi,hi->h", np.cross(R[hk][:, :, 2], n_g), v))
+        return 1.0 / (hsig * np.maximum(lev, _LEVER_FLOOR_MM))
+
+    def make(w_plane):
+        def fun(x):
+            R, p, X = unpack(x)
+            n_g = np.einsum("hij,hj->hi", R[hk], n_l)
+            v = X[hs, hm] - p[hk]
+            r_pl = (np.einsum("hi,hi->h", n_g, v) + d_l) * w_plane
+            dX = X[sa, pa] - X[sa, pb_]
+            r_bar = (np.linalg.norm(dX, axis=1) - Lr) / sigma_bar_mm
+            return np.concatenate([r_pl, r_bar])
+
+        def jac(x):
+            R, p, X = unpack(x)
+            n_g = np.einsum("hij,hj->hi", R[hk], n_l)
+            v = X[hs, hm] - p[hk]
+            rows, cols, vals = [], [], []
+            hr = np.arange(H)
+            ctx = col_of_tx[hk]
+            ok = ctx >= 0
+            dom = np.cross(n_g, v) * w_plane[:, None]
+            for j in range(3):
+                rows += [hr[ok], hr[ok], hr]
+                cols += [ctx[ok] + j, ctx[ok] + 3 + j, pts_col + j]
+                vals += [dom[ok, j], -n_g[ok, j] * w_plane[ok], n_g[:, j] * w_plane]
+            dX = X[sa, pa] - X[sa, pb_]
+            u = dX / np.linalg.norm(dX, axis=1)[:, None] / sigma_bar_mm
+            br = H + np.arange(n_bar)
+            ca = n_tx_par + 3 * (sa * M + pa)
+            cb = n_tx_par + 3 * (sa * M + pb_)
+            for j in range(3):
+                rows += [br, br]
+                cols += [ca + j, cb + j]
+                vals += [u[:, j], -u[:, j]]
+            return csr_matrix(
+                (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                shape=(H + n_bar, n_par),
+            )
+
+        return fun, jac
+
+    x = np.concatenate([np.zeros(n_tx_par), X0[stations].ravel()])
+    w = weights(x)
+    if check_jacobian:  # testing aid: analytic vs central differences at the start
+        fun, jac = make(w)
+        Ja = jac(x).toarray()
+        Jn = np.zeros_like(Ja)
+        for j in range(n_par):
+            e = np.zeros(n_par)
+            e[j] = 1e-6 if j < n_tx_par else 1e-3
+            Jn[:, j] = (fun(x + e) - fun(x - e)) / (2 * e[j])
+        return Ja, Jn
+    nfev = 0
+    for _ in range(2):  # the second pass re-weights at the first solution
+        fun, jac = make(w)
+        res = least_squares(
+            fun,
+            x,
+            jac=jac,
+            method="trf",
+            tr_solver="lsmr",
+            x_scale="jac",
+            max_nfev=max_nfev,
+            xtol=1e-12,
+            ftol=1e-12,
+            gtol=1e-10,
+        )
+        nfev += res.nfev
+        x = res.x
+        w = weights(x)
+    fun, jac = make(w)
+    R, p, X = unpack(x)
+    return dict(
+        R=R,
+        p=p,
+        X=X,
+        r=fun(x),
+        J=jac(x),
+        w=w,
+        H=H,
+        n_tx_par=n_tx_par,
+        col_of_tx=col_of_tx,
+        nfev=nfev,
+        n_hits=int(obs.n_hits[hsel].sum()),
+    )
+
+
+def calibrate_network(
+    obs: BarObservations,
+    nominal: Network,
+    bar: Body,
+    bar_length_mm: float | None = None,
+    anchor: str | None = None,
+    sigma_theta_rad: float = 2.0 * ARCSEC,
+    sigma_bar_mm: float = 0.005,
+    max_nfev: int = 100,
+    max_point_sigma_mm: float = 0.5,
+    bar_tolerance_mm: float = 1.0,
+    max_stages: int = 6,
+    _check_jacobian: bool = False,
+) -> NetworkCalibration:
+    """Transmitter poses from scale-bar observations (bundle adjustment).
+
+    Stages: locate every bar receiver with the current network (start: the
+    nominal one), adjust over the stations whose bar lengths come out best
+    (first the better half), re-locate with the adjusted network and repeat
+    with more stations until every usable station's start agrees with the bar
+    to ``bar_tolerance_mm``; the last stage adjusts over all usable stations.
+    A start that is far off (a receiver fixed by few transmitters with a wrong
+    network can be off by metres) would otherwise pull the adjustment into a
+    false minimum.
+
+    Parameters
+    ----------
+    obs : BarObservations
+    nominal : Network
+        Plane coefficients (kept) and approximate poses (initial values; the
+        anchor's pose is kept exactly).
+    bar : Body
+        Bar receivers in the bar frame; their pairwise distances are the bar
+        lengths.
+    bar_length_mm : float, optional
+        Separation of the first two bar receivers; all bar distances are scaled
+        to it (default: as in ``bar``).
+    anchor : str, optional
+        Transmitter id of the datum (default: the first).
+    sigma_theta_rad : float
+        Head-angle noise of one hit, rad.
+    sigma_bar_mm : float
+        Uncertainty of the bar lengths, mm.
+    max_nfev : int
+        Function evaluations per least-squares pass.
+    max_point_sigma_mm : float
+        A station is used only if every bar receiver's position there is
+        predicted (from its hits) to better than this RSS 1-sigma, mm.
+    bar_tolerance_mm : float
+        Bar-length agreement of the starts that ends the staging.
+    max_stages : int
+
+    Returns
+    -------
+    NetworkCalibration
+
+    Raises
+    ------
+    InputError
+        Unknown anchor, bar with fewer than 2 receivers.
+    SolveError
+        Too few usable stations, or a transmitter no usable station sees.
+    """
+    K, M = len(nominal), len(bar)
+    if M < 2:
+        raise InputError("the bar needs at least 2 receivers", key="body")
+    anchor = nominal.ids[0] if anchor is None else anchor
+    if anchor not in nominal.ids:
+        raise InputError(f"unknown anchor transmitter '{anchor}'", key="anchor")
+    ka = nominal.index_of(anchor)
+    pb = bar.positions_bcs_mm
+    ia, ib = np.triu_indices(M, 1)
+    L = np.linalg.norm(pb[ia] - pb[ib], axis=1)
+    if bar_length_mm is not None:
+        if not bar_length_mm > 0:
+            raise InputError("bar length must be positive", key="bar-length-mm")
+        L = L * (bar_length_mm / np.linalg.norm(pb[0] - pb[1]))
+    planes = np.stack([t.planes_lcs for t in nominal])
+    R = np.stack([t.R_lcs2gcs for t in nominal])
+    p = np.stack([t.p_lcs_in_gcs_mm for t in nominal])
+    free = [k for k in range(K) if k != ka]
+    args = (ia, ib, L, sigma_theta_rad, sigma_bar_mm, max_nfev)
+    nfev = 0
+    share = 0.5
+    for stage in range(max_stages):
+        X0, skipped = _locate_all(
+            R, p, planes, obs, bar.receiver_ids, sigma_theta_rad, max_point_sigma_mm
+        )
+        usable = np.array([s not in skipped for s in range(obs.n_stations)])
+        if usable.sum() < 2:
+            raise SolveError(f"only {int(usable.sum())} usable bar stations (need many more)")
+        err = _bar_errors(X0, ia, ib, L)
+        good = usable & (err <= bar_tolerance_mm)
+        last = good.sum() == usable.sum() or stage == max_stages - 1
+        if last:
+            stations = np.flatnonzero(usable)
+        else:
+            cut = np.quantile(err[usable], share)
+            stations = np.flatnonzero(usable & (err <= max(cut, bar_tolerance_mm)))
+            share = min(1.0, share + 0.25)
+        seen = np.zeros(K, dtype=bool)
+        seen[obs.transmitter_index[np.isin(obs.station_index, stations)]] = True
+        if not seen.all():
+            missing = ", ".join(nominal.ids[k] for k in np.flatnonzero(~seen))
+            if last:
+                raise SolveError(f"transmitter(s) {missing} seen at no usable bar station")
+            stations = np.flatnonzero(usable)
+        if _check_jacobian:
+            return _bundle(obs, stations, R, p, planes, X0, free, *args, check_jacobian=True)
+        out = _bundle(obs, stations, R, p, planes, X0, free, *args)
+        nfev += out["nfev"]
+        R, p = out["R"], out["p"]
+        if last:
+            break
+    r, J, H, n_tx_par = out["r"], out["J"].toarray(), out["H"], out["n_tx_par"]
+    dof = len(r) - J.shape[1]
+    try:
+        cov_all = np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        raise SolveError(_SINGULAR) from None
+    if not np.all(np.isfinite(cov_all)) or np.any(np.diag(cov_all)[:n_tx_par] <= 0):
+        raise SolveError(_SINGULAR)
+    cov_tx = cov_all[:n_tx_par, :n_tx_par]
+    txs, sigmas = [], {}
+    for k, t in enumerate(nominal):
+        txs.append(
+            Transmitter(
+                id=t.id,
+                speed_rev_s=t.speed_rev_s,
+                planes_lcs=t.planes_lcs,
+                R_lcs2gcs=R[k],
+                p_lcs_in_gcs_mm=p[k],
+                kind=t.kind,
+                coverage=t.coverage,
+            )
+        )
+        if k == ka:
+            sigmas[t.id] = {"position_mm": [0.0, 0.0, 0.0], "rotation_deg": [0.0, 0.0, 0.0]}
+        else:
+            c0 = out["col_of_tx"][k]
+            d = np.sqrt(np.diag(cov_tx)[c0 : c0 + 6])
+            sigmas[t.id] = {
+                "position_mm": [float(v) for v in d[3:]],
+                "rotation_deg": [float(v) for v in np.rad2deg(d[:3])],
+            }
+    pts = np.full((obs.n_stations, M, 3), np.nan)
+    pts[stations] = out["X"]
+    return NetworkCalibration(
+        network=Network(txs),
+        sigmas=sigmas,
+        covariance=cov_tx,
+        points_gcs_mm=pts,
+        anchor=anchor,
+        rms_plane_mm=float(np.sqrt(np.mean((r[:H] / out["w"]) ** 2))),
+        rms_bar_mm=float(np.sqrt(np.mean((r[H:] * sigma_bar_mm) ** 2))),
+        chi2_per_dof=float(r @ r / dof) if dof > 0 else float("nan"),
+        skipped_stations={int(s): v for s, v in skipped.items()},
+        n_hits=out["n_hits"],
+        iterations=int(nfev),
+    )
+
+
+# ------------------------------------------------------------------ simulation
+
+
+def random_bar_poses(
+    n_stations: int,
+    area_mm,
+    heights_mm,
+    rng: np.random.Generator,
+) -> list:
+    """Bar stations spread over the field: centre uniform over the area and the
+    height band, direction uniform on the sphere.
+
+    Parameters
+    ----------
+    n_stations : int
+    area_mm : (x0, x1, y0, y1)
+    heights_mm : (z0, z1)
+    rng : numpy Generator
+
+    Returns
+    -------
+    list of Pose (bar -> GCS)
+    """
+    from dockpose.geometry import Pose
+
+    x0, x1, y0, y1 = area_mm
+    z0, z1 = heights_mm
+    out = []
+    for _ in range(n_stations):
+        c = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(z0, z1)])
+        out.append(Pose(Rotation.random(random_state=rng).as_matrix(), c))
+    return out
+
+
+def simulate_bar_events(
+    network: Network,
+    bar: Body,
+    bar_poses: list,
+    rng: np.random.Generator,
+    sigma_theta_rad: float = 2.0 * ARCSEC,
+    duration_s: float = 0.2,
+    gap_s: float = 1.0,
+    speed_wander_rev_min: float = 1.0,
+):
+    """Raw events of a static bar at each station, stations separated by gaps.
+
+    Each station is :func:`dockpose.wmps.synthetic.static_events` (spec angle
+    rule, per-revolution speed wander, head-angle noise) over ``duration_s``,
+    limited to the transmitters whose coverage model reaches each receiver.
+
+    Returns
+    -------
+    EventTable
+        All stations, in time order; station j starts at ``j * (duration_s + gap_s)``.
+    """
+    from dockpose.wmps.layout import reach_mask
+    from dockpose.wmps.observations import EventTable
+    from dockpose.wmps.synthetic import static_events
+
+    parts = []
+    for j, pose in enumerate(bar_poses):
+        vis = reach_mask(network, pose.apply(bar.positions_bcs_mm)).T  # (M, K)
+        if not vis.any():
+            continue
+        ev, _ = static_events(
+            network,
+            bar,
+            pose,
+            duration_s,
+            rng,
+            sigma_theta_rad=sigma_theta_rad,
+            speed_wander_rev_min=speed_wander_rev_min,
+            visible=vis,
+        )
+        parts.append((j * (duration_s + gap_s), ev))
+    if not parts:
+        raise SolveError("no bar station is reached by any transmitter")
+    cat = np.concatenate
+    return EventTable(
+        cat([t0 + ev.times_s for t0, ev in parts]),
+        cat([ev.receiver_index for _, ev in parts]),
+        cat([ev.transmitter_index for _, ev in parts]),
+        cat([ev.kind for _, ev in parts]),
+        bar.receiver_ids,
+        network.ids,
+    )
+
+
+def perturbed_network(
+    network: Network,
+    rng: np.random.Generator,
+    position_sigma_mm: float = 50.0,
+    rotation_sigma_deg: float = 0.5,
+    keep: str | None = None,
+) -> Network:
+    """A copy with every transmitter's pose disturbed (``keep``: one left as is).
+
+    Used to make a "true" network that differs from the nominal design.
+    """
+    txs = []
+    for t in network:
+        if t.id == keep:
+            txs.append(t)
+            continue
+        dR = Rotation.from_rotvec(rng.normal(0.0, np.deg2rad(rotation_sigma_deg), 3)).as_matrix()
+        txs.append(
+            Transmitter(
+                id=t.id,
+                speed_rev_s=t.speed_rev_s,
+                planes_lcs=t.planes_lcs,
+                R_lcs2gcs=dR @ t.R_lcs2gcs,
+                p_lcs_in_gcs_mm=t.p_lcs_in_gcs_mm + rng.normal(0.0, position_sigma_mm, 3),
+                kind=t.kind,
+                coverage=t.coverage,
+            )
+        )
+    return Network(txs)
