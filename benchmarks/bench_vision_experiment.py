@@ -78,7 +78,7 @@ def main(argv=None):
         res.groups,
         res.errors,
         [PAPER_RANGES[a] for a in AXES],
-        "dockpose: measured - true P2A (dashed: paper 001 fig. 11 ranges)",
+        "dockpose: measured - true P2A per Table 3 group",
     )
     if args.sweep_frames:
         rows = noise_sweep(cfg, args.sweep_frames, NOISE_LEVELS + BLUR_LEVELS)

@@ -111,7 +111,7 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
         res.groups,
         res.errors,
         ranges,
-        "Measurement errors (measured - true P2A), dashed: paper 001 fig. 11 ranges",
+        "Measurement errors (measured - true P2A) per Table 3 group",
     )
     n_ok = int(res.ok.sum())
     rate = n / res.measure_time_s if res.measure_time_s > 0 else float("nan")

@@ -33,7 +33,8 @@ def fig11_errors(path, groups, errors, paper_ranges=None, title: str | None = No
     errors : ndarray, shape (N, 6)
         ``measured - true`` (x, y, z mm, rx, ry, rz deg); NaN rows are skipped.
     paper_ranges : sequence of 6 (lo, hi), optional
-        The paper's error ranges per axis, drawn as dashed lines.
+        The paper's error ranges per axis (x, y, z, rx, ry, rz), given in each
+        panel's title (the axes are scaled to the errors plotted).
     title : str, optional
 
     Returns
@@ -53,9 +54,9 @@ def fig11_errors(path, groups, errors, paper_ranges=None, title: str | None = No
             ax.plot(xs, e, ".", ms=2.5, label=f"group {g}")
             x0 += max(len(e), 1)
         if paper_ranges is not None:
+            # the paper's range is stated, not drawn: it would hide ours (much smaller)
             lo, hi = paper_ranges[j]
-            ax.axhline(lo, color="k", ls="--", lw=0.8)
-            ax.axhline(hi, color="k", ls="--", lw=0.8)
+            ax.set_title(f"paper 001 fig. 11: [{lo:+g}, {hi:+g}]", fontsize=9)
         ax.set_ylabel(label)
         ax.set_xlabel("frame (groups 1-8 in turn)")
         ax.grid(True, lw=0.3)
