@@ -9,8 +9,8 @@ in front of the camera at docking-range attitudes (|rx|, |ry|, |rz| <= 5 deg,
 Reported per solver: median rotation error (deg), median translation error (mm),
 gross-failure rate (rotation error > 1 deg OR translation error > 5 mm, or no
 pose), RMS rotation and translation errors over the solved poses (gross failures
-included), and time per solve (us, best of three timing passes in this process, and
-as a ratio to OpenCV IPPE).
+included), and time per solve (us, best of three timing passes in this process,
+solvers interleaved case by case, and as a ratio to OpenCV IPPE).
 
 "dockpose warm start" starts the refinement from a pose ~0.3 deg / ~2 mm off the
 truth (as the previous frame at 200 Hz would be) and falls back to the full
@@ -144,16 +144,27 @@ def evaluate(run, cases):
 
 
 def timing(all_runs, cases, passes=3):
-    best = dict.fromkeys(all_runs, np.inf)
+    """Mean time per solve (us) of each solver: best of ``passes`` passes.
+
+    Within a pass the solvers take turns on each case (interleaved), so a change
+    of the machine's load affects all of them alike.
+    """
+    names = list(all_runs)
+    best = dict.fromkeys(names, np.inf)
+    clock = time.perf_counter
     for _ in range(passes):
-        for name, run in all_runs.items():
-            t0 = time.perf_counter()
-            for _truth, pts, uv, xy, start in cases:
+        total = dict.fromkeys(names, 0.0)
+        for _truth, pts, uv, xy, start in cases:
+            for name in names:
+                run = all_runs[name]
+                t0 = clock()
                 try:
                     run(pts, uv, xy, start)
                 except cv2.error:
                     pass
-            best[name] = min(best[name], (time.perf_counter() - t0) / len(cases) * 1e6)
+                total[name] += clock() - t0
+        for name in names:
+            best[name] = min(best[name], total[name] / len(cases) * 1e6)
     return best
 
 
