@@ -235,7 +235,7 @@ def _locate_all(R, p, planes, obs, bar_ids, sigma_theta_rad, max_point_sigma_mm)
                 break
             x = _locate_linear(n_g[sel], d_g[sel])
             if x is None:
-                skipped[s] = f"receiver {bar_ids[m]}: degenerate planes"
+                skipped[s] = f"receiver {bar_ids[m]}: its planes do not fix a point"
                 break
             # predicted sigma of this fix: a poorly conditioned one is no usable start
             ks = k_all[sel]
