@@ -278,38 +278,44 @@ def match_side_edges(
         (``i_minus`` on the ``-normal`` side of the centre line), or None.
     """
     per_side = isinstance(lines_theta_rho, (list, tuple))
-    out: list[tuple[int, int] | None] = []
+    arrs = []
     for k in range(3):
-        arr = np.asarray(lines_theta_rho[k] if per_side else lines_theta_rho, dtype=float)
-        if arr.ndim != 2:
-            arr = arr.reshape(-1, 2)
-        if len(arr) < 2:
+        a = np.asarray(lines_theta_rho[k] if per_side else lines_theta_rho, dtype=float)
+        if a.ndim != 2:
+            a = a.reshape(-1, 2)
+        if a.shape[1] == 2:  # no votes: rank by order (strongest first)
+            a = np.column_stack([a, np.arange(len(a), 0, -1, dtype=float)])
+        arrs.append(a[:, :3])
+    n_k = [len(a) for a in arrs]
+    if sum(n_k) < 2:
+        return [None, None, None]
+    # all three sides at once: each line carries its side's reference
+    lines = np.concatenate(arrs)
+    side = np.repeat(np.arange(3), n_k)
+    th, rh, votes = lines[:, 0], lines[:, 1], lines[:, 2]
+    ref_t = predicted.theta_rad[side]
+    mids = predicted.centre_ends_px.mean(axis=1)[side]  # (N, 2)
+    dth = (th - ref_t + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+    sign = np.where(np.cos(th - ref_t) >= 0, 1.0, -1.0)
+    off = sign * (rh - (np.cos(th) * mids[:, 0] + np.sin(th) * mids[:, 1]))
+    cand = (np.abs(dth) <= angle_tol_rad) & (np.abs(off) <= offset_tol_px)
+    width = (2.0 * predicted.half_width_px)[side]
+    sep = off[None, :] - off[:, None]  # [a, b] > 0: b on the + side of a
+    ok = (side[:, None] == side[None, :]) & cand[:, None] & cand[None, :] & (sep > 0)
+    ok &= np.abs(sep - width[:, None]) <= width_tol * width[:, None]
+    ok &= np.abs(dth[None, :] - dth[:, None]) <= 0.5 * angle_tol_rad
+    # both edges must be strong: the weaker edge's votes, then the sum, decide
+    score = np.minimum(votes[:, None], votes[None, :]) * 1e3 + votes[:, None] + votes[None, :]
+    score = np.where(ok, score, -np.inf)
+    out: list[tuple[int, int] | None] = []
+    first = np.concatenate([[0], np.cumsum(n_k)])
+    for k in range(3):
+        lo, hi = first[k], first[k + 1]
+        if hi - lo < 2:
             out.append(None)
             continue
-        th, rh = arr[:, 0], arr[:, 1]
-        # without votes, rank by order (strongest first)
-        votes = arr[:, 2] if arr.shape[1] == 3 else np.arange(len(arr), 0, -1, dtype=float)
-        ref_t = predicted.theta_rad[k]
-        mid = predicted.centre_ends_px[k].mean(axis=0)
-        dth = (th - ref_t + 0.5 * np.pi) % np.pi - 0.5 * np.pi
-        c, sn = np.cos(th), np.sin(th)
-        sign = np.where(np.cos(th - ref_t) >= 0, 1.0, -1.0)
-        off = sign * (rh - (c * mid[0] + sn * mid[1]))
-        cand = np.flatnonzero((np.abs(dth) <= angle_tol_rad) & (np.abs(off) <= offset_tol_px))
-        if len(cand) < 2:
-            out.append(None)
-            continue
-        width = 2.0 * predicted.half_width_px[k]
-        oc, tc, vc = off[cand], dth[cand], votes[cand]
-        sep = oc[None, :] - oc[:, None]  # [a, b] > 0: b on the + side of a
-        ok = (sep > 0) & (np.abs(sep - width) <= width_tol * width)
-        ok &= np.abs(tc[None, :] - tc[:, None]) <= 0.5 * angle_tol_rad
-        if not ok.any():
-            out.append(None)
-            continue
-        # both edges must be strong: the weaker edge's votes, then the sum, decide
-        score = np.minimum(vc[:, None], vc[None, :]) * 1e3 + vc[:, None] + vc[None, :]
-        j = int(np.argmax(np.where(ok, score, -np.inf)))
-        ia, ib = divmod(j, len(cand))
-        out.append((int(cand[ia]), int(cand[ib])))
+        blk = score[lo:hi, lo:hi]
+        j = int(np.argmax(blk))
+        ia, ib = divmod(j, hi - lo)
+        out.append(None if not np.isfinite(blk[ia, ib]) else (int(ia), int(ib)))
     return out

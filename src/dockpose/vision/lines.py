@@ -161,11 +161,12 @@ def hough_lines_in_range(
             found.append(res.reshape(-1, 3))
     if not found:
         return np.empty((0, 3))
-    rtv = np.concatenate(found, axis=0)
-    if len(found) > 1:
+    if len(found) == 1:
+        rtv = found[0]
+    else:
+        rtv = np.concatenate(found, axis=0)
         rtv = rtv[np.argsort(-rtv[:, 2], kind="stable")]
-    rtv = rtv[:max_lines]
-    return np.stack([rtv[:, 1], rtv[:, 0], rtv[:, 2]], axis=1).astype(float)
+    return rtv[:max_lines, [1, 0, 2]].astype(float)
 
 
 @dataclass(frozen=True)
