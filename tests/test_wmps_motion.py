@@ -142,3 +142,23 @@ def test_init_from_point_fixes_exact(moving_hits):
     planes = planes_gcs_from_angles(net, h.transmitter_index, h.plane_index, h.theta_rad)
     pose = init_from_point_fixes(XB, planes, h.receiver_index)
     assert_pose_close(pose, Pose(R0, P0), atol_mm=1e-6, atol_deg=1e-6)
+
+
+def test_hit_with_gap_period_is_rejected_and_counted(moving_hits):
+    # a hit whose "revolution" spans a coverage gap (spec rule s1 - s0 = 22 s) has a
+    # meaningless angle: it is not used, and the count is reported
+    from dataclasses import replace
+
+    net, pose_at, hits = moving_hits
+    period = hits.period_s.copy()
+    theta = hits.theta_rad.copy()
+    i = len(hits) // 2
+    period[i] = 22.0
+    theta[i] = 0.001
+    bad = replace(hits, period_s=period, theta_rad=theta)
+    nodes = node_times(0.3, 0.9, 20.0)
+    est = measure_synced(bad, net, BODY, nodes, SyncSettings())
+    assert est.n_hits_rejected == 1
+    R, p = pose_at(nodes)
+    for k in range(len(nodes)):
+        assert_pose_close(est.pose(k), Pose(R[k], p[k]), atol_mm=1e-6, atol_deg=1e-7)

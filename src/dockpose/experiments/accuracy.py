@@ -340,7 +340,8 @@ def format_accuracy(result: AccuracyResult) -> str:
         bound_txt = "smoothing" if not np.isfinite(bound) else f"causal, bound {bound:.3f}"
         L.append(
             f"  {lab:<17} {r.series.max_lookahead_s:7.4f}  ({bound_txt}; "
-            f"{int(np.sum(~r.series.ok))} unsolved; {r.seconds:.1f} s compute)"
+            f"{int(np.sum(~r.series.ok))} unsolved; {r.series.n_hits_rejected} hits rejected; "
+            f"{r.seconds:.1f} s compute)"
         )
     L.append("")
     L.append("Table 2 (max / min / mean of estimate - reference instrument; paper: vs T-mac)")

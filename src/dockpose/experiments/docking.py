@@ -155,7 +155,7 @@ def run_docking(
     sim = simulate_events(net, body, traj, 0.0, t_end, rng=rng)
     hits = hits_from_events(sim.events, net)
     sim_secs = time.perf_counter() - t_begin
-    nodes = node_times(0.5, t_end - 0.5, rate_hz)
+    nodes = node_times(1.0, t_end - 0.5, rate_hz)  # 1 s of events before the first node
     primary = "motion-causal" if causal else "motion"
     settings = {primary: SyncSettings.default(causal=causal)}
     if causal:
@@ -215,12 +215,13 @@ def format_docking(r: DockingResult) -> str:
     L.append("")
     M = r.coverage.shape[1]
     L.append("Coverage: transmitters seen per receiver per 1 s (min / mean / max over the run)")
-    L.append("RMSE of the relative pose (tracker in the target's docking frame; its y is up)")
     moving = r.coverage_bins_s <= r.times_s[-1]
     for m in range(M):
         c = r.coverage[moving, m]
         L.append(f"  R{m + 1}: {c.min():d} / {c.mean():.2f} / {c.max():d}")
     true_dist = np.linalg.norm(r.rel_true_xyz_mm, axis=1)
+    L.append("")
+    L.append("RMSE of the relative pose (tracker in the target's docking frame; its y is up)")
     for lab, s in r.series.items():
         ok = s.ok
         lat = s.latency_s
@@ -228,7 +229,8 @@ def format_docking(r: DockingResult) -> str:
         L.append("")
         L.append(
             f"[{lab}] ({lat_txt}; largest look-ahead used {s.max_lookahead_s:.4f} s); "
-            f"unsolved nodes: {int(np.sum(~ok))} of {K}"
+            f"unsolved nodes: {int(np.sum(~ok))} of {K}; hits rejected (period inconsistent "
+            f"with the speed): {s.n_hits_rejected}"
         )
         d_xyz = r.rel_meas_xyz_mm[lab] - r.rel_true_xyz_mm
         d_deg = r.rel_meas_deg[lab] - r.rel_true_deg

@@ -368,7 +368,10 @@ class MotionSeries:
     latency_s : float
         The latency bound of the constraints (``inf``: smoothing).
     max_lookahead_s : float
-        The largest ``t_hit - t_node`` actually used.
+        The largest ``t_available - t_node`` actually used.
+    n_hits_rejected : int
+        Hits not used because their revolution period is inconsistent with the
+        transmitter's speed (:func:`usable_hits`).
     """
 
     times_s: np.ndarray
@@ -384,6 +387,7 @@ class MotionSeries:
     model: str
     latency_s: float
     max_lookahead_s: float
+    n_hits_rejected: int = 0
 
     @property
     def ok(self) -> np.ndarray:
@@ -588,6 +592,25 @@ def measure_synced(
     -------
     MotionSeries (``mode`` / ``model`` record what was used; every node has a status).
     """
+    usable = usable_hits(hits, network)
+    n_rejected = int(np.sum(~usable))
+    if n_rejected:
+        hits = hits.select(usable)
     cons = build_constraints(hits, network, node_times_s, settings)
     model = settings.model if settings.mode == "motion" else "static"
-    return fit_constraints(cons, body, model=model)
+    out = fit_constraints(cons, body, model=model)
+    out.n_hits_rejected = n_rejected
+    return out
+
+
+def usable_hits(hits: Hits, network: Network, max_period_error: float = 0.05) -> np.ndarray:
+    """Hits whose revolution period is within ``max_period_error`` of nominal; (H,) bool.
+
+    The spec's angle rule divides by ``s1 - s0``; when a receiver leaves a
+    transmitter's coverage just after a sync and returns much later, and the
+    gap is not bridged (not close to a whole number of revolutions), that hit's
+    "period" spans the gap and its angle is meaningless.  Such hits are not
+    used; their number is reported (``MotionSeries.n_hits_rejected``).
+    """
+    nominal = np.array([tx.period_s for tx in network.transmitters])[hits.transmitter_index]
+    return np.abs(hits.period_s / nominal - 1.0) <= max_period_error
