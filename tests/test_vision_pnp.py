@@ -325,3 +325,10 @@ def test_bad_warm_start_falls_back_to_the_full_solve(rng):
     res = solve_pnp(pts, xy, sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=behind)
     assert res.ok
     assert pose_error(res.pose_obj2C, truth)[0] < 1.0
+
+
+def test_warm_start_does_not_hide_degenerate_points():
+    pts = np.array([[0.0, 0, 0], [50, 10, 0], [100, 20, 0], [200, 40, 0], [-30, -6, 0]])
+    pose = Pose(R_from_euler_zyx(0.1, 0.2, 0.3), [10, 5, 500.0])
+    res = solve_pnp(pts, project(pose, pts), sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=pose)
+    assert res.status == "degenerate"

@@ -570,13 +570,6 @@ def solve_pnp(
 
     Pl = P.tolist()
     xyl = xy.tolist()
-    warm = None
-    if initial_pose_obj2C is not None and refine is not None:
-        warm = _refine(initial_pose_obj2C.R, initial_pose_obj2C.t_mm, Pl, xyl, refine)
-        if sigma_px is not None and focal_px is not None and warm[5] and warm[3] is not None:
-            sigma_n2 = (float(sigma_px) / float(focal_px)) ** 2
-            if warm[2] <= sigma_n2 * _chi2_999(2 * n - 6):
-                return _result(warm, n, sigma_px, focal_px)
     # pairs ordered by projected length, longest first (the paper's choice of axis)
     pairs = []
     for i in range(n):
@@ -588,6 +581,16 @@ def solve_pnp(
     # degeneracy: all object points (or all image points) on one line
     if _collinear(Pl, iL, iR) or _collinear(xyl, iL, iR):
         return _fail("degenerate", n)
+
+    warm = None
+    if initial_pose_obj2C is not None and refine is not None:
+        warm = _refine(initial_pose_obj2C.R, initial_pose_obj2C.t_mm, Pl, xyl, refine)
+        if not (warm[5] and warm[3] is not None):
+            warm = None  # not converged: only the full solve counts
+        elif sigma_px is not None and focal_px is not None:
+            sigma_n2 = (float(sigma_px) / float(focal_px)) ** 2
+            if warm[2] <= sigma_n2 * _chi2_999(2 * n - 6):
+                return _result(warm, n, sigma_px, focal_px)
 
     rays = []
     su = sw = suw2 = 0.0
@@ -624,7 +627,7 @@ def solve_pnp(
             if not cost_j <= _AMBIGUITY_RATIO * c0 + 1e-24:
                 break
             results.append(_refine(R_j, t_j, Pl, xyl, refine))
-        if warm is not None and warm[3] is not None:
+        if warm is not None:
             results.append(warm)
         R, t, cost, H, iterations, converged = min(results, key=lambda res: res[2])
     return _result((R, t, cost, H, iterations, converged), n, sigma_px, focal_px)
