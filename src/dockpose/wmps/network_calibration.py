@@ -54,6 +54,7 @@ from dockpose.wmps.transmitter import Transmitter
 
 ARCSEC = np.pi / (180.0 * 3600.0)
 _LEVER_FLOOR_MM = 100.0  # mm/rad: a hit this close to an axis is weak anyway
+_DENSE_MAX_PARAMS = 2500
 _SINGULAR = "network calibration is singular (too few or degenerate bar stations)"
 
 
@@ -372,17 +373,20 @@ def _bundle(
     nfev = 0
     for _ in range(2):  # the second pass re-weights at the first solution
         fun, jac = make(w)
+        # the Jacobian is built sparse; up to a few thousand unknowns the exact
+        # trust-region solve on its dense form converges in far fewer steps than lsmr
+        small = n_par <= _DENSE_MAX_PARAMS
         res = least_squares(
             fun,
             x,
-            jac=jac,
+            jac=(lambda z, jac=jac: jac(z).toarray()) if small else jac,
             method="trf",
-            tr_solver="lsmr",
+            tr_solver="exact" if small else "lsmr",
             x_scale="jac",
             max_nfev=max_nfev,
-            xtol=1e-12,
-            ftol=1e-12,
-            gtol=1e-10,
+            xtol=1e-10,
+            ftol=1e-10,
+            gtol=1e-8,
         )
         nfev += res.nfev
         x = res.x
@@ -513,7 +517,8 @@ def calibrate_network(
             stations = np.flatnonzero(usable)
         if _check_jacobian:
             return _bundle(obs, stations, R, p, planes, X0, free, *args, check_jacobian=True)
-        out = _bundle(obs, stations, R, p, planes, X0, free, *args)
+        budget = max_nfev if last else min(max_nfev, 20)  # early stages only improve starts
+        out = _bundle(obs, stations, R, p, planes, X0, free, ia, ib, L, *args[3:5], budget)
         nfev += out["nfev"]
         R, p = out["R"], out["p"]
         if last:
