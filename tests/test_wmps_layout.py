@@ -177,3 +177,45 @@ def test_keep_out_is_respected(table1):
     for tx in r.network:
         x, y = tx.p_lcs_in_gcs_mm[:2]
         assert not (3000.0 < x < 9000.0 and 2000.0 < y < 6000.0)
+
+
+def test_information_agrees_with_bounds_module(table1, body):
+    from dockpose.geometry import Pose
+    from dockpose.wmps.bounds import point_crb, pose_crb
+
+    sig = 2.0 * L.ARCSEC
+    pts = np.array([[14000.0, 12000.0, 1500.0], [25000.0, 20000.0, 500.0]])
+    cov, _ = L.covariance_from_information(L.point_information(table1, pts, sig))
+    np.testing.assert_allclose(cov, point_crb(table1, pts, sig), rtol=1e-6)
+    t = np.array([17000.0, 14000.0, 1500.0])
+    info, _ = L.pose_information(table1, body, np.eye(3), t[None], sig)
+    mine, _ = L.covariance_from_information(info)
+    theirs = pose_crb(table1, body, Pose(np.eye(3), t), sig)
+    # at R = I the Euler increments are the small rotation vector
+    scale = np.r_[np.ones(3), np.full(3, 180.0 / np.pi)]
+    np.testing.assert_allclose(mine[0] * np.outer(scale, scale), theirs, rtol=1e-5, atol=1e-12)
+
+
+def test_pose_sigma_agrees_with_simulator_and_solver(table1, body, rng):
+    from dockpose.geometry import Pose
+    from dockpose.wmps.solve import EpochConstraints, solve_pose
+    from dockpose.wmps.sync import planes_gcs_from_angles
+    from dockpose.wmps.synthetic import static_hits
+
+    sig = 2.0 * L.ARCSEC
+    R = R_from_euler_zyx(np.pi / 2, 0.0, 0.3)
+    t = np.array([15000.0, 12000.0, 1500.0])
+    truth = Pose(R, t)
+    amap = L.accuracy_map(table1, t[None], body=body, R_body2gcs=R, angle_sigma_rad=sig)
+    vis = L.reach_mask(table1, truth.apply(body.positions_bcs_mm)).T
+    err2 = []
+    for _ in range(150):
+        h = static_hits(table1, body, truth, rng, sig, visible=vis)
+        planes = planes_gcs_from_angles(table1, h.transmitter_index, h.plane_index, h.theta_rad)
+        cons = EpochConstraints.from_planes(
+            table1, body, planes, h.receiver_index, h.transmitter_index
+        )
+        sol = solve_pose(cons, prior=truth, sigma_theta_rad=sig)
+        assert sol.status == "ok"
+        err2.append(np.sum((sol.pose.t_mm - t) ** 2))
+    assert np.sqrt(np.mean(err2)) == pytest.approx(amap.pose_pos_sigma_mm[0], rel=0.15)
