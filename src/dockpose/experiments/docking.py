@@ -225,7 +225,7 @@ def format_docking(r: DockingResult) -> str:
     for lab, s in r.series.items():
         ok = s.ok
         lat = s.latency_s
-        lat_txt = f"causal, latency {lat:.3f} s" if np.isfinite(lat) else "smoothing"
+        lat_txt = f"look-ahead bound {lat:.3f} s" if np.isfinite(lat) else "no look-ahead bound"
         L.append("")
         L.append(
             f"[{lab}] ({lat_txt}; largest look-ahead used {s.max_lookahead_s:.4f} s); "

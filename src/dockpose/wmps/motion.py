@@ -299,7 +299,7 @@ def _failed_fit(status, n):
     return NodeFit(None, z, z, z, z, np.nan, n, np.full(6, np.nan), status)
 
 
-def _fresh_fit(x_all, x_b, planes, dt, rx, tx, model, wkw, bad_fit_rms_mm) -> NodeFit:
+def _fresh_fit(x_all, x_b, planes, dt, rx, tx, pl, model, wkw, bad_fit_rms_mm) -> NodeFit:
     """Fit a node without a prior: point-fix and linear starts, then a multi-start scan.
 
     Roof and floor transmitters turn about (nearly) vertical axes, and with few
@@ -309,7 +309,13 @@ def _fresh_fit(x_all, x_b, planes, dt, rx, tx, model, wkw, bad_fit_rms_mm) -> No
     shifted along the mean axis by +-0.25..3 m are tried on the rows nearest the
     node (static model, cheap) and the best three are refitted fully.
     """
-    near = np.abs(dt) <= (np.min(np.abs(dt)) + 0.05)
+    # one row per receiver x transmitter x plane (the one nearest the node): the
+    # linear start needs one consistent instant, not several revolutions mixed
+    key = rx * 100_000 + tx * 10 + pl
+    order = np.lexsort((np.abs(dt), key))
+    first = order[np.r_[True, np.diff(key[order]) != 0]]
+    near = np.zeros(len(dt), dtype=bool)
+    near[first] = True
     starts = [init_from_point_fixes(x_all, planes[near], rx[near])]
     starts.append(_linear_init(planes[near], x_b[near], rx[near], tx[near]))
     starts = [s for s in starts if s is not None]
@@ -477,7 +483,18 @@ def fit_constraints(
                 )
             else:
                 tried_fresh = True
-                fit = _fresh_fit(x_all, x_b, planes, dt, rx, tx_i[sl], model, wkw, bad_fit_rms_mm)
+                fit = _fresh_fit(
+                    x_all,
+                    x_b,
+                    planes,
+                    dt,
+                    rx,
+                    tx_i[sl],
+                    constraints.plane_index[sl],
+                    model,
+                    wkw,
+                    bad_fit_rms_mm,
+                )
         if fit.status == STATUS_OK and fit.residual_rms_mm > bad_fit_rms_mm and tried_fresh:
             fit.status = STATUS_BAD_FIT
         status.append(fit.status)
