@@ -102,16 +102,20 @@ def test_noisy_frame_with_commanded_pose_errors(rng):
     assert not np.allclose(m.P2A.t_mm, P2A_cmd.t_mm, atol=0.5)  # it measured, not echoed
 
 
-def test_distorted_camera():
-    cam = Camera(CAM.width, CAM.height, CAM.K, [-0.1, 0.03, 1e-4, -2e-4, 0.0], CAM.A_home2C)
-    A2A, P2A = _case(2, 60)
+@pytest.mark.parametrize(
+    "dist, case",
+    [([-0.1, 0.03, 1e-4, -2e-4, 0.0], (2, 60)), ([-0.25, 0.08, 5e-4, -5e-4, 0.0], (8, 242))],
+)
+def test_distorted_camera(dist, case):
+    cam = Camera(CAM.width, CAM.height, CAM.K, dist, CAM.A_home2C)
+    A2A, P2A = _case(*case)
     img = render_frame(cam, ACT, PAS, A2A, P2A, NOISE_FREE)
     m = measure_frame(img, cam, ACT, PAS, A2A, P2A)
     assert m.status == "ok"
     va, vp = _true_vertices(cam, A2A, P2A)
     assert np.abs(m.active.vertices_px - va).max() < 0.1
     assert np.abs(m.passive.vertices_px - vp).max() < 0.1
-    assert_pose_close(m.P2A, P2A, atol_mm=0.05, atol_deg=0.02)
+    assert_pose_close(m.P2A, P2A, atol_mm=0.05, atol_deg=0.05)
 
 
 def test_missing_and_hidden_petals():

@@ -175,7 +175,9 @@ def lines_through(a, b) -> tuple[np.ndarray, np.ndarray]:
     return theta, rho
 
 
-def predict_petals(K: np.ndarray, geom: MechanismGeometry, M2C: Pose) -> list[PredictedPetal]:
+def predict_petals(
+    K: np.ndarray, geom: MechanismGeometry, M2C: Pose, project=None
+) -> list[PredictedPetal]:
     """Predict every petal's side lines in the image from a mechanism pose.
 
     Parameters
@@ -186,15 +188,20 @@ def predict_petals(K: np.ndarray, geom: MechanismGeometry, M2C: Pose) -> list[Pr
         From :func:`mechanism_geometry`.
     M2C : Pose
         Mechanism pose in the camera frame (commanded, or estimated).
+    project : callable, optional
+        ``project(x_C_mm (N, 3)) -> (N, 2) px``; e.g. ``camera.project`` to
+        predict in the real (distorted) image, where a side is then the chord
+        through its projected end points.  Default: ideal pinhole pixels.
 
     Returns
     -------
     list of PredictedPetal
-        One per petal, in the mechanism's order (ideal px).
+        One per petal, in the mechanism's order.
     """
     n = geom.n_petals
     pts3 = np.concatenate([geom.outline_mm.reshape(-1, 3), geom.edges_mm.reshape(-1, 3)])
-    uv = ideal_px_from_camera_mm(K, M2C.apply(pts3))
+    x_C = M2C.apply(pts3)
+    uv = ideal_px_from_camera_mm(K, x_C) if project is None else project(x_C)
     pts = uv[: 4 * n].reshape(n, 4, 2)
     edge_px = uv[4 * n :].reshape(n, 3, 2, 2, 2)
     ends = np.stack([pts[:, :3], pts[:, 1:]], axis=2)  # (n, 3, 2, 2)

@@ -277,7 +277,7 @@ def detect_petal_edges(
     camera : Camera
     roi : PetalROI
     pred : PredictedPetal
-        The petal's sides predicted from the commanded pose (ideal px).
+        The petal's sides predicted from the commanded pose (real image px).
     params : MeasureParams
     timer : _Timer, optional
 
@@ -490,7 +490,9 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
     for mi, (mech, M2C) in enumerate(zip(mechanisms, M2C_preds, strict=True)):
         geom = mechanism_geometry(mech)
         rois = predict_rois(camera, mech, M2C, params.margin_mm, mech.id)
-        preds = predict_petals(camera.K, geom, M2C)
+        # predicted in the real image (with distortion), where the edges are seen
+        proj = camera.project if camera.has_distortion else None
+        preds = predict_petals(camera.K, geom, M2C, proj)
         timer.lap("roi")
         per_mech.append(
             (np.full((2 * geom.n_petals, 2), np.nan), np.full(2 * geom.n_petals, np.nan), rois)
