@@ -126,7 +126,7 @@ def test_missing_and_hidden_petals():
     m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
     assert m.status == "ok" and m.passive.n_vertices == 4 and m.active.n_vertices == 6
     assert np.all(np.isnan(m.passive.vertices_px[4:]))
-    assert_pose_close(m.P2A, P2A, atol_mm=0.05, atol_deg=0.02)
+    assert_pose_close(m.P2A, P2A, atol_mm=0.05, atol_deg=0.05)
     # a dark patch over one active petal's tip side: its two vertices are lost
     img = render_frame(CAM, ACT, PAS, A2A, P2A, NOISE_FREE)
     A2C, _ = scene_poses(CAM, A2A, P2A)

@@ -250,6 +250,7 @@ def refine_edge_lines(
     passes: int = 2,
     reject_sigma: float = 3.0,
     coarse_factor: int = 3,
+    max_half_window_px=None,
 ) -> EdgeFit:
     """Refine edge lines of one ROI to sub-pixel accuracy from 1-D edge profiles.
 
@@ -280,6 +281,10 @@ def refine_edge_lines(
         Points farther than this many RMS from the line are rejected.
     coarse_factor : int
         Profile thinning of the re-centring passes.
+    max_half_window_px : array_like, shape (E,), optional
+        When larger than ``half_window_px``: after the first pass each edge's
+        spread (blur) is measured and its profile lengthened to ``3 sigma + 1``
+        px, up to this cap, with the sampled range shortened accordingly.
 
     Returns
     -------
@@ -297,17 +302,19 @@ def refine_edge_lines(
     # (large offset) would slide the sampled segment along the edge
     d0 = np.stack([-n[:, 1], n[:, 0]], axis=1)
     anchor = c[:, None] * n + (0.5 * (tr[:, 0] + tr[:, 1]))[:, None] * d0  # (E, 2)
-    S = int(np.ceil(hw.max() / profile_step_px)) if E else 1
-    s_unit = np.arange(-S, S + 1) * profile_step_px  # (P,)
-    # each edge's profile spans its own half window: scale the unit offsets
-    s = (s_unit[None, :] * (hw / (S * profile_step_px))[:, None]).astype(np.float32)  # (E, P)
-    ds = (s[:, 1] - s[:, 0]).astype(float)  # (E,)
+    cap = hw if max_half_window_px is None else np.asarray(max_half_window_px, float).reshape(-1)
+    cap = np.maximum(cap, hw)
     rms = np.full(E, np.inf)
     npts = np.zeros(E, dtype=int)
     med_contrast = np.full(E, np.nan)
     n_passes = max(passes, 1)
     for ip in range(n_passes):
         final = ip == n_passes - 1
+        S = int(np.ceil(hw.max() / profile_step_px)) if E else 1
+        s_unit = np.arange(-S, S + 1) * profile_step_px  # (P,)
+        # each edge's profile spans its own half window: scale the unit offsets
+        s = (s_unit[None, :] * (hw / (S * profile_step_px))[:, None]).astype(np.float32)
+        ds = (s[:, 1] - s[:, 0]).astype(float)  # (E,)
         # re-centring passes use every coarse_factor-th profile only
         spacing = step_px if final else step_px * coarse_factor
         K = int(max(np.ceil(lengths.max() / spacing) + 1, 2)) if E else 2
@@ -359,6 +366,24 @@ def refine_edge_lines(
             n_new, c_new, resid = fit_lines_tls(p, wts)
         cnt = wts.sum(axis=1)
         ok = cnt >= 3
+        if not final and cap.max() > hw.min():
+            # edge spread (second moment of the profile's derivative about the
+            # edge): a blurred edge needs a longer profile (3 sigma + 1 px) so
+            # that its plateaus are reached, and a sampled range trimmed by the
+            # longer profile and 2 sigma more at both ends (corners, bar ends)
+            # (only the derivative above 20 % of its peak counts, against noise;
+            # for a Gaussian edge that moment is 0.7216 sigma)
+            deriv = np.diff(prof, axis=2) * np.sign(contrast)[..., None]
+            deriv = np.clip(deriv - 0.2 * deriv.max(axis=2, keepdims=True), 0.0, None)
+            s_mid = 0.5 * (s[:, 1:] + s[:, :-1])  # (E, P - 1)
+            mom = (deriv * (s_mid[:, None, :] - s_e[..., None]) ** 2).sum(axis=2)
+            spread = np.sqrt(mom / np.maximum(deriv.sum(axis=2), 1e-9)) / 0.7216  # (E, K)
+            sig = (wts * spread).sum(axis=1) / np.maximum(wts.sum(axis=1), 1.0)
+            new_hw = np.clip(3.0 * sig + 1.0, hw, cap)
+            grow = new_hw - hw + 2.0 * np.where(new_hw > hw, sig, 0.0)
+            shrink = np.minimum(grow, 0.25 * lengths)
+            lengths = lengths - 2.0 * shrink
+            hw = new_hw
         # keep the normals' orientation of the input
         flip = (n_new * n).sum(axis=1) < 0
         n_new[flip] *= -1.0

@@ -111,6 +111,10 @@ class MeasureParams:
         estimate and solve again (``"estimate"`` or True, two PnPs), or not at all.
     hough_max_lines : int
         Strongest Hough lines kept per side.
+    adapt_to_blur : bool
+        Lengthen the edge profiles (up to half the bar width) and shorten the
+        sampled ranges for blurred edges, from the edge spread measured in the
+        first sub-pixel pass.
     reduce_by_area : bool
         Reduce the ROI by pixel-area averaging (``cv2.INTER_AREA``) instead of
         taking every s-th pixel (same accuracy, slower).
@@ -137,6 +141,7 @@ class MeasureParams:
     refine_passes: int = 2
     min_support: float = 0.33
     hough_max_lines: int = 16
+    adapt_to_blur: bool = True
     reduce_by_area: bool = False
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
@@ -255,6 +260,8 @@ class PetalEdges:
     half_window_px : ndarray, shape (2 * len(sides),)
     hough_sigma_px : float
         Seed position uncertainty (half a Hough cell), px.
+    max_half_window_px : ndarray, shape (2 * len(sides),)
+        Longest profile half-length for a blurred edge (half the bar width), px.
     """
 
     sides: list
@@ -263,6 +270,7 @@ class PetalEdges:
     t_range_px: np.ndarray
     half_window_px: np.ndarray
     hough_sigma_px: float
+    max_half_window_px: np.ndarray
 
 
 def detect_petal_edges(
@@ -343,7 +351,7 @@ def detect_petal_edges(
     if not found:
         e = np.zeros((0, 2))
         timer.lap("correspond")
-        return PetalEdges([], e, np.zeros(0), e, np.zeros(0), 0.5 * s)
+        return PetalEdges([], e, np.zeros(0), e, np.zeros(0), 0.5 * s, np.zeros(0))
     sel = np.array([per_side[k][i, :2] for k in found for i in pairs[k]])  # (E, 2)
     normal = np.stack([np.cos(sel[:, 0]), np.sin(sel[:, 0])], axis=1)
     # extent along each line: the predicted side, trimmed at both ends so the
@@ -372,7 +380,7 @@ def detect_petal_edges(
     hi = np.where(forward, t_ends[:, 1] - trim[:, 1], t_ends[:, 0] - trim[:, 0])
     t_range = np.stack([lo, hi], axis=1)
     timer.lap("correspond")
-    return PetalEdges(found, normal, sel[:, 1], t_range, half_window, 0.5 * s)
+    return PetalEdges(found, normal, sel[:, 1], t_range, half_window, 0.5 * s, np.maximum(hw, 1.5))
 
 
 def _centre_lines(
@@ -420,6 +428,7 @@ def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: Mea
     offset = np.concatenate([pe.offset_px for pe in petal_edges if len(pe.offset_px)])
     t_range = np.concatenate([pe.t_range_px for pe in petal_edges if len(pe.offset_px)])
     hw = np.concatenate([pe.half_window_px for pe in petal_edges if len(pe.offset_px)])
+    cap = np.concatenate([pe.max_half_window_px for pe in petal_edges if len(pe.offset_px)])
     src = image if image.dtype in (np.uint8, np.uint16, np.float32) else image.astype(np.float32)
     fit = refine_edge_lines(
         src,
@@ -430,6 +439,7 @@ def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: Mea
         step_px=params.profile_spacing_px,
         profile_step_px=params.profile_step_px,
         passes=params.refine_passes,
+        max_half_window_px=cap if params.adapt_to_blur else None,
     )
     n_fit, c_fit = fit.normal, fit.offset_px
     if camera.has_distortion:
