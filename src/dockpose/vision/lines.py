@@ -8,8 +8,9 @@ Paper steps, per ROI sub-image:
    (filtered) ROI, ``high = 1.0 c`` and ``low = 0.4 c`` in units of OpenCV's 3x3
    Sobel gradient (whose peak on a sharp step of height ``c`` is ``4 c``, and about
    ``2 c`` on a step blurred by 1 px), so the thresholds follow the illumination;
-3. standard Hough transform ``cv2.HoughLines`` in the ``(theta, rho)`` form
-   (:func:`hough_lines`).
+3. standard Hough transform in the ``(theta, rho)`` form: :func:`hough_lines`
+   (``cv2.HoughLines``) or :func:`hough_lines_in_range` (the same transform,
+   ``cv2.HoughLinesWithAccumulator``, over one angular range, with votes).
 
 Beyond the paper, :func:`refine_edge_lines` moves each chosen Hough line to the
 sub-pixel edge.  Along the line it samples the image (bilinear) on short profiles
@@ -17,8 +18,10 @@ across the line, finds on each profile the edge position by the step-integral
 (moment) estimate ``s_e = s_end - integral((I - a) / (b - a)) ds`` -- exact for any
 symmetric blur when the profile is centred on the edge, and linear in the noise --
 and fits a straight line to those points by total least squares with 3-sigma
-rejection; two passes re-centre the profiles on the fitted line.  The Hough grid
-(1 px, 0.5 deg) alone limits the edge to about +-0.5 px.
+rejection.  A first, coarse pass re-centres the profiles on the fitted line and
+measures each edge's spread (blur); the final pass lengthens the profiles of
+blurred edges to ``3 sigma + 1`` px.  The Hough grid (1 px, 0.5 deg) alone
+limits the edge to about +-0.5 px.
 """
 
 from __future__ import annotations
