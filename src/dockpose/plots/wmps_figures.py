@@ -86,6 +86,7 @@ def speed_sweep_figure(path, speeds_mm_s, labels, pos_rmse_mm, ang_rmse_deg, sta
     a2.set_ylabel("orientation RMSE (deg)")
     a2.set_title("orientation error vs speed")
     for a in (a1, a2):
+        a.set_yscale("log")  # none is ~100x the others
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     fig.tight_layout()
