@@ -77,6 +77,7 @@ def test_wmps_solve_sync_motion(tmp_path, capsys, latency):
     out = tmp_path / "poses.csv"
     argv = ["wmps", "solve", "--network", str(net_p), "--body", str(body_p)]
     argv += ["--events", str(ev), "--sync", "motion", "--out", str(out)]
+    argv += ["--tum", str(tmp_path / "poses.tum")]
     if latency is not None:
         argv += ["--latency", latency]
     code, text, err = _run(argv, capsys)
@@ -88,3 +89,4 @@ def test_wmps_solve_sync_motion(tmp_path, capsys, latency):
     R, t = traj.pose_at(rows["time_s"][ok])
     xyz = np.column_stack([rows["x_mm"][ok], rows["y_mm"][ok], rows["z_mm"][ok]])
     assert np.sqrt(np.mean(np.sum((xyz - t) ** 2, axis=1))) < 0.5  # mm, moving at 0.2 m/s
+    assert len((tmp_path / "poses.tum").read_text().splitlines()) >= ok.sum()

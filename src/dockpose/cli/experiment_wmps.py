@@ -58,11 +58,12 @@ def docking(out_dir, seed, start_distance, causal):
         click.echo(f"wrote {p}")
 
 
-def write_motion_poses(hits, network, body, nodes, out_path, latency_s=None) -> str:
+def write_motion_poses(hits, network, body, nodes, out_path, latency_s=None, tum_path=None) -> str:
     """``wmps solve --sync motion``: pose + twist per node, written as a poses CSV.
 
     ``latency_s`` None is smoothing (window centred on the node); a number is the
-    causal path with that look-ahead.  Returns the one-line summary.
+    causal path with that look-ahead.  ``tum_path``: also a TUM trajectory.
+    Returns the one-line summary.
     """
     import numpy as np
 
@@ -87,6 +88,10 @@ def write_motion_poses(hits, network, body, nodes, out_path, latency_s=None) -> 
     for j, name in enumerate(("wx_rad_s", "wy_rad_s", "wz_rad_s")):
         extra[name] = np.where(ok, s.omega_rad_s[:, j], np.nan)
     write_poses(out_path, nodes, X, s.status, extra=extra)
+    if tum_path:
+        from dockpose.io.tum import write_tum
+
+        write_tum(tum_path, nodes, s.t_mm, q, ok=ok)
     lat = "smoothing" if latency_s is None else f"causal latency {latency_s:g} s"
     return (
         f"solved {int(ok.sum())}/{len(nodes)} epochs; sync motion ({st.model}, window "

@@ -227,7 +227,7 @@ def solve(
             network_path, body_path, events_path, skip_bad_rows
         )
         nodes = _nodes(events, network, rate, start, end)
-        click.echo(write_motion_poses(hits, network, body, nodes, out_path, latency))
+        click.echo(write_motion_poses(hits, network, body, nodes, out_path, latency, tum_path))
         return
     builder = None
     if sync in ("lagrange1", "lagrange2"):
