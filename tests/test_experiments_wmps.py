@@ -90,3 +90,29 @@ def test_wmps_solve_sync_motion(tmp_path, capsys, latency):
     xyz = np.column_stack([rows["x_mm"][ok], rows["y_mm"][ok], rows["z_mm"][ok]])
     assert np.sqrt(np.mean(np.sum((xyz - t) ** 2, axis=1))) < 0.5  # mm, moving at 0.2 m/s
     assert len((tmp_path / "poses.tum").read_text().splitlines()) >= ok.sum()
+
+
+def test_speed_sweep_tiny_and_figure(tmp_path):
+    from dockpose.configs import config_path
+    from dockpose.experiments.accuracy import speed_sweep
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.plots.wmps_figures import speed_sweep_figure
+    from dockpose.wmps.motion import SyncSettings
+
+    net = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
+    body = read_body(config_path("wmps/agv_accuracy_body.yaml"))
+    settings = {"none": SyncSettings(mode="none"), "motion": SyncSettings.default()}
+    sw = speed_sweep(net, body, [200.0, 1000.0], settings, seed=3, n_segments=1, segment_s=1.0)
+    assert sw.position_rmse_mm.shape == (2, 2) and np.all(np.isfinite(sw.position_rmse_mm))
+    # the dynamic error of 'none' grows with speed; motion stays near its static value
+    assert sw.position_rmse_mm[1, 0] > 3 * sw.position_rmse_mm[0, 0]
+    assert sw.position_rmse_mm[1, 1] < 3 * sw.static_position_rmse_mm[1]
+    p = speed_sweep_figure(
+        tmp_path / "s.png",
+        sw.speeds_mm_s,
+        sw.labels,
+        sw.position_rmse_mm,
+        sw.orientation_rmse_deg,
+        sw.static_position_rmse_mm,
+    )
+    assert p.read_bytes()[:4] == b"\x89PNG"
