@@ -170,7 +170,6 @@ def bench_optimiser(net, body, quick, fig_dir):
             for t in res.network
         ))  # fmt: skip
         if fig_dir and name == "p95":
-            from dockpose.io.wmps_files import write_network
             from dockpose.plots.layout_figures import plot_layouts, plot_sigma
 
             plot_layouts(
@@ -196,7 +195,6 @@ def bench_optimiser(net, body, quick, fig_dir):
                 "Table 1 layout: body pose position sigma",
                 1.0,
             )
-            write_network(fig_dir / "layout_optimised_p95.yaml", res.network)
 
 
 def main():
