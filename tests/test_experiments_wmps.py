@@ -43,7 +43,7 @@ def test_docking_cli_short_approach(tmp_path, capsys):
     )
     assert code == 0, err
     assert "docking command at t =" in out
-    assert (tmp_path / "fig12_docking.png").is_file()
+    assert (tmp_path / "fig12_docking.png").is_file() and (tmp_path / "coverage.png").is_file()
     rows = np.loadtxt(tmp_path / "relative_poses.csv", delimiter=",", skiprows=1)
     assert rows.shape[1] == 8 and rows[:, 7].mean() > 0.95
 

@@ -277,10 +277,10 @@ def format_docking(r: DockingResult) -> str:
 
 
 def save_docking_outputs(r: DockingResult, out_dir) -> list:
-    """Write the report, the relative poses (CSV) and fig. 12 into ``out_dir``."""
+    """Write the report, the relative poses (CSV), fig. 12 and the coverage plot."""
     from pathlib import Path
 
-    from dockpose.plots.wmps_figures import fig12_docking
+    from dockpose.plots.wmps_figures import coverage_figure, fig12_docking
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -300,6 +300,12 @@ def save_docking_outputs(r: DockingResult, out_dir) -> list:
             r.true_xy_mm,
             r.target.t_mm[:2],
             dock_xy,
+        )
+    )
+    M = r.coverage.shape[1]
+    paths.append(
+        coverage_figure(
+            out / "coverage.png", r.coverage_bins_s, r.coverage, [f"R{m + 1}" for m in range(M)]
         )
     )
     p = out / "relative_poses.csv"

@@ -137,3 +137,29 @@ def fig12_docking(path, times_s, rxryrz_deg, xy_mm, true_xy_mm, target_xy_mm, do
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def coverage_figure(path, bins_s, counts, receiver_ids) -> Path:
+    """Transmitters seen by each receiver against time (docking coverage).
+
+    Parameters
+    ----------
+    bins_s : ndarray, shape (B,)
+        Start of each time bin, s.
+    counts : ndarray, shape (B, M), int
+        Distinct transmitters whose hits a receiver recorded in the bin.
+    receiver_ids : sequence of str, length M
+    """
+    fig, ax = plt.subplots(figsize=(10, 3.6))
+    for m, rid in enumerate(receiver_ids):
+        ax.step(bins_s, counts[:, m] + 0.04 * (m - len(receiver_ids) / 2), where="post", label=rid)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("transmitters seen")
+    ax.set_title("coverage: transmitters seen per receiver (1 s bins)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=len(receiver_ids))
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
