@@ -147,10 +147,14 @@ def measure_run(
     noise: NoiseModel | None = None,
     reference: ReferenceInstrument | None = None,
     margin_s: float = 0.5,
+    stamped_none: bool = False,
 ) -> tuple[dict[str, ModeResult], PoseSeries, PoseSeries | None]:
     """Simulate raw events on ``[t_start, t_end]`` and measure them in every mode.
 
     Nodes run from ``t_start + margin`` to ``t_end - margin`` (every window fits).
+    With ``stamped_none`` the ``none`` poses are also evaluated at the mean time
+    of the hits they were made from (label ``none-stamped``): an unsynchronised
+    system's natural time stamp.
 
     Returns
     -------
@@ -172,6 +176,20 @@ def measure_run(
         e_t, s_t = evaluate_poses(nodes, rows, ok, truth)
         e_r, s_r = evaluate_poses(nodes, rows, ok, ref) if ref is not None else (None, None)
         out[label] = ModeResult(label, st, series, e_t, s_t, e_r, s_r, secs)
+        if label == "none" and stamped_none:
+            # the same unsynchronised poses, stamped at the mean time of their hits
+            ok2 = ok & np.isfinite(series.mean_source_time_s)
+            ts = np.where(ok2, series.mean_source_time_s, nodes)
+            srt = np.argsort(ts, kind="stable")
+            tt = np.unique(ts[ok2]) if ok2.any() else nodes
+            truth_s = trajectory.pose_series(tt)
+            e_t2, s_t2 = evaluate_poses(ts[srt], rows[srt], ok2[srt], truth_s)
+            e_r2, s_r2 = (None, None)
+            if ref is not None:
+                e_r2, s_r2 = evaluate_poses(ts[srt], rows[srt], ok2[srt], ref)
+            out["none-stamped"] = ModeResult(
+                "none-stamped", st, series, e_t2, s_t2, e_r2, s_r2, secs
+            )
     return out, truth, ref
 
 
@@ -300,7 +318,15 @@ def run_accuracy(
     rng = np.random.default_rng(seed)
     traj = agv_trajectory(speed_mm_s)
     modes, truth, ref = measure_run(
-        network, body, traj, 0.0, duration_s, settings, rng, reference=ReferenceInstrument()
+        network,
+        body,
+        traj,
+        0.0,
+        duration_s,
+        settings,
+        rng,
+        reference=ReferenceInstrument(),
+        stamped_none=True,
     )
     sweep = None
     if sweep_speeds_mm_s is not None and len(sweep_speeds_mm_s):

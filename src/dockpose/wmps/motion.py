@@ -378,6 +378,10 @@ class MotionSeries:
     n_hits_rejected : int
         Hits not used because their revolution period is inconsistent with the
         transmitter's speed (:func:`usable_hits`).
+    mean_source_time_s : ndarray, shape (K,)
+        Mean instant the node's constraints belong to (hit times for ``none``
+        and ``motion``, the node for Lagrange); NaN for a node without rows.
+        For ``none`` this is the natural time stamp of an unsynchronised pose.
     """
 
     times_s: np.ndarray
@@ -394,6 +398,7 @@ class MotionSeries:
     latency_s: float
     max_lookahead_s: float
     n_hits_rejected: int = 0
+    mean_source_time_s: np.ndarray | None = None
 
     @property
     def ok(self) -> np.ndarray:
@@ -508,7 +513,14 @@ def fit_constraints(
             prev, prev_t = fit, constraints.node_times_s[k]
         else:
             prev, prev_t = None, None
+    mean_src = np.full(K, np.nan)
+    if constraints.source_time_s is not None and len(constraints):
+        cnt = np.bincount(constraints.node_index, minlength=K)
+        tot = np.bincount(constraints.node_index, weights=constraints.source_time_s, minlength=K)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean_src = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
     return MotionSeries(
+        mean_source_time_s=mean_src,
         times_s=constraints.node_times_s.copy(),
         t_mm=t_out,
         R=R_out,

@@ -127,6 +127,9 @@ class Constraints:
         LCS origin of the row's transmitter in the GCS, mm.  With the axis it
         gives the lever arm of a point ``x``: ``|(axis x n) . (x - centre)|`` mm
         of distance per rad of head angle (for weighting by angle noise).
+    source_time_s : ndarray, shape (C,)
+        The instant the row's angle belongs to: the hit time (``none``,
+        ``motion``) or the node time (Lagrange re-timing).
     """
 
     node_times_s: np.ndarray
@@ -142,6 +145,7 @@ class Constraints:
     latency_s: float
     axis_gcs: np.ndarray | None = None
     centre_gcs_mm: np.ndarray | None = None
+    source_time_s: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.node_index)
@@ -248,7 +252,7 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
     else:
         cat = {
             name: np.zeros(0, dtype=int if name in ("node", "rx", "tx", "pl") else float)
-            for name in ("node", "rx", "tx", "pl", "theta", "dt", "latest")
+            for name in ("node", "rx", "tx", "pl", "theta", "dt", "latest", "src")
         }
     order = np.lexsort((cat["pl"], cat["tx"], cat["rx"], cat["node"]))
     cat = {name: v[order] for name, v in cat.items()}
@@ -274,6 +278,7 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
         else np.zeros((0, 3)),
         dt_s=cat["dt"],
         latest_used_s=cat["latest"],
+        source_time_s=cat["src"],
         mode=mode,
         latency_s=float(latency_s),
     )
@@ -323,12 +328,19 @@ def constraints_latest(
         idx = np.flatnonzero(ok)
         jj = jj[ok]
         parts.append(
-            _part(idx, s, s.theta_unwrapped_rad[jj], np.zeros(len(idx)), s.available_s[jj])
+            _part(
+                idx,
+                s,
+                s.theta_unwrapped_rad[jj],
+                np.zeros(len(idx)),
+                s.available_s[jj],
+                s.times_s[jj],
+            )
         )
     return _assemble(network, nodes, parts, "none", latency_s)
 
 
-def _part(node_idx, s: _Series, theta, dt, latest):
+def _part(node_idx, s: _Series, theta, dt, latest, src):
     n = len(node_idx)
     return {
         "node": np.asarray(node_idx, dtype=int),
@@ -338,6 +350,7 @@ def _part(node_idx, s: _Series, theta, dt, latest):
         "theta": np.asarray(theta, dtype=float),
         "dt": np.asarray(dt, dtype=float),
         "latest": np.asarray(latest, dtype=float),
+        "src": np.asarray(src, dtype=float),
     }
 
 
@@ -402,7 +415,9 @@ def constraints_lagrange(
             continue
         sel = np.flatnonzero(ok)
         theta = lagrange_at(nodes[sel], ts[sel], s.theta_unwrapped_rad[idx[sel]])
-        parts.append(_part(sel, s, theta, np.zeros(len(sel)), s.available_s[idx[sel, -1]]))
+        parts.append(
+            _part(sel, s, theta, np.zeros(len(sel)), s.available_s[idx[sel, -1]], nodes[sel])
+        )
     return _assemble(network, nodes, parts, f"lagrange{order}", latency_s)
 
 
@@ -454,5 +469,6 @@ def constraints_window(
         "theta": hits.theta_rad[h],
         "dt": hits.times_s[h] - nodes[node_idx],
         "latest": avail[keep],
+        "src": hits.times_s[h],
     }
     return _assemble(network, nodes, [part], "motion", min(after_s, latency_s))
