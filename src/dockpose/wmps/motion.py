@@ -52,11 +52,6 @@ STATUS_BAD_FIT = "bad_fit"
 STATUS_NOT_CONVERGED = "not_converged"
 
 
-def _skew_cross_rows(y, n):
-    """``y x n`` per row: d(n . (delta x y)) / d delta."""
-    return np.cross(y, n)
-
-
 @dataclass
 class NodeFit:
     """One node's estimate.

@@ -246,7 +246,6 @@ def hit_series(hits: Hits) -> list[_Series]:
 
 
 def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
-    k = len(node_times_s)
     if parts:
         cat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     else:
@@ -261,7 +260,6 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
         if len(order)
         else np.zeros((0, 4))
     )
-    del k
     return Constraints(
         node_times_s=np.asarray(node_times_s, dtype=float),
         node_index=cat["node"].astype(int),
