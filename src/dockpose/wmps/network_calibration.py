@@ -14,11 +14,18 @@ receiver's position at every station:
                |d dist / d theta| in mm/rad at the current estimate);
                bar:  (|X_sa - X_sb| - L_ab) / sigma_bar for every receiver pair.
 
-``scipy.optimize.least_squares`` (``trf``, ``lsmr``) with the analytic
-Jacobian in sparse form (each row touches one transmitter and one or two
-receiver positions); the weights are recomputed and the problem solved again
-(two passes).  The plane coefficients in the LCS (factory calibration) are
-kept fixed.
+Levenberg-Marquardt on the analytic Jacobian, built sparse (each row touches
+one transmitter and one or two receiver positions), with the receiver
+positions eliminated station by station (Schur complement: each step solves a
+dense 6 (K-1) system however many stations there are); the weights are
+recomputed at the first solution and the problem solved again (two passes).
+We first used ``scipy.optimize.least_squares`` on the same sparse Jacobian:
+with ``lsmr`` it did not reach its tolerances in 100 evaluations, with the
+exact solver it took about 10x longer than this.  The plane coefficients in
+the LCS (factory calibration) are kept fixed.
+
+Because a receiver fixed by few transmitters with the wrong (nominal) network
+can start metres off, the adjustment is staged (see :func:`calibrate_network`).
 
 Datum
 -----
@@ -42,7 +49,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
@@ -271,10 +277,15 @@ def _bundle(
     L,
     sigma_theta_rad,
     sigma_bar_mm,
-    max_nfev,
+    max_iter,
     check_jacobian=False,
 ):
-    """One bundle adjustment over the given stations, linearised at (R0, p0, X0)."""
+    """One bundle adjustment over the given stations, starting at (R0, p0, X0).
+
+    Levenberg-Marquardt on the sparse Jacobian with the receiver positions
+    eliminated per station (Schur complement): each step solves a dense
+    6 (K-1) system, however many stations there are.
+    """
     K = len(R0)
     M = X0.shape[1]
     S = obs.n_stations
@@ -291,9 +302,10 @@ def _bundle(
     H = len(hs)
     col_of_tx = -np.ones(K, dtype=int)
     col_of_tx[free] = 6 * np.arange(len(free))
-    n_tx_par = 6 * len(free)
-    n_par = n_tx_par + 3 * Su * M
-    pts_col = n_tx_par + 3 * (hs * M + hm)
+    na = 6 * len(free)
+    nb = 3 * M
+    n_par = na + nb * Su
+    pts_col = na + 3 * (hs * M + hm)
     sa, pa = np.repeat(np.arange(Su), len(ia)), np.tile(ia, Su)
     pb_ = np.tile(ib, Su)
     Lr = np.tile(L, Su)
@@ -303,107 +315,143 @@ def _bundle(
     n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s_, pl[:, 0] * s_ + pl[:, 1] * c, pl[:, 2]], axis=1)
     d_l = pl[:, 3]
 
-    def unpack(x):
-        R = R0.copy()
-        p = p0.copy()
-        q = x[:n_tx_par].reshape(-1, 6)
-        if len(free):
-            R[free] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ R0[free]
-            p[free] = p0[free] + q[:, 3:]
-        X = x[n_tx_par:].reshape(Su, M, 3)
-        return R, p, X
-
-    def weights(x):
-        R, p, X = unpack(x)
+    def geometry(R, p, X):
         n_g = np.einsum("hij,hj->hi", R[hk], n_l)
         v = X[hs, hm] - p[hk]
+        return n_g, v
+
+    def weights(R, p, X):
+        n_g, v = geometry(R, p, X)
         lev = np.abs(np.einsum("hi,hi->h", np.cross(R[hk][:, :, 2], n_g), v))
         return 1.0 / (hsig * np.maximum(lev, _LEVER_FLOOR_MM))
 
-    def make(w_plane):
-        def fun(x):
-            R, p, X = unpack(x)
-            n_g = np.einsum("hij,hj->hi", R[hk], n_l)
-            v = X[hs, hm] - p[hk]
-            r_pl = (np.einsum("hi,hi->h", n_g, v) + d_l) * w_plane
-            dX = X[sa, pa] - X[sa, pb_]
-            r_bar = (np.linalg.norm(dX, axis=1) - Lr) / sigma_bar_mm
-            return np.concatenate([r_pl, r_bar])
+    def residuals(R, p, X, w):
+        n_g, v = geometry(R, p, X)
+        r_pl = (np.einsum("hi,hi->h", n_g, v) + d_l) * w
+        dX = X[sa, pa] - X[sa, pb_]
+        r_bar = (np.linalg.norm(dX, axis=1) - Lr) / sigma_bar_mm
+        return np.concatenate([r_pl, r_bar])
 
-        def jac(x):
-            R, p, X = unpack(x)
-            n_g = np.einsum("hij,hj->hi", R[hk], n_l)
-            v = X[hs, hm] - p[hk]
-            rows, cols, vals = [], [], []
-            hr = np.arange(H)
-            ctx = col_of_tx[hk]
-            ok = ctx >= 0
-            dom = np.cross(n_g, v) * w_plane[:, None]
-            for j in range(3):
-                rows += [hr[ok], hr[ok], hr]
-                cols += [ctx[ok] + j, ctx[ok] + 3 + j, pts_col + j]
-                vals += [dom[ok, j], -n_g[ok, j] * w_plane[ok], n_g[:, j] * w_plane]
-            dX = X[sa, pa] - X[sa, pb_]
-            u = dX / np.linalg.norm(dX, axis=1)[:, None] / sigma_bar_mm
-            br = H + np.arange(n_bar)
-            ca = n_tx_par + 3 * (sa * M + pa)
-            cb = n_tx_par + 3 * (sa * M + pb_)
-            for j in range(3):
-                rows += [br, br]
-                cols += [ca + j, cb + j]
-                vals += [u[:, j], -u[:, j]]
-            return csr_matrix(
-                (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                shape=(H + n_bar, n_par),
-            )
+    def jacobian(R, p, X, w):
+        """d r / d (omega, dp of free transmitters; X), at zero increment."""
+        n_g, v = geometry(R, p, X)
+        rows, cols, vals = [], [], []
+        hr = np.arange(H)
+        ctx = col_of_tx[hk]
+        ok = ctx >= 0
+        dom = np.cross(n_g, v) * w[:, None]
+        for j in range(3):
+            rows += [hr[ok], hr[ok], hr]
+            cols += [ctx[ok] + j, ctx[ok] + 3 + j, pts_col + j]
+            vals += [dom[ok, j], -n_g[ok, j] * w[ok], n_g[:, j] * w]
+        dX = X[sa, pa] - X[sa, pb_]
+        u = dX / np.linalg.norm(dX, axis=1)[:, None] / sigma_bar_mm
+        br = H + np.arange(n_bar)
+        ca = na + 3 * (sa * M + pa)
+        cb = na + 3 * (sa * M + pb_)
+        for j in range(3):
+            rows += [br, br]
+            cols += [ca + j, cb + j]
+            vals += [u[:, j], -u[:, j]]
+        return csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(H + n_bar, n_par),
+        )
 
-        return fun, jac
+    def apply(R, p, X, step):
+        R, p = R.copy(), p.copy()
+        q = step[:na].reshape(-1, 6)
+        if len(free):
+            R[free] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ R[free]
+            p[free] = p[free] + q[:, 3:]
+        return R, p, X + step[na:].reshape(Su, M, 3)
 
-    x = np.concatenate([np.zeros(n_tx_par), X0[stations].ravel()])
-    w = weights(x)
+    def normal_blocks(J, r):
+        JtJ = (J.T @ J).tocsr()
+        g = J.T @ r
+        U = JtJ[:na, :na].toarray()
+        W = JtJ[:na, na:].toarray()
+        Vb = JtJ[na:, na:].tocoo()
+        V = np.zeros((Su, nb, nb))
+        blk = Vb.row // nb
+        np.add.at(V, (blk, Vb.row % nb, Vb.col % nb), Vb.data)
+        return U, W, V, g
+
+    def schur(U, W, V, lam):
+        Vd = V + lam * np.einsum("sii->si", V)[:, :, None] * np.eye(nb)[None]
+        Vinv = np.linalg.inv(Vd)
+        WV = np.einsum("asi,sij->asj", W.reshape(na, Su, nb), Vinv)
+        Sm = U + lam * np.diag(np.diag(U)) - np.einsum("asj,bsj->ab", WV, W.reshape(na, Su, nb))
+        return Sm, WV, Vinv
+
+    R, p, X = R0.copy(), p0.copy(), X0[stations].copy()
+    w = weights(R, p, X)
     if check_jacobian:  # testing aid: analytic vs central differences at the start
-        fun, jac = make(w)
-        Ja = jac(x).toarray()
+        Ja = jacobian(R, p, X, w).toarray()
         Jn = np.zeros_like(Ja)
         for j in range(n_par):
             e = np.zeros(n_par)
-            e[j] = 1e-6 if j < n_tx_par else 1e-3
-            Jn[:, j] = (fun(x + e) - fun(x - e)) / (2 * e[j])
+            e[j] = 1e-6 if j < na else 1e-3
+            Jn[:, j] = (residuals(*apply(R, p, X, e), w) - residuals(*apply(R, p, X, -e), w)) / (
+                2 * e[j]
+            )
         return Ja, Jn
-    nfev = 0
-    for _ in range(2):  # the second pass re-weights at the first solution
-        fun, jac = make(w)
-        # the Jacobian is built sparse; up to a few thousand unknowns the exact
-        # trust-region solve on its dense form converges in far fewer steps than lsmr
-        small = n_par <= _DENSE_MAX_PARAMS
-        res = least_squares(
-            fun,
-            x,
-            jac=(lambda z, jac=jac: jac(z).toarray()) if small else jac,
-            method="trf",
-            tr_solver="exact" if small else "lsmr",
-            x_scale="jac",
-            max_nfev=max_nfev,
-            xtol=1e-10,
-            ftol=1e-10,
-            gtol=1e-8,
-        )
-        nfev += res.nfev
-        x = res.x
-        w = weights(x)
-    fun, jac = make(w)
-    R, p, X = unpack(x)
+    n_it = 0
+    for _pass in range(2):  # the second pass re-weights at the first solution
+        r = residuals(R, p, X, w)
+        cost = float(r @ r)
+        lam = 1e-4
+        for _ in range(max_iter):
+            n_it += 1
+            J = jacobian(R, p, X, w)
+            U, W, V, g = normal_blocks(J, r)
+            ga, gb = g[:na], g[na:].reshape(Su, nb)
+            improved = False
+            for _try in range(10):
+                Sm, WV, Vinv = schur(U, W, V, lam)
+                rhs = -(ga - np.einsum("asj,sj->a", WV, gb))
+                try:
+                    da = np.linalg.solve(Sm, rhs) if na else np.zeros(0)
+                except np.linalg.LinAlgError:
+                    lam *= 10.0
+                    continue
+                wda = np.einsum("asi,a->si", W.reshape(na, Su, nb), da)
+                db = -np.einsum("sij,sj->si", Vinv, gb + wda)
+                step = np.concatenate([da, db.ravel()])
+                cand = apply(R, p, X, step)
+                r_new = residuals(*cand, w)
+                c_new = float(r_new @ r_new)
+                if c_new < cost:
+                    R, p, X = cand
+                    rel = (cost - c_new) / max(cost, 1e-300)
+                    r, cost = r_new, c_new
+                    lam = max(lam / 5.0, 1e-12)
+                    improved = True
+                    break
+                lam *= 5.0
+            if not improved or rel < 1e-12:
+                break
+        w = weights(R, p, X)
+    r = residuals(R, p, X, w)
+    J = jacobian(R, p, X, w)
+    U, W, V, _ = normal_blocks(J, r)
+    Sm, _, _ = schur(U, W, V, 0.0)
+    try:
+        cov_tx = np.linalg.inv(Sm) if na else np.zeros((0, 0))
+    except np.linalg.LinAlgError:
+        raise SolveError(_SINGULAR) from None
     return dict(
         R=R,
         p=p,
         X=X,
-        r=fun(x),
-        J=jac(x),
+        r=r,
         w=w,
         H=H,
-        n_tx_par=n_tx_par,
+        n_tx_par=na,
+        n_par=n_par,
+        cov_tx=cov_tx,
         col_of_tx=col_of_tx,
-        nfev=nfev,
+        nfev=n_it,
         n_hits=int(obs.n_hits[hsel].sum()),
     )
 
@@ -452,7 +500,7 @@ def calibrate_network(
     sigma_bar_mm : float
         Uncertainty of the bar lengths, mm.
     max_nfev : int
-        Function evaluations per least-squares pass.
+        Levenberg-Marquardt iterations per pass (early stages use at most 8).
     max_point_sigma_mm : float
         A station is used only if every bar receiver's position there is
         predicted (from its hits) to better than this RSS 1-sigma, mm.
@@ -517,21 +565,17 @@ def calibrate_network(
             stations = np.flatnonzero(usable)
         if _check_jacobian:
             return _bundle(obs, stations, R, p, planes, X0, free, *args, check_jacobian=True)
-        budget = max_nfev if last else min(max_nfev, 20)  # early stages only improve starts
+        budget = max_nfev if last else min(max_nfev, 8)  # early stages only improve starts
         out = _bundle(obs, stations, R, p, planes, X0, free, ia, ib, L, *args[3:5], budget)
         nfev += out["nfev"]
         R, p = out["R"], out["p"]
         if last:
             break
-    r, J, H, n_tx_par = out["r"], out["J"].toarray(), out["H"], out["n_tx_par"]
-    dof = len(r) - J.shape[1]
-    try:
-        cov_all = np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError:
-        raise SolveError(_SINGULAR) from None
-    if not np.all(np.isfinite(cov_all)) or np.any(np.diag(cov_all)[:n_tx_par] <= 0):
+    r, H = out["r"], out["H"]
+    dof = len(r) - out["n_par"]
+    cov_tx = out["cov_tx"]
+    if not np.all(np.isfinite(cov_tx)) or np.any(np.diag(cov_tx) <= 0):
         raise SolveError(_SINGULAR)
-    cov_tx = cov_all[:n_tx_par, :n_tx_par]
     txs, sigmas = [], {}
     for k, t in enumerate(nominal):
         txs.append(
