@@ -79,8 +79,8 @@ def main():
     args = ap.parse_args()
     nominal = read_network(config_path("wmps/table1_roof_network.yaml"))
     body = read_body(config_path("wmps/table3_body.yaml"))
-    counts = [50, 100, 200] if args.quick else [100, 200, 300, 400]
-    seeds = [1] if args.quick else [1, 2]
+    counts = [50, 100, 200] if args.quick else [100, 200, 400, 800, 1600]
+    seeds = [1] if args.quick else [1, 2, 3]
     rows = []
     for seed in seeds:
         rng = np.random.default_rng(seed)
