@@ -382,7 +382,11 @@ def refine_edge_lines(
             mom = (deriv * (s_mid[:, None, :] - s_e[..., None]) ** 2).sum(axis=2)
             spread = np.sqrt(mom / np.maximum(deriv.sum(axis=2), 1e-9)) / 0.7216  # (E, K)
             sig = (wts * spread).sum(axis=1) / np.maximum(wts.sum(axis=1), 1.0)
-            new_hw = np.clip(3.0 * sig + 1.0, hw, cap)
+            # only a clear excess over the window grows it: noise inflates the
+            # spread estimate a little (about 1.0 px at PSF 0.8 px without
+            # noise, 1.4 px at read noise 800 e-)
+            want = 3.0 * sig + 1.0
+            new_hw = np.where(want > hw + 2.0, np.clip(want, hw, cap), hw)
             grow = new_hw - hw + 2.0 * np.where(new_hw > hw, sig, 0.0)
             shrink = np.minimum(grow, 0.25 * lengths)
             lengths = lengths - 2.0 * shrink
