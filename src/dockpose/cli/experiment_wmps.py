@@ -40,9 +40,9 @@ def accuracy(out_dir, seed, duration, speed, sweep):
 @click.option("--seed", default=1, show_default=True, help="Seed of every random draw.")
 @click.option(
     "--start-distance",
-    default=40.0,
+    default=39.5,
     show_default=True,
-    help="Initial tracker-target distance, m (shorter runs for quick checks).",
+    help="Initial tracker-target distance, m (the platform fits 39.5; shorter for quick checks).",
 )
 @click.option("--causal/--smoothing", default=True, show_default=True, help="Real-time path.")
 def docking(out_dir, seed, start_distance, causal):
