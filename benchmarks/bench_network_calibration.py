@@ -109,6 +109,9 @@ def main():
                 np.linalg.norm(a.p_lcs_in_gcs_mm - b.p_lcs_in_gcs_mm)
                 for a, b in zip(cal.network, true, strict=True)
             ]
+            pred = np.sqrt(
+                np.mean([np.sum(np.square(cal.sigmas[t.id]["position_mm"])) for t in true][1:])
+            )
             # paired: the same noisy hits for both networks
             e = pose_errors(true, {"true": true, "cal": cal.network}, body, poses, trials,
                             np.random.default_rng(100 + seed))  # fmt: skip
@@ -117,7 +120,8 @@ def main():
             used = obs.n_stations - len(cal.skipped_stations)
             print(
                 f"  {n:4d} stations ({used} used) in {dt:5.1f} s: transmitter position error RMS "
-                f"{np.sqrt(np.mean(np.square(dp[1:]))):.3f} mm (max {max(dp):.3f}); "
+                f"{np.sqrt(np.mean(np.square(dp[1:]))):.3f} mm (predicted {pred:.3f}, "
+                f"max {max(dp):.3f}); "
                 f"chi2/dof {cal.chi2_per_dof:.2f}; pose error ratio calibrated/true: "
                 f"position {ratio_t:.3f}, orientation {ratio_r:.3f}"
             )
