@@ -60,6 +60,7 @@ from dockpose.vision.roi import (
 from dockpose.vision.vertices import (
     centre_line,
     centre_line_bias_all_px,
+    intersect,
     vertices_from_centre_lines,
 )
 
@@ -360,6 +361,20 @@ def detect_petal_edges(
     # of the square base ends, with some slack for the commanded-pose error
     d = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
     ends = np.array([pred.edge_ends_px[k, e] for k in found for e in range(2)])  # (E, 2, 2)
+    # tip ends from the detected lines where both sides of a vertex were found
+    # (the commanded pose can be off by more than the trims allow)
+    seeds = {
+        k: centre_line(sel[2 * j], sel[2 * j + 1], roi.centre_uv_px) for j, k in enumerate(found)
+    }
+    for vtx in (1, 2):  # vertex between sides vtx - 1 and vtx
+        if vtx - 1 in seeds and vtx in seeds:
+            v = intersect(seeds[vtx - 1], seeds[vtx])
+            if np.all(np.isfinite(v)):
+                for j, k in enumerate(found):
+                    if k == vtx - 1:
+                        ends[2 * j : 2 * j + 2, 1] = v  # end of side vtx - 1
+                    elif k == vtx:
+                        ends[2 * j : 2 * j + 2, 0] = v  # start of side vtx
     t_ends = np.einsum("ekj,ej->ek", ends, d)
     hw = np.repeat([pred.half_width_px[k] for k in found], 2)
     half_window = np.clip(0.6 * hw, 1.5, params.profile_half_px)
