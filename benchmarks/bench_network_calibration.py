@@ -134,11 +134,16 @@ def main():
                 f"[summary] {n:4d} stations: worst ratio over seeds: position "
                 f"{rows[sel, 3].max():.3f}, orientation {rows[sel, 4].max():.3f}"
             )
-    ok = [n for n in counts if (rows[rows[:, 1] == n][:, 3:] <= 1.2).all()]
-    print(
-        "[summary] fewest stations with both ratios <= 1.2 for every seed:",
-        min(ok) if ok else None,
-    )
+    meets = [bool((rows[rows[:, 1] == n][:, 3:] <= 1.2).all()) for n in counts]
+    # the fewest stations from which on every larger count meets the target too
+    first = None
+    for j in range(len(counts) - 1, -1, -1):
+        if not meets[j]:
+            break
+        first = counts[j]
+    print("[summary] counts meeting <= 1.2 (position and orientation) for every seed:",
+          [n for n, m in zip(counts, meets, strict=True) if m])  # fmt: skip
+    print("[summary] fewest stations from which on every count meets it:", first)
     if args.figure:
         import matplotlib
 
