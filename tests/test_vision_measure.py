@@ -254,3 +254,28 @@ def test_cli_bad_input(files, capsys):
     with pytest.raises(SystemExit) as exc:
         main(_args(d, d / "poses.csv"))
     assert exc.value.code == 1 and "frames.csv" in capsys.readouterr().err
+
+
+def test_reprojection_check_drops_a_wrong_petal():
+    from dockpose.vision.measure import _consistent_solve
+    from dockpose.vision.roi import predict_rois
+
+    A2A, P2A = _case(5, 77)
+    A2C, _ = scene_poses(CAM, A2A, P2A)
+    rois = predict_rois(CAM, ACT, A2C)
+    truth = ideal_px_from_camera_mm(CAM.K, A2C.apply(ACT.vertices_mm()))
+    sig = np.full(len(truth), 0.01)
+    params = MeasureParams(bias_correction=False)
+    res, used, _, st = _consistent_solve(ACT, truth, sig, CAM, params, A2C, rois)
+    assert st == "ok" and np.isfinite(used).all()
+    assert_pose_close(res.pose_obj2C, A2C, atol_mm=1e-6, atol_deg=1e-6)
+    bad = truth.copy()
+    bad[2] += [3.0, -2.0]  # a wrong vertex on petal 1
+    res, used, _, st = _consistent_solve(ACT, bad, sig, CAM, params, A2C, rois)
+    assert st == "ok" and np.all(np.isnan(used[2:4])) and np.isfinite(used[[0, 1, 4, 5]]).all()
+    assert_pose_close(res.pose_obj2C, A2C, atol_mm=1e-6, atol_deg=1e-6)
+    # four vertices, one wrong: nothing to drop, reported, not solved
+    four = bad.copy()
+    four[4:] = np.nan
+    _, _, _, st = _consistent_solve(ACT, four, sig, CAM, params, A2C, rois)
+    assert st == "inconsistent_vertices"

@@ -71,6 +71,8 @@ STATUSES = (
     "too_few_vertices_passive",
     "pnp_failed_active",
     "pnp_failed_passive",
+    "inconsistent_vertices_active",
+    "inconsistent_vertices_passive",
     "relative_failed",
 )
 
@@ -123,6 +125,11 @@ class MeasureParams:
         ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
     min_sigma_px : float
         Floor of the vertex noise estimate given to the PnP covariance, px.
+    max_rms_px, rms_sigma_factor : float
+        A mechanism's vertex reprojection RMS above ``max(max_rms_px,
+        rms_sigma_factor * sigma_px)`` marks a wrong vertex: the petal (or, with
+        fewer than 6 vertices, the vertex) whose removal passes the check is
+        dropped, else the status is ``inconsistent_vertices``.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -147,6 +154,8 @@ class MeasureParams:
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
     min_sigma_px: float = 0.01
+    max_rms_px: float = 0.15
+    rms_sigma_factor: float = 6.0
 
 
 @dataclass
@@ -156,12 +165,13 @@ class MechanismMeasurement:
     Attributes
     ----------
     status : str
-        ``"ok"``, ``"roi_outside_image"``, ``"too_few_vertices"`` or ``"pnp_failed"``.
+        ``"ok"``, ``"roi_outside_image"``, ``"too_few_vertices"``, ``"pnp_failed"``
+        or ``"inconsistent_vertices"``.
     vertices_px : ndarray, shape (2 * n_petals, 2)
         Measured vertices in ideal (undistorted) px, rows as
         ``Mechanism.vertices_mm()``; NaN where not found.
     n_vertices : int
-        Vertices found.
+        Vertices used (found, less any dropped by the reprojection check).
     pose_M2C : Pose or None
         Mechanism pose in the camera frame.
     cov_6x6 : ndarray or None
@@ -575,6 +585,41 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
     return res, verts, sigma
 
 
+def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois):
+    """PnP, then a reprojection check: drop the petal (or vertex) that spoils it.
+
+    Returns ``(PnPResult, vertices used, sigma_px, status)`` with status ``"ok"``,
+    ``"pnp_failed"`` or ``"inconsistent_vertices"`` (RMS above the limit and no
+    subset of >= 4 vertices that passes).
+    """
+    res, used, sigma = _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois)
+    if res.status != "ok":
+        return res, used, sigma, "pnp_failed"
+    limit = max(params.max_rms_px, params.rms_sigma_factor * sigma)
+    if res.rms_px <= limit:
+        return res, used, sigma, "ok"
+    ok = np.isfinite(verts).all(axis=1)
+    n_found = int(ok.sum())
+    # candidates: without one petal's two vertices, else without one vertex
+    drops = [[2 * i, 2 * i + 1] for i in range(len(verts) // 2)]
+    if n_found - 2 < 4:
+        drops = [[i] for i in range(len(verts))]
+    best = None
+    for drop in drops:
+        if not ok[drop].any():
+            continue
+        trial = verts.copy()
+        trial[drop] = np.nan
+        if np.isfinite(trial).all(axis=1).sum() < 4:
+            continue
+        r, u, sg = _solve_mechanism(mechanism, trial, sig, camera, params, M2C_pred, rois)
+        if r.status == "ok" and (best is None or r.rms_px < best[0].rms_px):
+            best = (r, u, sg)
+    if best is not None and best[0].rms_px <= limit:
+        return (*best, "ok")
+    return res, used, sigma, "inconsistent_vertices"
+
+
 def measure_frame(
     image: np.ndarray,
     camera,
@@ -627,15 +672,17 @@ def measure_frame(
         if n_found < 4:
             results[name] = MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
             continue
-        res, used, sigma = _solve_mechanism(mech, verts, sig, camera, params, M2C, rois)
+        res, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois)
         timer.lap("pnp")
-        if res.status != "ok":
+        n_used = int(np.isfinite(used).all(axis=1).sum())
+        if st != "ok":
+            rms = float(res.rms_px) if res.rms_px is not None else np.nan
             results[name] = MechanismMeasurement(
-                "pnp_failed", used, n_found, rms_px=np.nan, sigma_px=sigma, rois=rois
+                st, used, n_used, rms_px=rms, sigma_px=sigma, rois=rois
             )
             continue
         results[name] = MechanismMeasurement(
-            "ok", used, n_found, res.pose_obj2C, res.cov_6x6, float(res.rms_px), sigma, rois
+            "ok", used, n_used, res.pose_obj2C, res.cov_6x6, float(res.rms_px), sigma, rois
         )
     a, p = results["active"], results["passive"]
     status = "ok"
