@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dockpose.configs import config_path
 from dockpose.geometry import R_from_euler_zyx
@@ -219,3 +221,45 @@ def test_pose_sigma_agrees_with_simulator_and_solver(table1, body, rng):
         assert sol.status == "ok"
         err2.append(np.sum((sol.pose.t_mm - t) ** 2))
     assert np.sqrt(np.mean(err2)) == pytest.approx(amap.pose_pos_sigma_mm[0], rel=0.15)
+
+
+def _moved_network(net, R, t):
+    from dockpose.wmps.network import Network
+    from dockpose.wmps.transmitter import Transmitter
+
+    return Network(
+        [
+            Transmitter(
+                tx.id,
+                tx.speed_rev_s,
+                tx.planes_lcs,
+                R @ tx.R_lcs2gcs,
+                R @ tx.p_lcs_in_gcs_mm + t,
+                tx.kind,
+                tx.coverage,
+            )
+            for tx in net
+        ]
+    )
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    yaw=st.floats(-np.pi, np.pi),
+    tx_=st.floats(-5e4, 5e4),
+    ty=st.floats(-5e4, 5e4),
+    tz=st.floats(-3e3, 3e3),
+)
+def test_predicted_sigma_is_invariant_to_moving_the_whole_field(yaw, tx_, ty, tz):
+    net = read_network(config_path("wmps/table1_roof_network.yaml"))
+    body = read_body(config_path("wmps/table3_body.yaml"))
+    R = R_from_euler_zyx(0.0, 0.0, yaw)
+    t = np.array([tx_, ty, tz])
+    pts = np.array([[14000.0, 12000.0, 1500.0], [25000.0, 20000.0, 800.0]])
+    a = L.accuracy_map(net, pts, body=body)
+    moved = _moved_network(net, R, t)
+    b = L.accuracy_map(moved, pts @ R.T + t, body=body, R_body2gcs=R)
+    np.testing.assert_array_equal(a.n_tx, b.n_tx)
+    np.testing.assert_allclose(b.point_sigma_mm, a.point_sigma_mm, rtol=1e-6)
+    np.testing.assert_allclose(b.pose_pos_sigma_mm, a.pose_pos_sigma_mm, rtol=1e-6)
+    np.testing.assert_allclose(b.pose_rot_sigma_rad, a.pose_rot_sigma_rad, rtol=1e-6)
