@@ -114,6 +114,19 @@ def test_missing_sync_is_bridged_and_counted():
     np.testing.assert_allclose(np.sort(hits.sync_s), [0.2, 0.3], atol=1e-12)
 
 
+def test_hit_inside_a_coverage_gap_is_dropped_not_timed_by_the_gap():
+    """The receiver lost the transmitter for 2.2 s: the literal rule would divide by 2.2 s."""
+    net = _one_tx_network(speed=10.0)
+    syncs = [0.0, 0.1, 0.2, 2.4, 2.5, 2.6]
+    rows = [(s, 0, KIND_SYNC) for s in syncs]
+    rows += [(0.15, 0, KIND_PLANE1), (0.25, 0, KIND_PLANE1), (2.45, 0, KIND_PLANE2)]
+    hits = hits_from_events(_table(rows), net)
+    assert hits.dropped["sync_gap"] == 1
+    np.testing.assert_allclose(hits.times_s, [0.15, 2.45])
+    np.testing.assert_allclose(hits.theta_rad, [np.pi, np.pi], atol=1e-9)
+    np.testing.assert_allclose(hits.period_s, [0.1, 0.1], atol=1e-12)
+
+
 def test_hit_long_after_the_last_sync_is_dropped():
     net = _one_tx_network(speed=10.0)
     rows = [(0.0, 0, KIND_SYNC), (0.1, 0, KIND_SYNC), (0.35, 0, KIND_PLANE1)]

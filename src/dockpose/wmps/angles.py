@@ -13,12 +13,17 @@ Two situations the rule does not cover are handled, counted and reported
   has no angle: it is dropped, reason ``"no_sync_before"`` (or
   ``"no_sync_from_transmitter"`` when that receiver never saw a sync of that
   transmitter at all);
-* a missing sync (``s1 - s0`` within 10 % of a whole number ``n >= 2`` of the
-  group's median sync interval) is bridged by dividing the interval into ``n``
-  equal revolutions (the speed wander is ~0.1 %, so no real interval is
-  mistaken for one); such hits are counted in ``n_bridged``.  A hit more
-  than one revolution after the last sync, with no later sync, is dropped,
-  reason ``"beyond_last_sync"``.
+* a missing sync (``s1 - s0`` within 10 % of a revolution of a whole number
+  ``2 <= n <= MAX_BRIDGED_REVOLUTIONS`` of the group's median sync interval)
+  is bridged by dividing the interval into ``n`` equal revolutions (the speed
+  wander is ~0.1 %, so no real interval is mistaken for one); such hits are
+  counted in ``n_bridged``.  A hit more than one revolution after the last
+  sync, with no later sync, is dropped, reason ``"beyond_last_sync"``;
+* a hit inside a longer sync gap (about two or more revolutions that are not a
+  bridgeable whole number of them: the receiver left the transmitter's
+  coverage and came back, so the syncs between were never seen) cannot be
+  timed to the head: the literal rule would divide by the whole gap.  It is
+  dropped, reason ``"sync_gap"``.
 
 On data without missing syncs this is exactly the spec rule.
 """
@@ -33,7 +38,8 @@ from dockpose.wmps.network import Network
 from dockpose.wmps.observations import KIND_PLANE1, KIND_SYNC, EventTable, Hits
 from dockpose.wmps.transmitter import TWO_PI
 
-DROP_REASONS = ("no_sync_from_transmitter", "no_sync_before", "beyond_last_sync")
+DROP_REASONS = ("no_sync_from_transmitter", "no_sync_before", "beyond_last_sync", "sync_gap")
+MAX_BRIDGED_REVOLUTIONS = 4  # longest sync gap (in revolutions) whose hits are still timed
 
 
 @dataclass(frozen=True)
@@ -128,15 +134,18 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         period = np.where(has_next, s1 - s0, prev_period)
         ratio = period / ref
         n_rev = np.rint(ratio)
+        whole = np.abs(ratio - n_rev) < 0.1
+        # a long gap (coverage lost and regained): no reliable head angle
+        gap = (ratio > 1.9) & ~(whole & (n_rev <= MAX_BRIDGED_REVOLUTIONS))
         # a missing sync: the interval is close to a whole number (>= 2) of revolutions
-        n_rev = np.where((n_rev >= 2) & (np.abs(ratio - n_rev) < 0.1), n_rev, 1.0)
+        n_rev = np.where((n_rev >= 2) & whole & ~gap, n_rev, 1.0)
         period = period / n_rev
         phase = (th_t - s0) / period
         n_skip = np.floor(phase)
         beyond = ~has_next & (n_skip >= 1)
         bridged = (n_rev > 1) | (n_skip >= 1)
         phase -= n_skip
-        ok = ~before & ~beyond
+        ok = ~before & ~beyond & ~gap
         n_bridged += int(np.count_nonzero(bridged & ok))
         theta[hs] = np.where(ok, TWO_PI * phase, np.nan)
         sync_s[hs] = s0 + n_skip * period
@@ -144,6 +153,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         r = np.full(len(th_t), -1, np.int8)
         r[before] = 1
         r[beyond & ~before] = 2
+        r[gap & ~before & ~beyond] = 3
         reason[hs] = r
 
     keep = reason < 0
