@@ -239,3 +239,36 @@ def test_cli_network_simulate_and_calibrate(tmp_path, capsys):
         main(args[:-2] + ["--anchor", "T42", "--out", str(out)])
     assert exc.value.code == 1
     assert "anchor" in capsys.readouterr().err
+
+
+def _with_disturbed_planes(net, rng):
+    from scipy.spatial.transform import Rotation
+
+    from dockpose.wmps.network import Network
+    from dockpose.wmps.transmitter import Transmitter
+
+    txs = []
+    for t in net:
+        P = t.planes_lcs.copy()
+        # plane 1 keeps containing the LCS X axis (the LCS definition): tilt about X only
+        P[0, :3] = Rotation.from_rotvec([np.deg2rad(0.05) * rng.normal(), 0, 0]).apply(P[0, :3])
+        P[1, :3] = Rotation.from_rotvec(rng.normal(0, np.deg2rad(0.05), 3)).apply(P[1, :3])
+        P[1, 3] += rng.normal(0.0, 0.2)
+        txs.append(Transmitter(t.id, t.speed_rev_s, P, t.R_lcs2gcs, t.p_lcs_in_gcs_mm, t.kind))
+    return Network(txs)
+
+
+def test_network_refines_plane_coefficients(table1, rng):
+    true = _with_disturbed_planes(NC.perturbed_network(table1, rng, 20.0, 0.2, keep="T1"), rng)
+    obs, _ = _bar_obs(true, 200, rng, sigma_arcsec=0.0)
+    Ja, Jn = NC.calibrate_network(obs, table1, BAR, refine_planes=True, _check_jacobian=True)
+    np.testing.assert_allclose(Ja, Jn, rtol=1e-5, atol=1e-6 * np.abs(Jn).max())
+    cal = NC.calibrate_network(obs, table1, BAR, refine_planes=True)
+    assert cal.chi2_per_dof < 1e-8
+    for est, tx in zip(cal.network, true, strict=True):
+        np.testing.assert_allclose(est.planes_lcs, tx.planes_lcs, atol=1e-7)
+        np.testing.assert_allclose(est.p_lcs_in_gcs_mm, tx.p_lcs_in_gcs_mm, atol=1e-5)
+    assert cal.sigmas["T2"]["plane2_d_mm"] > 0
+    # with the planes kept at their nominal values the fit cannot match the data
+    fixed = NC.calibrate_network(obs, table1, BAR)
+    assert fixed.chi2_per_dof > 100.0

@@ -143,11 +143,12 @@ def network():
 @click.option("--angle-sigma-arcsec", type=float, default=2.0, show_default=True)
 @click.option("--bar-sigma-mm", type=float, default=0.005, show_default=True)
 @click.option("--max-point-sigma-mm", type=float, default=0.5, show_default=True)
+@click.option("--refine-planes", is_flag=True, help="Also estimate the plane coefficients.")
 @click.option("--skip-bad-rows", is_flag=True, help="Skip (and count) bad event rows.")
 @click.option("--out", "out_path", required=True, type=click.Path(), help="Network YAML to write.")
 def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor, gap_s,
-                      angle_sigma_arcsec, bar_sigma_mm, max_point_sigma_mm, skip_bad_rows,
-                      out_path):  # fmt: skip
+                      angle_sigma_arcsec, bar_sigma_mm, max_point_sigma_mm, refine_planes,
+                      skip_bad_rows, out_path):  # fmt: skip
     """Estimate every transmitter's pose from scale-bar events; writes sigmas too."""
     from dockpose.errors import InputError
     from dockpose.io.wmps_files import read_body, read_events, read_network, write_network
@@ -177,6 +178,7 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
             sigma_theta_rad=angle_sigma_arcsec * ARCSEC,
             sigma_bar_mm=bar_sigma_mm,
             max_point_sigma_mm=max_point_sigma_mm,
+            refine_planes=refine_planes,
         )
     except KeyError as exc:
         raise InputError(str(exc), source=str(network_path)) from None
@@ -202,6 +204,13 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
             f"  {t.id}: position sigma [{sp[0]:.3f}, {sp[1]:.3f}, {sp[2]:.3f}] mm, "
             f"rotation sigma [{sr[0] * 3600:.1f}, {sr[1] * 3600:.1f}, {sr[2] * 3600:.1f}] arcsec"
         )
+        if refine_planes:
+            sg = cal.sigmas[t.id]
+            click.echo(
+                f"      planes: plane 1 tilt sigma {sg['plane1_tilt_deg'] * 3600:.2f} arcsec, "
+                f"plane 2 normal sigma {max(sg['plane2_normal_deg']) * 3600:.2f} arcsec, "
+                f"plane 2 d sigma {sg['plane2_d_mm'] * 1000:.1f} um"
+            )
     click.echo(f"wrote {out_path}")
 
 

@@ -22,7 +22,9 @@ recomputed at the first solution and the problem solved again (two passes).
 We first used ``scipy.optimize.least_squares`` on the same sparse Jacobian:
 with ``lsmr`` it did not reach its tolerances in 100 evaluations, with the
 exact solver it took about 10x longer than this.  The plane coefficients in
-the LCS (factory calibration) are kept fixed.
+the LCS (factory calibration) are kept fixed unless ``refine_planes``: then
+plane 1's tilt (it keeps containing the LCS X axis, which with the origin on it
+defines the LCS), plane 2's normal and its ``d`` are estimated too.
 
 Because a receiver fixed by few transmitters with the wrong (nominal) network
 can start metres off, the adjustment is staged (see :func:`calibrate_network`).
@@ -279,6 +281,7 @@ def _bundle(
     sigma_bar_mm,
     max_iter,
     check_jacobian=False,
+    refine_planes=False,
 ):
     """One bundle adjustment over the given stations, starting at (R0, p0, X0).
 
@@ -302,7 +305,9 @@ def _bundle(
     H = len(hs)
     col_of_tx = -np.ones(K, dtype=int)
     col_of_tx[free] = 6 * np.arange(len(free))
-    na = 6 * len(free)
+    na_pose = 6 * len(free)
+    # plane parameters (all transmitters): plane 1 tilt; plane 2 normal (2 tangents), d
+    na = na_pose + (4 * K if refine_planes else 0)
     nb = 3 * M
     n_par = na + nb * Su
     pts_col = na + 3 * (hs * M + hm)
@@ -310,31 +315,48 @@ def _bundle(
     pb_ = np.tile(ib, Su)
     Lr = np.tile(L, Su)
     n_bar = len(sa)
-    pl = planes[hk, hi]
-    c, s_ = np.cos(hth), np.sin(hth)
-    n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s_, pl[:, 0] * s_ + pl[:, 1] * c, pl[:, 2]], axis=1)
-    d_l = pl[:, 3]
+    c_th, s_th = np.cos(hth), np.sin(hth)
 
-    def geometry(R, p, X):
+    def head_planes(P):
+        pl = P[hk, hi]
+        n_l = np.stack(
+            [pl[:, 0] * c_th - pl[:, 1] * s_th, pl[:, 0] * s_th + pl[:, 1] * c_th, pl[:, 2]],
+            axis=1,
+        )
+        return n_l, pl[:, 3]
+
+    def tangents(P):
+        """Unit tangents of each plane's normal used by the plane parameters, (K, 3, 3)."""
+        n1, n2 = P[:, 0, :3], P[:, 1, :3]
+        t1 = np.stack([np.zeros(K), n1[:, 2], -n1[:, 1]], axis=1)  # keeps a = 0 (X in plane 1)
+        t1 /= np.linalg.norm(t1, axis=1)[:, None]
+        helper = np.where(np.abs(n2[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+        e1 = np.cross(n2, helper)
+        e1 /= np.linalg.norm(e1, axis=1)[:, None]
+        e2 = np.cross(n2, e1)
+        return np.stack([t1, e1, e2], axis=1)
+
+    def geometry(R, p, X, P):
+        n_l, d_l = head_planes(P)
         n_g = np.einsum("hij,hj->hi", R[hk], n_l)
         v = X[hs, hm] - p[hk]
-        return n_g, v
+        return n_g, v, d_l
 
-    def weights(R, p, X):
-        n_g, v = geometry(R, p, X)
+    def weights(R, p, X, P):
+        n_g, v, _ = geometry(R, p, X, P)
         lev = np.abs(np.einsum("hi,hi->h", np.cross(R[hk][:, :, 2], n_g), v))
         return 1.0 / (hsig * np.maximum(lev, _LEVER_FLOOR_MM))
 
-    def residuals(R, p, X, w):
-        n_g, v = geometry(R, p, X)
+    def residuals(R, p, X, P, w):
+        n_g, v, d_l = geometry(R, p, X, P)
         r_pl = (np.einsum("hi,hi->h", n_g, v) + d_l) * w
         dX = X[sa, pa] - X[sa, pb_]
         r_bar = (np.linalg.norm(dX, axis=1) - Lr) / sigma_bar_mm
         return np.concatenate([r_pl, r_bar])
 
-    def jacobian(R, p, X, w):
-        """d r / d (omega, dp of free transmitters; X), at zero increment."""
-        n_g, v = geometry(R, p, X)
+    def jacobian(R, p, X, P, w):
+        """d r / d (omega, dp of free transmitters; planes; X), at zero increment."""
+        n_g, v, _ = geometry(R, p, X, P)
         rows, cols, vals = [], [], []
         hr = np.arange(H)
         ctx = col_of_tx[hk]
@@ -344,6 +366,27 @@ def _bundle(
             rows += [hr[ok], hr[ok], hr]
             cols += [ctx[ok] + j, ctx[ok] + 3 + j, pts_col + j]
             vals += [dom[ok, j], -n_g[ok, j] * w[ok], n_g[:, j] * w]
+        if refine_planes:
+            # r = n0 . (Rz(theta)^T R^T v) + d: derivative along the normal's tangents
+            vl = np.einsum("hji,hj->hi", R[hk], v)  # R^T v
+            u_h = np.stack(
+                [c_th * vl[:, 0] + s_th * vl[:, 1], -s_th * vl[:, 0] + c_th * vl[:, 1], vl[:, 2]],
+                axis=1,
+            )
+            T = tangents(P)
+            base = na_pose + 4 * hk
+            one = hi == 0
+            two = ~one
+            rows += [hr[one]]
+            cols += [base[one]]
+            vals += [np.einsum("hi,hi->h", u_h[one], T[hk[one], 0]) * w[one]]
+            for j in (1, 2):
+                rows += [hr[two]]
+                cols += [base[two] + j]
+                vals += [np.einsum("hi,hi->h", u_h[two], T[hk[two], j]) * w[two]]
+            rows += [hr[two]]
+            cols += [base[two] + 3]
+            vals += [w[two]]
         dX = X[sa, pa] - X[sa, pb_]
         u = dX / np.linalg.norm(dX, axis=1)[:, None] / sigma_bar_mm
         br = H + np.arange(n_bar)
@@ -358,13 +401,22 @@ def _bundle(
             shape=(H + n_bar, n_par),
         )
 
-    def apply(R, p, X, step):
+    def apply(R, p, X, P, step):
         R, p = R.copy(), p.copy()
-        q = step[:na].reshape(-1, 6)
+        q = step[:na_pose].reshape(-1, 6)
         if len(free):
             R[free] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ R[free]
             p[free] = p[free] + q[:, 3:]
-        return R, p, X + step[na:].reshape(Su, M, 3)
+        if refine_planes:
+            T = tangents(P)
+            dq = step[na_pose:na].reshape(K, 4)
+            P = P.copy()
+            n1 = P[:, 0, :3] + dq[:, :1] * T[:, 0]
+            n2 = P[:, 1, :3] + dq[:, 1:2] * T[:, 1] + dq[:, 2:3] * T[:, 2]
+            P[:, 0, :3] = n1 / np.linalg.norm(n1, axis=1)[:, None]
+            P[:, 1, :3] = n2 / np.linalg.norm(n2, axis=1)[:, None]
+            P[:, 1, 3] += dq[:, 3]
+        return R, p, X + step[na:].reshape(Su, M, 3), P
 
     def normal_blocks(J, r):
         JtJ = (J.T @ J).tocsr()
@@ -384,26 +436,26 @@ def _bundle(
         Sm = U + lam * np.diag(np.diag(U)) - np.einsum("asj,bsj->ab", WV, W.reshape(na, Su, nb))
         return Sm, WV, Vinv
 
-    R, p, X = R0.copy(), p0.copy(), X0[stations].copy()
-    w = weights(R, p, X)
+    state = (R0.copy(), p0.copy(), X0[stations].copy(), np.array(planes, dtype=float))
+    w = weights(*state)
     if check_jacobian:  # testing aid: analytic vs central differences at the start
-        Ja = jacobian(R, p, X, w).toarray()
+        Ja = jacobian(*state, w).toarray()
         Jn = np.zeros_like(Ja)
         for j in range(n_par):
             e = np.zeros(n_par)
             e[j] = 1e-6 if j < na else 1e-3
-            Jn[:, j] = (residuals(*apply(R, p, X, e), w) - residuals(*apply(R, p, X, -e), w)) / (
-                2 * e[j]
-            )
+            rp = residuals(*apply(*state, e), w)
+            rm = residuals(*apply(*state, -e), w)
+            Jn[:, j] = (rp - rm) / (2 * e[j])
         return Ja, Jn
     n_it = 0
     for _pass in range(2):  # the second pass re-weights at the first solution
-        r = residuals(R, p, X, w)
+        r = residuals(*state, w)
         cost = float(r @ r)
         lam = 1e-4
         for _ in range(max_iter):
             n_it += 1
-            J = jacobian(R, p, X, w)
+            J = jacobian(*state, w)
             U, W, V, g = normal_blocks(J, r)
             ga, gb = g[:na], g[na:].reshape(Su, nb)
             improved = False
@@ -418,11 +470,11 @@ def _bundle(
                 wda = np.einsum("asi,a->si", W.reshape(na, Su, nb), da)
                 db = -np.einsum("sij,sj->si", Vinv, gb + wda)
                 step = np.concatenate([da, db.ravel()])
-                cand = apply(R, p, X, step)
+                cand = apply(*state, step)
                 r_new = residuals(*cand, w)
                 c_new = float(r_new @ r_new)
                 if c_new < cost:
-                    R, p, X = cand
+                    state = cand
                     rel = (cost - c_new) / max(cost, 1e-300)
                     r, cost = r_new, c_new
                     lam = max(lam / 5.0, 1e-12)
@@ -431,25 +483,28 @@ def _bundle(
                 lam *= 5.0
             if not improved or rel < 1e-12:
                 break
-        w = weights(R, p, X)
-    r = residuals(R, p, X, w)
-    J = jacobian(R, p, X, w)
+        w = weights(*state)
+    r = residuals(*state, w)
+    J = jacobian(*state, w)
     U, W, V, _ = normal_blocks(J, r)
     Sm, _, _ = schur(U, W, V, 0.0)
     try:
-        cov_tx = np.linalg.inv(Sm) if na else np.zeros((0, 0))
+        cov_a = np.linalg.inv(Sm) if na else np.zeros((0, 0))
     except np.linalg.LinAlgError:
         raise SolveError(_SINGULAR) from None
+    R, p, X, P = state
     return dict(
         R=R,
         p=p,
         X=X,
+        planes=P,
         r=r,
         w=w,
         H=H,
-        n_tx_par=na,
+        n_tx_par=na_pose,
         n_par=n_par,
-        cov_tx=cov_tx,
+        cov_tx=cov_a[:na_pose, :na_pose],
+        cov_planes=cov_a[na_pose:, na_pose:],
         col_of_tx=col_of_tx,
         nfev=n_it,
         n_hits=int(obs.n_hits[hsel].sum()),
@@ -468,6 +523,7 @@ def calibrate_network(
     max_point_sigma_mm: float = 0.5,
     bar_tolerance_mm: float = 1.0,
     max_stages: int = 6,
+    refine_planes: bool = False,
     _check_jacobian: bool = False,
 ) -> NetworkCalibration:
     """Transmitter poses from scale-bar observations (bundle adjustment).
@@ -485,8 +541,8 @@ def calibrate_network(
     ----------
     obs : BarObservations
     nominal : Network
-        Plane coefficients (kept) and approximate poses (initial values; the
-        anchor's pose is kept exactly).
+        Plane coefficients (kept unless ``refine_planes``) and approximate
+        poses (initial values; the anchor's pose is kept exactly).
     bar : Body
         Bar receivers in the bar frame; their pairwise distances are the bar
         lengths.
@@ -507,6 +563,12 @@ def calibrate_network(
     bar_tolerance_mm : float
         Bar-length agreement of the starts that ends the staging.
     max_stages : int
+    refine_planes : bool
+        Also estimate each transmitter's plane coefficients in its LCS (final
+        stage only): plane 1's tilt (it keeps containing the LCS X axis and
+        origin, the LCS definition), plane 2's normal (2) and ``d``; their
+        1-sigma go into ``sigmas`` (``plane1_tilt_deg``, ``plane2_normal_deg``,
+        ``plane2_d_mm``).
 
     Returns
     -------
@@ -564,11 +626,14 @@ def calibrate_network(
                 raise SolveError(f"transmitter(s) {missing} seen at no usable bar station")
             stations = np.flatnonzero(usable)
         if _check_jacobian:
-            return _bundle(obs, stations, R, p, planes, X0, free, *args, check_jacobian=True)
+            return _bundle(obs, stations, R, p, planes, X0, free, *args, True, refine_planes)
         budget = max_nfev if last else min(max_nfev, 8)  # early stages only improve starts
-        out = _bundle(obs, stations, R, p, planes, X0, free, ia, ib, L, *args[3:5], budget)
+        out = _bundle(
+            obs, stations, R, p, planes, X0, free, ia, ib, L, *args[3:5], budget,
+            False, refine_planes,
+        )  # fmt: skip
         nfev += out["nfev"]
-        R, p = out["R"], out["p"]
+        R, p, planes = out["R"], out["p"], out["planes"]
         if last:
             break
     r, H = out["r"], out["H"]
@@ -582,7 +647,7 @@ def calibrate_network(
             Transmitter(
                 id=t.id,
                 speed_rev_s=t.speed_rev_s,
-                planes_lcs=t.planes_lcs,
+                planes_lcs=out["planes"][k],
                 R_lcs2gcs=R[k],
                 p_lcs_in_gcs_mm=p[k],
                 kind=t.kind,
@@ -598,6 +663,11 @@ def calibrate_network(
                 "position_mm": [float(v) for v in d[3:]],
                 "rotation_deg": [float(v) for v in np.rad2deg(d[:3])],
             }
+        if refine_planes:
+            dq = np.sqrt(np.clip(np.diag(out["cov_planes"])[4 * k : 4 * k + 4], 0.0, None))
+            sigmas[t.id]["plane1_tilt_deg"] = float(np.rad2deg(dq[0]))
+            sigmas[t.id]["plane2_normal_deg"] = [float(v) for v in np.rad2deg(dq[1:3])]
+            sigmas[t.id]["plane2_d_mm"] = float(dq[3])
     pts = np.full((obs.n_stations, M, 3), np.nan)
     pts[stations] = out["X"]
     return NetworkCalibration(
