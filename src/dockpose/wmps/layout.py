@@ -811,7 +811,7 @@ def optimise_layout(
     problem : LayoutProblem
     body : Body, optional
         Optimise the pose uncertainty of this body (else a single receiver's).
-    objective : "worst" or "p<percentile>"-style via ``percentile``
+    objective : {"worst", "percentile"}
         ``"worst"``: the largest value over the grid; ``"percentile"``: the
         ``percentile``-th value.
     grid_spacing_mm : float
