@@ -72,7 +72,8 @@ def test_solve_noise_free_is_exact(exact_dir, tmp_path, capsys):
 def test_solve_noisy_columns_and_accuracy(sim_dir, tmp_path, capsys, method):
     out, tum = tmp_path / "poses.csv", tmp_path / "poses.tum"
     code, text, err = run(
-        _args(sim_dir) + ["--out", str(out), "--tum", str(tum), "--method", method, "--rate", "20"],
+        _args(sim_dir)
+        + ["--out", str(out), "--tum", str(tum), "--sync", "none", "--method", method],
         capsys,
     )
     assert code == 0, err
@@ -94,6 +95,40 @@ def test_solve_noisy_columns_and_accuracy(sim_dir, tmp_path, capsys, method):
     t, xyz_mm, q = read_tum(tum)
     assert len(t) == ok.sum()
     np.testing.assert_allclose(xyz_mm, table.xyz_euler_deg[ok, :3], atol=1e-3)
+
+
+@pytest.mark.parametrize("latency", [None, "0"])
+def test_solve_default_motion_columns_and_honest_sd(sim_dir, tmp_path, capsys, latency):
+    out = tmp_path / "poses.csv"
+    extra = [] if latency is None else ["--latency", latency]
+    code, text, err = run(_args(sim_dir) + ["--out", str(out)] + extra, capsys)
+    assert code == 0, err
+    assert "sync motion" in text and "bad rows skipped" in text
+    assert ("smoothing" in text) == (latency is None)
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[8:22] == [
+        "qw", "qx", "qy", "qz", "rms_mm", "n_constraints", "n_receivers", "n_transmitters",
+        "sd_x_mm", "sd_y_mm", "sd_z_mm", "sd_rx_deg", "sd_ry_deg", "sd_rz_deg",
+    ]  # fmt: skip
+    assert header[22:] == ["vx_mm_s", "vy_mm_s", "vz_mm_s", "wx_rad_s", "wy_rad_s", "wz_rad_s"]
+    table = read_poses(out)
+    ok = table.ok
+    assert ok.sum() >= len(table) - 2
+    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg()[0]
+    err_ = table.xyz_euler_deg[ok] - truth
+    sd = np.column_stack([table.extra[c] for c in header[16:22]])[ok]
+    assert np.all(sd > 0) and np.all(np.abs(err_) < 6 * sd)
+    # the reported sd describe the scatter: normalised errors have an RMS near 1
+    z = err_ / sd
+    assert 0.4 < np.sqrt(np.mean(z**2)) < 2.0
+    assert np.all(table.extra["n_transmitters"][ok] == 4)
+
+
+def test_method_with_motion_is_refused(sim_dir, tmp_path, capsys):
+    code, _, err = run(
+        _args(sim_dir) + ["--out", str(tmp_path / "p.csv"), "--method", "paper"], capsys
+    )
+    assert code == 1 and "--method" in err and len(err.strip().splitlines()) == 1
 
 
 def test_solve_start_end_and_lagrange(sim_dir, tmp_path, capsys):

@@ -80,9 +80,14 @@ def write_motion_poses(hits, network, body, nodes, out_path, latency_s=None, tum
         X[ok, :3] = s.t_mm[ok]
         X[ok, 3:] = np.rad2deg(euler_zyx_from_R(s.R[ok])).reshape(-1, 3)
         q[ok] = quat_wxyz_from_R(s.R[ok]).reshape(-1, 4)
+    sd = s.sd_user()
     extra = {"qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3]}
     extra["rms_mm"] = s.residual_rms_mm
     extra["n_constraints"] = s.n_constraints
+    extra["n_receivers"] = s.n_receivers
+    extra["n_transmitters"] = s.n_transmitters
+    for j, name in enumerate(("x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg")):
+        extra["sd_" + name] = sd[:, j]
     for j, name in enumerate(("vx_mm_s", "vy_mm_s", "vz_mm_s")):
         extra[name] = np.where(ok, s.v_mm_s[:, j], np.nan)
     for j, name in enumerate(("wx_rad_s", "wy_rad_s", "wz_rad_s")):

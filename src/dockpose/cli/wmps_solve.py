@@ -169,9 +169,9 @@ def _drop_text(hits, report) -> str:
 @click.option(
     "--method",
     type=click.Choice(["manifold", "paper"]),
-    default="manifold",
-    show_default=True,
-    help="Refinement: LM on SO(3) x R^3, or the paper's 12 unknowns + orthogonality penalty.",
+    default=None,
+    help="Single-epoch refinement for --sync none/lagrange1/lagrange2: LM on SO(3) x R^3 "
+    "(manifold, the default) or the paper's 12 unknowns + orthogonality penalty.",
 )
 @click.option(
     "--tum",
@@ -183,15 +183,20 @@ def _drop_text(hits, report) -> str:
 @click.option(
     "--sync",
     type=click.Choice(["none", "lagrange1", "lagrange2", "motion"]),
-    default="none",
+    default="motion",
     show_default=True,
-    help="Transmitter synchronisation: none = latest revolution taken as simultaneous.",
+    help=(
+        "Transmitter synchronisation: motion = pose + twist from every hit at its own time "
+        "(default); lagrange1/2 = the paper's angle re-timing; none = latest revolution "
+        "taken as simultaneous."
+    ),
 )
 @click.option(
     "--latency",
     type=float,
     default=None,
-    help="--sync motion only: causal look-ahead, s (default: smoothing).",
+    help="--sync motion only: real-time path with this look-ahead, s (0 = causal); "
+    "default: smoothing (window centred on the node, latency 0.25 s).",
 )
 def solve(
     network_path,
@@ -223,12 +228,22 @@ def solve(
     if sync == "motion":  # pose + twist per node (dockpose.wmps.motion)
         from dockpose.cli.experiment_wmps import write_motion_poses
 
+        if method is not None:
+            raise InputError(
+                "--method chooses the single-epoch solver of --sync none/lagrange1/lagrange2; "
+                "--sync motion fits pose + twist over a window instead",
+                key="--method",
+            )
         network, body, events, report, hits = _load(
             network_path, body_path, events_path, skip_bad_rows
         )
         nodes = _nodes(events, network, rate, start, end)
-        click.echo(write_motion_poses(hits, network, body, nodes, out_path, latency, tum_path))
+        text = write_motion_poses(hits, network, body, nodes, out_path, latency, tum_path)
+        click.echo(f"{text}; {_drop_text(hits, report)}")
         return
+    if latency is not None:
+        raise InputError("--latency applies to --sync motion only", key="--latency")
+    method = method or "manifold"
     builder = None
     if sync in ("lagrange1", "lagrange2"):
         from dockpose.wmps.sync import constraints_lagrange

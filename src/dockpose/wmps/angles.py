@@ -6,7 +6,7 @@ the last sync of the same transmitter seen by the same receiver at or before
 ``t`` and ``s1`` the next one; without a next sync the period before ``s0`` is
 used; without either, the transmitter's nominal speed.
 
-Two situations the rule does not cover are handled, counted and reported
+Three situations the rule does not cover are handled, counted and reported
 (never silently):
 
 * a hit with no sync at or before it (from that transmitter, for that receiver)
@@ -108,6 +108,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
     sync_s = np.full(H, np.nan)
     period_s = np.full(H, np.nan)
     reason = np.full(H, -1, np.int8)
+    closed = np.zeros(H, dtype=bool)
     n_bridged = 0
 
     h_keys, h_start = np.unique(h_sorted_key, return_index=True)
@@ -150,6 +151,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         theta[hs] = np.where(ok, TWO_PI * phase, np.nan)
         sync_s[hs] = s0 + n_skip * period
         period_s[hs] = period
+        closed[hs] = has_next
         r = np.full(len(th_t), -1, np.int8)
         r[before] = 1
         r[beyond & ~before] = 2
@@ -175,6 +177,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         period_s=period_s[keep][order],
         receiver_ids=events.receiver_ids,
         transmitter_ids=events.transmitter_ids,
+        period_closed=closed[keep][order],
         dropped=dropped,
         dropped_event_index=np.sort(h_sorted_rows[~keep]),
         n_bridged=n_bridged,

@@ -26,7 +26,7 @@ points are fitted to those locations (Kabsch, through scipy's
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -70,6 +70,9 @@ class NodeFit:
         from the residual scatter and the Jacobian.
     status : str
     iterations : int
+    cov6 : ndarray, shape (6, 6)
+        Covariance of the node pose, same parameters as ``std6`` (the twist
+        marginalised out); NaN when it cannot be computed.
     """
 
     pose: Pose | None
@@ -82,6 +85,7 @@ class NodeFit:
     std6: np.ndarray
     status: str
     iterations: int = 0
+    cov6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
 
 
 def _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model):
@@ -226,8 +230,10 @@ def fit_node(
     sigma2 = cost / dof
     try:
         cov = np.linalg.inv(J.T @ J) * sigma2
-        std6 = np.sqrt(np.clip(np.diag(cov)[:6], 0, None))
+        cov6 = cov[:6, :6].copy()
+        std6 = np.sqrt(np.clip(np.diag(cov6), 0, None))
     except np.linalg.LinAlgError:
+        cov6 = np.full((6, 6), np.nan)
         std6 = np.full(6, np.nan)
     full = np.zeros(18)
     full[:npar] = params
@@ -244,6 +250,7 @@ def fit_node(
         std6,
         status,
         it,
+        cov6,
     )
 
 
@@ -394,10 +401,32 @@ class MotionSeries:
     max_lookahead_s: float
     n_hits_rejected: int = 0
     mean_source_time_s: np.ndarray | None = None
+    cov6: np.ndarray | None = None
+    n_receivers: np.ndarray | None = None
+    n_transmitters: np.ndarray | None = None
 
     @property
     def ok(self) -> np.ndarray:
         return np.array([s == STATUS_OK for s in self.status], dtype=bool)
+
+    def sd_user(self) -> np.ndarray:
+        """1-sigma of ``[x, y, z (mm), rx, ry, rz (deg)]`` per node, shape (K, 6); NaN if unsolved.
+
+        From ``cov6`` (left rotation perturbation, position) through the
+        Jacobian of the paper's Euler angles
+        (:func:`dockpose.wmps.solve.cov_user_from_tangent`).
+        """
+        from dockpose.geometry.rotations import euler_zyx_from_R
+        from dockpose.wmps.solve import cov_user_from_tangent
+
+        out = np.full((len(self.times_s), 6), np.nan)
+        ok = self.ok
+        if self.cov6 is None or not ok.any():
+            return out
+        eul = euler_zyx_from_R(self.R[ok]).reshape(-1, 3)
+        C = cov_user_from_tangent(self.cov6[ok], eul)
+        out[ok] = np.sqrt(np.maximum(np.diagonal(C, axis1=-2, axis2=-1), 0.0))
+        return out
 
     def pose(self, k: int) -> Pose:
         return Pose(self.R[k], self.t_mm[k])
@@ -442,7 +471,10 @@ def fit_constraints(
     vel = np.full((K, 3), np.nan)
     rms = np.full(K, np.nan)
     ncon = np.zeros(K, dtype=int)
+    nrx = np.zeros(K, dtype=int)
+    ntx = np.zeros(K, dtype=int)
     std = np.full((K, 6), np.nan)
+    cov = np.full((K, 6, 6), np.nan)
     status = []
     prev: NodeFit | None = None
     prev_t = None
@@ -454,6 +486,8 @@ def fit_constraints(
         dt = constraints.dt_s[sl]
         x_b = x_all[rx]
         ncon[k] = len(rx)
+        nrx[k] = len(np.unique(rx))
+        ntx[k] = len(np.unique(tx_i[sl]))
         wkw = {}
         if weighted and constraints.axis_gcs is not None and len(rx):
             sweep = np.cross(constraints.axis_gcs[sl], planes[:, :3])
@@ -505,6 +539,7 @@ def fit_constraints(
             vel[k] = fit.v_mm_s
             rms[k] = fit.residual_rms_mm
             std[k] = fit.std6
+            cov[k] = fit.cov6
             prev, prev_t = fit, constraints.node_times_s[k]
         else:
             prev, prev_t = None, None
@@ -529,6 +564,9 @@ def fit_constraints(
         model=model,
         latency_s=constraints.latency_s,
         max_lookahead_s=constraints.max_lookahead_s(),
+        cov6=cov,
+        n_receivers=nrx,
+        n_transmitters=ntx,
     )
 
 
@@ -628,7 +666,13 @@ def measure_synced(
 
 
 def usable_hits(hits: Hits, network: Network, max_period_error: float = 0.05) -> np.ndarray:
-    """Hits whose revolution period is within ``max_period_error`` of nominal; (H,) bool.
+    """Hits whose revolution closed and whose period is within ``max_period_error`` of nominal.
+
+    Returns an (H,) bool array.  A hit whose closing sync was not seen (the
+    last revolution of a receiver's data) has its angle from the spec's
+    fallback period, off by the revolution-to-revolution speed change -- tens
+    of arcsec against the 2 arcsec noise -- so it is not used; in the causal
+    path such a hit is not yet available anyway (its closing sync is awaited).
 
     The spec's angle rule divides by ``s1 - s0``; when a receiver leaves a
     transmitter's coverage just after a sync and returns much later, and the
@@ -637,4 +681,4 @@ def usable_hits(hits: Hits, network: Network, max_period_error: float = 0.05) ->
     used; their number is reported (``MotionSeries.n_hits_rejected``).
     """
     nominal = np.array([tx.period_s for tx in network.transmitters])[hits.transmitter_index]
-    return np.abs(hits.period_s / nominal - 1.0) <= max_period_error
+    return (np.abs(hits.period_s / nominal - 1.0) <= max_period_error) & hits.closed_mask()

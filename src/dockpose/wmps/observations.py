@@ -93,6 +93,12 @@ class Hits:
     period_s : ndarray, shape (H,)
         Revolution period used for the angle, s.
     receiver_ids, transmitter_ids : tuple of str
+    period_closed : ndarray of bool, shape (H,), or None
+        True where the revolution's closing sync ``s1`` was seen, so the
+        angle is exact under the spec's constant-speed rule; False where the
+        spec's fallback (the period before ``s0``, or the nominal speed) was
+        used -- those angles carry the revolution-to-revolution speed change
+        (tens of arcsec).  None means all closed.
     """
 
     times_s: np.ndarray
@@ -104,9 +110,16 @@ class Hits:
     period_s: np.ndarray
     receiver_ids: tuple[str, ...]
     transmitter_ids: tuple[str, ...]
+    period_closed: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.times_s)
+
+    def closed_mask(self) -> np.ndarray:
+        """``period_closed`` as a bool array (all True when not recorded), shape (H,)."""
+        if self.period_closed is None:
+            return np.ones(len(self.times_s), dtype=bool)
+        return np.asarray(self.period_closed, dtype=bool)
 
     def select(self, mask) -> Hits:
         return Hits(
@@ -119,4 +132,5 @@ class Hits:
             self.period_s[mask],
             self.receiver_ids,
             self.transmitter_ids,
+            None if self.period_closed is None else self.period_closed[mask],
         )
