@@ -256,7 +256,7 @@ def test_cli_bad_input(files, capsys):
     assert exc.value.code == 1 and "frames.csv" in capsys.readouterr().err
 
 
-def test_reprojection_check_drops_a_wrong_petal():
+def test_gross_vertex_error_is_reported_not_solved():
     from dockpose.vision.measure import _consistent_solve
     from dockpose.vision.roi import predict_rois
 
@@ -270,12 +270,6 @@ def test_reprojection_check_drops_a_wrong_petal():
     assert st == "ok" and np.isfinite(used).all()
     assert_pose_close(res.pose_obj2C, A2C, atol_mm=1e-6, atol_deg=1e-6)
     bad = truth.copy()
-    bad[2] += [3.0, -2.0]  # a wrong vertex on petal 1
-    res, used, _, st = _consistent_solve(ACT, bad, sig, CAM, params, A2C, rois)
-    assert st == "ok" and np.all(np.isnan(used[2:4])) and np.isfinite(used[[0, 1, 4, 5]]).all()
-    assert_pose_close(res.pose_obj2C, A2C, atol_mm=1e-6, atol_deg=1e-6)
-    # four vertices, one wrong: nothing to drop, reported, not solved
-    four = bad.copy()
-    four[4:] = np.nan
-    _, _, _, st = _consistent_solve(ACT, four, sig, CAM, params, A2C, rois)
+    bad[2] += [8.0, -6.0]  # a grossly wrong vertex
+    _, _, _, st = _consistent_solve(ACT, bad, sig, CAM, params, A2C, rois)
     assert st == "inconsistent_vertices"

@@ -125,11 +125,9 @@ class MeasureParams:
         ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
     min_sigma_px : float
         Floor of the vertex noise estimate given to the PnP covariance, px.
-    max_rms_px, rms_sigma_factor : float
-        A mechanism's vertex reprojection RMS above ``max(max_rms_px,
-        rms_sigma_factor * sigma_px)`` marks a wrong vertex: the petal (or, with
-        fewer than 6 vertices, the vertex) whose removal passes the check is
-        dropped, else the status is ``inconsistent_vertices``.
+    max_rms_hard_px : float
+        A mechanism whose vertex reprojection RMS exceeds this has a grossly wrong
+        vertex: status ``inconsistent_vertices``, no pose.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -154,8 +152,7 @@ class MeasureParams:
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
     min_sigma_px: float = 0.01
-    max_rms_px: float = 0.15
-    rms_sigma_factor: float = 6.0
+    max_rms_hard_px: float = 1.0
 
 
 @dataclass
@@ -586,38 +583,21 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
 
 
 def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois):
-    """PnP, then a reprojection check: drop the petal (or vertex) that spoils it.
+    """PnP, then a gross-error check of the vertex reprojection RMS.
 
     Returns ``(PnPResult, vertices used, sigma_px, status)`` with status ``"ok"``,
-    ``"pnp_failed"`` or ``"inconsistent_vertices"`` (RMS above the limit and no
-    subset of >= 4 vertices that passes).
+    ``"pnp_failed"`` or ``"inconsistent_vertices"`` (RMS above
+    ``params.max_rms_hard_px``: some vertex is grossly wrong).  Dropping the
+    worst vertex or petal instead was tried and rejected: under heavy noise or
+    blur it removed good vertices and the five or four left (coplanar) gave
+    worse poses than all six (noise sweep, 400-800 e-: max error 0.24 -> 1-4 mm).
     """
     res, used, sigma = _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois)
     if res.status != "ok":
         return res, used, sigma, "pnp_failed"
-    limit = max(params.max_rms_px, params.rms_sigma_factor * sigma)
-    if res.rms_px <= limit:
-        return res, used, sigma, "ok"
-    ok = np.isfinite(verts).all(axis=1)
-    n_found = int(ok.sum())
-    # candidates: without one petal's two vertices, else without one vertex
-    drops = [[2 * i, 2 * i + 1] for i in range(len(verts) // 2)]
-    if n_found - 2 < 4:
-        drops = [[i] for i in range(len(verts))]
-    best = None
-    for drop in drops:
-        if not ok[drop].any():
-            continue
-        trial = verts.copy()
-        trial[drop] = np.nan
-        if np.isfinite(trial).all(axis=1).sum() < 4:
-            continue
-        r, u, sg = _solve_mechanism(mechanism, trial, sig, camera, params, M2C_pred, rois)
-        if r.status == "ok" and (best is None or r.rms_px < best[0].rms_px):
-            best = (r, u, sg)
-    if best is not None and best[0].rms_px <= limit:
-        return (*best, "ok")
-    return res, used, sigma, "inconsistent_vertices"
+    if res.rms_px > params.max_rms_hard_px:
+        return res, used, sigma, "inconsistent_vertices"
+    return res, used, sigma, "ok"
 
 
 def measure_frame(
