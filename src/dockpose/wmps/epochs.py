@@ -233,7 +233,8 @@ def measure_epochs(
     Parameters
     ----------
     hits : Hits
-        Plane hits with head angles.
+        Plane hits with head angles; those whose revolution did not close
+        (``Hits.period_closed`` False) are left out.
     network, body : Network, Body
     node_times_s : array_like, shape (T,)
     method : {"manifold", "paper", "scipy"}
@@ -256,7 +257,9 @@ def measure_epochs(
     """
     nodes = np.asarray(node_times_s, dtype=float).reshape(-1)
     build = builder or latest_revolution_constraints
-    cons = build(hits, network, nodes)
+    # hits of a revolution whose closing sync was never seen carry the spec's
+    # fallback period (tens of arcsec off under speed wander): not used
+    cons = build(hits.select(hits.closed_mask()), network, nodes)
     if len(cons) and np.any(cons.dt_s != 0):
         raise ValueError(
             f"builder mode '{cons.mode}' gives constraints at their own times (dt_s != 0); "

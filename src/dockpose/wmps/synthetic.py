@@ -33,9 +33,11 @@ ARCSEC_RAD = np.pi / (180.0 * 3600.0)
 def random_planes_lcs(rng: np.random.Generator) -> np.ndarray:
     """Two calibrated planes at head angle 0 (LCS), like the paper's transmitters.
 
-    Plane 1 contains the LCS X axis (paper's LCS definition) and is tilted about
-    30 deg from the rotation axis; plane 2 is tilted similarly, turned about
-    25-35 deg about Z, and misses the origin by a fraction of a millimetre.
+    Plane 1 contains the LCS X axis (paper's LCS definition) and leans forward
+    about 30 deg from the rotation axis; plane 2 leans backward by about as
+    much (the two form a V, so the time between the hits measures elevation),
+    its fan trails plane 1's by 80-100 deg of head angle, and it misses the
+    origin by a fraction of a millimetre (see ``tools/make_builtin_configs.py``).
 
     Returns
     -------
@@ -43,9 +45,10 @@ def random_planes_lcs(rng: np.random.Generator) -> np.ndarray:
     """
     b1 = np.deg2rad(30.0 + rng.uniform(-2, 2))
     b2 = np.deg2rad(30.0 + rng.uniform(-2, 2))
-    a2 = np.deg2rad(rng.uniform(25, 35))
+    a2 = np.deg2rad(rng.uniform(80, 100))
     p1 = [0.0, -np.cos(b1), np.sin(b1), 0.0]
-    p2 = [np.cos(b2) * np.sin(a2), np.cos(b2) * np.cos(a2), np.sin(b2), rng.uniform(-0.3, 0.3)]
+    # Rz(-a2) applied to the backward-leaning normal (0, -cos b2, -sin b2)
+    p2 = [-np.cos(b2) * np.sin(a2), -np.cos(b2) * np.cos(a2), -np.sin(b2), rng.uniform(-0.3, 0.3)]
     return np.array([p1, p2])
 
 
