@@ -126,8 +126,9 @@ class MeasureParams:
     min_sigma_px : float
         Floor of the vertex noise estimate given to the PnP covariance, px.
     max_rms_hard_px : float
-        A mechanism whose vertex reprojection RMS exceeds this has a grossly wrong
-        vertex: status ``inconsistent_vertices``, no pose.
+        A mechanism whose vertex reprojection RMS exceeds this (or 6 times the
+        vertex noise estimate, if larger) has a grossly wrong vertex: status
+        ``inconsistent_vertices``, no pose.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -595,7 +596,9 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois):
     res, used, sigma = _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois)
     if res.status != "ok":
         return res, used, sigma, "pnp_failed"
-    if res.rms_px > params.max_rms_hard_px:
+    # the limit follows the vertex noise estimate (the Hough-only variant's
+    # vertices are good to a pixel or two, not to a hundredth)
+    if res.rms_px > max(params.max_rms_hard_px, 6.0 * sigma):
         return res, used, sigma, "inconsistent_vertices"
     return res, used, sigma, "ok"
 
