@@ -75,6 +75,16 @@ def test_point_sigma_agrees_with_monte_carlo(table1, rng):
     assert mc == pytest.approx(amap.point_sigma_mm[0], rel=0.15)
 
 
+def test_two_transmitters_fix_a_point_as_predicted(table1, rng):
+    # the V-shaped plane pair: a point reached by only two transmitters is determined
+    x = np.array([20000.0, 2000.0, 1500.0])
+    amap = L.accuracy_map(table1, x[None])
+    assert amap.n_tx[0] == 2
+    assert np.isfinite(amap.point_sigma_mm[0]) and amap.point_sigma_mm[0] < 0.25
+    mc = L.monte_carlo_point_sigma(table1, x, n_trials=300, rng=rng)
+    assert mc == pytest.approx(amap.point_sigma_mm[0], rel=0.15)
+
+
 def test_pose_information_matches_numeric_jacobian(table1, body, rng):
     from scipy.spatial.transform import Rotation
 
@@ -121,15 +131,19 @@ def test_table1_map_reproduces_paper_figure_4_centre(table1, body):
     amap = L.accuracy_map(table1, pts, axes, body=body)
     s = L.summarise_map(amap)
     assert s.share_covered[1] >= s.share_covered[2] >= s.share_covered[3] >= s.share_covered[4]
-    # paper: better than 0.15 mm in most of the region, worst under 0.25 mm.  In our model
-    # (plane 2 = plane 1 turned about the axis) that holds where >= 4 transmitters reach,
-    # and for most of the >= 3 zone
-    four, three = amap.n_tx >= 4, amap.n_tx >= 3
-    assert four.mean() > 0.1
-    assert np.max(amap.point_sigma_mm[four]) < 0.15
-    assert np.mean(amap.point_sigma_mm[three] < 0.15) > 0.7
+    # paper: better than 0.15 mm in most of the region, worst under 0.25 mm.  With the
+    # V-shaped plane pair two transmitters fix a receiver: it is determined exactly where
+    # >= 2 reach, mostly below 0.15 mm, almost everywhere below 0.25 mm, and >= 3
+    # transmitters are all below 0.15 mm
+    two, three = amap.n_tx >= 2, amap.n_tx >= 3
+    np.testing.assert_array_equal(np.isfinite(amap.point_sigma_mm), two)
+    assert s.share_point_determined == pytest.approx(s.share_covered[2])
+    assert np.mean(amap.point_sigma_mm[two] < 0.15) > 0.6
+    assert np.mean(amap.point_sigma_mm[two] < 0.25) > 0.98
+    assert s.point_worst_mm < 0.3
+    assert np.max(amap.point_sigma_mm[three]) < 0.15
     assert 0.05 < s.point_median_mm < 0.15
-    assert s.pose_pos_median_mm < 1.0
+    assert s.pose_pos_median_mm < 0.1
 
 
 def test_grid_points_order_and_extent():
