@@ -20,10 +20,19 @@ the paper's ``none`` run on the same raw events for comparison.
 
 Geometry: this straight 39.5 m line is the only one in the hall along which
 every receiver sees >= 2 transmitters (a coverage scan over heights, headings
-and offsets found no other); at both ends each receiver sees exactly two
-roof transmitters whose planes are within 15 deg of vertical, so the height
-(and the pitch coupled to it) is weakly determined there: the report gives the
+and offsets found no other), the paper's condition ("each receiver obtained
+signals from more than two transmitters").  The choice depends on the
+coverage model (range, cone, blind cone), not on the plane design.  With the
+V-shaped heads (plane 2 trails plane 1 by 90 deg of head angle and leans the
+other way) two transmitters locate a receiver on their own, so the two ends
+of the line, where each receiver sees exactly two, are now about as well
+determined as the middle (with the old same-leaning planes the height there
+was weakly observed, about 1 mm sd on the causal path).  The report gives the
 predicted standard deviation (``pred sd``) per phase next to the errors.
+
+Measurement path: the docking command is taken from the causal (real-time,
+latency 0) motion estimate, because the paper's tracker "adjusted itself in
+real time" from the measurement; this too is independent of the plane design.
 """
 
 from __future__ import annotations
