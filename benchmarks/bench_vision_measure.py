@@ -97,7 +97,11 @@ def main(argv=None):
 
     # ---- accuracy of the variants
     variants = (
-        ("paper: Hough lines, eq. 13", MeasureParams(subpixel=False, bias_correction=False)),
+        (
+            "paper: Hough lines, eq. 13",
+            MeasureParams(subpixel=False, bias_correction=False, seed="hough"),
+        ),
+        ("Hough seeds + sub-pixel + bias", MeasureParams(seed="hough")),
         ("+ sub-pixel edges", MeasureParams(bias_correction=False)),
         ("+ bias from commanded pose", MeasureParams(bias_correction="commanded")),
         ("+ bias from 1st PnP (2 PnPs)", MeasureParams(bias_correction="estimate")),

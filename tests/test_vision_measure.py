@@ -7,7 +7,7 @@ import pytest
 
 from dockpose.geometry.transforms import Pose
 from dockpose.vision.camera import Camera
-from dockpose.vision.correspond import ideal_px_from_camera_mm
+from dockpose.vision.correspond import ideal_px_from_camera_mm, mechanism_geometry, predict_petals
 from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
 from dockpose.vision.measure import (
     EXTRA_COLUMNS,
@@ -17,9 +17,11 @@ from dockpose.vision.measure import (
     measure_frame,
     measure_frames,
     measurement_columns,
+    track_petal_edges,
 )
 from dockpose.vision.mechanism import Mechanism, default_active, default_passive
 from dockpose.vision.render import RenderParams, render_frame, scene_poses
+from dockpose.vision.roi import camera_poses_from_commanded, predict_rois
 
 from .conftest import assert_pose_close
 
@@ -50,10 +52,11 @@ def noise_free_case():
     return img, A2A, P2A
 
 
-def test_noise_free_vertices_and_pose(noise_free_case):
+@pytest.mark.parametrize("seed", ["track", "hough"])
+def test_noise_free_vertices_and_pose(noise_free_case, seed):
     img, A2A, P2A = noise_free_case
     timings = {}
-    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, timings=timings)
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(seed=seed), timings=timings)
     assert m.status == "ok"
     assert m.active.n_vertices == 6 and m.passive.n_vertices == 6
     va, vp = _true_vertices(CAM, A2A, P2A)
@@ -62,7 +65,9 @@ def test_noise_free_vertices_and_pose(noise_free_case):
     # vertices within 0.05 px at half the paper resolution: 0.02 mm, 0.02 deg
     assert_pose_close(m.P2A, P2A, atol_mm=0.02, atol_deg=0.02)
     assert m.active.rms_px < 0.05 and m.passive.rms_px < 0.05
-    assert set(timings) <= set(STEPS) and timings["hough"] > 0
+    assert set(timings) <= set(STEPS) and timings[seed] > 0
+    if seed == "track":  # every petal tracked: no Hough fallback
+        assert timings.get("hough", 0.0) == 0.0
     std = m.std_xyz_mm_rxyz_deg()
     assert np.all(np.isfinite(std)) and np.all(std > 0)
 
@@ -273,3 +278,50 @@ def test_gross_vertex_error_is_reported_not_solved():
     bad[2] += [8.0, -6.0]  # a grossly wrong vertex
     _, _, _, st = _consistent_solve(ACT, bad, sig, CAM, params, A2C, rois)
     assert st == "inconsistent_vertices"
+
+
+def test_tracking_falls_back_to_hough(noise_free_case):
+    img, A2A, P2A = noise_free_case
+    ref = measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(seed="hough"))
+    timings = {}
+    # no side can reach a support above 1: every petal goes to the Hough path
+    prm = MeasureParams(seed="track", track_min_support=1.01)
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, prm, timings=timings)
+    assert m.status == "ok" and timings["hough"] > 0
+    np.testing.assert_allclose(m.active.vertices_px, ref.active.vertices_px, atol=1e-9)
+    np.testing.assert_allclose(m.passive.vertices_px, ref.passive.vertices_px, atol=1e-9)
+    with pytest.raises(ValueError, match="seed"):
+        measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(seed="nope"))
+
+
+def test_track_petal_edges_seeds_near_true_edges(rng):
+    A2A, P2A = _case(3, 40)
+    img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
+    # commanded pose 3 mm off: the seeds must still land on the true edges
+    A2A_cmd = Pose(A2A.R, A2A.t_mm + np.array([3.0, -2.0, 2.0]))
+    A2C_cmd, _ = camera_poses_from_commanded(CAM.A_home2C, A2A_cmd, P2A)
+    A2C, _ = scene_poses(CAM, A2A, P2A)
+    geom = mechanism_geometry(ACT)
+    rois = predict_rois(CAM, ACT, A2C_cmd)
+    preds = predict_petals(CAM.K, geom, A2C_cmd)
+    true = predict_petals(CAM.K, geom, A2C)
+    seeds = track_petal_edges(img, CAM, rois, preds, MeasureParams())
+    assert all(s is not None for s in seeds)
+    for pe, tp in zip(seeds, true, strict=True):
+        for j, k in enumerate(pe.sides):
+            # distance of each true edge's end points from the two seed lines
+            d = np.array(
+                [
+                    [
+                        np.abs(
+                            tp.edge_ends_px[k, e] @ pe.normal[2 * j + q] - pe.offset_px[2 * j + q]
+                        )
+                        for q in range(2)
+                    ]
+                    for e in range(2)
+                ]
+            ).max(axis=2)  # [true edge, seed]
+            assert min(d[0, 0] + d[1, 1], d[0, 1] + d[1, 0]) < 2.0
+            assert d.min(axis=1).max() < 1.2
+    blank = np.full_like(img, 100)
+    assert all(s is None for s in track_petal_edges(blank, CAM, rois, preds, MeasureParams()))

@@ -40,6 +40,7 @@ from dockpose.vision.correspond import (
     match_side_edges,
     mechanism_geometry,
     predict_petals,
+    wrap_half_pi,
 )
 from dockpose.vision.lines import (
     canny_thresholds,
@@ -76,7 +77,21 @@ STATUSES = (
     "relative_failed",
 )
 
-STEPS = ("roi", "filter", "canny", "hough", "correspond", "refine", "vertices", "pnp", "relative")
+STEPS = (
+    "roi",
+    "track",
+    "filter",
+    "canny",
+    "hough",
+    "correspond",
+    "refine",
+    "vertices",
+    "pnp",
+    "relative",
+)
+
+SEEDS = ("track", "hough")
+"""Sources of the sub-pixel fit's seed lines (``MeasureParams.seed``)."""
 
 
 @dataclass(frozen=True)
@@ -129,6 +144,24 @@ class MeasureParams:
         A mechanism whose vertex reprojection RMS exceeds this (or 6 times the
         vertex noise estimate, if larger) has a grossly wrong vertex: status
         ``inconsistent_vertices``, no pose.
+    seed : {"track", "hough"}
+        Seed lines of the sub-pixel fit.  ``"hough"``: the paper's path (median
+        filter, Canny, Hough and the angular-range correspondence in every ROI).
+        ``"track"`` (default): each side's bar is searched for on
+        ``track_profiles`` profiles across its line predicted by the commanded
+        poses (:func:`track_petal_edges`, a matched filter for the two edges of a
+        bar of the predicted width, within the commanded-pose margin); a petal
+        with a side not found that way, or whose tracked sides do not give both
+        vertices after the sub-pixel fit, falls back to the Hough path.  Same
+        accuracy (the sub-pixel fit decides it), about three times faster.
+    track_profiles : int
+        Profiles per side for ``seed="track"`` (over the middle 60 % of the side).
+    track_min_support : float
+        Smallest share of those profiles that must agree on the bar.
+    warm_start : bool
+        Start each mechanism's PnP refinement from the pose predicted by the
+        commanded poses (``solve_pnp(initial_pose_obj2C=...)``; it falls back to
+        the closed-form solve when that start does not converge to a good fit).
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -154,6 +187,10 @@ class MeasureParams:
     pnp_refine: str | None = "gn"
     min_sigma_px: float = 0.01
     max_rms_hard_px: float = 1.0
+    seed: str = "track"
+    track_profiles: int = 16
+    track_min_support: float = 0.6
+    warm_start: bool = True
 
 
 @dataclass
@@ -357,11 +394,39 @@ def detect_petal_edges(
     timer.lap("hough")
     pairs = match_side_edges(per_side, pred, params.angle_tol_rad, offset_tol)
     found = [k for k in range(3) if pairs[k] is not None]
+    sel = np.array([per_side[k][i, :2] for k in found for i in pairs[k]]).reshape(-1, 2)
+    pe = petal_edges_from_lines(found, sel, roi, pred, params, margin_px, 0.5 * s)
+    timer.lap("correspond")
+    return pe
+
+
+def petal_edges_from_lines(
+    found, sel, roi: PetalROI, pred: PredictedPetal, params, margin_px: float, seed_sigma_px
+) -> PetalEdges:
+    """The :class:`PetalEdges` of a petal from its sides' chosen edge-line pairs.
+
+    Parameters
+    ----------
+    found : list of int
+        Sides (0, 1, 2) whose two edges were found.
+    sel : ndarray, shape (2 * len(found), 2)
+        ``(theta_rad, rho_px)`` of the edges (full image px), per found side the
+        ``-`` edge then the ``+`` edge.
+    roi : PetalROI
+    pred : PredictedPetal
+    params : MeasureParams
+    margin_px : float
+        Commanded-pose margin in the image, px.
+    seed_sigma_px : float
+        Position uncertainty of the seeds, px.
+
+    Returns
+    -------
+    PetalEdges
+    """
     if not found:
         e = np.zeros((0, 2))
-        timer.lap("correspond")
-        return PetalEdges([], e, np.zeros(0), e, np.zeros(0), 0.5 * s, np.zeros(0))
-    sel = np.array([per_side[k][i, :2] for k in found for i in pairs[k]])  # (E, 2)
+        return PetalEdges([], e, np.zeros(0), e, np.zeros(0), seed_sigma_px, np.zeros(0))
     normal = np.stack([np.cos(sel[:, 0]), np.sin(sel[:, 0])], axis=1)
     # extent along each line: the predicted side, trimmed at both ends so the
     # profiles stay clear of the neighbouring bar at a tip vertex (its width over
@@ -402,8 +467,127 @@ def detect_petal_edges(
     lo = np.where(forward, t_ends[:, 0] + trim[:, 0], t_ends[:, 1] + trim[:, 1])
     hi = np.where(forward, t_ends[:, 1] - trim[:, 1], t_ends[:, 0] - trim[:, 0])
     t_range = np.stack([lo, hi], axis=1)
-    timer.lap("correspond")
-    return PetalEdges(found, normal, sel[:, 1], t_range, half_window, 0.5 * s, np.maximum(hw, 1.5))
+    return PetalEdges(
+        found, normal, sel[:, 1], t_range, half_window, seed_sigma_px, np.maximum(hw, 1.5)
+    )
+
+
+def track_petal_edges(
+    image: np.ndarray, camera, rois, preds, params, margin_px=None
+) -> list[PetalEdges | None]:
+    """Seed lines of several petals from their sides predicted by the commanded poses.
+
+    For every side of every petal, ``params.track_profiles`` profiles (1 px
+    samples) cross the predicted centre line over the middle 60 % of the side,
+    each reaching the commanded-pose margin plus the bar's half width and 3 px
+    beyond.  On each profile the bar is the position ``c`` of the largest
+    ``|g(c - w) - g(c + w)|`` (``g`` the smoothed derivative along the profile,
+    ``w`` the predicted half width: a matched filter for a bar's two opposite
+    edges); the sign is the bar's polarity.  A straight line is fitted to the
+    centres of the profiles of the majority polarity (total least squares, 2 px
+    rejection) and the side's two edge seeds are that line shifted by ``-w`` and
+    ``+w``.  All sides of all petals are sampled in one ``cv2.remap``.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        The frame (uint8, uint16 or float).
+    camera : Camera
+    rois : sequence of PetalROI
+    preds : sequence of PredictedPetal
+        Sides predicted in the real image px (as for the Hough path).
+    params : MeasureParams
+    margin_px : sequence of float, optional
+        Commanded-pose margin in the image per petal, px (default from
+        ``params.margin_mm`` and each ROI's depth).
+
+    Returns
+    -------
+    list of (PetalEdges or None)
+        Per petal: its seeds when all three sides were found with at least
+        ``params.track_min_support`` of their profiles agreeing; otherwise None
+        (the caller falls back to the Hough path).
+    """
+    M = len(preds)
+    if M == 0:
+        return []
+    if margin_px is None:
+        margin_px = [params.margin_mm * camera.focal_px / max(r.depth_mm, 1e-6) for r in rois]
+    margin = np.asarray(margin_px, dtype=float)
+    ends = np.stack([p.centre_ends_px for p in preds]).reshape(3 * M, 2, 2)
+    hw = np.stack([p.half_width_px for p in preds]).reshape(3 * M)
+    theta = np.stack([p.theta_rad for p in preds]).reshape(3 * M)
+    marg = np.repeat(margin, 3)
+    E = 3 * M
+    K = max(int(params.track_profiles), 4)
+    frac = np.linspace(0.2, 0.8, K)
+    a, b = ends[:, 0], ends[:, 1]
+    base = a[:, None, :] + frac[None, :, None] * (b - a)[:, None, :]  # (E, K, 2)
+    nrm = np.stack([np.cos(theta), np.sin(theta)], axis=1)  # (E, 2)
+    w_int = np.maximum(np.rint(hw).astype(int), 1)
+    reach = marg + hw + 3.0
+    S = int(np.ceil(reach.max())) + 2
+    s_grid = np.arange(-S, S + 1, dtype=np.float32)  # (P,)
+    mapx = (base[:, :, None, 0] + s_grid * nrm[:, None, None, 0]).astype(np.float32)
+    mapy = (base[:, :, None, 1] + s_grid * nrm[:, None, None, 1]).astype(np.float32)
+    src = image if image.dtype in (np.uint8, np.uint16, np.float32) else image.astype(np.float32)
+    prof = cv2.remap(
+        src,
+        mapx.reshape(E * K, -1),
+        mapy.reshape(E * K, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
+    P = prof.shape[1]
+    # smoothed derivative at sample i (2 <= i < P - 2): p[i+1] + p[i+2] - p[i-1] - p[i-2]
+    g = prof[:, 3:-1] + prof[:, 4:] - prof[:, 1:-3] - prof[:, :-4]  # (E K, P - 4)
+    g = g.reshape(E, K, P - 4)
+    # bar centre candidates c (sample index) within the margin: |s_c| <= margin + 1
+    c_idx = np.arange(P)
+    s_c = s_grid[c_idx]
+    w_e = np.repeat(w_int, 1)[:, None]  # (E, 1)
+    lo_i = c_idx[None, :] - w_e - 2  # index into g (offset 2)
+    hi_i = c_idx[None, :] + w_e - 2
+    usable = (
+        (np.abs(s_c)[None, :] <= (marg + 1.0)[:, None]) & (lo_i >= 0) & (hi_i < P - 4)
+    )  # (E, P)
+    lo_c = np.clip(lo_i, 0, P - 5)
+    hi_c = np.clip(hi_i, 0, P - 5)
+    g_lo = np.take_along_axis(g, np.broadcast_to(lo_c[:, None, :], (E, K, P)), axis=2)
+    g_hi = np.take_along_axis(g, np.broadcast_to(hi_c[:, None, :], (E, K, P)), axis=2)
+    resp = np.where(usable[:, None, :], g_lo - g_hi, 0.0)  # (E, K, P): > 0 bright bar
+    j_best = np.abs(resp).argmax(axis=2)  # (E, K)
+    r_best = np.take_along_axis(resp, j_best[..., None], axis=2)[..., 0]
+    pol = np.sign(np.median(r_best, axis=1))  # (E,)
+    strength = np.abs(r_best)
+    typical = np.median(strength, axis=1, keepdims=True)
+    agree = (np.sign(r_best) == pol[:, None]) & (strength > 0.3 * typical) & (typical > 0)
+    pts = base + s_grid[j_best][..., None].astype(float) * nrm[:, None, :]  # (E, K, 2)
+    wts = agree.astype(float)
+    n_fit, c_fit, resid = fit_lines_tls(pts, wts)
+    wts = wts * (np.abs(resid) <= 2.0)
+    n_fit, c_fit, resid = fit_lines_tls(pts, wts)
+    support = wts.sum(axis=1) / K
+    flip = (n_fit * nrm).sum(axis=1) < 0
+    n_fit[flip] *= -1.0
+    c_fit[flip] *= -1.0
+    # the fitted centre line must stay within the margin and the predicted angle
+    dth = np.abs(wrap_half_pi(np.arctan2(n_fit[:, 1], n_fit[:, 0]) - theta))
+    ok = (support >= params.track_min_support) & (dth <= params.angle_tol_rad) & (pol != 0)
+    th_fit = np.arctan2(n_fit[:, 1], n_fit[:, 0])
+    ok = ok.reshape(M, 3)
+    out: list[PetalEdges | None] = []
+    for i in range(M):
+        if not ok[i].all():
+            out.append(None)
+            continue
+        sl = slice(3 * i, 3 * i + 3)
+        th, cc, w = th_fit[sl], c_fit[sl], hw[sl]
+        sel = np.stack([np.repeat(th, 2), np.stack([cc - w, cc + w], axis=1).reshape(-1)], axis=1)
+        out.append(
+            petal_edges_from_lines([0, 1, 2], sel, rois[i], preds[i], params, margin[i], 1.0)
+        )
+    return out
 
 
 def _centre_lines(
@@ -518,7 +702,7 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
         (NaN where not found), their standard deviation estimates, the ROIs.
     """
     timer = timer or _Timer(None)
-    jobs = []  # (mechanism index, petal index, pred, PetalEdges)
+    todo = []  # (mechanism index, petal index, pred, roi)
     per_mech = []
     for mi, (mech, M2C) in enumerate(zip(mechanisms, M2C_preds, strict=True)):
         geom = mechanism_geometry(mech)
@@ -526,25 +710,61 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
         # predicted in the real image (with distortion), where the edges are seen
         proj = camera.project if camera.has_distortion else None
         preds = predict_petals(camera.K, geom, M2C, proj)
-        timer.lap("roi")
         per_mech.append(
             (np.full((2 * geom.n_petals, 2), np.nan), np.full(2 * geom.n_petals, np.nan), rois)
         )
-        for i, (pred, roi) in enumerate(zip(preds, rois, strict=True)):
-            if roi.inside:
-                jobs.append(
-                    (mi, i, pred, detect_petal_edges(image, camera, roi, pred, params, timer))
-                )
-    refined = refine_frame_edges(image, camera, [j[3] for j in jobs], params)
+        todo.extend(
+            (mi, i, pred, roi)
+            for i, (pred, roi) in enumerate(zip(preds, rois, strict=True))
+            if roi.inside
+        )
+    timer.lap("roi")
+    if params.seed == "track":
+        tracked = track_petal_edges(
+            image, camera, [j[3] for j in todo], [j[2] for j in todo], params
+        )
+    elif params.seed == "hough":
+        tracked = [None] * len(todo)
+    else:
+        raise ValueError(f"MeasureParams.seed: {params.seed!r} is not one of {SEEDS}")
+    timer.lap("track")
+    edges = [
+        pe if pe is not None else detect_petal_edges(image, camera, roi, pred, params, timer)
+        for (_, _, pred, roi), pe in zip(todo, tracked, strict=True)
+    ]
+    retry = _petal_vertices(image, camera, todo, edges, per_mech, params, timer)
+    # tracked petals that did not give both vertices: the paper's Hough path
+    retry = [j for j in retry if tracked[j] is not None]
+    if retry:
+        sub = [todo[j] for j in retry]
+        edges = [
+            detect_petal_edges(image, camera, roi, pred, params, timer) for _, _, pred, roi in sub
+        ]
+        _petal_vertices(image, camera, sub, edges, per_mech, params, timer)
+    return per_mech
+
+
+def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list[int]:
+    """Refine the seeds, then centre lines and vertices into ``per_mech``.
+
+    Returns the indices (into ``todo``) of the petals without both vertices.
+    """
+    refined = refine_frame_edges(image, camera, edges, params)
     timer.lap("refine")
-    for (mi, i, pred, pe), (nrm, off, sig_e, con) in zip(jobs, refined, strict=True):
+    missing = []
+    for j, ((mi, i, pred, _roi), pe, (nrm, off, sig_e, con)) in enumerate(
+        zip(todo, edges, refined, strict=True)
+    ):
         origin = per_mech[mi][2][i].centre_uv_px
         lines, sl = _centre_lines(pe, nrm, off, sig_e, con, pred, origin)
         verts, sig, _ = per_mech[mi]
-        verts[2 * i : 2 * i + 2] = vertices_from_centre_lines(lines)
+        v = vertices_from_centre_lines(lines)
+        verts[2 * i : 2 * i + 2] = v
         sig[2 * i : 2 * i + 2] = _vertex_sigma(lines, sl)
+        if not np.isfinite(v).all():
+            missing.append(j)
     timer.lap("vertices")
-    return per_mech
+    return missing
 
 
 def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
@@ -566,7 +786,12 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
         # the bias varies slowly with the pose: the commanded pose predicts it well
         verts = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
     res = solve_pnp(
-        P, normalised(verts[ok]), refine=params.pnp_refine, sigma_px=sigma, focal_px=camera.focal_px
+        P,
+        normalised(verts[ok]),
+        refine=params.pnp_refine,
+        sigma_px=sigma,
+        focal_px=camera.focal_px,
+        initial_pose_obj2C=M2C_pred if params.warm_start else None,
     )
     if res.status != "ok" or params.bias_correction not in (True, "estimate"):
         return res, verts, sigma
