@@ -63,7 +63,7 @@ def print_summary(tag, amap):
         f"median {s.point_median_mm:.3f} mm; share of the area < 0.15 mm: "
         f"{100 * np.mean(fin < 0.15):.1f}%, < 0.25 mm: {100 * np.mean(fin < 0.25):.1f}%"
     )
-    for k in (3, 4):
+    for k in (2, 3, 4):
         sel = amap.n_tx >= k
         if sel.any():
             v = fin[sel]
@@ -87,15 +87,22 @@ def bench_monte_carlo(net, body, n_points, n_trials, rng):
 
     pts, _ = L.grid_points_gcs(AREA, 2000.0, [1500.0])
     amap = L.accuracy_map(net, pts)
-    cand = pts[(amap.n_tx >= 3) & (amap.point_sigma_mm < 1.0)]
-    pick = cand[rng.choice(len(cand), size=min(n_points, len(cand)), replace=False)]
+    # half of the points where only two transmitters reach (enough with the V-shaped
+    # plane pair), half where three or more do
+    ok = amap.point_sigma_mm < 1.0
+    picks = []
+    for sel, n in ((amap.n_tx == 2, n_points // 2), (amap.n_tx >= 3, n_points - n_points // 2)):
+        cand = pts[sel & ok]
+        picks.append(cand[rng.choice(len(cand), size=min(n, len(cand)), replace=False)])
+    pick = np.concatenate(picks)
     print(f"[monte carlo] {len(pick)} grid points, {n_trials} trials each, 2 arcsec")
     ratios = []
     for x in pick:
         pred = L.accuracy_map(net, x[None]).point_sigma_mm[0]
         mc = L.monte_carlo_point_sigma(net, x, SIG, n_trials, rng)
         ratios.append(mc / pred)
-        print(f"  point {x[0]:7.0f} {x[1]:7.0f}: predicted {pred:.4f} mm, MC {mc:.4f} mm")
+        n_k = int(L.coverage_count(net, x[None])[0])
+        print(f"  point {x[0]:7.0f} {x[1]:7.0f} ({n_k} tx): predicted {pred:.4f} mm, MC {mc:.4f}")
     print(f"  point: MC / predicted in [{min(ratios):.3f}, {max(ratios):.3f}]")
     R = R_from_euler_zyx(np.pi / 2, 0.0, 0.0)
     pose_ratios = []
