@@ -46,6 +46,17 @@ def test_docking_cli_short_approach(tmp_path, capsys):
     assert (tmp_path / "fig12_docking.png").is_file() and (tmp_path / "coverage.png").is_file()
     rows = np.loadtxt(tmp_path / "relative_poses.csv", delimiter=",", skiprows=1)
     assert rows.shape[1] == 8 and rows[:, 7].mean() > 0.95
+    # at the hall edge each receiver sees only two roof transmitters; the V-shaped
+    # heads still locate every receiver, so the causal path is sub-0.2 mm there
+    # (it was ~1 mm with same-leaning planes) and its predicted sd agrees
+    lines = out.splitlines()
+    k = next(i for i, L in enumerate(lines) if L.startswith("[motion-causal]"))
+    row = next(L for L in lines[k:] if L.strip().startswith("< 10 m")).split()
+    total_mm, pred_sd_mm = float(row[9]), float(row[-1])
+    assert total_mm < 0.2 and 0.5 < total_mm / pred_sd_mm < 2.0
+    dock = next(L for L in lines if L.startswith("docking command at t ="))
+    meas, true = (float(x.split()[0]) for x in dock.split("distance ")[1:3])
+    assert abs(meas - true) < 1.0 and meas <= 450.0
 
 
 def test_docking_geometry():
