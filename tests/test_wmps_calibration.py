@@ -183,7 +183,8 @@ def test_network_noise_free_recovers_the_true_poses(table1, rng):
     assert cal.anchor == "T1" and cal.sigmas["T1"]["position_mm"] == [0.0, 0.0, 0.0]
     # stations that cannot be used are reported, never silently dropped
     assert all(isinstance(v, str) for v in cal.skipped_stations.values())
-    assert len(cal.skipped_stations) < obs.n_stations / 2 + 20
+    # two transmitters fix a receiver (V-shaped plane pair): most stations are usable
+    assert len(cal.skipped_stations) < 0.25 * obs.n_stations
 
 
 def test_network_noisy_within_predicted_uncertainty(table1, rng):
