@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/bench_network_calibration.py [--quick] [--figure docs/figures/x.png]
 
+(100-3200 stations, three seeds; about 7 min on the shared 2-core machine.)
+
 The "true" network is Table 1 with every transmitter but T1 (the anchor)
 disturbed by 50 mm (1-sigma per axis) and 0.5 deg; the nominal Table 1 layout
 is the calibration's starting point.  A 2 m bar with two receivers is set up at
@@ -79,7 +81,7 @@ def main():
     args = ap.parse_args()
     nominal = read_network(config_path("wmps/table1_roof_network.yaml"))
     body = read_body(config_path("wmps/table3_body.yaml"))
-    counts = [50, 100, 200] if args.quick else [100, 200, 400, 800, 1600]
+    counts = [50, 100, 200] if args.quick else [100, 200, 400, 800, 1600, 3200]
     seeds = [1] if args.quick else [1, 2, 3]
     rows = []
     for seed in seeds:
