@@ -17,7 +17,9 @@ from dockpose.vision.measure import (
     measure_frame,
     measure_frames,
     measurement_columns,
+    petal_edges_from_lines,
     track_petal_edges,
+    tracked_petal_edges,
 )
 from dockpose.vision.mechanism import Mechanism, default_active, default_passive
 from dockpose.vision.render import RenderParams, render_frame, scene_poses
@@ -325,3 +327,24 @@ def test_track_petal_edges_seeds_near_true_edges(rng):
             assert d.min(axis=1).max() < 1.2
     blank = np.full_like(img, 100)
     assert all(s is None for s in track_petal_edges(blank, CAM, rois, preds, MeasureParams()))
+
+
+def test_tracked_petal_edges_equal_the_per_petal_path():
+    A2A, P2A = _case(2, 11)
+    A2C, _ = scene_poses(CAM, A2A, P2A)
+    geom = mechanism_geometry(ACT)
+    rois = predict_rois(CAM, ACT, A2C)
+    preds = predict_petals(CAM.K, geom, A2C)
+    prm = MeasureParams()
+    # centre lines a little off the predicted ones
+    th = np.stack([p.theta_rad for p in preds]) + np.array([0.01, -0.02, 0.015])
+    cc = np.stack([p.rho_px for p in preds]) + np.array([1.5, -0.7, 0.3])
+    margin = np.array([10.0, 20.0, 30.0])
+    batch = tracked_petal_edges(th, cc, preds, margin, prm)
+    for i, (pe, pred, roi) in enumerate(zip(batch, preds, rois, strict=True)):
+        w = pred.half_width_px
+        sel = np.stack([np.repeat(th[i], 2), np.stack([cc[i] - w, cc[i] + w], 1).ravel()], 1)
+        ref = petal_edges_from_lines([0, 1, 2], sel, roi, pred, prm, margin[i], 1.0)
+        assert pe.sides == ref.sides
+        for name in ("normal", "offset_px", "t_range_px", "half_window_px", "max_half_window_px"):
+            np.testing.assert_allclose(getattr(pe, name), getattr(ref, name), atol=1e-9)

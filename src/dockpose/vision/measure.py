@@ -542,20 +542,18 @@ def track_petal_edges(
     # smoothed derivative at sample i (2 <= i < P - 2): p[i+1] + p[i+2] - p[i-1] - p[i-2]
     g = prof[:, 3:-1] + prof[:, 4:] - prof[:, 1:-3] - prof[:, :-4]  # (E K, P - 4)
     g = g.reshape(E, K, P - 4)
-    # bar centre candidates c (sample index) within the margin: |s_c| <= margin + 1
-    c_idx = np.arange(P)
-    s_c = s_grid[c_idx]
-    w_e = np.repeat(w_int, 1)[:, None]  # (E, 1)
-    lo_i = c_idx[None, :] - w_e - 2  # index into g (offset 2)
-    hi_i = c_idx[None, :] + w_e - 2
-    usable = (
-        (np.abs(s_c)[None, :] <= (marg + 1.0)[:, None]) & (lo_i >= 0) & (hi_i < P - 4)
-    )  # (E, P)
-    lo_c = np.clip(lo_i, 0, P - 5)
-    hi_c = np.clip(hi_i, 0, P - 5)
-    g_lo = np.take_along_axis(g, np.broadcast_to(lo_c[:, None, :], (E, K, P)), axis=2)
-    g_hi = np.take_along_axis(g, np.broadcast_to(hi_c[:, None, :], (E, K, P)), axis=2)
-    resp = np.where(usable[:, None, :], g_lo - g_hi, 0.0)  # (E, K, P): > 0 bright bar
+    # matched filter for a bar of half width w centred at sample c:
+    # resp = g(c - w) - g(c + w) (> 0 for a bright bar), only for |s_c| <= margin + 1;
+    # g index i is sample i + 2.  Sides are grouped by their (integer) w.
+    resp = np.zeros((E, K, P), dtype=np.float32)
+    for w in np.unique(w_int):
+        rows = np.flatnonzero(w_int == w)
+        c0, c1 = w + 2, P - 3 - w  # samples c with both c - w, c + w inside g
+        if c1 <= c0:
+            continue
+        r = g[rows, :, c0 - w - 2 : c1 - w - 2] - g[rows, :, c0 + w - 2 : c1 + w - 2]
+        resp[rows, :, c0:c1] = r
+    resp *= (np.abs(s_grid)[None, :] <= (marg + 1.0)[:, None])[:, None, :]
     j_best = np.abs(resp).argmax(axis=2)  # (E, K)
     r_best = np.take_along_axis(resp, j_best[..., None], axis=2)[..., 0]
     pol = np.sign(np.median(r_best, axis=1))  # (E,)
@@ -575,19 +573,89 @@ def track_petal_edges(
     dth = np.abs(wrap_half_pi(np.arctan2(n_fit[:, 1], n_fit[:, 0]) - theta))
     ok = (support >= params.track_min_support) & (dth <= params.angle_tol_rad) & (pol != 0)
     th_fit = np.arctan2(n_fit[:, 1], n_fit[:, 0])
-    ok = ok.reshape(M, 3)
-    out: list[PetalEdges | None] = []
-    for i in range(M):
-        if not ok[i].all():
-            out.append(None)
-            continue
-        sl = slice(3 * i, 3 * i + 3)
-        th, cc, w = th_fit[sl], c_fit[sl], hw[sl]
-        sel = np.stack([np.repeat(th, 2), np.stack([cc - w, cc + w], axis=1).reshape(-1)], axis=1)
-        out.append(
-            petal_edges_from_lines([0, 1, 2], sel, rois[i], preds[i], params, margin[i], 1.0)
+    ok = ok.reshape(M, 3).all(axis=1)
+    out: list[PetalEdges | None] = [None] * M
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        edges = tracked_petal_edges(
+            th_fit.reshape(M, 3)[idx],
+            c_fit.reshape(M, 3)[idx],
+            [preds[i] for i in idx],
+            margin[idx],
+            params,
         )
+        for i, pe in zip(idx, edges, strict=True):
+            out[i] = pe
     return out
+
+
+def tracked_petal_edges(theta_rad, offset_px, preds, margin_px, params) -> list[PetalEdges]:
+    """:func:`petal_edges_from_lines` for petals whose three bars were tracked, batched.
+
+    Each side's two edge seeds are its centre line ``(theta, offset)`` shifted by
+    the predicted half width; the result equals ``petal_edges_from_lines([0, 1, 2],
+    sel, ...)`` with those seeds (the centre line of two parallel edges does not
+    depend on the origin), computed for all petals at once.
+
+    Parameters
+    ----------
+    theta_rad, offset_px : ndarray, shape (M, 3)
+        Tracked centre line of each side, ``(cos, sin)(theta) . p = offset``, px.
+    preds : sequence of PredictedPetal, length M
+    margin_px : ndarray, shape (M,)
+    params : MeasureParams
+
+    Returns
+    -------
+    list of PetalEdges
+    """
+    th = np.asarray(theta_rad, dtype=float)
+    cc = np.asarray(offset_px, dtype=float)
+    M = len(th)
+    hw3 = np.stack([p.half_width_px for p in preds])  # (M, 3)
+    ptheta = np.stack([p.theta_rad for p in preds])  # (M, 3)
+    ends = np.stack([p.edge_ends_px for p in preds]).copy()  # (M, 3, 2, 2, 2)
+    c, sn = np.cos(th), np.sin(th)
+    # tip vertices: intersections of the centre lines of sides (0, 1) and (1, 2)
+    for vtx in (1, 2):
+        a, b = vtx - 1, vtx
+        det = c[:, a] * sn[:, b] - sn[:, a] * c[:, b]
+        good = np.abs(det) >= 1e-9
+        safe = np.where(good, det, 1.0)
+        v = np.stack(
+            [
+                (sn[:, b] * cc[:, a] - sn[:, a] * cc[:, b]) / safe,
+                (c[:, a] * cc[:, b] - c[:, b] * cc[:, a]) / safe,
+            ],
+            axis=1,
+        )  # (M, 2)
+        ends[good, a, :, 1] = v[good, None, :]  # end of side a (both edges)
+        ends[good, b, :, 0] = v[good, None, :]  # start of side b
+    normal = np.stack([c, sn], axis=2)  # (M, 3, 2)
+    d = np.stack([-sn, c], axis=2)
+    t_ends = np.einsum("mkejx,mkx->mkej", ends, d)  # (M, 3, 2 edges, 2 ends)
+    half_window = np.clip(0.6 * hw3, 1.5, params.profile_half_px)  # (M, 3)
+    slack = 2.0 + 0.1 * np.asarray(margin_px, dtype=float)  # (M,)
+    sin_v = np.abs(np.sin(np.diff(ptheta, axis=1)))  # (M, 2)
+    trim_v = 2.0 * np.maximum(hw3[:, :2], hw3[:, 1:]) / np.maximum(sin_v, 0.3)
+    zero = np.zeros((M, 1))
+    trim = np.stack(
+        [np.concatenate([zero, trim_v], axis=1), np.concatenate([trim_v, zero], axis=1)], axis=2
+    )  # (M, 3, [start, end])
+    trim = trim + (half_window + slack[:, None])[..., None]
+    trim = np.repeat(trim[:, :, None, :], 2, axis=2)  # (M, 3, 2, 2)
+    forward = t_ends[..., 1] >= t_ends[..., 0]
+    lo = np.where(forward, t_ends[..., 0] + trim[..., 0], t_ends[..., 1] + trim[..., 1])
+    hi = np.where(forward, t_ends[..., 1] - trim[..., 1], t_ends[..., 0] - trim[..., 0])
+    t_range = np.stack([lo, hi], axis=-1).reshape(M, 6, 2)
+    normal6 = np.repeat(normal, 2, axis=1)  # (M, 6, 2)
+    off6 = np.stack([cc - hw3, cc + hw3], axis=2).reshape(M, 6)
+    hw6 = np.repeat(half_window, 2, axis=1)
+    cap6 = np.repeat(np.maximum(hw3, 1.5), 2, axis=1)
+    return [
+        PetalEdges([0, 1, 2], normal6[i], off6[i], t_range[i], hw6[i], 1.0, cap6[i])
+        for i in range(M)
+    ]
 
 
 def _centre_lines(
