@@ -347,8 +347,8 @@ def refine_edge_lines(
             & (np.minimum(y_a, y_b) >= 0)
             & (np.maximum(y_a, y_b) <= h - 1)
         )
-        a = prof[..., :2].mean(axis=2)
-        b = prof[..., -2:].mean(axis=2)
+        a = 0.5 * (prof[..., 0] + prof[..., 1])  # plateaus: two end samples each
+        b = 0.5 * (prof[..., -2] + prof[..., -1])
         contrast = b - a
         inv = 1.0 / np.where(np.abs(contrast) > 1e-9, contrast, 1.0)
         # trapezoid integral of (I - a) / (b - a) over the profile
