@@ -4,13 +4,15 @@ Usage::
 
     .venv/bin/python benchmarks/bench_vision_measure.py [--frames N] [--repeats R]
 
-1. Throughput of ``measure_frame`` (ROI prediction to relative pose) on
+1. Throughput of ``measure_frame`` (ROI prediction to relative pose), with the
+   default tracking seeds and with the paper's Hough path (``seed="hough"``), on
    in-memory 2048 x 2048 frames of the Table 3 grid (default sensor noise,
    commanded poses with platform errors), on one core (``cv2.setNumThreads(1)``):
    CPU time (``time.process_time``, robust to other jobs on a shared machine) and
    wall time, each also as a ratio to a baseline run in the same process (a 3x3
    median filter + Canny over the whole frame, what the paper's ROIs avoid).
-2. The share of each step (timings as ratios in one process).
+2. The share of each step (timings as ratios in one process) for both seeds, and
+   the frames where tracking fell back to Hough.
 3. Accuracy of the variants: the paper's Hough lines, + sub-pixel edges,
    + perspective bias correction (from the commanded pose / from a first PnP),
    on noise-free and noisy renders: vertex error against the true projections
@@ -61,39 +63,44 @@ def main(argv=None):
         )
     params = MeasureParams()
 
-    # ---- throughput
-    def run_all():
+    # ---- throughput: default (tracking seeds) and the paper's Hough path
+    def run_all(prm):
         for f, img in zip(frames, noisy, strict=True):
-            measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, params)
+            measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, prm)
 
     def baseline():
         for img in noisy:
             cv2.Canny(cv2.medianBlur(img, 3), 40, 100)
 
-    run_all()  # warm-up (caches, imports)
-    cpu, wall = _timed(run_all, args.repeats)
-    bcpu, bwall = _timed(baseline, args.repeats)
     n = len(frames)
     print(f"{n} frames 2048x2048, {args.repeats} repeats, one OpenCV thread")
-    print(
-        f"measure_frame: {cpu / n * 1e3:.2f} ms CPU/frame = {n / cpu:.0f} frames/s CPU; "
-        f"{wall / n * 1e3:.2f} ms wall/frame = {n / wall:.0f} frames/s wall"
-    )
-    print(
-        f"baseline full-frame median 3x3 + Canny: {bcpu / n * 1e3:.2f} ms CPU/frame; "
-        f"measurement / baseline = {cpu / bcpu:.2f} (CPU), {wall / bwall:.2f} (wall)"
-    )
+    bcpu, bwall = _timed(baseline, args.repeats)
+    print(f"baseline full-frame median 3x3 + Canny: {bcpu / n * 1e3:.2f} ms CPU/frame")
+    hough = MeasureParams(seed="hough")
+    for label, prm in (("seed=track (default)", params), ("seed=hough (paper path)", hough)):
+        run_all(prm)  # warm-up (caches, imports)
+        cpu, wall = _timed(lambda prm=prm: run_all(prm), args.repeats)
+        print(
+            f"measure_frame {label}: {cpu / n * 1e3:.2f} ms CPU/frame = {n / cpu:.0f} frames/s "
+            f"CPU; {wall / n * 1e3:.2f} ms wall/frame = {n / wall:.0f} frames/s wall; "
+            f"/ baseline = {cpu / bcpu:.2f} (CPU), {wall / bwall:.2f} (wall)"
+        )
     print("paper: 13.5 Hz; bar: >= 200 frames/s on one core")
 
-    # ---- step shares
-    t: dict = {}
-    for f, img in zip(frames, noisy, strict=True):
-        measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, params, timings=t)
-    tot = sum(t.values())
-    print(
-        "step shares (wall, one process): "
-        + ", ".join(f"{k} {t.get(k, 0) / tot:.2f}" for k in STEPS)
-    )
+    # ---- step shares, and how many frames needed the Hough fallback
+    for label, prm in (("track", params), ("hough", hough)):
+        t: dict = {}
+        fallback = 0
+        for f, img in zip(frames, noisy, strict=True):
+            before = t.get("hough", 0.0)
+            measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, prm, timings=t)
+            fallback += prm.seed == "track" and t.get("hough", 0.0) > before
+        tot = sum(t.values())
+        print(
+            f"step shares seed={label} (wall, one process): "
+            + ", ".join(f"{k} {t.get(k, 0) / tot:.2f}" for k in STEPS)
+            + (f"; frames with a Hough fallback: {fallback}/{n}" if label == "track" else "")
+        )
 
     # ---- accuracy of the variants
     variants = (
@@ -101,10 +108,10 @@ def main(argv=None):
             "paper: Hough lines, eq. 13",
             MeasureParams(subpixel=False, bias_correction=False, seed="hough"),
         ),
-        ("Hough seeds + sub-pixel + bias", MeasureParams(seed="hough")),
-        ("+ sub-pixel edges", MeasureParams(bias_correction=False)),
-        ("+ bias from commanded pose", MeasureParams(bias_correction="commanded")),
-        ("+ bias from 1st PnP (2 PnPs)", MeasureParams(bias_correction="estimate")),
+        ("Hough seeds, sub-px, bias cmd", MeasureParams(seed="hough")),
+        ("track: sub-pixel edges", MeasureParams(bias_correction=False)),
+        ("track: + bias cmd (default)", MeasureParams(bias_correction="commanded")),
+        ("track: + bias 1st PnP (2 PnPs)", MeasureParams(bias_correction="estimate")),
     )
     print("\naccuracy (vertex error vs true projection; pose error vs truth; max over frames)")
     print(f"  {'variant':30s} {'image':10s} {'v mean px':>9s} {'v max px':>9s} "
