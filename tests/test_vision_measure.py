@@ -348,3 +348,37 @@ def test_tracked_petal_edges_equal_the_per_petal_path():
         assert pe.sides == ref.sides
         for name in ("normal", "offset_px", "t_range_px", "half_window_px", "max_half_window_px"):
             np.testing.assert_allclose(getattr(pe, name), getattr(ref, name), atol=1e-9)
+
+
+def test_wrong_tracked_seeds_fall_back_to_hough(noise_free_case, monkeypatch):
+    import dockpose.vision.measure as measure_mod
+
+    img, A2A, P2A = noise_free_case
+    ref_h = measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(seed="hough"))
+    ref_t = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+    real = measure_mod.track_petal_edges
+
+    def wrong(*args, **kwargs):
+        out = real(*args, **kwargs)
+        # petal 1's seeds 30 px off its bars: the sub-pixel fit finds no bar there
+        pe = out[1]
+        out[1] = measure_mod.PetalEdges(
+            pe.sides,
+            pe.normal,
+            pe.offset_px + 30.0,
+            pe.t_range_px,
+            pe.half_window_px,
+            pe.hough_sigma_px,
+            pe.max_half_window_px,
+        )
+        return out
+
+    monkeypatch.setattr(measure_mod, "track_petal_edges", wrong)
+    timings = {}
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, timings=timings)
+    assert m.status == "ok" and m.active.n_vertices == 6 and timings["hough"] > 0
+    # petal 1 (rows 2, 3) by the Hough path, the other petals tracked
+    v = m.active.vertices_px
+    np.testing.assert_allclose(v[2:4], ref_h.active.vertices_px[2:4], atol=1e-9)
+    np.testing.assert_allclose(v[[0, 1, 4, 5]], ref_t.active.vertices_px[[0, 1, 4, 5]], atol=1e-9)
+    np.testing.assert_allclose(m.passive.vertices_px, ref_t.passive.vertices_px, atol=1e-9)

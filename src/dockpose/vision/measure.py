@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -152,7 +152,9 @@ class MeasureParams:
         poses (:func:`track_petal_edges`, a matched filter for the two edges of a
         bar of the predicted width, within the commanded-pose margin); a petal
         with a side not found that way, or whose tracked sides do not give both
-        vertices after the sub-pixel fit, falls back to the Hough path.  Same
+        vertices after the sub-pixel fit, falls back to the Hough path, and so
+        does a whole mechanism whose tracked vertices end as
+        ``too_few_vertices`` or ``inconsistent_vertices``.  Same
         accuracy (the sub-pixel fit decides it), about three times faster.
     track_profiles : int
         Profiles per side for ``seed="track"`` (over the middle 60 % of the side).
@@ -896,6 +898,25 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois):
     return res, used, sigma, "ok"
 
 
+def _measure_mechanism(mech, M2C, verts, sig, rois, camera, params, timer) -> MechanismMeasurement:
+    """Status, PnP and gross-error check of one mechanism from its vertices."""
+    n_found = int(np.isfinite(verts).all(axis=1).sum())
+    n_inside = sum(r.inside for r in rois)
+    if 2 * n_inside < 4:
+        return MechanismMeasurement("roi_outside_image", verts, n_found, rois=rois)
+    if n_found < 4:
+        return MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
+    res, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois)
+    timer.lap("pnp")
+    n_used = int(np.isfinite(used).all(axis=1).sum())
+    if st != "ok":
+        rms = float(res.rms_px) if res.rms_px is not None else np.nan
+        return MechanismMeasurement(st, used, n_used, rms_px=rms, sigma_px=sigma, rois=rois)
+    return MechanismMeasurement(
+        "ok", used, n_used, res.pose_obj2C, res.cov_6x6, float(res.rms_px), sigma, rois
+    )
+
+
 def measure_frame(
     image: np.ndarray,
     camera,
@@ -940,26 +961,14 @@ def measure_frame(
     for name, mech, M2C, (verts, sig, rois) in zip(
         ("active", "passive"), (active, passive), (A2C_pred, P2C_pred), per_mech, strict=True
     ):
-        n_found = int(np.isfinite(verts).all(axis=1).sum())
-        n_inside = sum(r.inside for r in rois)
-        if 2 * n_inside < 4:
-            results[name] = MechanismMeasurement("roi_outside_image", verts, n_found, rois=rois)
-            continue
-        if n_found < 4:
-            results[name] = MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
-            continue
-        res, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois)
-        timer.lap("pnp")
-        n_used = int(np.isfinite(used).all(axis=1).sum())
-        if st != "ok":
-            rms = float(res.rms_px) if res.rms_px is not None else np.nan
-            results[name] = MechanismMeasurement(
-                st, used, n_used, rms_px=rms, sigma_px=sigma, rois=rois
-            )
-            continue
-        results[name] = MechanismMeasurement(
-            "ok", used, n_used, res.pose_obj2C, res.cov_6x6, float(res.rms_px), sigma, rois
-        )
+        m = _measure_mechanism(mech, M2C, verts, sig, rois, camera, params, timer)
+        if params.seed == "track" and m.status in ("too_few_vertices", "inconsistent_vertices"):
+            # a tracked seed may have locked onto the wrong edge (large
+            # commanded-pose errors): the whole mechanism again by the Hough path
+            hough = replace(params, seed="hough")
+            ((vh, sh, rh),) = measure_vertices(img, camera, (mech,), (M2C,), hough, timer)
+            m = _measure_mechanism(mech, M2C, vh, sh, rh, camera, hough, timer)
+        results[name] = m
     a, p = results["active"], results["passive"]
     status = "ok"
     for m, name in ((a, "active"), (p, "passive")):
