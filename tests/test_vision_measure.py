@@ -243,6 +243,15 @@ def test_cli_measure(files, capsys):
     header = (d / "poses.csv").read_text().splitlines()[0].split(",")
     assert header[:8] == ["frame", "time_s", "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"]
     assert header[8] == "status"
+    # the paper's Hough seeds: same statuses and the same format
+    with pytest.raises(SystemExit) as exc:
+        main([*_args(d, d / "poses_hough.csv"), "--seed", "hough"])
+    assert exc.value.code == 0
+    hough = read_poses(d / "poses_hough.csv")
+    assert hough.status == table.status
+    for i in range(2):
+        assert_pose_close(hough.pose(i), table.pose(i), atol_mm=0.05, atol_deg=0.02)
+    assert (d / "poses_hough.csv").read_text().splitlines()[0].split(",") == header
 
 
 def test_cli_bad_input(files, capsys):

@@ -88,7 +88,17 @@ def run_measure(camera_path, active_path, passive_path, frames_path, out_path, p
     help="ROI margin per side for the error of the commanded poses (default 12 mm).",
 )
 @click.option(
-    "--no-subpixel", is_flag=True, help="Use the Hough lines as they are (the paper's method)."
+    "--seed",
+    type=click.Choice(["track", "hough"]),
+    default="track",
+    show_default=True,
+    help="Seed lines of the sub-pixel fit: tracked from the commanded poses (falls back "
+    "to Hough where that fails), or the paper's median/Canny/Hough in every ROI.",
+)
+@click.option(
+    "--no-subpixel",
+    is_flag=True,
+    help="Use the seed lines as they are (with --seed hough: the paper's method).",
 )
 @click.option(
     "--no-bias-correction", is_flag=True, help="Skip the perspective centre-line correction."
@@ -101,6 +111,7 @@ def measure(
     frames_path,
     out_path,
     margin_mm,
+    seed,
     no_subpixel,
     no_bias_correction,
     quiet,
@@ -118,7 +129,9 @@ def measure(
         if not margin_mm >= 0:
             raise click.BadParameter("must be >= 0", param_hint="--margin-mm")
         kw["margin_mm"] = margin_mm
-    params = MeasureParams(subpixel=not no_subpixel, bias_correction=not no_bias_correction, **kw)
+    params = MeasureParams(
+        subpixel=not no_subpixel, bias_correction=not no_bias_correction, seed=seed, **kw
+    )
     meas = run_measure(
         camera_path, active_path, passive_path, frames_path, out_path, params, not quiet
     )
