@@ -391,3 +391,37 @@ def test_wrong_tracked_seeds_fall_back_to_hough(noise_free_case, monkeypatch):
     np.testing.assert_allclose(v[2:4], ref_h.active.vertices_px[2:4], atol=1e-9)
     np.testing.assert_allclose(v[[0, 1, 4, 5]], ref_t.active.vertices_px[[0, 1, 4, 5]], atol=1e-9)
     np.testing.assert_allclose(m.passive.vertices_px, ref_t.passive.vertices_px, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", ["track", "hough"])
+@pytest.mark.parametrize("subpixel", [True, False])
+def test_batched_vertices_equal_the_per_petal_path(rng, seed, subpixel):
+    import dockpose.vision.measure as mm
+    from dockpose.vision.vertices import vertices_from_centre_lines
+
+    A2A, P2A = _case(5, 100)
+    img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
+    prm = MeasureParams(seed=seed, subpixel=subpixel)
+    A2C, _ = camera_poses_from_commanded(CAM.A_home2C, A2A, P2A)
+    rois = predict_rois(CAM, ACT, A2C)
+    preds = predict_petals(CAM.K, mechanism_geometry(ACT), A2C)
+    if seed == "track":
+        edges = track_petal_edges(img, CAM, rois, preds, prm)
+    else:
+        edges = [
+            mm.detect_petal_edges(img, CAM, r, p, prm) for r, p in zip(rois, preds, strict=True)
+        ]
+    assert all(pe is not None and pe.sides == [0, 1, 2] for pe in edges)
+    refined = mm.refine_frame_edges(img, CAM, edges, prm)
+    # one petal's side 2 made to fail its checks: its second vertex must go
+    nrm, off, sig, con = refined[1]
+    sig = sig.copy()
+    sig[5] = np.nan
+    refined[1] = (nrm, off, sig, con)
+    origins = np.array([r.centre_uv_px for r in rois])
+    v, s = mm.vertices_of_petals(edges, refined, preds, origins)
+    for i, (pe, (nrm, off, sg, con), pred) in enumerate(zip(edges, refined, preds, strict=True)):
+        lines, sl = mm._centre_lines(pe, nrm, off, sg, con, pred, origins[i])
+        np.testing.assert_allclose(v[i], vertices_from_centre_lines(lines), atol=1e-9)
+        np.testing.assert_allclose(s[i], mm._vertex_sigma(lines, sl), atol=1e-12)
+    assert np.isfinite(v[1, 0]).all() and np.isnan(v[1, 1]).all()

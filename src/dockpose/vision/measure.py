@@ -62,6 +62,7 @@ from dockpose.vision.vertices import (
     centre_line,
     centre_line_bias_all_px,
     intersect,
+    intersect_many,
     vertices_from_centre_lines,
 )
 
@@ -821,10 +822,26 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
     """
     refined = refine_frame_edges(image, camera, edges, params)
     timer.lap("refine")
+    full = [j for j, pe in enumerate(edges) if pe.sides == [0, 1, 2]]
+    rest = [j for j, pe in enumerate(edges) if pe.sides != [0, 1, 2]]
     missing = []
-    for j, ((mi, i, pred, _roi), pe, (nrm, off, sig_e, con)) in enumerate(
-        zip(todo, edges, refined, strict=True)
-    ):
+    if full:
+        origins = np.array([per_mech[todo[j][0]][2][todo[j][1]].centre_uv_px for j in full])
+        v_all, s_all = vertices_of_petals(
+            [edges[j] for j in full],
+            [refined[j] for j in full],
+            [todo[j][2] for j in full],
+            origins,
+        )
+        for q, j in enumerate(full):
+            mi, i = todo[j][0], todo[j][1]
+            verts, sig, _ = per_mech[mi]
+            verts[2 * i : 2 * i + 2] = v_all[q]
+            sig[2 * i : 2 * i + 2] = s_all[q]
+            if not np.isfinite(v_all[q]).all():
+                missing.append(j)
+    for j in rest:
+        (mi, i, pred, _roi), pe, (nrm, off, sig_e, con) = todo[j], edges[j], refined[j]
         origin = per_mech[mi][2][i].centre_uv_px
         lines, sl = _centre_lines(pe, nrm, off, sig_e, con, pred, origin)
         verts, sig, _ = per_mech[mi]
@@ -834,7 +851,74 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
         if not np.isfinite(v).all():
             missing.append(j)
     timer.lap("vertices")
-    return missing
+    return sorted(missing)
+
+
+def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, np.ndarray]:
+    """Centre lines (eq. 13) and vertices (eq. 15-16) of petals with all three sides seeded.
+
+    The batched form of the per-petal checks and eq. 13-16: a side counts when
+    both its refined edges have a finite sigma and (with contrasts) opposite
+    polarity and a spacing within 40 % of the predicted bar width.
+
+    Parameters
+    ----------
+    edges : sequence of PetalEdges, length M
+        Each with ``sides == [0, 1, 2]`` (six seeds).
+    refined : sequence of (normal (6, 2), offset (6,), sigma (6,), contrast (6,) or None)
+        From :func:`refine_frame_edges`.
+    preds : sequence of PredictedPetal
+    origins_px : ndarray, shape (M, 2)
+        Averaging origin of each petal's centre lines (its ROI centre), px.
+
+    Returns
+    -------
+    vertices_px : ndarray, shape (M, 2, 2)
+        NaN where a needed side is missing.
+    sigma_px : ndarray, shape (M, 2)
+    """
+    M = len(edges)
+    nrm = np.stack([r[0] for r in refined]).reshape(M, 3, 2, 2)  # [petal, side, edge, xy]
+    off = np.stack([r[1] for r in refined]).reshape(M, 3, 2)
+    sig_e = np.stack([r[2] for r in refined]).reshape(M, 3, 2)
+    ok = np.isfinite(sig_e).all(axis=2)  # (M, 3)
+    if all(r[3] is not None for r in refined):
+        con = np.stack([r[3] for r in refined]).reshape(M, 3, 2)
+        na, nb = nrm[:, :, 0], nrm[:, :, 1]
+        same = (na * nb).sum(axis=2)
+        pol_a = np.sign(con[:, :, 0])
+        pol_b = np.sign(con[:, :, 1]) * np.sign(same)
+        tr = np.stack([pe.t_range_px for pe in edges]).reshape(M, 3, 2, 2)[:, :, 0]  # edge a
+        t_mid = 0.5 * (tr[..., 0] + tr[..., 1])
+        d_a = np.stack([-na[..., 1], na[..., 0]], axis=2)
+        p_mid = off[:, :, 0, None] * na + t_mid[..., None] * d_a
+        sep = np.abs(off[:, :, 1] - (nb * p_mid).sum(axis=2))
+        width = 2.0 * np.stack([p.half_width_px for p in preds])
+        ok &= (pol_a * pol_b < 0) & (np.abs(sep - width) <= 0.4 * width)
+    elif any(r[3] is not None for r in refined):
+        raise ValueError("vertices_of_petals: contrasts for some petals only")
+    theta = np.arctan2(nrm[..., 1], nrm[..., 0])  # (M, 3, 2)
+    ta, ra = theta[..., 0], off[..., 0]
+    tb, rb = theta[..., 1], off[..., 1]
+    # eq. 13 about the origin, edge b's normal brought to edge a's side
+    flip = np.cos(tb - ta) < 0
+    tb = np.where(flip, np.where(tb < ta, tb + np.pi, tb - np.pi), tb)
+    rb = np.where(flip, -rb, rb)
+    ou, ov = origins_px[:, 0, None], origins_px[:, 1, None]
+    ra = ra - (np.cos(ta) * ou + np.sin(ta) * ov)
+    rb = rb - (np.cos(tb) * ou + np.sin(tb) * ov)
+    tm, rm = 0.5 * (ta + tb), 0.5 * (ra + rb)
+    rm = rm + np.cos(tm) * ou + np.sin(tm) * ov
+    sl = 0.5 * np.hypot(sig_e[..., 0], sig_e[..., 1])  # (M, 3)
+    verts = np.full((M, 2, 2), np.nan)
+    sig = np.full((M, 2), np.nan)
+    for j, (k1, k2) in enumerate(((0, 1), (1, 2))):
+        both = ok[:, k1] & ok[:, k2]
+        v = intersect_many(tm[:, k1], rm[:, k1], tm[:, k2], rm[:, k2])
+        verts[both, j] = v[both]
+        s_a = np.maximum(np.abs(np.sin(tm[:, k1] - tm[:, k2])), 0.1)
+        sig[both, j] = (np.hypot(sl[:, k1], sl[:, k2]) / s_a)[both]
+    return verts, sig
 
 
 def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
