@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dockpose.configs import config_path
-from dockpose.evaluate import EvaluationSummary, PoseErrors, evaluate_poses
+from dockpose.evaluate import AXES, AXIS_LABELS, EvaluationSummary, PoseErrors, evaluate_poses
 from dockpose.geometry.rotations import euler_zyx_from_R
 from dockpose.geometry.series import PoseSeries
 from dockpose.geometry.transforms import Pose
@@ -339,17 +339,6 @@ def run_accuracy(
     )
 
 
-_AX = ("rx", "ry", "rz", "x", "y", "z")
-_AXNAME = {
-    "rx": "Orientation X (deg)",
-    "ry": "Orientation Y (deg)",
-    "rz": "Orientation Z (deg)",
-    "x": "Position X (mm)",
-    "y": "Position Y (mm)",
-    "z": "Position Z (mm)",
-}
-
-
 def format_accuracy(result: AccuracyResult) -> str:
     """Plain-text report: Table 2 per mode, RMSEs side by side with the paper, sweep."""
     L = []
@@ -371,13 +360,13 @@ def format_accuracy(result: AccuracyResult) -> str:
         )
     L.append("")
     L.append("Table 2 (max / min / mean of estimate - reference instrument; paper: vs T-mac)")
-    hdr = f"{'':<20}{'paper without':>24}{'paper with':>24}"
+    hdr = f"{'':<23}{'paper without':>24}{'paper with':>24}"
     labels = list(m)
     for lab in labels:
         hdr += f"{lab:>27}"
     L.append(hdr)
-    for ax in _AX:
-        row = f"{_AXNAME[ax]:<20}"
+    for ax in AXES:
+        row = f"{AXIS_LABELS[ax]:<23}"
         for key in ("without", "with"):
             a = PAPER_TABLE2[key][ax]
             row += f"{a[0]:>8.4f}{a[1]:>8.4f}{a[2]:>8.4f}"
@@ -387,17 +376,18 @@ def format_accuracy(result: AccuracyResult) -> str:
         L.append(row)
     L.append("")
     L.append("RMSE per axis: T = against the true pose, R = against the reference instrument")
-    hdr = f"{'':<20}{'paper w/o':>10}{'paper with':>11}"
+    hdr = f"{'':<23}{'paper w/o':>10}{'paper with':>11}"
     for lab in labels:
         hdr += f"{lab + ' T':>19}{'R':>9}"
     L.append(hdr)
-    for ax in _AX:
-        row = f"{_AXNAME[ax]:<20}{PAPER_RMSE['without'][ax]:>10.3f}{PAPER_RMSE['with'][ax]:>11.3f}"
+    for ax in AXES:
+        row = f"{AXIS_LABELS[ax]:<23}{PAPER_RMSE['without'][ax]:>10.3f}"
+        row += f"{PAPER_RMSE['with'][ax]:>11.3f}"
         for lab in labels:
             row += f"{m[lab].summary_truth.axis(ax).rmse:>19.4f}"
             row += f"{m[lab].summary_ref.axis(ax).rmse:>9.4f}"
         L.append(row)
-    row = f"{'Total position (mm)':<20}{PAPER_TOTAL_MM['without']:>10.3f}"
+    row = f"{'Total position (mm)':<23}{PAPER_TOTAL_MM['without']:>10.3f}"
     row += f"{PAPER_TOTAL_MM['with']:>11.3f}"
     for lab in labels:
         row += f"{m[lab].summary_truth.position_rmse_mm:>19.4f}"
