@@ -139,8 +139,20 @@ class MeasureParams:
         taking every s-th pixel (same accuracy, slower).
     pnp_refine : str
         ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
+    vertex_sigma_scale : float
+        Calibration of the vertex noise estimate (sub-pixel edges only): the
+        median of the per-vertex estimates from the edge fits (line residual RMS
+        over the root of the profile count, combined over the two crossing centre
+        lines) times this factor is the per-coordinate vertex sigma given to the
+        PnP (covariance, warm-start test).  Measured on rendered Table 3 grid
+        frames (``benchmarks/bench_vision_measure.py``, calibration section):
+        vertex error RMS / raw estimate RMS = 2.5 noise-free, 3.1 at the default
+        sensor noise, 3.2 at a quarter of the full well (the raw estimate is the
+        offset error at the sampled centre; the vertices lie beyond the sampled
+        ranges, and neighbouring profiles' noise is correlated by the blur).
     min_sigma_px : float
-        Floor of the vertex noise estimate given to the PnP covariance, px.
+        Floor of the (calibrated) vertex noise estimate, px: the noise-free
+        vertex error RMS of the renders (0.003 px).
     max_rms_hard_px : float
         A mechanism whose vertex reprojection RMS exceeds this (or 6 times the
         vertex noise estimate, if larger) has a grossly wrong vertex: status
@@ -188,7 +200,8 @@ class MeasureParams:
     reduce_by_area: bool = False
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
-    min_sigma_px: float = 0.01
+    vertex_sigma_scale: float = 3.0
+    min_sigma_px: float = 0.003
     max_rms_hard_px: float = 1.0
     seed: str = "track"
     track_profiles: int = 16
@@ -935,6 +948,8 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
         return h[:, :2] / h[:, 2:3]
 
     sigma = float(np.nanmedian(sig[ok])) if n_found else float("nan")
+    if params.subpixel:
+        sigma *= params.vertex_sigma_scale
     sigma = max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
     if params.bias_correction == "commanded":
         # the bias varies slowly with the pose: the commanded pose predicts it well
