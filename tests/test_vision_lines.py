@@ -112,6 +112,22 @@ def test_refine_is_subpixel(theta, rng):
     noisy = img + rng.normal(0, 3.0, img.shape).astype(np.float32)
     fit = refine_edge_lines(noisy, n0, c0, t_range, [4.0, 4.0])
     np.testing.assert_allclose(fit.offset_px, [c_lo, c_hi], atol=0.08)
+    # adaptive passes: a good seed keeps its one full-density pass, the far one
+    # (0.8 px, 0.4 deg off) is refined again with both passes: equal to the full fit
+    n1 = np.array([n0[0], n[1]])
+    c1 = np.array([c_lo + 0.8, c_hi - 0.02])
+    kw = dict(step_px=1.0, profile_step_px=0.5)
+    full = refine_edge_lines(img, n1, c1, t_range, [4.0, 4.0], **kw)
+    one = refine_edge_lines(img, n1, c1, t_range, [4.0, 4.0], passes=1, **kw)
+    ada = refine_edge_lines(img, n1, c1, t_range, [4.0, 4.0], redo_shift_px=0.25, **kw)
+    np.testing.assert_allclose(ada.offset_px[0], full.offset_px[0], atol=1e-12)
+    np.testing.assert_allclose(ada.normal[0], full.normal[0], atol=1e-12)
+    np.testing.assert_allclose(ada.offset_px[1], one.offset_px[1], atol=1e-12)
+    np.testing.assert_allclose(ada.offset_px, [c_lo, c_hi], atol=0.01)
+    assert ada.points_px.shape == full.points_px.shape
+    # a negative threshold redoes every edge: the full fit
+    every = refine_edge_lines(img, n1, c1, t_range, [4.0, 4.0], redo_shift_px=-1.0, **kw)
+    np.testing.assert_allclose(every.offset_px, full.offset_px, atol=1e-12)
 
 
 def test_centre_line_eq13_and_wrap():

@@ -254,6 +254,7 @@ def refine_edge_lines(
     reject_sigma: float = 3.0,
     coarse_factor: int = 3,
     max_half_window_px=None,
+    redo_shift_px: float | None = None,
 ) -> EdgeFit:
     """Refine edge lines of one ROI to sub-pixel accuracy from 1-D edge profiles.
 
@@ -288,11 +289,74 @@ def refine_edge_lines(
         When larger than ``half_window_px``: after the first pass each edge's
         spread (blur) is measured and its profile lengthened to ``3 sigma + 1``
         px, up to this cap, with the sampled range shortened accordingly.
+    redo_shift_px : float or array_like, shape (E,), optional
+        Adaptive passes (with ``passes >= 2``): one full-density pass from the
+        given lines first; only the edges whose fitted line moved by more than
+        this at either end of its range, whose profile should grow for blur, or
+        whose fit failed are refined again with all ``passes`` from the given
+        lines (the others keep the one-pass fit: their seed was already good).
 
     Returns
     -------
     EdgeFit
     """
+    kw = dict(
+        step_px=step_px,
+        profile_step_px=profile_step_px,
+        reject_sigma=reject_sigma,
+        coarse_factor=coarse_factor,
+        max_half_window_px=max_half_window_px,
+    )
+    if redo_shift_px is None or passes < 2:
+        return _refine_passes(image, normal, offset_px, t_range_px, half_window_px, passes, **kw)
+    n0 = np.array(normal, dtype=float).reshape(-1, 2)
+    c0 = np.array(offset_px, dtype=float).reshape(-1)
+    tr = np.asarray(t_range_px, dtype=float).reshape(-1, 2)
+    hw = np.asarray(half_window_px, dtype=float).reshape(-1)
+    fit, grow = _refine_passes(image, n0, c0, tr, hw, 1, want_growth=True, **kw)
+    d0 = np.stack([-n0[:, 1], n0[:, 0]], axis=1)
+    ends = c0[:, None, None] * n0[:, None, :] + tr[..., None] * d0[:, None, :]  # (E, 2, 2)
+    moved = np.abs((ends * fit.normal[:, None, :]).sum(axis=2) - fit.offset_px[:, None])
+    redo = np.flatnonzero(
+        (fit.n_points == 0) | grow | ~(moved.max(axis=1) <= np.asarray(redo_shift_px, float))
+    )
+    if len(redo) == 0:
+        return fit
+    if max_half_window_px is not None:
+        kw["max_half_window_px"] = np.asarray(max_half_window_px, float).reshape(-1)[redo]
+    sub = _refine_passes(image, n0[redo], c0[redo], tr[redo], hw[redo], passes, **kw)
+    K = max(fit.points_px.shape[1], sub.points_px.shape[1])
+    pts = np.full((len(n0), K, 2), np.nan)
+    pts[:, : fit.points_px.shape[1]] = fit.points_px
+    pts[redo] = np.nan
+    pts[redo, : sub.points_px.shape[1]] = sub.points_px
+    out = [fit.normal, fit.offset_px, fit.rms_px, fit.n_points, fit.contrast, fit.n_profiles]
+    out = [a.copy() for a in out]
+    for a, b in zip(
+        out,
+        [sub.normal, sub.offset_px, sub.rms_px, sub.n_points, sub.contrast, sub.n_profiles],
+        strict=True,
+    ):
+        a[redo] = b
+    return EdgeFit(out[0], out[1], out[2], out[3], pts, out[4], out[5])
+
+
+def _refine_passes(
+    image,
+    normal,
+    offset_px,
+    t_range_px,
+    half_window_px,
+    passes,
+    step_px,
+    profile_step_px,
+    reject_sigma,
+    coarse_factor,
+    max_half_window_px,
+    want_growth=False,
+):
+    """The passes of :func:`refine_edge_lines`; with ``want_growth`` (one pass) also
+    returns which edges' profiles would grow for blur, ``(EdgeFit, grow (E,) bool)``."""
     n = np.array(normal, dtype=float).reshape(-1, 2)
     c = np.array(offset_px, dtype=float).reshape(-1)
     tr = np.asarray(t_range_px, dtype=float).reshape(-1, 2)
@@ -327,36 +391,47 @@ def refine_edge_lines(
         d = np.stack([-n[:, 1], n[:, 0]], axis=1)
         anchor = anchor - ((anchor * n).sum(axis=1) - c)[:, None] * n  # onto the line
         base = anchor[:, None, :] + t[..., None] * d[:, None, :]  # (E, K, 2)
-        b32 = base.astype(np.float32)
-        n32 = n.astype(np.float32)
-        mapx = b32[:, :, None, 0] + s[:, None, :] * n32[:, None, None, 0]  # (E, K, P)
-        mapy = b32[:, :, None, 1] + s[:, None, :] * n32[:, None, None, 1]
+        # only the profiles within each edge's range are sampled (the edges'
+        # ranges differ: a padded (E, K, P) block would sample a third more)
+        vidx = np.flatnonzero(valid_t.ravel())
+        eidx = vidx // K
+        b32 = base.reshape(-1, 2)[vidx].astype(np.float32)  # (V, 2)
+        n32 = n.astype(np.float32)[eidx]  # (V, 2)
+        sv = s[eidx]  # (V, P)
+        mapx = b32[:, 0, None] + sv * n32[:, 0, None]  # (V, P)
+        mapy = b32[:, 1, None] + sv * n32[:, 1, None]
         prof = cv2.remap(
-            image,
-            mapx.reshape(E * K, -1),
-            mapy.reshape(E * K, -1),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
-        prof = prof.reshape(E, K, -1).astype(np.float32)
+            image, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        ).astype(np.float32)
         # a profile is a straight segment: inside when both its ends are
-        x_a, x_b, y_a, y_b = mapx[..., 0], mapx[..., -1], mapy[..., 0], mapy[..., -1]
-        inside = (
+        x_a, x_b, y_a, y_b = mapx[:, 0], mapx[:, -1], mapy[:, 0], mapy[:, -1]
+        inside = np.zeros(E * K, dtype=bool)
+        inside[vidx] = (
             (np.minimum(x_a, x_b) >= 0)
             & (np.maximum(x_a, x_b) <= w_img - 1)
             & (np.minimum(y_a, y_b) >= 0)
             & (np.maximum(y_a, y_b) <= h - 1)
         )
-        a = 0.5 * (prof[..., 0] + prof[..., 1])  # plateaus: two end samples each
-        b = 0.5 * (prof[..., -2] + prof[..., -1])
-        contrast = b - a
-        inv = 1.0 / np.where(np.abs(contrast) > 1e-9, contrast, 1.0)
+        inside = inside.reshape(E, K)
+        P = prof.shape[1]
+        a_v = 0.5 * (prof[:, 0] + prof[:, 1])  # plateaus: two end samples each
+        con_v = 0.5 * (prof[:, -2] + prof[:, -1]) - a_v
         # trapezoid integral of (I - a) / (b - a) over the profile
-        total = prof.sum(axis=2) - 0.5 * (prof[..., 0] + prof[..., -1])
-        P = prof.shape[2]
-        integral = ds[:, None] * (total - (P - 1) * a) * inv
+        tot_v = prof.sum(axis=1) - 0.5 * (prof[:, 0] + prof[:, -1]) - (P - 1) * a_v
+        contrast = np.zeros(E * K)
+        contrast[vidx] = con_v
+        contrast = contrast.reshape(E, K)
+        total = np.zeros(E * K)
+        total[vidx] = tot_v
+        inv = 1.0 / np.where(np.abs(contrast) > 1e-9, contrast, 1.0)
+        integral = ds[:, None] * total.reshape(E, K) * inv
         s_e = s[:, -1].astype(float)[:, None] - integral  # (E, K)
-        typical = np.median(np.abs(contrast), axis=1, keepdims=True)
+        # median |contrast| of each edge's sampled profiles
+        absc = np.where(valid_t, np.abs(contrast), np.inf)
+        absc.sort(axis=1)
+        nv = np.maximum(valid_t.sum(axis=1), 1)
+        rows = np.arange(E)
+        typical = (0.5 * (absc[rows, (nv - 1) // 2] + absc[rows, nv // 2]))[:, None]
         good = valid_t & inside & (np.abs(contrast) > 0.25 * typical) & (np.abs(s_e) < hw[:, None])
         p = base + s_e[..., None] * n[:, None, :]
         wts = good.astype(float)
@@ -369,24 +444,28 @@ def refine_edge_lines(
             n_new, c_new, resid = fit_lines_tls(p, wts)
         cnt = wts.sum(axis=1)
         ok = cnt >= 3
-        if not final and cap.max() > hw.min():
+        grow_edges = np.zeros(E, dtype=bool)
+        if (not final or want_growth) and cap.max() > hw.min():
             # edge spread (second moment of the profile's derivative about the
             # edge): a blurred edge needs a longer profile (3 sigma + 1 px) so
             # that its plateaus are reached, and a sampled range trimmed by the
             # longer profile and 2 sigma more at both ends (corners, bar ends)
             # (only the derivative above 20 % of its peak counts, against noise;
             # for a Gaussian edge that moment is 0.7216 sigma)
-            deriv = np.diff(prof, axis=2) * np.sign(contrast)[..., None]
-            deriv = np.clip(deriv - 0.2 * deriv.max(axis=2, keepdims=True), 0.0, None)
+            deriv = np.diff(prof, axis=1) * np.sign(con_v)[:, None]  # (V, P - 1)
+            deriv = np.clip(deriv - 0.2 * deriv.max(axis=1, keepdims=True), 0.0, None)
             s_mid = 0.5 * (s[:, 1:] + s[:, :-1])  # (E, P - 1)
-            mom = (deriv * (s_mid[:, None, :] - s_e[..., None]) ** 2).sum(axis=2)
-            spread = np.sqrt(mom / np.maximum(deriv.sum(axis=2), 1e-9)) / 0.7216  # (E, K)
+            mom = (deriv * (s_mid[eidx] - s_e.ravel()[vidx, None]) ** 2).sum(axis=1)
+            spread = np.zeros(E * K)
+            spread[vidx] = np.sqrt(mom / np.maximum(deriv.sum(axis=1), 1e-9)) / 0.7216
+            spread = spread.reshape(E, K)
             sig = (wts * spread).sum(axis=1) / np.maximum(wts.sum(axis=1), 1.0)
             # only a clear excess over the window grows it: noise inflates the
             # spread estimate a little (about 1.0 px at PSF 0.8 px without
             # noise, 1.4 px at read noise 800 e-)
             want = 3.0 * sig + 1.0
             new_hw = np.where(want > hw + 2.0, np.clip(want, hw, cap), hw)
+            grow_edges = new_hw > hw
             grow = new_hw - hw + 2.0 * np.where(new_hw > hw, sig, 0.0)
             shrink = np.minimum(grow, 0.25 * lengths)
             lengths = lengths - 2.0 * shrink
@@ -401,4 +480,5 @@ def refine_edge_lines(
     npts = np.where(ok, cnt.astype(int), 0)
     pts = np.where((wts > 0)[..., None], p, np.nan)
     med_contrast = np.where(cnt > 0, (wts * contrast).sum(axis=1) / np.maximum(cnt, 1.0), np.nan)
-    return EdgeFit(n, c, rms, npts, pts, med_contrast, valid_t.sum(axis=1))
+    fit = EdgeFit(n, c, rms, npts, pts, med_contrast, valid_t.sum(axis=1))
+    return (fit, grow_edges) if want_growth else fit

@@ -122,6 +122,12 @@ class MeasureParams:
         Sub-pixel fit: half-length of each profile across the edge (at most), its
         sample step, the spacing of the profiles along the edge, and the
         re-centring passes (:func:`~dockpose.vision.lines.refine_edge_lines`).
+    refine_redo_shift_px : float or None
+        Adaptive sub-pixel passes for tracked seeds
+        (``refine_edge_lines(redo_shift_px=...)``): one full-density pass from the
+        seeds, and all ``refine_passes`` again only for the edges whose line moved
+        by more than this at an end (or whose profile should grow for blur); None:
+        always ``refine_passes``.  Hough seeds always get all passes.
     min_support : float
         Smallest share of an edge's profiles that must give an accepted edge point.
     bias_correction : {"commanded", "estimate", False}
@@ -194,6 +200,7 @@ class MeasureParams:
     profile_step_px: float = 0.5
     profile_spacing_px: float = 2.0
     refine_passes: int = 2
+    refine_redo_shift_px: float | None = 0.25
     min_support: float = 0.33
     hough_max_lines: int = 16
     adapt_to_blur: bool = True
@@ -324,6 +331,9 @@ class PetalEdges:
         Seed position uncertainty (half a Hough cell), px.
     max_half_window_px : ndarray, shape (2 * len(sides),)
         Longest profile half-length for a blurred edge (half the bar width), px.
+    tracked : bool
+        Seeds from :func:`track_petal_edges` (accurate to a few tenths of a px:
+        the adaptive sub-pixel passes apply to them only).
     """
 
     sides: list
@@ -333,6 +343,7 @@ class PetalEdges:
     half_window_px: np.ndarray
     hough_sigma_px: float
     max_half_window_px: np.ndarray
+    tracked: bool = False
 
 
 def detect_petal_edges(
@@ -576,7 +587,16 @@ def track_petal_edges(
     strength = np.abs(r_best)
     typical = np.median(strength, axis=1, keepdims=True)
     agree = (np.sign(r_best) == pol[:, None]) & (strength > 0.3 * typical) & (typical > 0)
-    pts = base + s_grid[j_best][..., None].astype(float) * nrm[:, None, :]  # (E, K, 2)
+    # sub-sample peak: parabola through the response at j - 1, j, j + 1
+    jm = np.clip(j_best - 1, 0, P - 1)[..., None]
+    jp = np.clip(j_best + 1, 0, P - 1)[..., None]
+    r_m = np.abs(np.take_along_axis(resp, jm, axis=2)[..., 0])
+    r_p = np.abs(np.take_along_axis(resp, jp, axis=2)[..., 0])
+    r_0 = np.abs(r_best)
+    curv = r_m - 2.0 * r_0 + r_p
+    frac_s = np.where(curv < 0, 0.5 * (r_m - r_p) / np.where(curv < 0, curv, -1.0), 0.0)
+    s_peak = s_grid[j_best] + np.clip(frac_s, -0.5, 0.5)
+    pts = base + s_peak[..., None].astype(float) * nrm[:, None, :]  # (E, K, 2)
     wts = agree.astype(float)
     n_fit, c_fit, resid = fit_lines_tls(pts, wts)
     wts = wts * (np.abs(resid) <= 2.0)
@@ -647,9 +667,37 @@ def tracked_petal_edges(theta_rad, offset_px, preds, margin_px, params) -> list[
         )  # (M, 2)
         ends[good, a, :, 1] = v[good, None, :]  # end of side a (both edges)
         ends[good, b, :, 0] = v[good, None, :]  # start of side b
-    normal = np.stack([c, sn], axis=2)  # (M, 3, 2)
-    d = np.stack([-sn, c], axis=2)
-    t_ends = np.einsum("mkejx,mkx->mkej", ends, d)  # (M, 3, 2 edges, 2 ends)
+    # each edge seed: the predicted edge (not parallel to the centre line under
+    # perspective) moved by the rigid image motion that takes the predicted
+    # centre line onto the tracked one (rotation about the predicted midpoint,
+    # then a shift along the tracked normal)
+    pedge = np.stack([p.edge_ends_px for p in preds])  # (M, 3, 2, 2, 2)
+    mid = np.stack([p.centre_ends_px for p in preds]).mean(axis=2)  # (M, 3, 2)
+    dth = wrap_half_pi(th - ptheta)
+    cr, sr = np.cos(dth)[:, :, None, None], np.sin(dth)[:, :, None, None]
+    q = pedge - mid[:, :, None, None, :]
+    qx = cr * q[..., 0] - sr * q[..., 1]
+    qy = sr * q[..., 0] + cr * q[..., 1]
+    shift = cc - (c * mid[..., 0] + sn * mid[..., 1])  # (M, 3)
+    px = mid[:, :, None, None, 0] + shift[:, :, None, None] * c[:, :, None, None] + qx
+    py = mid[:, :, None, None, 1] + shift[:, :, None, None] * sn[:, :, None, None] + qy
+    # (M, 3, 2 edges, 2 ends): normal of each moved edge, oriented like the centre's
+    ex, ey = px[..., 1] - px[..., 0], py[..., 1] - py[..., 0]
+    en = np.hypot(ex, ey)
+    en = np.where(en > 0, en, 1.0)
+    enx, eny = -ey / en, ex / en
+    sgn = np.where(enx * c[:, :, None] + eny * sn[:, :, None] < 0, -1.0, 1.0)
+    enx, eny = enx * sgn, eny * sgn
+    # edge order per side: the - edge (behind the centre line along its normal) first
+    h = c[:, :, None] * px.mean(axis=3) + sn[:, :, None] * py.mean(axis=3)  # (M, 3, 2)
+    order = np.argsort(h, axis=2, kind="stable")
+    px = np.take_along_axis(px, order[..., None], axis=2)
+    py = np.take_along_axis(py, order[..., None], axis=2)
+    enx = np.take_along_axis(enx, order, axis=2)
+    eny = np.take_along_axis(eny, order, axis=2)
+    eoff = enx * px[..., 0] + eny * py[..., 0]  # (M, 3, 2)
+    d_e = np.stack([-eny, enx], axis=-1)  # (M, 3, 2, 2)
+    t_ends = np.einsum("mkejx,mkex->mkej", ends, d_e)  # (M, 3, 2 edges, 2 ends)
     half_window = np.clip(0.6 * hw3, 1.5, params.profile_half_px)  # (M, 3)
     slack = 2.0 + 0.1 * np.asarray(margin_px, dtype=float)  # (M,)
     sin_v = np.abs(np.sin(np.diff(ptheta, axis=1)))  # (M, 2)
@@ -664,12 +712,12 @@ def tracked_petal_edges(theta_rad, offset_px, preds, margin_px, params) -> list[
     lo = np.where(forward, t_ends[..., 0] + trim[..., 0], t_ends[..., 1] + trim[..., 1])
     hi = np.where(forward, t_ends[..., 1] - trim[..., 1], t_ends[..., 0] - trim[..., 0])
     t_range = np.stack([lo, hi], axis=-1).reshape(M, 6, 2)
-    normal6 = np.repeat(normal, 2, axis=1)  # (M, 6, 2)
-    off6 = np.stack([cc - hw3, cc + hw3], axis=2).reshape(M, 6)
+    normal6 = np.stack([enx, eny], axis=-1).reshape(M, 6, 2)
+    off6 = eoff.reshape(M, 6)
     hw6 = np.repeat(half_window, 2, axis=1)
     cap6 = np.repeat(np.maximum(hw3, 1.5), 2, axis=1)
     return [
-        PetalEdges([0, 1, 2], normal6[i], off6[i], t_range[i], hw6[i], 1.0, cap6[i])
+        PetalEdges([0, 1, 2], normal6[i], off6[i], t_range[i], hw6[i], 1.0, cap6[i], True)
         for i in range(M)
     ]
 
@@ -721,6 +769,16 @@ def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: Mea
     hw = np.concatenate([pe.half_window_px for pe in petal_edges if len(pe.offset_px)])
     cap = np.concatenate([pe.max_half_window_px for pe in petal_edges if len(pe.offset_px)])
     src = image if image.dtype in (np.uint8, np.uint16, np.float32) else image.astype(np.float32)
+    redo = None
+    if params.refine_redo_shift_px is not None:
+        # Hough seeds (half a Hough cell) always get every pass
+        redo = np.concatenate(
+            [
+                np.full(len(pe.offset_px), params.refine_redo_shift_px if pe.tracked else -1.0)
+                for pe in petal_edges
+                if len(pe.offset_px)
+            ]
+        )
     fit = refine_edge_lines(
         src,
         normal,
@@ -731,6 +789,7 @@ def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: Mea
         profile_step_px=params.profile_step_px,
         passes=params.refine_passes,
         max_half_window_px=cap if params.adapt_to_blur else None,
+        redo_shift_px=redo,
     )
     n_fit, c_fit = fit.normal, fit.offset_px
     if camera.has_distortion:
