@@ -452,14 +452,19 @@ def _refine_passes(
             # longer profile and 2 sigma more at both ends (corners, bar ends)
             # (only the derivative above 20 % of its peak counts, against noise;
             # for a Gaussian edge that moment is 0.7216 sigma)
-            deriv = np.diff(prof, axis=1) * np.sign(con_v)[:, None]  # (V, P - 1)
+            # (in a full-density pass from every coarse_factor-th profile only)
+            sub = np.flatnonzero((vidx % K) % coarse_factor == 0) if final else slice(None)
+            vs = vidx[sub]
+            deriv = np.diff(prof[sub], axis=1) * np.sign(con_v[sub])[:, None]  # (V', P - 1)
             deriv = np.clip(deriv - 0.2 * deriv.max(axis=1, keepdims=True), 0.0, None)
             s_mid = 0.5 * (s[:, 1:] + s[:, :-1])  # (E, P - 1)
-            mom = (deriv * (s_mid[eidx] - s_e.ravel()[vidx, None]) ** 2).sum(axis=1)
+            mom = (deriv * (s_mid[eidx[sub]] - s_e.ravel()[vs, None]) ** 2).sum(axis=1)
             spread = np.zeros(E * K)
-            spread[vidx] = np.sqrt(mom / np.maximum(deriv.sum(axis=1), 1e-9)) / 0.7216
-            spread = spread.reshape(E, K)
-            sig = (wts * spread).sum(axis=1) / np.maximum(wts.sum(axis=1), 1.0)
+            spread[vs] = np.sqrt(mom / np.maximum(deriv.sum(axis=1), 1e-9)) / 0.7216
+            w_s = np.zeros(E * K)
+            w_s[vs] = wts.ravel()[vs]
+            w_s = w_s.reshape(E, K)
+            sig = (w_s * spread.reshape(E, K)).sum(axis=1) / np.maximum(w_s.sum(axis=1), 1.0)
             # only a clear excess over the window grows it: noise inflates the
             # spread estimate a little (about 1.0 px at PSF 0.8 px without
             # noise, 1.4 px at read noise 800 e-)
