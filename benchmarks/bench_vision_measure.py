@@ -13,7 +13,13 @@ Usage::
    median filter + Canny over the whole frame, what the paper's ROIs avoid).
 2. The share of each step (timings as ratios in one process) for both seeds, and
    the frames where tracking fell back to Hough.
-3. Accuracy of the variants: the paper's Hough lines, + sub-pixel edges,
+3. Calibration of the vertex noise model (``MeasureParams.vertex_sigma_scale``):
+   on ``--calib-frames`` renders (noise-free, default noise, a quarter of the
+   full well) the RMS of the measured vertices' coordinate errors against their
+   true projections over the RMS of the raw edge-fit estimate (scale 1, no
+   floor): the scale to use; then with the default (calibrated) model the
+   RMS of error / reported std of each ``P2A`` axis over the frames (want ~1).
+4. Accuracy of the variants: the paper's Hough lines, + sub-pixel edges,
    + perspective bias correction (from the commanded pose / from a first PnP),
    on noise-free and noisy renders: vertex error against the true projections
    (px) and pose error (mm, deg).
@@ -46,6 +52,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=16, help="frames (spread over the 8 groups)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--calib-frames", type=int, default=32, help="frames of the calibration")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     cam = Camera.paper_default()
@@ -102,6 +109,9 @@ def main(argv=None):
             + (f"; frames with a Hough fallback: {fallback}/{n}" if label == "track" else "")
         )
 
+    # ---- calibration of the vertex noise model, and error / std per axis
+    calibrate(cam, act, pas, args.calib_frames)
+
     # ---- accuracy of the variants
     variants = (
         (
@@ -135,6 +145,44 @@ def main(argv=None):
                 f"  {name:30s} {label:10s} {np.mean(ve):9.4f} {np.max(ve):9.4f} "
                 f"{pe[:, :3].max():8.4f} {pe[:, 3:].max():8.4f} {ok:>2}/{n}"
             )
+
+
+def calibrate(cam, act, pas, n_frames):
+    """Print the vertex-sigma calibration and the error / std check (see the docstring)."""
+    per_group = max(1, int(np.ceil(n_frames / 8)))
+    frames = experiment_frames(VisionExperimentConfig(limit=per_group, seed=11))[:n_frames]
+    raw = MeasureParams(vertex_sigma_scale=1.0, min_sigma_px=0.0)
+    default = MeasureParams()
+    print(f"\nvertex sigma calibration on {len(frames)} frames (coordinate errors vs truth)")
+    for label, rp in (
+        ("noise-free", RenderParams().noise_free()),
+        ("default noise", RenderParams()),
+        ("full well / 4", RenderParams(full_well_e=2500.0)),
+    ):
+        rng = np.random.default_rng(11)
+        err2, sig2, z = [], [], []
+        for f in frames:
+            img = render_frame(cam, act, pas, f.A2A_home_true, f.P2A_true, rp, rng)
+            A2C, P2C = scene_poses(cam, f.A2A_home_true, f.P2A_true)
+            m = measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, raw)
+            for mm, mech, M2C in ((m.active, act, A2C), (m.passive, pas, P2C)):
+                tv = ideal_px_from_camera_mm(cam.K, M2C.apply(mech.vertices_mm()))
+                d = mm.vertices_px - tv
+                ok = np.isfinite(d).all(axis=1)
+                if ok.any() and np.isfinite(mm.sigma_px):
+                    err2.append(np.mean(d[ok] ** 2))
+                    sig2.append(mm.sigma_px**2)
+            md = measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, default)
+            if md.P2A is not None:
+                e = md.P2A.xyz_euler_deg() - f.P2A_true.xyz_euler_deg()
+                z.append(e / md.std_xyz_mm_rxyz_deg())
+        e_rms, s_rms = np.sqrt(np.mean(err2)), np.sqrt(np.mean(sig2))
+        zr = np.sqrt(np.mean(np.square(z), axis=0))
+        print(
+            f"  {label:14s} vertex err RMS {e_rms:.4f} px, raw sigma RMS {s_rms:.4f} px, "
+            f"ratio {e_rms / s_rms:.2f} (default scale {default.vertex_sigma_scale}); "
+            f"error/std RMS x y z rx ry rz: " + " ".join(f"{v:.2f}" for v in zr)
+        )
 
 
 if __name__ == "__main__":
