@@ -128,6 +128,12 @@ def test_refine_is_subpixel(theta, rng):
     # a negative threshold redoes every edge: the full fit
     every = refine_edge_lines(img, n1, c1, t_range, [4.0, 4.0], redo_shift_px=-1.0, **kw)
     np.testing.assert_allclose(every.offset_px, full.offset_px, atol=1e-12)
+    # per-edge thresholds: edge 0 all passes at once, edge 1 adaptive (one pass)
+    mixed = refine_edge_lines(img, n1, c1, t_range, [4.0, 4.0], redo_shift_px=[-1.0, 0.25], **kw)
+    np.testing.assert_allclose(mixed.offset_px, [full.offset_px[0], one.offset_px[1]], atol=1e-12)
+    np.testing.assert_allclose(mixed.normal, ada.normal, atol=1e-12)
+    assert (mixed.n_points == ada.n_points).all()
+    assert np.array_equal(np.isnan(mixed.points_px), np.isnan(ada.points_px))
 
 
 def test_centre_line_eq13_and_wrap():

@@ -313,13 +313,36 @@ def refine_edge_lines(
     c0 = np.array(offset_px, dtype=float).reshape(-1)
     tr = np.asarray(t_range_px, dtype=float).reshape(-1, 2)
     hw = np.asarray(half_window_px, dtype=float).reshape(-1)
-    fit, grow = _refine_passes(image, n0, c0, tr, hw, 1, want_growth=True, **kw)
-    d0 = np.stack([-n0[:, 1], n0[:, 0]], axis=1)
-    ends = c0[:, None, None] * n0[:, None, :] + tr[..., None] * d0[:, None, :]  # (E, 2, 2)
-    moved = np.abs((ends * fit.normal[:, None, :]).sum(axis=2) - fit.offset_px[:, None])
-    redo = np.flatnonzero(
-        (fit.n_points == 0) | grow | ~(moved.max(axis=1) <= np.asarray(redo_shift_px, float))
+    thr = np.broadcast_to(np.asarray(redo_shift_px, dtype=float), c0.shape)
+    # a negative threshold: all passes at once (no first pass for those edges)
+    first = np.flatnonzero(thr >= 0)
+    if len(first) == 0:
+        return _refine_passes(image, n0, c0, tr, hw, passes, **kw)
+    kw1 = dict(kw)
+    if max_half_window_px is not None:
+        kw1["max_half_window_px"] = np.asarray(max_half_window_px, float).reshape(-1)[first]
+    f1, grow = _refine_passes(
+        image, n0[first], c0[first], tr[first], hw[first], 1, want_growth=True, **kw1
     )
+    d0 = np.stack([-n0[first, 1], n0[first, 0]], axis=1)
+    ends = c0[first, None, None] * n0[first, None, :] + tr[first, :, None] * d0[:, None, :]
+    moved = np.abs((ends * f1.normal[:, None, :]).sum(axis=2) - f1.offset_px[:, None])
+    again = (f1.n_points == 0) | grow | ~(moved.max(axis=1) <= thr[first])
+    redo = np.union1d(np.flatnonzero(thr < 0), first[again])
+    fit = f1
+    if len(first) < len(c0):  # the first-pass results in place, others filled below
+        E = len(c0)
+        pts = np.full((E,) + f1.points_px.shape[1:], np.nan)
+        pts[first] = f1.points_px
+        cols = [np.zeros((E, 2)), np.zeros(E), np.full(E, np.inf), np.zeros(E, int)]
+        cols += [np.full(E, np.nan), np.zeros(E, int)]
+        for a, b in zip(
+            cols,
+            [f1.normal, f1.offset_px, f1.rms_px, f1.n_points, f1.contrast, f1.n_profiles],
+            strict=True,
+        ):
+            a[first] = b
+        fit = EdgeFit(cols[0], cols[1], cols[2], cols[3], pts, cols[4], cols[5])
     if len(redo) == 0:
         return fit
     if max_half_window_px is not None:
