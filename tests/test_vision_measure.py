@@ -462,3 +462,26 @@ def test_batched_vertices_equal_the_per_petal_path(rng, seed, subpixel):
         np.testing.assert_allclose(v[i], vertices_from_centre_lines(lines), atol=1e-9)
         np.testing.assert_allclose(s[i], mm._vertex_sigma(lines, sl), atol=1e-12)
     assert np.isfinite(v[1, 0]).all() and np.isnan(v[1, 1]).all()
+
+
+def test_vertex_sigma_matches_the_measured_vertex_errors(rng):
+    # the calibrated vertex noise (MeasureParams.vertex_sigma_scale) against the
+    # vertices' coordinate errors on noisy renders: the same size (the raw
+    # edge-fit estimate alone is about 3x too small)
+    err2, sig2, raw2 = [], [], []
+    raw_params = MeasureParams(vertex_sigma_scale=1.0, min_sigma_px=0.0)
+    for g, i in ((1, 13), (3, 100), (5, 40), (8, 222)):
+        A2A, P2A = _case(g, i)
+        img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
+        m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+        raw = measure_frame(img, CAM, ACT, PAS, A2A, P2A, raw_params)
+        for mm, mr, truth in zip((m.active, m.passive), (raw.active, raw.passive),
+                                 _true_vertices(CAM, A2A, P2A), strict=True):  # fmt: skip
+            d = mm.vertices_px - truth
+            ok = np.isfinite(d).all(axis=1)
+            err2.append(np.mean(d[ok] ** 2))
+            sig2.append(mm.sigma_px**2)
+            raw2.append(mr.sigma_px**2)
+    ratio = np.sqrt(np.mean(err2) / np.mean(sig2))
+    assert 0.5 <= ratio <= 2.0, ratio  # 1.49 on these 8 mechanisms
+    assert np.sqrt(np.mean(err2) / np.mean(raw2)) > 2.0
