@@ -28,3 +28,13 @@ def assert_pose_close(estimate, truth, atol_mm=1e-6, atol_deg=1e-7, msg=""):
 def rng():
     """A seeded generator: every test that draws random numbers is repeatable."""
     return np.random.default_rng(20180228)
+
+
+def run_cli(argv, capsys):
+    """Run ``dockpose`` in-process; returns (exit code, stdout, stderr)."""
+    from dockpose.cli.main import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    out = capsys.readouterr()
+    return exc.value.code, out.out, out.err

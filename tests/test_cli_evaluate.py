@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dockpose.cli.main import main
 from dockpose.geometry.series import PoseSeries
 from dockpose.io.poses_csv import write_poses, write_truth
+from tests.conftest import run_cli
 
 
 @pytest.fixture
@@ -32,15 +32,8 @@ def files(tmp_path):
     return tmp_path
 
 
-def run(argv, capsys):
-    with pytest.raises(SystemExit) as e:
-        main(argv)
-    out = capsys.readouterr()
-    return e.value.code, out.out, out.err
-
-
 def test_evaluate_prints_table_and_json(files, capsys):
-    code, out, err = run(
+    code, out, err = run_cli(
         [
             "evaluate",
             "--truth", str(files / "truth.csv"),
@@ -74,7 +67,7 @@ def test_evaluate_bad_poses_file_one_line_exit_1(files, capsys):
     bad.write_text(
         "time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\n0.0,1,2,3,4,5,6\n0.1,1,2,oops,4,5,6\n"
     )
-    code, out, err = run(
+    code, out, err = run_cli(
         ["evaluate", "--truth", str(files / "truth.csv"), "--poses", str(bad)], capsys
     )
     assert code == 1
@@ -84,7 +77,7 @@ def test_evaluate_bad_poses_file_one_line_exit_1(files, capsys):
 
 
 def test_evaluate_missing_truth_file(files, capsys):
-    code, _, err = run(
+    code, _, err = run_cli(
         ["evaluate", "--truth", str(files / "nope.csv"), "--poses", str(files / "poses.csv")],
         capsys,
     )
@@ -93,7 +86,7 @@ def test_evaluate_missing_truth_file(files, capsys):
 
 def test_evaluate_nothing_inside_truth_span(files, capsys):
     write_poses(files / "late.csv", [10.0, 11.0], np.zeros((2, 6)), "ok")
-    code, _, err = run(
+    code, _, err = run_cli(
         ["evaluate", "--truth", str(files / "truth.csv"), "--poses", str(files / "late.csv")],
         capsys,
     )
@@ -129,7 +122,7 @@ def test_evaluate_vision_style_files_with_frame_column(tmp_path, capsys):
         "frame,time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,status,rms_px\n"
         "0,0.0,0.1,0,300,0,0,0,ok,0.2\n1,0.5,,,,,,,no_vertices,\n2,1.0,-0.1,0,200,0,0,0,ok,0.3\n"
     )
-    code, out, err = run(
+    code, out, err = run_cli(
         ["evaluate", "--truth", str(tmp_path / "t.csv"), "--poses", str(tmp_path / "p.csv")],
         capsys,
     )
@@ -142,5 +135,5 @@ def test_evaluate_vision_style_files_with_frame_column(tmp_path, capsys):
 def test_evaluate_unwritable_outputs(files, capsys):
     base = ["evaluate", "--truth", str(files / "truth.csv"), "--poses", str(files / "poses.csv")]
     for opt in ("--json", "--errors"):
-        code, _, err = run([*base, opt, str(files / "no_dir" / "x.out")], capsys)
+        code, _, err = run_cli([*base, opt, str(files / "no_dir" / "x.out")], capsys)
         assert code == 1 and err.startswith("error:") and "x.out" in err

@@ -3,25 +3,17 @@
 import csv
 
 import numpy as np
-import pytest
 
-from dockpose.cli.main import main
 from dockpose.configs import config_path
+from tests.conftest import run_cli
 
 NET = str(config_path("wmps/table1_roof_network.yaml"))
 BODY = str(config_path("wmps/table3_body.yaml"))
 
 
-def run(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
-
-
 def test_map_writes_grid_csv_figures_and_summary(tmp_path, capsys):
     out = tmp_path / "map"
-    code, text, err = run(
+    code, text, err = run_cli(
         [
             "layout",
             "map",
@@ -60,7 +52,7 @@ def test_map_writes_grid_csv_figures_and_summary(tmp_path, capsys):
 
 
 def test_map_box_grid(tmp_path, capsys):
-    code, text, err = run(
+    code, text, err = run_cli(
         [
             "layout",
             "map",
@@ -87,7 +79,7 @@ def test_map_box_grid(tmp_path, capsys):
 def test_map_bad_network_file_is_one_line_error(tmp_path, capsys):
     bad = tmp_path / "net.yaml"
     bad.write_text("transmitters:\n- id: T1\n  speed_rev_s: 30\n")
-    code, _, err = run(
+    code, _, err = run_cli(
         ["layout", "map", "--network", str(bad), "--height", "1500", "--out", str(tmp_path)],
         capsys,
     )
@@ -96,9 +88,9 @@ def test_map_bad_network_file_is_one_line_error(tmp_path, capsys):
 
 
 def test_map_needs_exactly_one_of_height_and_box(tmp_path, capsys):
-    code, _, _ = run(["layout", "map", "--network", NET, "--out", str(tmp_path)], capsys)
+    code, _, _ = run_cli(["layout", "map", "--network", NET, "--out", str(tmp_path)], capsys)
     assert code != 0
-    code, _, _ = run(
+    code, _, _ = run_cli(
         ["layout", "map", "--network", NET, "--height", "1", "--box", "0,1,0,1,0,1", "--out", "x"],
         capsys,
     )
@@ -109,7 +101,7 @@ def test_optimise_writes_a_readable_network(tmp_path, capsys):
     from dockpose.io.wmps_files import read_network
 
     out = tmp_path / "opt.yaml"
-    code, text, err = run(
+    code, text, err = run_cli(
         [
             "layout",
             "optimise",
@@ -149,7 +141,7 @@ def test_optimise_writes_a_readable_network(tmp_path, capsys):
 
 
 def test_optimise_rejects_bad_objective(tmp_path, capsys):
-    code, _, err = run(
+    code, _, err = run_cli(
         ["layout", "optimise", "--area", "0,1,0,1", "--objective", "best", "--out", "x.yaml"],
         capsys,
     )

@@ -3,25 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from dockpose.cli.main import main
 from dockpose.geometry.transforms import pose_error
 from dockpose.io import vision_files as vf
 from dockpose.vision.calibrate import synthetic_views
 from dockpose.vision.camera import Camera
-
-
-def _run(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
+from tests.conftest import run_cli
 
 
 def test_render_grid_two_frames(tmp_path, capsys):
     out = tmp_path / "run"
-    code, stdout, err = _run(
+    code, stdout, err = run_cli(
         [
             "vision",
             "render",
@@ -66,7 +58,7 @@ def test_render_from_poses_file_16bit_no_noise(tmp_path, capsys):
         cam_path, Camera(1024, 1024, cam.K * [[0.5], [0.5], [1]], cam.dist, cam.A_home2C)
     )
     out = tmp_path / "run"
-    code, _, err = _run(
+    code, _, err = run_cli(
         [
             "vision",
             "render",
@@ -98,11 +90,11 @@ def test_render_from_poses_file_16bit_no_noise(tmp_path, capsys):
 
 
 def test_render_bad_input(tmp_path, capsys):
-    code, _, err = _run(["vision", "render", "--out", str(tmp_path / "o")], capsys)
+    code, _, err = run_cli(["vision", "render", "--out", str(tmp_path / "o")], capsys)
     assert code != 0
     bad = tmp_path / "bad.yaml"
     bad.write_text("id: x\n")
-    code, _, err = _run(
+    code, _, err = run_cli(
         [
             "vision",
             "render",
@@ -128,7 +120,7 @@ def test_calibrate_cli(tmp_path, capsys, rng):
     for i, im in enumerate(images):
         vf.write_image(tmp_path / "cb" / f"v{i}.png", im)
     out = tmp_path / "cal.yaml"
-    code, stdout, err = _run(
+    code, stdout, err = run_cli(
         [
             "vision",
             "calibrate",
@@ -148,7 +140,7 @@ def test_calibrate_cli(tmp_path, capsys, rng):
     np.testing.assert_allclose(got.K[[0, 1, 0, 1], [0, 1, 2, 2]], [620, 618, 398, 303], atol=1.0)
     assert "RMS" in stdout
     # no images / no board found: one-line errors
-    code, _, err = _run(
+    code, _, err = run_cli(
         [
             "vision",
             "calibrate",
@@ -163,7 +155,7 @@ def test_calibrate_cli(tmp_path, capsys, rng):
     )
     assert code == 1 and "no image files match" in err
     vf.write_image(tmp_path / "blank" / "b.png", np.zeros((60, 80), np.uint8))
-    code, _, err = _run(
+    code, _, err = run_cli(
         [
             "vision",
             "calibrate",

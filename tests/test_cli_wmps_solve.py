@@ -10,15 +10,9 @@ from dockpose.geometry.transforms import Pose
 from dockpose.io.poses_csv import read_poses, read_truth
 from dockpose.io.tum import read_tum
 from dockpose.io.wmps_files import read_body, read_network
+from tests.conftest import run_cli
 
 POSE = "1200,-800,600,2,-3,40"
-
-
-def run(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +50,7 @@ def _args(d, cmd="solve"):
 
 def test_solve_noise_free_is_exact(exact_dir, tmp_path, capsys):
     out = tmp_path / "poses.csv"
-    code, text, err = run(_args(exact_dir) + ["--out", str(out)], capsys)
+    code, text, err = run_cli(_args(exact_dir) + ["--out", str(out)], capsys)
     assert code == 0, err
     assert text.startswith("solved ")
     table = read_poses(out)
@@ -71,7 +65,7 @@ def test_solve_noise_free_is_exact(exact_dir, tmp_path, capsys):
 @pytest.mark.parametrize("method", ["manifold", "paper"])
 def test_solve_noisy_columns_and_accuracy(sim_dir, tmp_path, capsys, method):
     out, tum = tmp_path / "poses.csv", tmp_path / "poses.tum"
-    code, text, err = run(
+    code, text, err = run_cli(
         _args(sim_dir)
         + ["--out", str(out), "--tum", str(tum), "--sync", "none", "--method", method],
         capsys,
@@ -101,7 +95,7 @@ def test_solve_noisy_columns_and_accuracy(sim_dir, tmp_path, capsys, method):
 def test_solve_default_motion_columns_and_honest_sd(sim_dir, tmp_path, capsys, latency):
     out = tmp_path / "poses.csv"
     extra = [] if latency is None else ["--latency", latency]
-    code, text, err = run(_args(sim_dir) + ["--out", str(out)] + extra, capsys)
+    code, text, err = run_cli(_args(sim_dir) + ["--out", str(out)] + extra, capsys)
     assert code == 0, err
     assert "sync motion" in text and "bad rows skipped" in text
     assert ("smoothing" in text) == (latency is None)
@@ -125,7 +119,7 @@ def test_solve_default_motion_columns_and_honest_sd(sim_dir, tmp_path, capsys, l
 
 
 def test_method_with_motion_is_refused(sim_dir, tmp_path, capsys):
-    code, _, err = run(
+    code, _, err = run_cli(
         _args(sim_dir) + ["--out", str(tmp_path / "p.csv"), "--method", "paper"], capsys
     )
     assert code == 1 and "--method" in err and len(err.strip().splitlines()) == 1
@@ -133,7 +127,7 @@ def test_method_with_motion_is_refused(sim_dir, tmp_path, capsys):
 
 def test_solve_start_end_and_lagrange(sim_dir, tmp_path, capsys):
     out = tmp_path / "p.csv"
-    code, text, err = run(
+    code, text, err = run_cli(
         _args(sim_dir)
         + [
             "--out",
@@ -157,7 +151,7 @@ def test_solve_start_end_and_lagrange(sim_dir, tmp_path, capsys):
 
 def test_locate_writes_points(sim_dir, tmp_path, capsys):
     out = tmp_path / "points.csv"
-    code, text, err = run(_args(sim_dir, "locate") + ["--out", str(out), "--rate", "5"], capsys)
+    code, text, err = run_cli(_args(sim_dir, "locate") + ["--out", str(out), "--rate", "5"], capsys)
     assert code == 0, err
     lines = out.read_text().splitlines()
     assert lines[0].split(",") == [
@@ -201,7 +195,7 @@ def test_bad_input_is_one_line_and_exit_1(sim_dir, tmp_path, capsys, cmd, rows, 
     _write_events(ev, [r.format(rx=rx) for r in rows])
     args = _args(sim_dir, cmd)
     args[args.index("--events") + 1] = str(ev)
-    code, _, err = run(args + ["--out", str(tmp_path / "o.csv")], capsys)
+    code, _, err = run_cli(args + ["--out", str(tmp_path / "o.csv")], capsys)
     assert code == 1
     assert err.startswith("error: ") and err.count("\n") == 1, err
     assert needle in err and "events.csv" in err
@@ -214,8 +208,8 @@ def test_skip_bad_rows_counts_them(sim_dir, tmp_path, capsys):
     ev.write_text("\n".join(bad) + "\n")
     args = _args(sim_dir)
     args[args.index("--events") + 1] = str(ev)
-    code, _, err = run(args + ["--out", str(tmp_path / "o.csv")], capsys)
+    code, _, err = run_cli(args + ["--out", str(tmp_path / "o.csv")], capsys)
     assert code == 1 and "line 3001" in err
-    code, text, err = run(args + ["--out", str(tmp_path / "o.csv"), "--skip-bad-rows"], capsys)
+    code, text, err = run_cli(args + ["--out", str(tmp_path / "o.csv"), "--skip-bad-rows"], capsys)
     assert code == 0, err
     assert "2 bad rows skipped" in text

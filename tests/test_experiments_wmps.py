@@ -5,19 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dockpose.cli.main import main
 from dockpose.experiments.docking import R_MOUNT, approach_legs, docking_trajectory
-
-
-def _run(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
+from tests.conftest import run_cli
 
 
 def test_accuracy_cli_tiny_run_writes_pngs(tmp_path, capsys):
-    code, out, err = _run(
+    code, out, err = run_cli(
         ["experiment", "accuracy", "--out", str(tmp_path), "--duration", "3", "--no-sweep"],
         capsys,
     )
@@ -33,12 +26,12 @@ def test_accuracy_cli_tiny_run_writes_pngs(tmp_path, capsys):
 
 
 def test_accuracy_cli_bad_duration(capsys):
-    code, _, err = _run(["experiment", "accuracy", "--duration", "0.5"], capsys)
+    code, _, err = run_cli(["experiment", "accuracy", "--duration", "0.5"], capsys)
     assert code == 1 and err.startswith("error:") and "--duration" in err
 
 
 def test_docking_cli_short_approach(tmp_path, capsys):
-    code, out, err = _run(
+    code, out, err = run_cli(
         ["experiment", "docking", "--out", str(tmp_path), "--start-distance", "1.2"], capsys
     )
     assert code == 0, err
@@ -91,7 +84,7 @@ def test_wmps_solve_sync_motion(tmp_path, capsys, latency):
     argv += ["--tum", str(tmp_path / "poses.tum")]
     if latency is not None:
         argv += ["--latency", latency]
-    code, text, err = _run(argv, capsys)
+    code, text, err = run_cli(argv, capsys)
     assert code == 0, err
     assert ("causal" in text) == (latency is not None)
     rows = np.genfromtxt(out, delimiter=",", names=True, dtype=None, encoding="utf-8")

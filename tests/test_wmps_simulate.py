@@ -15,6 +15,7 @@ from dockpose.wmps.observations import KIND_PLANE1, KIND_PLANE2, KIND_SYNC
 from dockpose.wmps.simulate import simulate_events
 from dockpose.wmps.trajectory import ApproachTrajectory, CurvilinearTrajectory, StaticTrajectory
 from dockpose.wmps.transmitter import TWO_PI
+from tests.conftest import run_cli
 
 EXACT = NoiseModel.none()
 # deterministic but realistic head timing: speeds wander between revolutions
@@ -331,15 +332,6 @@ def test_file_round_trip_keeps_angles_exact(field, tmp_path):
 
 
 # ------------------------------------------------------------------------- CLI
-
-
-def run_cli(args, capsys):
-    from dockpose.cli.main import main
-
-    with pytest.raises(SystemExit) as exc:
-        main(args)
-    out = capsys.readouterr()
-    return exc.value.code, out.out, out.err
 
 
 @pytest.mark.parametrize("fmt", ["csv", "parquet"])
