@@ -92,7 +92,10 @@ def main(argv=None):
             f"CPU; {wall / n * 1e3:.2f} ms wall/frame = {n / wall:.0f} frames/s wall; "
             f"/ baseline = {cpu / bcpu:.2f} (CPU), {wall / bwall:.2f} (wall)"
         )
-    print("paper: 13.5 Hz; bar: >= 200 frames/s on one core")
+        if prm is params:
+            fps_default = n / cpu
+    verdict = "met" if fps_default >= 200.0 else "NOT met"
+    print(f"paper: 13.5 Hz; bar: >= 200 frames/s on one core: {verdict} ({fps_default:.0f})")
 
     # ---- step shares, and how many frames needed the Hough fallback
     for label, prm in (("track", params), ("hough", hough)):
@@ -107,6 +110,10 @@ def main(argv=None):
             f"step shares seed={label} (wall, one process): "
             + ", ".join(f"{k} {t.get(k, 0) / tot:.2f}" for k in STEPS)
             + (f"; frames with a Hough fallback: {fallback}/{n}" if label == "track" else "")
+        )
+        print(
+            f"  ms/frame seed={label}: "
+            + ", ".join(f"{k} {t.get(k, 0) / n * 1e3:.2f}" for k in STEPS if t.get(k, 0) > 0)
         )
 
     # ---- calibration of the vertex noise model, and error / std per axis
