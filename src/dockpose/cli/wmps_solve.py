@@ -26,20 +26,6 @@ POSE_EXTRA = (
     "sd_ry_deg",
     "sd_rz_deg",
 )
-POINT_COLUMNS = (
-    "time_s",
-    "receiver",
-    "x_mm",
-    "y_mm",
-    "z_mm",
-    "sd_x_mm",
-    "sd_y_mm",
-    "sd_z_mm",
-    "rms_mm",
-    "n_planes",
-    "n_transmitters",
-    "status",
-)
 
 
 def _common_options(f):
@@ -291,35 +277,6 @@ def solve(
     )
 
 
-def _write_points_csv(path, points) -> int:
-    """The locate output: one row per node per receiver (columns ``POINT_COLUMNS``)."""
-    from dockpose.io.common import format_fixed, open_text
-
-    T, M = points.status.shape
-    sd = points.sd_mm()
-    times = format_fixed(np.repeat(points.times_s, M), 12)
-    flat = {
-        "x": points.x_gcs_mm.reshape(-1, 3),
-        "sd": sd.reshape(-1, 3),
-        "rms": points.rms_mm.reshape(-1),
-    }
-    cols = [format_fixed(flat["x"][:, j], 9) for j in range(3)]
-    cols += [format_fixed(flat["sd"][:, j], 9) for j in range(3)]
-    cols.append(format_fixed(flat["rms"], 9))
-    rx = np.tile(np.asarray(points.receiver_ids, dtype=object), T)
-    npl = points.n_planes.reshape(-1)
-    ntx = points.n_transmitters.reshape(-1)
-    st = points.status.reshape(-1)
-    with open_text(path, "w") as fh:
-        fh.write(",".join(POINT_COLUMNS) + "\n")
-        for i in range(T * M):
-            vals = [c[i] if c[i].lower() != "nan" else "" for c in cols]
-            fh.write(
-                ",".join([times[i], str(rx[i]), *vals, str(npl[i]), str(ntx[i]), str(st[i])]) + "\n"
-            )
-    return T * M
-
-
 @click.command("locate")
 @_common_options
 @click.option(
@@ -341,6 +298,7 @@ def locate(
     Writes one row per node per receiver: time_s, receiver, x/y/z (mm), their
     standard deviations, residual RMS, planes and transmitters used, status.
     """
+    from dockpose.io.points_csv import write_points_csv
     from dockpose.wmps.locate import locate_points
 
     network, body, events, report, hits = _load(network_path, body_path, events_path, skip_bad_rows)
@@ -348,7 +306,17 @@ def locate(
     pts = locate_points(
         hits, network, nodes, angle_sigma_arcsec * ARCSEC_RAD, n_receivers=len(body)
     )
-    n = _write_points_csv(out_path, pts)
+    n = write_points_csv(
+        out_path,
+        pts.times_s,
+        pts.receiver_ids,
+        pts.x_gcs_mm,
+        pts.sd_mm(),
+        pts.rms_mm,
+        pts.n_planes,
+        pts.n_transmitters,
+        pts.status,
+    )
     ok = int(pts.ok.sum())
     click.echo(
         f"located {ok}/{n} receiver-nodes ({len(nodes)} nodes x {len(body)} receivers); "
