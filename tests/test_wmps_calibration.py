@@ -156,7 +156,7 @@ def _bar_obs(network, n, rng, sigma_arcsec=2.0):
 def test_bar_observations_are_exact_without_noise(table1, rng):
     obs, poses = _bar_obs(table1, 6, rng, sigma_arcsec=0.0)
     assert obs.n_stations == 6
-    assert obs.n_unused_last_revolution > 0
+    assert obs.n_unused_open_period > 0
     for j in range(len(obs.theta_rad)):
         s, m = obs.station_index[j], obs.receiver_index[j]
         k, i = obs.transmitter_index[j], obs.plane_index[j]

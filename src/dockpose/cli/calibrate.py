@@ -186,7 +186,7 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
     n_used = obs.n_stations - len(cal.skipped_stations)
     click.echo(
         f"{obs.n_stations} bar stations, {n_used} used, {len(cal.skipped_stations)} not used; "
-        f"{cal.n_hits} hits ({obs.n_unused_last_revolution} last-revolution hits not used)"
+        f"{cal.n_hits} hits ({obs.n_unused_open_period} hits without a closing sync not used)"
     )
     for s, why in list(cal.skipped_stations.items())[:5]:
         t0, t1 = obs.station_times_s[s]

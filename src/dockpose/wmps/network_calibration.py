@@ -79,10 +79,12 @@ class BarObservations:
         Hits averaged.
     station_times_s : ndarray, shape (S, 2)
         First and last event time of each station, s.
-    n_unused_last_revolution : int
-        Hits not used because their revolution has no closing sync in the
-        station (the spec rule extrapolates its period; with speed wander its
-        angle is off by up to 2 pi * wander / speed).
+    n_unused_open_period : int
+        Hits not used because their revolution has no closing sync
+        (``Hits.period_closed`` False: the last revolution of each station, and
+        any whose closing sync was missed; the spec rule extrapolates their
+        period, so with speed wander the angle is off by up to
+        2 pi * wander / speed).
     """
 
     station_index: np.ndarray
@@ -92,7 +94,7 @@ class BarObservations:
     theta_rad: np.ndarray
     n_hits: np.ndarray
     station_times_s: np.ndarray
-    n_unused_last_revolution: int = 0
+    n_unused_open_period: int = 0
 
     @property
     def n_stations(self) -> int:
@@ -132,14 +134,12 @@ def bar_observations(hits: Hits, event_times_s, gap_s: float = 0.5) -> BarObserv
     st = np.searchsorted(bounds[:, 0], hits.times_s, side="right") - 1
     n_tx = len(hits.transmitter_ids)
     n_rc = len(hits.receiver_ids)
-    # the last revolution of a station has no closing sync: its period is extrapolated
-    # (spec rule) and wrong by the speed wander, so those hits are not used
+    # a revolution without its closing sync (the last of every station: no events
+    # between stations) has an extrapolated period (spec rule), wrong by the speed
+    # wander, so its hits are not used
     grp = (st * n_rc + hits.receiver_index) * n_tx + hits.transmitter_index
-    ug, ginv = np.unique(grp, return_inverse=True)
-    last_sync = np.full(len(ug), -np.inf)
-    np.maximum.at(last_sync, ginv, hits.sync_s)
-    keep = hits.sync_s < last_sync[ginv]
-    n_last = int(np.sum(~keep))
+    keep = hits.closed_mask()
+    n_open = int(np.sum(~keep))
     st, grp = st[keep], grp[keep]
     theta_in = hits.theta_rad[keep]
     key = grp * 2 + hits.plane_index[keep]
@@ -161,7 +161,7 @@ def bar_observations(hits: Hits, event_times_s, gap_s: float = 0.5) -> BarObserv
         theta_rad=theta,
         n_hits=counts.astype(int),
         station_times_s=bounds,
-        n_unused_last_revolution=n_last,
+        n_unused_open_period=n_open,
     )
 
 
