@@ -332,3 +332,17 @@ def test_warm_start_does_not_hide_degenerate_points():
     pose = Pose(R_from_euler_zyx(0.1, 0.2, 0.3), [10, 5, 500.0])
     res = solve_pnp(pts, project(pose, pts), sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=pose)
     assert res.status == "degenerate"
+
+
+def test_exp_so3_kernel_matches_scipy(rng):
+    """The Rodrigues step map of the compiled refinement equals scipy's rotation vector map."""
+    from scipy.spatial.transform import Rotation
+
+    from dockpose.vision.pnp import _exp_so3_kernel
+
+    for scale in (0.0, 1e-9, 1e-6, 1e-3, 0.3, 3.0):
+        for _ in range(20):
+            v = rng.normal(0.0, 1.0, 3) * scale
+            np.testing.assert_allclose(
+                _exp_so3_kernel(v), Rotation.from_rotvec(v).as_matrix(), atol=1e-15, rtol=0
+            )

@@ -127,6 +127,38 @@ def test_user_covariance_angles_in_degrees():
     assert np.allclose(std, [1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
 
 
+@pytest.mark.parametrize(
+    "angles_deg", [(10.0, -20.0, 35.0), (-150.0, 60.0, -100.0), (170.0, -80.0, 5.0)]
+)
+def test_user_covariance_matches_finite_differences_of_scipy_euler(angles_deg):
+    """The analytic Euler-angle Jacobian equals central differences of scipy's angles.
+
+    ``cov_user = G C G^T``; with C the identity in one coordinate at a time, the
+    diagonal of ``cov_user`` holds the squared column of G, which is compared to
+    ``d(x, y, z, rx, ry, rz) / d xi_k`` from left perturbations of the pose.
+    """
+    pose = Pose.from_xyz_euler_deg([5.0, -7.0, 300.0, *angles_deg])
+    h = 1e-6
+    for k in range(6):
+        xi = np.zeros(6)
+        xi[k] = h
+        plus = _perturb(pose, xi).xyz_euler_deg()
+        minus = _perturb(pose, -xi).xyz_euler_deg()
+        column = (plus - minus) / (2 * h)
+        C = np.zeros((6, 6))
+        C[k, k] = 1.0
+        cov_user, std = cov_user_from_cov_left(pose, C)
+        assert np.allclose(cov_user, np.outer(column, column), rtol=1e-6, atol=1e-6), k
+        assert np.allclose(std, np.abs(column), rtol=1e-6, atol=1e-6), k
+
+
+def test_user_covariance_is_infinite_at_gimbal_lock():
+    pose = Pose(np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]), [0, 0, 100.0])
+    cov_user, std = cov_user_from_cov_left(pose, np.eye(6))
+    assert np.allclose(std[:3], 1.0)
+    assert not np.isfinite(std[3:]).any()
+
+
 def _petals(n):
     out = []
     for c in (90.0, 210.0, 330.0):

@@ -36,6 +36,12 @@ Method (paper 001 eq. 17-20, after RPnP, Li, Xu & Xie 2012; derived here):
    within 4x of the best is refined too and the better fit kept: this resolves
    the two-fold ambiguity of near-frontal planar targets.
 
+Implementation: the per-point arithmetic, the refinement and the covariance are
+compiled numba kernels (N is a handful of points: numpy's per-call overhead
+would dominate vectorised code); only the eigenvalues of the companion matrix
+(LAPACK ``dgeev``, which also returns the complex pairs) are computed between two
+kernels.  A warm-started solve of 6 points takes some tens of microseconds.
+
 Covariance convention
 ---------------------
 ``cov_6x6`` is the covariance of ``xi = (dtheta_rad[3], dt_mm[3])`` defined by
@@ -54,8 +60,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
-import cv2
 import numpy as np
+from numba import njit
 from scipy.linalg import lapack
 
 from dockpose.geometry.transforms import Pose
@@ -72,6 +78,7 @@ _AMBIGUITY_RATIO = 4.0  # also refine a runner-up whose closed-form cost is with
 _F_PRUNE = 1e4  # keep minima of F up to this multiple of the least one
 _RTOL_DECREASE = 1e-8  # stop when a Gauss-Newton step would lower the error by less
 _RTOL_LAST_STEP = 1e-4  # a step predicted to lower it by less is the last one
+_CHOL_PIVOT_MIN = 2.220446049250313e-16  # DBL_EPSILON: a smaller Cholesky pivot is singular
 
 
 @dataclass(frozen=True)
@@ -125,7 +132,27 @@ def _fail(status: str, n: int) -> PnPResult:
     return PnPResult(status, None, None, None, None, n, 0)
 
 
-def _quartics(cLR, cLk, cRk, K1, K2):
+# --------------------------------------------------------------------------- closed form
+# Compiled kernels (numba): N is a handful of points, so numpy's per-call overhead
+# would dominate vectorised code; plain loops over floats compile to a few hundred
+# instructions.  Only the eigenvalues of the companion matrix (LAPACK dgeev, with
+# complex pairs) are computed outside, between two kernels.
+
+
+@njit(cache=True, nogil=True)
+def _rays_kernel(xy):
+    """Unit viewing rays ``(u, w, 1) / |(u, w, 1)|`` of normalised points, shape (N, 3)."""
+    n = xy.shape[0]
+    rays = np.empty((n, 3))
+    for i in range(n):
+        u, w = xy[i, 0], xy[i, 1]
+        h = 1.0 / (u * u + w * w + 1.0) ** 0.5
+        rays[i, 0], rays[i, 1], rays[i, 2] = u * h, w * h, h
+    return rays
+
+
+@njit(cache=True, nogil=True)
+def _quartics_kernel(P, rays, iL, iR):
     """Quartics ``f_k(x)``, ``x = t_R / t_L``, of the triples ``{L, R, k}`` (eq. 17).
 
     With unit rays ``v_i``, depths ``t_i`` along them, ``c_ij = v_i . v_j``,
@@ -136,12 +163,27 @@ def _quartics(cLR, cLk, cRk, K1, K2):
     ``N = x^2 - 1 + (K1 - K2) D``; substituted into the first,
     ``N^2 - 2 cLk N M + (1 - K1 D) M^2 = 0``.
 
-    Plain Python floats (K is at most a handful).  Returns a list of 5-lists,
-    highest power first, each scaled to unit norm so that every triple weighs
-    the same in ``F``.
+    Returns shape (K, 5), highest power first, each row scaled to unit norm so
+    that every triple weighs the same in ``F`` (rows of zero norm are dropped).
     """
-    out = []
-    for lk, rk, k1, k2 in zip(cLk, cRk, K1, K2, strict=True):
+    n = P.shape[0]
+    vL, vR = rays[iL], rays[iR]
+    cLR = vL[0] * vR[0] + vL[1] * vR[1] + vL[2] * vR[2]
+    dLR2 = (P[iR, 0] - P[iL, 0]) ** 2 + (P[iR, 1] - P[iL, 1]) ** 2 + (P[iR, 2] - P[iL, 2]) ** 2
+    out = np.empty((n, 5))
+    m = 0
+    for k in range(n):
+        if k == iL or k == iR:
+            continue
+        vk = rays[k]
+        lk = vL[0] * vk[0] + vL[1] * vk[1] + vL[2] * vk[2]
+        rk = vR[0] * vk[0] + vR[1] * vk[1] + vR[2] * vk[2]
+        k1 = (
+            (P[k, 0] - P[iL, 0]) ** 2 + (P[k, 1] - P[iL, 1]) ** 2 + (P[k, 2] - P[iL, 2]) ** 2
+        ) / dLR2
+        k2 = (
+            (P[k, 0] - P[iR, 0]) ** 2 + (P[k, 1] - P[iR, 1]) ** 2 + (P[k, 2] - P[iR, 2]) ** 2
+        ) / dLR2
         dK = k1 - k2
         n2, n1, n0 = 1.0 + dK, -2.0 * dK * cLR, dK - 1.0
         m1, m0 = 2.0 * rk, -2.0 * lk
@@ -155,14 +197,18 @@ def _quartics(cLR, cLk, cRk, K1, K2):
         a0 = n0 * n0 + w * n0 * m0 + q0 * s0
         nrm = (a4 * a4 + a3 * a3 + a2 * a2 + a1 * a1 + a0 * a0) ** 0.5
         if nrm > 0.0:
-            out.append([a4 / nrm, a3 / nrm, a2 / nrm, a1 / nrm, a0 / nrm])
-    return out
+            out[m, 0], out[m, 1], out[m, 2] = a4 / nrm, a3 / nrm, a2 / nrm
+            out[m, 3], out[m, 4] = a1 / nrm, a0 / nrm
+            m += 1
+    return out[:m]
 
 
-def _F_poly(quartics) -> list:
-    """Coefficients (highest first, degree 8) of ``F = sum_k f_k^2``."""
-    F = [0.0] * 9
-    for f0, f1, f2, f3, f4 in quartics:
+@njit(cache=True, nogil=True)
+def _dF_kernel(Q):
+    """``F' = d/dx sum_k f_k^2`` (degree 7, shape (8,)) and ``F''`` (shape (7,)), highest first."""
+    F = np.zeros(9)
+    for k in range(Q.shape[0]):
+        f0, f1, f2, f3, f4 = Q[k, 0], Q[k, 1], Q[k, 2], Q[k, 3], Q[k, 4]
         F[0] += f0 * f0
         F[1] += 2.0 * f0 * f1
         F[2] += 2.0 * f0 * f2 + f1 * f1
@@ -172,106 +218,115 @@ def _F_poly(quartics) -> list:
         F[6] += 2.0 * f2 * f4 + f3 * f3
         F[7] += 2.0 * f3 * f4
         F[8] += f4 * f4
-    return F
+    g = np.empty(8)
+    for i in range(8):
+        g[i] = (8 - i) * F[i]
+    dg = np.empty(7)
+    for i in range(7):
+        dg[i] = (7 - i) * g[i]
+    return g, dg
 
 
-def _derivatives_at(quartics, x: float) -> tuple[float, float]:
-    """``(sum_k f_k f_k', sum_k (f_k'^2 + f_k f_k''))`` at x: half of F' and of F''."""
-    d1 = d2 = 0.0
-    for a4, a3, a2, a1, a0 in quartics:
-        f = (((a4 * x + a3) * x + a2) * x + a1) * x + a0
-        f1 = ((4.0 * a4 * x + 3.0 * a3) * x + 2.0 * a2) * x + a1
-        f2 = (12.0 * a4 * x + 6.0 * a3) * x + 2.0 * a2
-        d1 += f * f1
-        d2 += f1 * f1 + f * f2
-    return d1, d2
+@njit(cache=True, nogil=True)
+def _companion_kernel(P, xy, iL, iR):
+    """Quartics of the pair (L, R) and the companion matrix of their ``F'``.
+
+    Returns ``Q`` (K, 5) (see :func:`_quartics_kernel`) and the companion matrix,
+    shape (d, d) with d the degree of ``F'`` after dropping negligible leading
+    coefficients (``<= 1e-13`` of the largest); (0, 0) when ``F'`` is constant.
+    """
+    Q = _quartics_kernel(P, _rays_kernel(xy), iL, iR)
+    g, _ = _dF_kernel(Q)
+    scale = 0.0
+    for c in g:
+        scale = max(scale, abs(c))
+    if scale == 0.0:
+        return Q, np.zeros((0, 0))
+    lead = 0
+    while abs(g[lead]) <= 1e-13 * scale:
+        lead += 1
+    deg = 7 - lead
+    comp = np.zeros((deg, deg))
+    for j in range(deg):
+        comp[0, j] = -g[lead + 1 + j] / g[lead]
+    for i in range(1, deg):
+        comp[i, i - 1] = 1.0
+    return Q, comp
 
 
-def _F_at(quartics, x: float) -> float:
+@njit(cache=True, nogil=True)
+def _F_at(Q, x):
     """``F(x) = sum_k f_k(x)^2`` from the quartics (no cancellation, never negative)."""
     total = 0.0
-    for a4, a3, a2, a1, a0 in quartics:
-        f = (((a4 * x + a3) * x + a2) * x + a1) * x + a0
+    for k in range(Q.shape[0]):
+        f = (((Q[k, 0] * x + Q[k, 1]) * x + Q[k, 2]) * x + Q[k, 3]) * x + Q[k, 4]
         total += f * f
     return total
 
 
-def _horner(c, x: float) -> float:
-    v = 0.0
-    for ci in c:
-        v = v * x + ci
-    return v
-
-
-def _candidate_ratios(quartics) -> list:
+@njit(cache=True, nogil=True)
+def _candidate_ratios_kernel(Q, wr, wi):
     """Candidate depth ratios x: positive real roots of F' that are minima of F.
 
-    ``F = sum f_k^2`` (degree 8); ``F' = 2 sum f_k f_k'`` (degree 7).  All roots
-    of F' come from its companion matrix (LAPACK ``dgeev``).  Near-real complex
-    pairs (|Im| <= 5 % |Re|) are kept by their real part: image noise can turn
-    the shallow minimum of a near-ambiguous pose into such a pair.  Minima whose
-    F exceeds ``_F_PRUNE`` times the least one are dropped (on the benchmark
-    poses the finally chosen candidate never had more than ~400 times the least
-    F); the surviving real roots are polished by two Newton steps on F'.
+    ``wr, wi`` are the roots of ``F' = 2 sum f_k f_k'`` (degree 7; eigenvalues of
+    its companion matrix).  Near-real complex pairs (|Im| <= 5 % |Re|) are kept
+    by their real part: image noise can turn the shallow minimum of a
+    near-ambiguous pose into such a pair.  Minima whose F exceeds ``_F_PRUNE``
+    times the least one are dropped (on the benchmark poses the finally chosen
+    candidate never had more than ~400 times the least F); the surviving real
+    roots are polished by two Newton steps on F'.
     """
-    Fc = _F_poly(quartics)
-    g = [(8 - i) * Fc[i] for i in range(8)]  # F'
-    dg = [(7 - i) * g[i] for i in range(7)]  # F''
-    scale = max(abs(c) for c in g)
-    if scale == 0.0:
-        return []
-    lead = 0
-    while abs(g[lead]) <= 1e-13 * scale:
-        lead += 1
-    gl = g[lead:]
-    deg = len(gl) - 1
-    if deg < 1:
-        return []
-    comp = np.zeros((deg, deg))
-    comp[0, :] = [-c / gl[0] for c in gl[1:]]
-    for i in range(1, deg):
-        comp[i, i - 1] = 1.0
-    wr, wi = lapack.dgeev(comp, compute_vl=0, compute_vr=0)[:2]
-    cands = []
-    for re, im in zip(wr.tolist(), wi.tolist(), strict=True):
+    _, dg = _dF_kernel(Q)
+    m = wr.shape[0]
+    Fs, xs0, real = np.empty(m), np.empty(m), np.empty(m, np.bool_)
+    nc = 0
+    for i in range(m):
+        re, im = wr[i], wi[i]
         if re <= 0.0:
             continue
         if im == 0.0:
-            if _horner(dg, re) >= 0.0:  # a minimum of F
-                cands.append((_F_at(quartics, re), re, True))
+            v = 0.0
+            for c in dg:
+                v = v * re + c
+            if v >= 0.0:  # a minimum of F
+                Fs[nc], xs0[nc], real[nc] = _F_at(Q, re), re, True
+                nc += 1
         elif im > 0.0 and im <= _NEAR_REAL * re:  # one of each conjugate pair
-            cands.append((_F_at(quartics, re), re, False))
-    if not cands:
-        return []
-    F_min = min(c[0] for c in cands)
-    xs = []
-    for F, x, real in cands:
-        if F > _F_PRUNE * F_min + 1e-20:
+            Fs[nc], xs0[nc], real[nc] = _F_at(Q, re), re, False
+            nc += 1
+    xs = np.empty(nc)
+    if nc == 0:
+        return xs
+    F_min = Fs[:nc].min()
+    nx = 0
+    for i in range(nc):
+        if Fs[i] > _F_PRUNE * F_min + 1e-20:
             continue
-        if real:
+        x = xs0[i]
+        if real[i]:
             # derivatives from the quartics themselves: the expanded F' cancels badly
             # where F is flat
             for _ in range(2):
-                d1, d2 = _derivatives_at(quartics, x)
+                d1 = d2 = 0.0
+                for k in range(Q.shape[0]):
+                    a4, a3, a2, a1, a0 = Q[k, 0], Q[k, 1], Q[k, 2], Q[k, 3], Q[k, 4]
+                    f = (((a4 * x + a3) * x + a2) * x + a1) * x + a0
+                    f1 = ((4.0 * a4 * x + 3.0 * a3) * x + 2.0 * a2) * x + a1
+                    f2 = (12.0 * a4 * x + 6.0 * a3) * x + 2.0 * a2
+                    d1 += f * f1
+                    d2 += f1 * f1 + f * f2
                 if d2 <= 0.0:
                     break
                 x_new = x - d1 / d2
                 if not x_new > 0.0:
                     break
                 x = x_new
-        xs.append(x)
-    return xs
+        xs[nx] = x
+        nx += 1
+    return xs[:nx]
 
 
-def _mat3_T_vec(R, v):
-    """``R^T v`` for a row-major 3x3 tuple R and a 3-sequence v."""
-    return (
-        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
-        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
-        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
-    )
-
-
+@njit(cache=True, nogil=True)
 def _completion(ax, ay, az):
     """Columns (a, b, g) of a rotation whose first column is the unit vector a."""
     if abs(ax) <= abs(ay) and abs(ax) <= abs(az):
@@ -285,40 +340,67 @@ def _completion(ax, ay, az):
     return (ax, ay, az), (bx, by, bz), (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
 
 
-def _candidates_for_pair(Pl, xyl, rays, iL, iR, BtB_inv):
-    """Closed-form candidate poses ``O2C`` with the axis pair (L, R).
+@njit(cache=True, nogil=True)
+def _pair_candidates_kernel(P, xy, iL, iR, Q, wr, wi):
+    """Closed-form candidate poses ``O2C`` with the axis pair (L, R) (eq. 18-20).
 
-    Plain Python floats for the per-point arithmetic (N is a handful: numpy's
-    per-call overhead would dominate); LAPACK/OpenCV for the eigen- and SVD steps.
+    Parameters
+    ----------
+    P : ndarray, shape (N, 3), float64
+        Object points, mm.
+    xy : ndarray, shape (N, 2), float64
+        Normalised image points.
+    iL, iR : int
+        The axis pair.
+    Q : ndarray, shape (K, 5)
+        Quartics of the pair (:func:`_companion_kernel`).
+    wr, wi : ndarray, shape (d,)
+        Real and imaginary parts of the roots of ``F'``.
 
-    Returns a list of ``(cost, R (3, 3) ndarray, t (3,) ndarray)``; cost is the
-    sum of squared normalised residuals, ``inf`` if a point falls behind the camera.
+    Returns
+    -------
+    costs : ndarray, shape (M,)
+        Sum of squared normalised residuals of each candidate (all finite:
+        candidates with a point at or behind the camera are dropped).
+    Rs : ndarray, shape (M, 3, 3)
+    ts : ndarray, shape (M, 3), mm
     """
-    n = len(Pl)
-    PL, PR = Pl[iL], Pl[iR]
+    n = P.shape[0]
+    xs = _candidate_ratios_kernel(Q, wr, wi)
+    nx = xs.shape[0]
+    costs, Rs, ts = np.empty(nx), np.empty((nx, 3, 3)), np.empty((nx, 3))
+    if nx == 0:
+        return costs, Rs, ts
+    rays = _rays_kernel(xy)
     vL, vR = rays[iL], rays[iR]
     cLR = vL[0] * vR[0] + vL[1] * vR[1] + vL[2] * vR[2]
-    dx, dy, dz = PR[0] - PL[0], PR[1] - PL[1], PR[2] - PL[2]
+    dx, dy, dz = P[iR, 0] - P[iL, 0], P[iR, 1] - P[iL, 1], P[iR, 2] - P[iL, 2]
     dLR2 = dx * dx + dy * dy + dz * dz
-    cLk, cRk, K1, K2 = [], [], [], []
-    for k in range(n):
-        if k == iL or k == iR:
-            continue
-        vk, Pk = rays[k], Pl[k]
-        cLk.append(vL[0] * vk[0] + vL[1] * vk[1] + vL[2] * vk[2])
-        cRk.append(vR[0] * vk[0] + vR[1] * vk[1] + vR[2] * vk[2])
-        K1.append(((Pk[0] - PL[0]) ** 2 + (Pk[1] - PL[1]) ** 2 + (Pk[2] - PL[2]) ** 2) / dLR2)
-        K2.append(((Pk[0] - PR[0]) ** 2 + (Pk[1] - PR[1]) ** 2 + (Pk[2] - PR[2]) ** 2) / dLR2)
-    xs = _candidate_ratios(_quartics(cLR, cLk, cRk, K1, K2))
-    if not xs:
-        return []
+    # (B^T B)^-1 of the translation columns of eq. 20 (the same for every candidate)
+    su = sw = suw2 = 0.0
+    for i in range(n):
+        u, w = xy[i, 0], xy[i, 1]
+        su += u
+        sw += w
+        suw2 += u * u + w * w
+    Bi = _inv_sym3(float(n), 0.0, -su, float(n), -sw, suw2)
     # intermediate frame M: origin at the midpoint of L R, X_med along L -> R
     d = dLR2**0.5
     ea, eb, eg = _completion(dx / d, dy / d, dz / d)  # columns of R_M2O
-    R_M2O = (ea[0], eb[0], eg[0], ea[1], eb[1], eg[1], ea[2], eb[2], eg[2])
-    mx, my, mz = 0.5 * (PL[0] + PR[0]), 0.5 * (PL[1] + PR[1]), 0.5 * (PL[2] + PR[2])
-    Pm = [_mat3_T_vec(R_M2O, (p[0] - mx, p[1] - my, p[2] - mz)) for p in Pl]
-    out = []
+    M = np.empty((3, 3))  # R_M2O
+    for j in range(3):
+        M[j, 0], M[j, 1], M[j, 2] = ea[j], eb[j], eg[j]
+    Pm = np.empty((n, 3))
+    for k in range(n):
+        px = P[k, 0] - 0.5 * (P[iL, 0] + P[iR, 0])
+        py = P[k, 1] - 0.5 * (P[iL, 1] + P[iR, 1])
+        pz = P[k, 2] - 0.5 * (P[iL, 2] + P[iR, 2])
+        for j in range(3):
+            Pm[k, j] = M[0, j] * px + M[1, j] * py + M[2, j] * pz
+    A = np.empty((2 * n, 6))
+    q = np.empty((n, 3))
+    R = np.empty((3, 3))
+    m = 0
     for x in xs:
         tL = (dLR2 / (x * x - 2.0 * cLR * x + 1.0)) ** 0.5
         tR = x * tL
@@ -327,60 +409,73 @@ def _candidates_for_pair(Pl, xyl, rays, iL, iR, BtB_inv):
         a, b, g = _completion(ax / na, ay / na, az / na)  # columns of R0 (eq. 18)
         # eq. 19-20: R_M2C X = X a + c (Y b + Z g) + s (Y g - Z b);
         # rows u p_z - p_x = 0 and v p_z - p_y = 0 in [c, s, tx, ty, tz, 1]
-        rows = []
-        a0, a1, a2 = a
-        b0, b1, b2 = b
-        g0, g1, g2 = g
-        for (X, Y, Z), (u, w) in zip(Pm, xyl, strict=True):
+        for k in range(n):
+            X, Y, Z = Pm[k, 0], Pm[k, 1], Pm[k, 2]
+            u, w = xy[k, 0], xy[k, 1]
             # rho . v = u v_z - v_x (x row) and w v_z - v_y (y row)
-            rb, rg = u * b2 - b0, u * g2 - g0
-            rows.append([Y * rb + Z * rg, Y * rg - Z * rb, -1.0, 0.0, u, X * (u * a2 - a0)])
-            rb, rg = w * b2 - b1, w * g2 - g1
-            rows.append([Y * rb + Z * rg, Y * rg - Z * rb, 0.0, -1.0, w, X * (w * a2 - a1)])
-        vt = cv2.SVDecomp(np.array(rows), flags=cv2.SVD_MODIFY_A)[2]
-        c, s, last = float(vt[5, 0]), float(vt[5, 1]), float(vt[5, 5])
+            rb, rg = u * b[2] - b[0], u * g[2] - g[0]
+            r = A[2 * k]
+            r[0], r[1], r[2], r[3], r[4], r[5] = (
+                Y * rb + Z * rg,
+                Y * rg - Z * rb,
+                -1.0,
+                0.0,
+                u,
+                X * (u * a[2] - a[0]),
+            )
+            rb, rg = w * b[2] - b[1], w * g[2] - g[1]
+            r = A[2 * k + 1]
+            r[0], r[1], r[2], r[3], r[4], r[5] = (
+                Y * rb + Z * rg,
+                Y * rg - Z * rb,
+                0.0,
+                -1.0,
+                w,
+                X * (w * a[2] - a[1]),
+            )
+        vt = np.linalg.svd(A, full_matrices=False)[2]
+        c, s, last = vt[5, 0], vt[5, 1], vt[5, 5]
         if last < 0.0:
             c, s = -c, -s
         ncs = (c * c + s * s) ** 0.5
         if ncs == 0.0:
             continue
         c, s = c / ncs, s / ncs
-        # R_M2C columns, then R_O2C = R_M2C R_M2O^T
-        c1 = (c * b[0] + s * g[0], c * b[1] + s * g[1], c * b[2] + s * g[2])
-        c2 = (c * g[0] - s * b[0], c * g[1] - s * b[1], c * g[2] - s * b[2])
-        # R[i][j] = a_i M[j][0] + c1_i M[j][1] + c2_i M[j][2] with M = R_M2O
-        R = [
-            a[i] * R_M2O[3 * j] + c1[i] * R_M2O[3 * j + 1] + c2[i] * R_M2O[3 * j + 2]
-            for i in range(3)
-            for j in range(3)
-        ]
+        # R_M2C columns (a, c1, c2), then R_O2C = R_M2C R_M2O^T
+        for i in range(3):
+            c1 = c * b[i] + s * g[i]
+            c2 = c * g[i] - s * b[i]
+            for j in range(3):
+                R[i, j] = a[i] * M[j, 0] + c1 * M[j, 1] + c2 * M[j, 2]
         # translation by linear least squares with the rotation fixed:
         # -tx + u tz = q_x - u q_z ;  -ty + w tz = q_y - w q_z
-        q = []
         bx = by = bz = 0.0
-        for (X, Y, Z), (u, w) in zip(Pl, xyl, strict=True):
-            qx = R[0] * X + R[1] * Y + R[2] * Z
-            qy = R[3] * X + R[4] * Y + R[5] * Z
-            qz = R[6] * X + R[7] * Y + R[8] * Z
-            q.append((qx, qy, qz))
-            ex, ey = qx - u * qz, qy - w * qz
+        for k in range(n):
+            X, Y, Z = P[k, 0], P[k, 1], P[k, 2]
+            u, w = xy[k, 0], xy[k, 1]
+            for i in range(3):
+                q[k, i] = R[i, 0] * X + R[i, 1] * Y + R[i, 2] * Z
+            ex, ey = q[k, 0] - u * q[k, 2], q[k, 1] - w * q[k, 2]
             bx -= ex
             by -= ey
             bz += u * ex + w * ey
-        Bi = BtB_inv
         tx = Bi[0] * bx + Bi[1] * by + Bi[2] * bz
         ty = Bi[3] * bx + Bi[4] * by + Bi[5] * bz
         tz = Bi[6] * bx + Bi[7] * by + Bi[8] * bz
         cost = 0.0
-        for (qx, qy, qz), (u, w) in zip(q, xyl, strict=True):
-            z = qz + tz
+        for k in range(n):
+            z = q[k, 2] + tz
             if z <= 0.0:
                 cost = np.inf
                 break
-            ex, ey = (qx + tx) / z - u, (qy + ty) / z - w
+            ex, ey = (q[k, 0] + tx) / z - xy[k, 0], (q[k, 1] + ty) / z - xy[k, 1]
             cost += ex * ex + ey * ey
-        out.append((cost, np.array(R).reshape(3, 3), np.array([tx, ty, tz])))
-    return out
+        if cost < np.inf:
+            costs[m] = cost
+            Rs[m] = R
+            ts[m, 0], ts[m, 1], ts[m, 2] = tx, ty, tz
+            m += 1
+    return costs[:m], Rs[:m], ts[:m]
 
 
 def reprojection_residuals(R, t, points_obj_mm, xy_normalized) -> np.ndarray:
@@ -407,55 +502,135 @@ def reprojection_residuals(R, t, points_obj_mm, xy_normalized) -> np.ndarray:
     return out
 
 
-def _normal_equations(R, t, Pl, xyl):
-    """``cost, H = J^T J, g = J^T r`` for the left perturbation ``(dtheta, dt)``.
+# --------------------------------------------------------------------------- refinement
 
-    ``J`` is the Jacobian of the normalised residuals; ``d proj / d q =
-    [[1, 0, -px], [0, 1, -py]] / z`` and ``d q / d(dtheta, dt) = [-[R X]_x, I]``.
+
+@njit(cache=True, nogil=True)
+def _normal_equations_kernel(R, t, P, xy, H, g):
+    """``cost``; fills ``H = J^T J`` (6, 6) and ``g = J^T r`` (6,) for the left perturbation.
+
+    ``J`` is the Jacobian of the normalised residuals ``(dtheta, dt)``;
+    ``d proj / d q = [[1, 0, -px], [0, 1, -py]] / z`` and
+    ``d q / d(dtheta, dt) = [-[R X]_x, I]``.  Returns ``inf`` (H, g then
+    meaningless) when a point is at or behind the camera.
     """
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R.ravel().tolist()
-    tx, ty, tz = t.tolist()
-    J = []
-    res = []
+    H[:] = 0.0
+    g[:] = 0.0
+    jx = np.empty(6)
+    jy = np.empty(6)
     cost = 0.0
-    for (X, Y, Z), (u, w) in zip(Pl, xyl, strict=True):
-        a = r00 * X + r01 * Y + r02 * Z
-        b = r10 * X + r11 * Y + r12 * Z
-        c = r20 * X + r21 * Y + r22 * Z
-        z = c + tz
+    for k in range(P.shape[0]):
+        X, Y, Z = P[k, 0], P[k, 1], P[k, 2]
+        a = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z
+        b = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z
+        c = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z
+        z = c + t[2]
         if z <= 0.0:
-            return np.inf, None, None
+            return np.inf
         iz = 1.0 / z
-        px, py = (a + tx) * iz, (b + ty) * iz
-        ex, ey = px - u, py - w
+        px, py = (a + t[0]) * iz, (b + t[1]) * iz
+        ex, ey = px - xy[k, 0], py - xy[k, 1]
         cost += ex * ex + ey * ey
         a, b, c = a * iz, b * iz, c * iz
-        J.append((-px * b, c + px * a, -b, iz, 0.0, -px * iz))
-        J.append((-c - py * b, py * a, a, 0.0, iz, -py * iz))
-        res.append(ex)
-        res.append(ey)
-    Jn = np.array(J)
-    Jt = Jn.T
-    return cost, Jt @ Jn, Jt @ np.array(res)
+        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = -px * b, c + px * a, -b, iz, 0.0, -px * iz
+        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -c - py * b, py * a, a, 0.0, iz, -py * iz
+        for i in range(6):
+            g[i] += jx[i] * ex + jy[i] * ey
+            for j in range(i + 1):
+                H[i, j] += jx[i] * jx[j] + jy[i] * jy[j]
+    for i in range(6):
+        for j in range(i):
+            H[j, i] = H[i, j]
+    return cost
 
 
-def _solve6(H, rhs):
-    ok, x = cv2.solve(H, rhs.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
-    if not ok:
-        ok, x = cv2.solve(H, rhs.reshape(6, 1), flags=cv2.DECOMP_SVD)
-        if not ok:
-            return None
-    return x.ravel()
+@njit(cache=True, nogil=True)
+def _cholesky_kernel(A, L):
+    """Lower Cholesky factor of the symmetric (6, 6) ``A`` into ``L``; False if not SPD.
+
+    Like OpenCV's ``DECOMP_CHOLESKY`` (which this module used before), a pivot
+    below DBL_EPSILON counts as a failure.
+    """
+    m = A.shape[0]
+    for i in range(m):
+        for j in range(i + 1):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if not s >= _CHOL_PIVOT_MIN:
+                    return False
+                L[i, i] = s**0.5
+            else:
+                L[i, j] = s / L[j, j]
+    return True
 
 
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    # OpenCV's Rodrigues: a library rotation-vector exponential, ~10x faster than
-    # scipy's Rotation for a single 3-vector, which matters in the 200 Hz loop.
-    return cv2.Rodrigues(w)[0]
+@njit(cache=True, nogil=True)
+def _cholesky_solve(L, b, x):
+    """Solve ``L L^T x = b`` in place of ``x``."""
+    m = L.shape[0]
+    for i in range(m):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
 
 
-def _refine(R, t, Pl, xyl, method: str):
-    """Gauss-Newton (``"gn"``) or Levenberg-Marquardt (``"lm"``) on the reprojection error.
+@njit(cache=True, nogil=True)
+def _exp_so3_kernel(w):
+    """Rotation matrix of a rotation vector ``w`` (rad), shape (3, 3).
+
+    Rodrigues' closed form inside the compiled refinement loop (a scipy
+    ``Rotation`` cannot be built in compiled code, and per step it would cost more
+    than the rest of the iteration); equal to ``Rotation.from_rotvec(w).as_matrix()``
+    to rounding (tested).
+    """
+    x, y, z = w[0], w[1], w[2]
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-12:  # series: sin(th)/th and (1 - cos(th))/th^2 to O(th^4)
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = th2**0.5
+        a = np.sin(th) / th
+        b = (1.0 - np.cos(th)) / th2
+    E = np.empty((3, 3))
+    E[0, 0], E[0, 1], E[0, 2] = 1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y
+    E[1, 0], E[1, 1], E[1, 2] = b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x
+    E[2, 0], E[2, 1], E[2, 2] = b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)
+    return E
+
+
+@njit(cache=True, nogil=True)
+def _step_kernel(H, g, lam, L, delta):
+    """Gauss-Newton / damped step ``(H + lam diag H) delta = -g``; False if unsolvable.
+
+    Cholesky; a matrix that is not positive definite falls back to the
+    least-squares (pseudo-inverse) solution.
+    """
+    Hd = H.copy()
+    if lam > 0.0:
+        for i in range(6):
+            Hd[i, i] += lam * H[i, i]
+    if _cholesky_kernel(Hd, L):
+        _cholesky_solve(L, -g, delta)
+        return True
+    sol = np.linalg.lstsq(Hd, -g, -1.0)[0]
+    if not np.isfinite(sol).all():
+        return False
+    delta[:] = sol
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _refine_kernel(R0, t0, P, xy, lm, max_iter):
+    """Gauss-Newton (``lm=False``) or Levenberg-Marquardt on the reprojection error.
 
     Stops when the Gauss-Newton step would lower the squared error by less than
     ``_RTOL_DECREASE`` (1e-8) of itself (the pose is then within ~1e-4 of its
@@ -465,44 +640,163 @@ def _refine(R, t, Pl, xyl, method: str):
     exact to second order there, leaving ~1e-4 sigma); its cost is the
     predicted one and ``H`` that of the point before.
 
-    Returns ``R, t, cost, H, iterations, converged``; ``H`` is ``J^T J`` at the
-    returned pose.
+    Parameters
+    ----------
+    R0 : ndarray, shape (3, 3); t0 : ndarray, shape (3,), mm
+        Starting pose ``O2C``.
+    P : ndarray, shape (N, 3), mm; xy : ndarray, shape (N, 2)
+        Correspondences (normalised image coordinates).
+    lm : bool
+    max_iter : int
+
+    Returns
+    -------
+    R, t, cost, H, iterations, converged, has_H
+        ``H`` is ``J^T J`` at the returned pose; ``has_H`` is False (and
+        ``cost`` inf) when the start has a point at or behind the camera.
     """
-    cost, H, g = _normal_equations(R, t, Pl, xyl)
-    if H is None:
-        return R, t, cost, H, 0, False
+    R, t = R0.copy(), t0.copy()
+    H, g = np.empty((6, 6)), np.empty(6)
+    H_new, g_new = np.empty((6, 6)), np.empty(6)
+    L, delta = np.zeros((6, 6)), np.empty(6)
+    cost = _normal_equations_kernel(R, t, P, xy, H, g)
+    if not cost < np.inf:
+        return R, t, cost, H, 0, False, False
     lam = 0.0
-    for it in range(_MAX_ITER + 1):
+    for it in range(max_iter + 1):
         if cost < 1e-28:
-            return R, t, cost, H, it, True
-        Hd = H + lam * np.diag(np.diag(H)) if lam > 0.0 else H
-        delta = _solve6(Hd, -g)
-        if delta is None:
-            return R, t, cost, H, it, False
-        predicted = -float(g @ delta)  # decrease of the linearised cost
+            return R, t, cost, H, it, True, True
+        if not _step_kernel(H, g, lam, L, delta):
+            return R, t, cost, H, it, False, True
+        predicted = 0.0  # decrease of the linearised cost
+        for i in range(6):
+            predicted -= g[i] * delta[i]
         if lam == 0.0 and predicted <= _RTOL_DECREASE * cost:
-            return R, t, cost, H, it, True
-        if it == _MAX_ITER:
+            return R, t, cost, H, it, True, True
+        if it == max_iter:
             break
-        R_new = _exp_so3(delta[:3]) @ R
+        R_new = _exp_so3_kernel(delta[:3]) @ R
         t_new = t + delta[3:]
         if lam == 0.0 and predicted <= _RTOL_LAST_STEP * cost:
             # a last, tiny Gauss-Newton step: its linearised outcome is exact to
             # second order, so take it without another evaluation (H from here)
-            return R_new, t_new, cost - predicted, H, it + 1, True
-        cost_new, H_new, g_new = _normal_equations(R_new, t_new, Pl, xyl)
-        if cost_new <= cost or (method == "gn" and H_new is not None):
+            return R_new, t_new, cost - predicted, H, it + 1, True, True
+        cost_new = _normal_equations_kernel(R_new, t_new, P, xy, H_new, g_new)
+        if cost_new <= cost or (not lm and cost_new < np.inf):
             # plain Gauss-Newton always takes the step
-            R, t, cost, H, g = R_new, t_new, cost_new, H_new, g_new
+            R, t, cost = R_new, t_new, cost_new
+            H, H_new = H_new, H
+            g, g_new = g_new, g
             lam = lam * 0.1 if lam > 1e-8 else 0.0
             continue
         # Levenberg-Marquardt: reject and damp; a rejected negligible step means we are there
         if predicted <= _RTOL_DECREASE * cost:
-            return R, t, cost, H, it, True
+            return R, t, cost, H, it, True, True
         lam = 1e-4 if lam == 0.0 else lam * 10.0
         if lam > 1e8:
             break
-    return R, t, cost, H, _MAX_ITER, False
+    return R, t, cost, H, max_iter, False, True
+
+
+@njit(cache=True, nogil=True)
+def _covariance_kernel(H, var):
+    """``var * H^-1`` (6, 6) by Cholesky; all ``inf`` when H is not positive definite."""
+    L = np.zeros((6, 6))
+    cov = np.empty((6, 6))
+    if not _cholesky_kernel(H, L):
+        cov[:] = np.inf
+        return cov
+    e = np.zeros(6)
+    col = np.empty(6)
+    for j in range(6):
+        e[:] = 0.0
+        e[j] = 1.0
+        _cholesky_solve(L, e, col)
+        for i in range(6):
+            cov[i, j] = var * col[i]
+    return cov
+
+
+@njit(cache=True, nogil=True)
+def _pairs_kernel(P, xy):
+    """Point pairs by projected length, longest first, and the degeneracy test.
+
+    Returns ``iL, iR`` (each shape (N (N - 1) / 2,), int64; ties keep index
+    order) and whether all object points or all image points lie on the line
+    through the longest pair.
+    """
+    n = P.shape[0]
+    m = n * (n - 1) // 2
+    d2 = np.empty(m)
+    ii, jj = np.empty(m, np.int64), np.empty(m, np.int64)
+    k = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            d2[k] = (xy[j, 0] - xy[i, 0]) ** 2 + (xy[j, 1] - xy[i, 1]) ** 2
+            ii[k], jj[k] = i, j
+            k += 1
+    order = np.argsort(-d2, kind="mergesort")
+    iL, iR = ii[order], jj[order]
+    degenerate = _collinear_kernel(P, iL[0], iR[0]) or _collinear_kernel(xy, iL[0], iR[0])
+    return iL, iR, degenerate
+
+
+@njit(cache=True, nogil=True)
+def _collinear_kernel(pts, iL, iR):
+    """Whether every point (rows of 2 or 3 coordinates) lies on the line through pts[iL], pts[iR].
+
+    "On" means the squared distance is at most ``_COLLINEAR_TOL^2 |pts[iR] - pts[iL]|^2``.
+    """
+    dim = pts.shape[1]
+    A = np.zeros(3)
+    D = np.zeros(3)
+    for c in range(dim):
+        A[c] = pts[iL, c]
+        D[c] = pts[iR, c] - pts[iL, c]
+    dd = D[0] * D[0] + D[1] * D[1] + D[2] * D[2]
+    if dd == 0.0:
+        return True
+    tol2 = (_COLLINEAR_TOL * _COLLINEAR_TOL) * dd * dd
+    r = np.zeros(3)
+    for k in range(pts.shape[0]):
+        for c in range(dim):
+            r[c] = pts[k, c] - A[c]
+        # |r x d|^2 = dist^2 |d|^2
+        cx = r[1] * D[2] - r[2] * D[1]
+        cy = r[2] * D[0] - r[0] * D[2]
+        cz = r[0] * D[1] - r[1] * D[0]
+        if cx * cx + cy * cy + cz * cz > tol2:
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _inv_sym3(a, b, c, d, e, f):
+    """Inverse of the symmetric ``[[a, b, c], [b, d, e], [c, e, f]]``, row-major, shape (9,)."""
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    D = a * f - c * c
+    E = b * c - a * e
+    F = a * d - b * b
+    det = a * A + b * B + c * C
+    return np.array([A, B, C, B, D, E, C, E, F]) / det
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def _closed_form_candidates(P, xy, iL, iR):
+    """Finite-cost closed-form candidates ``(costs, Rs, ts)`` of the pair (L, R), best first."""
+    Q, comp = _companion_kernel(P, xy, iL, iR)
+    if comp.shape[0] == 0:
+        return None
+    wr, wi = lapack.dgeev(comp, compute_vl=0, compute_vr=0)[:2]
+    costs, Rs, ts = _pair_candidates_kernel(P, xy, iL, iR, Q, wr, wi)
+    if len(costs) == 0:
+        return None
+    order = np.argsort(costs, kind="stable")
+    return costs[order], Rs[order], ts[order]
 
 
 def solve_pnp(
@@ -554,8 +848,8 @@ def solve_pnp(
         If the arrays are not (N, 3) and (N, 2) with the same N, hold non-finite
         values, or ``refine`` is unknown.
     """
-    P = np.asarray(points_obj_mm, dtype=float)
-    xy = np.asarray(xy_normalized, dtype=float)
+    P = np.ascontiguousarray(points_obj_mm, dtype=float)
+    xy = np.ascontiguousarray(xy_normalized, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3 or xy.ndim != 2 or xy.shape[1] != 2 or len(P) != len(xy):
         raise ValueError(
             f"solve_pnp: need points (N, 3) and xy (N, 2), got {P.shape} and {xy.shape}"
@@ -568,69 +862,57 @@ def solve_pnp(
     if n < _MIN_POINTS:
         return _fail("too_few_points", n)
 
-    Pl = P.tolist()
-    xyl = xy.tolist()
-    # pairs ordered by projected length, longest first (the paper's choice of axis)
-    pairs = []
-    for i in range(n):
-        ui, wi = xyl[i]
-        for j in range(i + 1, n):
-            pairs.append(((xyl[j][0] - ui) ** 2 + (xyl[j][1] - wi) ** 2, i, j))
-    pairs.sort(key=lambda e: -e[0])
-    _, iL, iR = pairs[0]
+    # pairs ordered by projected length, longest first (the paper's choice of axis);
     # degeneracy: all object points (or all image points) on one line
-    if _collinear(Pl, iL, iR) or _collinear(xyl, iL, iR):
+    pairs_L, pairs_R, degenerate = _pairs_kernel(P, xy)
+    if degenerate:
         return _fail("degenerate", n)
+    lm = refine == "lm"
 
     warm = None
     if initial_pose_obj2C is not None and refine is not None:
-        warm = _refine(initial_pose_obj2C.R, initial_pose_obj2C.t_mm, Pl, xyl, refine)
-        if not (warm[5] and warm[3] is not None):
+        warm = _refine_kernel(
+            np.ascontiguousarray(initial_pose_obj2C.R),
+            np.ascontiguousarray(initial_pose_obj2C.t_mm),
+            P,
+            xy,
+            lm,
+            _MAX_ITER,
+        )
+        if not (warm[5] and warm[6]):
             warm = None  # not converged: only the full solve counts
         elif sigma_px is not None and focal_px is not None:
             sigma_n2 = (float(sigma_px) / float(focal_px)) ** 2
             if warm[2] <= sigma_n2 * _chi2_999(2 * n - 6):
                 return _result(warm, n, sigma_px, focal_px)
 
-    rays = []
-    su = sw = suw2 = 0.0
-    for u, w in xyl:
-        h = 1.0 / (u * u + w * w + 1.0) ** 0.5
-        rays.append((u * h, w * h, h))
-        su += u
-        sw += w
-        suw2 += u * u + w * w
-    # (B^T B)^-1 of the translation columns of eq. 20 (the same for every candidate)
-    BtB_inv = _inv_sym3(float(n), 0.0, -su, float(n), -sw, suw2)
-    cands = []
-    for _, iL, iR in pairs[:3]:
-        if Pl[iL] == Pl[iR]:
+    cands = None
+    for iL, iR in zip(pairs_L[:3].tolist(), pairs_R[:3].tolist(), strict=True):
+        if (P[iL] == P[iR]).all():
             continue
-        cands = [c for c in _candidates_for_pair(Pl, xyl, rays, iL, iR, BtB_inv) if c[0] < np.inf]
-        if cands:
+        cands = _closed_form_candidates(P, xy, iL, iR)
+        if cands is not None:
             break
-    if not cands:
+    if cands is None:
         return _fail("degenerate", n)
-    cands.sort(key=lambda c: c[0])
+    costs, Rs, ts = cands
 
-    iterations = 0
-    converged = True
     if refine is None:
-        _, R, t = cands[0]
-        cost, H, _ = _normal_equations(R, t, Pl, xyl)
+        H, g = np.empty((6, 6)), np.empty(6)
+        cost = _normal_equations_kernel(Rs[0], ts[0], P, xy, H, g)
+        best = (Rs[0], ts[0], cost, H, 0, True, True)
     else:
         # refine the best candidate, and a runner-up whose closed-form cost is close
         # (the two-fold ambiguity of near-frontal planar targets)
-        c0 = cands[0][0]
-        results = [_refine(cands[0][1], cands[0][2], Pl, xyl, refine)]
-        for cost_j, R_j, t_j in cands[1:3]:
-            if not cost_j <= _AMBIGUITY_RATIO * c0 + 1e-24:
+        results = [_refine_kernel(Rs[0], ts[0], P, xy, lm, _MAX_ITER)]
+        for j in range(1, min(3, len(costs))):
+            if not costs[j] <= _AMBIGUITY_RATIO * costs[0] + 1e-24:
                 break
-            results.append(_refine(R_j, t_j, Pl, xyl, refine))
+            results.append(_refine_kernel(Rs[j], ts[j], P, xy, lm, _MAX_ITER))
         if warm is not None:
             results.append(warm)
-        R, t, cost, H, iterations, converged = min(results, key=lambda res: res[2])
-    return _result((R, t, cost, H, iterations, converged), n, sigma_px, focal_px)
+        best = min(results, key=lambda res: res[2])
+    return _result(best, n, sigma_px, focal_px)
 
 
 @lru_cache(maxsize=64)
@@ -642,52 +924,15 @@ def _chi2_999(dof: int) -> float:
 
 
 def _result(refined, n, sigma_px, focal_px) -> PnPResult:
-    R, t, cost, H, iterations, converged = refined
-    if H is None or not cost < np.inf:
+    R, t, cost, H, iterations, converged, has_H = refined
+    if not has_H or not cost < np.inf:
         return _fail("degenerate", n)
     status = "ok" if converged else "not_converged"
     if sigma_px is not None and focal_px is not None:
         var = (float(sigma_px) / float(focal_px)) ** 2
     else:
         var = cost / (2 * n - 6)
-    ok, Hinv = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)
-    cov = var * Hinv if ok else np.full((6, 6), np.inf)
+    cov = _covariance_kernel(H, var)
     rms_n = (cost / n) ** 0.5
     rms_px = rms_n * float(focal_px) if focal_px is not None else None
     return PnPResult(status, Pose(R, t), cov, rms_px, rms_n, n, iterations)
-
-
-def _inv_sym3(a, b, c, d, e, f):
-    """Inverse of the symmetric ``[[a, b, c], [b, d, e], [c, e, f]]`` as a row-major 9-list."""
-    A = d * f - e * e
-    B = c * e - b * f
-    C = b * e - c * d
-    D = a * f - c * c
-    E = b * c - a * e
-    F = a * d - b * b
-    det = a * A + b * B + c * C
-    return [A / det, B / det, C / det, B / det, D / det, E / det, C / det, E / det, F / det]
-
-
-def _collinear(pts: list, iL: int, iR: int) -> bool:
-    """Whether every point (2-D or 3-D) lies on the line through pts[iL] and pts[iR].
-
-    "On" means the squared distance is at most ``_COLLINEAR_TOL^2 |pts[iR] - pts[iL]|^2``;
-    returns at the first point off the line.
-    """
-    A, B = pts[iL], pts[iR]
-    if len(A) == 2:
-        A, B = (A[0], A[1], 0.0), (B[0], B[1], 0.0)
-    dx, dy, dz = B[0] - A[0], B[1] - A[1], B[2] - A[2]
-    dd = dx * dx + dy * dy + dz * dz
-    if dd == 0.0:
-        return True
-    tol2 = (_COLLINEAR_TOL * _COLLINEAR_TOL) * dd * dd
-    for p in pts:
-        rx, ry = p[0] - A[0], p[1] - A[1]
-        rz = p[2] - A[2] if len(p) == 3 else 0.0
-        # |r x d|^2 = dist^2 |d|^2
-        cx, cy, cz = ry * dz - rz * dy, rz * dx - rx * dz, rx * dy - ry * dx
-        if cx * cx + cy * cy + cz * cz > tol2:
-            return False
-    return True

@@ -29,8 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from dockpose.geometry.rotations import euler_zyx_from_R
 from dockpose.geometry.transforms import Pose
 
 __all__ = [
@@ -40,6 +40,9 @@ __all__ = [
     "relative_pose",
     "relative_pose_jacobians",
 ]
+
+_DEG_PER_RAD = 180.0 / np.pi  # as np.rad2deg
+_ZERO_6X6 = np.zeros((6, 6))
 
 
 @dataclass(frozen=True)
@@ -70,9 +73,24 @@ class RelativePose:
         return self.status == "ok"
 
 
-def _skew(v) -> np.ndarray:
-    x, y, z = (float(c) for c in v)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+@njit(cache=True, nogil=True)
+def _relative_jacobians_kernel(R_A2C, t_A2C, t_P2C):
+    """``J_A, J_P`` (6, 6) of :func:`relative_pose_jacobians` (see the module docstring)."""
+    J_A = np.zeros((6, 6))
+    J_P = np.zeros((6, 6))
+    d0, d1, d2 = t_P2C[0] - t_A2C[0], t_P2C[1] - t_A2C[1], t_P2C[2] - t_A2C[2]
+    for i in range(3):
+        a0, a1, a2 = R_A2C[0, i], R_A2C[1, i], R_A2C[2, i]  # row i of R_a^T
+        for j in range(3):
+            J_A[i, j] = -R_A2C[j, i]
+            J_A[3 + i, 3 + j] = -R_A2C[j, i]
+            J_P[i, j] = R_A2C[j, i]
+            J_P[3 + i, 3 + j] = R_A2C[j, i]
+        # row i of R_a^T [d]_x, [d]_x = [[0, -d2, d1], [d2, 0, -d0], [-d1, d0, 0]]
+        J_A[3 + i, 0] = a1 * d2 - a2 * d1
+        J_A[3 + i, 1] = a2 * d0 - a0 * d2
+        J_A[3 + i, 2] = a0 * d1 - a1 * d0
+    return J_A, J_P
 
 
 def relative_pose_jacobians(A2C: Pose, P2C: Pose) -> tuple[np.ndarray, np.ndarray]:
@@ -88,16 +106,48 @@ def relative_pose_jacobians(A2C: Pose, P2C: Pose) -> tuple[np.ndarray, np.ndarra
     J_A, J_P : ndarray, shape (6, 6)
         ``xi_P2A = J_A xi_A2C + J_P xi_P2C`` with ``xi = (dtheta rad, dt mm)``.
     """
-    RaT = A2C.R.T
-    d = P2C.t_mm - A2C.t_mm
-    J_A = np.zeros((6, 6))
-    J_A[:3, :3] = -RaT
-    J_A[3:, :3] = RaT @ _skew(d)
-    J_A[3:, 3:] = -RaT
-    J_P = np.zeros((6, 6))
-    J_P[:3, :3] = RaT
-    J_P[3:, 3:] = RaT
-    return J_A, J_P
+    return _relative_jacobians_kernel(
+        np.ascontiguousarray(A2C.R), np.ascontiguousarray(A2C.t_mm), np.ascontiguousarray(P2C.t_mm)
+    )
+
+
+@njit(cache=True, nogil=True)
+def _cov_user_kernel(R, C):
+    """``cov_user, std_user`` of :func:`cov_user_from_cov_left` for rotation ``R`` (3, 3).
+
+    The angle block uses the analytic inverse of ``E = [Rz Ry e_x, Rz e_y, e_z]``
+    (``dtheta = E (drx, dry, drz)``)::
+
+        drx = (cz dtheta_x + sz dtheta_y) / cy
+        dry = -sz dtheta_x + cz dtheta_y
+        drz = dtheta_z + sy drx
+
+    with ``cos``/``sin`` of ``ry`` and ``rz`` read off the first column of ``R``,
+    ``(cz cy, sz cy, -sy)`` (``cy >= 0`` as ``ry`` is in [-90, 90] deg).
+    """
+    cy = (R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0]) ** 0.5
+    sy = -R[2, 0]
+    W = np.zeros((3, 3))  # E^-1 in deg per rad
+    if cy == 0.0:
+        W[:] = np.inf
+    else:
+        cz, sz = R[0, 0] / cy, R[1, 0] / cy
+        W[0, 0], W[0, 1] = cz / cy, sz / cy
+        W[1, 0], W[1, 1] = -sz, cz
+        W[2, 0], W[2, 1], W[2, 2] = sy * cz / cy, sy * sz / cy, 1.0
+        W *= _DEG_PER_RAD
+    # G = [[0, I], [W, 0]] maps (dtheta, dt) to (x, y, z, rx, ry, rz)
+    G = np.zeros((6, 6))
+    for i in range(3):
+        G[i, 3 + i] = 1.0
+        for j in range(3):
+            G[3 + i, j] = W[i, j]
+    cov_user = G @ C @ G.T
+    std = np.empty(6)
+    for i in range(6):
+        v = cov_user[i, i]
+        std[i] = 0.0 if v < 0.0 else v**0.5  # nan stays nan
+    return cov_user, std
 
 
 def cov_user_from_cov_left(pose: Pose, cov_left_6x6) -> tuple[np.ndarray, np.ndarray]:
@@ -120,23 +170,24 @@ def cov_user_from_cov_left(pose: Pose, cov_left_6x6) -> tuple[np.ndarray, np.nda
     Notes
     -----
     The Euler map is singular at ``ry = +-90 deg``; there the angle variances
-    are infinite.
+    are infinite (or not a number).  The Jacobian is analytic (the angles
+    themselves are not needed, only ``cos``/``sin`` of ``ry`` and ``rz``).
     """
-    rx, ry, rz = euler_zyx_from_R(pose.R)
-    cz, sz, cy, sy = np.cos(rz), np.sin(rz), np.cos(ry), np.sin(ry)
-    Rz = np.array([[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]])
-    Ry = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
-    E = np.column_stack([Rz @ Ry[:, 0], Rz[:, 1], [0.0, 0.0, 1.0]])
-    G = np.zeros((6, 6))
-    G[:3, 3:] = np.eye(3)
-    try:
-        G[3:, :3] = np.rad2deg(np.linalg.inv(E))
-    except np.linalg.LinAlgError:
-        G[3:, :3] = np.inf
-    C = np.asarray(cov_left_6x6, dtype=float)
-    with np.errstate(invalid="ignore"):
-        cov_user = G @ C @ G.T
-    return cov_user, np.sqrt(np.clip(np.diag(cov_user), 0.0, None))
+    C = np.ascontiguousarray(cov_left_6x6, dtype=float)
+    return _cov_user_kernel(np.ascontiguousarray(pose.R), C)
+
+
+@njit(cache=True, nogil=True)
+def _relative_cov_kernel(R_A2C, t_A2C, t_P2C, R_P2A, C_A, C_P, X, has_cross):
+    """``cov_P2A, cov_user, std_user`` of :func:`relative_pose` (cross term if ``has_cross``)."""
+    J_A, J_P = _relative_jacobians_kernel(R_A2C, t_A2C, t_P2C)
+    cov = J_A @ C_A @ J_A.T + J_P @ C_P @ J_P.T
+    if has_cross:
+        Y = J_A @ X @ J_P.T
+        cov = cov + Y + Y.T
+    cov = 0.5 * (cov + cov.T)
+    cov_user, std = _cov_user_kernel(R_P2A, cov)
+    return cov, cov_user, std
 
 
 def relative_pose(
@@ -166,15 +217,17 @@ def relative_pose(
     P2A = A2C.inverse() @ P2C
     if cov_A2C is None or cov_P2C is None:
         return RelativePose("ok", P2A, None, None, None)
-    J_A, J_P = relative_pose_jacobians(A2C, P2C)
-    Ca = np.asarray(cov_A2C, dtype=float)
-    Cp = np.asarray(cov_P2C, dtype=float)
-    cov = J_A @ Ca @ J_A.T + J_P @ Cp @ J_P.T
-    if cross_cov is not None:
-        X = J_A @ np.asarray(cross_cov, dtype=float) @ J_P.T
-        cov = cov + X + X.T
-    cov = 0.5 * (cov + cov.T)
-    cov_user, std_user = cov_user_from_cov_left(P2A, cov)
+    has_cross = cross_cov is not None
+    cov, cov_user, std_user = _relative_cov_kernel(
+        np.ascontiguousarray(A2C.R),
+        np.ascontiguousarray(A2C.t_mm),
+        np.ascontiguousarray(P2C.t_mm),
+        np.ascontiguousarray(P2A.R),
+        np.ascontiguousarray(cov_A2C, dtype=float),
+        np.ascontiguousarray(cov_P2C, dtype=float),
+        np.ascontiguousarray(cross_cov, dtype=float) if has_cross else _ZERO_6X6,
+        has_cross,
+    )
     return RelativePose("ok", P2A, cov, cov_user, std_user)
 
 
