@@ -4,6 +4,10 @@ Frame C is OpenCV's: x right, y down, z along the optical axis towards the
 scene.  Pixel (0, 0) is the centre of the top-left pixel.  Distortion is
 OpenCV's ``k1 k2 p1 p2 k3`` model, applied to normalised coordinates
 ``(x/z, y/z)`` before ``K``.
+
+Projection runs in one compiled loop (:func:`project_points_px`): the vision
+chain projects a few dozen points per mechanism and frame, where numpy's per-call
+overhead, not the arithmetic, would dominate.
 """
 
 from __future__ import annotations
@@ -12,11 +16,100 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+from numba import njit
 
 from dockpose.geometry.transforms import Pose
 
 PIXEL_PITCH_MM = 0.0055  # paper 001: Manta G-419B, 5.5 um cells
 FOCAL_MM = 8.0  # paper 001: lens focal length
+
+_IDENTITY_R = np.eye(3)
+_ZERO_T_MM = np.zeros(3)
+_NO_DIST = np.zeros(5)
+
+
+@njit(cache=True, nogil=True)
+def _pixel_from_normalized(x, y, K, dist):
+    """OpenCV ``k1 k2 p1 p2 k3`` distortion then ``K`` of one normalised point -> (u, v) px."""
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+    v = K[1, 0] * xd + K[1, 1] * yd + K[1, 2]
+    return u, v
+
+
+@njit(cache=True, nogil=True)
+def _pixels_from_normalized_kernel(xy, K, dist, uv_out):
+    """:func:`_pixel_from_normalized` of every row of ``xy`` (N, 2) into ``uv_out`` (N, 2)."""
+    for i in range(xy.shape[0]):
+        uv_out[i, 0], uv_out[i, 1] = _pixel_from_normalized(xy[i, 0], xy[i, 1], K, dist)
+
+
+@njit(cache=True, nogil=True)
+def _project_point(R, t_mm, K, dist, a, b, c, nan_behind):
+    """Map one point by ``R x + t`` and project it -> ``(u, v, z)``, px and mm.
+
+    ``u, v`` are NaN when ``z == 0`` (or NaN), and for ``z < 0`` with ``nan_behind``.
+    """
+    xc = R[0, 0] * a + R[0, 1] * b + R[0, 2] * c + t_mm[0]
+    yc = R[1, 0] * a + R[1, 1] * b + R[1, 2] * c + t_mm[1]
+    zc = R[2, 0] * a + R[2, 1] * b + R[2, 2] * c + t_mm[2]
+    if zc > 0.0 or (zc < 0.0 and not nan_behind):
+        u, v = _pixel_from_normalized(xc / zc, yc / zc, K, dist)
+        return u, v, zc
+    return np.nan, np.nan, zc
+
+
+@njit(cache=True, nogil=True)
+def _project_kernel(x_mm, R, t_mm, K, dist, nan_behind, uv_out, z_out):
+    """:func:`_project_point` of every row of ``x_mm`` (N, 3) into ``uv_out`` (N, 2), ``z_out``."""
+    for i in range(x_mm.shape[0]):
+        u, v, z = _project_point(R, t_mm, K, dist, x_mm[i, 0], x_mm[i, 1], x_mm[i, 2], nan_behind)
+        uv_out[i, 0] = u
+        uv_out[i, 1] = v
+        z_out[i] = z
+
+
+def project_points_px(
+    x_X_mm, X2C: Pose | None, K, dist=None, nan_behind: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Project points of a frame X into the image, with their camera-frame depths.
+
+    Parameters
+    ----------
+    x_X_mm : array_like, shape (N, 3) or (3,)
+        Points in frame X, mm.
+    X2C : Pose or None
+        Pose of frame X in the camera frame C; None when the points are already
+        in C.
+    K : ndarray, shape (3, 3)
+        Intrinsic matrix, px.
+    dist : ndarray, shape (5,), optional
+        OpenCV ``k1 k2 p1 p2 k3``; None for ideal (undistorted) pixels
+        ``K @ (x/z, y/z, 1)``.
+    nan_behind : bool
+        NaN pixels for points behind the camera (``z < 0``); False projects them
+        through the pinhole all the same (the formula's mirror image).
+
+    Returns
+    -------
+    uv_px : ndarray, shape (N, 2)
+        Pixel positions (pixel (0, 0) is the centre of the top-left pixel); NaN
+        at ``z = 0`` and, with ``nan_behind``, for ``z < 0``.
+    z_mm : ndarray, shape (N,)
+        Depth of each point in frame C, mm.
+    """
+    x = np.ascontiguousarray(x_X_mm, dtype=float).reshape(-1, 3)
+    R, t = (_IDENTITY_R, _ZERO_T_MM) if X2C is None else (X2C.R, X2C.t_mm)
+    uv = np.empty((x.shape[0], 2))
+    z = np.empty(x.shape[0])
+    d = _NO_DIST if dist is None else np.ascontiguousarray(dist, dtype=float)
+    R, t, K = np.ascontiguousarray(R), np.ascontiguousarray(t), np.ascontiguousarray(K)
+    _project_kernel(x, R, t, K, d, bool(nan_behind), uv, z)
+    return uv, z
 
 
 @dataclass(frozen=True)
@@ -48,6 +141,8 @@ class Camera:
         given = np.asarray(self.dist, dtype=float).reshape(-1)
         d[: min(5, len(given))] = given[:5]
         object.__setattr__(self, "dist", d)
+        # asked per mechanism and frame: decided once (a frozen camera)
+        object.__setattr__(self, "_has_distortion", bool(np.any(d != 0.0)))
 
     @classmethod
     def paper_default(cls) -> Camera:
@@ -61,7 +156,8 @@ class Camera:
 
     @property
     def has_distortion(self) -> bool:
-        return bool(np.any(self.dist != 0.0))
+        """Whether any distortion coefficient is non-zero."""
+        return self._has_distortion
 
     @property
     def focal_px(self) -> float:
@@ -70,17 +166,10 @@ class Camera:
 
     def pixels_from_normalized(self, xy_n) -> np.ndarray:
         """Apply distortion and ``K`` to normalised coordinates; (N, 2) -> (N, 2) px."""
-        xy = np.asarray(xy_n, dtype=float).reshape(-1, 2)
-        x, y = xy[:, 0], xy[:, 1]
-        k1, k2, p1, p2, k3 = self.dist
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        K = self.K
-        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
-        v = K[1, 1] * yd + K[1, 2]
-        return np.stack([u, v], axis=1)
+        xy = np.ascontiguousarray(xy_n, dtype=float).reshape(-1, 2)
+        uv = np.empty_like(xy)
+        _pixels_from_normalized_kernel(xy, self.K, self.dist, uv)
+        return uv
 
     def normalized_from_pixels(self, uv_px) -> np.ndarray:
         """Remove ``K`` and distortion; (N, 2) px -> (N, 2) normalised ``(x/z, y/z)``."""
@@ -98,16 +187,14 @@ class Camera:
 
         Points at or behind the camera (z <= 0) give NaN.
         """
-        x = np.asarray(x_C_mm, dtype=float).reshape(-1, 3)
-        z = x[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xy = x[:, :2] / z[:, None]
-        xy[z <= 0] = np.nan
-        return self.pixels_from_normalized(xy)
+        return project_points_px(x_C_mm, None, self.K, self.dist)[0]
 
     def project_from(self, X2C: Pose, x_X_mm) -> np.ndarray:
-        """Project points of frame X (N, 3) mm, given the pose ``X2C``, to pixels (N, 2)."""
-        return self.project(X2C.apply(x_X_mm))
+        """Project points of frame X (N, 3) mm, given the pose ``X2C``, to pixels (N, 2).
+
+        Same as ``project(X2C.apply(x_X_mm))``, in one pass.
+        """
+        return project_points_px(x_X_mm, X2C, self.K, self.dist)[0]
 
     def in_image(self, uv_px, margin_px: float = 0.0) -> np.ndarray:
         """Whether pixel positions (N, 2) lie inside the image, ``margin_px`` from the border."""

@@ -13,15 +13,22 @@ yields no pair (its vertices are dropped, the others are still measured).
 Lines are ``(theta, rho)`` with ``u cos(theta) + v sin(theta) = rho`` in full-image
 pixels (OpenCV's ``HoughLines`` form, paper eq. 14-15).  Side ``k`` of a petal
 runs from ``outline[k]`` to ``outline[k + 1]`` (k = 0, 1, 2).
+
+The prediction runs every frame for every petal: the mechanism's mm points are
+packed once per mechanism (:class:`MechanismGeometry`), projected in one compiled
+pass, and the side lines derived in one compiled loop
+(:func:`predicted_petals_from_px`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from dockpose.geometry.transforms import Pose
+from dockpose.vision.camera import Camera, project_points_px
 
 DEFAULT_ANGLE_TOL_RAD = 0.12
 """Half-width of a side's predicted angular range, rad (about 7 deg): covers the
@@ -90,20 +97,33 @@ def bar_edges_mm(outline_mm, bar_width_mm: float) -> np.ndarray:
 
 
 def ideal_px_from_camera_mm(K: np.ndarray, x_C_mm) -> np.ndarray:
-    """Pinhole projection without distortion, (N, 3) mm -> (N, 2) ideal px."""
-    x = np.asarray(x_C_mm, dtype=float).reshape(-1, 3)
-    xy = x[:, :2] / x[:, 2:3]
-    return xy @ K[:2, :2].T + K[:2, 2]
+    """Pinhole projection without distortion, (N, 3) mm -> (N, 2) ideal px.
+
+    ``K @ (x/z, y/z, 1)`` for any ``z != 0`` (points behind the camera too).
+    """
+    return project_points_px(x_C_mm, None, K, nan_behind=False)[0]
+
+
+@njit(cache=True, nogil=True)
+def _line_through(a_u, a_v, b_u, b_v):
+    """``(theta, rho)`` of the line through image points a and b, ``theta`` in [0, pi)."""
+    theta = np.arctan2(b_u - a_u, -(b_v - a_v)) % np.pi  # normal is perpendicular to b - a
+    return theta, np.cos(theta) * a_u + np.sin(theta) * a_v
+
+
+@njit(cache=True, nogil=True)
+def _lines_through_kernel(a, b, theta_out, rho_out):
+    """:func:`_line_through` of rows of ``a``, ``b`` (N, 2) into ``theta_out``, ``rho_out`` (N,)."""
+    for i in range(a.shape[0]):
+        theta_out[i], rho_out[i] = _line_through(a[i, 0], a[i, 1], b[i, 0], b[i, 1])
 
 
 def line_through(a, b) -> tuple[float, float]:
     """``(theta, rho)`` of the line through image points a and b, ``theta`` in [0, pi)."""
     a = np.asarray(a, dtype=float)
-    d = np.asarray(b, dtype=float) - a
-    theta = float(np.arctan2(d[0], -d[1]))  # normal (cos, sin) is perpendicular to d
-    theta %= np.pi
-    rho = float(np.cos(theta) * a[0] + np.sin(theta) * a[1])
-    return theta, rho
+    b = np.asarray(b, dtype=float)
+    theta, rho = _line_through(float(a[0]), float(a[1]), float(b[0]), float(b[1]))
+    return float(theta), float(rho)
 
 
 @dataclass(frozen=True)
@@ -122,6 +142,12 @@ class MechanismGeometry:
     bar_width_mm : ndarray, shape (n,)
     vertices_mm : ndarray, shape (2 n, 3)
         ``outline[1], outline[2]`` of each petal, petal order.
+    petal_ids : tuple of str
+        The petals' ids (``str(petal.id)``, or the index for petals without one).
+    points_mm : ndarray, shape (17 n, 3)
+        Derived, C-contiguous: every point the predictions project, in one
+        array: ``centre_mm`` (n rows), then ``outline_mm`` (4 n), then
+        ``edges_mm`` (12 n), each in petal order.
     """
 
     outline_mm: np.ndarray
@@ -130,6 +156,18 @@ class MechanismGeometry:
     extent_mm: np.ndarray
     bar_width_mm: np.ndarray
     vertices_mm: np.ndarray
+    petal_ids: tuple = ()
+    points_mm: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        pts = np.concatenate(
+            [
+                np.reshape(self.centre_mm, (-1, 3)),
+                np.reshape(self.outline_mm, (-1, 3)),
+                np.reshape(self.edges_mm, (-1, 3)),
+            ]
+        )
+        object.__setattr__(self, "points_mm", np.ascontiguousarray(pts, dtype=float))
 
     @property
     def n_petals(self) -> int:
@@ -161,18 +199,75 @@ def geometry_from_petals(petals) -> MechanismGeometry:
     edges = edges.reshape(n, 3, 2, 2, 3)
     d = outline[:, :, None, :] - outline[:, None, :, :]
     extent = np.sqrt((d * d).sum(axis=3)).reshape(n, -1).max(axis=1) if n else np.zeros(0)
+    ids = tuple(str(getattr(p, "id", i)) for i, p in enumerate(petals))
     return MechanismGeometry(
-        outline, edges, outline.mean(axis=1), extent, widths, outline[:, 1:3].reshape(-1, 3)
+        outline, edges, outline.mean(axis=1), extent, widths, outline[:, 1:3].reshape(-1, 3), ids
     )
 
 
 def lines_through(a, b) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised :func:`line_through`: points ``(..., 2)`` -> ``theta, rho`` of shape ``(...)``."""
-    a = np.asarray(a, dtype=float)
-    d = np.asarray(b, dtype=float) - a
-    theta = np.arctan2(d[..., 0], -d[..., 1]) % np.pi
-    rho = np.cos(theta) * a[..., 0] + np.sin(theta) * a[..., 1]
-    return theta, rho
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+    shape = a.shape[:-1]
+    a2 = np.ascontiguousarray(a).reshape(-1, 2)
+    b2 = np.ascontiguousarray(b).reshape(-1, 2)
+    theta = np.empty(len(a2))
+    rho = np.empty(len(a2))
+    _lines_through_kernel(a2, b2, theta, rho)
+    return theta.reshape(shape), rho.reshape(shape)
+
+
+@njit(cache=True, nogil=True)
+def _predict_kernel(pts, edge_px, ends_out, theta_out, rho_out, half_out, length_out):
+    """Side lines of every petal from its projected points.
+
+    ``pts`` (n, 4, 2) outline px, ``edge_px`` (n, 3, 2, 2, 2) edge ends px; fills
+    ``ends_out`` (n, 3, 2, 2) and ``theta_out, rho_out, half_out, length_out`` (n, 3).
+    """
+    for i in range(pts.shape[0]):
+        for k in range(3):
+            for e in range(2):
+                ends_out[i, k, e, 0] = pts[i, k + e, 0]
+                ends_out[i, k, e, 1] = pts[i, k + e, 1]
+            au, av, bu, bv = pts[i, k, 0], pts[i, k, 1], pts[i, k + 1, 0], pts[i, k + 1, 1]
+            theta_out[i, k], rho_out[i, k] = _line_through(au, av, bu, bv)
+            length_out[i, k] = np.sqrt((bu - au) * (bu - au) + (bv - av) * (bv - av))
+            # bar width at the side's midpoint: between the mid points of its two edges
+            du = (edge_px[i, k, 1, 0, 0] + edge_px[i, k, 1, 1, 0]) / 2.0
+            du -= (edge_px[i, k, 0, 0, 0] + edge_px[i, k, 0, 1, 0]) / 2.0
+            dv = (edge_px[i, k, 1, 0, 1] + edge_px[i, k, 1, 1, 1]) / 2.0
+            dv -= (edge_px[i, k, 0, 0, 1] + edge_px[i, k, 0, 1, 1]) / 2.0
+            half_out[i, k] = 0.5 * np.sqrt(du * du + dv * dv)
+
+
+def predicted_petals_from_px(uv_px: np.ndarray, n_petals: int) -> list[PredictedPetal]:
+    """The :class:`PredictedPetal` of every petal from its projected points.
+
+    Parameters
+    ----------
+    uv_px : ndarray, shape (16 n, 2)
+        Image positions of ``MechanismGeometry.points_mm[n:]``: the outline
+        points (4 n rows), then the edge end points (12 n rows), px.  Ideal or
+        distorted pixels: a side is the chord through its projected end points.
+    n_petals : int
+
+    Returns
+    -------
+    list of PredictedPetal
+        One per petal; its arrays are views of arrays shared by all petals.
+    """
+    n = int(n_petals)
+    uv = np.ascontiguousarray(uv_px, dtype=float).reshape(16 * n, 2)
+    pts = uv[: 4 * n].reshape(n, 4, 2)
+    edge_px = uv[4 * n :].reshape(n, 3, 2, 2, 2)
+    ends = np.empty((n, 3, 2, 2))
+    theta, rho, half, length = np.empty((4, n, 3))
+    _predict_kernel(pts, edge_px, ends, theta, rho, half, length)
+    verts = pts[:, 1:3]
+    return [
+        PredictedPetal(ends[i], edge_px[i], theta[i], rho[i], half[i], length[i], verts[i])
+        for i in range(n)
+    ]
 
 
 def predict_petals(
@@ -199,20 +294,16 @@ def predict_petals(
         One per petal, in the mechanism's order.
     """
     n = geom.n_petals
-    pts3 = np.concatenate([geom.outline_mm.reshape(-1, 3), geom.edges_mm.reshape(-1, 3)])
-    x_C = M2C.apply(pts3)
-    uv = ideal_px_from_camera_mm(K, x_C) if project is None else project(x_C)
-    pts = uv[: 4 * n].reshape(n, 4, 2)
-    edge_px = uv[4 * n :].reshape(n, 3, 2, 2, 2)
-    ends = np.stack([pts[:, :3], pts[:, 1:]], axis=2)  # (n, 3, 2, 2)
-    theta, rho = lines_through(ends[:, :, 0], ends[:, :, 1])
-    mids = edge_px.mean(axis=3)  # (n, 3, 2, 2): mid point of each edge
-    half = 0.5 * np.linalg.norm(mids[:, :, 1] - mids[:, :, 0], axis=2)
-    length = np.linalg.norm(ends[:, :, 1] - ends[:, :, 0], axis=2)
-    return [
-        PredictedPetal(ends[i], edge_px[i], theta[i], rho[i], half[i], length[i], pts[i, 1:3])
-        for i in range(n)
-    ]
+    pts3 = geom.points_mm[n:]  # outline, then edges
+    if project is None:
+        uv = project_points_px(pts3, M2C, K, nan_behind=False)[0]
+    elif getattr(project, "__func__", None) is Camera.project:
+        # a camera's own projection: pose and distortion in one pass
+        cam = project.__self__
+        uv = project_points_px(pts3, M2C, cam.K, cam.dist)[0]
+    else:
+        uv = project(M2C.apply(pts3))
+    return predicted_petals_from_px(uv, n)
 
 
 def predict_petal(K: np.ndarray, petal, M2C: Pose) -> PredictedPetal:

@@ -18,6 +18,11 @@ and its side is the paper's eq. 11, ``d_roi = L f / Z``, with
 
 The ROI is clipped to the image.  A ROI whose clipped box is empty, or whose petal
 centre is behind the camera, is marked ``inside = False``.
+
+Per frame and mechanism the points are projected in one compiled pass and the
+boxes computed in one compiled loop; :func:`predict_rois_and_petals` gives the
+ROIs and the predicted petal sides (:mod:`dockpose.vision.correspond`) from a
+single projection.
 """
 
 from __future__ import annotations
@@ -25,8 +30,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from dockpose.geometry.transforms import Pose
+from dockpose.vision.camera import project_points_px
+from dockpose.vision.correspond import (
+    PredictedPetal,
+    mechanism_geometry,
+    predicted_petals_from_px,
+)
 
 DEFAULT_MARGIN_MM = 12.0
 """Pose-uncertainty margin per side of the ROI, mm.
@@ -118,6 +130,106 @@ def petal_extent_mm(outline_mm) -> float:
     return float(np.sqrt((d * d).sum(axis=2)).max())
 
 
+# box corners are computed in int64: positions beyond this (far outside any
+# image) are clamped first, which changes neither the clipped box nor the flags
+_BOX_LIMIT_PX = 2.0**52
+
+
+@njit(cache=True, nogil=True)
+def _roi_kernel(
+    uv,
+    z,
+    n,
+    extent_mm,
+    bar_width_mm,
+    margin_mm,
+    f_px,
+    width,
+    height,
+    out_side,
+    out_box,
+    out_depth,
+    out_flags,
+):
+    """Eq. 11 boxes of ``n`` petals from their projected centres and outline depths.
+
+    ``uv`` (5 n, 2) px and ``z`` (5 n,) mm: the ``n`` centres, then the ``4 n``
+    outline points.  Fills ``out_side`` (n,) px, ``out_box`` (n, 4) int64,
+    ``out_depth`` (n,) mm and ``out_flags`` (n, 2) ``(inside, clipped)``; sets the
+    centre rows of ``uv`` to NaN for petals behind the camera.
+    """
+    for i in range(n):
+        z_near = z[i]
+        for j in range(4):
+            zo = z[n + 4 * i + j]
+            if zo < z_near or np.isnan(zo):  # NaN propagates, as np.minimum
+                z_near = zo
+        out_depth[i] = z_near
+        out_box[i, :] = 0
+        out_flags[i, 0] = False
+        out_flags[i, 1] = True
+        if z[i] <= 0.0 or z_near <= 0.0:
+            out_side[i] = np.nan
+            uv[i, 0] = np.nan
+            uv[i, 1] = np.nan
+            continue
+        side = (extent_mm[i] + bar_width_mm[i] + 2.0 * margin_mm) * f_px / z_near
+        if MIN_SIDE_PX > side:
+            side = float(MIN_SIDE_PX)
+        out_side[i] = side
+        u, v = uv[i, 0], uv[i, 1]
+        if not (np.isfinite(u) and np.isfinite(v)):
+            continue
+        half = 0.5 * side
+        # pixel centres at integers: the box covers [u - half, u + half]
+        lim = _BOX_LIMIT_PX
+        x0u = int(np.floor(min(max(u - half + 0.5, -lim), lim)))
+        y0u = int(np.floor(min(max(v - half + 0.5, -lim), lim)))
+        x1u = int(np.floor(min(max(u + half + 0.5, -lim), lim))) + 1
+        y1u = int(np.floor(min(max(v + half + 0.5, -lim), lim))) + 1
+        x0, y0 = max(x0u, 0), max(y0u, 0)
+        x1, y1 = min(x1u, width), min(y1u, height)
+        out_flags[i, 1] = x0 != x0u or y0 != y0u or x1 != x1u or y1 != y1u
+        if x1 - x0 >= MIN_SIDE_PX and y1 - y0 >= MIN_SIDE_PX:
+            out_flags[i, 0] = True
+            out_box[i, 0], out_box[i, 1], out_box[i, 2], out_box[i, 3] = x0, y0, x1, y1
+
+
+def _rois_from_projection(camera, geom, uv, z, margin_mm, mechanism_id) -> list[PetalROI]:
+    """The :class:`PetalROI` list from the projected ``geom.points_mm[:5 n]``."""
+    n = geom.n_petals
+    side = np.empty(n)
+    box = np.empty((n, 4), dtype=np.int64)
+    depth = np.empty(n)
+    flags = np.empty((n, 2), dtype=np.bool_)
+    _roi_kernel(
+        uv,
+        z,
+        n,
+        geom.extent_mm,
+        geom.bar_width_mm,
+        float(margin_mm),
+        float(camera.focal_px),
+        int(camera.width),
+        int(camera.height),
+        side,
+        box,
+        depth,
+        flags,
+    )
+    ids = geom.petal_ids
+    return [
+        PetalROI(mechanism_id, i, ids[i], uv[i], s, tuple(b), d, f[0], f[1])
+        for i, (s, b, d, f) in enumerate(
+            zip(side.tolist(), box.tolist(), depth.tolist(), flags.tolist(), strict=True)
+        )
+    ]
+
+
+def _mechanism_label(mechanism, mechanism_id) -> str:
+    return mechanism_id if mechanism_id is not None else str(getattr(mechanism, "id", "?"))
+
+
 def predict_rois(
     camera, mechanism, M2C: Pose, margin_mm: float = DEFAULT_MARGIN_MM, mechanism_id=None
 ) -> list[PetalROI]:
@@ -143,41 +255,59 @@ def predict_rois(
     list of PetalROI
         One per petal, in the mechanism file's order.
     """
-    from dockpose.vision.correspond import mechanism_geometry
-
-    mid = mechanism_id if mechanism_id is not None else str(getattr(mechanism, "id", "?"))
     geom = mechanism_geometry(mechanism)
     n = geom.n_petals
     if n == 0:
         return []
-    f_px = camera.focal_px
-    pts = M2C.apply(np.concatenate([geom.centre_mm, geom.outline_mm.reshape(-1, 3)]))
-    centre_C = pts[:n]
-    z_near = np.minimum(pts[n:, 2].reshape(n, 4).min(axis=1), centre_C[:, 2])
-    uv_all = camera.project(centre_C)
-    L = geom.extent_mm + geom.bar_width_mm + 2.0 * margin_mm
-    out = []
-    for i, petal in enumerate(mechanism.petals):
-        pid = str(getattr(petal, "id", i))
-        zn = float(z_near[i])
-        if centre_C[i, 2] <= 0 or zn <= 0:
-            out.append(
-                PetalROI(mid, i, pid, np.full(2, np.nan), np.nan, (0, 0, 0, 0), zn, False, True)
-            )
-            continue
-        uv = uv_all[i]
-        side = max(float(L[i]) * f_px / zn, MIN_SIDE_PX)
-        half = 0.5 * side
-        if not np.all(np.isfinite(uv)):
-            out.append(PetalROI(mid, i, pid, uv, side, (0, 0, 0, 0), zn, False, True))
-            continue
-        # pixel centres at integers: the box covers [u - half, u + half]
-        x0u, y0u = int(np.floor(uv[0] - half + 0.5)), int(np.floor(uv[1] - half + 0.5))
-        x1u, y1u = int(np.floor(uv[0] + half + 0.5)) + 1, int(np.floor(uv[1] + half + 0.5)) + 1
-        x0, y0 = max(x0u, 0), max(y0u, 0)
-        x1, y1 = min(x1u, camera.width), min(y1u, camera.height)
-        clipped = (x0, y0, x1, y1) != (x0u, y0u, x1u, y1u)
-        inside = bool(x1 - x0 >= MIN_SIDE_PX and y1 - y0 >= MIN_SIDE_PX)
-        box = (x0, y0, x1, y1) if inside else (0, 0, 0, 0)
-        out.append(PetalROI(mid, i, pid, uv, side, box, zn, inside, bool(clipped)))
-    return out
+    uv, z = project_points_px(geom.points_mm[: 5 * n], M2C, camera.K, camera.dist)
+    return _rois_from_projection(
+        camera, geom, uv, z, margin_mm, _mechanism_label(mechanism, mechanism_id)
+    )
+
+
+def predict_rois_and_petals(
+    camera, mechanism, M2C: Pose, margin_mm: float = DEFAULT_MARGIN_MM, mechanism_id=None
+) -> tuple[list[PetalROI], list[PredictedPetal]]:
+    """ROIs and predicted petal sides of one mechanism from one projection.
+
+    The same results as::
+
+        rois = predict_rois(camera, mechanism, M2C, margin_mm, mechanism_id)
+        proj = camera.project if camera.has_distortion else None
+        preds = predict_petals(camera.K, mechanism_geometry(mechanism), M2C, proj)
+
+    i.e. the sides are predicted in the real image: with distortion when the
+    camera has some, ideal pixels otherwise.
+
+    Parameters
+    ----------
+    camera : dockpose.vision.camera.Camera
+    mechanism : Mechanism
+    M2C : Pose
+        Predicted mechanism pose in the camera frame, mm.
+    margin_mm : float
+        Pose-uncertainty margin added on each side of a ROI, mm.
+    mechanism_id : str, optional
+        Label for the ROIs; defaults to ``mechanism.id``.
+
+    Returns
+    -------
+    rois : list of PetalROI
+    preds : list of dockpose.vision.correspond.PredictedPetal
+        One of each per petal, in the mechanism file's order.
+    """
+    geom = mechanism_geometry(mechanism)
+    n = geom.n_petals
+    if n == 0:
+        return [], []
+    distorted = camera.has_distortion
+    # without distortion the sides are ideal pixels, which do not blank points
+    # behind the camera; the ROI kernel blanks its centres itself
+    uv, z = project_points_px(
+        geom.points_mm, M2C, camera.K, camera.dist if distorted else None, nan_behind=distorted
+    )
+    preds = predicted_petals_from_px(uv[n:], n)
+    rois = _rois_from_projection(
+        camera, geom, uv[: 5 * n], z[: 5 * n], margin_mm, _mechanism_label(mechanism, mechanism_id)
+    )
+    return rois, preds

@@ -9,26 +9,64 @@ Perspective: the average of the two *projected* edges is not the projection of
 the bar's 3-D centre line when the bar is tilted to the line of sight.
 :func:`centre_line_bias_px` predicts that offset of each vertex from a pose
 estimate, so the measurement can subtract it and solve again (one iteration).
+
+The line algebra is written once, as small compiled functions
+(``_align_line``, ``_centre_line``, ``_intersect``) that both the numpy-facing
+functions here and the per-frame bias kernel call.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from dockpose.geometry.transforms import Pose
-from dockpose.vision.correspond import (
-    bar_edges_mm,
-    ideal_px_from_camera_mm,
-    line_through,
-    lines_through,
-)
+from dockpose.vision.camera import _NO_DIST, _project_point
+from dockpose.vision.correspond import _line_through, geometry_from_petals
+
+_PARALLEL_DET = 1e-9
+"""Lines whose ``|sin(theta_1 - theta_2)|`` is below this do not intersect (NaN)."""
+
+
+@njit(cache=True, nogil=True)
+def _align_line(theta, rho, ref_theta):
+    """:func:`align_line` on floats."""
+    if np.cos(theta - ref_theta) < 0:
+        return (theta + np.pi if theta < ref_theta else theta - np.pi), -rho
+    return theta, rho
+
+
+@njit(cache=True, nogil=True)
+def _centre_line(ta, ra, tb, rb, ou, ov):
+    """:func:`centre_line` on floats: edges ``(ta, ra)``, ``(tb, rb)``, origin ``(ou, ov)``."""
+    tb, rb = _align_line(tb, rb, ta)
+    ra = ra - (np.cos(ta) * ou + np.sin(ta) * ov)
+    rb = rb - (np.cos(tb) * ou + np.sin(tb) * ov)
+    tm, rm = 0.5 * (ta + tb), 0.5 * (ra + rb)
+    return tm, rm + np.cos(tm) * ou + np.sin(tm) * ov
+
+
+@njit(cache=True, nogil=True)
+def _intersect(t1, r1, t2, r2):
+    """:func:`intersect` on floats -> ``(u, v)``; NaN when (nearly) parallel."""
+    det = np.cos(t1) * np.sin(t2) - np.sin(t1) * np.cos(t2)
+    if abs(det) < _PARALLEL_DET:
+        return np.nan, np.nan
+    u = (np.sin(t2) * r1 - np.sin(t1) * r2) / det
+    v = (np.cos(t1) * r2 - np.cos(t2) * r1) / det
+    return u, v
+
+
+@njit(cache=True, nogil=True)
+def _intersect_kernel(t1, r1, t2, r2, uv_out):
+    """:func:`_intersect` of every element of the (N,) arrays into ``uv_out`` (N, 2)."""
+    for i in range(t1.shape[0]):
+        uv_out[i, 0], uv_out[i, 1] = _intersect(t1[i], r1[i], t2[i], r2[i])
 
 
 def align_line(theta, rho, ref_theta):
     """Express ``(theta, rho)`` with the normal closest to ``ref_theta``'s (same line)."""
-    if np.cos(theta - ref_theta) < 0:
-        return theta + np.pi if theta < ref_theta else theta - np.pi, -rho
-    return theta, rho
+    return _align_line(float(theta), float(rho), float(ref_theta))
 
 
 def centre_line(edge_a, edge_b, origin_px=(0.0, 0.0)) -> tuple[float, float]:
@@ -50,13 +88,14 @@ def centre_line(edge_a, edge_b, origin_px=(0.0, 0.0)) -> tuple[float, float]:
     (theta_rad, rho_px)
         In the input's coordinates (origin (0, 0)).
     """
-    ou, ov = float(origin_px[0]), float(origin_px[1])
-    ta, ra = float(edge_a[0]), float(edge_a[1])
-    tb, rb = align_line(float(edge_b[0]), float(edge_b[1]), ta)
-    ra -= np.cos(ta) * ou + np.sin(ta) * ov
-    rb -= np.cos(tb) * ou + np.sin(tb) * ov
-    tm, rm = 0.5 * (ta + tb), 0.5 * (ra + rb)
-    return tm, rm + np.cos(tm) * ou + np.sin(tm) * ov
+    return _centre_line(
+        float(edge_a[0]),
+        float(edge_a[1]),
+        float(edge_b[0]),
+        float(edge_b[1]),
+        float(origin_px[0]),
+        float(origin_px[1]),
+    )
 
 
 def intersect(line_1, line_2) -> np.ndarray:
@@ -64,13 +103,7 @@ def intersect(line_1, line_2) -> np.ndarray:
 
     Returns NaNs when the lines are (nearly) parallel.
     """
-    t1, r1 = line_1
-    t2, r2 = line_2
-    det = np.cos(t1) * np.sin(t2) - np.sin(t1) * np.cos(t2)
-    if abs(det) < 1e-9:
-        return np.full(2, np.nan)
-    u = (np.sin(t2) * r1 - np.sin(t1) * r2) / det
-    v = (np.cos(t1) * r2 - np.cos(t2) * r1) / det
+    u, v = _intersect(float(line_1[0]), float(line_1[1]), float(line_2[0]), float(line_2[1]))
     return np.array([u, v])
 
 
@@ -106,29 +139,50 @@ def centre_line_bias_px(K: np.ndarray, petal, M2C: Pose, origin_px=(0.0, 0.0)) -
     ``outline[1]`` and ``outline[2]``.  Subtract it from measured vertices.
     ``origin_px`` is the averaging origin of :func:`centre_line`.
     """
-    outline = np.asarray(petal.outline_mm, dtype=float).reshape(4, 3)
-    edges = bar_edges_mm(outline, float(petal.bar_width_mm))
-    e_px = ideal_px_from_camera_mm(K, M2C.apply(edges.reshape(-1, 3))).reshape(3, 2, 2, 2)
-    lines = []
-    for k in range(3):
-        la = line_through(e_px[k, 0, 0], e_px[k, 0, 1])
-        lb = line_through(e_px[k, 1, 0], e_px[k, 1, 1])
-        lines.append(centre_line(la, lb, origin_px))
-    v_avg = vertices_from_centre_lines(lines)
-    v_true = ideal_px_from_camera_mm(K, M2C.apply(outline[1:3]))
-    return v_avg - v_true
+    geom = geometry_from_petals([petal])
+    return centre_line_bias_all_px(K, geom, M2C, np.reshape(np.asarray(origin_px), (1, 2)))
 
 
 def intersect_many(t1, r1, t2, r2) -> np.ndarray:
     """Vectorised :func:`intersect`: arrays of shape (...) -> points (..., 2); NaN if parallel."""
-    det = np.cos(t1) * np.sin(t2) - np.sin(t1) * np.cos(t2)
-    bad = np.abs(det) < 1e-9
-    det = np.where(bad, 1.0, det)
-    u = (np.sin(t2) * r1 - np.sin(t1) * r2) / det
-    v = (np.cos(t1) * r2 - np.cos(t2) * r1) / det
-    out = np.stack([u, v], axis=-1)
-    out[bad] = np.nan
-    return out
+    t1, r1, t2, r2 = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (t1, r1, t2, r2)))
+    shape = t1.shape
+    flat = [np.ascontiguousarray(a).reshape(-1) for a in (t1, r1, t2, r2)]
+    out = np.empty((len(flat[0]), 2))
+    _intersect_kernel(*flat, out)
+    return out.reshape(shape + (2,))
+
+
+@njit(cache=True, nogil=True)
+def _centre_line_bias_kernel(edges_mm, vertices_mm, R, t_mm, K, origins_px, dist, out):
+    """Bias of every petal: ``edges_mm`` (n, 3, 2, 2, 3), ``vertices_mm`` (2 n, 3) -> ``out``.
+
+    Ideal projection (``dist`` all zero) of the edge ends and vertices by the pose
+    ``(R, t_mm)``; per side the two edge lines, their centre line about the
+    petal's origin (eq. 13), the intersections (eq. 15-16) minus the projected
+    vertices.
+    """
+    tc = np.empty(3)
+    rc = np.empty(3)
+    for i in range(edges_mm.shape[0]):
+        ou, ov = origins_px[i, 0], origins_px[i, 1]
+        for k in range(3):
+            th0 = rh0 = th1 = rh1 = 0.0
+            for e in range(2):
+                p, q = edges_mm[i, k, e, 0], edges_mm[i, k, e, 1]
+                au, av, _ = _project_point(R, t_mm, K, dist, p[0], p[1], p[2], False)
+                bu, bv, _ = _project_point(R, t_mm, K, dist, q[0], q[1], q[2], False)
+                if e == 0:
+                    th0, rh0 = _line_through(au, av, bu, bv)
+                else:
+                    th1, rh1 = _line_through(au, av, bu, bv)
+            tc[k], rc[k] = _centre_line(th0, rh0, th1, rh1, ou, ov)
+        for j in range(2):
+            u, v = _intersect(tc[j], rc[j], tc[j + 1], rc[j + 1])
+            x = vertices_mm[2 * i + j]
+            tu, tv, _ = _project_point(R, t_mm, K, dist, x[0], x[1], x[2], False)
+            out[2 * i + j, 0] = u - tu
+            out[2 * i + j, 1] = v - tv
 
 
 def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose, origins_px=None) -> np.ndarray:
@@ -137,32 +191,32 @@ def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose, origins_px=None) -> 
     Parameters
     ----------
     K : ndarray, shape (3, 3)
+        Camera intrinsics, px.
     geom : dockpose.vision.correspond.MechanismGeometry
     M2C : Pose
-        Estimated mechanism pose in the camera frame.
+        Estimated mechanism pose in the camera frame, mm.
     origins_px : ndarray, shape (n, 2), optional
-        Averaging origin of :func:`centre_line` per petal (default (0, 0)).
+        Averaging origin of :func:`centre_line` per petal, px (default (0, 0)).
 
     Returns
     -------
     ndarray, shape (2 n, 2)
-        Rows as ``geom.vertices_mm``.
+        Rows as ``geom.vertices_mm``, ideal px.
     """
     n = geom.n_petals
-    e_px = ideal_px_from_camera_mm(K, M2C.apply(geom.edges_mm.reshape(-1, 3)))
-    e_px = e_px.reshape(n, 3, 2, 2, 2)
-    th, rh = lines_through(e_px[..., 0, :], e_px[..., 1, :])  # (n, 3, 2)
-    ta, ra, tb, rb = th[..., 0], rh[..., 0], th[..., 1], rh[..., 1]
-    flip = np.cos(tb - ta) < 0
-    tb = np.where(flip, np.where(tb < ta, tb + np.pi, tb - np.pi), tb)
-    rb = np.where(flip, -rb, rb)
-    o = np.zeros((n, 1, 2)) if origins_px is None else np.asarray(origins_px).reshape(n, 1, 2)
-    ra = ra - (np.cos(ta) * o[..., 0] + np.sin(ta) * o[..., 1])
-    rb = rb - (np.cos(tb) * o[..., 0] + np.sin(tb) * o[..., 1])
-    tc, rc = 0.5 * (ta + tb), 0.5 * (ra + rb)  # (n, 3)
-    rc = rc + np.cos(tc) * o[..., 0] + np.sin(tc) * o[..., 1]
-    v1 = intersect_many(tc[:, 0], rc[:, 0], tc[:, 1], rc[:, 1])
-    v2 = intersect_many(tc[:, 1], rc[:, 1], tc[:, 2], rc[:, 2])
-    v_avg = np.stack([v1, v2], axis=1).reshape(-1, 2)
-    v_true = ideal_px_from_camera_mm(K, M2C.apply(geom.vertices_mm))
-    return v_avg - v_true
+    if origins_px is None:
+        o = np.zeros((n, 2))
+    else:
+        o = np.ascontiguousarray(origins_px, dtype=float).reshape(n, 2)
+    out = np.empty((2 * n, 2))
+    _centre_line_bias_kernel(
+        np.ascontiguousarray(geom.edges_mm, dtype=float).reshape(n, 3, 2, 2, 3),
+        np.ascontiguousarray(geom.vertices_mm, dtype=float).reshape(2 * n, 3),
+        np.ascontiguousarray(M2C.R),
+        np.ascontiguousarray(M2C.t_mm),
+        np.ascontiguousarray(K, dtype=float),
+        o,
+        _NO_DIST,
+        out,
+    )
+    return out
