@@ -346,3 +346,33 @@ def test_exp_so3_kernel_matches_scipy(rng):
             np.testing.assert_allclose(
                 _exp_so3_kernel(v), Rotation.from_rotvec(v).as_matrix(), atol=1e-15, rtol=0
             )
+
+
+def test_polynomial_roots_kernel_matches_numpy(rng):
+    """The companion-matrix QR of the closed form finds the roots numpy's LAPACK finds."""
+    from dockpose.vision.pnp import _dF_roots_kernel
+
+    for _ in range(300):
+        deg = int(rng.integers(1, 8))
+        roots = rng.normal(0.0, 2.0, deg) + 1j * rng.normal(0.0, 2.0, deg) * (rng.random(deg) < 0.5)
+        coeffs = np.real(np.poly(np.r_[roots, np.conj(roots[np.iscomplex(roots)])]))
+        coeffs = np.r_[np.zeros(int(rng.integers(0, 2))), coeffs * rng.uniform(0.1, 10.0)]
+        wr, wi, ok = _dF_roots_kernel(coeffs)
+        assert ok
+        got = np.sort_complex(wr + 1j * wi)
+        want = np.sort_complex(np.roots(coeffs))
+        assert len(got) == len(want)
+        np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
+        # real roots come out exactly real, complex ones in conjugate pairs
+        assert np.allclose(np.sort(wi), np.sort(-wi), rtol=0, atol=0)
+
+
+def test_null_vector_kernel_matches_svd(rng):
+    from dockpose.vision.pnp import _null_vector_kernel
+
+    for _ in range(200):
+        A = rng.normal(size=(12, 6))
+        A[:, 5] = A[:, :5] @ rng.normal(size=5) + 10.0 ** rng.uniform(-14, 0) * rng.normal(size=12)
+        v = _null_vector_kernel(A)
+        want = np.linalg.svd(A)[2][5]
+        assert min(np.abs(v - want).max(), np.abs(v + want).max()) < 1e-12

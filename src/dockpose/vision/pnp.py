@@ -36,11 +36,14 @@ Method (paper 001 eq. 17-20, after RPnP, Li, Xu & Xie 2012; derived here):
    within 4x of the best is refined too and the better fit kept: this resolves
    the two-fold ambiguity of near-frontal planar targets.
 
-Implementation: the per-point arithmetic, the refinement and the covariance are
-compiled numba kernels (N is a handful of points: numpy's per-call overhead
-would dominate vectorised code); only the eigenvalues of the companion matrix
-(LAPACK ``dgeev``, which also returns the complex pairs) are computed between two
-kernels.  A warm-started solve of 6 points takes some tens of microseconds.
+Implementation: everything after the input checks is one compiled numba kernel
+(:func:`_solve_pnp_kernel`; N is a handful of points, so numpy's per-call
+overhead would dominate vectorised code).  The roots of ``F'`` are the
+eigenvalues of its balanced companion matrix by Francis double-shift QR (the
+algorithm of LAPACK's ``dhseqr``), the null vector of eq. 20 comes from a
+one-sided Jacobi SVD (the method of OpenCV's ``SVDecomp``), and the refinement's
+rotation step is Rodrigues' formula (tested equal to scipy).  A warm-started
+solve of 6 points takes some tens of microseconds, a full one under a hundred.
 
 Covariance convention
 ---------------------
@@ -62,7 +65,6 @@ from functools import lru_cache
 
 import numpy as np
 from numba import njit
-from scipy.linalg import lapack
 
 from dockpose.geometry.transforms import Pose
 
@@ -79,6 +81,9 @@ _F_PRUNE = 1e4  # keep minima of F up to this multiple of the least one
 _RTOL_DECREASE = 1e-8  # stop when a Gauss-Newton step would lower the error by less
 _RTOL_LAST_STEP = 1e-4  # a step predicted to lower it by less is the last one
 _CHOL_PIVOT_MIN = 2.220446049250313e-16  # DBL_EPSILON: a smaller Cholesky pivot is singular
+_REFINE_MODES = {None: 0, "gn": 1, "lm": 2}  # the refinement codes of _solve_pnp_kernel
+_EYE3 = np.eye(3)  # placeholders for an absent warm start
+_ZERO3 = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -135,8 +140,7 @@ def _fail(status: str, n: int) -> PnPResult:
 # --------------------------------------------------------------------------- closed form
 # Compiled kernels (numba): N is a handful of points, so numpy's per-call overhead
 # would dominate vectorised code; plain loops over floats compile to a few hundred
-# instructions.  Only the eigenvalues of the companion matrix (LAPACK dgeev, with
-# complex pairs) are computed outside, between two kernels.
+# instructions.
 
 
 @njit(cache=True, nogil=True)
@@ -228,30 +232,256 @@ def _dF_kernel(Q):
 
 
 @njit(cache=True, nogil=True)
-def _companion_kernel(P, xy, iL, iR):
-    """Quartics of the pair (L, R) and the companion matrix of their ``F'``.
+def _balance_kernel(a):
+    """Balance the square matrix ``a`` in place by powers of 2 (a diagonal similarity).
 
-    Returns ``Q`` (K, 5) (see :func:`_quartics_kernel`) and the companion matrix,
-    shape (d, d) with d the degree of ``F'`` after dropping negligible leading
-    coefficients (``<= 1e-13`` of the largest); (0, 0) when ``F'`` is constant.
+    Equal row and column norms make the eigenvalues of a companion matrix with
+    widely scaled coefficients accurate (LAPACK ``dgebal``'s scaling step,
+    after Parlett & Reinsch 1969 as in Numerical Recipes' ``balanc``).
     """
-    Q = _quartics_kernel(P, _rays_kernel(xy), iL, iR)
-    g, _ = _dF_kernel(Q)
+    n = a.shape[0]
+    done = False
+    while not done:
+        done = True
+        for i in range(n):
+            c = r = 0.0
+            for j in range(n):
+                if j != i:
+                    c += abs(a[j, i])
+                    r += abs(a[i, j])
+            if c != 0.0 and r != 0.0:
+                g = r / 2.0
+                f = 1.0
+                s = c + r
+                while c < g:
+                    f *= 2.0
+                    c *= 4.0
+                g = r * 2.0
+                while c > g:
+                    f /= 2.0
+                    c /= 4.0
+                if (c + r) / f < 0.95 * s:
+                    done = False
+                    g = 1.0 / f
+                    for j in range(n):
+                        a[i, j] *= g
+                    for j in range(n):
+                        a[j, i] *= f
+
+
+@njit(cache=True, nogil=True)
+def _hessenberg_eigenvalues_kernel(a):
+    """Eigenvalues ``(wr, wi)`` of the upper Hessenberg ``a`` (destroyed); ok flag.
+
+    Francis double-shift QR (Wilkinson & Reinsch's ``hqr``, as in Numerical
+    Recipes), the algorithm of LAPACK ``dhseqr`` for small matrices: a real root
+    comes out with ``wi == 0`` exactly, a complex pair as ``(re, -im), (re, +im)``.
+    ok is False when 100 iterations did not split off an eigenvalue.
+    """
+    n = a.shape[0]
+    wr = np.zeros(n)
+    wi = np.zeros(n)
+    anorm = 0.0
+    for i in range(n):
+        for j in range(max(i - 1, 0), n):
+            anorm += abs(a[i, j])
+    nn = n - 1
+    t = 0.0
+    x = y = z = w = p = q = r = s = 0.0
+    while nn >= 0:
+        its = 0
+        while True:
+            # look for a single small subdiagonal element
+            l = nn
+            while l >= 1:
+                s = abs(a[l - 1, l - 1]) + abs(a[l, l])
+                if s == 0.0:
+                    s = anorm
+                if abs(a[l, l - 1]) + s == s:
+                    a[l, l - 1] = 0.0
+                    break
+                l -= 1
+            x = a[nn, nn]
+            if l == nn:  # one root
+                wr[nn] = x + t
+                wi[nn] = 0.0
+                nn -= 1
+                break
+            y = a[nn - 1, nn - 1]
+            w = a[nn, nn - 1] * a[nn - 1, nn]
+            if l == nn - 1:  # two roots
+                p = 0.5 * (y - x)
+                q = p * p + w
+                z = abs(q) ** 0.5
+                x += t
+                if q >= 0.0:
+                    z = p + (z if p >= 0.0 else -z)
+                    wr[nn - 1] = wr[nn] = x + z
+                    if z != 0.0:
+                        wr[nn] = x - w / z
+                    wi[nn - 1] = wi[nn] = 0.0
+                else:
+                    wr[nn - 1] = wr[nn] = x + p
+                    wi[nn - 1] = -z
+                    wi[nn] = z
+                nn -= 2
+                break
+            if its == 100:
+                return wr, wi, False
+            if its % 10 == 0 and its > 0:  # exceptional shift
+                t += x
+                for i in range(nn + 1):
+                    a[i, i] -= x
+                s = abs(a[nn, nn - 1]) + abs(a[nn - 1, nn - 2])
+                x = y = 0.75 * s
+                w = -0.4375 * s * s
+            its += 1
+            # two consecutive small subdiagonal elements
+            m = nn - 2
+            while m >= l:
+                z = a[m, m]
+                r = x - z
+                s = y - z
+                p = (r * s - w) / a[m + 1, m] + a[m, m + 1]
+                q = a[m + 1, m + 1] - z - r - s
+                r = a[m + 2, m + 1]
+                s = abs(p) + abs(q) + abs(r)
+                p /= s
+                q /= s
+                r /= s
+                if m == l:
+                    break
+                u = abs(a[m, m - 1]) * (abs(q) + abs(r))
+                v = abs(p) * (abs(a[m - 1, m - 1]) + abs(z) + abs(a[m + 1, m + 1]))
+                if u + v == v:
+                    break
+                m -= 1
+            for i in range(m + 2, nn + 1):
+                a[i, i - 2] = 0.0
+                if i != m + 2:
+                    a[i, i - 3] = 0.0
+            # double QR step on rows l..nn and columns m..nn
+            for k in range(m, nn):
+                if k != m:
+                    p = a[k, k - 1]
+                    q = a[k + 1, k - 1]
+                    r = 0.0
+                    if k != nn - 1:
+                        r = a[k + 2, k - 1]
+                    x = abs(p) + abs(q) + abs(r)
+                    if x != 0.0:
+                        p /= x
+                        q /= x
+                        r /= x
+                s = (p * p + q * q + r * r) ** 0.5
+                if p < 0.0:
+                    s = -s
+                if s != 0.0:
+                    if k == m:
+                        if l != m:
+                            a[k, k - 1] = -a[k, k - 1]
+                    else:
+                        a[k, k - 1] = -s * x
+                    p += s
+                    x = p / s
+                    y = q / s
+                    z = r / s
+                    q /= p
+                    r /= p
+                    for j in range(k, nn + 1):
+                        p = a[k, j] + q * a[k + 1, j]
+                        if k != nn - 1:
+                            p += r * a[k + 2, j]
+                            a[k + 2, j] -= p * z
+                        a[k + 1, j] -= p * y
+                        a[k, j] -= p * x
+                    mmin = nn if nn < k + 3 else k + 3
+                    for i in range(l, mmin + 1):
+                        p = x * a[i, k] + y * a[i, k + 1]
+                        if k != nn - 1:
+                            p += z * a[i, k + 2]
+                            a[i, k + 2] -= p * r
+                        a[i, k + 1] -= p * q
+                        a[i, k] -= p
+            if l >= nn - 1:
+                break
+    return wr, wi, True
+
+
+@njit(cache=True, nogil=True)
+def _null_vector_kernel(A):
+    """Right singular vector of the least singular value of ``A`` (m, k), m >= k.
+
+    One-sided Jacobi SVD (Hestenes; the method of OpenCV's ``SVDecomp``, which this
+    module used before): column pairs of ``A V`` are rotated until mutually
+    orthogonal to rounding; the column of ``V`` under the shortest column of
+    ``A V`` is returned (sign arbitrary).
+    """
+    m, k = A.shape
+    U = A.copy()
+    V = np.eye(k)
+    for _ in range(60):
+        rotated = False
+        for p in range(k - 1):
+            for q in range(p + 1, k):
+                alpha = beta = gamma = 0.0
+                for i in range(m):
+                    alpha += U[i, p] * U[i, p]
+                    beta += U[i, q] * U[i, q]
+                    gamma += U[i, p] * U[i, q]
+                if abs(gamma) <= 1e-15 * (alpha * beta) ** 0.5 or gamma == 0.0:
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                tt = 1.0 / (abs(zeta) + (1.0 + zeta * zeta) ** 0.5)
+                if zeta < 0.0:
+                    tt = -tt
+                c = 1.0 / (1.0 + tt * tt) ** 0.5
+                s = c * tt
+                for i in range(m):
+                    up, uq = U[i, p], U[i, q]
+                    U[i, p] = c * up - s * uq
+                    U[i, q] = s * up + c * uq
+                for i in range(k):
+                    vp, vq = V[i, p], V[i, q]
+                    V[i, p] = c * vp - s * vq
+                    V[i, q] = s * vp + c * vq
+        if not rotated:
+            break
+    best = 0
+    best_norm = np.inf
+    for j in range(k):
+        nrm = 0.0
+        for i in range(m):
+            nrm += U[i, j] * U[i, j]
+        if nrm < best_norm:
+            best, best_norm = j, nrm
+    return V[:, best].copy()
+
+
+@njit(cache=True, nogil=True)
+def _dF_roots_kernel(g):
+    """Roots ``(wr, wi)`` of the polynomial ``g`` (highest power first); ok flag.
+
+    Eigenvalues of the balanced companion matrix, after dropping negligible
+    leading coefficients (``<= 1e-13`` of the largest); none (ok) for a constant.
+    """
     scale = 0.0
     for c in g:
         scale = max(scale, abs(c))
     if scale == 0.0:
-        return Q, np.zeros((0, 0))
+        return np.zeros(0), np.zeros(0), True
     lead = 0
     while abs(g[lead]) <= 1e-13 * scale:
         lead += 1
-    deg = 7 - lead
+    deg = g.shape[0] - 1 - lead
     comp = np.zeros((deg, deg))
     for j in range(deg):
         comp[0, j] = -g[lead + 1 + j] / g[lead]
     for i in range(1, deg):
         comp[i, i - 1] = 1.0
-    return Q, comp
+    _balance_kernel(comp)
+    return _hessenberg_eigenvalues_kernel(comp)
 
 
 @njit(cache=True, nogil=True)
@@ -265,18 +495,18 @@ def _F_at(Q, x):
 
 
 @njit(cache=True, nogil=True)
-def _candidate_ratios_kernel(Q, wr, wi):
+def _candidate_ratios_kernel(Q, dg, wr, wi):
     """Candidate depth ratios x: positive real roots of F' that are minima of F.
 
     ``wr, wi`` are the roots of ``F' = 2 sum f_k f_k'`` (degree 7; eigenvalues of
-    its companion matrix).  Near-real complex pairs (|Im| <= 5 % |Re|) are kept
-    by their real part: image noise can turn the shallow minimum of a
-    near-ambiguous pose into such a pair.  Minima whose F exceeds ``_F_PRUNE``
-    times the least one are dropped (on the benchmark poses the finally chosen
-    candidate never had more than ~400 times the least F); the surviving real
+    its companion matrix), ``dg`` the coefficients of ``F''``.  Near-real
+    complex pairs (|Im| <= 5 % |Re|) are kept by their real part: image noise
+    can turn the shallow minimum of a near-ambiguous pose into such a pair.
+    Minima whose F exceeds ``_F_PRUNE`` times the least one are dropped (on the
+    benchmark poses the finally chosen candidate never had more than ~400 times
+    the least F); the surviving real
     roots are polished by two Newton steps on F'.
     """
-    _, dg = _dF_kernel(Q)
     m = wr.shape[0]
     Fs, xs0, real = np.empty(m), np.empty(m), np.empty(m, np.bool_)
     nc = 0
@@ -341,8 +571,8 @@ def _completion(ax, ay, az):
 
 
 @njit(cache=True, nogil=True)
-def _pair_candidates_kernel(P, xy, iL, iR, Q, wr, wi):
-    """Closed-form candidate poses ``O2C`` with the axis pair (L, R) (eq. 18-20).
+def _pair_candidates_kernel(P, xy, rays, Bi, iL, iR):
+    """Closed-form candidate poses ``O2C`` with the axis pair (L, R) (eq. 17-20).
 
     Parameters
     ----------
@@ -350,12 +580,12 @@ def _pair_candidates_kernel(P, xy, iL, iR, Q, wr, wi):
         Object points, mm.
     xy : ndarray, shape (N, 2), float64
         Normalised image points.
+    rays : ndarray, shape (N, 3)
+        Their unit viewing rays (:func:`_rays_kernel`).
+    Bi : ndarray, shape (9,)
+        ``(B^T B)^-1`` of the translation columns of eq. 20, row-major.
     iL, iR : int
         The axis pair.
-    Q : ndarray, shape (K, 5)
-        Quartics of the pair (:func:`_companion_kernel`).
-    wr, wi : ndarray, shape (d,)
-        Real and imaginary parts of the roots of ``F'``.
 
     Returns
     -------
@@ -366,24 +596,18 @@ def _pair_candidates_kernel(P, xy, iL, iR, Q, wr, wi):
     ts : ndarray, shape (M, 3), mm
     """
     n = P.shape[0]
-    xs = _candidate_ratios_kernel(Q, wr, wi)
+    Q = _quartics_kernel(P, rays, iL, iR)
+    g, dg = _dF_kernel(Q)
+    wr, wi, ok = _dF_roots_kernel(g)
+    xs = _candidate_ratios_kernel(Q, dg, wr, wi) if ok else np.zeros(0)
     nx = xs.shape[0]
     costs, Rs, ts = np.empty(nx), np.empty((nx, 3, 3)), np.empty((nx, 3))
     if nx == 0:
         return costs, Rs, ts
-    rays = _rays_kernel(xy)
     vL, vR = rays[iL], rays[iR]
     cLR = vL[0] * vR[0] + vL[1] * vR[1] + vL[2] * vR[2]
     dx, dy, dz = P[iR, 0] - P[iL, 0], P[iR, 1] - P[iL, 1], P[iR, 2] - P[iL, 2]
     dLR2 = dx * dx + dy * dy + dz * dz
-    # (B^T B)^-1 of the translation columns of eq. 20 (the same for every candidate)
-    su = sw = suw2 = 0.0
-    for i in range(n):
-        u, w = xy[i, 0], xy[i, 1]
-        su += u
-        sw += w
-        suw2 += u * u + w * w
-    Bi = _inv_sym3(float(n), 0.0, -su, float(n), -sw, suw2)
     # intermediate frame M: origin at the midpoint of L R, X_med along L -> R
     d = dLR2**0.5
     ea, eb, eg = _completion(dx / d, dy / d, dz / d)  # columns of R_M2O
@@ -433,8 +657,8 @@ def _pair_candidates_kernel(P, xy, iL, iR, Q, wr, wi):
                 w,
                 X * (w * a[2] - a[1]),
             )
-        vt = np.linalg.svd(A, full_matrices=False)[2]
-        c, s, last = vt[5, 0], vt[5, 1], vt[5, 5]
+        v = _null_vector_kernel(A)
+        c, s, last = v[0], v[1], v[5]
         if last < 0.0:
             c, s = -c, -s
         ncs = (c * c + s * s) ** 0.5
@@ -786,17 +1010,105 @@ def _inv_sym3(a, b, c, d, e, f):
 # --------------------------------------------------------------------------- driver
 
 
-def _closed_form_candidates(P, xy, iL, iR):
-    """Finite-cost closed-form candidates ``(costs, Rs, ts)`` of the pair (L, R), best first."""
-    Q, comp = _companion_kernel(P, xy, iL, iR)
-    if comp.shape[0] == 0:
-        return None
-    wr, wi = lapack.dgeev(comp, compute_vl=0, compute_vr=0)[:2]
-    costs, Rs, ts = _pair_candidates_kernel(P, xy, iL, iR, Q, wr, wi)
-    if len(costs) == 0:
-        return None
-    order = np.argsort(costs, kind="stable")
-    return costs[order], Rs[order], ts[order]
+@njit(cache=True, nogil=True)
+def _finish(R, t, cost, H, iterations, converged, n, var):
+    """``(status, R, t, cost, cov, iterations)`` of :func:`_solve_pnp_kernel` for a fit.
+
+    ``var < 0`` selects the a-posteriori variance ``cost / (2 n - 6)``.
+    """
+    if var < 0.0:
+        var = cost / (2 * n - 6)
+    status = 0 if converged else 1
+    return status, R, t, cost, _covariance_kernel(H, var), iterations
+
+
+@njit(cache=True, nogil=True)
+def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, var):
+    """The whole of :func:`solve_pnp` after the input checks, in one compiled call.
+
+    Parameters
+    ----------
+    P : ndarray, shape (N, 3), float64, N >= 4
+        Object points, mm.
+    xy : ndarray, shape (N, 2), float64
+        Normalised image points.
+    mode : int
+        0 no refinement, 1 Gauss-Newton, 2 Levenberg-Marquardt.
+    has_warm : bool
+        Start a refinement from ``R0`` (3, 3), ``t0`` (3,) mm first.
+    max_iter : int
+    warm_cost_max : float
+        Accept a converged warm start at once if its cost (sum of squared
+        normalised residuals) is at most this; < 0: never at once.
+    var : float
+        Variance of a normalised image coordinate for the covariance; < 0: the
+        a-posteriori ``cost / (2N - 6)``.
+
+    Returns
+    -------
+    status : int
+        0 ok, 1 not converged, 2 degenerate.
+    R : ndarray (3, 3); t : ndarray (3,), mm
+    cost : float
+    cov : ndarray (6, 6)
+    iterations : int
+    """
+    n = P.shape[0]
+    fail = (2, np.eye(3), np.zeros(3), np.inf, np.zeros((6, 6)), 0)
+    # pairs ordered by projected length, longest first (the paper's choice of axis);
+    # degeneracy: all object points (or all image points) on one line
+    pairs_L, pairs_R, degenerate = _pairs_kernel(P, xy)
+    if degenerate:
+        return fail
+    lm = mode == 2
+    have_warm = False
+    wR, wt, wcost, wH, wit, wconv = np.eye(3), np.zeros(3), np.inf, np.zeros((6, 6)), 0, False
+    if has_warm and mode != 0:
+        wR, wt, wcost, wH, wit, wconv, w_has_H = _refine_kernel(R0, t0, P, xy, lm, max_iter)
+        have_warm = wconv and w_has_H  # not converged: only the full solve counts
+        if have_warm and warm_cost_max >= 0.0 and wcost <= warm_cost_max:
+            return _finish(wR, wt, wcost, wH, wit, True, n, var)
+
+    rays = _rays_kernel(xy)
+    su = sw = suw2 = 0.0
+    for i in range(n):
+        u, w = xy[i, 0], xy[i, 1]
+        su += u
+        sw += w
+        suw2 += u * u + w * w
+    # (B^T B)^-1 of the translation columns of eq. 20 (the same for every candidate)
+    Bi = _inv_sym3(float(n), 0.0, -su, float(n), -sw, suw2)
+    costs, Rs, ts = np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3))
+    for p in range(min(3, pairs_L.shape[0])):
+        iL, iR = pairs_L[p], pairs_R[p]
+        if P[iL, 0] == P[iR, 0] and P[iL, 1] == P[iR, 1] and P[iL, 2] == P[iR, 2]:
+            continue
+        costs, Rs, ts = _pair_candidates_kernel(P, xy, rays, Bi, iL, iR)
+        if costs.shape[0] > 0:
+            break
+    if costs.shape[0] == 0:
+        return fail
+    order = np.argsort(costs, kind="mergesort")
+    b0 = order[0]
+    if mode == 0:
+        H, g = np.empty((6, 6)), np.empty(6)
+        cost = _normal_equations_kernel(Rs[b0], ts[b0], P, xy, H, g)
+        return _finish(Rs[b0].copy(), ts[b0].copy(), cost, H, 0, True, n, var)
+    # refine the best candidate, and a runner-up whose closed-form cost is close
+    # (the two-fold ambiguity of near-frontal planar targets); keep the best fit
+    R, t, cost, H, it, conv, has_H = _refine_kernel(Rs[b0], ts[b0], P, xy, lm, max_iter)
+    for j in range(1, min(3, order.shape[0])):
+        bj = order[j]
+        if not costs[bj] <= _AMBIGUITY_RATIO * costs[b0] + 1e-24:
+            break
+        R2, t2, cost2, H2, it2, conv2, has_H2 = _refine_kernel(Rs[bj], ts[bj], P, xy, lm, max_iter)
+        if cost2 < cost:
+            R, t, cost, H, it, conv, has_H = R2, t2, cost2, H2, it2, conv2, has_H2
+    if have_warm and wcost < cost:
+        return _finish(wR, wt, wcost, wH, wit, True, n, var)
+    if not has_H or not cost < np.inf:
+        return fail
+    return _finish(R, t, cost, H, it, conv, n, var)
 
 
 def solve_pnp(
@@ -862,57 +1174,25 @@ def solve_pnp(
     if n < _MIN_POINTS:
         return _fail("too_few_points", n)
 
-    # pairs ordered by projected length, longest first (the paper's choice of axis);
-    # degeneracy: all object points (or all image points) on one line
-    pairs_L, pairs_R, degenerate = _pairs_kernel(P, xy)
-    if degenerate:
-        return _fail("degenerate", n)
-    lm = refine == "lm"
-
-    warm = None
-    if initial_pose_obj2C is not None and refine is not None:
-        warm = _refine_kernel(
-            np.ascontiguousarray(initial_pose_obj2C.R),
-            np.ascontiguousarray(initial_pose_obj2C.t_mm),
-            P,
-            xy,
-            lm,
-            _MAX_ITER,
-        )
-        if not (warm[5] and warm[6]):
-            warm = None  # not converged: only the full solve counts
-        elif sigma_px is not None and focal_px is not None:
-            sigma_n2 = (float(sigma_px) / float(focal_px)) ** 2
-            if warm[2] <= sigma_n2 * _chi2_999(2 * n - 6):
-                return _result(warm, n, sigma_px, focal_px)
-
-    cands = None
-    for iL, iR in zip(pairs_L[:3].tolist(), pairs_R[:3].tolist(), strict=True):
-        if (P[iL] == P[iR]).all():
-            continue
-        cands = _closed_form_candidates(P, xy, iL, iR)
-        if cands is not None:
-            break
-    if cands is None:
-        return _fail("degenerate", n)
-    costs, Rs, ts = cands
-
-    if refine is None:
-        H, g = np.empty((6, 6)), np.empty(6)
-        cost = _normal_equations_kernel(Rs[0], ts[0], P, xy, H, g)
-        best = (Rs[0], ts[0], cost, H, 0, True, True)
+    known_noise = sigma_px is not None and focal_px is not None
+    var = (float(sigma_px) / float(focal_px)) ** 2 if known_noise else -1.0
+    has_warm = initial_pose_obj2C is not None and refine is not None
+    if has_warm:
+        R0 = np.ascontiguousarray(initial_pose_obj2C.R, dtype=float)
+        t0 = np.ascontiguousarray(initial_pose_obj2C.t_mm, dtype=float)
     else:
-        # refine the best candidate, and a runner-up whose closed-form cost is close
-        # (the two-fold ambiguity of near-frontal planar targets)
-        results = [_refine_kernel(Rs[0], ts[0], P, xy, lm, _MAX_ITER)]
-        for j in range(1, min(3, len(costs))):
-            if not costs[j] <= _AMBIGUITY_RATIO * costs[0] + 1e-24:
-                break
-            results.append(_refine_kernel(Rs[j], ts[j], P, xy, lm, _MAX_ITER))
-        if warm is not None:
-            results.append(warm)
-        best = min(results, key=lambda res: res[2])
-    return _result(best, n, sigma_px, focal_px)
+        R0, t0 = _EYE3, _ZERO3
+    # a converged warm start passing the chi-square test is accepted at once
+    warm_cost_max = var * _chi2_999(2 * n - 6) if has_warm and known_noise else -1.0
+    status, R, t, cost, cov, iterations = _solve_pnp_kernel(
+        P, xy, _REFINE_MODES[refine], has_warm, R0, t0, _MAX_ITER, warm_cost_max, var
+    )
+    if status == 2:
+        return _fail("degenerate", n)
+    rms_n = (cost / n) ** 0.5
+    rms_px = rms_n * float(focal_px) if focal_px is not None else None
+    status_name = "ok" if status == 0 else "not_converged"
+    return PnPResult(status_name, Pose(R, t), cov, rms_px, rms_n, n, iterations)
 
 
 @lru_cache(maxsize=64)
@@ -921,18 +1201,3 @@ def _chi2_999(dof: int) -> float:
     from scipy.stats import chi2  # imported on first use: scipy.stats is slow to import
 
     return float(chi2.ppf(0.999, dof))
-
-
-def _result(refined, n, sigma_px, focal_px) -> PnPResult:
-    R, t, cost, H, iterations, converged, has_H = refined
-    if not has_H or not cost < np.inf:
-        return _fail("degenerate", n)
-    status = "ok" if converged else "not_converged"
-    if sigma_px is not None and focal_px is not None:
-        var = (float(sigma_px) / float(focal_px)) ** 2
-    else:
-        var = cost / (2 * n - 6)
-    cov = _covariance_kernel(H, var)
-    rms_n = (cost / n) ** 0.5
-    rms_px = rms_n * float(focal_px) if focal_px is not None else None
-    return PnPResult(status, Pose(R, t), cov, rms_px, rms_n, n, iterations)
