@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -12,6 +13,7 @@ from dockpose.vision.camera import Camera
 from dockpose.vision.correspond import (
     bar_edges_mm,
     line_through,
+    lines_through,
     match_side_edges,
     mechanism_geometry,
     petal_plane_normal,
@@ -128,3 +130,44 @@ def test_ranges_follow_the_commanded_pose(i, p, ddeg, dmm):
     for k in range(3):
         assert pairs[k] is not None and set(pairs[k]) == order[k]
     assert np.all(np.abs(wrap_half_pi(cmd.theta_rad - true.theta_rad)) < 0.12)
+
+
+def test_sides_in_the_distorted_image_are_chords_of_the_projected_ends(rng):
+    cam = Camera(2048, 2048, CAM.K, dist=[-0.05, 0.01, 1e-4, -2e-4, 0.0])
+    mech = default_passive()
+    P2C = _A2C(40) @ Pose(np.eye(3), [0, 0, 110.0])
+    geom = mechanism_geometry(mech)
+    fused = predict_petals(cam.K, geom, P2C, cam.project)
+    other = predict_petals(cam.K, geom, P2C, lambda x: cam.project(x))  # any callable
+    for petal, a, b in zip(mech.petals, fused, other, strict=True):
+        uv = cv2.projectPoints(
+            P2C.apply(petal.outline_mm), np.zeros(3), np.zeros(3), cam.K, cam.dist
+        )[0].reshape(-1, 2)
+        np.testing.assert_allclose(a.vertices_px, uv[1:3], atol=1e-9)
+        np.testing.assert_allclose(a.centre_ends_px[:, 0], uv[:3], atol=1e-9)
+        np.testing.assert_allclose(a.centre_ends_px[:, 1], uv[1:], atol=1e-9)
+        np.testing.assert_allclose(a.length_px, np.linalg.norm(uv[1:] - uv[:3], axis=1))
+        for f in ("edge_ends_px", "theta_rad", "rho_px", "half_width_px"):
+            np.testing.assert_allclose(getattr(a, f), getattr(b, f), atol=1e-9)
+    # the distortion moves the sides: a distorted and an ideal prediction differ
+    ideal = predict_petals(cam.K, geom, P2C)
+    assert np.abs(ideal[0].vertices_px - fused[0].vertices_px).max() > 1.0
+
+
+def test_lines_through_broadcasts_like_line_through(rng):
+    a = rng.uniform(0, 2000, (4, 3, 2))
+    b = rng.uniform(0, 2000, (4, 3, 2))
+    theta, rho = lines_through(a, b)
+    assert theta.shape == rho.shape == (4, 3)
+    for idx in np.ndindex(4, 3):
+        assert (theta[idx], rho[idx]) == pytest.approx(line_through(a[idx], b[idx]), abs=1e-12)
+    # the line passes through both points, its normal (cos, sin) perpendicular to b - a
+    for p in (a, b):
+        np.testing.assert_allclose(
+            np.cos(theta) * p[..., 0] + np.sin(theta) * p[..., 1], rho, atol=1e-9
+        )
+    assert np.all((theta >= 0) & (theta < np.pi))
+    t0, r0 = lines_through(a[0, 0], b[0, 0])
+    assert np.shape(t0) == () and (float(t0), float(r0)) == pytest.approx(
+        line_through(a[0, 0], b[0, 0])
+    )

@@ -7,14 +7,17 @@ import pytest
 
 from dockpose.geometry.transforms import Pose
 from dockpose.vision.camera import Camera
+from dockpose.vision.correspond import mechanism_geometry, predict_petals
 from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
 from dockpose.vision.mechanism import Mechanism, Petal, default_active, default_passive
 from dockpose.vision.roi import (
     DEFAULT_MARGIN_MM,
+    MIN_SIDE_PX,
     camera_poses_from_commanded,
     petal_centre_mm,
     petal_extent_mm,
     predict_rois,
+    predict_rois_and_petals,
 )
 
 CAM = Camera.paper_default()
@@ -96,3 +99,43 @@ def test_any_mechanism_file():
     assert rois[0].side_px == pytest.approx(L * CAM.focal_px / 300.0)
     crop = rois[0].crop(np.zeros((CAM.height, CAM.width)))
     assert crop.shape == (rois[0].box[3] - rois[0].box[1], rois[0].box[2] - rois[0].box[0])
+
+
+def test_small_far_petal_gets_the_minimum_side():
+    outline = np.array([[-3.0, 0, 0], [-1, 0, 4], [1, 0, 4], [3, 0, 0]])
+    mech = Mechanism("tiny", [Petal("t", outline, 0.5)])
+    (roi,) = predict_rois(CAM, mech, Pose(np.eye(3), [0, 0, 5000.0]), margin_mm=0.0)
+    assert roi.side_px == MIN_SIDE_PX and roi.inside
+    x0, y0, x1, y1 = roi.box  # centred on the principal point, 16 px plus the end pixel
+    assert (x0, y0, x1, y1) == (1016, 1016, 1033, 1033)
+    assert roi.depth_mm == pytest.approx(5000.0)
+
+
+DISTORTED = Camera(2048, 2048, CAM.K, dist=[-0.05, 0.01, 1e-4, -2e-4, 0.0])
+
+
+@pytest.mark.parametrize("camera", [CAM, DISTORTED], ids=["ideal", "distorted"])
+def test_rois_and_petals_from_one_projection_equal_the_separate_calls(camera):
+    A2C, P2C = _poses(table3_grid([1])[37][1])
+    cases = [(default_active(), A2C), (default_passive(), P2C)]
+    # partly outside the image, and one petal behind the camera
+    cases.append((default_active(), CAM.A_home2C @ Pose(np.eye(3), [450.0, -200.0, 0.0])))
+    cases.append((default_active(), Pose.from_euler_deg([0, 100, 50], [90, 0, 0])))
+    for mech, M2C in cases:
+        rois, preds = predict_rois_and_petals(camera, mech, M2C, 7.0, "m")
+        ref_rois = predict_rois(camera, mech, M2C, 7.0, "m")
+        proj = camera.project if camera.has_distortion else None
+        ref_preds = predict_petals(camera.K, mechanism_geometry(mech), M2C, proj)
+        assert len(rois) == len(preds) == mech.n_petals
+        for a, b in zip(rois, ref_rois, strict=True):
+            assert (a.mechanism_id, a.petal_index, a.petal_id) == ("m", b.petal_index, b.petal_id)
+            assert (a.box, a.inside, a.clipped) == (b.box, b.inside, b.clipped)
+            np.testing.assert_allclose(a.centre_uv_px, b.centre_uv_px, atol=1e-9)
+            np.testing.assert_allclose([a.side_px, a.depth_mm], [b.side_px, b.depth_mm])
+        for a, b in zip(preds, ref_preds, strict=True):
+            for f in ("centre_ends_px", "edge_ends_px", "theta_rad", "rho_px", "vertices_px"):
+                np.testing.assert_allclose(getattr(a, f), getattr(b, f), atol=1e-9)
+            np.testing.assert_allclose(a.half_width_px, b.half_width_px, atol=1e-9)
+            np.testing.assert_allclose(a.length_px, b.length_px, atol=1e-9)
+    assert any(not r.inside for r in rois) and any(r.inside for r in rois)
+    assert predict_rois_and_petals(camera, Mechanism("none", []), A2C) == ([], [])
