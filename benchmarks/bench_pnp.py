@@ -10,7 +10,9 @@ Reported per solver: median rotation error (deg), median translation error (mm),
 gross-failure rate (rotation error > 1 deg OR translation error > 5 mm, or no
 pose), RMS rotation and translation errors over the solved poses (gross failures
 included), and time per solve (us, best of three timing passes in this process,
-solvers interleaved case by case, and as a ratio to OpenCV IPPE).
+solvers interleaved case by case, after one warm-up call each (dockpose's
+numba kernels load from their cache or compile on the first call), and as a
+ratio to OpenCV IPPE).
 
 "dockpose warm start" starts the refinement from a pose ~0.3 deg / ~2 mm off the
 truth (as the previous frame at 200 Hz would be) and falls back to the full
@@ -152,6 +154,12 @@ def timing(all_runs, cases, passes=3):
     names = list(all_runs)
     best = dict.fromkeys(names, np.inf)
     clock = time.perf_counter
+    _truth, pts, uv, xy, start = cases[0]
+    for name in names:  # warm-up: loads (or compiles) dockpose's numba kernels
+        try:
+            all_runs[name](pts, uv, xy, start)
+        except cv2.error:
+            pass
     for _ in range(passes):
         total = dict.fromkeys(names, 0.0)
         for _truth, pts, uv, xy, start in cases:
