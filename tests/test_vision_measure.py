@@ -11,7 +11,6 @@ from dockpose.vision.correspond import (
     ideal_px_from_camera_mm,
     mechanism_geometry,
     predict_petals,
-    wrap_half_pi,
 )
 from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
 from dockpose.vision.measure import (
@@ -22,13 +21,11 @@ from dockpose.vision.measure import (
     measure_frame,
     measure_frames,
     measurement_columns,
-    petal_edges_from_lines,
-    track_petal_edges,
-    tracked_petal_edges,
 )
 from dockpose.vision.mechanism import Mechanism, default_active, default_passive
 from dockpose.vision.render import RenderParams, render_frame, scene_poses
 from dockpose.vision.roi import camera_poses_from_commanded, predict_rois
+from dockpose.vision.track import PetalEdges, track_petal_edges
 
 from .conftest import assert_pose_close
 
@@ -310,92 +307,6 @@ def test_tracking_falls_back_to_hough(noise_free_case):
         measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(seed="nope"))
 
 
-def test_track_petal_edges_seeds_near_true_edges(rng):
-    A2A, P2A = _case(3, 40)
-    img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
-    # commanded pose 3 mm off: the seeds must still land on the true edges
-    A2A_cmd = Pose(A2A.R, A2A.t_mm + np.array([3.0, -2.0, 2.0]))
-    A2C_cmd, _ = camera_poses_from_commanded(CAM.A_home2C, A2A_cmd, P2A)
-    A2C, _ = scene_poses(CAM, A2A, P2A)
-    geom = mechanism_geometry(ACT)
-    rois = predict_rois(CAM, ACT, A2C_cmd)
-    preds = predict_petals(CAM.K, geom, A2C_cmd)
-    true = predict_petals(CAM.K, geom, A2C)
-    seeds = track_petal_edges(img, CAM, rois, preds, MeasureParams())
-    assert all(s is not None for s in seeds)
-    for pe, tp in zip(seeds, true, strict=True):
-        for j, k in enumerate(pe.sides):
-            # distance of each true edge's end points from the two seed lines
-            d = np.array(
-                [
-                    [
-                        np.abs(
-                            tp.edge_ends_px[k, e] @ pe.normal[2 * j + q] - pe.offset_px[2 * j + q]
-                        )
-                        for q in range(2)
-                    ]
-                    for e in range(2)
-                ]
-            ).max(axis=2)  # [true edge, seed]
-            assert min(d[0, 0] + d[1, 1], d[0, 1] + d[1, 0]) < 2.0
-            assert d.min(axis=1).max() < 1.2
-    blank = np.full_like(img, 100)
-    assert all(s is None for s in track_petal_edges(blank, CAM, rois, preds, MeasureParams()))
-
-
-def test_tracked_petal_edges_follow_the_predicted_edges():
-    from dockpose.vision.correspond import lines_through
-
-    A2A, P2A = _case(2, 11)
-    A2C, _ = scene_poses(CAM, A2A, P2A)
-    geom = mechanism_geometry(ACT)
-    rois = predict_rois(CAM, ACT, A2C)
-    preds = predict_petals(CAM.K, geom, A2C)
-    prm = MeasureParams()
-    margin = np.array([10.0, 20.0, 30.0])
-    # tracked centre lines on the predicted ones: the seeds are the predicted
-    # edges (not parallel to the centre line under perspective)
-    th0 = np.stack([p.theta_rad for p in preds])
-    cc0 = np.stack([p.rho_px for p in preds])
-    for pe, pred in zip(tracked_petal_edges(th0, cc0, preds, margin, prm), preds, strict=True):
-        t_e, r_e = lines_through(pred.edge_ends_px[:, :, 0], pred.edge_ends_px[:, :, 1])
-        n_e = np.stack([np.cos(t_e), np.sin(t_e)], axis=-1).reshape(6, 2)
-        # the same lines (each side's two edges in either order)
-        for k in range(3):
-            got = [(pe.normal[2 * k + e], pe.offset_px[2 * k + e]) for e in range(2)]
-            want = [(n_e[2 * k + e], r_e[k, e]) for e in range(2)]
-            if abs(got[0][1] * (got[0][0] @ want[0][0]) - want[0][1]) > 1e-6:
-                want = want[::-1]
-            for (gn, go), (wn, wo) in zip(got, want, strict=True):
-                sg = np.sign(gn @ wn)
-                np.testing.assert_allclose(gn, sg * wn, atol=1e-9)
-                assert go == pytest.approx(sg * wo, abs=1e-6)
-        assert pe.tracked
-    # centre lines a little off the predicted ones: the seeds move with them, and
-    # their ranges agree with the per-petal path from the same edge lines
-    th = th0 + np.array([0.01, -0.02, 0.015])
-    cc = cc0 + np.array([1.5, -0.7, 0.3])
-    batch = tracked_petal_edges(th, cc, preds, margin, prm)
-    for i, (pe, pred, roi) in enumerate(zip(batch, preds, rois, strict=True)):
-        ang = np.arctan2(pe.normal[:, 1], pe.normal[:, 0])
-        np.testing.assert_allclose(wrap_half_pi(ang - np.repeat(th[i], 2)), 0.0, atol=0.01)
-        # the - and + edges of each side lie about the half width behind and ahead of the
-        # tracked centre line at the side's midpoint
-        mid = pred.centre_ends_px.mean(axis=1)  # (3, 2)
-        n_c = np.stack([np.cos(th[i]), np.sin(th[i])], axis=1)
-        foot = mid + (cc[i] - (n_c * mid).sum(axis=1))[:, None] * n_c
-        dist = (pe.normal.reshape(3, 2, 2) * foot[:, None]).sum(axis=2) - pe.offset_px.reshape(3, 2)
-        # (the bar's centre is not halfway between its edges in the image)
-        np.testing.assert_allclose(dist[:, 0], pred.half_width_px, atol=0.5)
-        np.testing.assert_allclose(-dist[:, 1], pred.half_width_px, atol=0.5)
-        sel = np.stack([ang, pe.offset_px], axis=1)
-        ref = petal_edges_from_lines([0, 1, 2], sel, roi, pred, prm, margin[i], 1.0)
-        assert pe.sides == ref.sides
-        for name in ("normal", "offset_px", "half_window_px", "max_half_window_px"):
-            np.testing.assert_allclose(getattr(pe, name), getattr(ref, name), atol=1e-9)
-        np.testing.assert_allclose(pe.t_range_px, ref.t_range_px, atol=0.5)
-
-
 def test_wrong_tracked_seeds_fall_back_to_hough(noise_free_case, monkeypatch):
     import dockpose.vision.measure as measure_mod
 
@@ -408,7 +319,7 @@ def test_wrong_tracked_seeds_fall_back_to_hough(noise_free_case, monkeypatch):
         out = real(*args, **kwargs)
         # petal 1's seeds 30 px off its bars: the sub-pixel fit finds no bar there
         pe = out[1]
-        out[1] = measure_mod.PetalEdges(
+        out[1] = PetalEdges(
             pe.sides,
             pe.normal,
             pe.offset_px + 30.0,

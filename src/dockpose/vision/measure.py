@@ -3,12 +3,15 @@
 One frame (:func:`measure_frame`):
 
 1. ROI prediction from the commanded poses (:mod:`dockpose.vision.roi`, eq. 6-11);
-2. per ROI: median filter, Canny, standard Hough (:mod:`dockpose.vision.lines`);
-   to keep the cost independent of the ROI size these run on the ROI reduced by
-   an integer factor s (every s-th pixel) such that its side is at most
-   ``params.work_side_px`` and the bar stays at least ``params.min_bar_work_px``
-   wide: the Hough lines only seed the sub-pixel fit, which uses the full
-   resolution ROI;
+2. seed lines of each petal's side edges: by default each bar is tracked near
+   its line predicted from the commanded poses (:mod:`dockpose.vision.track`,
+   one compiled kernel for the frame; ``MeasureParams.seed``); a petal not found
+   that way takes the paper's path: per ROI median filter, Canny, standard Hough
+   (:mod:`dockpose.vision.lines`); to keep the cost independent of the ROI size
+   these run on the ROI reduced by an integer factor s (every s-th pixel) such
+   that its side is at most ``params.work_side_px`` and the bar stays at least
+   ``params.min_bar_work_px`` wide: the Hough lines only seed the sub-pixel fit,
+   which uses the full resolution ROI;
 3. correspondence of the lines to the petal sides by predicted angular ranges
    (:mod:`dockpose.vision.correspond`, sec. 4.2.1), sub-pixel refinement of each
    edge, centre lines (eq. 13) and vertices (eq. 15-16,
@@ -40,7 +43,6 @@ from dockpose.vision.correspond import (
     match_side_edges,
     mechanism_geometry,
     predict_petals,
-    wrap_half_pi,
 )
 from dockpose.vision.lines import (
     canny_thresholds,
@@ -58,6 +60,7 @@ from dockpose.vision.roi import (
     camera_poses_from_commanded,
     predict_rois,
 )
+from dockpose.vision.track import PetalEdges, track_petal_edges
 from dockpose.vision.vertices import (
     centre_line,
     centre_line_bias_all_px,
@@ -168,8 +171,9 @@ class MeasureParams:
         filter, Canny, Hough and the angular-range correspondence in every ROI).
         ``"track"`` (default): each side's bar is searched for on
         ``track_profiles`` profiles across its line predicted by the commanded
-        poses (:func:`track_petal_edges`, a matched filter for the two edges of a
-        bar of the predicted width, within the commanded-pose margin); a petal
+        poses (:func:`dockpose.vision.track.track_petal_edges`, a matched filter
+        for the two edges of a bar of the predicted width, within the
+        commanded-pose margin; one compiled kernel for all sides); a petal
         with a side not found that way, or whose tracked sides do not give both
         vertices after the sub-pixel fit, falls back to the Hough path, and so
         does a whole mechanism whose tracked vertices end as
@@ -311,39 +315,6 @@ def _ideal_from_pixels(camera, uv_px: np.ndarray) -> np.ndarray:
         return uv_px
     xy = camera.normalized_from_pixels(uv_px)
     return xy @ camera.K[:2, :2].T + camera.K[:2, 2]
-
-
-@dataclass
-class PetalEdges:
-    """The Hough seeds of one petal's side edges (phase 1 of a frame).
-
-    Attributes
-    ----------
-    sides : list of int
-        Sides (0, 1, 2) whose two edges were found, each giving two seeds in order.
-    normal : ndarray, shape (2 * len(sides), 2)
-        Seed line normals (full image px), ``normal . p = offset``.
-    offset_px : ndarray, shape (2 * len(sides),)
-    t_range_px : ndarray, shape (2 * len(sides), 2)
-        Sampled range along each line (see :func:`~dockpose.vision.lines.refine_edge_lines`).
-    half_window_px : ndarray, shape (2 * len(sides),)
-    hough_sigma_px : float
-        Seed position uncertainty (half a Hough cell), px.
-    max_half_window_px : ndarray, shape (2 * len(sides),)
-        Longest profile half-length for a blurred edge (half the bar width), px.
-    tracked : bool
-        Seeds from :func:`track_petal_edges` (accurate to a few tenths of a px:
-        the adaptive sub-pixel passes apply to them only).
-    """
-
-    sides: list
-    normal: np.ndarray
-    offset_px: np.ndarray
-    t_range_px: np.ndarray
-    half_window_px: np.ndarray
-    hough_sigma_px: float
-    max_half_window_px: np.ndarray
-    tracked: bool = False
 
 
 def detect_petal_edges(
@@ -497,229 +468,6 @@ def petal_edges_from_lines(
     return PetalEdges(
         found, normal, sel[:, 1], t_range, half_window, seed_sigma_px, np.maximum(hw, 1.5)
     )
-
-
-def track_petal_edges(
-    image: np.ndarray, camera, rois, preds, params, margin_px=None
-) -> list[PetalEdges | None]:
-    """Seed lines of several petals from their sides predicted by the commanded poses.
-
-    For every side of every petal, ``params.track_profiles`` profiles (1 px
-    samples) cross the predicted centre line over the middle 60 % of the side,
-    each reaching the commanded-pose margin plus the bar's half width and 3 px
-    beyond.  On each profile the bar is the position ``c`` of the largest
-    ``|g(c - w) - g(c + w)|`` (``g`` the smoothed derivative along the profile,
-    ``w`` the predicted half width: a matched filter for a bar's two opposite
-    edges); the sign is the bar's polarity.  A straight line is fitted to the
-    centres of the profiles of the majority polarity (total least squares, 2 px
-    rejection) and the side's two edge seeds are that line shifted by ``-w`` and
-    ``+w``.  All sides of all petals are sampled in one ``cv2.remap``.
-
-    Parameters
-    ----------
-    image : ndarray, shape (H, W)
-        The frame (uint8, uint16 or float).
-    camera : Camera
-    rois : sequence of PetalROI
-    preds : sequence of PredictedPetal
-        Sides predicted in the real image px (as for the Hough path).
-    params : MeasureParams
-    margin_px : sequence of float, optional
-        Commanded-pose margin in the image per petal, px (default from
-        ``params.margin_mm`` and each ROI's depth).
-
-    Returns
-    -------
-    list of (PetalEdges or None)
-        Per petal: its seeds when all three sides were found with at least
-        ``params.track_min_support`` of their profiles agreeing; otherwise None
-        (the caller falls back to the Hough path).
-    """
-    M = len(preds)
-    if M == 0:
-        return []
-    if margin_px is None:
-        margin_px = [params.margin_mm * camera.focal_px / max(r.depth_mm, 1e-6) for r in rois]
-    margin = np.asarray(margin_px, dtype=float)
-    ends = np.stack([p.centre_ends_px for p in preds]).reshape(3 * M, 2, 2)
-    hw = np.stack([p.half_width_px for p in preds]).reshape(3 * M)
-    theta = np.stack([p.theta_rad for p in preds]).reshape(3 * M)
-    marg = np.repeat(margin, 3)
-    E = 3 * M
-    K = max(int(params.track_profiles), 4)
-    frac = np.linspace(0.2, 0.8, K)
-    a, b = ends[:, 0], ends[:, 1]
-    base = a[:, None, :] + frac[None, :, None] * (b - a)[:, None, :]  # (E, K, 2)
-    nrm = np.stack([np.cos(theta), np.sin(theta)], axis=1)  # (E, 2)
-    w_int = np.maximum(np.rint(hw).astype(int), 1)
-    reach = marg + hw + 3.0
-    S = int(np.ceil(reach.max())) + 2
-    s_grid = np.arange(-S, S + 1, dtype=np.float32)  # (P,)
-    mapx = (base[:, :, None, 0] + s_grid * nrm[:, None, None, 0]).astype(np.float32)
-    mapy = (base[:, :, None, 1] + s_grid * nrm[:, None, None, 1]).astype(np.float32)
-    src = image if image.dtype in (np.uint8, np.uint16, np.float32) else image.astype(np.float32)
-    prof = cv2.remap(
-        src,
-        mapx.reshape(E * K, -1),
-        mapy.reshape(E * K, -1),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    ).astype(np.float32)
-    P = prof.shape[1]
-    # smoothed derivative at sample i (2 <= i < P - 2): p[i+1] + p[i+2] - p[i-1] - p[i-2]
-    g = prof[:, 3:-1] + prof[:, 4:] - prof[:, 1:-3] - prof[:, :-4]  # (E K, P - 4)
-    g = g.reshape(E, K, P - 4)
-    # matched filter for a bar of half width w centred at sample c:
-    # resp = g(c - w) - g(c + w) (> 0 for a bright bar), only for |s_c| <= margin + 1;
-    # g index i is sample i + 2.  Sides are grouped by their (integer) w.
-    resp = np.zeros((E, K, P), dtype=np.float32)
-    for w in np.unique(w_int):
-        rows = np.flatnonzero(w_int == w)
-        c0, c1 = w + 2, P - 3 - w  # samples c with both c - w, c + w inside g
-        if c1 <= c0:
-            continue
-        r = g[rows, :, c0 - w - 2 : c1 - w - 2] - g[rows, :, c0 + w - 2 : c1 + w - 2]
-        resp[rows, :, c0:c1] = r
-    resp *= (np.abs(s_grid)[None, :] <= (marg + 1.0)[:, None])[:, None, :]
-    j_best = np.abs(resp).argmax(axis=2)  # (E, K)
-    r_best = np.take_along_axis(resp, j_best[..., None], axis=2)[..., 0]
-    pol = np.sign(np.median(r_best, axis=1))  # (E,)
-    strength = np.abs(r_best)
-    typical = np.median(strength, axis=1, keepdims=True)
-    agree = (np.sign(r_best) == pol[:, None]) & (strength > 0.3 * typical) & (typical > 0)
-    # sub-sample peak: parabola through the response at j - 1, j, j + 1
-    jm = np.clip(j_best - 1, 0, P - 1)[..., None]
-    jp = np.clip(j_best + 1, 0, P - 1)[..., None]
-    r_m = np.abs(np.take_along_axis(resp, jm, axis=2)[..., 0])
-    r_p = np.abs(np.take_along_axis(resp, jp, axis=2)[..., 0])
-    r_0 = np.abs(r_best)
-    curv = r_m - 2.0 * r_0 + r_p
-    frac_s = np.where(curv < 0, 0.5 * (r_m - r_p) / np.where(curv < 0, curv, -1.0), 0.0)
-    s_peak = s_grid[j_best] + np.clip(frac_s, -0.5, 0.5)
-    pts = base + s_peak[..., None].astype(float) * nrm[:, None, :]  # (E, K, 2)
-    wts = agree.astype(float)
-    n_fit, c_fit, resid = fit_lines_tls(pts, wts)
-    wts = wts * (np.abs(resid) <= 2.0)
-    n_fit, c_fit, resid = fit_lines_tls(pts, wts)
-    support = wts.sum(axis=1) / K
-    flip = (n_fit * nrm).sum(axis=1) < 0
-    n_fit[flip] *= -1.0
-    c_fit[flip] *= -1.0
-    # the fitted centre line must stay within the margin and the predicted angle
-    dth = np.abs(wrap_half_pi(np.arctan2(n_fit[:, 1], n_fit[:, 0]) - theta))
-    ok = (support >= params.track_min_support) & (dth <= params.angle_tol_rad) & (pol != 0)
-    th_fit = np.arctan2(n_fit[:, 1], n_fit[:, 0])
-    ok = ok.reshape(M, 3).all(axis=1)
-    out: list[PetalEdges | None] = [None] * M
-    idx = np.flatnonzero(ok)
-    if len(idx):
-        edges = tracked_petal_edges(
-            th_fit.reshape(M, 3)[idx],
-            c_fit.reshape(M, 3)[idx],
-            [preds[i] for i in idx],
-            margin[idx],
-            params,
-        )
-        for i, pe in zip(idx, edges, strict=True):
-            out[i] = pe
-    return out
-
-
-def tracked_petal_edges(theta_rad, offset_px, preds, margin_px, params) -> list[PetalEdges]:
-    """:func:`petal_edges_from_lines` for petals whose three bars were tracked, batched.
-
-    Each side's two edge seeds are its centre line ``(theta, offset)`` shifted by
-    the predicted half width; the result equals ``petal_edges_from_lines([0, 1, 2],
-    sel, ...)`` with those seeds (the centre line of two parallel edges does not
-    depend on the origin), computed for all petals at once.
-
-    Parameters
-    ----------
-    theta_rad, offset_px : ndarray, shape (M, 3)
-        Tracked centre line of each side, ``(cos, sin)(theta) . p = offset``, px.
-    preds : sequence of PredictedPetal, length M
-    margin_px : ndarray, shape (M,)
-    params : MeasureParams
-
-    Returns
-    -------
-    list of PetalEdges
-    """
-    th = np.asarray(theta_rad, dtype=float)
-    cc = np.asarray(offset_px, dtype=float)
-    M = len(th)
-    hw3 = np.stack([p.half_width_px for p in preds])  # (M, 3)
-    ptheta = np.stack([p.theta_rad for p in preds])  # (M, 3)
-    ends = np.stack([p.edge_ends_px for p in preds]).copy()  # (M, 3, 2, 2, 2)
-    c, sn = np.cos(th), np.sin(th)
-    # tip vertices: intersections of the centre lines of sides (0, 1) and (1, 2)
-    for vtx in (1, 2):
-        a, b = vtx - 1, vtx
-        det = c[:, a] * sn[:, b] - sn[:, a] * c[:, b]
-        good = np.abs(det) >= 1e-9
-        safe = np.where(good, det, 1.0)
-        v = np.stack(
-            [
-                (sn[:, b] * cc[:, a] - sn[:, a] * cc[:, b]) / safe,
-                (c[:, a] * cc[:, b] - c[:, b] * cc[:, a]) / safe,
-            ],
-            axis=1,
-        )  # (M, 2)
-        ends[good, a, :, 1] = v[good, None, :]  # end of side a (both edges)
-        ends[good, b, :, 0] = v[good, None, :]  # start of side b
-    # each edge seed: the predicted edge (not parallel to the centre line under
-    # perspective) moved by the rigid image motion that takes the predicted
-    # centre line onto the tracked one (rotation about the predicted midpoint,
-    # then a shift along the tracked normal)
-    pedge = np.stack([p.edge_ends_px for p in preds])  # (M, 3, 2, 2, 2)
-    mid = np.stack([p.centre_ends_px for p in preds]).mean(axis=2)  # (M, 3, 2)
-    dth = wrap_half_pi(th - ptheta)
-    cr, sr = np.cos(dth)[:, :, None, None], np.sin(dth)[:, :, None, None]
-    q = pedge - mid[:, :, None, None, :]
-    qx = cr * q[..., 0] - sr * q[..., 1]
-    qy = sr * q[..., 0] + cr * q[..., 1]
-    shift = cc - (c * mid[..., 0] + sn * mid[..., 1])  # (M, 3)
-    px = mid[:, :, None, None, 0] + shift[:, :, None, None] * c[:, :, None, None] + qx
-    py = mid[:, :, None, None, 1] + shift[:, :, None, None] * sn[:, :, None, None] + qy
-    # (M, 3, 2 edges, 2 ends): normal of each moved edge, oriented like the centre's
-    ex, ey = px[..., 1] - px[..., 0], py[..., 1] - py[..., 0]
-    en = np.hypot(ex, ey)
-    en = np.where(en > 0, en, 1.0)
-    enx, eny = -ey / en, ex / en
-    sgn = np.where(enx * c[:, :, None] + eny * sn[:, :, None] < 0, -1.0, 1.0)
-    enx, eny = enx * sgn, eny * sgn
-    # edge order per side: the - edge (behind the centre line along its normal) first
-    h = c[:, :, None] * px.mean(axis=3) + sn[:, :, None] * py.mean(axis=3)  # (M, 3, 2)
-    order = np.argsort(h, axis=2, kind="stable")
-    px = np.take_along_axis(px, order[..., None], axis=2)
-    py = np.take_along_axis(py, order[..., None], axis=2)
-    enx = np.take_along_axis(enx, order, axis=2)
-    eny = np.take_along_axis(eny, order, axis=2)
-    eoff = enx * px[..., 0] + eny * py[..., 0]  # (M, 3, 2)
-    d_e = np.stack([-eny, enx], axis=-1)  # (M, 3, 2, 2)
-    t_ends = np.einsum("mkejx,mkex->mkej", ends, d_e)  # (M, 3, 2 edges, 2 ends)
-    half_window = np.clip(0.6 * hw3, 1.5, params.profile_half_px)  # (M, 3)
-    slack = 2.0 + 0.1 * np.asarray(margin_px, dtype=float)  # (M,)
-    sin_v = np.abs(np.sin(np.diff(ptheta, axis=1)))  # (M, 2)
-    trim_v = 2.0 * np.maximum(hw3[:, :2], hw3[:, 1:]) / np.maximum(sin_v, 0.3)
-    zero = np.zeros((M, 1))
-    trim = np.stack(
-        [np.concatenate([zero, trim_v], axis=1), np.concatenate([trim_v, zero], axis=1)], axis=2
-    )  # (M, 3, [start, end])
-    trim = trim + (half_window + slack[:, None])[..., None]
-    trim = np.repeat(trim[:, :, None, :], 2, axis=2)  # (M, 3, 2, 2)
-    forward = t_ends[..., 1] >= t_ends[..., 0]
-    lo = np.where(forward, t_ends[..., 0] + trim[..., 0], t_ends[..., 1] + trim[..., 1])
-    hi = np.where(forward, t_ends[..., 1] - trim[..., 1], t_ends[..., 0] - trim[..., 0])
-    t_range = np.stack([lo, hi], axis=-1).reshape(M, 6, 2)
-    normal6 = np.stack([enx, eny], axis=-1).reshape(M, 6, 2)
-    off6 = eoff.reshape(M, 6)
-    hw6 = np.repeat(half_window, 2, axis=1)
-    cap6 = np.repeat(np.maximum(hw3, 1.5), 2, axis=1)
-    return [
-        PetalEdges([0, 1, 2], normal6[i], off6[i], t_range[i], hw6[i], 1.0, cap6[i], True)
-        for i in range(M)
-    ]
 
 
 def _centre_lines(
