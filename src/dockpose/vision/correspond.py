@@ -258,11 +258,21 @@ def predicted_petals_from_px(uv_px: np.ndarray, n_petals: int) -> list[Predicted
     """
     n = int(n_petals)
     uv = np.ascontiguousarray(uv_px, dtype=float).reshape(16 * n, 2)
+    ends = np.empty((n, 3, 2, 2))
+    lines = np.empty((4, n, 3))
+    _predict_kernel(uv[: 4 * n].reshape(n, 4, 2), uv[4 * n :].reshape(n, 3, 2, 2, 2), ends, *lines)
+    return _petals_from_arrays(uv, ends, lines)
+
+
+def _petals_from_arrays(uv, ends, lines) -> list[PredictedPetal]:
+    """:class:`PredictedPetal` views of ``uv`` (16 n, 2) and :func:`_predict_kernel`'s outputs.
+
+    ``lines`` is ``(theta, rho, half_width, length)``, shape (4, n, 3).
+    """
+    n = len(ends)
     pts = uv[: 4 * n].reshape(n, 4, 2)
     edge_px = uv[4 * n :].reshape(n, 3, 2, 2, 2)
-    ends = np.empty((n, 3, 2, 2))
-    theta, rho, half, length = np.empty((4, n, 3))
-    _predict_kernel(pts, edge_px, ends, theta, rho, half, length)
+    theta, rho, half, length = lines
     verts = pts[:, 1:3]
     return [
         PredictedPetal(ends[i], edge_px[i], theta[i], rho[i], half[i], length[i], verts[i])

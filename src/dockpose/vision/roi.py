@@ -33,11 +33,12 @@ import numpy as np
 from numba import njit
 
 from dockpose.geometry.transforms import Pose
-from dockpose.vision.camera import project_points_px
+from dockpose.vision.camera import _NO_DIST, _project_kernel, project_points_px
 from dockpose.vision.correspond import (
     PredictedPetal,
+    _petals_from_arrays,
+    _predict_kernel,
     mechanism_geometry,
-    predicted_petals_from_px,
 )
 
 DEFAULT_MARGIN_MM = 12.0
@@ -147,15 +148,15 @@ def _roi_kernel(
     width,
     height,
     out_side,
-    out_box,
     out_depth,
+    out_box,
     out_flags,
 ):
     """Eq. 11 boxes of ``n`` petals from their projected centres and outline depths.
 
     ``uv`` (5 n, 2) px and ``z`` (5 n,) mm: the ``n`` centres, then the ``4 n``
-    outline points.  Fills ``out_side`` (n,) px, ``out_box`` (n, 4) int64,
-    ``out_depth`` (n,) mm and ``out_flags`` (n, 2) ``(inside, clipped)``; sets the
+    outline points.  Fills ``out_side`` (n,) px, ``out_depth`` (n,) mm,
+    ``out_box`` (n, 4) int64 and ``out_flags`` (n, 2) ``(inside, clipped)``; sets the
     centre rows of ``uv`` to NaN for petals behind the camera.
     """
     for i in range(n):
@@ -198,32 +199,81 @@ def _roi_kernel(
 def _rois_from_projection(camera, geom, uv, z, margin_mm, mechanism_id) -> list[PetalROI]:
     """The :class:`PetalROI` list from the projected ``geom.points_mm[:5 n]``."""
     n = geom.n_petals
-    side = np.empty(n)
+    side_depth = np.empty((2, n))
     box = np.empty((n, 4), dtype=np.int64)
-    depth = np.empty(n)
     flags = np.empty((n, 2), dtype=np.bool_)
-    _roi_kernel(
-        uv,
-        z,
-        n,
-        geom.extent_mm,
-        geom.bar_width_mm,
-        float(margin_mm),
-        float(camera.focal_px),
-        int(camera.width),
-        int(camera.height),
-        side,
-        box,
-        depth,
-        flags,
-    )
+    _roi_kernel(*_roi_args(camera, geom, uv, z, margin_mm), *side_depth, box, flags)
+    return _roi_list(geom, uv, side_depth, box, flags, mechanism_id)
+
+
+def _roi_args(camera, geom, uv, z, margin_mm) -> tuple:
+    """The inputs of :func:`_roi_kernel` before its outputs."""
+    f_px = float(camera.focal_px)
+    n, w, h = geom.n_petals, int(camera.width), int(camera.height)
+    return uv, z, n, geom.extent_mm, geom.bar_width_mm, float(margin_mm), f_px, w, h
+
+
+def _roi_list(geom, uv, side_depth, box, flags, mechanism_id) -> list[PetalROI]:
+    """:class:`PetalROI` objects from :func:`_roi_kernel`'s outputs (centres: views of ``uv``)."""
     ids = geom.petal_ids
+    side, depth = side_depth.tolist()
     return [
         PetalROI(mechanism_id, i, ids[i], uv[i], s, tuple(b), d, f[0], f[1])
         for i, (s, b, d, f) in enumerate(
-            zip(side.tolist(), box.tolist(), depth.tolist(), flags.tolist(), strict=True)
+            zip(side, box.tolist(), depth, flags.tolist(), strict=True)
         )
     ]
+
+
+@njit(cache=True, nogil=True)
+def _rois_and_petals_kernel(
+    points_mm,
+    R,
+    t_mm,
+    K,
+    dist,
+    nan_behind,
+    uv,
+    z,
+    n,
+    extent_mm,
+    bar_width_mm,
+    margin_mm,
+    f_px,
+    width,
+    height,
+    out_side,
+    out_depth,
+    out_box,
+    out_flags,
+    out_ends,
+    out_lines,
+):
+    """Project ``MechanismGeometry.points_mm`` (17 n, 3) once, then the ROIs and the sides.
+
+    Arguments as :func:`dockpose.vision.camera._project_kernel`, :func:`_roi_kernel`
+    and :func:`dockpose.vision.correspond._predict_kernel` (``out_lines`` (4, n, 3)
+    holds its ``theta, rho, half_width, length``).
+    """
+    _project_kernel(points_mm, R, t_mm, K, dist, nan_behind, uv, z)
+    pts = uv[n : 5 * n].reshape(n, 4, 2)
+    edge_px = uv[5 * n :].reshape(n, 3, 2, 2, 2)
+    _predict_kernel(pts, edge_px, out_ends, out_lines[0], out_lines[1], out_lines[2], out_lines[3])
+    _roi_kernel(
+        uv[: 5 * n],
+        z[: 5 * n],
+        n,
+        extent_mm,
+        bar_width_mm,
+        margin_mm,
+        f_px,
+        width,
+        height,
+        out_side,
+        out_depth,
+        out_box,
+        out_flags,
+    )
 
 
 def _mechanism_label(mechanism, mechanism_id) -> str:
@@ -303,11 +353,29 @@ def predict_rois_and_petals(
     distorted = camera.has_distortion
     # without distortion the sides are ideal pixels, which do not blank points
     # behind the camera; the ROI kernel blanks its centres itself
-    uv, z = project_points_px(
-        geom.points_mm, M2C, camera.K, camera.dist if distorted else None, nan_behind=distorted
+    uv = np.empty((17 * n, 2))
+    z = np.empty(17 * n)
+    side_depth = np.empty((2, n))
+    box = np.empty((n, 4), dtype=np.int64)
+    flags = np.empty((n, 2), dtype=np.bool_)
+    ends = np.empty((n, 3, 2, 2))
+    lines = np.empty((4, n, 3))
+    R, t = np.ascontiguousarray(M2C.R), np.ascontiguousarray(M2C.t_mm)
+    dist = camera.dist if distorted else _NO_DIST
+    _rois_and_petals_kernel(
+        geom.points_mm,
+        R,
+        t,
+        camera.K,
+        dist,
+        distorted,
+        *_roi_args(camera, geom, uv, z, margin_mm),
+        *side_depth,
+        box,
+        flags,
+        ends,
+        lines,
     )
-    preds = predicted_petals_from_px(uv[n:], n)
-    rois = _rois_from_projection(
-        camera, geom, uv[: 5 * n], z[: 5 * n], margin_mm, _mechanism_label(mechanism, mechanism_id)
-    )
-    return rois, preds
+    label = _mechanism_label(mechanism, mechanism_id)
+    rois = _roi_list(geom, uv, side_depth, box, flags, label)
+    return rois, _petals_from_arrays(uv[n:], ends, lines)
