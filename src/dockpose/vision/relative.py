@@ -21,7 +21,11 @@ image points with independent pixel noise (the default); errors common to both
 
 The user's parameters are ``(x, y, z mm, rx, ry, rz deg)`` of ``P2A`` with
 ``R = Rz(rz) Ry(ry) Rx(rx)``.  A left perturbation relates to the angle
-increments by ``dtheta = [Rz Ry e_x, Rz e_y, e_z] (drx, dry, drz)``.
+increments by ``dtheta = [Rz Ry e_x, Rz e_y, e_z] (drx, dry, drz)``; the
+inverse of that matrix is written out (analytic, from the first column of ``R``:
+no Euler angles or scipy ``Rotation`` needed for the covariance).  The
+propagation is a compiled numba kernel: a dozen 6x6 products in numpy cost more
+in call overhead than in arithmetic.
 """
 
 from __future__ import annotations
