@@ -171,3 +171,22 @@ def test_lines_through_broadcasts_like_line_through(rng):
     assert np.shape(t0) == () and (float(t0), float(r0)) == pytest.approx(
         line_through(a[0, 0], b[0, 0])
     )
+
+
+def test_match_prefers_the_pair_whose_weaker_edge_is_stronger():
+    pred = predict_petals(CAM.K, mechanism_geometry(default_active()), _A2C())[0]
+    (t_a, r_a), (t_b, r_b) = _lines_of_pred(pred, 0)
+    d = 2.5 * (2.0 * pred.half_width_px[0])  # no mixed pair has a bar width's spacing
+    # two qualifying pairs for side 0: votes (10, 10) and, d further out, (50, 2)
+    side0 = np.array(
+        [[t_a, r_a + d, 50.0], [t_a, r_a, 10.0], [t_b, r_b, 10.0], [t_b, r_b + d, 2.0]]
+    )
+    lines = [side0, np.zeros((0, 3)), np.zeros((0, 3))]
+    pairs = match_side_edges(lines, pred, offset_tol_px=120.0)
+    assert pairs[0] == (1, 2) and pairs[1] is None and pairs[2] is None
+    side0[[1, 2], 2] = 1.0  # now the (50, 2) pair is the stronger one
+    assert match_side_edges(lines, pred, offset_tol_px=120.0)[0] == (0, 3)
+    # beyond the offset tolerance, or off the predicted angle, a pair does not count
+    assert match_side_edges(lines, pred, offset_tol_px=30.0)[0] == (1, 2)
+    side0[:, 0] += 0.3
+    assert match_side_edges(lines, pred, offset_tol_px=120.0)[0] is None

@@ -397,33 +397,76 @@ def match_side_edges(
     n_k = [len(a) for a in arrs]
     if sum(n_k) < 2:
         return [None, None, None]
-    # all three sides at once: each line carries its side's reference
-    lines = np.concatenate(arrs)
-    side = np.repeat(np.arange(3), n_k)
-    th, rh, votes = lines[:, 0], lines[:, 1], lines[:, 2]
-    ref_t = predicted.theta_rad[side]
-    mids = predicted.centre_ends_px.mean(axis=1)[side]  # (N, 2)
-    dth = (th - ref_t + 0.5 * np.pi) % np.pi - 0.5 * np.pi
-    sign = np.where(np.cos(th - ref_t) >= 0, 1.0, -1.0)
-    off = sign * (rh - (np.cos(th) * mids[:, 0] + np.sin(th) * mids[:, 1]))
-    cand = (np.abs(dth) <= angle_tol_rad) & (np.abs(off) <= offset_tol_px)
-    width = (2.0 * predicted.half_width_px)[side]
-    sep = off[None, :] - off[:, None]  # [a, b] > 0: b on the + side of a
-    ok = (side[:, None] == side[None, :]) & cand[:, None] & cand[None, :] & (sep > 0)
-    ok &= np.abs(sep - width[:, None]) <= width_tol * width[:, None]
-    ok &= np.abs(dth[None, :] - dth[:, None]) <= 0.5 * angle_tol_rad
-    # both edges must be strong: the weaker edge's votes, then the sum, decide
-    score = np.minimum(votes[:, None], votes[None, :]) * 1e3 + votes[:, None] + votes[None, :]
-    score = np.where(ok, score, -np.inf)
-    out: list[tuple[int, int] | None] = []
-    first = np.concatenate([[0], np.cumsum(n_k)])
+    lines = np.concatenate(arrs)  # C-contiguous (N, 3)
+    first = np.array([0, n_k[0], n_k[0] + n_k[1], n_k[0] + n_k[1] + n_k[2]], dtype=np.int64)
+    pairs = np.empty((3, 2), dtype=np.int64)
+    _match_side_edges_kernel(
+        lines,
+        first,
+        np.ascontiguousarray(predicted.theta_rad, dtype=float),
+        np.ascontiguousarray(predicted.centre_ends_px, dtype=float),
+        np.ascontiguousarray(predicted.half_width_px, dtype=float),
+        float(angle_tol_rad),
+        float(offset_tol_px),
+        float(width_tol),
+        pairs,
+    )
+    return [None if ia < 0 else (ia, ib) for ia, ib in pairs.tolist()]
+
+
+@njit(cache=True, nogil=True)
+def _match_side_edges_kernel(
+    lines, first, ref_theta, centre_ends, half_width, angle_tol, offset_tol, width_tol, out_pairs
+):
+    """Best edge pair per side; ``out_pairs`` (3, 2) local indices, ``-1`` for none.
+
+    ``lines`` (N, 3) ``theta, rho, votes`` of all sides, side ``k`` in rows
+    ``first[k]:first[k + 1]``.  A pair ``(a, b)`` qualifies when both lines are
+    candidates of the side, ``b`` lies ``width (1 +- width_tol)`` on the ``+``
+    side of ``a`` and their angles agree to ``angle_tol / 2``; the pair with
+    the largest ``min(votes) 1e3 + votes_a + votes_b`` wins (the first in
+    row-major order on ties; none when that best score is not finite).
+    """
+    n = lines.shape[0]
+    dth = np.empty(n)
+    off = np.empty(n)
+    cand = np.empty(n, dtype=np.bool_)
     for k in range(3):
+        mu = (centre_ends[k, 0, 0] + centre_ends[k, 1, 0]) / 2.0  # the side's mid point
+        mv = (centre_ends[k, 0, 1] + centre_ends[k, 1, 1]) / 2.0
+        for i in range(first[k], first[k + 1]):
+            th, rh = lines[i, 0], lines[i, 1]
+            d = (th - ref_theta[k] + 0.5 * np.pi) % np.pi - 0.5 * np.pi
+            sign = 1.0 if np.cos(th - ref_theta[k]) >= 0 else -1.0
+            o = sign * (rh - (np.cos(th) * mu + np.sin(th) * mv))
+            dth[i] = d
+            off[i] = o
+            cand[i] = abs(d) <= angle_tol and abs(o) <= offset_tol
+    for k in range(3):
+        out_pairs[k, 0] = -1
+        out_pairs[k, 1] = -1
         lo, hi = first[k], first[k + 1]
-        if hi - lo < 2:
-            out.append(None)
-            continue
-        blk = score[lo:hi, lo:hi]
-        j = int(np.argmax(blk))
-        ia, ib = divmod(j, hi - lo)
-        out.append(None if not np.isfinite(blk[ia, ib]) else (int(ia), int(ib)))
-    return out
+        width = 2.0 * half_width[k]
+        best = -np.inf
+        best_a = best_b = -1
+        for a in range(lo, hi):
+            if not cand[a]:
+                continue
+            for b in range(lo, hi):
+                sep = off[b] - off[a]
+                if not (cand[b] and sep > 0 and abs(sep - width) <= width_tol * width):
+                    continue
+                if not abs(dth[b] - dth[a]) <= 0.5 * angle_tol:
+                    continue
+                va, vb = lines[a, 2], lines[b, 2]
+                score = min(va, vb) * 1e3 + va + vb
+                if np.isnan(score) or np.isnan(va) or np.isnan(vb):
+                    best = np.nan  # the first NaN is the maximum (as np.argmax): no pair
+                    break
+                if score > best:
+                    best, best_a, best_b = score, a, b
+            if np.isnan(best):
+                break
+        if np.isfinite(best):
+            out_pairs[k, 0] = best_a - lo
+            out_pairs[k, 1] = best_b - lo
