@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+from numba import njit
 
 from dockpose.geometry.transforms import Pose
 from dockpose.vision.correspond import (
@@ -62,10 +63,11 @@ from dockpose.vision.roi import (
 )
 from dockpose.vision.track import PetalEdges, track_petal_edges
 from dockpose.vision.vertices import (
+    _centre_line,
+    _intersect,
     centre_line,
     centre_line_bias_all_px,
     intersect,
-    intersect_many,
     vertices_from_centre_lines,
 )
 
@@ -642,23 +644,24 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
     """
     refined = refine_frame_edges(image, camera, edges, params)
     timer.lap("refine")
-    full = [j for j, pe in enumerate(edges) if pe.sides == [0, 1, 2]]
-    rest = [j for j, pe in enumerate(edges) if pe.sides != [0, 1, 2]]
+    full, rest = [], []
+    for j, pe in enumerate(edges):
+        (full if pe.sides == [0, 1, 2] else rest).append(j)
     missing = []
     if full:
-        origins = np.array([per_mech[todo[j][0]][2][todo[j][1]].centre_uv_px for j in full])
         v_all, s_all = vertices_of_petals(
             [edges[j] for j in full],
             [refined[j] for j in full],
             [todo[j][2] for j in full],
-            origins,
+            np.array([todo[j][3].centre_uv_px for j in full]),  # the ROI centres
         )
+        found = np.isfinite(v_all).all(axis=(1, 2))
         for q, j in enumerate(full):
             mi, i = todo[j][0], todo[j][1]
             verts, sig, _ = per_mech[mi]
             verts[2 * i : 2 * i + 2] = v_all[q]
             sig[2 * i : 2 * i + 2] = s_all[q]
-            if not np.isfinite(v_all[q]).all():
+            if not found[q]:
                 missing.append(j)
     for j in rest:
         (mi, i, pred, _roi), pe, (nrm, off, sig_e, con) = todo[j], edges[j], refined[j]
@@ -674,12 +677,57 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
     return sorted(missing)
 
 
+@njit(cache=True, nogil=True)
+def _petal_vertices_kernel(
+    normal, offset, sigma, contrast, has_contrast, t_range, half_width, origins, verts, sig
+):
+    """:func:`vertices_of_petals` on stacked arrays: six edges per petal (rows ``6 m .. 6 m + 5``).
+
+    ``normal`` (6 M, 2), ``offset``/``sigma``/``contrast`` (6 M,), ``t_range`` (6 M, 2),
+    ``half_width`` (M, 3), ``origins`` (M, 2) -> ``verts`` (M, 2, 2), ``sig`` (M, 2).
+    """
+    tm = np.empty(3)
+    rm = np.empty(3)
+    sl = np.empty(3)
+    ok = np.empty(3, dtype=np.bool_)
+    for m in range(half_width.shape[0]):
+        ou, ov = origins[m, 0], origins[m, 1]
+        for k in range(3):
+            a, b = 6 * m + 2 * k, 6 * m + 2 * k + 1
+            good = np.isfinite(sigma[a]) and np.isfinite(sigma[b])
+            if has_contrast:
+                # the two borders of one bar: opposite polarity, about a bar width
+                # apart at the middle of edge a's sampled range
+                same = normal[a, 0] * normal[b, 0] + normal[a, 1] * normal[b, 1]
+                pol_a = np.sign(contrast[a])
+                pol_b = np.sign(contrast[b]) * np.sign(same)
+                t_mid = 0.5 * (t_range[a, 0] + t_range[a, 1])
+                pmx = offset[a] * normal[a, 0] - t_mid * normal[a, 1]
+                pmy = offset[a] * normal[a, 1] + t_mid * normal[a, 0]
+                sep = abs(offset[b] - (normal[b, 0] * pmx + normal[b, 1] * pmy))
+                width = 2.0 * half_width[m, k]
+                good = good and pol_a * pol_b < 0 and abs(sep - width) <= 0.4 * width
+            ok[k] = good
+            # eq. 13 about the origin
+            ta = np.arctan2(normal[a, 1], normal[a, 0])
+            tb = np.arctan2(normal[b, 1], normal[b, 0])
+            tm[k], rm[k] = _centre_line(ta, offset[a], tb, offset[b], ou, ov)
+            sl[k] = 0.5 * np.hypot(sigma[a], sigma[b])
+        for j in range(2):  # vertex j between sides j and j + 1 (eq. 15-16)
+            if ok[j] and ok[j + 1]:
+                verts[m, j, 0], verts[m, j, 1] = _intersect(tm[j], rm[j], tm[j + 1], rm[j + 1])
+                s_a = max(abs(np.sin(tm[j] - tm[j + 1])), 0.1)
+                sig[m, j] = np.hypot(sl[j], sl[j + 1]) / s_a
+            else:
+                verts[m, j, 0] = verts[m, j, 1] = sig[m, j] = np.nan
+
+
 def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, np.ndarray]:
     """Centre lines (eq. 13) and vertices (eq. 15-16) of petals with all three sides seeded.
 
-    The batched form of the per-petal checks and eq. 13-16: a side counts when
-    both its refined edges have a finite sigma and (with contrasts) opposite
-    polarity and a spacing within 40 % of the predicted bar width.
+    The batched form of the per-petal checks and eq. 13-16 (one kernel): a side
+    counts when both its refined edges have a finite sigma and (with contrasts)
+    opposite polarity and a spacing within 40 % of the predicted bar width.
 
     Parameters
     ----------
@@ -698,46 +746,25 @@ def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, n
     sigma_px : ndarray, shape (M, 2)
     """
     M = len(edges)
-    nrm = np.stack([r[0] for r in refined]).reshape(M, 3, 2, 2)  # [petal, side, edge, xy]
-    off = np.stack([r[1] for r in refined]).reshape(M, 3, 2)
-    sig_e = np.stack([r[2] for r in refined]).reshape(M, 3, 2)
-    ok = np.isfinite(sig_e).all(axis=2)  # (M, 3)
-    if all(r[3] is not None for r in refined):
-        con = np.stack([r[3] for r in refined]).reshape(M, 3, 2)
-        na, nb = nrm[:, :, 0], nrm[:, :, 1]
-        same = (na * nb).sum(axis=2)
-        pol_a = np.sign(con[:, :, 0])
-        pol_b = np.sign(con[:, :, 1]) * np.sign(same)
-        tr = np.stack([pe.t_range_px for pe in edges]).reshape(M, 3, 2, 2)[:, :, 0]  # edge a
-        t_mid = 0.5 * (tr[..., 0] + tr[..., 1])
-        d_a = np.stack([-na[..., 1], na[..., 0]], axis=2)
-        p_mid = off[:, :, 0, None] * na + t_mid[..., None] * d_a
-        sep = np.abs(off[:, :, 1] - (nb * p_mid).sum(axis=2))
-        width = 2.0 * np.stack([p.half_width_px for p in preds])
-        ok &= (pol_a * pol_b < 0) & (np.abs(sep - width) <= 0.4 * width)
-    elif any(r[3] is not None for r in refined):
+    verts, sig = np.empty((M, 2, 2)), np.empty((M, 2))
+    if M == 0:
+        return verts, sig
+    n_con = sum(r[3] is not None for r in refined)
+    if 0 < n_con < M:
         raise ValueError("vertices_of_petals: contrasts for some petals only")
-    theta = np.arctan2(nrm[..., 1], nrm[..., 0])  # (M, 3, 2)
-    ta, ra = theta[..., 0], off[..., 0]
-    tb, rb = theta[..., 1], off[..., 1]
-    # eq. 13 about the origin, edge b's normal brought to edge a's side
-    flip = np.cos(tb - ta) < 0
-    tb = np.where(flip, np.where(tb < ta, tb + np.pi, tb - np.pi), tb)
-    rb = np.where(flip, -rb, rb)
-    ou, ov = origins_px[:, 0, None], origins_px[:, 1, None]
-    ra = ra - (np.cos(ta) * ou + np.sin(ta) * ov)
-    rb = rb - (np.cos(tb) * ou + np.sin(tb) * ov)
-    tm, rm = 0.5 * (ta + tb), 0.5 * (ra + rb)
-    rm = rm + np.cos(tm) * ou + np.sin(tm) * ov
-    sl = 0.5 * np.hypot(sig_e[..., 0], sig_e[..., 1])  # (M, 3)
-    verts = np.full((M, 2, 2), np.nan)
-    sig = np.full((M, 2), np.nan)
-    for j, (k1, k2) in enumerate(((0, 1), (1, 2))):
-        both = ok[:, k1] & ok[:, k2]
-        v = intersect_many(tm[:, k1], rm[:, k1], tm[:, k2], rm[:, k2])
-        verts[both, j] = v[both]
-        s_a = np.maximum(np.abs(np.sin(tm[:, k1] - tm[:, k2])), 0.1)
-        sig[both, j] = (np.hypot(sl[:, k1], sl[:, k2]) / s_a)[both]
+    offset = np.concatenate([r[1] for r in refined], dtype=float)
+    _petal_vertices_kernel(
+        np.concatenate([r[0] for r in refined], dtype=float),
+        offset,
+        np.concatenate([r[2] for r in refined], dtype=float),
+        np.concatenate([r[3] for r in refined], dtype=float) if n_con else offset,  # unused
+        n_con > 0,
+        np.concatenate([pe.t_range_px for pe in edges], dtype=float),
+        np.array([p.half_width_px for p in preds], dtype=float),
+        np.ascontiguousarray(origins_px, dtype=float),
+        verts,
+        sig,
+    )
     return verts, sig
 
 
