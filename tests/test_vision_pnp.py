@@ -376,3 +376,16 @@ def test_null_vector_kernel_matches_svd(rng):
         v = _null_vector_kernel(A)
         want = np.linalg.svd(A)[2][5]
         assert min(np.abs(v - want).max(), np.abs(v + want).max()) < 1e-12
+
+
+def test_pinv_solve_kernel_matches_numpy_on_a_singular_matrix(rng):
+    """The refinement's fallback for a step matrix that is not positive definite."""
+    from dockpose.vision.pnp import _pinv_solve_kernel
+
+    for rank in (3, 5, 6):
+        B = rng.normal(size=(6, rank))
+        H = B @ B.T
+        b = rng.normal(size=6)
+        x = np.empty(6)
+        _pinv_solve_kernel(H, b, x)
+        np.testing.assert_allclose(x, np.linalg.pinv(H, rcond=1e-12) @ b, rtol=1e-9, atol=1e-9)

@@ -409,16 +409,16 @@ def _hessenberg_eigenvalues_kernel(a):
 
 
 @njit(cache=True, nogil=True)
-def _null_vector_kernel(A):
-    """Right singular vector of the least singular value of ``A`` (m, k), m >= k.
+def _jacobi_svd_kernel(A):
+    """One-sided Jacobi SVD of ``A`` (m, k), m >= k: ``(W, V)`` with ``A V = W``.
 
-    One-sided Jacobi SVD (Hestenes; the method of OpenCV's ``SVDecomp``, which this
-    module used before): column pairs of ``A V`` are rotated until mutually
-    orthogonal to rounding; the column of ``V`` under the shortest column of
-    ``A V`` is returned (sign arbitrary).
+    Hestenes' method (that of OpenCV's ``SVDecomp``, which this module used
+    before): column pairs of ``A V`` are rotated until mutually orthogonal to
+    rounding.  The columns of ``W`` are then ``sigma_j u_j``: their norms are the
+    singular values, ``V`` (k, k) holds the right singular vectors as columns.
     """
     m, k = A.shape
-    U = A.copy()
+    W = A.copy()
     V = np.eye(k)
     for _ in range(60):
         rotated = False
@@ -426,9 +426,9 @@ def _null_vector_kernel(A):
             for q in range(p + 1, k):
                 alpha = beta = gamma = 0.0
                 for i in range(m):
-                    alpha += U[i, p] * U[i, p]
-                    beta += U[i, q] * U[i, q]
-                    gamma += U[i, p] * U[i, q]
+                    alpha += W[i, p] * W[i, p]
+                    beta += W[i, q] * W[i, q]
+                    gamma += W[i, p] * W[i, q]
                 if abs(gamma) <= 1e-15 * (alpha * beta) ** 0.5 or gamma == 0.0:
                     continue
                 rotated = True
@@ -439,24 +439,80 @@ def _null_vector_kernel(A):
                 c = 1.0 / (1.0 + tt * tt) ** 0.5
                 s = c * tt
                 for i in range(m):
-                    up, uq = U[i, p], U[i, q]
-                    U[i, p] = c * up - s * uq
-                    U[i, q] = s * up + c * uq
+                    wp, wq = W[i, p], W[i, q]
+                    W[i, p] = c * wp - s * wq
+                    W[i, q] = s * wp + c * wq
                 for i in range(k):
                     vp, vq = V[i, p], V[i, q]
                     V[i, p] = c * vp - s * vq
                     V[i, q] = s * vp + c * vq
         if not rotated:
             break
+    return W, V
+
+
+@njit(cache=True, nogil=True)
+def _null_vector_kernel(A):
+    """Right singular vector of the least singular value of ``A`` (m, k), m >= k.
+
+    From :func:`_jacobi_svd_kernel`: the column of ``V`` under the shortest
+    column of ``A V`` (sign arbitrary).
+    """
+    W, V = _jacobi_svd_kernel(A)
+    m, k = A.shape
     best = 0
     best_norm = np.inf
     for j in range(k):
         nrm = 0.0
         for i in range(m):
-            nrm += U[i, j] * U[i, j]
+            nrm += W[i, j] * W[i, j]
         if nrm < best_norm:
             best, best_norm = j, nrm
     return V[:, best].copy()
+
+
+@njit(cache=True, nogil=True)
+def _pinv_solve_kernel(A, b, x):
+    """Least-squares minimum-norm solution of ``A x = b`` (square A) into ``x``.
+
+    Pseudo-inverse by :func:`_jacobi_svd_kernel`; singular values below
+    ``k * DBL_EPSILON`` times the largest count as zero.
+    """
+    W, V = _jacobi_svd_kernel(A)
+    m, k = A.shape
+    sv = np.empty(k)
+    for j in range(k):
+        nrm = 0.0
+        for i in range(m):
+            nrm += W[i, j] * W[i, j]
+        sv[j] = nrm**0.5
+    cut = k * 2.220446049250313e-16 * sv.max()
+    x[:] = 0.0
+    for j in range(k):
+        if not sv[j] > cut:
+            continue
+        # x += v_j (u_j . b) / sigma_j, with u_j = W[:, j] / sigma_j
+        ub = 0.0
+        for i in range(m):
+            ub += W[i, j] * b[i]
+        f = ub / (sv[j] * sv[j])
+        for i in range(k):
+            x[i] += V[i, j] * f
+
+
+@njit(cache=True, nogil=True)
+def _stable_order(values, descending):
+    """Indices that sort ``values`` (1-D), ties in index order (insertion sort: a few dozen)."""
+    n = values.shape[0]
+    order = np.empty(n, np.int64)
+    for k in range(n):
+        j = k
+        v = values[k]
+        while j > 0 and (values[order[j - 1]] < v if descending else values[order[j - 1]] > v):
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+    return order
 
 
 @njit(cache=True, nogil=True)
@@ -845,11 +901,8 @@ def _step_kernel(H, g, lam, L, delta):
     if _cholesky_kernel(Hd, L):
         _cholesky_solve(L, -g, delta)
         return True
-    sol = np.linalg.lstsq(Hd, -g, -1.0)[0]
-    if not np.isfinite(sol).all():
-        return False
-    delta[:] = sol
-    return True
+    _pinv_solve_kernel(Hd, -g, delta)
+    return np.isfinite(delta).all()
 
 
 @njit(cache=True, nogil=True)
@@ -959,8 +1012,10 @@ def _pairs_kernel(P, xy):
             d2[k] = (xy[j, 0] - xy[i, 0]) ** 2 + (xy[j, 1] - xy[i, 1]) ** 2
             ii[k], jj[k] = i, j
             k += 1
-    order = np.argsort(-d2, kind="mergesort")
-    iL, iR = ii[order], jj[order]
+    order = _stable_order(d2, True)
+    iL, iR = np.empty(m, np.int64), np.empty(m, np.int64)
+    for k in range(m):
+        iL[k], iR[k] = ii[order[k]], jj[order[k]]
     degenerate = _collinear_kernel(P, iL[0], iR[0]) or _collinear_kernel(xy, iL[0], iR[0])
     return iL, iR, degenerate
 
@@ -1088,7 +1143,7 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
             break
     if costs.shape[0] == 0:
         return fail
-    order = np.argsort(costs, kind="mergesort")
+    order = _stable_order(costs, False)
     b0 = order[0]
     if mode == 0:
         H, g = np.empty((6, 6)), np.empty(6)
