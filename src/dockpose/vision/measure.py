@@ -513,21 +513,19 @@ def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: Mea
             (pe.normal, pe.offset_px, np.full(len(pe.offset_px), pe.hough_sigma_px), None)
             for pe in petal_edges
         ]
-    normal = np.concatenate([pe.normal for pe in petal_edges if len(pe.offset_px)])
-    offset = np.concatenate([pe.offset_px for pe in petal_edges if len(pe.offset_px)])
-    t_range = np.concatenate([pe.t_range_px for pe in petal_edges if len(pe.offset_px)])
-    hw = np.concatenate([pe.half_window_px for pe in petal_edges if len(pe.offset_px)])
-    cap = np.concatenate([pe.max_half_window_px for pe in petal_edges if len(pe.offset_px)])
+    seeded = [pe for pe in petal_edges if len(pe.offset_px)]
+    normal = np.concatenate([pe.normal for pe in seeded])
+    offset = np.concatenate([pe.offset_px for pe in seeded])
+    t_range = np.concatenate([pe.t_range_px for pe in seeded])
+    hw = np.concatenate([pe.half_window_px for pe in seeded])
+    cap = np.concatenate([pe.max_half_window_px for pe in seeded])
     src = image if image.dtype in (np.uint8, np.uint16, np.float32) else image.astype(np.float32)
     redo = None
     if params.refine_redo_shift_px is not None:
         # Hough seeds (half a Hough cell) always get every pass
-        redo = np.concatenate(
-            [
-                np.full(len(pe.offset_px), params.refine_redo_shift_px if pe.tracked else -1.0)
-                for pe in petal_edges
-                if len(pe.offset_px)
-            ]
+        redo = np.repeat(
+            [params.refine_redo_shift_px if pe.tracked else -1.0 for pe in seeded],
+            [len(pe.offset_px) for pe in seeded],
         )
     fit = refine_edge_lines(
         src,
@@ -771,17 +769,20 @@ def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, n
 def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
     """PnP on the found vertices (with the optional bias correction)."""
     geom = mechanism_geometry(mechanism)
-    origins = np.array([r.centre_uv_px if r.inside else np.zeros(2) for r in rois])
+    origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
     ok = np.isfinite(verts).all(axis=1)
-    n_found = int(ok.sum())
     P = geom.vertices_mm[ok]
-    Kinv = np.linalg.inv(camera.K)
+    (fx, skew, cx), (_, fy, cy) = camera.K[0], camera.K[1]
 
     def normalised(uv):
-        h = np.concatenate([uv, np.ones((len(uv), 1))], axis=1) @ Kinv.T
-        return h[:, :2] / h[:, 2:3]
+        # K^-1 (u, v, 1) for an intrinsic K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
+        y = (uv[:, 1] - cy) / fy
+        return np.stack([(uv[:, 0] - cx - skew * y) / fx, y], axis=1)
 
-    sigma = float(np.nanmedian(sig[ok])) if n_found else float("nan")
+    s_ok = np.sort(sig[ok])
+    s_ok = s_ok[np.isfinite(s_ok)]
+    n = len(s_ok)  # the median, without nanmedian's overhead
+    sigma = 0.5 * float(s_ok[(n - 1) // 2] + s_ok[n // 2]) if n else float("nan")
     if params.subpixel:
         sigma *= params.vertex_sigma_scale
     sigma = max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
