@@ -82,6 +82,7 @@ _RTOL_DECREASE = 1e-8  # stop when a Gauss-Newton step would lower the error by 
 _RTOL_LAST_STEP = 1e-4  # a step predicted to lower it by less is the last one
 _CHOL_PIVOT_MIN = 2.220446049250313e-16  # DBL_EPSILON: a smaller Cholesky pivot is singular
 _REFINE_MODES = {None: 0, "gn": 1, "lm": 2}  # the refinement codes of _solve_pnp_kernel
+_NON_FINITE = "solve_pnp: non-finite point or image coordinate"
 _EYE3 = np.eye(3)  # placeholders for an absent warm start
 _ZERO3 = np.zeros(3)
 
@@ -1102,7 +1103,7 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
     Returns
     -------
     status : int
-        0 ok, 1 not converged, 2 degenerate.
+        0 ok, 1 not converged, 2 degenerate, 3 a non-finite input value.
     R : ndarray (3, 3); t : ndarray (3,), mm
     cost : float
     cov : ndarray (6, 6)
@@ -1110,6 +1111,10 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
     """
     n = P.shape[0]
     fail = (2, np.eye(3), np.zeros(3), np.inf, np.zeros((6, 6)), 0)
+    for i in range(n):
+        for c in range(3):
+            if not np.isfinite(P[i, c]) or (c < 2 and not np.isfinite(xy[i, c])):
+                return (3, np.eye(3), np.zeros(3), np.inf, np.zeros((6, 6)), 0)
     # pairs ordered by projected length, longest first (the paper's choice of axis);
     # degeneracy: all object points (or all image points) on one line
     pairs_L, pairs_R, degenerate = _pairs_kernel(P, xy)
@@ -1223,10 +1228,10 @@ def solve_pnp(
         )
     if refine not in ("lm", "gn", None):
         raise ValueError(f"solve_pnp: refine must be 'lm', 'gn' or None, got {refine!r}")
-    if not (np.isfinite(P).all() and np.isfinite(xy).all()):
-        raise ValueError("solve_pnp: non-finite point or image coordinate")
     n = len(P)
-    if n < _MIN_POINTS:
+    if n < _MIN_POINTS:  # (for N >= 4 the kernel checks finiteness: status 3)
+        if not (np.isfinite(P).all() and np.isfinite(xy).all()):
+            raise ValueError(_NON_FINITE)
         return _fail("too_few_points", n)
 
     known_noise = sigma_px is not None and focal_px is not None
@@ -1242,6 +1247,8 @@ def solve_pnp(
     status, R, t, cost, cov, iterations = _solve_pnp_kernel(
         P, xy, _REFINE_MODES[refine], has_warm, R0, t0, _MAX_ITER, warm_cost_max, var
     )
+    if status == 3:
+        raise ValueError(_NON_FINITE)
     if status == 2:
         return _fail("degenerate", n)
     rms_n = (cost / n) ** 0.5
