@@ -109,29 +109,35 @@ def _profile_derivative(img, x0, y0, dx, dy, n, g):
     (border replicated); ``g[2..n-3]`` is written.
     """
     h, w = img.shape
+    # a local buffer (not the caller's): LLVM then knows it does not alias ``g``
+    # and vectorises the derivative loop (measured ~10 % faster per frame)
+    prof = np.empty(n)
     x1, y1 = x0 + (n - 1) * dx, y0 + (n - 1) * dy
-    inside = min(x0, x1) >= 0 and max(x0, x1) < w - 1 and min(y0, y1) >= 0 and max(y0, y1) < h - 1
-    p1 = p2 = p3 = p4 = 0.0  # p[i-1] .. p[i-4]
     x, y = x0, y0
-    for i in range(n):
-        if inside:  # no clamping; truncation is the floor of a non-negative
+    if min(x0, x1) >= 0 and max(x0, x1) < w - 1 and min(y0, y1) >= 0 and max(y0, y1) < h - 1:
+        # all inside: no clamping (truncation is the floor of a non-negative)
+        flat = img.ravel()
+        for i in range(n):
             xi = int(x)
             yi = int(y)
             fx = x - xi
             fy = y - yi
-            a = np.float64(img[yi, xi])
-            b = np.float64(img[yi, xi + 1])
-            c = np.float64(img[yi + 1, xi])
-            d = np.float64(img[yi + 1, xi + 1])
+            j = yi * w + xi
+            a = np.float64(flat[j])
+            b = np.float64(flat[j + 1])
+            c = np.float64(flat[j + w])
+            d = np.float64(flat[j + w + 1])
             top = a + fx * (b - a)
-            p = top + fy * (c + fx * (d - c) - top)
-        else:
-            p = _bilinear(img, x, y)
-        if i >= 4:
-            g[i - 2] = p + p1 - p3 - p4
-        p4, p3, p2, p1 = p3, p2, p1, p
-        x += dx
-        y += dy
+            prof[i] = top + fy * (c + fx * (d - c) - top)
+            x += dx
+            y += dy
+    else:
+        for i in range(n):
+            prof[i] = _bilinear(img, x, y)
+            x += dx
+            y += dy
+    for i in range(2, n - 2):
+        g[i] = prof[i + 1] + prof[i + 2] - prof[i - 1] - prof[i - 2]
 
 
 @njit(cache=True, nogil=True)
