@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 
 def median_filtered(roi: np.ndarray, ksize: int = 3) -> np.ndarray:
@@ -204,42 +205,502 @@ class EdgeFit:
     n_profiles: np.ndarray
 
 
+@njit(cache=True, nogil=True)
+def _tls_line_kernel(x, y, w):
+    """Weighted TLS line of one point set: x, y, w (K,) -> (nx, ny, offset, mx, my).
+
+    Points with ``w <= 0`` are ignored (their coordinates may be anything, NaN too).
+    The normal is perpendicular to the direction of largest spread about the
+    weighted centroid ``(mx, my)``; ``offset = n . (mx, my)``.
+    """
+    sw = 0.0
+    sx = 0.0
+    sy = 0.0
+    for k in range(w.shape[0]):
+        if w[k] > 0.0:
+            sw += w[k]
+            sx += w[k] * x[k]
+            sy += w[k] * y[k]
+    if sw <= 0.0:
+        sw = 1.0
+    mx = sx / sw
+    my = sy / sw
+    sxx = 0.0
+    sxy = 0.0
+    syy = 0.0
+    for k in range(w.shape[0]):
+        if w[k] > 0.0:
+            dx = x[k] - mx
+            dy = y[k] - my
+            sxx += w[k] * dx * dx
+            sxy += w[k] * dx * dy
+            syy += w[k] * dy * dy
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of largest spread
+    nx = -np.sin(phi)
+    ny = np.cos(phi)
+    return nx, ny, nx * mx + ny * my, mx, my
+
+
+@njit(cache=True, nogil=True)
+def _fit_lines_tls_kernel(pts, w, normal_out, offset_out, resid_out):
+    """:func:`_tls_line_kernel` of every line of ``pts`` (E, K, 2), ``w`` (E, K)."""
+    for e in range(pts.shape[0]):
+        nx, ny, off, mx, my = _tls_line_kernel(pts[e, :, 0], pts[e, :, 1], w[e])
+        normal_out[e, 0] = nx
+        normal_out[e, 1] = ny
+        offset_out[e] = off
+        for k in range(pts.shape[1]):
+            resid_out[e, k] = (pts[e, k, 0] - mx) * nx + (pts[e, k, 1] - my) * ny
+
+
 def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
     """Weighted total-least-squares lines of point sets.
 
     Parameters
     ----------
     pts : ndarray, shape (E, K, 2)
-        Points of E lines, px (any value where the weight is 0).
+        Points of E lines, px (any value, NaN too, where the weight is 0).
     w : ndarray, shape (E, K)
-        Weights (0: not used).
+        Weights, >= 0 (0: not used).
 
     Returns
     -------
     normal : ndarray, shape (E, 2)
+        Unit normals (an arbitrary unit vector for a line without points).
     offset : ndarray, shape (E,)
         ``normal . p = offset``.
     resid : ndarray, shape (E, K)
-        Signed point-to-line distances (meaningless where ``w == 0``).
+        Signed point-to-line distances ``normal . p - offset``, px (also for the
+        points of weight 0).
     """
-    sw = w.sum(axis=1)
-    sw_safe = np.where(sw > 0, sw, 1.0)
-    x = np.where(w > 0, pts[..., 0], 0.0)
-    y = np.where(w > 0, pts[..., 1], 0.0)
-    mx = (w * x).sum(axis=1) / sw_safe
-    my = (w * y).sum(axis=1) / sw_safe
-    dx = x - mx[:, None]
-    dy = y - my[:, None]
-    wdx = w * dx
-    sxx = (wdx * dx).sum(axis=1)
-    sxy = (wdx * dy).sum(axis=1)
-    syy = (w * dy * dy).sum(axis=1)
-    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of largest spread
-    nx, ny = -np.sin(phi), np.cos(phi)
-    normal = np.stack([nx, ny], axis=1)
-    offset = nx * mx + ny * my
-    resid = dx * nx[:, None] + dy * ny[:, None]  # = n . p - offset
+    p = np.ascontiguousarray(pts, dtype=float)
+    wt = np.ascontiguousarray(w, dtype=float)
+    E, K = wt.shape
+    normal = np.empty((E, 2))
+    offset = np.empty(E)
+    resid = np.empty((E, K))
+    _fit_lines_tls_kernel(p.reshape(E, K, 2), wt, normal, offset, resid)
     return normal, offset, resid
+
+
+@njit(cache=True, nogil=True, inline="always")  # per profile: no call
+def _bilinear_kernel(image, x, y):
+    """Bilinear grey level of ``image`` (h, w) at pixel ``(x, y)``, border replicated."""
+    h, w = image.shape
+    # beyond one pixel outside, every neighbour is the border pixel anyway
+    x = min(max(x, -1.0), float(w))
+    y = min(max(y, -1.0), float(h))
+    xf = np.floor(x)
+    yf = np.floor(y)
+    fx = x - xf
+    fy = y - yf
+    ix = int(xf)
+    iy = int(yf)
+    x0 = min(max(ix, 0), w - 1)
+    x1 = min(max(ix + 1, 0), w - 1)
+    y0 = min(max(iy, 0), h - 1)
+    y1 = min(max(iy + 1, 0), h - 1)
+    a = np.float64(image[y0, x0])
+    b = np.float64(image[y0, x1])
+    c = np.float64(image[y1, x0])
+    d = np.float64(image[y1, x1])
+    top = a + fx * (b - a)
+    return top + fy * (c + fx * (d - c) - top)
+
+
+@njit(cache=True, nogil=True, inline="always")  # per profile: no call
+def _sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
+    """Bilinear samples of ``image`` at ``(bx, by) + s[i] (nx, ny)`` into ``out``; their sum.
+
+    ``s`` (P,) is evenly spaced; ``flat`` is the C-contiguous image raveled.  A
+    profile clear of the last row and column (the usual case) is sampled without
+    clamping, stepping along the profile.
+    """
+    h, w = image.shape
+    P = s.shape[0]
+    xa = bx + s[0] * nx
+    ya = by + s[0] * ny
+    xb = bx + s[P - 1] * nx
+    yb = by + s[P - 1] * ny
+    tot = 0.0
+    if (
+        min(xa, xb) >= 0.0
+        and max(xa, xb) < w - 1.0 - 1e-6
+        and min(ya, yb) >= 0.0
+        and max(ya, yb) < h - 1.0 - 1e-6
+    ):
+        # both bilinear neighbours inside: floor = int(), no clamping; unsigned
+        # offsets (no negative-index wraparound in the compiled loads)
+        dx = (s[1] - s[0]) * nx
+        dy = (s[1] - s[0]) * ny
+        x = xa
+        y = ya
+        w_u = np.uint64(w)
+        one = np.uint64(1)
+        for i in range(P):
+            ix = int(x)
+            iy = int(y)
+            fx = x - ix
+            fy = y - iy
+            o = np.uint64(iy * w + ix)
+            v00 = np.float64(flat[o])
+            v01 = np.float64(flat[o + one])
+            v10 = np.float64(flat[o + w_u])
+            v11 = np.float64(flat[o + w_u + one])
+            top = v00 + fx * (v01 - v00)
+            v = top + fy * (v10 + fx * (v11 - v10) - top)
+            out[i] = v
+            tot += v
+            x += dx
+            y += dy
+    else:
+        for i in range(P):
+            v = _bilinear_kernel(image, bx + s[i] * nx, by + s[i] * ny)
+            out[i] = v
+            tot += v
+    return tot
+
+
+@njit(cache=True, nogil=True, inline="always")  # per profile: no call
+def _edge_spread_kernel(prof, s, s_edge, contrast, deriv):
+    """Blur (Gaussian sigma, px) of the edge at ``s_edge`` on one profile ``prof`` at ``s``.
+
+    The second moment of the profile's derivative (along the step's polarity) about
+    the edge, counting only the derivative above 20 % of its peak (against noise);
+    for a Gaussian edge that moment is ``0.7216 sigma``.  ``deriv`` (>= P - 1) is
+    scratch.
+    """
+    sgn = 1.0 if contrast > 0.0 else (-1.0 if contrast < 0.0 else 0.0)
+    P = prof.shape[0]
+    d_max = -np.inf
+    for i in range(P - 1):
+        d = (prof[i + 1] - prof[i]) * sgn
+        deriv[i] = d
+        if d > d_max:
+            d_max = d
+    floor = 0.2 * d_max
+    mom = 0.0
+    den = 0.0
+    for i in range(P - 1):
+        d = deriv[i] - floor
+        if d > 0.0:
+            off = 0.5 * (s[i] + s[i + 1]) - s_edge
+            mom += d * off * off
+            den += d
+    return np.sqrt(mom / max(den, 1e-9)) / 0.7216
+
+
+@njit(cache=True, nogil=True)
+def _median_kernel(a, n):
+    """Median of ``a[:n]`` (n >= 1); reorders ``a[:n]`` (quickselect: no full sort)."""
+    m = (n - 1) // 2
+    lo = 0
+    hi = n - 1
+    while lo < hi:
+        # median-of-three pivot, Hoare partition
+        mid = (lo + hi) // 2
+        p = max(min(a[lo], a[hi]), min(max(a[lo], a[hi]), a[mid]))
+        i = lo
+        j = hi
+        while i <= j:
+            while a[i] < p:
+                i += 1
+            while a[j] > p:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if m <= j:
+            hi = j
+        elif m >= i:
+            lo = i
+        else:
+            break
+    lower = a[m]
+    if n % 2 == 1:
+        return lower
+    upper = a[m + 1]
+    for k in range(m + 2, n):
+        upper = min(upper, a[k])
+    return 0.5 * (lower + upper)
+
+
+@njit(cache=True, nogil=True)
+def _refine_batch_kernel(
+    image,
+    idx,
+    passes,
+    want_growth,
+    n0,
+    c0,
+    t_range,
+    hw0,
+    cap0,
+    step_px,
+    profile_step_px,
+    reject_sigma,
+    coarse_factor,
+    normal,
+    offset,
+    rms,
+    n_points,
+    points,
+    contrast,
+    n_profiles,
+    grow,
+):
+    """``passes`` refinement passes of the edges ``idx`` from their seeds, into the outputs.
+
+    The edges of one batch share the number of samples per profile in each pass,
+    ``2 S + 1`` with ``S = ceil(max hw / profile_step)`` (each edge's profile spans
+    its own half window).  Writes row ``idx[b]`` of every output; ``grow`` (with
+    ``want_growth``): the edge's profile would grow for blur after the last pass.
+    """
+    B = idx.shape[0]
+    h, w_img = image.shape
+    flat = image.reshape(h * w_img)
+    K_out = points.shape[1]
+    n = np.empty((B, 2))
+    c = np.empty(B)
+    hw = np.empty(B)
+    cap = np.empty(B)
+    length = np.empty(B)
+    anchor = np.empty((B, 2))
+    for b in range(B):
+        e = idx[b]
+        n[b, 0] = n0[e, 0]
+        n[b, 1] = n0[e, 1]
+        c[b] = c0[e]
+        hw[b] = hw0[e]
+        cap[b] = max(cap0[e], hw0[e])
+        length[b] = max(t_range[e, 1] - t_range[e, 0], 0.0)
+        # sample around a fixed anchor (the middle of the range) rather than from
+        # the foot point: when a pass rotates the line, a foot point far from the
+        # edge (large offset) would slide the sampled segment along the edge
+        t_mid = 0.5 * (t_range[e, 0] + t_range[e, 1])
+        anchor[b, 0] = c[b] * n[b, 0] - t_mid * n[b, 1]
+        anchor[b, 1] = c[b] * n[b, 1] + t_mid * n[b, 0]
+    for ip in range(passes):
+        final = ip == passes - 1
+        S = max(int(np.ceil(hw.max() / profile_step_px)), 1)
+        P = 2 * S + 1
+        # re-centring passes use every coarse_factor-th profile only
+        spacing = step_px if final else step_px * coarse_factor
+        K = max(int(np.ceil(length.max() / spacing)) + 1, 2)
+        prof = np.empty(P)
+        deriv = np.empty(P)
+        s = np.empty(P)
+        con = np.empty(K)
+        s_e = np.empty(K)
+        spread = np.zeros(K)
+        px = np.empty(K)
+        py = np.empty(K)
+        wts = np.empty(K)
+        good = np.empty(K, dtype=np.bool_)
+        absc = np.empty(K)
+        for b in range(B):
+            nx = n[b, 0]
+            ny = n[b, 1]
+            hw_b = hw[b]
+            # the edge's spread (blur) is measured in a re-centring pass, or (in a
+            # full-density pass) from every coarse_factor-th profile only
+            measure_blur = (not final or want_growth) and cap[b] > hw_b
+            # each edge's profile spans its own half window: scaled unit offsets
+            for i in range(P):
+                s[i] = (i - S) * profile_step_px * (hw_b / (S * profile_step_px))
+            ds = s[1] - s[0]
+            s_end = s[P - 1]
+            dist = anchor[b, 0] * nx + anchor[b, 1] * ny - c[b]  # onto the line
+            ax = anchor[b, 0] - dist * nx
+            ay = anchor[b, 1] - dist * ny
+            anchor[b, 0] = ax
+            anchor[b, 1] = ay
+            nv = 0  # profiles within the range
+            for k in range(K):
+                j = k * spacing
+                if j > length[b]:
+                    break
+                t = -0.5 * length[b] + j
+                bx = ax - t * ny
+                by = ay + t * nx
+                tot = _sample_profile_kernel(image, flat, bx, by, nx, ny, s, prof)
+                # a profile is a straight segment: inside when both its ends are
+                xa = bx + s[0] * nx
+                xb = bx + s_end * nx
+                ya = by + s[0] * ny
+                yb = by + s_end * ny
+                inside = (
+                    min(xa, xb) >= 0.0
+                    and max(xa, xb) <= w_img - 1
+                    and min(ya, yb) >= 0.0
+                    and max(ya, yb) <= h - 1
+                )
+                # plateaus from two end samples each; the trapezoid integral of
+                # (I - a) / (b - a) over the profile gives the edge position
+                a = 0.5 * (prof[0] + prof[1])
+                cn = 0.5 * (prof[P - 2] + prof[P - 1]) - a
+                tot = tot - 0.5 * (prof[0] + prof[P - 1]) - (P - 1) * a
+                inv = 1.0 / cn if abs(cn) > 1e-9 else 1.0
+                se = s_end - ds * tot * inv
+                s_e[k] = se
+                con[k] = cn
+                absc[k] = abs(cn)
+                good[k] = inside and abs(se) < hw_b  # and the contrast test below
+                px[k] = bx + se * nx
+                py[k] = by + se * ny
+                if measure_blur and (not final or k % coarse_factor == 0):
+                    spread[k] = _edge_spread_kernel(prof, s, se, cn, deriv)
+                nv += 1
+            # drop the profiles of low contrast (below a quarter of the median)
+            typical = _median_kernel(absc, nv)
+            for k in range(nv):
+                good[k] = good[k] and abs(con[k]) > 0.25 * typical
+                wts[k] = 1.0 if good[k] else 0.0
+            fnx, fny, fc, mx, my = _tls_line_kernel(px[:nv], py[:nv], wts[:nv])
+            # one rejection round at reject_sigma x RMS (at least 0.05 px)
+            cnt = 0.0
+            ss = 0.0
+            for k in range(nv):
+                if wts[k] > 0.0:
+                    r = (px[k] - mx) * fnx + (py[k] - my) * fny
+                    cnt += 1.0
+                    ss += r * r
+            lim = reject_sigma * max(np.sqrt(ss / max(cnt, 1.0)), 0.05)
+            for k in range(nv):
+                r = (px[k] - mx) * fnx + (py[k] - my) * fny
+                wts[k] = 1.0 if good[k] and abs(r) <= lim else 0.0
+            fnx, fny, fc, mx, my = _tls_line_kernel(px[:nv], py[:nv], wts[:nv])
+            cnt = 0.0
+            ss = 0.0
+            for k in range(nv):
+                if wts[k] > 0.0:
+                    r = (px[k] - mx) * fnx + (py[k] - my) * fny
+                    cnt += 1.0
+                    ss += r * r
+            ok = cnt >= 3.0
+            grown = False
+            if measure_blur:
+                # a blurred edge needs a longer profile (3 sigma + 1 px) so that its
+                # plateaus are reached, and a sampled range trimmed by the longer
+                # profile and 2 sigma more at both ends (corners, bar ends); the
+                # spread is averaged over the accepted points' profiles
+                sum_w = 0.0
+                sum_ws = 0.0
+                for k in range(nv):
+                    if wts[k] > 0.0 and (not final or k % coarse_factor == 0):
+                        sum_ws += spread[k]
+                        sum_w += 1.0
+                sig = sum_ws / max(sum_w, 1.0)
+                # only a clear excess over the window grows it: noise inflates the
+                # spread estimate a little (about 1.0 px at PSF 0.8 px without
+                # noise, 1.4 px at read noise 800 e-)
+                want = 3.0 * sig + 1.0
+                new_hw = min(max(want, hw_b), cap[b]) if want > hw_b + 2.0 else hw_b
+                if new_hw > hw_b:
+                    grown = True
+                    shrink = min(new_hw - hw_b + 2.0 * sig, 0.25 * length[b])
+                    length[b] = length[b] - 2.0 * shrink
+                    hw[b] = new_hw
+            # keep the normals' orientation of the input
+            if fnx * nx + fny * ny < 0.0:
+                fnx = -fnx
+                fny = -fny
+                fc = -fc
+            if ok:
+                n[b, 0] = fnx
+                n[b, 1] = fny
+                c[b] = fc
+            if final:
+                e = idx[b]
+                normal[e, 0] = n[b, 0]
+                normal[e, 1] = n[b, 1]
+                offset[e] = c[b]
+                rms[e] = np.sqrt(ss / max(cnt, 1.0)) if ok else np.inf
+                n_points[e] = int(cnt) if ok else 0
+                sc = 0.0
+                for k in range(K_out):
+                    points[e, k, 0] = np.nan
+                    points[e, k, 1] = np.nan
+                for k in range(min(nv, K_out)):
+                    if wts[k] > 0.0:
+                        points[e, k, 0] = px[k]
+                        points[e, k, 1] = py[k]
+                        sc += con[k]
+                contrast[e] = sc / cnt if cnt > 0.0 else np.nan
+                n_profiles[e] = nv
+                grow[e] = grown
+
+
+@njit(cache=True, nogil=True)
+def _refine_edges_kernel(
+    image,
+    n0,
+    c0,
+    t_range,
+    hw0,
+    cap0,
+    redo_shift,
+    passes,
+    step_px,
+    profile_step_px,
+    reject_sigma,
+    coarse_factor,
+):
+    """Every pass of :func:`refine_edge_lines` (the adaptive ones too).
+
+    Returns ``(normal, offset, rms, n_points, points, contrast, n_profiles)``, the
+    fields of :class:`EdgeFit`.
+    """
+    E = n0.shape[0]
+    length_max = 0.0
+    for e in range(E):
+        length_max = max(length_max, t_range[e, 1] - t_range[e, 0])
+    K_out = max(int(np.ceil(length_max / step_px)) + 1, 2)
+    normal = np.zeros((E, 2))
+    offset = np.zeros(E)
+    rms = np.full(E, np.inf)
+    n_points = np.zeros(E, dtype=np.int64)
+    points = np.full((E, K_out, 2), np.nan)
+    contrast = np.full(E, np.nan)
+    n_profiles = np.zeros(E, dtype=np.int64)
+    out = (normal, offset, rms, n_points, points, contrast, n_profiles)
+    grow = np.zeros(E, dtype=np.bool_)
+    seeds = (n0, c0, t_range, hw0, cap0, step_px, profile_step_px, reject_sigma, coarse_factor)
+    n_first = 0
+    for e in range(E):
+        if redo_shift[e] >= 0.0:
+            n_first += 1
+    redo = np.empty(E, dtype=np.int64)
+    n_redo = 0
+    if passes >= 2 and n_first > 0:
+        first = np.empty(n_first, dtype=np.int64)
+        i = 0
+        for e in range(E):
+            if redo_shift[e] >= 0.0:
+                first[i] = e
+                i += 1
+        _refine_batch_kernel(image, first, 1, True, *seeds, *out, grow)
+        for e in range(E):
+            again = not (redo_shift[e] >= 0.0)  # a negative threshold: all passes
+            if not again:
+                # the fitted line's distance from the seed's range ends
+                moved = 0.0
+                for t in (t_range[e, 0], t_range[e, 1]):
+                    ex = c0[e] * n0[e, 0] - t * n0[e, 1]
+                    ey = c0[e] * n0[e, 1] + t * n0[e, 0]
+                    moved = max(moved, abs(ex * normal[e, 0] + ey * normal[e, 1] - offset[e]))
+                again = n_points[e] == 0 or grow[e] or not (moved <= redo_shift[e])
+            if again:
+                redo[n_redo] = e
+                n_redo += 1
+    else:
+        for e in range(E):
+            redo[e] = e
+        n_redo = E
+    if n_redo > 0:
+        _refine_batch_kernel(image, redo[:n_redo], max(passes, 1), False, *seeds, *out, grow)
+    return out
 
 
 def refine_edge_lines(
@@ -258,12 +719,16 @@ def refine_edge_lines(
 ) -> EdgeFit:
     """Refine edge lines of one ROI to sub-pixel accuracy from 1-D edge profiles.
 
+    Every edge and pass runs in one compiled loop (the numpy form spent its time
+    in per-call overhead of a few dozen edges' small arrays).
+
     Parameters
     ----------
-    image : ndarray, uint8, uint16 or float32, shape (h, w)
+    image : ndarray, uint8, uint16, float32 or float64, shape (h, w)
         The grey levels (unfiltered: the filter would shift nothing but costs
         resolution); a ROI or the whole frame, in whose pixel coordinates the
-        lines are given.
+        lines are given.  Sampled by exact bilinear interpolation, the border
+        replicated.  Other dtypes are converted to float32.
     normal : array_like, shape (E, 2)
         Initial unit normals (from Hough).
     offset_px : array_like, shape (E,)
@@ -277,7 +742,8 @@ def refine_edge_lines(
     step_px : float
         Spacing of the profiles along the line.
     profile_step_px : float
-        Sample spacing along each profile.
+        Sample spacing along each profile (at most: the edges refined together
+        share the number of samples of the longest profile).
     passes : int
         Passes; all but the last re-centre the profiles on a fit from every
         ``coarse_factor``-th profile.
@@ -295,218 +761,42 @@ def refine_edge_lines(
         this at either end of its range, whose profile should grow for blur, or
         whose fit failed are refined again with all ``passes`` from the given
         lines (the others keep the one-pass fit: their seed was already good).
+        A negative (or NaN) threshold: that edge gets all passes at once.
 
     Returns
     -------
     EdgeFit
+        ``points_px`` has ``K = max(ceil(max range length / step_px) + 1, 2)``
+        slots per edge (NaN beyond the edge's profiles).
     """
-    kw = dict(
-        step_px=step_px,
-        profile_step_px=profile_step_px,
-        reject_sigma=reject_sigma,
-        coarse_factor=coarse_factor,
-        max_half_window_px=max_half_window_px,
+    n0 = np.ascontiguousarray(normal, dtype=float).reshape(-1, 2)
+    c0 = np.ascontiguousarray(offset_px, dtype=float).reshape(-1)
+    tr = np.ascontiguousarray(t_range_px, dtype=float).reshape(-1, 2)
+    E = len(c0)
+    hw = _per_edge(half_window_px, E)
+    cap = hw if max_half_window_px is None else _per_edge(max_half_window_px, E)
+    adaptive = redo_shift_px is not None and passes >= 2
+    thr = _per_edge(redo_shift_px, E) if adaptive else np.full(E, -1.0)
+    if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+        image = image.astype(np.float32)
+    fields = _refine_edges_kernel(
+        np.ascontiguousarray(image),
+        n0,
+        c0,
+        tr,
+        hw,
+        cap,
+        thr,
+        int(passes),
+        float(step_px),
+        float(profile_step_px),
+        float(reject_sigma),
+        int(coarse_factor),
     )
-    if redo_shift_px is None or passes < 2:
-        return _refine_passes(image, normal, offset_px, t_range_px, half_window_px, passes, **kw)
-    n0 = np.array(normal, dtype=float).reshape(-1, 2)
-    c0 = np.array(offset_px, dtype=float).reshape(-1)
-    tr = np.asarray(t_range_px, dtype=float).reshape(-1, 2)
-    hw = np.asarray(half_window_px, dtype=float).reshape(-1)
-    thr = np.broadcast_to(np.asarray(redo_shift_px, dtype=float), c0.shape)
-    # a negative threshold: all passes at once (no first pass for those edges)
-    first = np.flatnonzero(thr >= 0)
-    if len(first) == 0:
-        return _refine_passes(image, n0, c0, tr, hw, passes, **kw)
-    kw1 = dict(kw)
-    if max_half_window_px is not None:
-        kw1["max_half_window_px"] = np.asarray(max_half_window_px, float).reshape(-1)[first]
-    f1, grow = _refine_passes(
-        image, n0[first], c0[first], tr[first], hw[first], 1, want_growth=True, **kw1
-    )
-    d0 = np.stack([-n0[first, 1], n0[first, 0]], axis=1)
-    ends = c0[first, None, None] * n0[first, None, :] + tr[first, :, None] * d0[:, None, :]
-    moved = np.abs((ends * f1.normal[:, None, :]).sum(axis=2) - f1.offset_px[:, None])
-    again = (f1.n_points == 0) | grow | ~(moved.max(axis=1) <= thr[first])
-    redo = np.union1d(np.flatnonzero(thr < 0), first[again])
-    fit = f1
-    if len(first) < len(c0):  # the first-pass results in place, others filled below
-        E = len(c0)
-        pts = np.full((E,) + f1.points_px.shape[1:], np.nan)
-        pts[first] = f1.points_px
-        cols = [np.zeros((E, 2)), np.zeros(E), np.full(E, np.inf), np.zeros(E, int)]
-        cols += [np.full(E, np.nan), np.zeros(E, int)]
-        for a, b in zip(
-            cols,
-            [f1.normal, f1.offset_px, f1.rms_px, f1.n_points, f1.contrast, f1.n_profiles],
-            strict=True,
-        ):
-            a[first] = b
-        fit = EdgeFit(cols[0], cols[1], cols[2], cols[3], pts, cols[4], cols[5])
-    if len(redo) == 0:
-        return fit
-    if max_half_window_px is not None:
-        kw["max_half_window_px"] = np.asarray(max_half_window_px, float).reshape(-1)[redo]
-    sub = _refine_passes(image, n0[redo], c0[redo], tr[redo], hw[redo], passes, **kw)
-    K = max(fit.points_px.shape[1], sub.points_px.shape[1])
-    pts = np.full((len(n0), K, 2), np.nan)
-    pts[:, : fit.points_px.shape[1]] = fit.points_px
-    pts[redo] = np.nan
-    pts[redo, : sub.points_px.shape[1]] = sub.points_px
-    out = [fit.normal, fit.offset_px, fit.rms_px, fit.n_points, fit.contrast, fit.n_profiles]
-    out = [a.copy() for a in out]
-    for a, b in zip(
-        out,
-        [sub.normal, sub.offset_px, sub.rms_px, sub.n_points, sub.contrast, sub.n_profiles],
-        strict=True,
-    ):
-        a[redo] = b
-    return EdgeFit(out[0], out[1], out[2], out[3], pts, out[4], out[5])
+    return EdgeFit(*fields)
 
 
-def _refine_passes(
-    image,
-    normal,
-    offset_px,
-    t_range_px,
-    half_window_px,
-    passes,
-    step_px,
-    profile_step_px,
-    reject_sigma,
-    coarse_factor,
-    max_half_window_px,
-    want_growth=False,
-):
-    """The passes of :func:`refine_edge_lines`; with ``want_growth`` (one pass) also
-    returns which edges' profiles would grow for blur, ``(EdgeFit, grow (E,) bool)``."""
-    n = np.array(normal, dtype=float).reshape(-1, 2)
-    c = np.array(offset_px, dtype=float).reshape(-1)
-    tr = np.asarray(t_range_px, dtype=float).reshape(-1, 2)
-    hw = np.asarray(half_window_px, dtype=float).reshape(-1)
-    E = len(n)
-    h, w_img = image.shape
-    lengths = np.maximum(tr[:, 1] - tr[:, 0], 0.0)
-    # sample around a fixed anchor (the middle of the range) rather than from the
-    # foot point: when a pass rotates the line, a foot point far from the edge
-    # (large offset) would slide the sampled segment along the edge
-    d0 = np.stack([-n[:, 1], n[:, 0]], axis=1)
-    anchor = c[:, None] * n + (0.5 * (tr[:, 0] + tr[:, 1]))[:, None] * d0  # (E, 2)
-    cap = hw if max_half_window_px is None else np.asarray(max_half_window_px, float).reshape(-1)
-    cap = np.maximum(cap, hw)
-    rms = np.full(E, np.inf)
-    npts = np.zeros(E, dtype=int)
-    med_contrast = np.full(E, np.nan)
-    n_passes = max(passes, 1)
-    for ip in range(n_passes):
-        final = ip == n_passes - 1
-        S = int(np.ceil(hw.max() / profile_step_px)) if E else 1
-        s_unit = np.arange(-S, S + 1) * profile_step_px  # (P,)
-        # each edge's profile spans its own half window: scale the unit offsets
-        s = (s_unit[None, :] * (hw / (S * profile_step_px))[:, None]).astype(np.float32)
-        ds = (s[:, 1] - s[:, 0]).astype(float)  # (E,)
-        # re-centring passes use every coarse_factor-th profile only
-        spacing = step_px if final else step_px * coarse_factor
-        K = int(max(np.ceil(lengths.max() / spacing) + 1, 2)) if E else 2
-        j = np.arange(K) * spacing
-        t = -0.5 * lengths[:, None] + j[None, :]  # (E, K), about the anchor
-        valid_t = j[None, :] <= lengths[:, None]
-        d = np.stack([-n[:, 1], n[:, 0]], axis=1)
-        anchor = anchor - ((anchor * n).sum(axis=1) - c)[:, None] * n  # onto the line
-        base = anchor[:, None, :] + t[..., None] * d[:, None, :]  # (E, K, 2)
-        # only the profiles within each edge's range are sampled (the edges'
-        # ranges differ: a padded (E, K, P) block would sample a third more)
-        vidx = np.flatnonzero(valid_t.ravel())
-        eidx = vidx // K
-        b32 = base.reshape(-1, 2)[vidx].astype(np.float32)  # (V, 2)
-        n32 = n.astype(np.float32)[eidx]  # (V, 2)
-        sv = s[eidx]  # (V, P)
-        mapx = b32[:, 0, None] + sv * n32[:, 0, None]  # (V, P)
-        mapy = b32[:, 1, None] + sv * n32[:, 1, None]
-        prof = cv2.remap(
-            image, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
-        ).astype(np.float32)
-        # a profile is a straight segment: inside when both its ends are
-        x_a, x_b, y_a, y_b = mapx[:, 0], mapx[:, -1], mapy[:, 0], mapy[:, -1]
-        inside = np.zeros(E * K, dtype=bool)
-        inside[vidx] = (
-            (np.minimum(x_a, x_b) >= 0)
-            & (np.maximum(x_a, x_b) <= w_img - 1)
-            & (np.minimum(y_a, y_b) >= 0)
-            & (np.maximum(y_a, y_b) <= h - 1)
-        )
-        inside = inside.reshape(E, K)
-        P = prof.shape[1]
-        a_v = 0.5 * (prof[:, 0] + prof[:, 1])  # plateaus: two end samples each
-        con_v = 0.5 * (prof[:, -2] + prof[:, -1]) - a_v
-        # trapezoid integral of (I - a) / (b - a) over the profile
-        tot_v = prof.sum(axis=1) - 0.5 * (prof[:, 0] + prof[:, -1]) - (P - 1) * a_v
-        contrast = np.zeros(E * K)
-        contrast[vidx] = con_v
-        contrast = contrast.reshape(E, K)
-        total = np.zeros(E * K)
-        total[vidx] = tot_v
-        inv = 1.0 / np.where(np.abs(contrast) > 1e-9, contrast, 1.0)
-        integral = ds[:, None] * total.reshape(E, K) * inv
-        s_e = s[:, -1].astype(float)[:, None] - integral  # (E, K)
-        # median |contrast| of each edge's sampled profiles
-        absc = np.where(valid_t, np.abs(contrast), np.inf)
-        absc.sort(axis=1)
-        nv = np.maximum(valid_t.sum(axis=1), 1)
-        rows = np.arange(E)
-        typical = (0.5 * (absc[rows, (nv - 1) // 2] + absc[rows, nv // 2]))[:, None]
-        good = valid_t & inside & (np.abs(contrast) > 0.25 * typical) & (np.abs(s_e) < hw[:, None])
-        p = base + s_e[..., None] * n[:, None, :]
-        wts = good.astype(float)
-        n_new, c_new, resid = fit_lines_tls(p, wts)
-        for _rej in range(1):
-            cnt = wts.sum(axis=1)
-            r = np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0))
-            keep = good & (np.abs(resid) <= reject_sigma * np.maximum(r, 0.05)[:, None])
-            wts = keep.astype(float)
-            n_new, c_new, resid = fit_lines_tls(p, wts)
-        cnt = wts.sum(axis=1)
-        ok = cnt >= 3
-        grow_edges = np.zeros(E, dtype=bool)
-        if (not final or want_growth) and cap.max() > hw.min():
-            # edge spread (second moment of the profile's derivative about the
-            # edge): a blurred edge needs a longer profile (3 sigma + 1 px) so
-            # that its plateaus are reached, and a sampled range trimmed by the
-            # longer profile and 2 sigma more at both ends (corners, bar ends)
-            # (only the derivative above 20 % of its peak counts, against noise;
-            # for a Gaussian edge that moment is 0.7216 sigma)
-            # (in a full-density pass from every coarse_factor-th profile only)
-            sub = np.flatnonzero((vidx % K) % coarse_factor == 0) if final else slice(None)
-            vs = vidx[sub]
-            deriv = np.diff(prof[sub], axis=1) * np.sign(con_v[sub])[:, None]  # (V', P - 1)
-            deriv = np.clip(deriv - 0.2 * deriv.max(axis=1, keepdims=True), 0.0, None)
-            s_mid = 0.5 * (s[:, 1:] + s[:, :-1])  # (E, P - 1)
-            mom = (deriv * (s_mid[eidx[sub]] - s_e.ravel()[vs, None]) ** 2).sum(axis=1)
-            spread = np.zeros(E * K)
-            spread[vs] = np.sqrt(mom / np.maximum(deriv.sum(axis=1), 1e-9)) / 0.7216
-            w_s = np.zeros(E * K)
-            w_s[vs] = wts.ravel()[vs]
-            w_s = w_s.reshape(E, K)
-            sig = (w_s * spread.reshape(E, K)).sum(axis=1) / np.maximum(w_s.sum(axis=1), 1.0)
-            # only a clear excess over the window grows it: noise inflates the
-            # spread estimate a little (about 1.0 px at PSF 0.8 px without
-            # noise, 1.4 px at read noise 800 e-)
-            want = 3.0 * sig + 1.0
-            new_hw = np.where(want > hw + 2.0, np.clip(want, hw, cap), hw)
-            grow_edges = new_hw > hw
-            grow = new_hw - hw + 2.0 * np.where(new_hw > hw, sig, 0.0)
-            shrink = np.minimum(grow, 0.25 * lengths)
-            lengths = lengths - 2.0 * shrink
-            hw = new_hw
-        # keep the normals' orientation of the input
-        flip = (n_new * n).sum(axis=1) < 0
-        n_new[flip] *= -1.0
-        c_new[flip] *= -1.0
-        n = np.where(ok[:, None], n_new, n)
-        c = np.where(ok, c_new, c)
-    rms = np.where(ok, np.sqrt((wts * resid**2).sum(axis=1) / np.maximum(cnt, 1.0)), np.inf)
-    npts = np.where(ok, cnt.astype(int), 0)
-    pts = np.where((wts > 0)[..., None], p, np.nan)
-    med_contrast = np.where(cnt > 0, (wts * contrast).sum(axis=1) / np.maximum(cnt, 1.0), np.nan)
-    fit = EdgeFit(n, c, rms, npts, pts, med_contrast, valid_t.sum(axis=1))
-    return (fit, grow_edges) if want_growth else fit
+def _per_edge(value, E: int) -> np.ndarray:
+    """A scalar or (E,) array_like as a contiguous float (E,) array."""
+    a = np.asarray(value, dtype=float)
+    return np.full(E, float(a)) if a.ndim == 0 else np.ascontiguousarray(a.reshape(E))
