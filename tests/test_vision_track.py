@@ -10,14 +10,11 @@ from dockpose.geometry.transforms import Pose
 from dockpose.vision.camera import Camera
 from dockpose.vision.correspond import mechanism_geometry, predict_petals, wrap_half_pi
 from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
-from dockpose.vision.lines import fit_lines_tls
 from dockpose.vision.measure import MeasureParams, petal_edges_from_lines
 from dockpose.vision.mechanism import default_active, default_passive
 from dockpose.vision.render import RenderParams, render_frame, scene_poses
 from dockpose.vision.roi import camera_poses_from_commanded, predict_rois
 from dockpose.vision.track import (
-    _fit_line_tls,
-    _profile_derivative,
     _wrap_half_pi,
     track_bar_lines,
     track_petal_edges,
@@ -90,37 +87,9 @@ def test_track_bar_lines_is_the_same_for_every_image_dtype():
     np.testing.assert_allclose((th, c), ref[:2], atol=1e-9)
 
 
-def test_profile_derivative_is_exact_bilinear_with_replicated_border(rng):
-    img = rng.uniform(0, 255, (40, 50)).astype(np.float32)
-    n = 31
-    # inside, and crossing the border (replicated) in both axes
-    for x0, y0, dx, dy in ((5.3, 7.8, 0.8, 0.6), (-4.2, 30.5, 0.3, 0.95), (45.1, -3.7, 0.9, -0.4)):
-        g = np.full(n, np.nan)
-        _profile_derivative(img, x0, y0, dx, dy, n, g)
-        i = np.arange(n)
-        x = np.clip(x0 + i * dx, 0, img.shape[1] - 1)
-        y = np.clip(y0 + i * dy, 0, img.shape[0] - 1)
-        u0 = np.minimum(np.floor(x).astype(int), img.shape[1] - 2)
-        v0 = np.minimum(np.floor(y).astype(int), img.shape[0] - 2)
-        fx, fy = x - u0, y - v0
-        im = img.astype(float)
-        top = (1 - fx) * im[v0, u0] + fx * im[v0, u0 + 1]
-        bottom = (1 - fx) * im[v0 + 1, u0] + fx * im[v0 + 1, u0 + 1]
-        p = (1 - fy) * top + fy * bottom
-        want = p[3:-1] + p[4:] - p[1:-3] - p[:-4]
-        np.testing.assert_allclose(g[2:-2], want, atol=1e-9)
-
-
-def test_kernel_helpers_equal_the_numpy_forms(rng):
+def test_wrap_kernel_equals_the_numpy_form(rng):
     a = rng.uniform(-10, 10, 200)
     np.testing.assert_allclose([_wrap_half_pi(x) for x in a], wrap_half_pi(a), atol=1e-12)
-    pts = rng.normal(size=(5, 12, 2)) * [30.0, 3.0] + [100.0, 50.0]
-    w = (rng.uniform(size=(5, 12)) > 0.3).astype(float)
-    n_ref, c_ref, _ = fit_lines_tls(pts, w)
-    for e in range(5):
-        nx, ny, c, _, _ = _fit_line_tls(pts[e, :, 0], pts[e, :, 1], w[e])
-        s = np.sign(nx * n_ref[e, 0] + ny * n_ref[e, 1])
-        np.testing.assert_allclose(s * np.array([nx, ny, c]), [*n_ref[e], c_ref[e]], atol=1e-9)
 
 
 def test_track_petal_edges_seeds_near_true_edges(rng):

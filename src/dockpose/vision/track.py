@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from dockpose.vision.correspond import DEFAULT_ANGLE_TOL_RAD
+from dockpose.vision.lines import _sample_profile_kernel, _tls_line_kernel
 
 
 @dataclass
@@ -85,95 +86,6 @@ def _sign(x):
 
 
 @njit(cache=True, nogil=True)
-def _bilinear(img, x, y):
-    """Bilinear grey level at ``(x, y)`` px, the border replicated (clamped indices)."""
-    h, w = img.shape
-    xf = math.floor(x)
-    yf = math.floor(y)
-    fx = x - xf
-    fy = y - yf
-    x0 = min(max(int(xf), 0), w - 1)
-    x1 = min(max(int(xf) + 1, 0), w - 1)
-    y0 = min(max(int(yf), 0), h - 1)
-    y1 = min(max(int(yf) + 1, 0), h - 1)
-    top = (1.0 - fx) * np.float64(img[y0, x0]) + fx * np.float64(img[y0, x1])
-    bottom = (1.0 - fx) * np.float64(img[y1, x0]) + fx * np.float64(img[y1, x1])
-    return (1.0 - fy) * top + fy * bottom
-
-
-@njit(cache=True, nogil=True)
-def _profile_derivative(img, x0, y0, dx, dy, n, g):
-    """Smoothed derivative of a bilinear profile, ``g[i] = p[i+1] + p[i+2] - p[i-1] - p[i-2]``.
-
-    ``p[i]`` is the grey level at ``(x0, y0) + i (dx, dy)``, ``i = 0..n-1``
-    (border replicated); ``g[2..n-3]`` is written.
-    """
-    h, w = img.shape
-    # a local buffer (not the caller's): LLVM then knows it does not alias ``g``
-    # and vectorises the derivative loop (measured ~10 % faster per frame)
-    prof = np.empty(n)
-    x1, y1 = x0 + (n - 1) * dx, y0 + (n - 1) * dy
-    x, y = x0, y0
-    if min(x0, x1) >= 0 and max(x0, x1) < w - 1 and min(y0, y1) >= 0 and max(y0, y1) < h - 1:
-        # all inside: no clamping (truncation is the floor of a non-negative)
-        flat = img.ravel()
-        for i in range(n):
-            xi = int(x)
-            yi = int(y)
-            fx = x - xi
-            fy = y - yi
-            j = yi * w + xi
-            a = np.float64(flat[j])
-            b = np.float64(flat[j + 1])
-            c = np.float64(flat[j + w])
-            d = np.float64(flat[j + w + 1])
-            top = a + fx * (b - a)
-            prof[i] = top + fy * (c + fx * (d - c) - top)
-            x += dx
-            y += dy
-    else:
-        for i in range(n):
-            prof[i] = _bilinear(img, x, y)
-            x += dx
-            y += dy
-    for i in range(2, n - 2):
-        g[i] = prof[i + 1] + prof[i + 2] - prof[i - 1] - prof[i - 2]
-
-
-@njit(cache=True, nogil=True)
-def _fit_line_tls(px, py, w):
-    """Weighted total-least-squares line ``(nx, ny) . p = offset`` of points; also their mean.
-
-    With no weight the line is ``(0, 1) . p = 0`` through the origin.
-    """
-    sw = 0.0
-    mx = 0.0
-    my = 0.0
-    for i in range(len(px)):
-        if w[i] > 0:
-            sw += w[i]
-            mx += w[i] * px[i]
-            my += w[i] * py[i]
-    if sw <= 0:
-        return 0.0, 1.0, 0.0, 0.0, 0.0
-    mx /= sw
-    my /= sw
-    sxx = 0.0
-    sxy = 0.0
-    syy = 0.0
-    for i in range(len(px)):
-        if w[i] > 0:
-            dx = px[i] - mx
-            dy = py[i] - my
-            sxx += w[i] * dx * dx
-            sxy += w[i] * dx * dy
-            syy += w[i] * dy * dy
-    phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # direction of largest spread
-    nx, ny = -math.sin(phi), math.cos(phi)
-    return nx, ny, nx * mx + ny * my, mx, my
-
-
-@njit(cache=True, nogil=True)
 def _track_bars_kernel(
     img, centre_ends, half_width, theta, margin, n_profiles, min_support, tol, th_out, c_out, ok_out
 ):
@@ -191,6 +103,8 @@ def _track_bars_kernel(
         w = max(int(np.rint(half_width[e])), 1)
         r_max = max(r_max, int(math.floor(margin[e] + 1.0)) + w + 2)
     g = np.zeros(2 * r_max + 1)
+    s_grid = np.arange(-r_max, r_max + 1).astype(np.float64)
+    flat = img.ravel()
     resp = np.zeros(2 * r_max + 1)
     r_best = np.empty(K)
     strength = np.empty(K)
@@ -208,7 +122,15 @@ def _track_bars_kernel(
             f = 0.2 + 0.6 * k / (K - 1)
             ox = ax + f * (bx - ax)
             oy = ay + f * (by - ay)
-            _profile_derivative(img, ox - R * nx, oy - R * ny, nx, ny, 2 * R + 1, g)
+            # samples s = -R..R by the sub-pixel fit's bilinear sampler (exact
+            # float bilinear, border replicated)
+            prof = np.empty(2 * R + 1)
+            _sample_profile_kernel(
+                img, flat, ox, oy, nx, ny, s_grid[r_max - R : r_max + R + 1], prof
+            )
+            # smoothed derivative g[i] = p[i+1] + p[i+2] - p[i-1] - p[i-2]
+            for i in range(2, 2 * R - 1):
+                g[i] = prof[i + 1] + prof[i + 2] - prof[i - 1] - prof[i - 2]
             # response for a bar centred at s (> 0: bright bar), |s| <= L; 0 beyond
             best = -1.0
             jb = R - L
@@ -234,11 +156,11 @@ def _track_bars_kernel(
         for k in range(K):
             agree = _sign(r_best[k]) == pol and strength[k] > 0.3 * typical and typical > 0
             wts[k] = 1.0 if agree else 0.0
-        fx, fy, fc, mx, my = _fit_line_tls(qx, qy, wts)
+        fx, fy, fc, mx, my = _tls_line_kernel(qx, qy, wts)
         for k in range(K):
             if abs((qx[k] - mx) * fx + (qy[k] - my) * fy) > 2.0:
                 wts[k] = 0.0
-        fx, fy, fc, mx, my = _fit_line_tls(qx, qy, wts)
+        fx, fy, fc, mx, my = _tls_line_kernel(qx, qy, wts)
         support = wts.sum() / K
         if fx * nx + fy * ny < 0:
             fx, fy, fc = -fx, -fy, -fc
