@@ -205,45 +205,75 @@ class EdgeFit:
     n_profiles: np.ndarray
 
 
+@njit(cache=True, nogil=True, inline="always")  # per line: no call
+def _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy):
+    """Weighted TLS line from the weighted sums of a point set's coordinates.
+
+    Parameters are ``sum w``, ``sum w x``, ``sum w y``, ``sum w x^2``,
+    ``sum w x y``, ``sum w y^2`` of coordinates relative to a reference point near
+    the points (so that the sums keep their precision).  The normal is
+    perpendicular to the direction of largest spread about the weighted centroid.
+
+    Returns
+    -------
+    (nx, ny, offset, ss)
+        Unit normal, ``offset = n . centroid`` relative to the reference point, and
+        the weighted sum of squared distances from the line (``n^T C n``, the
+        scatter matrix's smaller eigenvalue).
+    """
+    w = sw if sw > 0.0 else 1.0
+    mx = sx / w
+    my = sy / w
+    cxx = sxx - sx * mx
+    cxy = sxy - sx * my
+    cyy = syy - sy * my
+    phi = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # direction of largest spread
+    nx = -np.sin(phi)
+    ny = np.cos(phi)
+    ss = nx * nx * cxx + 2.0 * nx * ny * cxy + ny * ny * cyy
+    return nx, ny, nx * mx + ny * my, max(ss, 0.0)
+
+
 @njit(cache=True, nogil=True)
 def _tls_line_kernel(x, y, w):
     """Weighted TLS line of one point set: x, y, w (K,) -> (nx, ny, offset, mx, my).
 
-    Points with ``w <= 0`` are ignored (their coordinates may be anything, NaN too).
-    The normal is perpendicular to the direction of largest spread about the
-    weighted centroid ``(mx, my)``; ``offset = n . (mx, my)``.
+    Points with ``w <= 0`` are ignored (their coordinates may be anything, NaN too);
+    ``(mx, my)`` is the weighted centroid and ``offset = n . (mx, my)``.
     """
+    # coordinates relative to the first used point
+    x0 = 0.0
+    y0 = 0.0
+    for k in range(w.shape[0]):
+        if w[k] > 0.0:
+            x0 = x[k]
+            y0 = y[k]
+            break
     sw = 0.0
     sx = 0.0
     sy = 0.0
-    for k in range(w.shape[0]):
-        if w[k] > 0.0:
-            sw += w[k]
-            sx += w[k] * x[k]
-            sy += w[k] * y[k]
-    if sw <= 0.0:
-        sw = 1.0
-    mx = sx / sw
-    my = sy / sw
     sxx = 0.0
     sxy = 0.0
     syy = 0.0
     for k in range(w.shape[0]):
-        if w[k] > 0.0:
-            dx = x[k] - mx
-            dy = y[k] - my
-            sxx += w[k] * dx * dx
-            sxy += w[k] * dx * dy
-            syy += w[k] * dy * dy
-    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # direction of largest spread
-    nx = -np.sin(phi)
-    ny = np.cos(phi)
-    return nx, ny, nx * mx + ny * my, mx, my
+        wk = w[k]
+        if wk > 0.0:
+            u = x[k] - x0
+            v = y[k] - y0
+            sw += wk
+            sx += wk * u
+            sy += wk * v
+            sxx += wk * u * u
+            sxy += wk * u * v
+            syy += wk * v * v
+    nx, ny, off, _ = _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy)
+    sw = sw if sw > 0.0 else 1.0
+    return nx, ny, off + nx * x0 + ny * y0, x0 + sx / sw, y0 + sy / sw
 
 
 @njit(cache=True, nogil=True)
 def _fit_lines_tls_kernel(pts, w, normal_out, offset_out, resid_out):
-    """:func:`_tls_line_kernel` of every line of ``pts`` (E, K, 2), ``w`` (E, K)."""
+    """:func:`_tls_line_kernel` of every point set of ``pts`` (E, K, 2), ``w`` (E, K)."""
     for e in range(pts.shape[0]):
         nx, ny, off, mx, my = _tls_line_kernel(pts[e, :, 0], pts[e, :, 1], w[e])
         normal_out[e, 0] = nx
@@ -493,7 +523,7 @@ def _refine_batch_kernel(
         s = np.empty(P)
         con = np.empty(K)
         s_e = np.empty(K)
-        spread = np.zeros(K)
+        spread = np.empty(K)
         px = np.empty(K)
         py = np.empty(K)
         wts = np.empty(K)
@@ -517,6 +547,7 @@ def _refine_batch_kernel(
             anchor[b, 0] = ax
             anchor[b, 1] = ay
             nv = 0  # profiles within the range
+            k_coarse = 0
             for k in range(K):
                 j = k * spacing
                 if j > length[b]:
@@ -549,35 +580,58 @@ def _refine_batch_kernel(
                 good[k] = inside and abs(se) < hw_b  # and the contrast test below
                 px[k] = bx + se * nx
                 py[k] = by + se * ny
-                if measure_blur and (not final or k % coarse_factor == 0):
+                # (a counter, not k % coarse_factor: integer division is slow)
+                if measure_blur and (not final or k_coarse == 0):
                     spread[k] = _edge_spread_kernel(prof, s, se, cn, deriv)
+                else:
+                    spread[k] = -1.0  # not measured
+                k_coarse = k_coarse + 1 if k_coarse + 1 < coarse_factor else 0
                 nv += 1
-            # drop the profiles of low contrast (below a quarter of the median)
+            # drop the profiles of low contrast (below a quarter of the median);
+            # TLS fit of the others (coordinates relative to the anchor)
             typical = _median_kernel(absc, nv)
+            sw = 0.0
+            sx = 0.0
+            sy = 0.0
+            sxx = 0.0
+            sxy = 0.0
+            syy = 0.0
             for k in range(nv):
                 good[k] = good[k] and abs(con[k]) > 0.25 * typical
-                wts[k] = 1.0 if good[k] else 0.0
-            fnx, fny, fc, mx, my = _tls_line_kernel(px[:nv], py[:nv], wts[:nv])
-            # one rejection round at reject_sigma x RMS (at least 0.05 px)
-            cnt = 0.0
-            ss = 0.0
+                if good[k]:
+                    u = px[k] - ax
+                    v = py[k] - ay
+                    sw += 1.0
+                    sx += u
+                    sy += v
+                    sxx += u * u
+                    sxy += u * v
+                    syy += v * v
+            fnx, fny, off, ss = _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy)
+            # one rejection round at reject_sigma x RMS (at least 0.05 px), refit
+            lim = reject_sigma * max(np.sqrt(ss / max(sw, 1.0)), 0.05)
+            sw = 0.0
+            sx = 0.0
+            sy = 0.0
+            sxx = 0.0
+            sxy = 0.0
+            syy = 0.0
             for k in range(nv):
-                if wts[k] > 0.0:
-                    r = (px[k] - mx) * fnx + (py[k] - my) * fny
-                    cnt += 1.0
-                    ss += r * r
-            lim = reject_sigma * max(np.sqrt(ss / max(cnt, 1.0)), 0.05)
-            for k in range(nv):
-                r = (px[k] - mx) * fnx + (py[k] - my) * fny
-                wts[k] = 1.0 if good[k] and abs(r) <= lim else 0.0
-            fnx, fny, fc, mx, my = _tls_line_kernel(px[:nv], py[:nv], wts[:nv])
-            cnt = 0.0
-            ss = 0.0
-            for k in range(nv):
-                if wts[k] > 0.0:
-                    r = (px[k] - mx) * fnx + (py[k] - my) * fny
-                    cnt += 1.0
-                    ss += r * r
+                wts[k] = 0.0
+                if good[k]:
+                    u = px[k] - ax
+                    v = py[k] - ay
+                    if abs(fnx * u + fny * v - off) <= lim:
+                        wts[k] = 1.0
+                        sw += 1.0
+                        sx += u
+                        sy += v
+                        sxx += u * u
+                        sxy += u * v
+                        syy += v * v
+            fnx, fny, off, ss = _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy)
+            fc = off + fnx * ax + fny * ay
+            cnt = sw
             ok = cnt >= 3.0
             grown = False
             if measure_blur:
@@ -588,7 +642,7 @@ def _refine_batch_kernel(
                 sum_w = 0.0
                 sum_ws = 0.0
                 for k in range(nv):
-                    if wts[k] > 0.0 and (not final or k % coarse_factor == 0):
+                    if wts[k] > 0.0 and spread[k] >= 0.0:
                         sum_ws += spread[k]
                         sum_w += 1.0
                 sig = sum_ws / max(sum_w, 1.0)
@@ -620,13 +674,13 @@ def _refine_batch_kernel(
                 n_points[e] = int(cnt) if ok else 0
                 sc = 0.0
                 for k in range(K_out):
-                    points[e, k, 0] = np.nan
-                    points[e, k, 1] = np.nan
-                for k in range(min(nv, K_out)):
-                    if wts[k] > 0.0:
+                    if k < nv and wts[k] > 0.0:
                         points[e, k, 0] = px[k]
                         points[e, k, 1] = py[k]
                         sc += con[k]
+                    else:
+                        points[e, k, 0] = np.nan
+                        points[e, k, 1] = np.nan
                 contrast[e] = sc / cnt if cnt > 0.0 else np.nan
                 n_profiles[e] = nv
                 grow[e] = grown
