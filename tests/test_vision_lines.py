@@ -11,8 +11,11 @@ from hypothesis import strategies as st
 from dockpose.geometry.transforms import Pose
 from dockpose.vision.correspond import bar_edges_mm, ideal_px_from_camera_mm, line_through
 from dockpose.vision.lines import (
+    _median_kernel,
+    _sample_profile_kernel,
     canny_edges,
     canny_thresholds,
+    fit_lines_tls,
     hough_lines,
     hough_lines_in_range,
     median_filtered,
@@ -134,6 +137,122 @@ def test_refine_is_subpixel(theta, rng):
     np.testing.assert_allclose(mixed.normal, ada.normal, atol=1e-12)
     assert (mixed.n_points == ada.n_points).all()
     assert np.array_equal(np.isnan(mixed.points_px), np.isnan(ada.points_px))
+
+
+def _bar_seeds(theta, c_lo, c_hi, half_len=35.0, miss_px=0.5):
+    """Seed lines ``miss_px`` inside a bar's two edges and a range about the image centre."""
+    n0 = np.array([[np.cos(theta), np.sin(theta)]] * 2)
+    c0 = np.array([c_lo + miss_px, c_hi - miss_px])
+    tc = np.array([60.0, 60.0]) @ np.array([-n0[0, 1], n0[0, 0]])
+    return n0, c0, np.array([[tc - half_len, tc + half_len]] * 2)
+
+
+def test_refine_grows_the_profile_of_a_blurred_edge():
+    theta = 0.35
+    mid = 60.0 * (np.cos(theta) + np.sin(theta))
+    c_lo, c_hi = mid - 9.7, mid + 9.9
+    img = bar_image(theta, c_lo, c_hi, blur=2.5)
+    n0, c0, t_range = _bar_seeds(theta, c_lo, c_hi)
+    # a 4 px half window is too short for PSF sigma 2.5 px: the plateaus are missed
+    short = refine_edge_lines(img, n0, c0, t_range, [4.0, 4.0])
+    assert np.all(np.abs(short.offset_px - [c_lo, c_hi]) > 0.05)
+    # allowed to grow (up to 9 px, inside the 19.6 px bar): 3 sigma + 1 px, and the
+    # sampled range is trimmed (fewer profiles); adaptive passes regrow it too
+    for redo in (None, 0.25):
+        fit = refine_edge_lines(
+            img, n0, c0, t_range, [4.0, 4.0], max_half_window_px=[9.0, 9.0], redo_shift_px=redo
+        )
+        np.testing.assert_allclose(fit.offset_px, [c_lo, c_hi], atol=0.01)
+        assert np.all(fit.n_profiles < short.n_profiles)
+    # a sharp edge keeps its window (and its range)
+    sharp = bar_image(theta, c_lo, c_hi, blur=0.8)
+    fit = refine_edge_lines(sharp, n0, c0, t_range, [4.0, 4.0], max_half_window_px=[9.0, 9.0])
+    assert np.all(fit.n_profiles == short.n_profiles)
+
+
+def test_refine_same_for_every_image_dtype():
+    theta = 1.2
+    mid = 60.0 * (np.cos(theta) + np.sin(theta))
+    c_lo, c_hi = mid - 6.7, mid + 6.9
+    img = np.rint(bar_image(theta, c_lo, c_hi))  # integer grey levels 20..200
+    n0, c0, t_range = _bar_seeds(theta, c_lo, c_hi)
+    fits = [
+        refine_edge_lines(img.astype(dt), n0, c0, t_range, [4.0, 4.0])
+        for dt in (np.uint8, np.uint16, np.float32, np.float64, np.int32)
+    ]
+    for f in fits[1:]:
+        np.testing.assert_allclose(f.offset_px, fits[0].offset_px, atol=1e-9)
+        assert (f.n_points == fits[0].n_points).all()
+    np.testing.assert_allclose(fits[0].offset_px, [c_lo, c_hi], atol=0.02)
+
+
+def test_refine_drops_profiles_off_the_image():
+    # a vertical bar at u ~ 60 sampled along v from -30 to 90: the profiles beyond the
+    # top border are not used, the others still give the edge (edges between the
+    # 1/16 px supersamples of bar_image, where its coverage is exact)
+    c_lo, c_hi = 52.5 + 13 / 16, 66.5 + 6 / 16
+    img = bar_image(0.0, c_lo, c_hi)
+    n0 = np.array([[1.0, 0.0], [1.0, 0.0]])
+    c0 = np.array([c_lo + 0.5, c_hi - 0.5])
+    t_range = np.array([[-30.0, 90.0]] * 2)  # t runs along +v
+    fit = refine_edge_lines(img, n0, c0, t_range, [4.0, 4.0])
+    assert np.all(fit.n_profiles == 121)
+    assert np.all(fit.n_points <= 91) and np.all(fit.n_points > 80)
+    pts = fit.points_px[np.isfinite(fit.points_px[..., 1])]
+    assert pts[:, 1].min() >= 0.0 and pts[:, 1].max() <= 119.0
+    np.testing.assert_allclose(fit.offset_px, [c_lo, c_hi], atol=0.005)
+
+
+def test_refine_without_edges():
+    img = np.zeros((10, 10), np.uint8)
+    fit = refine_edge_lines(img, np.empty((0, 2)), [], np.empty((0, 2)), [])
+    assert fit.normal.shape == (0, 2) and fit.points_px.shape[0] == 0
+
+
+def test_fit_lines_tls_weights_and_residuals(rng):
+    # two lines, the second with unused (weight 0, NaN) points
+    t = np.linspace(-50, 50, 40)
+    n_true = np.array([[np.cos(0.3), np.sin(0.3)], [np.cos(2.0), np.sin(2.0)]])
+    c_true = np.array([120.0, -40.0])
+    pts = (
+        c_true[:, None, None] * n_true[:, None, :]
+        + t[None, :, None] * np.stack([-n_true[:, 1], n_true[:, 0]], axis=1)[:, None, :]
+    )
+    noise = rng.normal(0, 0.01, t.shape)
+    pts = pts + noise[None, :, None] * n_true[:, None, :]
+    w = np.ones((2, 40))
+    w[1, ::3] = 0.0
+    pts[1, ::3] = np.nan
+    normal, offset, resid = fit_lines_tls(pts, w)
+    sign = np.sign((normal * n_true).sum(axis=1))
+    np.testing.assert_allclose(normal * sign[:, None], n_true, atol=1e-3)
+    np.testing.assert_allclose(offset * sign, c_true, atol=0.01)
+    # residuals are the signed distances n . p - offset
+    np.testing.assert_allclose(resid[0], (pts[0] @ normal[0]) - offset[0], atol=1e-9)
+    assert np.all(np.isnan(resid[1, ::3]))
+    assert np.abs(resid[w > 0]).max() < 0.05
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.integers(0, 6), min_size=1, max_size=40))
+def test_median_kernel_is_the_median(values):
+    a = np.array(values, dtype=float)
+    buf = np.concatenate([a, [99.0, -99.0]])  # only the first n count
+    assert _median_kernel(buf, len(a)) == np.median(a)
+
+
+def test_profile_sampler_is_bilinear_with_replicated_border(rng):
+    img = rng.uniform(0, 255, (40, 50)).astype(np.float32)
+    # positions on OpenCV's 1/32 px grid, where its remap is exact bilinear too
+    s = np.arange(-12, 13) * 0.5
+    for bx, by, nx, ny in [(20.0, 17.0, 0.6, 0.8), (1.0, 30.0, -0.8, 0.6), (48.0, 2.0, 0.0, 1.0)]:
+        out = np.empty(len(s))
+        tot = _sample_profile_kernel(img, img.ravel(), bx, by, nx, ny, s, out)
+        mx = (bx + s * nx).astype(np.float32)[None, :]
+        my = (by + s * ny).astype(np.float32)[None, :]
+        ref = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]
+        np.testing.assert_allclose(out, ref, atol=1e-3)
+        assert tot == pytest.approx(out.sum())
 
 
 def test_centre_line_eq13_and_wrap():
