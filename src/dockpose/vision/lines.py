@@ -314,80 +314,48 @@ def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
 
 
 @njit(cache=True, nogil=True, inline="always")  # per profile: no call
-def _bilinear_kernel(image, x, y):
-    """Bilinear grey level of ``image`` (h, w) at pixel ``(x, y)``, border replicated."""
-    h, w = image.shape
-    # beyond one pixel outside, every neighbour is the border pixel anyway
-    x = min(max(x, -1.0), float(w))
-    y = min(max(y, -1.0), float(h))
-    xf = np.floor(x)
-    yf = np.floor(y)
-    fx = x - xf
-    fy = y - yf
-    ix = int(xf)
-    iy = int(yf)
-    x0 = min(max(ix, 0), w - 1)
-    x1 = min(max(ix + 1, 0), w - 1)
-    y0 = min(max(iy, 0), h - 1)
-    y1 = min(max(iy + 1, 0), h - 1)
-    a = np.float64(image[y0, x0])
-    b = np.float64(image[y0, x1])
-    c = np.float64(image[y1, x0])
-    d = np.float64(image[y1, x1])
-    top = a + fx * (b - a)
-    return top + fy * (c + fx * (d - c) - top)
-
-
-@njit(cache=True, nogil=True, inline="always")  # per profile: no call
 def _sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
     """Bilinear samples of ``image`` at ``(bx, by) + s[i] (nx, ny)`` into ``out``; their sum.
 
-    ``s`` (P,) is evenly spaced; ``flat`` is the C-contiguous image raveled.  A
-    profile clear of the last row and column (the usual case) is sampled without
-    clamping, stepping along the profile.
+    ``image`` (h, w), h, w >= 2; ``flat`` is the C-contiguous image raveled; ``s``
+    (P,) is evenly spaced.  The border is replicated: positions are clamped to
+    ``[0, w - 1 - 1e-9] x [0, h - 1 - 1e-9]`` (the same as OpenCV's
+    ``BORDER_REPLICATE`` up to a weight of 1e-9 on the last row or column's
+    neighbour), so that one branch-free loop serves every profile; NaN positions
+    give the pixel (0, 0).
     """
     h, w = image.shape
     P = s.shape[0]
-    xa = bx + s[0] * nx
-    ya = by + s[0] * ny
-    xb = bx + s[P - 1] * nx
-    yb = by + s[P - 1] * ny
+    x_lim = w - 1.0 - 1e-9
+    y_lim = h - 1.0 - 1e-9
+    x = bx + s[0] * nx
+    y = by + s[0] * ny
+    dx = (s[P - 1] - s[0]) / max(P - 1, 1) * nx
+    dy = (s[P - 1] - s[0]) / max(P - 1, 1) * ny
+    # unsigned offsets: no negative-index wraparound in the compiled loads
+    w_u = np.uint64(w)
+    one = np.uint64(1)
     tot = 0.0
-    if (
-        min(xa, xb) >= 0.0
-        and max(xa, xb) < w - 1.0 - 1e-6
-        and min(ya, yb) >= 0.0
-        and max(ya, yb) < h - 1.0 - 1e-6
-    ):
-        # both bilinear neighbours inside: floor = int(), no clamping; unsigned
-        # offsets (no negative-index wraparound in the compiled loads)
-        dx = (s[1] - s[0]) * nx
-        dy = (s[1] - s[0]) * ny
-        x = xa
-        y = ya
-        w_u = np.uint64(w)
-        one = np.uint64(1)
-        for i in range(P):
-            ix = int(x)
-            iy = int(y)
-            fx = x - ix
-            fy = y - iy
-            o = np.uint64(iy * w + ix)
-            v00 = np.float64(flat[o])
-            v01 = np.float64(flat[o + one])
-            v10 = np.float64(flat[o + w_u])
-            v11 = np.float64(flat[o + w_u + one])
-            top = v00 + fx * (v01 - v00)
-            v = top + fy * (v10 + fx * (v11 - v10) - top)
-            out[i] = v
-            tot += v
-            x += dx
-            y += dy
-    else:
-        for i in range(P):
-            v = _bilinear_kernel(image, bx + s[i] * nx, by + s[i] * ny)
-            out[i] = v
-            tot += v
+    for i in range(P):
+        xc = x if x > 0.0 else 0.0  # (NaN -> 0)
+        xc = xc if xc < x_lim else x_lim
+        yc = y if y > 0.0 else 0.0
+        yc = yc if yc < y_lim else y_lim
+        ix = int(xc)  # = floor: xc >= 0
+        iy = int(yc)
+        fx = xc - ix
+        fy = yc - iy
+        o = np.uint64(iy * w + ix)
+        v00 = np.float64(flat[o])
+        v01 = np.float64(flat[o + one])
+        v10 = np.float64(flat[o + w_u])
+        v11 = np.float64(flat[o + w_u + one])
+        top = v00 + fx * (v01 - v00)
+        v = top + fy * (v10 + fx * (v11 - v10) - top)
+        out[i] = v
+        tot += v
+        x += dx
+        y += dy
     return tot
 
 
@@ -778,7 +746,7 @@ def refine_edge_lines(
 
     Parameters
     ----------
-    image : ndarray, uint8, uint16, float32 or float64, shape (h, w)
+    image : ndarray, uint8, uint16, float32 or float64, shape (h, w), h, w >= 2
         The grey levels (unfiltered: the filter would shift nothing but costs
         resolution); a ROI or the whole frame, in whose pixel coordinates the
         lines are given.  Sampled by exact bilinear interpolation, the border
@@ -833,6 +801,8 @@ def refine_edge_lines(
     thr = _per_edge(redo_shift_px, E) if adaptive else np.full(E, -1.0)
     if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
         image = image.astype(np.float32)
+    if image.ndim != 2 or min(image.shape) < 2:
+        raise ValueError(f"need a 2-D image of at least 2 x 2 pixels, got {image.shape}")
     fields = _refine_edges_kernel(
         np.ascontiguousarray(image),
         n0,
