@@ -43,7 +43,6 @@ from dockpose.vision.correspond import (
     PredictedPetal,
     match_side_edges,
     mechanism_geometry,
-    predict_petals,
 )
 from dockpose.vision.lines import (
     canny_thresholds,
@@ -59,7 +58,7 @@ from dockpose.vision.roi import (
     DEFAULT_MARGIN_MM,
     PetalROI,
     camera_poses_from_commanded,
-    predict_rois,
+    predict_rois_and_petals,
 )
 from dockpose.vision.track import PetalEdges, track_petal_edges
 from dockpose.vision.vertices import (
@@ -596,14 +595,11 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
     todo = []  # (mechanism index, petal index, pred, roi)
     per_mech = []
     for mi, (mech, M2C) in enumerate(zip(mechanisms, M2C_preds, strict=True)):
-        geom = mechanism_geometry(mech)
-        rois = predict_rois(camera, mech, M2C, params.margin_mm, mech.id)
-        # predicted in the real image (with distortion), where the edges are seen
-        proj = camera.project if camera.has_distortion else None
-        preds = predict_petals(camera.K, geom, M2C, proj)
-        per_mech.append(
-            (np.full((2 * geom.n_petals, 2), np.nan), np.full(2 * geom.n_petals, np.nan), rois)
-        )
+        # one projection for the ROIs and the sides, predicted in the real image
+        # (with distortion), where the edges are seen
+        rois, preds = predict_rois_and_petals(camera, mech, M2C, params.margin_mm, mech.id)
+        n = len(rois)
+        per_mech.append((np.full((2 * n, 2), np.nan), np.full(2 * n, np.nan), rois))
         todo.extend(
             (mi, i, pred, roi)
             for i, (pred, roi) in enumerate(zip(preds, rois, strict=True))
