@@ -234,6 +234,33 @@ def _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy):
     return nx, ny, nx * mx + ny * my, max(ss, 0.0)
 
 
+@njit(cache=True, nogil=True, inline="always")  # per line: no call
+def _moments_kernel(x, y, w, n, x0, y0):
+    """The six weighted sums of :func:`_tls_from_moments_kernel` over ``k < n``.
+
+    Coordinates ``(x[k] - x0, y[k] - y0)``; points with ``w[k] <= 0`` are ignored
+    (their coordinates may be anything, NaN too).
+    """
+    sw = 0.0
+    sx = 0.0
+    sy = 0.0
+    sxx = 0.0
+    sxy = 0.0
+    syy = 0.0
+    for k in range(n):
+        wk = w[k]
+        if wk > 0.0:
+            u = x[k] - x0
+            v = y[k] - y0
+            sw += wk
+            sx += wk * u
+            sy += wk * v
+            sxx += wk * u * u
+            sxy += wk * u * v
+            syy += wk * v * v
+    return sw, sx, sy, sxx, sxy, syy
+
+
 @njit(cache=True, nogil=True)
 def _tls_line_kernel(x, y, w):
     """Weighted TLS line of one point set: x, y, w (K,) -> (nx, ny, offset, mx, my).
@@ -249,23 +276,7 @@ def _tls_line_kernel(x, y, w):
             x0 = x[k]
             y0 = y[k]
             break
-    sw = 0.0
-    sx = 0.0
-    sy = 0.0
-    sxx = 0.0
-    sxy = 0.0
-    syy = 0.0
-    for k in range(w.shape[0]):
-        wk = w[k]
-        if wk > 0.0:
-            u = x[k] - x0
-            v = y[k] - y0
-            sw += wk
-            sx += wk * u
-            sy += wk * v
-            sxx += wk * u * u
-            sxy += wk * u * v
-            syy += wk * v * v
+    sw, sx, sy, sxx, sxy, syy = _moments_kernel(x, y, w, w.shape[0], x0, y0)
     nx, ny, off, _ = _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy)
     sw = sw if sw > 0.0 else 1.0
     return nx, ny, off + nx * x0 + ny * y0, x0 + sx / sw, y0 + sy / sw
@@ -558,45 +569,17 @@ def _refine_batch_kernel(
             # drop the profiles of low contrast (below a quarter of the median);
             # TLS fit of the others (coordinates relative to the anchor)
             typical = _median_kernel(absc, nv)
-            sw = 0.0
-            sx = 0.0
-            sy = 0.0
-            sxx = 0.0
-            sxy = 0.0
-            syy = 0.0
             for k in range(nv):
                 good[k] = good[k] and abs(con[k]) > 0.25 * typical
-                if good[k]:
-                    u = px[k] - ax
-                    v = py[k] - ay
-                    sw += 1.0
-                    sx += u
-                    sy += v
-                    sxx += u * u
-                    sxy += u * v
-                    syy += v * v
+                wts[k] = 1.0 if good[k] else 0.0
+            sw, sx, sy, sxx, sxy, syy = _moments_kernel(px, py, wts, nv, ax, ay)
             fnx, fny, off, ss = _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy)
             # one rejection round at reject_sigma x RMS (at least 0.05 px), refit
             lim = reject_sigma * max(np.sqrt(ss / max(sw, 1.0)), 0.05)
-            sw = 0.0
-            sx = 0.0
-            sy = 0.0
-            sxx = 0.0
-            sxy = 0.0
-            syy = 0.0
             for k in range(nv):
-                wts[k] = 0.0
-                if good[k]:
-                    u = px[k] - ax
-                    v = py[k] - ay
-                    if abs(fnx * u + fny * v - off) <= lim:
-                        wts[k] = 1.0
-                        sw += 1.0
-                        sx += u
-                        sy += v
-                        sxx += u * u
-                        sxy += u * v
-                        syy += v * v
+                near = abs(fnx * (px[k] - ax) + fny * (py[k] - ay) - off) <= lim
+                wts[k] = 1.0 if good[k] and near else 0.0
+            sw, sx, sy, sxx, sxy, syy = _moments_kernel(px, py, wts, nv, ax, ay)
             fnx, fny, off, ss = _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy)
             fc = off + fnx * ax + fny * ay
             cnt = sw
