@@ -12,7 +12,6 @@ from dockpose.geometry.transforms import Pose
 from dockpose.vision.correspond import bar_edges_mm, ideal_px_from_camera_mm, line_through
 from dockpose.vision.lines import (
     _median_kernel,
-    _sample_profile_kernel,
     canny_edges,
     canny_thresholds,
     fit_lines_tls,
@@ -20,6 +19,7 @@ from dockpose.vision.lines import (
     hough_lines_in_range,
     median_filtered,
     refine_edge_lines,
+    sample_profile_kernel,
 )
 from dockpose.vision.mechanism import Petal
 from dockpose.vision.vertices import (
@@ -247,7 +247,7 @@ def test_profile_sampler_is_bilinear_with_replicated_border(rng):
     s = np.arange(-12, 13) * 0.5
     for bx, by, nx, ny in [(20.0, 17.0, 0.6, 0.8), (1.0, 30.0, -0.8, 0.6), (48.0, 2.0, 0.0, 1.0)]:
         out = np.empty(len(s))
-        tot = _sample_profile_kernel(img, img.ravel(), bx, by, nx, ny, s, out)
+        tot = sample_profile_kernel(img, img.ravel(), bx, by, nx, ny, s, out)
         mx = (bx + s * nx).astype(np.float32)[None, :]
         my = (by + s * ny).astype(np.float32)[None, :]
         ref = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0]

@@ -25,7 +25,7 @@ FOCAL_MM = 8.0  # paper 001: lens focal length
 
 _IDENTITY_R = np.eye(3)
 _ZERO_T_MM = np.zeros(3)
-_NO_DIST = np.zeros(5)
+NO_DISTORTION = np.zeros(5)
 
 
 @njit(cache=True, nogil=True)
@@ -49,7 +49,7 @@ def _pixels_from_normalized_kernel(xy, K, dist, uv_out):
 
 
 @njit(cache=True, nogil=True)
-def _project_point(R, t_mm, K, dist, a, b, c, nan_behind):
+def project_point_kernel(R, t_mm, K, dist, a, b, c, nan_behind):
     """Map one point by ``R x + t`` and project it -> ``(u, v, z)``, px and mm.
 
     ``u, v`` are NaN when ``z == 0`` (or NaN), and for ``z < 0`` with ``nan_behind``.
@@ -64,10 +64,15 @@ def _project_point(R, t_mm, K, dist, a, b, c, nan_behind):
 
 
 @njit(cache=True, nogil=True)
-def _project_kernel(x_mm, R, t_mm, K, dist, nan_behind, uv_out, z_out):
-    """:func:`_project_point` of every row of ``x_mm`` (N, 3) into ``uv_out`` (N, 2), ``z_out``."""
+def project_kernel(x_mm, R, t_mm, K, dist, nan_behind, uv_out, z_out):
+    """:func:`project_point_kernel` of every row of ``x_mm`` (N, 3).
+
+    Into ``uv_out`` (N, 2) px and ``z_out`` (N,) mm.
+    """
     for i in range(x_mm.shape[0]):
-        u, v, z = _project_point(R, t_mm, K, dist, x_mm[i, 0], x_mm[i, 1], x_mm[i, 2], nan_behind)
+        u, v, z = project_point_kernel(
+            R, t_mm, K, dist, x_mm[i, 0], x_mm[i, 1], x_mm[i, 2], nan_behind
+        )
         uv_out[i, 0] = u
         uv_out[i, 1] = v
         z_out[i] = z
@@ -106,9 +111,9 @@ def project_points_px(
     R, t = (_IDENTITY_R, _ZERO_T_MM) if X2C is None else (X2C.R, X2C.t_mm)
     uv = np.empty((x.shape[0], 2))
     z = np.empty(x.shape[0])
-    d = _NO_DIST if dist is None else np.ascontiguousarray(dist, dtype=float)
+    d = NO_DISTORTION if dist is None else np.ascontiguousarray(dist, dtype=float)
     R, t, K = np.ascontiguousarray(R), np.ascontiguousarray(t), np.ascontiguousarray(K)
-    _project_kernel(x, R, t, K, d, bool(nan_behind), uv, z)
+    project_kernel(x, R, t, K, d, bool(nan_behind), uv, z)
     return uv, z
 
 

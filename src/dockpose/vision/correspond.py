@@ -105,7 +105,7 @@ def ideal_px_from_camera_mm(K: np.ndarray, x_C_mm) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _line_through(a_u, a_v, b_u, b_v):
+def line_through_kernel(a_u, a_v, b_u, b_v):
     """``(theta, rho)`` of the line through image points a and b, ``theta`` in [0, pi)."""
     theta = np.arctan2(b_u - a_u, -(b_v - a_v)) % np.pi  # normal is perpendicular to b - a
     return theta, np.cos(theta) * a_u + np.sin(theta) * a_v
@@ -113,16 +113,19 @@ def _line_through(a_u, a_v, b_u, b_v):
 
 @njit(cache=True, nogil=True)
 def _lines_through_kernel(a, b, theta_out, rho_out):
-    """:func:`_line_through` of rows of ``a``, ``b`` (N, 2) into ``theta_out``, ``rho_out`` (N,)."""
+    """:func:`line_through_kernel` of rows of ``a``, ``b`` (N, 2).
+
+    Into ``theta_out``, ``rho_out`` (N,).
+    """
     for i in range(a.shape[0]):
-        theta_out[i], rho_out[i] = _line_through(a[i, 0], a[i, 1], b[i, 0], b[i, 1])
+        theta_out[i], rho_out[i] = line_through_kernel(a[i, 0], a[i, 1], b[i, 0], b[i, 1])
 
 
 def line_through(a, b) -> tuple[float, float]:
     """``(theta, rho)`` of the line through image points a and b, ``theta`` in [0, pi)."""
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
-    theta, rho = _line_through(float(a[0]), float(a[1]), float(b[0]), float(b[1]))
+    theta, rho = line_through_kernel(float(a[0]), float(a[1]), float(b[0]), float(b[1]))
     return float(theta), float(rho)
 
 
@@ -218,7 +221,7 @@ def lines_through(a, b) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def _predict_kernel(pts, edge_px, ends_out, theta_out, rho_out, half_out, length_out):
+def predict_sides_kernel(pts, edge_px, ends_out, theta_out, rho_out, half_out, length_out):
     """Side lines of every petal from its projected points.
 
     ``pts`` (n, 4, 2) outline px, ``edge_px`` (n, 3, 2, 2, 2) edge ends px; fills
@@ -230,7 +233,7 @@ def _predict_kernel(pts, edge_px, ends_out, theta_out, rho_out, half_out, length
                 ends_out[i, k, e, 0] = pts[i, k + e, 0]
                 ends_out[i, k, e, 1] = pts[i, k + e, 1]
             au, av, bu, bv = pts[i, k, 0], pts[i, k, 1], pts[i, k + 1, 0], pts[i, k + 1, 1]
-            theta_out[i, k], rho_out[i, k] = _line_through(au, av, bu, bv)
+            theta_out[i, k], rho_out[i, k] = line_through_kernel(au, av, bu, bv)
             length_out[i, k] = np.sqrt((bu - au) * (bu - au) + (bv - av) * (bv - av))
             # bar width at the side's midpoint: between the mid points of its two edges
             du = (edge_px[i, k, 1, 0, 0] + edge_px[i, k, 1, 1, 0]) / 2.0
@@ -260,12 +263,14 @@ def predicted_petals_from_px(uv_px: np.ndarray, n_petals: int) -> list[Predicted
     uv = np.ascontiguousarray(uv_px, dtype=float).reshape(16 * n, 2)
     ends = np.empty((n, 3, 2, 2))
     lines = np.empty((4, n, 3))
-    _predict_kernel(uv[: 4 * n].reshape(n, 4, 2), uv[4 * n :].reshape(n, 3, 2, 2, 2), ends, *lines)
-    return _petals_from_arrays(uv, ends, lines)
+    predict_sides_kernel(
+        uv[: 4 * n].reshape(n, 4, 2), uv[4 * n :].reshape(n, 3, 2, 2, 2), ends, *lines
+    )
+    return petals_from_arrays(uv, ends, lines)
 
 
-def _petals_from_arrays(uv, ends, lines) -> list[PredictedPetal]:
-    """:class:`PredictedPetal` views of ``uv`` (16 n, 2) and :func:`_predict_kernel`'s outputs.
+def petals_from_arrays(uv, ends, lines) -> list[PredictedPetal]:
+    """:class:`PredictedPetal` views of ``uv`` (16 n, 2) and :func:`predict_sides_kernel`'s outputs.
 
     ``lines`` is ``(theta, rho, half_width, length)``, shape (4, n, 3).
     """

@@ -262,7 +262,7 @@ def _moments_kernel(x, y, w, n, x0, y0):
 
 
 @njit(cache=True, nogil=True)
-def _tls_line_kernel(x, y, w):
+def tls_line_kernel(x, y, w):
     """Weighted TLS line of one point set: x, y, w (K,) -> (nx, ny, offset, mx, my).
 
     Points with ``w <= 0`` are ignored (their coordinates may be anything, NaN too);
@@ -284,9 +284,9 @@ def _tls_line_kernel(x, y, w):
 
 @njit(cache=True, nogil=True)
 def _fit_lines_tls_kernel(pts, w, normal_out, offset_out, resid_out):
-    """:func:`_tls_line_kernel` of every point set of ``pts`` (E, K, 2), ``w`` (E, K)."""
+    """:func:`tls_line_kernel` of every point set of ``pts`` (E, K, 2), ``w`` (E, K)."""
     for e in range(pts.shape[0]):
-        nx, ny, off, mx, my = _tls_line_kernel(pts[e, :, 0], pts[e, :, 1], w[e])
+        nx, ny, off, mx, my = tls_line_kernel(pts[e, :, 0], pts[e, :, 1], w[e])
         normal_out[e, 0] = nx
         normal_out[e, 1] = ny
         offset_out[e] = off
@@ -325,7 +325,7 @@ def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
 
 
 @njit(cache=True, nogil=True, inline="always")  # per profile: no call
-def _sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
+def sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
     """Bilinear samples of ``image`` at ``(bx, by) + s[i] (nx, ny)`` into ``out``; their sum.
 
     ``image`` (h, w), h, w >= 2; ``flat`` is the C-contiguous image raveled; ``s``
@@ -534,7 +534,7 @@ def _refine_batch_kernel(
                 t = -0.5 * length[b] + j
                 bx = ax - t * ny
                 by = ay + t * nx
-                tot = _sample_profile_kernel(image, flat, bx, by, nx, ny, s, prof)
+                tot = sample_profile_kernel(image, flat, bx, by, nx, ny, s, prof)
                 # a profile is a straight segment: inside when both its ends are
                 xa = bx + s[0] * nx
                 xb = bx + s_end * nx

@@ -62,11 +62,11 @@ from dockpose.vision.roi import (
 )
 from dockpose.vision.track import PetalEdges, track_petal_edges
 from dockpose.vision.vertices import (
-    _centre_line,
-    _intersect,
     centre_line,
     centre_line_bias_all_px,
+    centre_line_kernel,
     intersect,
+    intersect_kernel,
     vertices_from_centre_lines,
 )
 
@@ -705,11 +705,13 @@ def _petal_vertices_kernel(
             # eq. 13 about the origin
             ta = np.arctan2(normal[a, 1], normal[a, 0])
             tb = np.arctan2(normal[b, 1], normal[b, 0])
-            tm[k], rm[k] = _centre_line(ta, offset[a], tb, offset[b], ou, ov)
+            tm[k], rm[k] = centre_line_kernel(ta, offset[a], tb, offset[b], ou, ov)
             sl[k] = 0.5 * np.hypot(sigma[a], sigma[b])
         for j in range(2):  # vertex j between sides j and j + 1 (eq. 15-16)
             if ok[j] and ok[j + 1]:
-                verts[m, j, 0], verts[m, j, 1] = _intersect(tm[j], rm[j], tm[j + 1], rm[j + 1])
+                verts[m, j, 0], verts[m, j, 1] = intersect_kernel(
+                    tm[j], rm[j], tm[j + 1], rm[j + 1]
+                )
                 s_a = max(abs(np.sin(tm[j] - tm[j + 1])), 0.1)
                 sig[m, j] = np.hypot(sl[j], sl[j + 1]) / s_a
             else:

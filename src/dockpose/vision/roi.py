@@ -33,12 +33,12 @@ import numpy as np
 from numba import njit
 
 from dockpose.geometry.transforms import Pose
-from dockpose.vision.camera import _NO_DIST, _project_kernel, project_points_px
+from dockpose.vision.camera import NO_DISTORTION, project_kernel, project_points_px
 from dockpose.vision.correspond import (
     PredictedPetal,
-    _petals_from_arrays,
-    _predict_kernel,
     mechanism_geometry,
+    petals_from_arrays,
+    predict_sides_kernel,
 )
 
 DEFAULT_MARGIN_MM = 12.0
@@ -251,14 +251,16 @@ def _rois_and_petals_kernel(
 ):
     """Project ``MechanismGeometry.points_mm`` (17 n, 3) once, then the ROIs and the sides.
 
-    Arguments as :func:`dockpose.vision.camera._project_kernel`, :func:`_roi_kernel`
-    and :func:`dockpose.vision.correspond._predict_kernel` (``out_lines`` (4, n, 3)
+    Arguments as :func:`dockpose.vision.camera.project_kernel`, :func:`_roi_kernel`
+    and :func:`dockpose.vision.correspond.predict_sides_kernel` (``out_lines`` (4, n, 3)
     holds its ``theta, rho, half_width, length``).
     """
-    _project_kernel(points_mm, R, t_mm, K, dist, nan_behind, uv, z)
+    project_kernel(points_mm, R, t_mm, K, dist, nan_behind, uv, z)
     pts = uv[n : 5 * n].reshape(n, 4, 2)
     edge_px = uv[5 * n :].reshape(n, 3, 2, 2, 2)
-    _predict_kernel(pts, edge_px, out_ends, out_lines[0], out_lines[1], out_lines[2], out_lines[3])
+    predict_sides_kernel(
+        pts, edge_px, out_ends, out_lines[0], out_lines[1], out_lines[2], out_lines[3]
+    )
     _roi_kernel(
         uv[: 5 * n],
         z[: 5 * n],
@@ -361,7 +363,7 @@ def predict_rois_and_petals(
     ends = np.empty((n, 3, 2, 2))
     lines = np.empty((4, n, 3))
     R, t = np.ascontiguousarray(M2C.R), np.ascontiguousarray(M2C.t_mm)
-    dist = camera.dist if distorted else _NO_DIST
+    dist = camera.dist if distorted else NO_DISTORTION
     _rois_and_petals_kernel(
         geom.points_mm,
         R,
@@ -378,4 +380,4 @@ def predict_rois_and_petals(
     )
     label = _mechanism_label(mechanism, mechanism_id)
     rois = _roi_list(geom, uv, side_depth, box, flags, label)
-    return rois, _petals_from_arrays(uv[n:], ends, lines)
+    return rois, petals_from_arrays(uv[n:], ends, lines)

@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit
 
 from dockpose.vision.correspond import DEFAULT_ANGLE_TOL_RAD
-from dockpose.vision.lines import _sample_profile_kernel, _tls_line_kernel
+from dockpose.vision.lines import sample_profile_kernel, tls_line_kernel
 
 
 @dataclass
@@ -125,7 +125,7 @@ def _track_bars_kernel(
             # samples s = -R..R by the sub-pixel fit's bilinear sampler (exact
             # float bilinear, border replicated)
             prof = np.empty(2 * R + 1)
-            _sample_profile_kernel(
+            sample_profile_kernel(
                 img, flat, ox, oy, nx, ny, s_grid[r_max - R : r_max + R + 1], prof
             )
             # smoothed derivative g[i] = p[i+1] + p[i+2] - p[i-1] - p[i-2]
@@ -156,11 +156,11 @@ def _track_bars_kernel(
         for k in range(K):
             agree = _sign(r_best[k]) == pol and strength[k] > 0.3 * typical and typical > 0
             wts[k] = 1.0 if agree else 0.0
-        fx, fy, fc, mx, my = _tls_line_kernel(qx, qy, wts)
+        fx, fy, fc, mx, my = tls_line_kernel(qx, qy, wts)
         for k in range(K):
             if abs((qx[k] - mx) * fx + (qy[k] - my) * fy) > 2.0:
                 wts[k] = 0.0
-        fx, fy, fc, mx, my = _tls_line_kernel(qx, qy, wts)
+        fx, fy, fc, mx, my = tls_line_kernel(qx, qy, wts)
         support = wts.sum() / K
         if fx * nx + fy * ny < 0:
             fx, fy, fc = -fx, -fy, -fc

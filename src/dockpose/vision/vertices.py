@@ -11,8 +11,9 @@ the bar's 3-D centre line when the bar is tilted to the line of sight.
 estimate, so the measurement can subtract it and solve again (one iteration).
 
 The line algebra is written once, as small compiled functions
-(``_align_line``, ``_centre_line``, ``_intersect``) that both the numpy-facing
-functions here and the per-frame bias kernel call.
+(``_align_line``, ``centre_line_kernel``, ``intersect_kernel``) that the
+numpy-facing functions here, the per-frame bias kernel and the vertex kernel of
+:mod:`dockpose.vision.measure` call.
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ import numpy as np
 from numba import njit
 
 from dockpose.geometry.transforms import Pose
-from dockpose.vision.camera import _NO_DIST, _project_point
-from dockpose.vision.correspond import _line_through, geometry_from_petals
+from dockpose.vision.camera import NO_DISTORTION, project_point_kernel
+from dockpose.vision.correspond import geometry_from_petals, line_through_kernel
 
 _PARALLEL_DET = 1e-9
 """Lines whose ``|sin(theta_1 - theta_2)|`` is below this do not intersect (NaN)."""
@@ -37,7 +38,7 @@ def _align_line(theta, rho, ref_theta):
 
 
 @njit(cache=True, nogil=True)
-def _centre_line(ta, ra, tb, rb, ou, ov):
+def centre_line_kernel(ta, ra, tb, rb, ou, ov):
     """:func:`centre_line` on floats: edges ``(ta, ra)``, ``(tb, rb)``, origin ``(ou, ov)``."""
     tb, rb = _align_line(tb, rb, ta)
     ra = ra - (np.cos(ta) * ou + np.sin(ta) * ov)
@@ -47,7 +48,7 @@ def _centre_line(ta, ra, tb, rb, ou, ov):
 
 
 @njit(cache=True, nogil=True)
-def _intersect(t1, r1, t2, r2):
+def intersect_kernel(t1, r1, t2, r2):
     """:func:`intersect` on floats -> ``(u, v)``; NaN when (nearly) parallel."""
     det = np.cos(t1) * np.sin(t2) - np.sin(t1) * np.cos(t2)
     if abs(det) < _PARALLEL_DET:
@@ -58,10 +59,10 @@ def _intersect(t1, r1, t2, r2):
 
 
 @njit(cache=True, nogil=True)
-def _intersect_kernel(t1, r1, t2, r2, uv_out):
-    """:func:`_intersect` of every element of the (N,) arrays into ``uv_out`` (N, 2)."""
+def _intersect_many_kernel(t1, r1, t2, r2, uv_out):
+    """:func:`intersect_kernel` of every element of the (N,) arrays into ``uv_out`` (N, 2)."""
     for i in range(t1.shape[0]):
-        uv_out[i, 0], uv_out[i, 1] = _intersect(t1[i], r1[i], t2[i], r2[i])
+        uv_out[i, 0], uv_out[i, 1] = intersect_kernel(t1[i], r1[i], t2[i], r2[i])
 
 
 def align_line(theta, rho, ref_theta):
@@ -88,7 +89,7 @@ def centre_line(edge_a, edge_b, origin_px=(0.0, 0.0)) -> tuple[float, float]:
     (theta_rad, rho_px)
         In the input's coordinates (origin (0, 0)).
     """
-    return _centre_line(
+    return centre_line_kernel(
         float(edge_a[0]),
         float(edge_a[1]),
         float(edge_b[0]),
@@ -103,7 +104,7 @@ def intersect(line_1, line_2) -> np.ndarray:
 
     Returns NaNs when the lines are (nearly) parallel.
     """
-    u, v = _intersect(float(line_1[0]), float(line_1[1]), float(line_2[0]), float(line_2[1]))
+    u, v = intersect_kernel(float(line_1[0]), float(line_1[1]), float(line_2[0]), float(line_2[1]))
     return np.array([u, v])
 
 
@@ -149,7 +150,7 @@ def intersect_many(t1, r1, t2, r2) -> np.ndarray:
     shape = t1.shape
     flat = [np.ascontiguousarray(a).reshape(-1) for a in (t1, r1, t2, r2)]
     out = np.empty((len(flat[0]), 2))
-    _intersect_kernel(*flat, out)
+    _intersect_many_kernel(*flat, out)
     return out.reshape(shape + (2,))
 
 
@@ -170,17 +171,17 @@ def _centre_line_bias_kernel(edges_mm, vertices_mm, R, t_mm, K, origins_px, dist
             th0 = rh0 = th1 = rh1 = 0.0
             for e in range(2):
                 p, q = edges_mm[i, k, e, 0], edges_mm[i, k, e, 1]
-                au, av, _ = _project_point(R, t_mm, K, dist, p[0], p[1], p[2], False)
-                bu, bv, _ = _project_point(R, t_mm, K, dist, q[0], q[1], q[2], False)
+                au, av, _ = project_point_kernel(R, t_mm, K, dist, p[0], p[1], p[2], False)
+                bu, bv, _ = project_point_kernel(R, t_mm, K, dist, q[0], q[1], q[2], False)
                 if e == 0:
-                    th0, rh0 = _line_through(au, av, bu, bv)
+                    th0, rh0 = line_through_kernel(au, av, bu, bv)
                 else:
-                    th1, rh1 = _line_through(au, av, bu, bv)
-            tc[k], rc[k] = _centre_line(th0, rh0, th1, rh1, ou, ov)
+                    th1, rh1 = line_through_kernel(au, av, bu, bv)
+            tc[k], rc[k] = centre_line_kernel(th0, rh0, th1, rh1, ou, ov)
         for j in range(2):
-            u, v = _intersect(tc[j], rc[j], tc[j + 1], rc[j + 1])
+            u, v = intersect_kernel(tc[j], rc[j], tc[j + 1], rc[j + 1])
             x = vertices_mm[2 * i + j]
-            tu, tv, _ = _project_point(R, t_mm, K, dist, x[0], x[1], x[2], False)
+            tu, tv, _ = project_point_kernel(R, t_mm, K, dist, x[0], x[1], x[2], False)
             out[2 * i + j, 0] = u - tu
             out[2 * i + j, 1] = v - tv
 
@@ -216,7 +217,7 @@ def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose, origins_px=None) -> 
         np.ascontiguousarray(M2C.t_mm),
         np.ascontiguousarray(K, dtype=float),
         o,
-        _NO_DIST,
+        NO_DISTORTION,
         out,
     )
     return out
