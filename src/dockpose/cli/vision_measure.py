@@ -48,15 +48,18 @@ def run_measure(camera_path, active_path, passive_path, frames_path, out_path, p
         from rich.progress import Progress
 
         with Progress(transient=True) as bar:
-            task = bar.add_task("measuring", total=len(frames))
+            # numba compiles the kernels on their first use on a machine (then
+            # loads them from its cache in about a second): say so while it runs
+            task = bar.add_task(
+                "measuring (a first run on a machine compiles the kernels: about a minute)",
+                total=len(frames),
+            )
+
+            def advance(n):
+                bar.update(task, advance=n, description="measuring")
+
             results = measure_frames(
-                frames,
-                camera,
-                active,
-                passive,
-                load,
-                params,
-                progress=lambda n: bar.advance(task, n),
+                frames, camera, active, passive, load, params, progress=advance
             )
     else:
         results = measure_frames(frames, camera, active, passive, load, params)
