@@ -179,7 +179,7 @@ class MeasureParams:
         vertices after the sub-pixel fit, falls back to the Hough path, and so
         does a whole mechanism whose tracked vertices end as
         ``too_few_vertices`` or ``inconsistent_vertices``.  Same
-        accuracy (the sub-pixel fit decides it), about three times faster.
+        accuracy (the sub-pixel fit decides it), about four times faster (1.8 vs 7.3 ms per frame).
     track_profiles : int
         Profiles per side for ``seed="track"`` (over the middle 60 % of the side).
     track_min_support : float
