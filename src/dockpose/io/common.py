@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -216,6 +216,48 @@ def csv_rows(path) -> Iterator[tuple[int, list[str]]]:
                 yield reader.line_num, [f.strip() for f in fields]
         except csv.Error as exc:
             raise InputError(f"CSV error: {exc}", source=str(path), line=reader.line_num) from None
+
+
+def csv_header(rows: Iterator[tuple[int, list[str]]], source, required: Sequence[str]):
+    """Take the header row of :func:`csv_rows` and index its columns.
+
+    Parameters
+    ----------
+    rows : iterator of (line, fields)
+        From :func:`csv_rows`; the header is consumed.
+    source : str
+        File name for the errors.
+    required : sequence of str
+        Columns that must be present.
+
+    Returns
+    -------
+    line : int
+        Line number of the header.
+    header : list of str
+        Column names (a UTF-8 byte-order mark removed).
+    index : dict of str -> int
+        Column position of each name.
+
+    Raises
+    ------
+    InputError
+        Empty file, duplicate column, or missing required column.
+    """
+    try:
+        line, header = next(rows)
+    except StopIteration:
+        raise InputError("empty file (no header)", source=str(source)) from None
+    header = [h.lstrip("\ufeff") for h in header]
+    index: dict[str, int] = {}
+    for i, name in enumerate(header):
+        if name in index:
+            raise InputError(f"duplicate column '{name}' in header", source=str(source), line=line)
+        index[name] = i
+    for name in required:
+        if name not in index:
+            raise InputError(f"missing column '{name}'", source=str(source), line=line, key=name)
+    return line, header, index
 
 
 def parse_float_field(text: str, source, line: int, column: str, allow_empty: bool = False):

@@ -24,7 +24,7 @@ import csv
 import numpy as np
 
 from dockpose.errors import InputError
-from dockpose.io.common import csv_rows, format_fixed, open_text, parse_float_field
+from dockpose.io.common import csv_header, csv_rows, format_fixed, open_text, parse_float_field
 from dockpose.wmps.body_calibration import TrackerData
 
 
@@ -68,14 +68,7 @@ def read_tracker_csv(path) -> TrackerData:
     """
     src = str(path)
     rows = csv_rows(path)
-    try:
-        line, header = next(rows)
-    except StopIteration:
-        raise InputError("empty file, expected a header row", source=src) from None
-    col = {name: j for j, name in enumerate(header)}
-    for name in TRACKER_COLUMNS:
-        if name not in col:
-            raise InputError(f"missing column '{name}'", source=src, line=line, key=name)
+    line, header, col = csv_header(rows, src, TRACKER_COLUMNS)
     has_sigma = "sigma_mm" in col
     st_ids: dict[str, int] = {}
     rc_ids: dict[str, int] = {}

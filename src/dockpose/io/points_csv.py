@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dockpose.errors import InputError
-from dockpose.io.common import csv_rows, format_fixed, open_text, parse_float_field
+from dockpose.io.common import csv_header, csv_rows, format_fixed, open_text, parse_float_field
 
 POINT_COLUMNS = (
     "time_s",
@@ -129,19 +129,7 @@ def read_points_csv(path) -> PointsTable:
     """
     source = str(path)
     rows = csv_rows(path)
-    try:
-        _, header = next(rows)
-    except StopIteration:
-        raise InputError("empty file (no header)", source=source) from None
-    header = [h.lstrip("\ufeff") for h in header]
-    index: dict[str, int] = {}
-    for i, name in enumerate(header):
-        if name in index:
-            raise InputError(f"duplicate column '{name}' in header", source=source, line=1)
-        index[name] = i
-    for name in POINT_COLUMNS:
-        if name not in index:
-            raise InputError(f"missing column '{name}'", source=source, line=1, key=name)
+    _, header, index = csv_header(rows, source, POINT_COLUMNS)
     times, rx, nums, npl, ntx, status = [], [], [], [], [], []
     num_cols = POINT_COLUMNS[2:9]
     for line, fields in rows:

@@ -17,7 +17,7 @@ import numpy as np
 
 from dockpose.errors import InputError
 from dockpose.geometry.series import PoseSeries
-from dockpose.io.common import csv_rows, format_fixed, open_text, parse_float_field
+from dockpose.io.common import csv_header, csv_rows, format_fixed, open_text, parse_float_field
 
 POSE_COLUMNS = ("time_s", "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg")
 STATUS_OK = "ok"
@@ -60,28 +60,11 @@ class PosesTable:
         return np.array([s == STATUS_OK for s in self.status], dtype=bool)
 
 
-def _header_index(header: list[str], source: str, required: Sequence[str]) -> dict[str, int]:
-    index = {}
-    for i, name in enumerate(header):
-        if name in index:
-            raise InputError(f"duplicate column '{name}' in header", source=source, line=1)
-        index[name] = i
-    for name in required:
-        if name not in index:
-            raise InputError(f"missing column '{name}'", source=source, line=1, key=name)
-    return index
-
-
 def _read_table(path, required: Sequence[str]):
     """(header, index, rows) of a pose CSV; rows are (line, fields) with the right field count."""
     source = str(path)
     rows = csv_rows(path)
-    try:
-        header_line, header = next(rows)
-    except StopIteration:
-        raise InputError("empty file (no header)", source=source) from None
-    header = [h.lstrip("\ufeff") for h in header]
-    index = _header_index(header, source, required)
+    header_line, header, index = csv_header(rows, source, required)
     body = []
     for line, fields in rows:
         if len(fields) != len(header):
