@@ -169,8 +169,10 @@ def test_blank_frame_is_reported_not_solved():
     A2A, P2A = _case()
     m = measure_frame(np.zeros((CAM.height, CAM.width), np.uint8), CAM, ACT, PAS, A2A, P2A)
     assert m.status == "too_few_vertices_active" and m.P2A is None
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="shape"):
         measure_frame(np.zeros((4, 4, 3), np.uint8), CAM, ACT, PAS, A2A, P2A)
+    with pytest.raises(ValueError, match="dtype bool"):
+        measure_frame(np.zeros((CAM.height, CAM.width), bool), CAM, ACT, PAS, A2A, P2A)
 
 
 def test_batch_and_columns(noise_free_case):

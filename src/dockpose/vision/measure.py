@@ -886,6 +886,8 @@ def measure_frame(
     img = np.asarray(image)
     if img.ndim != 2:
         raise ValueError(f"measure_frame: need a grey-level (H, W) image, got shape {img.shape}")
+    if img.dtype.kind not in "uif":
+        raise ValueError(f"measure_frame: need integer or float grey levels, got dtype {img.dtype}")
     A2C_pred, P2C_pred = camera_poses_from_commanded(camera.A_home2C, A2A_home, P2A_expected)
     timer.lap("roi")
     per_mech = measure_vertices(img, camera, (active, passive), (A2C_pred, P2C_pred), params, timer)
