@@ -142,9 +142,19 @@ def _fail(status: str, n: int) -> PnPResult:
 # Compiled kernels (numba): N is a handful of points, so numpy's per-call overhead
 # would dominate vectorised code; plain loops over floats compile to a few hundred
 # instructions.
+#
+# First-use compile time (a fresh environment, every CI worker) is kept down by:
+# - ``no_cpython_wrapper=True, no_cfunc_wrapper=True`` on the kernels called only
+#   from other kernels (no boxing/unboxing wrapper is generated for them; the ones
+#   the tests call directly keep theirs);
+# - element-wise loops instead of array assignment ``a[i] = b`` (it compiles a
+#   broadcast shape check with a formatted error message: ~4 s) and instead of
+#   ``arr.max()`` / ``arr.min()`` / ``np.isfinite(arr).all()``;
+# - no constant arguments to a kernel where the same kernel is also called with
+#   variables: numba compiles a literal-typed specialisation per constant.
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _rays_kernel(xy):
     """Unit viewing rays ``(u, w, 1) / |(u, w, 1)|`` of normalised points, shape (N, 3)."""
     n = xy.shape[0]
@@ -156,7 +166,7 @@ def _rays_kernel(xy):
     return rays
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _quartics_kernel(P, rays, iL, iR):
     """Quartics ``f_k(x)``, ``x = t_R / t_L``, of the triples ``{L, R, k}`` (eq. 17).
 
@@ -208,7 +218,7 @@ def _quartics_kernel(P, rays, iL, iR):
     return out[:m]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _dF_kernel(Q):
     """``F' = d/dx sum_k f_k^2`` (degree 7, shape (8,)) and ``F''`` (shape (7,)), highest first."""
     F = np.zeros(9)
@@ -232,7 +242,7 @@ def _dF_kernel(Q):
     return g, dg
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _balance_kernel(a):
     """Balance the square matrix ``a`` in place by powers of 2 (a diagonal similarity).
 
@@ -270,7 +280,7 @@ def _balance_kernel(a):
                         a[j, i] *= f
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _hessenberg_eigenvalues_kernel(a):
     """Eigenvalues ``(wr, wi)`` of the upper Hessenberg ``a`` (destroyed); ok flag.
 
@@ -409,7 +419,7 @@ def _hessenberg_eigenvalues_kernel(a):
     return wr, wi, True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _jacobi_svd_kernel(A):
     """One-sided Jacobi SVD of ``A`` (m, k), m >= k: ``(W, V)`` with ``A V = W``.
 
@@ -487,7 +497,10 @@ def _pinv_solve_kernel(A, b, x):
         for i in range(m):
             nrm += W[i, j] * W[i, j]
         sv[j] = nrm**0.5
-    cut = k * 2.220446049250313e-16 * sv.max()
+    sv_max = 0.0
+    for j in range(k):
+        sv_max = max(sv_max, sv[j])
+    cut = k * 2.220446049250313e-16 * sv_max
     x[:] = 0.0
     for j in range(k):
         if not sv[j] > cut:
@@ -501,15 +514,15 @@ def _pinv_solve_kernel(A, b, x):
             x[i] += V[i, j] * f
 
 
-@njit(cache=True, nogil=True)
-def _stable_order(values, descending):
-    """Indices that sort ``values`` (1-D), ties in index order (insertion sort: a few dozen)."""
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _stable_order(values):
+    """Indices that sort ``values`` (1-D) ascending, ties in index order (insertion sort)."""
     n = values.shape[0]
     order = np.empty(n, np.int64)
     for k in range(n):
         j = k
         v = values[k]
-        while j > 0 and (values[order[j - 1]] < v if descending else values[order[j - 1]] > v):
+        while j > 0 and values[order[j - 1]] > v:
             order[j] = order[j - 1]
             j -= 1
         order[j] = k
@@ -541,7 +554,7 @@ def _dF_roots_kernel(g):
     return _hessenberg_eigenvalues_kernel(comp)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _F_at(Q, x):
     """``F(x) = sum_k f_k(x)^2`` from the quartics (no cancellation, never negative)."""
     total = 0.0
@@ -551,7 +564,7 @@ def _F_at(Q, x):
     return total
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _candidate_ratios_kernel(Q, dg, wr, wi):
     """Candidate depth ratios x: positive real roots of F' that are minima of F.
 
@@ -584,7 +597,9 @@ def _candidate_ratios_kernel(Q, dg, wr, wi):
     xs = np.empty(nc)
     if nc == 0:
         return xs
-    F_min = Fs[:nc].min()
+    F_min = np.inf
+    for i in range(nc):
+        F_min = min(F_min, Fs[i])
     nx = 0
     for i in range(nc):
         if Fs[i] > _F_PRUNE * F_min + 1e-20:
@@ -613,7 +628,7 @@ def _candidate_ratios_kernel(Q, dg, wr, wi):
     return xs[:nx]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _completion(ax, ay, az):
     """Columns (a, b, g) of a rotation whose first column is the unit vector a."""
     if abs(ax) <= abs(ay) and abs(ax) <= abs(az):
@@ -627,7 +642,7 @@ def _completion(ax, ay, az):
     return (ax, ay, az), (bx, by, bz), (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _pair_candidates_kernel(P, xy, rays, Bi, iL, iR):
     """Closed-form candidate poses ``O2C`` with the axis pair (L, R) (eq. 17-20).
 
@@ -753,7 +768,9 @@ def _pair_candidates_kernel(P, xy, rays, Bi, iL, iR):
             cost += ex * ex + ey * ey
         if cost < np.inf:
             costs[m] = cost
-            Rs[m] = R
+            for i in range(3):  # (element-wise: an array assignment compiles a shape check)
+                for j in range(3):
+                    Rs[m, i, j] = R[i, j]
             ts[m, 0], ts[m, 1], ts[m, 2] = tx, ty, tz
             m += 1
     return costs[:m], Rs[:m], ts[:m]
@@ -786,7 +803,7 @@ def reprojection_residuals(R, t, points_obj_mm, xy_normalized) -> np.ndarray:
 # --------------------------------------------------------------------------- refinement
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _normal_equations_kernel(R, t, P, xy, H, g):
     """``cost``; fills ``H = J^T J`` (6, 6) and ``g = J^T r`` (6,) for the left perturbation.
 
@@ -825,7 +842,7 @@ def _normal_equations_kernel(R, t, P, xy, H, g):
     return cost
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _cholesky_kernel(A, L):
     """Lower Cholesky factor of the symmetric (6, 6) ``A`` into ``L``; False if not SPD.
 
@@ -847,7 +864,7 @@ def _cholesky_kernel(A, L):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _cholesky_solve(L, b, x):
     """Solve ``L L^T x = b`` in place of ``x``."""
     m = L.shape[0]
@@ -888,7 +905,7 @@ def _exp_so3_kernel(w):
     return E
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _step_kernel(H, g, lam, L, delta):
     """Gauss-Newton / damped step ``(H + lam diag H) delta = -g``; False if unsolvable.
 
@@ -903,10 +920,13 @@ def _step_kernel(H, g, lam, L, delta):
         _cholesky_solve(L, -g, delta)
         return True
     _pinv_solve_kernel(Hd, -g, delta)
-    return np.isfinite(delta).all()
+    for i in range(6):
+        if not np.isfinite(delta[i]):
+            return False
+    return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _refine_kernel(R0, t0, P, xy, lm, max_iter):
     """Gauss-Newton (``lm=False``) or Levenberg-Marquardt on the reprojection error.
 
@@ -976,7 +996,7 @@ def _refine_kernel(R0, t0, P, xy, lm, max_iter):
     return R, t, cost, H, max_iter, False, True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _covariance_kernel(H, var):
     """``var * H^-1`` (6, 6) by Cholesky; all ``inf`` when H is not positive definite."""
     L = np.zeros((6, 6))
@@ -995,7 +1015,7 @@ def _covariance_kernel(H, var):
     return cov
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _pairs_kernel(P, xy):
     """Point pairs by projected length, longest first, and the degeneracy test.
 
@@ -1013,7 +1033,7 @@ def _pairs_kernel(P, xy):
             d2[k] = (xy[j, 0] - xy[i, 0]) ** 2 + (xy[j, 1] - xy[i, 1]) ** 2
             ii[k], jj[k] = i, j
             k += 1
-    order = _stable_order(d2, True)
+    order = _stable_order(-d2)  # longest first
     iL, iR = np.empty(m, np.int64), np.empty(m, np.int64)
     for k in range(m):
         iL[k], iR[k] = ii[order[k]], jj[order[k]]
@@ -1021,7 +1041,7 @@ def _pairs_kernel(P, xy):
     return iL, iR, degenerate
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _collinear_kernel(pts, iL, iR):
     """Whether every point (rows of 2 or 3 coordinates) lies on the line through pts[iL], pts[iR].
 
@@ -1050,7 +1070,7 @@ def _collinear_kernel(pts, iL, iR):
     return True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _inv_sym3(a, b, c, d, e, f):
     """Inverse of the symmetric ``[[a, b, c], [b, d, e], [c, e, f]]``, row-major, shape (9,)."""
     A = d * f - e * e
@@ -1066,7 +1086,7 @@ def _inv_sym3(a, b, c, d, e, f):
 # --------------------------------------------------------------------------- driver
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _finish(R, t, cost, H, iterations, converged, n, var):
     """``(status, R, t, cost, cov, iterations)`` of :func:`_solve_pnp_kernel` for a fit.
 
@@ -1127,7 +1147,7 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
         wR, wt, wcost, wH, wit, wconv, w_has_H = _refine_kernel(R0, t0, P, xy, lm, max_iter)
         have_warm = wconv and w_has_H  # not converged: only the full solve counts
         if have_warm and warm_cost_max >= 0.0 and wcost <= warm_cost_max:
-            return _finish(wR, wt, wcost, wH, wit, True, n, var)
+            return _finish(wR, wt, wcost, wH, wit, wconv, n, var)
 
     rays = _rays_kernel(xy)
     su = sw = suw2 = 0.0
@@ -1148,26 +1168,32 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
             break
     if costs.shape[0] == 0:
         return fail
-    order = _stable_order(costs, False)
+    order = _stable_order(costs)
     b0 = order[0]
     if mode == 0:
         H, g = np.empty((6, 6)), np.empty(6)
-        cost = _normal_equations_kernel(Rs[b0], ts[b0], P, xy, H, g)
-        return _finish(Rs[b0].copy(), ts[b0].copy(), cost, H, 0, True, n, var)
-    # refine the best candidate, and a runner-up whose closed-form cost is close
-    # (the two-fold ambiguity of near-frontal planar targets); keep the best fit
-    R, t, cost, H, it, conv, has_H = _refine_kernel(Rs[b0], ts[b0], P, xy, lm, max_iter)
-    for j in range(1, min(3, order.shape[0])):
-        bj = order[j]
-        if not costs[bj] <= _AMBIGUITY_RATIO * costs[b0] + 1e-24:
-            break
-        R2, t2, cost2, H2, it2, conv2, has_H2 = _refine_kernel(Rs[bj], ts[bj], P, xy, lm, max_iter)
-        if cost2 < cost:
-            R, t, cost, H, it, conv, has_H = R2, t2, cost2, H2, it2, conv2, has_H2
-    if have_warm and wcost < cost:
-        return _finish(wR, wt, wcost, wH, wit, True, n, var)
+        R, t = Rs[b0].copy(), ts[b0].copy()
+        cost = _normal_equations_kernel(R, t, P, xy, H, g)  # finite: as the candidate's
+        it, conv, has_H = 0, True, True
+    else:
+        # refine the best candidate, and a runner-up whose closed-form cost is close
+        # (the two-fold ambiguity of near-frontal planar targets); keep the best fit
+        R, t, cost, H, it, conv, has_H = _refine_kernel(Rs[b0], ts[b0], P, xy, lm, max_iter)
+        for j in range(1, min(3, order.shape[0])):
+            bj = order[j]
+            if not costs[bj] <= _AMBIGUITY_RATIO * costs[b0] + 1e-24:
+                break
+            R2, t2, cost2, H2, it2, conv2, has_H2 = _refine_kernel(
+                Rs[bj], ts[bj], P, xy, lm, max_iter
+            )
+            if cost2 < cost:
+                R, t, cost, H, it, conv, has_H = R2, t2, cost2, H2, it2, conv2, has_H2
+        if have_warm and wcost < cost:
+            R, t, cost, H, it, conv, has_H = wR, wt, wcost, wH, wit, wconv, True
     if not has_H or not cost < np.inf:
         return fail
+    # (one call site with variable arguments: a constant argument would compile a
+    # specialisation of its own)
     return _finish(R, t, cost, H, it, conv, n, var)
 
 
