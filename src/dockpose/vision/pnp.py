@@ -430,7 +430,9 @@ def _jacobi_svd_kernel(A):
     """
     m, k = A.shape
     W = A.copy()
-    V = np.eye(k)
+    V = np.zeros((k, k))  # the identity (np.eye compiles a helper of its own)
+    for j in range(k):
+        V[j, j] = 1.0
     for _ in range(60):
         rotated = False
         for p in range(k - 1):
@@ -643,8 +645,8 @@ def _completion(ax, ay, az):
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _pair_candidates_kernel(P, xy, rays, Bi, iL, iR):
-    """Closed-form candidate poses ``O2C`` with the axis pair (L, R) (eq. 17-20).
+def _pair_candidates_kernel(P, xy, rays, Bi, iL, iR, xs):
+    """Closed-form candidate poses ``O2C`` with the axis pair (L, R) (eq. 18-20).
 
     Parameters
     ----------
@@ -658,6 +660,8 @@ def _pair_candidates_kernel(P, xy, rays, Bi, iL, iR):
         ``(B^T B)^-1`` of the translation columns of eq. 20, row-major.
     iL, iR : int
         The axis pair.
+    xs : ndarray, shape (K,)
+        Candidate depth ratios ``t_R / t_L`` (:func:`_candidate_ratios_kernel`).
 
     Returns
     -------
@@ -668,10 +672,6 @@ def _pair_candidates_kernel(P, xy, rays, Bi, iL, iR):
     ts : ndarray, shape (M, 3), mm
     """
     n = P.shape[0]
-    Q = _quartics_kernel(P, rays, iL, iR)
-    g, dg = _dF_kernel(Q)
-    wr, wi, ok = _dF_roots_kernel(g)
-    xs = _candidate_ratios_kernel(Q, dg, wr, wi) if ok else np.zeros(0)
     nx = xs.shape[0]
     costs, Rs, ts = np.empty(nx), np.empty((nx, 3, 3)), np.empty((nx, 3))
     if nx == 0:
@@ -913,13 +913,15 @@ def _step_kernel(H, g, lam, L, delta):
     least-squares (pseudo-inverse) solution.
     """
     Hd = H.copy()
-    if lam > 0.0:
-        for i in range(6):
+    neg_g = np.empty(6)
+    for i in range(6):
+        neg_g[i] = -g[i]
+        if lam > 0.0:
             Hd[i, i] += lam * H[i, i]
     if _cholesky_kernel(Hd, L):
-        _cholesky_solve(L, -g, delta)
+        _cholesky_solve(L, neg_g, delta)
         return True
-    _pinv_solve_kernel(Hd, -g, delta)
+    _pinv_solve_kernel(Hd, neg_g, delta)
     for i in range(6):
         if not np.isfinite(delta[i]):
             return False
@@ -974,7 +976,9 @@ def _refine_kernel(R0, t0, P, xy, lm, max_iter):
         if it == max_iter:
             break
         R_new = _exp_so3_kernel(delta[:3]) @ R
-        t_new = t + delta[3:]
+        t_new = np.empty(3)
+        for i in range(3):
+            t_new[i] = t[i] + delta[3 + i]
         if lam == 0.0 and predicted <= _RTOL_LAST_STEP * cost:
             # a last, tiny Gauss-Newton step: its linearised outcome is exact to
             # second order, so take it without another evaluation (H from here)
@@ -1025,15 +1029,15 @@ def _pairs_kernel(P, xy):
     """
     n = P.shape[0]
     m = n * (n - 1) // 2
-    d2 = np.empty(m)
+    neg_d2 = np.empty(m)  # minus the squared projected lengths: ascending = longest first
     ii, jj = np.empty(m, np.int64), np.empty(m, np.int64)
     k = 0
     for i in range(n):
         for j in range(i + 1, n):
-            d2[k] = (xy[j, 0] - xy[i, 0]) ** 2 + (xy[j, 1] - xy[i, 1]) ** 2
+            neg_d2[k] = -((xy[j, 0] - xy[i, 0]) ** 2 + (xy[j, 1] - xy[i, 1]) ** 2)
             ii[k], jj[k] = i, j
             k += 1
-    order = _stable_order(-d2)  # longest first
+    order = _stable_order(neg_d2)
     iL, iR = np.empty(m, np.int64), np.empty(m, np.int64)
     for k in range(m):
         iL[k], iR[k] = ii[order[k]], jj[order[k]]
@@ -1080,7 +1084,11 @@ def _inv_sym3(a, b, c, d, e, f):
     E = b * c - a * e
     F = a * d - b * b
     det = a * A + b * B + c * C
-    return np.array([A, B, C, B, D, E, C, E, F]) / det
+    out = np.empty(9)
+    out[0], out[1], out[2] = A / det, B / det, C / det
+    out[3], out[4], out[5] = B / det, D / det, E / det
+    out[6], out[7], out[8] = C / det, E / det, F / det
+    return out
 
 
 # --------------------------------------------------------------------------- driver
@@ -1130,11 +1138,11 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
     iterations : int
     """
     n = P.shape[0]
-    fail = (2, np.eye(3), np.zeros(3), np.inf, np.zeros((6, 6)), 0)
+    fail = (2, np.zeros((3, 3)), np.zeros(3), np.inf, np.zeros((6, 6)), 0)  # (R, t unused)
     for i in range(n):
         for c in range(3):
             if not np.isfinite(P[i, c]) or (c < 2 and not np.isfinite(xy[i, c])):
-                return (3, np.eye(3), np.zeros(3), np.inf, np.zeros((6, 6)), 0)
+                return (3, np.zeros((3, 3)), np.zeros(3), np.inf, np.zeros((6, 6)), 0)
     # pairs ordered by projected length, longest first (the paper's choice of axis);
     # degeneracy: all object points (or all image points) on one line
     pairs_L, pairs_R, degenerate = _pairs_kernel(P, xy)
@@ -1142,7 +1150,8 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
         return fail
     lm = mode == 2
     have_warm = False
-    wR, wt, wcost, wH, wit, wconv = np.eye(3), np.zeros(3), np.inf, np.zeros((6, 6)), 0, False
+    wR, wt, wcost, wH, wit = np.zeros((3, 3)), np.zeros(3), np.inf, np.zeros((6, 6)), 0
+    wconv = False
     if has_warm and mode != 0:
         wR, wt, wcost, wH, wit, wconv, w_has_H = _refine_kernel(R0, t0, P, xy, lm, max_iter)
         have_warm = wconv and w_has_H  # not converged: only the full solve counts
@@ -1163,7 +1172,13 @@ def _solve_pnp_kernel(P, xy, mode, has_warm, R0, t0, max_iter, warm_cost_max, va
         iL, iR = pairs_L[p], pairs_R[p]
         if P[iL, 0] == P[iR, 0] and P[iL, 1] == P[iR, 1] and P[iL, 2] == P[iR, 2]:
             continue
-        costs, Rs, ts = _pair_candidates_kernel(P, xy, rays, Bi, iL, iR)
+        # (the depth ratios are found here, not in _pair_candidates_kernel: a kernel's
+        # compiled module holds all it calls, so a flat call tree compiles faster)
+        Q = _quartics_kernel(P, rays, iL, iR)
+        g, dg = _dF_kernel(Q)
+        wr, wi, ok = _dF_roots_kernel(g)
+        xs = _candidate_ratios_kernel(Q, dg, wr, wi) if ok else np.zeros(0)
+        costs, Rs, ts = _pair_candidates_kernel(P, xy, rays, Bi, iL, iR, xs)
         if costs.shape[0] > 0:
             break
     if costs.shape[0] == 0:
