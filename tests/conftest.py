@@ -1,4 +1,4 @@
-"""Shared test helpers: domain asserts and seeded RNGs."""
+"""Shared test helpers: domain asserts, seeded RNGs, the CLI runner and vision test cases."""
 
 from __future__ import annotations
 
@@ -38,3 +38,23 @@ def run_cli(argv, capsys):
         main(argv)
     out = capsys.readouterr()
     return exc.value.code, out.out, out.err
+
+
+def half_paper_camera():
+    """The paper's camera at half its resolution (1024 x 1024 px, same field of view).
+
+    Vision tests use it: a quarter of the pixels to render and measure, and not the
+    built-in default, so nothing depends on the default by accident.
+    """
+    from dockpose.vision.camera import Camera
+
+    f_px = 0.5 * 8.0 / 0.0055
+    return Camera(1024, 1024, [[f_px, 0, 511.5], [0, f_px, 511.5], [0, 0, 1]])
+
+
+def table3_case(group=1, i=7):
+    """Pose ``i`` of Table 3 group ``group``: ``(A2A_home, P2A)`` as commanded."""
+    from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
+
+    P2A = table3_grid([group])[i][1]
+    return A2A_home_from_P2A(P2A), P2A

@@ -12,7 +12,6 @@ from dockpose.vision.correspond import (
     mechanism_geometry,
     predict_petals,
 )
-from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
 from dockpose.vision.measure import (
     EXTRA_COLUMNS,
     STEPS,
@@ -27,18 +26,11 @@ from dockpose.vision.render import RenderParams, render_frame, scene_poses
 from dockpose.vision.roi import camera_poses_from_commanded, predict_rois
 from dockpose.vision.track import PetalEdges, track_petal_edges
 
-from .conftest import assert_pose_close
+from .conftest import assert_pose_close, half_paper_camera, table3_case
 
-# half the paper camera's resolution (same field of view): fast, and not the default
-F_HALF = 0.5 * 8.0 / 0.0055
-CAM = Camera(1024, 1024, [[F_HALF, 0, 511.5], [0, F_HALF, 511.5], [0, 0, 1]])
+CAM = half_paper_camera()
 ACT, PAS = default_active(), default_passive()
 NOISE_FREE = RenderParams().noise_free()
-
-
-def _case(group=1, i=7):
-    P2A = table3_grid([group])[i][1]
-    return A2A_home_from_P2A(P2A), P2A
 
 
 def _true_vertices(camera, A2A, P2A):
@@ -51,7 +43,7 @@ def _true_vertices(camera, A2A, P2A):
 
 @pytest.fixture(scope="module")
 def noise_free_case():
-    A2A, P2A = _case(1, 200)
+    A2A, P2A = table3_case(1, 200)
     img = render_frame(CAM, ACT, PAS, A2A, P2A, NOISE_FREE)
     return img, A2A, P2A
 
@@ -90,7 +82,7 @@ def test_without_subpixel_and_bias_correction_it_is_worse(noise_free_case):
 
 
 def test_bit_depths_and_float_images_agree():
-    A2A, P2A = _case(4, 30)
+    A2A, P2A = table3_case(4, 30)
     img16 = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(bits=16).noise_free())
     m16 = measure_frame(img16, CAM, ACT, PAS, A2A, P2A)
     mf = measure_frame(img16.astype(np.float32) / 65535.0, CAM, ACT, PAS, A2A, P2A)
@@ -100,7 +92,7 @@ def test_bit_depths_and_float_images_agree():
 
 
 def test_noisy_frame_with_commanded_pose_errors(rng):
-    A2A_cmd, P2A_cmd = _case(8, 121)
+    A2A_cmd, P2A_cmd = table3_case(8, 121)
     err = Pose.from_euler_deg([1.5, -1.0, 1.0], [0.3, -0.2, 0.25])
     A2A_true = A2A_cmd @ err
     P2A_true = A2A_true.inverse() @ A2A_cmd @ P2A_cmd
@@ -117,7 +109,7 @@ def test_noisy_frame_with_commanded_pose_errors(rng):
 )
 def test_distorted_camera(dist, case):
     cam = Camera(CAM.width, CAM.height, CAM.K, dist, CAM.A_home2C)
-    A2A, P2A = _case(*case)
+    A2A, P2A = table3_case(*case)
     img = render_frame(cam, ACT, PAS, A2A, P2A, NOISE_FREE)
     m = measure_frame(img, cam, ACT, PAS, A2A, P2A)
     assert m.status == "ok"
@@ -128,7 +120,7 @@ def test_distorted_camera(dist, case):
 
 
 def test_missing_and_hidden_petals():
-    A2A, P2A = _case(3, 100)
+    A2A, P2A = table3_case(3, 100)
     # the passive mechanism lacks one petal in the scene: 4 passive vertices
     two = Mechanism("passive", PAS.petals[:2])
     img = render_frame(CAM, ACT, two, A2A, P2A, NOISE_FREE)
@@ -158,7 +150,7 @@ def test_missing_and_hidden_petals():
 
 
 def test_roi_outside_image():
-    A2A, P2A = _case(1, 0)
+    A2A, P2A = table3_case(1, 0)
     img = render_frame(CAM, ACT, PAS, A2A, P2A, NOISE_FREE)
     far = A2A @ Pose(np.eye(3), [900.0, 0.0, 0.0])  # commanded far to the side
     m = measure_frame(img, CAM, ACT, PAS, far, P2A)
@@ -166,7 +158,7 @@ def test_roi_outside_image():
 
 
 def test_blank_frame_is_reported_not_solved():
-    A2A, P2A = _case()
+    A2A, P2A = table3_case()
     m = measure_frame(np.zeros((CAM.height, CAM.width), np.uint8), CAM, ACT, PAS, A2A, P2A)
     assert m.status == "too_few_vertices_active" and m.P2A is None
     with pytest.raises(ValueError, match="shape"):
@@ -201,7 +193,7 @@ def files(tmp_path, rng):
     write_camera(tmp_path / "camera.yaml", CAM)
     write_mechanism(tmp_path / "active.yaml", ACT)
     write_mechanism(tmp_path / "passive.yaml", PAS)
-    cases = [_case(1, 13), _case(6, 222)]
+    cases = [table3_case(1, 13), table3_case(6, 222)]
     names = []
     for k, (A2A, P2A) in enumerate(cases):
         write_image(
@@ -280,7 +272,7 @@ def test_gross_vertex_error_is_reported_not_solved():
     from dockpose.vision.measure import _consistent_solve
     from dockpose.vision.roi import predict_rois
 
-    A2A, P2A = _case(5, 77)
+    A2A, P2A = table3_case(5, 77)
     A2C, _ = scene_poses(CAM, A2A, P2A)
     rois = predict_rois(CAM, ACT, A2C)
     truth = ideal_px_from_camera_mm(CAM.K, A2C.apply(ACT.vertices_mm()))
@@ -349,7 +341,7 @@ def test_batched_vertices_equal_the_per_petal_path(rng, seed, subpixel):
     import dockpose.vision.measure as mm
     from dockpose.vision.vertices import vertices_from_centre_lines
 
-    A2A, P2A = _case(5, 100)
+    A2A, P2A = table3_case(5, 100)
     img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
     prm = MeasureParams(seed=seed, subpixel=subpixel)
     A2C, _ = camera_poses_from_commanded(CAM.A_home2C, A2A, P2A)
@@ -384,7 +376,7 @@ def test_vertex_sigma_matches_the_measured_vertex_errors(rng):
     err2, sig2, raw2 = [], [], []
     raw_params = MeasureParams(vertex_sigma_scale=1.0, min_sigma_px=0.0)
     for g, i in ((1, 13), (3, 100), (5, 40), (8, 222)):
-        A2A, P2A = _case(g, i)
+        A2A, P2A = table3_case(g, i)
         img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
         m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
         raw = measure_frame(img, CAM, ACT, PAS, A2A, P2A, raw_params)

@@ -7,9 +7,7 @@ import pytest
 from scipy import ndimage
 
 from dockpose.geometry.transforms import Pose
-from dockpose.vision.camera import Camera
 from dockpose.vision.correspond import mechanism_geometry, predict_petals, wrap_half_pi
-from dockpose.vision.grid import A2A_home_from_P2A, table3_grid
 from dockpose.vision.measure import MeasureParams, petal_edges_from_lines
 from dockpose.vision.mechanism import default_active, default_passive
 from dockpose.vision.render import RenderParams, render_frame, scene_poses
@@ -21,15 +19,10 @@ from dockpose.vision.track import (
     tracked_petal_edges,
 )
 
-# half the paper camera's resolution (same field of view): fast, and not the default
-F_HALF = 0.5 * 8.0 / 0.0055
-CAM = Camera(1024, 1024, [[F_HALF, 0, 511.5], [0, F_HALF, 511.5], [0, 0, 1]])
+from .conftest import half_paper_camera, table3_case
+
+CAM = half_paper_camera()
 ACT, PAS = default_active(), default_passive()
-
-
-def _case(group=1, i=7):
-    P2A = table3_grid([group])[i][1]
-    return A2A_home_from_P2A(P2A), P2A
 
 
 def _bar_image(theta, offset, half_width, bright=True, shape=(300, 400), blur=1.0):
@@ -93,7 +86,7 @@ def test_wrap_kernel_equals_the_numpy_form(rng):
 
 
 def test_track_petal_edges_seeds_near_true_edges(rng):
-    A2A, P2A = _case(3, 40)
+    A2A, P2A = table3_case(3, 40)
     img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
     # commanded pose 3 mm off: the seeds must still land on the true edges
     A2A_cmd = Pose(A2A.R, A2A.t_mm + np.array([3.0, -2.0, 2.0]))
@@ -128,7 +121,7 @@ def test_track_petal_edges_seeds_near_true_edges(rng):
 def test_tracked_petal_edges_follow_the_predicted_edges():
     from dockpose.vision.correspond import lines_through
 
-    A2A, P2A = _case(2, 11)
+    A2A, P2A = table3_case(2, 11)
     A2C, _ = scene_poses(CAM, A2A, P2A)
     geom = mechanism_geometry(ACT)
     rois = predict_rois(CAM, ACT, A2C)
