@@ -11,13 +11,13 @@ from hypothesis import strategies as st
 from dockpose.geometry.transforms import Pose
 from dockpose.vision.correspond import bar_edges_mm, ideal_px_from_camera_mm, line_through
 from dockpose.vision.lines import (
-    _median_kernel,
     canny_edges,
     canny_thresholds,
     fit_lines_tls,
     hough_lines,
     hough_lines_in_range,
     median_filtered,
+    median_kernel,
     refine_edge_lines,
     sample_profile_kernel,
 )
@@ -238,7 +238,7 @@ def test_fit_lines_tls_weights_and_residuals(rng):
 def test_median_kernel_is_the_median(values):
     a = np.array(values, dtype=float)
     buf = np.concatenate([a, [99.0, -99.0]])  # only the first n count
-    assert _median_kernel(buf, len(a)) == np.median(a)
+    assert median_kernel(buf, len(a)) == np.median(a)
 
 
 def test_profile_sampler_is_bilinear_with_replicated_border(rng):

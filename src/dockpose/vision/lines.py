@@ -261,7 +261,7 @@ def _moments_kernel(x, y, w, n, x0, y0):
     return sw, sx, sy, sxx, sxy, syy
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def tls_line_kernel(x, y, w):
     """Weighted TLS line of one point set: x, y, w (K,) -> (nx, ny, offset, mx, my).
 
@@ -285,8 +285,14 @@ def tls_line_kernel(x, y, w):
 @njit(cache=True, nogil=True)
 def _fit_lines_tls_kernel(pts, w, normal_out, offset_out, resid_out):
     """:func:`tls_line_kernel` of every point set of ``pts`` (E, K, 2), ``w`` (E, K)."""
+    # contiguous coordinates: tls_line_kernel compiles once (track.py's are too)
+    x = np.empty(pts.shape[1])
+    y = np.empty(pts.shape[1])
     for e in range(pts.shape[0]):
-        nx, ny, off, mx, my = tls_line_kernel(pts[e, :, 0], pts[e, :, 1], w[e])
+        for k in range(pts.shape[1]):
+            x[k] = pts[e, k, 0]
+            y[k] = pts[e, k, 1]
+        nx, ny, off, mx, my = tls_line_kernel(x, y, w[e])
         normal_out[e, 0] = nx
         normal_out[e, 1] = ny
         offset_out[e] = off
@@ -400,7 +406,7 @@ def _edge_spread_kernel(prof, s, s_edge, contrast, deriv):
 
 
 @njit(cache=True, nogil=True)
-def _median_kernel(a, n):
+def median_kernel(a, n):
     """Median of ``a[:n]`` (n >= 1); reorders ``a[:n]`` (quickselect: no full sort)."""
     m = (n - 1) // 2
     lo = 0
@@ -435,7 +441,7 @@ def _median_kernel(a, n):
     return 0.5 * (lower + upper)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _refine_batch_kernel(
     image,
     idx,
@@ -492,11 +498,16 @@ def _refine_batch_kernel(
         anchor[b, 1] = c[b] * n[b, 1] + t_mid * n[b, 0]
     for ip in range(passes):
         final = ip == passes - 1
-        S = max(int(np.ceil(hw.max() / profile_step_px)), 1)
+        hw_max = hw[0]
+        len_max = length[0]
+        for b in range(1, B):
+            hw_max = max(hw_max, hw[b])
+            len_max = max(len_max, length[b])
+        S = max(int(np.ceil(hw_max / profile_step_px)), 1)
         P = 2 * S + 1
         # re-centring passes use every coarse_factor-th profile only
         spacing = step_px if final else step_px * coarse_factor
-        K = max(int(np.ceil(length.max() / spacing)) + 1, 2)
+        K = max(int(np.ceil(len_max / spacing)) + 1, 2)
         prof = np.empty(P)
         deriv = np.empty(P)
         s = np.empty(P)
@@ -568,7 +579,7 @@ def _refine_batch_kernel(
                 nv += 1
             # drop the profiles of low contrast (below a quarter of the median);
             # TLS fit of the others (coordinates relative to the anchor)
-            typical = _median_kernel(absc, nv)
+            typical = median_kernel(absc, nv)
             for k in range(nv):
                 good[k] = good[k] and abs(con[k]) > 0.25 * typical
                 wts[k] = 1.0 if good[k] else 0.0
@@ -664,11 +675,17 @@ def _refine_edges_kernel(
     K_out = max(int(np.ceil(length_max / step_px)) + 1, 2)
     normal = np.zeros((E, 2))
     offset = np.zeros(E)
-    rms = np.full(E, np.inf)
+    rms = np.empty(E)
     n_points = np.zeros(E, dtype=np.int64)
-    points = np.full((E, K_out, 2), np.nan)
-    contrast = np.full(E, np.nan)
+    points = np.empty((E, K_out, 2))
+    contrast = np.empty(E)
     n_profiles = np.zeros(E, dtype=np.int64)
+    for e in range(E):  # (loops: np.full compiles a helper each)
+        rms[e] = np.inf
+        contrast[e] = np.nan
+        for k in range(K_out):
+            points[e, k, 0] = np.nan
+            points[e, k, 1] = np.nan
     out = (normal, offset, rms, n_points, points, contrast, n_profiles)
     grow = np.zeros(E, dtype=np.bool_)
     seeds = (n0, c0, t_range, hw0, cap0, step_px, profile_step_px, reject_sigma, coarse_factor)
@@ -678,6 +695,11 @@ def _refine_edges_kernel(
             n_first += 1
     redo = np.empty(E, dtype=np.int64)
     n_redo = 0
+    # the batch kernel's pass count and growth flag as variables, not constants
+    # (a literal argument would compile a specialisation of its own)
+    growth = np.empty(2, dtype=np.bool_)
+    growth[0] = True
+    growth[1] = False
     if passes >= 2 and n_first > 0:
         first = np.empty(n_first, dtype=np.int64)
         i = 0
@@ -685,7 +707,7 @@ def _refine_edges_kernel(
             if redo_shift[e] >= 0.0:
                 first[i] = e
                 i += 1
-        _refine_batch_kernel(image, first, 1, True, *seeds, *out, grow)
+        _refine_batch_kernel(image, first, min(passes, 1), growth[0], *seeds, *out, grow)
         for e in range(E):
             again = not (redo_shift[e] >= 0.0)  # a negative threshold: all passes
             if not again:
@@ -704,7 +726,7 @@ def _refine_edges_kernel(
             redo[e] = e
         n_redo = E
     if n_redo > 0:
-        _refine_batch_kernel(image, redo[:n_redo], max(passes, 1), False, *seeds, *out, grow)
+        _refine_batch_kernel(image, redo[:n_redo], max(passes, 1), growth[1], *seeds, *out, grow)
     return out
 
 

@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit
 
 from dockpose.vision.correspond import DEFAULT_ANGLE_TOL_RAD
-from dockpose.vision.lines import sample_profile_kernel, tls_line_kernel
+from dockpose.vision.lines import median_kernel, sample_profile_kernel, tls_line_kernel
 
 
 @dataclass
@@ -71,6 +71,10 @@ class PetalEdges:
 
 
 # ---------------------------------------------------------------- kernels
+#
+# First-use compile time is kept down as in ``pnp.py``: no Python wrapper on the
+# kernels only kernels call, loops instead of array assignments, array expressions
+# and reductions (``.sum()``, ``np.median``, ``np.cos(array)``, ``.copy()``).
 
 
 @njit(cache=True, nogil=True)
@@ -79,7 +83,7 @@ def _wrap_half_pi(a):
     return a - math.pi * math.floor((a + 0.5 * math.pi) / math.pi)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _sign(x):
     """-1, 0 or 1 (as ``np.sign``)."""
     return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
@@ -103,14 +107,18 @@ def _track_bars_kernel(
         w = max(int(np.rint(half_width[e])), 1)
         r_max = max(r_max, int(math.floor(margin[e] + 1.0)) + w + 2)
     g = np.zeros(2 * r_max + 1)
-    s_grid = np.arange(-r_max, r_max + 1).astype(np.float64)
-    flat = img.ravel()
+    s_grid = np.empty(2 * r_max + 1)
+    for i in range(2 * r_max + 1):
+        s_grid[i] = i - r_max
+    h, w_img = img.shape
+    flat = img.reshape(h * w_img)
     resp = np.zeros(2 * r_max + 1)
     r_best = np.empty(K)
     strength = np.empty(K)
     qx = np.empty(K)
     qy = np.empty(K)
     wts = np.empty(K)
+    scratch = np.empty(K)  # the medians reorder it
     for e in range(E):
         nx, ny = math.cos(theta[e]), math.sin(theta[e])
         ax, ay = centre_ends[e, 0, 0], centre_ends[e, 0, 1]
@@ -151,8 +159,12 @@ def _track_bars_kernel(
             strength[k] = abs(r0)
             qx[k] = ox + sp * nx
             qy[k] = oy + sp * ny
-        pol = _sign(np.median(r_best))
-        typical = np.median(strength)
+        for k in range(K):
+            scratch[k] = r_best[k]
+        pol = _sign(median_kernel(scratch, K))
+        for k in range(K):
+            scratch[k] = strength[k]
+        typical = median_kernel(scratch, K)
         for k in range(K):
             agree = _sign(r_best[k]) == pol and strength[k] > 0.3 * typical and typical > 0
             wts[k] = 1.0 if agree else 0.0
@@ -161,7 +173,10 @@ def _track_bars_kernel(
             if abs((qx[k] - mx) * fx + (qy[k] - my) * fy) > 2.0:
                 wts[k] = 0.0
         fx, fy, fc, mx, my = tls_line_kernel(qx, qy, wts)
-        support = wts.sum() / K
+        n_agree = 0.0
+        for k in range(K):
+            n_agree += wts[k]
+        support = n_agree / K
         if fx * nx + fy * ny < 0:
             fx, fy, fc = -fx, -fy, -fc
         th = math.atan2(fy, fx)
@@ -172,15 +187,23 @@ def _track_bars_kernel(
         ok_out[e] = support >= min_support and dth <= tol and pol != 0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _edges_of_petal(
     th, cc, hw3, ptheta, edge_ends, centre_ends, margin, profile_half, normal, off, t_range,
     half_w, cap,
 ):  # fmt: skip
     """One petal's six edge seeds (into ``normal`` (6, 2) .. ``cap`` (6,)) from its centre lines."""
-    cs = np.cos(th)
-    sn = np.sin(th)
-    ends = edge_ends.copy()  # [side, edge, end, xy]
+    cs = np.empty(3)
+    sn = np.empty(3)
+    for k in range(3):
+        cs[k] = math.cos(th[k])
+        sn[k] = math.sin(th[k])
+    ends = np.empty((3, 2, 2, 2))  # [side, edge, end, xy], a copy of edge_ends
+    for k in range(3):
+        for e in range(2):
+            for j in range(2):
+                for i in range(2):
+                    ends[k, e, j, i] = edge_ends[k, e, j, i]
     # tip vertices: intersections of the centre lines of sides (0, 1) and (1, 2)
     for vtx in (1, 2):
         a, b = vtx - 1, vtx
@@ -271,7 +294,8 @@ def _track_petals_kernel(
     M = th.shape[0]
     marg3 = np.empty(3 * M)
     for m in range(M):
-        marg3[3 * m : 3 * m + 3] = margin[m]
+        for k in range(3):
+            marg3[3 * m + k] = margin[m]
     _track_bars_kernel(
         img, centre_ends.reshape(3 * M, 2, 2), hw3.reshape(3 * M), ptheta.reshape(3 * M),
         marg3, n_profiles, min_support, tol, th.reshape(3 * M), cc.reshape(3 * M),
