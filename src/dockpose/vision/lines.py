@@ -205,7 +205,15 @@ class EdgeFit:
     n_profiles: np.ndarray
 
 
-@njit(cache=True, nogil=True, inline="always")  # per line: no call
+# Compiled kernels.  First-use compile time is kept down as in ``pnp.py``: no
+# Python wrapper on the kernels only kernels call; loops instead of ``np.full``,
+# ``.max()`` and array expressions; no literal arguments where a kernel is also
+# called with variables.  The small helpers are ordinary calls, not
+# ``inline="always"``: inlined, each call site compiled its own copy (measured
+# 1.3 s more cold compile of track.py + lines.py, the per-frame time the same).
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy):
     """Weighted TLS line from the weighted sums of a point set's coordinates.
 
@@ -234,7 +242,7 @@ def _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy):
     return nx, ny, nx * mx + ny * my, max(ss, 0.0)
 
 
-@njit(cache=True, nogil=True, inline="always")  # per line: no call
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _moments_kernel(x, y, w, n, x0, y0):
     """The six weighted sums of :func:`_tls_from_moments_kernel` over ``k < n``.
 
@@ -330,7 +338,7 @@ def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
     return normal, offset, resid
 
 
-@njit(cache=True, nogil=True, inline="always")  # per profile: no call
+@njit(cache=True, nogil=True)
 def sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
     """Bilinear samples of ``image`` at ``(bx, by) + s[i] (nx, ny)`` into ``out``; their sum.
 
@@ -536,7 +544,9 @@ def _refine_batch_kernel(
             ay = anchor[b, 1] - dist * ny
             anchor[b, 0] = ax
             anchor[b, 1] = ay
-            nv = 0  # profiles within the range
+            # profiles within the range (an int64, not the literal 0: median_kernel
+            # would compile a specialisation for a literal first count)
+            nv = np.int64(0)
             k_coarse = 0
             for k in range(K):
                 j = k * spacing

@@ -74,7 +74,7 @@ class PetalEdges:
 #
 # First-use compile time is kept down as in ``pnp.py``: no Python wrapper on the
 # kernels only kernels call, loops instead of array assignments, array expressions
-# and reductions (``.sum()``, ``np.median``, ``np.cos(array)``, ``.copy()``).
+# and reductions (``.sum()``, ``np.median``, ``np.cos(array)``).
 
 
 @njit(cache=True, nogil=True)
@@ -198,12 +198,7 @@ def _edges_of_petal(
     for k in range(3):
         cs[k] = math.cos(th[k])
         sn[k] = math.sin(th[k])
-    ends = np.empty((3, 2, 2, 2))  # [side, edge, end, xy], a copy of edge_ends
-    for k in range(3):
-        for e in range(2):
-            for j in range(2):
-                for i in range(2):
-                    ends[k, e, j, i] = edge_ends[k, e, j, i]
+    ends = edge_ends.copy()  # [side, edge, end, xy]
     # tip vertices: intersections of the centre lines of sides (0, 1) and (1, 2)
     for vtx in (1, 2):
         a, b = vtx - 1, vtx
