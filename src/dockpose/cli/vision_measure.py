@@ -51,7 +51,7 @@ def run_measure(camera_path, active_path, passive_path, frames_path, out_path, p
             # numba compiles the kernels on their first use on a machine (then
             # loads them from its cache in about a second): say so while it runs
             task = bar.add_task(
-                "measuring (a first run on a machine compiles the kernels: about a minute)",
+                "measuring (a first run on a machine compiles the kernels: under a minute)",
                 total=len(frames),
             )
 
