@@ -1,0 +1,90 @@
+"""The one status vocabulary of dockpose.
+
+Every pose that dockpose reports, in a poses file, a stream message or a
+result object, carries one of these statuses. Only :attr:`Status.OK` has pose
+fields; every other status keeps its row (or message) with empty pose fields
+and says why. A controller acts on the status, so the values are part of the
+file and stream interface (``docs/formats.md``): a member's value is never
+renamed, only added.
+
+:class:`Status` is a :class:`enum.StrEnum`, so a member compares equal to its
+string value and is written to files as that string.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class Status(StrEnum):
+    """Why a pose is, or is not, reported.
+
+    Shared by both chains
+    ---------------------
+    OK
+        Measured; the residuals passed the consistency test against the noise
+        model and the covariance is the one that test supports.
+    NO_DATA
+        Nothing was observed for this epoch or frame.
+    TOO_FEW_CONSTRAINTS
+        Observations exist but fewer than the six degrees of freedom need.
+    DEGENERATE_GEOMETRY
+        Enough observations, but they do not fix the pose (rank deficient).
+    NOT_CONVERGED
+        The iterative solver did not converge.
+    INCONSISTENT
+        The solver converged, but the residuals fail the chi-square test of the
+        noise model even after gross-error rejection: the pose is not trusted.
+    NO_INITIAL_VALUE
+        No initial value could be formed (e.g. no consensus among subsets).
+    """
+
+    # --- shared ---
+    OK = "ok"
+    NO_DATA = "no_data"
+    TOO_FEW_CONSTRAINTS = "too_few_constraints"
+    DEGENERATE_GEOMETRY = "degenerate_geometry"
+    NOT_CONVERGED = "not_converged"
+    INCONSISTENT = "inconsistent"
+    NO_INITIAL_VALUE = "no_initial_value"
+
+    # --- wMPS ---
+    BAD_FIT = "bad_fit"
+
+    # --- vision (per mechanism: see :func:`for_mechanism`) ---
+    ROI_OUTSIDE_IMAGE = "roi_outside_image"
+    TOO_FEW_VERTICES_ACTIVE = "too_few_vertices_active"
+    TOO_FEW_VERTICES_PASSIVE = "too_few_vertices_passive"
+    PNP_FAILED_ACTIVE = "pnp_failed_active"
+    PNP_FAILED_PASSIVE = "pnp_failed_passive"
+    INCONSISTENT_VERTICES_ACTIVE = "inconsistent_vertices_active"
+    INCONSISTENT_VERTICES_PASSIVE = "inconsistent_vertices_passive"
+    RELATIVE_FAILED = "relative_failed"
+
+    @property
+    def ok(self) -> bool:
+        """True only for :attr:`OK`."""
+        return self is Status.OK
+
+
+def for_mechanism(base: str, mechanism: str) -> Status:
+    """The per-mechanism vision status ``<base>_<mechanism>``.
+
+    Parameters
+    ----------
+    base : str
+        A per-mechanism failure such as ``"too_few_vertices"``.
+    mechanism : str
+        ``"active"`` or ``"passive"``.
+
+    Returns
+    -------
+    Status
+        The member whose value is ``f"{base}_{mechanism}"``.
+
+    Raises
+    ------
+    ValueError
+        If no such status exists (a programming error, not bad input).
+    """
+    return Status(f"{base}_{mechanism}")
