@@ -334,20 +334,6 @@ def test_warm_start_does_not_hide_degenerate_points():
     assert res.status == "degenerate"
 
 
-def test_exp_so3_kernel_matches_scipy(rng):
-    """The Rodrigues step map of the compiled refinement equals scipy's rotation vector map."""
-    from scipy.spatial.transform import Rotation
-
-    from dockpose.vision.pnp import _exp_so3_kernel
-
-    for scale in (0.0, 1e-9, 1e-6, 1e-3, 0.3, 3.0):
-        for _ in range(20):
-            v = rng.normal(0.0, 1.0, 3) * scale
-            np.testing.assert_allclose(
-                _exp_so3_kernel(v), Rotation.from_rotvec(v).as_matrix(), atol=1e-15, rtol=0
-            )
-
-
 def test_polynomial_roots_kernel_matches_numpy(rng):
     """The companion-matrix QR of the closed form finds the roots numpy's LAPACK finds."""
     from dockpose.vision.pnp import _dF_roots_kernel

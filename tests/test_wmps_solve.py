@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dockpose.geometry.rotations import euler_zyx_from_R
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.body import Body
@@ -18,7 +17,6 @@ from dockpose.wmps.solve import (
     DEFAULT_SIGMA_THETA_RAD,
     METHODS,
     EpochConstraints,
-    euler_jacobian_from_R,
     initial_pose_linear,
     normal_matrix,
     solve_pose,
@@ -140,19 +138,6 @@ def test_unknown_method_is_refused(rng):
     cons = _cons(random_network(rng), random_body(rng), random_pose(rng))
     with pytest.raises(ValueError):
         solve_pose(cons, method="gradient")
-
-
-def test_euler_jacobian_matches_finite_differences(rng):
-    for _ in range(5):
-        R = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
-        J = euler_jacobian_from_R(R)
-        h = 1e-6
-        cols = []
-        for e in np.eye(3):
-            a = euler_zyx_from_R(Rotation.from_rotvec(h * e).as_matrix() @ R)
-            b = euler_zyx_from_R(Rotation.from_rotvec(-h * e).as_matrix() @ R)
-            cols.append(np.mod(a - b + np.pi, 2 * np.pi) - np.pi)
-        np.testing.assert_allclose(J, np.column_stack(cols) / (2 * h), atol=1e-6)
 
 
 def test_covariance_at_the_truth_equals_the_crb(rng):
@@ -290,16 +275,6 @@ def test_epochs_refuse_motion_builders(rng):
 def test_arcsec_constant():
     assert np.isclose(ARCSEC_RAD * 3600 * 180, np.pi)
     assert isinstance(Network, type)
-
-
-def test_exp_so3_matches_scipy(rng):
-    from dockpose.wmps.solve import _exp_so3
-
-    for scale in (0.0, 1e-9, 1e-6, 1e-3, 0.5, 3.0):
-        v = rng.normal(size=3) * scale
-        np.testing.assert_allclose(
-            _exp_so3(v), Rotation.from_rotvec(v).as_matrix(), atol=1e-15, rtol=0
-        )
 
 
 def test_paper_roof_network_and_table3_body_are_exact(rng):

@@ -66,6 +66,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from dockpose.geometry.so3 import matrix_from_rotvec_kernel
 from dockpose.geometry.transforms import Pose
 
 __all__ = ["STATUSES", "PnPResult", "reprojection_residuals", "solve_pnp"]
@@ -880,31 +881,6 @@ def _cholesky_solve(L, b, x):
         x[i] = s / L[i, i]
 
 
-@njit(cache=True, nogil=True)
-def _exp_so3_kernel(w):
-    """Rotation matrix of a rotation vector ``w`` (rad), shape (3, 3).
-
-    Rodrigues' closed form inside the compiled refinement loop (a scipy
-    ``Rotation`` cannot be built in compiled code, and per step it would cost more
-    than the rest of the iteration); equal to ``Rotation.from_rotvec(w).as_matrix()``
-    to rounding (tested).
-    """
-    x, y, z = w[0], w[1], w[2]
-    th2 = x * x + y * y + z * z
-    if th2 < 1e-12:  # series: sin(th)/th and (1 - cos(th))/th^2 to O(th^4)
-        a = 1.0 - th2 / 6.0
-        b = 0.5 - th2 / 24.0
-    else:
-        th = th2**0.5
-        a = np.sin(th) / th
-        b = (1.0 - np.cos(th)) / th2
-    E = np.empty((3, 3))
-    E[0, 0], E[0, 1], E[0, 2] = 1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y
-    E[1, 0], E[1, 1], E[1, 2] = b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x
-    E[2, 0], E[2, 1], E[2, 2] = b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)
-    return E
-
-
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _step_kernel(H, g, lam, L, delta):
     """Gauss-Newton / damped step ``(H + lam diag H) delta = -g``; False if unsolvable.
@@ -975,7 +951,7 @@ def _refine_kernel(R0, t0, P, xy, lm, max_iter):
             return R, t, cost, H, it, True, True
         if it == max_iter:
             break
-        R_new = _exp_so3_kernel(delta[:3]) @ R
+        R_new = matrix_from_rotvec_kernel(delta[:3]) @ R
         t_new = np.empty(3)
         for i in range(3):
             t_new[i] = t[i] + delta[3 + i]

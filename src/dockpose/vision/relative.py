@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from dockpose.geometry.so3 import cov_user_kernel
 from dockpose.geometry.transforms import Pose
 
 __all__ = [
@@ -115,45 +116,6 @@ def relative_pose_jacobians(A2C: Pose, P2C: Pose) -> tuple[np.ndarray, np.ndarra
     )
 
 
-@njit(cache=True, nogil=True)
-def _cov_user_kernel(R, C):
-    """``cov_user, std_user`` of :func:`cov_user_from_cov_left` for rotation ``R`` (3, 3).
-
-    The angle block uses the analytic inverse of ``E = [Rz Ry e_x, Rz e_y, e_z]``
-    (``dtheta = E (drx, dry, drz)``)::
-
-        drx = (cz dtheta_x + sz dtheta_y) / cy
-        dry = -sz dtheta_x + cz dtheta_y
-        drz = dtheta_z + sy drx
-
-    with ``cos``/``sin`` of ``ry`` and ``rz`` read off the first column of ``R``,
-    ``(cz cy, sz cy, -sy)`` (``cy >= 0`` as ``ry`` is in [-90, 90] deg).
-    """
-    cy = (R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0]) ** 0.5
-    sy = -R[2, 0]
-    W = np.zeros((3, 3))  # E^-1 in deg per rad
-    if cy == 0.0:
-        W[:] = np.inf
-    else:
-        cz, sz = R[0, 0] / cy, R[1, 0] / cy
-        W[0, 0], W[0, 1] = cz / cy, sz / cy
-        W[1, 0], W[1, 1] = -sz, cz
-        W[2, 0], W[2, 1], W[2, 2] = sy * cz / cy, sy * sz / cy, 1.0
-        W *= _DEG_PER_RAD
-    # G = [[0, I], [W, 0]] maps (dtheta, dt) to (x, y, z, rx, ry, rz)
-    G = np.zeros((6, 6))
-    for i in range(3):
-        G[i, 3 + i] = 1.0
-        for j in range(3):
-            G[3 + i, j] = W[i, j]
-    cov_user = G @ C @ G.T
-    std = np.empty(6)
-    for i in range(6):
-        v = cov_user[i, i]
-        std[i] = 0.0 if v < 0.0 else v**0.5  # nan stays nan
-    return cov_user, std
-
-
 def cov_user_from_cov_left(pose: Pose, cov_left_6x6) -> tuple[np.ndarray, np.ndarray]:
     """Covariance of ``(x, y, z mm, rx, ry, rz deg)`` from a left-perturbation covariance.
 
@@ -178,7 +140,7 @@ def cov_user_from_cov_left(pose: Pose, cov_left_6x6) -> tuple[np.ndarray, np.nda
     themselves are not needed, only ``cos``/``sin`` of ``ry`` and ``rz``).
     """
     C = np.ascontiguousarray(cov_left_6x6, dtype=float)
-    return _cov_user_kernel(np.ascontiguousarray(pose.R), C)
+    return cov_user_kernel(np.ascontiguousarray(pose.R), C)
 
 
 @njit(cache=True, nogil=True)
@@ -190,7 +152,7 @@ def _relative_cov_kernel(R_A2C, t_A2C, t_P2C, R_P2A, C_A, C_P, X, has_cross):
         Y = J_A @ X @ J_P.T
         cov = cov + Y + Y.T
     cov = 0.5 * (cov + cov.T)
-    cov_user, std = _cov_user_kernel(R_P2A, cov)
+    cov_user, std = cov_user_kernel(R_P2A, cov)
     return cov, cov_user, std
 
 

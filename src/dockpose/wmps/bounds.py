@@ -22,11 +22,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from dockpose.geometry.rotations import euler_zyx_from_R
+from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
-from dockpose.wmps.solve import MIN_RATE_MM_PER_RAD, cov_user_from_tangent
+from dockpose.wmps.solve import MIN_RATE_MM_PER_RAD
 
 
 def head_angles_of_points(network: Network, points_gcs_mm) -> np.ndarray:
@@ -208,8 +208,7 @@ def pose_crb_grid(
         np.inf,
     )
     del t
-    euler = euler_zyx_from_R(np.array(R)).reshape(-1, 3)
-    Cu = cov_user_from_tangent(np.where(finite[:, None, None], Ct, 0.0), euler)
+    Cu = cov_user_from_tangent(np.where(finite[:, None, None], Ct, 0.0), np.array(R))
     return np.where(finite[:, None, None], Cu, np.inf)
 
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
+from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
 from dockpose.wmps.observations import Hits
@@ -37,7 +38,6 @@ from dockpose.wmps.solve import (
     STATUS_OK,
     EpochConstraints,
     PoseSolution,
-    cov_user_from_tangent,
     solve_pose,
 )
 from dockpose.wmps.sync import Constraints, planes_gcs_from_angles
@@ -203,7 +203,7 @@ class EpochSeries:
         out = np.full((len(self), 6, 6), np.nan)
         if ok.any():
             ct = np.stack([s.cov_tangent for s in self.solutions if s.status == STATUS_OK])
-            out[ok] = cov_user_from_tangent(ct, self._euler_rad()[ok])
+            out[ok] = cov_user_from_tangent(ct, self.R()[ok])
         return out
 
     def sd_user(self) -> np.ndarray:

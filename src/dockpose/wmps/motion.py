@@ -414,17 +414,15 @@ class MotionSeries:
 
         From ``cov6`` (left rotation perturbation, position) through the
         Jacobian of the paper's Euler angles
-        (:func:`dockpose.wmps.solve.cov_user_from_tangent`).
+        (:func:`dockpose.geometry.so3.cov_user_from_tangent`).
         """
-        from dockpose.geometry.rotations import euler_zyx_from_R
-        from dockpose.wmps.solve import cov_user_from_tangent
+        from dockpose.geometry.so3 import cov_user_from_tangent
 
         out = np.full((len(self.times_s), 6), np.nan)
         ok = self.ok
         if self.cov6 is None or not ok.any():
             return out
-        eul = euler_zyx_from_R(self.R[ok]).reshape(-1, 3)
-        C = cov_user_from_tangent(self.cov6[ok], eul)
+        C = cov_user_from_tangent(self.cov6[ok], self.R[ok])
         out[ok] = np.sqrt(np.maximum(np.diagonal(C, axis1=-2, axis2=-1), 0.0))
         return out
 

@@ -78,7 +78,6 @@ reported (``variance_factor``).  It is in the tangent parameters
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,7 +88,8 @@ from scipy.linalg.lapack import dpotri as _dpotri
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from dockpose.geometry.rotations import R_nearest_from_matrix, euler_zyx_from_R
+from dockpose.geometry.rotations import R_nearest_from_matrix
+from dockpose.geometry.so3 import cov_user_from_tangent, matrix_from_rotvec_kernel
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
@@ -273,7 +273,7 @@ class PoseSolution:
         """Covariance of ``[x, y, z (mm), rx, ry, rz (deg)]``, shape (6, 6), or None."""
         if self.pose is None or self.cov_tangent is None:
             return None
-        return cov_user_from_tangent(self.cov_tangent, euler_zyx_from_R(self.pose.R))
+        return cov_user_from_tangent(self.cov_tangent, self.pose.R)
 
     def sd_user(self) -> np.ndarray:
         """Standard deviations of ``[x, y, z (mm), rx, ry, rz (deg)]``; NaN if no pose."""
@@ -281,67 +281,6 @@ class PoseSolution:
         if c is None:
             return np.full(6, np.nan)
         return np.sqrt(np.maximum(np.diag(c), 0.0))
-
-
-def euler_jacobian_from_R(R) -> np.ndarray:
-    """``d(rx, ry, rz) / d(dphi)`` for a left rotation increment ``R <- exp([dphi]) R``.
-
-    With ``R = Rz(rz) Ry(ry) Rx(rx)`` the GCS angular increment is
-    ``dphi = e_z drz + Rz e_y dry + Rz Ry e_x drx = B [drx, dry, drz]``, so the
-    Jacobian is ``B^-1``.  Singular at ``ry = +-90 deg`` (gimbal lock): there
-    the entries are inf.
-
-    Parameters
-    ----------
-    R : array_like, shape (3, 3) or (N, 3, 3)
-
-    Returns
-    -------
-    ndarray, shape (3, 3) or (N, 3, 3), rad per rad
-    """
-    return euler_jacobian_from_euler(euler_zyx_from_R(R))
-
-
-def euler_jacobian_from_euler(rxryrz_rad) -> np.ndarray:
-    """:func:`euler_jacobian_from_R` from the angles ``(rx, ry, rz)`` (shape (..., 3), rad)."""
-    a = np.asarray(rxryrz_rad, dtype=float)
-    ry, rz = a[..., 1], a[..., 2]
-    cy, sy, cz, sz = np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
-    # closed-form inverse of B = [[cz cy, -sz, 0], [sz cy, cz, 0], [-sy, 0, 1]]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ic = np.where(np.abs(cy) < 1e-12, np.inf, 1.0 / cy)
-        out = np.empty(a.shape[:-1] + (3, 3))
-        out[..., 0, 0] = cz * ic
-        out[..., 0, 1] = sz * ic
-        out[..., 0, 2] = 0.0
-        out[..., 1, 0] = -sz
-        out[..., 1, 1] = cz
-        out[..., 1, 2] = 0.0
-        out[..., 2, 0] = cz * sy * ic
-        out[..., 2, 1] = sz * sy * ic
-        out[..., 2, 2] = 1.0
-    return out
-
-
-def cov_user_from_tangent(cov_tangent, rxryrz_rad) -> np.ndarray:
-    """Map covariances of ``[dphi (rad), t (mm)]`` to ``[x, y, z (mm), rx, ry, rz (deg)]``.
-
-    Parameters
-    ----------
-    cov_tangent : array_like, shape (..., 6, 6)
-    rxryrz_rad : array_like, shape (..., 3)
-        The poses' Euler angles (paper convention), rad.
-
-    Returns
-    -------
-    ndarray, shape (..., 6, 6)
-    """
-    C = np.asarray(cov_tangent, dtype=float)
-    E = np.rad2deg(euler_jacobian_from_euler(rxryrz_rad))
-    G = np.zeros(E.shape[:-2] + (6, 6))
-    G[..., :3, 3:] = np.eye(3)
-    G[..., 3:, :3] = E
-    return G @ C @ np.swapaxes(G, -1, -2)
 
 
 def _n_distinct(index) -> int:
@@ -511,31 +450,6 @@ def initial_pose_from_points(cons: EpochConstraints) -> Pose | None:
 # --------------------------------------------------------------------------- refinement
 
 
-def _exp_so3(v) -> np.ndarray:
-    """Rotation matrix of a rotation vector (Rodrigues' closed form), for the LM loop.
-
-    Equal to ``Rotation.from_rotvec(v).as_matrix()`` to rounding (tested); used
-    only inside the real-time LM iteration, where scipy's per-call overhead
-    (~10x the arithmetic) would dominate the solve.
-    """
-    x, y, z = float(v[0]), float(v[1]), float(v[2])
-    th2 = x * x + y * y + z * z
-    if th2 < 1e-12:  # series: sin(th)/th and (1 - cos(th))/th^2 to O(th^4)
-        a = 1.0 - th2 / 6.0
-        b = 0.5 - th2 / 24.0
-    else:
-        th = math.sqrt(th2)
-        a = math.sin(th) / th
-        b = (1.0 - math.cos(th)) / th2
-    return np.array(
-        [
-            [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-            [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-            [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
-        ]
-    )
-
-
 _UPPER6 = np.triu(np.ones((6, 6), bool))
 _EYE6 = np.eye(6)
 _T_TEMPLATE = np.zeros((12, 6))
@@ -635,7 +549,7 @@ def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm):
             delta = -delta
             ad = np.abs(delta)
             step = max(ad[3:].max(), ad[:3].max() * scale)
-            R_new = _exp_so3(delta[:3]) @ R
+            R_new = matrix_from_rotvec_kernel(np.ascontiguousarray(delta[:3])) @ R
             X_new = X.copy()
             X_new[:9] = R_new.ravel()
             X_new[9:12] = tp + delta[3:]

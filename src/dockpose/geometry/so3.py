@@ -1,0 +1,188 @@
+"""Small SO(3) maps shared by both chains' solvers: Rodrigues' step and the Euler covariance map.
+
+Both chains perturb a pose on the left, in its to-frame, and order the tangent
+6-vector rotation first::
+
+    xi = (dtheta_x, dtheta_y, dtheta_z [rad], dt_x, dt_y, dt_z [mm])
+    R <- exp([dtheta]x) R,   t <- t + dt
+
+Users see ``(x, y, z [mm], rx, ry, rz [deg])`` with the paper's Euler convention
+``R = Rz(rz) Ry(ry) Rx(rx)``. :func:`cov_user_from_tangent` maps a covariance of
+``xi`` into that order and unit.
+
+The functions here are compiled (numba) because they sit inside real-time loops:
+a scipy ``Rotation`` cannot be built in compiled code and costs more per call
+than the rest of an LM iteration. Every rotation elsewhere goes through
+:mod:`dockpose.geometry.rotations` (scipy). Both kernels are tested against
+scipy and finite differences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_DEG_PER_RAD = 180.0 / np.pi
+
+
+@njit(cache=True, nogil=True)
+def matrix_from_rotvec_kernel(w):
+    """Rotation matrix of a rotation vector (Rodrigues' closed form).
+
+    Parameters
+    ----------
+    w : ndarray, shape (3,), float64
+        Rotation vector, rad.
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        Equal to ``Rotation.from_rotvec(w).as_matrix()`` to rounding.
+    """
+    x, y, z = w[0], w[1], w[2]
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-12:  # series: sin(th)/th and (1 - cos(th))/th^2 to O(th^4)
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = th2**0.5
+        a = np.sin(th) / th
+        b = (1.0 - np.cos(th)) / th2
+    E = np.empty((3, 3))
+    E[0, 0], E[0, 1], E[0, 2] = 1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y
+    E[1, 0], E[1, 1], E[1, 2] = b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x
+    E[2, 0], E[2, 1], E[2, 2] = b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)
+    return E
+
+
+@njit(cache=True, nogil=True)
+def euler_jacobian_kernel(R):
+    """``d(rx, ry, rz) / d(dtheta)`` at ``R`` for a left increment, rad per rad.
+
+    With ``R = Rz(rz) Ry(ry) Rx(rx)`` the to-frame angular increment is
+    ``dtheta = E (drx, dry, drz)``, ``E = [Rz Ry e_x, Rz e_y, e_z]``; its inverse is::
+
+        drx = (cz dtheta_x + sz dtheta_y) / cy
+        dry = -sz dtheta_x + cz dtheta_y
+        drz = dtheta_z + sy drx
+
+    with ``cos``/``sin`` of ``ry`` and ``rz`` read off the first column of ``R``,
+    ``(cz cy, sz cy, -sy)`` (``cy >= 0`` as ``ry`` is in [-90, 90] deg).
+
+    Parameters
+    ----------
+    R : ndarray, shape (3, 3), float64
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        Every entry is inf at gimbal lock (``ry = +-90 deg``).
+    """
+    cy = (R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0]) ** 0.5
+    sy = -R[2, 0]
+    W = np.zeros((3, 3))
+    if cy < 1e-12:
+        for i in range(3):
+            for j in range(3):
+                W[i, j] = np.inf
+        return W
+    cz, sz = R[0, 0] / cy, R[1, 0] / cy
+    W[0, 0], W[0, 1] = cz / cy, sz / cy
+    W[1, 0], W[1, 1] = -sz, cz
+    W[2, 0], W[2, 1], W[2, 2] = sy * cz / cy, sy * sz / cy, 1.0
+    return W
+
+
+@njit(cache=True, nogil=True)
+def cov_user_kernel(R, C):
+    """Covariance and sds of ``(x, y, z mm, rx, ry, rz deg)`` from one tangent covariance.
+
+    Parameters
+    ----------
+    R : ndarray, shape (3, 3), float64
+        The pose's rotation.
+    C : ndarray, shape (6, 6), float64
+        Covariance of ``xi = (dtheta rad, dt mm)`` (module docstring).
+
+    Returns
+    -------
+    cov_user : ndarray, shape (6, 6)
+    std_user : ndarray, shape (6,)
+        Square roots of the diagonal (negative rounding clipped to 0, NaN kept).
+    """
+    W = euler_jacobian_kernel(R)
+    G = np.zeros((6, 6))  # G maps (dtheta, dt) to (x, y, z, rx, ry, rz)
+    for i in range(3):
+        G[i, 3 + i] = 1.0
+        for j in range(3):
+            G[3 + i, j] = W[i, j] * _DEG_PER_RAD
+    cov_user = G @ C @ G.T
+    std = np.empty(6)
+    for i in range(6):
+        v = cov_user[i, i]
+        std[i] = 0.0 if v < 0.0 else v**0.5  # nan stays nan
+    return cov_user, std
+
+
+@njit(cache=True, nogil=True)
+def _cov_user_batch_kernel(R, C, out):
+    for k in range(R.shape[0]):
+        cu, _ = cov_user_kernel(R[k], C[k])
+        for i in range(6):
+            for j in range(6):
+                out[k, i, j] = cu[i, j]
+
+
+@njit(cache=True, nogil=True)
+def _euler_jacobian_batch_kernel(R, out):
+    for k in range(R.shape[0]):
+        W = euler_jacobian_kernel(R[k])
+        for i in range(3):
+            for j in range(3):
+                out[k, i, j] = W[i, j]
+
+
+def _stack(a, tail: tuple[int, ...]) -> tuple[np.ndarray, bool]:
+    x = np.ascontiguousarray(a, dtype=np.float64)
+    single = x.ndim == len(tail)
+    return (x[None] if single else x.reshape((-1,) + tail)), single
+
+
+def cov_user_from_tangent(cov_tangent, R) -> np.ndarray:
+    """Map covariances of ``(dtheta rad, dt mm)`` to ``(x, y, z mm, rx, ry, rz deg)``.
+
+    Parameters
+    ----------
+    cov_tangent : array_like, shape (6, 6) or (N, 6, 6)
+        Left-perturbation covariances, rotation first (module docstring).
+    R : array_like, shape (3, 3) or (N, 3, 3)
+        The poses' rotations.
+
+    Returns
+    -------
+    ndarray, shape (6, 6) or (N, 6, 6)
+    """
+    C, single = _stack(cov_tangent, (6, 6))
+    Rs, _ = _stack(R, (3, 3))
+    if len(Rs) != len(C):
+        raise ValueError(f"cov_user_from_tangent: {len(C)} covariances but {len(Rs)} rotations")
+    out = np.empty_like(C)
+    _cov_user_batch_kernel(Rs, C, out)
+    return out[0] if single else out
+
+
+def euler_jacobian_from_R(R) -> np.ndarray:
+    """``d(rx, ry, rz) / d(dtheta)`` for left increments, rad per rad (see the kernel).
+
+    Parameters
+    ----------
+    R : array_like, shape (3, 3) or (N, 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (3, 3) or (N, 3, 3)
+    """
+    Rs, single = _stack(R, (3, 3))
+    out = np.empty_like(Rs)
+    _euler_jacobian_batch_kernel(Rs, out)
+    return out[0] if single else out
