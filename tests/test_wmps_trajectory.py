@@ -154,3 +154,36 @@ def test_positions_gcs_is_the_pose_applied(t, x):
     got = traj.positions_gcs(t, np.array(x))
     want = np.einsum("kij,j->ki", R, np.array(x)) + tr
     np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_circular_speed_yaw_rate_and_heading_along_velocity():
+    from dockpose.wmps.trajectory import CircularTrajectory
+
+    traj = CircularTrajectory((4000.0, 4000.0), 2500.0, 3000.0, z_mm=100.0)
+    t = np.linspace(0.0, 3.0, 31)
+    R, p = traj.pose_at(t)
+    assert_rotations(R)
+    np.testing.assert_allclose(np.linalg.norm(p[:, :2] - 4000.0, axis=1), 2500.0, rtol=1e-12)
+    v, w = traj.velocity_at(t)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 3000.0, rtol=1e-6)
+    np.testing.assert_allclose(np.rad2deg(w[:, 2]), 68.7549, rtol=1e-5)  # 3 m/s on 2.5 m
+    # body x axis along the velocity
+    np.testing.assert_allclose(R[:, :, 0], v / np.linalg.norm(v, axis=1)[:, None], atol=1e-6)
+
+
+def test_manoeuvre_speed_swing_accel_and_turn():
+    from dockpose.wmps.trajectory import ManoeuvreTrajectory
+
+    traj = ManoeuvreTrajectory(speed_mm_s=3000.0, accel_mm_s2=2000.0, turn_rad=np.pi / 2)
+    t = np.linspace(0.01, 2.59, 400)
+    R, _ = traj.pose_at(t)
+    assert_rotations(R)
+    v, w = traj.velocity_at(t, step_s=1e-3)
+    speed = np.linalg.norm(v, axis=1)
+    np.testing.assert_allclose(speed, traj.speed_at(t), rtol=1e-4)
+    acc = np.gradient(speed, t)
+    assert 1900.0 < np.max(np.abs(acc)) < 2050.0
+    np.testing.assert_allclose(R[:, :, 0], v / speed[:, None], atol=1e-4)
+    heading = traj.heading_at([0.0, 2.6])
+    np.testing.assert_allclose(heading[1] - heading[0], np.pi / 2, atol=1e-12)
+    assert np.rad2deg(np.max(w[:, 2])) == pytest.approx(90.0, rel=0.02)  # peak: 2 x 45 deg/s

@@ -444,3 +444,155 @@ class ApproachTrajectory(Trajectory):
             _axis_matrices(0, w[:, 0]),
             self._R_mount,
         ]
+
+
+class CircularTrajectory(Trajectory):
+    """A body driving round a horizontal circle at constant speed (high-dynamics cases).
+
+    The BCS origin moves counterclockwise (seen from +Z) on the circle of
+    ``radius_mm`` about ``centre_xy_mm`` in the plane ``z = z_mm`` at
+    ``speed_mm_s``; the body's x axis points along the direction of travel, so
+    the yaw rate is ``speed / radius`` (3 m/s on 2.5 m: 1.2 rad/s = 69 deg/s).
+    ``R = Rz(heading) @ Rz(yaw_offset) Ry(tilt_y) Rx(tilt_x)``.
+
+    Parameters
+    ----------
+    centre_xy_mm : array_like, shape (2,)
+    radius_mm : float
+    speed_mm_s : float
+    z_mm : float
+    t0_s : float
+        Time at which the body is at polar angle ``phase0_rad`` about the centre.
+    phase0_rad : float
+    yaw_offset_rad, tilt_x_rad, tilt_y_rad : float
+    """
+
+    def __init__(
+        self,
+        centre_xy_mm=(4000.0, 4000.0),
+        radius_mm: float = 2500.0,
+        speed_mm_s: float = 1000.0,
+        z_mm: float = 0.0,
+        t0_s: float = 0.0,
+        phase0_rad: float = 0.0,
+        yaw_offset_rad: float = 0.0,
+        tilt_x_rad: float = 0.0,
+        tilt_y_rad: float = 0.0,
+    ):
+        if radius_mm <= 0 or speed_mm_s < 0:
+            raise ValueError("CircularTrajectory: radius must be > 0 and speed >= 0")
+        self.centre_xy_mm = np.asarray(centre_xy_mm, dtype=float).reshape(2)
+        self.radius_mm = float(radius_mm)
+        self.speed_mm_s = float(speed_mm_s)
+        self.z_mm = float(z_mm)
+        self.t0_s = float(t0_s)
+        self.phase0_rad = float(phase0_rad)
+        self._R_offset = R_from_euler_zyx(tilt_x_rad, tilt_y_rad, yaw_offset_rad)
+
+    @property
+    def yaw_rate_rad_s(self) -> float:
+        """Heading rate ``speed / radius``, rad/s."""
+        return self.speed_mm_s / self.radius_mm
+
+    def _phase(self, t):
+        return self.phase0_rad + self.yaw_rate_rad_s * (t - self.t0_s)
+
+    def _origin(self, t):
+        ph = self._phase(t)
+        c = self.centre_xy_mm
+        r = self.radius_mm
+        return np.column_stack(
+            [c[0] + r * np.cos(ph), c[1] + r * np.sin(ph), np.full(len(t), self.z_mm)]
+        )
+
+    def _factors(self, t):
+        return [_axis_matrices(2, self._phase(t) + 0.5 * np.pi), self._R_offset]
+
+
+class ManoeuvreTrajectory(Trajectory):
+    """A planar manoeuvre: cruise with a sinusoidal speed change and a smooth turn.
+
+    Speed ``v(t) = v0 + A sin(2 pi (t - t0) / P)`` with ``A = accel_mm_s2 P / (2 pi)``
+    (so the longitudinal acceleration swings between -+``accel_mm_s2``);
+    heading ``psi(t) = psi0 + turn_rad * s((t - t_turn) / T_turn)`` with the
+    smooth step ``s(u) = u - sin(2 pi u) / (2 pi)`` on [0, 1] (yaw rate rises
+    from 0 to ``2 turn / T_turn`` and back).  The body's x axis points along
+    the heading; the BCS origin is the integral of ``v (cos psi, sin psi)``
+    (0.5 ms grid, trapezoidal rule, then a cubic spline: the model *is* this
+    spline, exact for the simulator and the truth alike).
+
+    Parameters
+    ----------
+    start_xy_mm : array_like, shape (2,)
+    heading0_rad : float
+    speed_mm_s, accel_mm_s2, accel_period_s : float
+    turn_rad, turn_start_s, turn_duration_s : float
+        Turn angle (counterclockwise positive), its start (relative to ``t0_s``)
+        and duration, s.
+    duration_s : float
+        Length of the model, s (``time_range_s = (t0, t0 + duration)``).
+    z_mm, t0_s : float
+    tilt_x_rad, tilt_y_rad : float
+    """
+
+    def __init__(
+        self,
+        start_xy_mm=(1000.0, 1500.0),
+        heading0_rad: float = 0.0,
+        speed_mm_s: float = 3000.0,
+        accel_mm_s2: float = 2000.0,
+        accel_period_s: float = 1.2,
+        turn_rad: float = 0.5 * np.pi,
+        turn_start_s: float = 0.3,
+        turn_duration_s: float = 2.0,
+        duration_s: float = 2.6,
+        z_mm: float = 0.0,
+        t0_s: float = 0.0,
+        tilt_x_rad: float = 0.0,
+        tilt_y_rad: float = 0.0,
+    ):
+        if duration_s <= 0 or turn_duration_s <= 0 or accel_period_s <= 0:
+            raise ValueError("ManoeuvreTrajectory: durations and period must be positive")
+        self.t0_s = float(t0_s)
+        self.time_range_s = (self.t0_s, self.t0_s + float(duration_s))
+        self.speed_mm_s = float(speed_mm_s)
+        self.speed_amp_mm_s = float(accel_mm_s2) * accel_period_s / (2 * np.pi)
+        if self.speed_amp_mm_s >= self.speed_mm_s:
+            raise ValueError("ManoeuvreTrajectory: the speed swing would stop the body")
+        self.accel_period_s = float(accel_period_s)
+        self.heading0_rad = float(heading0_rad)
+        self.turn_rad = float(turn_rad)
+        self.turn_start_s = float(turn_start_s)
+        self.turn_duration_s = float(turn_duration_s)
+        self.z_mm = float(z_mm)
+        self._R_offset = R_from_euler_zyx(tilt_x_rad, tilt_y_rad, 0.0)
+        n = int(np.ceil(duration_s / 5e-4)) + 1
+        tt = np.linspace(0.0, float(duration_s), n)
+        v = self.speed_at(tt + self.t0_s)
+        psi = self.heading_at(tt + self.t0_s)
+        vx, vy = v * np.cos(psi), v * np.sin(psi)
+        dt = np.diff(tt)
+        x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * dt)])
+        y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * dt)])
+        xy = np.column_stack([x, y]) + np.asarray(start_xy_mm, dtype=float).reshape(2)
+        self._xy = CubicSpline(tt, xy, axis=0)
+
+    def speed_at(self, times_s) -> np.ndarray:
+        """Speed along the path, mm/s, shape (K,)."""
+        t = _times(times_s) - self.t0_s
+        return self.speed_mm_s + self.speed_amp_mm_s * np.sin(2 * np.pi * t / self.accel_period_s)
+
+    def heading_at(self, times_s) -> np.ndarray:
+        """Heading of the body x axis about GCS +Z, rad, shape (K,)."""
+        t = _times(times_s) - self.t0_s
+        u = np.clip((t - self.turn_start_s) / self.turn_duration_s, 0.0, 1.0)
+        return self.heading0_rad + self.turn_rad * (u - np.sin(2 * np.pi * u) / (2 * np.pi))
+
+    def _origin(self, t):
+        lo, hi = self.time_range_s
+        xy = self._xy(np.clip(t, lo, hi) - self.t0_s)
+        return np.column_stack([xy, np.full(len(t), self.z_mm)])
+
+    def _factors(self, t):
+        lo, hi = self.time_range_s
+        return [_axis_matrices(2, self.heading_at(np.clip(t, lo, hi))), self._R_offset]
