@@ -33,6 +33,7 @@ from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
+from dockpose.wmps.kernels import node_fit_kernel
 from dockpose.wmps.network import Network
 from dockpose.wmps.observations import Hits
 from dockpose.wmps.sync import (
@@ -88,36 +89,6 @@ class NodeFit:
     cov6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
 
 
-def _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model):
-    """Residuals (C,), rotated body vectors ``y = R(dt) x_b`` (C, 3), ``Exp(u)^T n`` (C, 3)."""
-    p = np.broadcast_to(p_node, (len(dt), 3)).copy()
-    y0 = x_b @ R_node.T
-    if model == "static":
-        r = np.einsum("ci,ci->c", n_g, y0 + p) + d_g
-        return r, y0, n_g, y0
-    u = params[6:9] * dt[:, None]
-    p += params[9:12] * dt[:, None]
-    if model == "accel":
-        u += 0.5 * params[12:15] * dt[:, None] ** 2
-        p += 0.5 * params[15:18] * dt[:, None] ** 2
-    rot = Rotation.from_rotvec(u)
-    y = rot.apply(y0)
-    r = np.einsum("ci,ci->c", n_g, y + p) + d_g
-    return r, y, rot.apply(n_g, inverse=True), y0
-
-
-def _jacobian(y, nb, y0, n_g, dt, model):
-    """Columns: node rotation (exact), node position, then twist (first order in u)."""
-    cols = [np.cross(y0, nb), n_g]
-    if model != "static":
-        yxn = np.cross(y, n_g)
-        cols += [yxn * dt[:, None], n_g * dt[:, None]]
-    if model == "accel":
-        h = 0.5 * dt[:, None] ** 2
-        cols += [yxn * h, n_g * h]
-    return np.concatenate(cols, axis=1)
-
-
 def fit_node(
     x_b_mm,
     plane_gcs,
@@ -128,8 +99,12 @@ def fit_node(
     max_iter: int = 30,
     sweep_gcs=None,
     sweep_offset_mm=None,
+    weights=None,
 ) -> NodeFit:
     """Fit pose (and twist) at one node to its plane constraints.
+
+    The compiled :func:`dockpose.wmps.kernels.node_fit_kernel`: Gauss-Newton
+    with Levenberg damping on the model of the module docstring.
 
     Parameters
     ----------
@@ -144,112 +119,72 @@ def fit_node(
     model : {"static", "velocity", "accel"}
     init_twist : ndarray, shape (6,), optional
         Initial ``(omega_rad_s, v_mm_s)``.
+    max_iter : int
     sweep_gcs, sweep_offset_mm : ndarray, shapes (C, 3) and (C,), optional
         ``axis x n`` and ``(axis x n) . centre`` of each row: when given, each
         row is weighted by ``1 / |sweep . x_g - offset|`` (its distance noise
         per rad of head-angle noise at the initial pose), the maximum-likelihood
-        weighting for equal angle noise on every hit.
+        weighting for equal angle noise on every hit; these weights are scaled
+        to an RMS of 1 over the rows used, so residuals stay in mm on average.
+    weights : ndarray, shape (C,), optional
+        >= 0, multiply each row's residual on top of the lever weights (0
+        removes the row: it is not counted in ``n_constraints``, the degrees of
+        freedom or ``residual_rms_mm``).
 
     Returns
     -------
     NodeFit
+        ``cov6`` is ``inv(J^T J) * cost / dof`` over the rows used (the
+        residual scatter, not a noise model); ``residual_rms_mm`` the RMS of
+        the unweighted distances of the rows used.
     """
     npar = MODELS[model]
-    x_b = np.asarray(x_b_mm, float)
-    n_g = np.asarray(plane_gcs, float)[:, :3]
-    d_g = np.asarray(plane_gcs, float)[:, 3]
-    dt = np.asarray(dt_s, float)
-    zeros = np.zeros(3)
-    if len(dt) < npar + 1:
-        return NodeFit(
-            None, zeros, zeros, zeros, zeros, np.nan, len(dt), np.full(6, np.nan), STATUS_TOO_FEW
-        )
-    R_node = init.R.copy()
-    p_node = init.t_mm.copy()
-    params = np.zeros(npar)
+    x_b = np.ascontiguousarray(x_b_mm, dtype=np.float64).reshape(-1, 3)
+    planes = np.asarray(plane_gcs, dtype=np.float64).reshape(-1, 4)
+    dt = np.ascontiguousarray(dt_s, dtype=np.float64).reshape(-1)
+    C = len(dt)
+    active = np.ones(C, dtype=bool) if weights is None else np.asarray(weights, float) > 0
+    if weights is not None and (len(weights) != C or np.any(np.asarray(weights) < 0)):
+        raise ValueError(f"fit_node: {C} weights >= 0 expected")
+    n_used = int(active.sum())
+    if n_used < npar + 1:
+        return _failed_fit(STATUS_TOO_FEW, n_used)
+    R_node = np.ascontiguousarray(init.R, dtype=np.float64)
+    p_node = np.ascontiguousarray(init.t_mm, dtype=np.float64)
+    params = np.zeros(18)
     if init_twist is not None and model != "static":
         params[6:12] = np.asarray(init_twist, float)
     if sweep_gcs is not None:
         xg0 = x_b @ R_node.T + p_node
         lever = np.abs(np.einsum("ci,ci->c", sweep_gcs, xg0) - sweep_offset_mm)
         w = 1.0 / np.maximum(lever, 1.0)
-        w = w / np.sqrt(np.mean(w**2))  # keep the residual scale in mm on average
-        n_g = n_g * w[:, None]
-        d_g = d_g * w
+        w = w / np.sqrt(np.mean(w[active] ** 2))  # keep the residual scale in mm on average
     else:
-        w = np.ones(len(dt))
-    r, y, nb, y0 = _residuals(R_node, p_node, params, x_b, n_g, d_g, dt, model)
-    cost = float(r @ r)
-    mu = 1e-9
-    converged = False
-    it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007
-        J = _jacobian(y, nb, y0, n_g, dt, model)
-        JtJ = J.T @ J
-        g = J.T @ r
-        diag = np.diag(JtJ).copy()
-        diag[diag <= 0] = 1.0
-        accepted = False
-        for _ in range(12):
-            try:
-                step = -np.linalg.solve(JtJ + mu * np.diag(diag), g)
-            except np.linalg.LinAlgError:
-                mu *= 100.0
-                continue
-            R_try = Rotation.from_rotvec(step[0:3]).as_matrix() @ R_node
-            p_try = p_node + step[3:6]
-            par_try = params.copy()
-            par_try[6:] += step[6:]
-            r_try, y_try, nb_try, y0_try = _residuals(
-                R_try, p_try, par_try, x_b, n_g, d_g, dt, model
-            )
-            cost_try = float(r_try @ r_try)
-            if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
-                accepted = True
-                break
-            if cost_try <= cost * (1 + 1e-9) and np.linalg.norm(step[3:6]) < 1e-5:
-                # no decrease left at the optimum (the twist Jacobian is first order)
-                converged = True
-                break
-            mu = max(mu * 10.0, 1e-6)
-        if not accepted:
-            break
-        R_node, p_node, params = R_try, p_try, par_try
-        gain = cost - cost_try
-        r, y, nb, y0, cost = r_try, y_try, nb_try, y0_try, cost_try
-        mu = max(mu / 10.0, 1e-12)
-        small = np.linalg.norm(step[0:3]) < 1e-10 and np.linalg.norm(step[3:6]) < 1e-7
-        if small or gain <= 1e-10 * cost:
-            converged = True
-            break
-    # a stalled step at the exact optimum is convergence too
-    J = _jacobian(y, nb, y0, n_g, dt, model)
-    if not converged:
-        converged = bool(np.linalg.norm(J.T @ r) <= 1e-9 * max(1.0, np.linalg.norm(J) ** 2))
-    dof = max(len(r) - npar, 1)
-    sigma2 = cost / dof
-    try:
-        cov = np.linalg.inv(J.T @ J) * sigma2
-        cov6 = cov[:6, :6].copy()
-        std6 = np.sqrt(np.clip(np.diag(cov6), 0, None))
-    except np.linalg.LinAlgError:
-        cov6 = np.full((6, 6), np.nan)
-        std6 = np.full(6, np.nan)
-    full = np.zeros(18)
-    full[:npar] = params
-    rms = float(np.sqrt(np.mean((r / w) ** 2)))  # unweighted, mm
+        w = np.ones(C)
+    if weights is not None:
+        w = w * np.asarray(weights, dtype=float)
+    n_g = np.ascontiguousarray(planes[:, :3] * w[:, None])
+    d_g = np.ascontiguousarray(planes[:, 3] * w)
+    cov = np.empty((6, 6))
+    R, p, par, r, cost, it, converged = node_fit_kernel(
+        x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov
+    )
+    dof = max(n_used - npar, 1)
+    cov6 = cov * (cost / dof)
+    std6 = np.sqrt(np.clip(np.diag(cov6), 0, None))
+    rms = float(np.sqrt(np.mean((r[active] / w[active]) ** 2)))  # unweighted, mm
     status = STATUS_OK if converged else STATUS_NOT_CONVERGED
     return NodeFit(
-        Pose(R_node, p_node),
-        full[6:9].copy(),
-        full[9:12].copy(),
-        full[12:15].copy(),
-        full[15:18].copy(),
+        Pose(R, p),
+        par[6:9].copy(),
+        par[9:12].copy(),
+        par[12:15].copy(),
+        par[15:18].copy(),
         rms,
-        len(r),
+        n_used,
         std6,
         status,
-        it,
+        int(it),
         cov6,
     )
 

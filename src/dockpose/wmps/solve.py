@@ -82,16 +82,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg.lapack import dpocon as _dpocon
-from scipy.linalg.lapack import dposv as _dposv
 from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.linalg.lapack import dpotri as _dpotri
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.rotations import R_nearest_from_matrix
-from dockpose.geometry.so3 import cov_user_from_tangent, matrix_from_rotvec_kernel
+from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
+from dockpose.wmps.kernels import epoch_lm_kernel, epoch_normal_kernel
 from dockpose.wmps.network import Network
 
 ARCSEC_RAD = np.pi / (180.0 * 3600.0)
@@ -451,136 +451,71 @@ def initial_pose_from_points(cons: EpochConstraints) -> Pose | None:
 
 
 _UPPER6 = np.triu(np.ones((6, 6), bool))
-_EYE6 = np.eye(6)
-_T_TEMPLATE = np.zeros((12, 6))
-_T_TEMPLATE[9:, 3:] = np.eye(3)
-
-# Generators of so(3): _SKEW[j] @ R = [e_j]x R
-_SKEW = np.array(
-    [
-        [[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
-        [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
-        [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
-    ]
-)
 
 
-class _Gram:
-    """The weighted epoch problem in the 13 homogeneous unknowns, reduced to 13 x 13.
-
-    With the receivers' centroid ``c_b`` (``u = x_b - c_b``) and a reference GCS
-    point ``t0`` (the centroid's position at the starting pose), the distance is
-    linear: ``e = [n (x) u, n, d + n . t0] . [vec R, t', 1]`` with
-    ``t' = R c_b + t - t0``.  ``A_w`` (K x 13, rows divided by the distance
-    sigmas) is built once; the cost of any ``(R, t')`` is ``X^T N X`` with
-    ``N = A_w^T A_w``, so LM iterations cost O(13^2), not O(K).  Centring keeps
-    ``N`` well scaled.  The rotation increment is applied on the left with
-    ``t'`` fixed, i.e. about the receivers' centroid.
-    """
-
-    __slots__ = ("A", "N", "N12", "T", "c_b", "t0", "w")
-
-    def __init__(self, cons: EpochConstraints, R, t, w):
-        xb = cons.points_bcs_mm
-        n = cons.planes_gcs[:, :3]
-        K = len(xb)
-        self.w = w
-        self.c_b = xb.sum(axis=0) / K
-        self.t0 = R @ self.c_b + t
-        nw = n * w[:, None]
-        A = np.empty((K, 13))
-        np.multiply(nw[:, :, None], (xb - self.c_b)[:, None, :], out=A[:, :9].reshape(K, 3, 3))
-        A[:, 9:12] = nw
-        A[:, 12] = (cons.planes_gcs[:, 3] + n @ self.t0) * w
-        self.A = A
-        self.N = A.T @ A
-        self.N12 = self.N[:12, :12]
-        self.T = _T_TEMPLATE.copy()  # d [vec R, t'] / d [dphi, dt']
-
-    def pose(self, R, tp) -> Pose:
-        return Pose(R, tp + self.t0 - R @ self.c_b)
-
-    def hessian_gradient(self, R, NX):
-        """Gauss-Newton ``H`` (6 x 6) and gradient ``g`` (6) in ``(dphi, dt')``."""
-        T = self.T
-        T[:9, :3] = (_SKEW @ R).reshape(3, 9).T  # d vec(R) / d dphi
-        return T.T @ (self.N12 @ T), T.T @ NX[:12]
-
-    def lever(self, R) -> np.ndarray:
-        """``M`` with ``[dphi, dt] = M [dphi, dt']`` (``dt = dt' + [R c_b]x dphi``)."""
-        M = _EYE6.copy()
-        c0, c1, c2 = R @ self.c_b
-        M[3, 1], M[3, 2] = -c2, c1
-        M[4, 0], M[4, 2] = c2, -c0
-        M[5, 0], M[5, 1] = -c1, c0
-        return M
+def _row_sigmas(cons, sigma_theta_rad) -> np.ndarray:
+    """Head-angle sd of every row, rad, shape (K,): the rows' own, else the scalar."""
+    own = getattr(cons, "angle_sigma_rad", None)
+    if own is not None:
+        return np.ascontiguousarray(own, dtype=np.float64)
+    return np.full(len(cons), float(sigma_theta_rad))
 
 
-def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm):
+def _row_weights(cons, weights) -> np.ndarray:
+    if weights is None:
+        return np.ones(len(cons))
+    w = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
+    if len(w) != len(cons) or not np.all(w >= 0):
+        raise ValueError(f"weights: {len(cons)} values >= 0 expected, got {len(w)}")
+    return w
+
+
+def _kernel_inputs(cons, sigma_theta_rad, weights):
+    c = np.ascontiguousarray
+    return (
+        c(cons.planes_gcs, dtype=np.float64),
+        c(cons.points_bcs_mm, dtype=np.float64),
+        c(cons.sweep_gcs, dtype=np.float64),
+        c(cons.sweep_offset_mm, dtype=np.float64),
+        _row_sigmas(cons, sigma_theta_rad),
+        _row_weights(cons, weights),
+    )
+
+
+def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm, weights=None):
     """Lean LM on ``(dphi, t')`` with the analytic Jacobian, on the 13 x 13 Gram matrix.
 
+    The compiled :func:`dockpose.wmps.kernels.epoch_lm_kernel` (its docstring
+    has the model).  ``weights`` (K,), >= 0, multiply the rows' residuals (0
+    removes a row).
+
     Returns ``(R, t, iterations, converged, extras)``; ``extras`` is
-    ``(H, M, r_w, w)`` at the solution: normal matrix in ``(dphi, dt')``, the map
-    ``M`` to ``(dphi, dt)``, weighted residuals and weights (None unless converged).
+    ``(H, M, r_w, w)`` at the solution: normal matrix in ``(dphi, dt')``, the
+    map ``M`` to ``(dphi, dt)``, weighted residuals ``weights * e / sigma``
+    and the noise weights ``1 / sigma`` (without ``weights``), or None unless
+    converged.
     """
-    w = 1.0 / sigma_of_points(cons, cons.points_bcs_mm @ R.T + t, sigma_theta_rad)
-    gram = _Gram(cons, R, t, w)
-    N = gram.N
-    scale = float(np.abs(cons.points_bcs_mm - gram.c_b).max()) + 1.0
-    X = np.empty(13)
-    X[:9] = R.ravel()
-    X[9:12] = 0.0
-    X[12] = 1.0
-    NX = N @ X
-    cost = X @ NX
-    tp = np.zeros(3)
-    mu = 1e-6
-    it = 0
-    while it < max_iter:
-        it += 1
-        H, g = gram.hessian_gradient(R, NX)
-        dH = H.diagonal().copy()
-        while True:
-            Hd = H.copy()
-            Hd.flat[::7] += mu * dH
-            _, delta, info = _dposv(Hd, g)
-            if info != 0:  # not positive definite: rank-deficient geometry
-                return R, gram.pose(R, tp).t_mm, it, False, None
-            delta = -delta
-            ad = np.abs(delta)
-            step = max(ad[3:].max(), ad[:3].max() * scale)
-            R_new = matrix_from_rotvec_kernel(np.ascontiguousarray(delta[:3])) @ R
-            X_new = X.copy()
-            X_new[:9] = R_new.ravel()
-            X_new[9:12] = tp + delta[3:]
-            NX_new = N @ X_new
-            cost_new = X_new @ NX_new
-            if cost_new <= cost or step < xtol_mm:
-                accepted = cost_new <= cost
-                if accepted:
-                    R, X, NX, cost = R_new, X_new, NX_new, cost_new
-                    tp = X[9:12].copy()
-                    mu = max(mu * 0.1, 1e-12)
-                # Converged: the step is below xtol, or it was an (almost undamped)
-                # Gauss-Newton step whose nonlinear remainder, of the order of
-                # |dphi|^2 * body size / 2, is below xtol / 2 (linear in t').
-                quad = accepted and mu < 1e-4 and ad[:3].max() ** 2 * scale < xtol_mm
-                if step < xtol_mm or quad:
-                    pose = gram.pose(R, tp)
-                    H, _ = gram.hessian_gradient(R, NX)
-                    rw = gram.A @ X
-                    return pose.R, pose.t_mm, it, True, (H, gram.lever(R), rw, w)
-                break
-            mu *= 10.0
-            if mu > 1e10:
-                return R, gram.pose(R, tp).t_mm, it, False, None
-    return R, gram.pose(R, tp).t_mm, it, False, None
+    K = len(cons)
+    H, M = np.empty((6, 6)), np.empty((6, 6))
+    rw, w = np.empty(K), np.empty(K)
+    R, t, it, ok = epoch_lm_kernel(
+        *_kernel_inputs(cons, sigma_theta_rad, weights),
+        np.ascontiguousarray(R, dtype=np.float64),
+        np.ascontiguousarray(t, dtype=np.float64),
+        int(max_iter),
+        float(xtol_mm),
+        H,
+        M,
+        rw,
+        w,
+    )
+    return R, t, int(it), bool(ok), ((H, M, rw, w) if ok else None)
 
 
-def _scipy_manifold(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm):
+def _scipy_manifold(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm, weights=None):
     xb = cons.points_bcs_mm
     n = cons.planes_gcs[:, :3]
-    w = 1.0 / sigma_of_points(cons, xb @ R0.T + t0, sigma_theta_rad)
+    w = _row_weights(cons, weights) / sigma_of_points(cons, xb @ R0.T + t0, sigma_theta_rad)
     nw = n * w[:, None]
     dw = cons.planes_gcs[:, 3] * w
 
@@ -643,8 +578,17 @@ def _paper_lsq(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm):
 _REFINERS = {"manifold": _lm_manifold, "scipy": _scipy_manifold, "paper": _paper_lsq}
 
 
-def normal_matrix(cons: EpochConstraints, pose: Pose, sigma_theta_rad: float):
+def normal_matrix(cons: EpochConstraints, pose: Pose, sigma_theta_rad: float, weights=None):
     """Gauss-Newton normal matrix of the weighted problem at ``pose``.
+
+    Parameters
+    ----------
+    cons : EpochConstraints
+    pose : Pose
+    sigma_theta_rad : float
+        Head-angle sd of rows without their own (``cons.angle_sigma_rad``), rad.
+    weights : ndarray, shape (K,), optional
+        >= 0, multiply each row's residual (0 removes the row).
 
     Returns
     -------
@@ -654,16 +598,23 @@ def normal_matrix(cons: EpochConstraints, pose: Pose, sigma_theta_rad: float):
     M : ndarray, shape (6, 6)
         Maps ``(dphi, dt')`` to ``(dphi, dt)`` (increment of the pose's ``t_mm``).
     r_w : ndarray, shape (K,)
-        Weighted residuals (distances / sigma).
+        Weighted residuals (``weights * distance / sigma``).
     w : ndarray, shape (K,)
-        Weights ``1 / sigma_mm``.
+        Noise weights ``1 / sigma_mm`` (without ``weights``).
     """
-    R, t = pose.R, pose.t_mm
-    w = 1.0 / sigma_of_points(cons, cons.points_bcs_mm @ R.T + t, sigma_theta_rad)
-    gram = _Gram(cons, R, t, w)
-    X = np.concatenate([R.ravel(), np.zeros(3), [1.0]])
-    H, _ = gram.hessian_gradient(R, gram.N @ X)
-    return H, gram.lever(R), gram.A @ X, w
+    K = len(cons)
+    H, M = np.empty((6, 6)), np.empty((6, 6))
+    rw, w = np.empty(K), np.empty(K)
+    epoch_normal_kernel(
+        *_kernel_inputs(cons, sigma_theta_rad, weights),
+        np.ascontiguousarray(pose.R, dtype=np.float64),
+        np.ascontiguousarray(pose.t_mm, dtype=np.float64),
+        H,
+        M,
+        rw,
+        w,
+    )
+    return H, M, rw, w
 
 
 def solve_pose(

@@ -1,0 +1,599 @@
+"""Compiled inner loops of the wMPS solvers: the single-epoch LM and the motion node fit.
+
+Both are the real-time path (one call per node, thousands per second), so they
+are numba kernels (rules: docs/DEVELOPING.md).  They are the only
+implementation; :func:`dockpose.wmps.solve.solve_pose` and
+:func:`dockpose.wmps.motion.fit_node` wrap them and document the models.
+
+Epoch problem (:mod:`dockpose.wmps.solve`): constraint ``k`` says receiver
+``x_b[k]`` (BCS, mm) lies on the GCS plane ``(n_k, d_k)`` (unit normal); its
+distance ``e_k = n_k . (R x_b[k] + t) + d_k`` (mm) is divided by its noise
+``sigma_k = sigma_theta[k] * max(|sweep_k . x_g - offset_k|, 1 mm/rad)``
+evaluated at the starting pose, and multiplied by ``weights[k]`` (0 removes
+the constraint).  With the receivers' centroid ``c_b`` and ``t0 = R0 c_b +
+t0`` the weighted distance is linear in ``X = [vec R, t', 1]`` (``t' = R c_b
++ t - t0``): ``A X`` with ``A`` (K x 13) built once, so every LM iteration
+works on the 13 x 13 Gram matrix ``N = A^T A``.  The rotation increment is
+applied on the left, ``R <- Exp(dphi) R`` (GCS axes), about the centroid.
+
+Node problem (:mod:`dockpose.wmps.motion`): parameters ``[dphi, p, omega, v,
+alpha, a]`` (6, 12 or 18 of them), residual ``n . (Exp(u) R x_b + p + v dt +
+a dt^2 / 2) + d`` with ``u = omega dt + alpha dt^2 / 2``, each row multiplied
+by its weight.
+
+Small dense linear algebra (6 x 6 and 18 x 18 Cholesky solves and inverses)
+is written out here rather than through numba's LAPACK wrappers (compile time
+and per-call cost).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from dockpose.geometry.so3 import matrix_from_rotvec_kernel
+
+MIN_RATE_MM_PER_RAD = 1.0
+
+
+# --------------------------------------------------------------------------- linear algebra
+
+
+@njit(cache=True, nogil=True)
+def cholesky_kernel(A, L):
+    """Lower Cholesky factor of the symmetric ``A`` (n x n) into ``L``; False if not PD."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = s**0.5
+            else:
+                L[i, j] = s / L[j, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True, nogil=True)
+def cholesky_solve_kernel(L, b, x):
+    """Solve ``L L^T x = b`` (``L`` from :func:`cholesky_kernel`) into ``x``."""
+    n = L.shape[0]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+
+
+@njit(cache=True, nogil=True)
+def cholesky_inverse_kernel(L, out):
+    """``(L L^T)^-1`` into ``out`` (n x n)."""
+    n = L.shape[0]
+    e = np.zeros(n)
+    col = np.empty(n)
+    for j in range(n):
+        for i in range(n):
+            e[i] = 0.0
+        e[j] = 1.0
+        cholesky_solve_kernel(L, e, col)
+        for i in range(n):
+            out[i, j] = col[i]
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _matmul3_kernel(A, B, out):
+    """``out = A @ B`` for 3 x 3 matrices (no BLAS call)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+# --------------------------------------------------------------------------- epoch problem
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _epoch_gram_kernel(planes, xb, w, R, t, A, N, c_b, t0):
+    """Fill ``A`` (K x 13, weighted rows), ``N = A^T A``, the centroid and ``t0``."""
+    K = xb.shape[0]
+    for j in range(3):
+        s = 0.0
+        for k in range(K):
+            s += xb[k, j]
+        c_b[j] = s / K
+    for i in range(3):
+        t0[i] = t[i] + R[i, 0] * c_b[0] + R[i, 1] * c_b[1] + R[i, 2] * c_b[2]
+    for k in range(K):
+        wk = w[k]
+        u0, u1, u2 = xb[k, 0] - c_b[0], xb[k, 1] - c_b[1], xb[k, 2] - c_b[2]
+        nt = 0.0
+        for i in range(3):
+            ni = planes[k, i] * wk
+            A[k, 3 * i] = ni * u0
+            A[k, 3 * i + 1] = ni * u1
+            A[k, 3 * i + 2] = ni * u2
+            A[k, 9 + i] = ni
+            nt += planes[k, i] * t0[i]
+        A[k, 12] = (planes[k, 3] + nt) * wk
+    for a in range(13):
+        for b in range(a, 13):
+            s = 0.0
+            for k in range(K):
+                s += A[k, a] * A[k, b]
+            N[a, b] = s
+            N[b, a] = s
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _noise_weights_kernel(planes, xb, sweep, offset, sigma_rad, R, t, w_noise):
+    """``1 / sigma_k`` of every constraint at pose ``(R, t)`` (module docstring)."""
+    for k in range(xb.shape[0]):
+        rate = -offset[k]
+        for i in range(3):
+            xg = t[i] + R[i, 0] * xb[k, 0] + R[i, 1] * xb[k, 1] + R[i, 2] * xb[k, 2]
+            rate += sweep[k, i] * xg
+        rate = abs(rate)
+        if rate < MIN_RATE_MM_PER_RAD:
+            rate = MIN_RATE_MM_PER_RAD
+        w_noise[k] = 1.0 / (sigma_rad[k] * rate)
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _epoch_hessian_kernel(N, R, NX, H, g):
+    """Gauss-Newton ``H`` (6 x 6) and gradient ``g`` in ``(dphi, dt')`` at ``R``."""
+    # D[j] = d vec(R) / d dphi_j = vec([e_j]x R)
+    D = np.empty((3, 9))
+    for c in range(3):
+        r0, r1, r2 = R[0, c], R[1, c], R[2, c]
+        # [e_0]x R: rows (0, -R2, R1); [e_1]x R: (R2, 0, -R0); [e_2]x R: (-R1, R0, 0)
+        D[0, c], D[0, 3 + c], D[0, 6 + c] = 0.0, -r2, r1
+        D[1, c], D[1, 3 + c], D[1, 6 + c] = r2, 0.0, -r0
+        D[2, c], D[2, 3 + c], D[2, 6 + c] = -r1, r0, 0.0
+    ND = np.empty((12, 3))  # N[:12, :9] D^T
+    for m in range(12):
+        for j in range(3):
+            s = 0.0
+            for n in range(9):
+                s += N[m, n] * D[j, n]
+            ND[m, j] = s
+    for a in range(3):
+        for b in range(3):
+            s = 0.0
+            for m in range(9):
+                s += D[a, m] * ND[m, b]
+            H[a, b] = s
+        for b in range(3):
+            H[a, 3 + b] = ND[9 + b, a]
+            H[3 + b, a] = ND[9 + b, a]
+        s = 0.0
+        for m in range(9):
+            s += D[a, m] * NX[m]
+        g[a] = s
+    for a in range(3):
+        for b in range(3):
+            H[3 + a, 3 + b] = N[9 + a, 9 + b]
+        g[3 + a] = NX[9 + a]
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _epoch_lever_kernel(R, c_b, M):
+    """``M`` with ``[dphi, dt] = M [dphi, dt']`` (``dt = dt' + [R c_b]x dphi``)."""
+    for i in range(6):
+        for j in range(6):
+            M[i, j] = 1.0 if i == j else 0.0
+    c0 = R[0, 0] * c_b[0] + R[0, 1] * c_b[1] + R[0, 2] * c_b[2]
+    c1 = R[1, 0] * c_b[0] + R[1, 1] * c_b[1] + R[1, 2] * c_b[2]
+    c2 = R[2, 0] * c_b[0] + R[2, 1] * c_b[1] + R[2, 2] * c_b[2]
+    M[3, 1], M[3, 2] = -c2, c1
+    M[4, 0], M[4, 2] = c2, -c0
+    M[5, 0], M[5, 1] = -c1, c0
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _epoch_origin_kernel(X, t0, R, c_b, t_out):
+    """Body origin ``t = t' + t0 - R c_b``."""
+    for i in range(3):
+        t_out[i] = X[9 + i] + t0[i]
+        for j in range(3):
+            t_out[i] -= R[i, j] * c_b[j]
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _matvec13_kernel(N, X, NX):
+    cost = 0.0
+    for a in range(13):
+        s = 0.0
+        for b in range(13):
+            s += N[a, b] * X[b]
+        NX[a] = s
+        cost += X[a] * s
+    return cost
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _epoch_setup_kernel(planes, xb, sweep, offset, sigma_rad, weights, R, t):
+    K = xb.shape[0]
+    w_noise = np.empty(K)
+    _noise_weights_kernel(planes, xb, sweep, offset, sigma_rad, R, t, w_noise)
+    w = np.empty(K)
+    for k in range(K):
+        w[k] = w_noise[k] * weights[k]
+    A = np.empty((K, 13))
+    N = np.empty((13, 13))
+    c_b = np.empty(3)
+    t0 = np.empty(3)
+    _epoch_gram_kernel(planes, xb, w, R, t, A, N, c_b, t0)
+    return w_noise, A, N, c_b, t0
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _epoch_outputs_kernel(A, N, X, NX, R, c_b, H, M, rw):
+    g = np.empty(6)
+    _epoch_hessian_kernel(N, R, NX, H, g)
+    _epoch_lever_kernel(R, c_b, M)
+    for k in range(A.shape[0]):
+        s = 0.0
+        for a in range(13):
+            s += A[k, a] * X[a]
+        rw[k] = s
+
+
+@njit(cache=True, nogil=True)
+def epoch_normal_kernel(planes, xb, sweep, offset, sigma_rad, weights, R, t, H, M, rw, w_noise):
+    """Normal matrix ``H`` (6 x 6, ``(dphi, dt')``), lever map ``M``, weighted residuals at a pose.
+
+    Outputs are written into ``H``, ``M`` (6 x 6), ``rw`` and ``w_noise`` (K,).
+    """
+    wn, A, N, c_b, _ = _epoch_setup_kernel(planes, xb, sweep, offset, sigma_rad, weights, R, t)
+    X = np.zeros(13)
+    for i in range(3):
+        for j in range(3):
+            X[3 * i + j] = R[i, j]
+    X[12] = 1.0
+    NX = np.empty(13)
+    _matvec13_kernel(N, X, NX)
+    _epoch_outputs_kernel(A, N, X, NX, R, c_b, H, M, rw)
+    for k in range(len(wn)):
+        w_noise[k] = wn[k]
+
+
+@njit(cache=True, nogil=True)
+def epoch_lm_kernel(
+    planes, xb, sweep, offset, sigma_rad, weights, R0, t0_in, max_iter, xtol_mm, H, M, rw, w_noise
+):
+    """Levenberg-Marquardt on ``(dphi, t')`` from ``(R0, t0_in)`` on the 13 x 13 Gram matrix.
+
+    Parameters
+    ----------
+    planes : (K, 4) GCS planes, unit normals; xb : (K, 3) BCS points, mm
+    sweep : (K, 3); offset : (K,)  -- distance per rad of head angle (module docstring)
+    sigma_rad : (K,) head-angle sd of each row, rad; weights : (K,) >= 0
+    R0 : (3, 3); t0_in : (3,) starting pose; max_iter : int; xtol_mm : float
+    H, M : (6, 6) outputs; rw : (K,) output (weighted residuals); w_noise : (K,) output
+
+    Returns
+    -------
+    R : (3, 3); t : (3,); iterations : int; converged : bool
+        ``H``, ``M``, ``rw``, ``w_noise`` hold the solution's normal matrix in
+        ``(dphi, dt')``, the map to ``(dphi, dt)``, the weighted residuals and
+        ``1 / sigma_k`` only when converged.
+    """
+    wn, A, N, c_b, t0 = _epoch_setup_kernel(
+        planes, xb, sweep, offset, sigma_rad, weights, R0, t0_in
+    )
+    for k in range(len(wn)):
+        w_noise[k] = wn[k]
+    K = xb.shape[0]
+    scale = 0.0
+    for k in range(K):
+        for j in range(3):
+            v = abs(xb[k, j] - c_b[j])
+            if v > scale:
+                scale = v
+    scale += 1.0
+    R = np.empty((3, 3))
+    R_new = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = R0[i, j]
+    X = np.zeros(13)
+    for i in range(3):
+        for j in range(3):
+            X[3 * i + j] = R[i, j]
+    X[12] = 1.0
+    NX = np.empty(13)
+    cost = _matvec13_kernel(N, X, NX)
+    X_new = np.empty(13)
+    NX_new = np.empty(13)
+    Hk = np.empty((6, 6))
+    Hd = np.empty((6, 6))
+    L = np.empty((6, 6))
+    g = np.empty(6)
+    delta = np.empty(6)
+    dphi = np.empty(3)
+    t_out = np.empty(3)
+    mu = 1e-6
+    it = 0
+    failed = False
+    while it < max_iter and not failed:
+        it += 1
+        _epoch_hessian_kernel(N, R, NX, Hk, g)
+        while True:
+            for a in range(6):
+                for b in range(6):
+                    Hd[a, b] = Hk[a, b]
+                Hd[a, a] += mu * Hk[a, a]
+            if not cholesky_kernel(Hd, L):  # not positive definite: rank-deficient geometry
+                failed = True
+                break
+            cholesky_solve_kernel(L, g, delta)
+            amax_t = 0.0
+            amax_r = 0.0
+            for a in range(3):
+                delta[a] = -delta[a]
+                delta[3 + a] = -delta[3 + a]
+                amax_r = max(amax_r, abs(delta[a]))
+                amax_t = max(amax_t, abs(delta[3 + a]))
+                dphi[a] = delta[a]
+            step = max(amax_t, amax_r * scale)
+            E = matrix_from_rotvec_kernel(dphi)
+            _matmul3_kernel(E, R, R_new)
+            for i in range(3):
+                for j in range(3):
+                    X_new[3 * i + j] = R_new[i, j]
+                X_new[9 + i] = X[9 + i] + delta[3 + i]
+            X_new[12] = 1.0
+            cost_new = _matvec13_kernel(N, X_new, NX_new)
+            if cost_new <= cost or step < xtol_mm:
+                accepted = cost_new <= cost
+                if accepted:
+                    for i in range(3):
+                        for j in range(3):
+                            R[i, j] = R_new[i, j]
+                    for a in range(13):
+                        X[a] = X_new[a]
+                        NX[a] = NX_new[a]
+                    cost = cost_new
+                    mu = max(mu * 0.1, 1e-12)
+                # Converged: the step is below xtol, or it was an (almost undamped)
+                # Gauss-Newton step whose nonlinear remainder, of the order of
+                # |dphi|^2 * body size / 2, is below xtol / 2 (linear in t').
+                quad = accepted and mu < 1e-4 and amax_r * amax_r * scale < xtol_mm
+                if step < xtol_mm or quad:
+                    _epoch_outputs_kernel(A, N, X, NX, R, c_b, H, M, rw)
+                    _epoch_origin_kernel(X, t0, R, c_b, t_out)
+                    return R, t_out, it, True
+                break
+            mu *= 10.0
+            if mu > 1e10:
+                failed = True
+                break
+    _epoch_origin_kernel(X, t0, R, c_b, t_out)
+    return R, t_out, it, False
+
+
+# --------------------------------------------------------------------------- node problem
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _node_residuals_kernel(R_node, p_node, params, npar, x_b, n_g, d_g, dt, r, y, nb, y0):
+    """Residuals ``r`` (C,), ``y = Exp(u) R x_b``, ``nb = Exp(u)^T n``, ``y0 = R x_b``; cost."""
+    u = np.empty(3)
+    cost = 0.0
+    for c in range(len(dt)):
+        h = dt[c]
+        q = 0.5 * h * h
+        for i in range(3):
+            y0[c, i] = (
+                R_node[i, 0] * x_b[c, 0] + R_node[i, 1] * x_b[c, 1] + R_node[i, 2] * x_b[c, 2]
+            )
+        p0, p1, p2 = p_node[0], p_node[1], p_node[2]
+        if npar == 6:
+            for i in range(3):
+                y[c, i] = y0[c, i]
+                nb[c, i] = n_g[c, i]
+        else:
+            for i in range(3):
+                u[i] = params[6 + i] * h
+            p0 += params[9] * h
+            p1 += params[10] * h
+            p2 += params[11] * h
+            if npar == 18:
+                for i in range(3):
+                    u[i] += 0.5 * params[12 + i] * h * h
+                p0 += params[15] * q
+                p1 += params[16] * q
+                p2 += params[17] * q
+            E = matrix_from_rotvec_kernel(u)
+            for i in range(3):
+                y[c, i] = E[i, 0] * y0[c, 0] + E[i, 1] * y0[c, 1] + E[i, 2] * y0[c, 2]
+                nb[c, i] = E[0, i] * n_g[c, 0] + E[1, i] * n_g[c, 1] + E[2, i] * n_g[c, 2]
+        rc = n_g[c, 0] * (y[c, 0] + p0) + n_g[c, 1] * (y[c, 1] + p1) + n_g[c, 2] * (y[c, 2] + p2)
+        rc += d_g[c]
+        r[c] = rc
+        cost += rc * rc
+    return cost
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g):
+    """``J^T J`` and ``J^T r``; columns: node rotation (exact), position, twist (first order).
+
+    Returns the squared Frobenius norm of ``J``.
+    """
+    jrow = np.empty(18)
+    for a in range(npar):
+        g[a] = 0.0
+        for b in range(npar):
+            JtJ[a, b] = 0.0
+    fro = 0.0
+    for c in range(len(dt)):
+        # y0 x nb, n
+        jrow[0] = y0[c, 1] * nb[c, 2] - y0[c, 2] * nb[c, 1]
+        jrow[1] = y0[c, 2] * nb[c, 0] - y0[c, 0] * nb[c, 2]
+        jrow[2] = y0[c, 0] * nb[c, 1] - y0[c, 1] * nb[c, 0]
+        jrow[3], jrow[4], jrow[5] = n_g[c, 0], n_g[c, 1], n_g[c, 2]
+        if npar > 6:
+            h = dt[c]
+            yx0 = y[c, 1] * n_g[c, 2] - y[c, 2] * n_g[c, 1]
+            yx1 = y[c, 2] * n_g[c, 0] - y[c, 0] * n_g[c, 2]
+            yx2 = y[c, 0] * n_g[c, 1] - y[c, 1] * n_g[c, 0]
+            jrow[6], jrow[7], jrow[8] = yx0 * h, yx1 * h, yx2 * h
+            jrow[9], jrow[10], jrow[11] = n_g[c, 0] * h, n_g[c, 1] * h, n_g[c, 2] * h
+            if npar > 12:
+                q = 0.5 * h * h
+                jrow[12], jrow[13], jrow[14] = yx0 * q, yx1 * q, yx2 * q
+                jrow[15], jrow[16], jrow[17] = n_g[c, 0] * q, n_g[c, 1] * q, n_g[c, 2] * q
+        rc = r[c]
+        for a in range(npar):
+            ja = jrow[a]
+            g[a] += ja * rc
+            fro += ja * ja
+            for b in range(a + 1):
+                JtJ[a, b] += ja * jrow[b]
+    for a in range(npar):
+        for b in range(a):
+            JtJ[b, a] = JtJ[a, b]
+    return fro
+
+
+@njit(cache=True, nogil=True)
+def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
+    """Gauss-Newton with Levenberg damping for one node (module docstring).
+
+    Parameters
+    ----------
+    x_b : (C, 3) receivers, BCS, mm; n_g : (C, 3), d_g : (C,) weighted planes
+    dt : (C,) row time minus node time, s
+    R0 : (3, 3), p0 : (3,) initial node pose; params0 : (18,) initial parameters
+        (entries 6.. are the twist and its rate)
+    npar : int, 6 (static), 12 (velocity) or 18 (accel)
+    max_iter : int
+    cov6 : (6, 6) output: ``inv(J^T J)[:6, :6]`` (unscaled), NaN if singular
+
+    Returns
+    -------
+    R : (3, 3); p : (3,); params : (18,); r : (C,) weighted residuals at the solution
+    cost : float; iterations : int; converged : bool
+    """
+    C = len(dt)
+    r = np.empty(C)
+    y = np.empty((C, 3))
+    nb = np.empty((C, 3))
+    y0 = np.empty((C, 3))
+    r_try = np.empty(C)
+    y_try = np.empty((C, 3))
+    nb_try = np.empty((C, 3))
+    y0_try = np.empty((C, 3))
+    R = np.empty((3, 3))
+    R_try = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = R0[i, j]
+    p = np.empty(3)
+    p_try = np.empty(3)
+    for i in range(3):
+        p[i] = p0[i]
+    par = np.empty(18)
+    par_try = np.empty(18)
+    for i in range(18):
+        par[i] = params0[i]
+    JtJ = np.empty((npar, npar))
+    Hd = np.empty((npar, npar))
+    L = np.empty((npar, npar))
+    g = np.empty(npar)
+    step = np.empty(npar)
+    diag = np.empty(npar)
+    w3 = np.empty(3)
+    cost = _node_residuals_kernel(R, p, par, npar, x_b, n_g, d_g, dt, r, y, nb, y0)
+    mu = 1e-9
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+        for a in range(npar):
+            diag[a] = JtJ[a, a] if JtJ[a, a] > 0 else 1.0
+        accepted = False
+        cost_try = cost
+        for _ in range(12):
+            for a in range(npar):
+                for b in range(npar):
+                    Hd[a, b] = JtJ[a, b]
+                Hd[a, a] += mu * diag[a]
+            if not cholesky_kernel(Hd, L):
+                mu *= 100.0
+                continue
+            cholesky_solve_kernel(L, g, step)
+            for a in range(npar):
+                step[a] = -step[a]
+            for i in range(3):
+                w3[i] = step[i]
+            E = matrix_from_rotvec_kernel(w3)
+            _matmul3_kernel(E, R, R_try)
+            for i in range(3):
+                p_try[i] = p[i] + step[3 + i]
+            for i in range(18):
+                par_try[i] = par[i]
+            for a in range(6, npar):
+                par_try[a] += step[a]
+            cost_try = _node_residuals_kernel(
+                R_try, p_try, par_try, npar, x_b, n_g, d_g, dt, r_try, y_try, nb_try, y0_try
+            )
+            if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
+                accepted = True
+                break
+            sp = (step[3] ** 2 + step[4] ** 2 + step[5] ** 2) ** 0.5
+            if cost_try <= cost * (1 + 1e-9) and sp < 1e-5:
+                # no decrease left at the optimum (the twist Jacobian is first order)
+                converged = True
+                break
+            mu = max(mu * 10.0, 1e-6)
+        if not accepted:
+            break
+        for i in range(3):
+            p[i] = p_try[i]
+            for j in range(3):
+                R[i, j] = R_try[i, j]
+        for i in range(18):
+            par[i] = par_try[i]
+        gain = cost - cost_try
+        for c in range(C):
+            r[c] = r_try[c]
+            for i in range(3):
+                y[c, i] = y_try[c, i]
+                nb[c, i] = nb_try[c, i]
+                y0[c, i] = y0_try[c, i]
+        cost = cost_try
+        mu = max(mu / 10.0, 1e-12)
+        sr = (step[0] ** 2 + step[1] ** 2 + step[2] ** 2) ** 0.5
+        sp = (step[3] ** 2 + step[4] ** 2 + step[5] ** 2) ** 0.5
+        if (sr < 1e-10 and sp < 1e-7) or gain <= 1e-10 * cost:
+            converged = True
+            break
+    fro = _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+    if not converged:
+        # a stalled step at the exact optimum is convergence too
+        gn = 0.0
+        for a in range(npar):
+            gn += g[a] * g[a]
+        converged = gn**0.5 <= 1e-9 * max(1.0, fro)
+    if cholesky_kernel(JtJ, L):
+        inv = np.empty((npar, npar))
+        cholesky_inverse_kernel(L, inv)
+        for a in range(6):
+            for b in range(6):
+                cov6[a, b] = inv[a, b]
+    else:
+        for a in range(6):
+            for b in range(6):
+                cov6[a, b] = np.nan
+    return R, p, par, r, cost, it, converged
