@@ -15,21 +15,34 @@ Run: ``.venv/bin/python benchmarks/bench_wmps_solve.py`` (about a minute;
    (``time.process_time``, one process, one core) for the lean manifold LM, the
    paper's 12-unknown penalty form (scipy LM) and the manifold problem through
    ``scipy.optimize.least_squares``, measured in the same process, with ratios.
+   The lean manifold LM is the compiled kernel
+   (:func:`dockpose.wmps.kernels.epoch_lm_kernel`); the numpy LM it replaced
+   (revision ce1f046, frozen in ``benchmarks/_baseline_wmps_solvers.py``) is
+   timed in the same process, alone and inside ``solve_pose``, with ratios.
 4. Head angles of a long recording (``hits_from_events``) and the whole node
    pipeline (``measure_epochs``: builder, warm solves, covariances).
+5. Motion node fit (``fit_node``, constant-acceleration model, 0.5 s windows
+   of simulated hits of a 1 m/s AGV, lever weights, tracking start): nodes/s
+   of the compiled kernel and of the frozen numpy fit, same inputs, ratio and
+   the largest pose difference.
+
+``--speed`` runs sections 3 and 5 only.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from dockpose.geometry.transforms import Pose, pose_error
+from dockpose.wmps import solve as solve_module
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.bounds import pose_crb
-from dockpose.wmps.epochs import measure_epochs
+from dockpose.wmps.motion import fit_node
 from dockpose.wmps.solve import DEFAULT_SIGMA_THETA_RAD, METHODS, EpochConstraints, solve_pose
 from dockpose.wmps.synthetic import (
     random_body,
@@ -40,6 +53,14 @@ from dockpose.wmps.synthetic import (
 )
 
 SIG = DEFAULT_SIGMA_THETA_RAD
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _baseline_wmps_solvers as baseline  # noqa: E402  (frozen numpy code, same process)
+
+
+def measure_epochs(*args, **kwargs):
+    from dockpose.wmps.epochs import measure_epochs as _measure
+
+    return _measure(*args, **kwargs)
 
 
 def exactness(rng, n_trials):
@@ -177,6 +198,107 @@ def speed(rng, n_epochs, repeats, moving=False):
             f"(x{t / base:.1f} of manifold; mean iterations/evaluations {it:.1f})"
         )
     print(f"   manifold cold start (SVD initial value + LM): {cold * 1e6:.1f} us/solve")
+    kernel_vs_baseline(cons[:n_epochs], first, repeats)
+
+
+def _time_solves(cons, prior, repeats, fn):
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.process_time()
+        for c in cons:
+            fn(c, prior)
+        best = min(best, (time.process_time() - t0) / len(cons))
+    return best
+
+
+def kernel_vs_baseline(cons, prior, repeats):
+    """The compiled LM against the frozen numpy LM: alone, and inside solve_pose."""
+    lm_k = solve_module._lm_manifold
+    lm_b = baseline._lm_manifold
+    worst = 0.0
+    for c in cons[:200]:
+        a = lm_k(c, prior.R, prior.t_mm, SIG, 50, 1e-6)
+        b = lm_b(c, prior.R, prior.t_mm, SIG, 50, 1e-6)
+        worst = max(worst, float(np.abs(a[1] - b[1]).max()))
+    t_lm_k = _time_solves(cons, prior, repeats, lambda c, p: lm_k(c, p.R, p.t_mm, SIG, 50, 1e-6))
+    t_lm_b = _time_solves(cons, prior, repeats, lambda c, p: lm_b(c, p.R, p.t_mm, SIG, 50, 1e-6))
+    t_sp_k = _time_solves(cons, prior, repeats, lambda c, p: solve_pose(c, prior=p))
+    solve_module._REFINERS["manifold"] = lm_b
+    try:
+        t_sp_b = _time_solves(cons, prior, repeats, lambda c, p: solve_pose(c, prior=p))
+    finally:
+        solve_module._REFINERS["manifold"] = lm_k
+    print("   compiled LM kernel vs the numpy LM it replaced (same process, same epochs):")
+    print(
+        f"     LM alone:   kernel {t_lm_k * 1e6:7.1f} us = {1 / t_lm_k:7.0f}/s, numpy "
+        f"{t_lm_b * 1e6:7.1f} us = {1 / t_lm_b:6.0f}/s, speed-up x{t_lm_b / t_lm_k:.1f}"
+    )
+    print(
+        f"     solve_pose: kernel {t_sp_k * 1e6:7.1f} us = {1 / t_sp_k:7.0f}/s, numpy "
+        f"{t_sp_b * 1e6:7.1f} us = {1 / t_sp_b:6.0f}/s, speed-up x{t_sp_b / t_sp_k:.1f}"
+    )
+    print(f"     largest |t_kernel - t_numpy| over 200 epochs: {worst:.1e} mm")
+
+
+def node_fits(rng, duration_s, repeats):
+    """Motion node fits: compiled kernel vs the frozen numpy fit on the same nodes."""
+    from scipy.spatial.transform import Rotation
+
+    from dockpose.configs import config_path
+    from dockpose.experiments.accuracy import agv_trajectory
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.wmps.noise import NoiseModel
+    from dockpose.wmps.simulate import simulate_events
+    from dockpose.wmps.sync import constraints_window
+
+    net = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
+    body = read_body(config_path("wmps/agv_accuracy_body.yaml"))
+    traj = agv_trajectory(1000.0)
+    sim = simulate_events(net, body, traj, 0.0, duration_s + 1.0, NoiseModel.paper(), rng)
+    hits = hits_from_events(sim.events, net)
+    nodes = np.arange(0.5, duration_s + 0.5, 0.05)
+    cons = constraints_window(hits, net, nodes, before_s=0.25, after_s=0.25)
+    b = cons.bounds()
+    R_true, t_true = traj.pose_at(nodes)
+    problems = []
+    for k in range(len(nodes)):
+        sl = slice(b[k], b[k + 1])
+        planes = cons.plane_gcs[sl]
+        sweep = np.cross(cons.axis_gcs[sl], planes[:, :3])
+        offset = np.einsum("ci,ci->c", sweep, cons.centre_gcs_mm[sl])
+        dR = Rotation.from_rotvec(rng.normal(0, 1e-4, 3)).as_matrix()
+        init = Pose(dR @ R_true[k], t_true[k] + rng.normal(0, 0.3, 3))
+        kw = {"sweep_gcs": sweep, "sweep_offset_mm": offset}
+        problems.append(
+            (body.positions_bcs_mm[cons.receiver_index[sl]], planes, cons.dt_s[sl], init, kw)
+        )
+    n_rows = np.mean([len(p[2]) for p in problems])
+    worst = 0.0
+    for x_b, planes, dt, init, kw in problems:
+        a = fit_node(x_b, planes, dt, init, "accel", **kw)
+        c = baseline.fit_node(x_b, planes, dt, init, "accel", **kw)
+        assert a.status == c.status
+        if a.pose is not None:
+            worst = max(worst, float(np.abs(a.pose.t_mm - c.pose.t_mm).max()))
+    times = {}
+    for name, fn in (("kernel", fit_node), ("numpy", baseline.fit_node)):
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.process_time()
+            for x_b, planes, dt, init, kw in problems:
+                fn(x_b, planes, dt, init, "accel", **kw)
+            best = min(best, (time.process_time() - t0) / len(problems))
+        times[name] = best
+    tk, tn = times["kernel"], times["numpy"]
+    print(
+        f"5. motion node fit (accel model, 0.5 s window, {n_rows:.0f} rows/node, 1 m/s AGV, "
+        f"{len(problems)} nodes), CPU time, best of {repeats}:"
+    )
+    print(
+        f"   kernel {tk * 1e3:6.2f} ms = {1 / tk:6.0f} nodes/s, numpy {tn * 1e3:6.2f} ms = "
+        f"{1 / tn:5.0f} nodes/s, speed-up x{tn / tk:.1f}; largest |t_kernel - t_numpy| "
+        f"{worst:.1e} mm"
+    )
 
 
 def angles_and_pipeline(rng, duration_s):
@@ -207,14 +329,20 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="smaller run")
     ap.add_argument("--seed", type=int, default=2018)
+    ap.add_argument("--speed", action="store_true", help="speed sections (3 and 5) only")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
+    if args.speed:
+        speed(rng, 500 if args.quick else 2000, 2 if args.quick else 3)
+        node_fits(rng, 2.0 if args.quick else 5.0, 2 if args.quick else 3)
+        return
     exactness(rng, 10 if args.quick else 50)
     efficiency_synthetic(rng, 10.0 if args.quick else 30.0)
     efficiency_simulator(rng, 10.0 if args.quick else 30.0)
     speed(rng, 500 if args.quick else 2000, 2 if args.quick else 3)
     speed(rng, 500 if args.quick else 2000, 2 if args.quick else 3, moving=True)
     angles_and_pipeline(rng, 30.0 if args.quick else 300.0)
+    node_fits(rng, 2.0 if args.quick else 5.0, 2 if args.quick else 3)
 
 
 if __name__ == "__main__":
