@@ -384,14 +384,21 @@ class ReadReport:
         Bad rows dropped (only with ``skip_bad_rows=True``; else 0).
     first_problems : list of str
         One-line messages for the first few skipped rows (file, line, reason).
+    n_reordered : int
+        Rows that were earlier than a row before them (within the reorder
+        window) and were moved back into time order.
     """
 
     n_rows: int = 0
     n_skipped: int = 0
     first_problems: list[str] = field(default_factory=list)
+    n_reordered: int = 0
 
 
 MAX_PROBLEMS = 20
+#: Largest row disorder (s) the events reader restores instead of refusing (spec: a
+#: logger may write rows out of order by up to a couple of milliseconds).
+REORDER_WINDOW_S = 2e-3
 
 
 def _codes_of(column, ids: tuple[str, ...]) -> np.ndarray:
@@ -521,10 +528,46 @@ def _order_bad(t: np.ndarray) -> np.ndarray:
     return bad
 
 
-def _first_order_break(t: np.ndarray) -> int | None:
-    d = np.diff(t)
-    idx = np.flatnonzero(d < 0)
-    return int(idx[0]) + 1 if len(idx) else None
+def _behind(t: np.ndarray, window_s: float) -> np.ndarray:
+    """Rows earlier than a row before them by more than ``window_s`` (bool, shape (n,))."""
+    if len(t) < 2:
+        return np.zeros(len(t), dtype=bool)
+    prev_max = np.concatenate([[-np.inf], np.maximum.accumulate(t)[:-1]])
+    return t < prev_max - window_s
+
+
+def _first_order_break(t: np.ndarray, window_s: float = 0.0) -> int | None:
+    idx = np.flatnonzero(_behind(t, window_s))
+    return int(idx[0]) if len(idx) else None
+
+
+def _disorder_bad(t: np.ndarray, window_s: float) -> np.ndarray:
+    """Rows to drop so that the rest are in time order up to ``window_s``, as a bool mask.
+
+    Sorting by time restores rows out of order by at most ``window_s``; a row
+    whose time is more than ``window_s`` from the time its file position holds
+    in that order (a spike forward, a row gone back in time) is dropped, the
+    worst first (on a tie the row behind the rows before it), until none is
+    left.  With ``window_s = 0`` this is :func:`_order_bad` (the fewest rows).
+    """
+    if window_s <= 0.0:
+        return _order_bad(t)
+    bad = np.zeros(len(t), dtype=bool)
+    if not _behind(t, window_s).any():
+        return bad
+    for _ in range(10_000):
+        idx = np.flatnonzero(~bad)
+        tk = t[idx]
+        d = np.abs(tk - np.sort(tk, kind="stable"))
+        worst = float(d.max()) if len(d) else 0.0
+        if worst <= window_s:
+            break
+        cand = np.flatnonzero(d == worst)
+        late = cand[_behind(tk, window_s)[cand]]
+        bad[idx[late[0] if len(late) else cand[0]]] = True
+    idx = np.flatnonzero(~bad)
+    bad[idx[_behind(t[idx], window_s)]] = True  # whatever is still out of place
+    return bad
 
 
 def _read_events_table(path: Path, source: str):
@@ -617,15 +660,21 @@ def _read_events_table(path: Path, source: str):
 
 
 def read_events(
-    path, network: Network, body: Body, skip_bad_rows: bool = False
+    path,
+    network: Network,
+    body: Body,
+    skip_bad_rows: bool = False,
+    reorder_window_s: float = REORDER_WINDOW_S,
 ) -> tuple[EventTable, ReadReport]:
     """Read an events file (``.csv`` with header, or ``.parquet``), spec "events file".
 
     Columns ``time_s, receiver, transmitter, kind`` (others ignored).  Bad rows
     are: non-numeric or non-finite time, a receiver id not in ``body``, a
     transmitter id not in ``network``, a kind other than sync/plane1/plane2, a
-    wrong number of fields, a time earlier than the row before (equal allowed).
-    Blank lines are not data and are ignored.
+    wrong number of fields, a time earlier than a row before it by more than
+    ``reorder_window_s``.  Rows out of order by less (a logger artefact the
+    spec allows) are put back in time order and counted
+    (``ReadReport.n_reordered``).  Blank lines are not data and are ignored.
 
     Parameters
     ----------
@@ -638,11 +687,14 @@ def read_events(
         False (default): the first bad row raises an InputError naming the file
         and the 1-based line (header = line 1; Parquet: data row number).
         True: bad rows are dropped and counted in the report.
+    reorder_window_s : float
+        Largest disorder restored, s (default 2 ms; 0 refuses any row earlier
+        than the one before it).
 
     Returns
     -------
     events : EventTable
-        Times in s, in file order.
+        Times in s, in time order (ties in file order).
     report : ReadReport
 
     Raises
@@ -709,10 +761,12 @@ def read_events(
     reasons[blank] = 0
     valid = (reasons == 0) & ~blank
     vidx = np.flatnonzero(valid)
+    if not reorder_window_s >= 0:
+        raise ValueError("read_events: reorder_window_s must be >= 0")
     if skip_bad_rows:
-        reasons[vidx[_order_bad(t[vidx])]] = 6
+        reasons[vidx[_disorder_bad(t[vidx], reorder_window_s)]] = 6
     else:
-        k = _first_order_break(t[vidx])
+        k = _first_order_break(t[vidx], reorder_window_s)
         if k is not None:
             reasons[vidx[k]] = 5
     bad_rows = np.flatnonzero(reasons > 0)
@@ -745,8 +799,9 @@ def read_events(
             )
         latest = float(np.max(t[earlier])) if len(earlier) else float("nan")
         return (
-            f"time goes backwards: {float(t[row])!r} s after {latest!r} s "
-            "(rows must be in time order)"
+            f"time goes backwards: {float(t[row])!r} s after {latest!r} s, by "
+            f"{latest - float(t[row]):.6g} s (rows must be in time order; disorder up to "
+            f"{reorder_window_s:g} s is restored)"
         )
 
     problems = [(ln, msg) for ln, msg in invalid]
@@ -768,11 +823,15 @@ def read_events(
             raise InputError(f"row {ln}: {msg}", source=source)
         raise InputError(msg, source=source, line=ln)
 
-    keep = valid & (reasons == 0)
+    keep = np.flatnonzero(valid & (reasons == 0))
+    n_reordered = int(np.count_nonzero(_behind(t[keep], 0.0)))
+    if n_reordered:
+        keep = keep[np.argsort(t[keep], kind="stable")]
     report = ReadReport(
         n_rows=n_rows,
         n_skipped=int(len(bad_rows) + len(invalid)),
         first_problems=[fmt(ln, msg) for ln, msg in problems[:MAX_PROBLEMS]],
+        n_reordered=n_reordered,
     )
     events = EventTable(
         t[keep],
