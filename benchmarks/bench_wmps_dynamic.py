@@ -18,27 +18,27 @@ import numpy as np
 from dockpose.configs import config_path
 from dockpose.experiments.accuracy import speed_sweep
 from dockpose.io.wmps_files import read_body, read_network
-from dockpose.wmps.motion import SyncSettings
+from dockpose.wmps.pipeline import MeasureSettings
 
 
 def main(quick: bool = False) -> None:
     net = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
     body = read_body(config_path("wmps/agv_accuracy_body.yaml"))
     settings = {
-        "none": SyncSettings(mode="none"),
-        "lagrange1": SyncSettings(mode="lagrange1"),
-        "lagrange2": SyncSettings(mode="lagrange2"),
+        "none": MeasureSettings(mode="none", noise_scale="run"),
+        "lagrange1": MeasureSettings(mode="lagrange1"),
+        "lagrange2": MeasureSettings(mode="lagrange2"),
     }
     windows = (0.1, 0.2, 0.3, 0.5) if not quick else (0.2,)
     for w in windows:
-        settings[f"vel w={w}"] = SyncSettings(mode="motion", window_s=w, model="velocity")
+        settings[f"vel w={w}"] = MeasureSettings(mode="motion", window_s=w, model="velocity")
     for w in (0.2, 0.3, 0.5, 0.8) if not quick else (0.3,):
-        settings[f"acc w={w}"] = SyncSettings(mode="motion", window_s=w, model="accel")
+        settings[f"acc w={w}"] = MeasureSettings(mode="motion", window_s=w, model="accel")
     for w in (0.3, 0.5) if not quick else (0.3,):
-        settings[f"acc w={w} causal"] = SyncSettings(
+        settings[f"acc w={w} causal"] = MeasureSettings(
             mode="motion", window_s=w, model="accel", causal=True, latency_s=0.0
         )
-    settings["lagrange2 causal"] = SyncSettings(mode="lagrange2", causal=True, latency_s=0.0)
+    settings["lagrange2 causal"] = MeasureSettings(mode="lagrange2", causal=True, latency_s=0.0)
     speeds = (200.0, 1000.0)
     t0 = time.perf_counter()
     sw = speed_sweep(net, body, speeds, settings, seed=7)

@@ -13,6 +13,13 @@ from dockpose.io.wmps_files import read_body, read_network
 from tests.conftest import run_cli
 
 POSE = "1200,-800,600,2,-3,40"
+POSE_EXTRA = [
+    "qw", "qx", "qy", "qz", "rms_mm", "n_constraints", "n_rejected", "n_receivers",
+    "n_transmitters", "chi2", "dof", "noise_scale",
+    "sd_x_mm", "sd_y_mm", "sd_z_mm", "sd_rx_deg", "sd_ry_deg", "sd_rz_deg",
+    "vx_mm_s", "vy_mm_s", "vz_mm_s", "wx_rad_s", "wy_rad_s", "wz_rad_s",
+]  # fmt: skip
+SD_COLUMNS = ["sd_x_mm", "sd_y_mm", "sd_z_mm", "sd_rx_deg", "sd_ry_deg", "sd_rz_deg"]
 
 
 @pytest.fixture(scope="module")
@@ -74,16 +81,15 @@ def test_solve_noisy_columns_and_accuracy(sim_dir, tmp_path, capsys, method):
     assert f"method {method}" in text and "bad rows skipped" in text
     header = out.read_text().splitlines()[0].split(",")
     assert header[:8] == ["time_s", "x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg", "status"]
-    assert header[8:] == [
-        "qw", "qx", "qy", "qz", "rms_mm", "n_constraints", "n_receivers", "n_transmitters",
-        "sd_x_mm", "sd_y_mm", "sd_z_mm", "sd_rx_deg", "sd_ry_deg", "sd_rz_deg",
-    ]  # fmt: skip
+    assert header[8:] == POSE_EXTRA
     table = read_poses(out)
     ok = table.ok
     assert ok.sum() >= len(table) - 1
     truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg()[0]
     err_ = table.xyz_euler_deg[ok] - truth
-    sd = np.column_stack([table.extra[c] for c in header[16:]])[ok]
+    sd = np.column_stack([table.extra[c] for c in SD_COLUMNS])[ok]
+    # the static modes estimate no velocity: those columns are empty
+    assert np.all(np.isnan(table.extra["vx_mm_s"]))
     assert np.all(np.abs(err_) < 6 * sd)
     assert np.all(sd[:, :3] < 0.2)  # mm, the 8 m field with four transmitters
     t, xyz_mm, q = read_tum(tum)
@@ -100,17 +106,14 @@ def test_solve_default_motion_columns_and_honest_sd(sim_dir, tmp_path, capsys, l
     assert "sync motion" in text and "bad rows skipped" in text
     assert ("smoothing" in text) == (latency is None)
     header = out.read_text().splitlines()[0].split(",")
-    assert header[8:22] == [
-        "qw", "qx", "qy", "qz", "rms_mm", "n_constraints", "n_receivers", "n_transmitters",
-        "sd_x_mm", "sd_y_mm", "sd_z_mm", "sd_rx_deg", "sd_ry_deg", "sd_rz_deg",
-    ]  # fmt: skip
-    assert header[22:] == ["vx_mm_s", "vy_mm_s", "vz_mm_s", "wx_rad_s", "wy_rad_s", "wz_rad_s"]
+    assert header[8:] == POSE_EXTRA  # the same columns in every mode
     table = read_poses(out)
     ok = table.ok
     assert ok.sum() >= len(table) - 2
     truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg()[0]
     err_ = table.xyz_euler_deg[ok] - truth
-    sd = np.column_stack([table.extra[c] for c in header[16:22]])[ok]
+    sd = np.column_stack([table.extra[c] for c in SD_COLUMNS])[ok]
+    assert np.all(np.abs(table.extra["vx_mm_s"][ok]) < 10.0)  # mm/s: the body is static
     assert np.all(sd > 0) and np.all(np.abs(err_) < 6 * sd)
     # the reported sd describe the scatter: normalised errors have an RMS near 1
     z = err_ / sd

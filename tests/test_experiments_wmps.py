@@ -101,11 +101,14 @@ def test_speed_sweep_tiny_and_figure(tmp_path):
     from dockpose.experiments.accuracy import speed_sweep
     from dockpose.io.wmps_files import read_body, read_network
     from dockpose.plots.wmps_figures import speed_sweep_figure
-    from dockpose.wmps.motion import SyncSettings
+    from dockpose.wmps.pipeline import MeasureSettings
 
     net = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
     body = read_body(config_path("wmps/agv_accuracy_body.yaml"))
-    settings = {"none": SyncSettings(mode="none"), "motion": SyncSettings.default()}
+    settings = {
+        "none": MeasureSettings(mode="none", noise_scale="run"),
+        "motion": MeasureSettings.default(),
+    }
     sw = speed_sweep(net, body, [200.0, 1000.0], settings, seed=3, n_segments=1, segment_s=1.0)
     assert sw.position_rmse_mm.shape == (2, 2) and np.all(np.isfinite(sw.position_rmse_mm))
     # the dynamic error of 'none' grows with speed; motion stays near its static value

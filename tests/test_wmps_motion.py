@@ -8,14 +8,9 @@ from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
-from dockpose.wmps.motion import (
-    STATUS_OK,
-    STATUS_TOO_FEW,
-    SyncSettings,
-    fit_node,
-    init_from_point_fixes,
-    measure_synced,
-)
+from dockpose.status import Status
+from dockpose.wmps.motion import fit_node, init_from_point_fixes
+from dockpose.wmps.pipeline import MeasureSettings, measure_poses
 from dockpose.wmps.sync import node_times
 from tests.conftest import assert_pose_close
 from tests.test_wmps_sync import _network, make_hits
@@ -71,13 +66,14 @@ def moving_hits():
 def test_motion_exact_on_noise_free_constant_twist(moving_hits, causal):
     net, pose_at, hits = moving_hits
     nodes = node_times(0.3, 0.9, 20.0)
-    s = SyncSettings(mode="motion", causal=causal, latency_s=0.0, window_s=0.2)
-    est = measure_synced(hits, net, BODY, nodes, s)
-    assert all(st == STATUS_OK for st in est.status)
+    s = MeasureSettings(mode="motion", causal=causal, latency_s=0.0, window_s=0.2)
+    est = measure_poses(hits, net, BODY, nodes, s)
+    assert all(st == Status.OK for st in est.status)
     R, p = pose_at(nodes)
     for k in range(len(nodes)):
         assert_pose_close(est.pose(k), Pose(R[k], p[k]), atol_mm=1e-6, atol_deg=1e-7)
     np.testing.assert_allclose(est.v_mm_s, np.tile(V, (len(nodes), 1)), atol=1e-4)
+    assert np.all(est.n_rejected == 0)
     np.testing.assert_allclose(est.omega_rad_s, np.tile(OMEGA, (len(nodes), 1)), atol=1e-7)
     if causal:
         assert est.max_lookahead_s <= 1e-12
@@ -89,7 +85,7 @@ def test_accel_model_exact_on_constant_acceleration():
     pose_at = constant_accel(R0, P0, OMEGA, V, np.array([0.0, 0.0, 0.2]), np.array([300, 0, 0]))
     hits = make_hits(net, XB, pose_at, 0.0, 0.8)
     nodes = node_times(0.3, 0.5, 20.0)
-    est = measure_synced(hits, net, BODY, nodes, SyncSettings(model="accel", window_s=0.3))
+    est = measure_poses(hits, net, BODY, nodes, MeasureSettings(model="accel", window_s=0.3))
     R, p = pose_at(nodes)
     for k in range(len(nodes)):
         assert_pose_close(est.pose(k), Pose(R[k], p[k]), atol_mm=1e-6, atol_deg=1e-7)
@@ -101,7 +97,7 @@ def test_static_modes_exact_on_static_body():
     hits = make_hits(net, XB, pose_at, 0.0, 0.6)
     nodes = node_times(0.2, 0.4, 20.0)
     for mode in ("none", "lagrange1", "lagrange2", "motion"):
-        est = measure_synced(hits, net, BODY, nodes, SyncSettings(mode=mode))
+        est = measure_poses(hits, net, BODY, nodes, MeasureSettings(mode=mode))
         for k in range(len(nodes)):
             assert_pose_close(est.pose(k), Pose(R0, P0), atol_mm=1e-6, atol_deg=1e-7, msg=mode)
 
@@ -113,8 +109,17 @@ def test_modes_ranked_on_moving_body(moving_hits):
     R, p = pose_at(nodes)
     err = {}
     for mode in ("none", "lagrange1", "lagrange2", "motion"):
-        est = measure_synced(hits, net, BODY, nodes, SyncSettings(mode=mode))
-        err[mode] = np.sqrt(np.mean(np.sum((est.t_mm - p) ** 2, axis=1)))
+        est = measure_poses(hits, net, BODY, nodes, MeasureSettings(mode=mode))
+        if mode == "none":
+            # the dynamic error is far beyond the angle noise: refused by the gate ...
+            assert not est.ok.any() and set(est.status) == {Status.INCONSISTENT}
+            assert np.all(np.isnan(est.t_mm))
+            # ... and partly measured when the run's variance factor scales the noise model
+            est = measure_poses(
+                hits, net, BODY, nodes, MeasureSettings(mode=mode, noise_scale="run")
+            )
+            assert est.ok.any() and est.variance_factor_run > 10.0
+        err[mode] = np.sqrt(np.nanmean(np.sum((est.t_mm - p) ** 2, axis=1)))
     assert err["none"] > 1.0  # mm: scans up to a revolution apart at 0.2 m/s
     assert err["lagrange1"] < 0.05 * err["none"]
     assert err["motion"] < 1e-6
@@ -122,14 +127,14 @@ def test_modes_ranked_on_moving_body(moving_hits):
 
 def test_too_few_constraints_reported():
     fit = fit_node(XB[:2], np.tile([0, 0, 1, -1.0], (2, 1)), np.zeros(2), Pose.identity())
-    assert fit.status == STATUS_TOO_FEW and fit.pose is None
+    assert fit.status == Status.TOO_FEW_CONSTRAINTS and fit.pose is None
 
 
 def test_unsolvable_node_has_status_not_stale_pose(moving_hits):
     net, pose_at, hits = moving_hits
     nodes = np.array([0.5, 5.0])  # the second node is long after the data end
-    est = measure_synced(hits, net, BODY, nodes, SyncSettings(mode="motion"))
-    assert est.status[0] == STATUS_OK and est.status[1] != STATUS_OK
+    est = measure_poses(hits, net, BODY, nodes, MeasureSettings(mode="motion"))
+    assert est.status[0] == Status.OK and est.status[1] != Status.OK
     assert np.all(np.isnan(est.t_mm[1]))
 
 
@@ -157,8 +162,8 @@ def test_hit_with_gap_period_is_rejected_and_counted(moving_hits):
     theta[i] = 0.001
     bad = replace(hits, period_s=period, theta_rad=theta)
     nodes = node_times(0.3, 0.9, 20.0)
-    est = measure_synced(bad, net, BODY, nodes, SyncSettings())
-    assert est.n_hits_rejected == 1
+    est = measure_poses(bad, net, BODY, nodes, MeasureSettings())
+    assert est.hit_filter.removed["period"] == 1
     R, p = pose_at(nodes)
     for k in range(len(nodes)):
         assert_pose_close(est.pose(k), Pose(R[k], p[k]), atol_mm=1e-6, atol_deg=1e-7)

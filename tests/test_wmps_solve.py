@@ -10,7 +10,8 @@ from dockpose.geometry.transforms import Pose
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.body import Body
 from dockpose.wmps.bounds import pose_crb, pose_crb_grid
-from dockpose.wmps.epochs import latest_revolution_constraints, measure_epochs
+from dockpose.wmps.pipeline import MeasureSettings, measure_poses
+from dockpose.wmps.sync import constraints_latest
 from dockpose.wmps.network import Network
 from dockpose.wmps.solve import (
     ARCSEC_RAD,
@@ -36,6 +37,16 @@ SIG = DEFAULT_SIGMA_THETA_RAD
 def _cons(net, body, pose, rng=None, sigma=0.0, visible=None):
     hits = static_hits(net, body, pose, rng, sigma_theta_rad=sigma, visible=visible)
     return EpochConstraints.from_hits(hits, net, body)
+
+
+NONE = MeasureSettings(mode="none")
+
+
+def _sd_user(series):
+    """sds of ``[x, y, z (mm), rx, ry, rz (deg)]`` of a MeasuredPoses."""
+    sd = series.sd()
+    sd[:, 3:] = np.rad2deg(sd[:, 3:])
+    return sd
 
 
 def _wrap_deg(a):
@@ -234,16 +245,15 @@ def test_epochs_on_static_events(rng):
     )
     hits = hits_from_events(events, net)
     nodes = np.arange(0.1, 3.0, 0.05)
-    series = measure_epochs(hits, net, body, nodes)
+    series = measure_poses(hits, net, body, nodes, NONE)
     assert series.status_counts() == {"ok": len(nodes)}
     X = series.xyz_euler_deg()
     err = X - pose.xyz_euler_deg()
     err[:, 3:] = _wrap_deg(err[:, 3:])
     crb_sd = np.sqrt(np.diag(pose_crb(net, body, pose, SIG, use_coverage=False)))
     assert np.all(np.abs(err) < 5 * crb_sd)
-    sd = series.sd_user()
-    np.testing.assert_allclose(sd.mean(axis=0), crb_sd, rtol=0.1)
-    assert np.all(series.column("n_constraints") == len(body) * len(net) * 2)
+    np.testing.assert_allclose(_sd_user(series).mean(axis=0), crb_sd, rtol=0.1)
+    assert np.all(series.n_used == len(body) * len(net) * 2)
 
 
 def test_epochs_report_nodes_without_data_and_stale_hits(rng):
@@ -253,23 +263,13 @@ def test_epochs_report_nodes_without_data_and_stale_hits(rng):
     events, _ = static_events(net, body, pose, 1.0, rng)
     hits = hits_from_events(events, net)
     nodes = np.array([-0.5, 0.5, 1.5, 3.0])  # before the data, inside, stale after it
-    cons = latest_revolution_constraints(hits, net, nodes)
+    cons = constraints_latest(hits, net, nodes)
     assert np.bincount(cons.node_index, minlength=4)[[0, 2, 3]].sum() == 0
-    series = measure_epochs(hits, net, body, nodes)
+    series = measure_poses(hits, net, body, nodes, NONE)
     assert series.status == ["no_data", "ok", "no_data", "no_data"]
     X = series.xyz_euler_deg()
     assert np.all(np.isnan(X[[0, 2, 3]])) and np.all(np.isfinite(X[1]))
-    assert_pose_close(series.solutions[1].pose, pose)
-
-
-def test_epochs_refuse_motion_builders(rng):
-    from dockpose.wmps.sync import constraints_window
-
-    net, body = random_network(rng, n_transmitters=3), random_body(rng)
-    events, _ = static_events(net, body, random_pose(rng), 0.5, rng)
-    hits = hits_from_events(events, net)
-    with pytest.raises(ValueError, match="dt_s"):
-        measure_epochs(hits, net, body, [0.25], builder=constraints_window)
+    assert_pose_close(series.pose(1), pose)
 
 
 def test_arcsec_constant():
@@ -337,12 +337,12 @@ def test_end_to_end_on_simulated_events_reaches_the_crb():
     )
     hits = hits_from_events(sim.events, net)
     nodes = np.arange(0.1, 20.0, 0.05)
-    series = measure_epochs(hits, net, body, nodes)
+    series = measure_poses(hits, net, body, nodes, NONE)
     assert series.ok.all()
     err = series.xyz_euler_deg() - pose.xyz_euler_deg()
     err[:, 3:] = _wrap_deg(err[:, 3:])
     crb = pose_crb(net, body, pose, SIG)
     rmse = np.sqrt(np.mean(err**2, axis=0))
     assert np.all(rmse <= 1.1 * np.sqrt(np.diag(crb))), rmse / np.sqrt(np.diag(crb))
-    ratio = series.sd_user().mean(axis=0) / rmse
+    ratio = _sd_user(series).mean(axis=0) / rmse
     assert np.all((ratio > 0.85) & (ratio < 1.15)), ratio

@@ -37,6 +37,12 @@ class Status(StrEnum):
         noise model even after gross-error rejection: the pose is not trusted.
     NO_INITIAL_VALUE
         No initial value could be formed (e.g. no consensus among subsets).
+
+    wMPS
+    ----
+    BAD_FIT
+        The residuals fail the chi-square test of the noise model and
+        gross-error rejection was switched off (``wmps solve --no-reject``).
     """
 
     # --- shared ---

@@ -9,24 +9,6 @@ import numpy as np
 
 from dockpose.errors import InputError
 
-ARCSEC_RAD = np.pi / (180.0 * 3600.0)
-POSE_EXTRA = (
-    "qw",
-    "qx",
-    "qy",
-    "qz",
-    "rms_mm",
-    "n_constraints",
-    "n_receivers",
-    "n_transmitters",
-    "sd_x_mm",
-    "sd_y_mm",
-    "sd_z_mm",
-    "sd_rx_deg",
-    "sd_ry_deg",
-    "sd_rz_deg",
-)
-
 
 def _common_options(f):
     opts = [
@@ -61,9 +43,16 @@ def _common_options(f):
         click.option(
             "--angle-sigma-arcsec",
             type=click.FloatRange(min=0, min_open=True),
-            default=2.0,
-            show_default=True,
-            help="1-sigma head-angle noise for weights and covariance, arcsec.",
+            default=None,
+            help="1-sigma head-angle noise of every transmitter, arcsec (default: the network "
+            "file's angle_sigma_arcsec per transmitter, else 2).",
+        ),
+        click.option(
+            "--sync-jitter-ns",
+            type=click.FloatRange(min=0),
+            default=None,
+            help="1-sigma sync-event time jitter of every transmitter, ns (default: the network "
+            "file's sync_jitter_ns per transmitter, else 10).",
         ),
         click.option("--skip-bad-rows", is_flag=True, help="Skip (and count) bad event rows."),
         click.option(
@@ -113,6 +102,16 @@ def _load(network_path, body_path, events_path, skip_bad_rows):
             "no plane hit can be given a head angle (no sync/plane events)", source=events_path
         )
     return network, body, events, report, hits
+
+
+def _noise(network, angle_sigma_arcsec, sync_jitter_ns):
+    from dockpose.wmps.noise import ARCSEC_RAD, MeasurementNoise
+
+    return MeasurementNoise.from_network(
+        network,
+        None if angle_sigma_arcsec is None else angle_sigma_arcsec * ARCSEC_RAD,
+        None if sync_jitter_ns is None else sync_jitter_ns * 1e-9,
+    )
 
 
 def _nodes(events, network, rate, start, end):
@@ -179,10 +178,31 @@ def _drop_text(hits, report) -> str:
 )
 @click.option(
     "--latency",
-    type=float,
+    type=click.FloatRange(min=0),
     default=None,
-    help="--sync motion only: real-time path with this look-ahead, s (0 = causal); "
-    "default: smoothing (window centred on the node, latency 0.25 s).",
+    help="Real-time (causal) path with this look-ahead, s (0: strictly causal); "
+    "default: smoothing.",
+)
+@click.option(
+    "--noise-scale",
+    type=click.Choice(["model", "run"]),
+    default="model",
+    show_default=True,
+    help="model: gate and covariance from the noise model as given (the run's variance "
+    "factor is reported); run: the run's robust variance factor applied to both.",
+)
+@click.option(
+    "--no-reject",
+    is_flag=True,
+    help="Do not reject gross errors: a pose failing the chi-square gate is reported bad_fit.",
+)
+@click.option(
+    "--diagnostics",
+    "diagnostics_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Also write the per receiver-transmitter account (hits removed, constraints "
+    "rejected) as CSV.",
 )
 def solve(
     network_path,
@@ -190,6 +210,7 @@ def solve(
     events_path,
     rate,
     angle_sigma_arcsec,
+    sync_jitter_ns,
     skip_bad_rows,
     start,
     end,
@@ -198,83 +219,56 @@ def solve(
     tum_path,
     sync,
     latency,
+    noise_scale,
+    no_reject,
+    diagnostics_path,
 ):
     """Measure the body pose (BCS -> GCS) at time nodes from raw wMPS events.
 
-    Writes the spec's poses CSV (seven pose columns, then status, quaternion,
-    residual RMS, constraint counts and standard deviations) and prints a
-    one-line summary.
+    Every mode goes through the same pipeline: hit filter, constraints,
+    robust estimate, chi-square gate against the noise model.  Writes the
+    spec's poses CSV (seven pose columns, then status, quaternion, quality and
+    standard deviations) and prints a one-line summary.
     """
-    import functools
+    from dockpose.io.wmps_poses import write_pair_diagnostics, write_wmps_poses
+    from dockpose.wmps.pipeline import MeasureSettings, measure_poses
+    from dockpose.wmps.robust import GateSettings
 
-    from dockpose.io.poses_csv import write_poses
-    from dockpose.io.tum import write_tum
-    from dockpose.wmps.epochs import measure_epochs
-
-    if sync == "motion":  # pose + twist per node (dockpose.wmps.motion)
-        from dockpose.cli.experiment_wmps import write_motion_poses
-
-        if method is not None:
-            raise InputError(
-                "--method chooses the single-epoch solver of --sync none/lagrange1/lagrange2; "
-                "--sync motion fits pose + twist over a window instead",
-                key="--method",
-            )
-        network, body, events, report, hits = _load(
-            network_path, body_path, events_path, skip_bad_rows
+    if method is not None and sync == "motion":
+        raise InputError(
+            "--method chooses the single-epoch solver of --sync none/lagrange1/lagrange2; "
+            "--sync motion fits pose + twist over a window instead",
+            key="--method",
         )
-        nodes = _nodes(events, network, rate, start, end)
-        text = write_motion_poses(hits, network, body, nodes, out_path, latency, tum_path)
-        click.echo(f"{text}; {_drop_text(hits, report)}")
-        return
-    if latency is not None:
-        raise InputError("--latency applies to --sync motion only", key="--latency")
-    method = method or "manifold"
-    builder = None
-    if sync in ("lagrange1", "lagrange2"):
-        from dockpose.wmps.sync import constraints_lagrange
-
-        builder = functools.partial(constraints_lagrange, order=int(sync[-1]))
+    causal = latency is not None
+    settings = MeasureSettings.default(
+        causal=causal,
+        latency_s=latency or 0.0,
+        mode=sync,
+        method=method or "manifold",
+        noise_scale=noise_scale,
+        gate=GateSettings(reject=not no_reject),
+    )
     network, body, events, report, hits = _load(network_path, body_path, events_path, skip_bad_rows)
+    noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
     nodes = _nodes(events, network, rate, start, end)
     with _progress(len(nodes), "solve") as bar:
-        task = bar.add_task("solving epochs", total=len(nodes))
-        series = measure_epochs(
+        task = bar.add_task("solving nodes", total=len(nodes))
+        poses = measure_poses(
             hits,
             network,
             body,
             nodes,
-            method=method,
-            sigma_theta_rad=angle_sigma_arcsec * ARCSEC_RAD,
-            builder=builder,
+            settings,
+            noise,
             progress=lambda k: bar.update(task, completed=k),
         )
-    X = series.xyz_euler_deg()
-    q = series.quat_wxyz()
-    sd = series.sd_user()
-    ok = series.ok
-    sd[~ok] = np.nan
-    extra = {
-        "qw": q[:, 0],
-        "qx": q[:, 1],
-        "qy": q[:, 2],
-        "qz": q[:, 3],
-        "rms_mm": series.column("rms_mm").astype(float),
-        "n_constraints": series.column("n_constraints").astype(int),
-        "n_receivers": series.column("n_receivers").astype(int),
-        "n_transmitters": series.column("n_transmitters").astype(int),
-    }
-    for j, name in enumerate(POSE_EXTRA[8:]):
-        extra[name] = sd[:, j]
-    write_poses(out_path, nodes, X, series.status, extra=extra)
-    if tum_path:
-        write_tum(tum_path, nodes, series.t_mm(), q, ok=ok)
-    counts = series.status_counts()
-    by = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
-    click.echo(
-        f"solved {int(ok.sum())}/{len(nodes)} epochs ({by}); method {method}, sync {sync}; "
-        f"{_drop_text(hits, report)}; wrote {out_path}"
-    )
+    write_wmps_poses(out_path, poses, tum_path)
+    if diagnostics_path:
+        write_pair_diagnostics(diagnostics_path, poses.pairs)
+    path = "smoothing" if not causal else f"causal latency {latency:g} s"
+    extra = f", method {settings.method.value}" if sync != "motion" else ""
+    click.echo(f"{poses.summary()}; {path}{extra}; {_drop_text(hits, report)}; wrote {out_path}")
 
 
 @click.command("locate")
@@ -288,6 +282,7 @@ def locate(
     events_path,
     rate,
     angle_sigma_arcsec,
+    sync_jitter_ns,
     skip_bad_rows,
     start,
     end,
@@ -303,9 +298,8 @@ def locate(
 
     network, body, events, report, hits = _load(network_path, body_path, events_path, skip_bad_rows)
     nodes = _nodes(events, network, rate, start, end)
-    pts = locate_points(
-        hits, network, nodes, angle_sigma_arcsec * ARCSEC_RAD, n_receivers=len(body)
-    )
+    noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
+    pts = locate_points(hits, network, nodes, noise=noise, n_receivers=len(body))
     n = write_points_csv(
         out_path,
         pts.times_s,

@@ -25,15 +25,14 @@ import numpy as np
 
 from dockpose.configs import config_path
 from dockpose.evaluate import AXES, AXIS_LABELS, EvaluationSummary, PoseErrors, evaluate_poses
-from dockpose.geometry.rotations import euler_zyx_from_R
 from dockpose.geometry.series import PoseSeries
 from dockpose.geometry.transforms import Pose
 from dockpose.io.wmps_files import read_body, read_network
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.body import Body
-from dockpose.wmps.motion import MotionSeries, SyncSettings, measure_synced
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import NoiseModel
+from dockpose.wmps.pipeline import MeasuredPoses, MeasureSettings, measure_poses
 from dockpose.wmps.reference import ReferenceInstrument
 from dockpose.wmps.simulate import simulate_events
 from dockpose.wmps.sync import node_times
@@ -82,15 +81,22 @@ AGV_WAYPOINTS_MM = np.array(
 DEFAULT_MODE = "motion"
 
 
-def mode_settings() -> dict[str, SyncSettings]:
-    """The settings compared by the experiment, by label (smoothing and causal)."""
+def mode_settings() -> dict[str, MeasureSettings]:
+    """The settings compared by the experiment, by label (smoothing and causal).
+
+    ``none`` takes scans up to a revolution apart as simultaneous, so on a
+    moving body its residuals carry the dynamic error, far beyond the angle
+    noise: it is measured with the run's variance factor applied
+    (``noise_scale="run"``), which widens its covariance to that error; with
+    the noise model as given its poses would all be ``inconsistent``.
+    """
     return {
-        "none": SyncSettings(mode="none"),
-        "lagrange1": SyncSettings(mode="lagrange1"),
-        "lagrange2": SyncSettings(mode="lagrange2"),
-        "motion": SyncSettings(mode="motion", window_s=0.5, model="accel"),
-        "lagrange1-causal": SyncSettings(mode="lagrange1", causal=True, latency_s=0.0),
-        "motion-causal": SyncSettings(
+        "none": MeasureSettings(mode="none", noise_scale="run"),
+        "lagrange1": MeasureSettings(mode="lagrange1"),
+        "lagrange2": MeasureSettings(mode="lagrange2"),
+        "motion": MeasureSettings(mode="motion", window_s=0.5, model="accel"),
+        "lagrange1-causal": MeasureSettings(mode="lagrange1", causal=True, latency_s=0.0),
+        "motion-causal": MeasureSettings(
             mode="motion", causal=True, latency_s=0.0, window_s=0.3, model="accel"
         ),
     }
@@ -117,8 +123,8 @@ class ModeResult:
     """One sync mode on one run."""
 
     label: str
-    settings: SyncSettings
-    series: MotionSeries
+    settings: MeasureSettings
+    series: MeasuredPoses
     errors_truth: PoseErrors
     summary_truth: EvaluationSummary
     errors_ref: PoseErrors | None
@@ -126,13 +132,8 @@ class ModeResult:
     seconds: float
 
 
-def _rows(series: MotionSeries) -> tuple[np.ndarray, np.ndarray]:
-    ok = series.ok
-    rows = np.full((len(series.times_s), 6), np.nan)
-    if ok.any():
-        rows[ok, :3] = series.t_mm[ok]
-        rows[ok, 3:] = np.rad2deg(euler_zyx_from_R(series.R[ok])).reshape(-1, 3)
-    return rows, ok
+def _rows(series: MeasuredPoses) -> tuple[np.ndarray, np.ndarray]:
+    return series.xyz_euler_deg(), series.ok
 
 
 def measure_run(
@@ -141,7 +142,7 @@ def measure_run(
     trajectory,
     t_start_s: float,
     t_end_s: float,
-    settings: dict[str, SyncSettings],
+    settings: dict[str, MeasureSettings],
     rng: np.random.Generator,
     rate_hz: float = 20.0,
     noise: NoiseModel | None = None,
@@ -170,7 +171,7 @@ def measure_run(
     out = {}
     for label, st in settings.items():
         t0 = time.perf_counter()
-        series = measure_synced(hits, network, body, nodes, st)
+        series = measure_poses(hits, network, body, nodes, st)
         secs = time.perf_counter() - t0
         rows, ok = _rows(series)
         e_t, s_t = evaluate_poses(nodes, rows, ok, truth)
@@ -223,7 +224,7 @@ def speed_sweep(
     network: Network,
     body: Body,
     speeds_mm_s,
-    settings: dict[str, SyncSettings],
+    settings: dict[str, MeasureSettings],
     seed: int,
     n_segments: int = 4,
     segment_s: float = 2.5,
@@ -296,7 +297,7 @@ def run_accuracy(
     sweep_segment_s: float = 2.5,
     network: Network | None = None,
     body: Body | None = None,
-    settings: dict[str, SyncSettings] | None = None,
+    settings: dict[str, MeasureSettings] | None = None,
 ) -> AccuracyResult:
     """Run experiment 1 (and its speed sweep) and return the measurements.
 
@@ -355,7 +356,8 @@ def format_accuracy(result: AccuracyResult) -> str:
         bound_txt = "smoothing" if not np.isfinite(bound) else f"causal, bound {bound:.3f}"
         L.append(
             f"  {lab:<17} {r.series.max_lookahead_s:7.4f}  ({bound_txt}; "
-            f"{int(np.sum(~r.series.ok))} unsolved; {r.series.n_hits_rejected} hits rejected; "
+            f"{int(np.sum(~r.series.ok))} unsolved; {r.series.hit_filter.n_removed} hits "
+            f"filtered, {int(r.series.n_rejected.sum())} constraints rejected; "
             f"{r.seconds:.1f} s compute)"
         )
     L.append("")

@@ -47,7 +47,7 @@ from dockpose.geometry.rotations import R_from_euler_zyx, euler_zyx_from_R
 from dockpose.geometry.transforms import Pose
 from dockpose.io.wmps_files import read_body, read_network
 from dockpose.wmps.angles import hits_from_events
-from dockpose.wmps.motion import MotionSeries, SyncSettings, measure_synced
+from dockpose.wmps.pipeline import MeasuredPoses, MeasureSettings, measure_poses
 from dockpose.wmps.simulate import simulate_events
 from dockpose.wmps.sync import node_times
 from dockpose.wmps.trajectory import ApproachTrajectory, Trajectory
@@ -112,7 +112,7 @@ class DockingResult:
     """What the docking experiment measured (relative pose = target^-1 o tracker)."""
 
     times_s: np.ndarray
-    series: dict  # label -> MotionSeries
+    series: dict  # label -> MeasuredPoses
     rel_true_xyz_mm: np.ndarray  # (K, 3)
     rel_true_deg: np.ndarray  # (K, 3)
     rel_meas_xyz_mm: dict  # label -> (K, 3)
@@ -129,13 +129,13 @@ class DockingResult:
     n_events: int
 
 
-def _relative(series: MotionSeries, target: Pose):
+def _relative(series: MeasuredPoses, target: Pose):
     Rt, tt = target.R, target.t_mm
     xyz = (series.t_mm - tt) @ Rt  # R_t^T (t - t_t)
     deg = np.full((len(series.times_s), 3), np.nan)
     ok = series.ok
     if ok.any():
-        Rrel = np.einsum("ji,kjl->kil", Rt, series.R[ok])
+        Rrel = np.einsum("ji,kjl->kil", Rt, series.R_body2gcs[ok])
         deg[ok] = np.rad2deg(euler_zyx_from_R(Rrel)).reshape(-1, 3)
     return xyz, deg
 
@@ -166,11 +166,11 @@ def run_docking(
     sim_secs = time.perf_counter() - t_begin
     nodes = node_times(1.0, t_end - 0.5, rate_hz)  # 1 s of events before the first node
     primary = "motion-causal" if causal else "motion"
-    settings = {primary: SyncSettings.default(causal=causal)}
+    settings = {primary: MeasureSettings.default(causal=causal)}
     if causal:
-        settings["motion"] = SyncSettings.default(causal=False)  # smoothed, for comparison
-    settings["none"] = SyncSettings(mode="none")
-    series = {lab: measure_synced(hits, net, body, nodes, st) for lab, st in settings.items()}
+        settings["motion"] = MeasureSettings.default(causal=False)  # smoothed, for comparison
+    settings["none"] = MeasureSettings(mode="none", noise_scale="run")  # see accuracy.mode_settings
+    series = {lab: measure_poses(hits, net, body, nodes, st) for lab, st in settings.items()}
     R_true, t_true = traj.pose_at(nodes)
     true_xyz = (t_true - target.t_mm) @ target.R
     true_deg = np.rad2deg(euler_zyx_from_R(np.einsum("ji,kjl->kil", target.R, R_true)))
@@ -238,8 +238,8 @@ def format_docking(r: DockingResult) -> str:
         L.append("")
         L.append(
             f"[{lab}] ({lat_txt}; largest look-ahead used {s.max_lookahead_s:.4f} s); "
-            f"unsolved nodes: {int(np.sum(~ok))} of {K}; hits rejected (period inconsistent "
-            f"with the speed): {s.n_hits_rejected}"
+            f"unsolved nodes: {int(np.sum(~ok))} of {K}; hits removed by the filter: "
+            f"{s.hit_filter.n_removed}; constraints rejected: {int(s.n_rejected.sum())}"
         )
         d_xyz = r.rel_meas_xyz_mm[lab] - r.rel_true_xyz_mm
         d_deg = r.rel_meas_deg[lab] - r.rel_true_deg
@@ -258,7 +258,7 @@ def format_docking(r: DockingResult) -> str:
                 + "".join(f"{v:>9.4f}" for v in rm)
                 + f"{np.sqrt(np.sum(rm**2)):>9.4f}"
                 + "".join(f"{v:>9.5f}" for v in ra)
-                + f"{np.sqrt(np.mean(np.sum(s.std6[sel, 3:] ** 2, axis=1))):>12.4f}"
+                + f"{np.sqrt(np.mean(np.sum(s.sd()[sel, :3] ** 2, axis=1))):>12.4f}"
             )
         both = ok[1:] & ok[:-1]
         jump_meas = np.linalg.norm(np.diff(r.rel_meas_xyz_mm[lab], axis=0), axis=1)

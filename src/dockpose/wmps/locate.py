@@ -10,6 +10,12 @@ Gauss-Newton steps re-weight at the current point (the problem is linear in
 
 Rule: at least 3 planes from at least 2 transmitters (``too_few_constraints``
 otherwise), and a full-rank normal matrix (``degenerate_geometry``).
+
+:func:`locate_points` runs the pipeline's hit filter
+(:mod:`dockpose.wmps.hit_filter`) and the gross-error rejection and chi-square
+gate of :mod:`dockpose.wmps.robust` on every point, with the per-transmitter
+noise model (:class:`dockpose.wmps.noise.MeasurementNoise`): a point whose
+planes the model cannot explain is ``inconsistent``, with empty coordinates.
 """
 
 from __future__ import annotations
@@ -18,19 +24,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dockpose.status import Status
+from dockpose.wmps.hit_filter import HitFilterSettings, filter_hits
 from dockpose.wmps.network import Network
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD, MeasurementNoise
 from dockpose.wmps.observations import Hits
-from dockpose.wmps.solve import (
-    DEFAULT_SIGMA_THETA_RAD,
-    RANK_TOL,
-    STATUS_DEGENERATE,
-    STATUS_NO_DATA,
-    STATUS_NOT_CONVERGED,
-    STATUS_OK,
-    STATUS_TOO_FEW,
-    EpochConstraints,
-    sigma_of_points,
-)
+from dockpose.wmps.robust import GateSettings, robust_solve
+from dockpose.wmps.solve import RANK_TOL, EpochConstraints, sigma_of_points
+
+STATUS_OK = Status.OK
+STATUS_NO_DATA = Status.NO_DATA
+STATUS_TOO_FEW = Status.TOO_FEW_CONSTRAINTS
+STATUS_DEGENERATE = Status.DEGENERATE_GEOMETRY
+STATUS_NOT_CONVERGED = Status.NOT_CONVERGED
 
 
 @dataclass(frozen=True)
@@ -60,7 +66,7 @@ class PointSolution:
 
 def locate_point(
     cons: EpochConstraints,
-    sigma_theta_rad: float = DEFAULT_SIGMA_THETA_RAD,
+    sigma_theta_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     max_iter: int = 10,
     xtol_mm: float = 1e-7,
 ) -> PointSolution:
@@ -115,6 +121,30 @@ def locate_point(
     return PointSolution(STATUS_OK, x, np.linalg.inv(F), float(np.sqrt(e @ e / P)), P, n_tx, it)
 
 
+class _PointProblem:
+    """One receiver's planes at one node, for :func:`dockpose.wmps.robust.robust_solve`."""
+
+    n_params = 3
+
+    def __init__(self, cons: EpochConstraints, sigma_theta_rad: float):
+        self.cons = cons
+        self.sigma_theta_rad = sigma_theta_rad
+        self.n_rows = len(cons)
+
+    def solve(self, use, start):
+        sol = locate_point(self.cons.select(use), self.sigma_theta_rad)
+        if sol.status != STATUS_OK:
+            return None, sol.status, sol.status
+        return sol, Status.OK, ""
+
+    def residuals_mm(self, sol) -> np.ndarray:
+        return self.cons.planes_gcs[:, :3] @ sol.x_gcs_mm + self.cons.planes_gcs[:, 3]
+
+    def sigma_mm(self, sol) -> np.ndarray:
+        x = np.broadcast_to(sol.x_gcs_mm, (self.n_rows, 3))
+        return sigma_of_points(self.cons, x, self.sigma_theta_rad)
+
+
 @dataclass(frozen=True)
 class PointSeries:
     """Positions of every receiver at every node.
@@ -127,7 +157,10 @@ class PointSeries:
     cov_mm2 : ndarray, shape (T, M, 3, 3); NaN where not ok
     rms_mm : ndarray, shape (T, M)
     n_planes, n_transmitters : ndarray of int, shape (T, M)
+        Planes and transmitters used (after rejection).
     status : ndarray of str, shape (T, M)
+    n_rejected : ndarray of int, shape (T, M)
+        Planes rejected as gross errors.
     """
 
     times_s: np.ndarray
@@ -138,6 +171,7 @@ class PointSeries:
     n_planes: np.ndarray
     n_transmitters: np.ndarray
     status: np.ndarray
+    n_rejected: np.ndarray | None = None
 
     @property
     def ok(self) -> np.ndarray:
@@ -152,9 +186,11 @@ def locate_points(
     hits: Hits,
     network: Network,
     node_times_s,
-    sigma_theta_rad: float = DEFAULT_SIGMA_THETA_RAD,
+    sigma_theta_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     builder=None,
     n_receivers: int | None = None,
+    noise: MeasurementNoise | None = None,
+    gate: GateSettings | None = None,
 ) -> PointSeries:
     """Every receiver's GCS position at every node (latest-revolution constraints).
 
@@ -166,23 +202,45 @@ def locate_points(
     sigma_theta_rad : float
     builder : callable, optional
         ``builder(hits, network, node_times_s) -> dockpose.wmps.sync.Constraints``
-        (default :func:`dockpose.wmps.epochs.latest_revolution_constraints`).
+        (default :func:`dockpose.wmps.sync.constraints_latest`, the ``none`` rule).
     n_receivers : int, optional
         Number of receivers (default ``len(hits.receiver_ids)``).
+    noise : MeasurementNoise, optional
+        Per-transmitter noise model; default: ``sigma_theta_rad`` for every
+        transmitter with the default sync jitter.
+    gate : GateSettings, optional
+        Rejection and chi-square gate (default :class:`GateSettings`).
 
     Returns
     -------
     PointSeries
     """
-    from dockpose.wmps.epochs import latest_revolution_constraints
+    from dockpose.wmps.sync import constraints_latest
 
     nodes = np.asarray(node_times_s, dtype=float).reshape(-1)
     M = len(hits.receiver_ids) if n_receivers is None else n_receivers
     T = len(nodes)
-    cons = (builder or latest_revolution_constraints)(hits, network, nodes)
+    if noise is None:
+        noise = MeasurementNoise.from_network(network, angle_sigma_rad=sigma_theta_rad)
+    gate = gate or GateSettings()
+    kept, _ = filter_hits(hits, network, noise, HitFilterSettings(), n_receivers=M)
+    cons = (builder or constraints_latest)(kept, network, nodes)
     allc = EpochConstraints.from_planes(
         network, None, cons.plane_gcs, cons.receiver_index, cons.transmitter_index
     )
+    sig = noise.head_angle_sigma_rad(cons.transmitter_index, cons.theta_rad, cons.period_s)
+    if cons.angle_noise_gain is not None:
+        sig = sig * cons.angle_noise_gain
+    allc = EpochConstraints(
+        allc.planes_gcs,
+        allc.points_bcs_mm,
+        allc.sweep_gcs,
+        allc.sweep_offset_mm,
+        allc.receiver_index,
+        allc.transmitter_index,
+        sig,
+    )
+    n_rej = np.zeros((T, M), int)
     x = np.full((T, M, 3), np.nan)
     cov = np.full((T, M, 3, 3), np.nan)
     rms = np.full((T, M), np.nan)
@@ -195,12 +253,17 @@ def locate_points(
     cuts = np.flatnonzero(np.diff(ks)) + 1
     for grp in np.split(order, cuts) if len(order) else []:
         k, m = divmod(int(key[grp[0]]), M)
-        sol = locate_point(allc.select(grp), sigma_theta_rad)
-        status[k, m] = sol.status
-        n_pl[k, m] = sol.n_planes
-        n_tx[k, m] = sol.n_transmitters
-        if sol.status == STATUS_OK:
+        c = allc.select(grp)
+        out = robust_solve(_PointProblem(c, sigma_theta_rad), None, gate)
+        status[k, m] = out.status.value
+        n_pl[k, m] = out.n_used
+        n_tx[k, m] = len(np.unique(c.transmitter_index[out.use]))
+        n_rej[k, m] = out.n_rejected
+        if out.status is Status.OK:
+            sol = out.estimate
             x[k, m] = sol.x_gcs_mm
             cov[k, m] = sol.cov_mm2
             rms[k, m] = sol.rms_mm
-    return PointSeries(nodes, tuple(hits.receiver_ids), x, cov, rms, n_pl, n_tx, status.astype(str))
+    return PointSeries(
+        nodes, tuple(hits.receiver_ids), x, cov, rms, n_pl, n_tx, status.astype(str), n_rej
+    )

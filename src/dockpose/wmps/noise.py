@@ -1,4 +1,15 @@
-"""Noise model of the wMPS simulator (defaults: paper 000, section 2)."""
+"""Noise models of wMPS data: what the simulator adds, and what the solver assumes.
+
+:class:`NoiseModel` is every imperfection the simulator puts on ideal event
+times (defaults: paper 000, section 2).  :class:`MeasurementNoise` is the
+solver's model of the same noise, per transmitter, as data: the network file's
+optional ``angle_sigma_arcsec`` and ``sync_jitter_ns`` keys (defaults below),
+overridable from the command line.  It gives the standard deviation of every
+head angle the solver uses, with the sync jitter mapped to an angle error
+through the revolution period (the spec's rule ``theta = 2 pi (t - s0) /
+(s1 - s0)``: an error ``ds0`` or ``ds1`` moves ``theta`` by ``2 pi / T`` times
+``(1 - phase) ds0`` or ``phase ds1``).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+#: One second of arc, rad: the one arcsec constant of the package.
 ARCSEC_RAD = np.pi / (180.0 * 3600.0)
+#: Head-angle noise of one plane hit of a wMPS-grade transmitter (paper 000: better than 2").
+DEFAULT_ANGLE_SIGMA_RAD = 2.0 * ARCSEC_RAD
+#: Time jitter of one recorded sync event (the simulator's default detection jitter).
+DEFAULT_SYNC_JITTER_S = 10e-9
 
 
 @dataclass(frozen=True)
@@ -124,3 +140,79 @@ class NoiseModel:
         # reflect the free walk into [-w, w] (fold with period 4 w)
         y = np.mod(x + w, 4 * w)
         return np.where(y > 2 * w, 4 * w - y, y) - w
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """The solver's noise model, per transmitter (network order).
+
+    Attributes
+    ----------
+    angle_sigma_rad : ndarray, shape (N,)
+        1-sigma head-angle noise of one plane hit, rad.
+    sync_jitter_s : ndarray, shape (N,)
+        1-sigma time jitter of one recorded sync event, s.
+    """
+
+    angle_sigma_rad: np.ndarray
+    sync_jitter_s: np.ndarray
+
+    def __post_init__(self):
+        a = np.asarray(self.angle_sigma_rad, dtype=float).reshape(-1)
+        j = np.asarray(self.sync_jitter_s, dtype=float).reshape(-1)
+        if a.shape != j.shape:
+            raise ValueError(
+                "MeasurementNoise: one angle sigma and one sync jitter per transmitter"
+            )
+        if not (np.all(a > 0) and np.all(j >= 0)):
+            raise ValueError("MeasurementNoise: angle sigmas must be > 0 and jitters >= 0")
+        object.__setattr__(self, "angle_sigma_rad", a)
+        object.__setattr__(self, "sync_jitter_s", j)
+
+    @classmethod
+    def from_network(
+        cls, network, angle_sigma_rad: float | None = None, sync_jitter_s: float | None = None
+    ) -> MeasurementNoise:
+        """The network's per-transmitter values; a given number overrides every transmitter.
+
+        Parameters
+        ----------
+        network : Network
+            Transmitters whose ``angle_sigma_rad`` / ``sync_jitter_s`` (None:
+            the defaults :data:`DEFAULT_ANGLE_SIGMA_RAD`, :data:`DEFAULT_SYNC_JITTER_S`).
+        angle_sigma_rad, sync_jitter_s : float, optional
+            Overrides (the command line's ``--angle-sigma-arcsec`` / ``--sync-jitter-ns``).
+        """
+
+        def pick(override, attr, default):
+            if override is not None:
+                return np.full(len(network), float(override))
+            vals = [getattr(tx, attr, None) for tx in network]
+            return np.array([default if v is None else float(v) for v in vals], dtype=float)
+
+        return cls(
+            pick(angle_sigma_rad, "angle_sigma_rad", DEFAULT_ANGLE_SIGMA_RAD),
+            pick(sync_jitter_s, "sync_jitter_s", DEFAULT_SYNC_JITTER_S),
+        )
+
+    def head_angle_sigma_rad(self, transmitter_index, theta_rad, period_s) -> np.ndarray:
+        """Standard deviation of head angles measured by the spec's rule, rad, shape (C,).
+
+        ``var = sigma_angle^2 + (2 pi sigma_sync / T)^2 ((1 - f)^2 + f^2)`` with
+        ``f = theta / 2 pi`` the hit's phase in its revolution of period ``T``:
+        the hit's own timing noise is the angle noise, the two syncs that
+        bound the revolution add theirs.
+
+        Parameters
+        ----------
+        transmitter_index : array_like of int, shape (C,)
+        theta_rad : array_like, shape (C,)
+            Head angles (any branch; reduced mod 2 pi).
+        period_s : array_like, shape (C,)
+            Revolution periods, s.
+        """
+        ti = np.asarray(transmitter_index, dtype=np.int64)
+        f = np.mod(np.asarray(theta_rad, dtype=float), 2.0 * np.pi) / (2.0 * np.pi)
+        sync_rad = 2.0 * np.pi * self.sync_jitter_s[ti] / np.asarray(period_s, dtype=float)
+        var = self.angle_sigma_rad[ti] ** 2 + sync_rad**2 * ((1.0 - f) ** 2 + f**2)
+        return np.sqrt(var)

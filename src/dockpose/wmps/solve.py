@@ -130,6 +130,10 @@ class EpochConstraints:
     sweep_offset_mm : ndarray, shape (K,)
         ``sweep . p_k``, mm.
     receiver_index, transmitter_index : ndarray, shape (K,), int
+    angle_sigma_rad : ndarray, shape (K,), or None
+        Head-angle standard deviation of each constraint, rad (the noise model
+        of :class:`dockpose.wmps.noise.MeasurementNoise`); None: the scalar
+        ``sigma_theta_rad`` the solver is given applies to every row.
     """
 
     planes_gcs: np.ndarray
@@ -138,6 +142,7 @@ class EpochConstraints:
     sweep_offset_mm: np.ndarray
     receiver_index: np.ndarray
     transmitter_index: np.ndarray
+    angle_sigma_rad: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.planes_gcs)
@@ -191,6 +196,7 @@ class EpochConstraints:
             self.sweep_offset_mm[index],
             self.receiver_index[index],
             self.transmitter_index[index],
+            None if self.angle_sigma_rad is None else self.angle_sigma_rad[index],
         )
 
     def distances_mm(self, pose: Pose) -> np.ndarray:
@@ -205,9 +211,15 @@ class EpochConstraints:
 
 
 def sigma_of_points(cons: EpochConstraints, x_gcs_mm, sigma_theta_rad: float) -> np.ndarray:
-    """``sigma_theta * |d(dist)/d(theta)|`` at GCS points ``x_gcs_mm`` (K, 3), mm."""
+    """``sigma_theta * |d(dist)/d(theta)|`` at GCS points ``x_gcs_mm`` (K, 3), mm.
+
+    ``sigma_theta`` is ``cons.angle_sigma_rad`` (per row) when the constraints
+    carry it, else the scalar ``sigma_theta_rad``: the one place where the
+    noise model enters the weights and the covariance.
+    """
     rate = np.abs(np.einsum("ij,ij->i", cons.sweep_gcs, x_gcs_mm) - cons.sweep_offset_mm)
-    return sigma_theta_rad * np.maximum(rate, MIN_RATE_MM_PER_RAD)
+    sig = sigma_theta_rad if cons.angle_sigma_rad is None else cons.angle_sigma_rad
+    return sig * np.maximum(rate, MIN_RATE_MM_PER_RAD)
 
 
 # --------------------------------------------------------------------------- result

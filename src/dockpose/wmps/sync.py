@@ -35,6 +35,7 @@ Frames and units: planes are in the GCS with unit normals, so
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -43,7 +44,17 @@ from dockpose.wmps.observations import Hits
 
 TWO_PI = 2.0 * np.pi
 
-SYNC_MODES = ("none", "lagrange1", "lagrange2", "motion")
+
+class SyncMode(StrEnum):
+    """How constraints are referred to a time node (module docstring)."""
+
+    NONE = "none"
+    LAGRANGE1 = "lagrange1"
+    LAGRANGE2 = "lagrange2"
+    MOTION = "motion"
+
+
+SYNC_MODES = tuple(m.value for m in SyncMode)
 
 
 def node_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray:
@@ -83,17 +94,24 @@ def lagrange_at(t_s, t_samples_s, values) -> np.ndarray:
     ndarray, shape (...)
         ``L_n(t) = sum_j values_j prod_{i != j} (t - t_i) / (t_j - t_i)``.
     """
+    return np.sum(lagrange_weights(t_s, t_samples_s) * np.asarray(values, dtype=float), axis=-1)
+
+
+def lagrange_weights(t_s, t_samples_s) -> np.ndarray:
+    """The Lagrange basis ``l_j(t) = prod_{i != j} (t - t_i) / (t_j - t_i)``, shape (..., n + 1).
+
+    ``L_n(t) = sum_j l_j(t) values_j`` (:func:`lagrange_at`); ``sqrt(sum l_j^2)``
+    is the noise gain of the interpolated value for independent samples.
+    """
     ts = np.asarray(t_samples_s, dtype=float)
-    v = np.asarray(values, dtype=float)
     t = np.asarray(t_s, dtype=float)[..., None]
     m = ts.shape[-1]
-    out = np.zeros(np.broadcast_shapes(t.shape, ts.shape, v.shape)[:-1])
+    shape = np.broadcast_shapes(t.shape[:-1], ts.shape[:-1])
+    out = np.ones(shape + (m,))
     for j in range(m):
-        lj = np.ones_like(out)
         for i in range(m):
             if i != j:
-                lj = lj * (t[..., 0] - ts[..., i]) / (ts[..., j] - ts[..., i])
-        out = out + lj * v[..., j]
+                out[..., j] = out[..., j] * (t[..., 0] - ts[..., i]) / (ts[..., j] - ts[..., i])
     return out
 
 
@@ -130,6 +148,16 @@ class Constraints:
     source_time_s : ndarray, shape (C,)
         The instant the row's angle belongs to: the hit time (``none``,
         ``motion``) or the node time (Lagrange re-timing).
+    period_s : ndarray, shape (C,)
+        Revolution period of the row's (latest) hit, s: maps sync jitter to
+        head-angle noise (:class:`dockpose.wmps.noise.MeasurementNoise`).
+    angle_noise_gain : ndarray, shape (C,)
+        Standard deviation of the row's head angle in units of one hit's:
+        1 for a hit used as it is, ``sqrt(sum l_j^2)`` for a Lagrange
+        combination ``sum l_j theta_j`` of independent hits.
+    hit_index : ndarray, shape (C,), int
+        Row of the :class:`~dockpose.wmps.observations.Hits` the constraint
+        was made from (for Lagrange rows: the stencil's latest hit).
     """
 
     node_times_s: np.ndarray
@@ -146,6 +174,9 @@ class Constraints:
     axis_gcs: np.ndarray | None = None
     centre_gcs_mm: np.ndarray | None = None
     source_time_s: np.ndarray | None = None
+    period_s: np.ndarray | None = None
+    angle_noise_gain: np.ndarray | None = None
+    hit_index: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.node_index)
@@ -202,6 +233,8 @@ class _Series:
     times_s: np.ndarray
     theta_unwrapped_rad: np.ndarray
     available_s: np.ndarray
+    period_s: np.ndarray
+    hit_index: np.ndarray
 
 
 def hit_available_s(hits: Hits) -> np.ndarray:
@@ -240,6 +273,8 @@ def hit_series(hits: Hits) -> list[_Series]:
                 t,
                 th,
                 av,
+                hits.period_s[grp],
+                grp,
             )
         )
     return out
@@ -250,8 +285,8 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
         cat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     else:
         cat = {
-            name: np.zeros(0, dtype=int if name in ("node", "rx", "tx", "pl") else float)
-            for name in ("node", "rx", "tx", "pl", "theta", "dt", "latest", "src")
+            name: np.zeros(0, dtype=int if name in ("node", "rx", "tx", "pl", "hit") else float)
+            for name in _PART_NAMES
         }
     order = np.lexsort((cat["pl"], cat["tx"], cat["rx"], cat["node"]))
     cat = {name: v[order] for name, v in cat.items()}
@@ -277,9 +312,15 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
         dt_s=cat["dt"],
         latest_used_s=cat["latest"],
         source_time_s=cat["src"],
+        period_s=cat["period"],
+        angle_noise_gain=cat["gain"],
+        hit_index=cat["hit"].astype(int),
         mode=mode,
         latency_s=float(latency_s),
     )
+
+
+_PART_NAMES = ("node", "rx", "tx", "pl", "theta", "dt", "latest", "src", "period", "gain", "hit")
 
 
 def constraints_latest(
@@ -287,7 +328,7 @@ def constraints_latest(
     network: Network,
     node_times_s,
     latency_s: float = np.inf,
-    max_age_s: float = 0.1,
+    max_age_rev: float = 1.25,
     lookahead_s: float = 0.0,
 ) -> Constraints:
     """``none``: the latest hit of every series, taken as simultaneous with the node.
@@ -303,9 +344,10 @@ def constraints_latest(
     lookahead_s : float
         Hits up to ``t_node + lookahead_s`` (by hit time) are eligible; the
         paper's "latest angles at the node" is 0.
-    max_age_s : float
-        A hit older than this before the node is not used (a transmitter the
-        receiver no longer sees).
+    max_age_rev : float
+        A hit more than this many of its own revolution periods before the
+        node is not used (the receiver lost that transmitter, or missed the
+        hit); 1.25: one revolution and a margin.
 
     Returns
     -------
@@ -320,7 +362,7 @@ def constraints_latest(
         )
         ok = j >= 0
         jj = np.clip(j, 0, None)
-        ok &= s.times_s[jj] >= nodes - max_age_s
+        ok &= s.times_s[jj] >= nodes - max_age_rev * s.period_s[jj]
         if not ok.any():
             continue
         idx = np.flatnonzero(ok)
@@ -333,12 +375,15 @@ def constraints_latest(
                 np.zeros(len(idx)),
                 s.available_s[jj],
                 s.times_s[jj],
+                s.period_s[jj],
+                np.ones(len(idx)),
+                s.hit_index[jj],
             )
         )
     return _assemble(network, nodes, parts, "none", latency_s)
 
 
-def _part(node_idx, s: _Series, theta, dt, latest, src):
+def _part(node_idx, s: _Series, theta, dt, latest, src, period, gain, hit):
     n = len(node_idx)
     return {
         "node": np.asarray(node_idx, dtype=int),
@@ -349,6 +394,9 @@ def _part(node_idx, s: _Series, theta, dt, latest, src):
         "dt": np.asarray(dt, dtype=float),
         "latest": np.asarray(latest, dtype=float),
         "src": np.asarray(src, dtype=float),
+        "period": np.asarray(period, dtype=float),
+        "gain": np.asarray(gain, dtype=float),
+        "hit": np.asarray(hit, dtype=int),
     }
 
 
@@ -413,8 +461,20 @@ def constraints_lagrange(
             continue
         sel = np.flatnonzero(ok)
         theta = lagrange_at(nodes[sel], ts[sel], s.theta_unwrapped_rad[idx[sel]])
+        gain = np.sqrt(np.sum(lagrange_weights(nodes[sel], ts[sel]) ** 2, axis=-1))
+        last = idx[sel, -1]
         parts.append(
-            _part(sel, s, theta, np.zeros(len(sel)), s.available_s[idx[sel, -1]], nodes[sel])
+            _part(
+                sel,
+                s,
+                theta,
+                np.zeros(len(sel)),
+                s.available_s[last],
+                nodes[sel],
+                s.period_s[last],
+                gain,
+                s.hit_index[last],
+            )
         )
     return _assemble(network, nodes, parts, f"lagrange{order}", latency_s)
 
@@ -468,5 +528,8 @@ def constraints_window(
         "dt": hits.times_s[h] - nodes[node_idx],
         "latest": avail[keep],
         "src": hits.times_s[h],
+        "period": hits.period_s[h],
+        "gain": np.ones(len(h)),
+        "hit": h,
     }
     return _assemble(network, nodes, [part], "motion", min(after_s, latency_s))

@@ -99,6 +99,14 @@ class Transmitter:
     kind : str or None
         ``"roof"`` or ``"floor"``, for coverage simulation only.
     coverage : CoverageModel
+    angle_sigma_rad : float or None
+        1-sigma head-angle noise of one plane hit, rad (the network file's
+        optional ``angle_sigma_arcsec``); None: the device class default
+        (:data:`dockpose.wmps.noise.DEFAULT_ANGLE_SIGMA_RAD`).
+    sync_jitter_s : float or None
+        1-sigma time jitter of one recorded sync event, s (the network file's
+        optional ``sync_jitter_ns``); None: the default
+        (:data:`dockpose.wmps.noise.DEFAULT_SYNC_JITTER_S`).
     """
 
     id: str
@@ -108,6 +116,8 @@ class Transmitter:
     p_lcs_in_gcs_mm: np.ndarray
     kind: str | None = None
     coverage: CoverageModel = field(default=None)  # type: ignore[assignment]
+    angle_sigma_rad: float | None = None
+    sync_jitter_s: float | None = None
 
     def __post_init__(self):
         planes = np.asarray(self.planes_lcs, dtype=float).reshape(2, 4).copy()

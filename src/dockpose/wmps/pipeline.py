@@ -1,0 +1,932 @@
+"""The one wMPS measurement pipeline: plane hits -> body poses at time nodes, right or silent.
+
+Every sync mode (``none``, ``lagrange1``, ``lagrange2``, ``motion``), the
+command line, the experiments and the live service go through the same steps:
+
+1. **Hit filter** (:func:`dockpose.wmps.hit_filter.filter_hits`): hits whose
+   revolution did not close, whose period is inconsistent with the speed, or
+   that disagree with their own series (reflections) are removed and counted
+   per receiver-transmitter pair.
+2. **Constraints** (:func:`build_constraints`): the mode's rule refers the
+   remaining hits to each node (:mod:`dockpose.wmps.sync`).
+3. **Noise model** (:class:`dockpose.wmps.noise.MeasurementNoise`): every
+   constraint gets its head-angle standard deviation (per-transmitter angle
+   noise and sync jitter; Lagrange rows through their interpolation weights).
+4. **Robust estimate** (:func:`dockpose.wmps.robust.robust_solve`) per node,
+   in time order: the tracked prediction (previous node advanced by its twist)
+   or a cold start; the single-epoch solver
+   (:func:`dockpose.wmps.solve.solve_pose`) for the static modes, the
+   pose-and-twist fit (:func:`dockpose.wmps.motion.fit_node`) for ``motion``;
+   gross errors rejected, the chi-square gate against the noise model.
+5. **Result** (:class:`MeasuredPoses`): one row per node with a
+   :class:`~dockpose.status.Status`; pose, covariance and twist only where
+   ``ok`` (NaN elsewhere, written as empty fields), the quality figures of
+   every node (constraints used and rejected, residual RMS, chi-square and
+   variance factor) and a per-run diagnostics summary that names the
+   receiver-transmitter pairs whose constraints were rejected.
+
+The 6-vector of the covariance is ``[x, y, z (mm), rx, ry, rz (rad)]``: the
+position of the body origin in the GCS, then the paper's Euler angles
+(``R = Rz(rz) Ry(ry) Rx(rx)``); the poses file writes it in degrees.
+
+Incremental use (the live service): a :class:`PoseMeasurer` keeps the
+tracking state and the run's variance factor between calls; feeding it the
+recent hits and one node at a time with causal settings gives the same poses
+as a batch run (the causal builders never use a hit that was not available at
+``t_node + latency_s``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
+from dockpose.geometry.so3 import cov_user_from_tangent
+from dockpose.geometry.transforms import Pose
+from dockpose.status import Status
+from dockpose.wmps.body import Body
+from dockpose.wmps.hit_filter import HitFilterReport, HitFilterSettings, filter_hits
+from dockpose.wmps.motion import MODELS, NodeFit, fit_node, fresh_fit
+from dockpose.wmps.network import Network
+from dockpose.wmps.noise import MeasurementNoise
+from dockpose.wmps.observations import Hits
+from dockpose.wmps.robust import GateOutcome, GateSettings, chi2_limit, robust_solve
+from dockpose.wmps.solve import (
+    MIN_RATE_MM_PER_RAD,
+    EpochConstraints,
+    solve_pose,
+)
+from dockpose.wmps.sync import (
+    Constraints,
+    SyncMode,
+    constraints_lagrange,
+    constraints_latest,
+    constraints_window,
+)
+
+#: ``motion``: window lengths tried, as fractions of ``MeasureSettings.window_s``.
+WINDOW_FRACTIONS = (1.0, 0.6, 0.4, 0.25)
+#: ``motion``: after a shortened window passed, a longer one is tried again every this many nodes.
+WINDOW_REGROW_NODES = 5
+_WINDOW_RETRY = (Status.INCONSISTENT, Status.BAD_FIT, Status.NOT_CONVERGED)
+
+#: Names of the covariance's 6-vector, in order (module docstring).
+POSE_VECTOR = ("x_mm", "y_mm", "z_mm", "rx_rad", "ry_rad", "rz_rad")
+
+
+class MotionModel(StrEnum):
+    """The body's motion over one node's constraints (:mod:`dockpose.wmps.motion`)."""
+
+    STATIC = "static"
+    VELOCITY = "velocity"
+    ACCEL = "accel"
+
+
+class RefineMethod(StrEnum):
+    """Refinement of the single-epoch solver (:func:`dockpose.wmps.solve.solve_pose`)."""
+
+    MANIFOLD = "manifold"
+    PAPER = "paper"
+    SCIPY = "scipy"
+
+
+class NoiseScale(StrEnum):
+    """How the noise model's scale is used by the gate and the covariance.
+
+    ``MODEL``: as given (the network file, the command line); the run's
+    variance factor is reported.  ``RUN``: the run's robust variance factor
+    (the median over the solved nodes of ``(1.4826 median |z|)^2``, running
+    and causal) multiplies the model for the gate and the covariance, so a
+    device noisier than its stated class is measured without hand-tuning.
+    """
+
+    MODEL = "model"
+    RUN = "run"
+
+
+def _as_enum(enum, value, what):
+    try:
+        return enum(value)
+    except ValueError:
+        raise ValueError(
+            f"unknown {what} {value!r} (use one of {[m.value for m in enum]})"
+        ) from None
+
+
+@dataclass(frozen=True)
+class MeasureSettings:
+    """Everything that chooses how poses are measured.
+
+    Attributes
+    ----------
+    mode : SyncMode
+        How constraints are referred to the nodes (:mod:`dockpose.wmps.sync`).
+    causal : bool
+        True: only hits available (closing sync arrived) by
+        ``t_node + latency_s`` (real time).  False: smoothing.
+    latency_s : float
+        The look-ahead a causal estimate may use, s.
+    window_s : float
+        ``motion``: window length, s (causal: ``[t - window + latency, t + latency]``).
+    model : MotionModel
+        ``motion``: the motion model (``velocity`` or ``accel``); the static
+        modes always use ``static``.
+    method : RefineMethod
+        Static modes: refinement of the single-epoch solver.
+    max_age_rev : float
+        ``none``: a hit more than this many revolutions before the node is stale.
+    gate : GateSettings
+        Chi-square gate and gross-error rejection (:mod:`dockpose.wmps.robust`).
+    series_filter : bool
+        Run the hit filter's series test (reflections).
+    noise_scale : NoiseScale
+    max_prior_gap_s : float
+        A node tracks from the previous solved node when it is at most this
+        far back; otherwise it starts cold.
+    """
+
+    mode: SyncMode = SyncMode.MOTION
+    causal: bool = False
+    latency_s: float = 0.0
+    window_s: float = 0.5
+    model: MotionModel = MotionModel.ACCEL
+    method: RefineMethod = RefineMethod.MANIFOLD
+    max_age_rev: float = 1.25
+    gate: GateSettings = field(default_factory=GateSettings)
+    series_filter: bool = True
+    noise_scale: NoiseScale = NoiseScale.MODEL
+    max_prior_gap_s: float = 0.5
+
+    def __post_init__(self):
+        object.__setattr__(self, "mode", _as_enum(SyncMode, self.mode, "sync mode"))
+        object.__setattr__(self, "model", _as_enum(MotionModel, self.model, "motion model"))
+        object.__setattr__(self, "method", _as_enum(RefineMethod, self.method, "method"))
+        object.__setattr__(
+            self, "noise_scale", _as_enum(NoiseScale, self.noise_scale, "noise scale")
+        )
+        if self.mode is SyncMode.MOTION and self.model is MotionModel.STATIC:
+            raise ValueError("sync mode 'motion' needs the 'velocity' or 'accel' motion model")
+        if not self.window_s > 0:
+            raise ValueError("window_s must be positive")
+
+    @classmethod
+    def default(cls, causal: bool = False, latency_s: float = 0.0, **changes) -> MeasureSettings:
+        """The measured best (``benchmarks/bench_wmps_dynamic.py``): constant
+        acceleration over 0.5 s when smoothing, over 0.3 s when causal."""
+        window = 0.3 if causal else 0.5
+        base = {"causal": causal, "latency_s": latency_s, "window_s": window}
+        return cls(**{**base, **changes})
+
+    @property
+    def effective_latency_s(self) -> float:
+        """The look-ahead bound this setting imposes (``inf``: smoothing)."""
+        return self.latency_s if self.causal else np.inf
+
+    @property
+    def solver_model(self) -> MotionModel:
+        """The motion model the node solver uses (``static`` except for ``motion``)."""
+        return self.model if self.mode is SyncMode.MOTION else MotionModel.STATIC
+
+
+def build_constraints(
+    hits: Hits, network: Network, node_times_s, settings: MeasureSettings
+) -> Constraints:
+    """The constraints of every node under ``settings`` (:mod:`dockpose.wmps.sync`)."""
+    lat = settings.effective_latency_s
+    mode = settings.mode
+    if mode is SyncMode.NONE:
+        return constraints_latest(
+            hits, network, node_times_s, latency_s=lat, max_age_rev=settings.max_age_rev
+        )
+    if mode in (SyncMode.LAGRANGE1, SyncMode.LAGRANGE2):
+        order = 1 if mode is SyncMode.LAGRANGE1 else 2
+        return constraints_lagrange(hits, network, node_times_s, order=order, latency_s=lat)
+    if settings.causal:
+        before = settings.window_s - lat
+        return constraints_window(
+            hits, network, node_times_s, before_s=before, after_s=lat, latency_s=lat
+        )
+    half = settings.window_s / 2
+    return constraints_window(hits, network, node_times_s, before_s=half, after_s=half)
+
+
+# --------------------------------------------------------------------------- node problems
+
+
+@dataclass
+class NodeEstimate:
+    """A solved node: pose, twist and the noise-model covariance.
+
+    Attributes
+    ----------
+    pose : Pose
+        BCS -> GCS at the node time.
+    omega_rad_s, v_mm_s, alpha_rad_s2, a_mm_s2 : ndarray, shape (3,)
+        Twist and its rate (zeros where the model has none).
+    cov_tangent : ndarray, shape (6, 6) or None
+        Covariance of ``[dphi (rad, left, GCS), t (mm)]`` under the noise model
+        (variance factor 1).
+    """
+
+    pose: Pose
+    omega_rad_s: np.ndarray
+    v_mm_s: np.ndarray
+    alpha_rad_s2: np.ndarray
+    a_mm_s2: np.ndarray
+    cov_tangent: np.ndarray | None = None
+
+    @classmethod
+    def at_rest(cls, pose: Pose, omega=None, v=None) -> NodeEstimate:
+        z = np.zeros(3)
+        return cls(
+            pose,
+            z if omega is None else np.asarray(omega, float),
+            z if v is None else np.asarray(v, float),
+            z,
+            z,
+        )
+
+    def advanced(self, h_s: float) -> NodeEstimate:
+        """The prediction ``h_s`` later under constant twist."""
+        R = Rotation.from_rotvec(self.omega_rad_s * h_s).as_matrix() @ self.pose.R
+        t = self.pose.t_mm + self.v_mm_s * h_s
+        return NodeEstimate.at_rest(Pose(R, t), self.omega_rad_s, self.v_mm_s)
+
+
+class _NodeRows:
+    """One node's constraint rows with their noise (shared by both problems)."""
+
+    def __init__(self, cons: Constraints, sl: slice, body: Body, angle_sigma_rad: np.ndarray):
+        self.rx = cons.receiver_index[sl]
+        self.tx = cons.transmitter_index[sl]
+        self.pl = cons.plane_index[sl]
+        self.planes = cons.plane_gcs[sl]
+        self.dt = cons.dt_s[sl]
+        self.x_b = body.positions_bcs_mm[self.rx]
+        self.sweep = np.cross(cons.axis_gcs[sl], self.planes[:, :3])
+        self.offset = np.einsum("ci,ci->c", self.sweep, cons.centre_gcs_mm[sl])
+        self.angle_sigma_rad = angle_sigma_rad
+        self.n_rows = len(self.rx)
+
+    def points_gcs(self, est: NodeEstimate) -> np.ndarray:
+        """Receiver positions at each row's own time under the estimate's motion, (C, 3)."""
+        y0 = self.x_b @ est.pose.R.T
+        dt = self.dt[:, None]
+        if not np.any(self.dt):
+            return y0 + est.pose.t_mm
+        u = est.omega_rad_s * dt + 0.5 * est.alpha_rad_s2 * dt**2
+        y = Rotation.from_rotvec(u).apply(y0)
+        return y + est.pose.t_mm + est.v_mm_s * dt + 0.5 * est.a_mm_s2 * dt**2
+
+    def residuals_mm(self, est: NodeEstimate) -> np.ndarray:
+        x = self.points_gcs(est)
+        return np.einsum("ci,ci->c", self.planes[:, :3], x) + self.planes[:, 3]
+
+    def sigma_mm(self, est: NodeEstimate) -> np.ndarray:
+        x = self.points_gcs(est)
+        rate = np.abs(np.einsum("ci,ci->c", self.sweep, x) - self.offset)
+        return self.angle_sigma_rad * np.maximum(rate, MIN_RATE_MM_PER_RAD)
+
+
+class _StaticProblem(_NodeRows):
+    """Simultaneous constraints: the single-epoch solver (paper 000, section 3)."""
+
+    def __init__(self, cons, sl, body, angle_sigma_rad, method: RefineMethod):
+        super().__init__(cons, sl, body, angle_sigma_rad)
+        self.n_params = 6
+        self.method = method
+        self.epoch = EpochConstraints(
+            self.planes, self.x_b, self.sweep, self.offset, self.rx, self.tx, angle_sigma_rad
+        )
+
+    def solve(self, use, start):
+        cons = self.epoch if use.all() else self.epoch.select(use)
+        prior = None if start is None else start.pose
+        sol = solve_pose(cons, prior=prior, method=self.method.value)
+        if not sol.ok:
+            return None, sol.status, sol.message
+        return _with_cov(sol), Status.OK, ""
+
+
+def _with_cov(sol) -> NodeEstimate:
+    est = NodeEstimate.at_rest(sol.pose)
+    est.cov_tangent = sol.cov_tangent
+    return est
+
+
+class _MotionProblem(_NodeRows):
+    """Constraints at their own times: pose and twist (:func:`dockpose.wmps.motion.fit_node`)."""
+
+    def __init__(self, cons, sl, body, angle_sigma_rad, model: MotionModel, gate: GateSettings):
+        super().__init__(cons, sl, body, angle_sigma_rad)
+        self.model = model
+        self.n_params = MODELS[model.value]
+        self.gate = gate
+        self.x_all = body.positions_bcs_mm
+        # fit_node weights each row by 1 / (its rate); the rate scaled by the row's angle
+        # noise (relative to the node's median) makes that 1 / sigma_mm
+        g = angle_sigma_rad / np.median(angle_sigma_rad) if self.n_rows else angle_sigma_rad
+        self.sweep_w = self.sweep * g[:, None]
+        self.offset_w = self.offset * g
+
+    def _estimate(self, fit: NodeFit, use) -> NodeEstimate | None:
+        if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov6)):
+            return None
+        est = NodeEstimate(fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2)
+        z = self.residuals_mm(est)[use] / self.sigma_mm(est)[use]
+        dof = max(int(np.count_nonzero(use)) - self.n_params, 1)
+        vf = float(z @ z) / dof
+        # fit_node's covariance is scaled by its own variance factor: undo it
+        est.cov_tangent = fit.cov6 / vf if vf > 0 else None
+        return est if est.cov_tangent is not None else None
+
+    def _acceptable(self, use):
+        dof = int(np.count_nonzero(use)) - self.n_params
+        limit = chi2_limit(max(dof, 1), self.gate.alpha)
+
+        def ok(fit: NodeFit) -> bool:
+            if fit.pose is None or fit.status != Status.OK:
+                return False
+            est = NodeEstimate(fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2)
+            z = self.residuals_mm(est)[use] / self.sigma_mm(est)[use]
+            return float(z @ z) <= limit
+
+        return ok
+
+    def solve(self, use, start):
+        n = int(np.count_nonzero(use))
+        if n < self.n_params + 1:
+            return None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints (< {self.n_params + 1})"
+        wkw = {"sweep_gcs": self.sweep_w[use], "sweep_offset_mm": self.offset_w[use]}
+        if start is None:
+            fit = fresh_fit(
+                self.x_all,
+                self.x_b[use],
+                self.planes[use],
+                self.dt[use],
+                self.rx[use],
+                self.tx[use],
+                self.pl[use],
+                self.model.value,
+                wkw,
+                self._acceptable(use),
+            )
+        else:
+            twist = np.concatenate([start.omega_rad_s, start.v_mm_s])
+            fit = fit_node(
+                self.x_b[use],
+                self.planes[use],
+                self.dt[use],
+                start.pose,
+                self.model.value,
+                init_twist=twist,
+                **wkw,
+            )
+        est = self._estimate(fit, use)
+        if est is None:
+            status = Status(fit.status) if fit.status != Status.OK else Status.DEGENERATE_GEOMETRY
+            return None, status, f"motion fit: {status.value}"
+        return est, Status.OK, ""
+
+
+# --------------------------------------------------------------------------- results
+
+
+@dataclass
+class PairDiagnostics:
+    """Per receiver x transmitter account of a run (shape (M, N) each).
+
+    Attributes
+    ----------
+    receiver_ids, transmitter_ids : tuple of str
+    hits : ndarray of int
+        Plane hits offered to the hit filter.
+    hits_removed : ndarray of int
+        Removed by the hit filter.
+    rows_used, rows_rejected : ndarray of int
+        Constraints used in, and rejected from, the nodes' final solves.
+    sum_z2_used : ndarray of float
+        Sum of the squared normalised residuals of the used constraints.
+    """
+
+    receiver_ids: tuple
+    transmitter_ids: tuple
+    hits: np.ndarray
+    hits_removed: np.ndarray
+    rows_used: np.ndarray
+    rows_rejected: np.ndarray
+    sum_z2_used: np.ndarray
+
+    def rejected_share(self) -> np.ndarray:
+        """Rejected constraints over all constraints offered, per pair (NaN without any)."""
+        tot = self.rows_used + self.rows_rejected
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(tot > 0, self.rows_rejected / np.maximum(tot, 1), np.nan)
+
+    def suspects(self, min_share: float = 0.5, min_rows: int = 10) -> list[tuple[str, str, float]]:
+        """Pairs whose constraints were mostly rejected: ``(receiver, transmitter, share)``.
+
+        A biased pair (a misaligned receiver, a reflecting surface, a wrong
+        plane calibration) is rejected at nearly every node; random gross
+        errors spread over all pairs.  Sorted by share, largest first.
+        """
+        share = self.rejected_share()
+        tot = self.rows_used + self.rows_rejected
+        out = []
+        for m, k in zip(*np.nonzero((tot >= min_rows) & (share >= min_share)), strict=True):
+            out.append((self.receiver_ids[m], self.transmitter_ids[k], float(share[m, k])))
+        return sorted(out, key=lambda x: -x[2])
+
+
+@dataclass
+class MeasuredPoses:
+    """Body poses (BCS -> GCS) at the time nodes, with status and quality per node.
+
+    Arrays have one row per node; pose, covariance and twist fields are NaN
+    where ``status`` is not ok (never a stale or partial pose).
+
+    Attributes
+    ----------
+    times_s : ndarray, shape (K,)
+    status : list of Status
+    message : list of str
+        Why a node is not ok (empty when ok).
+    R_body2gcs : ndarray, shape (K, 3, 3)
+    t_mm : ndarray, shape (K, 3)
+        BCS origin in the GCS, mm.
+    cov : ndarray, shape (K, 6, 6)
+        Covariance of ``[x, y, z (mm), rx, ry, rz (rad)]`` (``POSE_VECTOR``):
+        the noise model's, times the variance factor in use
+        (``noise_scale``).
+    omega_rad_s, v_mm_s : ndarray, shape (K, 3)
+        Angular velocity (GCS axes) and body-origin velocity; NaN unless the
+        mode estimates them (``motion``).
+    n_used, n_rejected : ndarray of int, shape (K,)
+        Constraints used in the final solve and rejected as gross errors.
+    n_receivers, n_transmitters : ndarray of int, shape (K,)
+        Distinct receivers and transmitters among the used constraints.
+    residual_rms_mm : ndarray, shape (K,)
+        RMS point-to-plane distance of the used constraints, mm.
+    chi2, dof : ndarray, shape (K,)
+        The gate's statistic (noise model, unscaled) and its degrees of freedom.
+    mean_source_time_s : ndarray, shape (K,)
+        Mean instant the node's constraints belong to (hit times for ``none``
+        and ``motion``, the node for Lagrange): the natural time stamp of an
+        unsynchronised pose.
+    settings : MeasureSettings
+    variance_factor_run : float
+        The run's robust variance factor (median over the ok nodes of
+        ``(1.4826 median |z|)^2``); 1 when the noise model is right.
+    scale_applied : ndarray, shape (K,)
+        The variance factor the gate and the covariance used at each node.
+    hit_filter : HitFilterReport
+    pairs : PairDiagnostics
+    latency_s, max_lookahead_s : float
+        The latency bound of the constraints, and the largest look-ahead used.
+    """
+
+    times_s: np.ndarray
+    status: list
+    message: list
+    R_body2gcs: np.ndarray
+    t_mm: np.ndarray
+    cov: np.ndarray
+    omega_rad_s: np.ndarray
+    v_mm_s: np.ndarray
+    n_used: np.ndarray
+    n_rejected: np.ndarray
+    n_receivers: np.ndarray
+    n_transmitters: np.ndarray
+    residual_rms_mm: np.ndarray
+    chi2: np.ndarray
+    dof: np.ndarray
+    mean_source_time_s: np.ndarray
+    settings: MeasureSettings
+    variance_factor_run: float
+    scale_applied: np.ndarray
+    hit_filter: HitFilterReport
+    pairs: PairDiagnostics
+    latency_s: float
+    max_lookahead_s: float
+
+    def __len__(self) -> int:
+        return len(self.times_s)
+
+    @property
+    def ok(self) -> np.ndarray:
+        """Bool (K,): nodes with a pose."""
+        return np.array([s is Status.OK for s in self.status], dtype=bool)
+
+    @property
+    def mode(self) -> SyncMode:
+        return self.settings.mode
+
+    def status_counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for s in self.status:
+            out[s.value] = out.get(s.value, 0) + 1
+        return out
+
+    def pose(self, k: int) -> Pose | None:
+        """The pose of node ``k`` (None unless ok)."""
+        return Pose(self.R_body2gcs[k], self.t_mm[k]) if self.status[k] is Status.OK else None
+
+    def euler_rad(self) -> np.ndarray:
+        """``[rx, ry, rz]`` (rad, ``R = Rz Ry Rx``) per node, shape (K, 3); NaN where not ok."""
+        out = np.full((len(self), 3), np.nan)
+        ok = self.ok
+        if ok.any():
+            out[ok] = euler_zyx_from_R(self.R_body2gcs[ok]).reshape(-1, 3)
+        return out
+
+    def xyz_euler_deg(self) -> np.ndarray:
+        """``[x, y, z (mm), rx, ry, rz (deg)]`` per node, shape (K, 6); NaN where not ok."""
+        return np.concatenate([self.t_mm, np.rad2deg(self.euler_rad())], axis=1)
+
+    def quat_wxyz(self) -> np.ndarray:
+        """Quaternions (w, x, y, z), shape (K, 4); NaN where not ok."""
+        out = np.full((len(self), 4), np.nan)
+        ok = self.ok
+        if ok.any():
+            out[ok] = quat_wxyz_from_R(self.R_body2gcs[ok]).reshape(-1, 4)
+        return out
+
+    def sd(self) -> np.ndarray:
+        """Standard deviations of ``[x, y, z (mm), rx, ry, rz (rad)]``, shape (K, 6)."""
+        return np.sqrt(np.maximum(np.diagonal(self.cov, axis1=1, axis2=2), 0.0))
+
+    def summary(self) -> str:
+        """One line: solved share by status, rejections, variance factor, suspect pairs."""
+        ok = self.ok
+        by = ", ".join(f"{k} {v}" for k, v in sorted(self.status_counts().items()))
+        parts = [
+            f"solved {int(ok.sum())}/{len(self)} nodes ({by})",
+            f"sync {self.settings.mode.value}",
+            f"hits removed by the filter {self.hit_filter.n_removed}/{self.hit_filter.n_hits}",
+            f"constraints rejected {int(self.n_rejected.sum())}",
+            f"run variance factor {self.variance_factor_run:.3g}"
+            + (" (applied)" if self.settings.noise_scale is NoiseScale.RUN else ""),
+        ]
+        sus = self.pairs.suspects()
+        if sus:
+            parts.append(
+                "suspect pairs: "
+                + ", ".join(f"{r}-{t} ({100 * s:.0f} % rejected)" for r, t, s in sus[:5])
+            )
+        return "; ".join(parts)
+
+
+# --------------------------------------------------------------------------- the measurer
+
+
+def cov_xyz_euler_from_tangent(cov_tangent, R) -> np.ndarray:
+    """Map ``[dphi (rad), t (mm)]`` covariances to ``[x, y, z (mm), rx, ry, rz (rad)]``.
+
+    Parameters
+    ----------
+    cov_tangent : ndarray, shape (..., 6, 6)
+    R : ndarray, shape (..., 3, 3)
+    """
+    C = cov_user_from_tangent(cov_tangent, R)  # angles in degrees
+    d = np.array([1.0, 1.0, 1.0, _RAD_PER_DEG, _RAD_PER_DEG, _RAD_PER_DEG])
+    return C * d[:, None] * d[None, :]
+
+
+_RAD_PER_DEG = np.pi / 180.0
+
+
+class PoseMeasurer:
+    """The pipeline with its state: tracking and the run's variance factor.
+
+    Parameters
+    ----------
+    network, body : Network, Body
+    settings : MeasureSettings
+    noise : MeasurementNoise, optional
+        Default: the network's per-transmitter values.
+    """
+
+    def __init__(
+        self,
+        network: Network,
+        body: Body,
+        settings: MeasureSettings | None = None,
+        noise: MeasurementNoise | None = None,
+    ):
+        self.network = network
+        self.body = body
+        self.settings = settings or MeasureSettings()
+        self.noise = noise or MeasurementNoise.from_network(network)
+        self._track: tuple[float, NodeEstimate] | None = None
+        self._prev_static: tuple[float, Pose] | None = None
+        self._robust_vf: deque = deque(maxlen=400)
+        self._window_step = 0
+        self._window_age = 0
+
+    # -- state -------------------------------------------------------------------------
+
+    def run_variance_factor(self) -> float:
+        """Median of the robust variance factors of the ok nodes so far (NaN before any)."""
+        return float(np.median(self._robust_vf)) if self._robust_vf else float("nan")
+
+    def _first_scale(self, problem, start) -> float:
+        """``NoiseScale.RUN`` before any node is solved: the node's own robust factor."""
+        trial = robust_solve(problem, start, GateSettings(reject=False))
+        vf = trial.robust_variance_factor
+        return max(vf, 1e-6) if np.isfinite(vf) else 1.0
+
+    def _scale(self) -> float:
+        if self.settings.noise_scale is NoiseScale.RUN and self._robust_vf:
+            return max(self.run_variance_factor(), 1e-6)
+        return 1.0
+
+    def _start(self, t_node: float) -> NodeEstimate | None:
+        if self._track is None:
+            return None
+        t_prev, est = self._track
+        h = t_node - t_prev
+        if not 0.0 <= h <= self.settings.max_prior_gap_s:
+            return None
+        return est.advanced(h)
+
+    def _remember(self, t_node: float, est: NodeEstimate) -> None:
+        if self.settings.solver_model is MotionModel.STATIC:
+            # the static modes estimate no twist: take it from the last two poses
+            prev = self._track
+            if prev is not None and 0 < t_node - prev[0] <= self.settings.max_prior_gap_s:
+                h = t_node - prev[0]
+                dR = est.pose.R @ prev[1].pose.R.T
+                est = NodeEstimate(
+                    est.pose,
+                    Rotation.from_matrix(dR).as_rotvec() / h,
+                    (est.pose.t_mm - prev[1].pose.t_mm) / h,
+                    est.alpha_rad_s2,
+                    est.a_mm_s2,
+                    est.cov_tangent,
+                )
+        self._track = (t_node, est)
+
+    # -- one node ----------------------------------------------------------------------
+
+    def _problem(self, cons: Constraints, rows, angle_sigma):
+        st = self.settings
+        if st.solver_model is MotionModel.STATIC:
+            return _StaticProblem(cons, rows, self.body, angle_sigma, st.method)
+        return _MotionProblem(cons, rows, self.body, angle_sigma, st.solver_model, st.gate)
+
+    def _solve_rows(self, t_node: float, cons: Constraints, rows, angle_sigma):
+        """Robust estimate from the given rows: tracked start, then a cold start if that fails."""
+        problem = self._problem(cons, rows, angle_sigma)
+        if problem.n_rows == 0:
+            out = GateOutcome(
+                None, Status.NO_DATA, "no constraints at this node", np.zeros(0, bool)
+            )
+            return out, problem
+        start = self._start(t_node)
+        scale = self._scale()
+        if self.settings.noise_scale is NoiseScale.RUN and not self._robust_vf:
+            scale = self._first_scale(problem, start)
+        out = robust_solve(problem, start, self.settings.gate, scale)
+        if out.status is not Status.OK and start is not None:
+            # the track may have been lost (a jump, a bad prediction): start cold once
+            cold = robust_solve(problem, None, self.settings.gate, scale)
+            if cold.status is Status.OK:
+                out = cold
+        return out, problem
+
+    def _window_steps(self) -> list[int]:
+        """Window fractions to try, as indices into ``WINDOW_FRACTIONS``: the last that
+        passed, preceded every ``WINDOW_REGROW_NODES`` nodes by one step longer."""
+        last = self._window_step
+        self._window_age += 1
+        first = last
+        if last > 0 and self._window_age >= WINDOW_REGROW_NODES:
+            first, self._window_age = last - 1, 0
+        return list(range(first, len(WINDOW_FRACTIONS)))
+
+    def _window_rows(self, dt: np.ndarray, fraction: float) -> np.ndarray:
+        st = self.settings
+        w = fraction * st.window_s
+        if st.causal:
+            return dt >= st.latency_s - w - 1e-12
+        return np.abs(dt) <= 0.5 * w + 1e-12
+
+    def measure_node(
+        self, cons: Constraints, k: int, rows, angle_sigma
+    ) -> tuple[GateOutcome, object]:
+        """Robust estimate of node ``k`` from rows ``rows`` of ``cons``; updates the state.
+
+        ``angle_sigma`` are the head-angle sigmas of those rows.  In the
+        ``motion`` mode a window that the motion model cannot explain (the
+        gate fails) is shortened step by step (``WINDOW_FRACTIONS``): high
+        dynamics get a shorter window, a smooth motion the full one.
+
+        Returns the gate's outcome and the node problem (rows, residual model).
+        """
+        t_node = float(cons.node_times_s[k])
+        if self.settings.solver_model is MotionModel.STATIC:
+            out, problem = self._solve_rows(t_node, cons, rows, angle_sigma)
+        else:
+            idx = np.arange(len(cons))[rows]
+            dt = cons.dt_s[idx]
+            for step in self._window_steps():
+                m = self._window_rows(dt, WINDOW_FRACTIONS[step])
+                out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m])
+                if out.status is Status.OK:
+                    if step != self._window_step:
+                        self._window_step, self._window_age = step, 0
+                    break
+                if out.status not in _WINDOW_RETRY:
+                    break
+        if out.status is Status.OK:
+            self._remember(t_node, out.estimate)
+            if np.isfinite(out.robust_variance_factor):
+                self._robust_vf.append(out.robust_variance_factor)
+        return out, problem
+
+    # -- a batch of nodes -----------------------------------------------------------------
+
+    def row_angle_sigma_rad(self, cons: Constraints) -> np.ndarray:
+        """Head-angle standard deviation of every constraint row, rad, shape (C,)."""
+        sig = self.noise.head_angle_sigma_rad(cons.transmitter_index, cons.theta_rad, cons.period_s)
+        return sig * cons.angle_noise_gain
+
+    def measure(
+        self, hits: Hits, node_times_s, progress: Callable[[int], None] | None = None
+    ) -> MeasuredPoses:
+        """Poses at ``node_times_s`` (increasing) from ``hits``; the state carries on.
+
+        Parameters
+        ----------
+        hits : Hits
+            Plane hits with head angles (:func:`dockpose.wmps.angles.hits_from_events`).
+        node_times_s : array_like, shape (K,)
+        progress : callable, optional
+            Called with the number of nodes done.
+
+        Returns
+        -------
+        MeasuredPoses
+        """
+        st = self.settings
+        nodes = np.asarray(node_times_s, dtype=float).reshape(-1)
+        kept, report = filter_hits(
+            hits,
+            self.network,
+            self.noise,
+            HitFilterSettings(causal=st.causal, series=st.series_filter),
+            n_receivers=len(self.body),
+        )
+        cons = build_constraints(kept, self.network, nodes, st)
+        sigma = self.row_angle_sigma_rad(cons)
+        acc = _Accumulator(len(nodes), len(self.body), len(self.network))
+        b = cons.bounds()
+        for k in range(len(nodes)):
+            sl = slice(b[k], b[k + 1])
+            out, problem = self.measure_node(cons, k, sl, sigma[sl])
+            acc.add(k, out, problem, self._scale())
+            if progress is not None:
+                progress(k + 1)
+        return acc.result(nodes, cons, st, self, report)
+
+
+class _Accumulator:
+    """Collects the per-node outcomes into the arrays of :class:`MeasuredPoses`."""
+
+    def __init__(self, K: int, M: int, N: int):
+        self.K, self.M, self.N = K, M, N
+        nan3 = np.full((K, 3), np.nan)
+        self.status = [Status.NO_DATA] * K
+        self.message = [""] * K
+        self.R = np.full((K, 3, 3), np.nan)
+        self.t = nan3.copy()
+        self.cov_t = np.full((K, 6, 6), np.nan)
+        self.omega = nan3.copy()
+        self.v = nan3.copy()
+        self.n_used = np.zeros(K, int)
+        self.n_rej = np.zeros(K, int)
+        self.n_rx = np.zeros(K, int)
+        self.n_tx = np.zeros(K, int)
+        self.rms = np.full(K, np.nan)
+        self.chi2 = np.full(K, np.nan)
+        self.dof = np.zeros(K, int)
+        self.scale = np.ones(K)
+        self.pair_used = np.zeros(M * N, int)
+        self.pair_rej = np.zeros(M * N, int)
+        self.pair_z2 = np.zeros(M * N)
+
+    def add(self, k: int, out: GateOutcome, problem, scale: float) -> None:
+        self.status[k] = out.status
+        self.message[k] = out.message
+        use = out.use
+        self.n_used[k] = int(np.count_nonzero(use))
+        self.n_rej[k] = len(use) - self.n_used[k]
+        self.scale[k] = scale
+        if len(use):
+            self.n_rx[k] = len(np.unique(problem.rx[use]))
+            self.n_tx[k] = len(np.unique(problem.tx[use]))
+        if out.z is not None:
+            self.chi2[k] = out.chi2
+            self.dof[k] = out.dof
+            pair = problem.rx * self.N + problem.tx
+            self.pair_used += np.bincount(pair[use], minlength=self.M * self.N)
+            self.pair_rej += np.bincount(pair[~use], minlength=self.M * self.N)
+            self.pair_z2 += np.bincount(
+                pair[use], weights=out.z[use] ** 2, minlength=self.M * self.N
+            )
+        est = out.estimate
+        if out.status is not Status.OK or est is None:
+            return
+        self.R[k] = est.pose.R
+        self.t[k] = est.pose.t_mm
+        self.cov_t[k] = est.cov_tangent * scale
+        r = problem.residuals_mm(est)[use]
+        self.rms[k] = float(np.sqrt(np.mean(r**2)))
+        if isinstance(problem, _MotionProblem):
+            self.omega[k] = est.omega_rad_s
+            self.v[k] = est.v_mm_s
+
+    def result(self, nodes, cons: Constraints, st, measurer: PoseMeasurer, report):
+        ok = np.array([s is Status.OK for s in self.status], bool)
+        cov = np.full((self.K, 6, 6), np.nan)
+        if ok.any():
+            cov[ok] = cov_xyz_euler_from_tangent(self.cov_t[ok], self.R[ok])
+        mean_src = np.full(self.K, np.nan)
+        if cons.source_time_s is not None and len(cons):
+            cnt = np.bincount(cons.node_index, minlength=self.K)
+            tot = np.bincount(cons.node_index, weights=cons.source_time_s, minlength=self.K)
+            mean_src = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+        M, N = self.M, self.N
+        pairs = PairDiagnostics(
+            measurer.body.receiver_ids,
+            tuple(measurer.network.ids),
+            report.pair_hits,
+            report.pair_removed,
+            self.pair_used.reshape(M, N),
+            self.pair_rej.reshape(M, N),
+            self.pair_z2.reshape(M, N),
+        )
+        return MeasuredPoses(
+            times_s=nodes.copy(),
+            status=self.status,
+            message=self.message,
+            R_body2gcs=self.R,
+            t_mm=self.t,
+            cov=cov,
+            omega_rad_s=self.omega,
+            v_mm_s=self.v,
+            n_used=self.n_used,
+            n_rejected=self.n_rej,
+            n_receivers=self.n_rx,
+            n_transmitters=self.n_tx,
+            residual_rms_mm=self.rms,
+            chi2=self.chi2,
+            dof=self.dof,
+            mean_source_time_s=mean_src,
+            settings=st,
+            variance_factor_run=measurer.run_variance_factor(),
+            scale_applied=self.scale,
+            hit_filter=report,
+            pairs=pairs,
+            latency_s=cons.latency_s,
+            max_lookahead_s=cons.max_lookahead_s(),
+        )
+
+
+def measure_poses(
+    hits: Hits,
+    network: Network,
+    body: Body,
+    node_times_s,
+    settings: MeasureSettings | None = None,
+    noise: MeasurementNoise | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> MeasuredPoses:
+    """Body poses (BCS -> GCS) at the time nodes: the pipeline of the module docstring.
+
+    Parameters
+    ----------
+    hits : Hits
+        Plane hits with head angles by the spec rule
+        (:func:`dockpose.wmps.angles.hits_from_events`).
+    network, body : Network, Body
+    node_times_s : array_like, shape (K,)
+        Increasing node times, s.
+    settings : MeasureSettings, optional
+        Default: ``MeasureSettings()`` (``motion``, smoothing, constant acceleration over 0.5 s).
+    noise : MeasurementNoise, optional
+        Default: the network's per-transmitter values.
+    progress : callable, optional
+
+    Returns
+    -------
+    MeasuredPoses
+        One row per node, every row with a status.
+    """
+    return PoseMeasurer(network, body, settings, noise).measure(hits, node_times_s, progress)

@@ -1,0 +1,270 @@
+"""Gross-error rejection and the chi-square gate: one loop for every wMPS estimate.
+
+Whatever is estimated (a body pose from simultaneous constraints, a pose and
+twist from a motion window, a single receiver's point), the estimate is
+accepted only when its residuals pass a chi-square test against the noise
+model; otherwise the constraints that the model cannot explain are removed and
+the estimate is made again without them:
+
+1. **Initial inliers.**  From a starting value (the tracked prediction), the
+   normalised residuals ``z = r / sigma`` are formed; rows beyond
+   ``max(z_limit, 5 s)`` (``s`` their robust scale, ``1.4826 median |z|``,
+   which absorbs the prediction's own error) are left out of the first solve.
+   Without a starting value every row enters.
+2. **Solve** on the inliers.
+3. **Gate.**  ``chi2 = sum z^2`` over the inliers (``sigma`` from the noise
+   model, times the variance factor in use) against the ``1 - alpha``
+   quantile of the chi-square law with ``n - p`` degrees of freedom.  Pass:
+   the estimate is reported with the model's covariance.
+4. **Reject and re-solve.**  Otherwise every row (also one rejected before)
+   beyond ``z_limit`` -- the two-sided normal quantile of ``row_alpha / n``,
+   a family-wise false-rejection probability of ``row_alpha`` per estimate --
+   is out; if none is beyond, the worst one.  Back to 2, warm from the last
+   estimate, at most ``max_rounds`` times.  An estimate that passes after a
+   rejection must have rejected a minority (``max_rejected_share``) of
+   *gross* errors: every rejected row beyond ``gross_factor`` times the limit.
+   Rejection removes outliers; it never picks a consistent-looking subset out
+   of data the model cannot explain.  Rows left out that the accepted
+   estimate explains (``|z| <= z_limit``) are taken back and the estimate is
+   made again with them.  A pose that never passes is
+   reported as :attr:`~dockpose.status.Status.INCONSISTENT` (with rejection
+   off: :attr:`~dockpose.status.Status.BAD_FIT`), with empty pose fields.
+
+The estimators plug in through :class:`NodeProblem`: ``solve(use, start)``,
+``residuals_mm(estimate)`` and ``sigma_mm(estimate)`` over all rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Protocol
+
+import numpy as np
+from scipy.stats import chi2, norm
+
+from dockpose.status import Status
+
+#: Robust scale of a normal sample from its median absolute value.
+MAD_TO_SIGMA = 1.4826
+
+
+@dataclass(frozen=True)
+class GateSettings:
+    """The gate and the rejection loop.
+
+    Attributes
+    ----------
+    alpha : float
+        False-alarm probability of the chi-square test per estimate.
+    reject : bool
+        Reject gross errors and re-solve (False: only test).
+    row_alpha : float
+        Family-wise probability, per estimate, of rejecting a row of
+        consistent data.
+    max_rounds : int
+        Re-solves allowed after the first solve.
+    max_rejected_share : float
+        An estimate that passes after rejecting more than this share of its
+        constraints is refused.
+    gross_factor : float
+        Every constraint rejected from a passing estimate must lie beyond
+        this multiple of the rejection limit at that estimate: gross errors
+        (a reflection is metres off, a 5 mrad bias hundreds of sigma) stand
+        far out, whereas a model misfit leaves many rows just beyond the
+        limit, and cutting them off would leave a consistent-looking but
+        wrong subset.
+    """
+
+    alpha: float = 1e-3
+    reject: bool = True
+    row_alpha: float = 0.01
+    max_rounds: int = 6
+    max_rejected_share: float = 0.5
+    gross_factor: float = 3.0
+
+
+@lru_cache(maxsize=4096)
+def chi2_limit(dof: int, alpha: float) -> float:
+    """The ``1 - alpha`` quantile of the chi-square law with ``dof`` degrees of freedom."""
+    return float(chi2.isf(alpha, dof))
+
+
+@lru_cache(maxsize=4096)
+def z_limit(n_rows: int, row_alpha: float) -> float:
+    """Two-sided normal limit of ``|z|`` with family-wise probability ``row_alpha`` over ``n``."""
+    return float(norm.isf(row_alpha / (2.0 * max(n_rows, 1))))
+
+
+class NodeProblem(Protocol):
+    """One estimate's constraints and how to solve on a subset of them."""
+
+    n_rows: int
+    n_params: int
+
+    def solve(self, use: np.ndarray, start):
+        """``(estimate or None, status, message)`` from the rows where ``use``."""
+
+    def residuals_mm(self, estimate) -> np.ndarray:
+        """Signed residuals of every row at ``estimate``, mm, shape (n_rows,)."""
+
+    def sigma_mm(self, estimate) -> np.ndarray:
+        """Noise-model standard deviation of every row at ``estimate``, mm, (n_rows,)."""
+
+
+@dataclass
+class GateOutcome:
+    """What the rejection loop ended with.
+
+    Attributes
+    ----------
+    estimate : object or None
+        The accepted estimate (None unless ``status`` is ok).
+    status : Status
+    message : str
+    use : ndarray of bool, shape (n_rows,)
+        The rows of the final solve.
+    chi2 : float
+        ``sum z^2`` over ``use`` at the final estimate (model sigmas, unscaled).
+    dof : int
+    z : ndarray, shape (n_rows,) or None
+        Normalised residuals (model sigmas, unscaled) of every row.
+    robust_variance_factor : float
+        ``(1.4826 median |z|)^2`` over ``use``: the variance factor an
+        outlier-free estimate would have (NaN without an estimate).
+    rounds : int
+        Re-solves made.
+    """
+
+    estimate: object | None
+    status: Status
+    message: str
+    use: np.ndarray
+    chi2: float = float("nan")
+    dof: int = 0
+    z: np.ndarray | None = None
+    robust_variance_factor: float = float("nan")
+    rounds: int = 0
+
+    @property
+    def variance_factor(self) -> float:
+        return self.chi2 / self.dof if self.dof > 0 else float("nan")
+
+    @property
+    def n_used(self) -> int:
+        return int(np.count_nonzero(self.use))
+
+    @property
+    def n_rejected(self) -> int:
+        return int(len(self.use) - np.count_nonzero(self.use))
+
+
+def _initial_inliers(problem: NodeProblem, start, scale: float, zl: float) -> np.ndarray:
+    z0 = np.abs(problem.residuals_mm(start)) / (problem.sigma_mm(start) * np.sqrt(scale))
+    s = MAD_TO_SIGMA * float(np.median(z0))
+    use = z0 <= max(zl, 5.0 * s)
+    if np.count_nonzero(use) <= problem.n_params:
+        use[:] = True
+    return use
+
+
+def _next_inliers(z: np.ndarray, use: np.ndarray, zl: float) -> np.ndarray:
+    new = np.abs(z) <= zl
+    if not np.any(use & ~new):  # nothing used is beyond the limit: drop the worst used row
+        new = use.copy()
+        new[np.flatnonzero(use)[np.argmax(np.abs(z[use]))]] = False
+    return new
+
+
+def _not_gross(z: np.ndarray, use: np.ndarray, zl: float, gate: GateSettings) -> str:
+    """Why the rejected rows are not a minority of gross errors ('' if they are)."""
+    n_rej = int(np.count_nonzero(~use))
+    if n_rej > gate.max_rejected_share * len(use):
+        return f"{n_rej} of {len(use)} constraints rejected: not a minority of gross errors"
+    z_rej = np.abs(z[~use])
+    n_mild = int(np.count_nonzero(z_rej < gate.gross_factor * zl))
+    if n_mild:
+        return (
+            f"{n_mild} rejected constraints within {gate.gross_factor:g} x the rejection limit: "
+            "the model, not a few gross errors, fails"
+        )
+    return ""
+
+
+def robust_solve(
+    problem: NodeProblem, start, gate: GateSettings = GateSettings(), scale: float = 1.0
+) -> GateOutcome:
+    """Solve, gate, reject and re-solve (module docstring).
+
+    Parameters
+    ----------
+    problem : NodeProblem
+    start : object or None
+        Starting estimate (tracked prediction) or None (the problem's own cold start).
+    gate : GateSettings
+    scale : float
+        Variance factor the noise model is multiplied by for the test (1: the
+        model as given; the run's factor when it is applied).
+
+    Returns
+    -------
+    GateOutcome
+    """
+    C = problem.n_rows
+    zl = z_limit(C, gate.row_alpha)
+    use = np.ones(C, dtype=bool)
+    if start is not None and gate.reject and C > problem.n_params:
+        use = _initial_inliers(problem, start, scale, zl * np.sqrt(1.0))
+    rounds = 0
+    retried_all = False
+    while True:
+        est, status, message = problem.solve(use, start)
+        if est is None:
+            if not use.all() and not retried_all:  # the start's inliers did not solve
+                use[:] = True
+                retried_all = True
+                continue
+            return GateOutcome(None, Status(status), message, use, rounds=rounds)
+        z = problem.residuals_mm(est) / problem.sigma_mm(est)
+        n = int(np.count_nonzero(use))
+        dof = n - problem.n_params
+        c2 = float(np.sum(z[use] ** 2))
+        if dof <= 0:
+            return GateOutcome(
+                None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints, no redundancy", use,
+                c2, dof, z, rounds=rounds,
+            )  # fmt: skip
+        robust_vf = (MAD_TO_SIGMA * float(np.median(np.abs(z[use])))) ** 2
+        limit = scale * chi2_limit(dof, gate.alpha)
+        back = ~use & (np.abs(z) <= zl * np.sqrt(scale))
+        if c2 <= limit and back.any() and rounds < gate.max_rounds:
+            # rows left out by the start (or an earlier round) that the estimate explains
+            use = use | back
+            start = est
+            rounds += 1
+            continue
+        if c2 <= limit:
+            if rounds == 0 and use.all():
+                return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+            # after rejection: the rejected constraints must be a minority of gross errors
+            why = _not_gross(z / np.sqrt(scale), use, zl, gate)
+            if not why:
+                return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+            return GateOutcome(None, Status.INCONSISTENT, why, use, c2, dof, z, robust_vf, rounds)
+        text = f"chi-square {c2:.3g} > {limit:.3g} ({dof} dof)"
+        if not gate.reject:
+            return GateOutcome(None, Status.BAD_FIT, text, use, c2, dof, z, robust_vf, rounds)
+        if rounds >= gate.max_rounds:
+            return GateOutcome(
+                None, Status.INCONSISTENT, text + f" after {rounds} rejection rounds", use,
+                c2, dof, z, robust_vf, rounds,
+            )  # fmt: skip
+        new = _next_inliers(z / np.sqrt(scale), use, zl)
+        if np.count_nonzero(new) <= problem.n_params:
+            return GateOutcome(
+                None, Status.INCONSISTENT, text + "; too few constraints left after rejection",
+                use, c2, dof, z, robust_vf, rounds,
+            )  # fmt: skip
+        use = new
+        start = est
+        rounds += 1
