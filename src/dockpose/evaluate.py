@@ -14,6 +14,14 @@ The summary gives, per axis, the signed max, min and mean (Table 2), the RMSE
 ``rmse**2 = mean**2 + std**2``), and the total position RMSE
 ``sqrt(mse_x + mse_y + mse_z)`` (the RMS of the 3-D position error; the paper's
 0.65 mm against per-axis 0.31/0.42/0.38 mm fits this).
+
+A reference that measures one point only (a motion-capture marker, a laser
+tracker on one reflector) is compared by :func:`point_errors`: the measured
+pose carries the point from the body frame, ``p = R_body2gcs @ lever + t``,
+with the lever arm from the BCS origin to the reference point either given or
+estimated by least squares together with a fixed offset between the
+reference's frame origin and the GCS (:class:`LeverArm`).  Orientation is then
+not evaluated (NaN statistics).
 """
 
 from __future__ import annotations
@@ -194,6 +202,153 @@ def pose_errors(times_s, xyz_euler_deg, ok, truth: PoseSeries) -> PoseErrors:
     )
 
 
+@dataclass(frozen=True)
+class LeverArm:
+    """The body-to-reference-point geometry used by :func:`point_errors`.
+
+    Attributes
+    ----------
+    lever_bcs_mm : ndarray, shape (3,)
+        Reference point in the BCS, mm.
+    offset_gcs_mm : ndarray, shape (3,)
+        Fixed offset added to every predicted point (reference frame origin
+        minus GCS origin, GCS axes), mm; zeros unless estimated.
+    estimated : bool
+        Whether lever and/or offset were fitted to the data.
+    sd_lever_mm, sd_offset_mm : ndarray, shape (3,)
+        Standard deviations of the fitted values from the residual scatter
+        (NaN for given values).
+    rms_mm : float
+        RMS of the 3-D point residual after the fit, mm.
+    """
+
+    lever_bcs_mm: np.ndarray
+    offset_gcs_mm: np.ndarray
+    estimated: bool
+    sd_lever_mm: np.ndarray
+    sd_offset_mm: np.ndarray
+    rms_mm: float
+
+
+#: smallest singular value ratio of the lever/offset system that counts as identifiable
+LEVER_RCOND = 1e-6
+
+
+def _interpolate_points(ref_times_s, ref_xyz_mm, t):
+    from scipy.interpolate import CubicSpline
+
+    if len(ref_times_s) == 1:
+        return np.tile(ref_xyz_mm[0], (len(t), 1))
+    if len(ref_times_s) == 2:
+        w = ((t - ref_times_s[0]) / (ref_times_s[1] - ref_times_s[0]))[:, None]
+        return (1 - w) * ref_xyz_mm[0] + w * ref_xyz_mm[1]
+    return CubicSpline(ref_times_s, ref_xyz_mm, axis=0)(t)
+
+
+def point_errors(
+    times_s,
+    xyz_euler_deg,
+    ok,
+    ref_times_s,
+    ref_xyz_mm,
+    lever_bcs_mm=None,
+    estimate_lever: bool = False,
+    estimate_offset: bool = False,
+) -> tuple[PoseErrors, LeverArm]:
+    """Errors of measured poses against a position-only reference point.
+
+    The predicted point of pose ``k`` is ``R_k @ lever + t_k + offset`` (GCS,
+    mm); the reference track is interpolated to the pose times (cubic spline,
+    only inside its time span).  With ``estimate_lever`` the lever and a fixed
+    offset are the least-squares solution of ``R_k lever + offset = ref_k -
+    t_k`` over all evaluated poses (identifiable when the attitude varies about
+    at least two axes); with ``estimate_offset`` only the offset is fitted to
+    the given lever.
+
+    Parameters
+    ----------
+    times_s : array_like, shape (N,)
+    xyz_euler_deg : array_like, shape (N, 6)
+        Measured ``[x_mm, y_mm, z_mm, rx_deg, ry_deg, rz_deg]`` (NaN where not ok).
+    ok : array_like of bool, shape (N,)
+    ref_times_s : array_like, shape (M,)
+        Strictly increasing, same clock as the poses.
+    ref_xyz_mm : array_like, shape (M, 3)
+        Reference point, GCS (or its own frame, see ``offset``), mm.
+    lever_bcs_mm : array_like, shape (3,), optional
+        Reference point in the BCS; default the BCS origin (or the start of the
+        estimate).
+    estimate_lever, estimate_offset : bool
+
+    Returns
+    -------
+    errors : PoseErrors
+        ``d_xyz_mm`` = predicted point - reference; angle errors NaN.
+    lever : LeverArm
+
+    Raises
+    ------
+    ValueError
+        Inconsistent shapes, or a lever that the poses cannot identify (the
+        attitude hardly varies: give the lever instead).
+    """
+    times = np.asarray(times_s, dtype=float).reshape(-1)
+    rows = np.asarray(xyz_euler_deg, dtype=float).reshape(-1, 6)
+    ok = np.asarray(ok, dtype=bool).reshape(-1)
+    rt = np.asarray(ref_times_s, dtype=float).reshape(-1)
+    rp = np.asarray(ref_xyz_mm, dtype=float).reshape(-1, 3)
+    if not (len(times) == len(rows) == len(ok)) or len(rt) != len(rp) or len(rt) == 0:
+        raise ValueError("point_errors: inconsistent lengths")
+    if np.any(ok & ~np.all(np.isfinite(rows), axis=1)):
+        raise ValueError("a row marked ok has a non-finite pose")
+    lever = np.zeros(3) if lever_bcs_mm is None else np.asarray(lever_bcs_mm, float).reshape(3)
+    inside = (times >= rt[0] - TIME_TOL_S) & (times <= rt[-1] + TIME_TOL_S)
+    idx = np.flatnonzero(ok & inside)
+    nan3 = np.full(3, np.nan)
+    ref = _interpolate_points(rt, rp, np.clip(times[idx], rt[0], rt[-1]))
+    if len(idx):
+        rx, ry, rz = np.deg2rad(rows[idx, 3:]).T
+        R = R_from_euler_zyx(rx, ry, rz).reshape(-1, 3, 3)
+    else:
+        R = np.zeros((0, 3, 3))
+    t = rows[idx, :3]
+    offset = np.zeros(3)
+    sd_l, sd_o = nan3, nan3
+    if (estimate_lever or estimate_offset) and len(idx):
+        b = (ref - t - (0.0 if estimate_lever else R @ lever)).reshape(-1)
+        blocks = [R] if estimate_lever else []
+        blocks.append(np.broadcast_to(np.eye(3), (len(idx), 3, 3)))
+        A = np.concatenate(blocks, axis=2).reshape(-1, 3 * len(blocks))
+        sv = np.linalg.svd(A, compute_uv=False)
+        if len(A) <= A.shape[1] or sv[-1] < LEVER_RCOND * sv[0]:
+            raise ValueError(
+                "point_errors: the lever arm is not identifiable from these poses (the "
+                "attitude hardly varies); give it instead"
+            )
+        x, *_ = np.linalg.lstsq(A, b, rcond=None)
+        dof = len(b) - len(x)
+        s2 = float(np.sum((A @ x - b) ** 2)) / dof if dof > 0 else np.nan
+        sd = np.sqrt(np.diag(np.linalg.inv(A.T @ A)) * s2)
+        if estimate_lever:
+            lever, offset, sd_l, sd_o = x[:3], x[3:], sd[:3], sd[3:]
+        else:
+            offset, sd_o = x, sd
+    d = R @ lever + t + offset - ref
+    rms = float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) if len(idx) else float("nan")
+    errors = PoseErrors(
+        times_s=times[idx],
+        index=idx,
+        d_xyz_mm=d,
+        d_rxryrz_deg=np.full((len(idx), 3), np.nan),
+        n_poses=len(times),
+        n_unsolved=int(np.sum(~ok)),
+        n_outside=int(np.sum(ok & ~inside)),
+        d_angle_deg=np.full(len(idx), np.nan),
+    )
+    arm = LeverArm(lever, offset, bool(estimate_lever or estimate_offset), sd_l, sd_o, rms)
+    return errors, arm
+
+
 def _stats(name: str, unit: str, e: np.ndarray) -> AxisStats:
     if len(e) == 0:
         nan = float("nan")
@@ -226,7 +381,7 @@ def summarize(errors: PoseErrors) -> EvaluationSummary:
         pos = float(np.sqrt(np.sum(np.mean(errors.d_xyz_mm**2, axis=0))))
         ang = float(np.sqrt(np.sum(np.mean(errors.d_rxryrz_deg**2, axis=0))))
         geo_rmse = float(np.sqrt(np.mean(errors.d_angle_deg**2)))
-        geo_max = float(np.max(errors.d_angle_deg))
+        geo_max = float(np.max(errors.d_angle_deg))  # NaN for a position-only reference
     else:
         pos = ang = geo_rmse = geo_max = float("nan")
     return EvaluationSummary(

@@ -342,3 +342,64 @@ def write_pose_errors(path, times_s, d_xyz_mm, d_rxryrz_deg) -> None:
         fh.write(",".join(ERROR_COLUMNS) + "\n")
         for i in range(len(times)):
             fh.write(",".join(col[i] for col in columns) + "\n")
+
+
+def read_reference(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read a reference (truth) file that may hold positions only.
+
+    The truth file of the wMPS spec; a reference instrument that measures a
+    point only (a motion-capture marker, a laser tracker on one reflector)
+    leaves ``rx_deg ry_deg rz_deg`` empty in every row.
+
+    Parameters
+    ----------
+    path : str or Path
+        CSV with at least ``time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg``.
+
+    Returns
+    -------
+    times_s : ndarray, shape (N,)
+        Strictly increasing, s.
+    xyz_mm : ndarray, shape (N, 3)
+        Reference point (or body origin), GCS, mm.
+    euler_deg : ndarray, shape (N, 3), or None
+        ``rx, ry, rz`` (deg, ``R = Rz Ry Rx``); None for a position-only file.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the line: missing column, empty position field,
+        angles given in some rows and not in others (or partly in a row),
+        non-number, times not strictly increasing, no rows.
+    """
+    source = str(path)
+    rows = csv_rows(path)
+    _, header, index = csv_header(rows, source, POSE_COLUMNS)
+    values, lines = [], []
+    for line, fields in rows:
+        if len(fields) != len(header):
+            raise InputError(
+                f"wrong number of fields: {len(fields)} instead of {len(header)}",
+                source=source,
+                line=line,
+            )
+        row = [parse_float_field(fields[index[c]], source, line, c) for c in POSE_COLUMNS[:4]]
+        row += [
+            parse_float_field(fields[index[c]], source, line, c, True) for c in POSE_COLUMNS[4:]
+        ]
+        values.append(row)
+        lines.append(line)
+    if not values:
+        raise InputError("file has a header but no rows", source=source)
+    v = np.array(values, dtype=float)
+    has = np.isfinite(v[:, 4:])
+    for k in range(len(v)):
+        if has[k].any() != has[0].any() or has[k].any() != has[k].all():
+            raise InputError(
+                "rx_deg, ry_deg, rz_deg must be given in every row, or empty in every row "
+                "(a position-only reference)",
+                source=source,
+                line=lines[k],
+            )
+    _check_increasing(v[:, 0], lines, source, strict=True)
+    return v[:, 0].copy(), v[:, 1:4].copy(), (v[:, 4:].copy() if has[0].all() else None)
