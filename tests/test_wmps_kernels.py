@@ -179,3 +179,28 @@ def test_cholesky_kernels_against_numpy(rng):
         np.testing.assert_allclose(inv, np.linalg.inv(A), rtol=1e-8, atol=1e-12)
         A[0, 0] = -1.0
         assert not cholesky_kernel(A, L)
+
+
+def test_epoch_covariance_kernel_matches_lapack(problem):
+    from scipy.linalg.lapack import dpocon, dpotrf, dpotri
+
+    from dockpose.wmps.kernels import epoch_covariance_kernel
+
+    cons, pose = problem
+    sol = solve_pose(cons)
+    H, M, _, _ = normal_matrix(cons, sol.pose, SIG)
+    cov = np.empty((6, 6))
+    rcond = epoch_covariance_kernel(H, M, cov)
+    dH = np.sqrt(np.diag(H))
+    Hs = H / np.outer(dH, dH)
+    L, _ = dpotrf(Hs)
+    est = dpocon(L, float(np.abs(Hs).sum(axis=0).max()))[0]
+    Ci = dpotri(L)[0]
+    Ci = np.triu(Ci) + np.triu(Ci, 1).T
+    ref = M @ (Ci / np.outer(dH, dH)) @ M.T
+    np.testing.assert_allclose(cov, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    # solve_pose weighs at its start pose, normal_matrix at the solution: close, not equal
+    np.testing.assert_allclose(cov, sol.cov_tangent, rtol=1e-3, atol=1e-9 * np.abs(ref).max())
+    assert est / 3 <= rcond <= est * 1.0000001  # LAPACK's is an estimate of the same number
+    H[5, :] = H[:, 5] = 0.0
+    assert epoch_covariance_kernel(H, M, cov) == 0.0

@@ -597,3 +597,59 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
             for b in range(6):
                 cov6[a, b] = np.nan
     return R, p, par, r, cost, it, converged
+
+
+@njit(cache=True, nogil=True)
+def epoch_covariance_kernel(H, M, cov):
+    """Rank check and covariance of a solved epoch from its normal matrix.
+
+    ``H`` (6 x 6) in ``(dphi, dt')`` is scaled to unit diagonal, ``Hs = D^-1 H
+    D^-1``; its reciprocal 1-norm condition number ``1 / (|Hs|_1 |Hs^-1|_1)``
+    is returned (0 when ``Hs`` is not positive definite, has a zero or
+    non-finite diagonal) and, when it is positive, ``cov = M D^-1 Hs^-1 D^-1
+    M^T`` (the covariance of ``(dphi, dt)``) is written into ``cov``.
+    """
+    d = np.empty(6)
+    for i in range(6):
+        v = H[i, i]
+        if not (v > 0.0 and v < np.inf):
+            return 0.0
+        d[i] = v**0.5
+    Hs = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            Hs[i, j] = H[i, j] / (d[i] * d[j])
+            if not np.isfinite(Hs[i, j]):
+                return 0.0
+    L = np.empty((6, 6))
+    if not cholesky_kernel(Hs, L):
+        return 0.0
+    Ci = np.empty((6, 6))
+    cholesky_inverse_kernel(L, Ci)
+    n1 = 0.0
+    n2 = 0.0
+    for j in range(6):
+        s1 = 0.0
+        s2 = 0.0
+        for i in range(6):
+            s1 += abs(Hs[i, j])
+            s2 += abs(Ci[i, j])
+        n1 = max(n1, s1)
+        n2 = max(n2, s2)
+    for i in range(6):
+        for j in range(6):
+            Ci[i, j] /= d[i] * d[j]
+    tmp = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += M[i, k] * Ci[k, j]
+            tmp[i, j] = s
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += tmp[i, k] * M[j, k]
+            cov[i, j] = s
+    return 1.0 / (n1 * n2)
