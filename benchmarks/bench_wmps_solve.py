@@ -20,7 +20,7 @@ Run: ``.venv/bin/python benchmarks/bench_wmps_solve.py`` (about a minute;
    (revision ce1f046, frozen in ``benchmarks/_baseline_wmps_solvers.py``) is
    timed in the same process, alone and inside ``solve_pose``, with ratios.
 4. Head angles of a long recording (``hits_from_events``) and the whole node
-   pipeline (``measure_epochs``: builder, warm solves, covariances).
+   pipeline (``measure_poses`` in mode ``none``: builder, warm solves, covariances).
 5. Motion node fit (``fit_node``, constant-acceleration model, 0.5 s windows
    of simulated hits of a 1 m/s AGV, lever weights, tracking start): nodes/s
    of the compiled kernel and of the frozen numpy fit, same inputs, ratio and
@@ -57,10 +57,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _baseline_wmps_solvers as baseline  # noqa: E402  (frozen numpy code, same process)
 
 
-def measure_epochs(*args, **kwargs):
-    from dockpose.wmps.epochs import measure_epochs as _measure
+def measure_epochs(hits, net, body, nodes, method="manifold", sigma_theta_rad=SIG):
+    """``--sync none`` through the one pipeline (latest revolution, single-epoch solves)."""
+    from dockpose.wmps.noise import MeasurementNoise
+    from dockpose.wmps.pipeline import MeasureSettings, measure_poses
 
-    return _measure(*args, **kwargs)
+    noise = MeasurementNoise.from_network(net, angle_sigma_rad=sigma_theta_rad)
+    return measure_poses(hits, net, body, nodes, MeasureSettings(mode="none", method=method), noise)
 
 
 def exactness(rng, n_trials):
@@ -87,7 +90,9 @@ def _stats(series, truth_row, crb):
     err = X[ok] - truth_row
     err[:, 3:] = (err[:, 3:] + 180.0) % 360.0 - 180.0
     rmse = np.sqrt(np.mean(err**2, axis=0))
-    sd = np.nanmean(series.sd_user()[ok], axis=0)
+    sd_user = series.sd()[ok]
+    sd_user[:, 3:] = np.rad2deg(sd_user[:, 3:])
+    sd = np.nanmean(sd_user, axis=0)
     crb_sd = np.sqrt(np.diag(crb))
     return ok.sum(), rmse, rmse / crb_sd, sd / rmse
 
@@ -320,7 +325,7 @@ def angles_and_pipeline(rng, duration_s):
     )
     n_ok = int(series.ok.sum())
     print(
-        f"   measure_epochs (latest-revolution builder + warm solves, 120 constraints): "
+        f"   measure_poses --sync none (hit filter, latest-revolution builder, warm solves, gate): "
         f"{len(nodes)} nodes ({n_ok} ok) in {t_pipe:.2f} s CPU = {len(nodes) / t_pipe:.0f} nodes/s"
     )
 

@@ -120,3 +120,38 @@ def test_skip_drops_only_the_rows_far_out_of_place(tmp_path, case):
     assert np.all(np.diff(out.times_s) >= 0)
     with pytest.raises(InputError, match="line 52: time goes backwards"):  # after the spike
         read_events(path, net, body)
+
+
+def test_solve_command_restores_sub_ms_disorder(tmp_path, capsys):
+    """A logger's sub-millisecond disorder: the real command solves it as the ordered file."""
+    from dockpose.io.poses_csv import read_poses
+    from tests.conftest import run_cli
+
+    code, _, err = run_cli(
+        ["wmps", "simulate", "--duration", "1", "--pose", "1200,-800,600,2,-3,40", "--seed", "3",
+         "--out", str(tmp_path)],
+        capsys,
+    )  # fmt: skip
+    assert code == 0, err
+    lines = (tmp_path / "events.csv").read_text().splitlines()
+    rows = lines[1:]
+    t = np.array([float(r.split(",")[0]) for r in rows])
+    rng = np.random.default_rng(8)
+    key = t + np.where(rng.random(len(t)) < 0.1, rng.uniform(0, 0.8e-3, len(t)), 0.0)
+    order = np.argsort(key, kind="stable")
+    assert np.any(np.diff(t[order]) < 0)
+    (tmp_path / "late.csv").write_text("\n".join([lines[0]] + [rows[i] for i in order]) + "\n")
+    base = ["wmps", "solve", "--network", str(tmp_path / "network.yaml"), "--body",
+            str(tmp_path / "body.yaml"), "--sync", "none"]  # fmt: skip
+    outs = []
+    for events, extra in (("events.csv", []), ("late.csv", []), ("late.csv", ["--skip-bad-rows"])):
+        out = tmp_path / f"poses_{len(outs)}.csv"
+        code, text, err = run_cli(
+            base + ["--events", str(tmp_path / events), "--out", str(out)] + extra, capsys
+        )
+        assert code == 0, err
+        outs.append(read_poses(out))
+    assert outs[0].ok.sum() > 10
+    for other in outs[1:]:
+        assert other.status == outs[0].status
+        np.testing.assert_allclose(other.xyz_euler_deg, outs[0].xyz_euler_deg, atol=1e-9)
