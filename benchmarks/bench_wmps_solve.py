@@ -17,8 +17,10 @@ Run: ``.venv/bin/python benchmarks/bench_wmps_solve.py`` (about a minute;
    ``scipy.optimize.least_squares``, measured in the same process, with ratios.
    The lean manifold LM is the compiled kernel
    (:func:`dockpose.wmps.kernels.epoch_lm_kernel`); the numpy LM it replaced
-   (revision ce1f046, frozen in ``benchmarks/_baseline_wmps_solvers.py``) is
-   timed in the same process, alone and inside ``solve_pose``, with ratios.
+   (``solve.py`` / ``motion.py`` of revision ce1f046, read with ``git show``
+   into a temporary folder and imported from there, so the repository holds
+   no second copy) is timed in the same process, alone and inside
+   ``solve_pose``, with ratios.
 4. Head angles of a long recording (``hits_from_events``) and the whole node
    pipeline (``measure_poses`` in mode ``none``: builder, warm solves, covariances).
 5. Motion node fit (``fit_node``, constant-acceleration model, 0.5 s windows
@@ -53,8 +55,47 @@ from dockpose.wmps.synthetic import (
 )
 
 SIG = DEFAULT_SIGMA_THETA_RAD
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _baseline_wmps_solvers as baseline  # noqa: E402  (frozen numpy code, same process)
+#: the revision whose numpy epoch LM and node fit are the speed baseline
+BASELINE_REV = "ce1f046"
+
+
+def load_baseline(rev: str = BASELINE_REV):
+    """The numpy ``solve`` and ``motion`` modules of ``rev``, imported from a temp folder.
+
+    Returns a namespace with ``_lm_manifold`` and ``fit_node`` (None when git or
+    the revision is not available: the comparison is then skipped).
+    """
+    import importlib.util
+    import subprocess
+    import tempfile
+    import types
+
+    root = Path(__file__).resolve().parents[1]
+    folder = Path(tempfile.mkdtemp(prefix="dockpose_baseline_"))
+    mods = {}
+    for name in ("solve", "motion"):
+        try:
+            text = subprocess.run(
+                ["git", "-C", str(root), "show", f"{rev}:src/dockpose/wmps/{name}.py"],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        path = folder / f"baseline_{name}.py"
+        path.write_text(text)
+        spec = importlib.util.spec_from_file_location(f"dockpose_baseline_{name}", path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = mod
+        spec.loader.exec_module(mod)
+        mods[name] = mod
+    return types.SimpleNamespace(
+        _lm_manifold=mods["solve"]._lm_manifold, fit_node=mods["motion"].fit_node
+    )
+
+
+baseline = load_baseline()
 
 
 def measure_epochs(hits, net, body, nodes, method="manifold", sigma_theta_rad=SIG):
@@ -218,6 +259,9 @@ def _time_solves(cons, prior, repeats, fn):
 
 def kernel_vs_baseline(cons, prior, repeats):
     """The compiled LM against the frozen numpy LM: alone, and inside solve_pose."""
+    if baseline is None:
+        print(f"   (baseline revision {BASELINE_REV} not available: no kernel/numpy ratio)")
+        return
     lm_k = solve_module._lm_manifold
     lm_b = baseline._lm_manifold
     worst = 0.0
@@ -247,6 +291,9 @@ def kernel_vs_baseline(cons, prior, repeats):
 
 def node_fits(rng, duration_s, repeats):
     """Motion node fits: compiled kernel vs the frozen numpy fit on the same nodes."""
+    if baseline is None:
+        print(f"5. (baseline revision {BASELINE_REV} not available: node-fit ratio skipped)")
+        return
     from scipy.spatial.transform import Rotation
 
     from dockpose.configs import config_path

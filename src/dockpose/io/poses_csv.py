@@ -373,24 +373,16 @@ def read_reference(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         non-number, times not strictly increasing, no rows.
     """
     source = str(path)
-    rows = csv_rows(path)
-    _, header, index = csv_header(rows, source, POSE_COLUMNS)
-    values, lines = [], []
-    for line, fields in rows:
-        if len(fields) != len(header):
-            raise InputError(
-                f"wrong number of fields: {len(fields)} instead of {len(header)}",
-                source=source,
-                line=line,
-            )
-        row = [parse_float_field(fields[index[c]], source, line, c) for c in POSE_COLUMNS[:4]]
-        row += [
-            parse_float_field(fields[index[c]], source, line, c, True) for c in POSE_COLUMNS[4:]
+    _, index, body = _read_table(path, POSE_COLUMNS)
+    angles = set(POSE_COLUMNS[4:])  # may be empty: a position-only reference
+
+    def row(line, fields):
+        return [
+            parse_float_field(fields[index[c]], source, line, c, c in angles) for c in POSE_COLUMNS
         ]
-        values.append(row)
-        lines.append(line)
-    if not values:
-        raise InputError("file has a header but no rows", source=source)
+
+    values = [row(line, fields) for line, fields in body]
+    lines = [line for line, _ in body]
     v = np.array(values, dtype=float)
     has = np.isfinite(v[:, 4:])
     for k in range(len(v)):
