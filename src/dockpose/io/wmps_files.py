@@ -36,6 +36,7 @@ from dockpose.io.common import (
 from dockpose.io.poses_csv import PosesTable, read_poses, read_truth, write_poses, write_truth
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
+from dockpose.wmps.noise import ARCSEC_RAD
 from dockpose.wmps.observations import KIND_NAMES, EventTable
 from dockpose.wmps.transmitter import CoverageModel, Transmitter
 
@@ -157,15 +158,34 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
         p_lcs_in_gcs_mm=p,
         kind=kind,
         coverage=coverage,
+        angle_sigma_rad=_noise_key(
+            raw, "angle_sigma_arcsec", ARCSEC_RAD, True, source, prefix, who
+        ),
+        sync_jitter_s=_noise_key(raw, "sync_jitter_ns", 1e-9, False, source, prefix, who),
     )
     return t, sigma
+
+
+def _noise_key(raw, key, to_si, positive, source, prefix, who) -> float | None:
+    """An optional noise-model key of a transmitter, in SI units (None when absent)."""
+    if raw.get(key) is None:
+        return None
+    v = as_float(raw[key], source, f"{prefix}.{key}", who)
+    if not (v > 0 if positive else v >= 0) or not math.isfinite(v):
+        rule = "> 0" if positive else ">= 0"
+        raise InputError(
+            f"{who}: {key} must be {rule}, got {v}", source=source, key=f"{prefix}.{key}"
+        )
+    return v * to_si
 
 
 def read_network(path) -> Network:
     """Read a network file (YAML, spec "network file").
 
     Plane normals are normalised on read; rotations must be proper within 1e-6;
-    ``kind`` (roof|floor) and ``coverage`` are optional; unknown keys (e.g. the
+    ``kind`` (roof|floor) and ``coverage`` are optional, and so is the noise
+    model of a transmitter (``angle_sigma_arcsec`` > 0, ``sync_jitter_ns`` >= 0:
+    :class:`dockpose.wmps.noise.MeasurementNoise`); unknown keys (e.g. the
     ``sigma`` block of :func:`write_network`) are ignored.
 
     Parameters
@@ -256,6 +276,10 @@ def write_network(path, network: Network, sigmas: dict | None = None) -> None:
         }
         if t.kind is not None:
             entry["kind"] = t.kind
+        if t.angle_sigma_rad is not None:
+            entry["angle_sigma_arcsec"] = float(t.angle_sigma_rad / ARCSEC_RAD)
+        if t.sync_jitter_s is not None:
+            entry["sync_jitter_ns"] = float(t.sync_jitter_s * 1e9)
         if t.coverage != CoverageModel.default_for(t.kind):
             c = t.coverage
             cov = {name: math.degrees(getattr(c, attr)) for name, attr in _COVERAGE_DEG.items()}

@@ -17,8 +17,9 @@ removes, counts and attributes to their receiver-transmitter pair:
     The hit disagrees with its own series (the same receiver, transmitter and
     plane in neighbouring revolutions).  The head angle of a receiver changes
     smoothly from one revolution to the next, so every true hit lies near the
-    line through two other hits of its series; a reflection or a multipath
-    pulse lands anywhere in the revolution.  A hit is kept when at least one
+    line through two other hits of its series (in other revolutions: a pair
+    steeper than ``max_angular_rate_rad_s`` is not used); a reflection or a
+    multipath pulse lands anywhere in the revolution.  A hit is kept when at least one
     pair of nearby hits of its series predicts it within
     ``k sigma sqrt(1 + l_a^2 + l_b^2) + accel |t - t_a| |t - t_b| / 2``: the
     angle noise through the linear interpolant's weights ``l``, plus the
@@ -54,9 +55,15 @@ class HitRejection(StrEnum):
 
 
 #: Neighbour pairs (offsets in the series) tried by the smoothing filter, nearest first.
-PAIRS_SMOOTHING = ((-1, 1), (-2, -1), (1, 2), (-2, 1), (-1, 2), (-3, -1), (1, 3))
+PAIRS_SMOOTHING = (
+    (-1, 1), (-2, -1), (1, 2), (-2, 1), (-1, 2), (-3, -1), (1, 3), (-2, 2), (-3, -2),
+    (2, 3), (-3, 1), (-1, 3), (-4, -1), (1, 4), (-3, 3), (-4, 2), (-2, 4),
+)  # fmt: skip
 #: Pairs from the past only (causal filter).
-PAIRS_CAUSAL = ((-2, -1), (-3, -1), (-3, -2), (-4, -1), (-4, -2))
+PAIRS_CAUSAL = (
+    (-2, -1), (-3, -1), (-3, -2), (-4, -1), (-4, -2), (-4, -3), (-5, -1), (-5, -2),
+    (-5, -3), (-6, -2), (-6, -3), (-6, -4),
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -76,6 +83,12 @@ class HitFilterSettings:
         Largest head-angle acceleration of a receiver the series test allows,
         rad/s^2 (20: a body at 3 m/s turning on a 2.5 m radius at 1 m from a
         transmitter stays below it).
+    max_angular_rate_rad_s : float
+        Largest head-angle rate of a receiver, rad/s: a pair of hits whose
+        angles change faster is not used as a predictor (two hits of one
+        revolution -- a true one and a reflection -- lie on the head's own
+        sweep ``theta = omega (t - s0)``, hundreds of rad/s).  30: 3 m/s at
+        0.1 m from a transmitter's axis.
     series : bool
         Run the series test (False: only the period checks).
     """
@@ -84,6 +97,7 @@ class HitFilterSettings:
     max_period_error: float = 0.05
     series_k: float = 6.0
     max_angular_accel_rad_s2: float = 20.0
+    max_angular_rate_rad_s: float = 30.0
     series: bool = True
 
 
@@ -127,7 +141,7 @@ def _wrap(a):
     return (a + np.pi) % TWO_PI - np.pi
 
 
-def _series_consistent(t, theta, sigma, pairs, k, accel) -> np.ndarray:
+def _series_consistent(t, theta, sigma, pairs, k, accel, rate) -> np.ndarray:
     """Per hit of one time-sorted series: does some neighbour pair predict it? (bool (n,))."""
     n = len(t)
     ok = np.zeros(n, dtype=bool)
@@ -142,9 +156,14 @@ def _series_consistent(t, theta, sigma, pairs, k, accel) -> np.ndarray:
         span = t[bb] - t[aa]
         good = span > 0
         jj, aa, bb, span = jj[good], aa[good], bb[good], span[good]
+        d_ab = _wrap(theta[bb] - theta[aa])
+        # a pair steeper than any receiver's angle rate is not two scans of one series
+        # (two hits of one revolution lie on the head's own sweep, theta = omega (t - s0))
+        slow = np.abs(d_ab) <= rate * span
+        jj, aa, bb, span, d_ab = jj[slow], aa[slow], bb[slow], span[slow], d_ab[slow]
         tried[jj] = True
         lb = (t[jj] - t[aa]) / span  # weight of b; 1 - lb of a
-        pred = theta[aa] + _wrap(theta[bb] - theta[aa]) * lb
+        pred = theta[aa] + d_ab * lb
         err = np.abs(_wrap(theta[jj] - pred))
         tol = k * sigma[jj] * np.sqrt(1.0 + (1.0 - lb) ** 2 + lb**2)
         tol += 0.5 * accel * np.abs((t[jj] - t[aa]) * (t[jj] - t[bb]))
@@ -176,6 +195,7 @@ def series_consistent(
             pairs,
             settings.series_k,
             settings.max_angular_accel_rad_s2,
+            settings.max_angular_rate_rad_s,
         )
     return keep
 

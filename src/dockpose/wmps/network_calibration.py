@@ -652,6 +652,8 @@ def calibrate_network(
                 p_lcs_in_gcs_mm=p[k],
                 kind=t.kind,
                 coverage=t.coverage,
+                angle_sigma_rad=t.angle_sigma_rad,
+                sync_jitter_s=t.sync_jitter_s,
             )
         )
         if k == ka:
@@ -799,6 +801,8 @@ def perturbed_network(
                 p_lcs_in_gcs_mm=t.p_lcs_in_gcs_mm + rng.normal(0.0, position_sigma_mm, 3),
                 kind=t.kind,
                 coverage=t.coverage,
+                angle_sigma_rad=t.angle_sigma_rad,
+                sync_jitter_s=t.sync_jitter_s,
             )
         )
     return Network(txs)

@@ -17,9 +17,11 @@ the estimate is made again without them:
    quantile of the chi-square law with ``n - p`` degrees of freedom.  Pass:
    the estimate is reported with the model's covariance.
 4. **Reject and re-solve.**  Otherwise every row (also one rejected before)
-   beyond ``z_limit`` -- the two-sided normal quantile of ``row_alpha / n``,
-   a family-wise false-rejection probability of ``row_alpha`` per estimate --
-   is out; if none is beyond, the worst one.  Back to 2, warm from the last
+   beyond ``max(z_limit, 3 s)`` is out, with ``z_limit`` the two-sided normal
+   quantile of ``row_alpha / n`` (a family-wise false-rejection probability
+   of ``row_alpha`` per estimate) and ``s`` the robust scale of the used rows
+   (an estimate pulled by gross errors spreads them over every row: the
+   farthest go first); if none is beyond, the worst one.  Back to 2, warm from the last
    estimate, at most ``max_rounds`` times.  An estimate that passes after a
    rejection must have rejected a minority (``max_rejected_share``) of
    *gross* errors: every rejected row beyond ``gross_factor`` times the limit.
@@ -169,7 +171,11 @@ def _initial_inliers(problem: NodeProblem, start, scale: float, zl: float) -> np
 
 
 def _next_inliers(z: np.ndarray, use: np.ndarray, zl: float) -> np.ndarray:
-    new = np.abs(z) <= zl
+    # beyond the limit, and beyond 3 robust scales of the used rows: an estimate pulled
+    # by gross errors spreads their residual over every row, so the rows far beyond the
+    # typical one go first, and the limit itself applies once the estimate is clean
+    s = MAD_TO_SIGMA * float(np.median(np.abs(z[use])))
+    new = np.abs(z) <= max(zl, 3.0 * s)
     if not np.any(use & ~new):  # nothing used is beyond the limit: drop the worst used row
         new = use.copy()
         new[np.flatnonzero(use)[np.argmax(np.abs(z[use]))]] = False
