@@ -358,10 +358,15 @@ def main(argv=None) -> None:
     tmp = tempfile.TemporaryDirectory()
     folder = Path(args.keep) if args.keep else Path(tmp.name)
     folder.mkdir(parents=True, exist_ok=True)
+    warmed = False
     for i, case in enumerate(cases):
         rng = np.random.default_rng([args.seed, i])
         body = case.body or agv
         paths, window, injected = write_case(case, network, body, seconds, rng, folder)
+        if not warmed:  # the first solve in a fresh tree compiles the kernels: not timed
+            for mode in modes:
+                run_solve(paths, mode, window, None, folder / "warm.csv", 3600.0, env)
+            warmed = True
         extra = ""
         if injected is not None:
             extra = f" (+{injected.n_added} / -{injected.n_removed} / ~{injected.n_changed} rows)"
