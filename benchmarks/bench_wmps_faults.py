@@ -12,7 +12,8 @@ Per case and mode it prints: share of nodes solved, total position RMSE and
 worst position error (mm), the ratio of the position RMSE to the static case
 (same mode), the sd ratio (RMS error / RMS reported sd) and the 95 % coverage
 (share of ok poses with ``|error| <= 1.96 sd``) per axis x y z rx ry rz, hits
-rejected (when the poses file has a ``*reject*`` column), CPU time per node
+rejected (when the poses file has a ``*reject*`` column) and removed by the hit
+filter (from the command's summary line, which also names suspect pairs), CPU time per node
 (the subprocess's, minus the command's start-up), and the number of confident
 wrong poses (status ok and more than 5 sd off on any axis).
 
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -253,6 +255,8 @@ class Row:
     sd_ratio: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
     cover95: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
     rejected: float = np.nan
+    filtered: str = "-"
+    suspects: str = ""
     ms_node: float = np.nan
     confident_wrong: int = 0
     message: str = ""
@@ -263,6 +267,12 @@ def score(case, mode, paths, out, msg, cpu, start_cpu) -> Row:
     row = Row(case.name, mode, message=msg)
     if out is None:
         return row
+    m = re.search(r"hits removed by the filter (\d+)/(\d+)", msg)
+    if m:
+        row.filtered = f"{m.group(1)}/{m.group(2)}"
+    m = re.search(r"suspect pairs: ([^;]*)", msg)
+    if m:
+        row.suspects = m.group(1).strip()
     poses = read_poses(out)
     truth = read_truth(paths["truth.csv"])
     ok = poses.ok
@@ -298,20 +308,20 @@ def fmt6(a, digits=2) -> str:
 def print_table(rows: list[Row], static: dict[str, float]) -> str:
     head = (
         "| case | mode | solved | pos RMSE mm | worst mm | x static | ang RMSE deg "
-        "| sd ratio x/y/z/rx/ry/rz | 95 % cover x/y/z/rx/ry/rz | rejected | ms/node "
-        "| conf. wrong |"
+        "| sd ratio x/y/z/rx/ry/rz | 95 % cover x/y/z/rx/ry/rz | rejected | hits filtered "
+        "| ms/node | conf. wrong |"
     )
-    lines = [head, "|" + "---|" * 12]
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         if r.n_nodes == 0:
-            lines.append(f"| {r.case} | {r.mode} | {r.message} |" + " |" * 9)
+            lines.append(f"| {r.case} | {r.mode} | {r.message} |" + " |" * 10)
             continue
         ratio = r.pos_rmse / static.get(r.mode, np.nan)
         rej = "-" if not np.isfinite(r.rejected) else f"{r.rejected:.0f}"
         lines.append(
             f"| {r.case} | {r.mode} | {100 * r.n_ok / r.n_nodes:.0f} % | {r.pos_rmse:.3f} "
             f"| {r.pos_worst:.3f} | {ratio:.2f} | {r.ang_rmse:.4f} | {fmt6(r.sd_ratio)} "
-            f"| {fmt6(r.cover95)} | {rej} | {r.ms_node:.0f} | {r.confident_wrong} |"
+            f"| {fmt6(r.cover95)} | {rej} | {r.filtered} | {r.ms_node:.0f} | {r.confident_wrong} |"
         )
     text = "\n".join(lines)
     print(text)
@@ -377,7 +387,8 @@ def main(argv=None) -> None:
                 paths, mode, window, case.angle_sigma_arcsec, out, args.timeout, env
             )
             row = score(case, mode, paths, res, msg, cpu, start)
-            print(f"   {mode}: {row.statuses or msg}", flush=True)
+            sus = f"; suspect pairs: {row.suspects}" if row.suspects else ""
+            print(f"   {mode}: {row.statuses or msg}{sus}", flush=True)
             rows.append(row)
             if case.name == "static":
                 static[mode] = row.pos_rmse
