@@ -76,3 +76,20 @@ def test_cov_user_propagates_samples(rng):
 def test_cov_user_rejects_mismatched_batches():
     with pytest.raises(ValueError, match="2 covariances but 1 rotations"):
         cov_user_from_tangent(np.zeros((2, 6, 6)), np.zeros((1, 3, 3)))
+
+
+def test_rotate_by_rotvec_kernel_matches_scipy(rng):
+    from dockpose.geometry.so3 import rodrigues_coefficients_kernel, rotate_by_rotvec_kernel
+
+    for scale in (1e-9, 1e-3, 0.2, 0.49, 0.51, 2.0, 3.1):
+        for _ in range(20):
+            w = rng.normal(size=3)
+            w *= scale / np.linalg.norm(w)
+            v = rng.normal(size=3) * 1000.0
+            a, b = rodrigues_coefficients_kernel(float(w @ w))
+            got = np.array(rotate_by_rotvec_kernel(a, b, *w, *v))
+            np.testing.assert_allclose(
+                got, Rotation.from_rotvec(w).apply(v), rtol=1e-14, atol=1e-12
+            )
+            back = np.array(rotate_by_rotvec_kernel(a, b, *(-w), *got))
+            np.testing.assert_allclose(back, v, rtol=1e-14, atol=1e-12)

@@ -10,6 +10,10 @@ Users see ``(x, y, z [mm], rx, ry, rz [deg])`` with the paper's Euler convention
 ``R = Rz(rz) Ry(ry) Rx(rx)``. :func:`cov_user_from_tangent` maps a covariance of
 ``xi`` into that order and unit.
 
+:func:`rotate_by_rotvec_kernel` applies a rotation vector to a vector without
+building the matrix, with :func:`rodrigues_coefficients_kernel`'s series for
+small angles (one small rotation per constraint row in the motion fit).
+
 The functions here are compiled (numba) because they sit inside real-time loops:
 a scipy ``Rotation`` cannot be built in compiled code and costs more per call
 than the rest of an LM iteration. Every rotation elsewhere goes through
@@ -23,6 +27,9 @@ import numpy as np
 from numba import njit
 
 _DEG_PER_RAD = 180.0 / np.pi
+# Taylor coefficients of sin(t)/t and (1 - cos(t))/t^2 in powers of t^2, to t^12
+_SIN_SERIES = (1.0, -1 / 6, 1 / 120, -1 / 5040, 1 / 362880, -1 / 39916800, 1 / 6227020800)
+_COS_SERIES = (0.5, -1 / 24, 1 / 720, -1 / 40320, 1 / 3628800, -1 / 479001600, 1 / 87178291200)
 
 
 @njit(cache=True, nogil=True)
@@ -53,6 +60,48 @@ def matrix_from_rotvec_kernel(w):
     E[1, 0], E[1, 1], E[1, 2] = b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x
     E[2, 0], E[2, 1], E[2, 2] = b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)
     return E
+
+
+@njit(cache=True, nogil=True)
+def rodrigues_coefficients_kernel(th2):
+    """``(sin(th) / th, (1 - cos(th)) / th^2)`` for ``th2 = th^2``, rad^2.
+
+    Below ``th = 0.5`` rad from their Taylor series (Horner form, the first
+    omitted term below 1e-16 relative), so the small rotations of an inner loop
+    cost no trigonometric call; above, from ``sin`` and ``cos``.
+    """
+    if th2 < 0.25:
+        a = 0.0
+        b = 0.0
+        for k in range(6, -1, -1):  # Horner: sum_k (-th2)^k / (2k+1)!, / (2k+2)!
+            a = a * th2 + _SIN_SERIES[k]
+            b = b * th2 + _COS_SERIES[k]
+        return a, b
+    th = th2**0.5
+    return np.sin(th) / th, (1.0 - np.cos(th)) / th2
+
+
+@njit(cache=True, nogil=True)
+def rotate_by_rotvec_kernel(a, b, wx, wy, wz, vx, vy, vz):
+    """``Exp([w]x) v = v + a (w x v) + b (w x (w x v))`` on scalars (no array allocated).
+
+    ``(a, b)`` from :func:`rodrigues_coefficients_kernel` of ``|w|^2``; pass
+    ``-w`` (same ``a, b``) for the inverse rotation.  For inner loops that
+    rotate vectors per row by the row's own small rotation (a motion model's
+    ``Exp(omega dt)``).
+
+    Returns
+    -------
+    (float, float, float)
+        Equal to ``Rotation.from_rotvec(w).apply(v)`` to rounding.
+    """
+    cx = wy * vz - wz * vy
+    cy = wz * vx - wx * vz
+    cz = wx * vy - wy * vx
+    ddx = wy * cz - wz * cy
+    ddy = wz * cx - wx * cz
+    ddz = wx * cy - wy * cx
+    return vx + a * cx + b * ddx, vy + a * cy + b * ddy, vz + a * cz + b * ddz
 
 
 @njit(cache=True, nogil=True)

@@ -31,7 +31,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from dockpose.geometry.so3 import matrix_from_rotvec_kernel
+from dockpose.geometry.so3 import (
+    matrix_from_rotvec_kernel,
+    rodrigues_coefficients_kernel,
+    rotate_by_rotvec_kernel,
+)
 
 MIN_RATE_MM_PER_RAD = 1.0
 
@@ -413,10 +417,13 @@ def _node_residuals_kernel(R_node, p_node, params, npar, x_b, n_g, d_g, dt, r, y
                 p0 += params[15] * q
                 p1 += params[16] * q
                 p2 += params[17] * q
-            E = matrix_from_rotvec_kernel(u)
-            for i in range(3):
-                y[c, i] = E[i, 0] * y0[c, 0] + E[i, 1] * y0[c, 1] + E[i, 2] * y0[c, 2]
-                nb[c, i] = E[0, i] * n_g[c, 0] + E[1, i] * n_g[c, 1] + E[2, i] * n_g[c, 2]
+            ca, cb = rodrigues_coefficients_kernel(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+            y[c, 0], y[c, 1], y[c, 2] = rotate_by_rotvec_kernel(
+                ca, cb, u[0], u[1], u[2], y0[c, 0], y0[c, 1], y0[c, 2]
+            )
+            nb[c, 0], nb[c, 1], nb[c, 2] = rotate_by_rotvec_kernel(
+                ca, cb, -u[0], -u[1], -u[2], n_g[c, 0], n_g[c, 1], n_g[c, 2]
+            )
         rc = n_g[c, 0] * (y[c, 0] + p0) + n_g[c, 1] * (y[c, 1] + p1) + n_g[c, 2] * (y[c, 2] + p2)
         rc += d_g[c]
         r[c] = rc
