@@ -26,9 +26,10 @@ from dockpose.configs import config_path
 from dockpose.geometry import Pose, R_from_euler_zyx
 from dockpose.io.wmps_files import read_body, read_network
 from dockpose.wmps import layout as L
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
 
 AREA = (1000.0, 41000.0, 1000.0, 31000.0)  # 40 m x 30 m centred on the Table 1 layout
-SIG = 2.0 * L.ARCSEC
+SIG = DEFAULT_ANGLE_SIGMA_RAD
 
 
 def bench_speed(net, body):
@@ -119,7 +120,7 @@ def bench_monte_carlo(net, body, n_points, n_trials, rng):
             cons = EpochConstraints.from_planes(
                 net, body, planes, h.receiver_index, h.transmitter_index
             )
-            sol = solve_pose(cons, prior=truth, sigma_theta_rad=SIG)
+            sol = solve_pose(cons, prior=truth, angle_sigma_rad=SIG)
             if sol.status != "ok":
                 continue
             e_t.append(np.sum((sol.pose.t_mm - x) ** 2))

@@ -31,12 +31,13 @@ from dockpose.wmps import network_calibration as NC
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.body import Body
 from dockpose.wmps.layout import reach_mask
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
 from dockpose.wmps.solve import EpochConstraints, solve_pose
 from dockpose.wmps.sync import planes_gcs_from_angles
 from dockpose.wmps.synthetic import static_hits
 
 CORE = (8000.0, 34000.0, 6000.0, 26000.0)
-SIG = 2.0 * NC.ARCSEC
+SIG = DEFAULT_ANGLE_SIGMA_RAD
 BAR = Body(["B1", "B2"], [[-1000.0, 0.0, 0.0], [1000.0, 0.0, 0.0]])
 
 
@@ -63,7 +64,7 @@ def pose_errors(true_net, nets, body, poses, trials, rng):
                 cons = EpochConstraints.from_planes(
                     net, body, planes, h.receiver_index, h.transmitter_index
                 )
-                sol = solve_pose(cons, prior=pose, sigma_theta_rad=SIG)
+                sol = solve_pose(cons, prior=pose, angle_sigma_rad=SIG)
                 if sol.status != "ok":
                     continue
                 e_t[name].append(np.sum((sol.pose.t_mm - pose.t_mm) ** 2))

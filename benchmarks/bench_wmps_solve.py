@@ -45,7 +45,8 @@ from dockpose.wmps import solve as solve_module
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.bounds import pose_crb
 from dockpose.wmps.motion import fit_node
-from dockpose.wmps.solve import DEFAULT_SIGMA_THETA_RAD, METHODS, EpochConstraints, solve_pose
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
+from dockpose.wmps.solve import METHODS, EpochConstraints, solve_pose
 from dockpose.wmps.synthetic import (
     random_body,
     random_network,
@@ -54,7 +55,7 @@ from dockpose.wmps.synthetic import (
     static_hits,
 )
 
-SIG = DEFAULT_SIGMA_THETA_RAD
+SIG = DEFAULT_ANGLE_SIGMA_RAD
 #: the revision whose numpy epoch LM and node fit are the speed baseline
 BASELINE_REV = "ce1f046"
 
@@ -98,12 +99,12 @@ def load_baseline(rev: str = BASELINE_REV):
 baseline = load_baseline()
 
 
-def measure_epochs(hits, net, body, nodes, method="manifold", sigma_theta_rad=SIG):
+def measure_epochs(hits, net, body, nodes, method="manifold", angle_sigma_rad=SIG):
     """``--sync none`` through the one pipeline (latest revolution, single-epoch solves)."""
     from dockpose.wmps.noise import MeasurementNoise
     from dockpose.wmps.pipeline import MeasureSettings, measure_poses
 
-    noise = MeasurementNoise.from_network(net, angle_sigma_rad=sigma_theta_rad)
+    noise = MeasurementNoise.from_network(net, angle_sigma_rad=angle_sigma_rad)
     return measure_poses(hits, net, body, nodes, MeasureSettings(mode="none", method=method), noise)
 
 
@@ -161,7 +162,7 @@ def efficiency_synthetic(rng, duration_s):
     print(f"2a. static body, synthetic events, 2 arcsec, 20 Hz, {len(nodes)} epochs, 6 rx x 6 tx")
     print("    units: mm and deg")
     for m in ("manifold", "paper"):
-        series = measure_epochs(hits, net, body, nodes, method=m, sigma_theta_rad=SIG)
+        series = measure_epochs(hits, net, body, nodes, method=m, angle_sigma_rad=SIG)
         n_ok, rmse, r_crb, r_sd = _stats(series, pose.xyz_euler_deg(), crb)
         _print_stats(m, n_ok, len(nodes), rmse, r_crb, r_sd)
 
@@ -188,7 +189,7 @@ def efficiency_simulator(rng, duration_s):
         f"({len(body)} rx), {len(nodes)} epochs at 20 Hz"
     )
     for m in ("manifold", "paper"):
-        series = measure_epochs(hits, net, body, nodes, method=m, sigma_theta_rad=SIG)
+        series = measure_epochs(hits, net, body, nodes, method=m, angle_sigma_rad=SIG)
         n_ok, rmse, r_crb, r_sd = _stats(series, pose.xyz_euler_deg(), crb)
         _print_stats(m, n_ok, len(nodes), rmse, r_crb, r_sd)
 
@@ -364,7 +365,7 @@ def angles_and_pipeline(rng, duration_s):
     t_ang = time.process_time() - t0
     nodes = np.arange(0.1, duration_s, 0.05)
     t0 = time.process_time()
-    series = measure_epochs(hits, net, body, nodes, sigma_theta_rad=SIG)
+    series = measure_epochs(hits, net, body, nodes, angle_sigma_rad=SIG)
     t_pipe = time.process_time() - t0
     print(
         f"4. angles: {len(events):,} events ({len(hits):,} hits, 10 tx x 6 rx, "

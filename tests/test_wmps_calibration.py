@@ -12,6 +12,7 @@ from dockpose.wmps import body_calibration as BC
 from dockpose.wmps import network_calibration as NC
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.body import Body
+from dockpose.wmps.noise import ARCSEC_RAD
 
 CORE_AREA = (8000.0, 34000.0, 6000.0, 26000.0)  # under the Table 1 transmitters
 
@@ -149,7 +150,7 @@ def test_cli_body_simulate_and_calibrate(tmp_path, capsys):
 
 def _bar_obs(network, n, rng, sigma_arcsec=2.0):
     poses = NC.random_bar_poses(n, CORE_AREA, (0.0, 3000.0), rng)
-    ev = NC.simulate_bar_events(network, BAR, poses, rng, sigma_arcsec * NC.ARCSEC)
+    ev = NC.simulate_bar_events(network, BAR, poses, rng, sigma_arcsec * ARCSEC_RAD)
     return NC.bar_observations(hits_from_events(ev, network), ev.times_s), poses
 
 

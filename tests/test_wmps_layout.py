@@ -8,7 +8,9 @@ from hypothesis import strategies as st
 from dockpose.configs import config_path
 from dockpose.geometry import R_from_euler_zyx
 from dockpose.io.wmps_files import read_body, read_network
+from dockpose.wmps import bounds as B
 from dockpose.wmps import layout as L
+from dockpose.wmps.noise import ARCSEC_RAD
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +33,7 @@ def test_angle_gradient_matches_finite_differences(table1, rng):
     x = tx.p_lcs_in_gcs_mm + np.column_stack(
         [rng.uniform(-7000, 7000, 300), rng.uniform(-7000, 7000, 300), np.full(300, -7500.0)]
     )
-    grads, hit = L.angle_gradients_gcs(tx, x)
+    grads, hit = B.angle_gradients_gcs(tx, x)
     assert hit.mean() > 0.3
     h = 1e-3
     for j in range(3):
@@ -57,11 +59,11 @@ def test_coverage_count_follows_the_coverage_model(table1):
 
 def test_point_information_is_sum_of_gradient_outer_products(table1):
     x = np.array([[14000.0, 12000.0, 1500.0]])
-    sig = 2.0 * L.ARCSEC
-    info = L.point_information(table1, x, sig)[0]
+    sig = 2.0 * ARCSEC_RAD
+    info = B.point_information(table1, x, sig)[0]
     J = []
     for tx in table1:
-        g, hit = L.angle_gradients_gcs(tx, x)
+        g, hit = B.angle_gradients_gcs(tx, x)
         J += [g[i, 0] for i in (0, 1) if hit[i, 0]]
     J = np.array(J)
     np.testing.assert_allclose(info, J.T @ J / sig**2, rtol=1e-12)
@@ -90,21 +92,21 @@ def test_pose_information_matches_numeric_jacobian(table1, body, rng):
 
     R = R_from_euler_zyx(0.1, -0.2, 0.7)
     t = np.array([17000.0, 14000.0, 1500.0])
-    sig = 2.0 * L.ARCSEC
-    info, counts = L.pose_information(table1, body, R, t[None], sig)
+    sig = 2.0 * ARCSEC_RAD
+    info, counts = B.pose_information(table1, body, R, t[None], sig)
 
-    def angles(p):
-        Rp = Rotation.from_rotvec(p[3:]).as_matrix() @ R
-        xs = body.positions_bcs_mm @ Rp.T + t + p[:3]
+    def angles(p):  # tangent (dphi, dt), rotation first
+        Rp = Rotation.from_rotvec(p[:3]).as_matrix() @ R
+        xs = body.positions_bcs_mm @ Rp.T + t + p[3:]
         return np.concatenate([_hit_angles(tx, xs).ravel() for tx in table1])
 
     a0 = angles(np.zeros(6))
     # keep only constraints that the coverage model admits
     used = np.concatenate(
-        [L.angle_gradients_gcs(tx, body.positions_bcs_mm @ R.T + t)[1].ravel() for tx in table1]
+        [B.angle_gradients_gcs(tx, body.positions_bcs_mm @ R.T + t)[1].ravel() for tx in table1]
     )
     J = np.zeros((len(a0), 6))
-    for j, h in enumerate([1e-3] * 3 + [1e-7] * 3):
+    for j, h in enumerate([1e-7] * 3 + [1e-3] * 3):
         e = np.zeros(6)
         e[j] = h
         J[:, j] = (angles(e) - angles(-e)) / (2 * h)
@@ -118,10 +120,10 @@ def test_singular_information_is_flagged_not_inverted():
     info = np.zeros((3, 3, 3))
     info[0] = np.diag([1.0, 2.0, 4.0])
     info[1] = np.diag([1.0, 1.0, 0.0])
-    cov, ok = L.covariance_from_information(info)
+    cov, ok = B.covariance_from_information(info)
     assert ok.tolist() == [True, False, False]
     np.testing.assert_allclose(cov[0], np.diag([1.0, 0.5, 0.25]))
-    assert np.all(np.isinf(L.rss_sigma(cov)[1:]))
+    assert np.all(np.isinf(B.rss_sigma(cov)[1:]))
 
 
 def test_table1_map_reproduces_paper_figure_4_centre(table1, body):
@@ -195,21 +197,33 @@ def test_keep_out_is_respected(table1):
         assert not (3000.0 < x < 9000.0 and 2000.0 < y < 6000.0)
 
 
-def test_information_agrees_with_bounds_module(table1, body):
+def test_point_and_pose_bounds_are_the_inverted_information(table1, body):
     from dockpose.geometry import Pose
     from dockpose.wmps.bounds import point_crb, pose_crb
 
-    sig = 2.0 * L.ARCSEC
+    sig = 2.0 * ARCSEC_RAD
     pts = np.array([[14000.0, 12000.0, 1500.0], [25000.0, 20000.0, 500.0]])
-    cov, _ = L.covariance_from_information(L.point_information(table1, pts, sig))
-    np.testing.assert_allclose(cov, point_crb(table1, pts, sig), rtol=1e-6)
+    cov, _ = B.covariance_from_information(B.point_information(table1, pts, sig))
+    np.testing.assert_allclose(cov, point_crb(table1, pts, sig), rtol=1e-12)
     t = np.array([17000.0, 14000.0, 1500.0])
-    info, _ = L.pose_information(table1, body, np.eye(3), t[None], sig)
-    mine, _ = L.covariance_from_information(info)
+    info, _ = B.pose_information(table1, body, np.eye(3), t[None], sig)
+    mine, _ = B.covariance_from_information(info)
     theirs = pose_crb(table1, body, Pose(np.eye(3), t), sig)
-    # at R = I the Euler increments are the small rotation vector
+    # at R = I the Euler increments are the small rotation vector; user order is t first
+    perm = [3, 4, 5, 0, 1, 2]
     scale = np.r_[np.ones(3), np.full(3, 180.0 / np.pi)]
-    np.testing.assert_allclose(mine[0] * np.outer(scale, scale), theirs, rtol=1e-5, atol=1e-12)
+    expect = mine[0][np.ix_(perm, perm)] * np.outer(scale, scale)
+    np.testing.assert_allclose(expect, theirs, rtol=1e-9, atol=1e-15)
+    # per-transmitter noise: doubling one transmitter's sigma quarters its information
+    sig_k = np.full(len(table1), sig)
+    sig_k[0] *= 2.0
+    g, hit = B.angle_gradients_gcs(table1[0], pts)
+    own = np.einsum("ipa,ipb->pab", g, g) / sig**2
+    np.testing.assert_allclose(
+        B.point_information(table1, pts, sig_k),
+        B.point_information(table1, pts, sig) - 0.75 * own,
+        rtol=1e-9,
+    )
 
 
 def test_pose_sigma_agrees_with_simulator_and_solver(table1, body, rng):
@@ -218,7 +232,7 @@ def test_pose_sigma_agrees_with_simulator_and_solver(table1, body, rng):
     from dockpose.wmps.sync import planes_gcs_from_angles
     from dockpose.wmps.synthetic import static_hits
 
-    sig = 2.0 * L.ARCSEC
+    sig = 2.0 * ARCSEC_RAD
     R = R_from_euler_zyx(np.pi / 2, 0.0, 0.3)
     t = np.array([15000.0, 12000.0, 1500.0])
     truth = Pose(R, t)
@@ -231,7 +245,7 @@ def test_pose_sigma_agrees_with_simulator_and_solver(table1, body, rng):
         cons = EpochConstraints.from_planes(
             table1, body, planes, h.receiver_index, h.transmitter_index
         )
-        sol = solve_pose(cons, prior=truth, sigma_theta_rad=sig)
+        sol = solve_pose(cons, prior=truth, angle_sigma_rad=sig)
         assert sol.status == "ok"
         err2.append(np.sum((sol.pose.t_mm - t) ** 2))
     assert np.sqrt(np.mean(err2)) == pytest.approx(amap.pose_pos_sigma_mm[0], rel=0.15)

@@ -8,7 +8,8 @@ from dockpose.geometry.transforms import Pose
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.bounds import point_crb
 from dockpose.wmps.locate import locate_point, locate_points
-from dockpose.wmps.solve import DEFAULT_SIGMA_THETA_RAD, EpochConstraints
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
+from dockpose.wmps.solve import EpochConstraints
 from dockpose.wmps.synthetic import (
     random_body,
     random_network,
@@ -17,11 +18,11 @@ from dockpose.wmps.synthetic import (
     static_hits,
 )
 
-SIG = DEFAULT_SIGMA_THETA_RAD
+SIG = DEFAULT_ANGLE_SIGMA_RAD
 
 
 def _receiver_cons(net, body, pose, m, rng=None, sigma=0.0, visible=None):
-    hits = static_hits(net, body, pose, rng, sigma_theta_rad=sigma, visible=visible)
+    hits = static_hits(net, body, pose, rng, angle_sigma_rad=sigma, visible=visible)
     c = EpochConstraints.from_hits(hits, net, None)
     return c.select(c.receiver_index == m)
 
@@ -78,7 +79,7 @@ def test_point_crb_is_vectorised(rng):
 def test_locate_points_over_nodes(rng):
     net, body = random_network(rng, n_transmitters=4), random_body(rng)
     pose = random_pose(rng)
-    events, _ = static_events(net, body, pose, 1.0, rng, sigma_theta_rad=SIG)
+    events, _ = static_events(net, body, pose, 1.0, rng, angle_sigma_rad=SIG)
     hits = hits_from_events(events, net)
     nodes = np.array([-1.0, 0.3, 0.6, 0.9])
     pts = locate_points(hits, net, nodes, SIG)

@@ -7,8 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.transforms import Pose
-from dockpose.wmps.body import Body
 from dockpose.status import Status
+from dockpose.wmps.body import Body
 from dockpose.wmps.motion import fit_node, init_from_point_fixes
 from dockpose.wmps.pipeline import MeasureSettings, measure_poses
 from dockpose.wmps.sync import node_times

@@ -10,18 +10,17 @@ from dockpose.geometry.transforms import Pose
 from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.body import Body
 from dockpose.wmps.bounds import pose_crb, pose_crb_grid
-from dockpose.wmps.pipeline import MeasureSettings, measure_poses
-from dockpose.wmps.sync import constraints_latest
 from dockpose.wmps.network import Network
+from dockpose.wmps.noise import ARCSEC_RAD, DEFAULT_ANGLE_SIGMA_RAD
+from dockpose.wmps.pipeline import MeasureSettings, measure_poses
 from dockpose.wmps.solve import (
-    ARCSEC_RAD,
-    DEFAULT_SIGMA_THETA_RAD,
     METHODS,
     EpochConstraints,
     initial_pose_linear,
     normal_matrix,
     solve_pose,
 )
+from dockpose.wmps.sync import constraints_latest
 from dockpose.wmps.synthetic import (
     random_body,
     random_network,
@@ -31,11 +30,11 @@ from dockpose.wmps.synthetic import (
 )
 from tests.conftest import assert_pose_close
 
-SIG = DEFAULT_SIGMA_THETA_RAD
+SIG = DEFAULT_ANGLE_SIGMA_RAD
 
 
 def _cons(net, body, pose, rng=None, sigma=0.0, visible=None):
-    hits = static_hits(net, body, pose, rng, sigma_theta_rad=sigma, visible=visible)
+    hits = static_hits(net, body, pose, rng, angle_sigma_rad=sigma, visible=visible)
     return EpochConstraints.from_hits(hits, net, body)
 
 
@@ -153,7 +152,7 @@ def test_unknown_method_is_refused(rng):
 
 def test_covariance_at_the_truth_equals_the_crb(rng):
     net, body, pose = random_network(rng), random_body(rng), random_pose(rng)
-    sol = solve_pose(_cons(net, body, pose), sigma_theta_rad=SIG)
+    sol = solve_pose(_cons(net, body, pose), angle_sigma_rad=SIG)
     crb = pose_crb(net, body, pose, SIG, use_coverage=False)
     np.testing.assert_allclose(sol.cov_user(), crb, rtol=1e-6, atol=1e-14)
     # the grid variant agrees with the single-pose one
@@ -226,12 +225,12 @@ def test_paper_method_agrees_with_manifold_on_noisy_data(rng):
 def test_variance_factor_scaling(rng):
     net, body, pose = random_network(rng), random_body(rng), random_pose(rng)
     cons = _cons(net, body, pose, rng, sigma=SIG)
-    a = solve_pose(cons, sigma_theta_rad=SIG)
-    b = solve_pose(cons, sigma_theta_rad=SIG, scale_by_variance_factor=True)
+    a = solve_pose(cons, angle_sigma_rad=SIG)
+    b = solve_pose(cons, angle_sigma_rad=SIG, scale_by_variance_factor=True)
     assert 0.3 < a.variance_factor < 3.0
     np.testing.assert_allclose(b.cov_tangent, a.cov_tangent * a.variance_factor, rtol=1e-9)
     # a wrong sigma shows up in the variance factor, not in the pose
-    c = solve_pose(cons, sigma_theta_rad=SIG / 2)
+    c = solve_pose(cons, angle_sigma_rad=SIG / 2)
     np.testing.assert_allclose(c.variance_factor, 4 * a.variance_factor, rtol=1e-6)
     assert_pose_close(c.pose, a.pose, atol_mm=1e-6, atol_deg=1e-7)
 
@@ -241,7 +240,7 @@ def test_epochs_on_static_events(rng):
     body = random_body(rng, n_receivers=6)
     pose = random_pose(rng)
     events, _ = static_events(
-        net, body, pose, 3.0, rng, sigma_theta_rad=SIG, speed_wander_rev_min=1.0
+        net, body, pose, 3.0, rng, angle_sigma_rad=SIG, speed_wander_rev_min=1.0
     )
     hits = hits_from_events(events, net)
     nodes = np.arange(0.1, 3.0, 0.05)

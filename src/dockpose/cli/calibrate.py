@@ -11,6 +11,8 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from dockpose.wmps.noise import ARCSEC_RAD
+
 
 def _floats(text, n, name):
     try:
@@ -153,7 +155,7 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
     from dockpose.errors import InputError
     from dockpose.io.wmps_files import read_body, read_events, read_network, write_network
     from dockpose.wmps.angles import hits_from_events
-    from dockpose.wmps.network_calibration import ARCSEC, bar_observations, calibrate_network
+    from dockpose.wmps.network_calibration import bar_observations, calibrate_network
 
     if gap_s <= 0 or angle_sigma_arcsec <= 0 or bar_sigma_mm <= 0:
         raise click.BadParameter("--gap-s, --angle-sigma-arcsec and --bar-sigma-mm must be > 0")
@@ -175,7 +177,7 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
             bar,
             bar_length_mm=bar_length_mm,
             anchor=anchor,
-            sigma_theta_rad=angle_sigma_arcsec * ARCSEC,
+            angle_sigma_rad=angle_sigma_arcsec * ARCSEC_RAD,
             sigma_bar_mm=bar_sigma_mm,
             max_point_sigma_mm=max_point_sigma_mm,
             refine_planes=refine_planes,
@@ -236,7 +238,6 @@ def network_simulate(network_path, bar_path, stations, area, height_band, pertur
     """Events of a static bar at random stations, from a disturbed copy of a network."""
     from dockpose.io.wmps_files import read_body, read_network, write_events, write_network
     from dockpose.wmps.network_calibration import (
-        ARCSEC,
         perturbed_network,
         random_bar_poses,
         simulate_bar_events,
@@ -251,7 +252,7 @@ def network_simulate(network_path, bar_path, stations, area, height_band, pertur
         stations, _floats(area, 4, "--area"), _floats(height_band, 2, "--height-band"), rng
     )
     events = simulate_bar_events(
-        true, bar, poses, rng, angle_sigma_arcsec * ARCSEC, duration_s=duration_s
+        true, bar, poses, rng, angle_sigma_arcsec * ARCSEC_RAD, duration_s=duration_s
     )
     write_events(out_path, events)
     write_network(truth_out, true)

@@ -9,6 +9,7 @@ import click
 import numpy as np
 
 from dockpose.errors import InputError
+from dockpose.wmps.noise import ARCSEC_RAD
 
 
 def _floats(text: str, n: int | None, name: str) -> list[float]:
@@ -91,7 +92,7 @@ def map_cmd(
     from dockpose.io.layout_files import write_map_csv
     from dockpose.io.wmps_files import read_body, read_network
     from dockpose.plots.layout_figures import write_map_figures
-    from dockpose.wmps.layout import ARCSEC, accuracy_map, grid_points_gcs, summarise_map
+    from dockpose.wmps.layout import accuracy_map, grid_points_gcs, summarise_map
 
     network = read_network(network_path)
     if (height is None) == (box is None):
@@ -122,7 +123,7 @@ def map_cmd(
         axes,
         body=body,
         R_body2gcs=R_from_euler_zyx(rx, ry, rz),
-        angle_sigma_rad=angle_sigma_arcsec * ARCSEC,
+        angle_sigma_rad=angle_sigma_arcsec * ARCSEC_RAD,
     )
     dt = time.perf_counter() - t0
     out = Path(out_dir)
@@ -216,7 +217,6 @@ def optimise_cmd(
     from dockpose.geometry import R_from_euler_zyx
     from dockpose.io.wmps_files import read_body, read_network, write_network
     from dockpose.wmps.layout import (
-        ARCSEC,
         LayoutProblem,
         grid_points_gcs,
         layout_cost,
@@ -253,7 +253,7 @@ def optimise_cmd(
             raise InputError(f"has {len(start)} transmitters, --n is {n_tx}", source=start_path)
         xy = np.array([t.p_lcs_in_gcs_mm[:2] for t in start])
         init = xy if kind == "roof" else np.concatenate([xy, np.zeros((n_tx, 2))], axis=1)
-    sig = angle_sigma_arcsec * ARCSEC
+    sig = angle_sigma_arcsec * ARCSEC_RAD
     t0 = time.perf_counter()
     res = optimise_layout(
         problem,

@@ -56,6 +56,14 @@ def _common_options(f):
         ),
         click.option("--skip-bad-rows", is_flag=True, help="Skip (and count) bad event rows."),
         click.option(
+            "--reorder-window-ms",
+            type=click.FloatRange(min=0),
+            default=2.0,
+            show_default=True,
+            help="Event rows out of time order by up to this are put back in order (counted); "
+            "larger disorder is an error naming the line.",
+        ),
+        click.option(
             "--start",
             type=float,
             default=None,
@@ -70,14 +78,20 @@ def _common_options(f):
     return f
 
 
-def _load(network_path, body_path, events_path, skip_bad_rows):
+def _load(network_path, body_path, events_path, skip_bad_rows, reorder_window_ms=2.0):
     """Read the three inputs and compute the head angles (spec rule)."""
     from dockpose.io.wmps_files import read_body, read_events, read_network
     from dockpose.wmps.angles import hits_from_events
 
     network = read_network(network_path)
     body = read_body(body_path)
-    events, report = read_events(events_path, network, body, skip_bad_rows=skip_bad_rows)
+    events, report = read_events(
+        events_path,
+        network,
+        body,
+        skip_bad_rows=skip_bad_rows,
+        reorder_window_s=reorder_window_ms * 1e-3,
+    )
     if len(events) == 0:
         raise InputError("no events to solve (the file has no data rows)", source=events_path)
     hits = hits_from_events(events, network)
@@ -138,6 +152,8 @@ def _progress(total: int, label: str):
 
 def _drop_text(hits, report) -> str:
     parts = [f"{report.n_skipped} bad rows skipped"]
+    if report.n_reordered:
+        parts.append(f"{report.n_reordered} rows restored to time order")
     if hits.n_dropped:
         why = ", ".join(f"{k} {v}" for k, v in hits.dropped.items() if v)
         parts.append(f"{hits.n_dropped} plane hits without an angle ({why})")
@@ -212,6 +228,7 @@ def solve(
     angle_sigma_arcsec,
     sync_jitter_ns,
     skip_bad_rows,
+    reorder_window_ms,
     start,
     end,
     out_path,
@@ -249,7 +266,9 @@ def solve(
         noise_scale=noise_scale,
         gate=GateSettings(reject=not no_reject),
     )
-    network, body, events, report, hits = _load(network_path, body_path, events_path, skip_bad_rows)
+    network, body, events, report, hits = _load(
+        network_path, body_path, events_path, skip_bad_rows, reorder_window_ms
+    )
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
     nodes = _nodes(events, network, rate, start, end)
     with _progress(len(nodes), "solve") as bar:
@@ -284,6 +303,7 @@ def locate(
     angle_sigma_arcsec,
     sync_jitter_ns,
     skip_bad_rows,
+    reorder_window_ms,
     start,
     end,
     out_path,
@@ -296,7 +316,9 @@ def locate(
     from dockpose.io.points_csv import write_points_csv
     from dockpose.wmps.locate import locate_points
 
-    network, body, events, report, hits = _load(network_path, body_path, events_path, skip_bad_rows)
+    network, body, events, report, hits = _load(
+        network_path, body_path, events_path, skip_bad_rows, reorder_window_ms
+    )
     nodes = _nodes(events, network, rate, start, end)
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
     pts = locate_points(hits, network, nodes, noise=noise, n_receivers=len(body))

@@ -1,21 +1,36 @@
-"""Cramér-Rao bounds of wMPS pose and point estimates under head-angle noise.
+"""The one uncertainty model of wMPS: Fisher information and Cramér-Rao bounds.
 
-The Fisher information is built from the plane constraints the geometry gives,
-with the solver's own weighting (:mod:`dockpose.wmps.solve`): each plane that
-passes a receiver contributes ``J^T J / sigma_d^2`` with
-``sigma_d = sigma_theta * |d(dist)/d(theta)|`` evaluated at the true position
-and ``J`` the derivative of the point-to-plane distance.  For a pose the
-parameters are the left rotation increment about the receivers' centroid and
-the translation; the bound is mapped to the user's
-``[x, y, z (mm), rx, ry, rz (deg)]`` (Euler ``R = Rz Ry Rx``).  Where the
-information is singular (too few planes, degenerate geometry) the bound is
-``inf`` (never NaN).
+Every head angle carries independent Gaussian noise ``sigma_theta``.  At the
+head angle ``theta`` at which plane i of transmitter k passes a point ``x``
+(GCS), ``f(theta, x) = n_l(theta) . x_l + d = 0`` with ``x_l = R_k^T (x -
+p_k)``, so
 
-Which receiver sees which transmitter: by default, where the lit half of a
-plane passes the point (the head angle exists) *and* the transmitter's
-:class:`~dockpose.wmps.transmitter.CoverageModel` reaches it
-(``use_coverage=True``); an explicit ``visible`` mask (M, N) is combined with
-the first condition.
+    d theta / d x_gcs = - n_gcs(theta) / (d f / d theta),
+    d f / d theta = n_lx(theta) y_l - n_ly(theta) x_l          (mm per rad),
+
+and each hit adds ``g g^T / sigma_theta^2`` to the information of ``x``
+(:func:`angle_gradients_gcs` gives ``g``).  This is the solver's weighting
+(:mod:`dockpose.wmps.solve`): a point-to-plane distance with standard
+deviation ``sigma_theta |d f / d theta|``, the rate floored at
+``MIN_RATE_MM_PER_RAD``.
+
+A body pose is perturbed on the left, ``x_g = exp([dphi]x) R b + t + dt``:
+the tangent 6-vector is ``(dphi (rad, GCS axes), dt (mm))``, rotation first,
+about the body origin (:mod:`dockpose.geometry.so3`).  A receiver ``m`` at
+``x_m = R b_m + t`` adds ``h h^T / sigma_theta^2`` with ``h = [r_m x g, g]``,
+``r_m = R b_m``.  Bounds in the user's ``[x, y, z (mm), rx, ry, rz (deg)]``
+(Euler ``R = Rz Ry Rx``) come through
+:func:`dockpose.geometry.so3.cov_user_from_tangent`.  Where the information
+is singular (too few planes, degenerate geometry) the bound is ``inf`` (never
+NaN).
+
+Which planes count: the fan passes the point (the head angle exists), the
+transmitter's :class:`~dockpose.wmps.transmitter.CoverageModel` reaches it
+(``use_coverage=True``), and an optional ``visible`` mask allows it.
+
+Everything is vectorised over points (one loop over transmitters), so the
+layout's accuracy maps (:mod:`dockpose.wmps.layout`, ~10^5 points) use these
+same functions.
 """
 
 from __future__ import annotations
@@ -26,7 +41,8 @@ from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
-from dockpose.wmps.solve import MIN_RATE_MM_PER_RAD
+from dockpose.wmps.solve import MIN_RATE_MM_PER_RAD, RANK_TOL
+from dockpose.wmps.transmitter import Transmitter
 
 
 def head_angles_of_points(network: Network, points_gcs_mm) -> np.ndarray:
@@ -50,59 +66,184 @@ def head_angles_of_points(network: Network, points_gcs_mm) -> np.ndarray:
     return out
 
 
-def _plane_terms(network: Network, x_gcs, sigma_theta_rad, visible, use_coverage):
-    """Unit normals (P, N, 2, 3) and weights 1/sigma_d^2 (P, N, 2; 0 where not seen)."""
-    x = np.asarray(x_gcs, dtype=float).reshape(-1, 3)
+def angle_gradients_gcs(
+    tx: Transmitter, x_gcs_mm, use_coverage: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient of each plane's hit head angle with respect to the point.
+
+    Parameters
+    ----------
+    tx : Transmitter
+    x_gcs_mm : array_like, shape (P, 3)
+        Points in the GCS, mm.
+    use_coverage : bool
+        Also require the coverage model to reach the point.
+
+    Returns
+    -------
+    grad_rad_per_mm : ndarray, shape (2, P, 3)
+        ``d theta_i / d x_gcs`` for plane 1 and plane 2, rad/mm; zero where the
+        plane does not hit.
+    hit : ndarray of bool, shape (2, P)
+        Whether plane i hits the point.
+    """
+    x_g = np.asarray(x_gcs_mm, dtype=float).reshape(-1, 3)
+    x_l = tx.lcs_from_gcs(x_g)
+    reach = tx.coverage.reaches_lcs(x_l) if use_coverage else np.ones(len(x_g), dtype=bool)
+    grads = np.zeros((2, len(x_g), 3))
+    hits = np.zeros((2, len(x_g)), dtype=bool)
+    for i in (0, 1):
+        th = tx.head_angle_of_point_lcs(i, x_l)
+        ok = reach & np.isfinite(th)
+        th = np.where(ok, th, 0.0)
+        n_l = tx.plane_lcs_at(i, th)[:, :3]
+        lever = n_l[:, 0] * x_l[:, 1] - n_l[:, 1] * x_l[:, 0]
+        lever = np.where(lever < 0, -1.0, 1.0) * np.maximum(np.abs(lever), MIN_RATE_MM_PER_RAD)
+        n_g = n_l @ tx.R_lcs2gcs.T
+        grads[i] = np.where(ok[:, None], -n_g / lever[:, None], 0.0)
+        hits[i] = ok
+    return grads, hits
+
+
+def _sigmas(network: Network, angle_sigma_rad) -> np.ndarray:
+    """One head-angle sigma per transmitter, (N,), from a scalar or an (N,) array."""
+    return np.broadcast_to(np.asarray(angle_sigma_rad, dtype=float), (len(network),))
+
+
+def _gradients(network: Network, x, visible, use_coverage):
+    """``g`` (P, N, 2, 3) and ``hit`` (P, N, 2) for every point, transmitter and plane."""
     P, N = len(x), len(network)
-    theta = head_angles_of_points(network, x)
-    seen = ~np.isnan(theta)
-    if use_coverage:
-        for k, tx in enumerate(network):
-            seen[:, k, :] &= tx.coverage.reaches_lcs(tx.lcs_from_gcs(x))[:, None]
-    if visible is not None:
-        seen &= np.asarray(visible, bool).reshape(P, N)[:, :, None]
-    th = np.where(seen, theta, 0.0)
-    normals = np.empty((P, N, 2, 3))
-    wts = np.zeros((P, N, 2))
+    g = np.zeros((P, N, 2, 3))
+    hit = np.zeros((P, N, 2), dtype=bool)
     for k, tx in enumerate(network):
-        axis = tx.R_lcs2gcs[:, 2]
-        for i in range(2):
-            pl = tx.plane_gcs_at(i, th[:, k, i])  # (P, 4)
-            n = pl[:, :3]
-            rate = np.abs(np.einsum("pj,pj->p", np.cross(axis, n), x - tx.p_lcs_in_gcs_mm))
-            sd = sigma_theta_rad * np.maximum(rate, MIN_RATE_MM_PER_RAD)
-            normals[:, k, i] = n
-            wts[:, k, i] = np.where(seen[:, k, i], 1.0 / sd**2, 0.0)
-    return normals, wts
+        gk, hk = angle_gradients_gcs(tx, x, use_coverage)
+        g[:, k] = gk.transpose(1, 0, 2)
+        hit[:, k] = hk.T
+    if visible is not None:
+        vis = np.broadcast_to(np.asarray(visible, bool), (P, N))
+        hit &= vis[:, :, None]
+        g = np.where(hit[..., None], g, 0.0)
+    return g, hit
 
 
-def _inv_or_inf(F, min_ratio=1e-12):
-    """Inverse of stacked SPD matrices (..., d, d); inf where (nearly) singular."""
-    d = np.sqrt(np.diagonal(F, axis1=-2, axis2=-1))
+def point_information(
+    network: Network, points_gcs_mm, angle_sigma_rad, visible=None, use_coverage: bool = True
+) -> np.ndarray:
+    """Fisher information of single receivers' GCS coordinates, shape (P, 3, 3), 1/mm^2.
+
+    Parameters
+    ----------
+    network : Network
+    points_gcs_mm : array_like, shape (P, 3)
+    angle_sigma_rad : float or array_like, shape (N,)
+        Head-angle noise, rad (per transmitter when an array).
+    visible : array_like of bool, shape (N,) or (P, N), optional
+    use_coverage : bool
+    """
+    x = np.asarray(points_gcs_mm, dtype=float).reshape(-1, 3)
+    g, _ = _gradients(network, x, visible, use_coverage)
+    w = 1.0 / _sigmas(network, angle_sigma_rad) ** 2
+    return np.einsum("pkia,pkib,k->pab", g, g, w)
+
+
+def pose_information(
+    network: Network,
+    body: Body,
+    R_body2gcs,
+    t_mm,
+    angle_sigma_rad,
+    visible=None,
+    use_coverage: bool = True,
+    chunk: int = 4000,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fisher information of body poses, tangent ``(dphi, dt)`` about the body origin.
+
+    Parameters
+    ----------
+    network, body
+    R_body2gcs : array_like, shape (3, 3) or (P, 3, 3)
+    t_mm : array_like, shape (3,) or (P, 3)
+        Body origin in the GCS, mm.
+    angle_sigma_rad : float or array_like, shape (N,)
+    visible : array_like of bool, shape (M, N) or (P, M, N), optional
+        Which receiver sees which transmitter (combined with the fan test).
+    use_coverage : bool
+    chunk : int
+        Poses processed at once (memory bound).
+
+    Returns
+    -------
+    info : ndarray, shape (P, 6, 6)
+        In ``(dphi_x, dphi_y, dphi_z (rad), dt_x, dt_y, dt_z (mm))``.
+    n_tx_per_receiver : ndarray of int, shape (P, M)
+        Transmitters whose both planes reach each receiver.
+    """
+    t = np.asarray(t_mm, dtype=float).reshape(-1, 3)
+    R = np.asarray(R_body2gcs, dtype=float).reshape(-1, 3, 3)
+    P = max(len(t), len(R))
+    t = np.broadcast_to(t, (P, 3))
+    R = np.broadcast_to(R, (P, 3, 3))
+    M, N = len(body), len(network)
+    vis = None if visible is None else np.broadcast_to(np.asarray(visible, bool), (P, M, N))
+    w = 1.0 / _sigmas(network, angle_sigma_rad) ** 2
+    info = np.zeros((P, 6, 6))
+    counts = np.zeros((P, M), dtype=int)
+    for s in range(0, P, chunk):
+        sl = slice(s, min(s + chunk, P))
+        r = np.einsum("pij,mj->pmi", R[sl], body.positions_bcs_mm)  # (p, M, 3) lever arms
+        x = (r + t[sl, None, :]).reshape(-1, 3)
+        v = None if vis is None else vis[sl].reshape(-1, N)
+        g, hit = _gradients(network, x, v, use_coverage)
+        g = g.reshape(len(r), M, N, 2, 3)
+        counts[sl] = (hit[..., 0] & hit[..., 1]).reshape(len(r), M, N).sum(axis=2)
+        h = np.concatenate([np.cross(r[:, :, None, None, :], g), g], axis=-1)  # (p,M,N,2,6)
+        info[sl] = np.einsum("pmkia,pmkib,k->pab", h, h, w)
+    return info, counts
+
+
+def covariance_from_information(info, rel_tol: float = RANK_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """Invert stacked information matrices; ``inf`` where (nearly) singular.
+
+    Parameters
+    ----------
+    info : ndarray, shape (..., p, p)
+    rel_tol : float
+        Singular: the smallest eigenvalue of the diagonally scaled matrix is
+        below ``rel_tol`` times the largest, or a diagonal entry is zero (the
+        quantity is not determined there).  The solver's rank rule.
+
+    Returns
+    -------
+    cov : ndarray, shape (..., p, p)
+        Every entry ``inf`` where singular.
+    ok : ndarray of bool, shape (...)
+    """
+    F = np.asarray(info, dtype=float)
+    d = np.sqrt(np.clip(np.diagonal(F, axis1=-2, axis2=-1), 0.0, None))
     ok_d = np.all(d > 0, axis=-1)
     dd = np.where(d > 0, d, 1.0)
     Fs = F / (dd[..., :, None] * dd[..., None, :])
     lam, V = np.linalg.eigh(Fs)
-    ok = ok_d & (lam[..., 0] > min_ratio * lam[..., -1])
+    ok = ok_d & (lam[..., 0] > rel_tol * np.maximum(lam[..., -1], 1e-300))
     lam_safe = np.where(lam > 0, lam, 1.0)
     inv = (V / lam_safe[..., None, :]) @ np.swapaxes(V, -1, -2)
     inv = inv / (dd[..., :, None] * dd[..., None, :])
-    return np.where(ok[..., None, None], inv, np.inf)
+    return np.where(ok[..., None, None], inv, np.inf), ok
 
 
-def point_fisher(
-    network: Network, points_gcs_mm, sigma_theta_rad: float, visible=None, use_coverage=True
-) -> np.ndarray:
-    """Fisher information of single receivers' GCS coordinates, shape (P, 3, 3), 1/mm^2.
+def rss_sigma(cov, block: slice = slice(0, 3)) -> np.ndarray:
+    """Root-sum-square 1-sigma of a block of a covariance stack (..., p, p): sqrt(trace)."""
+    c = np.asarray(cov)[..., block, block]
+    return np.sqrt(np.einsum("...ii->...", c))
 
-    ``visible`` : array_like of bool, shape (P, N), optional.
-    """
-    n, w = _plane_terms(network, points_gcs_mm, sigma_theta_rad, visible, use_coverage)
-    return np.einsum("pkia,pkib,pki->pab", n, n, w)
+
+#: Blocks of the pose tangent 6-vector ``(dphi, dt)``.
+ROTATION_BLOCK = slice(0, 3)
+POSITION_BLOCK = slice(3, 6)
 
 
 def point_crb(
-    network: Network, points_gcs_mm, sigma_theta_rad: float, visible=None, use_coverage=True
+    network: Network, points_gcs_mm, angle_sigma_rad: float, visible=None, use_coverage=True
 ) -> np.ndarray:
     """Cramér-Rao bound of a single receiver's GCS position (vectorised over points).
 
@@ -110,7 +251,7 @@ def point_crb(
     ----------
     network : Network
     points_gcs_mm : array_like, shape (3,) or (P, 3)
-    sigma_theta_rad : float
+    angle_sigma_rad : float or array_like, shape (N,)
         Head-angle standard deviation, rad.
     visible : array_like of bool, shape (N,) or (P, N), optional
         Which transmitters each point sees (combined with the fan test).
@@ -126,49 +267,10 @@ def point_crb(
     single = x.ndim == 1
     xx = x.reshape(-1, 3)
     vis = None if visible is None else np.asarray(visible, bool).reshape(len(xx), len(network))
-    F = point_fisher(network, xx, sigma_theta_rad, vis, use_coverage)
-    C = _inv_or_inf(F)
+    C, _ = covariance_from_information(
+        point_information(network, xx, angle_sigma_rad, vis, use_coverage)
+    )
     return C[0] if single else C
-
-
-def pose_fisher_grid(
-    network: Network,
-    body: Body,
-    R_body2gcs,
-    t_mm,
-    sigma_theta_rad: float,
-    visible=None,
-    use_coverage: bool = True,
-) -> np.ndarray:
-    """Fisher information of the pose in ``(dphi about the centroid, t)``, shape (P, 6, 6).
-
-    Parameters
-    ----------
-    network, body
-    R_body2gcs : array_like, shape (3, 3) or (P, 3, 3)
-    t_mm : array_like, shape (3,) or (P, 3)
-    sigma_theta_rad : float
-    visible : array_like of bool, shape (M, N) or (P, M, N), optional
-    use_coverage : bool
-    """
-    t = np.asarray(t_mm, dtype=float).reshape(-1, 3)
-    R = np.asarray(R_body2gcs, dtype=float).reshape(-1, 3, 3)
-    P = max(len(t), len(R))
-    t = np.broadcast_to(t, (P, 3))
-    R = np.broadcast_to(R, (P, 3, 3))
-    xb = body.positions_bcs_mm
-    M, N = len(body), len(network)
-    c_b = xb.mean(axis=0)
-    y = np.einsum("pij,mj->pmi", R, xb - c_b)  # lever arms about the centroid, (P, M, 3)
-    xg = np.einsum("pij,mj->pmi", R, xb) + t[:, None, :]
-    vis = None
-    if visible is not None:
-        vis = np.broadcast_to(np.asarray(visible, bool), (P, M, N)).reshape(P * M, N)
-    n, w = _plane_terms(network, xg.reshape(-1, 3), sigma_theta_rad, vis, use_coverage)
-    n = n.reshape(P, M, N, 2, 3)
-    w = w.reshape(P, M, N, 2)
-    J = np.concatenate([np.cross(y[:, :, None, None, :], n), n], axis=-1)  # (P, M, N, 2, 6)
-    return np.einsum("pmkia,pmkib,pmki->pab", J, J, w)
 
 
 def pose_crb_grid(
@@ -176,13 +278,13 @@ def pose_crb_grid(
     body: Body,
     R_body2gcs,
     t_mm,
-    sigma_theta_rad: float,
+    angle_sigma_rad: float,
     visible=None,
     use_coverage: bool = True,
 ) -> np.ndarray:
     """Cramér-Rao bound of the body pose at many poses at once, user parameters.
 
-    Parameters as :func:`pose_fisher_grid`.
+    Parameters as :func:`pose_information`.
 
     Returns
     -------
@@ -190,33 +292,18 @@ def pose_crb_grid(
         Covariance bound of ``[x, y, z (mm), rx, ry, rz (deg)]``; ``inf`` where
         the pose is unobservable.
     """
-    F = pose_fisher_grid(network, body, R_body2gcs, t_mm, sigma_theta_rad, visible, use_coverage)
-    C = _inv_or_inf(F)
-    t = np.asarray(t_mm, dtype=float).reshape(-1, 3)
+    F, _ = pose_information(network, body, R_body2gcs, t_mm, angle_sigma_rad, visible, use_coverage)
+    C, ok = covariance_from_information(F)
     R = np.broadcast_to(np.asarray(R_body2gcs, dtype=float).reshape(-1, 3, 3), (len(F), 3, 3))
-    # (dphi, dt') -> (dphi, dt): the centroid parametrisation's lever
-    c = np.einsum("pij,j->pi", R, body.positions_bcs_mm.mean(axis=0))
-    Mx = np.zeros((len(F), 6, 6))
-    Mx[:, np.arange(6), np.arange(6)] = 1.0
-    Mx[:, 3, 1], Mx[:, 3, 2] = -c[:, 2], c[:, 1]
-    Mx[:, 4, 0], Mx[:, 4, 2] = c[:, 2], -c[:, 0]
-    Mx[:, 5, 0], Mx[:, 5, 1] = -c[:, 1], c[:, 0]
-    finite = np.all(np.isfinite(C), axis=(1, 2))
-    Ct = np.where(
-        finite[:, None, None],
-        Mx @ np.where(finite[:, None, None], C, 0.0) @ np.swapaxes(Mx, 1, 2),
-        np.inf,
-    )
-    del t
-    Cu = cov_user_from_tangent(np.where(finite[:, None, None], Ct, 0.0), np.array(R))
-    return np.where(finite[:, None, None], Cu, np.inf)
+    Cu = cov_user_from_tangent(np.where(ok[:, None, None], C, 0.0), np.ascontiguousarray(R))
+    return np.where(ok[:, None, None], Cu, np.inf)
 
 
 def pose_crb(
     network: Network,
     body: Body,
     pose: Pose,
-    sigma_theta_rad: float,
+    angle_sigma_rad: float,
     visible=None,
     use_coverage: bool = True,
 ) -> np.ndarray:
@@ -226,7 +313,7 @@ def pose_crb(
     ----------
     network, body
     pose : Pose
-    sigma_theta_rad : float
+    angle_sigma_rad : float or array_like, shape (N,)
         Head-angle standard deviation, rad.
     visible : array_like of bool, shape (M, N), optional
         Which receiver sees which transmitter (combined with the fan test).
@@ -239,6 +326,6 @@ def pose_crb(
         Bound on the covariance of ``[x, y, z (mm), rx, ry, rz (deg)]``; ``inf``
         if unobservable.
     """
-    return pose_crb_grid(network, body, pose.R, pose.t_mm, sigma_theta_rad, visible, use_coverage)[
+    return pose_crb_grid(network, body, pose.R, pose.t_mm, angle_sigma_rad, visible, use_coverage)[
         0
     ]

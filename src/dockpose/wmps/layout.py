@@ -6,23 +6,11 @@ information) uncertainty of a receiver's 3-D coordinates or of a body's 6-DOF
 pose from the plane constraints, when every head angle carries independent
 Gaussian noise ``sigma_theta`` (paper: better than 2 arcsec).
 
-The model of one constraint
----------------------------
-At the head angle ``theta`` at which plane i of transmitter k passes a point
-``x`` (GCS), ``f(theta, x) = n_l(theta) . x_l + d = 0`` with
-``x_l = R_k^T (x - p_k)``.  So
-
-    d theta / d x_gcs = - n_gcs(theta) / (d f / d theta),
-    d f / d theta = n_lx(theta) y_l - n_ly(theta) x_l      (mm per rad),
-
-and each hit adds ``g g^T / sigma_theta^2`` to the information of ``x``.  A
-body receiver ``m`` at ``x_m = R b_m + t`` adds ``h h^T / sigma_theta^2`` to the
-6x6 information of the pose perturbation ``(dt, dphi)`` (``dphi`` a small
-rotation in the GCS, applied about the body origin), with ``h = [g, r_m x g]``
-and ``r_m = R b_m``.
-
-A hit counts when the transmitter's :class:`CoverageModel` reaches the point
-(cone, blind cone, range) and the plane's fan passes it.
+The model of one constraint and the Fisher information are those of
+:mod:`dockpose.wmps.bounds` (the one uncertainty model, vectorised over
+points): a hit counts when the transmitter's :class:`CoverageModel` reaches
+the point (cone, blind cone, range) and the plane's fan passes it; the pose
+tangent is ``(dphi, dt)`` about the body origin, rotation first.
 
 All maps are vectorised over the grid points (one loop over transmitters,
 planes and receivers), so a 40 m x 30 m platform at 100 mm spacing
@@ -50,15 +38,18 @@ import numpy as np
 from scipy.optimize import differential_evolution
 
 from dockpose.wmps.body import Body
+from dockpose.wmps.bounds import (
+    POSITION_BLOCK,
+    ROTATION_BLOCK,
+    angle_gradients_gcs,
+    covariance_from_information,
+    point_information,
+    pose_information,
+    rss_sigma,
+)
 from dockpose.wmps.network import Network
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
 from dockpose.wmps.transmitter import CoverageModel, Transmitter
-
-ARCSEC = np.pi / (180.0 * 3600.0)
-DEFAULT_ANGLE_SIGMA_RAD = 2.0 * ARCSEC
-
-# a constraint whose lever arm (mm per rad) is below this is treated as absent
-_MIN_LEVER_MM = 1e-6
-
 
 # --------------------------------------------------------------------------- grids
 
@@ -99,45 +90,7 @@ def grid_points_gcs(
     return pts, (xs, ys, zs)
 
 
-# ------------------------------------------------------------------ per-hit model
-
-
-def angle_gradients_gcs(tx: Transmitter, x_gcs_mm) -> tuple[np.ndarray, np.ndarray]:
-    """Gradient of each plane's hit head angle with respect to the point.
-
-    Parameters
-    ----------
-    tx : Transmitter
-    x_gcs_mm : array_like, shape (N, 3)
-        Points in the GCS, mm.
-
-    Returns
-    -------
-    grad_rad_per_mm : ndarray, shape (2, N, 3)
-        ``d theta_i / d x_gcs`` for plane 1 and plane 2, rad/mm; zero where the
-        plane does not hit.
-    hit : ndarray of bool, shape (2, N)
-        Whether plane i hits the point: the coverage model reaches it and the
-        fan passes it with a usable lever arm.
-    """
-    x_g = np.asarray(x_gcs_mm, dtype=float).reshape(-1, 3)
-    x_l = tx.lcs_from_gcs(x_g)
-    reach = tx.coverage.reaches_lcs(x_l)
-    grads = np.zeros((2, len(x_g), 3))
-    hits = np.zeros((2, len(x_g)), dtype=bool)
-    for i in (0, 1):
-        th = tx.head_angle_of_point_lcs(i, x_l)
-        ok = reach & np.isfinite(th)
-        th = np.where(ok, th, 0.0)
-        n_l = tx.plane_lcs_at(i, th)[:, :3]
-        lever = n_l[:, 0] * x_l[:, 1] - n_l[:, 1] * x_l[:, 0]
-        ok &= np.abs(lever) > _MIN_LEVER_MM
-        n_g = n_l @ tx.R_lcs2gcs.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g = -n_g / lever[:, None]
-        grads[i] = np.where(ok[:, None], g, 0.0)
-        hits[i] = ok
-    return grads, hits
+# ------------------------------------------------------------------ coverage
 
 
 def reach_mask(network: Network, x_gcs_mm) -> np.ndarray:
@@ -163,131 +116,6 @@ def reach_mask(network: Network, x_gcs_mm) -> np.ndarray:
 def coverage_count(network: Network, x_gcs_mm) -> np.ndarray:
     """Number of transmitters that reach each point; shape (N,), int."""
     return reach_mask(network, x_gcs_mm).sum(axis=0)
-
-
-# ------------------------------------------------------------- information matrices
-
-
-def point_information(
-    network: Network, x_gcs_mm, angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD
-) -> np.ndarray:
-    """Fisher information of a single receiver's GCS coordinates.
-
-    Parameters
-    ----------
-    network : Network
-    x_gcs_mm : array_like, shape (N, 3)
-    angle_sigma_rad : float
-        1-sigma noise of each head angle, rad.
-
-    Returns
-    -------
-    info : ndarray, shape (N, 3, 3), 1/mm^2
-    """
-    x = np.asarray(x_gcs_mm, dtype=float).reshape(-1, 3)
-    info = np.zeros((len(x), 3, 3))
-    w = 1.0 / angle_sigma_rad**2
-    for tx in network:
-        grads, _ = angle_gradients_gcs(tx, x)
-        for g in grads:
-            info += w * (g[:, :, None] * g[:, None, :])
-    return info
-
-
-def pose_information(
-    network: Network,
-    body: Body,
-    R_body2gcs,
-    t_body2gcs_mm,
-    angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
-    chunk: int = 4000,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Fisher information of a body pose placed at many positions.
-
-    The pose is perturbed as ``x_g = exp([dphi]x) R b + t + dt``; parameters
-    ``(dt_mm (3), dphi_rad (3))``, both in the GCS.
-
-    Parameters
-    ----------
-    network : Network
-    body : Body
-    R_body2gcs : array_like, shape (3, 3)
-        Body orientation, the same at every position.
-    t_body2gcs_mm : array_like, shape (N, 3)
-        Body origin positions in the GCS, mm.
-    angle_sigma_rad : float
-    chunk : int
-        Points processed at once (memory bound).
-
-    Returns
-    -------
-    info : ndarray, shape (N, 6, 6)
-    n_tx_per_receiver : ndarray, shape (N, M), int
-        How many transmitters reach each receiver (both planes).
-    """
-    R = np.asarray(R_body2gcs, dtype=float).reshape(3, 3)
-    t = np.asarray(t_body2gcs_mm, dtype=float).reshape(-1, 3)
-    r_all = body.positions_bcs_mm @ R.T  # (M, 3), GCS offsets from the body origin
-    n, m = len(t), len(body)
-    info = np.zeros((n, 6, 6))
-    counts = np.zeros((n, m), dtype=int)
-    w = 1.0 / angle_sigma_rad**2
-    K = len(network)
-    for s in range(0, n, chunk):
-        tc = t[s : s + chunk]
-        nc = len(tc)
-        # every receiver of every position at once: (M * nc, 3)
-        x = (tc[None, :, :] + r_all[:, None, :]).reshape(-1, 3)
-        H = np.zeros((m, nc, K, 2, 6))
-        for k, tx in enumerate(network):
-            grads, hit = angle_gradients_gcs(tx, x)
-            counts[s : s + chunk] += (hit[0] & hit[1]).reshape(m, nc).T
-            g = grads.reshape(2, m, nc, 3)
-            H[:, :, k, :, :3] = g.transpose(1, 2, 0, 3)
-            H[:, :, k, :, 3:] = np.cross(r_all[None, :, None, :], g).transpose(1, 2, 0, 3)
-        H = H.transpose(1, 0, 2, 3, 4).reshape(nc, m * K * 2, 6)
-        info[s : s + chunk] = w * np.matmul(H.transpose(0, 2, 1), H)
-    return info, counts
-
-
-def covariance_from_information(info, rel_tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
-    """Invert a stack of information matrices, flagging singular ones.
-
-    Parameters
-    ----------
-    info : ndarray, shape (N, p, p)
-    rel_tol : float
-        An information matrix whose smallest eigenvalue is below
-        ``rel_tol * largest`` (or zero) is singular: the quantity is not
-        determined there.
-
-    Returns
-    -------
-    cov : ndarray, shape (N, p, p)
-        ``inf`` on the diagonal where singular.
-    ok : ndarray of bool, shape (N,)
-    """
-    info = np.asarray(info, dtype=float)
-    p = info.shape[-1]
-    # equilibrate so mixed units (mm, rad) do not spoil the eigenvalue test
-    d = np.sqrt(np.clip(np.einsum("nii->ni", info), 0.0, None))
-    dsafe = np.where(d > 0, d, 1.0)
-    scaled = info / (dsafe[:, :, None] * dsafe[:, None, :])
-    ev = np.linalg.eigvalsh(scaled)
-    ok = (ev[:, 0] > rel_tol * np.maximum(ev[:, -1], 1e-300)) & np.all(d > 0, axis=1)
-    cov = np.full(info.shape, 0.0)
-    idx = np.arange(p)
-    cov[:, idx, idx] = np.inf
-    if np.any(ok):
-        inv = np.linalg.inv(scaled[ok])
-        cov[ok] = inv / (dsafe[ok][:, :, None] * dsafe[ok][:, None, :])
-    return cov, ok
-
-
-def rss_sigma(cov, block: slice = slice(0, 3)) -> np.ndarray:
-    """Root-sum-square 1-sigma of a block of a covariance stack: sqrt(trace)."""
-    c = np.asarray(cov)[:, block, block]
-    return np.sqrt(np.einsum("nii->n", c))
 
 
 # --------------------------------------------------------------------------- maps
@@ -373,8 +201,8 @@ def accuracy_map(
         R = np.eye(3) if R_body2gcs is None else np.asarray(R_body2gcs, dtype=float)
         pinfo, counts = pose_information(network, body, R, pts, angle_sigma_rad)
         pcov, _ = covariance_from_information(pinfo)
-        out.pose_pos_sigma_mm = rss_sigma(pcov, slice(0, 3))
-        out.pose_rot_sigma_rad = rss_sigma(pcov, slice(3, 6))
+        out.pose_pos_sigma_mm = rss_sigma(pcov, POSITION_BLOCK)
+        out.pose_rot_sigma_rad = rss_sigma(pcov, ROTATION_BLOCK)
         out.pose_min_tx = counts.min(axis=1)
         out.body_rotation = R
     return out
@@ -731,7 +559,7 @@ def _sigma_metric(net, pts, body, R_body2gcs, angle_sigma_rad):
     else:
         R = np.eye(3) if R_body2gcs is None else R_body2gcs
         info, _ = pose_information(net, body, R, pts, angle_sigma_rad)
-        cov, _ = covariance_from_information(info)
+        return rss_sigma(covariance_from_information(info)[0], POSITION_BLOCK)
     return rss_sigma(cov)
 
 

@@ -66,7 +66,7 @@ class PointSolution:
 
 def locate_point(
     cons: EpochConstraints,
-    sigma_theta_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
+    angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     max_iter: int = 10,
     xtol_mm: float = 1e-7,
 ) -> PointSolution:
@@ -76,7 +76,7 @@ def locate_point(
     ----------
     cons : EpochConstraints
         The planes of one receiver at one node.
-    sigma_theta_rad : float
+    angle_sigma_rad : float
     max_iter : int
     xtol_mm : float
 
@@ -101,7 +101,7 @@ def locate_point(
     converged = False
     while it < max_iter:
         it += 1
-        w2 = 1.0 / sigma_of_points(cons, np.broadcast_to(x, (P, 3)), sigma_theta_rad) ** 2
+        w2 = 1.0 / sigma_of_points(cons, np.broadcast_to(x, (P, 3)), angle_sigma_rad) ** 2
         F = (n * w2[:, None]).T @ n
         x_new = np.linalg.solve(F, -((n * w2[:, None]).T @ d))
         step = float(np.max(np.abs(x_new - x)))
@@ -111,7 +111,7 @@ def locate_point(
             break
     if not converged:
         return PointSolution(STATUS_NOT_CONVERGED, None, None, float("nan"), P, n_tx, it)
-    w2 = 1.0 / sigma_of_points(cons, np.broadcast_to(x, (P, 3)), sigma_theta_rad) ** 2
+    w2 = 1.0 / sigma_of_points(cons, np.broadcast_to(x, (P, 3)), angle_sigma_rad) ** 2
     F = (n * w2[:, None]).T @ n
     dF = np.sqrt(np.diag(F))
     lam = np.linalg.eigvalsh(F / np.outer(dF, dF))
@@ -126,13 +126,13 @@ class _PointProblem:
 
     n_params = 3
 
-    def __init__(self, cons: EpochConstraints, sigma_theta_rad: float):
+    def __init__(self, cons: EpochConstraints, angle_sigma_rad: float):
         self.cons = cons
-        self.sigma_theta_rad = sigma_theta_rad
+        self.angle_sigma_rad = angle_sigma_rad
         self.n_rows = len(cons)
 
     def solve(self, use, start):
-        sol = locate_point(self.cons.select(use), self.sigma_theta_rad)
+        sol = locate_point(self.cons.select(use), self.angle_sigma_rad)
         if sol.status != STATUS_OK:
             return None, sol.status, sol.status
         return sol, Status.OK, ""
@@ -142,7 +142,7 @@ class _PointProblem:
 
     def sigma_mm(self, sol) -> np.ndarray:
         x = np.broadcast_to(sol.x_gcs_mm, (self.n_rows, 3))
-        return sigma_of_points(self.cons, x, self.sigma_theta_rad)
+        return sigma_of_points(self.cons, x, self.angle_sigma_rad)
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,7 @@ def locate_points(
     hits: Hits,
     network: Network,
     node_times_s,
-    sigma_theta_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
+    angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     builder=None,
     n_receivers: int | None = None,
     noise: MeasurementNoise | None = None,
@@ -199,14 +199,14 @@ def locate_points(
     hits : Hits
     network : Network
     node_times_s : array_like, shape (T,)
-    sigma_theta_rad : float
+    angle_sigma_rad : float
     builder : callable, optional
         ``builder(hits, network, node_times_s) -> dockpose.wmps.sync.Constraints``
         (default :func:`dockpose.wmps.sync.constraints_latest`, the ``none`` rule).
     n_receivers : int, optional
         Number of receivers (default ``len(hits.receiver_ids)``).
     noise : MeasurementNoise, optional
-        Per-transmitter noise model; default: ``sigma_theta_rad`` for every
+        Per-transmitter noise model; default: ``angle_sigma_rad`` for every
         transmitter with the default sync jitter.
     gate : GateSettings, optional
         Rejection and chi-square gate (default :class:`GateSettings`).
@@ -221,7 +221,7 @@ def locate_points(
     M = len(hits.receiver_ids) if n_receivers is None else n_receivers
     T = len(nodes)
     if noise is None:
-        noise = MeasurementNoise.from_network(network, angle_sigma_rad=sigma_theta_rad)
+        noise = MeasurementNoise.from_network(network, angle_sigma_rad=angle_sigma_rad)
     gate = gate or GateSettings()
     kept, _ = filter_hits(hits, network, noise, HitFilterSettings(), n_receivers=M)
     cons = (builder or constraints_latest)(kept, network, nodes)
@@ -254,7 +254,7 @@ def locate_points(
     for grp in np.split(order, cuts) if len(order) else []:
         k, m = divmod(int(key[grp[0]]), M)
         c = allc.select(grp)
-        out = robust_solve(_PointProblem(c, sigma_theta_rad), None, gate)
+        out = robust_solve(_PointProblem(c, angle_sigma_rad), None, gate)
         status[k, m] = out.status.value
         n_pl[k, m] = out.n_used
         n_tx[k, m] = len(np.unique(c.transmitter_index[out.use]))

@@ -57,10 +57,10 @@ from scipy.spatial.transform import Rotation
 from dockpose.errors import InputError, SolveError
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
 from dockpose.wmps.observations import Hits
 from dockpose.wmps.transmitter import Transmitter
 
-ARCSEC = np.pi / (180.0 * 3600.0)
 _LEVER_FLOOR_MM = 100.0  # mm/rad: a hit this close to an axis is weak anyway
 _DENSE_MAX_PARAMS = 2500
 _SINGULAR = "network calibration is singular (too few or degenerate bar stations)"
@@ -224,7 +224,7 @@ def _planes_gcs(Rk, pk, planes, k, i, theta):
     return n_g, d_g
 
 
-def _locate_all(R, p, planes, obs, bar_ids, sigma_theta_rad, max_point_sigma_mm):
+def _locate_all(R, p, planes, obs, bar_ids, angle_sigma_rad, max_point_sigma_mm):
     """Receiver positions at every station with the network (R, p); reasons for skips."""
     S = obs.n_stations
     M = len(bar_ids)
@@ -250,7 +250,7 @@ def _locate_all(R, p, planes, obs, bar_ids, sigma_theta_rad, max_point_sigma_mm)
             ks = k_all[sel]
             axis = R[ks][:, :, 2]
             lev = np.abs(np.einsum("hi,hi->h", np.cross(axis, n_g[sel]), x - p[ks]))
-            wt = obs.n_hits[sel] / (sigma_theta_rad * np.maximum(lev, _LEVER_FLOOR_MM)) ** 2
+            wt = obs.n_hits[sel] / (angle_sigma_rad * np.maximum(lev, _LEVER_FLOOR_MM)) ** 2
             F = (n_g[sel] * wt[:, None]).T @ n_g[sel]
             sig = float(np.sqrt(np.trace(np.linalg.inv(F))))
             if sig > max_point_sigma_mm:
@@ -277,7 +277,7 @@ def _bundle(
     ia,
     ib,
     L,
-    sigma_theta_rad,
+    angle_sigma_rad,
     sigma_bar_mm,
     max_iter,
     check_jacobian=False,
@@ -301,7 +301,7 @@ def _bundle(
     hk = obs.transmitter_index[hsel]
     hi = obs.plane_index[hsel]
     hth = obs.theta_rad[hsel]
-    hsig = sigma_theta_rad / np.sqrt(obs.n_hits[hsel])
+    hsig = angle_sigma_rad / np.sqrt(obs.n_hits[hsel])
     H = len(hs)
     col_of_tx = -np.ones(K, dtype=int)
     col_of_tx[free] = 6 * np.arange(len(free))
@@ -517,7 +517,7 @@ def calibrate_network(
     bar: Body,
     bar_length_mm: float | None = None,
     anchor: str | None = None,
-    sigma_theta_rad: float = 2.0 * ARCSEC,
+    angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     sigma_bar_mm: float = 0.005,
     max_nfev: int = 100,
     max_point_sigma_mm: float = 0.5,
@@ -551,7 +551,7 @@ def calibrate_network(
         to it (default: as in ``bar``).
     anchor : str, optional
         Transmitter id of the datum (default: the first).
-    sigma_theta_rad : float
+    angle_sigma_rad : float
         Head-angle noise of one hit, rad.
     sigma_bar_mm : float
         Uncertainty of the bar lengths, mm.
@@ -599,12 +599,12 @@ def calibrate_network(
     R = np.stack([t.R_lcs2gcs for t in nominal])
     p = np.stack([t.p_lcs_in_gcs_mm for t in nominal])
     free = [k for k in range(K) if k != ka]
-    args = (ia, ib, L, sigma_theta_rad, sigma_bar_mm, max_nfev)
+    args = (ia, ib, L, angle_sigma_rad, sigma_bar_mm, max_nfev)
     nfev = 0
     share = 0.5
     for stage in range(max_stages):
         X0, skipped = _locate_all(
-            R, p, planes, obs, bar.receiver_ids, sigma_theta_rad, max_point_sigma_mm
+            R, p, planes, obs, bar.receiver_ids, angle_sigma_rad, max_point_sigma_mm
         )
         usable = np.array([s not in skipped for s in range(obs.n_stations)])
         if usable.sum() < 2:
@@ -726,7 +726,7 @@ def simulate_bar_events(
     bar: Body,
     bar_poses: list,
     rng: np.random.Generator,
-    sigma_theta_rad: float = 2.0 * ARCSEC,
+    angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     duration_s: float = 0.2,
     gap_s: float = 1.0,
     speed_wander_rev_min: float = 1.0,
@@ -757,7 +757,7 @@ def simulate_bar_events(
             pose,
             duration_s,
             rng,
-            sigma_theta_rad=sigma_theta_rad,
+            angle_sigma_rad=angle_sigma_rad,
             speed_wander_rev_min=speed_wander_rev_min,
             visible=vis,
         )

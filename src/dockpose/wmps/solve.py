@@ -58,8 +58,8 @@ null space (``s12 >= 4 s13`` and ``s12 >= 1e-8 s1`` of the equilibrated system;
 otherwise ``degenerate_geometry``); refinement from a prior pose needs >= 6
 constraints.  A receiver contributes when it has at least one constraint (paper
 section 3.2: every receiver should see at least one transmitter).  After the
-refinement the normal matrix must have full rank (LAPACK reciprocal condition
-estimate of the diagonally scaled normal matrix >= 1e-12), else ``degenerate_geometry``
+refinement the normal matrix must have full rank (reciprocal 1-norm condition
+number of the diagonally scaled normal matrix >= 1e-12), else ``degenerate_geometry``
 (e.g. all receivers collinear).  A single transmitter is degenerate for the
 linear initial value (its planes pass through, or within a fraction of a
 millimetre of, its centre, which leaves a scale family of solutions
@@ -81,9 +81,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg.lapack import dpocon as _dpocon
-from scipy.linalg.lapack import dpotrf as _dpotrf
-from scipy.linalg.lapack import dpotri as _dpotri
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
@@ -91,11 +88,9 @@ from dockpose.geometry.rotations import R_nearest_from_matrix
 from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
-from dockpose.wmps.kernels import epoch_lm_kernel, epoch_normal_kernel
+from dockpose.wmps.kernels import epoch_covariance_kernel, epoch_lm_kernel, epoch_normal_kernel
 from dockpose.wmps.network import Network
-
-ARCSEC_RAD = np.pi / (180.0 * 3600.0)
-DEFAULT_SIGMA_THETA_RAD = 2.0 * ARCSEC_RAD
+from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
 
 STATUS_OK = "ok"
 STATUS_TOO_FEW = "too_few_constraints"
@@ -133,7 +128,7 @@ class EpochConstraints:
     angle_sigma_rad : ndarray, shape (K,), or None
         Head-angle standard deviation of each constraint, rad (the noise model
         of :class:`dockpose.wmps.noise.MeasurementNoise`); None: the scalar
-        ``sigma_theta_rad`` the solver is given applies to every row.
+        ``angle_sigma_rad`` the solver is given applies to every row.
     """
 
     planes_gcs: np.ndarray
@@ -204,21 +199,21 @@ class EpochConstraints:
         xg = self.points_bcs_mm @ pose.R.T + pose.t_mm
         return np.einsum("ij,ij->i", self.planes_gcs[:, :3], xg) + self.planes_gcs[:, 3]
 
-    def sigma_mm(self, R, t_mm, sigma_theta_rad: float) -> np.ndarray:
+    def sigma_mm(self, R, t_mm, angle_sigma_rad: float) -> np.ndarray:
         """Distance standard deviation of each constraint at pose ``(R, t)``, mm, (K,)."""
         xg = self.points_bcs_mm @ np.asarray(R).T + t_mm
-        return sigma_of_points(self, xg, sigma_theta_rad)
+        return sigma_of_points(self, xg, angle_sigma_rad)
 
 
-def sigma_of_points(cons: EpochConstraints, x_gcs_mm, sigma_theta_rad: float) -> np.ndarray:
+def sigma_of_points(cons: EpochConstraints, x_gcs_mm, angle_sigma_rad: float) -> np.ndarray:
     """``sigma_theta * |d(dist)/d(theta)|`` at GCS points ``x_gcs_mm`` (K, 3), mm.
 
     ``sigma_theta`` is ``cons.angle_sigma_rad`` (per row) when the constraints
-    carry it, else the scalar ``sigma_theta_rad``: the one place where the
+    carry it, else the scalar ``angle_sigma_rad``: the one place where the
     noise model enters the weights and the covariance.
     """
     rate = np.abs(np.einsum("ij,ij->i", cons.sweep_gcs, x_gcs_mm) - cons.sweep_offset_mm)
-    sig = sigma_theta_rad if cons.angle_sigma_rad is None else cons.angle_sigma_rad
+    sig = angle_sigma_rad if cons.angle_sigma_rad is None else cons.angle_sigma_rad
     return sig * np.maximum(rate, MIN_RATE_MM_PER_RAD)
 
 
@@ -462,15 +457,12 @@ def initial_pose_from_points(cons: EpochConstraints) -> Pose | None:
 # --------------------------------------------------------------------------- refinement
 
 
-_UPPER6 = np.triu(np.ones((6, 6), bool))
-
-
-def _row_sigmas(cons, sigma_theta_rad) -> np.ndarray:
+def _row_sigmas(cons, angle_sigma_rad) -> np.ndarray:
     """Head-angle sd of every row, rad, shape (K,): the rows' own, else the scalar."""
     own = getattr(cons, "angle_sigma_rad", None)
     if own is not None:
         return np.ascontiguousarray(own, dtype=np.float64)
-    return np.full(len(cons), float(sigma_theta_rad))
+    return np.full(len(cons), float(angle_sigma_rad))
 
 
 def _row_weights(cons, weights) -> np.ndarray:
@@ -482,19 +474,19 @@ def _row_weights(cons, weights) -> np.ndarray:
     return w
 
 
-def _kernel_inputs(cons, sigma_theta_rad, weights):
+def _kernel_inputs(cons, angle_sigma_rad, weights):
     c = np.ascontiguousarray
     return (
         c(cons.planes_gcs, dtype=np.float64),
         c(cons.points_bcs_mm, dtype=np.float64),
         c(cons.sweep_gcs, dtype=np.float64),
         c(cons.sweep_offset_mm, dtype=np.float64),
-        _row_sigmas(cons, sigma_theta_rad),
+        _row_sigmas(cons, angle_sigma_rad),
         _row_weights(cons, weights),
     )
 
 
-def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm, weights=None):
+def _lm_manifold(cons, R, t, angle_sigma_rad, max_iter, xtol_mm, weights=None):
     """Lean LM on ``(dphi, t')`` with the analytic Jacobian, on the 13 x 13 Gram matrix.
 
     The compiled :func:`dockpose.wmps.kernels.epoch_lm_kernel` (its docstring
@@ -511,7 +503,7 @@ def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm, weights=None):
     H, M = np.empty((6, 6)), np.empty((6, 6))
     rw, w = np.empty(K), np.empty(K)
     R, t, it, ok = epoch_lm_kernel(
-        *_kernel_inputs(cons, sigma_theta_rad, weights),
+        *_kernel_inputs(cons, angle_sigma_rad, weights),
         np.ascontiguousarray(R, dtype=np.float64),
         np.ascontiguousarray(t, dtype=np.float64),
         int(max_iter),
@@ -524,10 +516,10 @@ def _lm_manifold(cons, R, t, sigma_theta_rad, max_iter, xtol_mm, weights=None):
     return R, t, int(it), bool(ok), ((H, M, rw, w) if ok else None)
 
 
-def _scipy_manifold(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm, weights=None):
+def _scipy_manifold(cons, R0, t0, angle_sigma_rad, max_iter, xtol_mm, weights=None):
     xb = cons.points_bcs_mm
     n = cons.planes_gcs[:, :3]
-    w = _row_weights(cons, weights) / sigma_of_points(cons, xb @ R0.T + t0, sigma_theta_rad)
+    w = _row_weights(cons, weights) / sigma_of_points(cons, xb @ R0.T + t0, angle_sigma_rad)
     nw = n * w[:, None]
     dw = cons.planes_gcs[:, 3] * w
 
@@ -550,12 +542,12 @@ def _scipy_manifold(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm, weights=No
     return R, t, int(res.nfev), bool(res.status > 0), None
 
 
-def _paper_lsq(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm):
+def _paper_lsq(cons, R0, t0, angle_sigma_rad, max_iter, xtol_mm):
     """Eq. 3.8: 12 unknowns, orthogonality penalty, LM, then projection onto SO(3)."""
     xb = cons.points_bcs_mm
     n = cons.planes_gcs[:, :3]
     K = len(cons)
-    w = 1.0 / sigma_of_points(cons, xb @ R0.T + t0, sigma_theta_rad)
+    w = 1.0 / sigma_of_points(cons, xb @ R0.T + t0, angle_sigma_rad)
     A = np.concatenate([(n[:, :, None] * xb[:, None, :]).reshape(K, 9), n], axis=1) * w[:, None]
     b = cons.planes_gcs[:, 3] * w
     _, first = np.unique(cons.receiver_index, return_index=True)
@@ -590,14 +582,14 @@ def _paper_lsq(cons, R0, t0, sigma_theta_rad, max_iter, xtol_mm):
 _REFINERS = {"manifold": _lm_manifold, "scipy": _scipy_manifold, "paper": _paper_lsq}
 
 
-def normal_matrix(cons: EpochConstraints, pose: Pose, sigma_theta_rad: float, weights=None):
+def normal_matrix(cons: EpochConstraints, pose: Pose, angle_sigma_rad: float, weights=None):
     """Gauss-Newton normal matrix of the weighted problem at ``pose``.
 
     Parameters
     ----------
     cons : EpochConstraints
     pose : Pose
-    sigma_theta_rad : float
+    angle_sigma_rad : float
         Head-angle sd of rows without their own (``cons.angle_sigma_rad``), rad.
     weights : ndarray, shape (K,), optional
         >= 0, multiply each row's residual (0 removes the row).
@@ -618,7 +610,7 @@ def normal_matrix(cons: EpochConstraints, pose: Pose, sigma_theta_rad: float, we
     H, M = np.empty((6, 6)), np.empty((6, 6))
     rw, w = np.empty(K), np.empty(K)
     epoch_normal_kernel(
-        *_kernel_inputs(cons, sigma_theta_rad, weights),
+        *_kernel_inputs(cons, angle_sigma_rad, weights),
         np.ascontiguousarray(pose.R, dtype=np.float64),
         np.ascontiguousarray(pose.t_mm, dtype=np.float64),
         H,
@@ -633,7 +625,7 @@ def solve_pose(
     cons: EpochConstraints,
     prior: Pose | None = None,
     method: str = "manifold",
-    sigma_theta_rad: float = DEFAULT_SIGMA_THETA_RAD,
+    angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     scale_by_variance_factor: bool = False,
     max_iter: int = 50,
     xtol_mm: float = 1e-6,
@@ -652,7 +644,7 @@ def solve_pose(
         > ``retry_chi``) and the linear initial value is available, it is retried
         from the linear value and the better fit kept.
     method : {"manifold", "paper", "scipy"}
-    sigma_theta_rad : float
+    angle_sigma_rad : float
         Head-angle standard deviation, rad (default 2 arcsec).
     scale_by_variance_factor : bool
         Multiply the covariance by the a-posteriori variance factor.
@@ -717,12 +709,12 @@ def solve_pose(
                     )
                 break
         R, t, it, converged, extras = refine(
-            cons, start.R, start.t_mm, sigma_theta_rad, max_iter, xtol_mm
+            cons, start.R, start.t_mm, angle_sigma_rad, max_iter, xtol_mm
         )
         total_it += it
         pose = Pose(R, t)
         if extras is None:
-            extras = normal_matrix(cons, pose, sigma_theta_rad)
+            extras = normal_matrix(cons, pose, angle_sigma_rad)
         H, M, rw, w = extras
         cost = float(rw @ rw)
         cand = (cost, converged, pose, H, M, rw / w, used_prior)
@@ -734,14 +726,12 @@ def solve_pose(
         if K < MIN_CONSTRAINTS_LINEAR:
             break
     cost, converged, pose, H, M, e, used_prior = best
-    # rank check (LAPACK condition estimate) and covariance on the diagonally scaled
-    # normal matrix
-    dH = np.sqrt(np.diag(H))
-    if not np.all(np.isfinite(H)) or np.any(dH == 0):
-        return _failed(STATUS_DEGENERATE, cons, method, "normal matrix singular", total_it)
-    Hs = H / np.outer(dH, dH)
-    L, info = _dpotrf(Hs)
-    rcond = _dpocon(L, float(np.abs(Hs).sum(axis=0).max()))[0] if info == 0 else 0.0
+    # rank check (exact reciprocal condition of the diagonally scaled normal matrix) and
+    # covariance in one compiled call
+    cov = np.empty((6, 6))
+    rcond = epoch_covariance_kernel(
+        np.ascontiguousarray(H, dtype=np.float64), np.ascontiguousarray(M, dtype=np.float64), cov
+    )
     if rcond < RANK_TOL:
         return _failed(
             STATUS_DEGENERATE,
@@ -760,9 +750,6 @@ def solve_pose(
             total_it,
             used_prior,
         )
-    Ci = _dpotri(L)[0]
-    Ci = np.where(_UPPER6, Ci, Ci.T)  # dpotri fills the upper triangle
-    cov = M @ (Ci / np.outer(dH, dH)) @ M.T
     vf = cost / (K - 6) if K > 6 else float("nan")
     rx_used = _used(cons.receiver_index)
     if scale_by_variance_factor and np.isfinite(vf):

@@ -27,8 +27,6 @@ from dockpose.wmps.observations import (
 )
 from dockpose.wmps.transmitter import TWO_PI, Transmitter
 
-ARCSEC_RAD = np.pi / (180.0 * 3600.0)
-
 
 def random_planes_lcs(rng: np.random.Generator) -> np.ndarray:
     """Two calibrated planes at head angle 0 (LCS), like the paper's transmitters.
@@ -136,7 +134,7 @@ def static_hits(
     body: Body,
     pose: Pose,
     rng: np.random.Generator | None = None,
-    sigma_theta_rad: float = 0.0,
+    angle_sigma_rad: float = 0.0,
     visible=None,
     t0_s: float = 0.0,
 ) -> Hits:
@@ -148,8 +146,8 @@ def static_hits(
     pose : Pose
         Body pose BCS -> GCS.
     rng : numpy Generator, optional
-        Needed when ``sigma_theta_rad > 0``.
-    sigma_theta_rad : float
+        Needed when ``angle_sigma_rad > 0``.
+    angle_sigma_rad : float
         Standard deviation of Gaussian head-angle noise, rad.
     visible : array_like of bool, shape (M, N), optional
         Which receiver sees which transmitter (default: all where the fan reaches).
@@ -167,8 +165,8 @@ def static_hits(
     ok = ~np.isnan(th) & vis[:, :, None]
     m, k, i = np.nonzero(ok)
     theta = th[m, k, i]
-    if sigma_theta_rad > 0:
-        theta = np.mod(theta + rng.normal(0.0, sigma_theta_rad, len(theta)), TWO_PI)
+    if angle_sigma_rad > 0:
+        theta = np.mod(theta + rng.normal(0.0, angle_sigma_rad, len(theta)), TWO_PI)
     period = np.array([tx.period_s for tx in network])[k]
     times = t0_s + theta / TWO_PI * period
     order = np.argsort(times, kind="stable")
@@ -191,7 +189,7 @@ def static_events(
     pose: Pose,
     duration_s: float,
     rng: np.random.Generator,
-    sigma_theta_rad: float = 0.0,
+    angle_sigma_rad: float = 0.0,
     speed_wander_rev_min: float = 0.0,
     drop_probability: float = 0.0,
     visible=None,
@@ -201,7 +199,7 @@ def static_events(
     Each transmitter starts at a random phase; each revolution ``j`` has its own
     constant speed (nominal + uniform wander of up to ``speed_wander_rev_min``
     rev/min), so the spec's angle rule recovers the head angles exactly when
-    ``sigma_theta_rad = 0``.  Every receiver that a transmitter reaches records
+    ``angle_sigma_rad = 0``.  Every receiver that a transmitter reaches records
     its syncs; plane hits are dropped at random with ``drop_probability``.
 
     Returns
@@ -236,8 +234,8 @@ def static_events(
                     continue
                 theta_true = np.full(len(syncs), th[m, k, i])
                 theta = theta_true
-                if sigma_theta_rad > 0:
-                    theta = np.mod(theta + rng.normal(0, sigma_theta_rad, len(syncs)), TWO_PI)
+                if angle_sigma_rad > 0:
+                    theta = np.mod(theta + rng.normal(0, angle_sigma_rad, len(syncs)), TWO_PI)
                 t_hit = syncs + theta / TWO_PI * periods
                 kept = (rng.uniform(size=len(syncs)) >= drop_probability) & (t_hit < duration_s)
                 times.append(t_hit[kept])
