@@ -45,8 +45,9 @@ import yaml
 
 from dockpose.configs import config_path
 from dockpose.evaluate import pose_errors
+from dockpose.geometry.series import PoseSeries
 from dockpose.geometry.transforms import Pose
-from dockpose.io.poses_csv import read_poses, read_truth, write_truth
+from dockpose.io.poses_csv import read_poses, read_reference
 from dockpose.io.wmps_files import read_body, read_network, write_body, write_network
 from dockpose.wmps import faults
 from dockpose.wmps.body import Body
@@ -182,6 +183,17 @@ def write_events_csv(path: Path, ev: EventTable) -> None:
         )
 
 
+def write_truth_csv(path: Path, truth: PoseSeries) -> None:
+    """The truth file of the spec, as a simulator of someone else's would write it."""
+    rows = np.column_stack([truth.times_s, truth.xyz_euler_deg()])
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\n")
+        fh.writelines(
+            f"{r[0]:.9f},{r[1]:.9f},{r[2]:.9f},{r[3]:.9f},{r[4]:.12f},{r[5]:.12f},{r[6]:.12f}\n"
+            for r in rows
+        )
+
+
 def write_case(case: Case, network, body, seconds: float, rng, folder: Path):
     """Simulate, inject, write the four files; returns (paths, node window, fault)."""
     t1 = seconds + 2 * MARGIN_S
@@ -204,7 +216,7 @@ def write_case(case: Case, network, body, seconds: float, rng, folder: Path):
             tx["angle_sigma_arcsec"] = float(case.angle_sigma_arcsec)
         paths["network.yaml"].write_text(yaml.safe_dump(doc, sort_keys=False))
     write_body(paths["body.yaml"], body)
-    write_truth(paths["truth.csv"], sim.truth)
+    write_truth_csv(paths["truth.csv"], sim.truth)
     return paths, (MARGIN_S, t1 - MARGIN_S), injected
 
 
@@ -274,7 +286,8 @@ def score(case, mode, paths, out, msg, cpu, start_cpu) -> Row:
     if m:
         row.suspects = m.group(1).strip()
     poses = read_poses(out)
-    truth = read_truth(paths["truth.csv"])
+    ref_t, ref_xyz, ref_euler = read_reference(paths["truth.csv"])
+    truth = PoseSeries.from_xyz_euler_deg(ref_t, np.column_stack([ref_xyz, ref_euler]))
     ok = poses.ok
     row.n_nodes, row.n_ok = len(poses), int(ok.sum())
     row.ms_node = 1e3 * max(cpu - start_cpu, 0.0) / max(len(poses), 1)
