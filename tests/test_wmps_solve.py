@@ -142,6 +142,15 @@ def test_one_transmitter_is_degenerate_for_the_linear_initial_value(rng):
     assert sol.status == "degenerate_geometry" and sol.pose is None
     assert sol.n_transmitters == 1
     np.testing.assert_array_equal(sol.transmitters_used, [0])
+    # from a prior (the tracked pose) it is a PnP-like problem: solved, with its honest covariance
+    start = Pose(pose.R, pose.t_mm + [3.0, -2.0, 1.0])
+    z = []
+    for _ in range(40):
+        sol = solve_pose(_cons(net, body, pose, rng, SIG, visible=visible), prior=start)
+        assert sol.status == "ok", sol.message
+        z.append((sol.pose.t_mm - pose.t_mm) / sol.sd_user()[:3])
+    rms_z = np.sqrt(np.mean(np.square(z), axis=0))
+    assert np.all((rms_z > 0.6) & (rms_z < 1.5)), rms_z
 
 
 def test_unknown_method_is_refused(rng):

@@ -31,6 +31,7 @@ On data without missing syncs this is exactly the spec rule.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntEnum, StrEnum
 
 import numpy as np
 
@@ -38,7 +39,29 @@ from dockpose.wmps.network import Network
 from dockpose.wmps.observations import KIND_PLANE1, KIND_SYNC, EventTable, Hits
 from dockpose.wmps.transmitter import TWO_PI
 
-DROP_REASONS = ("no_sync_from_transmitter", "no_sync_before", "beyond_last_sync", "sync_gap")
+
+class AngleDrop(StrEnum):
+    """Why a plane event got no head angle (module docstring)."""
+
+    NO_SYNC_FROM_TRANSMITTER = "no_sync_from_transmitter"
+    NO_SYNC_BEFORE = "no_sync_before"
+    BEYOND_LAST_SYNC = "beyond_last_sync"
+    SYNC_GAP = "sync_gap"
+
+
+DROP_REASONS = tuple(AngleDrop)
+
+
+class _Code(IntEnum):
+    """Per-hit codes of the vectorised rule (index into ``DROP_REASONS``; KEPT: has an angle)."""
+
+    KEPT = -1
+    NO_SYNC_FROM_TRANSMITTER = 0
+    NO_SYNC_BEFORE = 1
+    BEYOND_LAST_SYNC = 2
+    SYNC_GAP = 3
+
+
 MAX_BRIDGED_REVOLUTIONS = 4  # longest sync gap (in revolutions) whose hits are still timed
 
 
@@ -49,7 +72,7 @@ class AngledHits(Hits):
     Attributes
     ----------
     dropped : dict of str -> int
-        Number of plane events without an angle, by reason (keys ``DROP_REASONS``).
+        Number of plane events without an angle, by reason (keys :class:`AngleDrop`).
     dropped_event_index : ndarray of int
         Row indices (into the ``EventTable``) of those events.
     n_bridged : int
@@ -107,7 +130,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
     theta = np.full(H, np.nan)
     sync_s = np.full(H, np.nan)
     period_s = np.full(H, np.nan)
-    reason = np.full(H, -1, np.int8)
+    reason = np.full(H, _Code.KEPT, np.int8)
     closed = np.zeros(H, dtype=bool)
     n_bridged = 0
 
@@ -120,7 +143,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         th_t = t_all[h_sorted_rows[hs]]
         S = t_all[s_sorted_rows[s_lo[g] : s_hi[g]]]
         if len(S) == 0:
-            reason[hs] = 0
+            reason[hs] = _Code.NO_SYNC_FROM_TRANSMITTER
             continue
         tx = int(kk % n_tx)
         dS = np.diff(S)
@@ -152,19 +175,17 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         sync_s[hs] = s0 + n_skip * period
         period_s[hs] = period
         closed[hs] = has_next
-        r = np.full(len(th_t), -1, np.int8)
-        r[before] = 1
-        r[beyond & ~before] = 2
-        r[gap & ~before & ~beyond] = 3
+        r = np.full(len(th_t), _Code.KEPT, np.int8)
+        r[before] = _Code.NO_SYNC_BEFORE
+        r[beyond & ~before] = _Code.BEYOND_LAST_SYNC
+        r[gap & ~before & ~beyond] = _Code.SYNC_GAP
         reason[hs] = r
 
-    keep = reason < 0
+    keep = reason == _Code.KEPT
     rows = h_sorted_rows[keep]
     order = np.argsort(rows, kind="stable")  # back to file (time) order
     rows = rows[order]
-    dropped = {
-        name: int(np.count_nonzero(reason == code)) for code, name in enumerate(DROP_REASONS)
-    }
+    dropped = {name: int(np.count_nonzero(reason == _Code[name.name])) for name in DROP_REASONS}
     theta_k = theta[keep][order]
     theta_k = np.where(theta_k >= TWO_PI, theta_k - TWO_PI, theta_k)
     return AngledHits(

@@ -64,8 +64,9 @@ number of the diagonally scaled normal matrix >= 1e-12), else ``degenerate_geome
 linear initial value (its planes pass through, or within a fraction of a
 millimetre of, its centre, which leaves a scale family of solutions
 ``(s R, s (t - p) + p)``), and the nonlinear problem is then PnP-like (range
-fixed only through the body size); by rule a pose needs constraints from at
-least 2 transmitters, else ``degenerate_geometry``.
+fixed only through the body size): a single transmitter's constraints are
+solved only from a prior (the tracked previous pose), and the rank check and
+the covariance say how well (``degenerate_geometry`` without a prior).
 
 Covariance: ``(J_w^T J_w)^-1`` at the solution with the known ``sigma_theta``
 (default 2 arcsec, the paper's angle accuracy), not scaled by the a-posteriori
@@ -676,13 +677,14 @@ def solve_pose(
             STATUS_TOO_FEW, cons, method, f"{K} constraints (< {MIN_CONSTRAINTS_LINEAR}, no prior)"
         )
     tx_used = _used(cons.transmitter_index)
-    if len(tx_used) < 2:
+    if len(tx_used) < 2 and prior is None:
         return _failed(
             STATUS_DEGENERATE,
             cons,
             method,
-            "constraints from a single transmitter (PnP-like: the range is fixed only through "
-            "the body size; not solved, rule: >= 2 transmitters)",
+            "constraints from a single transmitter and no prior (its planes meet near its "
+            "centre, so the linear initial value has a scale family; rule: >= 2 transmitters "
+            "or a prior)",
         )
     best = None
     total_it = 0
