@@ -204,3 +204,20 @@ def test_epoch_covariance_kernel_matches_lapack(problem):
     assert est / 3 <= rcond <= est * 1.0000001  # LAPACK's is an estimate of the same number
     H[5, :] = H[:, 5] = 0.0
     assert epoch_covariance_kernel(H, M, cov) == 0.0
+
+
+def test_row_sigmas_equal_the_scalar_and_scale_the_weights(problem):
+    import dataclasses
+
+    cons, pose = problem
+    H1, _, rw1, w1 = normal_matrix(cons, pose, SIG)
+    same = dataclasses.replace(cons, angle_sigma_rad=np.full(len(cons), SIG))
+    H2, _, rw2, w2 = normal_matrix(same, pose, 5 * SIG)  # the rows' own sds win
+    np.testing.assert_allclose(H2, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())
+    np.testing.assert_allclose(w2, w1, rtol=1e-14)
+    sig = np.full(len(cons), SIG)
+    sig[::2] = 2 * SIG
+    mixed = dataclasses.replace(cons, angle_sigma_rad=sig)
+    _, _, rw3, w3 = normal_matrix(mixed, pose, SIG)
+    np.testing.assert_allclose(w3, w1 * SIG / sig, rtol=1e-14)
+    np.testing.assert_allclose(rw3, rw1 * SIG / sig, rtol=1e-12, atol=1e-15)

@@ -138,8 +138,12 @@ def _epoch_gram_kernel(planes, xb, w, R, t, A, N, c_b, t0):
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _noise_weights_kernel(planes, xb, sweep, offset, sigma_rad, R, t, w_noise):
-    """``1 / sigma_k`` of every constraint at pose ``(R, t)`` (module docstring)."""
+def _noise_weights_kernel(planes, xb, sweep, offset, sigma_rows, sigma_rad, R, t, w_noise):
+    """``1 / sigma_k`` of every constraint at pose ``(R, t)`` (module docstring).
+
+    The head-angle sd is ``sigma_rows[k]``, or ``sigma_rad`` when ``sigma_rows`` is empty.
+    """
+    own = len(sigma_rows) > 0
     for k in range(xb.shape[0]):
         rate = -offset[k]
         for i in range(3):
@@ -148,7 +152,7 @@ def _noise_weights_kernel(planes, xb, sweep, offset, sigma_rad, R, t, w_noise):
         rate = abs(rate)
         if rate < MIN_RATE_MM_PER_RAD:
             rate = MIN_RATE_MM_PER_RAD
-        w_noise[k] = 1.0 / (sigma_rad[k] * rate)
+        w_noise[k] = 1.0 / ((sigma_rows[k] if own else sigma_rad) * rate)
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
@@ -224,13 +228,14 @@ def _matvec13_kernel(N, X, NX):
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _epoch_setup_kernel(planes, xb, sweep, offset, sigma_rad, weights, R, t):
+def _epoch_setup_kernel(planes, xb, sweep, offset, sigma_rows, sigma_rad, weights, R, t):
     K = xb.shape[0]
     w_noise = np.empty(K)
-    _noise_weights_kernel(planes, xb, sweep, offset, sigma_rad, R, t, w_noise)
+    _noise_weights_kernel(planes, xb, sweep, offset, sigma_rows, sigma_rad, R, t, w_noise)
     w = np.empty(K)
+    weighted = len(weights) > 0
     for k in range(K):
-        w[k] = w_noise[k] * weights[k]
+        w[k] = w_noise[k] * weights[k] if weighted else w_noise[k]
     A = np.empty((K, 13))
     N = np.empty((13, 13))
     c_b = np.empty(3)
@@ -252,12 +257,16 @@ def _epoch_outputs_kernel(A, N, X, NX, R, c_b, H, M, rw):
 
 
 @njit(cache=True, nogil=True)
-def epoch_normal_kernel(planes, xb, sweep, offset, sigma_rad, weights, R, t, H, M, rw, w_noise):
+def epoch_normal_kernel(
+    planes, xb, sweep, offset, sigma_rows, sigma_rad, weights, R, t, H, M, rw, w_noise
+):
     """Normal matrix ``H`` (6 x 6, ``(dphi, dt')``), lever map ``M``, weighted residuals at a pose.
 
     Outputs are written into ``H``, ``M`` (6 x 6), ``rw`` and ``w_noise`` (K,).
     """
-    wn, A, N, c_b, _ = _epoch_setup_kernel(planes, xb, sweep, offset, sigma_rad, weights, R, t)
+    wn, A, N, c_b, _ = _epoch_setup_kernel(
+        planes, xb, sweep, offset, sigma_rows, sigma_rad, weights, R, t
+    )
     X = np.zeros(13)
     for i in range(3):
         for j in range(3):
@@ -272,7 +281,21 @@ def epoch_normal_kernel(planes, xb, sweep, offset, sigma_rad, weights, R, t, H, 
 
 @njit(cache=True, nogil=True)
 def epoch_lm_kernel(
-    planes, xb, sweep, offset, sigma_rad, weights, R0, t0_in, max_iter, xtol_mm, H, M, rw, w_noise
+    planes,
+    xb,
+    sweep,
+    offset,
+    sigma_rows,
+    sigma_rad,
+    weights,
+    R0,
+    t0_in,
+    max_iter,
+    xtol_mm,
+    H,
+    M,
+    rw,
+    w_noise,
 ):
     """Levenberg-Marquardt on ``(dphi, t')`` from ``(R0, t0_in)`` on the 13 x 13 Gram matrix.
 
@@ -280,7 +303,8 @@ def epoch_lm_kernel(
     ----------
     planes : (K, 4) GCS planes, unit normals; xb : (K, 3) BCS points, mm
     sweep : (K, 3); offset : (K,)  -- distance per rad of head angle (module docstring)
-    sigma_rad : (K,) head-angle sd of each row, rad; weights : (K,) >= 0
+    sigma_rows : (K,) head-angle sd of each row, rad, or empty: ``sigma_rad`` for all
+    sigma_rad : float; weights : (K,) >= 0, or empty (all 1)
     R0 : (3, 3); t0_in : (3,) starting pose; max_iter : int; xtol_mm : float
     H, M : (6, 6) outputs; rw : (K,) output (weighted residuals); w_noise : (K,) output
 
@@ -292,7 +316,7 @@ def epoch_lm_kernel(
         ``1 / sigma_k`` only when converged.
     """
     wn, A, N, c_b, t0 = _epoch_setup_kernel(
-        planes, xb, sweep, offset, sigma_rad, weights, R0, t0_in
+        planes, xb, sweep, offset, sigma_rows, sigma_rad, weights, R0, t0_in
     )
     for k in range(len(wn)):
         w_noise[k] = wn[k]

@@ -458,14 +458,6 @@ def initial_pose_from_points(cons: EpochConstraints) -> Pose | None:
 # --------------------------------------------------------------------------- refinement
 
 
-def _row_sigmas(cons, angle_sigma_rad) -> np.ndarray:
-    """Head-angle sd of every row, rad, shape (K,): the rows' own, else the scalar."""
-    own = getattr(cons, "angle_sigma_rad", None)
-    if own is not None:
-        return np.ascontiguousarray(own, dtype=np.float64)
-    return np.full(len(cons), float(angle_sigma_rad))
-
-
 def _row_weights(cons, weights) -> np.ndarray:
     if weights is None:
         return np.ones(len(cons))
@@ -475,15 +467,20 @@ def _row_weights(cons, weights) -> np.ndarray:
     return w
 
 
+_NOT_GIVEN = np.zeros(0)  # an empty row array: the kernels' "same for every row"
+
+
 def _kernel_inputs(cons, angle_sigma_rad, weights):
     c = np.ascontiguousarray
+    own = getattr(cons, "angle_sigma_rad", None)
     return (
         c(cons.planes_gcs, dtype=np.float64),
         c(cons.points_bcs_mm, dtype=np.float64),
         c(cons.sweep_gcs, dtype=np.float64),
         c(cons.sweep_offset_mm, dtype=np.float64),
-        _row_sigmas(cons, angle_sigma_rad),
-        _row_weights(cons, weights),
+        _NOT_GIVEN if own is None else c(own, dtype=np.float64),
+        float(angle_sigma_rad),
+        _NOT_GIVEN if weights is None else _row_weights(cons, weights),
     )
 
 
