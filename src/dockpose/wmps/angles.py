@@ -14,7 +14,8 @@ Three situations the rule does not cover are handled, counted and reported
   ``"no_sync_from_transmitter"`` when that receiver never saw a sync of that
   transmitter at all);
 * a missing sync (``s1 - s0`` within 10 % of a revolution of a whole number
-  ``2 <= n <= MAX_BRIDGED_REVOLUTIONS`` of the group's median sync interval)
+  ``2 <= n <= MAX_BRIDGED_REVOLUTIONS`` of the group's revolution period: the
+  median of its sync intervals within 10 % of the nominal period)
   is bridged by dividing the interval into ``n`` equal revolutions (the speed
   wander is ~0.1 %, so no real interval is mistaken for one); such hits are
   counted in ``n_bridged``.  A hit more than one revolution after the last
@@ -132,6 +133,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
     period_s = np.full(H, np.nan)
     reason = np.full(H, _Code.KEPT, np.int8)
     closed = np.zeros(H, dtype=bool)
+    bridged_all = np.zeros(H, dtype=bool)
     n_bridged = 0
 
     h_keys, h_start = np.unique(h_sorted_key, return_index=True)
@@ -147,7 +149,10 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
             continue
         tx = int(kk % n_tx)
         dS = np.diff(S)
-        ref = float(np.median(dS)) if len(dS) else nominal_period[tx]
+        # one revolution's period: the median of the sync intervals near the nominal one
+        # (with revolutions missing, the median of all intervals may be two revolutions)
+        near = dS[np.abs(dS / nominal_period[tx] - 1.0) < 0.1]
+        ref = float(np.median(near)) if len(near) else nominal_period[tx]
         j = np.searchsorted(S, th_t, side="right") - 1
         before = j < 0
         jj = np.maximum(j, 0)
@@ -171,6 +176,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         phase -= n_skip
         ok = ~before & ~beyond & ~gap
         n_bridged += int(np.count_nonzero(bridged & ok))
+        bridged_all[hs] = bridged
         theta[hs] = np.where(ok, TWO_PI * phase, np.nan)
         sync_s[hs] = s0 + n_skip * period
         period_s[hs] = period
@@ -199,6 +205,7 @@ def hits_from_events(events: EventTable, network: Network) -> AngledHits:
         receiver_ids=events.receiver_ids,
         transmitter_ids=events.transmitter_ids,
         period_closed=closed[keep][order],
+        bridged=bridged_all[keep][order],
         dropped=dropped,
         dropped_event_index=np.sort(h_sorted_rows[~keep]),
         n_bridged=n_bridged,

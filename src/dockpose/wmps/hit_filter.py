@@ -9,6 +9,11 @@ removes, counts and attributes to their receiver-transmitter pair:
     spec's fallback period, off by the revolution-to-revolution speed change
     (tens of arcsec against a 2 arcsec noise).  In the causal path such a hit
     is not yet available anyway.
+``bridged``
+    The revolution was reconstructed across a missing sync (an interval of
+    ``n`` revolutions split into ``n`` equal ones): under the revolution-to-
+    revolution speed wander the angle is off by tens of arcsec, an error the
+    noise model does not have.
 ``period``
     The revolution period differs from the nominal one by more than
     ``max_period_error`` (5 %): the revolution spans a coverage gap that was
@@ -50,6 +55,7 @@ class HitRejection(StrEnum):
     """Why the hit filter removed a plane hit (module docstring)."""
 
     OPEN_REVOLUTION = "open_revolution"
+    BRIDGED = "bridged"
     PERIOD = "period"
     OUT_OF_SERIES = "out_of_series"
 
@@ -226,15 +232,17 @@ def filter_hits(
     M = len(hits.receiver_ids) if n_receivers is None else n_receivers
     N = len(network)
     closed = hits.closed_mask()
-    period_ok = usable_periods(hits, network, settings.max_period_error) | ~closed
-    first = closed & period_ok
+    whole = ~hits.bridged_mask() | ~closed
+    period_ok = usable_periods(hits, network, settings.max_period_error) | ~closed | ~whole
+    first = closed & whole & period_ok
     keep = first.copy()
     if settings.series and first.any():
         idx = np.flatnonzero(first)
         keep[idx] = series_consistent(hits.select(idx), noise, settings)
     removed = {
         HitRejection.OPEN_REVOLUTION: int(np.count_nonzero(~closed)),
-        HitRejection.PERIOD: int(np.count_nonzero(closed & ~period_ok)),
+        HitRejection.BRIDGED: int(np.count_nonzero(closed & ~whole)),
+        HitRejection.PERIOD: int(np.count_nonzero(closed & whole & ~period_ok)),
         HitRejection.OUT_OF_SERIES: int(np.count_nonzero(first & ~keep)),
     }
     pair = hits.receiver_index * N + hits.transmitter_index

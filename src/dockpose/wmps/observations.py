@@ -99,6 +99,10 @@ class Hits:
         spec's fallback (the period before ``s0``, or the nominal speed) was
         used -- those angles carry the revolution-to-revolution speed change
         (tens of arcsec).  None means all closed.
+    bridged : ndarray of bool, shape (H,), or None
+        True where the revolution was reconstructed across a missing sync (the
+        interval split into equal revolutions): under speed wander such an
+        angle is off by tens of arcsec.  None means none bridged.
     """
 
     times_s: np.ndarray
@@ -111,9 +115,16 @@ class Hits:
     receiver_ids: tuple[str, ...]
     transmitter_ids: tuple[str, ...]
     period_closed: np.ndarray | None = None
+    bridged: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.times_s)
+
+    def bridged_mask(self) -> np.ndarray:
+        """``bridged`` as a bool array (all False when not recorded), shape (H,)."""
+        if self.bridged is None:
+            return np.zeros(len(self.times_s), dtype=bool)
+        return np.asarray(self.bridged, dtype=bool)
 
     def closed_mask(self) -> np.ndarray:
         """``period_closed`` as a bool array (all True when not recorded), shape (H,)."""
@@ -133,4 +144,5 @@ class Hits:
             self.receiver_ids,
             self.transmitter_ids,
             None if self.period_closed is None else self.period_closed[mask],
+            None if self.bridged is None else self.bridged[mask],
         )

@@ -71,7 +71,7 @@ from dockpose.wmps.sync import (
 )
 
 #: ``motion``: window lengths tried, as fractions of ``MeasureSettings.window_s``.
-WINDOW_FRACTIONS = (1.0, 0.6, 0.4, 0.25)
+WINDOW_FRACTIONS = (1.0, 0.6, 0.4, 0.25, 0.15, 0.1)
 #: ``motion``: after a shortened window passed, a longer one is tried again every this many nodes.
 WINDOW_REGROW_NODES = 5
 _WINDOW_RETRY = (Status.INCONSISTENT, Status.BAD_FIT, Status.NOT_CONVERGED)

@@ -407,6 +407,7 @@ def constraints_lagrange(
     order: int = 1,
     latency_s: float = np.inf,
     max_span_s: float = 0.25,
+    max_missing_rev: float = 2.0,
 ) -> Constraints:
     """Lagrange re-timing (paper eq. 4.1-4.7): every series' angle at the node time.
 
@@ -428,6 +429,10 @@ def constraints_lagrange(
         Hits up to ``t_node + latency_s`` are eligible; ``inf`` for smoothing.
     max_span_s : float
         A stencil reaching further than this from the node is not used.
+    max_missing_rev : float
+        A stencil spanning more than ``order + max_missing_rev`` revolutions
+        (hits of several revolutions missing) is not used: its interpolation
+        error grows with the square of the span and is not in the noise model.
 
     Returns
     -------
@@ -457,6 +462,8 @@ def constraints_lagrange(
         idx = start[:, None] + np.arange(m)[None, :]
         ts = s.times_s[idx]
         ok &= (nodes - ts[:, 0] <= max_span_s) & (ts[:, -1] - nodes <= max_span_s)
+        period = s.period_s[idx[:, -1]]
+        ok &= ts[:, -1] - ts[:, 0] <= (order + max_missing_rev) * period
         if not ok.any():
             continue
         sel = np.flatnonzero(ok)
