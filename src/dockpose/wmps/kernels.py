@@ -95,11 +95,14 @@ def cholesky_inverse_kernel(L, out):
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _matmul3_kernel(A, B, out):
-    """``out = A @ B`` for 3 x 3 matrices (no BLAS call)."""
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+def _matmul_kernel(A, B, out, n, m, k, b_transposed):
+    """``out[:n, :m] = A[:n, :k] @ B[:k, :m]`` (or ``@ B[:m, :k].T`` when ``b_transposed``)."""
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for q in range(k):
+                s += A[i, q] * (B[j, q] if b_transposed else B[q, j])
+            out[i, j] = s
 
 
 # --------------------------------------------------------------------------- epoch problem
@@ -166,19 +169,13 @@ def _epoch_hessian_kernel(N, R, NX, H, g):
         D[0, c], D[0, 3 + c], D[0, 6 + c] = 0.0, -r2, r1
         D[1, c], D[1, 3 + c], D[1, 6 + c] = r2, 0.0, -r0
         D[2, c], D[2, 3 + c], D[2, 6 + c] = -r1, r0, 0.0
-    ND = np.empty((12, 3))  # N[:12, :9] D^T
-    for m in range(12):
-        for j in range(3):
-            s = 0.0
-            for n in range(9):
-                s += N[m, n] * D[j, n]
-            ND[m, j] = s
+    ND = np.empty((12, 3))
+    _matmul_kernel(N, D, ND, 12, 3, 9, True)  # N[:12, :9] D^T
+    DND = np.empty((3, 3))
+    _matmul_kernel(D, ND, DND, 3, 3, 9, False)  # D N[:9, :9] D^T
     for a in range(3):
         for b in range(3):
-            s = 0.0
-            for m in range(9):
-                s += D[a, m] * ND[m, b]
-            H[a, b] = s
+            H[a, b] = DND[a, b]
         for b in range(3):
             H[a, 3 + b] = ND[9 + b, a]
             H[3 + b, a] = ND[9 + b, a]
@@ -374,7 +371,7 @@ def epoch_lm_kernel(
                 dphi[a] = delta[a]
             step = max(amax_t, amax_r * scale)
             E = matrix_from_rotvec_kernel(dphi)
-            _matmul3_kernel(E, R, R_new)
+            _matmul_kernel(E, R, R_new, 3, 3, 3, False)
             for i in range(3):
                 for j in range(3):
                     X_new[3 * i + j] = R_new[i, j]
@@ -569,7 +566,7 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
             for i in range(3):
                 w3[i] = step[i]
             E = matrix_from_rotvec_kernel(w3)
-            _matmul3_kernel(E, R, R_try)
+            _matmul_kernel(E, R, R_try, 3, 3, 3, False)
             for i in range(3):
                 p_try[i] = p[i] + step[3 + i]
             for i in range(18):
@@ -671,16 +668,6 @@ def epoch_covariance_kernel(H, M, cov):
         for j in range(6):
             Ci[i, j] /= d[i] * d[j]
     tmp = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(6):
-                s += M[i, k] * Ci[k, j]
-            tmp[i, j] = s
-    for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(6):
-                s += tmp[i, k] * M[j, k]
-            cov[i, j] = s
+    _matmul_kernel(M, Ci, tmp, 6, 6, 6, False)
+    _matmul_kernel(tmp, M, cov, 6, 6, 6, True)  # M Ci M^T
     return 1.0 / (n1 * n2)
