@@ -240,7 +240,8 @@ def run_solve(paths, mode, window, sigma_arcsec, out: Path, timeout_s: float, en
     cpu = child_cpu() - c0
     del w0
     if proc.returncode != 0:
-        return None, "error: " + (proc.stderr.strip().splitlines() or ["?"])[-1][:160], cpu
+        last = (proc.stderr.strip().splitlines() or ["?"])[-1].removeprefix("error: ")
+        return None, "refused: " + last.replace(str(out.parent) + os.sep, "")[:160], cpu
     return out, proc.stdout.strip(), cpu
 
 
