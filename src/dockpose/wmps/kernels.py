@@ -213,6 +213,17 @@ def _epoch_origin_kernel(X, t0, R, c_b, t_out):
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _unknowns_at_kernel(R):
+    """``X = [vec R, t' = 0, 1]``: the 13 homogeneous unknowns at rotation ``R``."""
+    X = np.zeros(13)
+    for i in range(3):
+        for j in range(3):
+            X[3 * i + j] = R[i, j]
+    X[12] = 1.0
+    return X
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _matvec13_kernel(N, X, NX):
     cost = 0.0
     for a in range(13):
@@ -264,11 +275,7 @@ def epoch_normal_kernel(
     wn, A, N, c_b, _ = _epoch_setup_kernel(
         planes, xb, sweep, offset, sigma_rows, sigma_rad, weights, R, t
     )
-    X = np.zeros(13)
-    for i in range(3):
-        for j in range(3):
-            X[3 * i + j] = R[i, j]
-    X[12] = 1.0
+    X = _unknowns_at_kernel(R)
     NX = np.empty(13)
     _matvec13_kernel(N, X, NX)
     _epoch_outputs_kernel(A, N, X, NX, R, c_b, H, M, rw)
@@ -330,11 +337,7 @@ def epoch_lm_kernel(
     for i in range(3):
         for j in range(3):
             R[i, j] = R0[i, j]
-    X = np.zeros(13)
-    for i in range(3):
-        for j in range(3):
-            X[3 * i + j] = R[i, j]
-    X[12] = 1.0
+    X = _unknowns_at_kernel(R)
     NX = np.empty(13)
     cost = _matvec13_kernel(N, X, NX)
     X_new = np.empty(13)
