@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dockpose.geometry.series import PoseSeries
 from dockpose.io.poses_csv import write_poses, write_truth
 from tests.conftest import run_cli
 
@@ -21,7 +20,7 @@ def files(tmp_path):
     rows = np.column_stack(
         [100 * times, 50 * times, 3000 + 0 * times, 1 + times, 2 - times, 90 + 3 * times]
     )
-    write_truth(tmp_path / "truth.csv", PoseSeries.from_xyz_euler_deg(times, rows))
+    write_truth(tmp_path / "truth.csv", times, rows)
     est = rows[::2].copy()
     est[:, 1] += 0.5  # +0.5 mm in y
     est[:, 5] -= 0.01  # -0.01 deg in rz
@@ -135,5 +134,10 @@ def test_evaluate_vision_style_files_with_frame_column(tmp_path, capsys):
 def test_evaluate_unwritable_outputs(files, capsys):
     base = ["evaluate", "--truth", str(files / "truth.csv"), "--poses", str(files / "poses.csv")]
     for opt in ("--json", "--errors"):
-        code, _, err = run_cli([*base, opt, str(files / "no_dir" / "x.out")], capsys)
+        # missing folders are created (the rule for every output) ...
+        code, _, err = run_cli([*base, opt, str(files / "new_dir" / "x.out")], capsys)
+        assert code == 0 and (files / "new_dir" / "x.out").is_file(), err
+        # ... but a file in the way of a folder is named, in one line
+        code, _, err = run_cli([*base, opt, str(files / "truth.csv" / "x.out")], capsys)
         assert code == 1 and err.startswith("error:") and "x.out" in err
+        assert len(err.strip().splitlines()) == 1

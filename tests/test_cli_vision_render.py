@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from dockpose.geometry.transforms import pose_error
+from dockpose.geometry.transforms import Pose, pose_error
 from dockpose.io import vision_files as vf
+from dockpose.io.poses_csv import read_truth, write_poses
 from dockpose.vision.calibrate import synthetic_views
 from dockpose.vision.camera import Camera
 from tests.conftest import run_cli
@@ -34,24 +35,26 @@ def test_render_grid_two_frames(tmp_path, capsys):
     for name in ("frames.csv", "truth.csv", "camera.yaml", "active.yaml", "passive.yaml"):
         assert (out / name).is_file()
     frames = vf.read_frames(out / "frames.csv")  # checks the images exist
-    truth = vf.read_truth(out / "truth.csv")
+    truth = read_truth(out / "truth.csv")
     assert list(frames.frames) == [0, 1] == list(truth.frames)
     img, bits = vf.read_image(frames.images[0], return_bits=True)
     assert img.shape == (2048, 2048) and bits == 8
     # commanded = Table 3 group 8 first rows; truth differs by the stated platform error
     np.testing.assert_allclose(frames.P2A_rows[0], [-10, -10, 40, -2, -2, -2])
-    dt, dang = pose_error(truth.P2A[0], frames.P2A[0])
+    dt, dang = pose_error(truth.pose(0), frames.P2A[0])
     assert 0 < dt < 5.0 and 0 < np.rad2deg(dang) < 1.0
     # true pose chain is consistent
     cam = vf.read_camera(out / "camera.yaml")
-    for A2C, P2C, P2A in zip(truth.A2C, truth.P2C, truth.P2A, strict=True):
+    for A2C, P2C, P2A in zip(
+        _poses(truth, "a2c_"), _poses(truth, "p2c_"), truth.poses(), strict=True
+    ):
         np.testing.assert_allclose((A2C.inverse() @ P2C).matrix4(), P2A.matrix4(), atol=1e-9)
     assert cam.width == 2048
 
 
 def test_render_from_poses_file_16bit_no_noise(tmp_path, capsys):
     poses = tmp_path / "cmd.csv"
-    vf.write_poses(poses, [7], [0.5], np.array([[3.0, -2.0, 75.0, 0.5, -0.5, 1.0]]))
+    write_poses(poses, [0.5], np.array([[3.0, -2.0, 75.0, 0.5, -0.5, 1.0]]), "ok", frames=[7])
     cam_path = tmp_path / "cam.yaml"
     cam = Camera.paper_default()
     vf.write_camera(
@@ -81,9 +84,9 @@ def test_render_from_poses_file_16bit_no_noise(tmp_path, capsys):
     )
     assert code == 0, err
     frames = vf.read_frames(out / "frames.csv")
-    truth = vf.read_truth(out / "truth.csv")
+    truth = read_truth(out / "truth.csv")
     assert list(frames.frames) == [7] and frames.times_s[0] == 0.5
-    np.testing.assert_allclose(truth.P2A_rows[0], [3.0, -2.0, 75.0, 0.5, -0.5, 1.0], atol=1e-9)
+    np.testing.assert_allclose(truth.xyz_euler_deg[0], [3.0, -2.0, 75.0, 0.5, -0.5, 1.0], atol=1e-9)
     img, bits = vf.read_image(frames.images[0], return_bits=True)
     assert bits == 16 and img.shape == (1024, 1024)
     assert (out / "camera.yaml").read_bytes() == cam_path.read_bytes()
@@ -169,3 +172,7 @@ def test_calibrate_cli(tmp_path, capsys, rng):
         capsys,
     )
     assert code == 1 and "found in 0 of 1" in err and err.count("\n") == 1
+
+
+def _poses(table, prefix):
+    return [Pose.from_xyz_euler_deg(r) for r in table.columns6(prefix)]

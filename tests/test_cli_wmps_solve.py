@@ -81,7 +81,7 @@ def test_solve_noisy_columns_and_accuracy(sim_dir, tmp_path, capsys, method):
     table = read_poses(out)
     ok = table.ok
     assert ok.sum() >= len(table) - 1
-    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg()[0]
+    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg[0]
     err_ = table.xyz_euler_deg[ok] - truth
     sd = np.column_stack([table.extra[c] for c in header[16:]])[ok]
     assert np.all(np.abs(err_) < 6 * sd)
@@ -108,7 +108,7 @@ def test_solve_default_motion_columns_and_honest_sd(sim_dir, tmp_path, capsys, l
     table = read_poses(out)
     ok = table.ok
     assert ok.sum() >= len(table) - 2
-    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg()[0]
+    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg[0]
     err_ = table.xyz_euler_deg[ok] - truth
     sd = np.column_stack([table.extra[c] for c in header[16:22]])[ok]
     assert np.all(sd > 0) and np.all(np.abs(err_) < 6 * sd)

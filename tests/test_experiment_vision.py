@@ -78,7 +78,7 @@ def test_noise_sweep_grows_with_noise():
 
 def test_cli_limit_3(tmp_path, capsys):
     from dockpose.cli.main import main
-    from dockpose.io.vision_files import read_poses, read_truth
+    from dockpose.io.poses_csv import read_poses, read_truth
 
     out = tmp_path / "exp"
     with pytest.raises(SystemExit) as exc:
@@ -92,7 +92,7 @@ def test_cli_limit_3(tmp_path, capsys):
     poses = read_poses(out / "poses.csv")
     truth = read_truth(out / "truth.csv")
     assert poses.status == ["ok"] * 3 and len(truth.frames) == 3
-    err = poses.xyz_euler_deg - truth.P2A_rows
+    err = poses.xyz_euler_deg - truth.xyz_euler_deg
     assert np.all(np.abs(err[:, :3]) < 0.5)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 3 and summary["measured"] == 3

@@ -10,6 +10,14 @@ from hypothesis import strategies as st
 from dockpose.errors import InputError
 from dockpose.geometry.transforms import Pose
 from dockpose.io import vision_files as vf
+from dockpose.io.poses_csv import (
+    POSE_COLUMNS,
+    pose_columns,
+    read_poses,
+    read_truth,
+    write_poses,
+    write_truth,
+)
 from dockpose.vision.camera import Camera
 from dockpose.vision.mechanism import default_active, default_passive
 
@@ -113,19 +121,19 @@ def test_frames_round_trip(tmp_path, rng):
         vf.write_image(p, np.full((4, 5), i, np.uint8))
         imgs.append(p)
     A, P = _poses(rng, n), _poses(rng, n)
-    times = rng.uniform(0, 10, n)
+    times = np.sort(rng.uniform(0, 10, n))
     vf.write_frames(tmp_path / "frames.csv", list(range(n)), times, imgs, A, P)
     text = (tmp_path / "frames.csv").read_text().splitlines()
     assert text[0] == ",".join(vf.FRAMES_COLUMNS)
     assert text[1].split(",")[2] == "img/f000.png"
     t = vf.read_frames(tmp_path / "frames.csv")
     assert list(t.frames) == list(range(n))
-    np.testing.assert_array_equal(t.times_s, times)
+    np.testing.assert_allclose(t.times_s, times, rtol=0, atol=1e-12)
     assert [p.resolve() for p in imgs] == t.images
     for a, b in zip(t.A2A_home, A, strict=True):
-        np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-12)
+        np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-9)
     for a, b in zip(t.P2A, P, strict=True):
-        np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-12)
+        np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-9)
 
 
 def _frames_text(header=None, row=None):
@@ -157,39 +165,44 @@ def test_frames_bad_input(tmp_path, header, row, where):
 def test_truth_round_trip(tmp_path, rng):
     n = 3
     P2A, A2C, P2C = _poses(rng, n), _poses(rng, n), _poses(rng, n)
-    vf.write_truth(tmp_path / "t.csv", [5, 6, 7], [0.0, 0.1, 0.2], P2A, A2C, P2C)
-    t = vf.read_truth(tmp_path / "t.csv")
+    extra = {**pose_columns(vf.TRUTH_A2C_PREFIX, A2C), **pose_columns(vf.TRUTH_P2C_PREFIX, P2C)}
+    write_truth(tmp_path / "t.csv", [0.0, 0.1, 0.2], P2A, extra=extra, frames=[5, 6, 7])
+    t = read_truth(tmp_path / "t.csv")
     assert list(t.frames) == [5, 6, 7]
-    for got, want in ((t.P2A, P2A), (t.A2C, A2C), (t.P2C, P2C)):
+    got_a = [Pose.from_xyz_euler_deg(r) for r in t.columns6(vf.TRUTH_A2C_PREFIX)]
+    got_p = [Pose.from_xyz_euler_deg(r) for r in t.columns6(vf.TRUTH_P2C_PREFIX)]
+    for got, want in ((t.poses(), P2A), (got_a, A2C), (got_p, P2C)):
         for a, b in zip(got, want, strict=True):
-            np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-12)
-    vf.write_truth(tmp_path / "t2.csv", [1], [0.0], P2A[:1])
-    t2 = vf.read_truth(tmp_path / "t2.csv")
-    assert t2.A2C is None and t2.P2C is None
+            np.testing.assert_allclose(a.matrix4(), b.matrix4(), atol=1e-9)
+    write_truth(tmp_path / "t2.csv", [0.0], P2A[:1], frames=[1])
+    t2 = read_truth(tmp_path / "t2.csv")
+    assert t2.columns6(vf.TRUTH_A2C_PREFIX) is None and t2.columns6(vf.TRUTH_P2C_PREFIX) is None
     (tmp_path / "t3.csv").write_text("frame,time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg\n1,0,0,0,0,0,0\n")
     with pytest.raises(InputError, match="rz_deg"):
-        vf.read_truth(tmp_path / "t3.csv")
+        read_truth(tmp_path / "t3.csv")
 
 
 def test_poses_round_trip_with_unmeasured_rows(tmp_path):
     xyz = np.array([[1.0, 2.0, 3.0, 0.1, 0.2, 0.3], [np.nan] * 6, [4.0, 5, 6, 0, 0, 0]])
     status = ["ok", "too_few_vertices", "ok"]
     extra = {"n_vertices_active": [6, 3, 6], "rms_px": [0.2, np.nan, 0.3]}
-    vf.write_poses(tmp_path / "p.csv", [0, 1, 2], [0.0, 0.5, 1.0], xyz, status, extra)
+    write_poses(tmp_path / "p.csv", [0.0, 0.5, 1.0], xyz, status, extra, frames=[0, 1, 2])
     lines = (tmp_path / "p.csv").read_text().splitlines()
-    assert lines[0] == ",".join(vf.POSES_COLUMNS + ["status", "n_vertices_active", "rms_px"])
-    assert lines[2] == "1,0.5,,,,,,,too_few_vertices,3,"
-    t = vf.read_poses(tmp_path / "p.csv")
-    np.testing.assert_array_equal(t.xyz_euler_deg, xyz)
-    assert t.status == status and list(t.measured) == [True, False, True]
+    assert lines[0] == ",".join(["frame", *POSE_COLUMNS, "status", "n_vertices_active", "rms_px"])
+    assert lines[2] == "1,0.500000000000,,,,,,,too_few_vertices,3,"
+    t = read_poses(tmp_path / "p.csv")
+    np.testing.assert_allclose(t.xyz_euler_deg, xyz, atol=1e-9)
+    assert t.status == status and list(t.ok) == [True, False, True]
     np.testing.assert_array_equal(t.extra["rms_px"], [0.2, np.nan, 0.3])
     assert t.pose(1) is None and t.pose(0) is not None
-    (tmp_path / "bad.csv").write_text("frame,time_s,y_mm,x_mm,z_mm,rx_deg,ry_deg,rz_deg\n")
+    (tmp_path / "bad.csv").write_text(
+        "frame,time_s,y_mm,x_mm,z_mm,rx_deg,ry_deg,rz_deg\n0,0,0,0,0,0,0,0\n"
+    )
     with pytest.raises(InputError, match="bad.csv"):
-        vf.read_poses(tmp_path / "bad.csv")
-    (tmp_path / "half.csv").write_text(",".join(vf.POSES_COLUMNS) + "\n0,0,1,,,,,\n")
+        read_poses(tmp_path / "bad.csv")
+    (tmp_path / "half.csv").write_text(",".join(["frame", *POSE_COLUMNS]) + "\n0,0,1,,,,,\n")
     with pytest.raises(InputError, match="line 2"):
-        vf.read_poses(tmp_path / "half.csv")
+        read_poses(tmp_path / "half.csv")
 
 
 @pytest.mark.parametrize("dtype, scale", [(np.uint8, 255.0), (np.uint16, 65535.0)])
@@ -217,7 +230,7 @@ def test_image_bad_input(tmp_path):
         vf.read_image(tmp_path / "junk.png")
 
 
-_finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
+_finite = st.floats(-1e5, 1e5, allow_nan=False, allow_infinity=False)
 
 
 def test_poses_round_trip_property(tmp_path_factory):
@@ -237,10 +250,11 @@ def test_poses_round_trip_property(tmp_path_factory):
         xyz = np.array([r if ok else [np.nan] * 6 for r, ok in rows], dtype=float)
         t = np.array((times * 2)[:n])
         status = ["ok" if ok else "no_vertices" for _, ok in rows]
-        vf.write_poses(d / "p.csv", list(range(n)), t, xyz, status)
-        back = vf.read_poses(d / "p.csv")
-        np.testing.assert_array_equal(back.xyz_euler_deg, xyz)
-        np.testing.assert_array_equal(back.times_s, t)
+        t = np.sort(t)
+        write_poses(d / "p.csv", t, xyz, status, frames=list(range(n)))
+        back = read_poses(d / "p.csv")
+        np.testing.assert_allclose(back.xyz_euler_deg, xyz, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(back.times_s, t, rtol=0, atol=1e-12)
         assert back.status == status
 
     check()

@@ -13,19 +13,16 @@ from hypothesis import strategies as st
 from dockpose.configs import config_path
 from dockpose.errors import InputError
 from dockpose.geometry.series import PoseSeries
+from dockpose.io.poses_csv import read_poses, read_truth, write_poses, write_truth
 from dockpose.io.tum import read_tum, write_tum
 from dockpose.io.wmps_files import (
     read_body,
     read_events,
     read_network,
     read_network_sigmas,
-    read_poses,
-    read_truth,
     write_body,
     write_events,
     write_network,
-    write_poses,
-    write_truth,
 )
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
@@ -195,13 +192,13 @@ transmitters:
             "rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n    position: [1",
             "rotation: [[1, 0, 0], [0, 1, 0], [0, 0, -1]]\n    position: [1",
             "transmitters[1].rotation",
-            "'T2'.*not a proper rotation",
+            "'T2'.*not a rotation matrix",
         ),
         (
             "rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n    position: [1",
             "rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 1.00001]]\n    position: [1",
             "transmitters[1].rotation",
-            "not a proper rotation",
+            "not a rotation matrix",
         ),
         (
             "planes: [[0.0, -0.866025, 0.5, 0.0], [0.433013, 0.75, 0.5, 0.12]]\n"
@@ -544,11 +541,11 @@ def random_series(rng, n=20):
 
 def test_truth_round_trip(tmp_path, rng):
     series, rows = random_series(rng)
-    write_truth(tmp_path / "t.csv", series)
+    write_truth(tmp_path / "t.csv", series.times_s, series)
     assert (tmp_path / "t.csv").read_text().splitlines()[0] == (
         "time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"
     )
-    back = read_truth(tmp_path / "t.csv")
+    back = read_truth(tmp_path / "t.csv").series()
     np.testing.assert_allclose(back.times_s, series.times_s, rtol=0, atol=0.5e-12)
     np.testing.assert_allclose(back.t_mm, series.t_mm, rtol=0, atol=0.5e-9)
     np.testing.assert_allclose(back.xyz_euler_deg()[:, 3:], rows[:, 3:], rtol=0, atol=1e-9)
@@ -560,14 +557,15 @@ def test_truth_vision_style_frame_column(tmp_path):
         "0,0.0,1,2,3,0,0,0,x\n1,0.1,1,2,4,0,0,1,y\n"
     )
     s = read_truth(write_text(tmp_path / "t.csv", text))
-    np.testing.assert_array_equal(s.t_mm[1], [1, 2, 4])
+    np.testing.assert_array_equal(s.xyz_euler_deg[1, :3], [1, 2, 4])
+    assert list(s.frames) == [0, 1] and list(s.extra["extra"]) == ["x", "y"]
 
 
 @pytest.mark.parametrize(
     ("rows", "line", "match"),
     [
         (["0.0,1,2,3,0,0,0", "0.0,1,2,3,0,0,0"], 3, "strictly increasing"),
-        (["0.0,1,2,3,0,0,0", "0.1,1,,3,0,0,0"], 3, "empty value in column 'y_mm'"),
+        (["0.0,1,2,3,0,0,0", "0.1,1,,3,0,0,0"], 3, "key 'y_mm': empty value"),
         (["0.0,1,2,3,0,0,0", "0.1,1,2,3,0,zero,0"], 3, "ry_deg"),
         (["0.0,1,2,3,0,0,0", "0.1,1,2,3,0,0"], 3, "wrong number of fields"),
     ],
@@ -641,7 +639,7 @@ def test_poses_refuses_nan_in_ok_rows(tmp_path):
 def test_poses_from_other_tool_seven_columns(tmp_path):
     text = "time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\n0.0,1,2,3,0.1,0.2,0.3\n0.05,,,,,,\n"
     p = read_poses(write_text(tmp_path / "p.csv", text))
-    assert p.status == ["ok", "missing"]
+    assert p.status == ["ok", "no_data"]
     assert np.all(np.isnan(p.xyz_euler_deg[1]))
     assert p.extra == {}
 

@@ -223,7 +223,7 @@ def _args(d, out):
 
 def test_cli_measure(files, capsys):
     from dockpose.cli.main import main
-    from dockpose.io.vision_files import read_poses
+    from dockpose.io.poses_csv import read_poses
 
     d, cases = files
     with pytest.raises(SystemExit) as exc:
@@ -232,7 +232,7 @@ def test_cli_measure(files, capsys):
     assert "2/3 frames measured" in capsys.readouterr().out
     table = read_poses(d / "poses.csv")
     assert table.status == ["ok", "ok", "too_few_vertices_active"]
-    assert table.measured.tolist() == [True, True, False]
+    assert table.ok.tolist() == [True, True, False]
     for i in range(2):
         assert_pose_close(table.pose(i), cases[i][1], atol_mm=0.3, atol_deg=0.05)
     assert table.extra["n_vertices_passive"].tolist()[:2] == [6, 6]

@@ -336,7 +336,8 @@ def test_file_round_trip_keeps_angles_exact(field, tmp_path):
 
 @pytest.mark.parametrize("fmt", ["csv", "parquet"])
 def test_cli_writes_all_four_files(tmp_path, capsys, fmt):
-    from dockpose.io.wmps_files import read_events, read_truth
+    from dockpose.io.poses_csv import read_truth
+    from dockpose.io.wmps_files import read_events
 
     out = tmp_path / "sim"
     code, stdout, err = run_cli(
@@ -368,10 +369,12 @@ def test_cli_writes_all_four_files(tmp_path, capsys, fmt):
 
 
 def test_cli_path_input_and_no_noise(tmp_path, capsys):
-    from dockpose.io.wmps_files import read_events, write_truth
+    from dockpose.io.poses_csv import write_truth
+    from dockpose.io.wmps_files import read_events
 
     traj = moving_agv()
-    write_truth(tmp_path / "path.csv", traj.pose_series(np.linspace(0.0, 1.0, 101)))
+    series = traj.pose_series(np.linspace(0.0, 1.0, 101))
+    write_truth(tmp_path / "path.csv", series.times_s, series)
     out = tmp_path / "sim"
     code, _, err = run_cli(
         [
@@ -416,9 +419,10 @@ def test_cli_bad_input_one_line_exit_1(tmp_path, capsys, args, needle):
 
 
 def test_cli_path_too_short(tmp_path, capsys):
-    from dockpose.io.wmps_files import write_truth
+    from dockpose.io.poses_csv import write_truth
 
-    write_truth(tmp_path / "p.csv", static_agv().pose_series([0.0, 0.5, 1.0]))
+    series = static_agv().pose_series([0.0, 0.5, 1.0])
+    write_truth(tmp_path / "p.csv", series.times_s, series)
     code, _, err = run_cli(
         [
             "wmps",
@@ -480,7 +484,8 @@ def test_crossings_complete_against_brute_force():
 
 
 def test_cli_truth_at_events(tmp_path, capsys):
-    from dockpose.io.wmps_files import read_events, read_truth
+    from dockpose.io.poses_csv import read_truth
+    from dockpose.io.wmps_files import read_events
 
     out = tmp_path / "sim"
     code, _, err = run_cli(

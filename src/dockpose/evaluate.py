@@ -136,6 +136,40 @@ def wrap_deg(angle_deg) -> np.ndarray:
     return np.mod(a + 180.0, 360.0) - 180.0
 
 
+def truth_at(times_s, ok, truth: PoseSeries) -> tuple[np.ndarray, PoseSeries | None, np.ndarray]:
+    """The truth at the times of the measured poses that it spans: the pairs evaluated.
+
+    Parameters
+    ----------
+    times_s : array_like, shape (N,)
+        Time of each measured pose, s.
+    ok : array_like of bool, shape (N,)
+        Rows that hold a measured pose.
+    truth : PoseSeries
+        Reference poses.
+
+    Returns
+    -------
+    index : ndarray of int, shape (K,)
+        Rows paired with the truth: ``ok`` and inside the truth's time span
+        (with a tolerance of :data:`TIME_TOL_S`).
+    ref : PoseSeries or None
+        The truth at each distinct paired time (clipped to the span); None if K = 0.
+    inverse : ndarray of int, shape (K,)
+        Position in ``ref`` of each paired row.
+    """
+    times = np.asarray(times_s, dtype=float).reshape(-1)
+    ok = np.asarray(ok, dtype=bool).reshape(-1)
+    lo, hi = truth.times_s[0], truth.times_s[-1]
+    inside = (times >= lo - TIME_TOL_S) & (times <= hi + TIME_TOL_S)
+    idx = np.flatnonzero(ok & inside)
+    if not len(idx):
+        return idx, None, np.zeros(0, dtype=int)
+    # PoseSeries wants strictly increasing times: interpolate each distinct time once
+    t_unique, inverse = np.unique(np.clip(times[idx], lo, hi), return_inverse=True)
+    return idx, truth.interpolate(t_unique), inverse
+
+
 def pose_errors(times_s, xyz_euler_deg, ok, truth: PoseSeries) -> PoseErrors:
     """Errors of measured poses against the truth interpolated at their times.
 
@@ -163,14 +197,10 @@ def pose_errors(times_s, xyz_euler_deg, ok, truth: PoseSeries) -> PoseErrors:
         raise ValueError("times_s, xyz_euler_deg and ok differ in length")
     if np.any(ok & ~np.all(np.isfinite(rows), axis=1)):
         raise ValueError("a row marked ok has a non-finite pose")
+    idx, ref, inverse = truth_at(times, ok, truth)
     lo, hi = truth.times_s[0], truth.times_s[-1]
     inside = (times >= lo - TIME_TOL_S) & (times <= hi + TIME_TOL_S)
-    use = ok & inside
-    idx = np.flatnonzero(use)
-    if len(idx):
-        # PoseSeries wants strictly increasing times: interpolate each distinct time once
-        t_unique, inverse = np.unique(np.clip(times[idx], lo, hi), return_inverse=True)
-        ref = truth.interpolate(t_unique)
+    if ref is not None:
         d_xyz = rows[idx, :3] - ref.t_mm[inverse]
         ref_euler_deg = np.rad2deg(euler_zyx_from_R(ref.R)).reshape(-1, 3)[inverse]
         d_ang = wrap_deg(rows[idx, 3:] - ref_euler_deg)

@@ -64,9 +64,10 @@ def evaluate(
     evaluated, unsolved, or outside the truth's time span.
     """
     from dockpose.evaluate import evaluate_poses, format_summary
+    from dockpose.io.common import writing
     from dockpose.io.poses_csv import read_poses, read_truth, write_pose_errors
 
-    truth = read_truth(truth_path)
+    truth = read_truth(truth_path).series()
     poses = read_poses(poses_path)
     errors, summary = evaluate_poses(poses.times_s, poses.xyz_euler_deg, poses.ok, truth)
     if summary.n_evaluated == 0:
@@ -83,10 +84,8 @@ def evaluate(
         out = _json_safe(summary.to_dict())
         out["truth"] = str(truth_path)
         out["poses"] = str(poses_path)
-        try:
-            json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror}", source=str(json_path)) from None
+        with writing(json_path) as path:
+            path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
         click.echo(f"summary written to {json_path}")
     if errors_path is not None:
         write_pose_errors(errors_path, errors.times_s, errors.d_xyz_mm, errors.d_rxryrz_deg)

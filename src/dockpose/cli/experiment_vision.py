@@ -84,7 +84,7 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
         noise_sweep,
         run_vision_experiment,
     )
-    from dockpose.io.vision_files import write_poses, write_truth
+    from dockpose.io.poses_csv import write_poses, write_truth
     from dockpose.plots.vision_figures import fig11_errors, noise_sweep_figure
     from dockpose.vision.measure import measurement_columns
 
@@ -100,10 +100,10 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
     out_dir.mkdir(parents=True, exist_ok=True)
     ids = [f.frame for f in res.frames]
     times = [0.0 + i / PAPER_RATE_HZ for i in range(len(ids))]
-    write_truth(out_dir / "truth.csv", ids, times, [f.P2A_true for f in res.frames])
+    write_truth(out_dir / "truth.csv", times, [f.P2A_true for f in res.frames], frames=ids)
     poses, status, extra = measurement_columns(res.measurements)
     extra = {"group": [f.group for f in res.frames], **extra}
-    write_poses(out_dir / "poses.csv", ids, times, poses, status=status, extra=extra)
+    write_poses(out_dir / "poses.csv", times, poses, status, extra=extra, frames=ids)
     table = res.group_table()
     ranges = [PAPER_RANGES[a] for a in AXES]
     fig11_errors(

@@ -12,12 +12,12 @@ _PATH = click.Path(dir_okay=False, path_type=Path)
 
 def run_measure(camera_path, active_path, passive_path, frames_path, out_path, params, progress):
     """Read the files, measure every frame, write the poses file; returns the results."""
+    from dockpose.io.poses_csv import write_poses
     from dockpose.io.vision_files import (
         read_camera,
         read_frames,
         read_image,
         read_mechanism,
-        write_poses,
     )
     from dockpose.vision.measure import FrameInput, measure_frames, measurement_columns
 
@@ -67,11 +67,11 @@ def run_measure(camera_path, active_path, passive_path, frames_path, out_path, p
     poses, status, extra = measurement_columns(meas)
     write_poses(
         out_path,
-        [fr.frame for fr in frames],
         [fr.time_s for fr in frames],
         poses,
-        status=status,
+        status,
         extra=extra,
+        frames=[fr.frame for fr in frames],
     )
     return meas
 

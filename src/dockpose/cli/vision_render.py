@@ -123,6 +123,7 @@ def render(
     from dockpose.configs import config_path
     from dockpose.geometry.transforms import Pose
     from dockpose.io import vision_files as vf
+    from dockpose.io.poses_csv import pose_columns, read_poses, write_truth
     from dockpose.vision.grid import A2A_home_from_P2A, table3_rows
     from dockpose.vision.render import RenderParams, render_frame, scene_poses
 
@@ -145,13 +146,12 @@ def render(
         cmd = np.array([r for _, r in rows]).reshape(-1, 6)
         group_of = [g for g, _ in rows]
     else:
-        table = vf.read_poses(poses_path)
-        bad = np.nonzero(~table.measured)[0]
+        table = read_poses(poses_path)
+        ids = table.frames if table.frames is not None else np.arange(len(table))
+        bad = np.nonzero(~table.ok)[0]
         if len(bad):
-            raise InputError(
-                f"frame {table.frames[bad[0]]} has no pose", source=str(poses_path), key="x_mm"
-            )
-        frame_ids = [int(f) for f in table.frames]
+            raise InputError(f"frame {ids[bad[0]]} has no pose", source=str(poses_path), key="x_mm")
+        frame_ids = [int(f) for f in ids]
         times = [float(t) for t in table.times_s]
         cmd = table.xyz_euler_deg
         group_of = [0] * len(frame_ids)
@@ -201,7 +201,16 @@ def render(
             a2c_true.append(A2C)
             p2c_true.append(P2C)
     vf.write_frames(out / "frames.csv", frame_ids, times, images, a_cmd, p_cmd)
-    vf.write_truth(out / "truth.csv", frame_ids, times, p_true, a2c_true, p2c_true)
+    write_truth(
+        out / "truth.csv",
+        times,
+        p_true,
+        extra={
+            **pose_columns(vf.TRUTH_A2C_PREFIX, a2c_true),
+            **pose_columns(vf.TRUTH_P2C_PREFIX, p2c_true),
+        },
+        frames=frame_ids,
+    )
     # byte copies of the inputs (comments kept), unless they already are the outputs
     for src, name in (
         (camera_path, "camera.yaml"),

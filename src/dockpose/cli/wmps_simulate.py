@@ -144,13 +144,8 @@ def simulate(
     Writes DIR/events.csv (or .parquet), DIR/truth.csv, DIR/network.yaml and
     DIR/body.yaml, and prints a one-line summary.
     """
-    from dockpose.io.wmps_files import (
-        read_body,
-        read_network,
-        read_truth,
-        write_events,
-        write_truth,
-    )
+    from dockpose.io.poses_csv import read_truth, write_truth
+    from dockpose.io.wmps_files import read_body, read_network, write_events
     from dockpose.wmps.noise import NoiseModel
     from dockpose.wmps.simulate import simulate_events
     from dockpose.wmps.trajectory import SeriesTrajectory, StaticTrajectory
@@ -165,7 +160,7 @@ def simulate(
         trajectory = StaticTrajectory(parse_pose(pose_text))
         t0 = 0.0 if start is None else start
     else:
-        series = read_truth(path_file)
+        series = read_truth(path_file).series()
         trajectory = SeriesTrajectory(series)
         t0 = float(series.times_s[0]) if start is None else start
     t1 = t0 + duration
@@ -201,7 +196,7 @@ def simulate(
     out.mkdir(parents=True, exist_ok=True)
     events_path = out / f"events.{fmt}"
     write_events(events_path, result.events)
-    write_truth(out / "truth.csv", result.truth)
+    write_truth(out / "truth.csv", result.truth.times_s, result.truth)
     for src, name in ((net_src, "network.yaml"), (body_src, "body.yaml")):
         dst = out / name
         if not (dst.exists() and dst.resolve() == Path(src).resolve()):

@@ -1,8 +1,7 @@
-"""wMPS files (spec ``wmps-data.md``): network and body YAML, events CSV/Parquet.
+"""wMPS files (the wMPS data spec; see docs/formats.md): network and body YAML, events.
 
-The truth and poses CSV files (shared by both specs) live in
-:mod:`dockpose.io.poses_csv` and are re-exported here, so a wMPS tool needs only
-``from dockpose.io.wmps_files import ...``.
+The truth and poses CSV files are shared by both chains and live in
+:mod:`dockpose.io.poses_csv`.
 
 Every reader checks its input completely and raises a one-line
 :class:`dockpose.errors.InputError` naming the file and the line (CSV, header is
@@ -22,18 +21,21 @@ import numpy as np
 
 from dockpose.errors import InputError
 from dockpose.io.common import (
+    MAX_ABS_MM,
+    MAX_ABS_TIME_S,
     as_float,
     as_float_array,
     as_id,
+    as_rotation,
     dump_yaml,
     get_key,
     load_yaml,
     load_yaml_with_lines,
     require_list,
     require_mapping,
+    short_text,
     with_line,
 )
-from dockpose.io.poses_csv import PosesTable, read_poses, read_truth, write_poses, write_truth
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
 from dockpose.wmps.observations import KIND_NAMES, EventTable
@@ -41,23 +43,17 @@ from dockpose.wmps.transmitter import CoverageModel, Transmitter
 
 __all__ = [
     "EVENT_COLUMNS",
-    "PosesTable",
     "ReadReport",
     "read_body",
     "read_events",
     "read_network",
     "read_network_sigmas",
-    "read_poses",
-    "read_truth",
     "write_body",
     "write_events",
     "write_network",
-    "write_poses",
-    "write_truth",
 ]
 
 EVENT_COLUMNS = ("time_s", "receiver", "transmitter", "kind")
-ROTATION_TOL = 1e-6
 # coverage keys in the file (degrees, mm) -> CoverageModel fields (radians, mm)
 _COVERAGE_DEG = {
     "cone_half_angle_deg": "cone_half_angle_rad",
@@ -122,20 +118,16 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
                 source=source,
                 key=f"{prefix}.planes[{i}]",
             )
-    R = as_float_array(
-        get_key(raw, "rotation", source, prefix, who), (3, 3), source, f"{prefix}.rotation", who
+    R = as_rotation(
+        get_key(raw, "rotation", source, prefix, who), source, f"{prefix}.rotation", who
     )
-    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    det = float(np.linalg.det(R))
-    if ortho > ROTATION_TOL or abs(det - 1.0) > ROTATION_TOL:
-        raise InputError(
-            f"{who}: rotation is not a proper rotation (max |R^T R - I| = {ortho:.3g}, "
-            f"det = {det:.9g}; tolerance {ROTATION_TOL:g})",
-            source=source,
-            key=f"{prefix}.rotation",
-        )
     p = as_float_array(
-        get_key(raw, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+        get_key(raw, "position", source, prefix, who),
+        (3,),
+        source,
+        f"{prefix}.position",
+        who,
+        max_abs=MAX_ABS_MM,
     )
     kind = raw.get("kind")
     if kind is not None and kind not in ("roof", "floor"):
@@ -164,7 +156,8 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
 def read_network(path) -> Network:
     """Read a network file (YAML, spec "network file").
 
-    Plane normals are normalised on read; rotations must be proper within 1e-6;
+    Plane normals are normalised on read; rotations follow the one rule of
+    :func:`dockpose.io.common.as_rotation`; positions are within a lab's range;
     ``kind`` (roof|floor) and ``coverage`` are optional; unknown keys (e.g. the
     ``sigma`` block of :func:`write_network`) are ignored.
 
@@ -332,7 +325,12 @@ def _body_from_doc(doc, source: str) -> Body:
             )
         seen[rid] = k
         p = as_float_array(
-            get_key(entry, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+            get_key(entry, "position", source, prefix, who),
+            (3,),
+            source,
+            f"{prefix}.position",
+            who,
+            max_abs=MAX_ABS_MM,
         )
         s = entry.get("sigma")
         if s is not None:
@@ -448,7 +446,7 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
     if pa.types.is_floating(column.type) or pa.types.is_integer(column.type):
         t = pc.cast(column, pa.float64()).fill_null(np.nan).to_numpy()
         t = np.asarray(t, dtype=np.float64)
-        return t, ~np.isfinite(t)
+        return t, ~(np.abs(t) <= MAX_ABS_TIME_S)
     column = pc.utf8_trim_whitespace(column)
     try:
         t = pc.cast(column, pa.float64())
@@ -462,7 +460,7 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError):  # e.g. out of range
             t = pa.array([_to_float(v) for v in column.to_pylist()], type=pa.float64())
     t = np.asarray(t.fill_null(np.nan).to_numpy(), dtype=np.float64)
-    return t, ~np.isfinite(t)
+    return t, ~(np.abs(t) <= MAX_ABS_TIME_S)
 
 
 def _longest_in_order(values: list[float]) -> list[int]:
@@ -563,19 +561,28 @@ def _read_events_table(path: Path, source: str):
         head = fh.read(65536)
     if not head.strip():
         raise InputError("empty events file (no header)", source=source, line=1)
-    first = head.splitlines()[0].decode("utf-8", errors="replace").lstrip("\ufeff")
-    names = [c.strip().strip('"') for c in first.split(",")]
+    try:
+        first = head.splitlines()[0].decode("utf-8").lstrip("\ufeff")
+    except UnicodeDecodeError:
+        raise InputError(
+            "not a UTF-8 text file (bad bytes in the header)", source, line=1
+        ) from None
+    raw_names = first.split(",")
+    names = [c.strip().strip('"') for c in raw_names]
     missing = [c for c in EVENT_COLUMNS if c not in names]
     if missing:
         raise InputError(
-            f"missing column '{missing[0]}' in header {first.strip()!r}",
+            f"missing column '{missing[0]}' in header {short_text(first.strip(), 80)}",
             source=source,
             line=1,
             key=missing[0],
         )
-    column_types = {c: pa.string() for c in names}
+    # the parser keys columns by their raw header text (spaces, quotes kept)
+    raw_of = {n: r.strip("\r\n").lstrip("\ufeff") for n, r in zip(names, raw_names, strict=True)}
+    raw_of = {n: (r[1:-1] if len(r) > 1 and r[0] == r[-1] == '"' else r) for n, r in raw_of.items()}
+    column_types = {raw_of[c]: pa.string() for c in names}
     for c in EVENT_COLUMNS[1:]:
-        column_types[c] = pa.dictionary(pa.int32(), pa.string())
+        column_types[raw_of[c]] = pa.dictionary(pa.int32(), pa.string())
 
     def parse(use_threads: bool):
         # rows the parser drops: (line, message); message None for whitespace-only lines
@@ -600,7 +607,7 @@ def _read_events_table(path: Path, source: str):
             ),
             convert_options=pcsv.ConvertOptions(
                 column_types=column_types,
-                include_columns=list(EVENT_COLUMNS),
+                include_columns=[raw_of[c] for c in EVENT_COLUMNS],
                 strings_can_be_null=False,
                 quoted_strings_can_be_null=False,
             ),
@@ -611,8 +618,12 @@ def _read_events_table(path: Path, source: str):
         table, dropped = parse(use_threads=True)
         if dropped:  # line numbers are only known without threads: parse again
             table, dropped = parse(use_threads=False)
-    except pa.ArrowInvalid as exc:
-        raise InputError(f"cannot parse CSV: {exc}", source=source) from None
+    except (pa.ArrowInvalid, pa.ArrowKeyError, UnicodeDecodeError) as exc:
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(
+            f"cannot parse CSV: {short_text(first_line, 120)}", source=source
+        ) from None
+    table = table.rename_columns(list(EVENT_COLUMNS))
     return table, dropped, names
 
 
@@ -725,7 +736,9 @@ def read_events(
         code = reasons[row]
         if code == 1:
             raw = table.column("time_s").slice(row, 1).to_pylist()[0]
-            return f"time_s is not a finite number: {raw!r}"
+            return (
+                f"time_s is not a finite number within {MAX_ABS_TIME_S:g} s: {short_text(raw, 40)}"
+            )
         if code == 2:
             raw = table.column("receiver").slice(row, 1).to_pylist()[0]
             return f"unknown receiver id {raw!r} (not in the body file)"
