@@ -2,7 +2,8 @@
 
 Sub-commands live in their own modules and are imported lazily
 (:mod:`dockpose.cli.lazy`).  Known failures
-(:class:`dockpose.errors.DockposeError`) print one line on stderr and exit 1.
+(:class:`dockpose.errors.DockposeError`) print one line on stderr and exit 1;
+so does an ``OSError`` that a writer did not already name (a safety net).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ COMMANDS = {
     "body": (_C + "calibrate", "body", "Body-frame construction from tracker data."),
     "network": (_C + "calibrate", "network", "Network calibration with a scale bar."),
     "evaluate": (_C + "evaluate", "evaluate", "Compare measured poses with truth."),
+    "export": (_C + "export", "export", "Poses and truth in other tools' formats (TUM for evo)."),
 }
 
 
@@ -48,6 +50,13 @@ def main(argv=None):
     except DockposeError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(1)
+    except OSError as exc:  # the environment, not the data: a file that vanished, a full disk
+        where = f"{exc.filename}: " if exc.filename else ""
+        click.echo(f"error: {where}{exc.strerror or exc}", err=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        click.echo("interrupted", err=True)
+        sys.exit(130)
     sys.exit(0)
 
 

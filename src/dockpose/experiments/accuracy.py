@@ -148,13 +148,14 @@ def measure_run(
     reference: ReferenceInstrument | None = None,
     margin_s: float = 0.5,
     stamped_none: bool = False,
+    progress=None,
 ) -> tuple[dict[str, ModeResult], PoseSeries, PoseSeries | None]:
     """Simulate raw events on ``[t_start, t_end]`` and measure them in every mode.
 
     Nodes run from ``t_start + margin`` to ``t_end - margin`` (every window fits).
     With ``stamped_none`` the ``none`` poses are also evaluated at the mean time
     of the hits they were made from (label ``none-stamped``): an unsynchronised
-    system's natural time stamp.
+    system's natural time stamp.  ``progress(1)`` is called after each mode.
 
     Returns
     -------
@@ -176,6 +177,8 @@ def measure_run(
         e_t, s_t = evaluate_poses(nodes, rows, ok, truth)
         e_r, s_r = evaluate_poses(nodes, rows, ok, ref) if ref is not None else (None, None)
         out[label] = ModeResult(label, st, series, e_t, s_t, e_r, s_r, secs)
+        if progress is not None:
+            progress(1)
         if label == "none" and stamped_none:
             # the same unsynchronised poses, stamped at the mean time of their hits
             ok2 = ok & np.isfinite(series.mean_source_time_s)
@@ -228,12 +231,14 @@ def speed_sweep(
     n_segments: int = 4,
     segment_s: float = 2.5,
     noise: NoiseModel | None = None,
+    progress=None,
 ) -> SweepResult:
     """Dynamic error against speed on ``n_segments`` places spread along the path.
 
     Segment ``j`` starts where the AGV is at arc length ``j L / n_segments``
     (``L`` the loop length), whatever the speed, so every speed is measured at
     the same places; the static value parks the AGV at those same places.
+    ``progress(1)`` is called after each mode of each segment.
     """
     labels = list(settings)
     speeds = np.asarray(speeds_mm_s, dtype=float)
@@ -248,7 +253,15 @@ def speed_sweep(
         for j in range(n_segments):
             t0 = j * L / n_segments / v
             res, _, _ = measure_run(
-                network, body, traj, t0, t0 + segment_s + 1.0, settings, rng, noise=noise
+                network,
+                body,
+                traj,
+                t0,
+                t0 + segment_s + 1.0,
+                settings,
+                rng,
+                noise=noise,
+                progress=progress,
             )
             for lab in labels:
                 errs[lab].append(res[lab].errors_truth)
@@ -264,7 +277,15 @@ def speed_sweep(
         R, t = traj.pose_at([t_at])
         parked = StaticTrajectory(Pose(R[0], t[0]))
         res, _, _ = measure_run(
-            network, body, parked, 0.0, segment_s + 1.0, settings, rng, noise=noise
+            network,
+            body,
+            parked,
+            0.0,
+            segment_s + 1.0,
+            settings,
+            rng,
+            noise=noise,
+            progress=progress,
         )
         for lab in labels:
             errs[lab].append(res[lab].errors_truth)
@@ -297,6 +318,7 @@ def run_accuracy(
     network: Network | None = None,
     body: Body | None = None,
     settings: dict[str, SyncSettings] | None = None,
+    progress=None,
 ) -> AccuracyResult:
     """Run experiment 1 (and its speed sweep) and return the measurements.
 
@@ -310,6 +332,9 @@ def run_accuracy(
         AGV speed of the main run (paper: 200 mm/s).
     sweep_speeds_mm_s : sequence of float or None
         Speeds of the sweep (None or empty: no sweep).
+    progress : callable, optional
+        ``progress(n)`` after each measured mode of each run; the total is
+        :func:`accuracy_work` of the same arguments.
     """
     t_begin = time.perf_counter()
     network = network or read_network(config_path("wmps/accuracy_8x8_network.yaml"))
@@ -327,22 +352,50 @@ def run_accuracy(
         rng,
         reference=ReferenceInstrument(),
         stamped_none=True,
+        progress=progress,
     )
     sweep = None
     if sweep_speeds_mm_s is not None and len(sweep_speeds_mm_s):
         sweep_settings = {k: v for k, v in settings.items() if "causal" not in k}
         sweep = speed_sweep(
-            network, body, sweep_speeds_mm_s, sweep_settings, seed, segment_s=sweep_segment_s
+            network,
+            body,
+            sweep_speeds_mm_s,
+            sweep_settings,
+            seed,
+            segment_s=sweep_segment_s,
+            progress=progress,
         )
     return AccuracyResult(
         speed_mm_s, duration_s, seed, modes, truth, ref, sweep, time.perf_counter() - t_begin
     )
 
 
-def format_accuracy(result: AccuracyResult) -> str:
-    """Plain-text report: Table 2 per mode, RMSEs side by side with the paper, sweep."""
+def accuracy_work(sweep_speeds_mm_s=None, settings: dict[str, SyncSettings] | None = None) -> int:
+    """Units of work of :func:`run_accuracy` (mode measurements), for a progress bar."""
+    settings = settings or mode_settings()
+    n = len(settings)
+    if sweep_speeds_mm_s is not None and len(sweep_speeds_mm_s):
+        n_sweep = sum("causal" not in k for k in settings)
+        n += n_sweep * 4 * (len(sweep_speeds_mm_s) + 1)
+    return n
+
+
+def _label_chunks(labels, fixed: int, per: int, width: int) -> list[list[str]]:
+    """Mode labels in groups whose table (``fixed`` + ``per`` columns each) fits ``width``."""
+    k = max(1, (width - fixed) // per)
+    return [labels[i : i + k] for i in range(0, len(labels), k)] or [[]]
+
+
+def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
+    """Plain-text report: Table 2 per mode, RMSEs side by side with the paper, sweep.
+
+    Tables are split into groups of modes that fit ``width`` columns (None: one
+    wide table each).
+    """
     L = []
     m = result.modes
+    wide = width is None
     L.append(
         f"Paper 000 5.1 accuracy experiment: AGV at {result.speed_mm_s / 1000:.2f} m/s, "
         f"{result.duration_s:.0f} s, 20 Hz, seed {result.seed} "
@@ -360,39 +413,41 @@ def format_accuracy(result: AccuracyResult) -> str:
         )
     L.append("")
     L.append("Table 2 (max / min / mean of estimate - reference instrument; paper: vs T-mac)")
-    hdr = f"{'':<23}{'paper without':>24}{'paper with':>24}"
     labels = list(m)
-    for lab in labels:
-        hdr += f"{lab:>27}"
-    L.append(hdr)
-    for ax in AXES:
-        row = f"{AXIS_LABELS[ax]:<23}"
-        for key in ("without", "with"):
-            a = PAPER_TABLE2[key][ax]
-            row += f"{a[0]:>8.4f}{a[1]:>8.4f}{a[2]:>8.4f}"
-        for lab in labels:
-            s = m[lab].summary_ref.axis(ax)
-            row += f"   {s.max:>8.4f}{s.min:>8.4f}{s.mean:>8.4f}"
-        L.append(row)
+    for chunk in [labels] if wide else _label_chunks(labels, 71, 27, width):
+        hdr = f"{'':<23}{'paper without':>24}{'paper with':>24}"
+        for lab in chunk:
+            hdr += f"{lab:>27}"
+        L.append(hdr)
+        for ax in AXES:
+            row = f"{AXIS_LABELS[ax]:<23}"
+            for key in ("without", "with"):
+                a = PAPER_TABLE2[key][ax]
+                row += f"{a[0]:>8.4f}{a[1]:>8.4f}{a[2]:>8.4f}"
+            for lab in chunk:
+                s = m[lab].summary_ref.axis(ax)
+                row += f"   {s.max:>8.4f}{s.min:>8.4f}{s.mean:>8.4f}"
+            L.append(row)
     L.append("")
     L.append("RMSE per axis: T = against the true pose, R = against the reference instrument")
-    hdr = f"{'':<23}{'paper w/o':>10}{'paper with':>11}"
-    for lab in labels:
-        hdr += f"{lab + ' T':>19}{'R':>9}"
-    L.append(hdr)
-    for ax in AXES:
-        row = f"{AXIS_LABELS[ax]:<23}{PAPER_RMSE['without'][ax]:>10.3f}"
-        row += f"{PAPER_RMSE['with'][ax]:>11.3f}"
-        for lab in labels:
-            row += f"{m[lab].summary_truth.axis(ax).rmse:>19.4f}"
-            row += f"{m[lab].summary_ref.axis(ax).rmse:>9.4f}"
+    for chunk in [labels] if wide else _label_chunks(labels, 44, 28, width):
+        hdr = f"{'':<23}{'paper w/o':>10}{'paper with':>11}"
+        for lab in chunk:
+            hdr += f"{lab + ' T':>19}{'R':>9}"
+        L.append(hdr)
+        for ax in AXES:
+            row = f"{AXIS_LABELS[ax]:<23}{PAPER_RMSE['without'][ax]:>10.3f}"
+            row += f"{PAPER_RMSE['with'][ax]:>11.3f}"
+            for lab in chunk:
+                row += f"{m[lab].summary_truth.axis(ax).rmse:>19.4f}"
+                row += f"{m[lab].summary_ref.axis(ax).rmse:>9.4f}"
+            L.append(row)
+        row = f"{'Total position (mm)':<23}{PAPER_TOTAL_MM['without']:>10.3f}"
+        row += f"{PAPER_TOTAL_MM['with']:>11.3f}"
+        for lab in chunk:
+            row += f"{m[lab].summary_truth.position_rmse_mm:>19.4f}"
+            row += f"{m[lab].summary_ref.position_rmse_mm:>9.4f}"
         L.append(row)
-    row = f"{'Total position (mm)':<23}{PAPER_TOTAL_MM['without']:>10.3f}"
-    row += f"{PAPER_TOTAL_MM['with']:>11.3f}"
-    for lab in labels:
-        row += f"{m[lab].summary_truth.position_rmse_mm:>19.4f}"
-        row += f"{m[lab].summary_ref.position_rmse_mm:>9.4f}"
-    L.append(row)
     sw = result.sweep
     if sw is not None:
         L.append("")
@@ -400,20 +455,23 @@ def format_accuracy(result: AccuracyResult) -> str:
             "Speed sweep: total position RMSE (mm) / orientation RMSE (deg) against truth, "
             "4 segments along the path"
         )
-        hdr = f"{'speed m/s':<12}"
-        for lab in sw.labels:
-            hdr += f"{lab:>22}"
-        L.append(hdr)
-        row = f"{'static':<12}"
-        for k in range(len(sw.labels)):
-            sp, so = sw.static_position_rmse_mm[k], sw.static_orientation_rmse_deg[k]
-            row += f"{sp:>13.4f} {so:>8.5f}"
-        L.append(row)
-        for i, v in enumerate(sw.speeds_mm_s):
-            row = f"{v / 1000:<12.2f}"
-            for k in range(len(sw.labels)):
-                row += f"{sw.position_rmse_mm[i, k]:>13.4f} {sw.orientation_rmse_deg[i, k]:>8.5f}"
+        for chunk in [sw.labels] if wide else _label_chunks(sw.labels, 12, 22, width):
+            hdr = f"{'speed m/s':<12}"
+            for lab in chunk:
+                hdr += f"{lab:>22}"
+            L.append(hdr)
+            ks = [sw.labels.index(lab) for lab in chunk]
+            row = f"{'static':<12}"
+            for k in ks:
+                sp, so = sw.static_position_rmse_mm[k], sw.static_orientation_rmse_deg[k]
+                row += f"{sp:>13.4f} {so:>8.5f}"
             L.append(row)
+            for i, v in enumerate(sw.speeds_mm_s):
+                row = f"{v / 1000:<12.2f}"
+                for k in ks:
+                    pos, ang = sw.position_rmse_mm[i, k], sw.orientation_rmse_deg[i, k]
+                    row += f"{pos:>13.4f} {ang:>8.5f}"
+                L.append(row)
         if DEFAULT_MODE in sw.labels and np.any(np.isclose(sw.speeds_mm_s, 1000.0)):
             k = sw.labels.index(DEFAULT_MODE)
             i = int(np.flatnonzero(np.isclose(sw.speeds_mm_s, 1000.0))[0])
@@ -430,17 +488,30 @@ def save_accuracy_outputs(result: AccuracyResult, out_dir) -> list:
     Returns
     -------
     list of Path
-        ``accuracy_report.txt``, ``fig10_errors.png``, ``fig10_errors_truth.png``,
+        ``truth.csv``, ``poses_none.csv`` and ``poses_<default mode>.csv`` (for
+        ``dockpose evaluate`` and ``dockpose export tum``), ``accuracy_report.txt``,
+        ``fig10_errors.png``, ``fig10_errors_truth.png``,
         ``speed_sweep.png`` (when a sweep was run).
     """
     import json
     from pathlib import Path
 
+    from dockpose.io.poses_csv import write_poses, write_truth
     from dockpose.plots.wmps_figures import fig10_error_curves, speed_sweep_figure
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
+    p = out / "truth.csv"
+    write_truth(p, result.truth.times_s, result.truth)
+    paths.append(p)
+    for lab in ("none", DEFAULT_MODE):
+        if lab in result.modes:
+            series = result.modes[lab].series
+            rows, _ = _rows(series)
+            p = out / f"poses_{lab}.csv"
+            write_poses(p, series.times_s, rows, [str(s) for s in series.status])
+            paths.append(p)
     p = out / "accuracy_report.txt"
     p.write_text(format_accuracy(result) + "\n")
     paths.append(p)

@@ -140,8 +140,17 @@ def _relative(series: MotionSeries, target: Pose):
     return xyz, deg
 
 
+def docking_work(causal: bool = True) -> int:
+    """Units of work of :func:`run_docking` (the simulation, then each mode), for progress."""
+    return 1 + (3 if causal else 2)
+
+
 def run_docking(
-    seed: int = 1, start_distance_mm: float = 39500.0, causal: bool = True, rate_hz: float = 20.0
+    seed: int = 1,
+    start_distance_mm: float = 39500.0,
+    causal: bool = True,
+    rate_hz: float = 20.0,
+    progress=None,
 ) -> DockingResult:
     """Simulate the approach, measure it, find the docking command.
 
@@ -154,8 +163,12 @@ def run_docking(
         Measure on the real-time path (latency 0) -- default -- or smoothing.
     rate_hz : float
         Node rate (paper: 20 Hz).
+    progress : callable, optional
+        ``progress(1)`` after the simulation and after each measured mode
+        (:func:`docking_work` units in all).
     """
     t_begin = time.perf_counter()
+    step = progress or (lambda n: None)
     net = read_network(config_path("wmps/table1_roof_network.yaml"))
     body = read_body(config_path("wmps/table3_body.yaml"))
     traj, target = docking_trajectory(start_distance_mm)
@@ -164,13 +177,17 @@ def run_docking(
     sim = simulate_events(net, body, traj, 0.0, t_end, rng=rng)
     hits = hits_from_events(sim.events, net)
     sim_secs = time.perf_counter() - t_begin
+    step(1)
     nodes = node_times(1.0, t_end - 0.5, rate_hz)  # 1 s of events before the first node
     primary = "motion-causal" if causal else "motion"
     settings = {primary: SyncSettings.default(causal=causal)}
     if causal:
         settings["motion"] = SyncSettings.default(causal=False)  # smoothed, for comparison
     settings["none"] = SyncSettings(mode="none")
-    series = {lab: measure_synced(hits, net, body, nodes, st) for lab, st in settings.items()}
+    series = {}
+    for lab, st in settings.items():
+        series[lab] = measure_synced(hits, net, body, nodes, st)
+        step(1)
     R_true, t_true = traj.pose_at(nodes)
     true_xyz = (t_true - target.t_mm) @ target.R
     true_deg = np.rad2deg(euler_zyx_from_R(np.einsum("ji,kjl->kil", target.R, R_true)))
