@@ -84,6 +84,7 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
         noise_sweep,
         run_vision_experiment,
     )
+    from dockpose.io.common import output_dir, writing
     from dockpose.io.poses_csv import write_poses, write_truth
     from dockpose.plots.vision_figures import fig11_errors, noise_sweep_figure
     from dockpose.vision.measure import measurement_columns
@@ -97,7 +98,7 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
     ctx, advance = _progress_runner(n, quiet)
     with ctx:
         res = run_vision_experiment(config, progress=advance)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    output_dir(out_dir)
     ids = [f.frame for f in res.frames]
     times = [0.0 + i / PAPER_RATE_HZ for i in range(len(ids))]
     write_truth(out_dir / "truth.csv", times, [f.P2A_true for f in res.frames], frames=ids)
@@ -171,6 +172,7 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
             for r in rows:
                 cells = " ".join(f"{v:8.4f}" for v in r.rms)
                 click.echo(f"  {r.label:12s} {r.measured:>3}/{r.frames:<3} {cells}")
-    (out_dir / "summary.json").write_text(json.dumps(_json_safe(summary), indent=2))
+    with writing(out_dir / "summary.json") as path:
+        path.write_text(json.dumps(_json_safe(summary), indent=2))
     if not quiet:
         click.echo(f"wrote {out_dir}/poses.csv, truth.csv, summary.json, figures")

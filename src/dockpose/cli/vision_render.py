@@ -24,7 +24,6 @@ from pathlib import Path
 
 import click
 import numpy as np
-import yaml
 
 from dockpose.errors import InputError
 
@@ -123,6 +122,7 @@ def render(
     from dockpose.configs import config_path
     from dockpose.geometry.transforms import Pose
     from dockpose.io import vision_files as vf
+    from dockpose.io.common import dump_yaml, output_dir, writing
     from dockpose.io.poses_csv import pose_columns, read_poses, write_truth
     from dockpose.vision.grid import A2A_home_from_P2A, table3_rows
     from dockpose.vision.render import RenderParams, render_frame, scene_poses
@@ -169,7 +169,7 @@ def render(
     if blur_px is not None:
         params = replace(params, blur_sigma_px=float(blur_px))
     out = Path(out_dir)
-    (out / "images").mkdir(parents=True, exist_ok=True)
+    output_dir(out / "images")
     err_rng = np.random.default_rng([seed, 1])
 
     images, a_cmd, p_cmd, p_true, a2c_true, p2c_true = [], [], [], [], [], []
@@ -219,7 +219,8 @@ def render(
     ):
         dst = out / name
         if not (dst.exists() and dst.resolve() == src.resolve()):
-            shutil.copyfile(src, dst)
+            with writing(dst):
+                shutil.copyfile(src, dst)
     settings = {
         "renderer": "dockpose.vision.render",
         "seed": seed,
@@ -229,9 +230,7 @@ def render(
         "platform_error_deg": platform_error_deg,
         "params": asdict(params),
     }
-    (out / "render.yaml").write_text(
-        yaml.safe_dump(settings, sort_keys=False, default_flow_style=None)
-    )
+    dump_yaml(out / "render.yaml", settings)
     click.echo(f"wrote {len(frame_ids)} frames to {out} (frames.csv, truth.csv, images/)")
 
 

@@ -144,6 +144,7 @@ def simulate(
     Writes DIR/events.csv (or .parquet), DIR/truth.csv, DIR/network.yaml and
     DIR/body.yaml, and prints a one-line summary.
     """
+    from dockpose.io.common import output_dir, writing
     from dockpose.io.poses_csv import read_truth, write_truth
     from dockpose.io.wmps_files import read_body, read_network, write_events
     from dockpose.wmps.noise import NoiseModel
@@ -193,14 +194,15 @@ def simulate(
         None if truth_at_events else truth_rate_hz,
     )
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    output_dir(out)
     events_path = out / f"events.{fmt}"
     write_events(events_path, result.events)
     write_truth(out / "truth.csv", result.truth.times_s, result.truth)
     for src, name in ((net_src, "network.yaml"), (body_src, "body.yaml")):
         dst = out / name
         if not (dst.exists() and dst.resolve() == Path(src).resolve()):
-            shutil.copyfile(src, dst)
+            with writing(dst):
+                shutil.copyfile(src, dst)
     st = result.stats
     per_rcv = " ".join(f"{r}={n}" for r, n in zip(body.receiver_ids, st.hits.sum(1), strict=True))
     per_tx = " ".join(f"{t}={n}" for t, n in zip(network.ids, st.hits.sum(0), strict=True))

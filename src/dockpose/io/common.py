@@ -55,14 +55,16 @@ def load_yaml_with_lines(path) -> tuple[object, dict[str, int]]:
     """
     path = Path(path)
     text = read_text(path)
-    loader = yaml.SafeLoader(text)
+    loader = None
     try:
+        loader = yaml.SafeLoader(text)
         node = loader.get_single_node()
         data = loader.construct_document(node) if node is not None else None
-    except yaml.YAMLError as exc:
+    except _YAML_FAILURES as exc:
         raise _yaml_error(exc, path) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     lines: dict[str, int] = {}
 
     def walk(n, prefix: str) -> None:
@@ -134,11 +136,51 @@ def read_text(path) -> str:
     return text.lstrip("\ufeff")
 
 
+#: What PyYAML raises on bad documents: its own errors, and plain Python errors from
+#: its constructors (an impossible date, a too deeply nested document).
+_YAML_FAILURES = (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError)
+
+
+def check_utf8(path, chunk_bytes: int = 1 << 24) -> None:
+    """Raise an InputError (with line and byte offset) if a file is not UTF-8 text.
+
+    Streams the file, so it suits large tables read by other parsers (pyarrow).
+    """
+    import codecs
+
+    decoder = codecs.getincrementaldecoder("utf-8")()
+    offset = 0
+    with open(path, "rb") as fh:
+        while True:
+            chunk = fh.read(chunk_bytes)
+            final = not chunk
+            try:
+                decoder.decode(chunk, final=final)
+            except UnicodeDecodeError as exc:
+                pos = max(offset + exc.start - len(decoder.getstate()[0]), 0)
+                fh.seek(0)
+                line = fh.read(pos).count(b"\n") + 1
+                raise InputError(
+                    f"not a UTF-8 text file (byte at offset {pos})", source=str(path), line=line
+                ) from None
+            if final:
+                return
+            if b"\x00" in chunk:
+                at = offset + chunk.index(b"\x00")
+                raise InputError(f"not a text file (NUL byte at offset {at})", source=str(path))
+            offset += len(chunk)
+
+
 def _yaml_error(exc: Exception, path: Path) -> InputError:
+    if isinstance(exc, RecursionError):
+        return InputError("YAML document nested too deeply", source=str(path))
     mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
     line = mark.line + 1 if mark is not None else None
-    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-    return InputError(f"YAML syntax error: {problem}", source=str(path), line=line)
+    text = str(exc).strip()
+    problem = getattr(exc, "problem", None) or (
+        text.splitlines()[0] if text else type(exc).__name__
+    )
+    return InputError(f"YAML syntax error: {short_text(problem, 120)}", source=str(path), line=line)
 
 
 def load_yaml(path) -> object:
@@ -156,7 +198,7 @@ def load_yaml(path) -> object:
     text = read_text(path)
     try:
         return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
+    except _YAML_FAILURES as exc:
         raise _yaml_error(exc, path) from None
 
 
@@ -167,6 +209,20 @@ def dump_yaml(path, data, header: str | None = None) -> None:
         text = "".join(f"# {line}\n" for line in header.splitlines()) + text
     with writing(path) as out:
         out.write_text(text, encoding="utf-8")
+
+
+def output_dir(path) -> Path:
+    """An output folder, created with its parents; an InputError naming it if that fails."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise InputError(
+            "cannot create folder: a file of that name exists", source=str(path)
+        ) from None
+    except OSError as exc:
+        raise InputError(f"cannot create folder: {exc.strerror}", source=str(path)) from None
+    return path
 
 
 def load_yaml_mapping(path, what: str) -> tuple[dict, dict[str, int]]:
@@ -242,7 +298,9 @@ def get_key(mapping: dict, name: str, source, key_prefix: str, who: str):
 def as_id(value, source, key: str, who: str) -> str:
     """An id string (YAML ints are accepted and turned into their decimal text)."""
     if isinstance(value, bool) or not isinstance(value, str | int):
-        raise InputError(f"{who}: id must be a string, got {value!r}", source=source, key=key)
+        raise InputError(
+            f"{who}: id must be a string, got {short_text(value)}", source=source, key=key
+        )
     text = str(value).strip()
     if not text:
         raise InputError(f"{who}: id is empty", source=source, key=key)
@@ -275,7 +333,9 @@ def as_float_array(
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError, OverflowError):
         raise InputError(
-            f"{who}: expected numbers of shape {shape}, got {value!r}", source=source, key=key
+            f"{who}: expected numbers of shape {shape}, got {short_text(value)}",
+            source=source,
+            key=key,
         ) from None
     if arr.shape != shape:
         raise InputError(
@@ -319,9 +379,10 @@ def as_rotation(value, source, key: str, who: str) -> np.ndarray:
         ``"<who>: not a rotation matrix (max |R^T R - I| = .., det = ..; tolerance 1e-05)"``.
     """
     R = as_float_array(value, (3, 3), source, key, who)
-    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    det = float(np.linalg.det(R))
-    if ortho > ROTATION_TOL or det <= 0:
+    with np.errstate(over="ignore", invalid="ignore"):
+        ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
+        det = float(np.linalg.det(R))
+    if not ortho <= ROTATION_TOL or not det > 0:
         raise InputError(
             f"{who}: not a rotation matrix (max |R^T R - I| = {ortho:.3g}, det = {det:.6g}; "
             f"tolerance {ROTATION_TOL:g})",
@@ -344,7 +405,9 @@ def as_float(value, source, key: str, who: str, allow_inf: bool = False) -> floa
             f"{who}: expected a number, got {short_text(value)}", source=source, key=key
         ) from None
     if math.isnan(x) or (math.isinf(x) and not allow_inf):
-        raise InputError(f"{who}: value must be finite, got {value!r}", source=source, key=key)
+        raise InputError(
+            f"{who}: value must be finite, got {short_text(value)}", source=source, key=key
+        )
     return x
 
 
@@ -561,7 +624,9 @@ def parse_float_field(text: str, source, line: int, column: str, allow_empty: bo
             f"not a number: {short_text(text, 40)}", source=source, line=line, key=column
         ) from None
     if not math.isfinite(x):
-        raise InputError(f"not finite: {text!r}", source=source, line=line, key=column)
+        raise InputError(
+            f"not finite: {short_text(text, 40)}", source=source, line=line, key=column
+        )
     limit = limit_of_column(column)
     if limit is not None and abs(x) > limit:
         raise InputError(

@@ -114,7 +114,7 @@ def _int_field(text: str, source: str, line: int, column: str) -> int:
         return int(text)
     except ValueError:
         raise InputError(
-            f"column '{column}': not an integer: {text!r}", source=source, line=line
+            f"column '{column}': not an integer: {text[:40]!r}", source=source, line=line
         ) from None
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from dockpose.errors import InputError
-from dockpose.io.common import open_text
+from dockpose.io.common import MAX_ABS_MM, MAX_ABS_TIME_S, open_text, read_text, short_text
 
 MM_PER_M = 1000.0
 
@@ -81,25 +81,28 @@ def read_tum(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     source = str(path)
     rows = []
-    with open_text(path) as fh:
-        for line_no, line in enumerate(fh, start=1):
-            text = line.split("#", 1)[0].strip()
-            if not text:
-                continue
-            parts = text.replace(",", " ").split()
-            if len(parts) != 8:
-                raise InputError(
-                    f"expected 8 values 't tx ty tz qx qy qz qw', got {len(parts)}",
-                    source=source,
-                    line=line_no,
-                )
-            try:
-                vals = [float(p) for p in parts]
-            except ValueError:
-                raise InputError(f"not a number in {text!r}", source=source, line=line_no) from None
-            if not np.all(np.isfinite(vals)):
-                raise InputError("non-finite value", source=source, line=line_no)
-            rows.append(vals)
+    for line_no, line in enumerate(read_text(path).splitlines(), start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        parts = text.replace(",", " ").split()
+        if len(parts) != 8:
+            raise InputError(
+                f"expected 8 values 't tx ty tz qx qy qz qw', got {len(parts)}",
+                source=source,
+                line=line_no,
+            )
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise InputError(
+                f"not a number in {short_text(text, 60)}", source=source, line=line_no
+            ) from None
+        if not np.all(np.isfinite(vals)):
+            raise InputError("non-finite value", source=source, line=line_no)
+        if abs(vals[0]) > MAX_ABS_TIME_S or max(abs(v) for v in vals[1:4]) > MAX_ABS_MM / MM_PER_M:
+            raise InputError("value beyond the range of a lab", source=source, line=line_no)
+        rows.append(vals)
     a = np.array(rows, dtype=float).reshape(-1, 8)
     quat_wxyz = np.concatenate([a[:, 7:8], a[:, 4:7]], axis=1)
     return a[:, 0].copy(), a[:, 1:4] * MM_PER_M, quat_wxyz

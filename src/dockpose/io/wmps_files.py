@@ -27,6 +27,7 @@ from dockpose.io.common import (
     as_float_array,
     as_id,
     as_rotation,
+    check_utf8,
     dump_yaml,
     get_key,
     load_yaml,
@@ -35,6 +36,7 @@ from dockpose.io.common import (
     require_mapping,
     short_text,
     with_line,
+    writing,
 )
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
@@ -72,7 +74,7 @@ def _read_coverage(raw, kind, source, key, who) -> CoverageModel:
     cov_kind = cov.get("kind", kind)
     if cov_kind is not None and cov_kind not in ("roof", "floor"):
         raise InputError(
-            f"{who}: coverage kind must be 'roof' or 'floor', got {cov_kind!r}",
+            f"{who}: coverage kind must be 'roof' or 'floor', got {short_text(cov_kind)}",
             source=source,
             key=f"{key}.kind",
         )
@@ -132,7 +134,7 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
     kind = raw.get("kind")
     if kind is not None and kind not in ("roof", "floor"):
         raise InputError(
-            f"{who}: kind must be 'roof' or 'floor', got {kind!r}",
+            f"{who}: kind must be 'roof' or 'floor', got {short_text(kind)}",
             source=source,
             key=f"{prefix}.kind",
         )
@@ -528,6 +530,7 @@ def _first_order_break(t: np.ndarray) -> int | None:
 def _read_events_table(path: Path, source: str):
     """Arrow table of the four columns and the wrong-field-count rows ``[(line, msg)]``."""
     import pyarrow as pa
+    import pyarrow.compute  # noqa: F401 (pa.compute)
 
     suffix = path.suffix.lower()
     if not path.is_file():
@@ -537,8 +540,15 @@ def _read_events_table(path: Path, source: str):
 
         try:
             table = pq.read_table(path)
-        except (pa.ArrowException, OSError) as exc:
-            raise InputError(f"cannot read Parquet file: {exc}", source=source) from None
+            table.column_names  # noqa: B018 (decodes the names: may fail on a corrupt file)
+            for name in EVENT_COLUMNS[1:]:
+                if name in table.column_names:
+                    pa.compute.utf8_length(table.column(name).cast(pa.string()))
+        except (pa.ArrowException, OSError, UnicodeDecodeError, ValueError) as exc:
+            first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise InputError(
+                f"cannot read Parquet file: {short_text(first_line, 120)}", source=source
+            ) from None
         missing = [c for c in EVENT_COLUMNS if c not in table.column_names]
         if missing:
             raise InputError(f"missing column '{missing[0]}'", source=source, key=missing[0])
@@ -557,6 +567,7 @@ def _read_events_table(path: Path, source: str):
         return table, [], None
     import pyarrow.csv as pcsv
 
+    check_utf8(path)
     with open(path, "rb") as fh:
         head = fh.read(65536)
     if not head.strip():
@@ -741,13 +752,13 @@ def read_events(
             )
         if code == 2:
             raw = table.column("receiver").slice(row, 1).to_pylist()[0]
-            return f"unknown receiver id {raw!r} (not in the body file)"
+            return f"unknown receiver id {short_text(raw, 40)} (not in the body file)"
         if code == 3:
             raw = table.column("transmitter").slice(row, 1).to_pylist()[0]
-            return f"unknown transmitter id {raw!r} (not in the network file)"
+            return f"unknown transmitter id {short_text(raw, 40)} (not in the network file)"
         if code == 4:
             raw = table.column("kind").slice(row, 1).to_pylist()[0]
-            return f"unknown kind {raw!r} (expected sync, plane1 or plane2)"
+            return f"unknown kind {short_text(raw, 40)} (expected sync, plane1 or plane2)"
         earlier = vidx[(vidx < row) & (reasons[vidx] == 0)]
         later = vidx[(vidx > row) & (reasons[vidx] == 0)]
         if code == 6:
@@ -867,12 +878,13 @@ def write_events(path, events: EventTable, decimals: int = 12) -> None:
         import pyarrow.parquet as pq
 
         table = pa.table({"time_s": pa.array(events.times_s, type=pa.float64()), **columns})
-        pq.write_table(table, path)
+        with writing(path):
+            pq.write_table(table, path)
         return
     import pyarrow.csv as pcsv
 
     table = pa.table({"time_s": _time_strings(events.times_s, decimals), **columns})
-    with open(path, "wb") as fh:
+    with writing(path), open(path, "wb") as fh:
         fh.write((",".join(EVENT_COLUMNS) + "\n").encode())
         if len(events):
             pcsv.write_csv(table, fh, pcsv.WriteOptions(include_header=False, quoting_style="none"))
