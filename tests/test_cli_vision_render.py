@@ -41,8 +41,10 @@ def test_render_grid_two_frames(tmp_path, capsys):
     assert img.shape == (2048, 2048) and bits == 8
     # commanded = Table 3 group 8 first rows; truth differs by the stated platform error
     np.testing.assert_allclose(frames.P2A_rows[0], [-10, -10, 40, -2, -2, -2])
-    dt, dang = pose_error(truth.pose(0), frames.P2A[0])
-    assert 0 < dt < 5.0 and 0 < np.rad2deg(dang) < 1.0
+    # 0.5 mm per axis and 0.1 deg per angle: within the 99.9 % chi(3) quantile (4.03 sigma)
+    for k in range(2):
+        dt, dang = pose_error(truth.pose(k), frames.P2A[k])
+        assert 0 < dt < 4.03 * 0.5 and 0 < np.rad2deg(dang) < 4.03 * 0.1 * 1.01
     # true pose chain is consistent
     cam = vf.read_camera(out / "camera.yaml")
     for A2C, P2C, P2A in zip(
@@ -176,3 +178,45 @@ def test_calibrate_cli(tmp_path, capsys, rng):
 
 def _poses(table, prefix):
     return [Pose.from_xyz_euler_deg(r) for r in table.columns6(prefix)]
+
+
+def test_platform_error_matches_its_model(tmp_path):
+    """The truth differs from the frames by the stated error: per-axis sd within 20 % (n = 243)."""
+    from dockpose.experiments.render_dataset import plan_from_grid, render_dataset
+    from dockpose.vision.mechanism import default_active, default_passive
+    from dockpose.vision.render import RenderParams
+
+    cam = Camera(32, 32, [[22.7, 0, 15.5], [0, 22.7, 15.5], [0, 0, 1]], [0] * 5)
+    plan = plan_from_grid([3], dt_s=0.1)
+    inputs = {}
+    render_dataset(
+        tmp_path, plan, cam, default_active(), default_passive(), RenderParams(noise=False),
+        0.5, 0.1, seed=4, inputs=inputs,
+    )  # fmt: skip
+    frames = vf.read_frames(tmp_path / "frames.csv")
+    truth = read_truth(tmp_path / "truth.csv")
+    d = np.array(
+        [(c.inverse() @ t).xyz_euler_deg() for c, t in zip(frames.P2A, truth.poses(), strict=True)]
+    )
+    sd = d.std(axis=0, ddof=1)
+    np.testing.assert_allclose(sd, [0.5] * 3 + [0.1] * 3, rtol=0.2)
+    assert np.all(np.abs(d.mean(axis=0)) < 4 * sd / np.sqrt(len(d)))
+
+
+def test_chessboard_then_calibrate_recovers_the_camera(tmp_path, capsys, rng):
+    cam = Camera(640, 480, [[500.0, 0, 321.0], [0, 502.0, 238.0], [0, 0, 1]], [0] * 5)
+    vf.write_camera(tmp_path / "cam.yaml", cam)
+    args = ["vision", "chessboard", "--camera", str(tmp_path / "cam.yaml"), "--views", "6",
+            "--square-mm", "20", "--distance-mm", "300", "--out", str(tmp_path / "cb")]  # fmt: skip
+    code, out, err = run_cli(args, capsys)
+    assert code == 0, err
+    assert len(list((tmp_path / "cb").glob("view_*.png"))) == 6 and "vision calibrate" in out
+    # a noise image among them: skipped with its reason, the rest calibrates
+    vf.write_image(tmp_path / "cb" / "noise.png", rng.integers(0, 255, (480, 640), np.uint8))
+    args = ["vision", "calibrate", "--images", str(tmp_path / "cb" / "*.png"), "--square-mm",
+            "20", "--out", str(tmp_path / "got.yaml")]  # fmt: skip
+    code, out, err = run_cli(args, capsys)
+    assert code == 0, err
+    assert "noise.png: no 9x6 chessboard found" in out and "used 6, no board 1" in out
+    got = vf.read_camera(tmp_path / "got.yaml")
+    np.testing.assert_allclose(got.K[[0, 1, 0, 1], [0, 1, 2, 2]], [500, 502, 321, 238], atol=1.0)

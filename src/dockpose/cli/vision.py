@@ -8,9 +8,14 @@ vision = lazy_group(
     {
         "render": (_C + "vision_render", "render", "Render petal images, frames and truth files."),
         "calibrate": (
-            _C + "vision_render",
+            _C + "vision_calibrate",
             "calibrate",
             "Calibrate camera intrinsics from chessboard images.",
+        ),
+        "chessboard": (
+            _C + "vision_calibrate",
+            "chessboard",
+            "Render chessboard calibration views through a camera.",
         ),
         "measure": (_C + "vision_measure", "measure", "Measure P2A from the frames file."),
     },

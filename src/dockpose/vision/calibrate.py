@@ -4,6 +4,9 @@
 in each image (``cv2.findChessboardCorners`` with ``CALIB_CB_ADAPTIVE_THRESH |
 CALIB_CB_NORMALIZE_IMAGE``, refined by ``cv2.cornerSubPix``) and solves
 ``cv2.calibrateCamera`` for ``K`` and the distortion ``k1 k2 p1 p2 k3``.
+Each image is first searched at :data:`CHECK_SIDE_PX` with OpenCV's fast check:
+an image without a board is given up within a fraction of a second (a full
+search of a 2048 px image without a board can take minutes), with its reason.
 Images are grey ``uint8`` / ``uint16`` arrays or float arrays in [0, 1]; this
 module reads no files (the CLI does).
 
@@ -28,6 +31,11 @@ FIND_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
 CALIB_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-12)
 MIN_VIEWS = 3
+#: Longest side of the reduced copy that is searched first for the board, px.
+CHECK_SIDE_PX = 512
+#: Reasons an image was not used.
+NO_BOARD = "no {cols}x{rows} chessboard found (check --pattern: inner corners)"
+NO_BOARD_FULL = "board seen at low resolution but its corners not found at full resolution"
 
 
 @dataclass
@@ -48,6 +56,8 @@ class Calibration:
         Names of the images in which the board was found.
     skipped : list of str
         Names of the images in which it was not.
+    reasons : dict of str -> str
+        Why each skipped image was not used.
     board2C : list of Pose
         Board pose per used view (mm).
     """
@@ -60,6 +70,7 @@ class Calibration:
     used: list = field(default_factory=list)
     skipped: list = field(default_factory=list)
     board2C: list = field(default_factory=list)
+    reasons: dict = field(default_factory=dict)
 
     def camera(self, A_home2C: Pose | None = None) -> Camera:
         """A :class:`Camera` with these intrinsics; ``A_home2C`` defaults to the paper mounting."""
@@ -90,13 +101,35 @@ def _as_u8(image) -> np.ndarray:
     return np.clip(np.rint(img.astype(np.float64) * 255.0), 0, 255).astype(np.uint8)
 
 
+def board_seen(image, pattern: tuple[int, int]) -> bool:
+    """Whether a reduced copy of the image (longest side :data:`CHECK_SIDE_PX`) shows the board.
+
+    OpenCV's fast check on the reduced copy: a fraction of a second even on an
+    image of noise, where a full-resolution search can run for minutes.
+    """
+    img = _as_u8(image)
+    scale = min(1.0, CHECK_SIDE_PX / max(img.shape))
+    small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    ok, _ = cv2.findChessboardCorners(
+        small, tuple(pattern), flags=FIND_FLAGS | cv2.CALIB_CB_FAST_CHECK
+    )
+    return bool(ok)
+
+
 def find_corners(image, pattern: tuple[int, int]) -> np.ndarray | None:
     """Sub-pixel inner corners of a chessboard, shape (cols * rows, 2) px, or None if not found.
 
     Corner order is OpenCV's (row by row); pixel (0, 0) is the centre of the
-    top-left pixel.
+    top-left pixel.  Images whose reduced copy shows no board (:func:`board_seen`)
+    are given up at once.
     """
     img = _as_u8(image)
+    if not board_seen(img, pattern):
+        return None
+    return _corners_full(img, pattern)
+
+
+def _corners_full(img: np.ndarray, pattern) -> np.ndarray | None:
     ok, corners = cv2.findChessboardCorners(img, tuple(pattern), flags=FIND_FLAGS)
     if not ok:
         return None
@@ -120,6 +153,7 @@ def calibrate_chessboard(
     fix_k3: bool = True,
     zero_tangent: bool = False,
     source: str | None = None,
+    progress=None,
 ) -> Calibration:
     """Calibrate intrinsics from chessboard views.
 
@@ -138,6 +172,8 @@ def calibrate_chessboard(
         Keep ``p1 = p2 = 0`` (``cv2.CALIB_ZERO_TANGENT_DIST``).
     source : str, optional
         Name of the image set for error messages (e.g. the glob pattern).
+    progress : callable, optional
+        ``progress(1)`` after each image.
 
     Returns
     -------
@@ -151,6 +187,7 @@ def calibrate_chessboard(
     """
     obj = chessboard_corners_mm(pattern, square_mm).astype(np.float32)
     obj_pts, img_pts, used, skipped = [], [], [], []
+    reasons: dict[str, str] = {}
     size = None
     for name, image in images:
         img = np.asarray(image)
@@ -161,9 +198,15 @@ def calibrate_chessboard(
                 f"image size {img.shape[1]}x{img.shape[0]} differs from {size[0]}x{size[1]}",
                 source=str(name),
             )
-        uv = find_corners(img, pattern)
+        seen = board_seen(img, pattern)
+        uv = _corners_full(_as_u8(img), pattern) if seen else None
+        if progress is not None:
+            progress(1)
         if uv is None:
             skipped.append(str(name))
+            reasons[str(name)] = (
+                NO_BOARD.format(cols=pattern[0], rows=pattern[1]) if not seen else NO_BOARD_FULL
+            )
             continue
         obj_pts.append(obj)
         img_pts.append(_orient(uv, pattern).astype(np.float32).reshape(-1, 1, 2))
@@ -171,9 +214,10 @@ def calibrate_chessboard(
     if size is None:
         raise InputError("no images to calibrate from", source=source)
     if len(used) < MIN_VIEWS:
+        first = f"; {skipped[0]}: {reasons[skipped[0]]}" if skipped else ""
         raise InputError(
             f"chessboard {pattern[0]}x{pattern[1]} found in {len(used)} of "
-            f"{len(used) + len(skipped)} images; need at least {MIN_VIEWS}",
+            f"{len(used) + len(skipped)} images; need at least {MIN_VIEWS}{first}",
             source=source,
         )
     flags = 0
@@ -197,6 +241,7 @@ def calibrate_chessboard(
         used,
         skipped,
         poses,
+        reasons,
     )
 
 
