@@ -11,6 +11,18 @@ from __future__ import annotations
 import click
 import numpy as np
 
+#: The scale bar shipped with dockpose (``network calibrate`` / ``simulate`` default).
+BUILTIN_BAR = "wmps/scale_bar_2m.yaml"
+
+
+#: Why a plane event has no head angle (reasons of :func:`dockpose.wmps.angles.hits_from_events`).
+_DROP_REASON = {
+    "no_sync_before": "before the first sync of their transmitter",
+    "no_sync_from_transmitter": "from a transmitter whose sync that receiver never saw",
+    "beyond_last_sync": "more than a revolution after the last sync",
+    "sync_gap": "inside a sync gap (receiver out of coverage and back)",
+}
+
 
 def _floats(text, n, name):
     try:
@@ -136,7 +148,13 @@ def network():
 @click.option(
     "--network", "network_path", required=True, type=click.Path(), help="Nominal network YAML."
 )
-@click.option("--body", "bar_path", required=True, type=click.Path(), help="Bar (body) YAML.")
+@click.option(
+    "--body",
+    "bar_path",
+    type=click.Path(),
+    default=None,
+    help="Bar (body) YAML; default: the built-in 2 m bar (network bar-template writes others).",
+)
 @click.option("--bar-length-mm", type=float, help="Distance of the first two bar receivers.")
 @click.option("--anchor", help="Transmitter whose nominal pose defines the GCS (default: first).")
 @click.option("--gap-s", type=float, default=0.5, show_default=True, help="Station separation.")
@@ -150,6 +168,8 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
                       angle_sigma_arcsec, bar_sigma_mm, max_point_sigma_mm, refine_planes,
                       skip_bad_rows, out_path):  # fmt: skip
     """Estimate every transmitter's pose from scale-bar events; writes sigmas too."""
+    from dockpose.cli.progress import stage
+    from dockpose.configs import config_path
     from dockpose.errors import InputError
     from dockpose.io.wmps_files import read_body, read_events, read_network, write_network
     from dockpose.wmps.angles import hits_from_events
@@ -158,28 +178,30 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
     if gap_s <= 0 or angle_sigma_arcsec <= 0 or bar_sigma_mm <= 0:
         raise click.BadParameter("--gap-s, --angle-sigma-arcsec and --bar-sigma-mm must be > 0")
     nominal = read_network(network_path)
-    bar = read_body(bar_path)
+    bar = read_body(bar_path or config_path(BUILTIN_BAR))
     events, report = read_events(events_path, nominal, bar, skip_bad_rows=skip_bad_rows)
     if report.n_skipped:
         click.echo(f"skipped {report.n_skipped} bad rows of {events_path}")
     hits = hits_from_events(events, nominal)
     if hits.n_dropped:
-        click.echo(f"{hits.n_dropped} plane events without a head angle: {hits.dropped}")
+        why = ", ".join(f"{v} {_DROP_REASON.get(k, k)}" for k, v in dict(hits.dropped).items())
+        click.echo(f"{hits.n_dropped} plane events not used (no head angle): {why}")
     if len(hits) == 0:
         raise InputError("no plane hits with a head angle", source=str(events_path))
     obs = bar_observations(hits, events.times_s, gap_s)
     try:
-        cal = calibrate_network(
-            obs,
-            nominal,
-            bar,
-            bar_length_mm=bar_length_mm,
-            anchor=anchor,
-            sigma_theta_rad=angle_sigma_arcsec * ARCSEC,
-            sigma_bar_mm=bar_sigma_mm,
-            max_point_sigma_mm=max_point_sigma_mm,
-            refine_planes=refine_planes,
-        )
+        with stage(f"adjusting {len(nominal)} transmitters on {obs.n_stations} stations", None):
+            cal = calibrate_network(
+                obs,
+                nominal,
+                bar,
+                bar_length_mm=bar_length_mm,
+                anchor=anchor,
+                sigma_theta_rad=angle_sigma_arcsec * ARCSEC,
+                sigma_bar_mm=bar_sigma_mm,
+                max_point_sigma_mm=max_point_sigma_mm,
+                refine_planes=refine_planes,
+            )
     except KeyError as exc:
         raise InputError(str(exc), source=str(network_path)) from None
     write_network(out_path, cal.network, sigmas=cal.sigmas)
@@ -214,11 +236,32 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
     click.echo(f"wrote {out_path}")
 
 
+@network.command("bar-template")
+@click.option("--length-mm", type=float, default=2000.0, show_default=True, help="Bar length.")
+@click.option("--out", "out_path", required=True, type=click.Path(), help="Bar (body) YAML.")
+def bar_template(length_mm, out_path):
+    """Write a scale-bar file: two receivers B1, B2 length apart on the bar's x axis."""
+    from dockpose.io.wmps_files import write_body
+    from dockpose.wmps.body import Body
+
+    if not 10.0 <= length_mm <= 20000.0:
+        raise click.BadParameter("must lie in 10..20000 mm", param_hint="--length-mm")
+    h = length_mm / 2.0
+    write_body(out_path, Body(["B1", "B2"], [[-h, 0.0, 0.0], [h, 0.0, 0.0]]))
+    click.echo(f"done: wrote {out_path} (bar of {length_mm:g} mm: receivers B1, B2)")
+
+
 @network.command("simulate")
 @click.option(
     "--network", "network_path", required=True, type=click.Path(), help="Nominal network YAML."
 )
-@click.option("--body", "bar_path", required=True, type=click.Path(), help="Bar (body) YAML.")
+@click.option(
+    "--body",
+    "bar_path",
+    type=click.Path(),
+    default=None,
+    help="Bar (body) YAML; default: the built-in 2 m bar.",
+)
 @click.option("--stations", type=int, default=200, show_default=True)
 @click.option("--area", required=True, help="x0,x1,y0,y1 (mm) of the bar centres.")
 @click.option("--height-band", default="0,3000", show_default=True, help="z0,z1 (mm).")
@@ -234,6 +277,8 @@ def network_simulate(network_path, bar_path, stations, area, height_band, pertur
                      perturb_deg, anchor, angle_sigma_arcsec, duration_s, seed, truth_out,
                      out_path):  # fmt: skip
     """Events of a static bar at random stations, from a disturbed copy of a network."""
+    from dockpose.cli.progress import stage
+    from dockpose.configs import config_path
     from dockpose.io.wmps_files import read_body, read_network, write_events, write_network
     from dockpose.wmps.network_calibration import (
         ARCSEC,
@@ -243,16 +288,17 @@ def network_simulate(network_path, bar_path, stations, area, height_band, pertur
     )
 
     nominal = read_network(network_path)
-    bar = read_body(bar_path)
+    bar = read_body(bar_path or config_path(BUILTIN_BAR))
     rng = np.random.default_rng(seed)
     keep = anchor or nominal.ids[0]
     true = perturbed_network(nominal, rng, perturb_mm, perturb_deg, keep=keep)
     poses = random_bar_poses(
         stations, _floats(area, 4, "--area"), _floats(height_band, 2, "--height-band"), rng
     )
-    events = simulate_bar_events(
-        true, bar, poses, rng, angle_sigma_arcsec * ARCSEC, duration_s=duration_s
-    )
+    with stage(f"simulating {stations} bar stations", None):
+        events = simulate_bar_events(
+            true, bar, poses, rng, angle_sigma_arcsec * ARCSEC, duration_s=duration_s
+        )
     write_events(out_path, events)
     write_network(truth_out, true)
     click.echo(f"wrote {len(events)} events ({stations} stations) to {out_path}, truth {truth_out}")

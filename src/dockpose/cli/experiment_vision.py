@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import click
@@ -38,19 +39,6 @@ def _json_safe(v):
     return v
 
 
-def _progress_runner(total: int, quiet: bool):
-    """A (context manager, advance) pair: a rich bar unless quiet."""
-    import contextlib
-
-    if quiet or total < 10:
-        return contextlib.nullcontext(), None
-    from rich.progress import Progress
-
-    bar = Progress(transient=True)
-    task = bar.add_task("frames", total=total)
-    return bar, lambda n: bar.advance(task, n)
-
-
 @click.command("vision")
 @click.option(
     "--out",
@@ -73,6 +61,7 @@ def _progress_runner(total: int, quiet: bool):
 @click.option("--quiet", is_flag=True)
 def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
     """Render the Table 3 poses and measure them; compare with paper fig. 11."""
+    from dockpose.cli.progress import compile_note, stage, summary_line
     from dockpose.experiments.vision_experiment import (
         AXES,
         BLUR_LEVELS,
@@ -95,8 +84,9 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
         raise click.BadParameter("must be >= 0", param_hint="--sweep-frames")
     config = VisionExperimentConfig(groups=_parse_groups(groups), limit=limit, seed=seed)
     n = len(experiment_frames(config))
-    ctx, advance = _progress_runner(n, quiet)
-    with ctx:
+    t_start = time.perf_counter()
+    note = compile_note("vision")
+    with stage("rendering and measuring", n, "frames", quiet, first_note=note) as advance:
         res = run_vision_experiment(config, progress=advance)
     output_dir(out_dir)
     ids = [f.frame for f in res.frames]
@@ -136,16 +126,15 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
             lo, hi = allrow[a]["min"], allrow[a]["max"]
             plo, phi = PAPER_RANGES[a]
             click.echo(f"  E_{a:7s} [{lo:+8.3f}, {hi:+8.3f}]   | [{plo:+.2f}, {phi:+.2f}]")
-        click.echo("per group [min, max]:")
-        hdr = "  group  n_ok/n  " + "  ".join(f"{a:>17s}" for a in AXES)
-        click.echo(hdr)
-        for row in table[:-1]:
-            cells = "  ".join(f"[{row[a]['min']:+7.3f},{row[a]['max']:+7.3f}]" for a in AXES)
-            click.echo(f"  {row['group']:>5}  {row['measured']:>3}/{row['frames']:<3}  {cells}")
+        for axes in (AXES[:3], AXES[3:]):  # two tables of three axes: each fits 100 columns
+            click.echo("per group [min, max]:")
+            click.echo("  group  n_ok/n  " + "  ".join(f"{a:>17s}" for a in axes))
+            for row in table[:-1]:
+                cells = "  ".join(f"[{row[a]['min']:+7.3f},{row[a]['max']:+7.3f}]" for a in axes)
+                click.echo(f"  {row['group']:>5}  {row['measured']:>3}/{row['frames']:<3}  {cells}")
     if sweep_frames:
         levels = NOISE_LEVELS + BLUR_LEVELS
-        ctx, advance = _progress_runner(sweep_frames * len(levels), quiet)
-        with ctx:
+        with stage("noise sweep", sweep_frames * len(levels), "frames", quiet) as advance:
             rows = noise_sweep(config, sweep_frames, levels, progress=advance)
         noise_sweep_figure(
             out_dir / "noise_sweep.png",
@@ -174,5 +163,11 @@ def vision(out_dir, groups, limit, seed, sweep_frames, quiet):
                 click.echo(f"  {r.label:12s} {r.measured:>3}/{r.frames:<3} {cells}")
     with writing(out_dir / "summary.json") as path:
         path.write_text(json.dumps(_json_safe(summary), indent=2))
-    if not quiet:
-        click.echo(f"wrote {out_dir}/poses.csv, truth.csv, summary.json, figures")
+    click.echo(
+        summary_line(
+            "frames measured",
+            status,
+            time.perf_counter() - t_start,
+            f"wrote {out_dir}/poses.csv, truth.csv, summary.json, figures",
+        )
+    )

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import click
 import numpy as np
@@ -87,7 +86,9 @@ def map_cmd(
 
     Writes DIR/map.csv, DIR/*.png and prints a summary.
     """
+    from dockpose.cli.progress import stage
     from dockpose.geometry import R_from_euler_zyx
+    from dockpose.io.common import output_dir
     from dockpose.io.layout_files import write_map_csv
     from dockpose.io.wmps_files import read_body, read_network
     from dockpose.plots.layout_figures import write_map_figures
@@ -116,17 +117,18 @@ def map_cmd(
     if n > 5e7:
         raise InputError(f"grid of {len(pts)} points is too large; use a coarser --spacing")
     t0 = time.perf_counter()
-    amap = accuracy_map(
-        network,
-        pts,
-        axes,
-        body=body,
-        R_body2gcs=R_from_euler_zyx(rx, ry, rz),
-        angle_sigma_rad=angle_sigma_arcsec * ARCSEC,
-    )
+    with stage(f"mapping {len(pts)} grid points", 1, "maps") as advance:
+        amap = accuracy_map(
+            network,
+            pts,
+            axes,
+            body=body,
+            R_body2gcs=R_from_euler_zyx(rx, ry, rz),
+            angle_sigma_rad=angle_sigma_arcsec * ARCSEC,
+        )
+        advance(1)
     dt = time.perf_counter() - t0
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out_dir)
     write_map_csv(out / "map.csv", amap)
     figs = write_map_figures(amap, network, out, point_vmax_mm=vmax_mm)
     click.echo(
@@ -135,7 +137,7 @@ def map_cmd(
         f"angle sigma {angle_sigma_arcsec:g} arcsec; computed in {dt:.1f} s"
     )
     _print_summary(summarise_map(amap))
-    click.echo(f"wrote {out / 'map.csv'} and {', '.join(p.name for p in figs)}")
+    click.echo(f"done: wrote {out / 'map.csv'} and {', '.join(p.name for p in figs)}")
 
 
 def _parse_objective(text: str):
@@ -212,6 +214,7 @@ def optimise_cmd(
     out_path,
 ):
     """Choose transmitter positions minimising the worst (or pNN) predicted sigma."""
+    from dockpose.cli.progress import stage
     from dockpose.configs import config_path
     from dockpose.geometry import R_from_euler_zyx
     from dockpose.io.wmps_files import read_body, read_network, write_network
@@ -221,6 +224,7 @@ def optimise_cmd(
         grid_points_gcs,
         layout_cost,
         optimise_layout,
+        params_from_network,
     )
 
     ar = _area(area)
@@ -248,26 +252,27 @@ def optimise_cmd(
     )
     init = None
     if start_path:
-        start = read_network(start_path)
-        if len(start) != n_tx:
-            raise InputError(f"has {len(start)} transmitters, --n is {n_tx}", source=start_path)
-        xy = np.array([t.p_lcs_in_gcs_mm[:2] for t in start])
-        init = xy if kind == "roof" else np.concatenate([xy, np.zeros((n_tx, 2))], axis=1)
+        try:
+            init = params_from_network(problem, read_network(start_path))
+        except ValueError as exc:
+            raise InputError(f"{exc} (--n {n_tx})", source=start_path) from None
     sig = angle_sigma_arcsec * ARCSEC
     t0 = time.perf_counter()
-    res = optimise_layout(
-        problem,
-        body=body,
-        R_body2gcs=R_body,
-        objective=obj,
-        percentile=q,
-        angle_sigma_rad=sig,
-        grid_spacing_mm=coarse_spacing,
-        seed=seed,
-        de_maxiter=maxiter,
-        de_popsize=popsize,
-        initial_params=init,
-    )
+    with stage("optimising", None, "evaluations") as advance:
+        res = optimise_layout(
+            problem,
+            body=body,
+            R_body2gcs=R_body,
+            objective=obj,
+            percentile=q,
+            angle_sigma_rad=sig,
+            grid_spacing_mm=coarse_spacing,
+            seed=seed,
+            de_maxiter=maxiter,
+            de_popsize=popsize,
+            initial_params=init,
+            progress=advance,
+        )
     dt = time.perf_counter() - t0
     write_network(out_path, res.network)
     what = "single-receiver 3-D sigma" if point else "body-pose position sigma"
@@ -283,9 +288,12 @@ def optimise_cmd(
     for name, net in nets.items():
         c = layout_cost(net, fine, body, R_body, obj, q, sig)
         click.echo(f"{name}: objective on the {fine_spacing:g} mm grid {c:.4g} mm")
-    click.echo(f"wrote {out_path}")
     if fig_dir:
+        from dockpose.io.common import output_dir
         from dockpose.plots.layout_figures import plot_layouts
 
-        Path(fig_dir).mkdir(parents=True, exist_ok=True)
-        plot_layouts(nets, ar, Path(fig_dir) / "layout.png")
+        plot_layouts(nets, ar, output_dir(fig_dir) / "layout.png")
+    click.echo(
+        f"done: {res.n_evaluations} evaluations in {time.perf_counter() - t0:.1f} s; "
+        f"wrote {out_path}"
+    )

@@ -54,6 +54,8 @@ def _fmt_duration(seconds: float) -> str:
 
 def stage_line(label: str, done: int, total: int | None, unit: str, elapsed_s: float) -> str:
     """The one line that ends a stage: ``"<label>: 240/240 frames in 12.3 s (19.5 frames/s)"``."""
+    if total is None and not done:
+        return f"{label}: done in {_fmt_duration(elapsed_s)}"
     count = f"{done}/{total}" if total is not None else f"{done}"
     rate = f" ({done / elapsed_s:.3g} {unit}/s)" if elapsed_s > 0 and done else ""
     return f"{label}: {count} {unit} in {_fmt_duration(elapsed_s)}{rate}"
@@ -61,7 +63,11 @@ def stage_line(label: str, done: int, total: int | None, unit: str, elapsed_s: f
 
 @contextlib.contextmanager
 def stage(
-    label: str, total: int | None, unit: str = "items", quiet: bool = False
+    label: str,
+    total: int | None,
+    unit: str = "items",
+    quiet: bool = False,
+    first_note: str | None = None,
 ) -> Iterator[Callable[[int], None]]:
     """A stage of a command with a known (or unknown) amount of work.
 
@@ -75,6 +81,10 @@ def stage(
         Name of a unit, plural (``"frames"``, ``"epochs"``, ``"evaluations"``).
     quiet : bool
         Show nothing.
+    first_note : str, optional
+        Shown until the first unit is done (e.g. :func:`compile_note`); off a
+        terminal it is printed at the start, and the time of the first unit
+        is printed when it ends.
 
     Yields
     ------
@@ -91,9 +101,14 @@ def stage(
         yield advance_quiet
         return
     if not _interactive():
+        if first_note:
+            click.echo(f"{label}: {first_note}", err=True)
 
         def advance_plain(n: int = 1) -> None:
             nonlocal done
+            if first_note and not done and n:
+                took = _fmt_duration(time.perf_counter() - t0)
+                click.echo(f"{label}: first {unit[:-1] or unit} done after {took}", err=True)
             done += int(n)
 
         yield advance_plain
@@ -120,14 +135,14 @@ def stage(
         TimeRemainingColumn(),
     ]
     bar = Progress(*columns, console=Console(stderr=True), transient=True)
-    task = bar.add_task(label, total=total, rate="")
+    task = bar.add_task(f"{label} ({first_note})" if first_note else label, total=total, rate="")
 
     def advance_bar(n: int = 1) -> None:
         nonlocal done
         done += int(n)
         dt = time.perf_counter() - t0
         rate = f"{done / dt:.3g}/s" if dt > 0 else ""
-        bar.update(task, advance=int(n), rate=rate)
+        bar.update(task, advance=int(n), rate=rate, description=label)
 
     with bar:
         yield advance_bar
@@ -195,6 +210,31 @@ def compiling(what: str, needed: bool, estimate_s: float | None = None) -> Itera
     click.echo(
         f"compiled the {what} kernels in {_fmt_duration(time.perf_counter() - t0)}", err=True
     )
+
+
+def kernels_cached(package: str) -> bool:
+    """Whether numba has cached compiled kernels of ``dockpose.<package>`` on this machine.
+
+    Looks for numba's index files (``*.nbi``) beside the package's modules;
+    a changed source recompiles anyway, so this is the common case, not a promise.
+    """
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec(f"dockpose.{package}")
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    folder = Path(next(iter(spec.submodule_search_locations))) / "__pycache__"
+    return folder.is_dir() and any(folder.glob("*.nbi"))
+
+
+def compile_note(package: str, estimate_s: float | None = None) -> str | None:
+    """The first-run note for :func:`stage` when the kernels of ``package`` are not cached."""
+    if kernels_cached(package):
+        return None
+    est = estimate_s if estimate_s is not None else COMPILE_ESTIMATE_S.get(package)
+    about = f", about {_fmt_duration(est)} on 2 cores" if est else ""
+    return f"first run: compiling the {package} kernels to machine code{about}; cached afterwards"
 
 
 def fit_table(lines: list[str], width: int = 100, wide: bool = False) -> list[str]:

@@ -144,6 +144,7 @@ def simulate(
     Writes DIR/events.csv (or .parquet), DIR/truth.csv, DIR/network.yaml and
     DIR/body.yaml, and prints a one-line summary.
     """
+    from dockpose.cli.progress import stage
     from dockpose.io.common import output_dir, writing
     from dockpose.io.poses_csv import read_truth, write_truth
     from dockpose.io.wmps_files import read_body, read_network, write_events
@@ -183,18 +184,18 @@ def simulate(
             raise InputError(
                 f"speed wander exceeds transmitter {tx.id}'s speed", key="--speed-wander-rpm"
             )
-    result = simulate_events(
-        network,
-        body,
-        trajectory,
-        t0,
-        t1,
-        noise,
-        np.random.default_rng(seed),
-        None if truth_at_events else truth_rate_hz,
-    )
-    out = Path(out_dir)
-    output_dir(out)
+    out = output_dir(out_dir)  # before the work: a bad output place fails at once
+    with stage(f"simulating {duration:g} s", None):
+        result = simulate_events(
+            network,
+            body,
+            trajectory,
+            t0,
+            t1,
+            noise,
+            np.random.default_rng(seed),
+            None if truth_at_events else truth_rate_hz,
+        )
     events_path = out / f"events.{fmt}"
     write_events(events_path, result.events)
     write_truth(out / "truth.csv", result.truth.times_s, result.truth)

@@ -640,6 +640,25 @@ def network_from_params(problem: LayoutProblem, params) -> Network:
     return Network(txs)
 
 
+def params_from_network(problem: LayoutProblem, network: Network) -> np.ndarray:
+    """The parameter vector of :func:`optimise_layout` that starts from ``network``.
+
+    Positions come from the transmitters' x, y (mm); a floor layout starts
+    untilted.  The inverse of :func:`network_from_params` for those fields.
+
+    Raises
+    ------
+    ValueError
+        ``network`` has another number of transmitters than ``problem.n``.
+    """
+    if len(network) != problem.n:
+        raise ValueError(f"has {len(network)} transmitters, the problem {problem.n}")
+    xy = np.array([t.p_lcs_in_gcs_mm[:2] for t in network], dtype=float)
+    if problem.kind == "roof":
+        return xy.ravel()
+    return np.concatenate([xy, np.zeros((problem.n, 2))], axis=1).ravel()
+
+
 def regular_layout_params(problem: LayoutProblem) -> np.ndarray:
     """A regular rows x columns layout over the area (the optimiser's start)."""
     x0, x1, y0, y1 = problem.area_mm
@@ -797,6 +816,7 @@ def optimise_layout(
     compass_rounds: int = 6,
     initial_params=None,
     cap_mm: float = 100.0,
+    progress=None,
 ) -> LayoutResult:
     """Choose transmitter positions (and floor tilts) minimising the objective.
 
@@ -825,6 +845,8 @@ def optimise_layout(
         Start layout (default :func:`regular_layout_params`).
     cap_mm : float
         Uncertainty cap of the cost (see :func:`layout_objective`).
+    progress : callable, optional
+        ``progress(1)`` after each evaluation of the objective.
 
     Returns
     -------
@@ -845,6 +867,8 @@ def optimise_layout(
 
     def f(p):
         n_eval[0] += 1
+        if progress is not None:
+            progress(1)
         return layout_objective(
             problem,
             np.clip(p, lo_a, hi_a),
