@@ -63,6 +63,7 @@ def evaluate(
     and standard deviation, the total position RMSE, and how many poses were
     evaluated, unsolved, or outside the truth's time span.
     """
+    from dockpose.cli.progress import summary_line
     from dockpose.evaluate import evaluate_poses, format_summary
     from dockpose.io.common import writing
     from dockpose.io.poses_csv import read_poses, read_truth, write_pose_errors
@@ -80,13 +81,18 @@ def evaluate(
     click.echo(f"truth: {truth_path}")
     click.echo(f"poses: {poses_path}")
     click.echo(format_summary(summary, digits=digits))
+    written = []
     if json_path is not None:
         out = _json_safe(summary.to_dict())
         out["truth"] = str(truth_path)
         out["poses"] = str(poses_path)
         with writing(json_path) as path:
             path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
-        click.echo(f"summary written to {json_path}")
+        written.append(str(json_path))
     if errors_path is not None:
         write_pose_errors(errors_path, errors.times_s, errors.d_xyz_mm, errors.d_rxryrz_deg)
-        click.echo(f"per-pose errors written to {errors_path}")
+        written.append(str(errors_path))
+    extra = f"{summary.n_evaluated} evaluated, position RMSE {summary.position_rmse_mm:.4g} mm"
+    if written:
+        extra += "; wrote " + ", ".join(written)
+    click.echo(summary_line("poses", poses.status, extra=extra))

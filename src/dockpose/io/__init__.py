@@ -1,1 +1,1 @@
-"""File formats: the only place that knows file layouts (specs in ../shared/spec/)."""
+"""File formats: the only place that knows file layouts (docs/formats.md)."""

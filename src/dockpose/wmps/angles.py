@@ -1,6 +1,6 @@
 """Head angles of plane hits from raw events, by the spec's sync rule (paper 000 eq. 2.1).
 
-Rule (``/work/shared/spec/wmps-data.md``, normative): a hit of plane i at time
+Rule (the wMPS data spec, normative; docs/formats.md): a hit of plane i at time
 ``t`` has the head angle ``theta = 2 pi (t - s0) / (s1 - s0)``, where ``s0`` is
 the last sync of the same transmitter seen by the same receiver at or before
 ``t`` and ``s1`` the next one; without a next sync the period before ``s0`` is
