@@ -405,6 +405,59 @@ def write_pose_errors(path, times_s, d_xyz_mm, d_rxryrz_deg) -> None:
     write_csv(path, ERROR_COLUMNS, columns)
 
 
+def read_reference(path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Read a reference (truth) file that may hold positions only.
+
+    The truth file of the wMPS spec; a reference instrument that measures a
+    point only (a motion-capture marker, a laser tracker on one reflector)
+    leaves ``rx_deg ry_deg rz_deg`` empty in every row.
+
+    Parameters
+    ----------
+    path : str or Path
+        CSV with at least ``time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg``.
+
+    Returns
+    -------
+    times_s : ndarray, shape (N,)
+        Strictly increasing, s.
+    xyz_mm : ndarray, shape (N, 3)
+        Reference point (or body origin), GCS, mm.
+    euler_deg : ndarray, shape (N, 3), or None
+        ``rx, ry, rz`` (deg, ``R = Rz Ry Rx``); None for a position-only file.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the line: missing column, empty position field,
+        angles given in some rows and not in others (or partly in a row),
+        non-number, times not strictly increasing, no rows.
+    """
+    source = str(path)
+    _, index, body = _read_table(path, "reference")
+    angles = set(POSE_COLUMNS[4:])  # may be empty: a position-only reference
+
+    def row(line, fields):
+        return [
+            parse_float_field(fields[index[c]], source, line, c, c in angles) for c in POSE_COLUMNS
+        ]
+
+    values = [row(line, fields) for line, fields in body]
+    lines = [line for line, _ in body]
+    v = np.array(values, dtype=float)
+    has = np.isfinite(v[:, 4:])
+    for k in range(len(v)):
+        if has[k].any() != has[0].any() or has[k].any() != has[k].all():
+            raise InputError(
+                "rx_deg, ry_deg, rz_deg must be given in every row, or empty in every row "
+                "(a position-only reference)",
+                source=source,
+                line=lines[k],
+            )
+    check_time_order(v[:, 0], lines, source, strict=True)
+    return v[:, 0].copy(), v[:, 1:4].copy(), (v[:, 4:].copy() if has[0].all() else None)
+
+
 __all__ = [
     "POSE_COLUMNS",
     "XYZ_EULER_COLUMNS",
@@ -412,6 +465,7 @@ __all__ = [
     "pose_columns",
     "pose_rows",
     "read_poses",
+    "read_reference",
     "read_truth",
     "write_pose_errors",
     "write_poses",
