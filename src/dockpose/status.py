@@ -37,6 +37,12 @@ class Status(StrEnum):
         noise model even after gross-error rejection: the pose is not trusted.
     NO_INITIAL_VALUE
         No initial value could be formed (e.g. no consensus among subsets).
+
+    Live stream
+    -----------
+    LATE
+        The live service fell behind its input and did not solve this epoch or
+        frame within its lag bound; no pose (a recording re-solves it offline).
     """
 
     # --- shared ---
@@ -60,6 +66,9 @@ class Status(StrEnum):
     INCONSISTENT_VERTICES_ACTIVE = "inconsistent_vertices_active"
     INCONSISTENT_VERTICES_PASSIVE = "inconsistent_vertices_passive"
     RELATIVE_FAILED = "relative_failed"
+
+    # --- live stream ---
+    LATE = "late"
 
     @property
     def ok(self) -> bool:

@@ -24,6 +24,7 @@ COMMANDS = {
     "body": (_C + "calibrate", "body", "Body-frame construction from tracker data."),
     "network": (_C + "calibrate", "network", "Network calibration with a scale bar."),
     "evaluate": (_C + "evaluate", "evaluate", "Compare measured poses with truth."),
+    "stream": (_C + "stream", "stream", "Live pose stream: echo it, record it."),
 }
 
 

@@ -1,0 +1,204 @@
+"""The UDP datagram of raw wMPS events (versioned; reference: ``docs/stream-format.md``).
+
+One datagram carries one to :data:`MAX_EVENTS` events ``(time, receiver,
+transmitter, kind)`` of the spec's events file, as hardware (or
+``dockpose wmps replay``) sends them.  Little-endian throughout::
+
+    header, 24 bytes
+      0  4s   magic        b"DPWE"
+      4  u8   version      1
+      5  u8   flags        bit 0: END (the sender's last datagram of this session)
+      6  u8   n_ids        entries of the id table
+      7  u8   reserved     0
+      8  u32  sender_id    the sender (a receiver hub, a replay)
+     12  u32  session      random at each sender start: a new value is a restart
+     16  u32  seq          0, 1, 2, ... within a session
+     20  u16  count        events in this datagram
+     22  u16  reserved     0
+    id table, n_ids entries: u8 length (1..255), then that many UTF-8 bytes
+    events, count x 11 bytes: f64 time_s, u8 receiver, u8 transmitter, u8 kind
+    trailer: u32 CRC-32 (zlib) of every byte before it
+
+Ids: ``receiver`` and ``transmitter`` index the datagram's own id table, which
+holds the spec's string ids (``"R1"``, ``"T7"``) used in it.  Every datagram is
+thus decodable on its own (no dictionary to lose with a lost datagram) and the
+ids are the files' ids.  ``kind``: 0 sync, 1 plane1, 2 plane2 (as
+:data:`dockpose.wmps.observations.KIND_NAMES`).  ``time_s`` is the receiver
+clock, as in the events file.
+
+Decoding checks everything and raises :class:`DatagramError` with a short
+``reason`` (one of :data:`DROP_REASONS`) that the receiver counts.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+MAGIC = b"DPWE"
+VERSION = 1
+FLAG_END = 0x01
+HEADER = struct.Struct("<4sBBBBIIIHH")
+EVENT_DTYPE = np.dtype(
+    [("time_s", "<f8"), ("receiver", "u1"), ("transmitter", "u1"), ("kind", "u1")]
+)
+CRC = struct.Struct("<I")
+MAX_DATAGRAM_BYTES = 1400  # below a 1500-byte Ethernet MTU: never fragmented
+MAX_EVENTS = 100
+DROP_REASONS = (
+    "truncated",
+    "bad_magic",
+    "bad_version",
+    "bad_length",
+    "bad_crc",
+    "bad_id",
+    "bad_kind",
+    "bad_time",
+)
+
+
+class DatagramError(ValueError):
+    """A datagram that cannot be decoded; ``reason`` is one of :data:`DROP_REASONS`."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class EventDatagram:
+    """A decoded datagram.
+
+    Attributes
+    ----------
+    sender_id, session, seq : int
+    end : bool
+        The sender's last datagram of this session.
+    times_s : ndarray, shape (N,), float64
+    receiver, transmitter : tuple of str, each length N
+        The spec's string ids.
+    kind : ndarray, shape (N,), int8
+    """
+
+    sender_id: int
+    session: int
+    seq: int
+    end: bool
+    times_s: np.ndarray
+    receiver: tuple
+    transmitter: tuple
+    kind: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.times_s)
+
+
+def encode(
+    sender_id: int,
+    session: int,
+    seq: int,
+    times_s,
+    receiver,
+    transmitter,
+    kind,
+    end: bool = False,
+) -> bytes:
+    """One datagram of events (at most :data:`MAX_EVENTS`, at most 255 distinct ids).
+
+    Parameters
+    ----------
+    sender_id, session, seq : int
+        Unsigned 32-bit.
+    times_s : array_like, shape (N,)
+    receiver, transmitter : sequence of str, length N
+    kind : array_like of int, shape (N,)
+        0 sync, 1 plane1, 2 plane2.
+    end : bool
+        Mark the sender's last datagram.
+    """
+    t = np.asarray(times_s, dtype=np.float64).reshape(-1)
+    n = len(t)
+    if n > MAX_EVENTS:
+        raise ValueError(f"at most {MAX_EVENTS} events per datagram, got {n}")
+    table: dict[str, int] = {}
+    r_idx = np.empty(n, np.uint8)
+    x_idx = np.empty(n, np.uint8)
+    for i, (r, x) in enumerate(zip(receiver, transmitter, strict=True)):
+        r_idx[i] = table.setdefault(str(r), len(table))
+        x_idx[i] = table.setdefault(str(x), len(table))
+    if len(table) > 255:
+        raise ValueError("more than 255 distinct ids in one datagram")
+    ids = b"".join(_id_bytes(s) for s in table)
+    ev = np.empty(n, EVENT_DTYPE)
+    ev["time_s"], ev["receiver"], ev["transmitter"] = t, r_idx, x_idx
+    ev["kind"] = np.asarray(kind, dtype=np.uint8).reshape(-1)
+    head = HEADER.pack(
+        MAGIC, VERSION, FLAG_END if end else 0, len(table), 0, sender_id, session, seq, n, 0
+    )
+    body = head + ids + ev.tobytes()
+    return body + CRC.pack(zlib.crc32(body))
+
+
+def _id_bytes(s: str) -> bytes:
+    b = s.encode("utf-8")
+    if not 1 <= len(b) <= 255:
+        raise ValueError(f"an id must be 1..255 UTF-8 bytes: {s!r}")
+    return bytes([len(b)]) + b
+
+
+def decode(data: bytes) -> EventDatagram:
+    """Decode and check one datagram; :class:`DatagramError` if it is not valid."""
+    if len(data) < HEADER.size + CRC.size:
+        raise DatagramError("truncated", f"{len(data)} bytes, shorter than a header")
+    magic, version, flags, n_ids, _, sender, session, seq, count, _ = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise DatagramError("bad_magic", f"magic {magic!r}")
+    if version != VERSION:
+        raise DatagramError("bad_version", f"version {version} (this reader knows {VERSION})")
+    (crc,) = CRC.unpack_from(data, len(data) - CRC.size)
+    pos = HEADER.size
+    ids = []
+    for _ in range(n_ids):
+        if pos >= len(data) - CRC.size:
+            raise DatagramError("truncated", "id table runs past the end")
+        k = data[pos]
+        if k == 0 or pos + 1 + k > len(data) - CRC.size:
+            raise DatagramError("truncated", "id runs past the end")
+        try:
+            ids.append(data[pos + 1 : pos + 1 + k].decode("utf-8"))
+        except UnicodeDecodeError:
+            raise DatagramError("bad_id", "id is not UTF-8") from None
+        pos += 1 + k
+    expected = pos + count * EVENT_DTYPE.itemsize + CRC.size
+    if len(data) != expected:
+        reason = "truncated" if len(data) < expected else "bad_length"
+        raise DatagramError(reason, f"{len(data)} bytes, header says {expected}")
+    if zlib.crc32(data[: len(data) - CRC.size]) != crc:
+        raise DatagramError("bad_crc", "CRC-32 mismatch")
+    ev = np.frombuffer(data, EVENT_DTYPE, count=count, offset=pos)
+    if count and (int(ev["receiver"].max()) >= n_ids or int(ev["transmitter"].max()) >= n_ids):
+        raise DatagramError("bad_id", "event refers past the id table")
+    if count and int(ev["kind"].max()) > 2:
+        raise DatagramError("bad_kind", "kind is not 0, 1 or 2")
+    t = ev["time_s"].astype(np.float64)
+    if count and not np.all(np.isfinite(t)):
+        raise DatagramError("bad_time", "non-finite time")
+    return EventDatagram(
+        sender_id=sender,
+        session=session,
+        seq=seq,
+        end=bool(flags & FLAG_END),
+        times_s=t,
+        receiver=tuple(ids[i] for i in ev["receiver"]),
+        transmitter=tuple(ids[i] for i in ev["transmitter"]),
+        kind=ev["kind"].astype(np.int8),
+    )
+
+
+def max_events_for(ids_bytes: int) -> int:
+    """Events that fit one datagram beside an id table of ``ids_bytes`` bytes."""
+    room = MAX_DATAGRAM_BYTES - HEADER.size - CRC.size - ids_bytes
+    return max(1, min(MAX_EVENTS, room // EVENT_DTYPE.itemsize))

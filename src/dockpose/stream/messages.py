@@ -1,0 +1,171 @@
+"""The one pose message of the live stream (msgpack, versioned).
+
+Every live service of dockpose (``dockpose wmps live``, ``dockpose vision live``)
+publishes the same message type; ``docs/stream-format.md`` is its reference.
+A message is a msgpack map with short string keys; :data:`MESSAGE_VERSION` is
+its first entry (``"v"``) and a reader refuses a version it does not know.
+
+Three kinds (``"kind"``):
+
+``pose``
+    One epoch (wMPS time node) or frame (vision).  ``status`` is a
+    :class:`dockpose.status.Status` value; only ``ok`` carries the pose, its
+    covariance and a residual; every other status keeps the message with those
+    fields empty (``None``), exactly as a poses file keeps the row.
+``heartbeat``
+    Nothing to report (no data arrived, the service waits): ``status`` says
+    why, ``t_valid_s`` is the latest data time seen (NaN before any data).
+``end``
+    End of stream (input ended or the service stops); ``summary`` holds the
+    service's counts.
+
+Frames and units: the pose maps frame X into frame Y (``frame = "X2Y"``,
+``x_Y = R x_X + t``): ``BCS2GCS`` for wMPS bodies, ``P2A`` for vision.  ``t_mm``
+in mm, ``quat_wxyz`` (w, x, y, z), ``euler_deg`` the paper's ``(rx, ry, rz)``
+with ``R = Rz(rz) Ry(ry) Rx(rx)``, deg.  ``cov`` is the 6x6 covariance of
+``(x, y, z mm, rx, ry, rz deg)`` as a row-major list of 36 floats.  Times:
+``t_valid_s`` in the data's own clock (events' ``time_s`` or frames'
+``time_s``), ``t_published_s`` wall clock (Unix s), ``latency_s`` from the
+arrival of the last input datagram or frame the epoch needed to publication.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import msgpack
+import numpy as np
+
+from dockpose.status import Status
+
+MESSAGE_VERSION = 1
+KINDS = ("pose", "heartbeat", "end")
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid pose message of a known version."""
+
+
+@dataclass(frozen=True)
+class Quality:
+    """How an estimate was supported.
+
+    Attributes
+    ----------
+    n_used : int
+        Constraints (wMPS plane hits) or vertices (vision) used.
+    n_rejected : int
+        Of those available, the ones rejected (unusable hits, vertices dropped).
+    residual : float
+        RMS residual (``residual_unit``); NaN without a pose.
+    residual_unit : str
+        ``"mm"`` (wMPS point-to-plane) or ``"px"`` (vision reprojection).
+    n_input_gaps : int
+        Input datagrams known lost (sequence gaps) while this epoch's data arrived.
+    """
+
+    n_used: int = 0
+    n_rejected: int = 0
+    residual: float = math.nan
+    residual_unit: str = "mm"
+    n_input_gaps: int = 0
+
+
+@dataclass(frozen=True)
+class PoseMessage:
+    """One message of the live stream (see the module docstring for the fields)."""
+
+    kind: str
+    stream: str
+    seq: int
+    t_valid_s: float
+    t_published_s: float
+    status: Status
+    frame: str = "BCS2GCS"
+    t_mm: tuple | None = None
+    quat_wxyz: tuple | None = None
+    euler_deg: tuple | None = None
+    cov: tuple | None = None
+    quality: Quality = field(default_factory=Quality)
+    latency_s: float = math.nan
+    summary: dict | None = None
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise MessageError(f"unknown message kind {self.kind!r}")
+        object.__setattr__(self, "status", Status(self.status))
+        has_pose = self.t_mm is not None
+        if self.status is Status.OK and self.kind == "pose":
+            if not has_pose or self.quat_wxyz is None or self.euler_deg is None:
+                raise MessageError("an ok pose message needs t_mm, quat_wxyz and euler_deg")
+            vals = [*self.t_mm, *self.quat_wxyz, *self.euler_deg]
+            if len(vals) != 10 or not all(math.isfinite(v) for v in vals):
+                raise MessageError("an ok pose message needs 3 + 4 + 3 finite pose values")
+            if self.cov is not None and len(self.cov) != 36:
+                raise MessageError("cov must hold 36 values (6 x 6, row-major)")
+        elif has_pose or self.quat_wxyz is not None or self.cov is not None:
+            raise MessageError(f"a '{self.status}' {self.kind} message carries no pose fields")
+
+    @property
+    def ok(self) -> bool:
+        """True for a pose message with status ``ok`` (the only kind with a pose)."""
+        return self.kind == "pose" and self.status is Status.OK
+
+    def cov_6x6(self) -> np.ndarray | None:
+        """The covariance as an array, shape (6, 6), or None."""
+        return None if self.cov is None else np.asarray(self.cov, dtype=float).reshape(6, 6)
+
+    def to_bytes(self) -> bytes:
+        """msgpack payload (version first)."""
+        d = asdict(self)
+        d["status"] = str(self.status)
+        out = {"v": MESSAGE_VERSION}
+        out.update({k: v for k, v in d.items() if v is not None})
+        return msgpack.packb(out, use_bin_type=True)
+
+    @classmethod
+    def from_bytes(cls, payload: bytes) -> PoseMessage:
+        """Decode a payload; :class:`MessageError` for anything but a valid message."""
+        try:
+            d = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        except (ValueError, msgpack.UnpackException, TypeError) as exc:
+            raise MessageError(f"not a msgpack message: {exc}") from None
+        if not isinstance(d, dict):
+            raise MessageError("a message is a msgpack map")
+        version = d.pop("v", None)
+        if version != MESSAGE_VERSION:
+            raise MessageError(f"message version {version!r} (this reader knows {MESSAGE_VERSION})")
+        q = d.pop("quality", None) or {}
+        try:
+            quality = Quality(**q)
+            for key in ("t_mm", "quat_wxyz", "euler_deg", "cov"):
+                if key in d:
+                    d[key] = tuple(float(v) for v in d[key])
+            return cls(quality=quality, **d)
+        except (TypeError, ValueError) as exc:
+            raise MessageError(f"bad message fields: {exc}") from None
+
+
+def pose_fields(R, t_mm, cov_user=None) -> dict:
+    """``t_mm``, ``quat_wxyz``, ``euler_deg`` (and ``cov``) of a pose, as message fields.
+
+    Parameters
+    ----------
+    R : ndarray, shape (3, 3)
+        Rotation X -> Y.
+    t_mm : ndarray, shape (3,)
+    cov_user : ndarray, shape (6, 6), optional
+        Covariance of ``(x, y, z mm, rx, ry, rz deg)``; left out unless finite.
+    """
+    from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
+
+    R = np.asarray(R, dtype=float)
+    out = {
+        "t_mm": tuple(float(v) for v in np.asarray(t_mm, dtype=float)),
+        "quat_wxyz": tuple(float(v) for v in quat_wxyz_from_R(R).reshape(4)),
+        "euler_deg": tuple(float(v) for v in np.rad2deg(euler_zyx_from_R(R)).reshape(3)),
+    }
+    if cov_user is not None and np.all(np.isfinite(cov_user)):
+        out["cov"] = tuple(float(v) for v in np.asarray(cov_user, dtype=float).reshape(36))
+    return out

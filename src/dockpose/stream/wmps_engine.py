@@ -1,0 +1,296 @@
+"""The wMPS pipeline fed incrementally: raw events in arrival order, one pose per node.
+
+This adapter is the only place where the live service calls the wMPS
+measurement chain, and it calls the same functions as ``dockpose wmps solve``
+(``hits_from_events`` -> ``usable_hits`` -> ``build_constraints`` ->
+``fit_constraints``): there is no second solver.  What it adds is the
+bookkeeping of a stream:
+
+* events are routed by receiver id to their body (several bodies on one
+  network; receiver ids must be distinct across the bodies) and kept in a
+  rolling buffer per body;
+* the *data clock* is the latest event time seen; node ``t`` (on the grid
+  ``k / rate``) is ready once the data clock has passed ``t + latency +
+  guard``: then every event the causal estimate may use (hits whose revolution
+  closed by ``t + latency``) has arrived, unless it was lost or is reordered by
+  more than ``guard``;
+* a node is solved from the buffered events in ``(t - lookback, t + latency]``
+  only, so the result depends only on which events had arrived, never on
+  when: feeding a recording's datagrams in their recorded order and solving
+  each node after the same datagram reproduces a live run exactly.
+
+Each node is solved on its own (``fit_constraints`` on a one-node constraint
+set, so without the node-to-node warm start of the batch path); results agree
+with ``dockpose wmps solve --sync motion --latency L`` on the same events to
+the solver's convergence tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dockpose.errors import InputError
+from dockpose.geometry.so3 import cov_user_from_tangent
+from dockpose.status import Status
+from dockpose.wmps.angles import hits_from_events
+from dockpose.wmps.motion import SyncSettings, build_constraints, fit_constraints, usable_hits
+from dockpose.wmps.network import Network
+from dockpose.wmps.observations import KIND_SYNC, EventTable
+
+LIVE_MODES = ("motion", "lagrange1")
+DEFAULT_GUARD_S = 0.002  # the spec: a logger may reorder rows by up to a couple of ms
+
+
+def live_settings(mode: str = "motion", latency_s: float = 0.0) -> SyncSettings:
+    """The causal setting of a live mode: ``motion`` (constant acceleration over
+    0.3 s ending at ``t + latency``) or ``lagrange1`` (two-hit re-timing)."""
+    if mode not in LIVE_MODES:
+        raise InputError(f"live mode must be one of {LIVE_MODES}, got {mode!r}", key="--sync")
+    if not (latency_s >= 0 and math.isfinite(latency_s)):
+        raise InputError("must be a finite number >= 0", key="--latency")
+    if mode == "motion":
+        return SyncSettings.default(causal=True, latency_s=latency_s)
+    return SyncSettings(mode, causal=True, latency_s=latency_s)
+
+
+@dataclass(frozen=True)
+class NodeResult:
+    """One body's estimate at one node.
+
+    Attributes
+    ----------
+    body : str
+        The stream id of the body.
+    t_node_s : float
+        Node time in the events' clock, s.
+    status : Status
+    R_body2gcs : ndarray, shape (3, 3), or None
+    t_mm : ndarray, shape (3,), or None
+        Body origin in the GCS, mm.
+    cov_user : ndarray, shape (6, 6), or None
+        Covariance of ``(x, y, z mm, rx, ry, rz deg)``.
+    n_used, n_rejected : int
+        Constraints used; hits in the node's span without a usable angle.
+    rms_mm : float
+    last_arrival_s : float
+        Wall-clock arrival of the latest datagram holding an event the node
+        could use (time <= t + latency); NaN without one.
+    """
+
+    body: str
+    t_node_s: float
+    status: Status
+    R_body2gcs: np.ndarray | None = None
+    t_mm: np.ndarray | None = None
+    cov_user: np.ndarray | None = None
+    n_used: int = 0
+    n_rejected: int = 0
+    rms_mm: float = math.nan
+    last_arrival_s: float = math.nan
+
+
+class _Buffer:
+    """Events of one body: times, receiver / transmitter indices, kinds, arrivals."""
+
+    def __init__(self):
+        self.chunks: list[tuple] = []
+        self.arrays = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
+        self.arrays += (np.zeros(0, np.int8), np.zeros(0))
+
+    def add(self, t, rx, tx, kind, arrival):
+        self.chunks.append((t, rx, tx, kind, arrival))
+
+    def consolidate(self):
+        if self.chunks:
+            parts = [self.arrays, *self.chunks]
+            self.arrays = tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
+            self.chunks = []
+        return self.arrays
+
+    def trim_before(self, t_s: float):
+        t, *rest = self.consolidate()
+        keep = t >= t_s
+        if not keep.all():
+            self.arrays = (t[keep], *(a[keep] for a in rest))
+
+    def __len__(self):
+        return len(self.arrays[0]) + sum(len(c[0]) for c in self.chunks)
+
+
+class WmpsLiveEngine:
+    """Incremental causal solving of one or several bodies on one network.
+
+    Parameters
+    ----------
+    network : Network
+    bodies : dict of str -> Body
+        Stream id -> body; receiver ids must be distinct across bodies.
+    rate_hz : float
+        Node rate; nodes lie on the grid ``k / rate_hz`` of the events' clock.
+    settings : SyncSettings
+        A causal setting (:func:`live_settings`).
+    guard_s : float
+        Extra data time waited past ``t + latency`` before a node is solved.
+    """
+
+    def __init__(
+        self,
+        network: Network,
+        bodies: dict,
+        rate_hz: float,
+        settings: SyncSettings,
+        guard_s: float = DEFAULT_GUARD_S,
+    ):
+        if not settings.causal:
+            raise ValueError("the live engine needs a causal setting (live_settings)")
+        if not rate_hz > 0:
+            raise InputError("must be > 0", key="--rate")
+        self.network = network
+        self.bodies = dict(bodies)
+        self.names = list(self.bodies)
+        self.rate_hz = float(rate_hz)
+        self.settings = settings
+        self.guard_s = float(guard_s)
+        self.tx_index = {tid: k for k, tid in enumerate(network.ids)}
+        self.rx_route: dict[str, tuple[int, int]] = {}
+        for b, name in enumerate(self.names):
+            for m, rid in enumerate(self.bodies[name].receiver_ids):
+                if rid in self.rx_route:
+                    other = self.names[self.rx_route[rid][0]]
+                    raise InputError(
+                        f"receiver id {rid!r} is in two bodies ({other}, {name}): "
+                        "ids must be distinct across the bodies of one network",
+                        key="--body",
+                    )
+                self.rx_route[rid] = (b, m)
+        periods = [tx.period_s for tx in network.transmitters]
+        self.max_period_s = max(periods) if periods else 0.0
+        span = settings.window_s if settings.mode == "motion" else 0.25
+        self.lookback_s = span + 3.0 * self.max_period_s
+        self.warmup_s = span + 2.0 * self.max_period_s
+        self.reset()
+
+    # ------------------------------------------------------------------ input
+    def reset(self) -> None:
+        """Forget all data (a sender restart): buffers, data clock, node schedule."""
+        self.buffers = [_Buffer() for _ in self.names]
+        self.data_clock_s = -math.inf
+        self.next_node_k: int | None = None
+        self.n_unknown_ids = 0
+        self.n_events = 0
+
+    def add_events(self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float) -> int:
+        """Buffer one datagram's events; returns how many had unknown ids (dropped).
+
+        Parameters
+        ----------
+        times_s : ndarray, shape (N,)
+        receiver_ids, transmitter_ids : sequence of str, length N
+        kind : ndarray of int, shape (N,)
+        arrival_s : float
+            Wall-clock arrival of the datagram.
+        """
+        n = len(times_s)
+        route = [self.rx_route.get(r) for r in receiver_ids]
+        txi = [self.tx_index.get(x, -1) for x in transmitter_ids]
+        ok = np.array([r is not None and x >= 0 for r, x in zip(route, txi, strict=True)], bool)
+        bad = int(n - ok.sum())
+        self.n_unknown_ids += bad
+        if not ok.any():
+            return bad
+        t = np.asarray(times_s, dtype=float)
+        body_of = np.array([r[0] if r is not None else -1 for r in route])
+        rx = np.array([r[1] if r is not None else -1 for r in route], dtype=np.int64)
+        tx = np.asarray(txi, dtype=np.int64)
+        kd = np.asarray(kind, dtype=np.int8)
+        for b in np.unique(body_of[ok]):
+            sel = ok & (body_of == b)
+            self.buffers[b].add(t[sel], rx[sel], tx[sel], kd[sel], np.full(sel.sum(), arrival_s))
+        self.n_events += int(ok.sum())
+        self.data_clock_s = max(self.data_clock_s, float(t[ok].max()))
+        if self.next_node_k is None:
+            self.next_node_k = math.ceil((float(t[ok].min()) + self.warmup_s) * self.rate_hz)
+        return bad
+
+    # ---------------------------------------------------------------- schedule
+    def node_time(self, k: int) -> float:
+        return k / self.rate_hz
+
+    def ready_nodes(self) -> list[float]:
+        """Node times now ready (in order); each is handed out once."""
+        out = []
+        if self.next_node_k is None:
+            return out
+        horizon = self.data_clock_s - self.settings.latency_s - self.guard_s
+        while self.node_time(self.next_node_k) < horizon:
+            out.append(self.node_time(self.next_node_k))
+            self.next_node_k += 1
+        return out
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, body: str, t_node_s: float) -> NodeResult:
+        """Solve one body at one node from the events buffered now."""
+        b = self.names.index(body)
+        buf = self.buffers[b]
+        lo = t_node_s - self.lookback_s
+        hi = t_node_s + self.settings.latency_s
+        buf.trim_before(lo - self.max_period_s)
+        t, rx, tx, kind, arr = buf.consolidate()
+        sel = np.flatnonzero((t > lo) & (t <= hi))
+        if len(sel) == 0:
+            return NodeResult(body, t_node_s, Status.NO_DATA)
+        sel = sel[np.argsort(t[sel], kind="stable")]
+        events = EventTable(
+            t[sel],
+            rx[sel],
+            tx[sel],
+            kind[sel],
+            self.bodies[body].receiver_ids,
+            tuple(self.network.ids),
+        )
+        last_arrival = float(arr[sel].max())
+        hits = hits_from_events(events, self.network)
+        usable = usable_hits(hits, self.network)
+        n_rejected = hits.n_dropped + int(np.count_nonzero(~usable))
+        if len(hits) == 0 or not usable.any():
+            no_hits = not np.any(kind[sel] != KIND_SYNC)
+            status = Status.NO_DATA if no_hits else Status.TOO_FEW_CONSTRAINTS
+            return NodeResult(
+                body, t_node_s, status, n_rejected=n_rejected, last_arrival_s=last_arrival
+            )
+        hits = hits.select(usable)
+        nodes = np.array([t_node_s])
+        cons = build_constraints(hits, self.network, nodes, self.settings)
+        model = self.settings.model if self.settings.mode == "motion" else "static"
+        s = fit_constraints(cons, self.bodies[body], model=model)
+        status = Status(s.status[0])
+        n_used = int(s.n_constraints[0])
+        if status is not Status.OK:
+            return NodeResult(
+                body,
+                t_node_s,
+                status,
+                n_used=n_used,
+                n_rejected=n_rejected,
+                last_arrival_s=last_arrival,
+            )
+        cov = cov_user_from_tangent(s.cov6[0], s.R[0]) if s.cov6 is not None else None
+        return NodeResult(
+            body,
+            t_node_s,
+            status,
+            R_body2gcs=s.R[0].copy(),
+            t_mm=s.t_mm[0].copy(),
+            cov_user=cov,
+            n_used=n_used,
+            n_rejected=n_rejected,
+            rms_mm=float(s.residual_rms_mm[0]),
+            last_arrival_s=last_arrival,
+        )
+
+    def buffered_events(self) -> int:
+        """Events held in the buffers now (bounded by the lookback)."""
+        return sum(len(b) for b in self.buffers)

@@ -1,0 +1,291 @@
+"""The wMPS live service: UDP event datagrams in, one pose message per body and node out.
+
+One thread, one loop: read the datagrams waiting on the socket, and after each
+one feed it to :class:`~dockpose.stream.wmps_engine.WmpsLiveEngine`, solve
+every node it made ready and publish one message per body.  A node whose
+trigger datagram is older than ``max_lag_s`` when its turn comes (the service
+fell behind) is published as ``late`` without a pose, so nothing stale is ever
+published as ok.  Without input, every stream gets a heartbeat every
+``heartbeat_s``.  A sender restart (new session) resets the engine.  On
+stop, or on the sender's END datagram with ``exit_on_end``, every stream gets
+an end-of-stream message with the run's counts.
+
+:func:`resolve_recording` feeds a recording's input to a fresh engine in the
+recorded order: the same nodes become ready after the same datagrams, so its
+ok poses are those the live run published, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dockpose.status import Status
+from dockpose.stream.messages import PoseMessage, Quality, pose_fields
+from dockpose.stream.wmps_engine import NodeResult, WmpsLiveEngine
+
+
+def node_message(r: NodeResult, seq: int, t_pub: float, n_gaps: int) -> PoseMessage:
+    """The pose message of one node result."""
+    fields = {}
+    if r.status is Status.OK:
+        fields = pose_fields(r.R_body2gcs, r.t_mm, r.cov_user)
+    lat = t_pub - r.last_arrival_s if math.isfinite(r.last_arrival_s) else math.nan
+    return PoseMessage(
+        kind="pose",
+        stream=r.body,
+        seq=seq,
+        t_valid_s=r.t_node_s,
+        t_published_s=t_pub,
+        status=r.status,
+        frame="BCS2GCS",
+        quality=Quality(r.n_used, r.n_rejected, r.rms_mm, "mm", n_gaps),
+        latency_s=lat,
+        **fields,
+    )
+
+
+@dataclass
+class LiveCounts:
+    """What a live run did (the summary line and the end-of-stream message)."""
+
+    poses: Counter = field(default_factory=Counter)  # by status
+    heartbeats: int = 0
+    datagrams: int = 0
+    events: int = 0
+    unknown_ids: int = 0
+    restarts: int = 0
+
+    def summary(self, receiver=None, publisher=None) -> dict:
+        out = {
+            "poses": dict(self.poses),
+            "heartbeats": self.heartbeats,
+            "datagrams": self.datagrams,
+            "events": self.events,
+            "unknown_id_events": self.unknown_ids,
+            "restarts": self.restarts,
+        }
+        if receiver is not None:
+            dropped = dict(receiver.dropped)
+            lost = receiver.tracker.n_lost()
+            if lost:
+                dropped["lost"] = lost
+            out["dropped"] = dropped
+            out["gaps"] = int(receiver.tracker.counts["gaps"])
+            out["reordered"] = int(receiver.tracker.counts["reordered"])
+        if publisher is not None:
+            out["published"] = publisher.n_sent
+        return out
+
+
+def summary_line(summary: dict) -> str:
+    """One line: poses by status, datagrams dropped by reason, gaps."""
+    poses = ", ".join(f"{k} {v}" for k, v in sorted(summary.get("poses", {}).items())) or "none"
+    dropped = summary.get("dropped", {})
+    drop = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items()) if v) or "none"
+    return (
+        f"poses: {poses}; heartbeats {summary.get('heartbeats', 0)}; "
+        f"datagrams {summary.get('datagrams', 0)}, dropped: {drop}; "
+        f"input gaps {summary.get('gaps', 0)}, reordered {summary.get('reordered', 0)}, "
+        f"sender restarts {summary.get('restarts', 0)}"
+    )
+
+
+class WmpsLiveService:
+    """The live loop (module docstring).
+
+    Parameters
+    ----------
+    engine : WmpsLiveEngine
+    receiver : UdpEventReceiver
+    publisher : PosePublisher
+    recorder : LiveRecorder, optional
+    max_lag_s : float
+        A node not solved within this wall time of becoming ready is ``late``.
+    heartbeat_s : float
+    exit_on_end : bool
+        Stop after the sender's END datagram.
+    on_message : callable, optional
+        Called with every message published (tests, the terminal table).
+    """
+
+    def __init__(
+        self,
+        engine: WmpsLiveEngine,
+        receiver,
+        publisher,
+        recorder=None,
+        max_lag_s: float = 0.5,
+        heartbeat_s: float = 0.2,
+        exit_on_end: bool = False,
+        on_message=None,
+    ):
+        self.engine = engine
+        self.receiver = receiver
+        self.publisher = publisher
+        self.recorder = recorder
+        self.max_lag_s = float(max_lag_s)
+        self.heartbeat_s = float(heartbeat_s)
+        self.exit_on_end = exit_on_end
+        self.on_message = on_message
+        self.counts = LiveCounts()
+        self.seq = dict.fromkeys(engine.names, 0)
+        self.last_pub = dict.fromkeys(engine.names, -math.inf)
+        self.gaps_seen = dict.fromkeys(engine.names, 0)
+        self.input_index = 0
+
+    def _publish(self, msg: PoseMessage) -> None:
+        self.publisher.publish(msg)
+        self.seq[msg.stream] += 1
+        self.last_pub[msg.stream] = time.monotonic()
+        if self.recorder is not None:
+            self.recorder.message(msg, self.input_index)
+        if self.on_message is not None:
+            self.on_message(msg)
+
+    def _gaps(self, stream: str) -> int:
+        lost = self.receiver.tracker.n_lost()
+        new = lost - self.gaps_seen[stream]
+        self.gaps_seen[stream] = lost
+        return max(new, 0)
+
+    def _solve_ready(self, trigger_arrival_s: float) -> None:
+        for t_node in self.engine.ready_nodes():
+            for body in self.engine.names:
+                if time.time() - trigger_arrival_s > self.max_lag_s:
+                    r = NodeResult(body, t_node, Status.LATE)
+                else:
+                    r = self.engine.solve(body, t_node)
+                msg = node_message(r, self.seq[body], time.time(), self._gaps(body))
+                self.counts.poses[str(r.status)] += 1
+                self._publish(msg)
+
+    def _heartbeats(self) -> None:
+        now = time.monotonic()
+        for body in self.engine.names:
+            if now - self.last_pub[body] >= self.heartbeat_s:
+                clock = self.engine.data_clock_s
+                self._publish(
+                    PoseMessage(
+                        "heartbeat",
+                        body,
+                        self.seq[body],
+                        clock if math.isfinite(clock) else math.nan,
+                        time.time(),
+                        Status.NO_DATA,
+                    )
+                )
+                self.counts.heartbeats += 1
+
+    def handle(self, dg, arrival_s: float, tag: str) -> None:
+        """Feed one accepted datagram, then solve and publish what it made ready."""
+        if tag == "restart":
+            self.engine.reset()
+            self.counts.restarts += 1
+        if len(dg):
+            self.counts.datagrams += 1
+            self.counts.events += len(dg)
+            if self.recorder is not None:
+                self.recorder.datagram(self.input_index, arrival_s, dg, tag)
+            self.counts.unknown_ids += self.engine.add_events(
+                dg.times_s, dg.receiver, dg.transmitter, dg.kind, arrival_s
+            )
+            self.input_index += 1
+            self._solve_ready(arrival_s)
+
+    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> dict:
+        """Serve until ``stop`` is set, ``duration_s`` passes or (``exit_on_end``) END.
+
+        Returns the summary (also sent in every stream's end-of-stream message).
+        """
+        stop = stop or threading.Event()
+        t_end = math.inf if duration_s is None else time.monotonic() + duration_s
+        ended = False
+        try:
+            while not stop.is_set() and time.monotonic() < t_end and not ended:
+                for dg, t_arr, tag in self.receiver.receive(timeout_s=0.01):
+                    self.handle(dg, t_arr, tag)
+                    if dg.end and self.exit_on_end:
+                        ended = True
+                        break
+                self._heartbeats()
+        finally:
+            summary = self.finish()
+        return summary
+
+    def finish(self) -> dict:
+        """Send end-of-stream on every stream, close the recording; returns the summary."""
+        summary = self.counts.summary(self.receiver, self.publisher)
+        for body in self.engine.names:
+            clock = self.engine.data_clock_s
+            self._publish(
+                PoseMessage(
+                    "end",
+                    body,
+                    self.seq[body],
+                    clock if math.isfinite(clock) else math.nan,
+                    time.time(),
+                    Status.NO_DATA,
+                    summary=summary,
+                )
+            )
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        return summary
+
+
+def resolve_recording(recording) -> list[NodeResult]:
+    """Solve a recording's input again, as the live run did (module docstring).
+
+    Parameters
+    ----------
+    recording : dockpose.io.live_record.Recording
+
+    Returns
+    -------
+    list of NodeResult
+        Every node of every body, in the order the live run published them
+        (including the nodes it published as ``late``, solved here).
+    """
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.stream.wmps_engine import live_settings
+
+    st = recording.settings
+    network = read_network(recording.network_path)
+    bodies = {name: read_body(p) for name, p in recording.body_paths.items()}
+    engine = WmpsLiveEngine(
+        network,
+        bodies,
+        float(st["rate_hz"]),
+        live_settings(st["mode"], float(st["latency_s"])),
+        guard_s=float(st["guard_s"]),
+    )
+    tab = recording.inputs
+    idx = np.asarray(tab.column("input_index").to_numpy())
+    times = np.asarray(tab.column("time_s").to_numpy(), dtype=float)
+    rx = tab.column("receiver").to_pylist()
+    tx = tab.column("transmitter").to_pylist()
+    kind_names = tab.column("kind").to_pylist()
+    tags = tab.column("tag").to_pylist()
+    arrival = np.asarray(tab.column("arrival_s").to_numpy(), dtype=float)
+    from dockpose.wmps.observations import KIND_CODES
+
+    kinds = np.array([KIND_CODES[k] for k in kind_names], dtype=np.int8)
+    cuts = np.flatnonzero(np.diff(idx)) + 1
+    starts = np.concatenate([[0], cuts]) if len(idx) else np.zeros(0, int)
+    ends = np.concatenate([cuts, [len(idx)]]) if len(idx) else np.zeros(0, int)
+    out = []
+    for a, b in zip(starts, ends, strict=True):
+        if tags[a] == "restart":
+            engine.reset()
+        engine.add_events(times[a:b], rx[a:b], tx[a:b], kinds[a:b], float(arrival[a]))
+        for t_node in engine.ready_nodes():
+            for body in engine.names:
+                out.append(engine.solve(body, t_node))
+    return out
