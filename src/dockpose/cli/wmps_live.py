@@ -99,6 +99,7 @@ def docking_events(start_distance_m: float, seed: int):
     "--batch-ms", type=float, default=1.0, show_default=True, help="Data time per datagram, ms."
 )
 @click.option("--sender-id", type=int, default=1, show_default=True, help="Header sender id.")
+@click.option("--end", "end_s", type=float, default=None, help="Stop at this data time, s.")
 def replay(
     events_path,
     address,
@@ -115,6 +116,7 @@ def replay(
     seed,
     batch_ms,
     sender_id,
+    end_s,
 ):
     """Play an events file to udp://HOST:PORT as hardware would (the stand-in for it).
 
@@ -142,6 +144,8 @@ def replay(
         net = read_network(network_path or config_path(DEFAULT_NETWORK))
         bodies = [read_body(p) for p in body_paths] or [read_body(config_path(DEFAULT_BODY))]
         events, _ = read_events(events_path, net, _merged_body(bodies))
+    if end_s is not None:
+        events = events.select(events.times_s <= end_s)
     _sigterm_as_interrupt()
     import threading
 
