@@ -32,7 +32,7 @@ arrival of the last input datagram or frame the epoch needed to publication.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 
 import msgpack
 import numpy as np
@@ -118,10 +118,13 @@ class PoseMessage:
 
     def to_bytes(self) -> bytes:
         """msgpack payload (version first)."""
-        d = asdict(self)
-        d["status"] = str(self.status)
         out = {"v": MESSAGE_VERSION}
-        out.update({k: v for k, v in d.items() if v is not None})
+        for f in _FIELDS:
+            v = getattr(self, f)
+            if v is not None:
+                out[f] = v
+        out["status"] = str(self.status)
+        out["quality"] = self.quality.__dict__
         return msgpack.packb(out, use_bin_type=True)
 
     @classmethod
@@ -145,6 +148,9 @@ class PoseMessage:
             return cls(quality=quality, **d)
         except (TypeError, ValueError) as exc:
             raise MessageError(f"bad message fields: {exc}") from None
+
+
+_FIELDS = tuple(f.name for f in fields(PoseMessage) if f.name not in ("status", "quality"))
 
 
 def pose_fields(R, t_mm, cov_user=None) -> dict:
