@@ -13,6 +13,7 @@ vision = lazy_group(
             "Calibrate camera intrinsics from chessboard images.",
         ),
         "measure": (_C + "vision_measure", "measure", "Measure P2A from the frames file."),
+        "live": (_C + "vision_live", "live", "Measure P2A live from frames; publish it."),
     },
     help="Monocular vision of the docking mechanisms' guide petals (paper 001).",
 )

@@ -237,3 +237,47 @@ def frames_from_video(path, commands_table, rate_hz: float | None = None) -> Ite
             )
     finally:
         cap.release()
+
+
+def prefetched(frames, load_image, depth: int = 4) -> Iterator:
+    """``(frame, image, available_wall_s)`` with images read ahead in a thread.
+
+    Reading and decoding an image (OpenCV releases the GIL) then overlaps the
+    measurement of the previous frame; at most ``depth`` images wait in memory.
+    ``load_image`` None: the frames' ``image`` are arrays already.
+    """
+    import queue
+
+    q: queue.Queue = queue.Queue(maxsize=max(int(depth), 1))
+    done = object()
+    stop = threading.Event()
+
+    def reader():
+        try:
+            for fr in frames:
+                if stop.is_set():
+                    return
+                img = load_image(fr.image) if load_image is not None else fr.image
+                q.put((fr, img, time.time()))
+        except BaseException as exc:  # handed to the consumer, raised there
+            q.put(exc)
+            return
+        q.put(done)
+
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while th.is_alive():  # unblock a reader waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                th.join(timeout=0.05)

@@ -1,0 +1,106 @@
+"""The vision live service: frames from a folder, the same poses as the batch measurement."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.conftest import run_cli
+
+
+@pytest.fixture(scope="module")
+def frames_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("frames")
+    from dockpose.cli.main import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["vision", "render", "--grid", "table3", "--limit", "3", "--out", str(out)])
+    assert exc.value.code == 0
+    return out
+
+
+def test_vision_live_publishes_the_batch_measurement_frame_by_frame(frames_dir):
+    from dockpose.io.vision_files import (
+        read_camera,
+        read_frames,
+        read_image,
+        read_mechanism,
+    )
+    from dockpose.stream.sources import frames_from_table
+    from dockpose.stream.transport import PosePublisher
+    from dockpose.stream.vision_engine import VisionLiveEngine
+    from dockpose.stream.vision_live import run_vision_live
+    from dockpose.vision.measure import measure_frames
+
+    cam = read_camera(frames_dir / "camera.yaml")
+    act = read_mechanism(frames_dir / "active.yaml")
+    pas = read_mechanism(frames_dir / "passive.yaml")
+    table = read_frames(frames_dir / "frames.csv")
+    engine = VisionLiveEngine(cam, act, pas)
+    pub = PosePublisher("tcp://127.0.0.1:*")
+    got = []
+    try:
+        summary = run_vision_live(
+            engine, frames_from_table(table), read_image, pub, on_message=got.append
+        )
+    finally:
+        pub.close()
+    batch = measure_frames(list(frames_from_table(table)), cam, act, pas, read_image)
+    poses = [m for m in got if m.kind == "pose"]
+    assert [m.seq for m in got] == list(range(len(got))) and got[-1].kind == "end"
+    assert len(poses) == len(batch) == summary["frames"] == 3
+    for m, (fr, b) in zip(poses, batch, strict=True):
+        assert m.t_valid_s == fr.time_s and m.frame == "P2A"
+        assert str(m.status) == b.status
+        if b.status == "ok":
+            assert np.allclose(m.t_mm, b.P2A.t_mm, atol=1e-9)
+            assert m.cov is not None and m.quality.residual_unit == "px"
+            assert 0 <= m.quality.n_used <= engine.n_vertices_max
+        else:
+            assert m.t_mm is None
+    assert sum(m.ok for m in poses) >= 2
+
+
+def test_vision_live_cli_runs_and_summarises(frames_dir, capsys):
+    code, out, err = run_cli(
+        [
+            "vision",
+            "live",
+            "--camera",
+            str(frames_dir / "camera.yaml"),
+            "--active",
+            str(frames_dir / "active.yaml"),
+            "--passive",
+            str(frames_dir / "passive.yaml"),
+            "--source",
+            str(frames_dir),
+            "--publish",
+            "tcp://127.0.0.1:*",
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    assert "frames 3 (" in out and "frames/s" in out
+
+
+def test_vision_live_cli_refuses_a_folder_without_frames_file(tmp_path, capsys):
+    for name in ("camera.yaml", "active.yaml", "passive.yaml"):
+        (tmp_path / name).write_text("x: 1\n")
+    code, _, err = run_cli(
+        [
+            "vision",
+            "live",
+            "--camera",
+            str(tmp_path / "camera.yaml"),
+            "--active",
+            str(tmp_path / "active.yaml"),
+            "--passive",
+            str(tmp_path / "passive.yaml"),
+            "--source",
+            str(tmp_path),
+            "--publish",
+            "tcp://127.0.0.1:*",
+        ],
+        capsys,
+    )
+    assert code == 1 and "error:" in err
