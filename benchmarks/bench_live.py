@@ -1,0 +1,267 @@
+"""Live measurement on loopback: latency, missed epochs, CPU and memory (issue 12).
+
+wMPS: the Table 1 network (10 roof transmitters) and Table 3 bodies (6
+receivers each) on experiment 2's approach line; the raw events are simulated,
+then replayed in real time as UDP datagrams by a separate process into the
+live service (this process), which solves causally (motion, latency 0) at
+20, 100 and 200 Hz for 1 and 4 bodies.  Latency per pose is the message's own
+``latency_s``: from the kernel's arrival time of the last datagram holding an
+event the epoch could use to the publication (ASTM E3124 style p50 / p99 /
+max).  ``missed`` counts the epochs published ``late`` (not solved within
+0.5 s of their data) or not published at all.  CPU per pose is this process's
+CPU time over the poses published; memory is its resident set, sampled every
+second (first and last minute of the run compared).  CPU per pose is per
+*solved* pose (a ``late`` epoch costs nothing), so ``1000 / CPU ms`` is the
+number of poses one core could solve per second.
+
+Vision: frames rendered into a folder (Table 3 grid), measured by the live
+service as fast as possible (images read ahead in a thread), and again with
+the images already in memory (the measurement alone).
+
+    .venv/bin/python benchmarks/bench_live.py [--seconds S] [--minutes M] [--frames N]
+        [--skip-vision] [--skip-wmps]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import resource
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dockpose.configs import config_path
+from dockpose.io.wmps_files import read_body, read_network
+from dockpose.wmps.body import Body
+from dockpose.wmps.observations import EventTable
+
+START_DISTANCES_M = (20.0, 15.0, 10.0, 5.0)  # four trackers on the approach line
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        pages = int(fh.read().split()[1])
+    return pages * resource.getpagesize() / 2**20
+
+
+def bodies_and_events(n_bodies: int, seconds: float, seed: int = 1):
+    """``n_bodies`` copies of the Table 3 body (ids B<k>_R<m>) on the approach, merged events."""
+    from dockpose.experiments.docking import docking_trajectory
+    from dockpose.wmps.simulate import simulate_events
+
+    net = read_network(config_path("wmps/table1_roof_network.yaml"))
+    base = read_body(config_path("wmps/table3_body.yaml"))
+    bodies, parts = {}, []
+    for k in range(n_bodies):
+        body = Body([f"B{k + 1}_{r}" for r in base.receiver_ids], base.positions_bcs_mm)
+        bodies[f"tracker{k + 1}"] = body
+        traj, _ = docking_trajectory(START_DISTANCES_M[k] * 1000.0)
+        rng = np.random.default_rng(seed + k)
+        ev = simulate_events(net, base, traj, 0.0, seconds, rng=rng).events
+        parts.append((ev, k))
+    times = np.concatenate([ev.times_s for ev, _ in parts])
+    rx = np.concatenate([ev.receiver_index + 6 * k for ev, k in parts])
+    tx = np.concatenate([ev.transmitter_index for ev, _ in parts])
+    kind = np.concatenate([ev.kind for ev, _ in parts])
+    order = np.argsort(times, kind="stable")
+    ids = [r for b in bodies.values() for r in b.receiver_ids]
+    events = EventTable(times[order], rx[order], tx[order], kind[order], ids, tuple(net.ids))
+    return net, bodies, events
+
+
+def _replayer(events, address, ready):
+    from dockpose.stream.sources import replay_events
+
+    ready.wait(30)
+    replay_events(events, address, speed=1.0)
+
+
+def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: float = 0.0):
+    from dockpose.stream.transport import PosePublisher, UdpEventReceiver
+    from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
+    from dockpose.stream.wmps_live import WmpsLiveService
+
+    net, bodies, events = bodies_and_events(n_bodies, seconds)
+    engine = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
+    # load the compiled kernels once, outside the measurement
+    warm = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
+    sel = events.times_s < 1.0
+    e1 = events.select(sel)
+    warm.add_events(
+        e1.times_s,
+        [e1.receiver_ids[i] for i in e1.receiver_index],
+        [net.ids[i] for i in e1.transmitter_index],
+        e1.kind,
+        0.0,
+    )
+    warm.solve(next(iter(bodies)), 0.9)
+    receiver = UdpEventReceiver("udp://127.0.0.1:0")
+    publisher = PosePublisher("tcp://127.0.0.1:*")
+    msgs = []
+    service = WmpsLiveService(engine, receiver, publisher, on_message=msgs.append)
+    ready = mp.Event()
+    proc = mp.get_context("fork").Process(
+        target=_replayer, args=(events, receiver.address, ready), daemon=True
+    )
+    proc.start()
+    rss = []
+    stop = threading.Event()
+
+    def sample():
+        while not stop.wait(1.0):
+            rss.append((time.monotonic(), _rss_mb(), engine.buffered_events()))
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    ready.set()
+    t_limit = seconds + 10.0
+    while proc.is_alive() and time.monotonic() - wall0 < t_limit:
+        for dg, t_arr, tag in receiver.receive(timeout_s=0.01):
+            service.handle(dg, t_arr, tag)
+        service._heartbeats()
+    for _ in range(50):  # what is still queued
+        items = receiver.receive(timeout_s=0.02)
+        if not items:
+            break
+        for dg, t_arr, tag in items:
+            service.handle(dg, t_arr, tag)
+    cpu = time.process_time() - cpu0
+    wall = time.monotonic() - wall0
+    stop.set()
+    sampler.join(timeout=5)
+    proc.join(timeout=10)
+    summary = service.finish()
+    receiver.close()
+    publisher.close()
+    poses = [m for m in msgs if m.kind == "pose"]
+    ok = [m for m in poses if m.ok]
+    lat = np.array([m.latency_s for m in ok]) * 1e3
+    n_late = sum(str(m.status) == "late" for m in poses)
+    # every node from the first published to the last event, for every body
+    t_first = min((m.t_valid_s for m in poses), default=np.nan)
+    t_last = events.times_s[-1] - 0.01
+    expected = (int(np.floor((t_last - t_first) * rate_hz)) + 1) * n_bodies if poses else 0
+    missed = n_late + max(expected - len(poses), 0)
+    first_min = [r for t, r, _ in rss if t - wall0 < 60.0]
+    last_min = [r for t, r, _ in rss if t - wall0 > wall - 60.0]
+    return {
+        "rate": rate_hz,
+        "bodies": n_bodies,
+        "seconds": seconds,
+        "poses": len(poses),
+        "ok": len(ok),
+        "missed": missed,
+        "late": n_late,
+        "p50": float(np.percentile(lat, 50)) if len(lat) else np.nan,
+        "p99": float(np.percentile(lat, 99)) if len(lat) else np.nan,
+        "max": float(lat.max()) if len(lat) else np.nan,
+        "cpu_ms_per_pose": cpu / max(len(poses) - n_late, 1) * 1e3,
+        "cpu_share": cpu / wall,
+        "rss_first_mb": float(np.mean(first_min)) if first_min else np.nan,
+        "rss_last_mb": float(np.mean(last_min)) if last_min else np.nan,
+        "rss_max_mb": max((r for _, r, _ in rss), default=np.nan),
+        "buffered_max": max((b for _, _, b in rss), default=0),
+        "dropped": summary.get("dropped", {}),
+    }
+
+
+def run_vision(n_frames: int):
+    from dockpose.cli.main import main as cli_main
+    from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
+    from dockpose.stream.sources import frames_from_table
+    from dockpose.stream.transport import PosePublisher
+    from dockpose.stream.vision_engine import VisionLiveEngine
+    from dockpose.stream.vision_live import run_vision_live
+
+    out = Path(tempfile.mkdtemp(prefix="bench_live_frames_"))
+    try:
+        cli_main(
+            ["vision", "render", "--grid", "table3", "--limit", str(n_frames), "--out", str(out)]
+        )
+    except SystemExit as exc:
+        if exc.code:
+            raise
+    cam = read_camera(out / "camera.yaml")
+    eng = VisionLiveEngine(
+        cam, read_mechanism(out / "active.yaml"), read_mechanism(out / "passive.yaml")
+    )
+    table = read_frames(out / "frames.csv")
+    res = {}
+    pub = PosePublisher("tcp://127.0.0.1:*")
+    try:
+        for label, frames, load in (
+            ("folder (PNG read ahead)", list(frames_from_table(table)), read_image),
+            (
+                "images in memory",
+                [
+                    f.__class__(f.frame, f.time_s, read_image(f.image), f.A2A_home, f.P2A_expected)
+                    for f in frames_from_table(table)
+                ],
+                None,
+            ),
+        ):
+            got = []
+            s = run_vision_live(eng, frames, load, pub, on_message=got.append)
+            lat = np.array([m.latency_s for m in got if m.kind == "pose"]) * 1e3
+            res[label] = {
+                "frames": s["frames"],
+                "fps": s["frames"] / s["seconds"],
+                "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)),
+                "ok": s["poses"].get("ok", 0),
+            }
+    finally:
+        pub.close()
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=12.0, help="data per wMPS configuration")
+    ap.add_argument("--minutes", type=float, default=3.0, help="the long (memory) run, 20 Hz x 1")
+    ap.add_argument("--frames", type=int, default=24)
+    ap.add_argument("--skip-vision", action="store_true")
+    ap.add_argument("--skip-wmps", action="store_true")
+    a = ap.parse_args()
+    if not a.skip_wmps:
+        print(
+            "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
+            "| CPU ms/solved pose | CPU share | RSS first / last min MB | dropped |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for rate in (20.0, 100.0, 200.0):
+            for nb in (1, 4):
+                r = run_wmps(rate, nb, a.seconds)
+                _row(r)
+        if a.minutes > 0:
+            r = run_wmps(20.0, 1, a.minutes * 60.0)
+            _row(r)
+            print(
+                f"# long run: buffered events max {r['buffered_max']}, RSS max "
+                f"{r['rss_max_mb']:.1f} MB"
+            )
+    if not a.skip_vision:
+        for label, v in run_vision(a.frames).items():
+            print(
+                f"vision live, {label}: {v['frames']} frames ({v['ok']} ok), "
+                f"{v['fps']:.1f} frames/s, latency p50 {v['p50']:.1f} ms, p99 {v['p99']:.1f} ms"
+            )
+
+
+def _row(r) -> None:
+    print(
+        f"| {r['rate']:g} | {r['bodies']} | {r['seconds']:g} | {r['poses']} | {r['ok']} | "
+        f"{r['missed']} ({r['late']}) | {r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
+        f"{r['cpu_ms_per_pose']:.1f} | {r['cpu_share']:.2f} | "
+        f"{r['rss_first_mb']:.0f} / {r['rss_last_mb']:.0f} | {r['dropped'] or '-'} |",
+        flush=True,
+    )
+
+
+if __name__ == "__main__":
+    main()
