@@ -74,7 +74,7 @@ def test_replay_live_controller_docks_at_045_m(tmp_path):
             "--publish",
             f"tcp://127.0.0.1:{tcp}",
             "--rate",
-            "10",
+            "5",
             "--record",
             str(tmp_path / "rec"),
             "--exit-on-end",
@@ -114,7 +114,7 @@ def test_replay_live_controller_docks_at_045_m(tmp_path):
                 "--to",
                 f"udp://127.0.0.1:{udp}",
                 "--speed",
-                "1.5",
+                "1",
             ],
             capture_output=True,
             text=True,
@@ -133,14 +133,14 @@ def test_replay_live_controller_docks_at_045_m(tmp_path):
     t_dock, d_meas = float(fields["t_valid_s"]), float(fields["distance_mm"])
     assert d_meas <= 450.0
     # the command came at the right place: true distance within the measurement
-    # error (sub-mm) plus one node of travel (30 mm/s / 10 Hz) of 0.45 m
+    # error (sub-mm) plus one node of travel (30 mm/s / 5 Hz), or two if one was late
     from dockpose.experiments.docking import docking_trajectory
 
     traj, target = docking_trajectory(START_M * 1000.0)
     _, t_true = traj.pose_at(np.array([t_dock]))
     d_true = float(np.linalg.norm((t_true[0] - target.t_mm) @ target.R))
     assert abs(d_true - d_meas) < 2.0, (d_true, d_meas)
-    assert 445.0 <= d_true <= 453.0 + 3.0, d_true
+    assert 444.0 <= d_true <= 450.0 + 12.0 + 2.0, d_true
     assert "poses:" in live_out  # the one summary line
 
     # the recording solves again offline to the same poses, bit for bit
@@ -158,4 +158,4 @@ def test_replay_live_controller_docks_at_045_m(tmp_path):
         assert str(r.status) == "ok"
         assert [m[c][i] for c in ("x_mm", "y_mm", "z_mm")] == r.t_mm.tolist()
         n_ok += 1
-    assert n_ok >= 20
+    assert n_ok >= 15

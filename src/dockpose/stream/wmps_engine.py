@@ -1,10 +1,11 @@
 """The wMPS pipeline fed incrementally: raw events in arrival order, one pose per node.
 
 This adapter is the only place where the live service calls the wMPS
-measurement chain, and it calls the same functions as ``dockpose wmps solve``
-(``hits_from_events`` -> ``usable_hits`` -> ``build_constraints`` ->
-``fit_constraints``): there is no second solver.  What it adds is the
-bookkeeping of a stream:
+measurement chain, and it calls the same pipeline as ``dockpose wmps solve``:
+``hits_from_events`` then one :class:`dockpose.wmps.pipeline.PoseMeasurer` per
+body (hit filter, constraints, noise model, robust estimate, chi-square gate),
+which keeps the tracking state from node to node.  There is no second solver.
+What the adapter adds is the bookkeeping of a stream:
 
 * events are routed by receiver id to their body (several bodies on one
   network; receiver ids must be distinct across the bodies) and kept in a
@@ -15,14 +16,10 @@ bookkeeping of a stream:
   closed by ``t + latency``) has arrived, unless it was lost or is reordered by
   more than ``guard``;
 * a node is solved from the buffered events in ``(t - lookback, t + latency]``
-  only, so the result depends only on which events had arrived, never on
-  when: feeding a recording's datagrams in their recorded order and solving
-  each node after the same datagram reproduces a live run exactly.
-
-Each node is solved on its own (``fit_constraints`` on a one-node constraint
-set, so without the node-to-node warm start of the batch path); results agree
-with ``dockpose wmps solve --sync motion --latency L`` on the same events to
-the solver's convergence tolerance.
+  only, so the result depends only on which events had arrived and on the
+  nodes solved before, never on when: feeding a recording's datagrams in their
+  recorded order (and skipping the nodes the live run skipped) reproduces a
+  live run exactly.
 """
 
 from __future__ import annotations
@@ -33,18 +30,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from dockpose.errors import InputError
-from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.status import Status
 from dockpose.wmps.angles import hits_from_events
-from dockpose.wmps.motion import SyncSettings, build_constraints, fit_constraints, usable_hits
 from dockpose.wmps.network import Network
 from dockpose.wmps.observations import KIND_SYNC, EventTable
+from dockpose.wmps.pipeline import MeasureSettings, PoseMeasurer
 
 LIVE_MODES = ("motion", "lagrange1")
 DEFAULT_GUARD_S = 0.002  # the spec: a logger may reorder rows by up to a couple of ms
 
 
-def live_settings(mode: str = "motion", latency_s: float = 0.0) -> SyncSettings:
+def live_settings(mode: str = "motion", latency_s: float = 0.0) -> MeasureSettings:
     """The causal setting of a live mode: ``motion`` (constant acceleration over
     0.3 s ending at ``t + latency``) or ``lagrange1`` (two-hit re-timing)."""
     if mode not in LIVE_MODES:
@@ -52,8 +48,8 @@ def live_settings(mode: str = "motion", latency_s: float = 0.0) -> SyncSettings:
     if not (latency_s >= 0 and math.isfinite(latency_s)):
         raise InputError("must be a finite number >= 0", key="--latency")
     if mode == "motion":
-        return SyncSettings.default(causal=True, latency_s=latency_s)
-    return SyncSettings(mode, causal=True, latency_s=latency_s)
+        return MeasureSettings.default(causal=True, latency_s=latency_s)
+    return MeasureSettings(mode=mode, causal=True, latency_s=latency_s)
 
 
 @dataclass(frozen=True)
@@ -73,7 +69,8 @@ class NodeResult:
     cov_user : ndarray, shape (6, 6), or None
         Covariance of ``(x, y, z mm, rx, ry, rz deg)``.
     n_used, n_rejected : int
-        Constraints used; hits in the node's span without a usable angle.
+        Constraints used; hits without a usable angle or removed by the hit
+        filter plus constraints rejected as gross errors.
     rms_mm : float
     last_arrival_s : float
         Wall-clock arrival of the latest datagram holding an event the node
@@ -130,7 +127,7 @@ class WmpsLiveEngine:
         Stream id -> body; receiver ids must be distinct across bodies.
     rate_hz : float
         Node rate; nodes lie on the grid ``k / rate_hz`` of the events' clock.
-    settings : SyncSettings
+    settings : MeasureSettings
         A causal setting (:func:`live_settings`).
     guard_s : float
         Extra data time waited past ``t + latency`` before a node is solved.
@@ -141,7 +138,7 @@ class WmpsLiveEngine:
         network: Network,
         bodies: dict,
         rate_hz: float,
-        settings: SyncSettings,
+        settings: MeasureSettings,
         guard_s: float = DEFAULT_GUARD_S,
     ):
         if not settings.causal:
@@ -177,6 +174,9 @@ class WmpsLiveEngine:
     def reset(self) -> None:
         """Forget all data (a sender restart): buffers, data clock, node schedule."""
         self.buffers = [_Buffer() for _ in self.names]
+        self.measurers = [
+            PoseMeasurer(self.network, self.bodies[n], self.settings) for n in self.names
+        ]
         self.data_clock_s = -math.inf
         self.next_node_k: int | None = None
         self.n_unknown_ids = 0
@@ -253,21 +253,17 @@ class WmpsLiveEngine:
         )
         last_arrival = float(arr[sel].max())
         hits = hits_from_events(events, self.network)
-        usable = usable_hits(hits, self.network)
-        n_rejected = hits.n_dropped + int(np.count_nonzero(~usable))
-        if len(hits) == 0 or not usable.any():
+        n_no_angle = hits.n_dropped
+        if len(hits) == 0:
             no_hits = not np.any(kind[sel] != KIND_SYNC)
             status = Status.NO_DATA if no_hits else Status.TOO_FEW_CONSTRAINTS
             return NodeResult(
-                body, t_node_s, status, n_rejected=n_rejected, last_arrival_s=last_arrival
+                body, t_node_s, status, n_rejected=n_no_angle, last_arrival_s=last_arrival
             )
-        hits = hits.select(usable)
-        nodes = np.array([t_node_s])
-        cons = build_constraints(hits, self.network, nodes, self.settings)
-        model = self.settings.model if self.settings.mode == "motion" else "static"
-        s = fit_constraints(cons, self.bodies[body], model=model)
-        status = Status(s.status[0])
-        n_used = int(s.n_constraints[0])
+        m = self.measurers[b].measure(hits, np.array([t_node_s]))
+        n_rejected = n_no_angle + m.hit_filter.n_removed + int(m.n_rejected[0])
+        status = Status(m.status[0])
+        n_used = int(m.n_used[0])
         if status is not Status.OK:
             return NodeResult(
                 body,
@@ -277,17 +273,19 @@ class WmpsLiveEngine:
                 n_rejected=n_rejected,
                 last_arrival_s=last_arrival,
             )
-        cov = cov_user_from_tangent(s.cov6[0], s.R[0]) if s.cov6 is not None else None
+        cov = m.cov[0].copy()  # [x, y, z mm, rx, ry, rz rad] -> degrees
+        cov[3:, :] = np.rad2deg(cov[3:, :])
+        cov[:, 3:] = np.rad2deg(cov[:, 3:])
         return NodeResult(
             body,
             t_node_s,
             status,
-            R_body2gcs=s.R[0].copy(),
-            t_mm=s.t_mm[0].copy(),
+            R_body2gcs=m.R_body2gcs[0].copy(),
+            t_mm=m.t_mm[0].copy(),
             cov_user=cov,
             n_used=n_used,
             n_rejected=n_rejected,
-            rms_mm=float(s.residual_rms_mm[0]),
+            rms_mm=float(m.residual_rms_mm[0]),
             last_arrival_s=last_arrival,
         )
 

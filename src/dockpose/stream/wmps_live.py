@@ -243,6 +243,11 @@ class WmpsLiveService:
 def resolve_recording(recording) -> list[NodeResult]:
     """Solve a recording's input again, as the live run did (module docstring).
 
+    The recorded datagrams are fed in their arrival order to a fresh engine;
+    the nodes the live run published as ``late`` are skipped again (solving
+    them would change the tracking state the later nodes start from), so
+    every ok pose of the run comes out bit for bit.
+
     Parameters
     ----------
     recording : dockpose.io.live_record.Recording
@@ -250,11 +255,11 @@ def resolve_recording(recording) -> list[NodeResult]:
     Returns
     -------
     list of NodeResult
-        Every node of every body, in the order the live run published them
-        (including the nodes it published as ``late``, solved here).
+        Every node of every body, in the order the live run published them.
     """
     from dockpose.io.wmps_files import read_body, read_network
     from dockpose.stream.wmps_engine import live_settings
+    from dockpose.wmps.observations import KIND_CODES
 
     st = recording.settings
     network = read_network(recording.network_path)
@@ -266,17 +271,22 @@ def resolve_recording(recording) -> list[NodeResult]:
         live_settings(st["mode"], float(st["latency_s"])),
         guard_s=float(st["guard_s"]),
     )
+    msgs = recording.messages.to_pydict()
+    late = {
+        (s, round(t, 9))
+        for s, t, k, status in zip(
+            msgs["stream"], msgs["t_valid_s"], msgs["kind"], msgs["status"], strict=True
+        )
+        if k == "pose" and status == str(Status.LATE)
+    }
     tab = recording.inputs
     idx = np.asarray(tab.column("input_index").to_numpy())
     times = np.asarray(tab.column("time_s").to_numpy(), dtype=float)
     rx = tab.column("receiver").to_pylist()
     tx = tab.column("transmitter").to_pylist()
-    kind_names = tab.column("kind").to_pylist()
     tags = tab.column("tag").to_pylist()
     arrival = np.asarray(tab.column("arrival_s").to_numpy(), dtype=float)
-    from dockpose.wmps.observations import KIND_CODES
-
-    kinds = np.array([KIND_CODES[k] for k in kind_names], dtype=np.int8)
+    kinds = np.array([KIND_CODES[k] for k in tab.column("kind").to_pylist()], dtype=np.int8)
     cuts = np.flatnonzero(np.diff(idx)) + 1
     starts = np.concatenate([[0], cuts]) if len(idx) else np.zeros(0, int)
     ends = np.concatenate([cuts, [len(idx)]]) if len(idx) else np.zeros(0, int)
@@ -287,5 +297,8 @@ def resolve_recording(recording) -> list[NodeResult]:
         engine.add_events(times[a:b], rx[a:b], tx[a:b], kinds[a:b], float(arrival[a]))
         for t_node in engine.ready_nodes():
             for body in engine.names:
-                out.append(engine.solve(body, t_node))
+                if (body, round(t_node, 9)) in late:
+                    out.append(NodeResult(body, t_node, Status.LATE))
+                else:
+                    out.append(engine.solve(body, t_node))
     return out
