@@ -15,7 +15,8 @@ Usage::
 
     python examples/docking_controller.py tcp://127.0.0.1:5601
 
-Output: one line per state change (``FOLLOW``, ``HOLD <why>``) and
+Output: a line per change of state (``FOLLOW`` with the distance, ``HOLD
+<why>``; at most one a second) and
 ``DOCK t_valid_s=<t> distance_mm=<d>`` when the command is issued (exit 0);
 exit 1 if the stream ends or times out first.
 """
@@ -48,24 +49,26 @@ def relative_distance_mm(msg: PoseMessage, target: Pose) -> float:
 
 def run(address: str, dock_mm: float, stale_s: float, timeout_s: float, stream: str | None):
     target = experiment2_target()
-    state = None
     last_fresh = time.monotonic()
     t_start = time.monotonic()
-    last_follow_print = -np.inf
+    printed = {"state": None, "at": -np.inf}
 
-    def say(new_state: str, text: str) -> None:
-        nonlocal state
-        if new_state != state or new_state == "FOLLOW":
+    def say(state: str, text: str) -> None:
+        """A line on a change of state, at most one a second while it alternates."""
+        now = time.monotonic()
+        if state != printed["state"] and now - printed["at"] >= 1.0:
             print(text, flush=True)
-        state = new_state
+            printed.update(state=state, at=now)
+        elif state == "FOLLOW" and now - printed["at"] >= 1.0:
+            print(text, flush=True)
+            printed["at"] = now
 
     with Subscription(address, streams=[stream] if stream else ()) as sub:
         while time.monotonic() - t_start < timeout_s:
             item = sub.receive(timeout_s=stale_s)
             now = time.monotonic()
             if item is None or now - last_fresh > stale_s:
-                if state != "HOLD stale":
-                    say("HOLD stale", f"HOLD stale: no valid pose for {now - last_fresh:.2f} s")
+                say("HOLD stale", f"HOLD stale: no valid pose for {now - last_fresh:.2f} s")
                 if item is None:
                     continue
             if isinstance(item, Gap):
@@ -86,10 +89,7 @@ def run(address: str, dock_mm: float, stale_s: float, timeout_s: float, stream: 
                     flush=True,
                 )
                 return 0
-            if state != "FOLLOW" or now - last_follow_print > 1.0:
-                say("FOLLOW", f"FOLLOW t_valid_s={item.t_valid_s:.3f} distance_mm={d:.1f}")
-                last_follow_print = now
-            state = "FOLLOW"
+            say("FOLLOW", f"FOLLOW t_valid_s={item.t_valid_s:.3f} distance_mm={d:.1f}")
     print("timeout before the docking distance", flush=True)
     return 1
 
