@@ -1,0 +1,117 @@
+"""The incremental wMPS engine is the batch pipeline fed one node at a time."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dockpose.configs import config_path
+from dockpose.errors import InputError
+from dockpose.io.wmps_files import read_body, read_network
+from dockpose.status import Status
+from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
+from dockpose.wmps.angles import hits_from_events
+from dockpose.wmps.body import Body
+from dockpose.wmps.pipeline import measure_poses
+
+NET = read_network(config_path("wmps/table1_roof_network.yaml"))
+BODY = read_body(config_path("wmps/table3_body.yaml"))
+
+
+def _events(start_m, seed, seconds=2.0, body=BODY):
+    from dockpose.experiments.docking import docking_trajectory
+    from dockpose.wmps.simulate import simulate_events
+
+    traj, _ = docking_trajectory(start_m * 1000.0)
+    return simulate_events(NET, body, traj, 0.0, seconds, rng=np.random.default_rng(seed)).events
+
+
+def _feed(engine, events, rx_ids, chunk=23):
+    """Feed events in datagram-sized chunks; solve every node as it becomes ready."""
+    out = []
+    for a in range(0, len(events), chunk):
+        sl = slice(a, a + chunk)
+        engine.add_events(
+            events.times_s[sl],
+            [rx_ids[i] for i in events.receiver_index[sl]],
+            [NET.ids[i] for i in events.transmitter_index[sl]],
+            events.kind[sl],
+            0.0,
+        )
+        for t in engine.ready_nodes():
+            out += [engine.solve(name, t) for name in engine.names]
+    return out
+
+
+@pytest.mark.parametrize(("start_m", "seed", "mode"), [(1.0, 1, "motion"), (6.0, 2, "lagrange1")])
+def test_live_nodes_equal_the_batch_pipeline_bit_for_bit(start_m, seed, mode):
+    ev = _events(start_m, seed)
+    st = live_settings(mode)
+    eng = WmpsLiveEngine(NET, {"tracker": BODY}, 10.0, st)
+    live = _feed(eng, ev, BODY.receiver_ids)
+    nodes = np.array([r.t_node_s for r in live])
+    assert len(nodes) >= 14 and np.allclose(np.diff(nodes), 0.1)
+    batch = measure_poses(hits_from_events(ev, NET), NET, BODY, nodes, st)
+    assert [str(r.status) for r in live] == [str(s) for s in batch.status]
+    ok = batch.ok
+    assert ok.mean() > 0.9
+    got = np.array([r.t_mm for r in live if r.status is Status.OK])
+    assert np.array_equal(got, batch.t_mm[ok])
+    cov = np.array([r.cov_user[:3, :3] for r in live if r.status is Status.OK])
+    assert np.array_equal(cov, batch.cov[ok][:, :3, :3])
+
+
+def test_two_bodies_on_one_network_each_equal_their_own_batch():
+    b2 = Body([f"S_{r}" for r in BODY.receiver_ids], BODY.positions_bcs_mm)
+    e1, e2 = _events(2.0, 3), _events(5.0, 4)
+    # one stream of events: body 2's receiver indices shifted past body 1's
+    from dockpose.wmps.observations import EventTable
+
+    t = np.concatenate([e1.times_s, e2.times_s])
+    order = np.argsort(t, kind="stable")
+    rx = np.concatenate([e1.receiver_index, e2.receiver_index + len(BODY)])[order]
+    merged = EventTable(
+        t[order],
+        rx,
+        np.concatenate([e1.transmitter_index, e2.transmitter_index])[order],
+        np.concatenate([e1.kind, e2.kind])[order],
+        BODY.receiver_ids + b2.receiver_ids,
+        tuple(NET.ids),
+    )
+    st = live_settings()
+    eng = WmpsLiveEngine(NET, {"a": BODY, "b": b2}, 10.0, st)
+    live = _feed(eng, merged, merged.receiver_ids)
+    for name, _body, ev in (("a", BODY, e1), ("b", b2, e2)):
+        rows = [r for r in live if r.body == name]
+        nodes = np.array([r.t_node_s for r in rows])
+        batch = measure_poses(hits_from_events(ev, NET), NET, BODY, nodes, st)
+        assert [str(r.status) for r in rows] == [str(s) for s in batch.status]
+        got = np.array([r.t_mm for r in rows if r.status is Status.OK])
+        assert np.array_equal(got, batch.t_mm[batch.ok]) and batch.ok.mean() > 0.9
+
+
+def test_receiver_ids_shared_by_two_bodies_are_refused():
+    with pytest.raises(InputError, match="in two bodies"):
+        WmpsLiveEngine(NET, {"a": BODY, "b": BODY}, 10.0, live_settings())
+
+
+def test_unknown_ids_are_counted_and_the_buffer_stays_bounded():
+    ev = _events(3.0, 5, seconds=6.0)
+    eng = WmpsLiveEngine(NET, {"tracker": BODY}, 2.0, live_settings())
+    n_bad = eng.add_events([0.1, 0.2], ["R1", "nobody"], ["T99", "T1"], [0, 0], 0.0)
+    assert n_bad == 2 and eng.n_unknown_ids == 2
+    sizes = []
+    for a in range(0, len(ev), 200):
+        sl = slice(a, a + 200)
+        eng.add_events(
+            ev.times_s[sl],
+            [BODY.receiver_ids[i] for i in ev.receiver_index[sl]],
+            [NET.ids[i] for i in ev.transmitter_index[sl]],
+            ev.kind[sl],
+            0.0,
+        )
+        for t in eng.ready_nodes():
+            eng.solve("tracker", t)
+            sizes.append(eng.buffered_events())
+    per_s = len(ev) / 6.0
+    assert max(sizes[2:]) < per_s * (eng.lookback_s + eng.max_period_s + 0.6)
