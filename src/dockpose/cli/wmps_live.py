@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import signal
-import sys
 from pathlib import Path
 
 import click
@@ -146,10 +145,12 @@ def replay(
         events, _ = read_events(events_path, net, _merged_body(bodies))
     if end_s is not None:
         events = events.select(events.times_s <= end_s)
-    _sigterm_as_interrupt()
     import threading
 
     stop = threading.Event()
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):  # stop cleanly: END is still sent
+        previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
     try:
         counts = replay_events(
             events,
@@ -161,12 +162,13 @@ def replay(
             sender_id=sender_id,
             stop=stop,
         )
-    except KeyboardInterrupt:
-        click.echo("replay interrupted", err=True)
-        sys.exit(130)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     dropped = counts["lost"] + counts["burst_lost"]
+    verb = "stopped after" if stop.is_set() else "replayed"
     click.echo(
-        f"replayed {counts['events']} events in {counts['datagrams']} datagrams to {address}: "
+        f"{verb} {counts['events']} events in {counts['datagrams']} datagrams to {address}: "
         f"sent {counts['sent']}, lost {dropped} (bursts {counts['burst_lost']}), "
         f"duplicated {counts['duplicated']}, reordered {counts['reordered']}"
     )
