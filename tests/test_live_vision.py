@@ -104,3 +104,71 @@ def test_vision_live_cli_refuses_a_folder_without_frames_file(tmp_path, capsys):
         capsys,
     )
     assert code == 1 and "error:" in err
+
+
+def test_commanded_poses_from_a_stream(frames_dir):
+    import threading
+    import time
+
+    from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
+    from dockpose.status import Status
+    from dockpose.stream.client import Subscription
+    from dockpose.stream.messages import PoseMessage, pose_fields
+    from dockpose.stream.sources import frames_from_table
+    from dockpose.stream.transport import PosePublisher
+    from dockpose.stream.vision_engine import VisionLiveEngine
+    from dockpose.stream.vision_live import LatestCommand, run_vision_live
+
+    cam = read_camera(frames_dir / "camera.yaml")
+    engine = VisionLiveEngine(
+        cam, read_mechanism(frames_dir / "active.yaml"), read_mechanism(frames_dir / "passive.yaml")
+    )
+    table = read_frames(frames_dir / "frames.csv")
+    frames = list(frames_from_table(table))
+    cmd_pub = PosePublisher("tcp://127.0.0.1:*")
+    out_pub = PosePublisher("tcp://127.0.0.1:*")
+    stop = threading.Event()
+    A = frames[0].A2A_home  # the platform holds still: one commanded pose
+
+    def command():
+        k = 0
+        while not stop.is_set() and k < 2000:
+            f = pose_fields(A.R, A.t_mm)
+            cmd_pub.publish(
+                PoseMessage("pose", "cmd", k, 0.0, time.time(), Status.OK, frame="A2A_home", **f)
+            )
+            k += 1
+            time.sleep(0.02)
+
+    th = threading.Thread(target=command)
+    th.start()
+    sub = Subscription(cmd_pub.address)
+    got = []
+    try:
+        time.sleep(0.5)  # the subscription has joined and a command is waiting
+        run_vision_live(
+            engine, frames, read_image, out_pub, commands=LatestCommand(sub), on_message=got.append
+        )
+    finally:
+        stop.set()
+        th.join(timeout=10)
+        sub.close()
+        cmd_pub.close()
+        out_pub.close()
+    poses = [m for m in got if m.kind == "pose"]
+    assert len(poses) == 3 and poses[0].ok  # frame 0 was commanded exactly as in its file
+
+
+def test_an_image_of_the_wrong_size_is_bad_input(frames_dir):
+    from dockpose.errors import InputError
+    from dockpose.io.vision_files import read_camera, read_frames, read_mechanism
+    from dockpose.stream.sources import frames_from_table
+    from dockpose.stream.vision_engine import VisionLiveEngine
+
+    cam = read_camera(frames_dir / "camera.yaml")
+    engine = VisionLiveEngine(
+        cam, read_mechanism(frames_dir / "active.yaml"), read_mechanism(frames_dir / "passive.yaml")
+    )
+    fr = next(frames_from_table(read_frames(frames_dir / "frames.csv")))
+    with pytest.raises(InputError, match="camera file says"):
+        engine.measure(fr, np.zeros((10, 12), np.float32), 0.0)

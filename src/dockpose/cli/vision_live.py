@@ -80,16 +80,7 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
                 f.__class__(f.frame, f.time_s, img, f.A2A_home, f.P2A_expected)
                 for f, img in zip(frames, table_src.images, strict=False)
             )
-
-        def load(path):
-            img = read_image(path)
-            if img.shape != (camera.height, camera.width):
-                raise InputError(
-                    f"image is {img.shape[1]}x{img.shape[0]} px, the camera file says "
-                    f"{camera.width}x{camera.height}",
-                    source=str(path),
-                )
-            return img
+        load = read_image  # the engine checks each image against the camera
 
     publisher = PosePublisher(publish, hwm=hwm)
     click.echo(f"publishing on {publisher.address}; stream {stream_id}", err=True)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dockpose.errors import InputError
 from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.status import Status
 from dockpose.stream.messages import PoseMessage, Quality, pose_fields
@@ -46,6 +47,15 @@ class VisionLiveEngine:
         self.n_vertices_max = 2 * (len(active.petals) + len(passive.petals))
 
     def measure(self, frame: FrameInput, image: np.ndarray, available_s: float) -> FrameResult:
+        """Measure one frame; an image of another size than the camera's is bad input."""
+        want = (self.camera.height, self.camera.width)
+        if np.shape(image) != want:
+            where = frame.image if not isinstance(frame.image, np.ndarray) else None
+            raise InputError(
+                f"frame {frame.frame}: image of shape {np.shape(image)}, the camera file "
+                f"says {want[1]}x{want[0]} px",
+                source=None if where is None else str(where),
+            )
         m = measure_frame(
             image,
             self.camera,
