@@ -43,6 +43,12 @@ class Status(StrEnum):
     BAD_FIT
         The residuals fail the chi-square test of the noise model and
         gross-error rejection was switched off (``wmps solve --no-reject``).
+
+    Live stream
+    -----------
+    LATE
+        The live service fell behind its input and did not solve this epoch or
+        frame within its lag bound; no pose (a recording re-solves it offline).
     """
 
     # --- shared ---
@@ -66,6 +72,9 @@ class Status(StrEnum):
     INCONSISTENT_VERTICES_ACTIVE = "inconsistent_vertices_active"
     INCONSISTENT_VERTICES_PASSIVE = "inconsistent_vertices_passive"
     RELATIVE_FAILED = "relative_failed"
+
+    # --- live stream ---
+    LATE = "late"
 
     @property
     def ok(self) -> bool:

@@ -26,6 +26,7 @@ COMMANDS = {
     "network": (_C + "calibrate", "network", "Network calibration with a scale bar."),
     "evaluate": (_C + "evaluate", "evaluate", "Compare measured poses with truth."),
     "export": (_C + "export", "export", "Poses and truth in other tools' formats (TUM for evo)."),
+    "stream": (_C + "stream", "stream", "Live pose stream: echo it, record it."),
 }
 
 

@@ -18,6 +18,7 @@ vision = lazy_group(
             "Render chessboard calibration views through a camera.",
         ),
         "measure": (_C + "vision_measure", "measure", "Measure P2A from the frames file."),
+        "live": (_C + "vision_live", "live", "Measure P2A live from frames; publish it."),
     },
     help="Monocular vision of the docking mechanisms' guide petals (paper 001).",
 )
