@@ -235,12 +235,16 @@ def predict_sides_kernel(pts, edge_px, ends_out, theta_out, rho_out, half_out, l
             au, av, bu, bv = pts[i, k, 0], pts[i, k, 1], pts[i, k + 1, 0], pts[i, k + 1, 1]
             theta_out[i, k], rho_out[i, k] = line_through_kernel(au, av, bu, bv)
             length_out[i, k] = np.sqrt((bu - au) * (bu - au) + (bv - av) * (bv - av))
-            # bar width at the side's midpoint: between the mid points of its two edges
+            # bar width at the side's midpoint: the distance between its two edges
+            # across the side (along the centre line's normal); the vector between
+            # the edges' mid points also has a component along the side when the
+            # petal is seen obliquely
             du = (edge_px[i, k, 1, 0, 0] + edge_px[i, k, 1, 1, 0]) / 2.0
             du -= (edge_px[i, k, 0, 0, 0] + edge_px[i, k, 0, 1, 0]) / 2.0
             dv = (edge_px[i, k, 1, 0, 1] + edge_px[i, k, 1, 1, 1]) / 2.0
             dv -= (edge_px[i, k, 0, 0, 1] + edge_px[i, k, 0, 1, 1]) / 2.0
-            half_out[i, k] = 0.5 * np.sqrt(du * du + dv * dv)
+            th = theta_out[i, k]
+            half_out[i, k] = 0.5 * abs(np.cos(th) * du + np.sin(th) * dv)
 
 
 def predicted_petals_from_px(uv_px: np.ndarray, n_petals: int) -> list[PredictedPetal]:
