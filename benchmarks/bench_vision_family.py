@@ -1,0 +1,223 @@
+"""The vision chain on a seeded random family of designs, through the documented files.
+
+Usage::
+
+    PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_vision_family.py \
+        [--designs 12] [--frames-per-design 2] [--seed 1] [--cases clean,blur] [--full]
+        [--keep DIR]
+
+For each of ``--designs`` random designs of the family
+(:mod:`dockpose.vision.family`: mechanisms, camera with distortion, mounting,
+docking range) and each case (clean: 2 DN read noise, ``p*`` nominal; the true
+``P2A`` at the edges of the docking conditions; each image fault of issue 9
+item 4), ``--frames-per-design`` frames are rendered by the independent
+renderer (:mod:`dockpose.testing.stranger_vision`) and written as a stranger's
+tool would (camera and mechanism YAML, frames and truth CSV, PNGs).  The first
+folder is measured by the ``dockpose vision measure`` command in a separate
+process, the others by the same command run in this process (the kernels stay
+compiled); every poses file is read back with :func:`dockpose.io.vision_files.read_poses`.
+
+Printed per case, over all its frames: the share measured (status ``ok``),
+position error RMS and worst (mm), angle error RMS and worst (deg), RMS(error) /
+RMS(reported sd) per axis, the share of frames whose 95 % interval holds the
+truth per axis, the worst sd-normalised error, and the confident-wrong frames
+(``ok`` with an axis more than 5 of its sd off); then the statuses by count.
+
+Default: 12 designs x 2 frames per case on image sizes up to 1600 x 1200 (a few
+minutes).  ``--full``: 30 designs x 3 frames on every family image size up to
+2048 x 2048.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from dockpose.io.vision_files import read_poses, read_truth
+from dockpose.testing.stranger_vision import write_case
+from dockpose.vision.family import CASES, FamilyRanges, degradation, draw_design, draw_frame
+
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+SD_COLUMNS = ("std_x_mm", "std_y_mm", "std_z_mm", "std_rx_deg", "std_ry_deg", "std_rz_deg")
+SMALL_SIZES = ((1024, 1024), (1280, 1024), (1600, 1200))
+
+
+def make_cases(root: Path, n_designs: int, per_design: int, seed: int, cases, ranges):
+    """Render every (design, case) folder; returns ``[(design index, case, paths)]``."""
+    out = []
+    for i in range(n_designs):
+        rng = np.random.default_rng([seed, i])
+        design = draw_design(rng, ranges)
+        for case in cases:
+            frames = [draw_frame(rng, design, ranges, at_edge=case == "prior_edge")]
+            frames += [
+                draw_frame(rng, design, ranges, at_edge=case == "prior_edge")
+                for _ in range(per_design - 1)
+            ]
+            degs = [degradation(rng, case, design) for _ in frames]
+            paths = write_case(root / f"d{i:02d}" / case, design, frames, degs, rng)
+            out.append((i, case, paths))
+    return out
+
+
+def _argv(paths, out):
+    return [
+        "vision",
+        "measure",
+        "--camera",
+        str(paths["camera"]),
+        "--active",
+        str(paths["active"]),
+        "--passive",
+        str(paths["passive"]),
+        "--frames",
+        str(paths["frames"]),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+
+
+def measure_case(paths, in_process: bool) -> Path:
+    """Run ``dockpose vision measure`` on one folder; returns the poses file."""
+    out = paths["frames"].parent / "poses.csv"
+    if in_process:
+        from dockpose.cli.main import cli
+
+        cli.main(args=_argv(paths, out), prog_name="dockpose", standalone_mode=False)
+    else:
+        cmd = [sys.executable, "-m", "dockpose", *_argv(paths, out)]
+        subprocess.run(cmd, check=True)
+    return out
+
+
+def frame_errors(poses_path: Path, truth_path: Path):
+    """Per-frame status, axis errors (mm, deg), sds, position and angle errors."""
+    poses = read_poses(poses_path)
+    truth = read_truth(truth_path)
+    if list(poses.frames) != list(truth.frames):
+        raise RuntimeError(f"{poses_path}: frames differ from the truth file")
+    e = poses.xyz_euler_deg - truth.P2A_rows
+    e[:, 3:] = (e[:, 3:] + 180.0) % 360.0 - 180.0
+    sd = np.stack([np.asarray(poses.extra[c], dtype=float) for c in SD_COLUMNS], axis=1)
+    pos = np.linalg.norm(e[:, :3], axis=1)
+    ang = np.full(len(e), np.nan)
+    for k in np.nonzero(poses.measured)[0]:
+        Rm = Rotation.from_euler("ZYX", poses.xyz_euler_deg[k, 3:][::-1], degrees=True)
+        Rt = Rotation.from_euler("ZYX", truth.P2A_rows[k, 3:][::-1], degrees=True)
+        ang[k] = np.degrees((Rm * Rt.inv()).magnitude())
+    return list(poses.status), e, sd, pos, ang
+
+
+def summarise(rows):
+    """Statistics of one case from the concatenated per-frame rows."""
+    status = [s for r in rows for s in r[0]]
+    e = np.concatenate([r[1] for r in rows])
+    sd = np.concatenate([r[2] for r in rows])
+    pos = np.concatenate([r[3] for r in rows])
+    ang = np.concatenate([r[4] for r in rows])
+    ok = np.array([s == "ok" for s in status])
+    n = len(status)
+    res = {"n": n, "ok": int(ok.sum()), "status": Counter(status)}
+    if ok.any():
+        eo, so = e[ok], sd[ok]
+        z = np.abs(eo) / so
+        res.update(
+            pos_rms=float(np.sqrt(np.mean(pos[ok] ** 2))),
+            pos_max=float(pos[ok].max()),
+            ang_rms=float(np.sqrt(np.mean(ang[ok] ** 2))),
+            ang_max=float(ang[ok].max()),
+            ratio=np.sqrt(np.mean(eo**2, axis=0)) / np.sqrt(np.mean(so**2, axis=0)),
+            cover=np.mean(z <= 1.959964, axis=0),
+            zmax=float(np.nanmax(z)),
+            wrong=int(np.sum(np.any(z > 5.0, axis=1))),
+        )
+    return res
+
+
+def print_table(stats, cases):
+    head = (
+        f"| {'case':14s} | ok | pos RMS mm | pos max mm | ang RMS deg | ang max deg "
+        "| RMS(e)/RMS(sd) x y z rx ry rz | 95 % coverage x y z rx ry rz | max abs(e)/sd "
+        "| confident-wrong |"
+    )
+    print(head)
+    print("|" + "|".join("---" for _ in range(10)) + "|")
+    for case in cases:
+        s = stats[case]
+        share = f"{s['ok']}/{s['n']}"
+        if s["ok"]:
+            print(
+                f"| {case:14s} | {share} | {s['pos_rms']:.3f} | {s['pos_max']:.3f} "
+                f"| {s['ang_rms']:.4f} | {s['ang_max']:.4f} "
+                f"| {' '.join(f'{v:.2f}' for v in s['ratio'])} "
+                f"| {' '.join(f'{v:.2f}' for v in s['cover'])} "
+                f"| {s['zmax']:.1f} | {s['wrong']} |"
+            )
+        else:
+            print(f"| {case:14s} | {share} | - | - | - | - | - | - | - | 0 |")
+    print("\nstatuses by count:")
+    for case in cases:
+        st = ", ".join(f"{k} {v}" for k, v in stats[case]["status"].most_common())
+        print(f"  {case:14s} {st}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--designs", type=int, default=None, help="random designs (12; --full 30)")
+    ap.add_argument(
+        "--frames-per-design", type=int, default=None, help="frames per design and case (2; 3)"
+    )
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of cases")
+    ap.add_argument("--full", action="store_true", help="30 designs x 3 frames, all image sizes")
+    ap.add_argument("--keep", type=Path, default=None, help="write the case folders here")
+    ap.add_argument("--per-design", action="store_true", help="also print one row per design")
+    args = ap.parse_args(argv)
+    cases = [c for c in args.cases.split(",") if c]
+    unknown = set(cases) - set(CASES)
+    if unknown:
+        ap.error(f"unknown case(s) {sorted(unknown)}; cases are {', '.join(CASES)}")
+    n_designs = args.designs or (30 if args.full else 12)
+    per = args.frames_per_design or (3 if args.full else 2)
+    ranges = FamilyRanges() if args.full else replace(FamilyRanges(), image_sizes=SMALL_SIZES)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.keep or Path(tmp)
+        t0 = time.perf_counter()
+        folders = make_cases(root, n_designs, per, args.seed, cases, ranges)
+        t1 = time.perf_counter()
+        rows: dict = {c: [] for c in cases}
+        per_design: dict = {}
+        for k, (i, case, paths) in enumerate(folders):
+            poses = measure_case(paths, in_process=k > 0)
+            r = frame_errors(poses, paths["truth"])
+            rows[case].append(r)
+            per_design.setdefault((i, case), r)
+        t2 = time.perf_counter()
+    n_frames = sum(len(r[0]) for rr in rows.values() for r in rr)
+    print(
+        f"{n_designs} designs x {per} frames x {len(cases)} cases = {n_frames} frames "
+        f"(seed {args.seed}); render {t1 - t0:.0f} s, measure {t2 - t1:.0f} s"
+    )
+    stats = {c: summarise(rows[c]) for c in cases}
+    print_table(stats, cases)
+    if args.per_design:
+        print("\nper design (ok / frames, worst position error mm):")
+        for (i, case), r in sorted(per_design.items()):
+            ok = np.array([s == "ok" for s in r[0]])
+            worst = f"{np.nanmax(r[3][ok]):.2f}" if ok.any() else "-"
+            print(f"  d{i:02d} {case:14s} {ok.sum()}/{len(ok)} {worst} {', '.join(r[0])}")
+
+
+if __name__ == "__main__":
+    main()
