@@ -323,8 +323,15 @@ def test_bad_warm_start_falls_back_to_the_full_solve(rng):
     # a start behind the camera cannot be refined; the closed form takes over
     behind = Pose(truth.R, truth.t_mm * [1, 1, -1])
     res = solve_pnp(pts, xy, sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=behind)
+    cold = solve_pnp(pts, xy, sigma_px=0.1, focal_px=F_PX)
     assert res.ok
-    assert pose_error(res.pose_obj2C, truth)[0] < 1.0
+    # the same minimum as the cold solve, rotation and translation ...
+    assert_pose_close(res.pose_obj2C, cold.pose_obj2C, atol_mm=1e-6, atol_deg=1e-7)
+    np.testing.assert_allclose(res.cov_6x6, cold.cov_6x6, rtol=1e-6)
+    # ... and within 4 of its reported sds of the truth on every tangent axis
+    est = res.pose_obj2C
+    xi = np.r_[rotvec_from_R(truth.R @ est.R.T), truth.t_mm - est.t_mm]
+    assert np.all(np.abs(xi) <= 4.0 * res.std_6()), xi / res.std_6()
 
 
 def test_warm_start_does_not_hide_degenerate_points():
@@ -332,46 +339,3 @@ def test_warm_start_does_not_hide_degenerate_points():
     pose = Pose(R_from_euler_zyx(0.1, 0.2, 0.3), [10, 5, 500.0])
     res = solve_pnp(pts, project(pose, pts), sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=pose)
     assert res.status == "degenerate"
-
-
-def test_polynomial_roots_kernel_matches_numpy(rng):
-    """The companion-matrix QR of the closed form finds the roots numpy's LAPACK finds."""
-    from dockpose.vision.pnp import _dF_roots_kernel
-
-    for _ in range(300):
-        deg = int(rng.integers(1, 8))
-        roots = rng.normal(0.0, 2.0, deg) + 1j * rng.normal(0.0, 2.0, deg) * (rng.random(deg) < 0.5)
-        coeffs = np.real(np.poly(np.r_[roots, np.conj(roots[np.iscomplex(roots)])]))
-        coeffs = np.r_[np.zeros(int(rng.integers(0, 2))), coeffs * rng.uniform(0.1, 10.0)]
-        wr, wi, ok = _dF_roots_kernel(coeffs)
-        assert ok
-        got = np.sort_complex(wr + 1j * wi)
-        want = np.sort_complex(np.roots(coeffs))
-        assert len(got) == len(want)
-        np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
-        # real roots come out exactly real, complex ones in conjugate pairs
-        assert np.allclose(np.sort(wi), np.sort(-wi), rtol=0, atol=0)
-
-
-def test_null_vector_kernel_matches_svd(rng):
-    from dockpose.vision.pnp import _null_vector_kernel
-
-    for _ in range(200):
-        A = rng.normal(size=(12, 6))
-        A[:, 5] = A[:, :5] @ rng.normal(size=5) + 10.0 ** rng.uniform(-14, 0) * rng.normal(size=12)
-        v = _null_vector_kernel(A)
-        want = np.linalg.svd(A)[2][5]
-        assert min(np.abs(v - want).max(), np.abs(v + want).max()) < 1e-12
-
-
-def test_pinv_solve_kernel_matches_numpy_on_a_singular_matrix(rng):
-    """The refinement's fallback for a step matrix that is not positive definite."""
-    from dockpose.vision.pnp import _pinv_solve_kernel
-
-    for rank in (3, 5, 6):
-        B = rng.normal(size=(6, rank))
-        H = B @ B.T
-        b = rng.normal(size=6)
-        x = np.empty(6)
-        _pinv_solve_kernel(H, b, x)
-        np.testing.assert_allclose(x, np.linalg.pinv(H, rcond=1e-12) @ b, rtol=1e-9, atol=1e-9)

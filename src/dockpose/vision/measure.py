@@ -60,7 +60,7 @@ from dockpose.vision.roi import (
     camera_poses_from_commanded,
     predict_rois_and_petals,
 )
-from dockpose.vision.track import PetalEdges, track_petal_edges
+from dockpose.vision.track import PetalEdges, side_end_trims_kernel, track_petal_edges
 from dockpose.vision.vertices import (
     centre_line,
     centre_line_bias_all_px,
@@ -427,10 +427,7 @@ def petal_edges_from_lines(
         e = np.zeros((0, 2))
         return PetalEdges([], e, np.zeros(0), e, np.zeros(0), seed_sigma_px, np.zeros(0))
     normal = np.stack([np.cos(sel[:, 0]), np.sin(sel[:, 0])], axis=1)
-    # extent along each line: the predicted side, trimmed at both ends so the
-    # profiles stay clear of the neighbouring bar at a tip vertex (its width over
-    # the sine of the angle between the sides, plus the profile half-length) and
-    # of the square base ends, with some slack for the commanded-pose error
+    # extent along each line: the predicted side, trimmed at both ends (below)
     d = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
     ends = np.array([pred.edge_ends_px[k, e] for k in found for e in range(2)])  # (E, 2, 2)
     # tip ends from the detected lines where both sides of a vertex were found
@@ -450,18 +447,21 @@ def petal_edges_from_lines(
     t_ends = np.einsum("ekj,ej->ek", ends, d)
     hw = np.repeat([pred.half_width_px[k] for k in found], 2)
     half_window = np.clip(0.6 * hw, 1.5, params.profile_half_px)
+    # clear of the neighbouring bar at a tip vertex and of the square base ends,
+    # with some slack for the commanded-pose error (per edge: the inner edge of
+    # a corner stops at the neighbouring bar, the outer one runs on)
     slack = 2.0 + 0.1 * margin_px
-    sin_v = np.abs(np.sin(np.diff(pred.theta_rad)))  # at vertex 1 (sides 0-1), 2 (sides 1-2)
-    trim_v = (
-        2.0
-        * np.array([max(pred.half_width_px[j], pred.half_width_px[j + 1]) for j in range(2)])
-        / np.maximum(sin_v, 0.3)
+    hw3 = np.ascontiguousarray(pred.half_width_px, dtype=float)
+    side_trims = np.empty((3, 2, 2))
+    side_end_trims_kernel(
+        np.ascontiguousarray(pred.centre_ends_px, dtype=float),
+        np.ascontiguousarray(pred.theta_rad, dtype=float),
+        hw3,
+        np.clip(0.6 * hw3, 1.5, params.profile_half_px),
+        float(slack),
+        side_trims,
     )
-    trim = np.empty((len(found), 2))  # [side, start/end]
-    for j, k in enumerate(found):
-        trim[j, 0] = trim_v[k - 1] if k > 0 else 0.0  # start: vertex k (k >= 1) or base
-        trim[j, 1] = trim_v[k] if k < 2 else 0.0  # end: vertex k + 1 (k <= 1) or base
-    trim = np.repeat(trim, 2, axis=0) + (half_window + slack)[:, None]
+    trim = side_trims[found].reshape(-1, 2)  # rows as sel: per side the - edge, then the +
     forward = t_ends[:, 1] >= t_ends[:, 0]
     lo = np.where(forward, t_ends[:, 0] + trim[:, 0], t_ends[:, 1] + trim[:, 1])
     hi = np.where(forward, t_ends[:, 1] - trim[:, 1], t_ends[:, 0] - trim[:, 0])

@@ -187,6 +187,46 @@ def _track_bars_kernel(
         ok_out[e] = support >= min_support and dth <= tol and pol != 0
 
 
+@njit(cache=True, nogil=True)
+def side_end_trims_kernel(centre_ends, theta, hw3, hwin3, slack, out):
+    """How far each edge's sampled range must stop short of its side's ends, px.
+
+    ``centre_ends`` (3, 2, 2) a petal's side centre lines (start, end), ``theta``
+    (3,) their normal angles, ``hw3`` (3,) the bars' half widths, ``hwin3`` (3,)
+    the profiles' half lengths, all in image px; fills ``out`` (3, 2, 2)
+    ``[side, edge (- then + along the normal), end (start, end)]``.
+
+    At a tip vertex, with ``beta`` the corner angle between the two sides, the
+    inner edge of side ``a`` meets the neighbouring bar ``b`` at
+    ``(hw_b + hw_a cos beta) / sin beta`` from the vertex, and for an acute corner
+    its profiles reach into bar ``b`` for another ``hwin cot beta``; the outer
+    edge runs on to the outer mitre corner (beyond the vertex), so it needs only
+    the slack.  A base end is square: the profile half length plus the slack.
+    """
+    for k in range(3):
+        for q in range(2):
+            out[k, q, 0] = out[k, q, 1] = hwin3[k] + slack
+    for v in range(2):  # vertex between side a (its end) and side b (its start)
+        a, b = v, v + 1
+        vx = 0.5 * (centre_ends[a, 1, 0] + centre_ends[b, 0, 0])
+        vy = 0.5 * (centre_ends[a, 1, 1] + centre_ends[b, 0, 1])
+        ax, ay = centre_ends[a, 0, 0] - vx, centre_ends[a, 0, 1] - vy
+        bx, by = centre_ends[b, 1, 0] - vx, centre_ends[b, 1, 1] - vy
+        la = math.hypot(ax, ay)
+        lb = math.hypot(bx, by)
+        if not (la > 0 and lb > 0):
+            continue
+        cos_b = (ax * bx + ay * by) / (la * lb)
+        sin_b = max(abs(ax * by - ay * bx) / (la * lb), 0.2)
+        for side, other, end, ox, oy in ((a, b, 1, bx, by), (b, a, 0, ax, ay)):
+            t_in = (hw3[other] + hw3[side] * cos_b) / sin_b
+            reach = hwin3[side] * cos_b / sin_b if cos_b > 0 else 0.0
+            # the inner edge lies on the side of the centre line where the other side goes
+            inner = 1 if math.cos(theta[side]) * ox + math.sin(theta[side]) * oy > 0 else 0
+            out[side, inner, end] = max(t_in, 0.0) + reach + slack
+            out[side, 1 - inner, end] = slack
+
+
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _edges_of_petal(
     th, cc, hw3, ptheta, edge_ends, centre_ends, margin, profile_half, normal, off, t_range,
@@ -210,10 +250,11 @@ def _edges_of_petal(
                 ends[a, e, 1, 0], ends[a, e, 1, 1] = vx, vy  # end of side a
                 ends[b, e, 0, 0], ends[b, e, 0, 1] = vx, vy  # start of side b
     slack = 2.0 + 0.1 * margin
-    trim_v = np.empty(2)
-    for v in range(2):
-        sin_v = abs(math.sin(ptheta[v + 1] - ptheta[v]))
-        trim_v[v] = 2.0 * max(hw3[v], hw3[v + 1]) / max(sin_v, 0.3)
+    hwin3 = np.empty(3)
+    for k in range(3):
+        hwin3[k] = min(max(0.6 * hw3[k], 1.5), profile_half)
+    trims = np.empty((3, 2, 2))
+    side_end_trims_kernel(centre_ends, ptheta, hw3, hwin3, slack, trims)
     px = np.empty((2, 2))
     py = np.empty((2, 2))
     enx = np.empty(2)
@@ -246,12 +287,11 @@ def _edges_of_petal(
             h[e] = c * 0.5 * (px[e, 0] + px[e, 1]) + s * 0.5 * (py[e, 0] + py[e, 1])
         # edge order per side: the - edge (behind the centre line along its normal) first
         swap = h[1] < h[0] or (math.isnan(h[0]) and not math.isnan(h[1]))
-        hwin = min(max(0.6 * hw3[k], 1.5), profile_half)
-        trim0 = (trim_v[k - 1] if k > 0 else 0.0) + hwin + slack  # start: vertex k or base
-        trim1 = (trim_v[k] if k < 2 else 0.0) + hwin + slack  # end: vertex k + 1 or base
+        hwin = hwin3[k]
         for q in range(2):
             e = 1 - q if swap else q
             row = 2 * k + q
+            trim0, trim1 = trims[k, q, 0], trims[k, q, 1]
             nx, ny = enx[e], eny[e]
             normal[row, 0], normal[row, 1] = nx, ny
             off[row] = nx * px[e, 0] + ny * py[e, 0]
