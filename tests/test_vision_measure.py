@@ -389,4 +389,6 @@ def test_vertex_sigma_matches_the_measured_vertex_errors(rng):
             raw2.append(mr.sigma_px**2)
     ratio = np.sqrt(np.mean(err2) / np.mean(sig2))
     assert 0.5 <= ratio <= 2.0, ratio  # 1.49 on these 8 mechanisms
-    assert np.sqrt(np.mean(err2) / np.mean(raw2)) > 2.0
+    # the raw estimate is too small (1.8x here since the sampled ranges reach the
+    # tip vertices' outer corners; 3x before)
+    assert np.sqrt(np.mean(err2) / np.mean(raw2)) > 1.5
