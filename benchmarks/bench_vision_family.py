@@ -35,19 +35,15 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from dockpose.io.vision_files import read_poses, read_truth
 from dockpose.testing.stranger_vision import write_case
+from dockpose.testing.vision_scores import FrameScores, score_files, summarise
 from dockpose.vision.family import CASES, FamilyRanges, degradation, draw_design, draw_frame
 
-AXES = ("x", "y", "z", "rx", "ry", "rz")
-SD_COLUMNS = ("std_x_mm", "std_y_mm", "std_z_mm", "std_rx_deg", "std_ry_deg", "std_rz_deg")
 SMALL_SIZES = ((1024, 1024), (1280, 1024), (1600, 1200))
 
 
@@ -98,50 +94,6 @@ def measure_case(paths, in_process: bool) -> Path:
         cmd = [sys.executable, "-m", "dockpose", *_argv(paths, out)]
         subprocess.run(cmd, check=True)
     return out
-
-
-def frame_errors(poses_path: Path, truth_path: Path):
-    """Per-frame status, axis errors (mm, deg), sds, position and angle errors."""
-    poses = read_poses(poses_path)
-    truth = read_truth(truth_path)
-    if list(poses.frames) != list(truth.frames):
-        raise RuntimeError(f"{poses_path}: frames differ from the truth file")
-    e = poses.xyz_euler_deg - truth.P2A_rows
-    e[:, 3:] = (e[:, 3:] + 180.0) % 360.0 - 180.0
-    sd = np.stack([np.asarray(poses.extra[c], dtype=float) for c in SD_COLUMNS], axis=1)
-    pos = np.linalg.norm(e[:, :3], axis=1)
-    ang = np.full(len(e), np.nan)
-    for k in np.nonzero(poses.measured)[0]:
-        Rm = Rotation.from_euler("ZYX", poses.xyz_euler_deg[k, 3:][::-1], degrees=True)
-        Rt = Rotation.from_euler("ZYX", truth.P2A_rows[k, 3:][::-1], degrees=True)
-        ang[k] = np.degrees((Rm * Rt.inv()).magnitude())
-    return list(poses.status), e, sd, pos, ang
-
-
-def summarise(rows):
-    """Statistics of one case from the concatenated per-frame rows."""
-    status = [s for r in rows for s in r[0]]
-    e = np.concatenate([r[1] for r in rows])
-    sd = np.concatenate([r[2] for r in rows])
-    pos = np.concatenate([r[3] for r in rows])
-    ang = np.concatenate([r[4] for r in rows])
-    ok = np.array([s == "ok" for s in status])
-    n = len(status)
-    res = {"n": n, "ok": int(ok.sum()), "status": Counter(status)}
-    if ok.any():
-        eo, so = e[ok], sd[ok]
-        z = np.abs(eo) / so
-        res.update(
-            pos_rms=float(np.sqrt(np.mean(pos[ok] ** 2))),
-            pos_max=float(pos[ok].max()),
-            ang_rms=float(np.sqrt(np.mean(ang[ok] ** 2))),
-            ang_max=float(ang[ok].max()),
-            ratio=np.sqrt(np.mean(eo**2, axis=0)) / np.sqrt(np.mean(so**2, axis=0)),
-            cover=np.mean(z <= 1.959964, axis=0),
-            zmax=float(np.nanmax(z)),
-            wrong=int(np.sum(np.any(z > 5.0, axis=1))),
-        )
-    return res
 
 
 def print_table(stats, cases):
@@ -200,23 +152,23 @@ def main(argv=None):
         per_design: dict = {}
         for k, (i, case, paths) in enumerate(folders):
             poses = measure_case(paths, in_process=k > 0)
-            r = frame_errors(poses, paths["truth"])
+            r = score_files(poses, paths["truth"])
             rows[case].append(r)
-            per_design.setdefault((i, case), r)
+            per_design[(i, case)] = r
         t2 = time.perf_counter()
-    n_frames = sum(len(r[0]) for rr in rows.values() for r in rr)
+    n_frames = sum(len(r.status) for rr in rows.values() for r in rr)
     print(
         f"{n_designs} designs x {per} frames x {len(cases)} cases = {n_frames} frames "
         f"(seed {args.seed}); render {t1 - t0:.0f} s, measure {t2 - t1:.0f} s"
     )
-    stats = {c: summarise(rows[c]) for c in cases}
+    stats = {c: summarise(FrameScores.concat(rows[c])) for c in cases}
     print_table(stats, cases)
     if args.per_design:
         print("\nper design (ok / frames, worst position error mm):")
         for (i, case), r in sorted(per_design.items()):
-            ok = np.array([s == "ok" for s in r[0]])
-            worst = f"{np.nanmax(r[3][ok]):.2f}" if ok.any() else "-"
-            print(f"  d{i:02d} {case:14s} {ok.sum()}/{len(ok)} {worst} {', '.join(r[0])}")
+            ok = r.ok
+            worst = f"{np.nanmax(r.position_mm[ok]):.2f}" if ok.any() else "-"
+            print(f"  d{i:02d} {case:14s} {ok.sum()}/{len(ok)} {worst} {', '.join(r.status)}")
 
 
 if __name__ == "__main__":

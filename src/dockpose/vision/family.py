@@ -361,30 +361,34 @@ def _scene(camera: Camera, P_fixed2A_home: Pose, P2A: Pose) -> tuple[Pose, Pose]
 
 @dataclass(frozen=True)
 class _Geometry:
-    """Per-petal bar quads (3, 4, 3), centres (3,) and normals (3,) of a mechanism, mm."""
+    """A mechanism's geometry, stacked for vectorised checks (mm).
 
-    quads: tuple
-    centres: tuple
-    normals: tuple
-    bar_width_mm: tuple
+    ``quads`` (n, 3, 4, 3) bar corners; ``rings`` (n, 3, 4 * RING_SAMPLES, 3) points
+    along every bar's outline; ``centres``, ``normals`` (n, 3); ``bar_width_mm`` (n,).
+    """
+
+    quads: np.ndarray
+    rings: np.ndarray
+    centres: np.ndarray
+    normals: np.ndarray
+    bar_width_mm: np.ndarray
 
     @classmethod
     def of(cls, mech: Mechanism) -> _Geometry:
+        q = np.array([p.bar_quads_mm() for p in mech.petals])
+        t = np.linspace(0.0, 1.0, RING_SAMPLES, endpoint=False)[:, None]
+        nxt = np.roll(q, -1, axis=2)
+        rings = q[:, :, :, None, :] + t * (nxt - q)[:, :, :, None, :]
         return cls(
-            tuple(p.bar_quads_mm() for p in mech.petals),
-            tuple(p.centre_mm for p in mech.petals),
-            tuple(p.normal for p in mech.petals),
-            tuple(p.bar_width_mm for p in mech.petals),
+            q,
+            rings.reshape(q.shape[0], 3, -1, 3),
+            np.array([p.centre_mm for p in mech.petals]),
+            np.array([p.normal for p in mech.petals]),
+            np.array([p.bar_width_mm for p in mech.petals]),
         )
 
 
-def _bar_rings_px(camera: Camera, quads, M2C: Pose, n_edge: int = 6) -> np.ndarray:
-    """Image outline of a petal's three bars, shape (3, 4 * n_edge, 2), px."""
-    t = np.linspace(0.0, 1.0, n_edge, endpoint=False)[None, :, None]
-    q = np.asarray(quads)
-    ring = q[:, :, None, :] + t * (np.roll(q, -1, axis=1) - q)[:, :, None, :]
-    uv = camera.project_from(M2C, ring.reshape(-1, 3))
-    return uv.reshape(3, -1, 2)
+RING_SAMPLES = 6
 
 
 def check_view(
@@ -395,63 +399,72 @@ def check_view(
     P2C: Pose,
     ranges: FamilyRanges,
     _geometry: tuple | None = None,
+    overlap: bool = True,
 ) -> str | None:
     """Why a scene is outside the valid family, or None when it is valid.
 
     Checks every bar corner in view with the margin, every petal at least
-    ``min_view_deg`` from edge-on and its bars ``min_bar_px`` wide, and no two
-    petals closer than ``min_gap_px`` in the image.
+    ``min_view_deg`` from edge-on and its bars ``min_bar_px`` wide, and (with
+    ``overlap``) no two petals closer than ``min_gap_px`` in the image.
     """
     cam = camera
     geoms = _geometry or (_Geometry.of(active), _Geometry.of(passive))
     margin = ranges.margin_frac * min(cam.width, cam.height)
-    rings = []
     for g, M2C in zip(geoms, (A2C, P2C), strict=True):
-        for quads, c, n, bar in zip(g.quads, g.centres, g.normals, g.bar_width_mm, strict=True):
-            corners = M2C.apply(quads.reshape(-1, 3))
-            if np.any(corners[:, 2] <= 10.0):
-                return "behind the camera"
-            if not np.all(cam.in_image(cam.project(corners), margin)):
-                return "out of view"
-            centre = M2C.apply(c)
-            view = np.degrees(np.arcsin(abs((M2C.R @ n) @ centre) / np.linalg.norm(centre)))
-            if view < ranges.min_view_deg:
-                return "edge-on"
-            # bar width in the image, worst along the line of sight
-            if cam.focal_px * bar * np.sin(np.radians(view)) / centre[2] < ranges.min_bar_px:
-                return "bars too thin"
-            rings.append(_bar_rings_px(cam, quads, M2C))
+        corners = M2C.apply(g.quads.reshape(-1, 3))
+        if np.any(corners[:, 2] <= 10.0):
+            return "behind the camera"
+        if not np.all(cam.in_image(cam.project(corners), margin)):
+            return "out of view"
+        centre = M2C.apply(g.centres)
+        n = g.normals @ M2C.R.T
+        dist = np.linalg.norm(centre, axis=1)
+        sin_view = np.abs(np.sum(n * centre, axis=1)) / dist
+        if np.any(sin_view < np.sin(np.radians(ranges.min_view_deg))):
+            return "edge-on"
+        # bar width in the image, worst along the line of sight
+        if np.any(cam.focal_px * g.bar_width_mm * sin_view / centre[:, 2] < ranges.min_bar_px):
+            return "bars too thin"
+    if not overlap:
+        return None
     scale = 0.25
     h, w = int(cam.height * scale) + 2, int(cam.width * scale) + 2
     k = max(1, int(round(ranges.min_gap_px * scale)))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     count = np.zeros((h, w), np.uint8)
-    for bars in rings:
-        m = np.zeros((h, w), np.uint8)
-        pts = [np.round((b + 0.5) * scale * 16).astype(np.int32) for b in bars]
-        cv2.fillPoly(m, pts, 1, shift=4)
-        count += cv2.dilate(m, kernel)
+    for g, M2C in zip(geoms, (A2C, P2C), strict=True):
+        uv = cam.project_from(M2C, g.rings.reshape(-1, 3)).reshape(g.rings.shape[:3] + (2,))
+        fixed = np.round((uv + 0.5) * scale * 16).astype(np.int32)
+        for bars in fixed:
+            m = np.zeros((h, w), np.uint8)
+            cv2.fillPoly(m, list(bars), 1, shift=4)
+            count += cv2.dilate(m, kernel)
     if count.max() > 1:
         return "petals touch in the image"
     return None
 
 
 def _min_distance_mm(cam: Camera, geoms, P2As, ranges) -> float:
-    """Least mounting distance with every bar corner in view for every ``P2A`` (bisection)."""
+    """Least mounting distance with every bar corner in view for every ``P2A`` (bisection).
+
+    ``P2As[0]`` is the fixed passive pose ``P_fixed2A_home``.
+    """
     margin = ranges.margin_frac * min(cam.width, cam.height)
-    pts_a = np.concatenate(geoms[0].quads).reshape(-1, 3)
-    pts_p = np.concatenate(geoms[1].quads).reshape(-1, 3)
     P_fixed = P2As[0]
+    pts_a = geoms[0].quads.reshape(-1, 3)
+    pts_p = geoms[1].quads.reshape(-1, 3)
+    # bar corners in the home frame rotated into C: x_C = y + (tx, ty, d)
+    ys = [P_fixed.apply(pts_p)]
+    for P2A in P2As:
+        ys.append((P_fixed @ P2A.inverse()).apply(pts_a))
+    y = np.concatenate(ys) @ cam.A_home2C.R.T
+    t_xy = cam.A_home2C.t_mm[:2]
 
     def fits(d):
-        c = replace(cam, A_home2C=Pose(cam.A_home2C.R, cam.A_home2C.t_mm[:2].tolist() + [d]))
-        for P2A in P2As:
-            A2C, P2C = _scene(c, P_fixed, P2A)
-            for pts, M2C in ((pts_a, A2C), (pts_p, P2C)):
-                x = M2C.apply(pts)
-                if np.any(x[:, 2] <= 10.0) or not np.all(c.in_image(c.project(x), margin)):
-                    return False
-        return True
+        x = y + [t_xy[0], t_xy[1], d]
+        if np.any(x[:, 2] <= 10.0):
+            return False
+        return bool(np.all(cam.in_image(cam.project(x), margin)))
 
     lo, hi = 50.0, 5000.0
     if not fits(hi):
@@ -492,15 +505,18 @@ def draw_design(rng: np.random.Generator, ranges: FamilyRanges | None = None) ->
         cam = Camera(w, h, K, dist, Pose(R_mount, [t_lat[0], t_lat[1], 400.0]))
         # probe the distance with a few corners, then check all of them
         try:
-            d_min = _min_distance_mm(cam, geoms, P2As[::9], ranges)
+            d_min = _min_distance_mm(cam, geoms, P2As, ranges)
         except _Redraw:
             continue
         d = d_min * _u(rng, ranges.distance_slack)
         cam = replace(cam, A_home2C=Pose(R_mount, [t_lat[0], t_lat[1], d]))
         bad = None
-        for P2A in P2As:
-            A2C, P2C = _scene(cam, P_fixed, P2A)
-            bad = check_view(cam, active, passive, A2C, P2C, ranges, geoms)
+        scenes = [_scene(cam, P_fixed, P2A) for P2A in P2As]
+        for overlap in (False, True):  # the cheap checks of every pose first
+            for A2C, P2C in scenes:
+                bad = check_view(cam, active, passive, A2C, P2C, ranges, geoms, overlap)
+                if bad:
+                    break
             if bad:
                 break
         if bad:
