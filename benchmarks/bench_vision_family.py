@@ -96,6 +96,104 @@ def measure_case(paths, in_process: bool) -> Path:
     return out
 
 
+def _save_crop(path, img, box, true_px, meas_px):
+    """The ROI ``box`` of ``img`` (float 0..1) as an 8-bit PNG, true vertices green, found red."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    crop = np.clip(img[y0:y1, x0:x1] * 255.0, 0, 255).astype(np.uint8)
+    scale = max(1, int(400 / max(crop.shape)))
+    big = cv2.cvtColor(cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST),
+                       cv2.COLOR_GRAY2BGR)  # fmt: skip
+    for pts, colour in ((true_px, (0, 255, 0)), (meas_px, (0, 0, 255))):
+        for u, v in pts:
+            if np.isfinite(u) and np.isfinite(v):
+                c = (int((u - x0 + 0.5) * scale), int((v - y0 + 0.5) * scale))
+                cv2.circle(big, c, 4, colour, 1)
+    cv2.imwrite(str(path), big)
+
+
+def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]:
+    """Which step failed, for each frame not ok or ok beyond 5 sd (one line each).
+
+    Re-measures the frame from the files with ``measure_frame`` and compares each
+    mechanism's vertices with their true projections: a true vertex outside its
+    petal's ROI ("roi"), vertices missing ("vertices: k/n found"), found more than
+    1 px off ("wrong vertices"), or all found right ("pnp/consistency").  With
+    ``crops``, saves the ROI of the first failing petal of each failing mechanism.
+    """
+    from dockpose.io.vision_files import (
+        read_camera,
+        read_frames,
+        read_image,
+        read_mechanism,
+        read_truth,
+    )
+    from dockpose.vision.correspond import ideal_px_from_camera_mm
+    from dockpose.vision.measure import MeasureParams, measure_frame
+
+    cam = read_camera(paths["camera"])
+    mechs = {"active": read_mechanism(paths["active"]), "passive": read_mechanism(paths["passive"])}
+    table = read_frames(paths["frames"])
+    truth = read_truth(paths["truth"])
+    bad = ~scores.ok | ~np.all(scores.z <= 5.0, axis=1)
+    lines = []
+    for k in np.nonzero(bad)[0]:
+        img = read_image(table.images[k])
+        m = measure_frame(
+            img, cam, mechs["active"], mechs["passive"], table.A2A_home[k], table.P2A[k],
+            MeasureParams(),
+        )  # fmt: skip
+        parts = []
+        for key, mm, M2C in (
+            ("active", m.active, truth.A2C[k]),
+            ("passive", m.passive, truth.P2C[k]),
+        ):
+            mech = mechs[key]
+            x_C = M2C.apply(mech.vertices_mm())
+            ideal = ideal_px_from_camera_mm(cam.K, x_C)
+            real = cam.project(x_C)
+            off = np.linalg.norm(mm.vertices_px - ideal, axis=1)
+            found = np.isfinite(off)
+            n_right = int(np.sum(off[found] <= 1.0))
+            roi_miss = []
+            for r in mm.rois:
+                x0, y0, x1, y1 = r.box
+                v = real[2 * r.petal_index : 2 * r.petal_index + 2]
+                inside = (v[:, 0] >= x0) & (v[:, 0] < x1) & (v[:, 1] >= y0) & (v[:, 1] < y1)
+                if not inside.all():
+                    roi_miss.append(r.petal_id)
+            if crops is not None and mm.status != "ok" and mm.rois:
+                miss = [
+                    r
+                    for r in mm.rois
+                    if not np.all(off[2 * r.petal_index : 2 * r.petal_index + 2] <= 1.0)
+                ]
+                r = (miss or mm.rois)[0]
+                sl = slice(2 * r.petal_index, 2 * r.petal_index + 2)
+                meas_real = cam.pixels_from_normalized(
+                    (mm.vertices_px[sl] - cam.K[:2, 2]) / np.diag(cam.K)[:2]
+                )
+                name = f"{paths['frames'].parent.parent.name}_{paths['frames'].parent.name}"
+                _save_crop(
+                    crops / f"{name}_f{k}_{key}_{r.petal_id}.png", img, r.box, real[sl], meas_real
+                )
+            if roi_miss:
+                why = f"roi misses {','.join(roi_miss)}"
+            elif found.sum() - n_right:
+                why = f"wrong vertices {found.sum() - n_right} (>1 px)"
+            elif found.sum() < len(found):
+                why = f"vertices {found.sum()}/{len(found)} found"
+            else:
+                why = "all vertices right"
+            parts.append(
+                f"{key}: {mm.status} {why}; chi2/dof {mm.chi2:.1f}/{mm.dof} sigma {mm.sigma_px:.3f}"
+            )
+        head = f"frame {k} {scores.status[k]} pos {scores.position_mm[k]:.2f} mm | "
+        lines.append(head + " | ".join(parts))
+    return lines
+
+
 def print_table(stats, cases):
     head = (
         f"| {'case':14s} | ok | pos RMS mm | pos max mm | ang RMS deg | ang max deg "
@@ -134,6 +232,10 @@ def main(argv=None):
     ap.add_argument("--full", action="store_true", help="30 designs x 3 frames, all image sizes")
     ap.add_argument("--keep", type=Path, default=None, help="write the case folders here")
     ap.add_argument("--per-design", action="store_true", help="also print one row per design")
+    ap.add_argument(
+        "--diagnose", action="store_true", help="say which step failed for each failing frame"
+    )
+    ap.add_argument("--crops", type=Path, default=None, help="with --diagnose: save ROI crops here")
     args = ap.parse_args(argv)
     cases = [c for c in args.cases.split(",") if c]
     unknown = set(cases) - set(CASES)
@@ -150,11 +252,16 @@ def main(argv=None):
         t1 = time.perf_counter()
         rows: dict = {c: [] for c in cases}
         per_design: dict = {}
+        diag = []
         for k, (i, case, paths) in enumerate(folders):
             poses = measure_case(paths, in_process=k > 0)
             r = score_files(poses, paths["truth"])
             rows[case].append(r)
             per_design[(i, case)] = r
+            if args.diagnose:
+                if args.crops:
+                    args.crops.mkdir(parents=True, exist_ok=True)
+                diag += [f"d{i:02d} {case}: {line}" for line in diagnose(paths, r, args.crops)]
         t2 = time.perf_counter()
     n_frames = sum(len(r.status) for rr in rows.values() for r in rr)
     print(
@@ -169,6 +276,10 @@ def main(argv=None):
             ok = r.ok
             worst = f"{np.nanmax(r.position_mm[ok]):.2f}" if ok.any() else "-"
             print(f"  d{i:02d} {case:14s} {ok.sum()}/{len(ok)} {worst} {', '.join(r.status)}")
+    if diag:
+        print("\nfailing frames (not ok, or ok beyond 5 sd):")
+        for line in diag:
+            print("  " + line)
 
 
 if __name__ == "__main__":

@@ -27,8 +27,8 @@ Image model
   (level per mechanism times ``0.75 + 0.25 |n . l|`` towards the light on the
   active ring, contrast factor, optional ramp along each petal), a specular
   highlight on one bar, occluders in front, an illumination gradient across
-  the image; Gaussian optical blur; Poisson shot noise of the full well and
-  Gaussian read noise; quantisation to 8 or 16 bits.
+  the image; Gaussian optical blur; shot noise of the full well and Gaussian
+  read noise (:func:`sensor`); quantisation to 8 or 16 bits.
 
 Frames: C is the camera (OpenCV), A and P the mechanisms; ``A2C = A_home2C @
 A2A_home``, ``P2C = A2C @ P2A`` (spec).  Levels are fractions of full scale.
@@ -403,12 +403,21 @@ def render_image(design, frame, deg, rng: np.random.Generator, params=None) -> n
 
 
 def sensor(irradiance, deg, bits: int, rng: np.random.Generator) -> np.ndarray:
-    """Shot and read noise, then quantisation to ``bits`` (full well = full scale)."""
+    """Shot and read noise, then quantisation to ``bits`` (full well = full scale).
+
+    Shot noise is Poisson: drawn exactly where fewer than 50 electrons are
+    expected, elsewhere from its normal approximation, summed with the normal
+    read noise into one draw of variance ``electrons + read^2``.
+    """
     fw = float(deg.full_well_e)
-    e = rng.poisson(np.clip(irradiance, 0.0, None).astype(np.float64) * fw).astype(np.float64)
-    e += rng.normal(0.0, deg.read_noise_dn / 255.0 * fw, e.shape)
+    lam = np.clip(irradiance, 0.0, None).astype(np.float32) * np.float32(fw)
+    read_e = np.float32(deg.read_noise_dn / 255.0 * fw)
+    e = lam + np.sqrt(lam + read_e**2) * rng.standard_normal(lam.shape, dtype=np.float32)
+    low = lam < 50.0
+    if low.any():
+        e[low] = rng.poisson(lam[low]) + read_e * rng.standard_normal(int(low.sum()))
     top = (1 << int(bits)) - 1
-    dn = np.clip(np.rint(e / fw * top), 0, top)
+    dn = np.clip(np.rint(e * np.float32(top / fw)), 0, top)
     return dn.astype(np.uint8 if bits == 8 else np.uint16)
 
 
