@@ -187,7 +187,8 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
             else:
                 why = "all vertices right"
             parts.append(
-                f"{key}: {mm.status} {why}; chi2/dof {mm.chi2:.1f}/{mm.dof} sigma {mm.sigma_px:.3f}"
+                f"{key}: {mm.status} {why}; chi2/dof {getattr(mm, 'chi2', np.nan):.1f}/"
+                f"{getattr(mm, 'dof', 0)} sigma {mm.sigma_px:.3f}"
             )
         head = f"frame {k} {scores.status[k]} pos {scores.position_mm[k]:.2f} mm | "
         lines.append(head + " | ".join(parts))

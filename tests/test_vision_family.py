@@ -219,7 +219,11 @@ def test_stranger_case_reads_back_through_dockpose_io(tmp_path, designs):
 
 
 def test_stranger_image_has_the_bars_where_the_spec_puts_them(tmp_path, designs):
-    """Bright at each projected vertex and bar centre line, dark inside the frame."""
+    """Near full level at each projected vertex and bar centre line, dark inside the frame.
+
+    Bars are at least 3 px wide and the clean blur is 0.7 px, so a centre-line
+    point keeps over 80 % of the bar's contrast; a half-bar offset would give 50 %.
+    """
     rng = np.random.default_rng(4)
     d = designs[2]
     fr = draw_frame(rng, d, SMALL)
@@ -233,7 +237,8 @@ def test_stranger_image_has_the_bars_where_the_spec_puts_them(tmp_path, designs)
             o = p.outline_mm
             pts = np.concatenate([o[1:3], 0.5 * (o[:3] + o[1:])])
             uv = np.rint(d.camera.project_from(M2C, pts)).astype(int)
-            assert np.all(img[uv[:, 1], uv[:, 0]] > bg + 0.25 * (d.levels[mech.id] - bg))
+            lowest = bg + 0.8 * 0.75 * (d.levels[mech.id] - bg)  # 0.75: the darkest shading
+            assert np.all(img[uv[:, 1], uv[:, 0]] > lowest)
             inside = np.rint(d.camera.project_from(M2C, p.centre_mm[None])).astype(int)[0]
             assert img[inside[1], inside[0]] < bg + 0.1
 
