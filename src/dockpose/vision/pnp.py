@@ -80,7 +80,14 @@ from dockpose.vision.linalg_kernels import (
     stable_order_kernel,
 )
 
-__all__ = ["STATUSES", "PnPResult", "reprojection_residuals", "solve_pnp"]
+__all__ = [
+    "STATUSES",
+    "GLSResult",
+    "PnPResult",
+    "refine_pnp_gls",
+    "reprojection_residuals",
+    "solve_pnp",
+]
 
 STATUSES = ("ok", "too_few_points", "degenerate", "not_converged")
 
@@ -902,3 +909,179 @@ def _chi2_999(dof: int) -> float:
     from scipy.stats import chi2  # imported on first use: scipy.stats is slow to import
 
     return float(chi2.ppf(0.999, dof))
+
+
+# --------------------------------------------------------------------------- weighted refinement
+
+
+@dataclass(frozen=True)
+class GLSResult:
+    """Outcome of :func:`refine_pnp_gls`.
+
+    Attributes
+    ----------
+    status : str
+        ``"ok"``, ``"not_converged"`` or ``"degenerate"`` (the weighted normal
+        matrix is not positive definite, or a point is at or behind the camera).
+    pose_obj2C : Pose or None
+    cov_6x6 : ndarray, shape (6, 6), or None
+        ``(J^T W J)^-1``: the covariance of the left camera-frame perturbation
+        ``(dtheta rad, dt mm)`` when ``cov_xy`` is the image points' covariance.
+    chi2 : float
+        ``r^T W r`` at the returned pose (``W = cov_xy^-1``).
+    dof : int
+        ``2 N - 6``.
+    iterations : int
+    rms_px : float
+        Reprojection RMS per point, px (NaN when not computed).
+    """
+
+    status: str
+    pose_obj2C: Pose | None
+    cov_6x6: np.ndarray | None
+    chi2: float
+    dof: int
+    iterations: int
+    rms_px: float = float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _gls_normal_equations_kernel(R, t, P, xy, W, H, g):
+    """``chi2 = r^T W r``; fills ``H = J^T W J`` and ``g = J^T W r`` (see :func:`_refine_kernel`).
+
+    ``r`` (2 N,) holds ``(x_0, y_0, x_1, ...)`` residuals, ``W`` (2 N, 2 N).  Returns
+    ``inf`` when a point is at or behind the camera.
+    """
+    n = P.shape[0]
+    r = np.empty(2 * n)
+    J = np.empty((2 * n, 6))
+    for k in range(n):
+        X, Y, Z = P[k, 0], P[k, 1], P[k, 2]
+        a = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z
+        b = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z
+        c = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z
+        z = c + t[2]
+        if z <= 0.0:
+            return np.inf
+        iz = 1.0 / z
+        px, py = (a + t[0]) * iz, (b + t[1]) * iz
+        r[2 * k], r[2 * k + 1] = px - xy[k, 0], py - xy[k, 1]
+        a, b, c = a * iz, b * iz, c * iz
+        jx, jy = J[2 * k], J[2 * k + 1]
+        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = -px * b, c + px * a, -b, iz, 0.0, -px * iz
+        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -c - py * b, py * a, a, 0.0, iz, -py * iz
+    m = 2 * n
+    WJ = np.zeros((m, 6))
+    Wr = np.zeros(m)
+    for i in range(m):
+        for j in range(m):
+            wij = W[i, j]
+            if wij != 0.0:
+                Wr[i] += wij * r[j]
+                for c6 in range(6):
+                    WJ[i, c6] += wij * J[j, c6]
+    chi2 = 0.0
+    for i in range(m):
+        chi2 += r[i] * Wr[i]
+    for p in range(6):
+        gp = 0.0
+        for i in range(m):
+            gp += J[i, p] * Wr[i]
+        g[p] = gp
+        for q in range(p + 1):
+            hpq = 0.0
+            for i in range(m):
+                hpq += J[i, p] * WJ[i, q]
+            H[p, q] = H[q, p] = hpq
+    return chi2
+
+
+@njit(cache=True, nogil=True)
+def gls_refine_kernel(R0, t0, P, xy, W, max_iter):
+    """Gauss-Newton on ``r^T W r`` from ``(R0, t0)``: ``(status, R, t, chi2, cov, iterations)``.
+
+    status 0 converged, 1 not converged, 2 degenerate.  Stops when a step
+    would lower ``chi2`` by less than ``1e-10 (1 + chi2)``.
+    """
+    R, t = R0.copy(), t0.copy()
+    H, g = np.empty((6, 6)), np.empty(6)
+    L, delta, neg_g = np.zeros((6, 6)), np.empty(6), np.empty(6)
+    chi2 = _gls_normal_equations_kernel(R, t, P, xy, W, H, g)
+    if not chi2 < np.inf:
+        return 2, R, t, chi2, np.zeros((6, 6)), 0
+    for it in range(max_iter + 1):
+        if not cholesky_kernel(H, L):
+            return 2, R, t, chi2, np.zeros((6, 6)), it
+        for i in range(6):
+            neg_g[i] = -g[i]
+        cholesky_solve_kernel(L, neg_g, delta)
+        predicted = 0.0
+        for i in range(6):
+            predicted -= g[i] * delta[i]
+        if predicted <= 1e-10 * (1.0 + chi2) or it == max_iter:
+            status = 0 if predicted <= 1e-10 * (1.0 + chi2) else 1
+            return status, R, t, chi2, scaled_inverse_spd_kernel(H, 1.0), it
+        R_new = matrix_from_rotvec_kernel(delta[:3]) @ R
+        t_new = np.empty(3)
+        for i in range(3):
+            t_new[i] = t[i] + delta[3 + i]
+        chi2_new = _gls_normal_equations_kernel(R_new, t_new, P, xy, W, H, g)
+        if not chi2_new < np.inf:
+            return 2, R, t, chi2, np.zeros((6, 6)), it
+        R, t, chi2 = R_new, t_new, chi2_new
+    return 1, R, t, chi2, scaled_inverse_spd_kernel(H, 1.0), max_iter
+
+
+def refine_pnp_gls(
+    points_obj_mm, xy_normalized, info_xy, initial_pose_obj2C: Pose, max_iter: int = 10
+) -> GLSResult:
+    """Generalised least squares PnP: minimise ``r^T W r`` with correlated image-point noise.
+
+    Starting from a solution of :func:`solve_pnp` (near the minimum), Gauss-Newton
+    iterations on the whitened reprojection error; its minimum is the
+    best linear unbiased pose for image errors of covariance ``W^-1``, and
+    ``chi2`` there follows a chi-square distribution with ``2 N - 6`` degrees of
+    freedom when that covariance is right.
+
+    Parameters
+    ----------
+    points_obj_mm : array_like, shape (N, 3)
+        Object points, mm.
+    xy_normalized : array_like, shape (N, 2)
+        Normalised image points.
+    info_xy : array_like, shape (2 N, 2 N)
+        ``W``: the inverse covariance of ``(x_0, y_0, x_1, y_1, ...)``,
+        normalised units^-2 (block-diagonal for independent groups of points).
+    initial_pose_obj2C : Pose
+        Start, mm.
+    max_iter : int
+
+    Returns
+    -------
+    GLSResult
+    """
+    P = np.ascontiguousarray(points_obj_mm, dtype=float)
+    xy = np.ascontiguousarray(xy_normalized, dtype=float)
+    W = np.ascontiguousarray(info_xy, dtype=float)
+    n = len(P)
+    if xy.shape != (n, 2) or W.shape != (2 * n, 2 * n):
+        raise ValueError(
+            f"refine_pnp_gls: need points (N, 3), xy (N, 2), info (2N, 2N); "
+            f"got {P.shape}, {xy.shape}, {W.shape}"
+        )
+    status, R, t, chi2, cov, it = gls_refine_kernel(
+        np.ascontiguousarray(initial_pose_obj2C.R, dtype=float),
+        np.ascontiguousarray(initial_pose_obj2C.t_mm, dtype=float),
+        P,
+        xy,
+        W,
+        int(max_iter),
+    )
+    if status == 2:
+        return GLSResult("degenerate", None, None, float(chi2), 2 * n - 6, int(it))
+    name = "ok" if status == 0 else "not_converged"
+    return GLSResult(name, Pose(R, t), cov, float(chi2), 2 * n - 6, int(it))

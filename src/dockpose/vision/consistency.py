@@ -1,0 +1,583 @@
+"""Noise model of the petal vertices, and the chi-square test every reported pose passes.
+
+Right or silent: a mechanism's pose is reported only when the residuals of its
+vertices, whitened with their modelled covariance, pass a chi-square test at
+99.9 %; the covariance reported is the one that test supports.  See
+``docs/vision-uncertainty.md`` for the whole model; the pieces here:
+
+Edge lines
+    Each bar edge is a total-least-squares line through K edge points
+    (:mod:`dockpose.vision.lines`).  With the points' scatter about the line
+    ``s^2 = sum r_k^2 / (K - 2)`` (measured in *this* frame, so noise, blur and
+    contrast of the image set it, not a constant), the along-line coordinates
+    ``t_k`` of the points, their mean ``t_c`` and spread ``S = sum (t_k - t_c)^2``,
+    the line ``u cos(theta) + v sin(theta) = rho`` has
+    ``var(theta) = s^2 / S``, ``cov(theta, rho) = t_c s^2 / S`` and
+    ``var(rho) = s^2 / K + t_c^2 s^2 / S`` (:func:`edge_line_cov_kernel`).
+Centre lines and vertices
+    A side's centre line is the average of its two edge lines (eq. 13), a vertex
+    the intersection of two centre lines (eq. 15-16); both are propagated to
+    first order (:func:`petal_vertex_cov_kernel`).  The vertices lie beyond the
+    sampled ranges of the edges, so the lines' angle errors, extrapolated, are
+    most of their error; and the two vertices of a petal share the centre line
+    of side 2, so their errors are correlated: the result is a 4x4 covariance
+    per petal.
+The test
+    :func:`chi2_test` takes the whitened squared residual of a fit with ``2N - 6``
+    degrees of freedom (``N`` vertices) and its 99.9 % quantile;
+    :func:`frame_test` also tests the frame's pooled statistic (both
+    mechanisms), and :func:`variance_factor` combines them into the
+    a-posteriori variance factor of the frame.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+
+from dockpose.vision.linalg_kernels import cholesky_kernel, scaled_inverse_spd_kernel
+from dockpose.vision.pnp import gls_refine_kernel
+from dockpose.vision.vertices import centre_line_kernel, intersect_kernel
+
+__all__ = [
+    "CHI2_LEVEL",
+    "chi2_quantile",
+    "chi2_test",
+    "edge_line_cov_kernel",
+    "edge_line_covariances",
+    "frame_test",
+    "info_matrix_kernel",
+    "information_matrix",
+    "mechanism_gls_kernel",
+    "petal_vertex_cov_kernel",
+    "petal_vertex_covariances",
+    "variance_factor",
+    "vertex_cov_from_sigma",
+    "vertex_cov_of_petal",
+    "vertex_covs_of_full_petals",
+]
+
+CHI2_LEVEL = 0.999
+"""Confidence level of the consistency test (a consistent pose fails it 0.1 % of the time)."""
+
+
+@njit(cache=True, nogil=True)
+def edge_line_cov_kernel(px, py, w, nx, ny, out):
+    """Covariance of one TLS edge line from its points.
+
+    Parameters
+    ----------
+    px, py : ndarray, shape (K,)
+        Edge points, ideal px (anything where ``w <= 0``).
+    w : ndarray, shape (K,)
+        > 0 for the accepted points.
+    nx, ny : float
+        Unit normal of the fitted line (``theta = atan2(ny, nx)``).
+    out : ndarray, shape (3,)
+        Filled with ``(var_theta rad^2, cov_theta_rho rad px, var_rho px^2)`` of the
+        line ``u cos(theta) + v sin(theta) = rho``; NaN with fewer than 3 points.
+    """
+    n = 0
+    su = sv = 0.0
+    for k in range(w.shape[0]):
+        if w[k] > 0.0:
+            n += 1
+            su += px[k]
+            sv += py[k]
+    if n < 3:
+        out[0] = out[1] = out[2] = np.nan
+        return
+    mu, mv = su / n, sv / n
+    # along-line coordinate t = d . p with d = (-ny, nx); residual r = n . (p - m)
+    tc = -ny * mu + nx * mv
+    S = 0.0
+    rr = 0.0
+    for k in range(w.shape[0]):
+        if w[k] > 0.0:
+            du, dv = px[k] - mu, py[k] - mv
+            t = -ny * du + nx * dv
+            r = nx * du + ny * dv
+            S += t * t
+            rr += r * r
+    s2 = rr / (n - 2)
+    if not S > 0.0:
+        out[0] = out[1] = out[2] = np.nan
+        return
+    out[0] = s2 / S
+    out[1] = tc * s2 / S
+    out[2] = s2 / n + tc * tc * s2 / S
+
+
+@njit(cache=True, nogil=True)
+def _edge_line_covs_kernel(pts, w, normal, out):
+    x = np.empty(pts.shape[1])
+    y = np.empty(pts.shape[1])
+    for e in range(pts.shape[0]):
+        for k in range(pts.shape[1]):
+            x[k] = pts[e, k, 0]
+            y[k] = pts[e, k, 1]
+        edge_line_cov_kernel(x, y, w[e], normal[e, 0], normal[e, 1], out[e])
+
+
+def edge_line_covariances(points_px, normal) -> np.ndarray:
+    """Line covariances of several TLS edge fits (:func:`edge_line_cov_kernel`).
+
+    Parameters
+    ----------
+    points_px : array_like, shape (E, K, 2)
+        Edge points of each line, ideal px; NaN for rejected points.
+    normal : array_like, shape (E, 2)
+        Unit normals of the fitted lines.
+
+    Returns
+    -------
+    ndarray, shape (E, 3)
+        ``(var_theta, cov_theta_rho, var_rho)`` per line (rad, px); NaN rows for
+        lines with fewer than 3 points.
+    """
+    pts = np.ascontiguousarray(points_px, dtype=float)
+    E = pts.shape[0]
+    pts = pts.reshape(E, -1, 2)
+    w = np.isfinite(pts).all(axis=2).astype(float)
+    out = np.empty((E, 3))
+    _edge_line_covs_kernel(pts, w, np.ascontiguousarray(normal, dtype=float).reshape(E, 2), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def petal_vertex_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, out):
+    """Covariance of a petal's two vertices from its six edge lines (eq. 13, 15-16).
+
+    Parameters
+    ----------
+    normal : ndarray, shape (6, 2)
+        Unit normals of the edges; rows ``2 k, 2 k + 1`` are side k's two edges.
+    offset : ndarray, shape (6,)
+        ``normal . p = offset``, ideal px.
+    line_cov : ndarray, shape (6, 3)
+        Each edge's ``(var_theta, cov_theta_rho, var_rho)`` (:func:`edge_line_cov_kernel`).
+    side_ok : ndarray of bool, shape (3,)
+        Sides whose centre line exists.
+    ou, ov : float
+        Origin about which the centre lines are averaged (eq. 13), px.
+    out : ndarray, shape (4, 4)
+        Covariance of ``(u0, v0, u1, v1)``: vertex ``outline[1]`` (sides 0 x 1)
+        then ``outline[2]`` (sides 1 x 2), px^2.  Rows and columns of a vertex
+        that cannot be formed are NaN.
+    """
+    th = np.empty(3)
+    rh = np.empty(3)
+    C = np.zeros((3, 2, 2))  # per side, covariance of (theta, rho) of its centre line
+    for k in range(3):
+        if not side_ok[k]:
+            th[k] = rh[k] = np.nan
+            continue
+        a, b = 2 * k, 2 * k + 1
+        ta = np.arctan2(normal[a, 1], normal[a, 0])
+        tb = np.arctan2(normal[b, 1], normal[b, 0])
+        th[k], rh[k] = centre_line_kernel(ta, offset[a], tb, offset[b], ou, ov)
+        # edge b expressed with the normal closest to edge a's (the flip of eq. 13)
+        sb = -1.0 if np.cos(tb - ta) < 0.0 else 1.0
+        # d(theta_m, rho_m) / d(theta_e, rho_e) for e = a, b; t_x(o) = d_x . o
+        ta_o = -np.sin(ta) * ou + np.cos(ta) * ov
+        tb_o = sb * (-np.sin(tb) * ou + np.cos(tb) * ov)
+        tm_o = -np.sin(th[k]) * ou + np.cos(th[k]) * ov
+        for i in range(2):
+            # (theta, rho) of the edge as averaged: (theta (+ pi), s rho)
+            e, s, te = (a, 1.0, ta_o) if i == 0 else (b, sb, tb_o)
+            vt, ctr, vr = line_cov[e, 0], s * line_cov[e, 1], line_cov[e, 2]
+            j00, j10, j11 = 0.5, 0.5 * (tm_o - te), 0.5  # J = [[j00, 0], [j10, j11]]
+            C[k, 0, 0] += j00 * j00 * vt
+            C[k, 0, 1] += j00 * (j10 * vt + j11 * ctr)
+            C[k, 1, 1] += j10 * j10 * vt + 2.0 * j10 * j11 * ctr + j11 * j11 * vr
+        C[k, 1, 0] = C[k, 0, 1]
+    # G (4, 6): d(u0, v0, u1, v1) / d(theta_0, rho_0, theta_1, rho_1, theta_2, rho_2)
+    G = np.zeros((4, 6))
+    good = np.zeros(2, dtype=np.bool_)
+    for j in range(2):
+        k1, k2 = j, j + 1
+        if not (side_ok[k1] and side_ok[k2]):
+            continue
+        u, v = intersect_kernel(th[k1], rh[k1], th[k2], rh[k2])
+        if not (np.isfinite(u) and np.isfinite(v)):
+            continue
+        good[j] = True
+        c1, s1, c2, s2 = np.cos(th[k1]), np.sin(th[k1]), np.cos(th[k2]), np.sin(th[k2])
+        det = c1 * s2 - s1 * c2
+        t1 = -s1 * u + c1 * v
+        t2 = -s2 * u + c2 * v
+        # n_i . dv = drho_i - t_i dtheta_i;  N^-1 = [[s2, -s1], [-c2, c1]] / det
+        G[2 * j, 2 * k1] = -s2 * t1 / det
+        G[2 * j, 2 * k1 + 1] = s2 / det
+        G[2 * j, 2 * k2] = s1 * t2 / det
+        G[2 * j, 2 * k2 + 1] = -s1 / det
+        G[2 * j + 1, 2 * k1] = c2 * t1 / det
+        G[2 * j + 1, 2 * k1 + 1] = -c2 / det
+        G[2 * j + 1, 2 * k2] = -c1 * t2 / det
+        G[2 * j + 1, 2 * k2 + 1] = c1 / det
+    for r in range(4):
+        for c in range(4):
+            if not (good[r // 2] and good[c // 2]):
+                out[r, c] = np.nan
+                continue
+            acc = 0.0
+            for k in range(3):
+                if not side_ok[k]:
+                    continue
+                for p in range(2):
+                    for q in range(2):
+                        acc += G[r, 2 * k + p] * C[k, p, q] * G[c, 2 * k + q]
+            out[r, c] = acc
+
+
+@njit(cache=True, nogil=True)
+def _petal_vertex_covs_kernel(normal, offset, line_cov, side_ok, origins, out):
+    for m in range(origins.shape[0]):
+        petal_vertex_cov_kernel(
+            normal[6 * m : 6 * m + 6],
+            offset[6 * m : 6 * m + 6],
+            line_cov[6 * m : 6 * m + 6],
+            side_ok[m],
+            origins[m, 0],
+            origins[m, 1],
+            out[m],
+        )
+
+
+def petal_vertex_covariances(normal, offset, line_cov, side_ok, origins_px) -> np.ndarray:
+    """4x4 vertex covariances of M petals (:func:`petal_vertex_cov_kernel`).
+
+    Parameters
+    ----------
+    normal : array_like, shape (6 M, 2)
+    offset : array_like, shape (6 M,)
+    line_cov : array_like, shape (6 M, 3)
+    side_ok : array_like of bool, shape (M, 3)
+    origins_px : array_like, shape (M, 2)
+
+    Returns
+    -------
+    ndarray, shape (M, 4, 4)
+        px^2; NaN rows/columns for vertices that cannot be formed.
+    """
+    o = np.ascontiguousarray(origins_px, dtype=float).reshape(-1, 2)
+    M = o.shape[0]
+    out = np.empty((M, 4, 4))
+    _petal_vertex_covs_kernel(
+        np.ascontiguousarray(normal, dtype=float).reshape(6 * M, 2),
+        np.ascontiguousarray(offset, dtype=float).reshape(6 * M),
+        np.ascontiguousarray(line_cov, dtype=float).reshape(6 * M, 3),
+        np.ascontiguousarray(side_ok, dtype=np.bool_).reshape(M, 3),
+        o,
+        out,
+    )
+    return out
+
+
+def vertex_cov_from_sigma(sigma_px) -> np.ndarray:
+    """Per-petal 4x4 covariances from independent per-vertex sigmas (no correlation).
+
+    Parameters
+    ----------
+    sigma_px : array_like, shape (2 M,)
+        Standard deviation of each coordinate of each vertex, px (NaN: missing).
+
+    Returns
+    -------
+    ndarray, shape (M, 4, 4)
+    """
+    s = np.asarray(sigma_px, dtype=float).reshape(-1, 2)
+    out = np.zeros((len(s), 4, 4))
+    var = np.repeat(s**2, 2, axis=1)  # (M, 4): u0 v0 u1 v1
+    idx = np.arange(4)
+    out[:, idx, idx] = var
+    bad = ~np.isfinite(var)
+    out[bad[:, :, None] | bad[:, None, :]] = np.nan
+    return out
+
+
+@lru_cache(maxsize=256)
+def chi2_quantile(dof: int, level: float = CHI2_LEVEL) -> float:
+    """Quantile of the chi-square distribution (cached; scipy imported on first use)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(level, dof))
+
+
+def chi2_test(chi2: float, dof: int, level: float = CHI2_LEVEL) -> bool:
+    """Whether a whitened squared residual ``chi2`` with ``dof`` degrees of freedom passes.
+
+    A fit with no redundancy (``dof <= 0``) cannot be tested and does not pass.
+    """
+    if dof <= 0 or not np.isfinite(chi2):
+        return False
+    return chi2 <= chi2_quantile(int(dof), level)
+
+
+def frame_test(chi2s, dofs, level: float = CHI2_LEVEL) -> bool:
+    """The frame's test: every fit passes :func:`chi2_test`, and so does their pooled sum.
+
+    With 2N - 6 = 6 degrees of freedom a single mechanism's test has little
+    power against noise a few times the model's (chi-square 6 times 16 stays
+    below the 99.9 % quantile 3.5 % of the time); pooled over the frame's two
+    mechanisms (12 degrees of freedom) it passes 0.1 % of the time.  A
+    consistent frame fails one of the three tests at most 0.3 % of the time.
+    """
+    if not all(chi2_test(c, d, level) for c, d in zip(chi2s, dofs, strict=True)):
+        return False
+    return chi2_test(float(np.sum(chi2s)), int(np.sum(dofs)), level)
+
+
+def variance_factor(chi2s, dofs, floor: float = 1.0) -> float:
+    """The a-posteriori variance factor of a frame, never below ``floor``.
+
+    ``max(floor, sum chi2 / sum dof)`` over the frame's fits (e.g. both
+    mechanisms): with 2N - 6 = 6 degrees of freedom per mechanism one fit's
+    factor scatters by a factor of about 3 (chi-square 6 / 6 between 0.2 and
+    2.4 in 95 % of frames), pooling the two halves that.  Scaling the model
+    covariance by it keeps a frame whose noise exceeds the model honest; the
+    floor keeps a frame that happens to fit well from claiming more than the
+    model.
+    """
+    dof = float(np.sum(dofs))
+    if dof <= 0:
+        return float("nan")
+    return max(floor, float(np.sum(chi2s)) / dof)
+
+
+def vertex_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins_px) -> np.ndarray:
+    """:func:`petal_vertex_covariances` of petals with all three sides seeded.
+
+    Parameters
+    ----------
+    normals, offsets, line_covs : sequences of M arrays, shapes (6, 2), (6,), (6, 3)
+        Per petal its six refined edges (rows ``2 k, 2 k + 1``: side k).
+    vertices_px : ndarray, shape (M, 2, 2)
+        The vertices found from them (NaN where not): a side is used when a
+        vertex it bounds was found.
+    origins_px : ndarray, shape (M, 2)
+
+    Returns
+    -------
+    ndarray, shape (M, 4, 4)
+    """
+    M = len(normals)
+    if M == 0:
+        return np.empty((0, 4, 4))
+    f = np.isfinite(vertices_px).all(axis=2)  # (M, 2)
+    side_ok = np.stack([f[:, 0], f[:, 0] | f[:, 1], f[:, 1]], axis=1)
+    return petal_vertex_covariances(
+        np.concatenate(normals), np.concatenate(offsets), np.concatenate(line_covs),
+        side_ok, origins_px,
+    )  # fmt: skip
+
+
+def vertex_cov_of_petal(sides, normal, offset, line_cov, centre_lines, origin_px) -> np.ndarray:
+    """:func:`petal_vertex_cov_kernel` for a petal with some sides seeded.
+
+    Parameters
+    ----------
+    sides : list of int
+        The seeded sides; edges ``2 j, 2 j + 1`` of the arrays are side ``sides[j]``'s.
+    normal, offset, line_cov : ndarray, shapes (E, 2), (E,), (E, 3)
+    centre_lines : sequence of 3 (theta, rho) or None
+        The sides' centre lines (None where a side failed its checks).
+    origin_px : (u, v)
+
+    Returns
+    -------
+    ndarray, shape (4, 4)
+    """
+    n6 = np.zeros((6, 2))
+    n6[:, 0] = 1.0
+    o6, c6 = np.zeros(6), np.zeros((6, 3))
+    for j, k in enumerate(sides):
+        n6[2 * k : 2 * k + 2] = normal[2 * j : 2 * j + 2]
+        o6[2 * k : 2 * k + 2] = offset[2 * j : 2 * j + 2]
+        c6[2 * k : 2 * k + 2] = line_cov[2 * j : 2 * j + 2]
+    ok = np.array([line is not None for line in centre_lines], dtype=np.bool_)
+    out = np.empty((4, 4))
+    petal_vertex_cov_kernel(n6, o6, c6, ok, float(origin_px[0]), float(origin_px[1]), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def info_matrix_kernel(cov4, found, A, floor_var_px, scale, out):
+    """Information matrix of the found vertices in normalised image coordinates.
+
+    Parameters
+    ----------
+    cov4 : ndarray, shape (M, 4, 4)
+        Per petal the covariance of ``(u0, v0, u1, v1)``, ideal px^2.
+    found : ndarray of bool, shape (2 M,)
+        The vertices used, rows as the mechanism's vertices.
+    A : ndarray, shape (2, 2)
+        ``d xy / d uv`` (``K^-1``'s upper left block).
+    floor_var_px : float
+        Added to every coordinate variance, px^2 (a floor of the model).
+    scale : float
+        Multiplies ``cov4`` (before the floor).
+    out : ndarray, shape (2 N, 2 N)
+        ``N = found.sum()``: the inverse of the normalised covariance of
+        ``(x, y)`` of the found vertices in order, block-diagonal by petal.
+
+    Returns
+    -------
+    bool
+        False when a block is not positive definite (or not finite).
+    """
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = 0.0
+    row = 0
+    B = np.zeros((4, 4))
+    L = np.zeros((4, 4))
+    idx = np.empty(2, dtype=np.int64)
+    for m in range(cov4.shape[0]):
+        nv = 0
+        for j in range(2):
+            if found[2 * m + j]:
+                idx[nv] = j
+                nv += 1
+        if nv == 0:
+            continue
+        d = 2 * nv
+        # the found vertices' block in px, then mapped by A on each vertex
+        for a in range(nv):
+            for b in range(nv):
+                for p in range(2):
+                    for q in range(2):
+                        acc = 0.0
+                        for r in range(2):
+                            for s in range(2):
+                                c = scale * cov4[m, 2 * idx[a] + r, 2 * idx[b] + s]
+                                if a == b and r == s:
+                                    c += floor_var_px
+                                acc += A[p, r] * c * A[q, s]
+                        B[2 * a + p, 2 * b + q] = acc
+        Bd = B[:d, :d].copy()
+        for i in range(d):
+            for j in range(d):
+                if not np.isfinite(Bd[i, j]):
+                    return False
+        Ld = L[:d, :d]
+        if not cholesky_kernel(Bd, Ld):
+            return False
+        Wd = scaled_inverse_spd_kernel(Bd, 1.0)
+        for i in range(d):
+            for j in range(d):
+                out[row + i, row + j] = Wd[i, j]
+        row += d
+    return True
+
+
+def information_matrix(cov4, found, K, floor_var_px=0.0, scale=1.0) -> np.ndarray | None:
+    """:func:`info_matrix_kernel` for a camera matrix ``K``; None if a block is not SPD.
+
+    Parameters
+    ----------
+    cov4 : ndarray, shape (M, 4, 4)
+        Per petal vertex covariances, ideal px^2.
+    found : ndarray of bool, shape (2 M,)
+    K : ndarray, shape (3, 3)
+        ``[[fx, skew, cx], [0, fy, cy], [0, 0, 1]]``.
+    floor_var_px, scale : float
+
+    Returns
+    -------
+    ndarray, shape (2 N, 2 N) or None
+    """
+    (fx, skew, _), (_, fy, _) = K[0], K[1]
+    A = np.array([[1.0 / fx, -skew / (fx * fy)], [0.0, 1.0 / fy]])
+    f = np.ascontiguousarray(found, dtype=np.bool_)
+    n = int(f.sum())
+    out = np.empty((2 * n, 2 * n))
+    ok = info_matrix_kernel(
+        np.ascontiguousarray(cov4, dtype=float), f, A, float(floor_var_px), float(scale), out
+    )
+    return out if ok else None
+
+
+@njit(cache=True, nogil=True)
+def mechanism_gls_kernel(
+    P_all, uv, found, cov4, sigma_px, floor_var_px, scale, K, R0, t0, max_iter, info
+):
+    """GLS pose of one mechanism from its found vertices, in one compiled call.
+
+    Parameters
+    ----------
+    P_all : ndarray, shape (2 M, 3)
+        The mechanism's vertices, mm (rows as ``Mechanism.vertices_mm()``).
+    uv : ndarray, shape (2 M, 2)
+        Measured (bias-corrected) vertices, ideal px; anything where not found.
+    found : ndarray of bool, shape (2 M,)
+    cov4 : ndarray, shape (M, 4, 4)
+        Per petal vertex covariance, px^2; a petal whose found vertices' block
+        is not finite uses ``sigma_px^2`` per coordinate instead.
+    sigma_px, floor_var_px, scale : float
+        Fallback sigma (px), variance floor (px^2) and scale of ``cov4``.
+    K : ndarray, shape (3, 3)
+    R0, t0 : ndarray, shapes (3, 3), (3,)
+        Start pose (mm).
+    max_iter : int
+    info : ndarray, shape (2 N, 2 N)
+        Work array (``N = found.sum()``), filled with the information matrix.
+
+    Returns
+    -------
+    status : int
+        0 converged, 1 not converged, 2 degenerate (or a covariance block not
+        positive definite).
+    R, t, chi2, cov_6x6, iterations, rms_px
+    """
+    n = 0
+    for i in range(found.shape[0]):
+        if found[i]:
+            n += 1
+    M = cov4.shape[0]
+    C = np.empty((M, 4, 4))
+    s2 = sigma_px * sigma_px
+    for m in range(M):
+        good = True
+        for a in range(2):
+            if found[2 * m + a]:
+                for b in range(2):
+                    if found[2 * m + b]:
+                        for p in range(2):
+                            for q in range(2):
+                                if not np.isfinite(cov4[m, 2 * a + p, 2 * b + q]):
+                                    good = False
+        for i in range(4):
+            for j in range(4):
+                if good:
+                    C[m, i, j] = scale * cov4[m, i, j]
+                else:
+                    C[m, i, j] = s2 if i == j else 0.0
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    A = np.zeros((2, 2))
+    A[0, 0], A[0, 1], A[1, 1] = 1.0 / fx, -skew / (fx * fy), 1.0 / fy
+    P = np.empty((n, 3))
+    xy = np.empty((n, 2))
+    k = 0
+    for i in range(found.shape[0]):
+        if found[i]:
+            for c in range(3):
+                P[k, c] = P_all[i, c]
+            y = (uv[i, 1] - cy) / fy
+            xy[k, 0], xy[k, 1] = (uv[i, 0] - cx - skew * y) / fx, y
+            k += 1
+    if not info_matrix_kernel(C, found, A, floor_var_px, 1.0, info):
+        return 2, R0, t0, np.inf, np.zeros((6, 6)), 0, np.nan
+    status, R, t, chi2, cov, it = gls_refine_kernel(R0, t0, P, xy, info, max_iter)
+    ss = 0.0
+    for k in range(n):
+        q0 = R[0, 0] * P[k, 0] + R[0, 1] * P[k, 1] + R[0, 2] * P[k, 2] + t[0]
+        q1 = R[1, 0] * P[k, 0] + R[1, 1] * P[k, 1] + R[1, 2] * P[k, 2] + t[1]
+        q2 = R[2, 0] * P[k, 0] + R[2, 1] * P[k, 1] + R[2, 2] * P[k, 2] + t[2]
+        px, py = q0 / q2, q1 / q2
+        du = fx * (px - xy[k, 0]) + skew * (py - xy[k, 1])
+        dv = fy * (py - xy[k, 1])
+        ss += du * du + dv * dv
+    return status, R, t, chi2, cov, it, (ss / max(n, 1)) ** 0.5

@@ -1,0 +1,245 @@
+"""The vertex noise model and the chi-square consistency test (dockpose.vision.consistency).
+
+Each model is checked against a Monte Carlo of the noise it claims to describe:
+edge points -> TLS lines -> centre lines -> vertices, and vertex noise -> GLS
+PnP -> chi-square statistic and pose covariance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from dockpose.geometry import Pose, R_from_euler_zyx, rotvec_from_R
+from dockpose.vision.consistency import (
+    chi2_quantile,
+    chi2_test,
+    edge_line_covariances,
+    frame_test,
+    information_matrix,
+    petal_vertex_covariances,
+    variance_factor,
+    vertex_cov_from_sigma,
+)
+from dockpose.vision.lines import fit_lines_tls
+from dockpose.vision.pnp import refine_pnp_gls, solve_pnp
+from dockpose.vision.vertices import centre_line, intersect
+
+F_PX = 1454.545
+K = np.array([[F_PX, 0.0, 1023.5], [0.0, F_PX, 1023.5], [0.0, 0.0, 1.0]])
+
+# a petal in the image (px): base corner, tip vertex, tip vertex, base corner;
+# bars 8 px wide, 30 edge points over the middle 60 % of each side
+OUTLINE_PX = np.array([[600.0, 900.0], [690.0, 620.0], [790.0, 610.0], [900.0, 880.0]])
+HALF_WIDTH_PX = 4.0
+
+
+def _edge_points(rng, sigma_px):
+    """Noisy points of the six edges (rows 2 k, 2 k + 1: side k), shape (6, K, 2)."""
+    out = []
+    for k in range(3):
+        a, b = OUTLINE_PX[k], OUTLINE_PX[k + 1]
+        d = (b - a) / np.linalg.norm(b - a)
+        n = np.array([-d[1], d[0]])
+        length = np.linalg.norm(b - a)
+        t = np.linspace(0.2 * length, 0.8 * length, 30)
+        for s in (-1.0, 1.0):
+            p = a + t[:, None] * d + s * HALF_WIDTH_PX * n
+            out.append(p + rng.normal(0.0, sigma_px, p.shape))
+    return np.array(out)
+
+
+def _petal_from_points(pts, origin):
+    """Lines, centre lines and vertices of one noisy petal."""
+    normal, offset, _ = fit_lines_tls(pts, np.ones(pts.shape[:2]))
+    theta = np.arctan2(normal[:, 1], normal[:, 0])
+    cl = [
+        centre_line((theta[2 * k], offset[2 * k]), (theta[2 * k + 1], offset[2 * k + 1]), origin)
+        for k in range(3)
+    ]
+    v = np.r_[intersect(cl[0], cl[1]), intersect(cl[1], cl[2])]
+    return normal, offset, v
+
+
+def test_edge_line_covariance_matches_monte_carlo(rng):
+    sigma = 0.3
+    lines, preds = [], []
+    for _ in range(3000):
+        pts = _edge_points(rng, sigma)[:1]
+        normal, offset, _ = fit_lines_tls(pts, np.ones(pts.shape[:2]))
+        if normal[0, 1] < 0:
+            normal, offset = -normal, -offset
+        lines.append([np.arctan2(normal[0, 1], normal[0, 0]), offset[0]])
+        preds.append(edge_line_covariances(pts, normal)[0])
+    lines = np.array(lines)
+    mc = np.cov(lines.T)
+    var_t, cov_tr, var_r = np.mean(preds, axis=0)
+    assert var_t == pytest.approx(mc[0, 0], rel=0.1)
+    assert var_r == pytest.approx(mc[1, 1], rel=0.1)
+    assert cov_tr == pytest.approx(mc[0, 1], rel=0.1)
+
+
+def test_edge_line_covariance_needs_three_points():
+    pts = np.array([[[0.0, 0.0], [1.0, 0.0], [np.nan, np.nan]]])
+    assert np.isnan(edge_line_covariances(pts, [[0.0, 1.0]])).all()
+
+
+def test_correlated_vertex_covariance_matches_monte_carlo(rng):
+    """The 4x4 covariance of a petal's two vertices against line noise, correlations too."""
+    sigma = 0.25
+    origin = OUTLINE_PX.mean(axis=0)
+    vs, preds = [], []
+    for _ in range(3000):
+        pts = _edge_points(rng, sigma)
+        normal, offset, v = _petal_from_points(pts, origin)
+        lc = edge_line_covariances(pts, normal)
+        preds.append(petal_vertex_covariances(normal, offset, lc, [[True] * 3], origin)[0])
+        vs.append(v)
+    mc = np.cov(np.array(vs).T)
+    pred = np.mean(preds, axis=0)
+    sd_mc, sd_pred = np.sqrt(np.diag(mc)), np.sqrt(np.diag(pred))
+    np.testing.assert_allclose(sd_pred, sd_mc, rtol=0.08)
+    corr_mc = mc / np.outer(sd_mc, sd_mc)
+    corr_pred = pred / np.outer(sd_pred, sd_pred)
+    np.testing.assert_allclose(corr_pred, corr_mc, atol=0.06)
+    # the two vertices share side 2's centre line: their errors are correlated
+    assert np.abs(corr_mc[:2, 2:]).max() > 0.3
+    # the vertices lie beyond the sampled ranges: several times the offset error
+    # at the centroids (what the scalar estimate rms / sqrt(n) gives)
+    assert sd_mc.min() > 2.0 * sigma / np.sqrt(30)
+
+
+def test_missing_side_gives_nan_for_its_vertex(rng):
+    pts = _edge_points(rng, 0.2)
+    origin = OUTLINE_PX.mean(axis=0)
+    normal, offset, _ = _petal_from_points(pts, origin)
+    lc = edge_line_covariances(pts, normal)
+    c = petal_vertex_covariances(normal, offset, lc, [[True, True, False]], origin)[0]
+    assert np.isfinite(c[:2, :2]).all() and np.isnan(c[2:]).all() and np.isnan(c[:, 2:]).all()
+    ref = petal_vertex_covariances(normal, offset, lc, [[True] * 3], origin)[0]
+    np.testing.assert_allclose(c[:2, :2], ref[:2, :2], rtol=1e-12)
+
+
+# --------------------------------------------------------------------------- the test
+
+
+def _mechanism_points():
+    """Six vertices of three petals (mm), not coplanar (the petals lean)."""
+    pts = []
+    for c in (90.0, 210.0, 330.0):
+        for s in (-1.0, 1.0):
+            a = np.deg2rad(c + 9.0 * s)
+            pts.append([150.0 * np.cos(a), 150.0 * np.sin(a), -40.0])
+    return np.array(pts)
+
+
+def _random_cov4(rng, n_petals, sigma_px):
+    """Per-petal 4x4 covariances with strong correlations, px^2."""
+    out = []
+    for _ in range(n_petals):
+        B = rng.normal(size=(4, 4))
+        C = B @ B.T + 0.3 * np.eye(4)
+        out.append(C / np.mean(np.diag(C)) * sigma_px**2)
+    return np.array(out)
+
+
+def _noisy_solve(rng, P, truth, cov4, noise_scale=1.0, gross=None):
+    q = truth.apply(P)
+    uv = (q[:, :2] / q[:, 2:3]) * F_PX + K[:2, 2]
+    for m in range(len(cov4)):
+        L = np.linalg.cholesky(cov4[m])
+        uv[2 * m : 2 * m + 2] += (noise_scale * L @ rng.normal(size=4)).reshape(2, 2)
+    if gross is not None:
+        uv[gross] += [6.0, -4.0]
+    xy = (uv - K[:2, 2]) / F_PX
+    start = solve_pnp(P, xy, refine="gn")
+    W = information_matrix(cov4, np.ones(len(P), bool), K)
+    return refine_pnp_gls(P, xy, W, start.pose_obj2C)
+
+
+def test_chi2_follows_its_distribution_and_rejects_0_1_percent(rng):
+    P = _mechanism_points()
+    truth = Pose(R_from_euler_zyx(*np.deg2rad([2.0, -1.0, 5.0])), [10.0, -5.0, 480.0])
+    cov4 = _random_cov4(rng, 3, 0.05)
+    chi2 = np.array([_noisy_solve(rng, P, truth, cov4).chi2 for _ in range(4000)])
+    assert stats.kstest(chi2, stats.chi2(6).cdf).pvalue > 0.01
+    rejected = np.mean([not chi2_test(c, 6) for c in chi2])
+    assert rejected < 0.004  # 0.1 % expected (4 of 4000)
+
+
+def test_gls_covariance_matches_monte_carlo(rng):
+    P = _mechanism_points()
+    truth = Pose(R_from_euler_zyx(*np.deg2rad([1.0, 3.0, -20.0])), [-15.0, 8.0, 450.0])
+    cov4 = _random_cov4(rng, 3, 0.05)
+    xis, sds = [], None
+    for _ in range(2000):
+        r = _noisy_solve(rng, P, truth, cov4)
+        assert r.ok and r.dof == 6
+        est = r.pose_obj2C
+        xis.append(np.r_[rotvec_from_R(truth.R @ est.R.T), truth.t_mm - est.t_mm])
+        sds = np.sqrt(np.diag(r.cov_6x6))
+    ratio = np.std(xis, axis=0) / sds
+    assert np.all(np.abs(ratio - 1.0) < 0.1), ratio
+
+
+def test_gross_vertex_error_fails_the_test(rng):
+    P = _mechanism_points()
+    truth = Pose(R_from_euler_zyx(0.01, -0.02, 0.3), [5.0, 5.0, 500.0])
+    cov4 = _random_cov4(rng, 3, 0.05)
+    for g in range(6):
+        r = _noisy_solve(rng, P, truth, cov4, gross=g)
+        assert not chi2_test(r.chi2, r.dof)
+
+
+def test_noise_four_times_the_model_is_refused_or_scaled_never_overconfident(rng):
+    """Noise 4x the modelled on both mechanisms of a frame: refused; what passes carries
+    the variance factor and is not off by 5 of its sds."""
+    P = _mechanism_points()
+    truth = Pose(R_from_euler_zyx(*np.deg2rad([-2.0, 1.0, 40.0])), [0.0, 12.0, 520.0])
+    cov4 = _random_cov4(rng, 3, 0.05)
+    one, passed, worst = 0, 0, 0.0
+    for _ in range(1000):
+        fits = [_noisy_solve(rng, P, truth, cov4, noise_scale=4.0) for _ in range(2)]
+        chi2s, dofs = [r.chi2 for r in fits], [r.dof for r in fits]
+        one += chi2_test(chi2s[0], dofs[0])
+        if not frame_test(chi2s, dofs):
+            continue
+        passed += 1
+        f = variance_factor(chi2s, dofs)
+        for r in fits:
+            est = r.pose_obj2C
+            xi = np.r_[rotvec_from_R(truth.R @ est.R.T), truth.t_mm - est.t_mm]
+            worst = max(worst, np.max(np.abs(xi) / np.sqrt(f * np.diag(r.cov_6x6))))
+    assert 0.01 * 1000 < one < 0.06 * 1000  # one mechanism alone: P(chi2_6 < 22.5 / 16) = 3.5 %
+    assert passed <= 0.005 * 1000  # pooled: P(chi2_12 < 32.9 / 16) = 0.1 %
+    assert worst < 5.0
+
+
+def test_variance_factor_and_quantiles():
+    assert chi2_quantile(6) == pytest.approx(22.4577, abs=1e-3)
+    assert variance_factor([3.0, 4.0], [6, 6]) == 1.0  # never below the floor
+    assert variance_factor([30.0, 6.0], [6, 6]) == pytest.approx(3.0)
+    assert variance_factor([1.0], [6], floor=0.0) == pytest.approx(1 / 6)
+    assert not chi2_test(0.0, 0) and not chi2_test(np.nan, 6) and chi2_test(5.0, 6)
+    assert frame_test([20.0, 12.0], [6, 6]) and not frame_test([20.0, 20.0], [6, 6])
+    assert not frame_test([30.0, 1.0], [6, 6])
+
+
+def test_vertex_cov_from_sigma_is_diagonal_with_nan_for_missing():
+    c = vertex_cov_from_sigma([0.1, 0.2, np.nan, 0.3])
+    np.testing.assert_allclose(np.diag(c[0]), [0.01, 0.01, 0.04, 0.04])
+    assert c[0][~np.eye(4, dtype=bool)].max() == 0.0
+    assert np.isnan(c[1][:2]).all() and np.isfinite(c[1][2:, 2:]).all()
+
+
+def test_information_matrix_is_the_inverse_of_the_normalised_covariance(rng):
+    cov4 = _random_cov4(rng, 2, 0.1)
+    found = np.array([True, True, False, True])
+    W = information_matrix(cov4, found, K, floor_var_px=0.0)
+    # petal 0 whole, petal 1 only its second vertex
+    C = np.zeros((6, 6))
+    C[:4, :4] = cov4[0] / F_PX**2
+    C[4:, 4:] = cov4[1][2:, 2:] / F_PX**2
+    np.testing.assert_allclose(W, np.linalg.inv(C), rtol=1e-9)
+    assert information_matrix(np.full((2, 4, 4), np.nan), found, K) is None
