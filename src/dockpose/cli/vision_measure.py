@@ -10,10 +10,37 @@ import click
 _PATH = click.Path(dir_okay=False, path_type=Path)
 
 
-def run_measure(camera_path, active_path, passive_path, frames_path, out_path, params, progress):
-    """Read the files, measure every frame, write the poses file; returns the results."""
+def _parse_docking(text):
+    """``"25,10,5"`` -> DockingConditions (lateral mm, axial mm, angle deg), or None."""
+    if text is None:
+        return None
+    from dockpose.vision.acquire import DockingConditions
+
+    try:
+        vals = [float(v) for v in str(text).split(",")]
+        if len(vals) != 3:
+            raise ValueError("need three numbers")
+        return DockingConditions(*vals)
+    except ValueError as exc:
+        raise click.BadParameter(
+            f"expected LATERAL_MM,AXIAL_MM,ANGLE_DEG (numbers >= 0), got '{text}' ({exc})",
+            param_hint="--docking-conditions",
+        ) from None
+
+
+def run_measure(
+    camera_path, active_path, passive_path, frames_path, out_path, params, progress, docking=None
+):
+    """Read the files, measure every frame, write the poses file; returns the results.
+
+    ``docking`` (a :class:`~dockpose.vision.acquire.DockingConditions`) overrides
+    the passive mechanism file's ``docking_conditions`` key.
+    """
+    from dataclasses import replace
+
     from dockpose.io.vision_files import (
         read_camera,
+        read_docking_conditions,
         read_frames,
         read_image,
         read_mechanism,
@@ -24,6 +51,10 @@ def run_measure(camera_path, active_path, passive_path, frames_path, out_path, p
     camera = read_camera(camera_path)
     active = read_mechanism(active_path)
     passive = read_mechanism(passive_path)
+    if docking is None:
+        docking = read_docking_conditions(passive_path)
+    if docking is not None:
+        params = replace(params, docking=docking)
     table = read_frames(frames_path)
     frames = [
         FrameInput(int(f), float(t), img, a, p)
@@ -106,6 +137,18 @@ def run_measure(camera_path, active_path, passive_path, frames_path, out_path, p
 @click.option(
     "--no-bias-correction", is_flag=True, help="Skip the perspective centre-line correction."
 )
+@click.option(
+    "--docking-conditions",
+    "docking_text",
+    default=None,
+    metavar="LATERAL_MM,AXIAL_MM,ANGLE_DEG",
+    help="How far the true P2A may lie from the frames file's p* (half ranges; default: the "
+    "passive file's docking_conditions key, else 25,10,5); the passive petals are searched "
+    "for over that range when they cannot be tracked.",
+)
+@click.option(
+    "--no-acquire", is_flag=True, help="Track from p* only (no search over the docking range)."
+)
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
 def measure(
     camera_path,
@@ -117,6 +160,8 @@ def measure(
     seed,
     no_subpixel,
     no_bias_correction,
+    docking_text,
+    no_acquire,
     quiet,
 ):
     """Measure P2A (passive mechanism in the active frame) in every frame.
@@ -133,10 +178,15 @@ def measure(
             raise click.BadParameter("must be >= 0", param_hint="--margin-mm")
         kw["margin_mm"] = margin_mm
     params = MeasureParams(
-        subpixel=not no_subpixel, bias_correction=not no_bias_correction, seed=seed, **kw
+        subpixel=not no_subpixel,
+        bias_correction=not no_bias_correction,
+        seed=seed,
+        acquire=not no_acquire,
+        **kw,
     )
+    docking = _parse_docking(docking_text)
     meas = run_measure(
-        camera_path, active_path, passive_path, frames_path, out_path, params, not quiet
+        camera_path, active_path, passive_path, frames_path, out_path, params, not quiet, docking
     )
     if not quiet:
         counts = Counter(m.status for m in meas)

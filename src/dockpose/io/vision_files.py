@@ -207,6 +207,43 @@ def read_mechanism(path) -> Mechanism:
     return Mechanism(str(mid), petals)
 
 
+DOCKING_KEYS = ("lateral_mm", "axial_mm", "angle_deg")
+
+
+def read_docking_conditions(path):
+    """The optional ``docking_conditions`` key of a (passive) mechanism file, or None.
+
+    ``docking_conditions: {lateral_mm: 25, axial_mm: 10, angle_deg: 5}``: how far
+    the true ``P2A`` may lie from the frames file's ``p*`` (half ranges; any key
+    left out keeps its default, see :class:`dockpose.vision.acquire.DockingConditions`).
+    """
+    from dockpose.vision.acquire import DockingConditions
+
+    data = _load_yaml(path)
+    raw = data.get("docking_conditions")
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise InputError("expected a mapping", source=str(path), key="docking_conditions")
+    kw = {}
+    for k, v in raw.items():
+        key = f"docking_conditions.{k}"
+        if k not in DOCKING_KEYS:
+            raise InputError(
+                f"unknown key (expected one of {', '.join(DOCKING_KEYS)})",
+                source=str(path),
+                key=key,
+            )
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float))
+            or not (math.isfinite(v) and v >= 0)
+        ):
+            raise InputError("expected a number >= 0", source=str(path), key=key)
+        kw[k] = float(v)
+    return DockingConditions(**kw)
+
+
 def write_mechanism(path, mechanism: Mechanism) -> None:
     """Write ``mechanism`` as a mechanism file (YAML), read back exactly by `read_mechanism`."""
     _dump_yaml(

@@ -113,16 +113,24 @@ class AcquireParams:
         Largest RMS reprojection of a petal's shifted outline kept in a pose
         hypothesis, full-image px (its coarse translation ignores the petal's
         own small rotation).
+    refine_passes : int
+        Matching passes after the first, each with the templates drawn at the
+        last hypothesis (so their shapes follow its tilt) in regions of
+        ``refine_margin_mm`` only.
+    refine_margin_mm : float
+        Search margin of those passes, mm.
     """
 
     extra_margin_mm: float = 4.0
-    min_bar_px: float = 2.0
-    max_factor: int = 4
+    min_bar_px: float = 1.0
+    max_factor: int = 6
     blur_px: float = 1.0
     min_score: float = 0.3
     peaks_per_petal: int = 2
     max_hypotheses: int = 3
     max_reproj_px: float = 25.0
+    refine_passes: int = 2
+    refine_margin_mm: float = 6.0
 
 
 def _draw_bars(canvas, quads_px, origin, s, value=1.0):
@@ -134,9 +142,24 @@ def _draw_bars(canvas, quads_px, origin, s, value=1.0):
         cv2.fillConvexPoly(canvas, pts, value, cv2.LINE_AA, 4)
 
 
+_QUADS_CACHE: dict[int, tuple[object, np.ndarray]] = {}
+
+
+def _bar_quads_mm(mechanism) -> np.ndarray:
+    """``mechanism.bar_quads_mm()`` (3 n, 4, 3), cached per mechanism object."""
+    hit = _QUADS_CACHE.get(id(mechanism))
+    if hit is not None and hit[0] is mechanism:
+        return hit[1]
+    q = mechanism.bar_quads_mm()
+    if len(_QUADS_CACHE) > 32:
+        _QUADS_CACHE.clear()
+    _QUADS_CACHE[id(mechanism)] = (mechanism, q)
+    return q
+
+
 def _bar_quads_px(camera, mechanism, M2C: Pose) -> np.ndarray:
     """Projected corners of every bar, (3 n, 4, 2) px (with distortion)."""
-    q = mechanism.bar_quads_mm()
+    q = _bar_quads_mm(mechanism)
     uv = camera.project_from(M2C, q.reshape(-1, 3))
     return uv.reshape(q.shape[0], 4, 2)
 
@@ -164,6 +187,7 @@ def petal_offsets(
     active=None,
     A2C: Pose | None = None,
     params: AcquireParams | None = None,
+    margin_mm: float | None = None,
 ):
     """Coarse image translations of each passive petal (steps 1-2 of the module docstring).
 
@@ -180,6 +204,9 @@ def petal_offsets(
         When given with ``A2C``, its bars are blanked before matching.
     A2C : Pose, optional
     params : AcquireParams, optional
+    margin_mm : float, optional
+        Search margin added to the corners' displacement (default
+        ``params.extra_margin_mm``), mm.
 
     Returns
     -------
@@ -215,7 +242,8 @@ def petal_offsets(
         widths = _bar_image_widths(quads[i])
         narrow = max(min(float(widths.min()), float(bar_px[i])), 1e-6)
         s = int(max(1, min(prm.max_factor, np.floor(narrow / prm.min_bar_px))))
-        rng_px = disp[i] + prm.extra_margin_mm * camera.focal_px / max(depth[i], 1e-6)
+        extra = prm.extra_margin_mm if margin_mm is None else margin_mm
+        rng_px = disp[i] + extra * camera.focal_px / max(depth[i], 1e-6)
         pad = 3.0 * prm.blur_px * s
         lo = q.min(axis=0) - pad
         hi = q.max(axis=0) + pad
@@ -360,10 +388,20 @@ def passive_hypotheses(
         if sum(o is not None for o in offs) < min(2, n):
             continue
         P2C = _solve_from_offsets(camera, passive, P2C_nom, offs, prm.max_reproj_px)
+        for _ in range(prm.refine_passes if P2C is not None else 0):
+            # templates at the hypothesis (its tilt), small regions: finer shifts
+            fine = petal_offsets(
+                image, camera, passive, P2C, [], active, A2C, prm, prm.refine_margin_mm
+            )
+            offs_f = [p[0][0] if p else None for p in fine]
+            P2C_f = _solve_from_offsets(camera, passive, P2C, offs_f, prm.max_reproj_px)
+            if P2C_f is None:
+                break
+            P2C = P2C_f
         if P2C is None:
             continue
         P2A = A2C_inv @ P2C
-        if not cond.contains(P2A, P2A_nominal, slack=1.5):
+        if not cond.contains(P2A, P2A_nominal, slack=2.0):
             continue
         if any(np.allclose(P2A.t_mm, h.t_mm, atol=0.5) for h in out):
             continue

@@ -38,6 +38,17 @@ import numpy as np
 from numba import njit
 
 from dockpose.geometry.transforms import Pose
+from dockpose.vision.acquire import DockingConditions, passive_hypotheses
+from dockpose.vision.consistency import (
+    chi2_quantile,
+    chi2_test,
+    edge_line_covariances,
+    frame_test,
+    mechanism_gls_kernel,
+    variance_factor,
+    vertex_cov_of_petal,
+    vertex_covs_of_full_petals,
+)
 from dockpose.vision.correspond import (
     DEFAULT_ANGLE_TOL_RAD,
     PredictedPetal,
@@ -52,7 +63,7 @@ from dockpose.vision.lines import (
     refine_edge_lines,
     to_uint8,
 )
-from dockpose.vision.pnp import solve_pnp
+from dockpose.vision.pnp import GLSResult, solve_pnp
 from dockpose.vision.relative import relative_pose
 from dockpose.vision.roi import (
     DEFAULT_MARGIN_MM,
@@ -80,6 +91,7 @@ STATUSES = (
     "inconsistent_vertices_active",
     "inconsistent_vertices_passive",
     "relative_failed",
+    "inconsistent",
 )
 
 STEPS = (
@@ -92,6 +104,7 @@ STEPS = (
     "refine",
     "vertices",
     "pnp",
+    "acquire",
     "relative",
 )
 
@@ -188,6 +201,12 @@ class MeasureParams:
         Start each mechanism's PnP refinement from the pose predicted by the
         commanded poses (``solve_pnp(initial_pose_obj2C=...)``; it falls back to
         the closed-form solve when that start does not converge to a good fit).
+    acquire : bool
+        When the passive mechanism cannot be tracked from its prior, search for
+        it over the docking conditions (:mod:`dockpose.vision.acquire`).
+    docking : DockingConditions
+        The initial docking conditions: how far the true ``P2A`` may lie from
+        the frames file's ``p*`` (default +-25 mm lateral, +-10 mm axial, +-5 deg).
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -219,6 +238,14 @@ class MeasureParams:
     track_profiles: int = 16
     track_min_support: float = 0.6
     warm_start: bool = True
+    acquire: bool = True
+    docking: DockingConditions = DockingConditions()
+    vertex_cov_scale: float = 1.0
+    variance_factor_floor: float | None = 1.0
+    bias_refresh_mm: float = 1.0
+    bias_refresh_rad: float = float(np.deg2rad(0.2))
+    min_vertices_after_drop: int = 5
+    max_sd_growth_after_drop: float = 2.0
 
 
 @dataclass
@@ -244,6 +271,11 @@ class MechanismMeasurement:
     sigma_px : float
         Vertex noise estimate from the edge fits, px.
     rois : list of PetalROI
+    chi2 : float
+        Whitened squared residual of the vertices at the pose (the consistency
+        test's statistic; NaN without a fit).
+    dof : int
+        Its degrees of freedom, ``2 N - 6``.
     """
 
     status: str
@@ -254,6 +286,8 @@ class MechanismMeasurement:
     rms_px: float = float("nan")
     sigma_px: float = float("nan")
     rois: list = field(default_factory=list)
+    chi2: float = float("nan")
+    dof: int = 0
 
 
 @dataclass
@@ -272,6 +306,8 @@ class FrameMeasurement:
     active, passive : MechanismMeasurement
     std_user : ndarray, shape (6,), or None
         Standard deviations of ``(x, y, z mm, rx, ry, rz deg)``.
+    variance_factor : float
+        The a-posteriori variance factor that scaled the covariance (NaN unless ``ok``).
     """
 
     status: str
@@ -280,6 +316,7 @@ class FrameMeasurement:
     active: MechanismMeasurement
     passive: MechanismMeasurement
     std_user: np.ndarray | None = None
+    variance_factor: float = float("nan")
 
     def std_xyz_mm_rxyz_deg(self) -> np.ndarray:
         """Standard deviations of ``(x, y, z mm, rx, ry, rz deg)`` of ``P2A``; NaN without."""
@@ -500,11 +537,16 @@ def _centre_lines(
     return out, sig
 
 
-def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: MeasureParams):
+def refine_frame_edges(
+    image, camera, petal_edges: list[PetalEdges], params: MeasureParams, line_covs=None
+):
     """Sub-pixel refinement of every seed of a frame in one vectorised pass.
 
     Returns, per petal, ``(normal (E, 2), offset (E,), sigma (E,), contrast (E,) or None)``
-    in full-image ideal px.
+    in full-image ideal px.  When ``line_covs`` is a list (and the edges are
+    sub-pixel), each petal's edge-line covariances (E, 3) are appended to it
+    (:func:`dockpose.vision.consistency.edge_line_covariances`, NaN rows for
+    failed fits).
     """
     counts = [len(pe.offset_px) for pe in petal_edges]
     if not params.subpixel or sum(counts) == 0:
@@ -553,11 +595,17 @@ def refine_frame_edges(image, camera, petal_edges: list[PetalEdges], params: Mea
     good = (fit.n_points >= 3) & (fit.n_points >= params.min_support * fit.n_profiles)
     sigma = np.where(good, fit.rms_px / np.sqrt(np.maximum(fit.n_points, 1)), np.nan)
     sigma = np.maximum(sigma, 1e-3)
+    if line_covs is not None:
+        pts = ideal if camera.has_distortion else fit.points_px
+        lcov = edge_line_covariances(pts, n_fit)
+        lcov[~good] = np.nan
     out = []
     i = 0
     for c in counts:
         sl = slice(i, i + c)
         out.append((n_fit[sl], c_fit[sl], sigma[sl], fit.contrast[sl]))
+        if line_covs is not None:
+            line_covs.append(lcov[sl])
         i += c
     return out
 
@@ -587,9 +635,12 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
 
     Returns
     -------
-    list of (vertices_px (2 n, 2), sigma_px (2 n,), rois)
+    list of (vertices_px (2 n, 2), sigma_px (2 n,), rois, cov_4x4 (n, 4, 4))
         Per mechanism: vertices in ideal px, rows as ``Mechanism.vertices_mm()``
-        (NaN where not found), their standard deviation estimates, the ROIs.
+        (NaN where not found), their standard deviation estimates, the ROIs, and
+        per petal the covariance of its two vertices ``(u0, v0, u1, v1)``
+        propagated from the edge fits, px^2 (NaN where not found or without
+        sub-pixel edges; :mod:`dockpose.vision.consistency`).
     """
     timer = timer or _Timer(None)
     todo = []  # (mechanism index, petal index, pred, roi)
@@ -599,7 +650,9 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
         # (with distortion), where the edges are seen
         rois, preds = predict_rois_and_petals(camera, mech, M2C, params.margin_mm, mech.id)
         n = len(rois)
-        per_mech.append((np.full((2 * n, 2), np.nan), np.full(2 * n, np.nan), rois))
+        per_mech.append(
+            (np.full((2 * n, 2), np.nan), np.full(2 * n, np.nan), rois, np.full((n, 4, 4), np.nan))
+        )
         todo.extend(
             (mi, i, pred, roi)
             for i, (pred, roi) in enumerate(zip(preds, rois, strict=True))
@@ -636,7 +689,10 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
 
     Returns the indices (into ``todo``) of the petals without both vertices.
     """
-    refined = refine_frame_edges(image, camera, edges, params)
+    lcov = [] if params.subpixel else None  # edge-line covariances, for the vertex covariance
+    refined = refine_frame_edges(image, camera, edges, params, line_covs=lcov)
+    if lcov is not None and len(lcov) != len(edges):
+        lcov = None  # (no edge was refined)
     timer.lap("refine")
     full, rest = [], []
     for j, pe in enumerate(edges):
@@ -650,21 +706,33 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
             np.array([todo[j][3].centre_uv_px for j in full]),  # the ROI centres
         )
         found = np.isfinite(v_all).all(axis=(1, 2))
+        if lcov is not None:
+            c_all = vertex_covs_of_full_petals(
+                [refined[j][0] for j in full],
+                [refined[j][1] for j in full],
+                [lcov[j] for j in full],
+                v_all,
+                np.array([todo[j][3].centre_uv_px for j in full]),
+            )
         for q, j in enumerate(full):
             mi, i = todo[j][0], todo[j][1]
-            verts, sig, _ = per_mech[mi]
+            verts, sig, _, cov4 = per_mech[mi]
             verts[2 * i : 2 * i + 2] = v_all[q]
             sig[2 * i : 2 * i + 2] = s_all[q]
+            if lcov is not None:
+                cov4[i] = c_all[q]
             if not found[q]:
                 missing.append(j)
     for j in rest:
         (mi, i, pred, _roi), pe, (nrm, off, sig_e, con) = todo[j], edges[j], refined[j]
         origin = per_mech[mi][2][i].centre_uv_px
         lines, sl = _centre_lines(pe, nrm, off, sig_e, con, pred, origin)
-        verts, sig, _ = per_mech[mi]
+        verts, sig, _, cov4 = per_mech[mi]
         v = vertices_from_centre_lines(lines)
         verts[2 * i : 2 * i + 2] = v
         sig[2 * i : 2 * i + 2] = _vertex_sigma(lines, sl)
+        if lcov is not None:
+            cov4[i] = vertex_cov_of_petal(pe.sides, nrm, off, lcov[j], lines, origin)
         if not np.isfinite(v).all():
             missing.append(j)
     timer.lap("vertices")
@@ -764,89 +832,274 @@ def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, n
     return verts, sig
 
 
-def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois):
-    """PnP on the found vertices (with the optional bias correction)."""
-    geom = mechanism_geometry(mechanism)
-    origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
-    ok = np.isfinite(verts).all(axis=1)
-    P = geom.vertices_mm[ok]
+def _normalised(camera, uv):
+    """``K^-1 (u, v, 1)`` of ideal px (N, 2) for ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``."""
     (fx, skew, cx), (_, fy, cy) = camera.K[0], camera.K[1]
+    y = (uv[:, 1] - cy) / fy
+    return np.stack([(uv[:, 0] - cx - skew * y) / fx, y], axis=1)
 
-    def normalised(uv):
-        # K^-1 (u, v, 1) for an intrinsic K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
-        y = (uv[:, 1] - cy) / fy
-        return np.stack([(uv[:, 0] - cx - skew * y) / fx, y], axis=1)
 
+def _median_sigma(sig, ok, params) -> float:
+    """The mechanism's scalar vertex sigma: median of the edge-fit estimates, scaled, floored."""
     s_ok = np.sort(sig[ok])
     s_ok = s_ok[np.isfinite(s_ok)]
     n = len(s_ok)  # the median, without nanmedian's overhead
     sigma = 0.5 * float(s_ok[(n - 1) // 2] + s_ok[n // 2]) if n else float("nan")
     if params.subpixel:
         sigma *= params.vertex_sigma_scale
-    sigma = max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
-    if params.bias_correction == "commanded":
+    return max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
+
+
+def _gls_fit(P_all, uv, found, cov4, sigma, camera, params, start) -> GLSResult | None:
+    """The GLS PnP of the ``found`` vertices, whitened by ``cov4`` (one compiled call).
+
+    ``cov4`` (n, 4, 4) is the edge-fit propagation times ``params.vertex_cov_scale``;
+    a petal without it (no sub-pixel edges) gets independent coordinates of the
+    scalar ``sigma``; ``params.min_sigma_px`` floors every coordinate.  None when
+    the fit is degenerate.
+    """
+    n = int(found.sum())
+    st, R, t, chi2, cov, it, rms = mechanism_gls_kernel(
+        P_all,
+        uv,
+        found,
+        cov4,
+        sigma,
+        params.min_sigma_px**2,
+        params.vertex_cov_scale,
+        camera.K,
+        np.ascontiguousarray(start.R),
+        np.ascontiguousarray(start.t_mm),
+        10,
+        np.empty((2 * n, 2 * n)),
+    )
+    if st == 2:
+        return None
+    return GLSResult(
+        "ok" if st == 0 else "not_converged", Pose(R, t), cov, chi2, 2 * n - 6, it, rms
+    )
+
+
+def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None):
+    """PnP on the found vertices, with the bias correction, whitened by the vertex covariance.
+
+    The closed-form / warm-started PnP (:func:`~dockpose.vision.pnp.solve_pnp`)
+    gives the start; the generalised least-squares refinement with the per-petal
+    vertex covariances gives the pose, its covariance and the chi-square
+    statistic.  The perspective bias is subtracted as predicted from the
+    commanded pose and, where the measured pose predicts it differently (the
+    passive mechanism can be 5 deg / 25 mm from ``p*``), from the measured pose
+    and solved again.
+
+    Returns ``(fit, uv, found, C4, sigma)``: the :class:`~dockpose.vision.pnp.GLSResult`
+    (None when the PnP failed), the bias-corrected vertices (2 n, 2), the mask
+    of those used, the vertex covariances (n, 4, 4) and the scalar sigma.
+    """
+    geom = mechanism_geometry(mechanism)
+    origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
+    ok = np.isfinite(verts).all(axis=1)
+    P_all = geom.vertices_mm
+    sigma = _median_sigma(sig, ok, params)
+    if cov4 is not None and params.subpixel:
+        C4 = cov4
+    else:  # (no edge-fit propagation: the scalar sigma for every petal)
+        C4 = np.full((len(ok) // 2, 4, 4), np.nan)
+    bias_mode = params.bias_correction
+    uv = verts
+    if bias_mode == "commanded":
         # the bias varies slowly with the pose: the commanded pose predicts it well
-        verts = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
+        uv = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
     res = solve_pnp(
-        P,
-        normalised(verts[ok]),
+        P_all[ok],
+        _normalised(camera, uv[ok]),
         refine=params.pnp_refine,
         sigma_px=sigma,
         focal_px=camera.focal_px,
         initial_pose_obj2C=M2C_pred if params.warm_start else None,
     )
-    if res.status != "ok" or params.bias_correction not in (True, "estimate"):
-        return res, verts, sigma
-    corrected = verts - centre_line_bias_all_px(camera.K, geom, res.pose_obj2C, origins)
-    res2 = solve_pnp(
-        P,
-        normalised(corrected[ok]),
-        refine=params.pnp_refine,
-        sigma_px=sigma,
-        focal_px=camera.focal_px,
-    )
-    if res2.status == "ok":
-        return res2, corrected, sigma
-    return res, verts, sigma
-
-
-def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois):
-    """PnP, then a gross-error check of the vertex reprojection RMS.
-
-    Returns ``(PnPResult, vertices used, sigma_px, status)`` with status ``"ok"``,
-    ``"pnp_failed"`` or ``"inconsistent_vertices"`` (RMS above
-    ``params.max_rms_hard_px``: some vertex is grossly wrong).  Dropping the
-    worst vertex or petal instead was tried and rejected: under heavy noise or
-    blur it removed good vertices and the five or four left (coplanar) gave
-    worse poses than all six (noise sweep, 400-800 e-: max error 0.24 -> 1-4 mm).
-    """
-    res, used, sigma = _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois)
     if res.status != "ok":
-        return res, used, sigma, "pnp_failed"
-    # the limit follows the vertex noise estimate (the Hough-only variant's
-    # vertices are good to a pixel or two, not to a hundredth)
-    if res.rms_px > max(params.max_rms_hard_px, 6.0 * sigma):
-        return res, used, sigma, "inconsistent_vertices"
-    return res, used, sigma, "ok"
+        return None, uv, ok, C4, sigma
+    fit = _gls_fit(P_all, uv, ok, C4, sigma, camera, params, res.pose_obj2C)
+    if fit is None or not fit.ok:
+        return None, uv, ok, C4, sigma
+    # the bias again from the measured pose where it is far from the predicted one
+    refresh = bias_mode in ("estimate", True)
+    if bias_mode == "commanded":
+        # (trace form of the angle: exact enough at the threshold, and no scipy call)
+        est = fit.pose_obj2C
+        cos_ang = 0.5 * (float(np.sum(est.R * M2C_pred.R)) - 1.0)
+        dt_mm = float(np.linalg.norm(est.t_mm - M2C_pred.t_mm))
+        refresh = dt_mm > params.bias_refresh_mm or cos_ang < np.cos(params.bias_refresh_rad)
+    if refresh:
+        uv2 = verts - centre_line_bias_all_px(camera.K, geom, fit.pose_obj2C, origins)
+        fit2 = _gls_fit(P_all, uv2, ok, C4, sigma, camera, params, fit.pose_obj2C)
+        if fit2 is not None and fit2.ok:
+            return fit2, uv2, ok, C4, sigma
+    return fit, uv, ok, C4, sigma
 
 
-def _measure_mechanism(mech, M2C, verts, sig, rois, camera, params, timer) -> MechanismMeasurement:
-    """Status, PnP and gross-error check of one mechanism from its vertices."""
+def _drop_candidates(ok):
+    """Masks of the vertices to drop in the gross-error search: each petal, then each vertex."""
+    n = len(ok) // 2
+    out = []
+    for i in range(n):
+        if ok[2 * i] and ok[2 * i + 1]:
+            m = np.zeros(2 * n, dtype=bool)
+            m[2 * i : 2 * i + 2] = True
+            out.append(m)
+    for j in np.flatnonzero(ok):
+        m = np.zeros(2 * n, dtype=bool)
+        m[j] = True
+        out.append(m)
+    return out
+
+
+def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None):
+    """PnP and the chi-square test of its whitened residuals; gross-error removal.
+
+    The test (:func:`dockpose.vision.consistency.chi2_test`): the GLS statistic
+    at 99.9 % with ``2 N - 6`` degrees of freedom.  A mechanism that fails it
+    has a vertex (or petal) off by more than its noise: each petal, and each
+    vertex, is left out in turn, and the best of those fits is taken only if
+    at least ``params.min_vertices_after_drop`` vertices remain, it passes the
+    test with margin (99 %), leaving out explains the failure (the statistic
+    drops by more than the 99.9 % quantile of the removed degrees of freedom),
+    and the position sd grows by at most ``params.max_sd_growth_after_drop``;
+    otherwise ``"inconsistent_vertices"`` (a refusal, not a confident error).
+
+    Returns ``(fit, vertices used (2 n, 2; NaN rows unused), sigma_px, status)``
+    with status ``"ok"``, ``"pnp_failed"`` or ``"inconsistent_vertices"``.
+    """
+    fit, uv, ok, C4, sigma = _solve_mechanism(
+        mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
+    )
+    if fit is None:
+        return None, np.where(ok[:, None], uv, np.nan), sigma, "pnp_failed"
+    if chi2_test(fit.chi2, fit.dof):
+        return fit, np.where(ok[:, None], uv, np.nan), sigma, "ok"
+    best, best_ok = None, None
+    P_all = mechanism_geometry(mechanism).vertices_mm
+    pos_var = float(np.trace(fit.cov_6x6[3:, 3:]))
+    for drop in _drop_candidates(ok):
+        keep = ok & ~drop
+        if keep.sum() < params.min_vertices_after_drop:
+            continue
+        g = _gls_fit(P_all, uv, keep, C4, sigma, camera, params, fit.pose_obj2C)
+        if g is None or not g.ok or (best is not None and g.chi2 >= best.chi2):
+            continue
+        removed = 2 * int(drop.sum())
+        if (
+            chi2_test(g.chi2, g.dof, level=0.99)
+            and fit.chi2 - g.chi2 > chi2_quantile(removed)
+            and np.trace(g.cov_6x6[3:, 3:]) <= params.max_sd_growth_after_drop**2 * pos_var
+        ):
+            best, best_ok = g, keep
+    if best is not None:
+        return best, np.where(best_ok[:, None], uv, np.nan), sigma, "ok"
+    return fit, np.where(ok[:, None], uv, np.nan), sigma, "inconsistent_vertices"
+
+
+def _measure_mechanism(
+    mech, M2C, verts, sig, rois, camera, params, timer, cov4=None
+) -> MechanismMeasurement:
+    """Status, PnP and consistency test of one mechanism from its vertices."""
     n_found = int(np.isfinite(verts).all(axis=1).sum())
     n_inside = sum(r.inside for r in rois)
     if 2 * n_inside < 4:
         return MechanismMeasurement("roi_outside_image", verts, n_found, rois=rois)
     if n_found < 4:
         return MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
-    res, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois)
+    fit, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois, cov4)
     timer.lap("pnp")
     n_used = int(np.isfinite(used).all(axis=1).sum())
+    if fit is None:
+        return MechanismMeasurement(st, used, n_used, sigma_px=sigma, rois=rois)
+    rms = float(fit.rms_px)
     if st != "ok":
-        rms = float(res.rms_px) if res.rms_px is not None else np.nan
-        return MechanismMeasurement(st, used, n_used, rms_px=rms, sigma_px=sigma, rois=rois)
+        return MechanismMeasurement(
+            st, used, n_used, rms_px=rms, sigma_px=sigma, rois=rois, chi2=fit.chi2, dof=fit.dof
+        )
     return MechanismMeasurement(
-        "ok", used, n_used, res.pose_obj2C, res.cov_6x6, float(res.rms_px), sigma, rois
+        "ok", used, n_used, fit.pose_obj2C, fit.cov_6x6, rms, sigma, rois, fit.chi2, fit.dof
     )
+
+
+def _mechanism_tracked(img, camera, mech, M2C, vertices, params, timer) -> MechanismMeasurement:
+    """A mechanism's PnP and test from its vertices, with the Hough path as fallback."""
+    m = _measure_mechanism(mech, M2C, *vertices[:3], camera, params, timer, *vertices[3:])
+    if params.seed == "track" and m.status in ("too_few_vertices", "inconsistent_vertices"):
+        # a tracked seed may have locked onto the wrong edge (large
+        # commanded-pose errors): the whole mechanism again by the Hough path
+        hough = replace(params, seed="hough")
+        (vh,) = measure_vertices(img, camera, (mech,), (M2C,), hough, timer)
+        m = _measure_mechanism(mech, M2C, *vh[:3], camera, hough, timer, *vh[3:])
+    return m
+
+
+def _pose_from_vertices(camera, mech, verts_px, M2C_guess: Pose) -> Pose | None:
+    """``M2C`` fitted to ideal-px vertices (2 n, 2) from a guess, untested; None if < 4."""
+    ok = np.isfinite(verts_px).all(axis=1)
+    if ok.sum() < 4:
+        return None
+    rvec, _ = cv2.Rodrigues(M2C_guess.R)
+    tvec = np.asarray(M2C_guess.t_mm, dtype=float).reshape(3, 1)
+    obj = mechanism_geometry(mech).vertices_mm[ok]
+    good, rvec, tvec = cv2.solvePnP(
+        obj, verts_px[ok], camera.K, None, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE
+    )
+    if not good or not np.isfinite(tvec).all():
+        return None
+    return Pose(cv2.Rodrigues(rvec)[0], tvec.ravel())
+
+
+def _passive_tracked_from(img, camera, passive, P2C, params, timer) -> MechanismMeasurement:
+    """The passive mechanism tracked from one predicted pose (no Hough fallback).
+
+    A coarse pose (an acquisition hypothesis) can give the right vertices but a
+    poor prediction of their perspective bias and a poor PnP start: when the
+    test fails with enough vertices, they fix a better pose to track from once more.
+    """
+    (v,) = measure_vertices(img, camera, (passive,), (P2C,), params, timer)
+    m = _measure_mechanism(passive, P2C, *v[:3], camera, params, timer, *v[3:])
+    if m.status in ("inconsistent_vertices", "pnp_failed") and m.n_vertices >= 4:
+        P2C_v = _pose_from_vertices(camera, passive, m.vertices_px, P2C)
+        if P2C_v is not None:
+            (v,) = measure_vertices(img, camera, (passive,), (P2C_v,), params, timer)
+            m = _measure_mechanism(passive, P2C_v, *v[:3], camera, params, timer, *v[3:])
+    return m
+
+
+def _passive_from_priors(
+    img, camera, active, passive, A2C, P2A_expected, P2A_prior, failed, params, timer
+) -> MechanismMeasurement:
+    """The passive mechanism from ``p*`` and then from acquisition hypotheses (or ``failed``)."""
+    if P2A_prior is not None:
+        m = _passive_tracked_from(img, camera, passive, A2C @ P2A_expected, params, timer)
+        if m.status == "ok":
+            return m
+    if not params.acquire or params.seed != "track":
+        return failed
+    hyps = passive_hypotheses(img, camera, passive, A2C, P2A_expected, params.docking, active)
+    timer.lap("acquire")
+    for P2A in hyps:
+        m = _passive_tracked_from(img, camera, passive, A2C @ P2A, params, timer)
+        if m.status == "ok":
+            return m
+    return failed
+
+
+def _completed(img, camera, mech, m: MechanismMeasurement, params, timer) -> MechanismMeasurement:
+    """Track a measured mechanism once more from its measured pose when vertices are missing.
+
+    A prior that is off (a coarse acquisition hypothesis, the previous frame's
+    pose) may leave some petals outside their tracking margins while the others
+    give a consistent pose; from that pose all visible petals are in reach.
+    """
+    if m.status != "ok" or m.n_vertices >= 2 * sum(r.inside for r in m.rois):
+        return m
+    (v,) = measure_vertices(img, camera, (mech,), (m.pose_M2C,), params, timer)
+    m2 = _measure_mechanism(mech, m.pose_M2C, *v[:3], camera, params, timer, *v[3:])
+    return m2 if m2.status == "ok" and m2.n_vertices > m.n_vertices else m
 
 
 def measure_frame(
@@ -858,6 +1111,7 @@ def measure_frame(
     P2A_expected: Pose,
     params: MeasureParams | None = None,
     timings: dict | None = None,
+    P2A_prior: Pose | None = None,
 ) -> FrameMeasurement:
     """Measure ``P2A`` in one frame (paper 001, section 4).
 
@@ -872,14 +1126,26 @@ def measure_frame(
     A2A_home : Pose
         Commanded active pose (frames file ``a*``), mm.
     P2A_expected : Pose
-        Expected ``P2A`` (frames file ``p*``), mm; used only for the ROIs.
+        The nominal ``P2A`` (frames file ``p*``), mm: the true ``P2A`` lies within
+        ``params.docking`` of it.  Used only to find the passive petals.
     params : MeasureParams, optional
     timings : dict, optional
         When given, wall time per step (:data:`STEPS`) is added to it, s.
+    P2A_prior : Pose, optional
+        A better guess of ``P2A`` than ``p*`` (the previous frame's measurement,
+        :func:`measure_frames`): the passive petals are tracked from it first.
 
     Returns
     -------
     FrameMeasurement
+
+    Notes
+    -----
+    The passive mechanism is tracked from ``P2A_prior`` (or ``p*``); when that
+    fails, from ``p*``, and then (``params.acquire``) from each pose hypothesis
+    of :func:`dockpose.vision.acquire.passive_hypotheses`, searched over the
+    docking conditions around ``p*``, the first that passes the consistency test
+    kept.
     """
     params = params or MeasureParams()
     timer = _Timer(timings)
@@ -888,21 +1154,22 @@ def measure_frame(
         raise ValueError(f"measure_frame: need a grey-level (H, W) image, got shape {img.shape}")
     if img.dtype.kind not in "uif":
         raise ValueError(f"measure_frame: need integer or float grey levels, got dtype {img.dtype}")
-    A2C_pred, P2C_pred = camera_poses_from_commanded(camera.A_home2C, A2A_home, P2A_expected)
+    P2A_first = P2A_expected if P2A_prior is None else P2A_prior
+    A2C_pred, P2C_pred = camera_poses_from_commanded(camera.A_home2C, A2A_home, P2A_first)
     timer.lap("roi")
     per_mech = measure_vertices(img, camera, (active, passive), (A2C_pred, P2C_pred), params, timer)
-    results = {}
-    for name, mech, M2C, (verts, sig, rois) in zip(
-        ("active", "passive"), (active, passive), (A2C_pred, P2C_pred), per_mech, strict=True
-    ):
-        m = _measure_mechanism(mech, M2C, verts, sig, rois, camera, params, timer)
-        if params.seed == "track" and m.status in ("too_few_vertices", "inconsistent_vertices"):
-            # a tracked seed may have locked onto the wrong edge (large
-            # commanded-pose errors): the whole mechanism again by the Hough path
-            hough = replace(params, seed="hough")
-            ((vh, sh, rh),) = measure_vertices(img, camera, (mech,), (M2C,), hough, timer)
-            m = _measure_mechanism(mech, M2C, vh, sh, rh, camera, hough, timer)
-        results[name] = m
+    a = _mechanism_tracked(img, camera, active, A2C_pred, per_mech[0], params, timer)
+    p = _mechanism_tracked(img, camera, passive, P2C_pred, per_mech[1], params, timer)
+    if p.status != "ok":
+        # the passive mechanism from the measured active pose: again from p* when
+        # the prior was the previous frame's, then acquired over the docking conditions
+        A2C = a.pose_M2C if a.status == "ok" else A2C_pred
+        p = _passive_from_priors(
+            img, camera, active, passive, A2C, P2A_expected, P2A_prior, p, params, timer
+        )
+    a = _completed(img, camera, active, a, params, timer)
+    p = _completed(img, camera, passive, p, params, timer)
+    results = {"active": a, "passive": p}
     a, p = results["active"], results["passive"]
     status = "ok"
     for m, name in ((a, "active"), (p, "passive")):
@@ -912,11 +1179,19 @@ def measure_frame(
             )
     if status != "ok":
         return FrameMeasurement(status, None, None, a, p)
-    rel = relative_pose(a.pose_M2C, p.pose_M2C, a.cov_6x6, p.cov_6x6)
+    # both mechanisms passed their tests; so must their pooled statistic (more
+    # power against noise above the model), and the frame's a-posteriori variance
+    # factor (pooled over the two, never below the floor) scales the covariances
+    if not frame_test((a.chi2, p.chi2), (a.dof, p.dof)):
+        return FrameMeasurement("inconsistent", None, None, a, p)
+    f = 1.0
+    if params.variance_factor_floor is not None:
+        f = variance_factor((a.chi2, p.chi2), (a.dof, p.dof), params.variance_factor_floor)
+    rel = relative_pose(a.pose_M2C, p.pose_M2C, f * a.cov_6x6, f * p.cov_6x6)
     timer.lap("relative")
-    if rel.status != "ok" or rel.pose_P2A is None:
+    if rel.status != "ok" or rel.pose_P2A is None or not np.isfinite(rel.std_user).all():
         return FrameMeasurement("relative_failed", None, None, a, p)
-    return FrameMeasurement("ok", rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user)
+    return FrameMeasurement("ok", rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user, f)
 
 
 @dataclass(frozen=True)
@@ -942,6 +1217,11 @@ def measure_frames(
 ) -> list[tuple[FrameInput, FrameMeasurement]]:
     """Measure every frame of a sequence; one result per input frame, in order.
 
+    Tracking state: a frame is first tracked from the previous frame's measured
+    ``P2A`` (while that was ``ok`` and within the docking conditions of its
+    ``p*``); when that fails, from its own ``p*``, then acquired
+    (:func:`measure_frame`).
+
     Parameters
     ----------
     frames : iterable of FrameInput
@@ -959,20 +1239,21 @@ def measure_frames(
     -------
     list of (FrameInput, FrameMeasurement)
     """
+    params = params or MeasureParams()
     out = []
+    prior = None  # the previous frame's P2A while it was measured and within the range
     for fr in frames:
         t0 = time.perf_counter()
         img = load_image(fr.image) if load_image is not None else fr.image
         if timings is not None:
             timings["load"] = timings.get("load", 0.0) + time.perf_counter() - t0
-        out.append(
-            (
-                fr,
-                measure_frame(
-                    img, camera, active, passive, fr.A2A_home, fr.P2A_expected, params, timings
-                ),
-            )
+        m = measure_frame(
+            img, camera, active, passive, fr.A2A_home, fr.P2A_expected, params, timings, prior
         )
+        out.append((fr, m))
+        prior = None
+        if m.status == "ok" and params.docking.contains(m.P2A, fr.P2A_expected, slack=1.5):
+            prior = m.P2A
         if progress is not None:
             progress(1)
     return out
