@@ -96,8 +96,8 @@ def measure_case(paths, in_process: bool) -> Path:
     return out
 
 
-def _save_crop(path, img, box, true_px, meas_px):
-    """The ROI ``box`` of ``img`` (float 0..1) as an 8-bit PNG, true vertices green, found red."""
+def _save_crop(path, img, box, true_px, meas_px, pred_px):
+    """The ROI ``box`` of ``img`` (0..1) as a PNG: true vertices green, found red, prior blue."""
     import cv2
 
     x0, y0, x1, y1 = box
@@ -105,7 +105,7 @@ def _save_crop(path, img, box, true_px, meas_px):
     scale = max(1, int(400 / max(crop.shape)))
     big = cv2.cvtColor(cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST),
                        cv2.COLOR_GRAY2BGR)  # fmt: skip
-    for pts, colour in ((true_px, (0, 255, 0)), (meas_px, (0, 0, 255))):
+    for pts, colour in ((true_px, (0, 255, 0)), (meas_px, (0, 0, 255)), (pred_px, (255, 0, 0))):
         for u, v in pts:
             if np.isfinite(u) and np.isfinite(v):
                 c = (int((u - x0 + 0.5) * scale), int((v - y0 + 0.5) * scale))
@@ -116,10 +116,10 @@ def _save_crop(path, img, box, true_px, meas_px):
 def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]:
     """Which step failed, for each frame not ok or ok beyond 5 sd (one line each).
 
-    Re-measures the frame from the files with ``measure_frame`` and compares each
-    mechanism's vertices with their true projections: a true vertex outside its
-    petal's ROI ("roi"), vertices missing ("vertices: k/n found"), found more than
-    1 px off ("wrong vertices"), or all found right ("pnp/consistency").  With
+    Re-measures the frame from the files with ``measure_frame`` (one frame, no
+    tracking from the previous one) and compares each mechanism's vertices with
+    their true ideal projections: found / expected, right (within 1 px) and wrong,
+    and the petals with a true vertex outside their ROI.  With
     ``crops``, saves the ROI of the first failing petal of each failing mechanism.
     """
     from dockpose.io.vision_files import (
@@ -145,9 +145,10 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
             MeasureParams(),
         )  # fmt: skip
         parts = []
-        for key, mm, M2C in (
-            ("active", m.active, truth.A2C[k]),
-            ("passive", m.passive, truth.P2C[k]),
+        A2C_pred = cam.A_home2C @ table.A2A_home[k]
+        for key, mm, M2C, M2C_pred in (
+            ("active", m.active, truth.A2C[k], A2C_pred),
+            ("passive", m.passive, truth.P2C[k], A2C_pred @ table.P2A[k]),
         ):
             mech = mechs[key]
             x_C = M2C.apply(mech.vertices_mm())
@@ -175,17 +176,13 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
                     (mm.vertices_px[sl] - cam.K[:2, 2]) / np.diag(cam.K)[:2]
                 )
                 name = f"{paths['frames'].parent.parent.name}_{paths['frames'].parent.name}"
-                _save_crop(
-                    crops / f"{name}_f{k}_{key}_{r.petal_id}.png", img, r.box, real[sl], meas_real
-                )
+                pred = cam.project_from(M2C_pred, mech.vertices_mm()[sl])
+                out = crops / f"{name}_f{k}_{key}_{r.petal_id}.png"
+                _save_crop(out, img, r.box, real[sl], meas_real, pred)
+            n_found = int(found.sum())
+            why = f"found {n_found}/{len(found)} right {n_right} wrong {n_found - n_right}"
             if roi_miss:
-                why = f"roi misses {','.join(roi_miss)}"
-            elif found.sum() - n_right:
-                why = f"wrong vertices {found.sum() - n_right} (>1 px)"
-            elif found.sum() < len(found):
-                why = f"vertices {found.sum()}/{len(found)} found"
-            else:
-                why = "all vertices right"
+                why += f", roi misses {','.join(roi_miss)}"
             parts.append(
                 f"{key}: {mm.status} {why}; chi2/dof {getattr(mm, 'chi2', np.nan):.1f}/"
                 f"{getattr(mm, 'dof', 0)} sigma {mm.sigma_px:.3f}"
