@@ -220,28 +220,29 @@ def read_docking_conditions(path):
     """
     from dockpose.vision.acquire import DockingConditions
 
-    data = _load_yaml(path)
+    data, lines = load_yaml_mapping(path, "mechanism file")
     raw = data.get("docking_conditions")
     if raw is None:
         return None
-    if not isinstance(raw, dict):
-        raise InputError("expected a mapping", source=str(path), key="docking_conditions")
-    kw = {}
-    for k, v in raw.items():
-        key = f"docking_conditions.{k}"
-        if k not in DOCKING_KEYS:
-            raise InputError(
-                f"unknown key (expected one of {', '.join(DOCKING_KEYS)})",
-                source=str(path),
-                key=key,
-            )
-        if (
-            isinstance(v, bool)
-            or not isinstance(v, (int, float))
-            or not (math.isfinite(v) and v >= 0)
-        ):
-            raise InputError("expected a number >= 0", source=str(path), key=key)
-        kw[k] = float(v)
+    source = str(path)
+    try:
+        if not isinstance(raw, dict):
+            raise InputError("expected a mapping", source=source, key="docking_conditions")
+        kw = {}
+        for k, v in raw.items():
+            key = f"docking_conditions.{k}"
+            if k not in DOCKING_KEYS:
+                raise InputError(
+                    f"unknown key (expected one of {', '.join(DOCKING_KEYS)})",
+                    source=source,
+                    key=key,
+                )
+            x = as_float(v, source, key, "docking conditions")
+            if x < 0:
+                raise InputError("expected a number >= 0", source=source, key=key)
+            kw[k] = x
+    except InputError as exc:
+        raise with_line(exc, lines) from None
     return DockingConditions(**kw)
 
 
