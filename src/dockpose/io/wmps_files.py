@@ -15,6 +15,7 @@ import bisect
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from enum import IntEnum
 from pathlib import Path
 
 import numpy as np
@@ -394,6 +395,18 @@ class ReadReport:
 MAX_PROBLEMS = 20
 
 
+class RowProblem(IntEnum):
+    """Why a row of an events file is bad (stored per row as an int8 code)."""
+
+    NONE = 0  #: a good row
+    TIME = 1  #: time_s missing, not a number, or beyond MAX_ABS_TIME_S
+    RECEIVER = 2  #: receiver id not in the body file
+    TRANSMITTER = 3  #: transmitter id not in the network file
+    KIND = 4  #: kind other than sync, plane1, plane2
+    BACKWARDS = 5  #: time earlier than the row before (the first such row stops the reader)
+    OUT_OF_ORDER = 6  #: dropped to restore time order (with skip_bad_rows)
+
+
 def _codes_of(column, ids: tuple[str, ...]) -> np.ndarray:
     """Index in ``ids`` of each value of an arrow string/dictionary column; -1 if absent."""
     import pyarrow as pa
@@ -723,21 +736,21 @@ def read_events(
                     if line_no >= last:
                         break
 
-    reasons = np.zeros(n, dtype=np.int8)  # 0 ok, 1 time, 2 receiver, 3 transmitter, 4 kind, 5 order
-    reasons[(knd < 0)] = 4
-    reasons[(trm < 0)] = 3
-    reasons[(rcv < 0)] = 2
-    reasons[bad_time] = 1
-    reasons[blank] = 0
-    valid = (reasons == 0) & ~blank
+    reasons = np.zeros(n, dtype=np.int8)  # a RowProblem per row
+    reasons[(knd < 0)] = RowProblem.KIND
+    reasons[(trm < 0)] = RowProblem.TRANSMITTER
+    reasons[(rcv < 0)] = RowProblem.RECEIVER
+    reasons[bad_time] = RowProblem.TIME
+    reasons[blank] = RowProblem.NONE
+    valid = (reasons == RowProblem.NONE) & ~blank
     vidx = np.flatnonzero(valid)
     if skip_bad_rows:
-        reasons[vidx[_order_bad(t[vidx])]] = 6
+        reasons[vidx[_order_bad(t[vidx])]] = RowProblem.OUT_OF_ORDER
     else:
         k = _first_order_break(t[vidx])
         if k is not None:
-            reasons[vidx[k]] = 5
-    bad_rows = np.flatnonzero(reasons > 0)
+            reasons[vidx[k]] = RowProblem.BACKWARDS
+    bad_rows = np.flatnonzero(reasons != RowProblem.NONE)
     n_rows = n - int(blank.sum()) + len(invalid)
     if n_rows == 0:
         what = "no rows" if is_parquet else "a header but no rows"
@@ -745,23 +758,23 @@ def read_events(
 
     def message(row: int) -> str:
         code = reasons[row]
-        if code == 1:
+        if code == RowProblem.TIME:
             raw = table.column("time_s").slice(row, 1).to_pylist()[0]
             return (
                 f"time_s is not a finite number within {MAX_ABS_TIME_S:g} s: {short_text(raw, 40)}"
             )
-        if code == 2:
+        if code == RowProblem.RECEIVER:
             raw = table.column("receiver").slice(row, 1).to_pylist()[0]
             return f"unknown receiver id {short_text(raw, 40)} (not in the body file)"
-        if code == 3:
+        if code == RowProblem.TRANSMITTER:
             raw = table.column("transmitter").slice(row, 1).to_pylist()[0]
             return f"unknown transmitter id {short_text(raw, 40)} (not in the network file)"
-        if code == 4:
+        if code == RowProblem.KIND:
             raw = table.column("kind").slice(row, 1).to_pylist()[0]
             return f"unknown kind {short_text(raw, 40)} (expected sync, plane1 or plane2)"
-        earlier = vidx[(vidx < row) & (reasons[vidx] == 0)]
-        later = vidx[(vidx > row) & (reasons[vidx] == 0)]
-        if code == 6:
+        earlier = vidx[(vidx < row) & (reasons[vidx] == RowProblem.NONE)]
+        later = vidx[(vidx > row) & (reasons[vidx] == RowProblem.NONE)]
+        if code == RowProblem.OUT_OF_ORDER:
             around = [f"{float(t[r[0]])!r} s" for r in (earlier[-1:], later[:1]) if len(r)]
             return (
                 f"time {float(t[row])!r} s out of order between the rows kept around it "
@@ -792,7 +805,7 @@ def read_events(
             raise InputError(f"row {ln}: {msg}", source=source)
         raise InputError(msg, source=source, line=ln)
 
-    keep = valid & (reasons == 0)
+    keep = valid & (reasons == RowProblem.NONE)
     report = ReadReport(
         n_rows=n_rows,
         n_skipped=int(len(bad_rows) + len(invalid)),
