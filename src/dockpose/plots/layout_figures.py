@@ -15,6 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dockpose.io.common import output_dir  # noqa: E402
+from dockpose.plots.figure_file import save_figure  # noqa: E402
 from dockpose.wmps.layout import AccuracyMap  # noqa: E402
 from dockpose.wmps.network import Network  # noqa: E402
 
@@ -64,9 +66,7 @@ def plot_coverage(amap: AccuracyMap, network: Network, path, title="") -> Path:
     vmax = max(4, int(np.nanmax(grid)) if grid.size else 4)
     _heat(ax, amap, grid, network, "viridis", 0, vmax, "transmitters", title or "Coverage", True)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=None)
 
 
 def plot_sigma(
@@ -87,9 +87,7 @@ def plot_sigma(
         vmax = float(np.percentile(fin, 95)) if fin.size else 1.0
     _heat(ax, amap, grid, network, "turbo", 0.0, vmax, label, title)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=None)
 
 
 def plot_layouts(networks: dict, area_mm, path, title="Transmitter layouts") -> Path:
@@ -107,9 +105,7 @@ def plot_layouts(networks: dict, area_mm, path, title="Transmitter layouts") -> 
     ax.legend(fontsize=8)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=None)
 
 
 def write_map_figures(
@@ -120,8 +116,7 @@ def write_map_figures(
     Files: ``coverage.png``, ``point_sigma.png`` and, with a body,
     ``pose_position_sigma.png``, ``pose_orientation_sigma.png``.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out_dir)
     sig = np.rad2deg(amap.angle_sigma_rad) * 3600.0
     paths = [plot_coverage(amap, network, out / "coverage.png", "Transmitters reaching a receiver")]
     paths.append(

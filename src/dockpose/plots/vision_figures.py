@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dockpose.plots.figure_file import save_figure  # noqa: E402
+
 #: fig. 11 panel order (a)-(f): E_X, E_Rx, E_Y, E_Ry, E_Z, E_Rz
 _PANELS = (
     (0, "E_X (mm)"),
@@ -63,11 +65,7 @@ def fig11_errors(path, groups, errors, paper_ranges=None, title: str | None = No
     axes.flat[0].legend(fontsize=7, ncol=4, markerscale=3)
     if title:
         fig.suptitle(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def noise_sweep_figure(path, labels, std, measured_share=None) -> Path:
@@ -105,8 +103,4 @@ def noise_sweep_figure(path, labels, std, measured_share=None) -> Path:
             a1.annotate(
                 f"{100 * s:.0f}%", (xi, a1.get_ylim()[1]), fontsize=7, ha="center", va="top"
             )
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

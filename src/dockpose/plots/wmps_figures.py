@@ -13,6 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dockpose.plots.figure_file import save_figure  # noqa: E402
+
 _AX = ("rx", "ry", "rz", "x", "y", "z")
 _TITLE = {
     "rx": "(a) orientation X (deg)",
@@ -53,10 +55,7 @@ def fig10_error_curves(path, curves: dict, title: str) -> Path:
     axes.flat[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=11)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def speed_sweep_figure(path, speeds_mm_s, labels, pos_rmse_mm, ang_rmse_deg, static_pos) -> Path:
@@ -90,10 +89,7 @@ def speed_sweep_figure(path, speeds_mm_s, labels, pos_rmse_mm, ang_rmse_deg, sta
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def fig12_docking(path, times_s, rxryrz_deg, xy_mm, true_xy_mm, target_xy_mm, dock_xy=None):
@@ -133,10 +129,7 @@ def fig12_docking(path, times_s, rxryrz_deg, xy_mm, true_xy_mm, target_xy_mm, do
     a2.grid(alpha=0.3)
     a2.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def coverage_figure(path, bins_s, counts, receiver_ids) -> Path:
@@ -159,7 +152,4 @@ def coverage_figure(path, bins_s, counts, receiver_ids) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, ncol=len(receiver_ids))
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
