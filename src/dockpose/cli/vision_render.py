@@ -60,7 +60,12 @@ def _parse_groups(text):
     help="Render the paper's Table 3 grid instead of --poses.",
 )
 @click.option("--groups", default=None, help="Table 3 groups, e.g. 1,2 (default: all 8).")
-@click.option("--limit", type=int, default=None, help="Render only the first N poses.")
+@click.option(
+    "--limit",
+    type=int,
+    default=None,
+    help="Render only the first N frames of the whole list (experiment vision: N per group).",
+)
 @click.option(
     "--noise",
     type=click.Choice(["default", "none"]),
