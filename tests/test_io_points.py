@@ -45,7 +45,7 @@ def test_round_trip_keeps_every_row_and_blanks_unlocated(tmp_path, rng):
         (lambda ls: ls[:1] + [ls[1] + ",extra"] + ls[2:], "wrong number of fields"),
         (lambda ls: ls[:1] + [ls[1].replace(",ok", ",ok").replace("R1,", "R1,abc", 1)] + ls[2:],
          "not a number"),
-        (lambda ls: [ls[0]], None),
+        (lambda ls: [ls[0]], "header but no rows"),  # the rule of every table
     ],
 )  # fmt: skip
 def test_bad_points_file_names_file_and_line(tmp_path, rng, edit, needle):
@@ -58,9 +58,6 @@ def test_bad_points_file_names_file_and_line(tmp_path, rng, edit, needle):
         table_or_error = read_points_csv(path)
     except InputError as exc:
         table_or_error = exc
-    if needle is None:  # a header alone is an empty table, not an error
-        assert len(table_or_error.times_s) == 0
-        return
     assert isinstance(table_or_error, InputError)
     assert needle in str(table_or_error) and "points.csv" in str(table_or_error)
 

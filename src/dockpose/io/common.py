@@ -225,6 +225,27 @@ def output_dir(path) -> Path:
     return path
 
 
+def read_yaml_with(path, build, what: str | None = None):
+    """``build(document, source)`` of a YAML file; its key errors get their line.
+
+    Parameters
+    ----------
+    path : str or Path
+    build : callable (document, source) -> object
+        Checks the document and builds the result; raises InputError naming keys.
+    what : str, optional
+        File kind (e.g. ``"camera file"``): the top level must then be a mapping.
+    """
+    if what is None:
+        doc, lines = load_yaml_with_lines(path)
+    else:
+        doc, lines = load_yaml_mapping(path, what)
+    try:
+        return build(doc, str(path))
+    except InputError as exc:
+        raise with_line(exc, lines) from None
+
+
 def load_yaml_mapping(path, what: str) -> tuple[dict, dict[str, int]]:
     """A YAML file whose top level is a mapping, with the line of every key.
 

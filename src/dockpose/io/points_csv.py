@@ -15,8 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dockpose.errors import InputError
-from dockpose.io.common import csv_header, csv_rows, format_fixed, open_text, parse_float_field
+from dockpose.io.common import (
+    csv_body,
+    format_fixed,
+    open_text,
+    parse_float_field,
+    parse_int_field,
+)
 
 POINT_COLUMNS = (
     "time_s",
@@ -109,15 +114,6 @@ def write_points_csv(
     return T * M
 
 
-def _int_field(text: str, source: str, line: int, column: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise InputError(
-            f"column '{column}': not an integer: {text[:40]!r}", source=source, line=line
-        ) from None
-
-
 def read_points_csv(path) -> PointsTable:
     """Read a points file written by :func:`write_points_csv` (or by a lab's own tool).
 
@@ -128,17 +124,10 @@ def read_points_csv(path) -> PointsTable:
         or an ``ok`` row with an empty coordinate (naming the file and line).
     """
     source = str(path)
-    rows = csv_rows(path)
-    _, header, index = csv_header(rows, source, POINT_COLUMNS)
+    _, _, index, body = csv_body(path, POINT_COLUMNS)
     times, rx, nums, npl, ntx, status = [], [], [], [], [], []
     num_cols = POINT_COLUMNS[2:9]
-    for line, fields in rows:
-        if len(fields) != len(header):
-            raise InputError(
-                f"wrong number of fields: {len(fields)} instead of {len(header)}",
-                source=source,
-                line=line,
-            )
+    for line, fields in body:
         st = fields[index["status"]]
         times.append(parse_float_field(fields[index["time_s"]], source, line, "time_s"))
         rx.append(fields[index["receiver"]])
@@ -151,8 +140,8 @@ def read_points_csv(path) -> PointsTable:
                 for j, c in enumerate(num_cols)
             ]
         )
-        npl.append(_int_field(fields[index["n_planes"]], source, line, "n_planes"))
-        ntx.append(_int_field(fields[index["n_transmitters"]], source, line, "n_transmitters"))
+        npl.append(parse_int_field(fields[index["n_planes"]], source, line, "n_planes"))
+        ntx.append(parse_int_field(fields[index["n_transmitters"]], source, line, "n_transmitters"))
         status.append(st)
     v = np.array(nums, dtype=float).reshape(-1, 7)
     return PointsTable(

@@ -34,12 +34,11 @@ from dockpose.io.common import (
     dump_yaml,
     format_fixed,
     get_key,
-    load_yaml_mapping,
     parse_float_field,
     parse_int_field,
+    read_yaml_with,
     require_list,
     require_mapping,
-    with_line,
     write_csv,
     writing,
 )
@@ -80,11 +79,7 @@ def read_camera(path) -> Camera:
     InputError
         Naming the file, the key and its line.
     """
-    data, lines = load_yaml_mapping(path, "camera file")
-    try:
-        return _camera_from_doc(data, str(path))
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _camera_from_doc, "camera file")
 
 
 def _camera_from_doc(data: dict, source: str) -> Camera:
@@ -162,11 +157,7 @@ def read_mechanism(path) -> Mechanism:
     InputError
         Naming the file, the key and its line.
     """
-    data, lines = load_yaml_mapping(path, "mechanism file")
-    try:
-        return _mechanism_from_doc(data, str(path))
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _mechanism_from_doc, "mechanism file")
 
 
 def _mechanism_from_doc(data: dict, source: str) -> Mechanism:

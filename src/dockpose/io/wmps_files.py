@@ -32,11 +32,10 @@ from dockpose.io.common import (
     dump_yaml,
     get_key,
     load_yaml,
-    load_yaml_with_lines,
+    read_yaml_with,
     require_list,
     require_mapping,
     short_text,
-    with_line,
     writing,
 )
 from dockpose.wmps.body import Body
@@ -179,12 +178,7 @@ def read_network(path) -> Network:
         Naming the file, the line and the key (the line of the key, or of its
         nearest parent when the key is missing; the line for YAML syntax errors).
     """
-    source = str(path)
-    doc, lines = load_yaml_with_lines(path)
-    try:
-        return _network_from_doc(doc, source)
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _network_from_doc)
 
 
 def _network_from_doc(doc, source: str) -> Network:
@@ -299,12 +293,7 @@ def read_body(path) -> Body:
     InputError
         Naming the file and the key.
     """
-    source = str(path)
-    doc, lines = load_yaml_with_lines(path)
-    try:
-        return _body_from_doc(doc, source)
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _body_from_doc)
 
 
 def _body_from_doc(doc, source: str) -> Body:
