@@ -36,7 +36,8 @@ def test_compiling_announces_and_times_only_when_needed(capsys):
     with compiling("vision", needed=True, estimate_s=40.0):
         pass
     err = capsys.readouterr().err.strip().splitlines()
-    assert "compiling the vision kernels" in err[0] and "40.0 s" in err[0] and "cached" in err[0]
+    assert "compiling the vision kernels" in err[0] and "40.0 s of CPU" in err[0]
+    assert "cached" in err[0]
     assert err[1].startswith("compiled the vision kernels in ")
 
 

@@ -177,9 +177,9 @@ def summary_line(what: str, statuses: Iterable, elapsed_s: float | None = None, 
     return f"done: {len(statuses)} {what} ({status_counts(statuses)}){took}{tail}"
 
 
-#: Measured cold-compile times of the numba kernels (s, this project's 2-core CI box),
-#: quoted by :func:`compiling`; see BENCHMARKS.md.
-COMPILE_ESTIMATE_S = {"vision": 45.0, "wmps": 20.0}
+#: CPU time of the one-off compilation of a package's numba kernels, s (measured on
+#: a cold cache, BENCHMARKS.md); the wall time is longer on a busy machine.
+COMPILE_ESTIMATE_S = {"vision": 70.0}
 
 
 @contextlib.contextmanager
@@ -199,7 +199,7 @@ def compiling(what: str, needed: bool, estimate_s: float | None = None) -> Itera
         yield
         return
     est = estimate_s if estimate_s is not None else COMPILE_ESTIMATE_S.get(what)
-    about = f" (about {_fmt_duration(est)} on 2 cores)" if est else ""
+    about = f" (about {_fmt_duration(est)} of CPU time)" if est else ""
     click.echo(
         f"first run: compiling the {what} kernels to machine code{about}; "
         "they are cached for later runs",
@@ -233,7 +233,7 @@ def compile_note(package: str, estimate_s: float | None = None) -> str | None:
     if kernels_cached(package):
         return None
     est = estimate_s if estimate_s is not None else COMPILE_ESTIMATE_S.get(package)
-    about = f", about {_fmt_duration(est)} on 2 cores" if est else ""
+    about = f", about {_fmt_duration(est)} of CPU time" if est else ""
     return f"first run: compiling the {package} kernels to machine code{about}; cached afterwards"
 
 
