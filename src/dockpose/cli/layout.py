@@ -154,6 +154,35 @@ def _parse_objective(text: str):
     raise click.BadParameter(f"--objective must be 'worst' or 'pNN' (e.g. p95), not {text!r}")
 
 
+def _layout_problem(o):
+    """The optimiser's problem, body, body rotation and objective from the options."""
+    from dockpose.configs import config_path
+    from dockpose.geometry import R_from_euler_zyx
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.wmps.layout import LayoutProblem
+
+    z0, z1 = _floats(o.height_band, 2, "--height-band")
+    if z1 < z0 or o.layers < 1 or o.n_tx < 1:
+        raise click.BadParameter("need z0 <= z1, --layers >= 1 and --n >= 1")
+    body = None
+    if not o.point:
+        body = read_body(o.body_path or config_path("wmps/table3_body.yaml"))
+    R_body = R_from_euler_zyx(*np.deg2rad(_floats(o.body_rotation, 3, "--body-rotation")))
+    planes_net = read_network(o.planes_from or config_path("wmps/table1_roof_network.yaml"))
+    problem = LayoutProblem(
+        area_mm=_area(o.area),
+        heights_mm=tuple(np.linspace(z0, z1, o.layers)) if z1 > z0 else (z0,),
+        n=o.n_tx,
+        kind=o.kind,
+        mount_height_mm=o.roof_height if o.kind == "roof" else o.floor_height,
+        keep_out_mm=tuple(_area(k, "--keep-out") for k in o.keep_out),
+        bounds_mm=_area(o.bounds, "--bounds") if o.bounds else None,
+        planes_lcs=np.stack([t.planes_lcs for t in planes_net]),
+        max_tilt_rad=np.deg2rad(o.max_tilt_deg),
+    )
+    return problem, body, R_body, _parse_objective(o.objective)
+
+
 @layout.command("optimise")
 @click.option("--area", required=True, help="x0,x1,y0,y1 (mm): the region to measure.")
 @click.option("--height-band", default="1500,1500", show_default=True, help="z0,z1 (mm).")
@@ -186,77 +215,38 @@ def _parse_objective(text: str):
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--figures", "fig_dir", type=click.Path(), help="Write layout/map PNGs here.")
 @click.option("--out", "out_path", required=True, type=click.Path(), help="Network YAML to write.")
-def optimise_cmd(
-    area,
-    height_band,
-    layers,
-    n_tx,
-    kind,
-    roof_height,
-    floor_height,
-    max_tilt_deg,
-    bounds,
-    keep_out,
-    objective,
-    body_path,
-    body_rotation,
-    point,
-    planes_from,
-    start_path,
-    compare_path,
-    angle_sigma_arcsec,
-    coarse_spacing,
-    fine_spacing,
-    maxiter,
-    popsize,
-    seed,
-    fig_dir,
-    out_path,
-):
+def optimise_cmd(**options):
     """Choose transmitter positions minimising the worst (or pNN) predicted sigma."""
+    from types import SimpleNamespace
+
     from dockpose.cli.progress import stage
-    from dockpose.configs import config_path
-    from dockpose.geometry import R_from_euler_zyx
-    from dockpose.io.wmps_files import read_body, read_network, write_network
+    from dockpose.io.wmps_files import read_network, write_network
     from dockpose.wmps.layout import (
         ARCSEC,
-        LayoutProblem,
         grid_points_gcs,
         layout_cost,
         optimise_layout,
         params_from_network,
     )
 
-    ar = _area(area)
-    z0, z1 = _floats(height_band, 2, "--height-band")
-    if z1 < z0 or layers < 1 or n_tx < 1:
-        raise click.BadParameter("need z0 <= z1, --layers >= 1 and --n >= 1")
-    heights = tuple(np.linspace(z0, z1, layers)) if z1 > z0 else (z0,)
-    obj, q = _parse_objective(objective)
-    body = None
-    if not point:
-        body = read_body(body_path or config_path("wmps/table3_body.yaml"))
-    R_body = R_from_euler_zyx(*np.deg2rad(_floats(body_rotation, 3, "--body-rotation")))
-    planes_net = read_network(planes_from or config_path("wmps/table1_roof_network.yaml"))
-    planes = np.stack([t.planes_lcs for t in planes_net])
-    problem = LayoutProblem(
-        area_mm=ar,
-        heights_mm=heights,
-        n=n_tx,
-        kind=kind,
-        mount_height_mm=roof_height if kind == "roof" else floor_height,
-        keep_out_mm=tuple(_area(k, "--keep-out") for k in keep_out),
-        bounds_mm=_area(bounds, "--bounds") if bounds else None,
-        planes_lcs=planes,
-        max_tilt_rad=np.deg2rad(max_tilt_deg),
+    o = SimpleNamespace(**options)
+    problem, body, R_body, (obj, q) = _layout_problem(o)
+    ar, heights, n_tx, kind = problem.area_mm, problem.heights_mm, o.n_tx, o.kind
+    start_path, compare_path, fig_dir, out_path = (
+        o.start_path,
+        o.compare_path,
+        o.fig_dir,
+        o.out_path,
     )
+    coarse_spacing, fine_spacing, objective = o.coarse_spacing, o.fine_spacing, o.objective
+    point = o.point
     init = None
     if start_path:
         try:
             init = params_from_network(problem, read_network(start_path))
         except ValueError as exc:
             raise InputError(f"{exc} (--n {n_tx})", source=start_path) from None
-    sig = angle_sigma_arcsec * ARCSEC
+    sig = o.angle_sigma_arcsec * ARCSEC
     t0 = time.perf_counter()
     with stage("optimising", None, "evaluations") as advance:
         res = optimise_layout(
@@ -267,9 +257,9 @@ def optimise_cmd(
             percentile=q,
             angle_sigma_rad=sig,
             grid_spacing_mm=coarse_spacing,
-            seed=seed,
-            de_maxiter=maxiter,
-            de_popsize=popsize,
+            seed=o.seed,
+            de_maxiter=o.maxiter,
+            de_popsize=o.popsize,
             initial_params=init,
             progress=advance,
         )
