@@ -106,7 +106,7 @@ def body_calibrate(tracker_path, datum, sigma_um, ppm_um_per_m, angle_sigma_urad
             f"  {rid}: [{x[0]:.4f}, {x[1]:.4f}, {x[2]:.4f}] mm  "
             f"sigma [{s[0] * 1000:.1f}, {s[1] * 1000:.1f}, {s[2] * 1000:.1f}] um"
         )
-    click.echo(f"wrote {out_path}")
+    click.echo(f"done: {len(cal.body.receiver_ids)} receivers calibrated; wrote {out_path}")
 
 
 @body.command("simulate")
@@ -132,7 +132,7 @@ def body_simulate(body_path, stations, sigma_um, ppm_um_per_m, angle_sigma_urad,
         b, poses, _noise(sigma_um, ppm_um_per_m, angle_sigma_urad), rng, write_sigma=write_sigma
     )
     write_tracker_csv(out_path, data)
-    click.echo(f"wrote {len(data)} points ({stations} stations) to {out_path}")
+    click.echo(f"done: wrote {len(data)} points ({stations} stations) to {out_path}")
 
 
 # ---------------------------------------------------------------------- network
@@ -233,7 +233,10 @@ def network_calibrate(events_path, network_path, bar_path, bar_length_mm, anchor
                 f"plane 2 normal sigma {max(sg['plane2_normal_deg']) * 3600:.2f} arcsec, "
                 f"plane 2 d sigma {sg['plane2_d_mm'] * 1000:.1f} um"
             )
-    click.echo(f"wrote {out_path}")
+    click.echo(
+        f"done: {len(cal.network)} transmitters from {n_used} of {obs.n_stations} stations "
+        f"(not used {len(cal.skipped_stations)}); wrote {out_path}"
+    )
 
 
 @network.command("bar-template")
@@ -301,4 +304,6 @@ def network_simulate(network_path, bar_path, stations, area, height_band, pertur
         )
     write_events(out_path, events)
     write_network(truth_out, true)
-    click.echo(f"wrote {len(events)} events ({stations} stations) to {out_path}, truth {truth_out}")
+    click.echo(
+        f"done: wrote {len(events)} events ({stations} stations) to {out_path}, truth {truth_out}"
+    )

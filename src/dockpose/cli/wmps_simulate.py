@@ -208,7 +208,8 @@ def simulate(
     per_rcv = " ".join(f"{r}={n}" for r, n in zip(body.receiver_ids, st.hits.sum(1), strict=True))
     per_tx = " ".join(f"{t}={n}" for t, n in zip(network.ids, st.hits.sum(0), strict=True))
     click.echo(
-        f"{len(result.events)} events ({int(st.syncs.sum())} syncs, {int(st.hits.sum())} hits, "
+        f"done: {len(result.events)} events ({int(st.syncs.sum())} syncs, "
+        f"{int(st.hits.sum())} hits, "
         f"{st.hits_dropped} dropped, {st.occluded} occluded) in {t0:g}..{t1:g} s -> {out}; "
         f"hits per receiver: {per_rcv}; per transmitter: {per_tx}"
     )
