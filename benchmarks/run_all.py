@@ -28,8 +28,10 @@ HERE = Path(__file__).resolve().parent
 QUICK: dict[str, list[str]] = {
     "bench_io_events.py": ["--rows", "200000"],
     "bench_layout.py": ["--quick"],
+    "bench_live.py": ["--seconds", "2", "--minutes", "0.2", "--frames", "4"],
     "bench_network_calibration.py": ["--quick"],
     "bench_pnp.py": ["--trials", "200", "--timing-trials", "50"],
+    "bench_vision_family.py": ["--designs", "2"],
     "bench_vision_experiment.py": ["--limit", "2", "--sweep-frames", "2", "--out", "{tmp}/vexp"],
     "bench_vision_measure.py": ["--frames", "8", "--repeats", "1", "--calib-frames", "8"],
     "bench_vision_render.py": ["2"],
