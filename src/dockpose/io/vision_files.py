@@ -34,12 +34,11 @@ from dockpose.io.common import (
     dump_yaml,
     format_fixed,
     get_key,
-    load_yaml_mapping,
     parse_float_field,
     parse_int_field,
+    read_yaml_with,
     require_list,
     require_mapping,
-    with_line,
     write_csv,
     writing,
 )
@@ -80,11 +79,7 @@ def read_camera(path) -> Camera:
     InputError
         Naming the file, the key and its line.
     """
-    data, lines = load_yaml_mapping(path, "camera file")
-    try:
-        return _camera_from_doc(data, str(path))
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _camera_from_doc, "camera file")
 
 
 def _camera_from_doc(data: dict, source: str) -> Camera:
@@ -162,11 +157,7 @@ def read_mechanism(path) -> Mechanism:
     InputError
         Naming the file, the key and its line.
     """
-    data, lines = load_yaml_mapping(path, "mechanism file")
-    try:
-        return _mechanism_from_doc(data, str(path))
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _mechanism_from_doc, "mechanism file")
 
 
 def _mechanism_from_doc(data: dict, source: str) -> Mechanism:
@@ -218,31 +209,28 @@ def read_docking_conditions(path):
     the true ``P2A`` may lie from the frames file's ``p*`` (half ranges; any key
     left out keeps its default, see :class:`dockpose.vision.acquire.DockingConditions`).
     """
+    return read_yaml_with(path, _docking_from_doc, "mechanism file")
+
+
+def _docking_from_doc(data: dict, source: str):
     from dockpose.vision.acquire import DockingConditions
 
-    data, lines = load_yaml_mapping(path, "mechanism file")
     raw = data.get("docking_conditions")
     if raw is None:
         return None
-    source = str(path)
-    try:
-        if not isinstance(raw, dict):
-            raise InputError("expected a mapping", source=source, key="docking_conditions")
-        kw = {}
-        for k, v in raw.items():
-            key = f"docking_conditions.{k}"
-            if k not in DOCKING_KEYS:
-                raise InputError(
-                    f"unknown key (expected one of {', '.join(DOCKING_KEYS)})",
-                    source=source,
-                    key=key,
-                )
-            x = as_float(v, source, key, "docking conditions")
-            if x < 0:
-                raise InputError("expected a number >= 0", source=source, key=key)
-            kw[k] = x
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    if not isinstance(raw, dict):
+        raise InputError("expected a mapping", source=source, key="docking_conditions")
+    kw = {}
+    for k, v in raw.items():
+        key = f"docking_conditions.{k}"
+        if k not in DOCKING_KEYS:
+            raise InputError(
+                f"unknown key (expected one of {', '.join(DOCKING_KEYS)})", source=source, key=key
+            )
+        x = as_float(v, source, key, "docking conditions")
+        if x < 0:
+            raise InputError("expected a number >= 0", source=source, key=key)
+        kw[k] = x
     return DockingConditions(**kw)
 
 
