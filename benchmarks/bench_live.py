@@ -87,10 +87,9 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
 
     net, bodies, events = bodies_and_events(n_bodies, seconds)
     engine = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
-    # load the compiled kernels once, outside the measurement
+    # load the compiled kernels (every path: tracked, cold, rejection) outside the measurement
     warm = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
-    sel = events.times_s < 1.0
-    e1 = events.select(sel)
+    e1 = events.select(events.times_s < 1.5)
     warm.add_events(
         e1.times_s,
         [e1.receiver_ids[i] for i in e1.receiver_index],
@@ -98,7 +97,8 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         e1.kind,
         0.0,
     )
-    warm.solve(next(iter(bodies)), 0.9)
+    for t in warm.ready_nodes()[:10]:
+        warm.solve(next(iter(bodies)), t)
     receiver = UdpEventReceiver("udp://127.0.0.1:0")
     publisher = PosePublisher("tcp://127.0.0.1:*")
     msgs = []
@@ -132,6 +132,7 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
             service.handle(dg, t_arr, tag)
     cpu = time.process_time() - cpu0
     wall = time.monotonic() - wall0
+    batch_ms = _batch_ms_per_node(net, bodies, events, engine, msgs)
     stop.set()
     sampler.join(timeout=5)
     proc.join(timeout=10)
@@ -161,6 +162,7 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         "p99": float(np.percentile(lat, 99)) if len(lat) else np.nan,
         "max": float(lat.max()) if len(lat) else np.nan,
         "cpu_ms_per_pose": cpu / max(len(poses) - n_late, 1) * 1e3,
+        "batch_cpu_ms_per_node": batch_ms,
         "cpu_share": cpu / wall,
         "rss_first_mb": float(np.mean(first_min)) if first_min else np.nan,
         "rss_last_mb": float(np.mean(last_min)) if last_min else np.nan,
@@ -168,6 +170,32 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         "buffered_max": max((b for _, _, b in rss), default=0),
         "dropped": summary.get("dropped", {}),
     }
+
+
+def _batch_ms_per_node(net, bodies, events, engine, msgs, n_max: int = 60) -> float:
+    """CPU ms per node of the batch pipeline (``wmps solve``'s) on the same events and
+    nodes, in this process: the baseline of the live figures (same machine load)."""
+    from dockpose.wmps.angles import hits_from_events
+    from dockpose.wmps.pipeline import measure_poses
+
+    name, body = next(iter(bodies.items()))
+    nodes = np.array([m.t_valid_s for m in msgs if m.kind == "pose" and m.stream == name])
+    nodes = nodes[:n_max]
+    if len(nodes) == 0:
+        return float("nan")
+    mine = np.isin(events.receiver_index, [events.receiver_ids.index(r) for r in body.receiver_ids])
+    ev = events.select(mine)
+    ev = EventTable(
+        ev.times_s,
+        ev.receiver_index - int(ev.receiver_index.min()),
+        ev.transmitter_index,
+        ev.kind,
+        body.receiver_ids,
+        ev.transmitter_ids,
+    )
+    c0 = time.process_time()
+    measure_poses(hits_from_events(ev, net), net, body, nodes, engine.settings)
+    return (time.process_time() - c0) / len(nodes) * 1e3
 
 
 def run_vision(n_frames: int):
@@ -192,18 +220,21 @@ def run_vision(n_frames: int):
     )
     table = read_frames(out / "frames.csv")
     res = {}
+    from dockpose.vision.measure import measure_frames
+
+    in_memory = [
+        f.__class__(f.frame, f.time_s, read_image(f.image), f.A2A_home, f.P2A_expected)
+        for f in frames_from_table(table)
+    ]
+    measure_frames(in_memory[:1], eng.camera, eng.active, eng.passive)  # kernels loaded
+    t0 = time.perf_counter()
+    measure_frames(in_memory, eng.camera, eng.active, eng.passive)
+    res["batch"] = {"fps": len(in_memory) / (time.perf_counter() - t0)}
     pub = PosePublisher("tcp://127.0.0.1:*")
     try:
         for label, frames, load in (
             ("folder (PNG read ahead)", list(frames_from_table(table)), read_image),
-            (
-                "images in memory",
-                [
-                    f.__class__(f.frame, f.time_s, read_image(f.image), f.A2A_home, f.P2A_expected)
-                    for f in frames_from_table(table)
-                ],
-                None,
-            ),
+            ("images in memory", in_memory, None),
         ):
             got = []
             s = run_vision_live(eng, frames, load, pub, on_message=got.append)
@@ -231,7 +262,7 @@ def main() -> None:
     if not a.skip_wmps:
         print(
             "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
-            "| CPU ms/solved pose | CPU share | RSS first / last min MB | dropped |"
+            "| CPU ms/solved pose (batch ms/node) | CPU share | RSS first / last min MB | dropped |"
         )
         print("|---|---|---|---|---|---|---|---|---|---|---|")
         for rate in (20.0, 100.0, 200.0):
@@ -257,7 +288,7 @@ def _row(r) -> None:
     print(
         f"| {r['rate']:g} | {r['bodies']} | {r['seconds']:g} | {r['poses']} | {r['ok']} | "
         f"{r['missed']} ({r['late']}) | {r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
-        f"{r['cpu_ms_per_pose']:.1f} | {r['cpu_share']:.2f} | "
+        f"{r['cpu_ms_per_pose']:.1f} ({r['batch_cpu_ms_per_node']:.1f}) | {r['cpu_share']:.2f} | "
         f"{r['rss_first_mb']:.0f} / {r['rss_last_mb']:.0f} | {r['dropped'] or '-'} |",
         flush=True,
     )

@@ -181,6 +181,7 @@ class WmpsLiveEngine:
         self.next_node_k: int | None = None
         self.n_unknown_ids = 0
         self.n_events = 0
+        self._adds = 0
 
     def add_events(self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float) -> int:
         """Buffer one datagram's events; returns how many had unknown ids (dropped).
@@ -211,6 +212,13 @@ class WmpsLiveEngine:
             self.buffers[b].add(t[sel], rx[sel], tx[sel], kd[sel], np.full(sel.sum(), arrival_s))
         self.n_events += int(ok.sum())
         self.data_clock_s = max(self.data_clock_s, float(t[ok].max()))
+        self._adds += 1
+        if self._adds % 256 == 0 and self.next_node_k is not None:
+            # no node still to come looks further back than this (nodes are handed
+            # out in order and solved before the next datagram is added)
+            floor = self.node_time(self.next_node_k) - self.lookback_s - self.max_period_s
+            for buf in self.buffers:
+                buf.trim_before(floor)
         if self.next_node_k is None:
             self.next_node_k = math.ceil((float(t[ok].min()) + self.warmup_s) * self.rate_hz)
         return bad
