@@ -172,6 +172,50 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     }
 
 
+def capacity(rate_hz: float, n_bodies: int, seconds: float) -> dict:
+    """CPU per node of the live engine fed the events in order, without sockets or wall
+    clock (every node solved), against the batch pipeline on the same nodes."""
+    from dockpose.stream.sources import datagram_slices
+    from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
+
+    net, bodies, events = bodies_and_events(n_bodies, seconds)
+    engine = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
+    rx_ids = np.asarray(events.receiver_ids, dtype=object)
+    tx_ids = np.asarray(events.transmitter_ids, dtype=object)
+    solve_cpu, feed_cpu, n, t_nodes = 0.0, 0.0, 0, []
+    for a, b in datagram_slices(events.times_s):
+        c0 = time.process_time()
+        engine.add_events(
+            events.times_s[a:b],
+            rx_ids[events.receiver_index[a:b]],
+            tx_ids[events.transmitter_index[a:b]],
+            events.kind[a:b],
+            0.0,
+        )
+        c1 = time.process_time()
+        feed_cpu += c1 - c0
+        for t in engine.ready_nodes():
+            for name in engine.names:
+                engine.solve(name, t)
+                n += 1
+            t_nodes.append(t)
+        solve_cpu += time.process_time() - c1
+    msgs = [_Node(t, name) for t in t_nodes for name in bodies]
+    return {
+        "solve_ms": solve_cpu / max(n, 1) * 1e3,
+        "feed_ms_per_s": feed_cpu / seconds * 1e3,
+        "batch_ms": _batch_ms_per_node(net, bodies, events, engine, msgs),
+        "n": n,
+    }
+
+
+class _Node:
+    kind = "pose"
+
+    def __init__(self, t, stream):
+        self.t_valid_s, self.stream = t, stream
+
+
 def _batch_ms_per_node(net, bodies, events, engine, msgs, n_max: int = 60) -> float:
     """CPU ms per node of the batch pipeline (``wmps solve``'s) on the same events and
     nodes, in this process: the baseline of the live figures (same machine load)."""
@@ -275,6 +319,17 @@ def main() -> None:
             print(
                 f"# long run: buffered events max {r['buffered_max']}, RSS max "
                 f"{r['rss_max_mb']:.1f} MB"
+            )
+    if not a.skip_wmps:
+        print("\nCapacity (engine fed in order, every node solved, CPU time):")
+        for nb in (1, 4):
+            c = capacity(20.0, nb, min(a.seconds, 8.0))
+            per_core = 1000.0 / (c["solve_ms"] + c["feed_ms_per_s"] / 20.0 / nb)
+            print(
+                f"  {nb} body(ies): {c['solve_ms']:.1f} ms CPU per node and body (batch "
+                f"pipeline {c['batch_ms']:.1f} ms), input {c['feed_ms_per_s']:.0f} ms CPU per "
+                f"s of data; one core sustains about {per_core:.0f} body-nodes/s "
+                f"({c['n']} solved)"
             )
     if not a.skip_vision:
         for label, v in run_vision(a.frames).items():

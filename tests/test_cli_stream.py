@@ -18,9 +18,29 @@ NET = str(config_path("wmps/table1_roof_network.yaml"))
 BODY = str(config_path("wmps/table3_body.yaml"))
 
 
-def _publish_run(pub, n=12, delay_s=0.8):
+def _subscriber_monitor(pub):
+    """A monitor of ``pub``'s handshakes, made before any subscriber connects."""
+    import zmq
+
+    return pub.sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_SUCCEEDED)
+
+
+def _wait_for_subscriber(pub, mon, timeout_s=30.0):
+    """Block until a subscriber has connected (ZeroMQ handshake), plus its SUBSCRIBE."""
+    from zmq.utils.monitor import recv_monitor_message
+
+    try:
+        if mon.poll(int(timeout_s * 1000)):
+            recv_monitor_message(mon)
+    finally:
+        pub.sock.disable_monitor()
+        mon.close(0)
+    time.sleep(0.3)  # the subscription message follows the handshake
+
+
+def _publish_run(pub, mon, n=12):
     """n messages on stream 'tracker' (every third not ok, one heartbeat), then end."""
-    time.sleep(delay_s)  # the subscriber has joined
+    _wait_for_subscriber(pub, mon)
     seq = 0
     for k in range(n):
         t = 1.0 + 0.05 * k
@@ -45,7 +65,7 @@ def test_stream_record_writes_the_poses_file_and_tum(tmp_path, capsys):
     from dockpose.io.poses_csv import read_poses
 
     pub = PosePublisher("tcp://127.0.0.1:*")
-    th = threading.Thread(target=_publish_run, args=(pub,))
+    th = threading.Thread(target=_publish_run, args=(pub, _subscriber_monitor(pub), 12))
     th.start()
     try:
         out, tum = tmp_path / "p.csv", tmp_path / "p.tum"
@@ -80,7 +100,7 @@ def test_stream_record_writes_the_poses_file_and_tum(tmp_path, capsys):
 
 def test_stream_echo_plain_prints_each_message_and_a_summary(capsys):
     pub = PosePublisher("tcp://127.0.0.1:*")
-    th = threading.Thread(target=_publish_run, args=(pub, 6))
+    th = threading.Thread(target=_publish_run, args=(pub, _subscriber_monitor(pub), 6))
     th.start()
     try:
         code, text, err = run_cli(

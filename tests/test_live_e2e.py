@@ -159,3 +159,47 @@ def test_replay_live_controller_docks_at_045_m(tmp_path):
         assert [m[c][i] for c in ("x_mm", "y_mm", "z_mm")] == r.t_mm.tolist()
         n_ok += 1
     assert n_ok >= 15
+
+
+def test_ctrl_c_stops_the_live_service_cleanly_with_its_summary_line(tmp_path):
+    import signal
+
+    udp, tcp = free_port(), free_port(socket.SOCK_STREAM)
+    live = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "dockpose",
+            "wmps",
+            "live",
+            "--network",
+            str(CONFIGS / "table1_roof_network.yaml"),
+            "--body",
+            str(CONFIGS / "table3_body.yaml"),
+            "--listen",
+            f"udp://127.0.0.1:{udp}",
+            "--publish",
+            f"tcp://127.0.0.1:{tcp}",
+            "--record",
+            str(tmp_path / "rec"),
+            "--duration",
+            "60",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_for_line(live, "listening on", 60)
+        time.sleep(0.5)
+        live.send_signal(signal.SIGINT)
+        out, err = live.communicate(timeout=20)
+    finally:
+        _stop(live)
+    assert live.returncode == 0, err
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("poses: none; heartbeats")
+    from dockpose.io.live_record import read_recording
+
+    rec = read_recording(tmp_path / "rec")  # closed properly: readable
+    assert "end" in rec.messages.column("kind").to_pylist()

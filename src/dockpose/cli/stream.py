@@ -27,6 +27,20 @@ def _check(address: str) -> str:
     return check_zmq_address(address, option="ADDRESS")
 
 
+def _items(sub, timeout_s, stop):
+    """Items of a subscription until ``stop`` is set or nothing came for ``timeout_s``."""
+    import time
+
+    last = time.monotonic()
+    while not stop.is_set():
+        item = sub.receive(0.2)
+        if item is not None:
+            last = time.monotonic()
+            yield item
+        elif timeout_s is not None and time.monotonic() - last > timeout_s:
+            return
+
+
 def _fmt(v, nd=2):
     return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
 
@@ -41,11 +55,10 @@ def echo(address, timeout, plain):
     from rich.live import Live
     from rich.table import Table
 
-    from dockpose.cli.wmps_live import _sigterm_as_interrupt
+    from dockpose.cli.live_signals import stop_on_signals
     from dockpose.stream.client import Gap, Subscription
 
     _check(address)
-    _sigterm_as_interrupt()
     rows: dict[str, list] = {}
     by_status: Counter = Counter()
     n_hb = 0
@@ -65,11 +78,11 @@ def echo(address, timeout, plain):
     gaps: Counter = Counter()
     ended: set = set()
     try:
-        with Live(table(), console=console, refresh_per_second=10, transient=plain) as live:
-            while True:
-                item = sub.receive(timeout)
-                if item is None:
-                    break
+        with (
+            stop_on_signals() as stop,
+            Live(table(), console=console, refresh_per_second=10, transient=plain) as live,
+        ):
+            for item in _items(sub, timeout, stop):
                 if isinstance(item, Gap):
                     gaps[item.stream] += 1
                     continue
@@ -91,8 +104,6 @@ def echo(address, timeout, plain):
                     ended.add(item.stream)
                     if ended >= set(rows):
                         break
-    except KeyboardInterrupt:
-        pass
     finally:
         sub.close()
     click.echo(_client_summary(by_status, sub.counts, n_hb))
@@ -115,35 +126,30 @@ def record(address, out_path, tum_path, stream_id, timeout):
     """
     import numpy as np
 
-    from dockpose.cli.wmps_live import _sigterm_as_interrupt
+    from dockpose.cli.live_signals import stop_on_signals
     from dockpose.io.poses_csv import write_poses
     from dockpose.stream.client import Gap, Subscription
 
     _check(address)
-    _sigterm_as_interrupt()
     msgs = []
     by_status: Counter = Counter()
     n_hb = 0
     sub = Subscription(address, streams=[stream_id] if stream_id else ())
     ended: set = set()
     try:
-        while True:
-            item = sub.receive(timeout)
-            if item is None:
-                break
-            if isinstance(item, Gap):
-                continue
-            if item.kind == "pose":
-                msgs.append(item)
-                by_status[str(item.status)] += 1
-            elif item.kind == "heartbeat":
-                n_hb += 1
-            elif item.kind == "end":
-                ended.add(item.stream)
-                if ended >= set(sub.last_seq):
-                    break
-    except KeyboardInterrupt:
-        pass
+        with stop_on_signals() as stop:
+            for item in _items(sub, timeout, stop):
+                if isinstance(item, Gap):
+                    continue
+                if item.kind == "pose":
+                    msgs.append(item)
+                    by_status[str(item.status)] += 1
+                elif item.kind == "heartbeat":
+                    n_hb += 1
+                elif item.kind == "end":
+                    ended.add(item.stream)
+                    if ended >= set(sub.last_seq):
+                        break
     finally:
         sub.close()
     n = len(msgs)

@@ -47,7 +47,7 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
 
     Ctrl-C ends it cleanly with one summary line.
     """
-    from dockpose.cli.wmps_live import _sigterm_as_interrupt
+    from dockpose.cli.live_signals import stop_on_signals
     from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
     from dockpose.stream.sources import frames_from_table, frames_from_video
     from dockpose.stream.transport import PosePublisher, check_zmq_address
@@ -84,14 +84,20 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
 
     publisher = PosePublisher(publish, hwm=hwm)
     click.echo(f"publishing on {publisher.address}; stream {stream_id}", err=True)
-    _sigterm_as_interrupt()
     summary: dict = {}
     try:
-        run_vision_live(
-            engine, frames, load, publisher, stream_id, rate, command_sub, summary_out=summary
-        )
-    except KeyboardInterrupt:
-        pass
+        with stop_on_signals() as stop:
+            run_vision_live(
+                engine,
+                frames,
+                load,
+                publisher,
+                stream_id,
+                rate,
+                command_sub,
+                stop=stop,
+                summary_out=summary,
+            )
     finally:
         publisher.close()
         if command_sub is not None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import signal
 from pathlib import Path
 
 import click
@@ -25,15 +24,6 @@ def _speed(text: str) -> float:
     if not (v > 0 and math.isfinite(v)):
         raise InputError(f"expected a positive number or 'max', got {text!r}", key="--speed")
     return v
-
-
-def _sigterm_as_interrupt() -> None:
-    """SIGTERM ends a long-running command like Ctrl-C (clean shutdown, summary line)."""
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
 
 
 def _merged_body(bodies: list):
@@ -145,13 +135,9 @@ def replay(
         events, _ = read_events(events_path, net, _merged_body(bodies))
     if end_s is not None:
         events = events.select(events.times_s <= end_s)
-    import threading
+    from dockpose.cli.live_signals import stop_on_signals
 
-    stop = threading.Event()
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):  # stop cleanly: END is still sent
-        previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
-    try:
+    with stop_on_signals() as stop:  # Ctrl-C: stop cleanly, END is still sent
         counts = replay_events(
             events,
             address,
@@ -162,9 +148,6 @@ def replay(
             sender_id=sender_id,
             stop=stop,
         )
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     dropped = counts["lost"] + counts["burst_lost"]
     verb = "stopped after" if stop.is_set() else "replayed"
     click.echo(
@@ -276,11 +259,11 @@ def live(
     service = WmpsLiveService(
         engine, receiver, publisher, recorder, max_lag_s=max_lag, exit_on_end=exit_on_end
     )
-    _sigterm_as_interrupt()
+    from dockpose.cli.live_signals import stop_on_signals
+
     try:
-        summary = service.run(duration_s=duration)
-    except KeyboardInterrupt:
-        summary = service.counts.summary(receiver, publisher)
+        with stop_on_signals() as stop:
+            summary = service.run(stop=stop, duration_s=duration)
     finally:
         receiver.close()
         publisher.close()
