@@ -238,6 +238,7 @@ def live(
     bodies = {name: read_body(p) for name, p in paths.items()}
     settings = live_settings(sync, latency)
     engine = WmpsLiveEngine(network, bodies, rate, settings)
+    click.echo("loading the solver (a first run compiles it: about a minute)", err=True)
     _warm_up()
     recorder = None
     if record_dir:
@@ -271,9 +272,27 @@ def live(
 
 
 def _warm_up() -> None:
-    """Load the compiled kernels the solve uses before the first datagram arrives."""
-    import numpy as np
+    """Compile (first run) or load the solver's kernels before the first datagram arrives.
 
-    from dockpose.geometry.so3 import cov_user_from_tangent
+    Solves a few nodes of a second of experiment 2's simulated events with the
+    built-in Table 1 network and Table 3 body: the kernels depend on the types,
+    not on the network, so the first live node costs no compile time.
+    """
+    from dockpose.configs import config_path
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
 
-    cov_user_from_tangent(np.eye(6), np.eye(3))
+    events = docking_events(1.0, seed=1)
+    events = events.select(events.times_s < 1.0)
+    net = read_network(config_path(DEFAULT_NETWORK))
+    body = read_body(config_path(DEFAULT_BODY))
+    engine = WmpsLiveEngine(net, {"warm-up": body}, 20.0, live_settings())
+    engine.add_events(
+        events.times_s,
+        [events.receiver_ids[i] for i in events.receiver_index],
+        [events.transmitter_ids[i] for i in events.transmitter_index],
+        events.kind,
+        0.0,
+    )
+    for t in engine.ready_nodes()[:4]:
+        engine.solve("warm-up", t)
