@@ -90,13 +90,7 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     # load the compiled kernels (every path: tracked, cold, rejection) outside the measurement
     warm = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
     e1 = events.select(events.times_s < 1.5)
-    warm.add_events(
-        e1.times_s,
-        [e1.receiver_ids[i] for i in e1.receiver_index],
-        [net.ids[i] for i in e1.transmitter_index],
-        e1.kind,
-        0.0,
-    )
+    warm.add_event_table(e1)
     for t in warm.ready_nodes()[:10]:
         warm.solve(next(iter(bodies)), t)
     receiver = UdpEventReceiver("udp://127.0.0.1:0")
@@ -180,18 +174,10 @@ def capacity(rate_hz: float, n_bodies: int, seconds: float) -> dict:
 
     net, bodies, events = bodies_and_events(n_bodies, seconds)
     engine = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
-    rx_ids = np.asarray(events.receiver_ids, dtype=object)
-    tx_ids = np.asarray(events.transmitter_ids, dtype=object)
     solve_cpu, feed_cpu, n, t_nodes = 0.0, 0.0, 0, []
     for a, b in datagram_slices(events.times_s):
         c0 = time.process_time()
-        engine.add_events(
-            events.times_s[a:b],
-            rx_ids[events.receiver_index[a:b]],
-            tx_ids[events.transmitter_index[a:b]],
-            events.kind[a:b],
-            0.0,
-        )
+        engine.add_event_table(events.select(slice(a, b)))
         c1 = time.process_time()
         feed_cpu += c1 - c0
         for t in engine.ready_nodes():

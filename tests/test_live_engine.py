@@ -26,18 +26,11 @@ def _events(start_m, seed, seconds=2.0, body=BODY):
     return simulate_events(NET, body, traj, 0.0, seconds, rng=np.random.default_rng(seed)).events
 
 
-def _feed(engine, events, rx_ids, chunk=23):
+def _feed(engine, events, chunk=23):
     """Feed events in datagram-sized chunks; solve every node as it becomes ready."""
     out = []
     for a in range(0, len(events), chunk):
-        sl = slice(a, a + chunk)
-        engine.add_events(
-            events.times_s[sl],
-            [rx_ids[i] for i in events.receiver_index[sl]],
-            [NET.ids[i] for i in events.transmitter_index[sl]],
-            events.kind[sl],
-            0.0,
-        )
+        engine.add_event_table(events.select(slice(a, a + chunk)))
         for t in engine.ready_nodes():
             out += [engine.solve(name, t) for name in engine.names]
     return out
@@ -48,7 +41,7 @@ def test_live_nodes_equal_the_batch_pipeline_bit_for_bit(start_m, seed, mode):
     ev = _events(start_m, seed)
     st = live_settings(mode)
     eng = WmpsLiveEngine(NET, {"tracker": BODY}, 10.0, st)
-    live = _feed(eng, ev, BODY.receiver_ids)
+    live = _feed(eng, ev)
     nodes = np.array([r.t_node_s for r in live])
     assert len(nodes) >= 14 and np.allclose(np.diff(nodes), 0.1)
     batch = measure_poses(hits_from_events(ev, NET), NET, BODY, nodes, st)
@@ -80,7 +73,7 @@ def test_two_bodies_on_one_network_each_equal_their_own_batch():
     )
     st = live_settings()
     eng = WmpsLiveEngine(NET, {"a": BODY, "b": b2}, 10.0, st)
-    live = _feed(eng, merged, merged.receiver_ids)
+    live = _feed(eng, merged)
     for name, _body, ev in (("a", BODY, e1), ("b", b2, e2)):
         rows = [r for r in live if r.body == name]
         nodes = np.array([r.t_node_s for r in rows])
@@ -102,14 +95,7 @@ def test_unknown_ids_are_counted_and_the_buffer_stays_bounded():
     assert n_bad == 2 and eng.n_unknown_ids == 2
     sizes = []
     for a in range(0, len(ev), 200):
-        sl = slice(a, a + 200)
-        eng.add_events(
-            ev.times_s[sl],
-            [BODY.receiver_ids[i] for i in ev.receiver_index[sl]],
-            [NET.ids[i] for i in ev.transmitter_index[sl]],
-            ev.kind[sl],
-            0.0,
-        )
+        eng.add_event_table(ev.select(slice(a, a + 200)))
         for t in eng.ready_nodes():
             eng.solve("tracker", t)
             sizes.append(eng.buffered_events())

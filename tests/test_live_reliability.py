@@ -41,13 +41,7 @@ def scene():
     traj, _ = docking_trajectory(1500.0)
     sim = simulate_events(net, body, traj, 0.0, T_END_S, rng=np.random.default_rng(5))
     engine = WmpsLiveEngine(net, {"tracker": body}, RATE_HZ, live_settings())
-    engine.add_events(
-        sim.events.times_s,
-        [body.receiver_ids[i] for i in sim.events.receiver_index],
-        [net.ids[i] for i in sim.events.transmitter_index],
-        sim.events.kind,
-        0.0,
-    )
+    engine.add_event_table(sim.events)
     engine.solve("tracker", 1.0)  # loads the compiled kernels before any timing matters
     return net, body, traj, sim.events
 

@@ -287,12 +287,6 @@ def _warm_up() -> None:
     net = read_network(config_path(DEFAULT_NETWORK))
     body = read_body(config_path(DEFAULT_BODY))
     engine = WmpsLiveEngine(net, {"warm-up": body}, 20.0, live_settings())
-    engine.add_events(
-        events.times_s,
-        [events.receiver_ids[i] for i in events.receiver_index],
-        [events.transmitter_ids[i] for i in events.transmitter_index],
-        events.kind,
-        0.0,
-    )
+    engine.add_event_table(events)
     for t in engine.ready_nodes()[:4]:
         engine.solve("warm-up", t)

@@ -223,6 +223,12 @@ class WmpsLiveEngine:
             self.next_node_k = math.ceil((float(t[ok].min()) + self.warmup_s) * self.rate_hz)
         return bad
 
+    def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:
+        """Buffer the rows of an :class:`EventTable` (ids taken from the table) as one datagram."""
+        rx = np.asarray(events.receiver_ids, dtype=object)[events.receiver_index]
+        tx = np.asarray(events.transmitter_ids, dtype=object)[events.transmitter_index]
+        return self.add_events(events.times_s, rx, tx, events.kind, arrival_s)
+
     # ---------------------------------------------------------------- schedule
     def node_time(self, k: int) -> float:
         return k / self.rate_hz
