@@ -172,3 +172,58 @@ def test_an_image_of_the_wrong_size_is_bad_input(frames_dir):
     fr = next(frames_from_table(read_frames(frames_dir / "frames.csv")))
     with pytest.raises(InputError, match="camera file says"):
         engine.measure(fr, np.zeros((10, 12), np.float32), 0.0)
+
+
+def test_vision_live_from_a_video_file(frames_dir, tmp_path, capsys):
+    import cv2
+
+    from dockpose.io.vision_files import read_frames, read_image
+
+    table = read_frames(frames_dir / "frames.csv")
+    first = read_image(table.images[0])
+    h, w = first.shape
+    path = tmp_path / "run.avi"
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (w, h), False)
+    assert vw.isOpened()
+    for img in table.images:
+        vw.write(np.clip(read_image(img) * 255.0, 0, 255).astype(np.uint8))
+    vw.release()
+    code, out, err = run_cli(
+        [
+            "vision",
+            "live",
+            "--camera",
+            str(frames_dir / "camera.yaml"),
+            "--active",
+            str(frames_dir / "active.yaml"),
+            "--passive",
+            str(frames_dir / "passive.yaml"),
+            "--source",
+            str(path),
+            "--commands",
+            str(frames_dir / "frames.csv"),
+            "--publish",
+            "tcp://127.0.0.1:*",
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    assert "frames 3 (" in out  # every video frame measured (or refused with a status)
+    code, _, err = run_cli(
+        [
+            "vision",
+            "live",
+            "--camera",
+            str(frames_dir / "camera.yaml"),
+            "--active",
+            str(frames_dir / "active.yaml"),
+            "--passive",
+            str(frames_dir / "passive.yaml"),
+            "--source",
+            str(path),
+            "--publish",
+            "tcp://127.0.0.1:*",
+        ],
+        capsys,
+    )
+    assert code == 1 and "needs --commands" in err
