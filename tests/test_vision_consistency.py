@@ -35,8 +35,11 @@ OUTLINE_PX = np.array([[600.0, 900.0], [690.0, 620.0], [790.0, 610.0], [900.0, 8
 HALF_WIDTH_PX = 4.0
 
 
-def _edge_points(rng, sigma_px):
-    """Noisy points of the six edges (rows 2 k, 2 k + 1: side k), shape (6, K, 2)."""
+def _edge_points(rng, sigma_px, rho=0.0):
+    """Noisy points of the six edges (rows 2 k, 2 k + 1: side k), shape (6, K, 2).
+
+    The noise across each edge is AR(1) along it with lag-1 correlation ``rho``.
+    """
     out = []
     for k in range(3):
         a, b = OUTLINE_PX[k], OUTLINE_PX[k + 1]
@@ -45,8 +48,10 @@ def _edge_points(rng, sigma_px):
         length = np.linalg.norm(b - a)
         t = np.linspace(0.2 * length, 0.8 * length, 30)
         for s in (-1.0, 1.0):
-            p = a + t[:, None] * d + s * HALF_WIDTH_PX * n
-            out.append(p + rng.normal(0.0, sigma_px, p.shape))
+            e = rng.normal(0.0, sigma_px, len(t))
+            for i in range(1, len(t)):
+                e[i] = rho * e[i - 1] + np.sqrt(1.0 - rho**2) * e[i]
+            out.append(a + t[:, None] * d + (s * HALF_WIDTH_PX + e)[:, None] * n)
     return np.array(out)
 
 
@@ -62,22 +67,24 @@ def _petal_from_points(pts, origin):
     return normal, offset, v
 
 
-def test_edge_line_covariance_matches_monte_carlo(rng):
+@pytest.mark.parametrize("rho, lo, hi", [(0.0, 1.0, 1.3), (0.6, 0.8, 1.3)])
+def test_edge_line_covariance_matches_monte_carlo(rng, rho, lo, hi):
+    """Independent noise: the model, up to the clip of the AR(1) factor (conservative);
+    noise correlated along the edge: the inflation follows it."""
     sigma = 0.3
     lines, preds = [], []
     for _ in range(3000):
-        pts = _edge_points(rng, sigma)[:1]
+        pts = _edge_points(rng, sigma, rho)[:1]
         normal, offset, _ = fit_lines_tls(pts, np.ones(pts.shape[:2]))
         if normal[0, 1] < 0:
             normal, offset = -normal, -offset
         lines.append([np.arctan2(normal[0, 1], normal[0, 0]), offset[0]])
         preds.append(edge_line_covariances(pts, normal)[0])
-    lines = np.array(lines)
-    mc = np.cov(lines.T)
+    mc = np.cov(np.array(lines).T)
     var_t, cov_tr, var_r = np.mean(preds, axis=0)
-    assert var_t == pytest.approx(mc[0, 0], rel=0.1)
-    assert var_r == pytest.approx(mc[1, 1], rel=0.1)
-    assert cov_tr == pytest.approx(mc[0, 1], rel=0.1)
+    assert lo < var_t / mc[0, 0] < hi
+    assert lo < var_r / mc[1, 1] < hi
+    assert lo < cov_tr / mc[0, 1] < hi
 
 
 def test_edge_line_covariance_needs_three_points():
@@ -99,7 +106,8 @@ def test_correlated_vertex_covariance_matches_monte_carlo(rng):
     mc = np.cov(np.array(vs).T)
     pred = np.mean(preds, axis=0)
     sd_mc, sd_pred = np.sqrt(np.diag(mc)), np.sqrt(np.diag(pred))
-    np.testing.assert_allclose(sd_pred, sd_mc, rtol=0.08)
+    # (conservative by the clip of the AR(1) factor at 0, a few %)
+    assert np.all((sd_pred / sd_mc > 0.97) & (sd_pred / sd_mc < 1.15)), sd_pred / sd_mc
     corr_mc = mc / np.outer(sd_mc, sd_mc)
     corr_pred = pred / np.outer(sd_pred, sd_pred)
     np.testing.assert_allclose(corr_pred, corr_mc, atol=0.06)

@@ -14,6 +14,13 @@ Edge lines
     the line ``u cos(theta) + v sin(theta) = rho`` has
     ``var(theta) = s^2 / S``, ``cov(theta, rho) = t_c s^2 / S`` and
     ``var(rho) = s^2 / K + t_c^2 s^2 / S`` (:func:`edge_line_cov_kernel`).
+    Residuals correlated along the edge (a wiggle of a real edge, a slight bend
+    left by a lens model, noise smoothed before sampling) carry less
+    information than independent ones: ``s^2`` is inflated by the AR(1) factor
+    ``(1 + rho_1) / (1 - rho_1)`` of the residuals' lag-1 correlation ``rho_1``
+    (corrected for its small-sample bias and clipped to [0, 0.9]; with
+    independent residuals the clip makes this 10-20 % conservative for 30
+    points, less for more).
 Centre lines and vertices
     A side's centre line is the average of its two edge lines (eq. 13), a vertex
     the intersection of two centre lines (eq. 15-16); both are propagated to
@@ -59,6 +66,11 @@ __all__ = [
     "vertex_covs_of_full_petals",
 ]
 
+AR1_INFLATION = True
+"""Inflate each edge line's variance for the lag-1 correlation of its residuals (see the module)."""
+AR1_MAX_RHO = 0.9
+"""Largest lag-1 correlation used (a factor of 19 on the variance)."""
+
 CHI2_LEVEL = 0.999
 """Confidence level of the consistency test (a consistent pose fails it 0.1 % of the time)."""
 
@@ -94,6 +106,9 @@ def edge_line_cov_kernel(px, py, w, nx, ny, out):
     tc = -ny * mu + nx * mv
     S = 0.0
     rr = 0.0
+    r1 = 0.0  # lag-1 products of consecutive points' residuals
+    r_prev = 0.0
+    have_prev = False
     for k in range(w.shape[0]):
         if w[k] > 0.0:
             du, dv = px[k] - mu, py[k] - mv
@@ -101,7 +116,19 @@ def edge_line_cov_kernel(px, py, w, nx, ny, out):
             r = nx * du + ny * dv
             S += t * t
             rr += r * r
+            if have_prev:
+                r1 += r * r_prev
+            r_prev, have_prev = r, True
+        else:
+            have_prev = False
     s2 = rr / (n - 2)
+    # residuals correlated along the edge (a wiggle, a bend, smoothed noise) carry
+    # less information than independent ones: the AR(1) variance inflation
+    if rr > 0.0 and AR1_INFLATION:
+        rho = r1 / rr
+        rho += (1.0 + 3.0 * rho) / n  # (the estimate's bias for n points, Kendall 1954)
+        rho = min(max(rho, 0.0), AR1_MAX_RHO)
+        s2 *= (1.0 + rho) / (1.0 - rho)
     if not S > 0.0:
         out[0] = out[1] = out[2] = np.nan
         return
