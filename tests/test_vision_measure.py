@@ -268,7 +268,7 @@ def test_cli_bad_input(files, capsys):
     assert exc.value.code == 1 and "frames.csv" in capsys.readouterr().err
 
 
-def test_gross_vertex_error_is_reported_not_solved():
+def test_gross_vertex_error_is_dropped_or_reported_not_solved():
     from dockpose.vision.measure import _consistent_solve
     from dockpose.vision.roi import predict_rois
 
@@ -282,9 +282,14 @@ def test_gross_vertex_error_is_reported_not_solved():
     assert st == "ok" and np.isfinite(used).all()
     assert_pose_close(res.pose_obj2C, A2C, atol_mm=1e-6, atol_deg=1e-6)
     bad = truth.copy()
-    bad[2] += [8.0, -6.0]  # a grossly wrong vertex
-    _, _, _, st = _consistent_solve(ACT, bad, sig, CAM, params, A2C, rois)
+    bad[2] += [8.0, -6.0]  # a grossly wrong vertex: found by the test and left out
+    res, used, _, st = _consistent_solve(ACT, bad, sig, CAM, params, A2C, rois)
+    assert st == "ok" and np.isnan(used[2]).all() and np.isfinite(np.delete(used, 2, 0)).all()
+    assert_pose_close(res.pose_obj2C, A2C, atol_mm=1e-6, atol_deg=1e-6)
+    bad[4] += [-5.0, 7.0]  # and a second one, in another petal: no single culprit, refused
+    res, _, _, st = _consistent_solve(ACT, bad, sig, CAM, params, A2C, rois)
     assert st == "inconsistent_vertices"
+    assert res.chi2 > 1e4 and res.dof == 6
 
 
 def test_tracking_falls_back_to_hough(noise_free_case):

@@ -163,23 +163,19 @@ class MeasureParams:
     pnp_refine : str
         ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
     vertex_sigma_scale : float
-        Calibration of the vertex noise estimate (sub-pixel edges only): the
-        median of the per-vertex estimates from the edge fits (line residual RMS
-        over the root of the profile count, combined over the two crossing centre
-        lines) times this factor is the per-coordinate vertex sigma given to the
-        PnP (covariance, warm-start test).  Measured on rendered Table 3 grid
-        frames (``benchmarks/bench_vision_measure.py``, calibration section):
-        vertex error RMS / raw estimate RMS = 2.5 noise-free, 3.1 at the default
-        sensor noise, 3.2 at a quarter of the full well (the raw estimate is the
-        offset error at the sampled centre; the vertices lie beyond the sampled
-        ranges, and neighbouring profiles' noise is correlated by the blur).
+        The scalar vertex sigma: the median of the per-vertex estimates from the
+        edge fits (line residual RMS over the root of the profile count,
+        combined over the two crossing centre lines) times this factor.  It
+        sets the warm-start test of the PnP, and the noise of petals without
+        the propagated covariance (Hough-only vertices).  The raw estimate is
+        the offset error at the centre of the sampled range, the vertices lie
+        beyond it, hence the factor.
     min_sigma_px : float
-        Floor of the (calibrated) vertex noise estimate, px: the noise-free
-        vertex error RMS of the renders (0.003 px).
+        Added in quadrature to every vertex coordinate's sigma, px: the
+        noise-free vertex error RMS of the renders (0.003 px).
     max_rms_hard_px : float
-        A mechanism whose vertex reprojection RMS exceeds this (or 6 times the
-        vertex noise estimate, if larger) has a grossly wrong vertex: status
-        ``inconsistent_vertices``, no pose.
+        Not used by the consistency test (kept for the option's users; the test
+        is the chi-square test of ``docs/vision-uncertainty.md``).
     seed : {"track", "hough"}
         Seed lines of the sub-pixel fit.  ``"hough"``: the paper's path (median
         filter, Canny, Hough and the angular-range correspondence in every ROI).
@@ -207,6 +203,20 @@ class MeasureParams:
     docking : DockingConditions
         The initial docking conditions: how far the true ``P2A`` may lie from
         the frames file's ``p*`` (default +-25 mm lateral, +-10 mm axial, +-5 deg).
+    vertex_cov_scale : float
+        Multiplies the vertex covariance propagated from the edge fits
+        (:mod:`dockpose.vision.consistency`; 1: the model as derived).
+    variance_factor_floor : float or None
+        The frame's covariance is scaled by ``max(floor, pooled chi2 / dof)``
+        of its two mechanisms; None: not scaled.
+    bias_refresh_mm, bias_refresh_rad : float
+        Where a mechanism's measured pose is this far from the one the
+        commanded poses predict, the perspective bias is predicted again from
+        the measured pose and the PnP solved again.
+    min_vertices_after_drop : int
+        Gross-error removal: the fewest vertices that may remain.
+    max_sd_growth_after_drop : float
+        Gross-error removal: the largest growth of the position sd accepted.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
