@@ -181,6 +181,9 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
                 _save_crop(out, img, r.box, real[sl], meas_real, pred)
             n_found = int(found.sum())
             why = f"found {n_found}/{len(found)} right {n_right} wrong {n_found - n_right}"
+            good = found & (off <= 1.0)
+            if good.any():
+                why += f", right ones' error RMS {np.sqrt(np.mean(off[good] ** 2) / 2):.3f} px/axis"
             if roi_miss:
                 why += f", roi misses {','.join(roi_miss)}"
             parts.append(
