@@ -37,6 +37,20 @@ class Status(StrEnum):
         noise model even after gross-error rejection: the pose is not trusted.
     NO_INITIAL_VALUE
         No initial value could be formed (e.g. no consensus among subsets).
+
+    Vision
+    ------
+    INCONSISTENT_VERTICES_ACTIVE, INCONSISTENT_VERTICES_PASSIVE
+        That mechanism's vertex residuals fail the chi-square test of their
+        modelled noise, also after leaving out any one petal or vertex.
+    OUTSIDE_DOCKING_CONDITIONS
+        The tests passed, but the measured ``P2A`` lies outside the initial
+        docking conditions around ``p*`` (with slack): a wrong lock (e.g. a
+        symmetric or mirrored fit), not a measurement.
+    IMPRECISE
+        The tests passed, but the pose's standard deviations exceed the
+        configured limits: a first-order covariance is not trusted that far
+        from its linearisation point.
     """
 
     # --- shared ---
@@ -60,6 +74,8 @@ class Status(StrEnum):
     INCONSISTENT_VERTICES_ACTIVE = "inconsistent_vertices_active"
     INCONSISTENT_VERTICES_PASSIVE = "inconsistent_vertices_passive"
     RELATIVE_FAILED = "relative_failed"
+    OUTSIDE_DOCKING_CONDITIONS = "outside_docking_conditions"
+    IMPRECISE = "imprecise"
 
     @property
     def ok(self) -> bool:

@@ -92,6 +92,8 @@ STATUSES = (
     "inconsistent_vertices_passive",
     "relative_failed",
     "inconsistent",
+    "outside_docking_conditions",
+    "imprecise",
 )
 
 STEPS = (
@@ -171,8 +173,10 @@ class MeasureParams:
         the offset error at the centre of the sampled range, the vertices lie
         beyond it, hence the factor.
     min_sigma_px : float
-        Added in quadrature to every vertex coordinate's sigma, px: the
-        noise-free vertex error RMS of the renders (0.003 px).
+        Added in quadrature to every vertex coordinate's sigma, px (a floor of
+        the model; 0.003 px, the noise-free vertex error RMS of our renders,
+        made the Table 3 grid's reported sds 1.3x pessimistic at the default
+        sensor noise, where the edge-fit model alone gives 0.0065 px).
     max_rms_hard_px : float
         Not used by the consistency test (kept for the option's users; the test
         is the chi-square test of ``docs/vision-uncertainty.md``).
@@ -217,6 +221,14 @@ class MeasureParams:
         Gross-error removal: the fewest vertices that may remain.
     max_sd_growth_after_drop : float
         Gross-error removal: the largest growth of the position sd accepted.
+    max_std_mm, max_std_deg : float
+        A frame whose ``P2A`` sd exceeds these on a position / angle axis is
+        ``imprecise``, not ``ok`` (a first-order covariance that large is not
+        trusted).
+    docking_slack : float or None
+        A measured ``P2A`` outside ``docking`` (scaled by this) around ``p*`` is
+        ``outside_docking_conditions``: by the spec the truth lies inside, so it
+        is a wrong lock.  None: no check.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -242,7 +254,7 @@ class MeasureParams:
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
     vertex_sigma_scale: float = 3.0
-    min_sigma_px: float = 0.003
+    min_sigma_px: float = 0.001
     max_rms_hard_px: float = 1.0
     seed: str = "track"
     track_profiles: int = 16
@@ -256,6 +268,9 @@ class MeasureParams:
     bias_refresh_rad: float = float(np.deg2rad(0.2))
     min_vertices_after_drop: int = 5
     max_sd_growth_after_drop: float = 2.0
+    max_std_mm: float = 2.0
+    max_std_deg: float = 0.5
+    docking_slack: float | None = 1.5
 
 
 @dataclass
@@ -1201,6 +1216,15 @@ def measure_frame(
     timer.lap("relative")
     if rel.status != "ok" or rel.pose_P2A is None or not np.isfinite(rel.std_user).all():
         return FrameMeasurement("relative_failed", None, None, a, p)
+    std = rel.std_user
+    if max(std[0], std[1], std[2]) > params.max_std_mm or max(std[3], std[4], std[5]) > (
+        params.max_std_deg
+    ):
+        return FrameMeasurement("imprecise", None, None, a, p)
+    if params.docking_slack is not None and not params.docking.contains(
+        rel.pose_P2A, P2A_expected, slack=params.docking_slack
+    ):
+        return FrameMeasurement("outside_docking_conditions", None, None, a, p)
     return FrameMeasurement("ok", rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user, f)
 
 

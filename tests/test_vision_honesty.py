@@ -1,0 +1,72 @@
+"""Right or silent, end to end: the reported sds of P2A against Monte Carlo of the chain.
+
+Renders of the same poses with independent sensor noise are measured by the
+whole chain (tracking, edge fits, vertex covariance, GLS PnP, the tests, eq. 21);
+the spread of the errors must match the sds the frames report.  And the frame
+statuses that refuse a pose which passed the residual tests.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dockpose.experiments.vision_experiment import pose_errors
+from dockpose.status import Status
+from dockpose.vision.acquire import DockingConditions
+from dockpose.vision.measure import STATUSES, MeasureParams, measure_frame
+from dockpose.vision.mechanism import default_active, default_passive
+from dockpose.vision.render import RenderParams, render_frame
+
+from .conftest import half_paper_camera, table3_case
+
+CAM = half_paper_camera()
+ACT, PAS = default_active(), default_passive()
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    """Errors and reported sds of 2 poses x 30 noise draws (quarter full well)."""
+    rng = np.random.default_rng(90210)
+    rp = RenderParams(full_well_e=2500.0)
+    errs, sds, statuses = [], [], []
+    for group, i in ((2, 40), (6, 170)):
+        A2A, P2A = table3_case(group, i)
+        for _ in range(30):
+            img = render_frame(CAM, ACT, PAS, A2A, P2A, rp, rng)
+            m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+            statuses.append(m.status)
+            if m.status == "ok":
+                errs.append(pose_errors(m.P2A, P2A))
+                sds.append(m.std_xyz_mm_rxyz_deg())
+    return np.array(errs), np.array(sds), statuses
+
+
+def test_reported_sd_matches_monte_carlo_of_the_whole_chain(monte_carlo):
+    errs, sds, statuses = monte_carlo
+    assert statuses.count("ok") >= 58, statuses  # a consistent frame is refused <= 0.3 %
+    # per pose, the spread of the errors about their mean against the mean reported sd
+    ratios = []
+    for k in range(2):
+        e, s = errs[30 * k : 30 * (k + 1)], sds[30 * k : 30 * (k + 1)]
+        ratios.append(np.std(e, axis=0, ddof=1) / np.sqrt(np.mean(s**2, axis=0)))
+    ratio = np.sqrt(np.mean(np.square(ratios), axis=0))
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+    # no frame far outside its own sds
+    assert np.max(np.abs(errs / sds)) < 5.0
+
+
+def test_a_pose_outside_the_docking_conditions_is_refused():
+    A2A, P2A = table3_case(4, 100)
+    img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams().noise_free())
+    ok = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
+    assert ok.status == Status.OK
+    # a docking range of nothing around p*: the measurement (off by its noise) is outside
+    tight = MeasureParams(docking=DockingConditions(0.0, 0.0, 0.0), docking_slack=1.0)
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, tight)
+    assert m.status == Status.OUTSIDE_DOCKING_CONDITIONS and m.P2A is None and m.cov_6x6 is None
+    assert np.isnan(m.std_xyz_mm_rxyz_deg()).all()
+    # sds above the configured limits: imprecise, no pose
+    m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(max_std_mm=1e-9))
+    assert m.status == Status.IMPRECISE and m.P2A is None
+    assert {Status.OUTSIDE_DOCKING_CONDITIONS, Status.IMPRECISE} <= set(STATUSES)
