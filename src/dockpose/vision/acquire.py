@@ -82,11 +82,21 @@ class DockingConditions:
 
     def contains(self, P2A: Pose, P2A_nominal: Pose, slack: float = 1.0) -> bool:
         """Whether ``P2A`` lies within the range around ``P2A_nominal`` (scaled by ``slack``)."""
-        d = P2A_nominal.inverse() @ P2A
-        row = d.xyz_euler_deg()
-        half = [self.lateral_mm, self.lateral_mm, self.axial_mm] + [self.angle_deg] * 3
-        lim = slack * np.array(half)
-        return bool(np.all(np.abs(row) <= lim + 1e-9))
+        # offset = inverse(nominal) @ P2A, from the matrices (called per frame)
+        R0 = P2A_nominal.R
+        R = R0.T @ P2A.R
+        t = R0.T @ (np.asarray(P2A.t_mm) - np.asarray(P2A_nominal.t_mm))
+        lim_t = slack * np.array([self.lateral_mm, self.lateral_mm, self.axial_mm]) + 1e-9
+        if np.any(np.abs(t) > lim_t):
+            return False
+        lim_a = slack * self.angle_deg + 1e-9
+        # each Euler angle is at most the rotation angle (plus a third-order term):
+        # well inside, no Euler decomposition is needed
+        angle = np.degrees(np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)))
+        if angle <= 0.9 * lim_a:
+            return True
+        row = Pose(R, t).xyz_euler_deg()
+        return bool(np.all(np.abs(row[3:]) <= lim_a))
 
 
 @dataclass(frozen=True)
