@@ -173,10 +173,11 @@ class MeasureParams:
         the offset error at the centre of the sampled range, the vertices lie
         beyond it, hence the factor.
     min_sigma_px : float
-        Added in quadrature to every vertex coordinate's sigma, px (a floor of
-        the model; 0.003 px, the noise-free vertex error RMS of our renders,
-        made the Table 3 grid's reported sds 1.3x pessimistic at the default
-        sensor noise, where the edge-fit model alone gives 0.0065 px).
+        Added in quadrature to every vertex coordinate's sigma, px: a floor of
+        the model for systematic vertex errors that leave no trace in the edge
+        residuals (our noise-free renders: 0.002-0.003 px; at the default
+        sensor noise the edge-fit model alone gives 0.0065 px, and 0.003 made
+        the Table 3 grid's sds 1.3x pessimistic).
     max_rms_hard_px : float
         Not used by the consistency test (kept for the option's users; the test
         is the chi-square test of ``docs/vision-uncertainty.md``).
@@ -254,7 +255,7 @@ class MeasureParams:
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
     vertex_sigma_scale: float = 3.0
-    min_sigma_px: float = 0.001
+    min_sigma_px: float = 0.002
     max_rms_hard_px: float = 1.0
     seed: str = "track"
     track_profiles: int = 16
