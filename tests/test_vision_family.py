@@ -23,7 +23,7 @@ from dockpose.io.vision_files import (
     read_mechanism,
     read_truth,
 )
-from dockpose.testing.stranger_vision import StrangerParams, fill_coverage, write_case
+from dockpose.testing.stranger_vision import fill_coverage, write_case
 from dockpose.testing.vision_scores import WRONG_SD, FrameScores, score_files
 from dockpose.vision.family import (
     CASES,
@@ -164,23 +164,44 @@ def test_degradations_at_the_family_limits(designs):
 # --------------------------------------------------------------------------- stranger renderer
 
 
-def test_fill_edges_sit_where_the_polygon_is():
-    """Area and centroid of filled rotated rectangles match the exact ones."""
+def _clipped_area(poly, x0, y0, x1, y1) -> float:
+    """Area of a convex polygon inside the box (Sutherland-Hodgman, then the shoelace)."""
+    pts = [tuple(p) for p in poly]
+    for axis, bound, keep_below in ((0, x0, False), (0, x1, True), (1, y0, False), (1, y1, True)):
+        out = []
+        for i, p in enumerate(pts):
+            q = pts[(i + 1) % len(pts)]
+            p_in = (p[axis] <= bound) if keep_below else (p[axis] >= bound)
+            q_in = (q[axis] <= bound) if keep_below else (q[axis] >= bound)
+            if p_in:
+                out.append(p)
+            if p_in != q_in:
+                t = (bound - p[axis]) / (q[axis] - p[axis])
+                out.append((p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])))
+        pts = out
+        if not pts:
+            return 0.0
+    P = np.array(pts)
+    return 0.5 * abs(np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1]))
+
+
+def test_fill_is_the_exact_pixel_area():
+    """Every pixel's coverage is the exact area of the polygon inside it, at any angle."""
     rng = np.random.default_rng(0)
-    prm = StrangerParams()
-    dil, cen = [], []
-    for _ in range(60):
-        c = rng.uniform(40, 56, 2)
-        a = rng.uniform(0, np.pi)
-        half = rng.uniform(5, 25, 2)
+    for k in range(12):
+        c = rng.uniform(20, 28, 2)
+        a = 0.0 if k < 3 else rng.uniform(0, np.pi)  # axis-aligned first
+        half = rng.uniform(3, 12, 2)
         R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
         poly = c + (np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * half) @ R.T
-        y0, x0, cov = fill_coverage([poly], (96, 96), prm)
-        yy, xx = np.mgrid[y0 : y0 + cov.shape[0], x0 : x0 + cov.shape[1]]
-        dil.append((cov.sum() - 4 * half[0] * half[1]) / (4 * half.sum()))
-        cen.append([(cov * xx).sum() / cov.sum() - c[0], (cov * yy).sum() / cov.sum() - c[1]])
-    assert abs(np.mean(dil)) < 0.01  # px of edge offset, on average
-    assert np.all(np.abs(np.mean(cen, axis=0)) < 0.01)
+        y0, x0, cov = fill_coverage([poly[::-1] if k % 2 else poly], (48, 48))
+        cols = range(x0, x0 + cov.shape[1])
+        rows = range(y0, y0 + cov.shape[0])
+        ref = np.array(
+            [[_clipped_area(poly, x - 0.5, y - 0.5, x + 0.5, y + 0.5) for x in cols] for y in rows]
+        )
+        np.testing.assert_allclose(cov, ref, atol=1e-5)
+        assert abs(cov.sum() - 4 * half[0] * half[1]) < 1e-3
 
 
 def test_stranger_case_reads_back_through_dockpose_io(tmp_path, designs):

@@ -17,12 +17,13 @@ Image model
   obliquely on the ring.  Its edges are sampled about every ``sample_px`` px in
   the image and projected through the distortion, so straight bars become the
   curves a real lens gives.
-- **Fill.**  A polygon is filled on a ``supersample``-times finer canvas with
-  ``cv2.fillPoly`` (sub-pixel vertex precision) and reduced by pixel-area
-  averaging.  ``fillPoly`` also fills the superpixels its boundary passes
-  through, half a superpixel too far out on average; the polygon is first
-  shrunk by that half superpixel, so edges sit within a few hundredths of a
-  pixel of their true place.
+- **Fill.**  Each pixel gets the exact area of the polygon inside it, by
+  accumulating every edge's signed trapezoid areas cell by cell (Green's
+  theorem, as font rasterisers do; :func:`fill_coverage`), so an edge sits
+  where the geometry puts it whatever its angle or sub-pixel offset.  (A
+  supersampled ``cv2.fillPoly`` was tried first: it quantises an edge near a
+  pixel axis to a step of the superpixel, 0.06 px at 8x, a bias the chain's
+  consistency test sees.)
 - **Scene.**  Background level, clutter behind the petals, petals far to near
   (level per mechanism times ``0.75 + 0.25 |n . l|`` towards the light on the
   active ring, contrast factor, optional ramp along each petal), a specular
@@ -43,6 +44,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 FRAMES_HEADER = [
@@ -71,13 +73,12 @@ class StrangerParams:
 
     Attributes
     ----------
-    supersample : int
-        Canvas refinement per pixel side for the fill (8: edges within ~0.03 px).
     sample_px : float
-        Spacing of the projected boundary samples along each polygon edge, px.
+        Spacing of the projected boundary samples along each polygon edge, px
+        (the curve of a distorted straight edge deviates from its chords by
+        well under 0.001 px at 3 px).
     """
 
-    supersample: int = 8
     sample_px: float = 3.0
 
 
@@ -160,28 +161,87 @@ def _dense_image_polygon(poly3_C, K, dist, sample_px) -> np.ndarray:
     return _project(np.concatenate(out), K, dist)
 
 
-def _shrink(poly_px, d_px) -> np.ndarray:
-    """Move every vertex of a simple polygon inwards by ``d_px`` (mitred offset)."""
-    P = np.asarray(poly_px, dtype=float)
-    area2 = np.sum(P[:, 0] * np.roll(P[:, 1], -1) - np.roll(P[:, 0], -1) * P[:, 1])
-    e = np.roll(P, -1, axis=0) - P
-    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
-    inward = np.sign(area2) * np.stack([-e[:, 1], e[:, 0]], axis=1)
-    b = inward + np.roll(inward, 1, axis=0)
-    b /= np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12)
-    cos_half = np.maximum(np.sum(b * inward, axis=1), 0.2)
-    return P + b * (d_px / cos_half)[:, None]
+@njit(cache=True, nogil=True)
+def _coverage_kernel(ring, val, carry):
+    """Accumulate the exact area coverage of one closed polygon into ``val`` / ``carry``.
+
+    ``ring`` (M, 2): vertices in window cell coordinates (cell ``(r, c)`` spans
+    ``[c, c + 1] x [r, r + 1]``).  Each edge is cut into pieces at the cell
+    rows and columns; a piece of signed height ``dy`` in cell ``c`` adds
+    ``dy * (1 - mean x within the cell)`` to ``val[r, c]`` (the trapezoid to its
+    right inside the cell) and ``dy`` to ``carry[r, c + 1]`` (every cell further
+    right).  The coverage is ``val + cumsum(carry)`` along each row, exact for
+    straight edges (Green's theorem), independent of any sampling grid.
+    """
+    h = val.shape[0]
+    w = val.shape[1]
+    m = ring.shape[0]
+    for k in range(m):
+        x0 = ring[k, 0]
+        y0 = ring[k, 1]
+        x1 = ring[(k + 1) % m, 0]
+        y1 = ring[(k + 1) % m, 1]
+        if y0 == y1:
+            continue
+        sgn = 1.0 if y1 > y0 else -1.0
+        ylo = min(y0, y1)
+        yhi = max(y0, y1)
+        dxdy = (x1 - x0) / (y1 - y0)
+        r0 = max(int(np.floor(ylo)), 0)
+        r1 = min(int(np.ceil(yhi)), h)
+        for r in range(r0, r1):
+            ya = max(ylo, float(r))
+            yb = min(yhi, float(r + 1))
+            if yb <= ya:
+                continue
+            xa = x0 + (ya - y0) * dxdy
+            xb = x0 + (yb - y0) * dxdy
+            dy = sgn * (yb - ya)
+            xl = min(xa, xb)
+            xr = max(xa, xb)
+            c0 = int(np.floor(xl))
+            c1 = int(np.floor(xr))
+            if c0 == c1 or xr == xl:
+                # within one cell column
+                if c0 >= w:
+                    continue
+                if c0 < 0:
+                    carry[r, 0] += dy
+                    continue
+                xm = 0.5 * (xa + xb) - c0
+                val[r, c0] += dy * (1.0 - xm)
+                if c0 + 1 < w:
+                    carry[r, c0 + 1] += dy
+                continue
+            span = xr - xl
+            for c in range(c0, c1 + 1):
+                p = max(xl, float(c))
+                q = min(xr, float(c + 1))
+                if q <= p:
+                    continue
+                d = dy * (q - p) / span
+                if c >= w:
+                    break
+                if c < 0:
+                    carry[r, 0] += d
+                    continue
+                xm = 0.5 * (p + q) - c
+                val[r, c] += d * (1.0 - xm)
+                if c + 1 < w:
+                    carry[r, c + 1] += d
 
 
-def fill_coverage(polys_px, shape, params: StrangerParams, pad: int = 3):
-    """Area coverage (0..1) of the union of polygons, in their bounding window.
+def fill_coverage(polys_px, shape, pad: int = 2):
+    """Exact area coverage (0..1) of polygons, in their bounding window.
 
     Parameters
     ----------
     polys_px : list of ndarray (M, 2)
-        Polygons in image px (pixel (0, 0) is the centre of the top-left pixel).
+        Simple polygons (either orientation, not overlapping each other) in
+        image px; pixel (0, 0) is the centre of the top-left pixel, so pixel
+        ``(r, c)`` spans ``[c - 0.5, c + 0.5] x [r - 0.5, r + 0.5]``.
     shape : (height, width)
-    params : StrangerParams
+        Image size.
 
     Returns
     -------
@@ -196,18 +256,14 @@ def fill_coverage(polys_px, shape, params: StrangerParams, pad: int = 3):
     y1 = min(h, int(np.ceil(allp[:, 1].max())) + pad + 1)
     if x1 <= x0 or y1 <= y0:
         return None
-    S = int(params.supersample)
-    canvas = np.zeros(((y1 - y0) * S, (x1 - x0) * S), np.uint8)
-    pts = []
+    cov = np.zeros((y1 - y0, x1 - x0))
     for p in polys_px:
-        q = _shrink(p, 0.5 / S) - [x0, y0]
-        pts.append(np.round(((q + 0.5) * S - 0.5) * 16).astype(np.int32))
-    cv2.fillPoly(canvas, pts, 255, lineType=cv2.LINE_8, shift=4)
-    # in float: INTER_AREA of uint8 would round the partial coverages
-    cov = cv2.resize(
-        canvas.astype(np.float32) * (1.0 / 255.0), (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA
-    )
-    return y0, x0, cov
+        val = np.zeros_like(cov)
+        carry = np.zeros_like(cov)
+        ring = np.ascontiguousarray(np.asarray(p, dtype=np.float64) + (0.5 - x0, 0.5 - y0))
+        _coverage_kernel(ring, val, carry)
+        cov += np.abs(val + np.cumsum(carry, axis=1))
+    return y0, x0, np.clip(cov, 0.0, 1.0).astype(np.float32)
 
 
 # --------------------------------------------------------------------------- scene
@@ -272,9 +328,9 @@ def _petal_views(design, frame, deg, params: StrangerParams) -> list[_PetalView]
     return views
 
 
-def _paint(img, polys, level, params, ramp=None):
+def _paint(img, polys, level):
     """Composite ``level`` (scalar or callable of (yy, xx)) over ``img`` inside the polygons."""
-    got = fill_coverage(polys, img.shape, params)
+    got = fill_coverage(polys, img.shape)
     if got is None:
         return None
     y0, x0, cov = got
@@ -345,7 +401,7 @@ def render_image(design, frame, deg, rng: np.random.Generator, params=None) -> n
             bend = abs(np.tan(np.radians(cl.angle_deg))) * 0.5 * cl.length_px
             off = cl.gap_px + 0.5 * cl.size_px + bend * (2 * s / cl.length_px) ** 2
             poly = _strip(edge + s * t + off * out, 0.5 * cl.size_px)
-        _paint(img, [poly], cl.level, params)
+        _paint(img, [poly], cl.level)
 
     for v in sorted(views, key=lambda v: -v.depth_mm):
         if deg.gradient > 0:
@@ -357,9 +413,9 @@ def render_image(design, frame, deg, rng: np.random.Generator, params=None) -> n
                 s = ((xx - base[0]) * axis[0] + (yy - base[1]) * axis[1]) / L2
                 return lvl * (1.0 + 0.5 * g * (2.0 * np.clip(s, 0, 1) - 1.0))
 
-            got = _paint(img, [v.poly_px], level, params)
+            got = _paint(img, [v.poly_px], level)
         else:
-            got = _paint(img, [v.poly_px], v.level, params)
+            got = _paint(img, [v.poly_px], v.level)
         if deg.specular is not None and deg.specular[:2] == (v.mech, v.index) and got:
             _, _, side, along, sig_w, peak = deg.specular
             p, _, _, wb = _side_point(v, side, along)
@@ -377,7 +433,7 @@ def render_image(design, frame, deg, rng: np.random.Generator, params=None) -> n
         c = hull.mean(axis=0)
         r = hull - c
         grow = 1.0 + 4.0 / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1.0)
-        _paint(img, [c + r * grow], occ_level, params)
+        _paint(img, [c + r * grow], occ_level)
     if deg.occluded_bar is not None:
         m, i, side, start, end = deg.occluded_bar
         v = by_key[(m, i)]
@@ -389,7 +445,7 @@ def render_image(design, frame, deg, rng: np.random.Generator, params=None) -> n
         p0, p1 = a + start * (b - a), a + end * (b - a)
         quad = np.stack([p0 + reach * mk, p1 + reach * mk, p1 - reach * mk, p0 - reach * mk])
         poly = _dense_image_polygon(quad, cam.K, cam.dist, params.sample_px)
-        _paint(img, [poly], occ_level, params)
+        _paint(img, [poly], occ_level)
 
     if deg.gradient > 0:
         d = np.array([np.cos(deg.gradient_dir_rad), np.sin(deg.gradient_dir_rad)])
