@@ -13,12 +13,13 @@ Usage::
    median filter + Canny over the whole frame, what the paper's ROIs avoid).
 2. The share of each step (timings as ratios in one process) for both seeds, and
    the frames where tracking fell back to Hough.
-3. Calibration of the vertex noise model (``MeasureParams.vertex_sigma_scale``):
-   on ``--calib-frames`` renders (noise-free, default noise, a quarter of the
-   full well) the RMS of the measured vertices' coordinate errors against their
-   true projections over the RMS of the raw edge-fit estimate (scale 1, no
-   floor): the scale to use; then with the default (calibrated) model the
-   RMS of error / reported std of each ``P2A`` axis over the frames (want ~1).
+3. The noise model (``docs/vision-uncertainty.md``): on ``--calib-frames``
+   renders (noise-free, default noise, a quarter of the full well) the RMS of
+   the vertices' coordinate errors against their true projections over the RMS
+   of the sds propagated from the edge fits, the mean whitened squared error
+   per petal (4 expected), the chi-square / dof per mechanism (1 expected); then
+   the reported sds of ``P2A``: RMS of error / sd per axis (want ~1), the 95 %
+   coverage per axis and the worst sd-normalised error.
 4. Accuracy of the variants: the paper's Hough lines, + sub-pixel edges,
    + perspective bias correction (from the commanded pose / from a first PnP),
    on noise-free and noisy renders: vertex error against the true projections
@@ -33,12 +34,18 @@ import time
 import cv2
 import numpy as np
 
-from dockpose.experiments.vision_experiment import VisionExperimentConfig, experiment_frames
+from dockpose.experiments.vision_experiment import (
+    VisionExperimentConfig,
+    experiment_frames,
+    pose_errors,
+)
 from dockpose.vision.camera import Camera
-from dockpose.vision.correspond import ideal_px_from_camera_mm
-from dockpose.vision.measure import STEPS, MeasureParams, measure_frame
+from dockpose.vision.correspond import ideal_px_from_camera_mm, mechanism_geometry
+from dockpose.vision.measure import STEPS, MeasureParams, measure_frame, measure_vertices
 from dockpose.vision.mechanism import default_active, default_passive
 from dockpose.vision.render import RenderParams, render_frame, scene_poses
+from dockpose.vision.roi import camera_poses_from_commanded
+from dockpose.vision.vertices import centre_line_bias_all_px
 
 
 def _timed(fn, repeats):
@@ -155,41 +162,59 @@ def main(argv=None):
 
 
 def calibrate(cam, act, pas, n_frames):
-    """Print the vertex-sigma calibration and the error / std check (see the docstring)."""
+    """Print the check of the vertex noise model and of the reported sds (see the docstring)."""
     per_group = max(1, int(np.ceil(n_frames / 8)))
     frames = experiment_frames(VisionExperimentConfig(limit=per_group, seed=11))[:n_frames]
-    raw = MeasureParams(vertex_sigma_scale=1.0, min_sigma_px=0.0)
-    default = MeasureParams()
-    print(f"\nvertex sigma calibration on {len(frames)} frames (coordinate errors vs truth)")
+    params = MeasureParams()
+    print(f"\nnoise model and reported sds on {len(frames)} frames (errors vs truth)")
     for label, rp in (
         ("noise-free", RenderParams().noise_free()),
         ("default noise", RenderParams()),
         ("full well / 4", RenderParams(full_well_e=2500.0)),
     ):
         rng = np.random.default_rng(11)
-        err2, sig2, z = [], [], []
+        e2, s2, white, chi, z = [], [], [], [], []
+        statuses = []
         for f in frames:
             img = render_frame(cam, act, pas, f.A2A_home_true, f.P2A_true, rp, rng)
             A2C, P2C = scene_poses(cam, f.A2A_home_true, f.P2A_true)
-            m = measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, raw)
-            for mm, mech, M2C in ((m.active, act, A2C), (m.passive, pas, P2C)):
-                tv = ideal_px_from_camera_mm(cam.K, M2C.apply(mech.vertices_mm()))
-                d = mm.vertices_px - tv
-                ok = np.isfinite(d).all(axis=1)
-                if ok.any() and np.isfinite(mm.sigma_px):
-                    err2.append(np.mean(d[ok] ** 2))
-                    sig2.append(mm.sigma_px**2)
-            md = measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, default)
-            if md.P2A is not None:
-                e = md.P2A.xyz_euler_deg() - f.P2A_true.xyz_euler_deg()
-                z.append(e / md.std_xyz_mm_rxyz_deg())
-        e_rms, s_rms = np.sqrt(np.mean(err2)), np.sqrt(np.mean(sig2))
+            # vertices and their propagated covariance, tracked from the commanded poses,
+            # against the true projections plus the true perspective bias
+            A2Cp, P2Cp = camera_poses_from_commanded(cam.A_home2C, f.A2A_home_cmd, f.P2A_cmd)
+            per_mech = measure_vertices(img, cam, (act, pas), (A2Cp, P2Cp), params)
+            pairs = zip(per_mech, (act, pas), (A2C, P2C), strict=True)
+            for (verts, _, rois, cov4), mech, M2C in pairs:
+                origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
+                bias = centre_line_bias_all_px(cam.K, mechanism_geometry(mech), M2C, origins)
+                tv = ideal_px_from_camera_mm(cam.K, M2C.apply(mech.vertices_mm())) + bias
+                e = (verts - tv).reshape(-1, 4)
+                for k in range(len(e)):
+                    if np.isfinite(e[k]).all() and np.isfinite(cov4[k]).all():
+                        e2.append(e[k] ** 2)
+                        s2.append(np.diag(cov4[k]))
+                        white.append(e[k] @ np.linalg.solve(cov4[k], e[k]))
+            m = measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, params)
+            statuses.append(m.status)
+            for mm in (m.active, m.passive):
+                if mm.dof > 0:
+                    chi.append(mm.chi2 / mm.dof)
+            if m.P2A is not None:
+                z.append(pose_errors(m.P2A, f.P2A_true) / m.std_xyz_mm_rxyz_deg())
+        ratio = np.sqrt(np.mean(e2) / np.mean(s2))
+        z = np.array(z).reshape(-1, 6)
         zr = np.sqrt(np.mean(np.square(z), axis=0))
+        cover = np.mean(np.abs(z) <= 1.96, axis=0)
         print(
-            f"  {label:14s} vertex err RMS {e_rms:.4f} px, raw sigma RMS {s_rms:.4f} px, "
-            f"ratio {e_rms / s_rms:.2f} (default scale {default.vertex_sigma_scale}); "
-            f"error/std RMS x y z rx ry rz: " + " ".join(f"{v:.2f}" for v in zr)
+            f"  {label:14s} vertex error RMS {np.sqrt(np.mean(e2)):.4f} px / model sd RMS "
+            f"{np.sqrt(np.mean(s2)):.4f} px = {ratio:.2f}, whitened per petal {np.mean(white):.2f} "
+            f"(4); chi2/dof per mechanism {np.mean(chi):.2f}; ok {statuses.count('ok')}/"
+            f"{len(frames)}"
         )
+        print(
+            "    RMS(error/sd) x y z rx ry rz: " + " ".join(f"{v:.2f}" for v in zr)
+            + "; 95 % coverage: " + " ".join(f"{v:.2f}" for v in cover)
+            + f"; worst |error|/sd {np.abs(z).max():.2f}"
+        )  # fmt: skip
 
 
 if __name__ == "__main__":
