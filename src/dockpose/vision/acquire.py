@@ -137,7 +137,7 @@ class AcquireParams:
     blur_px: float = 1.0
     min_score: float = 0.3
     peaks_per_petal: int = 2
-    max_hypotheses: int = 3
+    max_hypotheses: int = 4
     max_reproj_px: float = 25.0
     refine_passes: int = 2
     refine_margin_mm: float = 6.0
@@ -381,14 +381,27 @@ def passive_hypotheses(
     corners = [A2C @ c for c in cond.corners(P2A_nominal)]
     peaks = petal_offsets(image, camera, passive, P2C_nom, corners, active, A2C, prm)
     n = len(peaks)
-    # hypotheses: every petal's best peak, then one petal at a time on its second
-    choices = [[p[0][0] if p else None for p in peaks]]
+    # hypotheses: every petal's best peak; then without the weakest petal (its
+    # appearance may have changed most over the range), one petal at a time
+    # on its second peak, and without each other petal in turn
+    best = [p[0][0] if p else None for p in peaks]
+    score = [p[0][1] if p else -np.inf for p in peaks]
+    choices = [best]
+    by_score = sorted((v, i) for i, v in enumerate(score) if np.isfinite(v))
+    if len(by_score) > 2:
+        c = list(best)
+        c[by_score[0][1]] = None
+        choices.append(c)
     alts = sorted(
         ((p[1][1], i) for i, p in enumerate(peaks) if len(p) > 1), reverse=True
     )  # strongest second peaks first
     for _, i in alts:
-        c = list(choices[0])
+        c = list(best)
         c[i] = peaks[i][1][0]
+        choices.append(c)
+    for _, i in by_score[1:] if len(by_score) > 2 else ():
+        c = list(best)
+        c[i] = None
         choices.append(c)
     out: list[Pose] = []
     A2C_inv = A2C.inverse()

@@ -208,6 +208,9 @@ class MeasureParams:
     docking : DockingConditions
         The initial docking conditions: how far the true ``P2A`` may lie from
         the frames file's ``p*`` (default +-25 mm lateral, +-10 mm axial, +-5 deg).
+    acquire_margin_mm, acquire_angle_tol_rad : float
+        Tracking margin (mm) and angular range (rad) from an acquisition
+        hypothesis (at least ``margin_mm`` and ``angle_tol_rad``).
     vertex_cov_scale : float
         Multiplies the vertex covariance propagated from the edge fits
         (:mod:`dockpose.vision.consistency`; 1: the model as derived).
@@ -263,6 +266,8 @@ class MeasureParams:
     warm_start: bool = True
     acquire: bool = True
     docking: DockingConditions = DockingConditions()
+    acquire_margin_mm: float = 20.0
+    acquire_angle_tol_rad: float = 0.25
     vertex_cov_scale: float = 1.0
     variance_factor_floor: float | None = 1.0
     bias_refresh_mm: float = 1.0
@@ -1107,8 +1112,16 @@ def _passive_from_priors(
         return failed
     hyps = passive_hypotheses(img, camera, passive, A2C, P2A_expected, params.docking, active)
     timer.lap("acquire")
+    # a coarse hypothesis can be off by more than the tracking margin and
+    # angular range (a few degrees of tilt turn the sides of a petal seen
+    # obliquely): wider ones from it
+    wide = replace(
+        params,
+        margin_mm=max(params.margin_mm, params.acquire_margin_mm),
+        angle_tol_rad=max(params.angle_tol_rad, params.acquire_angle_tol_rad),
+    )
     for P2A in hyps:
-        m = _passive_tracked_from(img, camera, passive, A2C @ P2A, params, timer)
+        m = _passive_tracked_from(img, camera, passive, A2C @ P2A, wide, timer)
         if m.status == "ok":
             return m
     return failed
