@@ -1,0 +1,287 @@
+"""The vision chain on a seeded random family of designs, through the documented files.
+
+Usage::
+
+    PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_vision_family.py \
+        [--designs 12] [--frames-per-design 2] [--seed 1] [--cases clean,blur] [--full]
+        [--keep DIR]
+
+For each of ``--designs`` random designs of the family
+(:mod:`dockpose.vision.family`: mechanisms, camera with distortion, mounting,
+docking range) and each case (clean: 2 DN read noise, ``p*`` nominal; the true
+``P2A`` at the edges of the docking conditions; each image fault of issue 9
+item 4), ``--frames-per-design`` frames are rendered by the independent
+renderer (:mod:`dockpose.testing.stranger_vision`) and written as a stranger's
+tool would (camera and mechanism YAML, frames and truth CSV, PNGs).  The first
+folder is measured by the ``dockpose vision measure`` command in a separate
+process, the others by the same command run in this process (the kernels stay
+compiled); every poses file is read back with :func:`dockpose.io.vision_files.read_poses`.
+
+Printed per case, over all its frames: the share measured (status ``ok``),
+position error RMS and worst (mm), angle error RMS and worst (deg), RMS(error) /
+RMS(reported sd) per axis, the share of frames whose 95 % interval holds the
+truth per axis, the worst sd-normalised error, and the confident-wrong frames
+(``ok`` with an axis more than 5 of its sd off); then the statuses by count.
+
+Default: 12 designs x 2 frames per case on image sizes up to 1600 x 1200 (a few
+minutes).  ``--full``: 30 designs x 3 frames on every family image size up to
+2048 x 2048.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from dockpose.testing.stranger_vision import write_case
+from dockpose.testing.vision_scores import FrameScores, score_files, summarise
+from dockpose.vision.family import CASES, FamilyRanges, degradation, draw_design, draw_frame
+
+SMALL_SIZES = ((1024, 1024), (1280, 1024), (1600, 1200))
+
+
+def make_cases(root: Path, n_designs: int, per_design: int, seed: int, cases, ranges):
+    """Render every (design, case) folder; returns ``[(design index, case, paths)]``."""
+    out = []
+    for i in range(n_designs):
+        rng = np.random.default_rng([seed, i])
+        design = draw_design(rng, ranges)
+        for case in cases:
+            frames = [draw_frame(rng, design, ranges, at_edge=case == "prior_edge")]
+            frames += [
+                draw_frame(rng, design, ranges, at_edge=case == "prior_edge")
+                for _ in range(per_design - 1)
+            ]
+            degs = [degradation(rng, case, design) for _ in frames]
+            paths = write_case(root / f"d{i:02d}" / case, design, frames, degs, rng)
+            out.append((i, case, paths))
+    return out
+
+
+def _argv(paths, out):
+    return [
+        "vision",
+        "measure",
+        "--camera",
+        str(paths["camera"]),
+        "--active",
+        str(paths["active"]),
+        "--passive",
+        str(paths["passive"]),
+        "--frames",
+        str(paths["frames"]),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+
+
+def measure_case(paths, in_process: bool) -> Path:
+    """Run ``dockpose vision measure`` on one folder; returns the poses file."""
+    out = paths["frames"].parent / "poses.csv"
+    if in_process:
+        from dockpose.cli.main import cli
+
+        cli.main(args=_argv(paths, out), prog_name="dockpose", standalone_mode=False)
+    else:
+        cmd = [sys.executable, "-m", "dockpose", *_argv(paths, out)]
+        subprocess.run(cmd, check=True)
+    return out
+
+
+def _save_crop(path, img, box, true_px, meas_px, pred_px):
+    """The ROI ``box`` of ``img`` (0..1) as a PNG: true vertices green, found red, prior blue."""
+    import cv2
+
+    x0, y0, x1, y1 = box
+    crop = np.clip(img[y0:y1, x0:x1] * 255.0, 0, 255).astype(np.uint8)
+    scale = max(1, int(400 / max(crop.shape)))
+    big = cv2.cvtColor(cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST),
+                       cv2.COLOR_GRAY2BGR)  # fmt: skip
+    for pts, colour in ((true_px, (0, 255, 0)), (meas_px, (0, 0, 255)), (pred_px, (255, 0, 0))):
+        for u, v in pts:
+            if np.isfinite(u) and np.isfinite(v):
+                c = (int((u - x0 + 0.5) * scale), int((v - y0 + 0.5) * scale))
+                cv2.circle(big, c, 4, colour, 1)
+    cv2.imwrite(str(path), big)
+
+
+def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]:
+    """Which step failed, for each frame not ok or ok beyond 5 sd (one line each).
+
+    Re-measures the frame from the files with ``measure_frame`` (one frame, no
+    tracking from the previous one) and compares each mechanism's vertices with
+    their true ideal projections: found / expected, right (within 1 px) and wrong,
+    and the petals with a true vertex outside their ROI.  With
+    ``crops``, saves the ROI of the first failing petal of each failing mechanism.
+    """
+    from dockpose.io.vision_files import (
+        read_camera,
+        read_frames,
+        read_image,
+        read_mechanism,
+        read_truth,
+    )
+    from dockpose.vision.correspond import ideal_px_from_camera_mm
+    from dockpose.vision.measure import MeasureParams, measure_frame
+
+    cam = read_camera(paths["camera"])
+    mechs = {"active": read_mechanism(paths["active"]), "passive": read_mechanism(paths["passive"])}
+    table = read_frames(paths["frames"])
+    truth = read_truth(paths["truth"])
+    bad = ~scores.ok | ~np.all(scores.z <= 5.0, axis=1)
+    lines = []
+    for k in np.nonzero(bad)[0]:
+        img = read_image(table.images[k])
+        m = measure_frame(
+            img, cam, mechs["active"], mechs["passive"], table.A2A_home[k], table.P2A[k],
+            MeasureParams(),
+        )  # fmt: skip
+        parts = []
+        A2C_pred = cam.A_home2C @ table.A2A_home[k]
+        for key, mm, M2C, M2C_pred in (
+            ("active", m.active, truth.A2C[k], A2C_pred),
+            ("passive", m.passive, truth.P2C[k], A2C_pred @ table.P2A[k]),
+        ):
+            mech = mechs[key]
+            x_C = M2C.apply(mech.vertices_mm())
+            ideal = ideal_px_from_camera_mm(cam.K, x_C)
+            real = cam.project(x_C)
+            off = np.linalg.norm(mm.vertices_px - ideal, axis=1)
+            found = np.isfinite(off)
+            n_right = int(np.sum(off[found] <= 1.0))
+            roi_miss = []
+            for r in mm.rois:
+                x0, y0, x1, y1 = r.box
+                v = real[2 * r.petal_index : 2 * r.petal_index + 2]
+                inside = (v[:, 0] >= x0) & (v[:, 0] < x1) & (v[:, 1] >= y0) & (v[:, 1] < y1)
+                if not inside.all():
+                    roi_miss.append(r.petal_id)
+            if crops is not None and mm.status != "ok" and mm.rois:
+                miss = [
+                    r
+                    for r in mm.rois
+                    if not np.all(off[2 * r.petal_index : 2 * r.petal_index + 2] <= 1.0)
+                ]
+                r = (miss or mm.rois)[0]
+                sl = slice(2 * r.petal_index, 2 * r.petal_index + 2)
+                meas_real = cam.pixels_from_normalized(
+                    (mm.vertices_px[sl] - cam.K[:2, 2]) / np.diag(cam.K)[:2]
+                )
+                name = f"{paths['frames'].parent.parent.name}_{paths['frames'].parent.name}"
+                pred = cam.project_from(M2C_pred, mech.vertices_mm()[sl])
+                out = crops / f"{name}_f{k}_{key}_{r.petal_id}.png"
+                _save_crop(out, img, r.box, real[sl], meas_real, pred)
+            n_found = int(found.sum())
+            why = f"found {n_found}/{len(found)} right {n_right} wrong {n_found - n_right}"
+            good = found & (off <= 1.0)
+            if good.any():
+                why += f", right ones' error RMS {np.sqrt(np.mean(off[good] ** 2) / 2):.3f} px/axis"
+            if roi_miss:
+                why += f", roi misses {','.join(roi_miss)}"
+            parts.append(
+                f"{key}: {mm.status} {why}; chi2/dof {getattr(mm, 'chi2', np.nan):.1f}/"
+                f"{getattr(mm, 'dof', 0)} sigma {mm.sigma_px:.3f}"
+            )
+        head = f"frame {k} {scores.status[k]} pos {scores.position_mm[k]:.2f} mm | "
+        lines.append(head + " | ".join(parts))
+    return lines
+
+
+def print_table(stats, cases):
+    head = (
+        f"| {'case':14s} | ok | pos RMS mm | pos max mm | ang RMS deg | ang max deg "
+        "| RMS(e)/RMS(sd) x y z rx ry rz | 95 % coverage x y z rx ry rz | max abs(e)/sd "
+        "| confident-wrong |"
+    )
+    print(head)
+    print("|" + "|".join("---" for _ in range(10)) + "|")
+    for case in cases:
+        s = stats[case]
+        share = f"{s['ok']}/{s['n']}"
+        if s["ok"]:
+            print(
+                f"| {case:14s} | {share} | {s['pos_rms']:.3f} | {s['pos_max']:.3f} "
+                f"| {s['ang_rms']:.4f} | {s['ang_max']:.4f} "
+                f"| {' '.join(f'{v:.2f}' for v in s['ratio'])} "
+                f"| {' '.join(f'{v:.2f}' for v in s['cover'])} "
+                f"| {s['zmax']:.1f} | {s['wrong']} |"
+            )
+        else:
+            print(f"| {case:14s} | {share} | - | - | - | - | - | - | - | 0 |")
+    print("\nstatuses by count:")
+    for case in cases:
+        st = ", ".join(f"{k} {v}" for k, v in stats[case]["status"].most_common())
+        print(f"  {case:14s} {st}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--designs", type=int, default=None, help="random designs (12; --full 30)")
+    ap.add_argument(
+        "--frames-per-design", type=int, default=None, help="frames per design and case (2; 3)"
+    )
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of cases")
+    ap.add_argument("--full", action="store_true", help="30 designs x 3 frames, all image sizes")
+    ap.add_argument("--keep", type=Path, default=None, help="write the case folders here")
+    ap.add_argument("--per-design", action="store_true", help="also print one row per design")
+    ap.add_argument(
+        "--diagnose", action="store_true", help="say which step failed for each failing frame"
+    )
+    ap.add_argument("--crops", type=Path, default=None, help="with --diagnose: save ROI crops here")
+    args = ap.parse_args(argv)
+    cases = [c for c in args.cases.split(",") if c]
+    unknown = set(cases) - set(CASES)
+    if unknown:
+        ap.error(f"unknown case(s) {sorted(unknown)}; cases are {', '.join(CASES)}")
+    n_designs = args.designs or (30 if args.full else 12)
+    per = args.frames_per_design or (3 if args.full else 2)
+    ranges = FamilyRanges() if args.full else replace(FamilyRanges(), image_sizes=SMALL_SIZES)
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.keep or Path(tmp)
+        t0 = time.perf_counter()
+        folders = make_cases(root, n_designs, per, args.seed, cases, ranges)
+        t1 = time.perf_counter()
+        rows: dict = {c: [] for c in cases}
+        per_design: dict = {}
+        diag = []
+        for k, (i, case, paths) in enumerate(folders):
+            poses = measure_case(paths, in_process=k > 0)
+            r = score_files(poses, paths["truth"])
+            rows[case].append(r)
+            per_design[(i, case)] = r
+            if args.diagnose:
+                if args.crops:
+                    args.crops.mkdir(parents=True, exist_ok=True)
+                diag += [f"d{i:02d} {case}: {line}" for line in diagnose(paths, r, args.crops)]
+        t2 = time.perf_counter()
+    n_frames = sum(len(r.status) for rr in rows.values() for r in rr)
+    print(
+        f"{n_designs} designs x {per} frames x {len(cases)} cases = {n_frames} frames "
+        f"(seed {args.seed}); render {t1 - t0:.0f} s, measure {t2 - t1:.0f} s"
+    )
+    stats = {c: summarise(FrameScores.concat(rows[c])) for c in cases}
+    print_table(stats, cases)
+    if args.per_design:
+        print("\nper design (ok / frames, worst position error mm):")
+        for (i, case), r in sorted(per_design.items()):
+            ok = r.ok
+            worst = f"{np.nanmax(r.position_mm[ok]):.2f}" if ok.any() else "-"
+            print(f"  d{i:02d} {case:14s} {ok.sum()}/{len(ok)} {worst} {', '.join(r.status)}")
+    if diag:
+        print("\nfailing frames (not ok, or ok beyond 5 sd):")
+        for line in diag:
+            print("  " + line)
+
+
+if __name__ == "__main__":
+    main()
