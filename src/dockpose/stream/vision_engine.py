@@ -2,8 +2,11 @@
 
 The only place where the live service calls the vision chain; it calls the
 same :func:`dockpose.vision.measure.measure_frame` as ``dockpose vision
-measure`` does, frame after frame, and turns each result into a
-:class:`~dockpose.stream.messages.PoseMessage` (``frame = "P2A"``).
+measure`` does, frame after frame, with the same tracking state as
+:func:`dockpose.vision.measure.measure_frames` (the previous frame's ``P2A``
+as prior while it was ok and within the docking conditions of its ``p*``), and
+turns each result into a :class:`~dockpose.stream.messages.PoseMessage`
+(``frame = "P2A"``).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ class VisionLiveEngine:
         self.camera, self.active, self.passive = camera, active, passive
         self.params = params or MeasureParams()
         self.n_vertices_max = 2 * (len(active.petals) + len(passive.petals))
+        self.prior = None  # tracking state, as measure_frames keeps it
 
     def measure(self, frame: FrameInput, image: np.ndarray, available_s: float) -> FrameResult:
         """Measure one frame; an image of another size than the camera's is bad input."""
@@ -64,7 +68,12 @@ class VisionLiveEngine:
             frame.A2A_home,
             frame.P2A_expected,
             self.params,
+            None,
+            self.prior,
         )
+        self.prior = None
+        if m.status == "ok" and self.params.docking.contains(m.P2A, frame.P2A_expected, slack=1.5):
+            self.prior = m.P2A
         return FrameResult(frame, m, available_s)
 
     def message(self, r: FrameResult, stream: str, seq: int) -> PoseMessage:

@@ -98,6 +98,7 @@ def run_vision_live(
         for k, (fr, image, available) in enumerate(stream_in):
             if k == 0 and warm_up and commands is None:
                 engine.measure(fr, image, available)  # loads the compiled kernels
+                engine.prior = None  # the warm-up is not part of the sequence
                 t0 = time.monotonic()
             if stop is not None and stop.is_set():
                 break
