@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import signal
 from pathlib import Path
 
 import click
@@ -25,15 +24,6 @@ def _speed(text: str) -> float:
     if not (v > 0 and math.isfinite(v)):
         raise InputError(f"expected a positive number or 'max', got {text!r}", key="--speed")
     return v
-
-
-def _sigterm_as_interrupt() -> None:
-    """SIGTERM ends a long-running command like Ctrl-C (clean shutdown, summary line)."""
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
 
 
 def _merged_body(bodies: list):
@@ -145,13 +135,9 @@ def replay(
         events, _ = read_events(events_path, net, _merged_body(bodies))
     if end_s is not None:
         events = events.select(events.times_s <= end_s)
-    import threading
+    from dockpose.cli.live_signals import stop_on_signals
 
-    stop = threading.Event()
-    previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):  # stop cleanly: END is still sent
-        previous[sig] = signal.signal(sig, lambda signum, frame: stop.set())
-    try:
+    with stop_on_signals() as stop:  # Ctrl-C: stop cleanly, END is still sent
         counts = replay_events(
             events,
             address,
@@ -162,9 +148,6 @@ def replay(
             sender_id=sender_id,
             stop=stop,
         )
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     dropped = counts["lost"] + counts["burst_lost"]
     verb = "stopped after" if stop.is_set() else "replayed"
     click.echo(
@@ -255,6 +238,7 @@ def live(
     bodies = {name: read_body(p) for name, p in paths.items()}
     settings = live_settings(sync, latency)
     engine = WmpsLiveEngine(network, bodies, rate, settings)
+    click.echo("loading the solver (a first run compiles it: about a minute)", err=True)
     _warm_up()
     recorder = None
     if record_dir:
@@ -276,11 +260,11 @@ def live(
     service = WmpsLiveService(
         engine, receiver, publisher, recorder, max_lag_s=max_lag, exit_on_end=exit_on_end
     )
-    _sigterm_as_interrupt()
+    from dockpose.cli.live_signals import stop_on_signals
+
     try:
-        summary = service.run(duration_s=duration)
-    except KeyboardInterrupt:
-        summary = service.counts.summary(receiver, publisher)
+        with stop_on_signals() as stop:
+            summary = service.run(stop=stop, duration_s=duration)
     finally:
         receiver.close()
         publisher.close()
@@ -288,9 +272,21 @@ def live(
 
 
 def _warm_up() -> None:
-    """Load the compiled kernels the solve uses before the first datagram arrives."""
-    import numpy as np
+    """Compile (first run) or load the solver's kernels before the first datagram arrives.
 
-    from dockpose.geometry.so3 import cov_user_from_tangent
+    Solves a few nodes of a second of experiment 2's simulated events with the
+    built-in Table 1 network and Table 3 body: the kernels depend on the types,
+    not on the network, so the first live node costs no compile time.
+    """
+    from dockpose.configs import config_path
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
 
-    cov_user_from_tangent(np.eye(6), np.eye(3))
+    events = docking_events(1.0, seed=1)
+    events = events.select(events.times_s < 1.0)
+    net = read_network(config_path(DEFAULT_NETWORK))
+    body = read_body(config_path(DEFAULT_BODY))
+    engine = WmpsLiveEngine(net, {"warm-up": body}, 20.0, live_settings())
+    engine.add_event_table(events)
+    for t in engine.ready_nodes()[:4]:
+        engine.solve("warm-up", t)

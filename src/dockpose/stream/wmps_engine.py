@@ -181,6 +181,7 @@ class WmpsLiveEngine:
         self.next_node_k: int | None = None
         self.n_unknown_ids = 0
         self.n_events = 0
+        self._adds = 0
 
     def add_events(self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float) -> int:
         """Buffer one datagram's events; returns how many had unknown ids (dropped).
@@ -211,9 +212,22 @@ class WmpsLiveEngine:
             self.buffers[b].add(t[sel], rx[sel], tx[sel], kd[sel], np.full(sel.sum(), arrival_s))
         self.n_events += int(ok.sum())
         self.data_clock_s = max(self.data_clock_s, float(t[ok].max()))
+        self._adds += 1
+        if self._adds % 256 == 0 and self.next_node_k is not None:
+            # no node still to come looks further back than this (nodes are handed
+            # out in order and solved before the next datagram is added)
+            floor = self.node_time(self.next_node_k) - self.lookback_s - self.max_period_s
+            for buf in self.buffers:
+                buf.trim_before(floor)
         if self.next_node_k is None:
             self.next_node_k = math.ceil((float(t[ok].min()) + self.warmup_s) * self.rate_hz)
         return bad
+
+    def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:
+        """Buffer the rows of an :class:`EventTable` (ids taken from the table) as one datagram."""
+        rx = np.asarray(events.receiver_ids, dtype=object)[events.receiver_index]
+        tx = np.asarray(events.transmitter_ids, dtype=object)[events.transmitter_index]
+        return self.add_events(events.times_s, rx, tx, events.kind, arrival_s)
 
     # ---------------------------------------------------------------- schedule
     def node_time(self, k: int) -> float:

@@ -92,6 +92,8 @@ STATUSES = (
     "inconsistent_vertices_passive",
     "relative_failed",
     "inconsistent",
+    "outside_docking_conditions",
+    "imprecise",
 )
 
 STEPS = (
@@ -163,23 +165,22 @@ class MeasureParams:
     pnp_refine : str
         ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
     vertex_sigma_scale : float
-        Calibration of the vertex noise estimate (sub-pixel edges only): the
-        median of the per-vertex estimates from the edge fits (line residual RMS
-        over the root of the profile count, combined over the two crossing centre
-        lines) times this factor is the per-coordinate vertex sigma given to the
-        PnP (covariance, warm-start test).  Measured on rendered Table 3 grid
-        frames (``benchmarks/bench_vision_measure.py``, calibration section):
-        vertex error RMS / raw estimate RMS = 2.5 noise-free, 3.1 at the default
-        sensor noise, 3.2 at a quarter of the full well (the raw estimate is the
-        offset error at the sampled centre; the vertices lie beyond the sampled
-        ranges, and neighbouring profiles' noise is correlated by the blur).
+        The scalar vertex sigma: the median of the per-vertex estimates from the
+        edge fits (line residual RMS over the root of the profile count,
+        combined over the two crossing centre lines) times this factor.  It
+        sets the warm-start test of the PnP, and the noise of petals without
+        the propagated covariance (Hough-only vertices).  The raw estimate is
+        the offset error at the centre of the sampled range, the vertices lie
+        beyond it, hence the factor.
     min_sigma_px : float
-        Floor of the (calibrated) vertex noise estimate, px: the noise-free
-        vertex error RMS of the renders (0.003 px).
+        Added in quadrature to every vertex coordinate's sigma, px: a floor of
+        the model for systematic vertex errors that leave no trace in the edge
+        residuals (our noise-free renders: 0.002-0.003 px; at the default
+        sensor noise the edge-fit model alone gives 0.0065 px, and 0.003 made
+        the Table 3 grid's sds 1.3x pessimistic).
     max_rms_hard_px : float
-        A mechanism whose vertex reprojection RMS exceeds this (or 6 times the
-        vertex noise estimate, if larger) has a grossly wrong vertex: status
-        ``inconsistent_vertices``, no pose.
+        Not used by the consistency test (kept for the option's users; the test
+        is the chi-square test of ``docs/vision-uncertainty.md``).
     seed : {"track", "hough"}
         Seed lines of the sub-pixel fit.  ``"hough"``: the paper's path (median
         filter, Canny, Hough and the angular-range correspondence in every ROI).
@@ -207,6 +208,31 @@ class MeasureParams:
     docking : DockingConditions
         The initial docking conditions: how far the true ``P2A`` may lie from
         the frames file's ``p*`` (default +-25 mm lateral, +-10 mm axial, +-5 deg).
+    acquire_margin_mm, acquire_angle_tol_rad : float
+        Tracking margin (mm) and angular range (rad) from an acquisition
+        hypothesis (at least ``margin_mm`` and ``angle_tol_rad``).
+    vertex_cov_scale : float
+        Multiplies the vertex covariance propagated from the edge fits
+        (:mod:`dockpose.vision.consistency`; 1: the model as derived).
+    variance_factor_floor : float or None
+        The frame's covariance is scaled by ``max(floor, pooled chi2 / dof)``
+        of its two mechanisms; None: not scaled.
+    bias_refresh_mm, bias_refresh_rad : float
+        Where a mechanism's measured pose is this far from the one the
+        commanded poses predict, the perspective bias is predicted again from
+        the measured pose and the PnP solved again.
+    min_vertices_after_drop : int
+        Gross-error removal: the fewest vertices that may remain.
+    max_sd_growth_after_drop : float
+        Gross-error removal: the largest growth of the position sd accepted.
+    max_std_mm, max_std_deg : float
+        A frame whose ``P2A`` sd exceeds these on a position / angle axis is
+        ``imprecise``, not ``ok`` (a first-order covariance that large is not
+        trusted).
+    docking_slack : float or None
+        A measured ``P2A`` outside ``docking`` (scaled by this) around ``p*`` is
+        ``outside_docking_conditions``: by the spec the truth lies inside, so it
+        is a wrong lock.  None: no check.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -232,7 +258,7 @@ class MeasureParams:
     bias_correction: bool | str = "commanded"
     pnp_refine: str | None = "gn"
     vertex_sigma_scale: float = 3.0
-    min_sigma_px: float = 0.003
+    min_sigma_px: float = 0.002
     max_rms_hard_px: float = 1.0
     seed: str = "track"
     track_profiles: int = 16
@@ -240,12 +266,17 @@ class MeasureParams:
     warm_start: bool = True
     acquire: bool = True
     docking: DockingConditions = DockingConditions()
+    acquire_margin_mm: float = 20.0
+    acquire_angle_tol_rad: float = 0.25
     vertex_cov_scale: float = 1.0
     variance_factor_floor: float | None = 1.0
     bias_refresh_mm: float = 1.0
     bias_refresh_rad: float = float(np.deg2rad(0.2))
     min_vertices_after_drop: int = 5
     max_sd_growth_after_drop: float = 2.0
+    max_std_mm: float = 2.0
+    max_std_deg: float = 0.5
+    docking_slack: float | None = 1.5
 
 
 @dataclass
@@ -1081,8 +1112,16 @@ def _passive_from_priors(
         return failed
     hyps = passive_hypotheses(img, camera, passive, A2C, P2A_expected, params.docking, active)
     timer.lap("acquire")
+    # a coarse hypothesis can be off by more than the tracking margin and
+    # angular range (a few degrees of tilt turn the sides of a petal seen
+    # obliquely): wider ones from it
+    wide = replace(
+        params,
+        margin_mm=max(params.margin_mm, params.acquire_margin_mm),
+        angle_tol_rad=max(params.angle_tol_rad, params.acquire_angle_tol_rad),
+    )
     for P2A in hyps:
-        m = _passive_tracked_from(img, camera, passive, A2C @ P2A, params, timer)
+        m = _passive_tracked_from(img, camera, passive, A2C @ P2A, wide, timer)
         if m.status == "ok":
             return m
     return failed
@@ -1191,6 +1230,15 @@ def measure_frame(
     timer.lap("relative")
     if rel.status != "ok" or rel.pose_P2A is None or not np.isfinite(rel.std_user).all():
         return FrameMeasurement("relative_failed", None, None, a, p)
+    std = rel.std_user
+    if max(std[0], std[1], std[2]) > params.max_std_mm or max(std[3], std[4], std[5]) > (
+        params.max_std_deg
+    ):
+        return FrameMeasurement("imprecise", None, None, a, p)
+    if params.docking_slack is not None and not params.docking.contains(
+        rel.pose_P2A, P2A_expected, slack=params.docking_slack
+    ):
+        return FrameMeasurement("outside_docking_conditions", None, None, a, p)
     return FrameMeasurement("ok", rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user, f)
 
 
