@@ -8,6 +8,7 @@ import click
 import numpy as np
 
 from dockpose.errors import InputError
+from dockpose.wmps.noise import ARCSEC_RAD
 
 
 def _floats(text: str, n: int | None, name: str) -> list[float]:
@@ -92,7 +93,7 @@ def map_cmd(
     from dockpose.io.layout_files import write_map_csv
     from dockpose.io.wmps_files import read_body, read_network
     from dockpose.plots.layout_figures import write_map_figures
-    from dockpose.wmps.layout import ARCSEC, accuracy_map, grid_points_gcs, summarise_map
+    from dockpose.wmps.layout import accuracy_map, grid_points_gcs, summarise_map
 
     network = read_network(network_path)
     if (height is None) == (box is None):
@@ -124,7 +125,7 @@ def map_cmd(
             axes,
             body=body,
             R_body2gcs=R_from_euler_zyx(rx, ry, rz),
-            angle_sigma_rad=angle_sigma_arcsec * ARCSEC,
+            angle_sigma_rad=angle_sigma_arcsec * ARCSEC_RAD,
         )
         advance(1)
     dt = time.perf_counter() - t0
@@ -222,7 +223,6 @@ def optimise_cmd(**options):
     from dockpose.cli.progress import stage
     from dockpose.io.wmps_files import read_network, write_network
     from dockpose.wmps.layout import (
-        ARCSEC,
         grid_points_gcs,
         layout_cost,
         optimise_layout,
@@ -246,7 +246,7 @@ def optimise_cmd(**options):
             init = params_from_network(problem, read_network(start_path))
         except ValueError as exc:
             raise InputError(f"{exc} (--n {n_tx})", source=start_path) from None
-    sig = o.angle_sigma_arcsec * ARCSEC
+    sig = o.angle_sigma_arcsec * ARCSEC_RAD
     t0 = time.perf_counter()
     with stage("optimising", None, "evaluations") as advance:
         res = optimise_layout(
