@@ -76,13 +76,13 @@ CHI2_LEVEL = 0.999
 
 
 @njit(cache=True, nogil=True)
-def edge_line_cov_kernel(px, py, w, nx, ny, out):
+def edge_line_cov_kernel(pts, w, nx, ny, out):
     """Covariance of one TLS edge line from its points.
 
     Parameters
     ----------
-    px, py : ndarray, shape (K,)
-        Edge points, ideal px (anything where ``w <= 0``).
+    pts : ndarray, shape (K, 2)
+        Edge points in order along the edge, ideal px (anything where ``w <= 0``).
     w : ndarray, shape (K,)
         > 0 for the accepted points.
     nx, ny : float
@@ -96,8 +96,8 @@ def edge_line_cov_kernel(px, py, w, nx, ny, out):
     for k in range(w.shape[0]):
         if w[k] > 0.0:
             n += 1
-            su += px[k]
-            sv += py[k]
+            su += pts[k, 0]
+            sv += pts[k, 1]
     if n < 3:
         out[0] = out[1] = out[2] = np.nan
         return
@@ -111,7 +111,7 @@ def edge_line_cov_kernel(px, py, w, nx, ny, out):
     have_prev = False
     for k in range(w.shape[0]):
         if w[k] > 0.0:
-            du, dv = px[k] - mu, py[k] - mv
+            du, dv = pts[k, 0] - mu, pts[k, 1] - mv
             t = -ny * du + nx * dv
             r = nx * du + ny * dv
             S += t * t
@@ -139,13 +139,8 @@ def edge_line_cov_kernel(px, py, w, nx, ny, out):
 
 @njit(cache=True, nogil=True)
 def _edge_line_covs_kernel(pts, w, normal, out):
-    x = np.empty(pts.shape[1])
-    y = np.empty(pts.shape[1])
     for e in range(pts.shape[0]):
-        for k in range(pts.shape[1]):
-            x[k] = pts[e, k, 0]
-            y[k] = pts[e, k, 1]
-        edge_line_cov_kernel(x, y, w[e], normal[e, 0], normal[e, 1], out[e])
+        edge_line_cov_kernel(pts[e], w[e], normal[e, 0], normal[e, 1], out[e])
 
 
 def edge_line_covariances(points_px, normal) -> np.ndarray:
