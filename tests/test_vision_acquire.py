@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from dockpose.errors import InputError
 from dockpose.geometry.transforms import Pose
-from dockpose.vision.acquire import DockingConditions, passive_hypotheses
+from dockpose.vision.acquire import AcquireParams, DockingConditions, passive_hypotheses
 from dockpose.vision.camera import Camera
 from dockpose.vision.grid import A2A_home_from_P2A
 from dockpose.vision.measure import FrameInput, MeasureParams, measure_frame, measure_frames
@@ -141,7 +141,7 @@ def test_hypotheses_lie_near_the_truth():
     A = A2A_home_from_P2A(truth)
     img = render_frame(cam, act, pas, A, truth, NOISE_FREE)
     hyps = passive_hypotheses(img, cam, pas, cam.A_home2C @ A, NOMINAL, active=act)
-    assert 1 <= len(hyps) <= 3
+    assert 1 <= len(hyps) <= AcquireParams().max_hypotheses
     d = (hyps[0].inverse() @ truth).xyz_euler_deg()
     # coarse (the tracker's margin is 12 mm): translations to a few mm
     assert np.abs(d[:3]).max() < 8.0 and np.abs(d[3:]).max() < 8.0, d
