@@ -138,9 +138,12 @@ def edge_line_cov_kernel(pts, w, nx, ny, out):
 
 
 @njit(cache=True, nogil=True)
-def _edge_line_covs_kernel(pts, w, normal, out):
+def _edge_line_covs_kernel(pts, normal, out):
+    w = np.empty(pts.shape[1])
     for e in range(pts.shape[0]):
-        edge_line_cov_kernel(pts[e], w[e], normal[e, 0], normal[e, 1], out[e])
+        for k in range(pts.shape[1]):  # NaN points are rejected ones
+            w[k] = 1.0 if np.isfinite(pts[e, k, 0]) and np.isfinite(pts[e, k, 1]) else 0.0
+        edge_line_cov_kernel(pts[e], w, normal[e, 0], normal[e, 1], out[e])
 
 
 def edge_line_covariances(points_px, normal) -> np.ndarray:
@@ -161,10 +164,10 @@ def edge_line_covariances(points_px, normal) -> np.ndarray:
     """
     pts = np.ascontiguousarray(points_px, dtype=float)
     E = pts.shape[0]
-    pts = pts.reshape(E, -1, 2)
-    w = np.isfinite(pts).all(axis=2).astype(float)
     out = np.empty((E, 3))
-    _edge_line_covs_kernel(pts, w, np.ascontiguousarray(normal, dtype=float).reshape(E, 2), out)
+    _edge_line_covs_kernel(
+        pts.reshape(E, -1, 2), np.ascontiguousarray(normal, dtype=float).reshape(E, 2), out
+    )
     return out
 
 
