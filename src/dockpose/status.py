@@ -38,6 +38,18 @@ class Status(StrEnum):
     NO_INITIAL_VALUE
         No initial value could be formed (e.g. no consensus among subsets).
 
+    wMPS
+    ----
+    BAD_FIT
+        The residuals fail the chi-square test of the noise model and
+        gross-error rejection was switched off (``wmps solve --no-reject``).
+
+    Live stream
+    -----------
+    LATE
+        The live service fell behind its input and did not solve this epoch or
+        frame within its lag bound; no pose (a recording re-solves it offline).
+
     Vision
     ------
     INCONSISTENT_VERTICES_ACTIVE, INCONSISTENT_VERTICES_PASSIVE
@@ -76,6 +88,9 @@ class Status(StrEnum):
     RELATIVE_FAILED = "relative_failed"
     OUTSIDE_DOCKING_CONDITIONS = "outside_docking_conditions"
     IMPRECISE = "imprecise"
+
+    # --- live stream ---
+    LATE = "late"
 
     @property
     def ok(self) -> bool:

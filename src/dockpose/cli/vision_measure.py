@@ -38,13 +38,13 @@ def run_measure(
     """
     from dataclasses import replace
 
+    from dockpose.io.poses_csv import write_poses
     from dockpose.io.vision_files import (
         read_camera,
         read_docking_conditions,
         read_frames,
         read_image,
         read_mechanism,
-        write_poses,
     )
     from dockpose.vision.measure import FrameInput, measure_frames, measurement_columns
 
@@ -98,11 +98,11 @@ def run_measure(
     poses, status, extra = measurement_columns(meas)
     write_poses(
         out_path,
-        [fr.frame for fr in frames],
         [fr.time_s for fr in frames],
         poses,
-        status=status,
+        status,
         extra=extra,
+        frames=[fr.frame for fr in frames],
     )
     return meas
 

@@ -144,13 +144,10 @@ def simulate(
     Writes DIR/events.csv (or .parquet), DIR/truth.csv, DIR/network.yaml and
     DIR/body.yaml, and prints a one-line summary.
     """
-    from dockpose.io.wmps_files import (
-        read_body,
-        read_network,
-        read_truth,
-        write_events,
-        write_truth,
-    )
+    from dockpose.cli.progress import stage
+    from dockpose.io.common import output_dir, writing
+    from dockpose.io.poses_csv import read_truth, write_truth
+    from dockpose.io.wmps_files import read_body, read_network, write_events
     from dockpose.wmps.noise import NoiseModel
     from dockpose.wmps.simulate import simulate_events
     from dockpose.wmps.trajectory import SeriesTrajectory, StaticTrajectory
@@ -165,7 +162,7 @@ def simulate(
         trajectory = StaticTrajectory(parse_pose(pose_text))
         t0 = 0.0 if start is None else start
     else:
-        series = read_truth(path_file)
+        series = read_truth(path_file).series()
         trajectory = SeriesTrajectory(series)
         t0 = float(series.times_s[0]) if start is None else start
     t1 = t0 + duration
@@ -187,25 +184,26 @@ def simulate(
             raise InputError(
                 f"speed wander exceeds transmitter {tx.id}'s speed", key="--speed-wander-rpm"
             )
-    result = simulate_events(
-        network,
-        body,
-        trajectory,
-        t0,
-        t1,
-        noise,
-        np.random.default_rng(seed),
-        None if truth_at_events else truth_rate_hz,
-    )
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out_dir)  # before the work: a bad output place fails at once
+    with stage(f"simulating {duration:g} s", None):
+        result = simulate_events(
+            network,
+            body,
+            trajectory,
+            t0,
+            t1,
+            noise,
+            np.random.default_rng(seed),
+            None if truth_at_events else truth_rate_hz,
+        )
     events_path = out / f"events.{fmt}"
     write_events(events_path, result.events)
-    write_truth(out / "truth.csv", result.truth)
+    write_truth(out / "truth.csv", result.truth.times_s, result.truth)
     for src, name in ((net_src, "network.yaml"), (body_src, "body.yaml")):
         dst = out / name
         if not (dst.exists() and dst.resolve() == Path(src).resolve()):
-            shutil.copyfile(src, dst)
+            with writing(dst):
+                shutil.copyfile(src, dst)
     st = result.stats
     per_rcv = " ".join(f"{r}={n}" for r, n in zip(body.receiver_ids, st.hits.sum(1), strict=True))
     per_tx = " ".join(f"{t}={n}" for t, n in zip(network.ids, st.hits.sum(0), strict=True))

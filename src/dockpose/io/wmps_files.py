@@ -1,8 +1,7 @@
-"""wMPS files (spec ``wmps-data.md``): network and body YAML, events CSV/Parquet.
+"""wMPS files (the wMPS data spec; see docs/formats.md): network and body YAML, events.
 
-The truth and poses CSV files (shared by both specs) live in
-:mod:`dockpose.io.poses_csv` and are re-exported here, so a wMPS tool needs only
-``from dockpose.io.wmps_files import ...``.
+The truth and poses CSV files are shared by both chains and live in
+:mod:`dockpose.io.poses_csv`.
 
 Every reader checks its input completely and raises a one-line
 :class:`dockpose.errors.InputError` naming the file and the line (CSV, header is
@@ -22,42 +21,42 @@ import numpy as np
 
 from dockpose.errors import InputError
 from dockpose.io.common import (
+    MAX_ABS_MM,
+    MAX_ABS_TIME_S,
     as_float,
     as_float_array,
     as_id,
+    as_rotation,
+    check_utf8,
     dump_yaml,
     get_key,
     load_yaml,
     load_yaml_with_lines,
     require_list,
     require_mapping,
+    short_text,
     with_line,
+    writing,
 )
-from dockpose.io.poses_csv import PosesTable, read_poses, read_truth, write_poses, write_truth
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
+from dockpose.wmps.noise import ARCSEC_RAD
 from dockpose.wmps.observations import KIND_NAMES, EventTable
 from dockpose.wmps.transmitter import CoverageModel, Transmitter
 
 __all__ = [
     "EVENT_COLUMNS",
-    "PosesTable",
     "ReadReport",
     "read_body",
     "read_events",
     "read_network",
     "read_network_sigmas",
-    "read_poses",
-    "read_truth",
     "write_body",
     "write_events",
     "write_network",
-    "write_poses",
-    "write_truth",
 ]
 
 EVENT_COLUMNS = ("time_s", "receiver", "transmitter", "kind")
-ROTATION_TOL = 1e-6
 # coverage keys in the file (degrees, mm) -> CoverageModel fields (radians, mm)
 _COVERAGE_DEG = {
     "cone_half_angle_deg": "cone_half_angle_rad",
@@ -76,7 +75,7 @@ def _read_coverage(raw, kind, source, key, who) -> CoverageModel:
     cov_kind = cov.get("kind", kind)
     if cov_kind is not None and cov_kind not in ("roof", "floor"):
         raise InputError(
-            f"{who}: coverage kind must be 'roof' or 'floor', got {cov_kind!r}",
+            f"{who}: coverage kind must be 'roof' or 'floor', got {short_text(cov_kind)}",
             source=source,
             key=f"{key}.kind",
         )
@@ -122,25 +121,21 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
                 source=source,
                 key=f"{prefix}.planes[{i}]",
             )
-    R = as_float_array(
-        get_key(raw, "rotation", source, prefix, who), (3, 3), source, f"{prefix}.rotation", who
+    R = as_rotation(
+        get_key(raw, "rotation", source, prefix, who), source, f"{prefix}.rotation", who
     )
-    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    det = float(np.linalg.det(R))
-    if ortho > ROTATION_TOL or abs(det - 1.0) > ROTATION_TOL:
-        raise InputError(
-            f"{who}: rotation is not a proper rotation (max |R^T R - I| = {ortho:.3g}, "
-            f"det = {det:.9g}; tolerance {ROTATION_TOL:g})",
-            source=source,
-            key=f"{prefix}.rotation",
-        )
     p = as_float_array(
-        get_key(raw, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+        get_key(raw, "position", source, prefix, who),
+        (3,),
+        source,
+        f"{prefix}.position",
+        who,
+        max_abs=MAX_ABS_MM,
     )
     kind = raw.get("kind")
     if kind is not None and kind not in ("roof", "floor"):
         raise InputError(
-            f"{who}: kind must be 'roof' or 'floor', got {kind!r}",
+            f"{who}: kind must be 'roof' or 'floor', got {short_text(kind)}",
             source=source,
             key=f"{prefix}.kind",
         )
@@ -157,15 +152,35 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
         p_lcs_in_gcs_mm=p,
         kind=kind,
         coverage=coverage,
+        angle_sigma_rad=_noise_key(
+            raw, "angle_sigma_arcsec", ARCSEC_RAD, True, source, prefix, who
+        ),
+        sync_jitter_s=_noise_key(raw, "sync_jitter_ns", 1e-9, False, source, prefix, who),
     )
     return t, sigma
+
+
+def _noise_key(raw, key, to_si, positive, source, prefix, who) -> float | None:
+    """An optional noise-model key of a transmitter, in SI units (None when absent)."""
+    if raw.get(key) is None:
+        return None
+    v = as_float(raw[key], source, f"{prefix}.{key}", who)
+    if not (v > 0 if positive else v >= 0) or not math.isfinite(v):
+        rule = "> 0" if positive else ">= 0"
+        raise InputError(
+            f"{who}: {key} must be {rule}, got {v}", source=source, key=f"{prefix}.{key}"
+        )
+    return v * to_si
 
 
 def read_network(path) -> Network:
     """Read a network file (YAML, spec "network file").
 
-    Plane normals are normalised on read; rotations must be proper within 1e-6;
-    ``kind`` (roof|floor) and ``coverage`` are optional; unknown keys (e.g. the
+    Plane normals are normalised on read; rotations follow the one rule of
+    :func:`dockpose.io.common.as_rotation`; positions are within a lab's range;
+    ``kind`` (roof|floor) and ``coverage`` are optional, and so is the noise
+    model of a transmitter (``angle_sigma_arcsec`` > 0, ``sync_jitter_ns`` >= 0:
+    :class:`dockpose.wmps.noise.MeasurementNoise`); unknown keys (e.g. the
     ``sigma`` block of :func:`write_network`) are ignored.
 
     Parameters
@@ -256,6 +271,10 @@ def write_network(path, network: Network, sigmas: dict | None = None) -> None:
         }
         if t.kind is not None:
             entry["kind"] = t.kind
+        if t.angle_sigma_rad is not None:
+            entry["angle_sigma_arcsec"] = float(t.angle_sigma_rad / ARCSEC_RAD)
+        if t.sync_jitter_s is not None:
+            entry["sync_jitter_ns"] = float(t.sync_jitter_s * 1e9)
         if t.coverage != CoverageModel.default_for(t.kind):
             c = t.coverage
             cov = {name: math.degrees(getattr(c, attr)) for name, attr in _COVERAGE_DEG.items()}
@@ -332,7 +351,12 @@ def _body_from_doc(doc, source: str) -> Body:
             )
         seen[rid] = k
         p = as_float_array(
-            get_key(entry, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+            get_key(entry, "position", source, prefix, who),
+            (3,),
+            source,
+            f"{prefix}.position",
+            who,
+            max_abs=MAX_ABS_MM,
         )
         s = entry.get("sigma")
         if s is not None:
@@ -384,14 +408,21 @@ class ReadReport:
         Bad rows dropped (only with ``skip_bad_rows=True``; else 0).
     first_problems : list of str
         One-line messages for the first few skipped rows (file, line, reason).
+    n_reordered : int
+        Rows that were earlier than a row before them (within the reorder
+        window) and were moved back into time order.
     """
 
     n_rows: int = 0
     n_skipped: int = 0
     first_problems: list[str] = field(default_factory=list)
+    n_reordered: int = 0
 
 
 MAX_PROBLEMS = 20
+#: Largest row disorder (s) the events reader restores instead of refusing (spec: a
+#: logger may write rows out of order by up to a couple of milliseconds).
+REORDER_WINDOW_S = 2e-3
 
 
 def _codes_of(column, ids: tuple[str, ...]) -> np.ndarray:
@@ -448,7 +479,7 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
     if pa.types.is_floating(column.type) or pa.types.is_integer(column.type):
         t = pc.cast(column, pa.float64()).fill_null(np.nan).to_numpy()
         t = np.asarray(t, dtype=np.float64)
-        return t, ~np.isfinite(t)
+        return t, ~(np.abs(t) <= MAX_ABS_TIME_S)
     column = pc.utf8_trim_whitespace(column)
     try:
         t = pc.cast(column, pa.float64())
@@ -462,7 +493,7 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError):  # e.g. out of range
             t = pa.array([_to_float(v) for v in column.to_pylist()], type=pa.float64())
     t = np.asarray(t.fill_null(np.nan).to_numpy(), dtype=np.float64)
-    return t, ~np.isfinite(t)
+    return t, ~(np.abs(t) <= MAX_ABS_TIME_S)
 
 
 def _longest_in_order(values: list[float]) -> list[int]:
@@ -521,15 +552,52 @@ def _order_bad(t: np.ndarray) -> np.ndarray:
     return bad
 
 
-def _first_order_break(t: np.ndarray) -> int | None:
-    d = np.diff(t)
-    idx = np.flatnonzero(d < 0)
-    return int(idx[0]) + 1 if len(idx) else None
+def _behind(t: np.ndarray, window_s: float) -> np.ndarray:
+    """Rows earlier than a row before them by more than ``window_s`` (bool, shape (n,))."""
+    if len(t) < 2:
+        return np.zeros(len(t), dtype=bool)
+    prev_max = np.concatenate([[-np.inf], np.maximum.accumulate(t)[:-1]])
+    return t < prev_max - window_s
+
+
+def _first_order_break(t: np.ndarray, window_s: float = 0.0) -> int | None:
+    idx = np.flatnonzero(_behind(t, window_s))
+    return int(idx[0]) if len(idx) else None
+
+
+def _disorder_bad(t: np.ndarray, window_s: float) -> np.ndarray:
+    """Rows to drop so that the rest are in time order up to ``window_s``, as a bool mask.
+
+    Sorting by time restores rows out of order by at most ``window_s``; a row
+    whose time is more than ``window_s`` from the time its file position holds
+    in that order (a spike forward, a row gone back in time) is dropped, the
+    worst first (on a tie the row behind the rows before it), until none is
+    left.  With ``window_s = 0`` this is :func:`_order_bad` (the fewest rows).
+    """
+    if window_s <= 0.0:
+        return _order_bad(t)
+    bad = np.zeros(len(t), dtype=bool)
+    if not _behind(t, window_s).any():
+        return bad
+    for _ in range(10_000):
+        idx = np.flatnonzero(~bad)
+        tk = t[idx]
+        d = np.abs(tk - np.sort(tk, kind="stable"))
+        worst = float(d.max()) if len(d) else 0.0
+        if worst <= window_s:
+            break
+        cand = np.flatnonzero(d == worst)
+        late = cand[_behind(tk, window_s)[cand]]
+        bad[idx[late[0] if len(late) else cand[0]]] = True
+    idx = np.flatnonzero(~bad)
+    bad[idx[_behind(t[idx], window_s)]] = True  # whatever is still out of place
+    return bad
 
 
 def _read_events_table(path: Path, source: str):
     """Arrow table of the four columns and the wrong-field-count rows ``[(line, msg)]``."""
     import pyarrow as pa
+    import pyarrow.compute  # noqa: F401 (pa.compute)
 
     suffix = path.suffix.lower()
     if not path.is_file():
@@ -539,8 +607,15 @@ def _read_events_table(path: Path, source: str):
 
         try:
             table = pq.read_table(path)
-        except (pa.ArrowException, OSError) as exc:
-            raise InputError(f"cannot read Parquet file: {exc}", source=source) from None
+            table.column_names  # noqa: B018 (decodes the names: may fail on a corrupt file)
+            for name in EVENT_COLUMNS[1:]:
+                if name in table.column_names:
+                    pa.compute.utf8_length(table.column(name).cast(pa.string()))
+        except (pa.ArrowException, OSError, UnicodeDecodeError, ValueError) as exc:
+            first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise InputError(
+                f"cannot read Parquet file: {short_text(first_line, 120)}", source=source
+            ) from None
         missing = [c for c in EVENT_COLUMNS if c not in table.column_names]
         if missing:
             raise InputError(f"missing column '{missing[0]}'", source=source, key=missing[0])
@@ -559,23 +634,33 @@ def _read_events_table(path: Path, source: str):
         return table, [], None
     import pyarrow.csv as pcsv
 
+    check_utf8(path)
     with open(path, "rb") as fh:
         head = fh.read(65536)
     if not head.strip():
         raise InputError("empty events file (no header)", source=source, line=1)
-    first = head.splitlines()[0].decode("utf-8", errors="replace").lstrip("\ufeff")
-    names = [c.strip().strip('"') for c in first.split(",")]
+    try:
+        first = head.splitlines()[0].decode("utf-8").lstrip("\ufeff")
+    except UnicodeDecodeError:
+        raise InputError(
+            "not a UTF-8 text file (bad bytes in the header)", source, line=1
+        ) from None
+    raw_names = first.split(",")
+    names = [c.strip().strip('"') for c in raw_names]
     missing = [c for c in EVENT_COLUMNS if c not in names]
     if missing:
         raise InputError(
-            f"missing column '{missing[0]}' in header {first.strip()!r}",
+            f"missing column '{missing[0]}' in header {short_text(first.strip(), 80)}",
             source=source,
             line=1,
             key=missing[0],
         )
-    column_types = {c: pa.string() for c in names}
+    # the parser keys columns by their raw header text (spaces, quotes kept)
+    raw_of = {n: r.strip("\r\n").lstrip("\ufeff") for n, r in zip(names, raw_names, strict=True)}
+    raw_of = {n: (r[1:-1] if len(r) > 1 and r[0] == r[-1] == '"' else r) for n, r in raw_of.items()}
+    column_types = {raw_of[c]: pa.string() for c in names}
     for c in EVENT_COLUMNS[1:]:
-        column_types[c] = pa.dictionary(pa.int32(), pa.string())
+        column_types[raw_of[c]] = pa.dictionary(pa.int32(), pa.string())
 
     def parse(use_threads: bool):
         # rows the parser drops: (line, message); message None for whitespace-only lines
@@ -600,7 +685,7 @@ def _read_events_table(path: Path, source: str):
             ),
             convert_options=pcsv.ConvertOptions(
                 column_types=column_types,
-                include_columns=list(EVENT_COLUMNS),
+                include_columns=[raw_of[c] for c in EVENT_COLUMNS],
                 strings_can_be_null=False,
                 quoted_strings_can_be_null=False,
             ),
@@ -611,21 +696,31 @@ def _read_events_table(path: Path, source: str):
         table, dropped = parse(use_threads=True)
         if dropped:  # line numbers are only known without threads: parse again
             table, dropped = parse(use_threads=False)
-    except pa.ArrowInvalid as exc:
-        raise InputError(f"cannot parse CSV: {exc}", source=source) from None
+    except (pa.ArrowInvalid, pa.ArrowKeyError, UnicodeDecodeError) as exc:
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(
+            f"cannot parse CSV: {short_text(first_line, 120)}", source=source
+        ) from None
+    table = table.rename_columns(list(EVENT_COLUMNS))
     return table, dropped, names
 
 
 def read_events(
-    path, network: Network, body: Body, skip_bad_rows: bool = False
+    path,
+    network: Network,
+    body: Body,
+    skip_bad_rows: bool = False,
+    reorder_window_s: float = REORDER_WINDOW_S,
 ) -> tuple[EventTable, ReadReport]:
     """Read an events file (``.csv`` with header, or ``.parquet``), spec "events file".
 
     Columns ``time_s, receiver, transmitter, kind`` (others ignored).  Bad rows
     are: non-numeric or non-finite time, a receiver id not in ``body``, a
     transmitter id not in ``network``, a kind other than sync/plane1/plane2, a
-    wrong number of fields, a time earlier than the row before (equal allowed).
-    Blank lines are not data and are ignored.
+    wrong number of fields, a time earlier than a row before it by more than
+    ``reorder_window_s``.  Rows out of order by less (a logger artefact the
+    spec allows) are put back in time order and counted
+    (``ReadReport.n_reordered``).  Blank lines are not data and are ignored.
 
     Parameters
     ----------
@@ -638,11 +733,14 @@ def read_events(
         False (default): the first bad row raises an InputError naming the file
         and the 1-based line (header = line 1; Parquet: data row number).
         True: bad rows are dropped and counted in the report.
+    reorder_window_s : float
+        Largest disorder restored, s (default 2 ms; 0 refuses any row earlier
+        than the one before it).
 
     Returns
     -------
     events : EventTable
-        Times in s, in file order.
+        Times in s, in time order (ties in file order).
     report : ReadReport
 
     Raises
@@ -709,10 +807,12 @@ def read_events(
     reasons[blank] = 0
     valid = (reasons == 0) & ~blank
     vidx = np.flatnonzero(valid)
+    if not reorder_window_s >= 0:
+        raise ValueError("read_events: reorder_window_s must be >= 0")
     if skip_bad_rows:
-        reasons[vidx[_order_bad(t[vidx])]] = 6
+        reasons[vidx[_disorder_bad(t[vidx], reorder_window_s)]] = 6
     else:
-        k = _first_order_break(t[vidx])
+        k = _first_order_break(t[vidx], reorder_window_s)
         if k is not None:
             reasons[vidx[k]] = 5
     bad_rows = np.flatnonzero(reasons > 0)
@@ -725,16 +825,18 @@ def read_events(
         code = reasons[row]
         if code == 1:
             raw = table.column("time_s").slice(row, 1).to_pylist()[0]
-            return f"time_s is not a finite number: {raw!r}"
+            return (
+                f"time_s is not a finite number within {MAX_ABS_TIME_S:g} s: {short_text(raw, 40)}"
+            )
         if code == 2:
             raw = table.column("receiver").slice(row, 1).to_pylist()[0]
-            return f"unknown receiver id {raw!r} (not in the body file)"
+            return f"unknown receiver id {short_text(raw, 40)} (not in the body file)"
         if code == 3:
             raw = table.column("transmitter").slice(row, 1).to_pylist()[0]
-            return f"unknown transmitter id {raw!r} (not in the network file)"
+            return f"unknown transmitter id {short_text(raw, 40)} (not in the network file)"
         if code == 4:
             raw = table.column("kind").slice(row, 1).to_pylist()[0]
-            return f"unknown kind {raw!r} (expected sync, plane1 or plane2)"
+            return f"unknown kind {short_text(raw, 40)} (expected sync, plane1 or plane2)"
         earlier = vidx[(vidx < row) & (reasons[vidx] == 0)]
         later = vidx[(vidx > row) & (reasons[vidx] == 0)]
         if code == 6:
@@ -745,8 +847,9 @@ def read_events(
             )
         latest = float(np.max(t[earlier])) if len(earlier) else float("nan")
         return (
-            f"time goes backwards: {float(t[row])!r} s after {latest!r} s "
-            "(rows must be in time order)"
+            f"time goes backwards: {float(t[row])!r} s after {latest!r} s, by "
+            f"{latest - float(t[row]):.6g} s (rows must be in time order; disorder up to "
+            f"{reorder_window_s:g} s is restored)"
         )
 
     problems = [(ln, msg) for ln, msg in invalid]
@@ -768,11 +871,15 @@ def read_events(
             raise InputError(f"row {ln}: {msg}", source=source)
         raise InputError(msg, source=source, line=ln)
 
-    keep = valid & (reasons == 0)
+    keep = np.flatnonzero(valid & (reasons == 0))
+    n_reordered = int(np.count_nonzero(_behind(t[keep], 0.0)))
+    if n_reordered:
+        keep = keep[np.argsort(t[keep], kind="stable")]
     report = ReadReport(
         n_rows=n_rows,
         n_skipped=int(len(bad_rows) + len(invalid)),
         first_problems=[fmt(ln, msg) for ln, msg in problems[:MAX_PROBLEMS]],
+        n_reordered=n_reordered,
     )
     events = EventTable(
         t[keep],
@@ -854,12 +961,13 @@ def write_events(path, events: EventTable, decimals: int = 12) -> None:
         import pyarrow.parquet as pq
 
         table = pa.table({"time_s": pa.array(events.times_s, type=pa.float64()), **columns})
-        pq.write_table(table, path)
+        with writing(path):
+            pq.write_table(table, path)
         return
     import pyarrow.csv as pcsv
 
     table = pa.table({"time_s": _time_strings(events.times_s, decimals), **columns})
-    with open(path, "wb") as fh:
+    with writing(path), open(path, "wb") as fh:
         fh.write((",".join(EVENT_COLUMNS) + "\n").encode())
         if len(events):
             pcsv.write_csv(table, fh, pcsv.WriteOptions(include_header=False, quoting_style="none"))
