@@ -8,6 +8,13 @@ import pytest
 from tests.conftest import run_cli
 
 
+def _live_args(folder):
+    """``vision live`` with the camera and mechanism files of a rendered folder."""
+    return ["vision", "live"] + [
+        a for n in ("camera", "active", "passive") for a in (f"--{n}", str(folder / f"{n}.yaml"))
+    ]
+
+
 @pytest.fixture(scope="module")
 def frames_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("frames")
@@ -64,14 +71,7 @@ def test_vision_live_publishes_the_batch_measurement_frame_by_frame(frames_dir):
 def test_vision_live_cli_runs_and_summarises(frames_dir, capsys):
     code, out, err = run_cli(
         [
-            "vision",
-            "live",
-            "--camera",
-            str(frames_dir / "camera.yaml"),
-            "--active",
-            str(frames_dir / "active.yaml"),
-            "--passive",
-            str(frames_dir / "passive.yaml"),
+            *_live_args(frames_dir),
             "--source",
             str(frames_dir),
             "--publish",
@@ -88,14 +88,7 @@ def test_vision_live_cli_refuses_a_folder_without_frames_file(tmp_path, capsys):
         (tmp_path / name).write_text("x: 1\n")
     code, _, err = run_cli(
         [
-            "vision",
-            "live",
-            "--camera",
-            str(tmp_path / "camera.yaml"),
-            "--active",
-            str(tmp_path / "active.yaml"),
-            "--passive",
-            str(tmp_path / "passive.yaml"),
+            *_live_args(tmp_path),
             "--source",
             str(tmp_path),
             "--publish",
@@ -190,14 +183,7 @@ def test_vision_live_from_a_video_file(frames_dir, tmp_path, capsys):
     vw.release()
     code, out, err = run_cli(
         [
-            "vision",
-            "live",
-            "--camera",
-            str(frames_dir / "camera.yaml"),
-            "--active",
-            str(frames_dir / "active.yaml"),
-            "--passive",
-            str(frames_dir / "passive.yaml"),
+            *_live_args(frames_dir),
             "--source",
             str(path),
             "--commands",
@@ -211,14 +197,7 @@ def test_vision_live_from_a_video_file(frames_dir, tmp_path, capsys):
     assert "frames 3 (" in out  # every video frame measured (or refused with a status)
     code, _, err = run_cli(
         [
-            "vision",
-            "live",
-            "--camera",
-            str(frames_dir / "camera.yaml"),
-            "--active",
-            str(frames_dir / "active.yaml"),
-            "--passive",
-            str(frames_dir / "passive.yaml"),
+            *_live_args(frames_dir),
             "--source",
             str(path),
             "--publish",
