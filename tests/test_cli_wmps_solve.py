@@ -85,7 +85,7 @@ def test_solve_noisy_columns_and_accuracy(sim_dir, tmp_path, capsys, method):
     table = read_poses(out)
     ok = table.ok
     assert ok.sum() >= len(table) - 1
-    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg()[0]
+    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg[0]
     err_ = table.xyz_euler_deg[ok] - truth
     sd = np.column_stack([table.extra[c] for c in SD_COLUMNS])[ok]
     # the static modes estimate no velocity: those columns are empty
@@ -110,7 +110,7 @@ def test_solve_default_motion_columns_and_honest_sd(sim_dir, tmp_path, capsys, l
     table = read_poses(out)
     ok = table.ok
     assert ok.sum() >= len(table) - 2
-    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg()[0]
+    truth = read_truth(sim_dir / "truth.csv").xyz_euler_deg[0]
     err_ = table.xyz_euler_deg[ok] - truth
     sd = np.column_stack([table.extra[c] for c in SD_COLUMNS])[ok]
     assert np.all(np.abs(table.extra["vx_mm_s"][ok]) < 10.0)  # mm/s: the body is static

@@ -114,8 +114,10 @@ def evaluate(
     pose's image of the lever arm against the reference point (orientation is
     then not evaluated).
     """
+    from dockpose.cli.progress import summary_line
     from dockpose.evaluate import evaluate_poses, format_summary, point_errors, summarize
     from dockpose.geometry.series import PoseSeries
+    from dockpose.io.common import writing
     from dockpose.io.poses_csv import read_poses, read_reference, write_pose_errors
 
     ref_t, ref_xyz, ref_euler = read_reference(truth_path)
@@ -151,7 +153,7 @@ def evaluate(
         raise InputError(
             f"no measured pose to evaluate: {summary.n_unsolved} unsolved, "
             f"{summary.n_outside} outside the truth's time span "
-            f"{truth.times_s[0]:.6f}..{truth.times_s[-1]:.6f} s",
+            f"{ref_t[0]:.6f}..{ref_t[-1]:.6f} s",
             source=str(poses_path),
         )
     click.echo(f"truth: {truth_path}")
@@ -159,6 +161,7 @@ def evaluate(
     click.echo(format_summary(summary, digits=digits))
     if arm is not None:
         click.echo(_lever_text(arm, ref_euler is None, digits))
+    written = []
     if json_path is not None:
         out = _json_safe(summary.to_dict())
         if arm is not None:
@@ -174,11 +177,13 @@ def evaluate(
             )
         out["truth"] = str(truth_path)
         out["poses"] = str(poses_path)
-        try:
-            json_path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
-        except OSError as exc:
-            raise InputError(f"cannot write: {exc.strerror}", source=str(json_path)) from None
-        click.echo(f"summary written to {json_path}")
+        with writing(json_path) as path:
+            path.write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+        written.append(str(json_path))
     if errors_path is not None:
         write_pose_errors(errors_path, errors.times_s, errors.d_xyz_mm, errors.d_rxryrz_deg)
-        click.echo(f"per-pose errors written to {errors_path}")
+        written.append(str(errors_path))
+    extra = f"{summary.n_evaluated} evaluated, position RMSE {summary.position_rmse_mm:.4g} mm"
+    if written:
+        extra += "; wrote " + ", ".join(written)
+    click.echo(summary_line("poses", poses.status, extra=extra))

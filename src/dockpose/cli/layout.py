@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import click
 import numpy as np
@@ -88,7 +87,9 @@ def map_cmd(
 
     Writes DIR/map.csv, DIR/*.png and prints a summary.
     """
+    from dockpose.cli.progress import stage
     from dockpose.geometry import R_from_euler_zyx
+    from dockpose.io.common import output_dir
     from dockpose.io.layout_files import write_map_csv
     from dockpose.io.wmps_files import read_body, read_network
     from dockpose.plots.layout_figures import write_map_figures
@@ -117,17 +118,18 @@ def map_cmd(
     if n > 5e7:
         raise InputError(f"grid of {len(pts)} points is too large; use a coarser --spacing")
     t0 = time.perf_counter()
-    amap = accuracy_map(
-        network,
-        pts,
-        axes,
-        body=body,
-        R_body2gcs=R_from_euler_zyx(rx, ry, rz),
-        angle_sigma_rad=angle_sigma_arcsec * ARCSEC_RAD,
-    )
+    with stage(f"mapping {len(pts)} grid points", 1, "maps") as advance:
+        amap = accuracy_map(
+            network,
+            pts,
+            axes,
+            body=body,
+            R_body2gcs=R_from_euler_zyx(rx, ry, rz),
+            angle_sigma_rad=angle_sigma_arcsec * ARCSEC_RAD,
+        )
+        advance(1)
     dt = time.perf_counter() - t0
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(out_dir)
     write_map_csv(out / "map.csv", amap)
     figs = write_map_figures(amap, network, out, point_vmax_mm=vmax_mm)
     click.echo(
@@ -136,7 +138,7 @@ def map_cmd(
         f"angle sigma {angle_sigma_arcsec:g} arcsec; computed in {dt:.1f} s"
     )
     _print_summary(summarise_map(amap))
-    click.echo(f"wrote {out / 'map.csv'} and {', '.join(p.name for p in figs)}")
+    click.echo(f"done: wrote {out / 'map.csv'} and {', '.join(p.name for p in figs)}")
 
 
 def _parse_objective(text: str):
@@ -151,6 +153,35 @@ def _parse_objective(text: str):
         if 0 < q < 100:
             return "percentile", q
     raise click.BadParameter(f"--objective must be 'worst' or 'pNN' (e.g. p95), not {text!r}")
+
+
+def _layout_problem(o):
+    """The optimiser's problem, body, body rotation and objective from the options."""
+    from dockpose.configs import config_path
+    from dockpose.geometry import R_from_euler_zyx
+    from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.wmps.layout import LayoutProblem
+
+    z0, z1 = _floats(o.height_band, 2, "--height-band")
+    if z1 < z0 or o.layers < 1 or o.n_tx < 1:
+        raise click.BadParameter("need z0 <= z1, --layers >= 1 and --n >= 1")
+    body = None
+    if not o.point:
+        body = read_body(o.body_path or config_path("wmps/table3_body.yaml"))
+    R_body = R_from_euler_zyx(*np.deg2rad(_floats(o.body_rotation, 3, "--body-rotation")))
+    planes_net = read_network(o.planes_from or config_path("wmps/table1_roof_network.yaml"))
+    problem = LayoutProblem(
+        area_mm=_area(o.area),
+        heights_mm=tuple(np.linspace(z0, z1, o.layers)) if z1 > z0 else (z0,),
+        n=o.n_tx,
+        kind=o.kind,
+        mount_height_mm=o.roof_height if o.kind == "roof" else o.floor_height,
+        keep_out_mm=tuple(_area(k, "--keep-out") for k in o.keep_out),
+        bounds_mm=_area(o.bounds, "--bounds") if o.bounds else None,
+        planes_lcs=np.stack([t.planes_lcs for t in planes_net]),
+        max_tilt_rad=np.deg2rad(o.max_tilt_deg),
+    )
+    return problem, body, R_body, _parse_objective(o.objective)
 
 
 @layout.command("optimise")
@@ -185,89 +216,53 @@ def _parse_objective(text: str):
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--figures", "fig_dir", type=click.Path(), help="Write layout/map PNGs here.")
 @click.option("--out", "out_path", required=True, type=click.Path(), help="Network YAML to write.")
-def optimise_cmd(
-    area,
-    height_band,
-    layers,
-    n_tx,
-    kind,
-    roof_height,
-    floor_height,
-    max_tilt_deg,
-    bounds,
-    keep_out,
-    objective,
-    body_path,
-    body_rotation,
-    point,
-    planes_from,
-    start_path,
-    compare_path,
-    angle_sigma_arcsec,
-    coarse_spacing,
-    fine_spacing,
-    maxiter,
-    popsize,
-    seed,
-    fig_dir,
-    out_path,
-):
+def optimise_cmd(**options):
     """Choose transmitter positions minimising the worst (or pNN) predicted sigma."""
-    from dockpose.configs import config_path
-    from dockpose.geometry import R_from_euler_zyx
-    from dockpose.io.wmps_files import read_body, read_network, write_network
+    from types import SimpleNamespace
+
+    from dockpose.cli.progress import stage
+    from dockpose.io.wmps_files import read_network, write_network
     from dockpose.wmps.layout import (
-        LayoutProblem,
         grid_points_gcs,
         layout_cost,
         optimise_layout,
+        params_from_network,
     )
 
-    ar = _area(area)
-    z0, z1 = _floats(height_band, 2, "--height-band")
-    if z1 < z0 or layers < 1 or n_tx < 1:
-        raise click.BadParameter("need z0 <= z1, --layers >= 1 and --n >= 1")
-    heights = tuple(np.linspace(z0, z1, layers)) if z1 > z0 else (z0,)
-    obj, q = _parse_objective(objective)
-    body = None
-    if not point:
-        body = read_body(body_path or config_path("wmps/table3_body.yaml"))
-    R_body = R_from_euler_zyx(*np.deg2rad(_floats(body_rotation, 3, "--body-rotation")))
-    planes_net = read_network(planes_from or config_path("wmps/table1_roof_network.yaml"))
-    planes = np.stack([t.planes_lcs for t in planes_net])
-    problem = LayoutProblem(
-        area_mm=ar,
-        heights_mm=heights,
-        n=n_tx,
-        kind=kind,
-        mount_height_mm=roof_height if kind == "roof" else floor_height,
-        keep_out_mm=tuple(_area(k, "--keep-out") for k in keep_out),
-        bounds_mm=_area(bounds, "--bounds") if bounds else None,
-        planes_lcs=planes,
-        max_tilt_rad=np.deg2rad(max_tilt_deg),
+    o = SimpleNamespace(**options)
+    problem, body, R_body, (obj, q) = _layout_problem(o)
+    ar, heights, n_tx, kind = problem.area_mm, problem.heights_mm, o.n_tx, o.kind
+    start_path, compare_path, fig_dir, out_path = (
+        o.start_path,
+        o.compare_path,
+        o.fig_dir,
+        o.out_path,
     )
+    coarse_spacing, fine_spacing, objective = o.coarse_spacing, o.fine_spacing, o.objective
+    point = o.point
     init = None
     if start_path:
-        start = read_network(start_path)
-        if len(start) != n_tx:
-            raise InputError(f"has {len(start)} transmitters, --n is {n_tx}", source=start_path)
-        xy = np.array([t.p_lcs_in_gcs_mm[:2] for t in start])
-        init = xy if kind == "roof" else np.concatenate([xy, np.zeros((n_tx, 2))], axis=1)
-    sig = angle_sigma_arcsec * ARCSEC_RAD
+        try:
+            init = params_from_network(problem, read_network(start_path))
+        except ValueError as exc:
+            raise InputError(f"{exc} (--n {n_tx})", source=start_path) from None
+    sig = o.angle_sigma_arcsec * ARCSEC_RAD
     t0 = time.perf_counter()
-    res = optimise_layout(
-        problem,
-        body=body,
-        R_body2gcs=R_body,
-        objective=obj,
-        percentile=q,
-        angle_sigma_rad=sig,
-        grid_spacing_mm=coarse_spacing,
-        seed=seed,
-        de_maxiter=maxiter,
-        de_popsize=popsize,
-        initial_params=init,
-    )
+    with stage("optimising", None, "evaluations") as advance:
+        res = optimise_layout(
+            problem,
+            body=body,
+            R_body2gcs=R_body,
+            objective=obj,
+            percentile=q,
+            angle_sigma_rad=sig,
+            grid_spacing_mm=coarse_spacing,
+            seed=o.seed,
+            de_maxiter=o.maxiter,
+            de_popsize=o.popsize,
+            initial_params=init,
+            progress=advance,
+        )
     dt = time.perf_counter() - t0
     write_network(out_path, res.network)
     what = "single-receiver 3-D sigma" if point else "body-pose position sigma"
@@ -283,9 +278,12 @@ def optimise_cmd(
     for name, net in nets.items():
         c = layout_cost(net, fine, body, R_body, obj, q, sig)
         click.echo(f"{name}: objective on the {fine_spacing:g} mm grid {c:.4g} mm")
-    click.echo(f"wrote {out_path}")
     if fig_dir:
+        from dockpose.io.common import output_dir
         from dockpose.plots.layout_figures import plot_layouts
 
-        Path(fig_dir).mkdir(parents=True, exist_ok=True)
-        plot_layouts(nets, ar, Path(fig_dir) / "layout.png")
+        plot_layouts(nets, ar, output_dir(fig_dir) / "layout.png")
+    click.echo(
+        f"done: {res.n_evaluations} evaluations in {time.perf_counter() - t0:.1f} s; "
+        f"wrote {out_path}"
+    )

@@ -1,8 +1,7 @@
-"""wMPS files (spec ``wmps-data.md``): network and body YAML, events CSV/Parquet.
+"""wMPS files (the wMPS data spec; see docs/formats.md): network and body YAML, events.
 
-The truth and poses CSV files (shared by both specs) live in
-:mod:`dockpose.io.poses_csv` and are re-exported here, so a wMPS tool needs only
-``from dockpose.io.wmps_files import ...``.
+The truth and poses CSV files are shared by both chains and live in
+:mod:`dockpose.io.poses_csv`.
 
 Every reader checks its input completely and raises a one-line
 :class:`dockpose.errors.InputError` naming the file and the line (CSV, header is
@@ -16,24 +15,29 @@ import bisect
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from enum import IntEnum
 from pathlib import Path
 
 import numpy as np
 
 from dockpose.errors import InputError
 from dockpose.io.common import (
+    MAX_ABS_MM,
+    MAX_ABS_TIME_S,
     as_float,
     as_float_array,
     as_id,
+    as_rotation,
+    check_utf8,
     dump_yaml,
     get_key,
     load_yaml,
-    load_yaml_with_lines,
+    read_yaml_with,
     require_list,
     require_mapping,
-    with_line,
+    short_text,
+    writing,
 )
-from dockpose.io.poses_csv import PosesTable, read_poses, read_truth, write_poses, write_truth
 from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import ARCSEC_RAD
@@ -42,23 +46,17 @@ from dockpose.wmps.transmitter import CoverageModel, Transmitter
 
 __all__ = [
     "EVENT_COLUMNS",
-    "PosesTable",
     "ReadReport",
     "read_body",
     "read_events",
     "read_network",
     "read_network_sigmas",
-    "read_poses",
-    "read_truth",
     "write_body",
     "write_events",
     "write_network",
-    "write_poses",
-    "write_truth",
 ]
 
 EVENT_COLUMNS = ("time_s", "receiver", "transmitter", "kind")
-ROTATION_TOL = 1e-6
 # coverage keys in the file (degrees, mm) -> CoverageModel fields (radians, mm)
 _COVERAGE_DEG = {
     "cone_half_angle_deg": "cone_half_angle_rad",
@@ -77,7 +75,7 @@ def _read_coverage(raw, kind, source, key, who) -> CoverageModel:
     cov_kind = cov.get("kind", kind)
     if cov_kind is not None and cov_kind not in ("roof", "floor"):
         raise InputError(
-            f"{who}: coverage kind must be 'roof' or 'floor', got {cov_kind!r}",
+            f"{who}: coverage kind must be 'roof' or 'floor', got {short_text(cov_kind)}",
             source=source,
             key=f"{key}.kind",
         )
@@ -123,25 +121,21 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
                 source=source,
                 key=f"{prefix}.planes[{i}]",
             )
-    R = as_float_array(
-        get_key(raw, "rotation", source, prefix, who), (3, 3), source, f"{prefix}.rotation", who
+    R = as_rotation(
+        get_key(raw, "rotation", source, prefix, who), source, f"{prefix}.rotation", who
     )
-    ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    det = float(np.linalg.det(R))
-    if ortho > ROTATION_TOL or abs(det - 1.0) > ROTATION_TOL:
-        raise InputError(
-            f"{who}: rotation is not a proper rotation (max |R^T R - I| = {ortho:.3g}, "
-            f"det = {det:.9g}; tolerance {ROTATION_TOL:g})",
-            source=source,
-            key=f"{prefix}.rotation",
-        )
     p = as_float_array(
-        get_key(raw, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+        get_key(raw, "position", source, prefix, who),
+        (3,),
+        source,
+        f"{prefix}.position",
+        who,
+        max_abs=MAX_ABS_MM,
     )
     kind = raw.get("kind")
     if kind is not None and kind not in ("roof", "floor"):
         raise InputError(
-            f"{who}: kind must be 'roof' or 'floor', got {kind!r}",
+            f"{who}: kind must be 'roof' or 'floor', got {short_text(kind)}",
             source=source,
             key=f"{prefix}.kind",
         )
@@ -182,7 +176,8 @@ def _noise_key(raw, key, to_si, positive, source, prefix, who) -> float | None:
 def read_network(path) -> Network:
     """Read a network file (YAML, spec "network file").
 
-    Plane normals are normalised on read; rotations must be proper within 1e-6;
+    Plane normals are normalised on read; rotations follow the one rule of
+    :func:`dockpose.io.common.as_rotation`; positions are within a lab's range;
     ``kind`` (roof|floor) and ``coverage`` are optional, and so is the noise
     model of a transmitter (``angle_sigma_arcsec`` > 0, ``sync_jitter_ns`` >= 0:
     :class:`dockpose.wmps.noise.MeasurementNoise`); unknown keys (e.g. the
@@ -203,12 +198,7 @@ def read_network(path) -> Network:
         Naming the file, the line and the key (the line of the key, or of its
         nearest parent when the key is missing; the line for YAML syntax errors).
     """
-    source = str(path)
-    doc, lines = load_yaml_with_lines(path)
-    try:
-        return _network_from_doc(doc, source)
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _network_from_doc)
 
 
 def _network_from_doc(doc, source: str) -> Network:
@@ -327,12 +317,7 @@ def read_body(path) -> Body:
     InputError
         Naming the file and the key.
     """
-    source = str(path)
-    doc, lines = load_yaml_with_lines(path)
-    try:
-        return _body_from_doc(doc, source)
-    except InputError as exc:
-        raise with_line(exc, lines) from None
+    return read_yaml_with(path, _body_from_doc)
 
 
 def _body_from_doc(doc, source: str) -> Body:
@@ -356,7 +341,12 @@ def _body_from_doc(doc, source: str) -> Body:
             )
         seen[rid] = k
         p = as_float_array(
-            get_key(entry, "position", source, prefix, who), (3,), source, f"{prefix}.position", who
+            get_key(entry, "position", source, prefix, who),
+            (3,),
+            source,
+            f"{prefix}.position",
+            who,
+            max_abs=MAX_ABS_MM,
         )
         s = entry.get("sigma")
         if s is not None:
@@ -425,6 +415,18 @@ MAX_PROBLEMS = 20
 REORDER_WINDOW_S = 2e-3
 
 
+class RowProblem(IntEnum):
+    """Why a row of an events file is bad (stored per row as an int8 code)."""
+
+    NONE = 0  #: a good row
+    TIME = 1  #: time_s missing, not a number, or beyond MAX_ABS_TIME_S
+    RECEIVER = 2  #: receiver id not in the body file
+    TRANSMITTER = 3  #: transmitter id not in the network file
+    KIND = 4  #: kind other than sync, plane1, plane2
+    BACKWARDS = 5  #: time earlier than the row before (the first such row stops the reader)
+    OUT_OF_ORDER = 6  #: dropped to restore time order (with skip_bad_rows)
+
+
 def _codes_of(column, ids: tuple[str, ...]) -> np.ndarray:
     """Index in ``ids`` of each value of an arrow string/dictionary column; -1 if absent."""
     import pyarrow as pa
@@ -479,7 +481,7 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
     if pa.types.is_floating(column.type) or pa.types.is_integer(column.type):
         t = pc.cast(column, pa.float64()).fill_null(np.nan).to_numpy()
         t = np.asarray(t, dtype=np.float64)
-        return t, ~np.isfinite(t)
+        return t, ~(np.abs(t) <= MAX_ABS_TIME_S)
     column = pc.utf8_trim_whitespace(column)
     try:
         t = pc.cast(column, pa.float64())
@@ -493,7 +495,7 @@ def _times_of(column) -> tuple[np.ndarray, np.ndarray]:
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError):  # e.g. out of range
             t = pa.array([_to_float(v) for v in column.to_pylist()], type=pa.float64())
     t = np.asarray(t.fill_null(np.nan).to_numpy(), dtype=np.float64)
-    return t, ~np.isfinite(t)
+    return t, ~(np.abs(t) <= MAX_ABS_TIME_S)
 
 
 def _longest_in_order(values: list[float]) -> list[int]:
@@ -597,6 +599,7 @@ def _disorder_bad(t: np.ndarray, window_s: float) -> np.ndarray:
 def _read_events_table(path: Path, source: str):
     """Arrow table of the four columns and the wrong-field-count rows ``[(line, msg)]``."""
     import pyarrow as pa
+    import pyarrow.compute  # noqa: F401 (pa.compute)
 
     suffix = path.suffix.lower()
     if not path.is_file():
@@ -606,8 +609,15 @@ def _read_events_table(path: Path, source: str):
 
         try:
             table = pq.read_table(path)
-        except (pa.ArrowException, OSError) as exc:
-            raise InputError(f"cannot read Parquet file: {exc}", source=source) from None
+            table.column_names  # noqa: B018 (decodes the names: may fail on a corrupt file)
+            for name in EVENT_COLUMNS[1:]:
+                if name in table.column_names:
+                    pa.compute.utf8_length(table.column(name).cast(pa.string()))
+        except (pa.ArrowException, OSError, UnicodeDecodeError, ValueError) as exc:
+            first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise InputError(
+                f"cannot read Parquet file: {short_text(first_line, 120)}", source=source
+            ) from None
         missing = [c for c in EVENT_COLUMNS if c not in table.column_names]
         if missing:
             raise InputError(f"missing column '{missing[0]}'", source=source, key=missing[0])
@@ -626,23 +636,33 @@ def _read_events_table(path: Path, source: str):
         return table, [], None
     import pyarrow.csv as pcsv
 
+    check_utf8(path)
     with open(path, "rb") as fh:
         head = fh.read(65536)
     if not head.strip():
         raise InputError("empty events file (no header)", source=source, line=1)
-    first = head.splitlines()[0].decode("utf-8", errors="replace").lstrip("\ufeff")
-    names = [c.strip().strip('"') for c in first.split(",")]
+    try:
+        first = head.splitlines()[0].decode("utf-8").lstrip("\ufeff")
+    except UnicodeDecodeError:
+        raise InputError(
+            "not a UTF-8 text file (bad bytes in the header)", source, line=1
+        ) from None
+    raw_names = first.split(",")
+    names = [c.strip().strip('"') for c in raw_names]
     missing = [c for c in EVENT_COLUMNS if c not in names]
     if missing:
         raise InputError(
-            f"missing column '{missing[0]}' in header {first.strip()!r}",
+            f"missing column '{missing[0]}' in header {short_text(first.strip(), 80)}",
             source=source,
             line=1,
             key=missing[0],
         )
-    column_types = {c: pa.string() for c in names}
+    # the parser keys columns by their raw header text (spaces, quotes kept)
+    raw_of = {n: r.strip("\r\n").lstrip("\ufeff") for n, r in zip(names, raw_names, strict=True)}
+    raw_of = {n: (r[1:-1] if len(r) > 1 and r[0] == r[-1] == '"' else r) for n, r in raw_of.items()}
+    column_types = {raw_of[c]: pa.string() for c in names}
     for c in EVENT_COLUMNS[1:]:
-        column_types[c] = pa.dictionary(pa.int32(), pa.string())
+        column_types[raw_of[c]] = pa.dictionary(pa.int32(), pa.string())
 
     def parse(use_threads: bool):
         # rows the parser drops: (line, message); message None for whitespace-only lines
@@ -667,7 +687,7 @@ def _read_events_table(path: Path, source: str):
             ),
             convert_options=pcsv.ConvertOptions(
                 column_types=column_types,
-                include_columns=list(EVENT_COLUMNS),
+                include_columns=[raw_of[c] for c in EVENT_COLUMNS],
                 strings_can_be_null=False,
                 quoted_strings_can_be_null=False,
             ),
@@ -678,8 +698,12 @@ def _read_events_table(path: Path, source: str):
         table, dropped = parse(use_threads=True)
         if dropped:  # line numbers are only known without threads: parse again
             table, dropped = parse(use_threads=False)
-    except pa.ArrowInvalid as exc:
-        raise InputError(f"cannot parse CSV: {exc}", source=source) from None
+    except (pa.ArrowInvalid, pa.ArrowKeyError, UnicodeDecodeError) as exc:
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(
+            f"cannot parse CSV: {short_text(first_line, 120)}", source=source
+        ) from None
+    table = table.rename_columns(list(EVENT_COLUMNS))
     return table, dropped, names
 
 
@@ -777,23 +801,23 @@ def read_events(
                     if line_no >= last:
                         break
 
-    reasons = np.zeros(n, dtype=np.int8)  # 0 ok, 1 time, 2 receiver, 3 transmitter, 4 kind, 5 order
-    reasons[(knd < 0)] = 4
-    reasons[(trm < 0)] = 3
-    reasons[(rcv < 0)] = 2
-    reasons[bad_time] = 1
-    reasons[blank] = 0
-    valid = (reasons == 0) & ~blank
+    reasons = np.zeros(n, dtype=np.int8)  # a RowProblem per row
+    reasons[(knd < 0)] = RowProblem.KIND
+    reasons[(trm < 0)] = RowProblem.TRANSMITTER
+    reasons[(rcv < 0)] = RowProblem.RECEIVER
+    reasons[bad_time] = RowProblem.TIME
+    reasons[blank] = RowProblem.NONE
+    valid = (reasons == RowProblem.NONE) & ~blank
     vidx = np.flatnonzero(valid)
     if not reorder_window_s >= 0:
         raise ValueError("read_events: reorder_window_s must be >= 0")
     if skip_bad_rows:
-        reasons[vidx[_disorder_bad(t[vidx], reorder_window_s)]] = 6
+        reasons[vidx[_disorder_bad(t[vidx], reorder_window_s)]] = RowProblem.OUT_OF_ORDER
     else:
         k = _first_order_break(t[vidx], reorder_window_s)
         if k is not None:
-            reasons[vidx[k]] = 5
-    bad_rows = np.flatnonzero(reasons > 0)
+            reasons[vidx[k]] = RowProblem.BACKWARDS
+    bad_rows = np.flatnonzero(reasons != RowProblem.NONE)
     n_rows = n - int(blank.sum()) + len(invalid)
     if n_rows == 0:
         what = "no rows" if is_parquet else "a header but no rows"
@@ -801,21 +825,23 @@ def read_events(
 
     def message(row: int) -> str:
         code = reasons[row]
-        if code == 1:
+        if code == RowProblem.TIME:
             raw = table.column("time_s").slice(row, 1).to_pylist()[0]
-            return f"time_s is not a finite number: {raw!r}"
-        if code == 2:
+            return (
+                f"time_s is not a finite number within {MAX_ABS_TIME_S:g} s: {short_text(raw, 40)}"
+            )
+        if code == RowProblem.RECEIVER:
             raw = table.column("receiver").slice(row, 1).to_pylist()[0]
-            return f"unknown receiver id {raw!r} (not in the body file)"
-        if code == 3:
+            return f"unknown receiver id {short_text(raw, 40)} (not in the body file)"
+        if code == RowProblem.TRANSMITTER:
             raw = table.column("transmitter").slice(row, 1).to_pylist()[0]
-            return f"unknown transmitter id {raw!r} (not in the network file)"
-        if code == 4:
+            return f"unknown transmitter id {short_text(raw, 40)} (not in the network file)"
+        if code == RowProblem.KIND:
             raw = table.column("kind").slice(row, 1).to_pylist()[0]
-            return f"unknown kind {raw!r} (expected sync, plane1 or plane2)"
-        earlier = vidx[(vidx < row) & (reasons[vidx] == 0)]
-        later = vidx[(vidx > row) & (reasons[vidx] == 0)]
-        if code == 6:
+            return f"unknown kind {short_text(raw, 40)} (expected sync, plane1 or plane2)"
+        earlier = vidx[(vidx < row) & (reasons[vidx] == RowProblem.NONE)]
+        later = vidx[(vidx > row) & (reasons[vidx] == RowProblem.NONE)]
+        if code == RowProblem.OUT_OF_ORDER:
             around = [f"{float(t[r[0]])!r} s" for r in (earlier[-1:], later[:1]) if len(r)]
             return (
                 f"time {float(t[row])!r} s out of order between the rows kept around it "
@@ -847,7 +873,7 @@ def read_events(
             raise InputError(f"row {ln}: {msg}", source=source)
         raise InputError(msg, source=source, line=ln)
 
-    keep = np.flatnonzero(valid & (reasons == 0))
+    keep = np.flatnonzero(valid & (reasons == RowProblem.NONE))
     n_reordered = int(np.count_nonzero(_behind(t[keep], 0.0)))
     if n_reordered:
         keep = keep[np.argsort(t[keep], kind="stable")]
@@ -937,12 +963,13 @@ def write_events(path, events: EventTable, decimals: int = 12) -> None:
         import pyarrow.parquet as pq
 
         table = pa.table({"time_s": pa.array(events.times_s, type=pa.float64()), **columns})
-        pq.write_table(table, path)
+        with writing(path):
+            pq.write_table(table, path)
         return
     import pyarrow.csv as pcsv
 
     table = pa.table({"time_s": _time_strings(events.times_s, decimals), **columns})
-    with open(path, "wb") as fh:
+    with writing(path), open(path, "wb") as fh:
         fh.write((",".join(EVENT_COLUMNS) + "\n").encode())
         if len(events):
             pcsv.write_csv(table, fh, pcsv.WriteOptions(include_header=False, quoting_style="none"))
