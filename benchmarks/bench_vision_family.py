@@ -122,13 +122,9 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
     and the petals with a true vertex outside their ROI.  With
     ``crops``, saves the ROI of the first failing petal of each failing mechanism.
     """
-    from dockpose.io.vision_files import (
-        read_camera,
-        read_frames,
-        read_image,
-        read_mechanism,
-        read_truth,
-    )
+    from dockpose.geometry.transforms import Pose
+    from dockpose.io.poses_csv import read_truth
+    from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
     from dockpose.vision.correspond import ideal_px_from_camera_mm
     from dockpose.vision.measure import MeasureParams, measure_frame
 
@@ -147,8 +143,13 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
         parts = []
         A2C_pred = cam.A_home2C @ table.A2A_home[k]
         for key, mm, M2C, M2C_pred in (
-            ("active", m.active, truth.A2C[k], A2C_pred),
-            ("passive", m.passive, truth.P2C[k], A2C_pred @ table.P2A[k]),
+            ("active", m.active, Pose.from_xyz_euler_deg(truth.columns6("a2c_")[k]), A2C_pred),
+            (
+                "passive",
+                m.passive,
+                Pose.from_xyz_euler_deg(truth.columns6("p2c_")[k]),
+                A2C_pred @ table.P2A[k],
+            ),
         ):
             mech = mechs[key]
             x_C = M2C.apply(mech.vertices_mm())

@@ -16,13 +16,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dockpose.io.vision_files import (
-    read_camera,
-    read_frames,
-    read_image,
-    read_mechanism,
-    read_truth,
-)
+from dockpose.geometry.transforms import Pose
+from dockpose.io.poses_csv import read_truth
+from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
 from dockpose.testing.stranger_vision import fill_coverage, write_case
 from dockpose.testing.vision_scores import WRONG_SD, FrameScores, score_files
 from dockpose.vision.family import (
@@ -229,11 +225,14 @@ def test_stranger_case_reads_back_through_dockpose_io(tmp_path, designs):
         np.testing.assert_allclose(table.A2A_home[k].R, fr.A2A_home_cmd.R, atol=1e-9)
         np.testing.assert_allclose(table.A2A_home[k].t_mm, fr.A2A_home_cmd.t_mm, atol=1e-9)
         np.testing.assert_allclose(table.P2A[k].t_mm, d.P_fixed2A_home.t_mm, atol=1e-9)
-        np.testing.assert_allclose(truth.P2A[k].R, fr.P2A_true.R, atol=1e-9)
-        np.testing.assert_allclose(truth.P2A[k].t_mm, fr.P2A_true.t_mm, atol=1e-9)
+        np.testing.assert_allclose(truth.pose(k).R, fr.P2A_true.R, atol=1e-9)
+        np.testing.assert_allclose(truth.pose(k).t_mm, fr.P2A_true.t_mm, atol=1e-9)
         A2C = d.camera.A_home2C @ fr.A2A_home_true
-        np.testing.assert_allclose(truth.A2C[k].t_mm, A2C.t_mm, atol=1e-9)
-        np.testing.assert_allclose(truth.P2C[k].t_mm, (A2C @ fr.P2A_true).t_mm, atol=1e-9)
+        P2C = A2C @ fr.P2A_true
+        for prefix, M2C in (("a2c_", A2C), ("p2c_", P2C)):
+            got = Pose.from_xyz_euler_deg(truth.columns6(prefix)[k])
+            np.testing.assert_allclose(got.R, M2C.R, atol=1e-9)
+            np.testing.assert_allclose(got.t_mm, M2C.t_mm, atol=1e-9)
         img, bits = read_image(table.images[k], return_bits=True)
         assert img.shape == (d.camera.height, d.camera.width)
         assert bits == d.bits

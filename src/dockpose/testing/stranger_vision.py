@@ -201,31 +201,23 @@ def _coverage_kernel(ring, val, carry):
             xr = max(xa, xb)
             c0 = int(np.floor(xl))
             c1 = int(np.floor(xr))
-            if c0 == c1 or xr == xl:
-                # within one cell column
-                if c0 >= w:
-                    continue
-                if c0 < 0:
-                    carry[r, 0] += dy
-                    continue
-                xm = 0.5 * (xa + xb) - c0
-                val[r, c0] += dy * (1.0 - xm)
-                if c0 + 1 < w:
-                    carry[r, c0 + 1] += dy
-                continue
             span = xr - xl
             for c in range(c0, c1 + 1):
-                p = max(xl, float(c))
-                q = min(xr, float(c + 1))
-                if q <= p:
-                    continue
-                d = dy * (q - p) / span
+                if span > 0.0:
+                    p = max(xl, float(c))
+                    q = min(xr, float(c + 1))
+                    if q <= p:
+                        continue
+                    d = dy * (q - p) / span
+                    xm = 0.5 * (p + q) - c
+                else:  # a vertical piece
+                    d = dy
+                    xm = xl - c
                 if c >= w:
                     break
                 if c < 0:
                     carry[r, 0] += d
                     continue
-                xm = 0.5 * (p + q) - c
                 val[r, c] += d * (1.0 - xm)
                 if c + 1 < w:
                     carry[r, c + 1] += d

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dockpose.io.vision_files import read_poses, read_truth
+from dockpose.io.poses_csv import read_poses, read_truth
 
 SD_COLUMNS = ("std_x_mm", "std_y_mm", "std_z_mm", "std_rx_deg", "std_ry_deg", "std_rz_deg")
 WRONG_SD = 5.0
@@ -70,9 +70,10 @@ def score_files(poses_path, truth_path) -> FrameScores:
     """Scores of a poses file against a truth file (frames must match, in order)."""
     poses = read_poses(poses_path)
     truth = read_truth(truth_path)
-    if list(poses.frames) != list(truth.frames):
+    if poses.frames is None or truth.frames is None or list(poses.frames) != list(truth.frames):
         raise ValueError(f"{poses_path}: frames differ from those of {truth_path}")
-    e = poses.xyz_euler_deg - truth.P2A_rows
+    true_rows = truth.xyz_euler_deg
+    e = poses.xyz_euler_deg - true_rows
     e[:, 3:] = (e[:, 3:] + 180.0) % 360.0 - 180.0
     n = len(e)
     sd = np.stack(
@@ -80,11 +81,12 @@ def score_files(poses_path, truth_path) -> FrameScores:
         axis=1,
     ).reshape(n, 6)
     ang = np.full(n, np.nan)
-    for k in np.nonzero(poses.measured)[0]:
+    measured = np.all(np.isfinite(poses.xyz_euler_deg), axis=1)
+    for k in np.nonzero(measured)[0]:
         Rm = Rotation.from_euler("ZYX", poses.xyz_euler_deg[k, 3:][::-1], degrees=True)
-        Rt = Rotation.from_euler("ZYX", truth.P2A_rows[k, 3:][::-1], degrees=True)
+        Rt = Rotation.from_euler("ZYX", true_rows[k, 3:][::-1], degrees=True)
         ang[k] = np.degrees((Rm * Rt.inv()).magnitude())
-    status = list(poses.status) if poses.status is not None else ["ok"] * n
+    status = [str(x) for x in poses.status]
     return FrameScores(status, e, sd, np.linalg.norm(e[:, :3], axis=1), ang)
 
 
