@@ -508,6 +508,30 @@ def reprojection_residuals(R, t, points_obj_mm, xy_normalized) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _projection_jacobian_kernel(R, t, P, k, jx, jy):
+    """Normalised projection ``(px, py)`` of point k and its Jacobian rows into ``jx``, ``jy``.
+
+    ``d proj / d q = [[1, 0, -px], [0, 1, -py]] / z`` and
+    ``d q / d(dtheta, dt) = [-[R X]_x, I]`` (left perturbation).  Returns
+    ``(front, px, py)``; ``front`` is False (nothing filled) for a point at or
+    behind the camera.
+    """
+    X, Y, Z = P[k, 0], P[k, 1], P[k, 2]
+    a = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z
+    b = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z
+    c = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z
+    z = c + t[2]
+    if z <= 0.0:
+        return False, 0.0, 0.0
+    iz = 1.0 / z
+    px, py = (a + t[0]) * iz, (b + t[1]) * iz
+    a, b, c = a * iz, b * iz, c * iz
+    jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = -px * b, c + px * a, -b, iz, 0.0, -px * iz
+    jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -c - py * b, py * a, a, 0.0, iz, -py * iz
+    return True, px, py
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _normal_equations_kernel(R, t, P, xy, H, g):
     """``cost``; fills ``H = J^T J`` (6, 6) and ``g = J^T r`` (6,) for the left perturbation.
 
@@ -522,20 +546,11 @@ def _normal_equations_kernel(R, t, P, xy, H, g):
     jy = np.empty(6)
     cost = 0.0
     for k in range(P.shape[0]):
-        X, Y, Z = P[k, 0], P[k, 1], P[k, 2]
-        a = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z
-        b = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z
-        c = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z
-        z = c + t[2]
-        if z <= 0.0:
+        front, px, py = _projection_jacobian_kernel(R, t, P, k, jx, jy)
+        if not front:
             return np.inf
-        iz = 1.0 / z
-        px, py = (a + t[0]) * iz, (b + t[1]) * iz
         ex, ey = px - xy[k, 0], py - xy[k, 1]
         cost += ex * ex + ey * ey
-        a, b, c = a * iz, b * iz, c * iz
-        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = -px * b, c + px * a, -b, iz, 0.0, -px * iz
-        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -c - py * b, py * a, a, 0.0, iz, -py * iz
         for i in range(6):
             g[i] += jx[i] * ex + jy[i] * ey
             for j in range(i + 1):
@@ -960,20 +975,10 @@ def _gls_normal_equations_kernel(R, t, P, xy, W, H, g):
     r = np.empty(2 * n)
     J = np.empty((2 * n, 6))
     for k in range(n):
-        X, Y, Z = P[k, 0], P[k, 1], P[k, 2]
-        a = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z
-        b = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z
-        c = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z
-        z = c + t[2]
-        if z <= 0.0:
+        front, px, py = _projection_jacobian_kernel(R, t, P, k, J[2 * k], J[2 * k + 1])
+        if not front:
             return np.inf
-        iz = 1.0 / z
-        px, py = (a + t[0]) * iz, (b + t[1]) * iz
         r[2 * k], r[2 * k + 1] = px - xy[k, 0], py - xy[k, 1]
-        a, b, c = a * iz, b * iz, c * iz
-        jx, jy = J[2 * k], J[2 * k + 1]
-        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = -px * b, c + px * a, -b, iz, 0.0, -px * iz
-        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -c - py * b, py * a, a, 0.0, iz, -py * iz
     m = 2 * n
     WJ = np.zeros((m, 6))
     Wr = np.zeros(m)
