@@ -352,6 +352,9 @@ def passive_hypotheses(
 ) -> list[Pose]:
     """Candidate ``P2A`` poses of the passive mechanism over the docking conditions.
 
+    The list of :func:`iter_passive_hypotheses` (which yields them one at a time,
+    so that a caller can stop at the first that its test accepts).
+
     Parameters
     ----------
     image : ndarray, shape (H, W)
@@ -375,6 +378,24 @@ def passive_hypotheses(
         At most ``params.max_hypotheses`` poses ``P2A`` within the docking
         conditions (with 50 % slack), best coarse score first; may be empty.
     """
+    return list(
+        iter_passive_hypotheses(
+            image, camera, passive, A2C, P2A_nominal, conditions, active, params
+        )
+    )
+
+
+def iter_passive_hypotheses(
+    image,
+    camera,
+    passive,
+    A2C: Pose,
+    P2A_nominal: Pose,
+    conditions: DockingConditions | None = None,
+    active=None,
+    params: AcquireParams | None = None,
+):
+    """:func:`passive_hypotheses` as a generator of ``P2A`` poses, best first (lazy)."""
     prm = params or AcquireParams()
     cond = conditions or DockingConditions()
     P2C_nom = A2C @ P2A_nominal
@@ -429,4 +450,4 @@ def passive_hypotheses(
         if any(np.allclose(P2A.t_mm, h.t_mm, atol=0.5) for h in out):
             continue
         out.append(P2A)
-    return out
+        yield P2A

@@ -38,7 +38,7 @@ import numpy as np
 from numba import njit
 
 from dockpose.geometry.transforms import Pose
-from dockpose.vision.acquire import DockingConditions, passive_hypotheses
+from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
 from dockpose.vision.consistency import (
     chi2_quantile,
     chi2_test,
@@ -1110,8 +1110,9 @@ def _passive_from_priors(
             return m
     if not params.acquire or params.seed != "track":
         return failed
-    hyps = passive_hypotheses(img, camera, passive, A2C, P2A_expected, params.docking, active)
-    timer.lap("acquire")
+    hyps = iter_passive_hypotheses(
+        img, camera, passive, A2C, P2A_expected, params.docking, active
+    )  # (lazy: the search stops at the first hypothesis that passes)
     # a coarse hypothesis can be off by more than the tracking margin and
     # angular range (a few degrees of tilt turn the sides of a petal seen
     # obliquely): wider ones from it
@@ -1121,6 +1122,7 @@ def _passive_from_priors(
         angle_tol_rad=max(params.angle_tol_rad, params.acquire_angle_tol_rad),
     )
     for P2A in hyps:
+        timer.lap("acquire")
         m = _passive_tracked_from(img, camera, passive, A2C @ P2A, wide, timer)
         if m.status == "ok":
             return m
