@@ -21,6 +21,7 @@ from dockpose.vision.consistency import (
     petal_vertex_covariances,
     variance_factor,
     vertex_cov_from_sigma,
+    vertex_covs_of_full_petals,
 )
 from dockpose.vision.lines import fit_lines_tls
 from dockpose.vision.pnp import refine_pnp_gls, solve_pnp
@@ -251,3 +252,18 @@ def test_information_matrix_is_the_inverse_of_the_normalised_covariance(rng):
     C[4:, 4:] = cov4[1][2:, 2:] / F_PX**2
     np.testing.assert_allclose(W, np.linalg.inv(C), rtol=1e-9)
     assert information_matrix(np.full((2, 4, 4), np.nan), found, K) is None
+
+
+def test_full_petals_take_the_sides_from_the_vertices_found(rng):
+    pts = _edge_points(rng, 0.2)
+    origin = OUTLINE_PX.mean(axis=0)
+    normal, offset, v = _petal_from_points(pts, origin)
+    lc = edge_line_covariances(pts, normal)
+    both = vertex_covs_of_full_petals([normal], [offset], [lc], v.reshape(1, 2, 2), [origin])
+    ref = petal_vertex_covariances(normal, offset, lc, [[True] * 3], origin)
+    np.testing.assert_array_equal(both, ref)
+    v2 = v.reshape(1, 2, 2).copy()
+    v2[0, 1] = np.nan
+    one = vertex_covs_of_full_petals([normal], [offset], [lc], v2, [origin])
+    ref = petal_vertex_covariances(normal, offset, lc, [[True, True, False]], origin)
+    np.testing.assert_array_equal(one, ref)

@@ -389,14 +389,37 @@ def vertex_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins
     ndarray, shape (M, 4, 4)
     """
     M = len(normals)
+    out = np.empty((M, 4, 4))
     if M == 0:
-        return np.empty((0, 4, 4))
-    f = np.isfinite(vertices_px).all(axis=2)  # (M, 2)
-    side_ok = np.stack([f[:, 0], f[:, 0] | f[:, 1], f[:, 1]], axis=1)
-    return petal_vertex_covariances(
-        np.concatenate(normals), np.concatenate(offsets), np.concatenate(line_covs),
-        side_ok, origins_px,
-    )  # fmt: skip
+        return out
+    _full_petal_covs_kernel(
+        np.concatenate(normals),
+        np.concatenate(offsets),
+        np.concatenate(line_covs),
+        np.ascontiguousarray(vertices_px, dtype=float),
+        np.ascontiguousarray(origins_px, dtype=float),
+        out,
+    )
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _full_petal_covs_kernel(normal, offset, line_cov, verts, origins, out):
+    """:func:`vertex_covs_of_full_petals` on stacked arrays (the sides used from the vertices)."""
+    side_ok = np.empty(3, dtype=np.bool_)
+    for m in range(origins.shape[0]):
+        f0 = np.isfinite(verts[m, 0, 0]) and np.isfinite(verts[m, 0, 1])
+        f1 = np.isfinite(verts[m, 1, 0]) and np.isfinite(verts[m, 1, 1])
+        side_ok[0], side_ok[1], side_ok[2] = f0, f0 or f1, f1
+        petal_vertex_cov_kernel(
+            normal[6 * m : 6 * m + 6],
+            offset[6 * m : 6 * m + 6],
+            line_cov[6 * m : 6 * m + 6],
+            side_ok,
+            origins[m, 0],
+            origins[m, 1],
+            out[m],
+        )
 
 
 def vertex_cov_of_petal(sides, normal, offset, line_cov, centre_lines, origin_px) -> np.ndarray:
