@@ -340,7 +340,12 @@ def _solve_from_offsets(camera, passive, P2C_nominal, offsets, max_reproj_px):
     return None
 
 
-def passive_hypotheses(
+def passive_hypotheses(*args, **kwargs) -> list[Pose]:
+    """The list of :func:`iter_passive_hypotheses` (same arguments)."""
+    return list(iter_passive_hypotheses(*args, **kwargs))
+
+
+def iter_passive_hypotheses(
     image,
     camera,
     passive,
@@ -349,11 +354,12 @@ def passive_hypotheses(
     conditions: DockingConditions | None = None,
     active=None,
     params: AcquireParams | None = None,
-) -> list[Pose]:
+):
     """Candidate ``P2A`` poses of the passive mechanism over the docking conditions.
 
-    The list of :func:`iter_passive_hypotheses` (which yields them one at a time,
-    so that a caller can stop at the first that its test accepts).
+    A generator: it yields them one at a time, best coarse score first, so that a
+    caller can stop at the first that its test accepts
+    (:func:`passive_hypotheses` for the list).
 
     Parameters
     ----------
@@ -372,30 +378,12 @@ def passive_hypotheses(
         Its bars (at ``A2C``) are blanked before the search.
     params : AcquireParams, optional
 
-    Returns
-    -------
-    list of Pose
+    Yields
+    ------
+    Pose
         At most ``params.max_hypotheses`` poses ``P2A`` within the docking
-        conditions (with 50 % slack), best coarse score first; may be empty.
+        conditions (with 100 % slack); possibly none.
     """
-    return list(
-        iter_passive_hypotheses(
-            image, camera, passive, A2C, P2A_nominal, conditions, active, params
-        )
-    )
-
-
-def iter_passive_hypotheses(
-    image,
-    camera,
-    passive,
-    A2C: Pose,
-    P2A_nominal: Pose,
-    conditions: DockingConditions | None = None,
-    active=None,
-    params: AcquireParams | None = None,
-):
-    """:func:`passive_hypotheses` as a generator of ``P2A`` poses, best first (lazy)."""
     prm = params or AcquireParams()
     cond = conditions or DockingConditions()
     P2C_nom = A2C @ P2A_nominal
