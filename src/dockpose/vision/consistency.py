@@ -39,6 +39,7 @@ The test
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -336,7 +337,7 @@ def chi2_test(chi2: float, dof: int, level: float = CHI2_LEVEL) -> bool:
 
     A fit with no redundancy (``dof <= 0``) cannot be tested and does not pass.
     """
-    if dof <= 0 or not np.isfinite(chi2):
+    if dof <= 0 or not math.isfinite(chi2):
         return False
     return chi2 <= chi2_quantile(int(dof), level)
 
@@ -352,7 +353,7 @@ def frame_test(chi2s, dofs, level: float = CHI2_LEVEL) -> bool:
     """
     if not all(chi2_test(c, d, level) for c, d in zip(chi2s, dofs, strict=True)):
         return False
-    return chi2_test(float(np.sum(chi2s)), int(np.sum(dofs)), level)
+    return chi2_test(float(sum(chi2s)), int(sum(dofs)), level)
 
 
 def variance_factor(chi2s, dofs, floor: float = 1.0) -> float:
@@ -366,10 +367,10 @@ def variance_factor(chi2s, dofs, floor: float = 1.0) -> float:
     floor keeps a frame that happens to fit well from claiming more than the
     model.
     """
-    dof = float(np.sum(dofs))
+    dof = float(sum(dofs))
     if dof <= 0:
         return float("nan")
-    return max(floor, float(np.sum(chi2s)) / dof)
+    return max(floor, float(sum(chi2s)) / dof)
 
 
 def vertex_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins_px) -> np.ndarray:
