@@ -1121,10 +1121,16 @@ def _passive_from_priors(
         margin_mm=max(params.margin_mm, params.acquire_margin_mm),
         angle_tol_rad=max(params.angle_tol_rad, params.acquire_angle_tol_rad),
     )
+    A2C_inv = A2C.inverse()
     for P2A in hyps:
         timer.lap("acquire")
         m = _passive_tracked_from(img, camera, passive, A2C @ P2A, wide, timer)
-        if m.status == "ok":
+        # a hypothesis that passes the test but lies outside the docking
+        # conditions is a wrong lock (the frame would refuse it): try the next
+        if m.status == "ok" and (
+            params.docking_slack is None
+            or params.docking.contains(A2C_inv @ m.pose_M2C, P2A_expected, params.docking_slack)
+        ):
             return m
     return failed
 
