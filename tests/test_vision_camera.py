@@ -56,3 +56,17 @@ def test_project_from_pose_matches_opencv_and_gives_depths(rng):
 def test_has_distortion():
     assert not Camera.paper_default().has_distortion
     assert Camera(2048, 2048, Camera.paper_default().K, dist=[0, 0, 0, 1e-5]).has_distortion
+
+
+def test_normalized_from_pixels_inverts_the_distortion_exactly():
+    # the Newton inversion against the forward model, up to the image corners of
+    # strong lenses (cv2.undistortPoints' fixed-point loop stops 1e-4 short there)
+    from dockpose.vision.camera import Camera
+
+    rng = np.random.default_rng(5)
+    K = np.array([[1454.5, 0.3, 1032.8], [0.0, 1450.0, 1018.4], [0.0, 0.0, 1.0]])
+    for dist in ([-0.1, 0.02, 1e-3, -1e-3, 0.0], [0.1, -0.03, -1e-3, 1e-3, 0.005]):
+        cam = Camera(2048, 2048, K, dist)
+        xy = rng.uniform(-0.7, 0.7, (2000, 2))
+        uv = cam.project(np.column_stack([xy, np.ones(len(xy))]))
+        np.testing.assert_allclose(cam.normalized_from_pixels(uv), xy, atol=1e-12)
