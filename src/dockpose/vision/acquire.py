@@ -340,7 +340,12 @@ def _solve_from_offsets(camera, passive, P2C_nominal, offsets, max_reproj_px):
     return None
 
 
-def passive_hypotheses(
+def passive_hypotheses(*args, **kwargs) -> list[Pose]:
+    """The list of :func:`iter_passive_hypotheses` (same arguments)."""
+    return list(iter_passive_hypotheses(*args, **kwargs))
+
+
+def iter_passive_hypotheses(
     image,
     camera,
     passive,
@@ -349,8 +354,12 @@ def passive_hypotheses(
     conditions: DockingConditions | None = None,
     active=None,
     params: AcquireParams | None = None,
-) -> list[Pose]:
+):
     """Candidate ``P2A`` poses of the passive mechanism over the docking conditions.
+
+    A generator: it yields them one at a time, best coarse score first, so that a
+    caller can stop at the first that its test accepts
+    (:func:`passive_hypotheses` for the list).
 
     Parameters
     ----------
@@ -369,11 +378,11 @@ def passive_hypotheses(
         Its bars (at ``A2C``) are blanked before the search.
     params : AcquireParams, optional
 
-    Returns
-    -------
-    list of Pose
+    Yields
+    ------
+    Pose
         At most ``params.max_hypotheses`` poses ``P2A`` within the docking
-        conditions (with 50 % slack), best coarse score first; may be empty.
+        conditions (with 100 % slack); possibly none.
     """
     prm = params or AcquireParams()
     cond = conditions or DockingConditions()
@@ -429,4 +438,4 @@ def passive_hypotheses(
         if any(np.allclose(P2A.t_mm, h.t_mm, atol=0.5) for h in out):
             continue
         out.append(P2A)
-    return out
+        yield P2A
