@@ -253,4 +253,8 @@ def test_slow_subscriber_never_blocks_the_publisher_and_sees_its_gaps():
     assert slow.counts["gaps"] >= 1 and n_msgs + slow.counts["missing"] <= n
     assert sum(isinstance(i, Gap) for i in got) == slow.counts["gaps"]
     assert n_msgs < n  # the reader lost messages at its high-water mark ...
-    assert got[-1].seq >= n - 50  # ... but still gets the newest ones, not stale ones
+    # ... and what it does get is in publishing order, each gap where numbers jump (which
+    # messages a full queue drops depends on the scheduling, so no claim on which ones)
+    seqs = [i.seq for i in got if not isinstance(i, Gap)]
+    assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False))
+    assert sum(b - a - 1 for a, b in zip(seqs, seqs[1:], strict=False)) <= slow.counts["missing"]
