@@ -231,7 +231,7 @@ def test_cli_measure(files, capsys):
     with pytest.raises(SystemExit) as exc:
         main(_args(d, d / "poses.csv"))
     assert exc.value.code == 0
-    assert "2/3 frames measured" in capsys.readouterr().out
+    assert "done: 3 frames (ok 2, too_few_vertices_active 1); wrote" in capsys.readouterr().out
     table = read_poses(d / "poses.csv")
     assert table.status == ["ok", "ok", "too_few_vertices_active"]
     assert table.ok.tolist() == [True, True, False]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections import Counter
 from pathlib import Path
 
 import click
@@ -75,25 +74,12 @@ def run_measure(
             )
         return img
 
-    if progress and len(frames) >= 10:
-        from rich.progress import Progress
+    from dockpose.cli.progress import compile_note, stage
 
-        with Progress(transient=True) as bar:
-            # numba compiles the kernels on their first use on a machine (then
-            # loads them from its cache in about a second): say so while it runs
-            task = bar.add_task(
-                "measuring (a first run on a machine compiles the kernels: under a minute)",
-                total=len(frames),
-            )
-
-            def advance(n):
-                bar.update(task, advance=n, description="measuring")
-
-            results = measure_frames(
-                frames, camera, active, passive, load, params, progress=advance
-            )
-    else:
-        results = measure_frames(frames, camera, active, passive, load, params)
+    with stage(
+        "measuring", len(frames), "frames", quiet=not progress, first_note=compile_note("vision")
+    ) as advance:
+        results = measure_frames(frames, camera, active, passive, load, params, progress=advance)
     meas = [m for _, m in results]
     poses, status, extra = measurement_columns(meas)
     write_poses(
@@ -189,7 +175,6 @@ def measure(
         camera_path, active_path, passive_path, frames_path, out_path, params, not quiet, docking
     )
     if not quiet:
-        counts = Counter(m.status for m in meas)
-        n_ok = counts.get("ok", 0)
-        summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
-        click.echo(f"{n_ok}/{len(meas)} frames measured ({summary}); wrote {out_path}")
+        from dockpose.cli.progress import summary_line
+
+        click.echo(summary_line("frames", [m.status for m in meas], extra=f"wrote {out_path}"))
