@@ -366,7 +366,9 @@ def main(argv=None) -> None:
         unknown = set(wanted) - {c.name for c in cases}
         if unknown:
             raise SystemExit(f"unknown cases {sorted(unknown)}; known {[c.name for c in cases]}")
-        cases = [c for c in cases if c.name in wanted or c.name == "static"]
+        keep = {c.name for c in cases if c.name in wanted or c.name == "static"}
+    else:
+        keep = {c.name for c in cases}
     network = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
     agv = read_body(config_path("wmps/agv_accuracy_body.yaml"))
     env = dict(os.environ)
@@ -383,7 +385,9 @@ def main(argv=None) -> None:
     folder = Path(args.keep) if args.keep else Path(tmp.name)
     folder.mkdir(parents=True, exist_ok=True)
     warmed = False
-    for i, case in enumerate(cases):
+    for i, case in enumerate(cases):  # seeds by position in the full list: a subset reproduces
+        if case.name not in keep:
+            continue
         rng = np.random.default_rng([args.seed, i])
         body = case.body or agv
         paths, window, injected = write_case(case, network, body, seconds, rng, folder)
