@@ -537,13 +537,17 @@ class MeasuredPoses:
         """The pose of node ``k`` (None unless ok)."""
         return Pose(self.R_body2gcs[k], self.t_mm[k]) if self.status[k] is Status.OK else None
 
-    def euler_rad(self) -> np.ndarray:
-        """``[rx, ry, rz]`` (rad, ``R = Rz Ry Rx``) per node, shape (K, 3); NaN where not ok."""
-        out = np.full((len(self), 3), np.nan)
+    def _of_rotations(self, fn, width: int) -> np.ndarray:
+        """``fn(R)`` of the ok nodes' rotations, shape (K, width); NaN rows where not ok."""
+        out = np.full((len(self), width), np.nan)
         ok = self.ok
         if ok.any():
-            out[ok] = euler_zyx_from_R(self.R_body2gcs[ok]).reshape(-1, 3)
+            out[ok] = fn(self.R_body2gcs[ok]).reshape(-1, width)
         return out
+
+    def euler_rad(self) -> np.ndarray:
+        """``[rx, ry, rz]`` (rad, ``R = Rz Ry Rx``) per node, shape (K, 3); NaN where not ok."""
+        return self._of_rotations(euler_zyx_from_R, 3)
 
     def xyz_euler_deg(self) -> np.ndarray:
         """``[x, y, z (mm), rx, ry, rz (deg)]`` per node, shape (K, 6); NaN where not ok."""
@@ -551,11 +555,7 @@ class MeasuredPoses:
 
     def quat_wxyz(self) -> np.ndarray:
         """Quaternions (w, x, y, z), shape (K, 4); NaN where not ok."""
-        out = np.full((len(self), 4), np.nan)
-        ok = self.ok
-        if ok.any():
-            out[ok] = quat_wxyz_from_R(self.R_body2gcs[ok]).reshape(-1, 4)
-        return out
+        return self._of_rotations(quat_wxyz_from_R, 4)
 
     def sd(self) -> np.ndarray:
         """Standard deviations of ``[x, y, z (mm), rx, ry, rz (rad)]``, shape (K, 6)."""
