@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 import click
 import numpy as np
 
@@ -138,18 +136,6 @@ def _nodes(events, network, rate, start, end):
     return node_times(t0, t1, rate)
 
 
-def _progress(total: int, label: str):
-    from rich.console import Console
-    from rich.progress import Progress
-
-    return Progress(
-        *Progress.get_default_columns(),
-        console=Console(stderr=True),
-        transient=True,
-        disable=not sys.stderr.isatty() or total < 200,
-    )
-
-
 def _drop_text(hits, report) -> str:
     parts = [f"{report.n_skipped} bad rows skipped"]
     if report.n_reordered:
@@ -271,17 +257,17 @@ def solve(
     )
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
     nodes = _nodes(events, network, rate, start, end)
-    with _progress(len(nodes), "solve") as bar:
-        task = bar.add_task("solving nodes", total=len(nodes))
-        poses = measure_poses(
-            hits,
-            network,
-            body,
-            nodes,
-            settings,
-            noise,
-            progress=lambda k: bar.update(task, completed=k),
-        )
+    from dockpose.cli.progress import compile_note, stage
+
+    with stage("solving", len(nodes), "nodes", first_note=compile_note("wmps")) as advance:
+        done = 0
+
+        def completed(k):  # measure_poses reports the count done so far
+            nonlocal done
+            advance(k - done)
+            done = k
+
+        poses = measure_poses(hits, network, body, nodes, settings, noise, progress=completed)
     write_wmps_poses(out_path, poses, tum_path)
     if diagnostics_path:
         write_pair_diagnostics(diagnostics_path, poses.pairs)
@@ -321,7 +307,10 @@ def locate(
     )
     nodes = _nodes(events, network, rate, start, end)
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
-    pts = locate_points(hits, network, nodes, noise=noise, n_receivers=len(body))
+    from dockpose.cli.progress import stage
+
+    with stage(f"locating {len(body)} receivers at {len(nodes)} nodes", None):
+        pts = locate_points(hits, network, nodes, noise=noise, n_receivers=len(body))
     n = write_points_csv(
         out_path,
         pts.times_s,
