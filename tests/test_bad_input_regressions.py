@@ -152,3 +152,16 @@ def test_output_folders_same_rule_on_both_sides(sim, tmp_path, capsys):
     args = ["vision", "render", "--grid", "table3", "--limit", "1",
             "--out", str(tmp_path / "afile" / "r")]  # fmt: skip
     _one_line_error(*run_cli(args, capsys)[::2], "afile")
+
+
+def test_check_writable_fails_early_and_creates_nothing(tmp_path):
+    from dockpose.errors import InputError
+    from dockpose.io.common import check_writable
+
+    check_writable(tmp_path / "new" / "deep" / "p.csv")  # folders would be created later
+    assert not (tmp_path / "new").exists()
+    with pytest.raises(InputError, match="is a folder"):
+        check_writable(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(InputError, match="afile is a file, not a folder"):
+        check_writable(tmp_path / "afile" / "sub" / "p.csv")

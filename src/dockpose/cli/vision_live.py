@@ -86,7 +86,13 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
     click.echo(f"publishing on {publisher.address}; stream {stream_id}", err=True)
     summary: dict = {}
     try:
-        with stop_on_signals() as stop:
+        from dockpose.cli.progress import stage
+
+        n_frames = len(frames) if hasattr(frames, "__len__") else None
+        with (
+            stop_on_signals() as stop,
+            stage("measuring live", n_frames, "frames") as advance,
+        ):
             run_vision_live(
                 engine,
                 frames,
@@ -96,6 +102,7 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
                 rate,
                 command_sub,
                 stop=stop,
+                on_message=lambda msg: advance(1) if msg.kind == "pose" else None,
                 summary_out=summary,
             )
     finally:

@@ -75,6 +75,9 @@ def run_measure(
         return img
 
     from dockpose.cli.progress import compile_note, stage
+    from dockpose.io.common import check_writable
+
+    check_writable(out_path)
 
     with stage(
         "measuring", len(frames), "frames", quiet=not progress, first_note=compile_note("vision")

@@ -136,8 +136,13 @@ def replay(
     if end_s is not None:
         events = events.select(events.times_s <= end_s)
     from dockpose.cli.live_signals import stop_on_signals
+    from dockpose.cli.progress import stage
 
-    with stop_on_signals() as stop:  # Ctrl-C: stop cleanly, END is still sent
+    span_s = float(events.times_s[-1] - events.times_s[0]) if len(events) else 0.0
+    with (
+        stop_on_signals() as stop,  # Ctrl-C: stop cleanly, END is still sent
+        stage(f"replaying {span_s:.1f} s of events", None, "datagrams") as advance,
+    ):
         counts = replay_events(
             events,
             address,
@@ -147,6 +152,7 @@ def replay(
             batch_s=batch_ms * 1e-3,
             sender_id=sender_id,
             stop=stop,
+            progress=lambda _t: advance(1),
         )
     dropped = counts["lost"] + counts["burst_lost"]
     verb = "stopped after" if stop.is_set() else "replayed"
@@ -264,7 +270,11 @@ def live(
 
     try:
         with stop_on_signals() as stop:
-            summary = service.run(stop=stop, duration_s=duration)
+            summary = service.run(
+                stop=stop,
+                duration_s=duration,
+                status=lambda now: click.echo("live: " + summary_line(now), err=True),
+            )
     finally:
         receiver.close()
         publisher.close()

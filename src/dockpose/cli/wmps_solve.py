@@ -258,6 +258,11 @@ def solve(
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
     nodes = _nodes(events, network, rate, start, end)
     from dockpose.cli.progress import compile_note, stage
+    from dockpose.io.common import check_writable
+
+    for path in (out_path, tum_path, diagnostics_path):
+        if path:
+            check_writable(path)
 
     with stage("solving", len(nodes), "nodes", first_note=compile_note("wmps")) as advance:
         done = 0
@@ -308,7 +313,9 @@ def locate(
     nodes = _nodes(events, network, rate, start, end)
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
     from dockpose.cli.progress import stage
+    from dockpose.io.common import check_writable
 
+    check_writable(out_path)
     with stage(f"locating {len(body)} receivers at {len(nodes)} nodes", None):
         pts = locate_points(hits, network, nodes, noise=noise, n_receivers=len(body))
     n = write_points_csv(

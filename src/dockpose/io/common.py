@@ -23,6 +23,7 @@ import contextlib
 import csv
 import io
 import math
+import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -264,6 +265,24 @@ def load_yaml_mapping(path, what: str) -> tuple[dict, dict[str, int]]:
     if not isinstance(data, dict):
         raise InputError(f"{what}: expected a YAML mapping at the top level", source=str(path))
     return data, lines
+
+
+def check_writable(path) -> None:
+    """Fail before a long run, not after it, when :func:`writing` could not write ``path``.
+
+    Raises the InputError that writing would (a folder in the way, a file where
+    a folder must be, no permission) without creating anything.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise InputError("cannot write: is a folder", source=str(path))
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise InputError(f"cannot write: {folder} is a file, not a folder", source=str(path))
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"cannot write: permission denied in {folder}", source=str(path))
 
 
 @contextlib.contextmanager

@@ -611,8 +611,8 @@ def _read_events_table(path: Path, source: str):
             table = pq.read_table(path)
             table.column_names  # noqa: B018 (decodes the names: may fail on a corrupt file)
             for name in EVENT_COLUMNS[1:]:
-                if name in table.column_names:
-                    pa.compute.utf8_length(table.column(name).cast(pa.string()))
+                if name in table.column_names:  # text must be valid UTF-8 (full check)
+                    table.column(name).validate(full=True)
         except (pa.ArrowException, OSError, UnicodeDecodeError, ValueError) as exc:
             first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
             raise InputError(

@@ -198,16 +198,30 @@ class WmpsLiveService:
             self.input_index += 1
             self._solve_ready(arrival_s)
 
-    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> dict:
+    def run(
+        self,
+        stop: threading.Event | None = None,
+        duration_s: float | None = None,
+        status=None,
+        status_every_s: float = 5.0,
+    ) -> dict:
         """Serve until ``stop`` is set, ``duration_s`` passes or (``exit_on_end``) END.
+
+        ``status(summary)``, if given, is called every ``status_every_s`` of wall
+        time with the counts so far (what :func:`summary_line` prints), so that a
+        terminal shows the service is alive between its first and last line.
 
         Returns the summary (also sent in every stream's end-of-stream message).
         """
         stop = stop or threading.Event()
         t_end = math.inf if duration_s is None else time.monotonic() + duration_s
+        next_status = time.monotonic() + status_every_s
         ended = False
         try:
             while not stop.is_set() and time.monotonic() < t_end and not ended:
+                if status is not None and time.monotonic() >= next_status:
+                    status(self.counts.summary(self.receiver, self.publisher))
+                    next_status = time.monotonic() + status_every_s
                 for dg, t_arr, tag in self.receiver.receive(timeout_s=0.01):
                     self.handle(dg, t_arr, tag)
                     if dg.end and self.exit_on_end:
