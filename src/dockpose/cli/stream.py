@@ -136,14 +136,17 @@ def record(address, out_path, tum_path, stream_id, timeout):
     n_hb = 0
     sub = Subscription(address, streams=[stream_id] if stream_id else ())
     ended: set = set()
+    from dockpose.cli.progress import stage
+
     try:
-        with stop_on_signals() as stop:
+        with stop_on_signals() as stop, stage(f"recording {address}", None, "poses") as advance:
             for item in _items(sub, timeout, stop):
                 if isinstance(item, Gap):
                     continue
                 if item.kind == "pose":
                     msgs.append(item)
                     by_status[str(item.status)] += 1
+                    advance(1)
                 elif item.kind == "heartbeat":
                     n_hb += 1
                 elif item.kind == "end":
