@@ -165,3 +165,17 @@ def test_check_writable_fails_early_and_creates_nothing(tmp_path):
     (tmp_path / "afile").write_text("x")
     with pytest.raises(InputError, match="afile is a file, not a folder"):
         check_writable(tmp_path / "afile" / "sub" / "p.csv")
+
+
+def test_a_stray_late_event_time_is_refused_at_once(sim, tmp_path, capsys):
+    """One event at 1e5 s after a 1 s recording: refused with its reason, not minutes of nodes."""
+    lines = (sim / "events.csv").read_text().splitlines()
+    t, rest = lines[-1].split(",", 1)
+    bad = tmp_path / "events.csv"
+    bad.write_text("\n".join([*lines, f"100000.000000000,{rest}"]) + "\n")
+    code, _, err = _solve(sim, bad, tmp_path / "p.csv", capsys)
+    msg = _one_line_error(code, err, "events.csv")
+    assert "time_s" in msg and "--start/--end" in msg
+    # the part before the stray stamp is still solvable, as the message says
+    code, _, err = _solve(sim, bad, tmp_path / "p.csv", capsys, "--end", t)
+    assert code == 0, err

@@ -126,11 +126,28 @@ def _noise(network, angle_sigma_arcsec, sync_jitter_ns):
     )
 
 
-def _nodes(events, network, rate, start, end):
+#: Longest silence between two events that ``--start``/``--end`` may span by default, s.
+#: A longer one is almost always a stray time stamp (a clock jump, a mistyped row), and
+#: spanning it would make every node in it an empty epoch: the command says so instead.
+MAX_EVENT_GAP_S = 60.0
+
+
+def _nodes(events, network, rate, start, end, events_path):
     from dockpose.wmps.sync import node_times
 
     t0 = float(events.times_s[0]) + max(tx.period_s for tx in network) if start is None else start
     t1 = float(events.times_s[-1]) if end is None else end
+    t = events.times_s[(events.times_s >= t0 - MAX_EVENT_GAP_S) & (events.times_s <= t1)]
+    gaps = np.diff(t)
+    if len(gaps) and gaps.max() > MAX_EVENT_GAP_S:
+        k = int(np.argmax(gaps))
+        raise InputError(
+            f"no event for {gaps[k]:.6g} s between time_s {t[k]:.6f} and {t[k + 1]:.6f} "
+            f"(over {MAX_EVENT_GAP_S:g} s): a stray time stamp or two recordings; "
+            "solve each part with --start/--end",
+            source=str(events_path),
+            key="time_s",
+        )
     if t1 < t0:
         raise InputError(f"no time nodes: start {t0:.6f} s is after end {t1:.6f} s", key="--start")
     return node_times(t0, t1, rate)
@@ -256,7 +273,7 @@ def solve(
         network_path, body_path, events_path, skip_bad_rows, reorder_window_ms
     )
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
-    nodes = _nodes(events, network, rate, start, end)
+    nodes = _nodes(events, network, rate, start, end, events_path)
     from dockpose.cli.progress import compile_note, stage
     from dockpose.io.common import check_writable
 
@@ -310,7 +327,7 @@ def locate(
     network, body, events, report, hits = _load(
         network_path, body_path, events_path, skip_bad_rows, reorder_window_ms
     )
-    nodes = _nodes(events, network, rate, start, end)
+    nodes = _nodes(events, network, rate, start, end, events_path)
     noise = _noise(network, angle_sigma_arcsec, sync_jitter_ns)
     from dockpose.cli.progress import stage
     from dockpose.io.common import check_writable
