@@ -69,12 +69,10 @@ def workdir(tmp_path_factory):
 def test_readme_is_a_front_door():
     text = README.read_text()
     assert len(text.splitlines()) < 200
-    assert "../shared" not in text and "/work/" not in text
-    # every link resolves, but the pages the other work streams write (merged later)
-    later = {"wmps-robust.md", "vision-acquisition.md", "vision-uncertainty.md", "live.md"}
-    later.add("stream-format.md")
-    for link in re.findall(r"\]\(([^)#:]+)", text):
-        assert (README.parent / link).exists() or Path(link).name in later, link
+    # no path outside the repository: neither relative nor the folder it sits in
+    assert "../" not in text and str(README.resolve().parent.parent) + "/" not in text
+    for link in re.findall(r"\]\(([^)#:]+)", text):  # every link resolves
+        assert (README.parent / link).exists(), link
 
 
 def test_readme_examples_run_as_written(workdir, capsys, monkeypatch):
