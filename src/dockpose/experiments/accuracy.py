@@ -409,12 +409,16 @@ def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
     for lab, r in m.items():
         bound = r.settings.effective_latency_s
         bound_txt = "smoothing" if not np.isfinite(bound) else f"causal, bound {bound:.3f}"
-        L.append(
+        line = (
             f"  {lab:<17} {r.series.max_lookahead_s:7.4f}  ({bound_txt}; "
             f"{int(np.sum(~r.series.ok))} unsolved; {r.series.hit_filter.n_removed} hits "
             f"filtered, {int(r.series.n_rejected.sum())} constraints rejected; "
             f"{r.seconds:.1f} s compute)"
         )
+        if not wide and len(line) > width:  # the counts on a second, indented line
+            cut = line.index("; ", line.index("unsolved")) + 2
+            line = line[:cut].rstrip() + "\n" + " " * 29 + line[cut:]
+        L.extend(line.split("\n"))
     L.append("")
     L.append("Table 2 (max / min / mean of estimate - reference instrument; paper: vs T-mac)")
     labels = list(m)
@@ -455,10 +459,8 @@ def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
     sw = result.sweep
     if sw is not None:
         L.append("")
-        L.append(
-            "Speed sweep: total position RMSE (mm) / orientation RMSE (deg) against truth, "
-            "4 segments along the path"
-        )
+        L.append("Speed sweep: total position RMSE (mm) / orientation RMSE (deg) against truth,")
+        L.append("4 segments along the path")
         for chunk in [sw.labels] if wide else _label_chunks(sw.labels, 12, 22, width):
             hdr = f"{'speed m/s':<12}"
             for lab in chunk:
