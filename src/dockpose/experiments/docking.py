@@ -37,6 +37,7 @@ real time" from the measurement; this too is independent of the plane design.
 
 from __future__ import annotations
 
+import textwrap
 import time
 from dataclasses import dataclass
 
@@ -229,8 +230,11 @@ PHASES = (("> 25 m (0.2 m/s)", 25000.0, np.inf), ("10-25 m (0.1 m/s)", 10000.0, 
 PHASES += (("< 10 m (0.03 m/s)", 0.0, 10000.0),)
 
 
-def format_docking(r: DockingResult) -> str:
-    """Plain-text report: coverage, RMSE by phase, largest jump, docking command."""
+def format_docking(r: DockingResult, width: int | None = 100) -> str:
+    """Plain-text report: coverage, RMSE by phase, largest jump, docking command.
+
+    Lines longer than ``width`` columns are wrapped (None: never).
+    """
     L = []
     K = len(r.times_s)
     L.append(
@@ -261,8 +265,8 @@ def format_docking(r: DockingResult) -> str:
         d_xyz = r.rel_meas_xyz_mm[lab] - r.rel_true_xyz_mm
         d_deg = r.rel_meas_deg[lab] - r.rel_true_deg
         L.append(
-            f"  {'phase':<20}{'n':>6}{'x mm':>9}{'y mm':>9}{'z mm':>9}{'total':>9}"
-            f"{'rx deg':>9}{'ry deg':>9}{'rz deg':>9}{'pred sd mm':>12}"
+            f"  {'phase':<18}{'n':>6}{'x mm':>9}{'y mm':>9}{'z mm':>9}{'total':>9}"
+            f"{'rx deg':>9}{'ry deg':>9}{'rz deg':>9}{'pred sd mm':>11}"
         )
         for name, lo, hi in PHASES:
             sel = ok & (true_dist >= lo) & (true_dist < hi)
@@ -271,11 +275,11 @@ def format_docking(r: DockingResult) -> str:
             rm = np.sqrt(np.mean(d_xyz[sel] ** 2, axis=0))
             ra = np.sqrt(np.mean(d_deg[sel] ** 2, axis=0))
             L.append(
-                f"  {name:<20}{int(sel.sum()):>6}"
+                f"  {name:<18}{int(sel.sum()):>6}"
                 + "".join(f"{v:>9.4f}" for v in rm)
                 + f"{np.sqrt(np.sum(rm**2)):>9.4f}"
                 + "".join(f"{v:>9.5f}" for v in ra)
-                + f"{np.sqrt(np.mean(np.sum(s.sd()[sel, :3] ** 2, axis=1))):>12.4f}"
+                + f"{np.sqrt(np.mean(np.sum(s.sd()[sel, :3] ** 2, axis=1))):>11.4f}"
             )
         both = ok[1:] & ok[:-1]
         jump_meas = np.linalg.norm(np.diff(r.rel_meas_xyz_mm[lab], axis=0), axis=1)
@@ -299,7 +303,13 @@ def format_docking(r: DockingResult) -> str:
             f"true distance {true_dist[k]:.2f} mm ({r.primary})"
         )
     L.append(f"compute time {r.seconds:.1f} s")
-    return "\n".join(L)
+    if width is None:
+        return "\n".join(L)
+    out = []
+    for line in L:  # prose lines wrapped; the table rows are made to fit 100 columns
+        lead = " " * (len(line) - len(line.lstrip()))
+        out += textwrap.wrap(line, width, subsequent_indent=lead + "    ") or [line]
+    return "\n".join(out)
 
 
 def save_docking_outputs(r: DockingResult, out_dir) -> list:
