@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from dockpose.geometry.transforms import Pose
-from dockpose.wmps.kernels import cholesky_inverse_kernel, cholesky_kernel, cholesky_solve_kernel
+from dockpose.wmps.kernels import cholesky_inverse_kernel
 from dockpose.wmps.motion import fit_node
 from dockpose.wmps.solve import EpochConstraints, _lm_manifold, normal_matrix, solve_pose
 from dockpose.wmps.synthetic import random_body, random_network, random_pose, static_hits
@@ -163,22 +163,15 @@ def test_node_zero_weight_equals_removing_rows(rng):
     assert fit_node(x_b, planes, dt, init, "accel", weights=few).status == "too_few_constraints"
 
 
-def test_cholesky_kernels_against_numpy(rng):
+def test_cholesky_inverse_kernel_against_numpy(rng):
+    """The inverse from a factor; the factor and solve are the shared kernels of
+    dockpose.geometry.linalg_kernels (tested in tests/test_geometry_linalg_kernels.py)."""
     for n in (6, 12, 18):
         B = rng.normal(size=(n + 3, n))
         A = B.T @ B
-        L = np.empty((n, n))
-        assert cholesky_kernel(A, L)
-        np.testing.assert_allclose(L, np.linalg.cholesky(A), rtol=1e-10, atol=1e-12)
-        b = rng.normal(size=n)
-        x = np.empty(n)
-        cholesky_solve_kernel(L, b, x)
-        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-8)
         inv = np.empty((n, n))
-        cholesky_inverse_kernel(L, inv)
+        cholesky_inverse_kernel(np.linalg.cholesky(A), inv)
         np.testing.assert_allclose(inv, np.linalg.inv(A), rtol=1e-8, atol=1e-12)
-        A[0, 0] = -1.0
-        assert not cholesky_kernel(A, L)
 
 
 def test_epoch_covariance_kernel_matches_lapack(problem):

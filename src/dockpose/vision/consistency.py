@@ -45,7 +45,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from dockpose.vision.linalg_kernels import cholesky_kernel, scaled_inverse_spd_kernel
+from dockpose.geometry.linalg_kernels import cholesky_kernel, scaled_inverse_spd_kernel
 from dockpose.vision.pnp import gls_refine_kernel
 from dockpose.vision.vertices import centre_line_kernel, intersect_kernel
 

@@ -39,7 +39,7 @@ Method (paper 001 eq. 17-20, after RPnP, Li, Xu & Xie 2012; derived here):
 Implementation: everything after the input checks is one compiled numba kernel
 (:func:`_solve_pnp_kernel`; N is a handful of points, so numpy's per-call
 overhead would dominate vectorised code).  Its dense linear algebra comes from
-:mod:`dockpose.vision.linalg_kernels`: the roots of ``F'`` are the eigenvalues of
+:mod:`dockpose.geometry.linalg_kernels`: the roots of ``F'`` are the eigenvalues of
 its balanced companion matrix by Francis double-shift QR, the null vector of
 eq. 20 comes from a one-sided Jacobi SVD, the refinement's steps and the
 covariance from Cholesky; the rotation step is Rodrigues' formula
@@ -67,9 +67,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from dockpose.geometry.so3 import matrix_from_rotvec_kernel
-from dockpose.geometry.transforms import Pose
-from dockpose.vision.linalg_kernels import (
+from dockpose.geometry.linalg_kernels import (
     cholesky_kernel,
     cholesky_solve_kernel,
     inv_sym3_kernel,
@@ -79,6 +77,8 @@ from dockpose.vision.linalg_kernels import (
     scaled_inverse_spd_kernel,
     stable_order_kernel,
 )
+from dockpose.geometry.so3 import matrix_from_rotvec_kernel
+from dockpose.geometry.transforms import Pose
 
 __all__ = [
     "STATUSES",

@@ -21,9 +21,9 @@ alpha, a]`` (6, 12 or 18 of them), residual ``n . (Exp(u) R x_b + p + v dt +
 a dt^2 / 2) + d`` with ``u = omega dt + alpha dt^2 / 2``, each row multiplied
 by its weight.
 
-Small dense linear algebra (6 x 6 and 18 x 18 Cholesky solves and inverses)
-is written out here rather than through numba's LAPACK wrappers (compile time
-and per-call cost).
+The 6 x 6 and 18 x 18 Cholesky solves use the shared compiled factor and
+solve of :mod:`dockpose.geometry.linalg_kernels` (numba's LAPACK wrappers
+would cost compile time and a call each); the inverse from a factor is here.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from dockpose.geometry.linalg_kernels import cholesky_kernel, cholesky_solve_kernel
 from dockpose.geometry.so3 import (
     matrix_from_rotvec_kernel,
     rodrigues_coefficients_kernel,
@@ -41,42 +42,6 @@ MIN_RATE_MM_PER_RAD = 1.0
 
 
 # --------------------------------------------------------------------------- linear algebra
-
-
-@njit(cache=True, nogil=True)
-def cholesky_kernel(A, L):
-    """Lower Cholesky factor of the symmetric ``A`` (n x n) into ``L``; False if not PD."""
-    n = A.shape[0]
-    for i in range(n):
-        for j in range(i + 1):
-            s = A[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if not s > 0.0:
-                    return False
-                L[i, i] = s**0.5
-            else:
-                L[i, j] = s / L[j, j]
-        for j in range(i + 1, n):
-            L[i, j] = 0.0
-    return True
-
-
-@njit(cache=True, nogil=True)
-def cholesky_solve_kernel(L, b, x):
-    """Solve ``L L^T x = b`` (``L`` from :func:`cholesky_kernel`) into ``x``."""
-    n = L.shape[0]
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * x[k]
-        x[i] = s / L[i, i]
-    for i in range(n - 1, -1, -1):
-        s = x[i]
-        for k in range(i + 1, n):
-            s -= L[k, i] * x[k]
-        x[i] = s / L[i, i]
 
 
 @njit(cache=True, nogil=True)

@@ -5,8 +5,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from dockpose.vision import linalg_kernels as lk
-from dockpose.vision.linalg_kernels import null_vector_kernel, pinv_solve_kernel, poly_roots_kernel
+from dockpose.geometry import linalg_kernels as lk
+from dockpose.geometry.linalg_kernels import (
+    null_vector_kernel,
+    pinv_solve_kernel,
+    poly_roots_kernel,
+)
 
 # the kernels only other kernels call have no Python wrapper: call them from a kernel
 

@@ -1,8 +1,9 @@
 """Small dense linear algebra in compiled kernels: Cholesky, inverses, polynomial roots, SVD.
 
-The solvers of the vision chain work on matrices of a handful of rows (the PnP's
+The solvers of both chains work on matrices of a handful of rows (the PnP's
 6x6 normal equations and 12x6 eq. 20 system, a degree-7 polynomial's companion
-matrix, a petal's 4x4 vertex covariance).  numba's LAPACK wrappers would cost
+matrix, a petal's 4x4 vertex covariance, the wMPS epoch and node normal
+equations).  numba's LAPACK wrappers would cost
 seconds of first-use compile time and a call each, so these are written as
 plain loops that other kernels call:
 
