@@ -43,6 +43,12 @@ class Status(StrEnum):
     BAD_FIT
         The residuals fail the chi-square test of the noise model and
         gross-error rejection was switched off (``wmps solve --no-reject``).
+    DYNAMIC_ERROR
+        The residuals pass, but the sync mode's approximation of motion (hits
+        taken as simultaneous, a Lagrange re-timing), predicted from the
+        angle series' own rates, would shift the pose by more than the gate's
+        bound in standard deviations: a moving body in a mode that ignores
+        its motion (use ``--sync motion``).
 
     Vision
     ------
@@ -76,6 +82,7 @@ class Status(StrEnum):
 
     # --- wMPS ---
     BAD_FIT = "bad_fit"
+    DYNAMIC_ERROR = "dynamic_error"
 
     # --- vision (per mechanism: see :func:`for_mechanism`) ---
     ROI_OUTSIDE_IMAGE = "roi_outside_image"

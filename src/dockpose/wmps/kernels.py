@@ -639,3 +639,87 @@ def epoch_covariance_kernel(H, M, cov):
     _matmul_kernel(M, Ci, tmp, 6, 6, 6, False)
     _matmul_kernel(tmp, M, cov, 6, 6, 6, True)  # M Ci M^T
     return 1.0 / (n1 * n2)
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _distinct_kernel(index, out):
+    """The distinct values of ``index`` (ints >= 0), ascending, into ``out``; their count."""
+    top = -1
+    for v in index:
+        top = max(top, v)
+    seen = np.zeros(top + 1, np.bool_)
+    for v in index:
+        seen[v] = True
+    n = 0
+    for v in range(top + 1):
+        if seen[v]:
+            out[n] = v
+            n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def epoch_solve_kernel(
+    planes,
+    xb,
+    sweep,
+    offset,
+    sigma_rows,
+    sigma_rad,
+    weights,
+    R0,
+    t0_in,
+    max_iter,
+    xtol_mm,
+    rx_index,
+    tx_index,
+):
+    """One refinement of :func:`epoch_lm_kernel` with everything a solved epoch reports.
+
+    Inputs as :func:`epoch_lm_kernel`, plus the rows' receiver and transmitter
+    indices (K,).  The normal matrix behind the covariance is the solution's
+    when converged, else the one at the last pose.
+
+    Returns
+    -------
+    R : (3, 3); t : (3,)
+        The refined pose.
+    cov : (6, 6)
+        Covariance of ``(dphi, dt)`` (as :func:`epoch_covariance_kernel`; not
+        written when ``rcond`` is 0).
+    rx_used, tx_used : (n,) int
+        The distinct receivers and transmitters, ascending.
+    iterations : int; converged : bool
+    cost : float
+        ``sum r_w^2``.
+    ssq : float
+        ``sum e^2`` of the unweighted distances, mm^2.
+    rcond : float
+        Reciprocal condition of the scaled normal matrix (0: rank-deficient).
+    """
+    K = xb.shape[0]
+    H = np.empty((6, 6))
+    M = np.empty((6, 6))
+    rw = np.empty(K)
+    w = np.empty(K)
+    R, t, it, ok = epoch_lm_kernel(
+        planes, xb, sweep, offset, sigma_rows, sigma_rad, weights, R0, t0_in, max_iter,
+        xtol_mm, H, M, rw, w,
+    )  # fmt: skip
+    if not ok:
+        epoch_normal_kernel(
+            planes, xb, sweep, offset, sigma_rows, sigma_rad, weights, R, t, H, M, rw, w
+        )
+    cost = 0.0
+    ssq = 0.0
+    for k in range(K):
+        cost += rw[k] * rw[k]
+        e = rw[k] / w[k]
+        ssq += e * e
+    cov = np.empty((6, 6))
+    rcond = epoch_covariance_kernel(H, M, cov)
+    rx_used = np.empty(K, np.int64)
+    tx_used = np.empty(K, np.int64)
+    n_rx = _distinct_kernel(rx_index, rx_used)
+    n_tx = _distinct_kernel(tx_index, tx_used)
+    return R, t, cov, rx_used[:n_rx], tx_used[:n_tx], it, ok, cost, ssq, rcond

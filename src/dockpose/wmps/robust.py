@@ -69,6 +69,16 @@ class GateSettings:
     max_rejected_share : float
         An estimate that passes after rejecting more than this share of its
         constraints is refused.
+    max_model_bias_sd : float
+        A problem that predicts its rows' systematic error (``model_bias``:
+        the lag or interpolation remainder of the static sync modes) is
+        refused as :attr:`~dockpose.status.Status.DYNAMIC_ERROR` when that
+        error would shift the estimate by more than this many standard
+        deviations (Mahalanobis, ``m``) of the noise model as given (with a
+        variance factor applied, the shift is not refused); otherwise a shift
+        beyond one sd is added to the covariance as ``(1 - 1 / m^2) delta
+        delta^T``, so the reported sds cover it (the ``1 / m^2`` part is about
+        what the noise of the predicted error alone gives).
     gross_factor : float
         Every constraint rejected from a passing estimate must lie beyond
         this multiple of the rejection limit at that estimate: gross errors
@@ -84,6 +94,7 @@ class GateSettings:
     max_rounds: int = 6
     max_rejected_share: float = 0.5
     gross_factor: float = 3.0
+    max_model_bias_sd: float = 2.0
 
 
 @lru_cache(maxsize=4096)
@@ -112,6 +123,9 @@ class NodeProblem(Protocol):
 
     def sigma_mm(self, estimate) -> np.ndarray:
         """Noise-model standard deviation of every row at ``estimate``, mm, (n_rows,)."""
+
+    # optional: model_bias(estimate, use) -> (delta, mahalanobis2) or None, the shift
+    # of the estimate that the rows' predicted systematic error would cause
 
 
 @dataclass
@@ -197,6 +211,27 @@ def _not_gross(z: np.ndarray, use: np.ndarray, zl: float, gate: GateSettings) ->
     return ""
 
 
+def _accepted(problem, est, use, c2, dof, z, robust_vf, rounds, scale, gate) -> GateOutcome:
+    """An estimate that passed the gate: checked against its predicted systematic shift."""
+    bias = getattr(problem, "model_bias", None)
+    got = bias(est, use) if bias is not None else None
+    if got is not None:
+        delta, m2 = got
+        m2 /= scale
+        # with the noise model as given the mode must explain the data; with a variance
+        # factor applied (``scale != 1``, e.g. the paper's "without synchronisation" run)
+        # the shift only widens the covariance
+        if m2 > gate.max_model_bias_sd**2 and scale == 1.0:
+            why = (
+                f"the mode's approximation of motion shifts the pose by {np.sqrt(m2):.3g} sd "
+                f"(> {gate.max_model_bias_sd:g})"
+            )
+            return GateOutcome(None, Status.DYNAMIC_ERROR, why, use, c2, dof, z, robust_vf, rounds)
+        if m2 > 1.0:  # beyond one sd: into the covariance, less a noise-level part
+            est.cov_tangent = est.cov_tangent + (1.0 - 1.0 / m2) * np.outer(delta, delta) / scale
+    return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+
+
 def robust_solve(
     problem: NodeProblem, start, gate: GateSettings = GateSettings(), scale: float = 1.0
 ) -> GateOutcome:
@@ -250,12 +285,13 @@ def robust_solve(
             rounds += 1
             continue
         if c2 <= limit:
+            accept = (problem, est, use, c2, dof, z, robust_vf, rounds, scale, gate)
             if rounds == 0 and use.all():
-                return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+                return _accepted(*accept)
             # after rejection: the rejected constraints must be a minority of gross errors
             why = _not_gross(z / np.sqrt(scale), use, zl, gate)
             if not why:
-                return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+                return _accepted(*accept)
             return GateOutcome(None, Status.INCONSISTENT, why, use, c2, dof, z, robust_vf, rounds)
         text = f"chi-square {c2:.3g} > {limit:.3g} ({dof} dof)"
         if not gate.reject:

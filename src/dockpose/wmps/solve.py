@@ -79,6 +79,7 @@ reported (``variance_factor``).  It is in the tangent parameters
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,7 +90,12 @@ from dockpose.geometry.rotations import R_nearest_from_matrix
 from dockpose.geometry.so3 import cov_user_from_tangent
 from dockpose.geometry.transforms import Pose
 from dockpose.wmps.body import Body
-from dockpose.wmps.kernels import epoch_covariance_kernel, epoch_lm_kernel, epoch_normal_kernel
+from dockpose.wmps.kernels import (
+    epoch_covariance_kernel,
+    epoch_lm_kernel,
+    epoch_normal_kernel,
+    epoch_solve_kernel,
+)
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
 
@@ -216,6 +222,64 @@ def sigma_of_points(cons: EpochConstraints, x_gcs_mm, angle_sigma_rad: float) ->
     rate = np.abs(np.einsum("ij,ij->i", cons.sweep_gcs, x_gcs_mm) - cons.sweep_offset_mm)
     sig = angle_sigma_rad if cons.angle_sigma_rad is None else cons.angle_sigma_rad
     return sig * np.maximum(rate, MIN_RATE_MM_PER_RAD)
+
+
+#: A row's predicted systematic error enters :func:`systematic_shift` only beyond this
+#: many of its own estimation sds (below, it cannot be told from the noise it was
+#: estimated from).
+SIGNIFICANT_ERROR_Z = 3.0
+
+
+def systematic_shift(
+    cons: EpochConstraints,
+    pose: Pose,
+    cov_tangent: np.ndarray,
+    error_rad: np.ndarray,
+    sigma_mm,
+    error_sd_rad=None,
+) -> tuple[np.ndarray, float]:
+    """The pose shift a known systematic angle error of the rows would cause, and its size.
+
+    A row whose head angle is off by ``e`` rad (a lag, an interpolation
+    remainder) is off by ``s e`` mm, with ``s = sweep . x - sweep_offset`` the
+    signed distance rate.  The weighted least-squares solution moves by
+    ``delta = -C J^T W (s e)`` (``C`` the covariance, ``J`` the distance
+    Jacobian in ``(dphi, dt)``, ``W = 1 / sigma^2``): one error moves every
+    row, so it is a bias of the pose, not noise that averages out.
+
+    Parameters
+    ----------
+    cons : EpochConstraints
+    pose : Pose
+        The solution (BCS -> GCS).
+    cov_tangent : ndarray, shape (6, 6)
+        Its covariance in ``(dphi (rad, left, GCS), t (mm))``.
+    error_rad : ndarray, shape (K,)
+        Signed head-angle error of each row, rad.
+    sigma_mm : ndarray, shape (K,)
+        Distance standard deviation of each row, mm.
+    error_sd_rad : ndarray, shape (K,), optional
+        Standard deviation of each ``error_rad`` (it is itself estimated from
+        noisy angles); errors within ``SIGNIFICANT_ERROR_Z`` of it count as 0.
+
+    Returns
+    -------
+    delta : ndarray, shape (6,)
+        Shift of ``(dphi, t)``.
+    mahalanobis2 : float
+        ``delta^T C^-1 delta``: the shift's size in units of the covariance.
+    """
+    y = cons.points_bcs_mm @ pose.R.T
+    x = y + pose.t_mm
+    n = cons.planes_gcs[:, :3]
+    rate = np.einsum("ij,ij->i", cons.sweep_gcs, x) - cons.sweep_offset_mm
+    err = np.asarray(error_rad, dtype=float)
+    if error_sd_rad is not None:
+        err = np.where(np.abs(err) > SIGNIFICANT_ERROR_Z * np.asarray(error_sd_rad), err, 0.0)
+    le = rate * err / np.asarray(sigma_mm, dtype=float) ** 2
+    g = np.concatenate([np.cross(y, n).T @ le, n.T @ le])
+    delta = -cov_tangent @ g
+    return delta, float(max(g @ cov_tangent @ g, 0.0))
 
 
 # --------------------------------------------------------------------------- result
@@ -661,7 +725,6 @@ def solve_pose(
     K = len(cons)
     if K == 0:
         return _failed(STATUS_NO_DATA, cons, method, "no constraints at this epoch")
-    refine = _REFINERS[method]
     starts = []
     if prior is not None:
         if K < MIN_CONSTRAINTS_PRIOR:
@@ -673,8 +736,7 @@ def solve_pose(
         return _failed(
             STATUS_TOO_FEW, cons, method, f"{K} constraints (< {MIN_CONSTRAINTS_LINEAR}, no prior)"
         )
-    tx_used = _used(cons.transmitter_index)
-    if len(tx_used) < 2 and prior is None:
+    if prior is None and len(_used(cons.transmitter_index)) < 2:
         return _failed(
             STATUS_DEGENERATE,
             cons,
@@ -707,40 +769,31 @@ def solve_pose(
                         total_it,
                     )
                 break
-        R, t, it, converged, extras = refine(
-            cons, start.R, start.t_mm, angle_sigma_rad, max_iter, xtol_mm
-        )
-        total_it += it
-        pose = Pose(R, t)
-        if extras is None:
-            extras = normal_matrix(cons, pose, angle_sigma_rad)
-        H, M, rw, w = extras
-        cost = float(rw @ rw)
-        cand = (cost, converged, pose, H, M, rw / w, used_prior)
-        if best is None or (converged and not best[1]) or (converged == best[1] and cost < best[0]):
+        cand = _refined(method, cons, start, angle_sigma_rad, max_iter, xtol_mm)
+        total_it += cand.iterations
+        cand.used_prior = used_prior
+        if (
+            best is None
+            or (cand.converged and not best.converged)
+            or (cand.converged == best.converged and cand.cost < best.cost)
+        ):
             best = cand
-        chi = np.sqrt(cost / K)
-        if converged and chi <= retry_chi:
+        chi = math.sqrt(cand.cost / K)
+        if cand.converged and chi <= retry_chi:
             break
         if K < MIN_CONSTRAINTS_LINEAR:
             break
-    cost, converged, pose, H, M, e, used_prior = best
-    # rank check (exact reciprocal condition of the diagonally scaled normal matrix) and
-    # covariance in one compiled call
-    cov = np.empty((6, 6))
-    rcond = epoch_covariance_kernel(
-        np.ascontiguousarray(H, dtype=np.float64), np.ascontiguousarray(M, dtype=np.float64), cov
-    )
-    if rcond < RANK_TOL:
+    used_prior = best.used_prior
+    if best.rcond < RANK_TOL:
         return _failed(
             STATUS_DEGENERATE,
             cons,
             method,
-            f"normal matrix rank-deficient (reciprocal condition {rcond:.1e})",
+            f"normal matrix rank-deficient (reciprocal condition {best.rcond:.1e})",
             total_it,
             used_prior,
         )
-    if not converged:
+    if not best.converged:
         return _failed(
             STATUS_NOT_CONVERGED,
             cons,
@@ -749,22 +802,81 @@ def solve_pose(
             total_it,
             used_prior,
         )
-    vf = cost / (K - 6) if K > 6 else float("nan")
-    rx_used = _used(cons.receiver_index)
-    if scale_by_variance_factor and np.isfinite(vf):
+    cov = best.cov
+    vf = best.cost / (K - 6) if K > 6 else float("nan")
+    if scale_by_variance_factor and math.isfinite(vf):
         cov = cov * vf
-    return PoseSolution(
+    # the hot path of every static node: both frozen results are filled without their
+    # per-field checks (the kernel's outputs are float64 arrays of the right shapes)
+    pose = object.__new__(Pose)
+    pose.__dict__.update(R=best.R, t_mm=best.t)
+    sol = object.__new__(PoseSolution)
+    sol.__dict__.update(
         status=STATUS_OK,
         pose=pose,
         cov_tangent=cov,
-        rms_mm=float(np.sqrt(e @ e / K)),
-        variance_factor=float(vf),
+        rms_mm=math.sqrt(best.ssq / K),
+        variance_factor=vf,
         n_constraints=K,
-        n_receivers=len(rx_used),
-        n_transmitters=len(tx_used),
+        n_receivers=len(best.rx_used),
+        n_transmitters=len(best.tx_used),
         iterations=total_it,
         method=method,
         used_prior=used_prior,
-        receivers_used=rx_used,
-        transmitters_used=tx_used,
+        message="",
+        receivers_used=best.rx_used,
+        transmitters_used=best.tx_used,
     )
+    return sol
+
+
+class _Refined:
+    """One refinement of :func:`solve_pose`: the pose, its cost, covariance and rank check."""
+
+    __slots__ = (
+        "R", "t", "iterations", "converged", "cost", "ssq", "rcond", "cov", "rx_used", "tx_used",
+        "used_prior",
+    )  # fmt: skip
+
+    def __init__(self, R, t, cov, rx_used, tx_used, iterations, converged, cost, ssq, rcond):
+        self.R, self.t, self.iterations, self.converged = R, t, int(iterations), bool(converged)
+        self.cost, self.ssq, self.rcond, self.cov = float(cost), float(ssq), float(rcond), cov
+        self.rx_used, self.tx_used = rx_used, tx_used
+        self.used_prior = False
+
+
+def _refined(method, cons, start, angle_sigma_rad, max_iter, xtol_mm) -> _Refined:
+    """Refine from ``start``; the normal matrix, rank check and covariance at the result.
+
+    ``manifold`` is one compiled call (:func:`dockpose.wmps.kernels.epoch_solve_kernel`);
+    the other refiners go through :func:`normal_matrix` and the same covariance kernel.
+    """
+    refine = _REFINERS[method]
+    if refine is _lm_manifold:
+        return _Refined(
+            *epoch_solve_kernel(
+                *_kernel_inputs(cons, angle_sigma_rad, None),
+                np.ascontiguousarray(start.R, dtype=np.float64),
+                np.ascontiguousarray(start.t_mm, dtype=np.float64),
+                int(max_iter),
+                float(xtol_mm),
+                np.ascontiguousarray(cons.receiver_index, dtype=np.int64),
+                np.ascontiguousarray(cons.transmitter_index, dtype=np.int64),
+            )
+        )
+    cov = np.empty((6, 6))
+    R, t, it, converged, extras = refine(
+        cons, start.R, start.t_mm, angle_sigma_rad, max_iter, xtol_mm
+    )
+    R, t = np.asarray(R, dtype=float), np.asarray(t, dtype=float)
+    if extras is None:
+        extras = normal_matrix(cons, Pose(R, t), angle_sigma_rad)
+    H, M, rw, w = extras
+    rcond = epoch_covariance_kernel(
+        np.ascontiguousarray(H, dtype=np.float64), np.ascontiguousarray(M, dtype=np.float64), cov
+    )
+    e = rw / w
+    return _Refined(
+        R, t, cov, _used(cons.receiver_index), _used(cons.transmitter_index), it, converged,
+        float(rw @ rw), float(e @ e), rcond,
+    )  # fmt: skip

@@ -158,6 +158,24 @@ class Constraints:
     hit_index : ndarray, shape (C,), int
         Row of the :class:`~dockpose.wmps.observations.Hits` the constraint
         was made from (for Lagrange rows: the stencil's latest hit).
+    model_error_rad : ndarray, shape (C,), or None
+        Predicted systematic error of the row's head angle from the mode's
+        approximation of motion, rad (angle used minus the true angle at the
+        row's time), estimated from the row's own series: for ``none``, the
+        lag of the latest hit, ``-theta_dot (t_node - t_hit)`` with
+        ``theta_dot`` the median slope of the series' last
+        :data:`LAG_RATE_INTERVALS` intervals; for the Lagrange modes, the
+        polynomial's remainder ``-f[t_0..t_n, t'] prod (t_node - t_j)`` with the
+        divided difference taken over the stencil and its neighbour ``t'``;
+        0 for ``motion`` (the motion model carries it) and where the series
+        gives no estimate.  Not noise: one motion moves every row's angle, so
+        the solver propagates it to the pose as a bias
+        (:func:`dockpose.wmps.solve.systematic_shift`).
+    model_error_gain : ndarray, shape (C,), or None
+        Standard deviation of ``model_error_rad`` from the angle noise of the
+        hits it was estimated from, in units of the row's own angle sigma
+        (``angle_noise_gain`` times one hit's); the estimate is trusted only
+        where it stands out of that noise.
     """
 
     node_times_s: np.ndarray
@@ -177,6 +195,8 @@ class Constraints:
     period_s: np.ndarray | None = None
     angle_noise_gain: np.ndarray | None = None
     hit_index: np.ndarray | None = None
+    model_error_rad: np.ndarray | None = None
+    model_error_gain: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.node_index)
@@ -315,12 +335,59 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
         period_s=cat["period"],
         angle_noise_gain=cat["gain"],
         hit_index=cat["hit"].astype(int),
+        model_error_rad=cat["err"],
+        model_error_gain=cat["errgain"],
         mode=mode,
         latency_s=float(latency_s),
     )
 
 
-_PART_NAMES = ("node", "rx", "tx", "pl", "theta", "dt", "latest", "src", "period", "gain", "hit")
+_PART_NAMES = (
+    "node", "rx", "tx", "pl", "theta", "dt", "latest", "src", "period", "gain", "hit", "err",
+    "errgain",
+)  # fmt: skip
+
+#: ``none``: the series' angle rate is taken over up to this many of its last intervals.
+LAG_RATE_INTERVALS = 8
+
+
+def _series_rate(s: _Series, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Angle rate of series ``s`` at its hits ``j``, rad/s (NaN at a series' first hit).
+
+    The median of the chord slopes from hit ``j`` back over ``m`` intervals,
+    ``m`` from half to all of ``min(j, LAG_RATE_INTERVALS)``: long chords keep
+    the angle noise small, the median keeps one bad hit from setting the rate.
+    Only hits up to ``j`` enter (they were available before hit ``j``).  Also
+    returns the rate's noise per unit hit-angle sigma, ``sqrt(2) / chord``
+    (1/s), for the median chord.
+    """
+    t, th = s.times_s, s.theta_unwrapped_rad
+    m_max = np.minimum(j, LAG_RATE_INTERVALS)
+    m = np.arange(1, LAG_RATE_INTERVALS + 1)[None, :]
+    valid = (m <= m_max[:, None]) & (2 * m >= m_max[:, None])
+    back = np.clip(j[:, None] - m, 0, None)
+    jj = j[:, None]
+    span = np.maximum(t[jj] - t[back], 1e-9)
+    slope = (th[jj] - th[back]) / span
+    rate = np.full(len(j), np.nan)
+    noise = np.full(len(j), np.nan)
+    has = m_max > 0
+    rate[has] = np.nanmedian(np.where(valid, slope, np.nan)[has], axis=1)
+    noise[has] = np.sqrt(2.0) / np.nanmedian(np.where(valid, span, np.nan)[has], axis=1)
+    return rate, noise
+
+
+def _divided_difference(t: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Highest divided difference ``f[t_0, ..., t_m]`` per row of ``t``, ``f`` (S, m + 1).
+
+    Also returns its noise gain: the sd for independent unit-sd values ``f``.
+    """
+    d = t[:, :, None] - t[:, None, :]
+    m1 = t.shape[1]
+    d[:, np.arange(m1), np.arange(m1)] = 1.0
+    c = 1.0 / np.prod(d, axis=2)
+    fc = f - f.mean(axis=1, keepdims=True)
+    return np.sum(fc * c, axis=1), np.sqrt(np.sum(c**2, axis=1))
 
 
 def constraints_latest(
@@ -367,6 +434,8 @@ def constraints_latest(
             continue
         idx = np.flatnonzero(ok)
         jj = jj[ok]
+        lag = nodes[idx] - s.times_s[jj]
+        rate, rate_noise = _series_rate(s, jj)
         parts.append(
             _part(
                 idx,
@@ -378,12 +447,55 @@ def constraints_latest(
                 s.period_s[jj],
                 np.ones(len(idx)),
                 s.hit_index[jj],
+                -rate * lag,
+                rate_noise * np.abs(lag),
             )
         )
     return _assemble(network, nodes, parts, "none", latency_s)
 
 
-def _part(node_idx, s: _Series, theta, dt, latest, src, period, gain, hit):
+def _remainder(s: _Series, idx: np.ndarray, nodes: np.ndarray, n_allowed: np.ndarray):
+    """Predicted Lagrange remainder at the nodes and its noise gain, rad and per unit sigma.
+
+    ``f(t) - P(t) = f[t_0, ..., t_n, t] prod (t - t_j)``, with the divided
+    difference taken over the stencil and one neighbouring hit.  Each of the
+    up to four nearest neighbours (two before, two after, as far as allowed)
+    gives an estimate; the median of three or more, the smaller of two: a
+    reflection the hit filter left next to the stencil does not set it.
+    """
+    S, m = idx.shape
+    n_s = len(s.times_s)
+    ts = s.times_s[idx]
+    w = np.prod(nodes[:, None] - ts, axis=1)
+    cands = np.full((S, 4), np.nan)
+    gains = np.full((S, 4), np.nan)
+    lim = np.minimum(n_allowed, n_s)
+    for c, nb in enumerate((idx[:, 0] - 1, idx[:, -1] + 1, idx[:, 0] - 2, idx[:, -1] + 2)):
+        has = (nb >= 0) & (nb < lim)
+        if not has.any():
+            continue
+        ext = np.concatenate([idx[has], nb[has, None]], axis=1)
+        dd, g = _divided_difference(s.times_s[ext], s.theta_unwrapped_rad[ext])
+        cands[has, c], gains[has, c] = -dd * w[has], g * np.abs(w[has])
+    n = np.sum(np.isfinite(cands), axis=1)
+    err = np.zeros(S)
+    gain = np.zeros(S)
+    one = n == 1
+    err[one] = np.nanmax(cands[one], axis=1) if one.any() else 0.0
+    two = n == 2
+    if two.any():
+        pick = np.nanargmin(np.where(np.isfinite(cands[two]), np.abs(cands[two]), np.inf), axis=1)
+        err[two] = cands[two][np.arange(two.sum()), pick]
+    many = n >= 3
+    if many.any():
+        err[many] = np.nanmedian(cands[many], axis=1)
+    has = n > 0
+    if has.any():
+        gain[has] = np.nanmax(gains[has], axis=1)
+    return err, gain
+
+
+def _part(node_idx, s: _Series, theta, dt, latest, src, period, gain, hit, err=None, eg=None):
     n = len(node_idx)
     return {
         "node": np.asarray(node_idx, dtype=int),
@@ -397,6 +509,8 @@ def _part(node_idx, s: _Series, theta, dt, latest, src, period, gain, hit):
         "period": np.asarray(period, dtype=float),
         "gain": np.asarray(gain, dtype=float),
         "hit": np.asarray(hit, dtype=int),
+        "err": np.zeros(n) if err is None else np.nan_to_num(np.asarray(err, dtype=float)),
+        "errgain": np.zeros(n) if eg is None else np.nan_to_num(np.asarray(eg, dtype=float)),
     }
 
 
@@ -469,7 +583,11 @@ def constraints_lagrange(
         sel = np.flatnonzero(ok)
         theta = lagrange_at(nodes[sel], ts[sel], s.theta_unwrapped_rad[idx[sel]])
         gain = np.sqrt(np.sum(lagrange_weights(nodes[sel], ts[sel]) ** 2, axis=-1))
+        # remainder: the next divided difference, over the stencil and one neighbour
+        # (:func:`_remainder`)
         last = idx[sel, -1]
+        err, err_gain = _remainder(s, idx[sel], nodes[sel], n_allowed[sel])
+        err_gain = err_gain / gain  # in units of the row's sigma
         parts.append(
             _part(
                 sel,
@@ -481,6 +599,8 @@ def constraints_lagrange(
                 s.period_s[last],
                 gain,
                 s.hit_index[last],
+                err,
+                err_gain,
             )
         )
     return _assemble(network, nodes, parts, f"lagrange{order}", latency_s)
@@ -538,5 +658,7 @@ def constraints_window(
         "period": hits.period_s[h],
         "gain": np.ones(len(h)),
         "hit": h,
+        "err": np.zeros(len(h)),
+        "errgain": np.zeros(len(h)),
     }
     return _assemble(network, nodes, [part], "motion", min(after_s, latency_s))
