@@ -61,6 +61,7 @@ from dockpose.wmps.solve import (
     MIN_RATE_MM_PER_RAD,
     EpochConstraints,
     solve_pose,
+    systematic_shift,
 )
 from dockpose.wmps.sync import (
     Constraints,
@@ -273,6 +274,9 @@ class _NodeRows:
         self.offset = np.einsum("ci,ci->c", self.sweep, cons.centre_gcs_mm[sl])
         self.angle_sigma_rad = angle_sigma_rad
         self.n_rows = len(self.rx)
+        err, gain = cons.model_error_rad, cons.model_error_gain
+        self.model_error_rad = None if err is None else err[sl]
+        self.model_error_sd = None if gain is None else gain[sl] * angle_sigma_rad
 
     def points_gcs(self, est: NodeEstimate) -> np.ndarray:
         """Receiver positions at each row's own time under the estimate's motion, (C, 3)."""
@@ -312,6 +316,16 @@ class _StaticProblem(_NodeRows):
         if not sol.ok:
             return None, sol.status, sol.message
         return _with_cov(sol), Status.OK, ""
+
+    def model_bias(self, est: NodeEstimate, use):
+        """Pose shift from the rows' predicted lag / remainder (``robust.NodeProblem``)."""
+        err = self.model_error_rad
+        if err is None or not np.any(err[use]):
+            return None
+        cons = self.epoch if use.all() else self.epoch.select(use)
+        sd = None if self.model_error_sd is None else self.model_error_sd[use]
+        sig = self.sigma_mm(est)[use]
+        return systematic_shift(cons, est.pose, est.cov_tangent, err[use], sig, sd)
 
 
 def _with_cov(sol) -> NodeEstimate:
