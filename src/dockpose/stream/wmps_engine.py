@@ -2,24 +2,29 @@
 
 This adapter is the only place where the live service calls the wMPS
 measurement chain, and it calls the same pipeline as ``dockpose wmps solve``:
-``hits_from_events`` then one :class:`dockpose.wmps.pipeline.PoseMeasurer` per
-body (hit filter, constraints, noise model, robust estimate, chi-square gate),
-which keeps the tracking state from node to node.  There is no second solver.
-What the adapter adds is the bookkeeping of a stream:
+per body, a :class:`dockpose.wmps.hit_stream.HitStream` (the head angles and
+the causal hit filter, each hit done once as its revolution closes: the hits
+``hits_from_events`` and ``filter_hits`` keep on the whole recording, bit for
+bit) and one :class:`dockpose.wmps.pipeline.PoseMeasurer` (constraints, noise
+model, robust estimate, chi-square gate), which keeps the tracking state from
+node to node.  There is no second solver.  What the adapter adds is the
+bookkeeping of a stream:
 
 * events are routed by receiver id to their body (several bodies on one
-  network; receiver ids must be distinct across the bodies) and kept in a
-  rolling buffer per body;
+  network; receiver ids must be distinct across the bodies) and queued in the
+  body's hit stream;
 * the *data clock* is the latest event time seen; node ``t`` (on the grid
   ``k / rate``) is ready once the data clock has passed ``t + latency +
   guard``: then every event the causal estimate may use (hits whose revolution
   closed by ``t + latency``) has arrived, unless it was lost or is reordered by
   more than ``guard``;
-* a node is solved from the buffered events in ``(t - lookback, t + latency]``
-  only, so the result depends only on which events had arrived and on the
-  nodes solved before, never on when: feeding a recording's datagrams in their
-  recorded order (and skipping the nodes the live run skipped) reproduces a
-  live run exactly.
+* before node ``t`` is solved its hit stream processes the queued events up
+  to ``t + latency`` (an event that arrives later than that is dropped and
+  counted), and the node is solved from the kept hits in ``(t - lookback, t +
+  latency]``, so the result depends only on which events had arrived and on
+  the nodes solved before, never on when: feeding a recording's datagrams in
+  their recorded order (and skipping the nodes the live run skipped)
+  reproduces a live run exactly.
 """
 
 from __future__ import annotations
@@ -31,9 +36,9 @@ import numpy as np
 
 from dockpose.errors import InputError
 from dockpose.status import Status
-from dockpose.wmps.angles import hits_from_events
+from dockpose.wmps.hit_stream import HitStream
 from dockpose.wmps.network import Network
-from dockpose.wmps.observations import KIND_SYNC, EventTable
+from dockpose.wmps.observations import EventTable
 from dockpose.wmps.pipeline import MeasureSettings, PoseMeasurer
 
 LIVE_MODES = ("motion", "lagrange1")
@@ -69,8 +74,9 @@ class NodeResult:
     cov_user : ndarray, shape (6, 6), or None
         Covariance of ``(x, y, z mm, rx, ry, rz deg)``.
     n_used, n_rejected : int
-        Constraints used; hits without a usable angle or removed by the hit
-        filter plus constraints rejected as gross errors.
+        Constraints used; hits of the node's span ``(t - lookback, t +
+        latency]`` removed by the hit filter plus constraints rejected as
+        gross errors.
     rms_mm : float
     last_arrival_s : float
         Wall-clock arrival of the latest datagram holding an event the node
@@ -87,34 +93,6 @@ class NodeResult:
     n_rejected: int = 0
     rms_mm: float = math.nan
     last_arrival_s: float = math.nan
-
-
-class _Buffer:
-    """Events of one body: times, receiver / transmitter indices, kinds, arrivals."""
-
-    def __init__(self):
-        self.chunks: list[tuple] = []
-        self.arrays = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        self.arrays += (np.zeros(0, np.int8), np.zeros(0))
-
-    def add(self, t, rx, tx, kind, arrival):
-        self.chunks.append((t, rx, tx, kind, arrival))
-
-    def consolidate(self):
-        if self.chunks:
-            parts = [self.arrays, *self.chunks]
-            self.arrays = tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
-            self.chunks = []
-        return self.arrays
-
-    def trim_before(self, t_s: float):
-        t, *rest = self.consolidate()
-        keep = t >= t_s
-        if not keep.all():
-            self.arrays = (t[keep], *(a[keep] for a in rest))
-
-    def __len__(self):
-        return len(self.arrays[0]) + sum(len(c[0]) for c in self.chunks)
 
 
 class WmpsLiveEngine:
@@ -173,9 +151,12 @@ class WmpsLiveEngine:
     # ------------------------------------------------------------------ input
     def reset(self) -> None:
         """Forget all data (a sender restart): buffers, data clock, node schedule."""
-        self.buffers = [_Buffer() for _ in self.names]
         self.measurers = [
             PoseMeasurer(self.network, self.bodies[n], self.settings) for n in self.names
+        ]
+        self.streams = [
+            HitStream(self.network, self.bodies[n].receiver_ids, m.noise, m.hit_filter_settings())
+            for n, m in zip(self.names, self.measurers, strict=True)
         ]
         self.data_clock_s = -math.inf
         self.next_node_k: int | None = None
@@ -209,7 +190,7 @@ class WmpsLiveEngine:
         kd = np.asarray(kind, dtype=np.int8)
         for b in np.unique(body_of[ok]):
             sel = ok & (body_of == b)
-            self.buffers[b].add(t[sel], rx[sel], tx[sel], kd[sel], np.full(sel.sum(), arrival_s))
+            self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
         self.n_events += int(ok.sum())
         self.data_clock_s = max(self.data_clock_s, float(t[ok].max()))
         self._adds += 1
@@ -217,8 +198,8 @@ class WmpsLiveEngine:
             # no node still to come looks further back than this (nodes are handed
             # out in order and solved before the next datagram is added)
             floor = self.node_time(self.next_node_k) - self.lookback_s - self.max_period_s
-            for buf in self.buffers:
-                buf.trim_before(floor)
+            for stream in self.streams:
+                stream.trim_before(floor)
         if self.next_node_k is None:
             self.next_node_k = math.ceil((float(t[ok].min()) + self.warmup_s) * self.rate_hz)
         return bad
@@ -248,34 +229,17 @@ class WmpsLiveEngine:
     def solve(self, body: str, t_node_s: float) -> NodeResult:
         """Solve one body at one node from the events buffered now."""
         b = self.names.index(body)
-        buf = self.buffers[b]
+        stream = self.streams[b]
         lo = t_node_s - self.lookback_s
         hi = t_node_s + self.settings.latency_s
-        buf.trim_before(lo - self.max_period_s)
-        t, rx, tx, kind, arr = buf.consolidate()
-        sel = np.flatnonzero((t > lo) & (t <= hi))
-        if len(sel) == 0:
+        stream.advance(hi)
+        stream.trim_before(lo - self.max_period_s, slack_s=0.1)
+        n_events, last_arrival = stream.events_between(lo, hi)
+        if n_events == 0:
             return NodeResult(body, t_node_s, Status.NO_DATA)
-        sel = sel[np.argsort(t[sel], kind="stable")]
-        events = EventTable(
-            t[sel],
-            rx[sel],
-            tx[sel],
-            kind[sel],
-            self.bodies[body].receiver_ids,
-            tuple(self.network.ids),
-        )
-        last_arrival = float(arr[sel].max())
-        hits = hits_from_events(events, self.network)
-        n_no_angle = hits.n_dropped
-        if len(hits) == 0:
-            no_hits = not np.any(kind[sel] != KIND_SYNC)
-            status = Status.NO_DATA if no_hits else Status.TOO_FEW_CONSTRAINTS
-            return NodeResult(
-                body, t_node_s, status, n_rejected=n_no_angle, last_arrival_s=last_arrival
-            )
-        m = self.measurers[b].measure(hits, np.array([t_node_s]))
-        n_rejected = n_no_angle + m.hit_filter.n_removed + int(m.n_rejected[0])
+        hits, n_removed = stream.window(lo, hi)
+        m = self.measurers[b].measure_kept(hits, np.array([t_node_s]), stream.report())
+        n_rejected = n_removed + int(m.n_rejected[0])
         status = Status(m.status[0])
         n_used = int(m.n_used[0])
         if status is not Status.OK:
@@ -304,5 +268,9 @@ class WmpsLiveEngine:
         )
 
     def buffered_events(self) -> int:
-        """Events held in the buffers now (bounded by the lookback)."""
-        return sum(len(b) for b in self.buffers)
+        """Events and hits held in the hit streams now (bounded by the lookback)."""
+        return sum(s.buffered() for s in self.streams)
+
+    def late_events(self) -> int:
+        """Events that arrived after their time had been processed (dropped)."""
+        return sum(s.n_late_events for s in self.streams)

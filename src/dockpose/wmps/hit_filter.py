@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+from numba import njit
 
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
@@ -143,38 +144,95 @@ def usable_periods(hits: Hits, network: Network, max_period_error: float = 0.05)
     return (np.abs(hits.period_s / nominal - 1.0) <= max_period_error) & hits.closed_mask()
 
 
-def _wrap(a):
+#: Hits of a series before the judged one that the causal test can look at (``PAIRS_CAUSAL``).
+CAUSAL_HISTORY = 6
+
+
+def _pair_offsets(causal: bool) -> tuple[np.ndarray, np.ndarray]:
+    pairs = PAIRS_CAUSAL if causal else PAIRS_SMOOTHING
+    return (
+        np.array([p[0] for p in pairs], dtype=np.int64),
+        np.array([p[1] for p in pairs], dtype=np.int64),
+    )
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _wrap_kernel(a):
     return (a + np.pi) % TWO_PI - np.pi
 
 
-def _series_consistent(t, theta, sigma, pairs, k, accel, rate) -> np.ndarray:
-    """Per hit of one time-sorted series: does some neighbour pair predict it? (bool (n,))."""
-    n = len(t)
-    ok = np.zeros(n, dtype=bool)
-    tried = np.zeros(n, dtype=bool)
-    j = np.arange(n)
-    for da, db in pairs:
-        a, b = j + da, j + db
-        valid = (a >= 0) & (b >= 0) & (a < n) & (b < n) & ~ok
-        if not valid.any():
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _hit_in_series_kernel(t, theta, j, lo, hi, sigma_j, da, db, k, accel, rate):
+    """Does some neighbour pair of ``t[lo:hi]`` predict hit ``j``? (module docstring).
+
+    Pairs are tried in order; a hit with no usable pair is kept.
+    """
+    tried = False
+    for q in range(len(da)):
+        a = j + da[q]
+        b = j + db[q]
+        if a < lo or b < lo or a >= hi or b >= hi:
             continue
-        jj, aa, bb = j[valid], a[valid], b[valid]
-        span = t[bb] - t[aa]
-        good = span > 0
-        jj, aa, bb, span = jj[good], aa[good], bb[good], span[good]
-        d_ab = _wrap(theta[bb] - theta[aa])
+        span = t[b] - t[a]
+        if not span > 0:
+            continue
+        d_ab = _wrap_kernel(theta[b] - theta[a])
         # a pair steeper than any receiver's angle rate is not two scans of one series
         # (two hits of one revolution lie on the head's own sweep, theta = omega (t - s0))
-        slow = np.abs(d_ab) <= rate * span
-        jj, aa, bb, span, d_ab = jj[slow], aa[slow], bb[slow], span[slow], d_ab[slow]
-        tried[jj] = True
-        lb = (t[jj] - t[aa]) / span  # weight of b; 1 - lb of a
-        pred = theta[aa] + d_ab * lb
-        err = np.abs(_wrap(theta[jj] - pred))
-        tol = k * sigma[jj] * np.sqrt(1.0 + (1.0 - lb) ** 2 + lb**2)
-        tol += 0.5 * accel * np.abs((t[jj] - t[aa]) * (t[jj] - t[bb]))
-        ok[jj[err <= tol]] = True
-    return ok | ~tried
+        if not abs(d_ab) <= rate * span:
+            continue
+        tried = True
+        lb = (t[j] - t[a]) / span  # weight of b; 1 - lb of a
+        pred = theta[a] + d_ab * lb
+        err = abs(_wrap_kernel(theta[j] - pred))
+        tol = k * sigma_j * np.sqrt(1.0 + (1.0 - lb) ** 2 + lb**2)
+        tol += 0.5 * accel * abs((t[j] - t[a]) * (t[j] - t[b]))
+        if err <= tol:
+            return True
+    return not tried
+
+
+@njit(cache=True, nogil=True)
+def _series_test_kernel(t, theta, sigma, lo, hi, da, db, k, accel, rate, keep):
+    """The series test of hits sorted by series then time; ``[lo[j], hi[j])`` is hit
+    ``j``'s series.  Writes ``keep`` (bool (H,))."""
+    for j in range(len(t)):
+        keep[j] = _hit_in_series_kernel(t, theta, j, lo[j], hi[j], sigma[j], da, db, k, accel, rate)
+
+
+@njit(cache=True, nogil=True)
+def _series_stream_kernel(
+    series, t, theta, sigma, hist_t, hist_th, hist_n, da, db, k, accel, rate, keep
+):
+    """The causal series test of new hits (each series in time order) against the
+    carried last ``CAUSAL_HISTORY`` hits of their series (``hist_*``, updated)."""
+    nh = hist_t.shape[1]
+    buf_t = np.empty(nh + 1)
+    buf_th = np.empty(nh + 1)
+    for i in range(len(t)):
+        s = series[i]
+        n = hist_n[s]
+        for q in range(n):
+            buf_t[q] = hist_t[s, q]
+            buf_th[q] = hist_th[s, q]
+        buf_t[n] = t[i]
+        buf_th[n] = theta[i]
+        keep[i] = _hit_in_series_kernel(
+            buf_t, buf_th, n, 0, n + 1, sigma[i], da, db, k, accel, rate
+        )
+        if n == nh:  # drop the oldest
+            for q in range(nh - 1):
+                hist_t[s, q] = hist_t[s, q + 1]
+                hist_th[s, q] = hist_th[s, q + 1]
+            n -= 1
+        hist_t[s, n] = t[i]
+        hist_th[s, n] = theta[i]
+        hist_n[s] = n + 1
+
+
+def series_keys(receiver_index, transmitter_index, plane_index, n_transmitters: int) -> np.ndarray:
+    """One integer per series (receiver, transmitter, plane): ``(rx N + tx) 2 + plane``."""
+    return (receiver_index * n_transmitters + transmitter_index) * 2 + plane_index
 
 
 def series_consistent(
@@ -185,25 +243,87 @@ def series_consistent(
     keep = np.ones(H, dtype=bool)
     if H == 0:
         return keep
-    pairs = PAIRS_CAUSAL if settings.causal else PAIRS_SMOOTHING
-    key = (hits.receiver_index * (len(noise.angle_sigma_rad) + 1) + hits.transmitter_index) * 2
-    key = key + hits.plane_index
+    key = series_keys(
+        hits.receiver_index, hits.transmitter_index, hits.plane_index, len(noise.angle_sigma_rad)
+    )
     order = np.lexsort((hits.times_s, key))
-    cuts = np.flatnonzero(np.diff(key[order])) + 1
-    sigma = noise.angle_sigma_rad[hits.transmitter_index]
-    for grp in np.split(order, cuts):
-        if len(grp) < 3:
-            continue
-        keep[grp] = _series_consistent(
-            hits.times_s[grp],
-            hits.theta_rad[grp],
-            sigma[grp],
-            pairs,
-            settings.series_k,
-            settings.max_angular_accel_rad_s2,
-            settings.max_angular_rate_rad_s,
-        )
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    ends = np.r_[starts[1:], H]
+    size = np.diff(np.r_[starts, H])
+    lo = np.repeat(starts, size).astype(np.int64)
+    hi = np.repeat(ends, size).astype(np.int64)
+    da, db = _pair_offsets(settings.causal)
+    out = np.empty(H, dtype=np.bool_)
+    _series_test_kernel(
+        np.ascontiguousarray(hits.times_s[order], dtype=np.float64),
+        np.ascontiguousarray(hits.theta_rad[order], dtype=np.float64),
+        np.ascontiguousarray(noise.angle_sigma_rad[hits.transmitter_index[order]], np.float64),
+        lo,
+        hi,
+        da,
+        db,
+        float(settings.series_k),
+        float(settings.max_angular_accel_rad_s2),
+        float(settings.max_angular_rate_rad_s),
+        out,
+    )
+    keep[order] = out  # every pair needs three distinct hits of the series
     return keep
+
+
+class SeriesState:
+    """The causal series test carried over a stream of hits (the live path).
+
+    Holds the last ``CAUSAL_HISTORY`` hits of every series (receiver,
+    transmitter, plane) that reached the test, so that judging hits as they
+    become available gives the verdicts :func:`series_consistent` gives on the
+    whole run with ``causal=True`` (the causal pairs only look back).
+
+    Parameters
+    ----------
+    n_receivers, n_transmitters : int
+    noise : MeasurementNoise
+    settings : HitFilterSettings
+        Must be causal.
+    """
+
+    def __init__(self, n_receivers: int, n_transmitters: int, noise, settings: HitFilterSettings):
+        if not settings.causal:
+            raise ValueError("SeriesState needs causal filter settings")
+        S = n_receivers * n_transmitters * 2
+        self.n_transmitters = n_transmitters
+        self.sigma = np.asarray(noise.angle_sigma_rad, dtype=np.float64)
+        self.settings = settings
+        self.hist_t = np.zeros((S, CAUSAL_HISTORY))
+        self.hist_th = np.zeros((S, CAUSAL_HISTORY))
+        self.hist_n = np.zeros(S, dtype=np.int64)
+        self.da, self.db = _pair_offsets(True)
+
+    def judge(self, receiver_index, transmitter_index, plane_index, times_s, theta_rad):
+        """Verdicts (True: kept) of new hits, each series in time order, bool (n,)."""
+        n = len(times_s)
+        keep = np.ones(n, dtype=np.bool_)
+        if n == 0 or not self.settings.series:
+            return keep
+        series = series_keys(receiver_index, transmitter_index, plane_index, self.n_transmitters)
+        st = self.settings
+        _series_stream_kernel(
+            np.ascontiguousarray(series, dtype=np.int64),
+            np.ascontiguousarray(times_s, dtype=np.float64),
+            np.ascontiguousarray(theta_rad, dtype=np.float64),
+            np.ascontiguousarray(self.sigma[transmitter_index]),
+            self.hist_t,
+            self.hist_th,
+            self.hist_n,
+            self.da,
+            self.db,
+            float(st.series_k),
+            float(st.max_angular_accel_rad_s2),
+            float(st.max_angular_rate_rad_s),
+            keep,
+        )
+        return keep
 
 
 def filter_hits(

@@ -44,10 +44,15 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
-from dockpose.geometry.so3 import cov_user_from_tangent
+from dockpose.geometry.so3 import (
+    cov_user_from_tangent,
+    rodrigues_coefficients_kernel,
+    rotate_by_rotvec_kernel,
+)
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
 from dockpose.wmps.body import Body
@@ -268,30 +273,70 @@ class _NodeRows:
         self.pl = cons.plane_index[sl]
         self.planes = cons.plane_gcs[sl]
         self.dt = cons.dt_s[sl]
-        self.x_b = body.positions_bcs_mm[self.rx]
+        self.x_b = np.ascontiguousarray(body.positions_bcs_mm[self.rx], dtype=np.float64)
         self.sweep = np.cross(cons.axis_gcs[sl], self.planes[:, :3])
         self.offset = np.einsum("ci,ci->c", self.sweep, cons.centre_gcs_mm[sl])
-        self.angle_sigma_rad = angle_sigma_rad
+        self.angle_sigma_rad = np.ascontiguousarray(angle_sigma_rad, dtype=np.float64)
+        self.planes = np.ascontiguousarray(self.planes, dtype=np.float64)
+        self.dt = np.ascontiguousarray(self.dt, dtype=np.float64)
         self.n_rows = len(self.rx)
+        self._cached = None
 
-    def points_gcs(self, est: NodeEstimate) -> np.ndarray:
-        """Receiver positions at each row's own time under the estimate's motion, (C, 3)."""
-        y0 = self.x_b @ est.pose.R.T
-        dt = self.dt[:, None]
-        if not np.any(self.dt):
-            return y0 + est.pose.t_mm
-        u = est.omega_rad_s * dt + 0.5 * est.alpha_rad_s2 * dt**2
-        y = Rotation.from_rotvec(u).apply(y0)
-        return y + est.pose.t_mm + est.v_mm_s * dt + 0.5 * est.a_mm_s2 * dt**2
+    def _at(self, est: NodeEstimate) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals and sigmas of every row at ``est`` (one compiled pass, kept for ``est``)."""
+        if self._cached is not None and self._cached[0] is est:
+            return self._cached[1], self._cached[2]
+        r = np.empty(self.n_rows)
+        sig = np.empty(self.n_rows)
+        _rows_at_kernel(
+            self.x_b, self.planes, self.sweep, self.offset, self.angle_sigma_rad, self.dt,
+            np.ascontiguousarray(est.pose.R, dtype=np.float64),
+            np.asarray(est.pose.t_mm, dtype=np.float64),
+            np.asarray(est.omega_rad_s, dtype=np.float64),
+            np.asarray(est.v_mm_s, dtype=np.float64),
+            np.asarray(est.alpha_rad_s2, dtype=np.float64),
+            np.asarray(est.a_mm_s2, dtype=np.float64),
+            MIN_RATE_MM_PER_RAD, r, sig,
+        )  # fmt: skip
+        self._cached = (est, r, sig)
+        return r, sig
 
     def residuals_mm(self, est: NodeEstimate) -> np.ndarray:
-        x = self.points_gcs(est)
-        return np.einsum("ci,ci->c", self.planes[:, :3], x) + self.planes[:, 3]
+        """Signed plane distance of every row's receiver at its own time, mm, (C,)."""
+        return self._at(est)[0]
 
     def sigma_mm(self, est: NodeEstimate) -> np.ndarray:
-        x = self.points_gcs(est)
-        rate = np.abs(np.einsum("ci,ci->c", self.sweep, x) - self.offset)
-        return self.angle_sigma_rad * np.maximum(rate, MIN_RATE_MM_PER_RAD)
+        """Noise-model sigma of every row's distance at ``est``, mm, (C,)."""
+        return self._at(est)[1]
+
+
+@njit(cache=True, nogil=True)
+def _rows_at_kernel(
+    x_b, planes, sweep, offset, angle_sigma, dt, R, t, w, v, al, a, min_rate, r, sig
+):
+    """Residual and sigma of each row (:class:`_NodeRows`).
+
+    Row ``c``'s receiver at its own time under the motion: ``y = Exp(u) R x_b +
+    t + v dt + a dt^2 / 2`` with ``u = w dt + al dt^2 / 2`` (GCS, mm);
+    ``r = n . y + d``; ``sig = angle_sigma max(|sweep . y - offset|, min_rate)``.
+    """
+    for c in range(len(dt)):
+        h = dt[c]
+        q = 0.5 * h * h
+        y0x = R[0, 0] * x_b[c, 0] + R[0, 1] * x_b[c, 1] + R[0, 2] * x_b[c, 2]
+        y0y = R[1, 0] * x_b[c, 0] + R[1, 1] * x_b[c, 1] + R[1, 2] * x_b[c, 2]
+        y0z = R[2, 0] * x_b[c, 0] + R[2, 1] * x_b[c, 1] + R[2, 2] * x_b[c, 2]
+        ux = w[0] * h + al[0] * q
+        uy = w[1] * h + al[1] * q
+        uz = w[2] * h + al[2] * q
+        ca, cb = rodrigues_coefficients_kernel(ux * ux + uy * uy + uz * uz)
+        yx, yy, yz = rotate_by_rotvec_kernel(ca, cb, ux, uy, uz, y0x, y0y, y0z)
+        yx += t[0] + v[0] * h + a[0] * q
+        yy += t[1] + v[1] * h + a[1] * q
+        yz += t[2] + v[2] * h + a[2] * q
+        r[c] = planes[c, 0] * yx + planes[c, 1] * yy + planes[c, 2] * yz + planes[c, 3]
+        rate = abs(sweep[c, 0] * yx + sweep[c, 1] * yy + sweep[c, 2] * yz - offset[c])
+        sig[c] = angle_sigma[c] * max(rate, min_rate)
 
 
 class _StaticProblem(_NodeRows):
@@ -774,15 +819,35 @@ class PoseMeasurer:
         -------
         MeasuredPoses
         """
-        st = self.settings
-        nodes = np.asarray(node_times_s, dtype=float).reshape(-1)
         kept, report = filter_hits(
             hits,
             self.network,
             self.noise,
-            HitFilterSettings(causal=st.causal, series=st.series_filter),
+            self.hit_filter_settings(),
             n_receivers=len(self.body),
         )
+        return self.measure_kept(kept, node_times_s, report, progress)
+
+    def hit_filter_settings(self) -> HitFilterSettings:
+        """The hit filter this measurer applies (causal when the settings are)."""
+        st = self.settings
+        return HitFilterSettings(causal=st.causal, series=st.series_filter)
+
+    def measure_kept(
+        self,
+        kept: Hits,
+        node_times_s,
+        report: HitFilterReport,
+        progress: Callable[[int], None] | None = None,
+    ) -> MeasuredPoses:
+        """:meth:`measure` on hits the filter already kept, with its report.
+
+        The live path: a :class:`dockpose.wmps.hit_stream.HitStream` filters
+        each hit once as it becomes available and hands the recent kept hits
+        here, node by node.
+        """
+        st = self.settings
+        nodes = np.asarray(node_times_s, dtype=float).reshape(-1)
         cons = build_constraints(kept, self.network, nodes, st)
         sigma = self.row_angle_sigma_rad(cons)
         acc = _Accumulator(len(nodes), len(self.body), len(self.network))
