@@ -101,3 +101,33 @@ def test_unknown_ids_are_counted_and_the_buffer_stays_bounded():
             sizes.append(eng.buffered_events())
     per_s = len(ev) / 6.0
     assert max(sizes[2:]) < per_s * (eng.lookback_s + eng.max_period_s + 0.6)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_live_equals_batch_on_faulted_streams(seed):
+    """Reflections, a silent transmitter, lost syncs, a blocked receiver, random datagram
+    sizes: every node the live engine solves equals the batch pipeline's, bit for bit."""
+    from dockpose.wmps import faults
+
+    rng = np.random.default_rng(40 + seed)
+    ev = _events(float(rng.uniform(1.0, 8.0)), 50 + seed, seconds=2.5)
+    ev = faults.add_spurious_hits(ev, NET, float(rng.uniform(0.01, 0.1)), rng).events
+    a = float(rng.uniform(0.5, 1.5))
+    ev = faults.silence_transmitter(ev, int(rng.integers(len(NET))), a, a + 0.4).events
+    a = float(rng.uniform(0.5, 1.5))
+    ev = faults.drop_syncs(ev, a, a + 0.5).events
+    a = float(rng.uniform(0.5, 1.5))
+    ev = faults.block_receiver(ev, int(rng.integers(len(BODY))), a, a + 0.3).events
+    st = live_settings("motion")
+    eng = WmpsLiveEngine(NET, {"tracker": BODY}, 20.0, st)
+    live = _feed(eng, ev, chunk=int(rng.integers(5, 60)))
+    nodes = np.array([r.t_node_s for r in live])
+    batch = measure_poses(hits_from_events(ev, NET), NET, BODY, nodes, st)
+    statuses = [str(r.status) for r in live]
+    assert statuses == [str(s) for s in batch.status]
+    assert 0.3 < batch.ok.mean() < 1.0  # the sync loss leaves nodes unsolved
+    got = np.array([r.t_mm for r in live if r.status is Status.OK])
+    assert np.array_equal(got, batch.t_mm[batch.ok])
+    R = np.array([r.R_body2gcs for r in live if r.status is Status.OK])
+    assert np.array_equal(R, batch.R_body2gcs[batch.ok])
+    assert eng.late_events() == 0

@@ -78,8 +78,10 @@ class EventDatagram:
     end : bool
         The sender's last datagram of this session.
     times_s : ndarray, shape (N,), float64
-    receiver, transmitter : tuple of str, each length N
-        The spec's string ids.
+    ids : tuple of str
+        The datagram's id table (the spec's string ids).
+    receiver_code, transmitter_code : ndarray, shape (N,), int64
+        Each event's receiver and transmitter as indices into ``ids``.
     kind : ndarray, shape (N,), int8
     """
 
@@ -88,12 +90,23 @@ class EventDatagram:
     seq: int
     end: bool
     times_s: np.ndarray
-    receiver: tuple
-    transmitter: tuple
+    ids: tuple
+    receiver_code: np.ndarray
+    transmitter_code: np.ndarray
     kind: np.ndarray
 
     def __len__(self) -> int:
         return len(self.times_s)
+
+    @property
+    def receiver(self) -> tuple:
+        """Each event's receiver id, length N."""
+        return tuple(self.ids[i] for i in self.receiver_code)
+
+    @property
+    def transmitter(self) -> tuple:
+        """Each event's transmitter id, length N."""
+        return tuple(self.ids[i] for i in self.transmitter_code)
 
 
 def encode(
@@ -192,8 +205,9 @@ def decode(data: bytes) -> EventDatagram:
         seq=seq,
         end=bool(flags & FLAG_END),
         times_s=t,
-        receiver=tuple(ids[i] for i in ev["receiver"]),
-        transmitter=tuple(ids[i] for i in ev["transmitter"]),
+        ids=tuple(ids),
+        receiver_code=ev["receiver"].astype(np.int64),
+        transmitter_code=ev["transmitter"].astype(np.int64),
         kind=ev["kind"].astype(np.int8),
     )
 

@@ -163,6 +163,7 @@ class WmpsLiveEngine:
         self.n_unknown_ids = 0
         self.n_events = 0
         self._adds = 0
+        self._route_cache: dict = {}
 
     def add_events(self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float) -> int:
         """Buffer one datagram's events; returns how many had unknown ids (dropped).
@@ -176,23 +177,56 @@ class WmpsLiveEngine:
             Wall-clock arrival of the datagram.
         """
         n = len(times_s)
-        route = [self.rx_route.get(r) for r in receiver_ids]
-        txi = [self.tx_index.get(x, -1) for x in transmitter_ids]
-        ok = np.array([r is not None and x >= 0 for r, x in zip(route, txi, strict=True)], bool)
-        bad = int(n - ok.sum())
+        ids, code = np.unique(
+            np.asarray([*receiver_ids, *transmitter_ids], dtype=object).astype(str),
+            return_inverse=True,
+        )
+        return self.add_coded(times_s, tuple(ids), code[:n], code[n:], kind, arrival_s)
+
+    def add_datagram(self, dg, arrival_s: float) -> int:
+        """:meth:`add_events` of a decoded :class:`~dockpose.stream.datagrams.EventDatagram`."""
+        return self.add_coded(
+            dg.times_s, dg.ids, dg.receiver_code, dg.transmitter_code, dg.kind, arrival_s
+        )
+
+    def _routes(self, ids: tuple):
+        """Per id of a table: body, receiver index in it, transmitter index (-1: none)."""
+        got = self._route_cache.get(ids)
+        if got is None:
+            none = (-1, -1)
+            body = np.array([self.rx_route.get(i, none)[0] for i in ids], dtype=np.int64)
+            rx = np.array([self.rx_route.get(i, none)[1] for i in ids], dtype=np.int64)
+            tx = np.array([self.tx_index.get(i, -1) for i in ids], dtype=np.int64)
+            if len(self._route_cache) > 4096:
+                self._route_cache.clear()
+            got = self._route_cache[ids] = (body, rx, tx)
+        return got
+
+    def add_coded(self, times_s, ids, receiver_code, transmitter_code, kind, arrival_s) -> int:
+        """:meth:`add_events` with the ids given as an id table and codes into it."""
+        n = len(times_s)
+        if n == 0:
+            return 0
+        body_t, rx_t, tx_t = self._routes(tuple(ids))
+        rc = np.asarray(receiver_code, dtype=np.int64)
+        body_of = body_t[rc]
+        tx = tx_t[np.asarray(transmitter_code, dtype=np.int64)]
+        ok = (body_of >= 0) & (tx >= 0)
+        n_ok = int(np.count_nonzero(ok))
+        bad = n - n_ok
         self.n_unknown_ids += bad
-        if not ok.any():
+        if not n_ok:
             return bad
         t = np.asarray(times_s, dtype=float)
-        body_of = np.array([r[0] if r is not None else -1 for r in route])
-        rx = np.array([r[1] if r is not None else -1 for r in route], dtype=np.int64)
-        tx = np.asarray(txi, dtype=np.int64)
+        rx = rx_t[rc]
         kd = np.asarray(kind, dtype=np.int8)
-        for b in np.unique(body_of[ok]):
+        for b in range(len(self.streams)):
             sel = ok & (body_of == b)
-            self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
-        self.n_events += int(ok.sum())
-        self.data_clock_s = max(self.data_clock_s, float(t[ok].max()))
+            if sel.any():
+                self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
+        self.n_events += n_ok
+        t_ok = t[ok]
+        self.data_clock_s = max(self.data_clock_s, float(t_ok.max()))
         self._adds += 1
         if self._adds % 256 == 0 and self.next_node_k is not None:
             # no node still to come looks further back than this (nodes are handed
@@ -201,14 +235,17 @@ class WmpsLiveEngine:
             for stream in self.streams:
                 stream.trim_before(floor)
         if self.next_node_k is None:
-            self.next_node_k = math.ceil((float(t[ok].min()) + self.warmup_s) * self.rate_hz)
+            self.next_node_k = math.ceil((float(t_ok.min()) + self.warmup_s) * self.rate_hz)
         return bad
 
     def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:
         """Buffer the rows of an :class:`EventTable` (ids taken from the table) as one datagram."""
-        rx = np.asarray(events.receiver_ids, dtype=object)[events.receiver_index]
-        tx = np.asarray(events.transmitter_ids, dtype=object)[events.transmitter_index]
-        return self.add_events(events.times_s, rx, tx, events.kind, arrival_s)
+        ids = (*events.receiver_ids, *events.transmitter_ids)
+        n_rx = len(events.receiver_ids)
+        return self.add_coded(
+            events.times_s, ids, events.receiver_index, events.transmitter_index + n_rx,
+            events.kind, arrival_s,
+        )  # fmt: skip
 
     # ---------------------------------------------------------------- schedule
     def node_time(self, k: int) -> float:

@@ -192,9 +192,7 @@ class WmpsLiveService:
             self.counts.events += len(dg)
             if self.recorder is not None:
                 self.recorder.datagram(self.input_index, arrival_s, dg, tag)
-            self.counts.unknown_ids += self.engine.add_events(
-                dg.times_s, dg.receiver, dg.transmitter, dg.kind, arrival_s
-            )
+            self.counts.unknown_ids += self.engine.add_datagram(dg, arrival_s)
             self.input_index += 1
             self._solve_ready(arrival_s)
 
