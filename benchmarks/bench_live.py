@@ -19,7 +19,12 @@ service as fast as possible (images read ahead in a thread), and again with
 the images already in memory (the measurement alone).
 
     .venv/bin/python benchmarks/bench_live.py [--seconds S] [--minutes M] [--frames N]
-        [--skip-vision] [--skip-wmps]
+        [--skip-vision] [--skip-wmps] [--rates 20,100,200] [--bodies 1,4]
+        [--long-rate HZ] [--long-bodies N] [--skip-live] [--skip-capacity] [--baseline REV]
+
+The capacity runs also time the baseline revision's live engine (every node
+redoing the head angles and the hit filter) and batch pipeline in the same
+process (``--baseline ''`` skips them).
 """
 
 from __future__ import annotations
@@ -40,6 +45,57 @@ from dockpose.wmps.body import Body
 from dockpose.wmps.observations import EventTable
 
 START_DISTANCES_M = (20.0, 15.0, 10.0, 5.0)  # four trackers on the approach line
+#: the revision before the incremental hit stream: its live engine and batch pipeline
+#: (hit filter in numpy, every live node redoing angles and filter) are the speed baseline
+BASELINE_REV = "822e2d9"
+
+
+def load_baseline(rev: str = BASELINE_REV):
+    """``rev``'s wMPS hit filter, pipeline and live engine, imported from a temp folder
+    beside today's modules (so both run in this process).
+
+    Returns a namespace with ``WmpsLiveEngine``, ``live_settings`` and
+    ``measure_poses`` (None when git or the revision is not available).
+    """
+    import importlib.util
+    import subprocess
+    import sys
+    import types
+
+    root = Path(__file__).resolve().parents[1]
+    folder = Path(tempfile.mkdtemp(prefix="dockpose_baseline_"))
+    mods = {}
+    renames = {}
+    for name, path in (
+        ("hit_filter", "wmps/hit_filter.py"),
+        ("pipeline", "wmps/pipeline.py"),
+        ("wmps_engine", "stream/wmps_engine.py"),
+    ):
+        try:
+            text = subprocess.run(
+                ["git", "-C", str(root), "show", f"{rev}:src/dockpose/{path}"],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        for old, new in renames.items():
+            text = text.replace(f"from {old} import", f"from {new} import")
+        mod_name = f"dockpose_baseline_{name}"
+        renames[f"dockpose.{path[:-3].replace('/', '.')}"] = mod_name
+        file = folder / f"{mod_name}.py"
+        file.write_text(text)
+        spec = importlib.util.spec_from_file_location(mod_name, file)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[mod_name] = mod
+        spec.loader.exec_module(mod)
+        mods[name] = mod
+    return types.SimpleNamespace(
+        WmpsLiveEngine=mods["wmps_engine"].WmpsLiveEngine,
+        live_settings=mods["wmps_engine"].live_settings,
+        measure_poses=mods["pipeline"].measure_poses,
+    )
 
 
 def _rss_mb() -> float:
@@ -166,14 +222,12 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     }
 
 
-def capacity(rate_hz: float, n_bodies: int, seconds: float) -> dict:
-    """CPU per node of the live engine fed the events in order, without sockets or wall
-    clock (every node solved), against the batch pipeline on the same nodes."""
-    from dockpose.stream.sources import datagram_slices
-    from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
+def _feed_engine(engine, events, n_max: int | None = None):
+    """Feed ``events`` in datagram order, solving every node as it is ready.
 
-    net, bodies, events = bodies_and_events(n_bodies, seconds)
-    engine = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
+    Returns (feed CPU s, solve CPU s, body-nodes solved, node times)."""
+    from dockpose.stream.sources import datagram_slices
+
     solve_cpu, feed_cpu, n, t_nodes = 0.0, 0.0, 0, []
     for a, b in datagram_slices(events.times_s):
         c0 = time.process_time()
@@ -186,13 +240,64 @@ def capacity(rate_hz: float, n_bodies: int, seconds: float) -> dict:
                 n += 1
             t_nodes.append(t)
         solve_cpu += time.process_time() - c1
+        if n_max is not None and n >= n_max:
+            break
+    return feed_cpu, solve_cpu, n, t_nodes
+
+
+def capacity(rate_hz: float, n_bodies: int, seconds: float, baseline=None) -> dict:
+    """CPU per node of the live engine fed the events in order, without sockets or wall
+    clock (every node solved), against the batch pipeline on the same nodes and, with
+    ``baseline``, against the baseline revision's live engine on the same events."""
+    from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
+
+    net, bodies, events = bodies_and_events(n_bodies, seconds)
+    warm = WmpsLiveEngine(net, bodies, rate_hz, live_settings())  # kernels loaded
+    _feed_engine(warm, events.select(events.times_s < 1.0))
+    engine = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
+    feed_cpu, solve_cpu, n, t_nodes = _feed_engine(engine, events)
     msgs = [_Node(t, name) for t in t_nodes for name in bodies]
-    return {
+    out = {
         "solve_ms": solve_cpu / max(n, 1) * 1e3,
         "feed_ms_per_s": feed_cpu / seconds * 1e3,
         "batch_ms": _batch_ms_per_node(net, bodies, events, engine, msgs),
         "n": n,
     }
+    if baseline is not None:
+        old = baseline.WmpsLiveEngine(net, bodies, rate_hz, baseline.live_settings())
+        _, old_cpu, n_old, _ = _feed_engine(old, events, n_max=min(n, 120 * n_bodies))
+        out["baseline_solve_ms"] = old_cpu / max(n_old, 1) * 1e3
+        out["baseline_n"] = n_old
+    return out
+
+
+def batch_rate(seconds: float, rate_hz: float, baseline=None) -> dict:
+    """Nodes/s of the batch pipeline (``wmps solve --sync motion --latency 0``) on one
+    Table 3 body, today's and (``baseline``) the baseline revision's, same hits."""
+    from dockpose.stream.wmps_engine import live_settings
+    from dockpose.wmps.angles import hits_from_events
+    from dockpose.wmps.pipeline import measure_poses
+
+    net, bodies, events = bodies_and_events(1, seconds)
+    body = next(iter(bodies.values()))
+    hits = hits_from_events(events, net)
+    nodes = np.arange(np.ceil(0.5 * rate_hz), np.floor((seconds - 0.05) * rate_hz)) / rate_hz
+    out = {"nodes": len(nodes)}
+    runs = [("now", measure_poses, live_settings())]
+    if baseline is not None:
+        runs.append(("baseline", baseline.measure_poses, baseline.live_settings()))
+    for label, fn, st in runs:
+        fn(hits, net, body, nodes[:5], st)  # kernels loaded
+        c0 = time.process_time()
+        poses = fn(hits, net, body, nodes, st)
+        cpu = time.process_time() - c0
+        out[label] = len(nodes) / cpu
+        out[label + "_ok"] = int(np.count_nonzero(poses.ok))
+        out[label + "_t"] = poses.t_mm
+    if baseline is not None:
+        same = np.isfinite(out["now_t"]) & np.isfinite(out["baseline_t"])
+        out["max_diff_mm"] = float(np.max(np.abs(out["now_t"] - out["baseline_t"])[same]))
+    return out
 
 
 class _Node:
@@ -288,41 +393,76 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=24)
     ap.add_argument("--skip-vision", action="store_true")
     ap.add_argument("--skip-wmps", action="store_true")
+    ap.add_argument("--rates", default="20,100,200", help="wMPS node rates, Hz")
+    ap.add_argument("--bodies", default="1,4", help="wMPS body counts")
+    ap.add_argument("--long-rate", type=float, default=20.0, help="node rate of the long run")
+    ap.add_argument("--long-bodies", type=int, default=1, help="bodies of the long run")
+    ap.add_argument("--skip-live", action="store_true", help="wMPS: no socket runs")
+    ap.add_argument("--skip-capacity", action="store_true", help="wMPS: no capacity runs")
+    ap.add_argument(
+        "--baseline", default=BASELINE_REV, help="git revision of the speed baseline ('' : none)"
+    )
     a = ap.parse_args()
     if not a.skip_wmps:
-        print(
-            "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
-            "| CPU ms/solved pose (batch ms/node) | CPU share | RSS first / last min MB | dropped |"
-        )
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
-        for rate in (20.0, 100.0, 200.0):
-            for nb in (1, 4):
-                r = run_wmps(rate, nb, a.seconds)
-                _row(r)
-        if a.minutes > 0:
-            r = run_wmps(20.0, 1, a.minutes * 60.0)
-            _row(r)
-            print(
-                f"# long run: buffered events max {r['buffered_max']}, RSS max "
-                f"{r['rss_max_mb']:.1f} MB"
-            )
-    if not a.skip_wmps:
-        print("\nCapacity (engine fed in order, every node solved, CPU time):")
-        for nb in (1, 4):
-            c = capacity(20.0, nb, min(a.seconds, 8.0))
-            per_core = 1000.0 / (c["solve_ms"] + c["feed_ms_per_s"] / 20.0 / nb)
-            print(
-                f"  {nb} body(ies): {c['solve_ms']:.1f} ms CPU per node and body (batch "
-                f"pipeline {c['batch_ms']:.1f} ms), input {c['feed_ms_per_s']:.0f} ms CPU per "
-                f"s of data; one core sustains about {per_core:.0f} body-nodes/s "
-                f"({c['n']} solved)"
-            )
+        wmps_main(a)
     if not a.skip_vision:
         for label, v in run_vision(a.frames).items():
             print(
                 f"vision live, {label}: {v['frames']} frames ({v['ok']} ok), "
                 f"{v['fps']:.1f} frames/s, latency p50 {v['p50']:.1f} ms, p99 {v['p99']:.1f} ms"
             )
+
+
+def wmps_main(a) -> None:
+    """The wMPS part: live runs over loopback, the long run, capacity, batch rate."""
+    rates = [float(x) for x in a.rates.split(",") if x]
+    counts = [int(x) for x in a.bodies.split(",") if x]
+    if not a.skip_live:
+        print(
+            "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
+            "| CPU ms/solved pose (batch ms/node) | CPU share | RSS first / last min MB | dropped |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for rate in rates:
+            for nb in counts:
+                _row(run_wmps(rate, nb, a.seconds))
+        if a.minutes > 0:
+            r = run_wmps(a.long_rate, a.long_bodies, a.minutes * 60.0)
+            _row(r)
+            print(
+                f"# long run: buffered events max {r['buffered_max']}, RSS max "
+                f"{r['rss_max_mb']:.1f} MB"
+            )
+    if a.skip_capacity:
+        return
+    baseline = load_baseline(a.baseline) if a.baseline else None
+    print("\nCapacity (engine fed in order, every node solved, CPU time, same process):")
+    for rate in rates:
+        for nb in counts:
+            c = capacity(rate, nb, min(a.seconds, 6.0), baseline)
+            per_core = 1000.0 / (c["solve_ms"] + c["feed_ms_per_s"] / rate / nb)
+            base = ""
+            if "baseline_solve_ms" in c:
+                base = (
+                    f"; {a.baseline} engine {c['baseline_solve_ms']:.1f} ms "
+                    f"(x{c['baseline_solve_ms'] / c['solve_ms']:.1f})"
+                )
+            print(
+                f"  {rate:g} Hz x {nb}: {c['solve_ms']:.2f} ms CPU per node and body (batch "
+                f"pipeline {c['batch_ms']:.2f} ms{base}), input {c['feed_ms_per_s']:.0f} ms "
+                f"CPU per s of data; one core sustains about {per_core:.0f} body-nodes/s "
+                f"({c['n']} solved)",
+                flush=True,
+            )
+    r = batch_rate(min(a.seconds, 6.0), 100.0, baseline)
+    line = f"batch pipeline, causal motion, 100 Hz, 1 body: {r['now']:.0f} nodes/s ({r['nodes']})"
+    if baseline is not None:
+        line += (
+            f"; {a.baseline}: {r['baseline']:.0f} nodes/s (x{r['now'] / r['baseline']:.1f}), "
+            f"ok {r['now_ok']} / {r['baseline_ok']}, largest position difference "
+            f"{r['max_diff_mm']:.1e} mm"
+        )
+    print(line, flush=True)
 
 
 def _row(r) -> None:

@@ -179,22 +179,39 @@ def _drop_stale_kernel(horizon, nominal, last_sync, p_t, p_g, p_plane, p_seq, n_
 
 
 class _Columns:
-    """Growable columns of equal length (append, trim from the front)."""
+    """Columns of equal length in preallocated arrays (append in place, grow by doubling)."""
 
-    def __init__(self, dtypes: dict):
+    def __init__(self, dtypes: dict, capacity: int = 1024):
         self.dtypes = dtypes
-        self.cols = {k: np.zeros(0, dt) for k, dt in dtypes.items()}
+        self.n = 0
+        self.data = {k: np.empty(capacity, dt) for k, dt in dtypes.items()}
 
     def __len__(self):
-        return len(next(iter(self.cols.values())))
+        return self.n
+
+    def col(self, name: str) -> np.ndarray:
+        return self.data[name][: self.n]
 
     def append(self, **parts):
+        m = len(next(iter(parts.values())))
+        need = self.n + m
+        cap = len(next(iter(self.data.values())))
+        if need > cap:
+            cap = max(2 * cap, need)
+            for k, v in self.data.items():
+                grown = np.empty(cap, self.dtypes[k])
+                grown[: self.n] = v[: self.n]
+                self.data[k] = grown
         for k, v in parts.items():
-            self.cols[k] = np.concatenate([self.cols[k], np.asarray(v, self.dtypes[k])])
+            self.data[k][self.n : need] = v
+        self.n = need
 
-    def keep_from(self, i: int):
-        if i > 0:
-            self.cols = {k: v[i:] for k, v in self.cols.items()}
+    def keep(self, mask: np.ndarray):
+        """Keep the rows where ``mask`` (bool, shape (n,)), in order."""
+        m = int(np.count_nonzero(mask))
+        for v in self.data.values():
+            v[:m] = v[: self.n][mask]
+        self.n = m
 
 
 class HitStream:
@@ -342,8 +359,9 @@ class HitStream:
         self.removed[HitRejection.BRIDGED] += int(np.count_nonzero(o_code == CODE_BRIDGED))
         self.removed[HitRejection.PERIOD] += int(np.count_nonzero(o_code == CODE_PERIOD))
         self.removed[HitRejection.OUT_OF_SERIES] += int(np.count_nonzero(first & ~kept))
-        np.add.at(self.pair_hits, (o_rx, o_tx), 1)
-        np.add.at(self.pair_removed, (o_rx[~kept], o_tx[~kept]), 1)
+        G = self.M * self.N
+        self.pair_hits += np.bincount(o_g, minlength=G).reshape(self.M, self.N)
+        self.pair_removed += np.bincount(o_g[~kept], minlength=G).reshape(self.M, self.N)
         self.hits.append(
             t=o_t, rx=o_rx, tx=o_tx, plane=o_plane, seq=o_seq, theta=o_theta, sync=o_sync,
             period=o_period, bridged=o_bridged, kept=kept,
@@ -354,13 +372,12 @@ class HitStream:
     def trim_before(self, t_s: float, slack_s: float = 0.0) -> None:
         """Forget hits and events before ``t_s`` (nothing later will ask for them);
         with ``slack_s``, only once the oldest is that much older (amortised)."""
-        et = self.events.cols["t"]
+        et = self.events.col("t")
         if not len(et) or et[0] >= t_s - slack_s:
             return
-        self.events.keep_from(int(np.searchsorted(et, t_s, side="left")))
-        keep = self.hits.cols["t"] >= t_s  # in the order hits closed: not sorted by time
-        if not keep.all():
-            self.hits.cols = {k: v[keep] for k, v in self.hits.cols.items()}
+        self.events.keep(et >= t_s)
+        ht = self.hits.col("t")  # in the order hits closed: not sorted by time
+        self.hits.keep(ht >= t_s)
 
     def window(self, lo_s: float, hi_s: float) -> tuple[Hits, int]:
         """The kept hits with ``lo_s < t <= hi_s`` in event order, and how many hits
@@ -372,7 +389,9 @@ class HitStream:
             Every row closed (its closing sync processed), not bridged.
         n_removed : int
         """
-        c = self.hits.cols
+        c = {k: self.hits.col(k) for k in ("t", "rx", "tx", "plane", "seq", "theta", "sync")}
+        c.update(period=self.hits.col("period"), bridged=self.hits.col("bridged"))
+        c["kept"] = self.hits.col("kept")
         span = (c["t"] > lo_s) & (c["t"] <= hi_s)
         sel = np.flatnonzero(span & c["kept"])
         sel = sel[np.argsort(c["seq"][sel], kind="stable")]
@@ -394,12 +413,12 @@ class HitStream:
 
     def events_between(self, lo_s: float, hi_s: float) -> tuple[int, float]:
         """Processed events with ``lo_s < t <= hi_s``: their number and latest arrival."""
-        et = self.events.cols["t"]
+        et = self.events.col("t")
         a = int(np.searchsorted(et, lo_s, side="right"))
         b = int(np.searchsorted(et, hi_s, side="right"))
         if b <= a:
             return 0, float("nan")
-        return b - a, float(self.events.cols["arrival"][a:b].max())
+        return b - a, float(self.events.col("arrival")[a:b].max())
 
     def report(self) -> HitFilterReport:
         """What the filter removed so far (``kept`` is not recorded: empty)."""

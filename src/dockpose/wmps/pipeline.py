@@ -274,12 +274,20 @@ class _NodeRows:
         self.planes = cons.plane_gcs[sl]
         self.dt = cons.dt_s[sl]
         self.x_b = np.ascontiguousarray(body.positions_bcs_mm[self.rx], dtype=np.float64)
-        self.sweep = np.cross(cons.axis_gcs[sl], self.planes[:, :3])
-        self.offset = np.einsum("ci,ci->c", self.sweep, cons.centre_gcs_mm[sl])
         self.angle_sigma_rad = np.ascontiguousarray(angle_sigma_rad, dtype=np.float64)
         self.planes = np.ascontiguousarray(self.planes, dtype=np.float64)
         self.dt = np.ascontiguousarray(self.dt, dtype=np.float64)
         self.n_rows = len(self.rx)
+        # the head's sweep direction at the plane (axis x normal) and its offset
+        self.sweep = np.empty((self.n_rows, 3))
+        self.offset = np.empty(self.n_rows)
+        _sweep_kernel(
+            np.ascontiguousarray(cons.axis_gcs[sl], dtype=np.float64),
+            self.planes,
+            np.ascontiguousarray(cons.centre_gcs_mm[sl], dtype=np.float64),
+            self.sweep,
+            self.offset,
+        )
         self._cached = None
 
     def _at(self, est: NodeEstimate) -> tuple[np.ndarray, np.ndarray]:
@@ -308,6 +316,29 @@ class _NodeRows:
     def sigma_mm(self, est: NodeEstimate) -> np.ndarray:
         """Noise-model sigma of every row's distance at ``est``, mm, (C,)."""
         return self._at(est)[1]
+
+
+@njit(cache=True, nogil=True)
+def _sweep_kernel(axis, planes, centre, sweep, offset):
+    """``sweep = axis x n`` and ``offset = sweep . centre`` of each row."""
+    for c in range(len(offset)):
+        ax, ay, az = axis[c, 0], axis[c, 1], axis[c, 2]
+        nx, ny, nz = planes[c, 0], planes[c, 1], planes[c, 2]
+        sx = ay * nz - az * ny
+        sy = az * nx - ax * nz
+        sz = ax * ny - ay * nx
+        sweep[c, 0], sweep[c, 1], sweep[c, 2] = sx, sy, sz
+        offset[c] = sx * centre[c, 0] + sy * centre[c, 1] + sz * centre[c, 2]
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array, without its per-call overhead."""
+    n = len(x)
+    h = n // 2
+    if n % 2:
+        return float(np.partition(x, h)[h])
+    p = np.partition(x, (h - 1, h))
+    return 0.5 * (float(p[h - 1]) + float(p[h]))
 
 
 @njit(cache=True, nogil=True)
@@ -376,7 +407,7 @@ class _MotionProblem(_NodeRows):
         self.x_all = body.positions_bcs_mm
         # fit_node weights each row by 1 / (its rate); the rate scaled by the row's angle
         # noise (relative to the node's median) makes that 1 / sigma_mm
-        g = angle_sigma_rad / np.median(angle_sigma_rad) if self.n_rows else angle_sigma_rad
+        g = angle_sigma_rad / _median(angle_sigma_rad) if self.n_rows else angle_sigma_rad
         self.sweep_w = self.sweep * g[:, None]
         self.offset_w = self.offset * g
 
@@ -894,8 +925,8 @@ class _Accumulator:
         self.n_rej[k] = len(use) - self.n_used[k]
         self.scale[k] = scale
         if len(use):
-            self.n_rx[k] = len(np.unique(problem.rx[use]))
-            self.n_tx[k] = len(np.unique(problem.tx[use]))
+            self.n_rx[k] = np.count_nonzero(np.bincount(problem.rx[use], minlength=1))
+            self.n_tx[k] = np.count_nonzero(np.bincount(problem.tx[use], minlength=1))
         if out.z is not None:
             self.chi2[k] = out.chi2
             self.dof[k] = out.dof
