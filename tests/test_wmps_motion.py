@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from dockpose.configs import config_path
 from dockpose.geometry.transforms import Pose
+from dockpose.io.wmps_files import read_body, read_network
 from dockpose.status import Status
 from dockpose.wmps.body import Body
 from dockpose.wmps.motion import fit_node, init_from_point_fixes
@@ -26,6 +28,13 @@ XB = np.array(
     ]
 )
 BODY = Body([f"R{i + 1}" for i in range(6)], XB)
+
+
+@pytest.fixture(scope="module")
+def field_8x8():
+    net = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
+    body = read_body(config_path("wmps/agv_accuracy_body.yaml"))
+    return net, body
 
 
 def constant_twist(R0, p0, omega, v):
@@ -167,3 +176,42 @@ def test_hit_with_gap_period_is_rejected_and_counted(moving_hits):
     R, p = pose_at(nodes)
     for k in range(len(nodes)):
         assert_pose_close(est.pose(k), Pose(R[k], p[k]), atol_mm=1e-6, atol_deg=1e-7)
+
+
+@pytest.mark.parametrize("speed_mm_s, radius_mm", [(3000.0, 2500.0), (1500.0, 1200.0)])
+def test_screw_model_is_exact_on_a_circle(field_8x8, speed_mm_s, radius_mm):
+    # a vehicle on a circle is a constant body twist: the screw model fits a full
+    # 0.5 s window exactly, the polynomial one leaves a cubic error of millimetres
+    from dockpose.wmps.angles import hits_from_events
+    from dockpose.wmps.noise import NoiseModel
+    from dockpose.wmps.simulate import simulate_events
+    from dockpose.wmps.trajectory import CircularTrajectory
+
+    net, body = field_8x8
+    traj = CircularTrajectory((4000.0, 4000.0), radius_mm, speed_mm_s, phase0_rad=0.7)
+    rng = np.random.default_rng(3)
+    sim = simulate_events(net, body, traj, 0.0, 1.4, NoiseModel.none(), rng)
+    hits = hits_from_events(sim.events, net)
+    nodes = node_times(0.5, 0.9, 20.0)
+    R, p = traj.pose_at(nodes)
+    est = measure_poses(hits, net, body, nodes, MeasureSettings(mode="motion", model="screw"))
+    assert est.ok.all(), est.status_counts()
+    assert np.abs(est.t_mm - p).max() < 1e-4
+    acc = measure_poses(hits, net, body, nodes, MeasureSettings(mode="motion", model="accel"))
+    # the cubic error fails the gate on the full window: accel passes only on shorter ones
+    assert np.all(acc.n_used < 0.5 * est.n_used), (acc.n_used, est.n_used)
+    # auto: the gate picks the screw model at the full window
+    auto = measure_poses(hits, net, body, nodes, MeasureSettings(mode="motion"))
+    assert auto.ok.all() and np.all(auto.n_used == est.n_used)
+    assert np.abs(auto.t_mm - p).max() < 1e-4
+
+
+def test_auto_keeps_the_polynomial_model_where_it_is_exact(moving_hits):
+    # constant spatial twist (velocity fixed in the GCS while turning): accel is exact,
+    # screw is not; auto keeps accel
+    net, pose_at, hits = moving_hits
+    nodes = node_times(0.3, 0.9, 20.0)
+    R, p = pose_at(nodes)
+    auto = measure_poses(hits, net, BODY, nodes, MeasureSettings(mode="motion"))
+    assert auto.ok.all()
+    assert np.abs(auto.t_mm - p).max() < 1e-6

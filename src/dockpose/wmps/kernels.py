@@ -378,8 +378,23 @@ def epoch_lm_kernel(
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _node_residuals_kernel(R_node, p_node, params, npar, x_b, n_g, d_g, dt, r, y, nb, y0):
-    """Residuals ``r`` (C,), ``y = Exp(u) R x_b``, ``nb = Exp(u)^T n``, ``y0 = R x_b``; cost."""
+def left_jacobian_coefficients_kernel(th2):
+    """``((1 - cos th) / th^2, (th - sin th) / th^3)`` for ``th2 = th^2``: the SO(3) left
+    Jacobian ``J(phi) v = v + c1 (phi x v) + c2 (phi x (phi x v))``."""
+    a, b = rodrigues_coefficients_kernel(th2)
+    if th2 < 1e-8:
+        return b, 1.0 / 6.0 - th2 / 120.0
+    return b, (1.0 - a) / th2
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _node_residuals_kernel(R_node, p_node, params, npar, screw, x_b, n_g, d_g, dt, r, y, nb, y0):
+    """Residuals ``r`` (C,), ``y = Exp(u) R x_b``, ``nb = Exp(u)^T n``, ``y0 = R x_b``; cost.
+
+    ``screw``: the velocity turns with the body, ``p += dt J(omega dt) v``
+    (``J`` the SO(3) left Jacobian; exact for a constant twist, e.g. a vehicle
+    on a circle), instead of ``p += v dt``.
+    """
     u = np.empty(3)
     cost = 0.0
     for c in range(len(dt)):
@@ -397,9 +412,18 @@ def _node_residuals_kernel(R_node, p_node, params, npar, x_b, n_g, d_g, dt, r, y
         else:
             for i in range(3):
                 u[i] = params[6 + i] * h
-            p0 += params[9] * h
-            p1 += params[10] * h
-            p2 += params[11] * h
+            if screw:
+                c1, c2 = left_jacobian_coefficients_kernel(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+                jx, jy, jz = rotate_by_rotvec_kernel(
+                    c1, c2, u[0], u[1], u[2], params[9], params[10], params[11]
+                )
+                p0 += jx * h
+                p1 += jy * h
+                p2 += jz * h
+            else:
+                p0 += params[9] * h
+                p1 += params[10] * h
+                p2 += params[11] * h
             if npar == 18:
                 for i in range(3):
                     u[i] += 0.5 * params[12 + i] * h * h
@@ -421,7 +445,7 @@ def _node_residuals_kernel(R_node, p_node, params, npar, x_b, n_g, d_g, dt, r, y
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g):
+def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, params, screw, JtJ, g):
     """``J^T J`` and ``J^T r``; columns: node rotation (exact), position, twist (first order).
 
     Returns the squared Frobenius norm of ``J``.
@@ -444,7 +468,22 @@ def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g):
             yx1 = y[c, 2] * n_g[c, 0] - y[c, 0] * n_g[c, 2]
             yx2 = y[c, 0] * n_g[c, 1] - y[c, 1] * n_g[c, 0]
             jrow[6], jrow[7], jrow[8] = yx0 * h, yx1 * h, yx2 * h
-            jrow[9], jrow[10], jrow[11] = n_g[c, 0] * h, n_g[c, 1] * h, n_g[c, 2] * h
+            if screw:
+                # d/dv: h J(omega h)^T n; d/domega of the turning velocity, first order:
+                # (h^2 / 2) v x n
+                wx, wy, wz = params[6] * h, params[7] * h, params[8] * h
+                c1, c2 = left_jacobian_coefficients_kernel(wx * wx + wy * wy + wz * wz)
+                jx, jy, jz = rotate_by_rotvec_kernel(
+                    c1, c2, -wx, -wy, -wz, n_g[c, 0], n_g[c, 1], n_g[c, 2]
+                )
+                jrow[9], jrow[10], jrow[11] = jx * h, jy * h, jz * h
+                q2 = 0.5 * h * h
+                vx, vy, vz = params[9], params[10], params[11]
+                jrow[6] += q2 * (vy * n_g[c, 2] - vz * n_g[c, 1])
+                jrow[7] += q2 * (vz * n_g[c, 0] - vx * n_g[c, 2])
+                jrow[8] += q2 * (vx * n_g[c, 1] - vy * n_g[c, 0])
+            else:
+                jrow[9], jrow[10], jrow[11] = n_g[c, 0] * h, n_g[c, 1] * h, n_g[c, 2] * h
             if npar > 12:
                 q = 0.5 * h * h
                 jrow[12], jrow[13], jrow[14] = yx0 * q, yx1 * q, yx2 * q
@@ -463,7 +502,7 @@ def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g):
 
 
 @njit(cache=True, nogil=True)
-def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
+def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, screw=False):
     """Gauss-Newton with Levenberg damping for one node (module docstring).
 
     Parameters
@@ -475,6 +514,8 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
     npar : int, 6 (static), 12 (velocity) or 18 (accel)
     max_iter : int
     cov6 : (6, 6) output: ``inv(J^T J)[:6, :6]`` (unscaled), NaN if singular
+    screw : bool
+        The velocity turns with the body (``_node_residuals_kernel``).
 
     Returns
     -------
@@ -510,12 +551,12 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
     step = np.empty(npar)
     diag = np.empty(npar)
     w3 = np.empty(3)
-    cost = _node_residuals_kernel(R, p, par, npar, x_b, n_g, d_g, dt, r, y, nb, y0)
+    cost = _node_residuals_kernel(R, p, par, npar, screw, x_b, n_g, d_g, dt, r, y, nb, y0)
     mu = 1e-9
     converged = False
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007
-        _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+        _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
         for a in range(npar):
             diag[a] = JtJ[a, a] if JtJ[a, a] > 0 else 1.0
         accepted = False
@@ -542,8 +583,9 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
             for a in range(6, npar):
                 par_try[a] += step[a]
             cost_try = _node_residuals_kernel(
-                R_try, p_try, par_try, npar, x_b, n_g, d_g, dt, r_try, y_try, nb_try, y0_try
-            )
+                R_try, p_try, par_try, npar, screw, x_b, n_g, d_g, dt, r_try, y_try, nb_try,
+                y0_try,
+            )  # fmt: skip
             if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
                 accepted = True
                 break
@@ -575,7 +617,7 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
         if (sr < 1e-10 and sp < 1e-7) or gain <= 1e-10 * cost:
             converged = True
             break
-    fro = _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+    fro = _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
     if not converged:
         # a stalled step at the exact optimum is convergence too
         gn = 0.0

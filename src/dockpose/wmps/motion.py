@@ -12,7 +12,15 @@ advanced by a short-window motion model.  With ``dt = t_hit - t_node``::
 ``model="static"`` keeps only ``(R_node, p_node)`` (the cold start's
 multi-start scan), ``"velocity"`` adds the
 twist ``(omega, v)`` (constant over the window), ``"accel"`` adds
-``(alpha, a)``.  The fit is Gauss-Newton with Levenberg damping on a left
+``(alpha, a)``.  ``"screw"`` has the parameters of ``"accel"``, but the
+velocity turns with the body::
+
+    p(dt)  = p_node + dt J(omega dt) v + 1/2 a dt^2    (J: the SO(3) left Jacobian)
+
+which is exact for a constant twist (a vehicle driving a circle: the
+translation of the polynomial model is off by ``|omega|^2 |v| dt^3 / 6``, 11 mm
+at the ends of a 0.5 s window at 3 m/s and 69 deg/s), and equal to
+``"accel"`` without rotation.  The fit is Gauss-Newton with Levenberg damping on a left
 perturbation of ``R_node``; residuals are exact, the Jacobian is the
 first-order one in ``u`` (|u| is milliradians over a window), so the fixed
 point is the exact least-squares solution.
@@ -35,7 +43,7 @@ from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
 from dockpose.wmps.kernels import node_fit_kernel
 
-MODELS = {"static": 6, "velocity": 12, "accel": 18}
+MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18}
 
 STATUS_OK = Status.OK
 STATUS_TOO_FEW = Status.TOO_FEW_CONSTRAINTS
@@ -106,7 +114,7 @@ def fit_node(
         Row time minus node time, s.
     init : Pose
         Initial BCS -> GCS pose at the node.
-    model : {"static", "velocity", "accel"}
+    model : {"static", "velocity", "accel", "screw"}
     init_twist : ndarray, shape (6,), optional
         Initial ``(omega_rad_s, v_mm_s)``.
     max_iter : int
@@ -157,7 +165,7 @@ def fit_node(
     d_g = np.ascontiguousarray(planes[:, 3] * w)
     cov = np.empty((6, 6))
     R, p, par, r, cost, it, converged = node_fit_kernel(
-        x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov
+        x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov, model == "screw"
     )
     dof = max(n_used - npar, 1)
     cov6 = cov * (cost / dof)
