@@ -57,6 +57,7 @@ from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
 from dockpose.wmps.body import Body
 from dockpose.wmps.hit_filter import HitFilterReport, HitFilterSettings, filter_hits
+from dockpose.wmps.kernels import left_jacobian_coefficients_kernel
 from dockpose.wmps.motion import MODELS, NodeFit, fit_node, fresh_fit
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
@@ -92,6 +93,14 @@ class MotionModel(StrEnum):
     STATIC = "static"
     VELOCITY = "velocity"
     ACCEL = "accel"
+    SCREW = "screw"
+    #: ``accel`` or ``screw``, whichever the gate accepts on the longer window (the
+    #: last one that passed is tried first)
+    AUTO = "auto"
+
+
+#: ``MotionModel.AUTO``: the models it chooses from, in the order first tried.
+AUTO_MODELS = (MotionModel.ACCEL, MotionModel.SCREW)
 
 
 class RefineMethod(StrEnum):
@@ -141,7 +150,8 @@ class MeasureSettings:
     window_s : float
         ``motion``: window length, s (causal: ``[t - window + latency, t + latency]``).
     model : MotionModel
-        ``motion``: the motion model (``velocity`` or ``accel``); the static
+        ``motion``: the motion model (``velocity``, ``accel``, ``screw`` or
+        ``auto``: accel or screw, chosen node by node by the gate); the static
         modes always use ``static``.
     method : RefineMethod
         Static modes: refinement of the single-epoch solver.
@@ -161,7 +171,7 @@ class MeasureSettings:
     causal: bool = False
     latency_s: float = 0.0
     window_s: float = 0.5
-    model: MotionModel = MotionModel.ACCEL
+    model: MotionModel = MotionModel.AUTO
     method: RefineMethod = RefineMethod.MANIFOLD
     max_age_rev: float = 1.25
     gate: GateSettings = field(default_factory=GateSettings)
@@ -290,6 +300,7 @@ class _NodeRows:
             self.offset,
         )
         self._cached = None
+        self.screw = False
         err, gain = cons.model_error_rad, cons.model_error_gain
         self.model_error_rad = None if err is None else err[sl]
         self.model_error_sd = None if gain is None else gain[sl] * angle_sigma_rad
@@ -308,7 +319,7 @@ class _NodeRows:
             np.asarray(est.v_mm_s, dtype=np.float64),
             np.asarray(est.alpha_rad_s2, dtype=np.float64),
             np.asarray(est.a_mm_s2, dtype=np.float64),
-            MIN_RATE_MM_PER_RAD, r, sig,
+            MIN_RATE_MM_PER_RAD, r, sig, self.screw,
         )  # fmt: skip
         self._cached = (est, r, sig)
         return r, sig
@@ -347,13 +358,14 @@ def _median(x: np.ndarray) -> float:
 
 @njit(cache=True, nogil=True)
 def _rows_at_kernel(
-    x_b, planes, sweep, offset, angle_sigma, dt, R, t, w, v, al, a, min_rate, r, sig
+    x_b, planes, sweep, offset, angle_sigma, dt, R, t, w, v, al, a, min_rate, r, sig, screw
 ):
     """Residual and sigma of each row (:class:`_NodeRows`).
 
     Row ``c``'s receiver at its own time under the motion: ``y = Exp(u) R x_b +
     t + v dt + a dt^2 / 2`` with ``u = w dt + al dt^2 / 2`` (GCS, mm);
     ``r = n . y + d``; ``sig = angle_sigma max(|sweep . y - offset|, min_rate)``.
+    ``screw``: ``v dt`` is ``dt J(w dt) v`` (:mod:`dockpose.wmps.motion`).
     """
     for c in range(len(dt)):
         h = dt[c]
@@ -366,9 +378,14 @@ def _rows_at_kernel(
         uz = w[2] * h + al[2] * q
         ca, cb = rodrigues_coefficients_kernel(ux * ux + uy * uy + uz * uz)
         yx, yy, yz = rotate_by_rotvec_kernel(ca, cb, ux, uy, uz, y0x, y0y, y0z)
-        yx += t[0] + v[0] * h + a[0] * q
-        yy += t[1] + v[1] * h + a[1] * q
-        yz += t[2] + v[2] * h + a[2] * q
+        vx, vy, vz = v[0], v[1], v[2]
+        if screw:
+            wx, wy, wz = w[0] * h, w[1] * h, w[2] * h
+            c1, c2 = left_jacobian_coefficients_kernel(wx * wx + wy * wy + wz * wz)
+            vx, vy, vz = rotate_by_rotvec_kernel(c1, c2, wx, wy, wz, vx, vy, vz)
+        yx += t[0] + vx * h + a[0] * q
+        yy += t[1] + vy * h + a[1] * q
+        yz += t[2] + vz * h + a[2] * q
         r[c] = planes[c, 0] * yx + planes[c, 1] * yy + planes[c, 2] * yz + planes[c, 3]
         rate = abs(sweep[c, 0] * yx + sweep[c, 1] * yy + sweep[c, 2] * yz - offset[c])
         sig[c] = angle_sigma[c] * max(rate, min_rate)
@@ -416,6 +433,7 @@ class _MotionProblem(_NodeRows):
     def __init__(self, cons, sl, body, angle_sigma_rad, model: MotionModel, gate: GateSettings):
         super().__init__(cons, sl, body, angle_sigma_rad)
         self.model = model
+        self.screw = model is MotionModel.SCREW
         self.n_params = MODELS[model.value]
         self.gate = gate
         self.x_all = body.positions_bcs_mm
@@ -718,6 +736,8 @@ class PoseMeasurer:
         self._robust_vf: deque = deque(maxlen=400)
         self._window_step = 0
         self._window_age = 0
+        model = self.settings.solver_model
+        self._model = AUTO_MODELS[0] if model is MotionModel.AUTO else model
 
     # -- state -------------------------------------------------------------------------
 
@@ -764,15 +784,21 @@ class PoseMeasurer:
 
     # -- one node ----------------------------------------------------------------------
 
-    def _problem(self, cons: Constraints, rows, angle_sigma):
+    def _problem(self, cons: Constraints, rows, angle_sigma, model: MotionModel):
         st = self.settings
-        if st.solver_model is MotionModel.STATIC:
+        if model is MotionModel.STATIC:
             return _StaticProblem(cons, rows, self.body, angle_sigma, st.method)
-        return _MotionProblem(cons, rows, self.body, angle_sigma, st.solver_model, st.gate)
+        return _MotionProblem(cons, rows, self.body, angle_sigma, model, st.gate)
 
-    def _solve_rows(self, t_node: float, cons: Constraints, rows, angle_sigma):
+    def _models(self) -> list[MotionModel]:
+        """Motion models to try on a window: the current one, then (``auto``) the other."""
+        if self.settings.solver_model is not MotionModel.AUTO:
+            return [self._model]
+        return [self._model] + [m for m in AUTO_MODELS if m is not self._model]
+
+    def _solve_rows(self, t_node: float, cons: Constraints, rows, angle_sigma, model=None):
         """Robust estimate from the given rows: tracked start, then a cold start if that fails."""
-        problem = self._problem(cons, rows, angle_sigma)
+        problem = self._problem(cons, rows, angle_sigma, self._model if model is None else model)
         if problem.n_rows == 0:
             out = GateOutcome(
                 None, Status.NO_DATA, "no constraints at this node", np.zeros(0, bool)
@@ -815,7 +841,11 @@ class PoseMeasurer:
         ``angle_sigma`` are the head-angle sigmas of those rows.  In the
         ``motion`` mode a window that the motion model cannot explain (the
         gate fails) is shortened step by step (``WINDOW_FRACTIONS``): high
-        dynamics get a shorter window, a smooth motion the full one.
+        dynamics get a shorter window, a smooth motion the full one.  With
+        the ``auto`` model each window is tried with the model that passed
+        last, then with the other (``AUTO_MODELS``): the polynomial ``accel``
+        or the ``screw`` whose velocity turns with the body (a vehicle on a
+        curve), so the model as well as the window comes from the data.
 
         Returns the gate's outcome and the node problem (rows, residual model).
         """
@@ -827,8 +857,12 @@ class PoseMeasurer:
             dt = cons.dt_s[idx]
             for step in self._window_steps():
                 m = self._window_rows(dt, WINDOW_FRACTIONS[step])
-                out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m])
+                for model in self._models():
+                    out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m], model)
+                    if out.status not in _WINDOW_RETRY:
+                        break
                 if out.status is Status.OK:
+                    self._model = model
                     if step != self._window_step:
                         self._window_step, self._window_age = step, 0
                     break
