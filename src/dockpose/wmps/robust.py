@@ -232,10 +232,52 @@ def _accepted(problem, est, use, c2, dof, z, robust_vf, rounds, scale, gate) -> 
     return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
 
 
+def consensus_start(problem: NodeProblem, gate: GateSettings, scale: float = 1.0):
+    """A cold start outvoted by subsets: the best estimate leaving one transmitter or receiver out.
+
+    For each grouping of the rows the problem offers (``problem.tx`` and
+    ``problem.rx``, when they have at least 3 distinct values), the estimate
+    is made without each group in turn, and scored on *every* row: the count
+    of rows within the rejection limit, then the smaller chi-square over
+    them.  A transmitter or receiver whose rows are all off (a biased head, a
+    misaligned receiver) pulls the all-rows estimate so that the rejection
+    cannot tell good rows from bad; the subset without it explains the rest.
+
+    Returns
+    -------
+    estimate or None
+    """
+    zl = z_limit(problem.n_rows, gate.row_alpha) * np.sqrt(scale)
+    best_key, best = None, None
+    for groups in (getattr(problem, "tx", None), getattr(problem, "rx", None)):
+        if groups is None:
+            continue
+        labels = np.unique(groups)
+        if len(labels) < 3:
+            continue
+        for lab in labels:
+            use = groups != lab
+            if np.count_nonzero(use) <= problem.n_params:
+                continue
+            est, _, _ = problem.solve(use, None)
+            if est is None:
+                continue
+            z = np.abs(problem.residuals_mm(est) / problem.sigma_mm(est))
+            inl = z <= zl
+            key = (int(np.count_nonzero(inl)), -float(np.sum(z[inl] ** 2)))
+            if best_key is None or key > best_key:
+                best_key, best = key, est
+    return best
+
+
 def robust_solve(
     problem: NodeProblem, start, gate: GateSettings = GateSettings(), scale: float = 1.0
 ) -> GateOutcome:
     """Solve, gate, reject and re-solve (module docstring).
+
+    A cold start (``start`` None) of a single-epoch problem (6 parameters)
+    that fails the gate is tried once more from :func:`consensus_start`; the
+    clean case costs nothing extra.
 
     Parameters
     ----------
@@ -251,6 +293,21 @@ def robust_solve(
     -------
     GateOutcome
     """
+    out = _robust_solve(problem, start, gate, scale)
+    if (
+        out.status is Status.INCONSISTENT
+        and start is None
+        and gate.reject
+    ):
+        cstart = consensus_start(problem, gate, scale)
+        if cstart is not None:
+            again = _robust_solve(problem, cstart, gate, scale)
+            if again.status is Status.OK:
+                return again
+    return out
+
+
+def _robust_solve(problem: NodeProblem, start, gate: GateSettings, scale: float) -> GateOutcome:
     C = problem.n_rows
     zl = z_limit(C, gate.row_alpha)
     use = np.ones(C, dtype=bool)
