@@ -96,13 +96,18 @@ def _epoch_gram_kernel(planes, xb, w, R, t, A, N, c_b, t0):
             A[k, 9 + i] = ni
             nt += planes[k, i] * t0[i]
         A[k, 12] = (planes[k, 3] + nt) * wk
+    # N = A^T A, row by row (each row of A stays in cache), upper triangle then mirrored
     for a in range(13):
         for b in range(a, 13):
-            s = 0.0
-            for k in range(K):
-                s += A[k, a] * A[k, b]
-            N[a, b] = s
-            N[b, a] = s
+            N[a, b] = 0.0
+    for k in range(K):
+        for a in range(13):
+            ra = A[k, a]
+            for b in range(a, 13):
+                N[a, b] += ra * A[k, b]
+    for a in range(13):
+        for b in range(a + 1, 13):
+            N[b, a] = N[a, b]
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
