@@ -168,6 +168,14 @@ def build_cases() -> list[Case]:
             note="1 mrad, 4 rx on 200 mm, 40 % revolutions, 1 m/s",
         )
     )
+    cases.append(  # last, so that the cases before keep their seeds
+        Case(
+            "tx-biased",
+            slow,
+            lambda ev, net, rng, t0, t1: faults.bias_transmitter(ev, net, 1, 5e-3),
+            note="T2 head angles +5 mrad at every receiver (a misaligned head)",
+        )
+    )
     return cases
 
 
@@ -342,6 +350,59 @@ def print_table(rows: list[Row], static: dict[str, float]) -> str:
     return text
 
 
+COST_CASES = ("clean-0.3", "spurious-20", "bias-5mrad", "tx-biased")
+COST_MODES = ("none", "lagrange2", "motion")
+
+
+def rejection_cost(network, agv, seconds: float, seed: int, modes=COST_MODES) -> None:
+    """In process: CPU time per node with gross-error rejection on and off, and on / clean.
+
+    The same hits through :func:`~dockpose.wmps.pipeline.measure_poses` with
+    ``GateSettings()`` and ``GateSettings(reject=False)`` (best of 2), on the
+    clean 0.3 m/s case and the faulty ones, so the cost of rejection (and of
+    the consensus start where the cold start fails) is a ratio in one process.
+    """
+    from dockpose.wmps.angles import hits_from_events
+    from dockpose.wmps.pipeline import MeasureSettings, measure_poses
+    from dockpose.wmps.robust import GateSettings
+    from dockpose.wmps.sync import node_times
+
+    cases = {c.name: (i, c) for i, c in enumerate(build_cases())}
+    print(f"# rejection cost: {seconds:g} s of 20 Hz nodes per case, in process, CPU ms per node")
+    print("| case | mode | ok | ms/node rejection on | off | on / off | on / clean on |")
+    print("|---|---|---|---|---|---|---|")
+    clean = {}
+    for name in COST_CASES:
+        i, case = cases[name]
+        rng = np.random.default_rng([seed, i])
+        t1 = seconds + 2 * MARGIN_S
+        sim = simulate_events(network, agv, case.trajectory, 0.0, t1, case.noise, rng)
+        events = (
+            sim.events if case.fault is None else case.fault(sim.events, network, rng, 0, t1).events
+        )
+        hits = hits_from_events(events, network)
+        nodes = node_times(MARGIN_S, t1 - MARGIN_S, 20.0)
+        for mode in modes:
+            ms = {}
+            for label, gate in (("on", GateSettings()), ("off", GateSettings(reject=False))):
+                st = MeasureSettings(mode=mode, gate=gate)
+                best = np.inf
+                for _ in range(2):
+                    t0 = time.process_time()
+                    est = measure_poses(hits, network, agv, nodes, st)
+                    best = min(best, time.process_time() - t0)
+                ms[label] = 1e3 * best / len(nodes)
+                if label == "on":
+                    share = est.ok.mean()
+            if name == "clean-0.3":
+                clean[mode] = ms["on"]
+            print(
+                f"| {name} | {mode} | {100 * share:.0f} % | {ms['on']:.2f} | {ms['off']:.2f} | "
+                f"{ms['on'] / ms['off']:.2f} | {ms['on'] / clean[mode]:.2f} |",
+                flush=True,
+            )
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="motion mode only, 1 s of nodes")
@@ -357,7 +418,17 @@ def main(argv=None) -> None:
         help="source tree the solver command runs from (default: this checkout's src), "
         "e.g. an exported older revision for a before/after table",
     )
+    ap.add_argument(
+        "--cost",
+        action="store_true",
+        help="only the in-process rejection cost (on / off, on / clean) of a few cases",
+    )
     args = ap.parse_args(argv)
+    if args.cost:
+        network = read_network(config_path("wmps/accuracy_8x8_network.yaml"))
+        agv = read_body(config_path("wmps/agv_accuracy_body.yaml"))
+        rejection_cost(network, agv, args.seconds or 2.0, args.seed)
+        return
     modes = args.modes.split(",") if args.modes else (["motion"] if args.quick else list(MODES))
     seconds = args.seconds or (1.0 if args.quick else 1.5)
     cases = build_cases()

@@ -33,8 +33,7 @@ def test_a_biased_transmitter_is_outvoted_from_a_cold_start(field, seed):
     pose = Pose.from_xyz_euler_deg(xyz + [1.0, -1.0, rng.uniform(-180, 180)])
     events = simulate_events(net, body, StaticTrajectory(pose), 0.0, 1.5, rng=rng).events
     tx = int(rng.integers(len(net)))
-    for rx in range(len(body)):
-        events = faults.bias_pair(events, net, rx, tx, 5e-3).events
+    events = faults.bias_transmitter(events, net, tx, 5e-3).events
     hits = hits_from_events(events, net)
     nodes = node_times(0.5, 1.0, 20.0)
     for mode in ("none", "lagrange1", "motion"):

@@ -71,6 +71,21 @@ def test_bias_pair_shifts_angles_of_that_pair_only(case):
     np.testing.assert_array_equal(np.sort(h1.theta_rad[~pair1]), np.sort(h0.theta_rad[~pair0]))
 
 
+def test_bias_transmitter_shifts_every_pair_of_that_transmitter(case):
+    net, _, ev = case
+    bias = 5e-3
+    out = faults.bias_transmitter(ev, net, 2, bias)
+    h0 = hits_from_events(ev, net)
+    h1 = hits_from_events(out.events, net)
+    tx0, tx1 = h0.transmitter_index == 2, h1.transmitter_index == 2
+    assert out.n_changed == tx0.sum() > 0 and out.faulty.sum() == out.n_changed
+    for rx in np.unique(h0.receiver_index[tx0]):
+        a = np.sort(h0.theta_rad[tx0 & (h0.receiver_index == rx)])
+        b = np.sort(h1.theta_rad[tx1 & (h1.receiver_index == rx)])
+        np.testing.assert_allclose(b - a, bias, rtol=2e-3)
+    np.testing.assert_array_equal(np.sort(h1.theta_rad[~tx1]), np.sort(h0.theta_rad[~tx0]))
+
+
 def test_silence_sync_loss_and_block_remove_exactly_their_rows(case):
     net, _, ev = case
     t0, t1 = 0.1, 0.3

@@ -146,12 +146,26 @@ def bias_pair(
     FaultedEvents
         ``faulty`` marks the shifted rows.
     """
+    sel = events.receiver_index == receiver_index
+    return _bias_hits(events, network, sel, transmitter_index, bias_rad)
+
+
+def bias_transmitter(
+    events: EventTable, network: Network, transmitter_index: int, bias_rad: float
+) -> FaultedEvents:
+    """Shift every plane hit of one transmitter, at every receiver, by a constant head angle.
+
+    A misaligned or miscalibrated head: each of its pairs is biased as by
+    :func:`bias_pair`, so the transmitter's rows agree with one another and
+    only the other transmitters can outvote them.
+    """
+    sel = np.ones(len(events.times_s), dtype=bool)
+    return _bias_hits(events, network, sel, transmitter_index, bias_rad)
+
+
+def _bias_hits(events, network, sel, transmitter_index, bias_rad) -> FaultedEvents:
     period = _periods(network, events)
-    sel = (
-        (events.receiver_index == receiver_index)
-        & (events.transmitter_index == transmitter_index)
-        & (events.kind != KIND_SYNC)
-    )
+    sel = sel & (events.transmitter_index == transmitter_index) & (events.kind != KIND_SYNC)
     t = events.times_s.copy()
     t[sel] += bias_rad / TWO_PI * period[transmitter_index]
     ev, faulty = _sorted(
