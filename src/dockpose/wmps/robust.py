@@ -232,7 +232,7 @@ def _accepted(problem, est, use, c2, dof, z, robust_vf, rounds, scale, gate) -> 
     return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
 
 
-def consensus_start(problem: NodeProblem, gate: GateSettings, scale: float = 1.0):
+def consensus_start(problem: NodeProblem, gate: GateSettings, scale: float = 1.0, start=None):
     """A cold start outvoted by subsets: the best estimate leaving one transmitter or receiver out.
 
     For each grouping of the rows the problem offers (``problem.tx`` and
@@ -242,6 +242,8 @@ def consensus_start(problem: NodeProblem, gate: GateSettings, scale: float = 1.0
     them.  A transmitter or receiver whose rows are all off (a biased head, a
     misaligned receiver) pulls the all-rows estimate so that the rejection
     cannot tell good rows from bad; the subset without it explains the rest.
+    ``start`` (the refused all-rows estimate) starts each subset solve warm;
+    without it they start cold.
 
     Returns
     -------
@@ -259,7 +261,7 @@ def consensus_start(problem: NodeProblem, gate: GateSettings, scale: float = 1.0
             use = groups != lab
             if np.count_nonzero(use) <= problem.n_params:
                 continue
-            est, _, _ = problem.solve(use, None)
+            est, _, _ = problem.solve(use, start)
             if est is None:
                 continue
             z = np.abs(problem.residuals_mm(est) / problem.sigma_mm(est))
@@ -293,21 +295,21 @@ def robust_solve(
     -------
     GateOutcome
     """
-    out = _robust_solve(problem, start, gate, scale)
-    if (
-        out.status is Status.INCONSISTENT
-        and start is None
-        and gate.reject
-    ):
-        cstart = consensus_start(problem, gate, scale)
+    last = [None]
+    out = _robust_solve(problem, start, gate, scale, last)
+    if out.status is Status.INCONSISTENT and start is None and gate.reject:
+        cstart = consensus_start(problem, gate, scale, last[0])
         if cstart is not None:
-            again = _robust_solve(problem, cstart, gate, scale)
+            again = _robust_solve(problem, cstart, gate, scale, [None])
             if again.status is Status.OK:
                 return again
     return out
 
 
-def _robust_solve(problem: NodeProblem, start, gate: GateSettings, scale: float) -> GateOutcome:
+def _robust_solve(
+    problem: NodeProblem, start, gate: GateSettings, scale: float, last
+) -> GateOutcome:
+    """:func:`robust_solve` without the consensus; ``last[0]``: the last estimate made."""
     C = problem.n_rows
     zl = z_limit(C, gate.row_alpha)
     use = np.ones(C, dtype=bool)
@@ -323,6 +325,7 @@ def _robust_solve(problem: NodeProblem, start, gate: GateSettings, scale: float)
                 retried_all = True
                 continue
             return GateOutcome(None, Status(status), message, use, rounds=rounds)
+        last[0] = est
         z = problem.residuals_mm(est) / problem.sigma_mm(est)
         n = int(np.count_nonzero(use))
         dof = n - problem.n_params
