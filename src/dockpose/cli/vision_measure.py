@@ -112,7 +112,7 @@ def run_measure(
 )
 @click.option(
     "--seed",
-    type=click.Choice(["track", "hough"]),
+    type=click.Choice(["track", "hough"]),  # dockpose.vision.measure.SeedSource
     default="track",
     show_default=True,
     help="Seed lines of the sub-pixel fit: tracked from the commanded poses (falls back "
@@ -124,7 +124,12 @@ def run_measure(
     help="Use the seed lines as they are (with --seed hough: the paper's method).",
 )
 @click.option(
-    "--no-bias-correction", is_flag=True, help="Skip the perspective centre-line correction."
+    "--bias-correction",
+    type=click.Choice(["commanded", "estimate", "none"]),  # dockpose.vision.measure.BiasCorrection
+    default="estimate",
+    show_default=True,
+    help="Perspective centre-line correction: predicted from the commanded pose (one PnP), "
+    "from a first PnP estimate (two PnPs), or none.",
 )
 @click.option(
     "--docking-conditions",
@@ -148,7 +153,7 @@ def measure(
     margin_mm,
     seed,
     no_subpixel,
-    no_bias_correction,
+    bias_correction,
     docking_text,
     no_acquire,
     quiet,
@@ -168,7 +173,7 @@ def measure(
         kw["margin_mm"] = margin_mm
     params = MeasureParams(
         subpixel=not no_subpixel,
-        bias_correction=not no_bias_correction,
+        bias_correction=bias_correction,
         seed=seed,
         acquire=not no_acquire,
         **kw,

@@ -25,6 +25,7 @@ import io
 import math
 import os
 from collections.abc import Iterator, Sequence
+from enum import StrEnum
 from pathlib import Path
 
 import numpy as np
@@ -203,9 +204,16 @@ def load_yaml(path) -> object:
         raise _yaml_error(exc, path) from None
 
 
+class _Dumper(yaml.SafeDumper):
+    """The safe dumper, writing option and status enums as their plain string values."""
+
+
+_Dumper.add_multi_representer(StrEnum, lambda dumper, v: dumper.represent_str(v.value))
+
+
 def dump_yaml(path, data, header: str | None = None) -> None:
     """Write ``data`` as block-style YAML (floats in full precision), optional comment header."""
-    text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
+    text = yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=None, width=100)
     if header:
         text = "".join(f"# {line}\n" for line in header.splitlines()) + text
     with writing(path) as out:

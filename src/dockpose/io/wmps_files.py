@@ -42,7 +42,7 @@ from dockpose.wmps.body import Body
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import ARCSEC_RAD
 from dockpose.wmps.observations import KIND_NAMES, EventTable
-from dockpose.wmps.transmitter import CoverageModel, Transmitter
+from dockpose.wmps.transmitter import CoverageModel, MountKind, Transmitter
 
 __all__ = [
     "EVENT_COLUMNS",
@@ -70,10 +70,13 @@ _COVERAGE_PLAIN = ("range_min_mm", "range_max_mm", "axis_sign")
 # --------------------------------------------------------------------------- network
 
 
+_MOUNT_KINDS = tuple(m.value for m in MountKind)
+
+
 def _read_coverage(raw, kind, source, key, who) -> CoverageModel:
     cov = require_mapping(raw, source, key, f"{who}: coverage")
     cov_kind = cov.get("kind", kind)
-    if cov_kind is not None and cov_kind not in ("roof", "floor"):
+    if cov_kind is not None and cov_kind not in _MOUNT_KINDS:
         raise InputError(
             f"{who}: coverage kind must be 'roof' or 'floor', got {short_text(cov_kind)}",
             source=source,
@@ -133,7 +136,7 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
         max_abs=MAX_ABS_MM,
     )
     kind = raw.get("kind")
-    if kind is not None and kind not in ("roof", "floor"):
+    if kind is not None and kind not in _MOUNT_KINDS:
         raise InputError(
             f"{who}: kind must be 'roof' or 'floor', got {short_text(kind)}",
             source=source,

@@ -32,12 +32,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import cv2
 import numpy as np
 from numba import njit
 
 from dockpose.geometry.transforms import Pose
+from dockpose.status import Status, for_mechanism
 from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
 from dockpose.vision.consistency import (
     chi2_quantile,
@@ -63,7 +65,7 @@ from dockpose.vision.lines import (
     refine_edge_lines,
     to_uint8,
 )
-from dockpose.vision.pnp import GLSResult, solve_pnp
+from dockpose.vision.pnp import GLSResult, PnPRefine, solve_pnp
 from dockpose.vision.relative import relative_pose
 from dockpose.vision.roi import (
     DEFAULT_MARGIN_MM,
@@ -82,19 +84,20 @@ from dockpose.vision.vertices import (
 )
 
 STATUSES = (
-    "ok",
-    "roi_outside_image",
-    "too_few_vertices_active",
-    "too_few_vertices_passive",
-    "pnp_failed_active",
-    "pnp_failed_passive",
-    "inconsistent_vertices_active",
-    "inconsistent_vertices_passive",
-    "relative_failed",
-    "inconsistent",
-    "outside_docking_conditions",
-    "imprecise",
+    Status.OK,
+    Status.ROI_OUTSIDE_IMAGE,
+    Status.TOO_FEW_VERTICES_ACTIVE,
+    Status.TOO_FEW_VERTICES_PASSIVE,
+    Status.PNP_FAILED_ACTIVE,
+    Status.PNP_FAILED_PASSIVE,
+    Status.INCONSISTENT_VERTICES_ACTIVE,
+    Status.INCONSISTENT_VERTICES_PASSIVE,
+    Status.RELATIVE_FAILED,
+    Status.INCONSISTENT,
+    Status.OUTSIDE_DOCKING_CONDITIONS,
+    Status.IMPRECISE,
 )
+"""The statuses a frame can have (members of the one vocabulary, :class:`Status`)."""
 
 STEPS = (
     "roi",
@@ -110,7 +113,23 @@ STEPS = (
     "relative",
 )
 
-SEEDS = ("track", "hough")
+
+class SeedSource(StrEnum):
+    """Where the sub-pixel edge fit takes its seed lines from (``MeasureParams.seed``)."""
+
+    TRACK = "track"  #: tracked from the predicted poses; Hough where that fails
+    HOUGH = "hough"  #: the paper's median / Canny / Hough in every ROI
+
+
+class BiasCorrection(StrEnum):
+    """How the perspective centre-line bias is removed (``MeasureParams.bias_correction``)."""
+
+    COMMANDED = "commanded"  #: predicted from the commanded pose, one PnP
+    ESTIMATE = "estimate"  #: predicted from a first PnP estimate, then solved again
+    NONE = "none"  #: not removed
+
+
+SEEDS = tuple(SeedSource)
 """Sources of the sub-pixel fit's seed lines (``MeasureParams.seed``)."""
 
 
@@ -149,10 +168,12 @@ class MeasureParams:
         always ``refine_passes``.  Hough seeds always get all passes.
     min_support : float
         Smallest share of an edge's profiles that must give an accepted edge point.
-    bias_correction : {"commanded", "estimate", False}
+    bias_correction : BiasCorrection
         Perspective centre-line bias: subtract it as predicted from the commanded
-        pose before the PnP (``"commanded"``, one PnP), or from a first PnP
-        estimate and solve again (``"estimate"`` or True, two PnPs), or not at all.
+        pose before the PnP (``COMMANDED``, one PnP), or from a first PnP
+        estimate and solve again (``ESTIMATE``, two PnPs), or not at all
+        (``NONE``).  The strings, and True (``ESTIMATE``) / False (``NONE``),
+        are accepted and converted.
     hough_max_lines : int
         Strongest Hough lines kept per side.
     adapt_to_blur : bool
@@ -162,8 +183,8 @@ class MeasureParams:
     reduce_by_area : bool
         Reduce the ROI by pixel-area averaging (``cv2.INTER_AREA``) instead of
         taking every s-th pixel (same accuracy, slower).
-    pnp_refine : str
-        ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
+    pnp_refine : PnPRefine
+        Passed to ``solve_pnp`` (its string or None is accepted and converted).
     vertex_sigma_scale : float
         The scalar vertex sigma: the median of the per-vertex estimates from the
         edge fits (line residual RMS over the root of the profile count,
@@ -255,12 +276,12 @@ class MeasureParams:
     hough_max_lines: int = 16
     adapt_to_blur: bool = True
     reduce_by_area: bool = False
-    bias_correction: bool | str = "commanded"
-    pnp_refine: str | None = "gn"
+    bias_correction: BiasCorrection = BiasCorrection.COMMANDED
+    pnp_refine: PnPRefine = PnPRefine.GN
     vertex_sigma_scale: float = 3.0
     min_sigma_px: float = 0.002
     max_rms_hard_px: float = 1.0
-    seed: str = "track"
+    seed: SeedSource = SeedSource.TRACK
     track_profiles: int = 16
     track_min_support: float = 0.6
     warm_start: bool = True
@@ -277,6 +298,27 @@ class MeasureParams:
     max_std_mm: float = 2.0
     max_std_deg: float = 0.5
     docking_slack: float | None = 1.5
+
+    def __post_init__(self):
+        # the options arrive as strings from files and the CLI: one conversion, one message
+        bias = self.bias_correction
+        if isinstance(bias, bool):
+            bias = BiasCorrection.ESTIMATE if bias else BiasCorrection.NONE
+        object.__setattr__(
+            self, "bias_correction", _option(BiasCorrection, bias, "bias_correction")
+        )
+        refine = PnPRefine.NONE if self.pnp_refine is None else self.pnp_refine
+        object.__setattr__(self, "pnp_refine", _option(PnPRefine, refine, "pnp_refine"))
+        object.__setattr__(self, "seed", _option(SeedSource, self.seed, "seed"))
+
+
+def _option(enum_type, value, name):
+    """``value`` as a member of ``enum_type``; a ValueError naming the field otherwise."""
+    try:
+        return enum_type(value)
+    except ValueError:
+        choices = ", ".join(m.value for m in enum_type)
+        raise ValueError(f"MeasureParams.{name}: {value!r} is not one of {choices}") from None
 
 
 @dataclass
@@ -690,14 +732,12 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
             if roi.inside
         )
     timer.lap("roi")
-    if params.seed == "track":
+    if params.seed is SeedSource.TRACK:
         tracked = track_petal_edges(
             image, camera, [j[3] for j in todo], [j[2] for j in todo], params
         )
-    elif params.seed == "hough":
-        tracked = [None] * len(todo)
     else:
-        raise ValueError(f"MeasureParams.seed: {params.seed!r} is not one of {SEEDS}")
+        tracked = [None] * len(todo)
     timer.lap("track")
     edges = [
         pe if pe is not None else detect_petal_edges(image, camera, roi, pred, params, timer)
@@ -937,7 +977,7 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         C4 = np.full((len(ok) // 2, 4, 4), np.nan)
     bias_mode = params.bias_correction
     uv = verts
-    if bias_mode == "commanded":
+    if bias_mode is BiasCorrection.COMMANDED:
         # the bias varies slowly with the pose: the commanded pose predicts it well
         uv = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
     res = solve_pnp(
@@ -954,8 +994,8 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     if fit is None or not fit.ok:
         return None, uv, ok, C4, sigma
     # the bias again from the measured pose where it is far from the predicted one
-    refresh = bias_mode in ("estimate", True)
-    if bias_mode == "commanded":
+    refresh = bias_mode is BiasCorrection.ESTIMATE
+    if bias_mode is BiasCorrection.COMMANDED:
         # (trace form of the angle: exact enough at the threshold, and no scipy call)
         est = fit.pose_obj2C
         cos_ang = 0.5 * (float(np.sum(est.R * M2C_pred.R)) - 1.0)
@@ -1218,11 +1258,13 @@ def measure_frame(
     p = _completed(img, camera, passive, p, params, timer)
     results = {"active": a, "passive": p}
     a, p = results["active"], results["passive"]
-    status = "ok"
+    status = Status.OK
     for m, name in ((a, "active"), (p, "passive")):
         if m.status != "ok" and status == "ok":
             status = (
-                "roi_outside_image" if m.status == "roi_outside_image" else f"{m.status}_{name}"
+                Status.ROI_OUTSIDE_IMAGE
+                if m.status == "roi_outside_image"
+                else for_mechanism(m.status, name)
             )
     if status != "ok":
         return FrameMeasurement(status, None, None, a, p)
@@ -1230,24 +1272,24 @@ def measure_frame(
     # power against noise above the model), and the frame's a-posteriori variance
     # factor (pooled over the two, never below the floor) scales the covariances
     if not frame_test((a.chi2, p.chi2), (a.dof, p.dof)):
-        return FrameMeasurement("inconsistent", None, None, a, p)
+        return FrameMeasurement(Status.INCONSISTENT, None, None, a, p)
     f = 1.0
     if params.variance_factor_floor is not None:
         f = variance_factor((a.chi2, p.chi2), (a.dof, p.dof), params.variance_factor_floor)
     rel = relative_pose(a.pose_M2C, p.pose_M2C, f * a.cov_6x6, f * p.cov_6x6)
     timer.lap("relative")
     if rel.status != "ok" or rel.pose_P2A is None or not np.isfinite(rel.std_user).all():
-        return FrameMeasurement("relative_failed", None, None, a, p)
+        return FrameMeasurement(Status.RELATIVE_FAILED, None, None, a, p)
     std = rel.std_user
     if max(std[0], std[1], std[2]) > params.max_std_mm or max(std[3], std[4], std[5]) > (
         params.max_std_deg
     ):
-        return FrameMeasurement("imprecise", None, None, a, p)
+        return FrameMeasurement(Status.IMPRECISE, None, None, a, p)
     if params.docking_slack is not None and not params.docking.contains(
         rel.pose_P2A, P2A_expected, slack=params.docking_slack
     ):
-        return FrameMeasurement("outside_docking_conditions", None, None, a, p)
-    return FrameMeasurement("ok", rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user, f)
+        return FrameMeasurement(Status.OUTSIDE_DOCKING_CONDITIONS, None, None, a, p)
+    return FrameMeasurement(Status.OK, rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user, f)
 
 
 @dataclass(frozen=True)

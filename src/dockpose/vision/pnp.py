@@ -62,6 +62,7 @@ variance ``sigma_n^2 = sum r^2 / (2N - 6)`` is used.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 from functools import lru_cache
 
 import numpy as np
@@ -83,6 +84,7 @@ from dockpose.geometry.transforms import Pose
 __all__ = [
     "STATUSES",
     "GLSResult",
+    "PnPRefine",
     "PnPResult",
     "refine_pnp_gls",
     "reprojection_residuals",
@@ -99,7 +101,17 @@ _AMBIGUITY_RATIO = 4.0  # also refine a runner-up whose closed-form cost is with
 _F_PRUNE = 1e4  # keep minima of F up to this multiple of the least one
 _RTOL_DECREASE = 1e-8  # stop when a Gauss-Newton step would lower the error by less
 _RTOL_LAST_STEP = 1e-4  # a step predicted to lower it by less is the last one
-_REFINE_MODES = {None: 0, "gn": 1, "lm": 2}  # the refinement codes of _solve_pnp_kernel
+
+
+class PnPRefine(StrEnum):
+    """Non-linear refinement after the closed-form PnP step."""
+
+    NONE = "none"  #: keep the closed-form pose
+    GN = "gn"  #: Gauss-Newton on the reprojection error
+    LM = "lm"  #: Levenberg-Marquardt on the reprojection error
+
+
+_REFINE_MODES = {PnPRefine.NONE: 0, PnPRefine.GN: 1, PnPRefine.LM: 2}  # codes of _solve_pnp_kernel
 _NON_FINITE = "solve_pnp: non-finite point or image coordinate"
 _EYE3 = np.eye(3)  # placeholders for an absent warm start
 _ZERO3 = np.zeros(3)
@@ -836,7 +848,7 @@ def solve_pnp(
     points_obj_mm,
     xy_normalized,
     *,
-    refine: str | None = "lm",
+    refine: PnPRefine | str | None = PnPRefine.LM,
     sigma_px: float | None = None,
     focal_px: float | None = None,
     initial_pose_obj2C: Pose | None = None,
@@ -850,9 +862,9 @@ def solve_pnp(
     xy_normalized : array_like, shape (N, 2)
         Their images in normalised camera coordinates ``(x/z, y/z)`` of frame C
         (undistorted; ``K^-1`` applied).
-    refine : {"lm", "gn", None}
+    refine : PnPRefine or {"lm", "gn", "none"} or None
         Non-linear refinement of the reprojection error after the closed-form
-        step: Levenberg-Marquardt (default), Gauss-Newton, or none.
+        step: Levenberg-Marquardt (default), Gauss-Newton, or none (None too).
     sigma_px : float, optional
         Pixel noise standard deviation per image coordinate, px.  With
         ``focal_px`` it sets the scale of ``cov_6x6``; otherwise the a-posteriori
@@ -887,8 +899,12 @@ def solve_pnp(
         raise ValueError(
             f"solve_pnp: need points (N, 3) and xy (N, 2), got {P.shape} and {xy.shape}"
         )
-    if refine not in ("lm", "gn", None):
-        raise ValueError(f"solve_pnp: refine must be 'lm', 'gn' or None, got {refine!r}")
+    try:
+        refine = PnPRefine.NONE if refine is None else PnPRefine(refine)
+    except ValueError:
+        choices = ", ".join(repr(m.value) for m in PnPRefine)
+        msg = f"solve_pnp: refine must be one of {choices} or None, got {refine!r}"
+        raise ValueError(msg) from None
     n = len(P)
     if n < _MIN_POINTS:  # (for N >= 4 the kernel checks finiteness: status 3)
         if not (np.isfinite(P).all() and np.isfinite(xy).all()):
@@ -897,7 +913,7 @@ def solve_pnp(
 
     known_noise = sigma_px is not None and focal_px is not None
     var = (float(sigma_px) / float(focal_px)) ** 2 if known_noise else -1.0
-    has_warm = initial_pose_obj2C is not None and refine is not None
+    has_warm = initial_pose_obj2C is not None and refine is not PnPRefine.NONE
     if has_warm:
         R0 = np.ascontiguousarray(initial_pose_obj2C.R, dtype=float)
         t0 = np.ascontiguousarray(initial_pose_obj2C.t_mm, dtype=float)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from scipy.optimize import differential_evolution
@@ -49,7 +50,7 @@ from dockpose.wmps.bounds import (
 )
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import DEFAULT_ANGLE_SIGMA_RAD
-from dockpose.wmps.transmitter import CoverageModel, Transmitter
+from dockpose.wmps.transmitter import CoverageModel, MountKind, Transmitter, mount_kind
 
 # --------------------------------------------------------------------------- grids
 
@@ -385,7 +386,8 @@ class LayoutProblem:
         Heights (z) of the evaluation layers inside the height band.
     n : int
         Number of transmitters.
-    kind : "roof" or "floor"
+    kind : MountKind
+        Roof or floor transmitters (the string is accepted).
     mount_height_mm : float
         Roof height (roof) or head height (floor), mm.
     keep_out_mm : list of (x0, x1, y0, y1)
@@ -403,13 +405,32 @@ class LayoutProblem:
     area_mm: tuple
     heights_mm: tuple
     n: int
-    kind: str = "roof"
+    kind: MountKind = MountKind.ROOF
     mount_height_mm: float = 9000.0
     keep_out_mm: tuple = ()
     bounds_mm: tuple | None = None
     planes_lcs: np.ndarray | None = None
     coverage: CoverageModel | None = None
     max_tilt_rad: float = np.deg2rad(10.0)
+
+    def __post_init__(self):
+        object.__setattr__(self, "kind", mount_kind(self.kind))
+
+
+class LayoutObjective(StrEnum):
+    """Which statistic of the per-point uncertainty the layout optimiser minimises."""
+
+    WORST = "worst"  #: the largest value over the grid
+    PERCENTILE = "percentile"  #: a chosen percentile of the values
+
+
+def layout_objective_from(value) -> LayoutObjective:
+    """``value`` (a member or its string) as a :class:`LayoutObjective`; ValueError otherwise."""
+    try:
+        return LayoutObjective(value)
+    except ValueError:
+        choices = ", ".join(m.value for m in LayoutObjective)
+        raise ValueError(f"objective must be one of {choices}, not {value!r}") from None
 
 
 # the planes of the built-in configs' first transmitters (Table 1 roof T1, 8x8 m floor T1):
@@ -441,16 +462,16 @@ def network_from_params(problem: LayoutProblem, params) -> Network:
     azimuth_rad] * n``.
     """
     p = np.asarray(params, dtype=float)
-    per = 2 if problem.kind == "roof" else 4
+    per = 2 if problem.kind is MountKind.ROOF else 4
     p = p.reshape(problem.n, per)
     planes = problem.planes_lcs
     if planes is None:
-        planes = DEFAULT_ROOF_PLANES if problem.kind == "roof" else DEFAULT_FLOOR_PLANES
+        planes = DEFAULT_ROOF_PLANES if problem.kind is MountKind.ROOF else DEFAULT_FLOOR_PLANES
     planes = np.asarray(planes, dtype=float).reshape(-1, 2, 4)
     cov = problem.coverage or CoverageModel.default_for(problem.kind)
     txs = []
     for j, row in enumerate(p):
-        if problem.kind == "roof":
+        if problem.kind is MountKind.ROOF:
             R = _R_down()
         else:
             R = _R_tilted(row[2], row[3])
@@ -482,7 +503,7 @@ def params_from_network(problem: LayoutProblem, network: Network) -> np.ndarray:
     if len(network) != problem.n:
         raise ValueError(f"has {len(network)} transmitters, the problem {problem.n}")
     xy = np.array([t.p_lcs_in_gcs_mm[:2] for t in network], dtype=float)
-    if problem.kind == "roof":
+    if problem.kind is MountKind.ROOF:
         return xy.ravel()
     return np.concatenate([xy, np.zeros((problem.n, 2))], axis=1).ravel()
 
@@ -506,14 +527,14 @@ def regular_layout_params(problem: LayoutProblem) -> np.ndarray:
         for c in range(in_row):
             pts.append((x0 + w * (c + 0.5) / in_row, y0 + h * (r + 0.5) / rows))
     pts = np.array(pts[: problem.n])
-    if problem.kind == "roof":
+    if problem.kind is MountKind.ROOF:
         return pts.ravel()
     extra = np.zeros((problem.n, 2))
     return np.concatenate([pts, extra], axis=1).ravel()
 
 
 def _keep_out_violation(problem: LayoutProblem, params) -> float:
-    per = 2 if problem.kind == "roof" else 4
+    per = 2 if problem.kind is MountKind.ROOF else 4
     xy = np.asarray(params).reshape(problem.n, per)[:, :2]
     v = 0.0
     for x0, x1, y0, y1 in problem.keep_out_mm:
@@ -526,7 +547,7 @@ def _keep_out_violation(problem: LayoutProblem, params) -> float:
 
 def _push_out_of_keep_out(problem: LayoutProblem, params) -> np.ndarray:
     """Move start positions inside a keep-out rectangle to its nearest edge (+1 mm)."""
-    per = 2 if problem.kind == "roof" else 4
+    per = 2 if problem.kind is MountKind.ROOF else 4
     p = np.asarray(params, dtype=float).reshape(problem.n, per).copy()
     for x0, x1, y0, y1 in problem.keep_out_mm:
         for row in p:
@@ -543,7 +564,7 @@ def layout_objective(
     params,
     body: Body | None,
     R_body2gcs=None,
-    objective: str = "worst",
+    objective: LayoutObjective | str = LayoutObjective.WORST,
     percentile: float = 95.0,
     angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     grid_spacing_mm: float = 1000.0,
@@ -555,7 +576,7 @@ def layout_objective(
     ``s`` is, per grid point, the RSS position sigma of the body pose (with a
     body) or the RSS 3-D sigma of a single receiver (without), capped at
     ``cap_mm`` (undetermined points count as the cap).  The cost is the worst
-    (``objective="worst"``) or the ``percentile``-th value of ``s`` plus
+    (``LayoutObjective.WORST``) or the ``percentile``-th value of ``s`` plus
     ``cap_mm`` times the share of points at the cap, so that a layout that
     leaves fewer points unmeasured is always better.  A transmitter inside a
     keep-out rectangle adds ``10 * cap_mm`` plus its depth inside (mm).
@@ -584,7 +605,8 @@ def _sigma_metric(net, pts, body, R_body2gcs, angle_sigma_rad):
 
 def _cost_of(s, objective, percentile, cap_mm):
     s = np.where(np.isfinite(s), np.minimum(s, cap_mm), cap_mm)
-    stat = float(s.max()) if objective == "worst" else float(np.percentile(s, percentile))
+    worst = layout_objective_from(objective) is LayoutObjective.WORST
+    stat = float(s.max()) if worst else float(np.percentile(s, percentile))
     return stat + cap_mm * float(np.mean(s >= cap_mm))
 
 
@@ -593,7 +615,7 @@ def layout_cost(
     points_gcs_mm,
     body: Body | None = None,
     R_body2gcs=None,
-    objective: str = "worst",
+    objective: LayoutObjective | str = LayoutObjective.WORST,
     percentile: float = 95.0,
     angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     cap_mm: float = 100.0,
@@ -634,7 +656,7 @@ def optimise_layout(
     problem: LayoutProblem,
     body: Body | None = None,
     R_body2gcs=None,
-    objective: str = "worst",
+    objective: LayoutObjective | str = LayoutObjective.WORST,
     percentile: float = 95.0,
     angle_sigma_rad: float = DEFAULT_ANGLE_SIGMA_RAD,
     grid_spacing_mm: float = 1000.0,
@@ -659,9 +681,9 @@ def optimise_layout(
     problem : LayoutProblem
     body : Body, optional
         Optimise the pose uncertainty of this body (else a single receiver's).
-    objective : {"worst", "percentile"}
-        ``"worst"``: the largest value over the grid; ``"percentile"``: the
-        ``percentile``-th value.
+    objective : LayoutObjective
+        ``WORST``: the largest value over the grid; ``PERCENTILE``: the
+        ``percentile``-th value (the strings are accepted).
     grid_spacing_mm : float
         Coarse evaluation grid of the optimiser.
     seed : int
@@ -680,12 +702,9 @@ def optimise_layout(
     -------
     LayoutResult
     """
-    if problem.kind not in ("roof", "floor"):
-        raise ValueError(f"kind must be roof or floor, not {problem.kind!r}")
-    if objective not in ("worst", "percentile"):
-        raise ValueError(f"objective must be worst or percentile, not {objective!r}")
+    objective = layout_objective_from(objective)
     bx0, bx1, by0, by1 = problem.bounds_mm or problem.area_mm
-    per = 2 if problem.kind == "roof" else 4
+    per = 2 if problem.kind is MountKind.ROOF else 4
     lo = [bx0, by0] + ([0.0, -np.pi] if per == 4 else [])
     hi = [bx1, by1] + ([problem.max_tilt_rad, np.pi] if per == 4 else [])
     bounds = list(zip(lo * problem.n, hi * problem.n, strict=True))

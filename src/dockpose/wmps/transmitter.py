@@ -20,12 +20,29 @@ Coverage (which points a transmitter reaches) is a :class:`CoverageModel`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
 from dockpose.geometry.planes import plane_in_b_from_plane_in_a, plane_rotated_about_z
 
 TWO_PI = 2.0 * np.pi
+
+
+class MountKind(StrEnum):
+    """How a transmitter is mounted, which sets its coverage model."""
+
+    ROOF = "roof"  #: hung from the roof, looking down a cone about its axis
+    FLOOR = "floor"  #: on a tripod, axis near vertical, 360 deg about it
+
+
+def mount_kind(value) -> MountKind:
+    """``value`` (a :class:`MountKind` or its string) as a member; ValueError naming the choices."""
+    try:
+        return MountKind(value)
+    except ValueError:
+        choices = ", ".join(m.value for m in MountKind)
+        raise ValueError(f"mount kind must be one of {choices}, not {value!r}") from None
 
 
 @dataclass(frozen=True)
@@ -45,7 +62,7 @@ class CoverageModel:
     Every limit is configurable; ``range_*`` also applies to floor transmitters.
     """
 
-    kind: str = "roof"
+    kind: MountKind = MountKind.ROOF
     elev_min_rad: float = np.deg2rad(-22.5)
     elev_max_rad: float = np.deg2rad(22.5)
     cone_half_angle_rad: float = np.deg2rad(53.0)
@@ -54,12 +71,15 @@ class CoverageModel:
     range_min_mm: float = 0.0
     range_max_mm: float = np.inf
 
+    def __post_init__(self):
+        object.__setattr__(self, "kind", mount_kind(self.kind))
+
     @classmethod
-    def default_for(cls, kind: str | None) -> CoverageModel:
-        """The paper's model for ``"roof"`` or ``"floor"`` (None -> floor, unlimited)."""
-        if kind == "roof":
-            return cls(kind="roof", range_min_mm=5000.0, range_max_mm=25000.0)
-        return cls(kind="floor")
+    def default_for(cls, kind: MountKind | str | None) -> CoverageModel:
+        """The paper's model for a roof or floor mount (None -> floor, unlimited range)."""
+        if kind is not None and mount_kind(kind) is MountKind.ROOF:
+            return cls(kind=MountKind.ROOF, range_min_mm=5000.0, range_max_mm=25000.0)
+        return cls(kind=MountKind.FLOOR)
 
     def reaches_lcs(self, x_lcs_mm) -> np.ndarray:
         """Whether points (shape (..., 3), LCS, mm) lie in the covered volume.
@@ -72,7 +92,7 @@ class CoverageModel:
         r = np.linalg.norm(x, axis=-1)
         ok = (r >= self.range_min_mm) & (r <= self.range_max_mm) & (r > 0)
         with np.errstate(invalid="ignore", divide="ignore"):
-            if self.kind == "roof":
+            if self.kind is MountKind.ROOF:
                 cos_off = self.axis_sign * x[..., 2] / r
                 off = np.arccos(np.clip(cos_off, -1.0, 1.0))
                 ok &= (off >= self.blind_half_angle_rad) & (off <= self.cone_half_angle_rad)
@@ -96,8 +116,8 @@ class Transmitter:
     R_lcs2gcs : ndarray, shape (3, 3)
     p_lcs_in_gcs_mm : ndarray, shape (3,)
         LCS origin in the GCS, mm.
-    kind : str or None
-        ``"roof"`` or ``"floor"``, for coverage simulation only.
+    kind : MountKind or None
+        Roof or floor mount (its string is accepted), for coverage simulation only.
     coverage : CoverageModel
     angle_sigma_rad : float or None
         1-sigma head-angle noise of one plane hit, rad (the network file's
@@ -114,7 +134,7 @@ class Transmitter:
     planes_lcs: np.ndarray
     R_lcs2gcs: np.ndarray
     p_lcs_in_gcs_mm: np.ndarray
-    kind: str | None = None
+    kind: MountKind | None = None
     coverage: CoverageModel = field(default=None)  # type: ignore[assignment]
     angle_sigma_rad: float | None = None
     sync_jitter_s: float | None = None
@@ -128,6 +148,8 @@ class Transmitter:
         object.__setattr__(
             self, "p_lcs_in_gcs_mm", np.asarray(self.p_lcs_in_gcs_mm, float).reshape(3)
         )
+        if self.kind is not None:
+            object.__setattr__(self, "kind", mount_kind(self.kind))
         if self.coverage is None:
             object.__setattr__(self, "coverage", CoverageModel.default_for(self.kind))
 
