@@ -42,9 +42,9 @@ def test_fig10_has_six_panels_with_one_curve_per_mode(tmp_path, closed, rng):
     axes = fig.axes
     assert len(axes) == 6
     assert [a.get_title() for a in axes][:3] == [
-        "(a) orientation X (deg)",
-        "(b) orientation Y (deg)",
-        "(c) orientation Z (deg)",
+        "(a) Orientation in X (deg)",
+        "(b) Orientation in Y (deg)",
+        "(c) Orientation in Z (deg)",
     ]
     assert fig._suptitle.get_text() == "Paper 000 fig. 10"
     for j, ax in enumerate(axes):

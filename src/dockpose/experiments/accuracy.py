@@ -248,11 +248,11 @@ def speed_sweep(
     uns = np.zeros_like(pos, dtype=int)
     rng = np.random.default_rng(seed + 1)
     L = agv_trajectory(200.0).length_mm
-    for i, v in enumerate(speeds):
-        traj = agv_trajectory(v)
+
+    def pooled_errors(segments):
+        """Per mode: (position RMSE, angle RMSE, unsolved) pooled over ``(trajectory, t0)``."""
         errs = {lab: [] for lab in labels}
-        for j in range(n_segments):
-            t0 = j * L / n_segments / v
+        for traj, t0 in segments:
             res, _, _ = measure_run(
                 network,
                 body,
@@ -266,32 +266,22 @@ def speed_sweep(
             )
             for lab in labels:
                 errs[lab].append(res[lab].errors_truth)
-        for k, lab in enumerate(labels):
-            pos[i, k], ang[i, k], uns[i, k] = _pooled(errs[lab])
+        return [_pooled(errs[lab]) for lab in labels]
+
+    for i, v in enumerate(speeds):
+        traj = agv_trajectory(v)
+        segments = [(traj, j * L / n_segments / v) for j in range(n_segments)]
+        for k, figs in enumerate(pooled_errors(segments)):
+            pos[i, k], ang[i, k], uns[i, k] = figs
     # static: the AGV parked at the same places
-    spos = np.full(len(labels), np.nan)
-    sang = np.full(len(labels), np.nan)
     traj = agv_trajectory(200.0)
-    errs = {lab: [] for lab in labels}
+    parked = []
     for j in range(n_segments):
-        t_at = j * L / n_segments / 200.0
-        R, t = traj.pose_at([t_at])
-        parked = StaticTrajectory(Pose(R[0], t[0]))
-        res, _, _ = measure_run(
-            network,
-            body,
-            parked,
-            0.0,
-            segment_s + 1.0,
-            settings,
-            rng,
-            noise=noise,
-            progress=progress,
-        )
-        for lab in labels:
-            errs[lab].append(res[lab].errors_truth)
-    for k, lab in enumerate(labels):
-        spos[k], sang[k], _ = _pooled(errs[lab])
+        R, t = traj.pose_at([j * L / n_segments / 200.0])
+        parked.append((StaticTrajectory(Pose(R[0], t[0])), 0.0))
+    static = pooled_errors(parked)
+    spos = np.array([f[0] for f in static])
+    sang = np.array([f[1] for f in static])
     return SweepResult(speeds, labels, pos, ang, spos, sang, uns)
 
 

@@ -73,6 +73,12 @@ _COVERAGE_PLAIN = ("range_min_mm", "range_max_mm", "axis_sign")
 _MOUNT_KINDS = tuple(m.value for m in MountKind)
 
 
+def _position_mm(entry, source, prefix, who) -> np.ndarray:
+    """The entry's ``position`` key: 3 numbers, mm, within the lab's range."""
+    raw = get_key(entry, "position", source, prefix, who)
+    return as_float_array(raw, (3,), source, f"{prefix}.position", who, max_abs=MAX_ABS_MM)
+
+
 def _read_coverage(raw, kind, source, key, who) -> CoverageModel:
     cov = require_mapping(raw, source, key, f"{who}: coverage")
     cov_kind = cov.get("kind", kind)
@@ -127,14 +133,7 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
     R = as_rotation(
         get_key(raw, "rotation", source, prefix, who), source, f"{prefix}.rotation", who
     )
-    p = as_float_array(
-        get_key(raw, "position", source, prefix, who),
-        (3,),
-        source,
-        f"{prefix}.position",
-        who,
-        max_abs=MAX_ABS_MM,
-    )
+    p = _position_mm(raw, source, prefix, who)
     kind = raw.get("kind")
     if kind is not None and kind not in _MOUNT_KINDS:
         raise InputError(
@@ -343,14 +342,7 @@ def _body_from_doc(doc, source: str) -> Body:
                 key=f"{prefix}.id",
             )
         seen[rid] = k
-        p = as_float_array(
-            get_key(entry, "position", source, prefix, who),
-            (3,),
-            source,
-            f"{prefix}.position",
-            who,
-            max_abs=MAX_ABS_MM,
-        )
+        p = _position_mm(entry, source, prefix, who)
         s = entry.get("sigma")
         if s is not None:
             s = as_float_array(s, (3,), source, f"{prefix}.sigma", who)

@@ -13,17 +13,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dockpose.evaluate import AXES, AXIS_LABELS  # noqa: E402
 from dockpose.plots.figure_file import save_figure  # noqa: E402
 
-_AX = ("rx", "ry", "rz", "x", "y", "z")
-_TITLE = {
-    "rx": "(a) orientation X (deg)",
-    "ry": "(b) orientation Y (deg)",
-    "rz": "(c) orientation Z (deg)",
-    "x": "(d) position X (mm)",
-    "y": "(e) position Y (mm)",
-    "z": "(f) position Z (mm)",
-}
+_AX = AXES
+# the paper's panel letters before the evaluation's axis labels
+_TITLE = {ax: f"({'abcdef'[i]}) {AXIS_LABELS[ax]}" for i, ax in enumerate(AXES)}
 _STYLE = {
     "none": dict(marker="D", ms=3, lw=0.6, color="tab:red"),
     "lagrange1": dict(marker="*", ms=4, lw=0.6, color="tab:blue"),

@@ -44,12 +44,8 @@ class Calibration:
 
     Attributes
     ----------
-    width, height : int
-        Image size, px.
-    K : ndarray, shape (3, 3)
-        Intrinsic matrix, px.
-    dist : ndarray, shape (5,)
-        ``k1 k2 p1 p2 k3``.
+    width, height, K, dist
+        The estimated intrinsics, as in :class:`~dockpose.vision.camera.Camera`.
     rms_px : float
         RMS reprojection error over all corners, px.
     used : list of str

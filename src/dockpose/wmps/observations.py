@@ -11,7 +11,7 @@ simulator, another tool), solvers see only this.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -65,14 +65,7 @@ class EventTable:
 
     def select(self, mask) -> EventTable:
         """The events where ``mask`` (bool array or index array) selects."""
-        return EventTable(
-            self.times_s[mask],
-            self.receiver_index[mask],
-            self.transmitter_index[mask],
-            self.kind[mask],
-            self.receiver_ids,
-            self.transmitter_ids,
-        )
+        return _rows(self, mask, EventTable)
 
 
 @dataclass(frozen=True)
@@ -133,16 +126,19 @@ class Hits:
         return np.asarray(self.period_closed, dtype=bool)
 
     def select(self, mask) -> Hits:
-        return Hits(
-            self.times_s[mask],
-            self.receiver_index[mask],
-            self.transmitter_index[mask],
-            self.plane_index[mask],
-            self.theta_rad[mask],
-            self.sync_s[mask],
-            self.period_s[mask],
-            self.receiver_ids,
-            self.transmitter_ids,
-            None if self.period_closed is None else self.period_closed[mask],
-            None if self.bridged is None else self.bridged[mask],
-        )
+        """The hits where ``mask`` (bool array or index array) selects (a plain :class:`Hits`)."""
+        return _rows(self, mask, Hits)
+
+
+def _rows(table, mask, cls):
+    """A ``cls`` (the table's own class or a base of it) of the rows ``mask`` selects.
+
+    Array fields of ``cls`` are indexed by ``mask``; the others (the id tuples,
+    optional columns left as None) are kept as they are.  Fields that only a
+    subclass adds (e.g. an account of dropped events) are not carried over.
+    """
+    values = {}
+    for f in fields(cls):
+        value = getattr(table, f.name)
+        values[f.name] = value[mask] if isinstance(value, np.ndarray) else value
+    return cls(**values)

@@ -249,28 +249,14 @@ def static_events(
                 h_th.append(theta_true[kept])
                 h_s.append(syncs[kept])
                 h_p.append(periods[kept])
-    cat = np.concatenate
-    t = cat(times)
-    order = np.argsort(t, kind="stable")
-    events = EventTable(
-        t[order],
-        cat(rxs)[order],
-        cat(txs)[order],
-        cat(kinds)[order],
-        body.receiver_ids,
-        network.ids,
-    )
-    ht = cat(h_t)
-    ho = np.argsort(ht, kind="stable")
-    truth = Hits(
-        ht[ho],
-        cat(h_m)[ho],
-        cat(h_k)[ho],
-        cat(h_i)[ho],
-        cat(h_th)[ho],
-        cat(h_s)[ho],
-        cat(h_p)[ho],
-        body.receiver_ids,
-        network.ids,
-    )
+    events = EventTable(*_time_sorted([times, rxs, txs, kinds]), body.receiver_ids, network.ids)
+    columns = [h_t, h_m, h_k, h_i, h_th, h_s, h_p]
+    truth = Hits(*_time_sorted(columns), body.receiver_ids, network.ids)
     return events, truth
+
+
+def _time_sorted(columns):
+    """Concatenate each column's pieces and sort all rows by the first column (time)."""
+    arrays = [np.concatenate(pieces) for pieces in columns]
+    order = np.argsort(arrays[0], kind="stable")
+    return [a[order] for a in arrays]
