@@ -214,7 +214,8 @@ class MeasureParams:
         vertices after the sub-pixel fit, falls back to the Hough path, and so
         does a whole mechanism whose tracked vertices end as
         ``too_few_vertices`` or ``inconsistent_vertices``.  Same
-        accuracy (the sub-pixel fit decides it), about four times faster (1.8 vs 7.3 ms per frame).
+        accuracy as ``HOUGH`` (the sub-pixel fit decides it), at a fraction of its cost
+        (no median filter, Canny or Hough transform over the ROIs).
     track_profiles : int
         Profiles per side for ``seed="track"`` (over the middle 60 % of the side).
     track_min_support : float
