@@ -199,7 +199,7 @@ def calibrate(cam, act, pas, n_frames):
                 if mm.dof > 0:
                     chi.append(mm.chi2 / mm.dof)
             if m.P2A is not None:
-                z.append(pose_errors(m.P2A, f.P2A_true) / m.std_xyz_mm_rxyz_deg())
+                z.append(pose_errors(m.P2A, f.P2A_true) / m.std_user_or_nan())
         ratio = np.sqrt(np.mean(e2) / np.mean(s2))
         z = np.array(z).reshape(-1, 6)
         zr = np.sqrt(np.mean(np.square(z), axis=0))

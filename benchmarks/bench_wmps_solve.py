@@ -132,9 +132,9 @@ def _stats(series, truth_row, crb):
     err = X[ok] - truth_row
     err[:, 3:] = (err[:, 3:] + 180.0) % 360.0 - 180.0
     rmse = np.sqrt(np.mean(err**2, axis=0))
-    sd_user = series.sd()[ok]
-    sd_user[:, 3:] = np.rad2deg(sd_user[:, 3:])
-    sd = np.nanmean(sd_user, axis=0)
+    std_user = series.sd()[ok]
+    std_user[:, 3:] = np.rad2deg(std_user[:, 3:])
+    sd = np.nanmean(std_user, axis=0)
     crb_sd = np.sqrt(np.diag(crb))
     return ok.sum(), rmse, rmse / crb_sd, sd / rmse
 

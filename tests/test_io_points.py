@@ -32,7 +32,7 @@ def test_round_trip_keeps_every_row_and_blanks_unlocated(tmp_path, rng):
     np.testing.assert_allclose(table.times_s, np.repeat(times, 2), atol=1e-12)
     ok = np.array(table.status) == "ok"
     np.testing.assert_allclose(table.x_gcs_mm[ok], x.reshape(-1, 3)[ok], atol=1e-9)
-    np.testing.assert_allclose(table.sd_mm[ok], sd.reshape(-1, 3)[ok], atol=1e-9)
+    np.testing.assert_allclose(table.std_mm[ok], sd.reshape(-1, 3)[ok], atol=1e-9)
     np.testing.assert_array_equal(table.n_planes, npl.reshape(-1))
     # the unlocated row keeps time, receiver and status, with no stale numbers
     assert np.isnan(table.x_gcs_mm[~ok]).all() and np.isnan(table.rms_mm[~ok]).all()

@@ -63,7 +63,7 @@ def test_vision_live_publishes_the_batch_measurement_frame_by_frame(frames_dir):
             assert np.allclose(m.t_mm, b.P2A.t_mm, atol=1e-9)
             assert m.cov is not None and m.quality.residual_unit == "px"
             sd = np.sqrt(np.diag(m.cov_6x6()))  # x, y, z mm, rx, ry, rz deg
-            assert np.allclose(sd, b.std_xyz_mm_rxyz_deg(), rtol=1e-9)
+            assert np.allclose(sd, b.std_user_or_nan(), rtol=1e-9)
             assert 0 <= m.quality.n_used <= engine.n_vertices_max
         else:
             assert m.t_mm is None

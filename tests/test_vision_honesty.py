@@ -38,7 +38,7 @@ def monte_carlo():
             statuses.append(m.status)
             if m.status == "ok":
                 errs.append(pose_errors(m.P2A, P2A))
-                sds.append(m.std_xyz_mm_rxyz_deg())
+                sds.append(m.std_user_or_nan())
     return np.array(errs), np.array(sds), statuses
 
 
@@ -65,7 +65,7 @@ def test_a_pose_outside_the_docking_conditions_is_refused():
     tight = MeasureParams(docking=DockingConditions(0.0, 0.0, 0.0), docking_slack=1.0)
     m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, tight)
     assert m.status == Status.OUTSIDE_DOCKING_CONDITIONS and m.P2A is None and m.cov_6x6 is None
-    assert np.isnan(m.std_xyz_mm_rxyz_deg()).all()
+    assert np.isnan(m.std_user_or_nan()).all()
     # sds above the configured limits: imprecise, no pose
     m = measure_frame(img, CAM, ACT, PAS, A2A, P2A, MeasureParams(max_std_mm=1e-9))
     assert m.status == Status.IMPRECISE and m.P2A is None

@@ -64,7 +64,7 @@ def test_noise_free_vertices_and_pose(noise_free_case, seed):
     assert set(timings) <= set(STEPS) and timings[seed] > 0
     if seed == "track":  # every petal tracked: no Hough fallback
         assert timings.get("hough", 0.0) == 0.0
-    std = m.std_xyz_mm_rxyz_deg()
+    std = m.std_user_or_nan()
     assert np.all(np.isfinite(std)) and np.all(std > 0)
 
 

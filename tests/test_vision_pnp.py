@@ -237,7 +237,7 @@ def test_covariance_matches_monte_carlo(rng, n):
     truth = Pose(R_from_euler_zyx(*np.deg2rad([2.0, -3.0, 10.0])), [12.0, -8.0, 480.0])
     xis, results = _monte_carlo(rng, pts, truth, 0.1, 1500)
     std_mc = xis.std(axis=0)
-    std_pred = results[0].std_6()
+    std_pred = results[0].std_tangent()
     ratio = std_mc / std_pred
     assert np.all(np.abs(ratio - 1.0) < 0.15), ratio
     # the a-posteriori variance (no sigma given) agrees on average
@@ -313,7 +313,7 @@ def test_warm_start_agrees_with_cold_solve(rng):
         warm = solve_pnp(pts, xy, sigma_px=0.1, focal_px=F_PX, initial_pose_obj2C=start)
         assert warm.ok
         assert_pose_close(warm.pose_obj2C, cold.pose_obj2C, atol_mm=1e-4, atol_deg=1e-5)
-        assert np.allclose(warm.std_6(), cold.std_6(), rtol=1e-3)
+        assert np.allclose(warm.std_tangent(), cold.std_tangent(), rtol=1e-3)
 
 
 def test_bad_warm_start_falls_back_to_the_full_solve(rng):
@@ -331,7 +331,7 @@ def test_bad_warm_start_falls_back_to_the_full_solve(rng):
     # ... and within 4 of its reported sds of the truth on every tangent axis
     est = res.pose_obj2C
     xi = np.r_[rotvec_from_R(truth.R @ est.R.T), truth.t_mm - est.t_mm]
-    assert np.all(np.abs(xi) <= 4.0 * res.std_6()), xi / res.std_6()
+    assert np.all(np.abs(xi) <= 4.0 * res.std_tangent()), xi / res.std_tangent()
 
 
 def test_warm_start_does_not_hide_degenerate_points():

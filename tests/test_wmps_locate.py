@@ -88,6 +88,6 @@ def test_locate_points_over_nodes(rng):
     assert np.all(pts.ok[1:])
     x_true = pose.apply(body.positions_bcs_mm)
     err = pts.x_gcs_mm[1:] - x_true
-    assert np.all(np.abs(err) < 6 * pts.sd_mm()[1:])
+    assert np.all(np.abs(err) < 6 * pts.std_mm()[1:])
     assert np.all(pts.n_transmitters[1:] == 4) and np.all(pts.n_planes[1:] == 8)
     assert isinstance(Pose.identity(), Pose)

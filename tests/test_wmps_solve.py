@@ -148,7 +148,7 @@ def test_one_transmitter_is_degenerate_for_the_linear_initial_value(rng):
     for _ in range(40):
         sol = solve_pose(_cons(net, body, pose, rng, SIG, visible=visible), prior=start)
         assert sol.status == "ok", sol.message
-        z.append((sol.pose.t_mm - pose.t_mm) / sol.sd_user()[:3])
+        z.append((sol.pose.t_mm - pose.t_mm) / sol.std_user()[:3])
     rms_z = np.sqrt(np.mean(np.square(z), axis=0))
     assert np.all((rms_z > 0.6) & (rms_z < 1.5)), rms_z
 
@@ -202,7 +202,7 @@ def _monte_carlo(rng, n, method="manifold", warm=True):
         e = sol.pose.xyz_euler_deg() - pose.xyz_euler_deg()
         e[3:] = _wrap_deg(e[3:])
         errs.append(e)
-        sds.append(sol.sd_user())
+        sds.append(sol.std_user())
     crb = pose_crb(net, body, pose, SIG, use_coverage=False)
     return np.array(errs), np.array(sds), crb
 
@@ -226,7 +226,7 @@ def test_paper_method_agrees_with_manifold_on_noisy_data(rng):
         a = solve_pose(cons)
         b = solve_pose(cons, method="paper")
         assert b.status == "ok"
-        sd = a.sd_user()
+        sd = a.std_user()
         d = a.pose.xyz_euler_deg() - b.pose.xyz_euler_deg()
         assert np.all(np.abs(d) < 0.01 * sd), d / sd
 

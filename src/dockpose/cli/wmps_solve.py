@@ -340,7 +340,7 @@ def locate(
         pts.times_s,
         pts.receiver_ids,
         pts.x_gcs_mm,
-        pts.sd_mm(),
+        pts.std_mm(),
         pts.rms_mm,
         pts.n_planes,
         pts.n_transmitters,

@@ -49,7 +49,7 @@ class PointsTable:
     ----------
     times_s : ndarray, shape (N,)
     receiver_ids : list of str, length N
-    x_gcs_mm, sd_mm : ndarray, shape (N, 3)
+    x_gcs_mm, std_mm : ndarray, shape (N, 3)
         Position in the global frame and its standard deviations, mm; NaN where
         the row is not ``ok``.
     rms_mm : ndarray, shape (N,)
@@ -60,7 +60,7 @@ class PointsTable:
     times_s: np.ndarray
     receiver_ids: list
     x_gcs_mm: np.ndarray
-    sd_mm: np.ndarray
+    std_mm: np.ndarray
     rms_mm: np.ndarray
     n_planes: np.ndarray
     n_transmitters: np.ndarray
@@ -68,7 +68,7 @@ class PointsTable:
 
 
 def write_points_csv(
-    path, times_s, receiver_ids, x_gcs_mm, sd_mm, rms_mm, n_planes, n_transmitters, status
+    path, times_s, receiver_ids, x_gcs_mm, std_mm, rms_mm, n_planes, n_transmitters, status
 ) -> int:
     """Write a points file: one row per node per receiver.
 
@@ -78,7 +78,7 @@ def write_points_csv(
     times_s : array_like, shape (T,)
         Time nodes, s.
     receiver_ids : sequence of str, length M
-    x_gcs_mm, sd_mm : array_like, shape (T, M, 3)
+    x_gcs_mm, std_mm : array_like, shape (T, M, 3)
         Receiver positions in the global frame and their standard deviations, mm.
     rms_mm : array_like, shape (T, M)
     n_planes, n_transmitters : array_like of int, shape (T, M)
@@ -94,7 +94,7 @@ def write_points_csv(
     T, M = st.shape
     ok = (st == "ok").reshape(-1)
     x = np.asarray(x_gcs_mm, dtype=float).reshape(-1, 3).copy()
-    sd = np.asarray(sd_mm, dtype=float).reshape(-1, 3).copy()
+    sd = np.asarray(std_mm, dtype=float).reshape(-1, 3).copy()
     rms = np.asarray(rms_mm, dtype=float).reshape(-1).copy()
     x[~ok], sd[~ok], rms[~ok] = np.nan, np.nan, np.nan
     times = format_fixed(np.repeat(np.asarray(times_s, dtype=float), M), TIME_DECIMALS)

@@ -392,7 +392,7 @@ class FrameMeasurement:
     std_user: np.ndarray | None = None
     variance_factor: float = float("nan")
 
-    def std_xyz_mm_rxyz_deg(self) -> np.ndarray:
+    def std_user_or_nan(self) -> np.ndarray:
         """Standard deviations of ``(x, y, z mm, rx, ry, rz deg)`` of ``P2A``; NaN without."""
         if self.std_user is None:
             return np.full(6, np.nan)
@@ -1396,7 +1396,7 @@ def measurement_columns(results: list[FrameMeasurement]) -> tuple[list, list[str
         extra["n_vertices_passive"].append(int(r.passive.n_vertices))
         extra["rms_px_active"].append(float(r.active.rms_px))
         extra["rms_px_passive"].append(float(r.passive.rms_px))
-        std = r.std_xyz_mm_rxyz_deg()
+        std = r.std_user_or_nan()
         for c, v in zip(EXTRA_COLUMNS[4:], std, strict=True):
             extra[c].append(float(v))
     return poses, status, extra

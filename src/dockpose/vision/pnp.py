@@ -157,7 +157,7 @@ class PnPResult:
     def ok(self) -> bool:
         return self.status == "ok"
 
-    def std_6(self) -> np.ndarray | None:
+    def std_tangent(self) -> np.ndarray | None:
         """Standard deviations ``(dtheta_rad[3], dt_mm[3])`` from ``cov_6x6``, or None."""
         if self.cov_6x6 is None:
             return None

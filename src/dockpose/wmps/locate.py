@@ -177,7 +177,7 @@ class PointSeries:
     def ok(self) -> np.ndarray:
         return self.status == STATUS_OK
 
-    def sd_mm(self) -> np.ndarray:
+    def std_mm(self) -> np.ndarray:
         """Standard deviations of x, y, z, shape (T, M, 3), mm."""
         return np.sqrt(np.maximum(np.diagonal(self.cov_mm2, axis1=2, axis2=3), 0.0))
 

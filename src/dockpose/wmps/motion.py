@@ -56,13 +56,13 @@ class NodeFit:
     alpha_rad_s2, a_mm_s2 : ndarray, shape (3,)
     residual_rms_mm : float
     n_constraints : int
-    std6 : ndarray, shape (6,)
+    std_tangent : ndarray, shape (6,)
         1-sigma of (rotation vector of the left perturbation, rad; position, mm),
         from the residual scatter and the Jacobian.
     status : str
     iterations : int
-    cov6 : ndarray, shape (6, 6)
-        Covariance of the node pose, same parameters as ``std6`` (the twist
+    cov_6x6 : ndarray, shape (6, 6)
+        Covariance of the node pose, same parameters as ``std_tangent`` (the twist
         marginalised out); NaN when it cannot be computed.
     """
 
@@ -73,10 +73,10 @@ class NodeFit:
     a_mm_s2: np.ndarray
     residual_rms_mm: float
     n_constraints: int
-    std6: np.ndarray
+    std_tangent: np.ndarray
     status: str
     iterations: int = 0
-    cov6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    cov_6x6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
 
 
 def fit_node(
@@ -124,7 +124,7 @@ def fit_node(
     Returns
     -------
     NodeFit
-        ``cov6`` is ``inv(J^T J) * cost / dof`` over the rows used (the
+        ``cov_6x6`` is ``inv(J^T J) * cost / dof`` over the rows used (the
         residual scatter, not a noise model); ``residual_rms_mm`` the RMS of
         the unweighted distances of the rows used.
     """
@@ -160,8 +160,8 @@ def fit_node(
         x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov
     )
     dof = max(n_used - npar, 1)
-    cov6 = cov * (cost / dof)
-    std6 = np.sqrt(np.clip(np.diag(cov6), 0, None))
+    cov_6x6 = cov * (cost / dof)
+    std_tangent = np.sqrt(np.clip(np.diag(cov_6x6), 0, None))
     rms = float(np.sqrt(np.mean((r[active] / w[active]) ** 2)))  # unweighted, mm
     status = STATUS_OK if converged else STATUS_NOT_CONVERGED
     return NodeFit(
@@ -172,10 +172,10 @@ def fit_node(
         par[15:18].copy(),
         rms,
         n_used,
-        std6,
+        std_tangent,
         status,
         int(it),
-        cov6,
+        cov_6x6,
     )
 
 

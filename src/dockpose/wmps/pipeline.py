@@ -336,14 +336,14 @@ class _MotionProblem(_NodeRows):
         self.offset_w = self.offset * g
 
     def _estimate(self, fit: NodeFit, use) -> NodeEstimate | None:
-        if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov6)):
+        if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov_6x6)):
             return None
         est = NodeEstimate(fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2)
         z = self.residuals_mm(est)[use] / self.sigma_mm(est)[use]
         dof = max(int(np.count_nonzero(use)) - self.n_params, 1)
         vf = float(z @ z) / dof
         # fit_node's covariance is scaled by its own variance factor: undo it
-        est.cov_tangent = fit.cov6 / vf if vf > 0 else None
+        est.cov_tangent = fit.cov_6x6 / vf if vf > 0 else None
         return est if est.cov_tangent is not None else None
 
     def _acceptable(self, use):

@@ -283,7 +283,7 @@ class PoseSolution:
             return None
         return cov_user_from_tangent(self.cov_tangent, self.pose.R)
 
-    def sd_user(self) -> np.ndarray:
+    def std_user(self) -> np.ndarray:
         """Standard deviations of ``[x, y, z (mm), rx, ry, rz (deg)]``; NaN if no pose."""
         c = self.cov_user()
         if c is None:
