@@ -266,69 +266,102 @@ def _bar_errors(X, ia, ib, L):
     return np.max(np.abs(d), axis=1)
 
 
-def _bundle(
-    obs,
-    stations,
-    R0,
-    p0,
-    planes,
-    X0,
-    free,
-    ia,
-    ib,
-    L,
-    angle_sigma_rad,
-    sigma_bar_mm,
-    max_iter,
-    check_jacobian=False,
-    refine_planes=False,
-):
-    """One bundle adjustment over the given stations, starting at (R0, p0, X0).
+@dataclass
+class _BundleState:
+    """The unknowns of one bundle adjustment.
 
-    Levenberg-Marquardt on the sparse Jacobian with the receiver positions
-    eliminated per station (Schur complement): each step solves a dense
-    6 (K-1) system, however many stations there are.
+    ``R`` (K, 3, 3) and ``p`` (K, 3) mm: every transmitter's LCS -> GCS pose;
+    ``X`` (S_used, M, 3) mm: the bar receivers in the GCS per used station;
+    ``planes`` (K, 2, 4): the plane coefficients in each LCS.
     """
-    K = len(R0)
-    M = X0.shape[1]
-    S = obs.n_stations
-    st_map = -np.ones(S, dtype=int)
-    st_map[stations] = np.arange(len(stations))
-    Su = len(stations)
-    hsel = st_map[obs.station_index] >= 0
-    hs = st_map[obs.station_index[hsel]]
-    hm = obs.receiver_index[hsel]
-    hk = obs.transmitter_index[hsel]
-    hi = obs.plane_index[hsel]
-    hth = obs.theta_rad[hsel]
-    hsig = angle_sigma_rad / np.sqrt(obs.n_hits[hsel])
-    H = len(hs)
-    col_of_tx = -np.ones(K, dtype=int)
-    col_of_tx[free] = 6 * np.arange(len(free))
-    na_pose = 6 * len(free)
-    # plane parameters (all transmitters): plane 1 tilt; plane 2 normal (2 tangents), d
-    na = na_pose + (4 * K if refine_planes else 0)
-    nb = 3 * M
-    n_par = na + nb * Su
-    pts_col = na + 3 * (hs * M + hm)
-    sa, pa = np.repeat(np.arange(Su), len(ia)), np.tile(ia, Su)
-    pb_ = np.tile(ib, Su)
-    Lr = np.tile(L, Su)
-    n_bar = len(sa)
-    c_th, s_th = np.cos(hth), np.sin(hth)
 
-    def head_planes(P):
-        pl = P[hk, hi]
-        n_l = np.stack(
-            [pl[:, 0] * c_th - pl[:, 1] * s_th, pl[:, 0] * s_th + pl[:, 1] * c_th, pl[:, 2]],
-            axis=1,
-        )
+    R: np.ndarray
+    p: np.ndarray
+    X: np.ndarray
+    planes: np.ndarray
+
+
+@dataclass
+class _BundleResult:
+    """One bundle adjustment's solution, its whitened residuals and covariances.
+
+    ``r`` holds the ``n_plane_rows`` plane residuals (times their weights
+    ``w``), then the bar residuals (over ``sigma_bar_mm``).  ``cov_tx`` is the
+    covariance of the free transmitters' ``(omega, dp)`` (6 per transmitter, at
+    ``col_of_tx``), ``cov_planes`` that of the plane parameters (4 per
+    transmitter) when they are refined.
+    """
+
+    state: _BundleState
+    r: np.ndarray
+    w: np.ndarray
+    n_plane_rows: int
+    n_par: int
+    cov_tx: np.ndarray
+    cov_planes: np.ndarray
+    col_of_tx: np.ndarray
+    iterations: int
+    n_hits: int
+
+
+class _Bundle:
+    """The least-squares problem of a bundle adjustment over some bar stations.
+
+    Unknowns: the free transmitters' poses (left increments ``omega, dp``),
+    optionally every transmitter's plane parameters (plane 1's tilt; plane 2's
+    normal along two tangents and its ``d``), and every used station's bar
+    receiver positions.  Rows: one per plane hit (the point's distance to the
+    plane at the hit's head angle, weighted by the angle noise over the lever
+    arm), one per bar distance (over ``sigma_bar_mm``).  The receiver positions
+    are eliminated per station (Schur complement): each step solves a dense
+    system of the transmitter (and plane) parameters only.
+    """
+
+    def __init__(
+        self, obs, stations, n_tx, n_rx, free, ia, ib, L, angle_sigma_rad, sigma_bar_mm,
+        refine_planes,
+    ):  # fmt: skip
+        self.K, self.M = n_tx, n_rx
+        self.free = list(free)
+        self.refine_planes = refine_planes
+        self.sigma_bar_mm = sigma_bar_mm
+        st_map = -np.ones(obs.n_stations, dtype=int)
+        st_map[stations] = np.arange(len(stations))
+        self.Su = len(stations)
+        hsel = st_map[obs.station_index] >= 0
+        self.hs = st_map[obs.station_index[hsel]]
+        self.hm = obs.receiver_index[hsel]
+        self.hk = obs.transmitter_index[hsel]
+        self.hi = obs.plane_index[hsel]
+        hth = obs.theta_rad[hsel]
+        self.c_th, self.s_th = np.cos(hth), np.sin(hth)
+        self.hsig = angle_sigma_rad / np.sqrt(obs.n_hits[hsel])
+        self.n_hits = int(obs.n_hits[hsel].sum())
+        self.H = len(self.hs)
+        self.col_of_tx = -np.ones(self.K, dtype=int)
+        self.col_of_tx[self.free] = 6 * np.arange(len(self.free))
+        self.na_pose = 6 * len(self.free)
+        self.na = self.na_pose + (4 * self.K if refine_planes else 0)
+        self.nb = 3 * self.M
+        self.n_par = self.na + self.nb * self.Su
+        self.pts_col = self.na + 3 * (self.hs * self.M + self.hm)
+        self.sa = np.repeat(np.arange(self.Su), len(ia))
+        self.pa, self.pb = np.tile(ia, self.Su), np.tile(ib, self.Su)
+        self.Lr = np.tile(L, self.Su)
+
+    # -- model
+
+    def head_planes(self, P):
+        """Each hit's plane at its head angle in the LCS: normals (H, 3), offsets (H,)."""
+        pl = P[self.hk, self.hi]
+        c, s = self.c_th, self.s_th
+        n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s, pl[:, 0] * s + pl[:, 1] * c, pl[:, 2]], axis=1)
         return n_l, pl[:, 3]
 
-    def tangents(P):
+    def tangents(self, P):
         """Unit tangents of each plane's normal used by the plane parameters, (K, 3, 3)."""
         n1, n2 = P[:, 0, :3], P[:, 1, :3]
-        t1 = np.stack([np.zeros(K), n1[:, 2], -n1[:, 1]], axis=1)  # keeps a = 0 (X in plane 1)
+        t1 = np.stack([np.zeros(self.K), n1[:, 2], -n1[:, 1]], axis=1)  # keeps a = 0 (X in plane 1)
         t1 /= np.linalg.norm(t1, axis=1)[:, None]
         helper = np.where(np.abs(n2[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
         e1 = np.cross(n2, helper)
@@ -336,145 +369,197 @@ def _bundle(
         e2 = np.cross(n2, e1)
         return np.stack([t1, e1, e2], axis=1)
 
-    def geometry(R, p, X, P):
-        n_l, d_l = head_planes(P)
-        n_g = np.einsum("hij,hj->hi", R[hk], n_l)
-        v = X[hs, hm] - p[hk]
+    def geometry(self, st: _BundleState):
+        """GCS plane normals (H, 3), transmitter-to-point vectors (H, 3) mm, offsets (H,)."""
+        n_l, d_l = self.head_planes(st.planes)
+        n_g = np.einsum("hij,hj->hi", st.R[self.hk], n_l)
+        v = st.X[self.hs, self.hm] - st.p[self.hk]
         return n_g, v, d_l
 
-    def weights(R, p, X, P):
-        n_g, v, _ = geometry(R, p, X, P)
-        lev = np.abs(np.einsum("hi,hi->h", np.cross(R[hk][:, :, 2], n_g), v))
-        return 1.0 / (hsig * np.maximum(lev, _LEVER_FLOOR_MM))
+    def weights(self, st: _BundleState):
+        """Plane-row weights: one over (angle sigma times lever arm), 1/mm."""
+        n_g, v, _ = self.geometry(st)
+        lev = np.abs(np.einsum("hi,hi->h", np.cross(st.R[self.hk][:, :, 2], n_g), v))
+        return 1.0 / (self.hsig * np.maximum(lev, _LEVER_FLOOR_MM))
 
-    def residuals(R, p, X, P, w):
-        n_g, v, d_l = geometry(R, p, X, P)
+    def residuals(self, st: _BundleState, w):
+        """Whitened plane rows, then bar rows, shape (H + bars,)."""
+        n_g, v, d_l = self.geometry(st)
         r_pl = (np.einsum("hi,hi->h", n_g, v) + d_l) * w
-        dX = X[sa, pa] - X[sa, pb_]
-        r_bar = (np.linalg.norm(dX, axis=1) - Lr) / sigma_bar_mm
+        dX = st.X[self.sa, self.pa] - st.X[self.sa, self.pb]
+        r_bar = (np.linalg.norm(dX, axis=1) - self.Lr) / self.sigma_bar_mm
         return np.concatenate([r_pl, r_bar])
 
-    def jacobian(R, p, X, P, w):
-        """d r / d (omega, dp of free transmitters; planes; X), at zero increment."""
-        n_g, v, _ = geometry(R, p, X, P)
+    def jacobian(self, st: _BundleState, w):
+        """d r / d (omega, dp of free transmitters; planes; X), at zero increment (sparse)."""
+        n_g, v, _ = self.geometry(st)
         rows, cols, vals = [], [], []
-        hr = np.arange(H)
-        ctx = col_of_tx[hk]
+        hr = np.arange(self.H)
+        ctx = self.col_of_tx[self.hk]
         ok = ctx >= 0
         dom = np.cross(n_g, v) * w[:, None]
         for j in range(3):
             rows += [hr[ok], hr[ok], hr]
-            cols += [ctx[ok] + j, ctx[ok] + 3 + j, pts_col + j]
+            cols += [ctx[ok] + j, ctx[ok] + 3 + j, self.pts_col + j]
             vals += [dom[ok, j], -n_g[ok, j] * w[ok], n_g[:, j] * w]
-        if refine_planes:
-            # r = n0 . (Rz(theta)^T R^T v) + d: derivative along the normal's tangents
-            vl = np.einsum("hji,hj->hi", R[hk], v)  # R^T v
-            u_h = np.stack(
-                [c_th * vl[:, 0] + s_th * vl[:, 1], -s_th * vl[:, 0] + c_th * vl[:, 1], vl[:, 2]],
-                axis=1,
-            )
-            T = tangents(P)
-            base = na_pose + 4 * hk
-            one = hi == 0
-            two = ~one
-            rows += [hr[one]]
-            cols += [base[one]]
-            vals += [np.einsum("hi,hi->h", u_h[one], T[hk[one], 0]) * w[one]]
-            for j in (1, 2):
-                rows += [hr[two]]
-                cols += [base[two] + j]
-                vals += [np.einsum("hi,hi->h", u_h[two], T[hk[two], j]) * w[two]]
-            rows += [hr[two]]
-            cols += [base[two] + 3]
-            vals += [w[two]]
-        dX = X[sa, pa] - X[sa, pb_]
-        u = dX / np.linalg.norm(dX, axis=1)[:, None] / sigma_bar_mm
-        br = H + np.arange(n_bar)
-        ca = na + 3 * (sa * M + pa)
-        cb = na + 3 * (sa * M + pb_)
+        if self.refine_planes:
+            self._plane_columns(st, v, w, hr, rows, cols, vals)
+        dX = st.X[self.sa, self.pa] - st.X[self.sa, self.pb]
+        u = dX / np.linalg.norm(dX, axis=1)[:, None] / self.sigma_bar_mm
+        br = self.H + np.arange(len(self.sa))
+        ca = self.na + 3 * (self.sa * self.M + self.pa)
+        cb = self.na + 3 * (self.sa * self.M + self.pb)
         for j in range(3):
             rows += [br, br]
             cols += [ca + j, cb + j]
             vals += [u[:, j], -u[:, j]]
         return csr_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(H + n_bar, n_par),
+            shape=(self.H + len(self.sa), self.n_par),
         )
 
-    def apply(R, p, X, P, step):
-        R, p = R.copy(), p.copy()
-        q = step[:na_pose].reshape(-1, 6)
-        if len(free):
-            R[free] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ R[free]
-            p[free] = p[free] + q[:, 3:]
-        if refine_planes:
-            T = tangents(P)
-            dq = step[na_pose:na].reshape(K, 4)
+    def _plane_columns(self, st, v, w, hr, rows, cols, vals):
+        """The plane parameters' Jacobian entries, appended to ``rows, cols, vals``."""
+        # r = n0 . (Rz(theta)^T R^T v) + d: derivative along the normal's tangents
+        vl = np.einsum("hji,hj->hi", st.R[self.hk], v)  # R^T v
+        c, s = self.c_th, self.s_th
+        u_h = np.stack(
+            [c * vl[:, 0] + s * vl[:, 1], -s * vl[:, 0] + c * vl[:, 1], vl[:, 2]], axis=1
+        )
+        T = self.tangents(st.planes)
+        base = self.na_pose + 4 * self.hk
+        one = self.hi == 0
+        two = ~one
+        rows += [hr[one]]
+        cols += [base[one]]
+        vals += [np.einsum("hi,hi->h", u_h[one], T[self.hk[one], 0]) * w[one]]
+        for j in (1, 2):
+            rows += [hr[two]]
+            cols += [base[two] + j]
+            vals += [np.einsum("hi,hi->h", u_h[two], T[self.hk[two], j]) * w[two]]
+        rows += [hr[two]]
+        cols += [base[two] + 3]
+        vals += [w[two]]
+
+    def apply(self, st: _BundleState, step) -> _BundleState:
+        """The state moved by a parameter step (left increments on the poses)."""
+        R, p = st.R.copy(), st.p.copy()
+        q = step[: self.na_pose].reshape(-1, 6)
+        if len(self.free):
+            R[self.free] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ R[self.free]
+            p[self.free] = p[self.free] + q[:, 3:]
+        P = st.planes
+        if self.refine_planes:
+            T = self.tangents(P)
+            dq = step[self.na_pose : self.na].reshape(self.K, 4)
             P = P.copy()
             n1 = P[:, 0, :3] + dq[:, :1] * T[:, 0]
             n2 = P[:, 1, :3] + dq[:, 1:2] * T[:, 1] + dq[:, 2:3] * T[:, 2]
             P[:, 0, :3] = n1 / np.linalg.norm(n1, axis=1)[:, None]
             P[:, 1, :3] = n2 / np.linalg.norm(n2, axis=1)[:, None]
             P[:, 1, 3] += dq[:, 3]
-        return R, p, X + step[na:].reshape(Su, M, 3), P
+        return _BundleState(R, p, st.X + step[self.na :].reshape(self.Su, self.M, 3), P)
 
-    def normal_blocks(J, r):
+    # -- linear algebra
+
+    def normal_blocks(self, J, r):
+        """``J^T J`` as blocks: U (na, na), W (na, nb Su), V (Su, nb, nb); and ``J^T r``."""
+        na, nb = self.na, self.nb
         JtJ = (J.T @ J).tocsr()
         g = J.T @ r
         U = JtJ[:na, :na].toarray()
         W = JtJ[:na, na:].toarray()
         Vb = JtJ[na:, na:].tocoo()
-        V = np.zeros((Su, nb, nb))
+        V = np.zeros((self.Su, nb, nb))
         blk = Vb.row // nb
         np.add.at(V, (blk, Vb.row % nb, Vb.col % nb), Vb.data)
         return U, W, V, g
 
-    def schur(U, W, V, lam):
+    def schur(self, U, W, V, lam):
+        """The damped reduced system ``S`` with ``W V^-1`` and ``V^-1`` per station."""
+        na, nb, Su = self.na, self.nb, self.Su
         Vd = V + lam * np.einsum("sii->si", V)[:, :, None] * np.eye(nb)[None]
         Vinv = np.linalg.inv(Vd)
         WV = np.einsum("asi,sij->asj", W.reshape(na, Su, nb), Vinv)
         Sm = U + lam * np.diag(np.diag(U)) - np.einsum("asj,bsj->ab", WV, W.reshape(na, Su, nb))
         return Sm, WV, Vinv
 
-    state = (R0.copy(), p0.copy(), X0[stations].copy(), np.array(planes, dtype=float))
-    w = weights(*state)
-    if check_jacobian:  # testing aid: analytic vs central differences at the start
-        Ja = jacobian(*state, w).toarray()
+    def damped_step(self, blocks, lam):
+        """The Levenberg-Marquardt step for damping ``lam``; None if the system is singular."""
+        U, W, V, g = blocks
+        ga, gb = g[: self.na], g[self.na :].reshape(self.Su, self.nb)
+        Sm, WV, Vinv = self.schur(U, W, V, lam)
+        rhs = -(ga - np.einsum("asj,sj->a", WV, gb))
+        try:
+            da = np.linalg.solve(Sm, rhs) if self.na else np.zeros(0)
+        except np.linalg.LinAlgError:
+            return None
+        wda = np.einsum("asi,a->si", W.reshape(self.na, self.Su, self.nb), da)
+        db = -np.einsum("sij,sj->si", Vinv, gb + wda)
+        return np.concatenate([da, db.ravel()])
+
+    # -- solution
+
+    def jacobian_check(self, st: _BundleState):
+        """Analytic and central-difference Jacobians at ``st`` (a testing aid), dense."""
+        w = self.weights(st)
+        Ja = self.jacobian(st, w).toarray()
         Jn = np.zeros_like(Ja)
-        for j in range(n_par):
-            e = np.zeros(n_par)
-            e[j] = 1e-6 if j < na else 1e-3
-            rp = residuals(*apply(*state, e), w)
-            rm = residuals(*apply(*state, -e), w)
+        for j in range(self.n_par):
+            e = np.zeros(self.n_par)
+            e[j] = 1e-6 if j < self.na else 1e-3
+            rp = self.residuals(self.apply(st, e), w)
+            rm = self.residuals(self.apply(st, -e), w)
             Jn[:, j] = (rp - rm) / (2 * e[j])
         return Ja, Jn
-    n_it = 0
-    for _pass in range(2):  # the second pass re-weights at the first solution
-        r = residuals(*state, w)
+
+    def solve(self, st: _BundleState, max_iter: int) -> _BundleResult:
+        """Two Levenberg-Marquardt passes (the second re-weights at the first solution).
+
+        Raises
+        ------
+        SolveError
+            If the reduced normal matrix at the solution is singular.
+        """
+        w = self.weights(st)
+        n_it = 0
+        for _pass in range(2):
+            st, n = self._lm(st, w, max_iter)
+            n_it += n
+            w = self.weights(st)
+        r = self.residuals(st, w)
+        U, W, V, _ = self.normal_blocks(self.jacobian(st, w), r)
+        Sm, _, _ = self.schur(U, W, V, 0.0)
+        try:
+            cov_a = np.linalg.inv(Sm) if self.na else np.zeros((0, 0))
+        except np.linalg.LinAlgError:
+            raise SolveError(_SINGULAR) from None
+        k = self.na_pose
+        return _BundleResult(
+            st, r, w, self.H, self.n_par, cov_a[:k, :k], cov_a[k:, k:], self.col_of_tx, n_it,
+            self.n_hits,
+        )  # fmt: skip
+
+    def _lm(self, st, w, max_iter):
+        """Levenberg-Marquardt at fixed weights; returns the state and the iterations."""
+        r = self.residuals(st, w)
         cost = float(r @ r)
         lam = 1e-4
+        n_it = 0
         for _ in range(max_iter):
             n_it += 1
-            J = jacobian(*state, w)
-            U, W, V, g = normal_blocks(J, r)
-            ga, gb = g[:na], g[na:].reshape(Su, nb)
+            blocks = self.normal_blocks(self.jacobian(st, w), r)
             improved = False
             for _try in range(10):
-                Sm, WV, Vinv = schur(U, W, V, lam)
-                rhs = -(ga - np.einsum("asj,sj->a", WV, gb))
-                try:
-                    da = np.linalg.solve(Sm, rhs) if na else np.zeros(0)
-                except np.linalg.LinAlgError:
+                step = self.damped_step(blocks, lam)
+                if step is None:
                     lam *= 10.0
                     continue
-                wda = np.einsum("asi,a->si", W.reshape(na, Su, nb), da)
-                db = -np.einsum("sij,sj->si", Vinv, gb + wda)
-                step = np.concatenate([da, db.ravel()])
-                cand = apply(*state, step)
-                r_new = residuals(*cand, w)
+                cand = self.apply(st, step)
+                r_new = self.residuals(cand, w)
                 c_new = float(r_new @ r_new)
                 if c_new < cost:
-                    state = cand
+                    st = cand
                     rel = (cost - c_new) / max(cost, 1e-300)
                     r, cost = r_new, c_new
                     lam = max(lam / 5.0, 1e-12)
@@ -483,32 +568,7 @@ def _bundle(
                 lam *= 5.0
             if not improved or rel < 1e-12:
                 break
-        w = weights(*state)
-    r = residuals(*state, w)
-    J = jacobian(*state, w)
-    U, W, V, _ = normal_blocks(J, r)
-    Sm, _, _ = schur(U, W, V, 0.0)
-    try:
-        cov_a = np.linalg.inv(Sm) if na else np.zeros((0, 0))
-    except np.linalg.LinAlgError:
-        raise SolveError(_SINGULAR) from None
-    R, p, X, P = state
-    return dict(
-        R=R,
-        p=p,
-        X=X,
-        planes=P,
-        r=r,
-        w=w,
-        H=H,
-        n_tx_par=na_pose,
-        n_par=n_par,
-        cov_tx=cov_a[:na_pose, :na_pose],
-        cov_planes=cov_a[na_pose:, na_pose:],
-        col_of_tx=col_of_tx,
-        nfev=n_it,
-        n_hits=int(obs.n_hits[hsel].sum()),
-    )
+        return st, n_it
 
 
 def calibrate_network(
@@ -599,7 +659,6 @@ def calibrate_network(
     R = np.stack([t.R_lcs2gcs for t in nominal])
     p = np.stack([t.p_lcs_in_gcs_mm for t in nominal])
     free = [k for k in range(K) if k != ka]
-    args = (ia, ib, L, angle_sigma_rad, sigma_bar_mm, max_nfev)
     nfev = 0
     share = 0.5
     for stage in range(max_stages):
@@ -625,20 +684,21 @@ def calibrate_network(
             if last:
                 raise SolveError(f"transmitter(s) {missing} seen at no usable bar station")
             stations = np.flatnonzero(usable)
+        problem = _Bundle(
+            obs, stations, K, M, free, ia, ib, L, angle_sigma_rad, sigma_bar_mm, refine_planes
+        )
+        start = _BundleState(R.copy(), p.copy(), X0[stations].copy(), np.array(planes, float))
         if _check_jacobian:
-            return _bundle(obs, stations, R, p, planes, X0, free, *args, True, refine_planes)
+            return problem.jacobian_check(start)
         budget = max_nfev if last else min(max_nfev, 8)  # early stages only improve starts
-        out = _bundle(
-            obs, stations, R, p, planes, X0, free, ia, ib, L, *args[3:5], budget,
-            False, refine_planes,
-        )  # fmt: skip
-        nfev += out["nfev"]
-        R, p, planes = out["R"], out["p"], out["planes"]
+        out = problem.solve(start, budget)
+        nfev += out.iterations
+        R, p, planes = out.state.R, out.state.p, out.state.planes
         if last:
             break
-    r, H = out["r"], out["H"]
-    dof = len(r) - out["n_par"]
-    cov_tx = out["cov_tx"]
+    r, H = out.r, out.n_plane_rows
+    dof = len(r) - out.n_par
+    cov_tx = out.cov_tx
     if not np.all(np.isfinite(cov_tx)) or np.any(np.diag(cov_tx) <= 0):
         raise SolveError(_SINGULAR)
     txs, sigmas = [], {}
@@ -647,7 +707,7 @@ def calibrate_network(
             Transmitter(
                 id=t.id,
                 speed_rev_s=t.speed_rev_s,
-                planes_lcs=out["planes"][k],
+                planes_lcs=planes[k],
                 R_lcs2gcs=R[k],
                 p_lcs_in_gcs_mm=p[k],
                 kind=t.kind,
@@ -659,30 +719,30 @@ def calibrate_network(
         if k == ka:
             sigmas[t.id] = {"position_mm": [0.0, 0.0, 0.0], "rotation_deg": [0.0, 0.0, 0.0]}
         else:
-            c0 = out["col_of_tx"][k]
+            c0 = out.col_of_tx[k]
             d = np.sqrt(np.diag(cov_tx)[c0 : c0 + 6])
             sigmas[t.id] = {
                 "position_mm": [float(v) for v in d[3:]],
                 "rotation_deg": [float(v) for v in np.rad2deg(d[:3])],
             }
         if refine_planes:
-            dq = np.sqrt(np.clip(np.diag(out["cov_planes"])[4 * k : 4 * k + 4], 0.0, None))
+            dq = np.sqrt(np.clip(np.diag(out.cov_planes)[4 * k : 4 * k + 4], 0.0, None))
             sigmas[t.id]["plane1_tilt_deg"] = float(np.rad2deg(dq[0]))
             sigmas[t.id]["plane2_normal_deg"] = [float(v) for v in np.rad2deg(dq[1:3])]
             sigmas[t.id]["plane2_d_mm"] = float(dq[3])
     pts = np.full((obs.n_stations, M, 3), np.nan)
-    pts[stations] = out["X"]
+    pts[stations] = out.state.X
     return NetworkCalibration(
         network=Network(txs),
         sigmas=sigmas,
         covariance=cov_tx,
         points_gcs_mm=pts,
         anchor=anchor,
-        rms_plane_mm=float(np.sqrt(np.mean((r[:H] / out["w"]) ** 2))),
+        rms_plane_mm=float(np.sqrt(np.mean((r[:H] / out.w) ** 2))),
         rms_bar_mm=float(np.sqrt(np.mean((r[H:] * sigma_bar_mm) ** 2))),
         chi2_per_dof=float(r @ r / dof) if dof > 0 else float("nan"),
         skipped_stations={int(s): v for s, v in skipped.items()},
-        n_hits=out["n_hits"],
+        n_hits=out.n_hits,
         iterations=int(nfev),
     )
 
