@@ -702,6 +702,132 @@ def _read_events_table(path: Path, source: str):
     return table, dropped, names
 
 
+class _RowLines:
+    """Where a row of the parsed events table stands in the file, for messages.
+
+    CSV: the 1-based physical line (header = line 1); rows are consecutive lines
+    after the header except the wrong-field-count lines the parser dropped
+    (``dropped_lines``).  Parquet: the 1-based data row number.
+    """
+
+    def __init__(self, is_parquet: bool, dropped_lines):
+        self.is_parquet = is_parquet
+        self.dropped = np.array(sorted(dropped_lines), dtype=np.int64)
+
+    def csv_lines(self, rows) -> np.ndarray:
+        """The CSV line of each table row, shape like ``rows``."""
+        rows = np.asarray(rows, dtype=np.int64)
+        line = rows + 2
+        # shift by the number of dropped lines at or before each line (fixed point)
+        for _ in range(len(self.dropped)):
+            shifted = rows + 2 + np.searchsorted(self.dropped, line, side="right")
+            if np.array_equal(shifted, line):
+                break
+            line = shifted
+        return line
+
+    def of(self, rows) -> list[int]:
+        """The line (CSV) or row number (Parquet) of each table row."""
+        rows = np.asarray(rows, dtype=np.int64)
+        return (rows + 1 if self.is_parquet else self.csv_lines(rows)).tolist()
+
+    def error(self, where: int, msg: str, source: str) -> InputError:
+        """The one-line error for a problem at ``where``."""
+        if self.is_parquet:
+            return InputError(f"row {where}: {msg}", source=source)
+        return InputError(msg, source=source, line=where)
+
+
+def _blank_lines(path, table, candidates, lines: _RowLines) -> np.ndarray:
+    """Which of the CSV rows ``candidates`` (no field parsed) are blank lines, not data.
+
+    The parser keeps blank lines as all-empty rows (``ignore_empty_lines=False``);
+    a row of empty fields such as ``,,,`` is a bad row, so the file is looked at.
+    Returns a bool mask over the whole table.
+    """
+    blank = np.zeros(table.num_rows, dtype=bool)
+    cand = np.asarray(candidates)
+    if len(cand):
+        tc = table.take(cand)
+        allempty = np.ones(len(cand), dtype=bool)
+        for c in EVENT_COLUMNS:
+            vals = _strings_of(tc.column(c))
+            allempty &= np.array([v.strip() == "" for v in vals], dtype=bool)
+        cand = cand[allempty]
+    if len(cand):
+        wanted = dict(zip(lines.csv_lines(cand).tolist(), cand.tolist(), strict=True))
+        last = max(wanted)
+        with open(path, "rb") as fh:
+            for line_no, raw in enumerate(fh, start=1):
+                if line_no in wanted and not raw.strip():
+                    blank[wanted[line_no]] = True
+                if line_no >= last:
+                    break
+    return blank
+
+
+class _RowCheck:
+    """The :class:`RowProblem` of every row of a parsed events table, and its message."""
+
+    def __init__(self, table, t, codes, bad_time, blank, skip_bad_rows, reorder_window_s):
+        rcv, trm, knd = codes
+        self.table, self.t, self.window_s = table, t, reorder_window_s
+        reasons = np.zeros(table.num_rows, dtype=np.int8)
+        reasons[(knd < 0)] = RowProblem.KIND
+        reasons[(trm < 0)] = RowProblem.TRANSMITTER
+        reasons[(rcv < 0)] = RowProblem.RECEIVER
+        reasons[bad_time] = RowProblem.TIME
+        reasons[blank] = RowProblem.NONE
+        self.valid = (reasons == RowProblem.NONE) & ~blank
+        vidx = np.flatnonzero(self.valid)
+        if skip_bad_rows:
+            reasons[vidx[_disorder_bad(t[vidx], reorder_window_s)]] = RowProblem.OUT_OF_ORDER
+        else:
+            k = _first_order_break(t[vidx], reorder_window_s)
+            if k is not None:
+                reasons[vidx[k]] = RowProblem.BACKWARDS
+        self.reasons, self.vidx = reasons, vidx
+
+    def bad_rows(self) -> np.ndarray:
+        return np.flatnonzero(self.reasons != RowProblem.NONE)
+
+    def kept_rows(self) -> np.ndarray:
+        return np.flatnonzero(self.valid & (self.reasons == RowProblem.NONE))
+
+    def _raw(self, column: str, row: int) -> str:
+        return short_text(self.table.column(column).slice(row, 1).to_pylist()[0], 40)
+
+    def message(self, row: int) -> str:
+        """Why ``row`` is bad, in one line."""
+        code, t = self.reasons[row], self.t
+        if code == RowProblem.TIME:
+            raw = self._raw("time_s", row)
+            return f"time_s is not a finite number within {MAX_ABS_TIME_S:g} s: {raw}"
+        if code == RowProblem.RECEIVER:
+            return f"unknown receiver id {self._raw('receiver', row)} (not in the body file)"
+        if code == RowProblem.TRANSMITTER:
+            raw = self._raw("transmitter", row)
+            return f"unknown transmitter id {raw} (not in the network file)"
+        if code == RowProblem.KIND:
+            raw = self._raw("kind", row)
+            return f"unknown kind {raw} (expected sync, plane1 or plane2)"
+        vidx = self.vidx
+        earlier = vidx[(vidx < row) & (self.reasons[vidx] == RowProblem.NONE)]
+        later = vidx[(vidx > row) & (self.reasons[vidx] == RowProblem.NONE)]
+        if code == RowProblem.OUT_OF_ORDER:
+            around = [f"{float(t[r[0]])!r} s" for r in (earlier[-1:], later[:1]) if len(r)]
+            return (
+                f"time {float(t[row])!r} s out of order between the rows kept around it "
+                f"({' and '.join(around)}); rows must be in time order"
+            )
+        latest = float(np.max(t[earlier])) if len(earlier) else float("nan")
+        return (
+            f"time goes backwards: {float(t[row])!r} s after {latest!r} s, by "
+            f"{latest - float(t[row]):.6g} s (rows must be in time order; disorder up to "
+            f"{self.window_s:g} s is restored)"
+        )
+
+
 def read_events(
     path,
     network: Network,
@@ -747,6 +873,8 @@ def read_events(
     """
     path = Path(path)
     source = str(path)
+    if not reorder_window_s >= 0:
+        raise ValueError("read_events: reorder_window_s must be >= 0")
     table, dropped, _ = _read_events_table(path, source)
     is_parquet = path.suffix.lower() in (".parquet", ".pq")
     n = table.num_rows
@@ -755,127 +883,36 @@ def read_events(
     rcv = _codes_of(table.column("receiver"), body.receiver_ids)
     trm = _codes_of(table.column("transmitter"), tuple(network.ids))
     knd = _codes_of(table.column("kind"), KIND_NAMES)
-    # 1-based line of each table row: rows are consecutive physical lines after the
-    # header, except the wrong-field-count rows that the parser dropped.
-    inv_lines = np.array(sorted(ln for ln, _ in dropped), dtype=np.int64)
+    lines = _RowLines(is_parquet, [ln for ln, _ in dropped])
     invalid = [(ln, msg) for ln, msg in dropped if msg is not None]
-
-    def line_of(rows: np.ndarray) -> np.ndarray:
-        rows = np.asarray(rows, dtype=np.int64)
-        line = rows + 2
-        # shift by the number of dropped lines at or before each line (fixed point)
-        for _ in range(len(inv_lines)):
-            shifted = rows + 2 + np.searchsorted(inv_lines, line, side="right")
-            if np.array_equal(shifted, line):
-                break
-            line = shifted
-        return line
-
-    def where(rows: np.ndarray) -> list[int]:
-        return (rows + 1 if is_parquet else line_of(rows)).tolist()
-
-    # blank lines (kept as all-empty rows by ignore_empty_lines=False) are not data;
-    # a row of empty fields such as ",,," is a bad row.  Only looked at when present.
     blank = np.zeros(n, dtype=bool)
     if not is_parquet and np.any(bad_time):
-        cand = np.flatnonzero(bad_time & (rcv < 0) & (trm < 0) & (knd < 0))
-        if len(cand):
-            tc = table.take(cand)
-            allempty = np.ones(len(cand), dtype=bool)
-            for c in EVENT_COLUMNS:
-                vals = _strings_of(tc.column(c))
-                allempty &= np.array([v.strip() == "" for v in vals], dtype=bool)
-            cand = cand[allempty]
-        if len(cand):
-            wanted = dict(zip(line_of(cand).tolist(), cand.tolist(), strict=True))
-            last = max(wanted)
-            with open(path, "rb") as fh:
-                for line_no, raw in enumerate(fh, start=1):
-                    if line_no in wanted and not raw.strip():
-                        blank[wanted[line_no]] = True
-                    if line_no >= last:
-                        break
-
-    reasons = np.zeros(n, dtype=np.int8)  # a RowProblem per row
-    reasons[(knd < 0)] = RowProblem.KIND
-    reasons[(trm < 0)] = RowProblem.TRANSMITTER
-    reasons[(rcv < 0)] = RowProblem.RECEIVER
-    reasons[bad_time] = RowProblem.TIME
-    reasons[blank] = RowProblem.NONE
-    valid = (reasons == RowProblem.NONE) & ~blank
-    vidx = np.flatnonzero(valid)
-    if not reorder_window_s >= 0:
-        raise ValueError("read_events: reorder_window_s must be >= 0")
-    if skip_bad_rows:
-        reasons[vidx[_disorder_bad(t[vidx], reorder_window_s)]] = RowProblem.OUT_OF_ORDER
-    else:
-        k = _first_order_break(t[vidx], reorder_window_s)
-        if k is not None:
-            reasons[vidx[k]] = RowProblem.BACKWARDS
-    bad_rows = np.flatnonzero(reasons != RowProblem.NONE)
+        blank = _blank_lines(
+            path, table, np.flatnonzero(bad_time & (rcv < 0) & (trm < 0) & (knd < 0)), lines
+        )
+    check = _RowCheck(table, t, (rcv, trm, knd), bad_time, blank, skip_bad_rows, reorder_window_s)
+    bad_rows = check.bad_rows()
     n_rows = n - int(blank.sum()) + len(invalid)
     if n_rows == 0:
         what = "no rows" if is_parquet else "a header but no rows"
         raise InputError(f"events file has {what}", source=source)
 
-    def message(row: int) -> str:
-        code = reasons[row]
-        if code == RowProblem.TIME:
-            raw = table.column("time_s").slice(row, 1).to_pylist()[0]
-            return (
-                f"time_s is not a finite number within {MAX_ABS_TIME_S:g} s: {short_text(raw, 40)}"
-            )
-        if code == RowProblem.RECEIVER:
-            raw = table.column("receiver").slice(row, 1).to_pylist()[0]
-            return f"unknown receiver id {short_text(raw, 40)} (not in the body file)"
-        if code == RowProblem.TRANSMITTER:
-            raw = table.column("transmitter").slice(row, 1).to_pylist()[0]
-            return f"unknown transmitter id {short_text(raw, 40)} (not in the network file)"
-        if code == RowProblem.KIND:
-            raw = table.column("kind").slice(row, 1).to_pylist()[0]
-            return f"unknown kind {short_text(raw, 40)} (expected sync, plane1 or plane2)"
-        earlier = vidx[(vidx < row) & (reasons[vidx] == RowProblem.NONE)]
-        later = vidx[(vidx > row) & (reasons[vidx] == RowProblem.NONE)]
-        if code == RowProblem.OUT_OF_ORDER:
-            around = [f"{float(t[r[0]])!r} s" for r in (earlier[-1:], later[:1]) if len(r)]
-            return (
-                f"time {float(t[row])!r} s out of order between the rows kept around it "
-                f"({' and '.join(around)}); rows must be in time order"
-            )
-        latest = float(np.max(t[earlier])) if len(earlier) else float("nan")
-        return (
-            f"time goes backwards: {float(t[row])!r} s after {latest!r} s, by "
-            f"{latest - float(t[row]):.6g} s (rows must be in time order; disorder up to "
-            f"{reorder_window_s:g} s is restored)"
-        )
-
-    problems = [(ln, msg) for ln, msg in invalid]
+    problems = list(invalid)
     if len(bad_rows):
         first_rows = bad_rows[: MAX_PROBLEMS + 1]
-        problems += list(zip(where(first_rows), [message(r) for r in first_rows], strict=True))
+        problems += list(zip(lines.of(first_rows), map(check.message, first_rows), strict=True))
     problems.sort(key=lambda p: p[0])
-
-    def fmt(ln: int, msg: str) -> str:
-        return str(
-            InputError(f"row {ln}: {msg}", source=source)
-            if is_parquet
-            else InputError(msg, source=source, line=ln)
-        )
-
     if problems and not skip_bad_rows:
-        ln, msg = problems[0]
-        if is_parquet:
-            raise InputError(f"row {ln}: {msg}", source=source)
-        raise InputError(msg, source=source, line=ln)
+        raise lines.error(*problems[0], source)
 
-    keep = np.flatnonzero(valid & (reasons == RowProblem.NONE))
+    keep = check.kept_rows()
     n_reordered = int(np.count_nonzero(_behind(t[keep], 0.0)))
     if n_reordered:
         keep = keep[np.argsort(t[keep], kind="stable")]
     report = ReadReport(
         n_rows=n_rows,
         n_skipped=int(len(bad_rows) + len(invalid)),
-        first_problems=[fmt(ln, msg) for ln, msg in problems[:MAX_PROBLEMS]],
+        first_problems=[str(lines.error(ln, msg, source)) for ln, msg in problems[:MAX_PROBLEMS]],
         n_reordered=n_reordered,
     )
     events = EventTable(
