@@ -270,6 +270,111 @@ def _occlusion_mask(noise, body, network, times, rcv, k):
     return mask
 
 
+@dataclass
+class _Tally:
+    """What the simulation lost on the way, counted while it runs."""
+
+    hits_dropped: int = 0
+    syncs_dropped: int = 0
+    occluded: int = 0
+    out_of_coverage_hits: int = 0
+    unconverged: int = 0
+
+
+@dataclass
+class _Scene:
+    """What every transmitter's events are drawn from."""
+
+    network: Network
+    body: Body
+    trajectory: Trajectory
+    t_start_s: float
+    t_end_s: float
+    noise: NoiseModel
+    rng: np.random.Generator
+    tally: _Tally
+
+    def in_window(self, t):
+        return (t >= self.t_start_s) & (t <= self.t_end_s)
+
+
+def _sync_events(scene: _Scene, k: int, bounds, cov_b):
+    """Sync times (s) and receiver indices of transmitter ``k`` at its revolution bounds."""
+    noise, rng = scene.noise, scene.rng
+    r_idx, m_idx = np.nonzero(cov_b & scene.in_window(bounds)[:, None])
+    ts = bounds[r_idx].copy()
+    if noise.sync_dropout_prob > 0:
+        lost = rng.random(len(ts)) < noise.sync_dropout_prob
+        scene.tally.syncs_dropped += int(lost.sum())
+        ts, m_idx = ts[~lost], m_idx[~lost]
+    occ = _occlusion_mask(noise, scene.body, scene.network, ts, m_idx, k)
+    scene.tally.occluded += int(occ.sum())
+    ts, m_idx = ts[~occ], m_idx[~occ]
+    if noise.sync_sigma_s > 0:
+        ts = ts + rng.normal(0.0, noise.sync_sigma_s, len(ts))
+    return ts, m_idx
+
+
+def _plane_events(scene: _Scene, k: int, plane: int, timing, bounds, xl_b, near):
+    """Hit times (s) and receiver indices of one plane of transmitter ``k``."""
+    tx, noise, rng, tally = scene.network[k], scene.noise, scene.rng, scene.tally
+    theta_b = tx.head_angle_of_point_lcs(plane, xl_b)
+    rev, rcv, th, xl, n_unc, t_skip = _crossings(
+        tx, plane, scene.trajectory, scene.body.positions_bcs_mm, bounds, theta_b, near
+    )
+    tally.unconverged += n_unc
+    tally.out_of_coverage_hits += int(np.count_nonzero(scene.in_window(t_skip)))
+    in_win = scene.in_window(th)
+    cov = tx.coverage.reaches_lcs(xl)
+    tally.out_of_coverage_hits += int(np.count_nonzero(~cov & in_win))
+    sel = cov & in_win
+    rev, rcv, th = rev[sel], rcv[sel], th[sel]
+    if noise.hit_dropout_prob > 0:
+        lost = rng.random(len(th)) < noise.hit_dropout_prob
+        rev, rcv, th = rev[~lost], rcv[~lost], th[~lost]
+        tally.hits_dropped += int(np.count_nonzero(lost))
+    occ = _occlusion_mask(noise, scene.body, scene.network, th, rcv, k)
+    tally.occluded += int(occ.sum())
+    rev, rcv, th = rev[~occ], rcv[~occ], th[~occ]
+    if noise.angle_sigma_arcsec > 0:
+        omega = TWO_PI * timing.speed_rev_s[rev]
+        th = th + rng.normal(0.0, 1.0, len(th)) * (noise.angle_sigma_rad / omega)
+    return th, rcv
+
+
+def _transmitter_events(scene: _Scene, k: int):
+    """Transmitter ``k``'s timing and its event pieces ``(times, receivers, kind)``."""
+    tx = scene.network[k]
+    timing = revolution_timing(tx, scene.t_start_s, scene.t_end_s, scene.noise, scene.rng)
+    bounds = timing.sync_times_s
+    nb, M = len(bounds), len(scene.body)
+    # receivers at every boundary: (nb, M, 3)
+    tb = np.repeat(bounds, M)
+    xg_b = scene.trajectory.positions_gcs(tb, np.tile(scene.body.positions_bcs_mm, (nb, 1)))
+    xl_b = tx.lcs_from_gcs(xg_b).reshape(nb, M, 3)
+    cov_wide = _widened(tx.coverage).reaches_lcs(xl_b)
+    near = cov_wide[:-1] | cov_wide[1:]
+    pieces = [(*_sync_events(scene, k, bounds, tx.coverage.reaches_lcs(xl_b)), KIND_SYNC)]
+    for plane in (0, 1):
+        th, rcv = _plane_events(scene, k, plane, timing, bounds, xl_b, near)
+        pieces.append((th, rcv, KIND_PLANE1 + plane))
+    return timing, pieces
+
+
+def _truth_times(times_s, t_start_s, t_end_s, truth_rate_hz):
+    """When the truth is sampled: at ``truth_rate_hz`` (plus the end), or every event time."""
+    if truth_rate_hz is None:
+        truth_t = np.unique(times_s)
+        return truth_t if len(truth_t) else np.array([t_start_s])
+    if not truth_rate_hz > 0:
+        raise ValueError("simulate_events: truth_rate_hz must be positive")
+    n = int(np.floor((t_end_s - t_start_s) * truth_rate_hz + 1e-9))
+    truth_t = t_start_s + np.arange(n + 1) / truth_rate_hz
+    if t_end_s - truth_t[-1] > 1e-9:
+        truth_t = np.append(truth_t, t_end_s)
+    return truth_t
+
+
 def simulate_events(
     network: Network,
     body: Body,
@@ -330,100 +435,31 @@ def simulate_events(
         body.index_of(occ.receiver)
         if occ.transmitter is not None:
             network.index_of(occ.transmitter)
-    pos_bcs = body.positions_bcs_mm
-    M, K = len(body), len(network)
-    hits_count = np.zeros((M, K), dtype=np.int64)
-    syncs_count = np.zeros((M, K), dtype=np.int64)
-    dropped_hits = dropped_syncs = occluded = out_cov = unconverged = 0
+    scene = _Scene(network, body, trajectory, t_start_s, t_end_s, noise, rng, _Tally())
     parts_t, parts_r, parts_k, parts_kind = [], [], [], []
     timings = []
-    for k, tx in enumerate(network):
-        timing = revolution_timing(tx, t_start_s, t_end_s, noise, rng)
+    for k in range(len(network)):
+        timing, pieces = _transmitter_events(scene, k)
         timings.append(timing)
-        bounds = timing.sync_times_s
-        nb = len(bounds)
-        # receivers at every boundary: (nb, M, 3)
-        tb = np.repeat(bounds, M)
-        xg_b = trajectory.positions_gcs(tb, np.tile(pos_bcs, (nb, 1)))
-        xl_b = tx.lcs_from_gcs(xg_b).reshape(nb, M, 3)
-        # --- syncs
-        cov_b = tx.coverage.reaches_lcs(xl_b)
-        cov_wide = _widened(tx.coverage).reaches_lcs(xl_b)
-        near = cov_wide[:-1] | cov_wide[1:]
-        in_win = (bounds >= t_start_s) & (bounds <= t_end_s)
-        r_idx, m_idx = np.nonzero(cov_b & in_win[:, None])
-        ts = bounds[r_idx].copy()
-        if noise.sync_dropout_prob > 0:
-            lost = rng.random(len(ts)) < noise.sync_dropout_prob
-            dropped_syncs += int(lost.sum())
-            ts, m_idx = ts[~lost], m_idx[~lost]
-        occ = _occlusion_mask(noise, body, network, ts, m_idx, k)
-        occluded += int(occ.sum())
-        ts, m_idx = ts[~occ], m_idx[~occ]
-        if noise.sync_sigma_s > 0:
-            ts = ts + rng.normal(0.0, noise.sync_sigma_s, len(ts))
-        parts_t.append(ts)
-        parts_r.append(m_idx)
-        parts_k.append(np.full(len(ts), k))
-        parts_kind.append(np.full(len(ts), KIND_SYNC))
-        # --- plane hits
-        for plane in (0, 1):
-            theta_b = tx.head_angle_of_point_lcs(plane, xl_b)
-            rev, rcv, th, xl, n_unc, t_skip = _crossings(
-                tx, plane, trajectory, pos_bcs, bounds, theta_b, near
-            )
-            unconverged += n_unc
-            out_cov += int(np.count_nonzero((t_skip >= t_start_s) & (t_skip <= t_end_s)))
-            in_win = (th >= t_start_s) & (th <= t_end_s)
-            cov = tx.coverage.reaches_lcs(xl)
-            out_cov += int(np.count_nonzero(~cov & in_win))
-            sel = cov & in_win
-            rev, rcv, th = rev[sel], rcv[sel], th[sel]
-            if noise.hit_dropout_prob > 0:
-                lost = rng.random(len(th)) < noise.hit_dropout_prob
-                rev, rcv, th = rev[~lost], rcv[~lost], th[~lost]
-                dropped_hits += int(np.count_nonzero(lost))
-            occ = _occlusion_mask(noise, body, network, th, rcv, k)
-            occluded += int(occ.sum())
-            rev, rcv, th = rev[~occ], rcv[~occ], th[~occ]
-            if noise.angle_sigma_arcsec > 0:
-                omega = TWO_PI * timing.speed_rev_s[rev]
-                th = th + rng.normal(0.0, 1.0, len(th)) * (noise.angle_sigma_rad / omega)
-            parts_t.append(th)
-            parts_r.append(rcv)
-            parts_k.append(np.full(len(th), k))
-            parts_kind.append(np.full(len(th), KIND_PLANE1 + plane))
+        for t, r, kind in pieces:
+            parts_t.append(t)
+            parts_r.append(r)
+            parts_k.append(np.full(len(t), k))
+            parts_kind.append(np.full(len(t), kind))
     times = np.concatenate(parts_t)
     rcv = np.concatenate(parts_r).astype(np.int64)
     kk = np.concatenate(parts_k).astype(np.int64)
     kind = np.concatenate(parts_kind).astype(np.int8)
-    keep = (times >= t_start_s) & (times <= t_end_s)
+    keep = scene.in_window(times)
     times, rcv, kk, kind = times[keep], rcv[keep], kk[keep], kind[keep]
     order = np.lexsort((kind, kk, rcv, times))
     times, rcv, kk, kind = times[order], rcv[order], kk[order], kind[order]
     is_hit = kind != KIND_SYNC
+    hits_count = np.zeros((len(body), len(network)), dtype=np.int64)
+    syncs_count = np.zeros_like(hits_count)
     np.add.at(hits_count, (rcv[is_hit], kk[is_hit]), 1)
     np.add.at(syncs_count, (rcv[~is_hit], kk[~is_hit]), 1)
     events = EventTable(times, rcv, kk, kind, body.receiver_ids, network.ids)
-    if truth_rate_hz is None:
-        truth_t = np.unique(times)
-        if len(truth_t) == 0:
-            truth_t = np.array([t_start_s])
-    else:
-        if not truth_rate_hz > 0:
-            raise ValueError("simulate_events: truth_rate_hz must be positive")
-        n = int(np.floor((t_end_s - t_start_s) * truth_rate_hz + 1e-9))
-        truth_t = t_start_s + np.arange(n + 1) / truth_rate_hz
-        if t_end_s - truth_t[-1] > 1e-9:
-            truth_t = np.append(truth_t, t_end_s)
-    truth = trajectory.pose_series(truth_t)
-    stats = SimulationStats(
-        hits=hits_count,
-        syncs=syncs_count,
-        hits_dropped=dropped_hits,
-        syncs_dropped=dropped_syncs,
-        occluded=occluded,
-        out_of_coverage_hits=out_cov,
-        unconverged=unconverged,
-    )
+    truth = trajectory.pose_series(_truth_times(times, t_start_s, t_end_s, truth_rate_hz))
+    stats = SimulationStats(hits=hits_count, syncs=syncs_count, **dataclasses.asdict(scene.tally))
     return SimulationResult(events, truth, tuple(timings), stats)
