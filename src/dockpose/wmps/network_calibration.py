@@ -48,6 +48,7 @@ used and reported in :attr:`NetworkCalibration.skipped_stations`.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -571,6 +572,36 @@ class _Bundle:
         return st, n_it
 
 
+def _calibrated_network(nominal: Network, out: _BundleResult, ka: int, refine_planes: bool):
+    """The adjusted network and each transmitter's 1-sigma (the anchor's are zero)."""
+    txs, sigmas = [], {}
+    cov_tx = out.cov_tx
+    for k, t in enumerate(nominal):
+        txs.append(
+            dataclasses.replace(
+                t,
+                planes_lcs=out.state.planes[k],
+                R_lcs2gcs=out.state.R[k],
+                p_lcs_in_gcs_mm=out.state.p[k],
+            )
+        )
+        if k == ka:
+            sigmas[t.id] = {"position_mm": [0.0, 0.0, 0.0], "rotation_deg": [0.0, 0.0, 0.0]}
+        else:
+            c0 = out.col_of_tx[k]
+            d = np.sqrt(np.diag(cov_tx)[c0 : c0 + 6])
+            sigmas[t.id] = {
+                "position_mm": [float(v) for v in d[3:]],
+                "rotation_deg": [float(v) for v in np.rad2deg(d[:3])],
+            }
+        if refine_planes:
+            dq = np.sqrt(np.clip(np.diag(out.cov_planes)[4 * k : 4 * k + 4], 0.0, None))
+            sigmas[t.id]["plane1_tilt_deg"] = float(np.rad2deg(dq[0]))
+            sigmas[t.id]["plane2_normal_deg"] = [float(v) for v in np.rad2deg(dq[1:3])]
+            sigmas[t.id]["plane2_d_mm"] = float(dq[3])
+    return Network(txs), sigmas
+
+
 def calibrate_network(
     obs: BarObservations,
     nominal: Network,
@@ -701,39 +732,11 @@ def calibrate_network(
     cov_tx = out.cov_tx
     if not np.all(np.isfinite(cov_tx)) or np.any(np.diag(cov_tx) <= 0):
         raise SolveError(_SINGULAR)
-    txs, sigmas = [], {}
-    for k, t in enumerate(nominal):
-        txs.append(
-            Transmitter(
-                id=t.id,
-                speed_rev_s=t.speed_rev_s,
-                planes_lcs=planes[k],
-                R_lcs2gcs=R[k],
-                p_lcs_in_gcs_mm=p[k],
-                kind=t.kind,
-                coverage=t.coverage,
-                angle_sigma_rad=t.angle_sigma_rad,
-                sync_jitter_s=t.sync_jitter_s,
-            )
-        )
-        if k == ka:
-            sigmas[t.id] = {"position_mm": [0.0, 0.0, 0.0], "rotation_deg": [0.0, 0.0, 0.0]}
-        else:
-            c0 = out.col_of_tx[k]
-            d = np.sqrt(np.diag(cov_tx)[c0 : c0 + 6])
-            sigmas[t.id] = {
-                "position_mm": [float(v) for v in d[3:]],
-                "rotation_deg": [float(v) for v in np.rad2deg(d[:3])],
-            }
-        if refine_planes:
-            dq = np.sqrt(np.clip(np.diag(out.cov_planes)[4 * k : 4 * k + 4], 0.0, None))
-            sigmas[t.id]["plane1_tilt_deg"] = float(np.rad2deg(dq[0]))
-            sigmas[t.id]["plane2_normal_deg"] = [float(v) for v in np.rad2deg(dq[1:3])]
-            sigmas[t.id]["plane2_d_mm"] = float(dq[3])
+    network, sigmas = _calibrated_network(nominal, out, ka, refine_planes)
     pts = np.full((obs.n_stations, M, 3), np.nan)
     pts[stations] = out.state.X
     return NetworkCalibration(
-        network=Network(txs),
+        network=network,
         sigmas=sigmas,
         covariance=cov_tx,
         points_gcs_mm=pts,
