@@ -306,6 +306,83 @@ def triad_pose(b_mm, idx) -> Pose:
     return Pose(R_old2new, -R_old2new @ a)
 
 
+class _BodyProblem:
+    """The least-squares problem of a body calibration.
+
+    Unknowns: the receivers in the body frame (3 per receiver, mm), then the
+    pose of every station after the first as a left increment ``(omega rad,
+    dt mm)`` of its initial value (station 1 is the datum).  Rows: the tracker
+    points, whitened by their noise (``W`` per point).
+    """
+
+    def __init__(self, data, W, poses0):
+        self.si, self.ri = data.station_index, data.receiver_index
+        self.y, self.W = data.points_tracker_mm, W
+        self.R0 = np.stack([p.R for p in poses0])
+        self.t0 = np.stack([p.t_mm for p in poses0])
+        self.S, self.M = len(data.station_ids), len(data.receiver_ids)
+        self.n_b = 3 * self.M
+        self.n_par = self.n_b + 6 * (self.S - 1)
+
+    def unpack(self, x):
+        """Receivers (M, 3) mm and station rotations (S, 3, 3) and translations (S, 3) mm."""
+        b = x[: self.n_b].reshape(self.M, 3)
+        R, t = self.R0.copy(), self.t0.copy()
+        if self.S > 1:
+            q = x[self.n_b :].reshape(self.S - 1, 6)
+            R[1:] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ self.R0[1:]
+            t[1:] = self.t0[1:] + q[:, 3:]
+        return b, R, t
+
+    def predicted(self, b, R, t):
+        """Each tracker point as the model predicts it, (P, 3) mm."""
+        return np.einsum("pij,pj->pi", R[self.si], b[self.ri]) + t[self.si]
+
+    def residuals(self, x):
+        b, R, t = self.unpack(x)
+        return np.einsum("pij,pj->pi", self.W, self.predicted(b, R, t) - self.y).ravel()
+
+    def jacobian(self, x):
+        b, R, _ = self.unpack(x)
+        si, ri, W, n_b = self.si, self.ri, self.W, self.n_b
+        rb = np.einsum("pij,pj->pi", R[si], b[ri])
+        P = len(si)
+        J = np.zeros((P, 3, self.n_par))
+        for p in range(P):
+            J[p, :, 3 * ri[p] : 3 * ri[p] + 3] = W[p] @ R[si[p]]
+            if si[p] > 0:
+                c = n_b + 6 * (si[p] - 1)
+                r = rb[p]
+                skew = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+                J[p, :, c : c + 3] = -W[p] @ skew
+                J[p, :, c + 3 : c + 6] = W[p]
+        return J.reshape(3 * P, self.n_par)
+
+
+def _in_triad_datum(b, cov_b, station_poses, triad):
+    """Receivers, their covariance and the station poses in the frame of a receiver triad.
+
+    The covariance goes through the numerical Jacobian of the whole map (the
+    triad frame moves with the receivers that define it).
+    """
+    M = len(b)
+    T = triad_pose(b, triad)
+
+    def transformed(bflat):
+        bb = bflat.reshape(M, 3)
+        return triad_pose(bb, triad).apply(bb).ravel()
+
+    n_b = 3 * M
+    G = np.zeros((n_b, n_b))
+    h = 1e-4
+    for j in range(n_b):
+        e = np.zeros(n_b)
+        e[j] = h
+        G[:, j] = (transformed(b.ravel() + e) - transformed(b.ravel() - e)) / (2 * h)
+    Tinv = T.inverse()
+    return T.apply(b), G @ cov_b @ G.T, [P_s @ Tinv for P_s in station_poses]
+
+
 def calibrate_body(
     data: TrackerData,
     noise: TrackerNoise | None = None,
@@ -339,54 +416,21 @@ def calibrate_body(
         raise InputError("need at least 2 stations", source=source)
     triad = _parse_datum(datum, list(data.receiver_ids), source)
     b0, poses0 = _initial_values(data, source)
-    W = _whiteners(data, noise)
-    si, ri, y = data.station_index, data.receiver_index, data.points_tracker_mm
-    R0 = np.stack([p.R for p in poses0])
-    t0 = np.stack([p.t_mm for p in poses0])
-    n_b = 3 * M
-    n_par = n_b + 6 * (S - 1)
-    P = len(data)
-
-    def unpack(x):
-        b = x[:n_b].reshape(M, 3)
-        R = R0.copy()
-        t = t0.copy()
-        if S > 1:
-            q = x[n_b:].reshape(S - 1, 6)
-            R[1:] = Rotation.from_rotvec(q[:, :3]).as_matrix() @ R0[1:]
-            t[1:] = t0[1:] + q[:, 3:]
-        return b, R, t
-
-    def fun(x):
-        b, R, t = unpack(x)
-        pred = np.einsum("pij,pj->pi", R[si], b[ri]) + t[si]
-        return np.einsum("pij,pj->pi", W, pred - y).ravel()
-
-    def jac(x):
-        b, R, t = unpack(x)
-        rb = np.einsum("pij,pj->pi", R[si], b[ri])
-        J = np.zeros((P, 3, n_par))
-        for p in range(P):
-            J[p, :, 3 * ri[p] : 3 * ri[p] + 3] = W[p] @ R[si[p]]
-            if si[p] > 0:
-                c = n_b + 6 * (si[p] - 1)
-                r = rb[p]
-                skew = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
-                J[p, :, c : c + 3] = -W[p] @ skew
-                J[p, :, c + 3 : c + 6] = W[p]
-        return J.reshape(3 * P, n_par)
-
+    problem = _BodyProblem(data, _whiteners(data, noise), poses0)
     x0 = np.concatenate([b0.ravel(), np.zeros(6 * (S - 1))])
-    dof = 3 * P - n_par
+    dof = 3 * len(data) - problem.n_par
     if dof < 0:
         raise InputError(
-            f"too few measurements: {3 * P} coordinates for {n_par} unknowns", source=source
+            f"too few measurements: {3 * len(data)} coordinates for {problem.n_par} unknowns",
+            source=source,
         )
-    res = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    J = jac(res.x)
-    JtJ = J.T @ J
+    res = least_squares(
+        problem.residuals, x0, jac=problem.jacobian, method="lm", xtol=1e-15, ftol=1e-15,
+        gtol=1e-15,
+    )  # fmt: skip
+    J = problem.jacobian(res.x)
     try:
-        cov_all = np.linalg.inv(JtJ)
+        cov_all = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
         raise SolveError("body calibration is singular (degenerate station poses?)") from None
     chi2 = float(res.fun @ res.fun)
@@ -394,33 +438,18 @@ def calibrate_body(
     scaled = bool(scale_by_residuals and dof > 0)
     if scaled:
         cov_all = cov_all * chi2_dof
-    b, R, t = unpack(res.x)
-    cov_b = cov_all[:n_b, :n_b]
-    pred = np.einsum("pij,pj->pi", R[si], b[ri]) + t[si]
+    b, R, t = problem.unpack(res.x)
+    cov_b = cov_all[: problem.n_b, : problem.n_b]
+    pred = problem.predicted(b, R, t)
     station_poses = [Pose(R[s], t[s]) for s in range(S)]
     if triad is not None:
-        T = triad_pose(b, triad)
-
-        def transformed(bflat):
-            bb = bflat.reshape(M, 3)
-            return triad_pose(bb, triad).apply(bb).ravel()
-
-        G = np.zeros((n_b, n_b))
-        h = 1e-4
-        for j in range(n_b):
-            e = np.zeros(n_b)
-            e[j] = h
-            G[:, j] = (transformed(b.ravel() + e) - transformed(b.ravel() - e)) / (2 * h)
-        cov_b = G @ cov_b @ G.T
-        b = T.apply(b)
-        Tinv = T.inverse()
-        station_poses = [P_s @ Tinv for P_s in station_poses]
+        b, cov_b, station_poses = _in_triad_datum(b, cov_b, station_poses, triad)
     sig = np.sqrt(np.clip(np.diag(cov_b), 0.0, None)).reshape(M, 3)
     return BodyCalibration(
         body=Body(data.receiver_ids, b, sig),
         covariance_mm2=cov_b,
         station_poses=station_poses,
-        residuals_mm=y - pred,
+        residuals_mm=data.points_tracker_mm - pred,
         chi2_per_dof=chi2_dof,
         datum=datum,
         scaled=scaled,
