@@ -652,6 +652,56 @@ class LayoutResult:
     n_evaluations: int
 
 
+def _global_phase(f, bounds, start, seed, popsize, maxiter):
+    """Differential evolution with the start layout (and a cloud near it) in the population."""
+    lo_a, hi_a = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+    rng = np.random.default_rng(seed)
+    npop = max(5, popsize * len(start))
+    init = lo_a + (hi_a - lo_a) * rng.random((npop, len(start)))
+    # members near the start layout help the global phase on a tight budget
+    spread = 0.1 * (hi_a - lo_a)
+    for j in range(1, npop // 3):
+        init[j] = np.clip(start + rng.normal(0.0, 1.0, len(start)) * spread, lo_a, hi_a)
+    init[0] = start
+    res = differential_evolution(
+        f,
+        bounds,
+        maxiter=maxiter,
+        init=init,
+        seed=seed,
+        polish=False,
+        tol=0.0,
+        mutation=(0.5, 1.0),
+        recombination=0.7,
+    )
+    return np.asarray(res.x, dtype=float), float(res.fun)
+
+
+def _compass_search(f, best_p, best_c, per, lo_a, hi_a, rounds):
+    """Move one parameter at a time by +-step while that helps; halve the steps each round.
+
+    Steps start at 2 m (positions) and 2 deg (floor tilt and azimuth).
+    """
+    step_xy = 2000.0
+    step_ang = np.deg2rad(2.0)
+    for _ in range(rounds):
+        improved = True
+        while improved:
+            improved = False
+            for j in range(len(best_p)):
+                step = step_xy if (j % per) < 2 else step_ang
+                for sgn in (1.0, -1.0):
+                    cand = best_p.copy()
+                    cand[j] = np.clip(cand[j] + sgn * step, lo_a[j], hi_a[j])
+                    c = f(cand)
+                    if c < best_c - 1e-9:
+                        best_p, best_c, improved = cand, c, True
+                        break
+        step_xy /= 2.0
+        step_ang /= 2.0
+    return best_p, best_c
+
+
 def optimise_layout(
     problem: LayoutProblem,
     body: Body | None = None,
@@ -738,46 +788,10 @@ def optimise_layout(
     start_cost = f(start)
     best_p, best_c = start.copy(), start_cost
     if de_maxiter > 0:
-        rng = np.random.default_rng(seed)
-        npop = max(5, de_popsize * len(start))
-        init = lo_a + (hi_a - lo_a) * rng.random((npop, len(start)))
-        # members near the start layout help the global phase on a tight budget
-        spread = 0.1 * (hi_a - lo_a)
-        for j in range(1, npop // 3):
-            init[j] = np.clip(start + rng.normal(0.0, 1.0, len(start)) * spread, lo_a, hi_a)
-        init[0] = start
-        res = differential_evolution(
-            f,
-            bounds,
-            maxiter=de_maxiter,
-            init=init,
-            seed=seed,
-            polish=False,
-            tol=0.0,
-            mutation=(0.5, 1.0),
-            recombination=0.7,
-        )
-        if res.fun < best_c:
-            best_p, best_c = np.asarray(res.x, dtype=float), float(res.fun)
-    # compass search
-    step_xy = 2000.0
-    step_ang = np.deg2rad(2.0)
-    for _ in range(compass_rounds):
-        improved = True
-        while improved:
-            improved = False
-            for j in range(len(best_p)):
-                is_xy = (j % per) < 2
-                step = step_xy if is_xy else step_ang
-                for sgn in (1.0, -1.0):
-                    cand = best_p.copy()
-                    cand[j] = np.clip(cand[j] + sgn * step, lo_a[j], hi_a[j])
-                    c = f(cand)
-                    if c < best_c - 1e-9:
-                        best_p, best_c, improved = cand, c, True
-                        break
-        step_xy /= 2.0
-        step_ang /= 2.0
+        p, c = _global_phase(f, bounds, start, seed, de_popsize, de_maxiter)
+        if c < best_c:
+            best_p, best_c = p, c
+    best_p, best_c = _compass_search(f, best_p, best_c, per, lo_a, hi_a, compass_rounds)
     return LayoutResult(
         network=network_from_params(problem, best_p),
         params=best_p,
