@@ -388,13 +388,26 @@ def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
     """
     L = []
     m = result.modes
-    wide = width is None
     L.append(
         f"Paper 000 5.1 accuracy experiment: AGV at {result.speed_mm_s / 1000:.2f} m/s, "
         f"{result.duration_s:.0f} s, 20 Hz, seed {result.seed} "
         f"({result.truth.times_s.size} nodes)"
     )
     L.append("")
+    L += _latency_lines(m, width)
+    L += _table2_lines(m, width)
+    L += _rmse_lines(m, width)
+    if result.sweep is not None:
+        L += _sweep_lines(result.sweep, width)
+    L.append("")
+    L.append(f"compute time {result.seconds:.1f} s")
+    return "\n".join(L)
+
+
+def _latency_lines(m, width) -> list[str]:
+    """The latency of each mode, one line each (two where wider than ``width``)."""
+    wide = width is None
+    L = []
     L.append("Latency of each mode (largest look-ahead used past the node, s):")
     for lab, r in m.items():
         bound = r.settings.effective_latency_s
@@ -410,6 +423,13 @@ def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
             line = line[:cut].rstrip() + "\n" + " " * 29 + line[cut:]
         L.extend(line.split("\n"))
     L.append("")
+    return L
+
+
+def _table2_lines(m, width) -> list[str]:
+    """Table 2 per mode beside the paper's, in chunks of modes that fit ``width``."""
+    wide = width is None
+    L = []
     L.append("Table 2 (max / min / mean of estimate - reference instrument; paper: vs T-mac)")
     labels = list(m)
     for chunk in [labels] if wide else _label_chunks(labels, 71, 27, width):
@@ -427,6 +447,14 @@ def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
                 row += f"   {s.max:>8.4f}{s.min:>8.4f}{s.mean:>8.4f}"
             L.append(row)
     L.append("")
+    return L
+
+
+def _rmse_lines(m, width) -> list[str]:
+    """RMSE per axis against truth and the reference instrument, beside the paper's."""
+    wide = width is None
+    L = []
+    labels = list(m)
     L.append("RMSE per axis: T = against the true pose, R = against the reference instrument")
     for chunk in [labels] if wide else _label_chunks(labels, 44, 28, width):
         hdr = f"{'':<23}{'paper w/o':>10}{'paper with':>11}"
@@ -446,36 +474,39 @@ def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
             row += f"{m[lab].summary_truth.position_rmse_mm:>19.4f}"
             row += f"{m[lab].summary_ref.position_rmse_mm:>9.4f}"
         L.append(row)
-    sw = result.sweep
-    if sw is not None:
-        L.append("")
-        L.append("Speed sweep: total position RMSE (mm) / orientation RMSE (deg) against truth,")
-        L.append("4 segments along the path")
-        for chunk in [sw.labels] if wide else _label_chunks(sw.labels, 12, 22, width):
-            hdr = f"{'speed m/s':<12}"
-            for lab in chunk:
-                hdr += f"{lab:>22}"
-            L.append(hdr)
-            ks = [sw.labels.index(lab) for lab in chunk]
-            row = f"{'static':<12}"
-            for k in ks:
-                sp, so = sw.static_position_rmse_mm[k], sw.static_orientation_rmse_deg[k]
-                row += f"{sp:>13.4f} {so:>8.5f}"
-            L.append(row)
-            for i, v in enumerate(sw.speeds_mm_s):
-                row = f"{v / 1000:<12.2f}"
-                for k in ks:
-                    pos, ang = sw.position_rmse_mm[i, k], sw.orientation_rmse_deg[i, k]
-                    row += f"{pos:>13.4f} {ang:>8.5f}"
-                L.append(row)
-        if DEFAULT_MODE in sw.labels and np.any(np.isclose(sw.speeds_mm_s, 1000.0)):
-            k = sw.labels.index(DEFAULT_MODE)
-            i = int(np.flatnonzero(np.isclose(sw.speeds_mm_s, 1000.0))[0])
-            ratio = sw.position_rmse_mm[i, k] / sw.static_position_rmse_mm[k]
-            L.append(f"{DEFAULT_MODE} at 1 m/s / static: {ratio:.2f}x total position RMSE")
+    return L
+
+
+def _sweep_lines(sw, width) -> list[str]:
+    """The speed sweep: position and orientation RMSE per speed and mode."""
+    wide = width is None
+    L = []
     L.append("")
-    L.append(f"compute time {result.seconds:.1f} s")
-    return "\n".join(L)
+    L.append("Speed sweep: total position RMSE (mm) / orientation RMSE (deg) against truth,")
+    L.append("4 segments along the path")
+    for chunk in [sw.labels] if wide else _label_chunks(sw.labels, 12, 22, width):
+        hdr = f"{'speed m/s':<12}"
+        for lab in chunk:
+            hdr += f"{lab:>22}"
+        L.append(hdr)
+        ks = [sw.labels.index(lab) for lab in chunk]
+        row = f"{'static':<12}"
+        for k in ks:
+            sp, so = sw.static_position_rmse_mm[k], sw.static_orientation_rmse_deg[k]
+            row += f"{sp:>13.4f} {so:>8.5f}"
+        L.append(row)
+        for i, v in enumerate(sw.speeds_mm_s):
+            row = f"{v / 1000:<12.2f}"
+            for k in ks:
+                pos, ang = sw.position_rmse_mm[i, k], sw.orientation_rmse_deg[i, k]
+                row += f"{pos:>13.4f} {ang:>8.5f}"
+            L.append(row)
+    if DEFAULT_MODE in sw.labels and np.any(np.isclose(sw.speeds_mm_s, 1000.0)):
+        k = sw.labels.index(DEFAULT_MODE)
+        i = int(np.flatnonzero(np.isclose(sw.speeds_mm_s, 1000.0))[0])
+        ratio = sw.position_rmse_mm[i, k] / sw.static_position_rmse_mm[k]
+        L.append(f"{DEFAULT_MODE} at 1 m/s / static: {ratio:.2f}x total position RMSE")
+    return L
 
 
 def save_accuracy_outputs(result: AccuracyResult, out_dir) -> list:
