@@ -114,6 +114,21 @@ STEPS = (
 )
 
 
+class MechanismStatus(StrEnum):
+    """One mechanism's outcome in a frame; a failure names the frame status ``<value>_<mechanism>``
+    (:func:`dockpose.status.for_mechanism`), except ``ROI_OUTSIDE_IMAGE``, which is the frame's."""
+
+    OK = "ok"
+    ROI_OUTSIDE_IMAGE = "roi_outside_image"
+    TOO_FEW_VERTICES = "too_few_vertices"
+    PNP_FAILED = "pnp_failed"
+    INCONSISTENT_VERTICES = "inconsistent_vertices"
+
+
+_TRACKING_FAILED = (MechanismStatus.TOO_FEW_VERTICES, MechanismStatus.INCONSISTENT_VERTICES)
+_FIT_FAILED = (MechanismStatus.INCONSISTENT_VERTICES, MechanismStatus.PNP_FAILED)
+
+
 class SeedSource(StrEnum):
     """Where the sub-pixel edge fit takes its seed lines from (``MeasureParams.seed``)."""
 
@@ -329,8 +344,7 @@ class MechanismMeasurement:
     Attributes
     ----------
     status : str
-        ``"ok"``, ``"roi_outside_image"``, ``"too_few_vertices"``, ``"pnp_failed"``
-        or ``"inconsistent_vertices"``.
+        A :class:`MechanismStatus`.
     vertices_px : ndarray, shape (2 * n_petals, 2)
         Measured vertices in ideal (undistorted) px, rows as
         ``Mechanism.vertices_mm()``; NaN where not found.
@@ -1037,18 +1051,18 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
     test with margin (99 %), leaving out explains the failure (the statistic
     drops by more than the 99.9 % quantile of the removed degrees of freedom),
     and the position sd grows by at most ``params.max_sd_growth_after_drop``;
-    otherwise ``"inconsistent_vertices"`` (a refusal, not a confident error).
+    otherwise ``INCONSISTENT_VERTICES`` (a refusal, not a confident error).
 
     Returns ``(fit, vertices used (2 n, 2; NaN rows unused), sigma_px, status)``
-    with status ``"ok"``, ``"pnp_failed"`` or ``"inconsistent_vertices"``.
+    with a :class:`MechanismStatus` (``OK``, ``PNP_FAILED`` or ``INCONSISTENT_VERTICES``).
     """
     fit, uv, ok, C4, sigma = _solve_mechanism(
         mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     )
     if fit is None:
-        return None, np.where(ok[:, None], uv, np.nan), sigma, "pnp_failed"
+        return None, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.PNP_FAILED
     if chi2_test(fit.chi2, fit.dof):
-        return fit, np.where(ok[:, None], uv, np.nan), sigma, "ok"
+        return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
     best, best_ok = None, None
     P_all = mechanism_geometry(mechanism).vertices_mm
     pos_var = float(np.trace(fit.cov_6x6[3:, 3:]))
@@ -1067,8 +1081,8 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
         ):
             best, best_ok = g, keep
     if best is not None:
-        return best, np.where(best_ok[:, None], uv, np.nan), sigma, "ok"
-    return fit, np.where(ok[:, None], uv, np.nan), sigma, "inconsistent_vertices"
+        return best, np.where(best_ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
+    return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.INCONSISTENT_VERTICES
 
 
 def _measure_mechanism(
@@ -1078,9 +1092,9 @@ def _measure_mechanism(
     n_found = int(np.isfinite(verts).all(axis=1).sum())
     n_inside = sum(r.inside for r in rois)
     if 2 * n_inside < 4:
-        return MechanismMeasurement("roi_outside_image", verts, n_found, rois=rois)
+        return MechanismMeasurement(MechanismStatus.ROI_OUTSIDE_IMAGE, verts, n_found, rois=rois)
     if n_found < 4:
-        return MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
+        return MechanismMeasurement(MechanismStatus.TOO_FEW_VERTICES, verts, n_found, rois=rois)
     fit, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois, cov4)
     timer.lap("pnp")
     n_used = int(np.isfinite(used).all(axis=1).sum())
@@ -1092,14 +1106,23 @@ def _measure_mechanism(
             st, used, n_used, rms_px=rms, sigma_px=sigma, rois=rois, chi2=fit.chi2, dof=fit.dof
         )
     return MechanismMeasurement(
-        "ok", used, n_used, fit.pose_obj2C, fit.cov_6x6, rms, sigma, rois, fit.chi2, fit.dof
+        MechanismStatus.OK,
+        used,
+        n_used,
+        fit.pose_obj2C,
+        fit.cov_6x6,
+        rms,
+        sigma,
+        rois,
+        fit.chi2,
+        fit.dof,
     )
 
 
 def _mechanism_tracked(img, camera, mech, M2C, vertices, params, timer) -> MechanismMeasurement:
     """A mechanism's PnP and test from its vertices, with the Hough path as fallback."""
     m = _measure_mechanism(mech, M2C, *vertices[:3], camera, params, timer, *vertices[3:])
-    if params.seed == "track" and m.status in ("too_few_vertices", "inconsistent_vertices"):
+    if params.seed is SeedSource.TRACK and m.status in _TRACKING_FAILED:
         # a tracked seed may have locked onto the wrong edge (large
         # commanded-pose errors): the whole mechanism again by the Hough path
         hough = replace(params, seed="hough")
@@ -1133,7 +1156,7 @@ def _passive_tracked_from(img, camera, passive, P2C, params, timer) -> Mechanism
     """
     (v,) = measure_vertices(img, camera, (passive,), (P2C,), params, timer)
     m = _measure_mechanism(passive, P2C, *v[:3], camera, params, timer, *v[3:])
-    if m.status in ("inconsistent_vertices", "pnp_failed") and m.n_vertices >= 4:
+    if m.status in _FIT_FAILED and m.n_vertices >= 4:
         P2C_v = _pose_from_vertices(camera, passive, m.vertices_px, P2C)
         if P2C_v is not None:
             (v,) = measure_vertices(img, camera, (passive,), (P2C_v,), params, timer)
@@ -1264,7 +1287,7 @@ def measure_frame(
         if m.status != "ok" and status == "ok":
             status = (
                 Status.ROI_OUTSIDE_IMAGE
-                if m.status == "roi_outside_image"
+                if m.status == MechanismStatus.ROI_OUTSIDE_IMAGE
                 else for_mechanism(m.status, name)
             )
     if status != "ok":
