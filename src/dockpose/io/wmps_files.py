@@ -593,43 +593,51 @@ def _disorder_bad(t: np.ndarray, window_s: float) -> np.ndarray:
 
 def _read_events_table(path: Path, source: str):
     """Arrow table of the four columns and the wrong-field-count rows ``[(line, msg)]``."""
-    import pyarrow as pa
-    import pyarrow.compute  # noqa: F401 (pa.compute)
-
-    suffix = path.suffix.lower()
     if not path.is_file():
         raise InputError("file not found", source=source)
-    if suffix in (".parquet", ".pq"):
-        import pyarrow.parquet as pq
+    if path.suffix.lower() in (".parquet", ".pq"):
+        return _read_parquet_events(path, source), [], None
+    return _read_csv_events(path, source)
 
-        try:
-            table = pq.read_table(path)
-            table.column_names  # noqa: B018 (decodes the names: may fail on a corrupt file)
-            for name in EVENT_COLUMNS[1:]:
-                if name in table.column_names:  # text must be valid UTF-8 (full check)
-                    table.column(name).validate(full=True)
-        except (pa.ArrowException, OSError, UnicodeDecodeError, ValueError) as exc:
-            first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+def _read_parquet_events(path: Path, source: str):
+    """The four event columns of a Parquet file, with their types checked."""
+    import pyarrow as pa
+    import pyarrow.compute  # noqa: F401 (pa.compute)
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+        table.column_names  # noqa: B018 (decodes the names: may fail on a corrupt file)
+        for name in EVENT_COLUMNS[1:]:
+            if name in table.column_names:  # text must be valid UTF-8 (full check)
+                table.column(name).validate(full=True)
+    except (pa.ArrowException, OSError, UnicodeDecodeError, ValueError) as exc:
+        first_line = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise InputError(
+            f"cannot read Parquet file: {short_text(first_line, 120)}", source=source
+        ) from None
+    missing = [c for c in EVENT_COLUMNS if c not in table.column_names]
+    if missing:
+        raise InputError(f"missing column '{missing[0]}'", source=source, key=missing[0])
+    table = table.select(list(EVENT_COLUMNS))
+    for name in EVENT_COLUMNS:
+        typ = table.schema.field(name).type
+        if pa.types.is_dictionary(typ):
+            typ = typ.value_type
+        textual = pa.types.is_string(typ) or pa.types.is_large_string(typ)
+        numeric = pa.types.is_floating(typ) or pa.types.is_integer(typ)
+        if not (textual or (name == "time_s" and numeric)):
+            want = "numbers or text" if name == "time_s" else "text"
             raise InputError(
-                f"cannot read Parquet file: {short_text(first_line, 120)}", source=source
-            ) from None
-        missing = [c for c in EVENT_COLUMNS if c not in table.column_names]
-        if missing:
-            raise InputError(f"missing column '{missing[0]}'", source=source, key=missing[0])
-        table = table.select(list(EVENT_COLUMNS))
-        for name in EVENT_COLUMNS:
-            typ = table.schema.field(name).type
-            if pa.types.is_dictionary(typ):
-                typ = typ.value_type
-            textual = pa.types.is_string(typ) or pa.types.is_large_string(typ)
-            numeric = pa.types.is_floating(typ) or pa.types.is_integer(typ)
-            if not (textual or (name == "time_s" and numeric)):
-                want = "numbers or text" if name == "time_s" else "text"
-                raise InputError(
-                    f"column '{name}' has type {typ}, expected {want}", source=source, key=name
-                )
-        return table, [], None
-    import pyarrow.csv as pcsv
+                f"column '{name}' has type {typ}, expected {want}", source=source, key=name
+            )
+    return table
+
+
+def _read_csv_events(path: Path, source: str):
+    """The four event columns of a CSV file and the rows its parser dropped."""
+    import pyarrow as pa
 
     check_utf8(path)
     with open(path, "rb") as fh:
@@ -659,40 +667,10 @@ def _read_events_table(path: Path, source: str):
     for c in EVENT_COLUMNS[1:]:
         column_types[raw_of[c]] = pa.dictionary(pa.int32(), pa.string())
 
-    def parse(use_threads: bool):
-        # rows the parser drops: (line, message); message None for whitespace-only lines
-        dropped: list[tuple[int | None, str | None]] = []
-
-        def on_invalid(row):
-            text = row.text or ""
-            msg = None
-            if text.strip():
-                msg = (
-                    f"wrong number of fields: {row.actual_columns} instead of "
-                    f"{row.expected_columns}: {text[:60]!r}"
-                )
-            dropped.append((row.number, msg))
-            return "skip"
-
-        table = pcsv.read_csv(
-            path,
-            read_options=pcsv.ReadOptions(use_threads=use_threads, block_size=1 << 24),
-            parse_options=pcsv.ParseOptions(
-                invalid_row_handler=on_invalid, ignore_empty_lines=False
-            ),
-            convert_options=pcsv.ConvertOptions(
-                column_types=column_types,
-                include_columns=[raw_of[c] for c in EVENT_COLUMNS],
-                strings_can_be_null=False,
-                quoted_strings_can_be_null=False,
-            ),
-        )
-        return table, dropped
-
     try:
-        table, dropped = parse(use_threads=True)
+        table, dropped = _parse_csv_events(path, column_types, raw_of, use_threads=True)
         if dropped:  # line numbers are only known without threads: parse again
-            table, dropped = parse(use_threads=False)
+            table, dropped = _parse_csv_events(path, column_types, raw_of, use_threads=False)
     except (pa.ArrowInvalid, pa.ArrowKeyError, UnicodeDecodeError) as exc:
         first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(
@@ -700,6 +678,42 @@ def _read_events_table(path: Path, source: str):
         ) from None
     table = table.rename_columns(list(EVENT_COLUMNS))
     return table, dropped, names
+
+
+def _parse_csv_events(path, column_types, raw_of, use_threads: bool):
+    """Parse the CSV with pyarrow; returns the table and the dropped rows ``[(line, msg)]``.
+
+    A row with the wrong number of fields is dropped with a message; a
+    whitespace-only line with None.
+    """
+    import pyarrow.csv as pcsv
+
+    # rows the parser drops: (line, message); message None for whitespace-only lines
+    dropped: list[tuple[int | None, str | None]] = []
+
+    def on_invalid(row):
+        text = row.text or ""
+        msg = None
+        if text.strip():
+            msg = (
+                f"wrong number of fields: {row.actual_columns} instead of "
+                f"{row.expected_columns}: {text[:60]!r}"
+            )
+        dropped.append((row.number, msg))
+        return "skip"
+
+    table = pcsv.read_csv(
+        path,
+        read_options=pcsv.ReadOptions(use_threads=use_threads, block_size=1 << 24),
+        parse_options=pcsv.ParseOptions(invalid_row_handler=on_invalid, ignore_empty_lines=False),
+        convert_options=pcsv.ConvertOptions(
+            column_types=column_types,
+            include_columns=[raw_of[c] for c in EVENT_COLUMNS],
+            strings_can_be_null=False,
+            quoted_strings_can_be_null=False,
+        ),
+    )
+    return table, dropped
 
 
 class _RowLines:
