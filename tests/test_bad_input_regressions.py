@@ -179,3 +179,21 @@ def test_a_stray_late_event_time_is_refused_at_once(sim, tmp_path, capsys):
     # the part before the stray stamp is still solvable, as the message says
     code, _, err = _solve(sim, bad, tmp_path / "p.csv", capsys, "--end", t)
     assert code == 0, err
+
+
+def test_network_planes_beyond_a_labs_range_are_refused(tmp_path):
+    """Plane coefficients of 1e300 overflowed the normalisation to NaN planes; now one line."""
+    from dockpose.errors import InputError
+    from dockpose.io.wmps_files import read_network
+
+    path = tmp_path / "net.yaml"
+    path.write_text(
+        "transmitters:\n"
+        "  - id: T1\n"
+        "    speed_rev_s: 30\n"
+        "    planes: [[0, 1e300, 0, 0], [1, 0, 0, 0]]\n"
+        "    rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n"
+        "    position: [0, 0, 0]\n"
+    )
+    with pytest.raises(InputError, match=r"planes"):
+        read_network(path)
