@@ -275,32 +275,30 @@ class WmpsLiveEngine:
         if n_events == 0:
             return NodeResult(body, t_node_s, Status.NO_DATA)
         hits, n_removed = stream.window(lo, hi)
-        m = self.measurers[b].measure_kept(hits, np.array([t_node_s]), stream.report())
-        n_rejected = n_removed + int(m.n_rejected[0])
-        status = Status(m.status[0])
-        n_used = int(m.n_used[0])
-        if status is not Status.OK:
+        o = self.measurers[b].measure_one(hits, t_node_s)
+        n_rejected = n_removed + o.n_rejected
+        if not o.ok:
             return NodeResult(
                 body,
                 t_node_s,
-                status,
-                n_used=n_used,
+                o.status,
+                n_used=o.n_used,
                 n_rejected=n_rejected,
                 last_arrival_s=last_arrival,
             )
-        cov = m.cov[0].copy()  # [x, y, z mm, rx, ry, rz rad] -> degrees
+        cov = o.cov()  # [x, y, z mm, rx, ry, rz rad] -> degrees
         cov[3:, :] = np.rad2deg(cov[3:, :])
         cov[:, 3:] = np.rad2deg(cov[:, 3:])
         return NodeResult(
             body,
             t_node_s,
-            status,
-            R_body2gcs=m.R_body2gcs[0].copy(),
-            t_mm=m.t_mm[0].copy(),
+            o.status,
+            R_body2gcs=o.R_body2gcs.copy(),
+            t_mm=o.t_mm.copy(),
             cov_user=cov,
-            n_used=n_used,
+            n_used=o.n_used,
             n_rejected=n_rejected,
-            rms_mm=float(m.residual_rms_mm[0]),
+            rms_mm=o.residual_rms_mm,
             last_arrival_s=last_arrival,
         )
 

@@ -50,6 +50,7 @@ from scipy.spatial.transform import Rotation
 from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
 from dockpose.geometry.so3 import (
     cov_user_from_tangent,
+    matrix_from_rotvec_kernel,
     rodrigues_coefficients_kernel,
     rotate_by_rotvec_kernel,
 )
@@ -259,9 +260,27 @@ class NodeEstimate:
 
     def advanced(self, h_s: float) -> NodeEstimate:
         """The prediction ``h_s`` later under constant twist."""
-        R = Rotation.from_rotvec(self.omega_rad_s * h_s).as_matrix() @ self.pose.R
+        R = _advance_rotation_kernel(
+            np.ascontiguousarray(self.pose.R, dtype=np.float64),
+            np.asarray(self.omega_rad_s, dtype=np.float64),
+            float(h_s),
+        )
         t = self.pose.t_mm + self.v_mm_s * h_s
         return NodeEstimate.at_rest(Pose(R, t), self.omega_rad_s, self.v_mm_s)
+
+
+@njit(cache=True, nogil=True)
+def _advance_rotation_kernel(R, omega, h):
+    """``Exp(omega h) R``: the tracking prediction's rotation (every node of a run)."""
+    u = np.empty(3)
+    for i in range(3):
+        u[i] = omega[i] * h
+    E = matrix_from_rotvec_kernel(u)
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = E[i, 0] * R[0, j] + E[i, 1] * R[1, j] + E[i, 2] * R[2, j]
+    return out
 
 
 class _NodeRows:
@@ -864,6 +883,15 @@ class PoseMeasurer:
         st = self.settings
         return HitFilterSettings(causal=st.causal, series=st.series_filter)
 
+    def measure_one(self, kept: Hits, t_node_s: float) -> NodeOutcome:
+        """One node from hits the filter kept: :meth:`measure_kept` for a single node
+        without the run's arrays (the live path; the same per-node steps)."""
+        nodes = np.array([float(t_node_s)])
+        cons = build_constraints(kept, self.network, nodes, self.settings)
+        sigma = self.row_angle_sigma_rad(cons)
+        out, problem = self.measure_node(cons, 0, slice(0, len(cons)), sigma)
+        return node_outcome(float(t_node_s), out, problem, self._scale())
+
     def measure_kept(
         self,
         kept: Hits,
@@ -892,6 +920,85 @@ class PoseMeasurer:
         return acc.result(nodes, cons, st, self, report)
 
 
+@dataclass
+class NodeOutcome:
+    """One node's result, as :class:`MeasuredPoses` holds it in row ``k`` (the live path).
+
+    Attributes
+    ----------
+    t_node_s : float
+    status : Status
+    message : str
+    n_used, n_rejected, n_receivers, n_transmitters : int
+        Constraints used and rejected; receivers and transmitters among the used.
+    chi2 : float
+    dof : int
+    scale : float
+        Variance factor applied to the noise model.
+    R_body2gcs : ndarray, shape (3, 3), or None
+        None unless ok (as every pose field below).
+    t_mm : ndarray, shape (3,), or None
+    cov_tangent : ndarray, shape (6, 6), or None
+        Covariance of ``[dphi (rad, left, GCS), t (mm)]`` with ``scale`` applied.
+    residual_rms_mm : float
+    omega_rad_s, v_mm_s : ndarray, shape (3,), or None
+        The twist (``motion`` only).
+    """
+
+    t_node_s: float
+    status: Status
+    message: str
+    n_used: int
+    n_rejected: int
+    n_receivers: int = 0
+    n_transmitters: int = 0
+    chi2: float = float("nan")
+    dof: int = 0
+    scale: float = 1.0
+    R_body2gcs: np.ndarray | None = None
+    t_mm: np.ndarray | None = None
+    cov_tangent: np.ndarray | None = None
+    residual_rms_mm: float = float("nan")
+    omega_rad_s: np.ndarray | None = None
+    v_mm_s: np.ndarray | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status is Status.OK
+
+    def cov(self) -> np.ndarray | None:
+        """Covariance of ``[x, y, z (mm), rx, ry, rz (rad)]`` (POSE_VECTOR), or None."""
+        if self.cov_tangent is None:
+            return None
+        return cov_xyz_euler_from_tangent(self.cov_tangent, self.R_body2gcs)
+
+
+def node_outcome(t_node_s: float, out: GateOutcome, problem, scale: float) -> NodeOutcome:
+    """The :class:`NodeOutcome` of a gate outcome on a node problem."""
+    use = out.use
+    n_used = int(np.count_nonzero(use))
+    o = NodeOutcome(t_node_s, out.status, out.message, n_used, len(use) - n_used, scale=scale)
+    if len(use):
+        o.n_receivers = int(np.count_nonzero(np.bincount(problem.rx[use], minlength=1)))
+        o.n_transmitters = int(np.count_nonzero(np.bincount(problem.tx[use], minlength=1)))
+    if out.z is not None:
+        o.chi2, o.dof = out.chi2, out.dof
+    est = out.estimate
+    if out.status is not Status.OK or est is None:
+        if out.status is Status.OK:
+            o.status = Status.NO_DATA  # never an ok row without a pose
+        return o
+    o.R_body2gcs = est.pose.R
+    o.t_mm = est.pose.t_mm
+    o.cov_tangent = est.cov_tangent * scale
+    r = problem.residuals_mm(est)[use]
+    o.residual_rms_mm = float(np.sqrt(np.mean(r**2)))
+    if isinstance(problem, _MotionProblem):
+        o.omega_rad_s = est.omega_rad_s
+        o.v_mm_s = est.v_mm_s
+    return o
+
+
 class _Accumulator:
     """Collects the per-node outcomes into the arrays of :class:`MeasuredPoses`."""
 
@@ -918,35 +1025,33 @@ class _Accumulator:
         self.pair_z2 = np.zeros(M * N)
 
     def add(self, k: int, out: GateOutcome, problem, scale: float) -> None:
-        self.status[k] = out.status
-        self.message[k] = out.message
-        use = out.use
-        self.n_used[k] = int(np.count_nonzero(use))
-        self.n_rej[k] = len(use) - self.n_used[k]
+        o = node_outcome(float("nan"), out, problem, scale)
+        self.status[k] = o.status
+        self.message[k] = o.message
+        self.n_used[k] = o.n_used
+        self.n_rej[k] = o.n_rejected
         self.scale[k] = scale
-        if len(use):
-            self.n_rx[k] = np.count_nonzero(np.bincount(problem.rx[use], minlength=1))
-            self.n_tx[k] = np.count_nonzero(np.bincount(problem.tx[use], minlength=1))
+        self.n_rx[k] = o.n_receivers
+        self.n_tx[k] = o.n_transmitters
         if out.z is not None:
-            self.chi2[k] = out.chi2
-            self.dof[k] = out.dof
+            use = out.use
+            self.chi2[k] = o.chi2
+            self.dof[k] = o.dof
             pair = problem.rx * self.N + problem.tx
             self.pair_used += np.bincount(pair[use], minlength=self.M * self.N)
             self.pair_rej += np.bincount(pair[~use], minlength=self.M * self.N)
             self.pair_z2 += np.bincount(
                 pair[use], weights=out.z[use] ** 2, minlength=self.M * self.N
             )
-        est = out.estimate
-        if out.status is not Status.OK or est is None:
+        if o.status is not Status.OK:
             return
-        self.R[k] = est.pose.R
-        self.t[k] = est.pose.t_mm
-        self.cov_t[k] = est.cov_tangent * scale
-        r = problem.residuals_mm(est)[use]
-        self.rms[k] = float(np.sqrt(np.mean(r**2)))
-        if isinstance(problem, _MotionProblem):
-            self.omega[k] = est.omega_rad_s
-            self.v[k] = est.v_mm_s
+        self.R[k] = o.R_body2gcs
+        self.t[k] = o.t_mm
+        self.cov_t[k] = o.cov_tangent
+        self.rms[k] = o.residual_rms_mm
+        if o.omega_rad_s is not None:
+            self.omega[k] = o.omega_rad_s
+            self.v[k] = o.v_mm_s
 
     def result(self, nodes, cons: Constraints, st, measurer: PoseMeasurer, report):
         ok = np.array([s is Status.OK for s in self.status], bool)
