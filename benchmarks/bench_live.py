@@ -12,7 +12,13 @@ max).  ``missed`` counts the epochs published ``late`` (not solved within
 CPU time over the poses published; memory is its resident set, sampled every
 second (first and last minute of the run compared).  CPU per pose is per
 *solved* pose (a ``late`` epoch costs nothing), so ``1000 / CPU ms`` is the
-number of poses one core could solve per second.
+number of poses one core could solve per second.  On a shared machine the
+wall-clock latency is mostly waiting for the CPU, so the table also gives the
+*free-core latency* of each ok pose: the wall time from the last datagram it
+needed to the datagram that made it ready (the 2 ms guard and the datagram
+spacing, set by the data) plus the CPU time the service thread spent from
+handling that datagram to the publication (the solves of the bodies before
+it): the latency it would have had with a core to itself.
 
 Vision: frames rendered into a folder (Table 3 grid), measured by the live
 service as fast as possible (images read ahead in a thread), and again with
@@ -152,7 +158,24 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     receiver = UdpEventReceiver("udp://127.0.0.1:0")
     publisher = PosePublisher("tcp://127.0.0.1:*")
     msgs = []
-    service = WmpsLiveService(engine, receiver, publisher, on_message=msgs.append)
+    free_core_ms = []  # latency if this process had had its core to itself (see below)
+    trigger = {"arrival": np.nan, "cpu": 0.0}
+
+    def on_message(m):
+        msgs.append(m)
+        if m.kind == "pose" and m.ok:
+            last_needed = m.t_published_s - m.latency_s
+            wait = trigger["arrival"] - last_needed  # data-driven: guard and datagram spacing
+            free_core_ms.append((wait + time.thread_time() - trigger["cpu"]) * 1e3)
+
+    service = WmpsLiveService(engine, receiver, publisher, on_message=on_message)
+    handle = service.handle
+
+    def timed_handle(dg, t_arr, tag):
+        trigger["arrival"], trigger["cpu"] = t_arr, time.thread_time()
+        handle(dg, t_arr, tag)
+
+    service.handle = timed_handle
     ready = mp.Event()
     proc = mp.get_context("fork").Process(
         target=_replayer, args=(events, receiver.address, ready), daemon=True
@@ -192,6 +215,7 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     poses = [m for m in msgs if m.kind == "pose"]
     ok = [m for m in poses if m.ok]
     lat = np.array([m.latency_s for m in ok]) * 1e3
+    free = np.array(free_core_ms)
     n_late = sum(str(m.status) == "late" for m in poses)
     # every node from the first published to the last event, for every body
     t_first = min((m.t_valid_s for m in poses), default=np.nan)
@@ -211,6 +235,9 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         "p50": float(np.percentile(lat, 50)) if len(lat) else np.nan,
         "p99": float(np.percentile(lat, 99)) if len(lat) else np.nan,
         "max": float(lat.max()) if len(lat) else np.nan,
+        "free": [float(np.percentile(free, q)) for q in (50, 99, 100)]
+        if len(free)
+        else [np.nan] * 3,
         "cpu_ms_per_pose": cpu / max(len(poses) - n_late, 1) * 1e3,
         "batch_cpu_ms_per_node": batch_ms,
         "cpu_share": cpu / wall,
@@ -420,9 +447,10 @@ def wmps_main(a) -> None:
     if not a.skip_live:
         print(
             "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
-            "| CPU ms/solved pose (batch ms/node) | CPU share | RSS first / last min MB | dropped |"
+            "| free-core latency p50 / p99 / max ms | CPU ms/solved pose (batch ms/node) "
+            "| CPU share | RSS first / last min MB | dropped |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for rate in rates:
             for nb in counts:
                 _row(run_wmps(rate, nb, a.seconds))
@@ -469,6 +497,7 @@ def _row(r) -> None:
     print(
         f"| {r['rate']:g} | {r['bodies']} | {r['seconds']:g} | {r['poses']} | {r['ok']} | "
         f"{r['missed']} ({r['late']}) | {r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
+        f"{' / '.join(f'{v:.1f}' for v in r['free'])} | "
         f"{r['cpu_ms_per_pose']:.1f} ({r['batch_cpu_ms_per_node']:.1f}) | {r['cpu_share']:.2f} | "
         f"{r['rss_first_mb']:.0f} / {r['rss_last_mb']:.0f} | {r['dropped'] or '-'} |",
         flush=True,
