@@ -131,3 +131,24 @@ def test_live_equals_batch_on_faulted_streams(seed):
     R = np.array([r.R_body2gcs for r in live if r.status is Status.OK])
     assert np.array_equal(R, batch.R_body2gcs[batch.ok])
     assert eng.late_events() == 0
+
+
+def test_skipped_nodes_keep_the_input_bounded_and_late_events_are_counted():
+    ev = _events(3.0, 6, seconds=5.0)
+    eng = WmpsLiveEngine(NET, {"tracker": BODY}, 20.0, live_settings())
+    sizes = []
+    for a in range(0, len(ev), 150):
+        eng.add_event_table(ev.select(slice(a, a + 150)))
+        for t in eng.ready_nodes():
+            eng.skip("tracker", t)  # a service far behind publishes every node late
+        sizes.append(eng.buffered_events())
+    per_s = len(ev) / 5.0
+    assert max(sizes[2:]) < per_s * (eng.lookback_s + eng.max_period_s + 0.6)
+    assert eng.late_events() == 0
+    # an event of a time already processed: dropped, counted, across a sender restart
+    t_old = eng.streams[0].horizon_s - 0.05
+    eng.add_events([t_old], [BODY.receiver_ids[0]], [NET.ids[0]], [1], 0.0)
+    eng.skip("tracker", eng.node_time(eng.next_node_k))
+    assert eng.late_events() == 1
+    eng.reset()
+    assert eng.late_events() == 1

@@ -151,6 +151,7 @@ class WmpsLiveEngine:
     # ------------------------------------------------------------------ input
     def reset(self) -> None:
         """Forget all data (a sender restart): buffers, data clock, node schedule."""
+        self._late_before = self.late_events() if hasattr(self, "streams") else 0
         self.measurers = [
             PoseMeasurer(self.network, self.bodies[n], self.settings) for n in self.names
         ]
@@ -269,8 +270,7 @@ class WmpsLiveEngine:
         stream = self.streams[b]
         lo = t_node_s - self.lookback_s
         hi = t_node_s + self.settings.latency_s
-        stream.advance(hi)
-        stream.trim_before(lo - self.max_period_s, slack_s=0.1)
+        self._advance(stream, t_node_s)
         n_events, last_arrival = stream.events_between(lo, hi)
         if n_events == 0:
             return NodeResult(body, t_node_s, Status.NO_DATA)
@@ -307,5 +307,17 @@ class WmpsLiveEngine:
         return sum(s.buffered() for s in self.streams)
 
     def late_events(self) -> int:
-        """Events that arrived after their time had been processed (dropped)."""
-        return sum(s.n_late_events for s in self.streams)
+        """Events that arrived after their time had been processed (dropped), this run."""
+        return getattr(self, "_late_before", 0) + sum(s.n_late_events for s in self.streams)
+
+    def skip(self, body: str, t_node_s: float) -> None:
+        """Pass node ``t_node_s`` of ``body`` without solving it (published ``late``): its
+        events are processed all the same, so the input queue stays bounded and the
+        hits of later nodes are those of a run that solved it."""
+        self._advance(self.streams[self.names.index(body)], t_node_s)
+
+    def _advance(self, stream: HitStream, t_node_s: float) -> None:
+        """Process ``stream``'s events up to node ``t_node_s`` (plus the latency) and forget
+        what no later node looks at."""
+        stream.advance(t_node_s + self.settings.latency_s)
+        stream.trim_before(t_node_s - self.lookback_s - self.max_period_s, slack_s=0.1)

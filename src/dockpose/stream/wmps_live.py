@@ -60,6 +60,7 @@ class LiveCounts:
     events: int = 0
     unknown_ids: int = 0
     restarts: int = 0
+    late_events: int = 0  # arrived after their time had been processed (dropped)
 
     def summary(self, receiver=None, publisher=None) -> dict:
         out = {
@@ -68,6 +69,7 @@ class LiveCounts:
             "datagrams": self.datagrams,
             "events": self.events,
             "unknown_id_events": self.unknown_ids,
+            "late_events": self.late_events,
             "restarts": self.restarts,
         }
         if receiver is not None:
@@ -92,6 +94,7 @@ def summary_line(summary: dict) -> str:
         f"poses: {poses}; heartbeats {summary.get('heartbeats', 0)}; "
         f"datagrams {summary.get('datagrams', 0)}, dropped: {drop}; "
         f"input gaps {summary.get('gaps', 0)}, reordered {summary.get('reordered', 0)}, "
+        f"late events {summary.get('late_events', 0)}, "
         f"sender restarts {summary.get('restarts', 0)}"
     )
 
@@ -158,6 +161,7 @@ class WmpsLiveService:
         for t_node in self.engine.ready_nodes():
             for body in self.engine.names:
                 if time.time() - trigger_arrival_s > self.max_lag_s:
+                    self.engine.skip(body, t_node)
                     r = NodeResult(body, t_node, Status.LATE)
                 else:
                     r = self.engine.solve(body, t_node)
@@ -195,6 +199,7 @@ class WmpsLiveService:
             self.counts.unknown_ids += self.engine.add_datagram(dg, arrival_s)
             self.input_index += 1
             self._solve_ready(arrival_s)
+            self.counts.late_events = self.engine.late_events()
 
     def run(
         self,
@@ -310,6 +315,7 @@ def resolve_recording(recording) -> list[NodeResult]:
         for t_node in engine.ready_nodes():
             for body in engine.names:
                 if (body, round(t_node, 9)) in late:
+                    engine.skip(body, t_node)
                     out.append(NodeResult(body, t_node, Status.LATE))
                 else:
                     out.append(engine.solve(body, t_node))
