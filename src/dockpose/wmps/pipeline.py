@@ -270,14 +270,19 @@ class NodeEstimate:
         )
 
     def advanced(self, h_s: float) -> NodeEstimate:
-        """The prediction ``h_s`` later under constant twist."""
+        """The prediction ``h_s`` later under the estimate's own motion (constant twist
+        rate; the models without one have it zero), so that every row of the next
+        window is predicted as the last fit explained it."""
+        u = self.omega_rad_s * h_s + 0.5 * self.alpha_rad_s2 * h_s**2
         R = _advance_rotation_kernel(
             np.ascontiguousarray(self.pose.R, dtype=np.float64),
-            np.asarray(self.omega_rad_s, dtype=np.float64),
-            float(h_s),
+            np.ascontiguousarray(u, dtype=np.float64),
+            1.0,
         )
-        t = self.pose.t_mm + self.v_mm_s * h_s
-        return NodeEstimate.at_rest(Pose(R, t), self.omega_rad_s, self.v_mm_s)
+        t = self.pose.t_mm + self.v_mm_s * h_s + 0.5 * self.a_mm_s2 * h_s**2
+        omega = self.omega_rad_s + self.alpha_rad_s2 * h_s
+        v = self.v_mm_s + self.a_mm_s2 * h_s
+        return NodeEstimate(Pose(R, t), omega, v, self.alpha_rad_s2, self.a_mm_s2)
 
 
 @njit(cache=True, nogil=True)
