@@ -2,24 +2,29 @@
 
 This adapter is the only place where the live service calls the wMPS
 measurement chain, and it calls the same pipeline as ``dockpose wmps solve``:
-``hits_from_events`` then one :class:`dockpose.wmps.pipeline.PoseMeasurer` per
-body (hit filter, constraints, noise model, robust estimate, chi-square gate),
-which keeps the tracking state from node to node.  There is no second solver.
-What the adapter adds is the bookkeeping of a stream:
+per body, a :class:`dockpose.wmps.hit_stream.HitStream` (the head angles and
+the causal hit filter, each hit done once as its revolution closes: the hits
+``hits_from_events`` and ``filter_hits`` keep on the whole recording, bit for
+bit) and one :class:`dockpose.wmps.pipeline.PoseMeasurer` (constraints, noise
+model, robust estimate, chi-square gate), which keeps the tracking state from
+node to node.  There is no second solver.  What the adapter adds is the
+bookkeeping of a stream:
 
 * events are routed by receiver id to their body (several bodies on one
-  network; receiver ids must be distinct across the bodies) and kept in a
-  rolling buffer per body;
+  network; receiver ids must be distinct across the bodies) and queued in the
+  body's hit stream;
 * the *data clock* is the latest event time seen; node ``t`` (on the grid
   ``k / rate``) is ready once the data clock has passed ``t + latency +
   guard``: then every event the causal estimate may use (hits whose revolution
   closed by ``t + latency``) has arrived, unless it was lost or is reordered by
   more than ``guard``;
-* a node is solved from the buffered events in ``(t - lookback, t + latency]``
-  only, so the result depends only on which events had arrived and on the
-  nodes solved before, never on when: feeding a recording's datagrams in their
-  recorded order (and skipping the nodes the live run skipped) reproduces a
-  live run exactly.
+* before node ``t`` is solved its hit stream processes the queued events up
+  to ``t + latency`` (an event that arrives later than that is dropped and
+  counted), and the node is solved from the kept hits in ``(t - lookback, t +
+  latency]``, so the result depends only on which events had arrived and on
+  the nodes solved before, never on when: feeding a recording's datagrams in
+  their recorded order (and skipping the nodes the live run skipped)
+  reproduces a live run exactly.
 """
 
 from __future__ import annotations
@@ -31,9 +36,9 @@ import numpy as np
 
 from dockpose.errors import InputError
 from dockpose.status import Status
-from dockpose.wmps.angles import hits_from_events
+from dockpose.wmps.hit_stream import HitStream
 from dockpose.wmps.network import Network
-from dockpose.wmps.observations import KIND_SYNC, EventTable
+from dockpose.wmps.observations import EventTable
 from dockpose.wmps.pipeline import MeasureSettings, PoseMeasurer
 
 LIVE_MODES = ("motion", "lagrange1")
@@ -69,8 +74,9 @@ class NodeResult:
     cov_user : ndarray, shape (6, 6), or None
         Covariance of ``(x, y, z mm, rx, ry, rz deg)``.
     n_used, n_rejected : int
-        Constraints used; hits without a usable angle or removed by the hit
-        filter plus constraints rejected as gross errors.
+        Constraints used; hits of the node's span ``(t - lookback, t +
+        latency]`` removed by the hit filter plus constraints rejected as
+        gross errors.
     rms_mm : float
     last_arrival_s : float
         Wall-clock arrival of the latest datagram holding an event the node
@@ -87,34 +93,6 @@ class NodeResult:
     n_rejected: int = 0
     rms_mm: float = math.nan
     last_arrival_s: float = math.nan
-
-
-class _Buffer:
-    """Events of one body: times, receiver / transmitter indices, kinds, arrivals."""
-
-    def __init__(self):
-        self.chunks: list[tuple] = []
-        self.arrays = (np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        self.arrays += (np.zeros(0, np.int8), np.zeros(0))
-
-    def add(self, t, rx, tx, kind, arrival):
-        self.chunks.append((t, rx, tx, kind, arrival))
-
-    def consolidate(self):
-        if self.chunks:
-            parts = [self.arrays, *self.chunks]
-            self.arrays = tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
-            self.chunks = []
-        return self.arrays
-
-    def trim_before(self, t_s: float):
-        t, *rest = self.consolidate()
-        keep = t >= t_s
-        if not keep.all():
-            self.arrays = (t[keep], *(a[keep] for a in rest))
-
-    def __len__(self):
-        return len(self.arrays[0]) + sum(len(c[0]) for c in self.chunks)
 
 
 class WmpsLiveEngine:
@@ -173,15 +151,20 @@ class WmpsLiveEngine:
     # ------------------------------------------------------------------ input
     def reset(self) -> None:
         """Forget all data (a sender restart): buffers, data clock, node schedule."""
-        self.buffers = [_Buffer() for _ in self.names]
+        self._late_before = self.late_events() if hasattr(self, "streams") else 0
         self.measurers = [
             PoseMeasurer(self.network, self.bodies[n], self.settings) for n in self.names
+        ]
+        self.streams = [
+            HitStream(self.network, self.bodies[n].receiver_ids, m.noise, m.hit_filter_settings())
+            for n, m in zip(self.names, self.measurers, strict=True)
         ]
         self.data_clock_s = -math.inf
         self.next_node_k: int | None = None
         self.n_unknown_ids = 0
         self.n_events = 0
         self._adds = 0
+        self._route_cache: dict = {}
 
     def add_events(self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float) -> int:
         """Buffer one datagram's events; returns how many had unknown ids (dropped).
@@ -195,39 +178,75 @@ class WmpsLiveEngine:
             Wall-clock arrival of the datagram.
         """
         n = len(times_s)
-        route = [self.rx_route.get(r) for r in receiver_ids]
-        txi = [self.tx_index.get(x, -1) for x in transmitter_ids]
-        ok = np.array([r is not None and x >= 0 for r, x in zip(route, txi, strict=True)], bool)
-        bad = int(n - ok.sum())
+        ids, code = np.unique(
+            np.asarray([*receiver_ids, *transmitter_ids], dtype=object).astype(str),
+            return_inverse=True,
+        )
+        return self.add_coded(times_s, tuple(ids), code[:n], code[n:], kind, arrival_s)
+
+    def add_datagram(self, dg, arrival_s: float) -> int:
+        """:meth:`add_events` of a decoded :class:`~dockpose.stream.datagrams.EventDatagram`."""
+        return self.add_coded(
+            dg.times_s, dg.ids, dg.receiver_code, dg.transmitter_code, dg.kind, arrival_s
+        )
+
+    def _routes(self, ids: tuple):
+        """Per id of a table: body, receiver index in it, transmitter index (-1: none)."""
+        got = self._route_cache.get(ids)
+        if got is None:
+            none = (-1, -1)
+            body = np.array([self.rx_route.get(i, none)[0] for i in ids], dtype=np.int64)
+            rx = np.array([self.rx_route.get(i, none)[1] for i in ids], dtype=np.int64)
+            tx = np.array([self.tx_index.get(i, -1) for i in ids], dtype=np.int64)
+            if len(self._route_cache) > 4096:
+                self._route_cache.clear()
+            got = self._route_cache[ids] = (body, rx, tx)
+        return got
+
+    def add_coded(self, times_s, ids, receiver_code, transmitter_code, kind, arrival_s) -> int:
+        """:meth:`add_events` with the ids given as an id table and codes into it."""
+        n = len(times_s)
+        if n == 0:
+            return 0
+        body_t, rx_t, tx_t = self._routes(tuple(ids))
+        rc = np.asarray(receiver_code, dtype=np.int64)
+        body_of = body_t[rc]
+        tx = tx_t[np.asarray(transmitter_code, dtype=np.int64)]
+        ok = (body_of >= 0) & (tx >= 0)
+        n_ok = int(np.count_nonzero(ok))
+        bad = n - n_ok
         self.n_unknown_ids += bad
-        if not ok.any():
+        if not n_ok:
             return bad
         t = np.asarray(times_s, dtype=float)
-        body_of = np.array([r[0] if r is not None else -1 for r in route])
-        rx = np.array([r[1] if r is not None else -1 for r in route], dtype=np.int64)
-        tx = np.asarray(txi, dtype=np.int64)
+        rx = rx_t[rc]
         kd = np.asarray(kind, dtype=np.int8)
-        for b in np.unique(body_of[ok]):
+        for b in range(len(self.streams)):
             sel = ok & (body_of == b)
-            self.buffers[b].add(t[sel], rx[sel], tx[sel], kd[sel], np.full(sel.sum(), arrival_s))
-        self.n_events += int(ok.sum())
-        self.data_clock_s = max(self.data_clock_s, float(t[ok].max()))
+            if sel.any():
+                self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
+        self.n_events += n_ok
+        t_ok = t[ok]
+        self.data_clock_s = max(self.data_clock_s, float(t_ok.max()))
         self._adds += 1
         if self._adds % 256 == 0 and self.next_node_k is not None:
             # no node still to come looks further back than this (nodes are handed
             # out in order and solved before the next datagram is added)
             floor = self.node_time(self.next_node_k) - self.lookback_s - self.max_period_s
-            for buf in self.buffers:
-                buf.trim_before(floor)
+            for stream in self.streams:
+                stream.trim_before(floor)
         if self.next_node_k is None:
-            self.next_node_k = math.ceil((float(t[ok].min()) + self.warmup_s) * self.rate_hz)
+            self.next_node_k = math.ceil((float(t_ok.min()) + self.warmup_s) * self.rate_hz)
         return bad
 
     def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:
         """Buffer the rows of an :class:`EventTable` (ids taken from the table) as one datagram."""
-        rx = np.asarray(events.receiver_ids, dtype=object)[events.receiver_index]
-        tx = np.asarray(events.transmitter_ids, dtype=object)[events.transmitter_index]
-        return self.add_events(events.times_s, rx, tx, events.kind, arrival_s)
+        ids = (*events.receiver_ids, *events.transmitter_ids)
+        n_rx = len(events.receiver_ids)
+        return self.add_coded(
+            events.times_s, ids, events.receiver_index, events.transmitter_index + n_rx,
+            events.kind, arrival_s,
+        )  # fmt: skip
 
     # ---------------------------------------------------------------- schedule
     def node_time(self, k: int) -> float:
@@ -248,61 +267,57 @@ class WmpsLiveEngine:
     def solve(self, body: str, t_node_s: float) -> NodeResult:
         """Solve one body at one node from the events buffered now."""
         b = self.names.index(body)
-        buf = self.buffers[b]
+        stream = self.streams[b]
         lo = t_node_s - self.lookback_s
         hi = t_node_s + self.settings.latency_s
-        buf.trim_before(lo - self.max_period_s)
-        t, rx, tx, kind, arr = buf.consolidate()
-        sel = np.flatnonzero((t > lo) & (t <= hi))
-        if len(sel) == 0:
+        self._advance(stream, t_node_s)
+        n_events, last_arrival = stream.events_between(lo, hi)
+        if n_events == 0:
             return NodeResult(body, t_node_s, Status.NO_DATA)
-        sel = sel[np.argsort(t[sel], kind="stable")]
-        events = EventTable(
-            t[sel],
-            rx[sel],
-            tx[sel],
-            kind[sel],
-            self.bodies[body].receiver_ids,
-            tuple(self.network.ids),
-        )
-        last_arrival = float(arr[sel].max())
-        hits = hits_from_events(events, self.network)
-        n_no_angle = hits.n_dropped
-        if len(hits) == 0:
-            no_hits = not np.any(kind[sel] != KIND_SYNC)
-            status = Status.NO_DATA if no_hits else Status.TOO_FEW_CONSTRAINTS
-            return NodeResult(
-                body, t_node_s, status, n_rejected=n_no_angle, last_arrival_s=last_arrival
-            )
-        m = self.measurers[b].measure(hits, np.array([t_node_s]))
-        n_rejected = n_no_angle + m.hit_filter.n_removed + int(m.n_rejected[0])
-        status = Status(m.status[0])
-        n_used = int(m.n_used[0])
-        if status is not Status.OK:
+        hits, n_removed = stream.window(lo, hi)
+        o = self.measurers[b].measure_one(hits, t_node_s)
+        n_rejected = n_removed + o.n_rejected
+        if not o.ok:
             return NodeResult(
                 body,
                 t_node_s,
-                status,
-                n_used=n_used,
+                o.status,
+                n_used=o.n_used,
                 n_rejected=n_rejected,
                 last_arrival_s=last_arrival,
             )
-        cov = m.cov[0].copy()  # [x, y, z mm, rx, ry, rz rad] -> degrees
+        cov = o.cov()  # [x, y, z mm, rx, ry, rz rad] -> degrees
         cov[3:, :] = np.rad2deg(cov[3:, :])
         cov[:, 3:] = np.rad2deg(cov[:, 3:])
         return NodeResult(
             body,
             t_node_s,
-            status,
-            R_body2gcs=m.R_body2gcs[0].copy(),
-            t_mm=m.t_mm[0].copy(),
+            o.status,
+            R_body2gcs=o.R_body2gcs.copy(),
+            t_mm=o.t_mm.copy(),
             cov_user=cov,
-            n_used=n_used,
+            n_used=o.n_used,
             n_rejected=n_rejected,
-            rms_mm=float(m.residual_rms_mm[0]),
+            rms_mm=o.residual_rms_mm,
             last_arrival_s=last_arrival,
         )
 
     def buffered_events(self) -> int:
-        """Events held in the buffers now (bounded by the lookback)."""
-        return sum(len(b) for b in self.buffers)
+        """Events and hits held in the hit streams now (bounded by the lookback)."""
+        return sum(s.buffered() for s in self.streams)
+
+    def late_events(self) -> int:
+        """Events that arrived after their time had been processed (dropped), this run."""
+        return getattr(self, "_late_before", 0) + sum(s.n_late_events for s in self.streams)
+
+    def skip(self, body: str, t_node_s: float) -> None:
+        """Pass node ``t_node_s`` of ``body`` without solving it (published ``late``): its
+        events are processed all the same, so the input queue stays bounded and the
+        hits of later nodes are those of a run that solved it."""
+        self._advance(self.streams[self.names.index(body)], t_node_s)
+
+    def _advance(self, stream: HitStream, t_node_s: float) -> None:
+        """Process ``stream``'s events up to node ``t_node_s`` (plus the latency) and forget
+        what no later node looks at."""
+        stream.advance(t_node_s + self.settings.latency_s)
+        stream.trim_before(t_node_s - self.lookback_s - self.max_period_s, slack_s=0.1)
