@@ -4,7 +4,7 @@ Usage::
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_vision_family.py \
         [--designs 12] [--frames-per-design 2] [--seed 1] [--cases clean,blur] [--full]
-        [--keep DIR]
+        [--keep DIR [--reuse]]
 
 For each of ``--designs`` random designs of the family
 (:mod:`dockpose.vision.family`: mechanisms, camera with distortion, mounting,
@@ -47,13 +47,28 @@ from dockpose.vision.family import CASES, FamilyRanges, degradation, draw_design
 SMALL_SIZES = ((1024, 1024), (1280, 1024), (1600, 1200))
 
 
-def make_cases(root: Path, n_designs: int, per_design: int, seed: int, cases, ranges):
-    """Render every (design, case) folder; returns ``[(design index, case, paths)]``."""
+def _existing_case(folder: Path) -> dict | None:
+    """The paths of a case folder written before (``--reuse``), or None."""
+    names = ("camera", "active", "passive", "frames", "truth")
+    paths = {k: folder / f"{k}.{'csv' if k in ('frames', 'truth') else 'yaml'}" for k in names}
+    return paths if all(p.is_file() for p in paths.values()) else None
+
+
+def make_cases(root: Path, n_designs: int, per_design: int, seed: int, cases, ranges, reuse=False):
+    """Render every (design, case) folder; returns ``[(design index, case, paths)]``.
+
+    With ``reuse``, a folder that already holds a complete case is measured as it
+    is (not rendered again).
+    """
     out = []
     for i in range(n_designs):
         rng = np.random.default_rng([seed, i])
         design = draw_design(rng, ranges)
         for case in cases:
+            old = _existing_case(root / f"d{i:02d}" / case) if reuse else None
+            if old is not None:
+                out.append((i, case, old))
+                continue
             frames = [draw_frame(rng, design, ranges, at_edge=case == "prior_edge")]
             frames += [
                 draw_frame(rng, design, ranges, at_edge=case == "prior_edge")
@@ -233,6 +248,11 @@ def main(argv=None):
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of cases")
     ap.add_argument("--full", action="store_true", help="30 designs x 3 frames, all image sizes")
     ap.add_argument("--keep", type=Path, default=None, help="write the case folders here")
+    ap.add_argument(
+        "--reuse",
+        action="store_true",
+        help="with --keep: measure the case folders already there instead of rendering them",
+    )
     ap.add_argument("--per-design", action="store_true", help="also print one row per design")
     ap.add_argument(
         "--diagnose", action="store_true", help="say which step failed for each failing frame"
@@ -250,7 +270,9 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
         t0 = time.perf_counter()
-        folders = make_cases(root, n_designs, per, args.seed, cases, ranges)
+        folders = make_cases(
+            root, n_designs, per, args.seed, cases, ranges, reuse=args.reuse and bool(args.keep)
+        )
         t1 = time.perf_counter()
         rows: dict = {c: [] for c in cases}
         per_design: dict = {}

@@ -154,8 +154,13 @@ def test_refine_grows_the_profile_of_a_blurred_edge():
     img = bar_image(theta, c_lo, c_hi, blur=2.5)
     n0, c0, t_range = _bar_seeds(theta, c_lo, c_hi)
     # a 4 px half window is too short for PSF sigma 2.5 px: the plateaus are missed
-    short = refine_edge_lines(img, n0, c0, t_range, [4.0, 4.0])
+    # (the truncation correction recovers most of it)
+    short = refine_edge_lines(img, n0, c0, t_range, [4.0, 4.0], truncation_correction=False)
     assert np.all(np.abs(short.offset_px - [c_lo, c_hi]) > 0.05)
+    corrected = refine_edge_lines(img, n0, c0, t_range, [4.0, 4.0])
+    assert np.all(
+        np.abs(corrected.offset_px - [c_lo, c_hi]) < 0.5 * np.abs(short.offset_px - [c_lo, c_hi])
+    )
     # allowed to grow (up to 9 px, inside the 19.6 px bar): 3 sigma + 1 px, and the
     # sampled range is trimmed (fewer profiles); adaptive passes regrow it too
     for redo in (None, 0.25):
@@ -168,6 +173,26 @@ def test_refine_grows_the_profile_of_a_blurred_edge():
     sharp = bar_image(theta, c_lo, c_hi, blur=0.8)
     fit = refine_edge_lines(sharp, n0, c0, t_range, [4.0, 4.0], max_half_window_px=[9.0, 9.0])
     assert np.all(fit.n_profiles == short.n_profiles)
+
+
+@pytest.mark.parametrize("blur", [0.7, 1.0])
+def test_refine_short_profile_is_not_pulled_to_its_seed(blur):
+    """A thin bar's profiles (1.7 px half length) from a seed 0.25 px off, one pass.
+
+    Without the truncation correction the edge stays 25-50 % of the way back at the
+    seed; with it the pull is gone (each end of the edge within 3 % of the miss).
+    """
+    theta = 0.35
+    mid = 60.0 * (np.cos(theta) + np.sin(theta))
+    c_lo, c_hi = mid - 2.8, mid + 2.8
+    img = bar_image(theta, c_lo, c_hi, blur=blur)
+    for miss in (0.25, -0.25):
+        n0, c0, t_range = _bar_seeds(theta, c_lo, c_hi, miss_px=miss)
+        kw = dict(passes=1)
+        raw = refine_edge_lines(img, n0, c0, t_range, [1.7, 1.7], truncation_correction=False, **kw)
+        fit = refine_edge_lines(img, n0, c0, t_range, [1.7, 1.7], **kw)
+        assert np.all(np.abs(raw.offset_px - [c_lo, c_hi]) > 0.2 * abs(miss))
+        np.testing.assert_allclose(fit.offset_px, [c_lo, c_hi], atol=0.03 * abs(miss) + 0.002)
 
 
 def test_refine_same_for_every_image_dtype():

@@ -18,10 +18,20 @@ across the line, finds on each profile the edge position by the step-integral
 (moment) estimate ``s_e = s_end - integral((I - a) / (b - a)) ds`` -- exact for any
 symmetric blur when the profile is centred on the edge, and linear in the noise --
 and fits a straight line to those points by total least squares with 3-sigma
-rejection.  A first, coarse pass re-centres the profiles on the fitted line and
-measures each edge's spread (blur); the final pass lengthens the profiles of
-blurred edges to ``3 sigma + 1`` px.  The Hough grid (1 px, 0.5 deg) alone
-limits the edge to about +-0.5 px.
+rejection.  A profile shorter than the edge's transition (a thin bar allows
+little more than its half width) reads its plateaus ``a``, ``b`` inside the
+transition; off centre by ``delta``, it then finds the edge at only
+``(1 - alpha) delta``.  To first order in ``delta`` (for a symmetric blur),
+``alpha = (d_a + d_b) (L / ds - 1/2) / (b - a)``, with ``d_a``, ``d_b`` the
+differences of the two samples at each end, ``L`` the half length and ``ds``
+the sample step: about 0.3 for a 1.7 px half length at 0.8 px blur, so a seed
+0.25 px off would leave 0.08 px.  Each edge's mean ``alpha`` over its profiles
+divides the points' shifts out (``truncation_correction``; left: within 3 % of
+``delta``), which is what re-centring the profiles until they stop moving would
+converge to, at no extra sampling.  A first, coarse pass re-centres the
+profiles on the fitted line and measures each edge's spread (blur); the final
+pass lengthens the profiles of blurred edges to ``3 sigma + 1`` px.  The Hough
+grid (1 px, 0.5 deg) alone limits the edge to about +-0.5 px.
 """
 
 from __future__ import annotations
@@ -203,6 +213,10 @@ class EdgeFit:
     points_px: np.ndarray
     contrast: np.ndarray
     n_profiles: np.ndarray
+
+
+MAX_TRUNCATION = 0.9
+"""Largest window-truncation factor ``alpha`` corrected (a gain of 10 on the point's shift)."""
 
 
 # Compiled kernels.  First-use compile time is kept down as in ``pnp.py``: no
@@ -464,6 +478,7 @@ def _refine_batch_kernel(
     profile_step_px,
     reject_sigma,
     coarse_factor,
+    correct,
     normal,
     offset,
     rms,
@@ -527,6 +542,9 @@ def _refine_batch_kernel(
         wts = np.empty(K)
         good = np.empty(K, dtype=np.bool_)
         absc = np.empty(K)
+        trunc = np.empty(K)
+        foot_x = np.empty(K)
+        foot_y = np.empty(K)
         for b in range(B):
             nx = n[b, 0]
             ny = n[b, 1]
@@ -578,6 +596,12 @@ def _refine_batch_kernel(
                 con[k] = cn
                 absc[k] = abs(cn)
                 good[k] = inside and abs(se) < hw_b  # and the contrast test below
+                # the window's truncation: plateaus read inside the transition
+                # pull the estimate towards the window's centre by the factor
+                # 1 - alpha (see the module docstring)
+                trunc[k] = (prof[1] - prof[0] + prof[P - 1] - prof[P - 2]) * (S - 0.5) * inv
+                foot_x[k] = bx
+                foot_y[k] = by
                 px[k] = bx + se * nx
                 py[k] = by + se * ny
                 # (a counter, not k % coarse_factor: integer division is slow)
@@ -590,9 +614,21 @@ def _refine_batch_kernel(
             # drop the profiles of low contrast (below a quarter of the median);
             # TLS fit of the others (coordinates relative to the anchor)
             typical = median_kernel(absc, nv)
+            n_good = 0
+            alpha = 0.0
             for k in range(nv):
                 good[k] = good[k] and abs(con[k]) > 0.25 * typical
                 wts[k] = 1.0 if good[k] else 0.0
+                if good[k]:
+                    alpha += trunc[k]
+                    n_good += 1
+            # the edge's mean truncation factor (one profile's is noisy), and each
+            # point moved to where the untruncated estimate would put it
+            alpha = min(max(alpha / max(n_good, 1), 0.0), MAX_TRUNCATION) if correct else 0.0
+            gain = 1.0 / (1.0 - alpha)
+            for k in range(nv):
+                px[k] = foot_x[k] + s_e[k] * gain * nx
+                py[k] = foot_y[k] + s_e[k] * gain * ny
             sw, sx, sy, sxx, sxy, syy = _moments_kernel(px, py, wts, nv, ax, ay)
             fnx, fny, off, ss = _tls_from_moments_kernel(sw, sx, sy, sxx, sxy, syy)
             # one rejection round at reject_sigma x RMS (at least 0.05 px), refit
@@ -672,6 +708,7 @@ def _refine_edges_kernel(
     profile_step_px,
     reject_sigma,
     coarse_factor,
+    correct,
 ):
     """Every pass of :func:`refine_edge_lines` (the adaptive ones too).
 
@@ -698,7 +735,9 @@ def _refine_edges_kernel(
             points[e, k, 1] = np.nan
     out = (normal, offset, rms, n_points, points, contrast, n_profiles)
     grow = np.zeros(E, dtype=np.bool_)
-    seeds = (n0, c0, t_range, hw0, cap0, step_px, profile_step_px, reject_sigma, coarse_factor)
+    seeds = (
+        n0, c0, t_range, hw0, cap0, step_px, profile_step_px, reject_sigma, coarse_factor, correct
+    )  # fmt: skip
     n_first = 0
     for e in range(E):
         if redo_shift[e] >= 0.0:
@@ -753,6 +792,7 @@ def refine_edge_lines(
     coarse_factor: int = 3,
     max_half_window_px=None,
     redo_shift_px: float | None = None,
+    truncation_correction: bool = True,
 ) -> EdgeFit:
     """Refine edge lines of one ROI to sub-pixel accuracy from 1-D edge profiles.
 
@@ -799,6 +839,11 @@ def refine_edge_lines(
         whose fit failed are refined again with all ``passes`` from the given
         lines (the others keep the one-pass fit: their seed was already good).
         A negative (or NaN) threshold: that edge gets all passes at once.
+    truncation_correction : bool
+        Undo the pull of each edge point towards its profile's centre that a
+        profile too short for the edge's blur causes (its plateaus are read
+        inside the transition; see the module docstring).  False: the plain
+        step-integral estimate.
 
     Returns
     -------
@@ -831,6 +876,7 @@ def refine_edge_lines(
         float(profile_step_px),
         float(reject_sigma),
         int(coarse_factor),
+        bool(truncation_correction),
     )
     return EdgeFit(*fields)
 
