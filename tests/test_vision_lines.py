@@ -13,6 +13,7 @@ from dockpose.vision.correspond import bar_edges_mm, ideal_px_from_camera_mm, li
 from dockpose.vision.lines import (
     canny_edges,
     canny_thresholds,
+    correct_illumination_ramps,
     fit_lines_tls,
     hough_lines,
     hough_lines_in_range,
@@ -333,3 +334,92 @@ def test_perspective_bias_zero_when_fronto_parallel_and_corrects_tilt():
     v = vertices_from_centre_lines(lines) - bias
     truth = ideal_px_from_camera_mm(K, tilted.apply(petal.outline_mm[1:3]))
     np.testing.assert_allclose(v, truth, atol=1e-9)
+
+
+def _lit_bars(bars, light_dir, ramp, size=160, bg=20.0, fg=200.0, ss=8, blur=0.8):
+    """Bright bars ``(theta, c_lo, c_hi)`` on a dark ground, both lit by one linear field.
+
+    The field is ``1 + ramp (x . light_dir - size / 2)`` (relative per px): the
+    step at every edge grows along ``light_dir``.
+    """
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    g = np.arange(size)
+    u = (g[None, :, None, None] + off[None, None, None, :]).repeat(size, 0)
+    v = (g[:, None, None, None] + off[None, None, :, None]).repeat(size, 1)
+    cover = np.zeros((size, size))
+    for theta, c_lo, c_hi in bars:
+        d = np.cos(theta) * u + np.sin(theta) * v
+        cover = np.maximum(cover, ((d > c_lo) & (d < c_hi)).mean(axis=(2, 3)))
+    uc, vc = np.meshgrid(g.astype(float), g.astype(float))
+    field = 1.0 + ramp * (light_dir[0] * uc + light_dir[1] * vc - size / 2)
+    img = (field * (bg + (fg - bg) * cover)).astype(np.float32)
+    return cv2.GaussianBlur(img, (0, 0), blur)
+
+
+def test_illumination_ramp_correction_removes_the_shift():
+    """Two bars in one group under a light field rising 0.4 %/px across one of them.
+
+    The step-integral edges move towards the brighter side (about 0.01 px); the
+    group's planar field, fitted along the edges, takes that out (to the fit of
+    the same bars unlit).  A group of
+    one direction only (the field across it is not observable) is left alone.
+    """
+    bars = [(0.3, 60.0, 67.0), (0.3 + np.pi / 2, 40.0, 47.0)]
+    light = np.array([np.cos(0.3), np.sin(0.3)])  # across bar 0, along bar 1
+    img = _lit_bars(bars, light, ramp=0.004)
+    normals, offsets, ranges, truth = [], [], [], []
+    for theta, c_lo, c_hi in bars:
+        n = np.array([np.cos(theta), np.sin(theta)])
+        d = np.array([-n[1], n[0]])
+        tc = np.array([80.0, 80.0]) @ d
+        for c in (c_lo, c_hi):
+            normals.append(n)
+            offsets.append(c + 0.1)
+            ranges.append([tc - 30.0, tc + 30.0])
+            truth.append(c)
+    args = (np.array(normals), np.array(offsets), np.array(ranges), [2.5] * 4)
+    # the same bars without the field: what the fit gives without the shift
+    flat = refine_edge_lines(_lit_bars(bars, light, ramp=0.0), *args)
+    np.testing.assert_allclose(flat.offset_px, truth, atol=0.006)
+    fit = refine_edge_lines(img, *args)
+    assert np.all(np.abs(fit.offset_px - flat.offset_px)[:2] > 0.005)  # across bar 0
+    both = correct_illumination_ramps(fit, [0, 0, 0, 0])
+    np.testing.assert_allclose(both.offset_px, flat.offset_px, atol=0.0015)
+    # one direction per group: nothing to fit, nothing moved
+    alone = correct_illumination_ramps(fit, [0, 0, 1, 1])
+    np.testing.assert_allclose(alone.offset_px, fit.offset_px, atol=1e-9)
+    # no field: the correction moves nothing beyond a clean fit's noise
+    none = correct_illumination_ramps(flat, [0] * 4)
+    np.testing.assert_allclose(none.offset_px, flat.offset_px, atol=1e-3)
+
+
+@pytest.mark.parametrize(("L", "sigma"), [(1.7, 0.8), (2.5, 0.8), (4.0, 1.0), (6.0, 2.0)])
+def test_ramp_gain_matches_a_blurred_ramp_profile(L, sigma):
+    """The kernel's gain against the estimate on a finely blurred ``(1 + g s) H(s)``.
+
+    The profile is sampled as the refinement samples it (``2 S + 1`` points,
+    two-sample plateaus, truncation gain divided out); the blur is found from
+    the truncation factor, as on a real edge.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    from dockpose.vision.lines import ramp_gain_kernel
+
+    S = int(np.ceil(L / 0.5))
+    s = np.linspace(-L, L, 2 * S + 1)
+    x = np.linspace(-30.0, 30.0, 60001)
+
+    def estimate(g):
+        f = gaussian_filter1d((1.0 + g * x) * (x > 0), sigma / (x[1] - x[0]))
+        p = np.interp(s, x, f)
+        a = 0.5 * (p[0] + p[1])
+        cn = 0.5 * (p[-2] + p[-1]) - a
+        tot = p.sum() - 0.5 * (p[0] + p[-1]) - (len(p) - 1) * a
+        alpha = (p[1] - p[0] + p[-1] - p[-2]) * (S - 0.5) / cn
+        return (L - (s[1] - s[0]) * tot / cn) / (1.0 - alpha), alpha
+
+    g = 2e-3
+    e, alpha = estimate(g)
+    e0, alpha0 = estimate(0.0)
+    assert abs(e0 - 0.0005) < 1e-4  # (the step lies between two fine samples)
+    assert ramp_gain_kernel(L, S, alpha0) == pytest.approx((e - e0) / g, rel=0.03)

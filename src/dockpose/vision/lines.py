@@ -36,7 +36,8 @@ grid (1 px, 0.5 deg) alone limits the edge to about +-0.5 px.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -204,6 +205,12 @@ class EdgeFit:
         edge's polarity).
     n_profiles : ndarray of int, shape (E,)
         Profiles sampled along each edge.
+    point_contrast : ndarray, shape (E, K)
+        Each accepted point's grey-level step along ``+normal`` (NaN where rejected).
+    window : ndarray, shape (E, 3)
+        The final pass's profile per edge: half length (px), samples per half
+        ``S`` (the profile has ``2 S + 1``) and the truncation factor ``alpha``
+        that was divided out (see the module docstring).
     """
 
     normal: np.ndarray
@@ -213,6 +220,8 @@ class EdgeFit:
     points_px: np.ndarray
     contrast: np.ndarray
     n_profiles: np.ndarray
+    point_contrast: np.ndarray
+    window: np.ndarray
 
 
 MAX_TRUNCATION = 0.9
@@ -486,6 +495,8 @@ def _refine_batch_kernel(
     points,
     contrast,
     n_profiles,
+    point_contrast,
+    window,
     grow,
 ):
     """``passes`` refinement passes of the edges ``idx`` from their seeds, into the outputs.
@@ -685,12 +696,17 @@ def _refine_batch_kernel(
                     if k < nv and wts[k] > 0.0:
                         points[e, k, 0] = px[k]
                         points[e, k, 1] = py[k]
+                        point_contrast[e, k] = con[k]
                         sc += con[k]
                     else:
                         points[e, k, 0] = np.nan
                         points[e, k, 1] = np.nan
+                        point_contrast[e, k] = np.nan
                 contrast[e] = sc / cnt if cnt > 0.0 else np.nan
                 n_profiles[e] = nv
+                window[e, 0] = hw_b
+                window[e, 1] = S
+                window[e, 2] = alpha
                 grow[e] = grown
 
 
@@ -712,8 +728,8 @@ def _refine_edges_kernel(
 ):
     """Every pass of :func:`refine_edge_lines` (the adaptive ones too).
 
-    Returns ``(normal, offset, rms, n_points, points, contrast, n_profiles)``, the
-    fields of :class:`EdgeFit`.
+    Returns ``(normal, offset, rms, n_points, points, contrast, n_profiles,
+    point_contrast, window)``, the fields of :class:`EdgeFit`.
     """
     E = n0.shape[0]
     length_max = 0.0
@@ -727,13 +743,16 @@ def _refine_edges_kernel(
     points = np.empty((E, K_out, 2))
     contrast = np.empty(E)
     n_profiles = np.zeros(E, dtype=np.int64)
+    point_contrast = np.empty((E, K_out))
+    window = np.zeros((E, 3))
     for e in range(E):  # (loops: np.full compiles a helper each)
         rms[e] = np.inf
         contrast[e] = np.nan
         for k in range(K_out):
             points[e, k, 0] = np.nan
             points[e, k, 1] = np.nan
-    out = (normal, offset, rms, n_points, points, contrast, n_profiles)
+            point_contrast[e, k] = np.nan
+    out = (normal, offset, rms, n_points, points, contrast, n_profiles, point_contrast, window)
     grow = np.zeros(E, dtype=np.bool_)
     seeds = (
         n0, c0, t_range, hw0, cap0, step_px, profile_step_px, reject_sigma, coarse_factor, correct
@@ -879,6 +898,228 @@ def refine_edge_lines(
         bool(truncation_correction),
     )
     return EdgeFit(*fields)
+
+
+@njit(cache=True, nogil=True)
+def window_response_kernel(L, S, sigma, ramp):
+    """The step-integral estimate on a model edge profile, and its truncation factor.
+
+    The profile is the kernel's: ``2 S + 1`` samples over ``[-L, L]``, plateaus
+    from two end samples each.  The model edge sits at 0, a unit step blurred by
+    a Gaussian of ``sigma`` px whose bright side rises by ``ramp`` (relative to
+    the step, per px): ``Phi(s / sigma) + ramp (s Phi(s / sigma) + sigma^2
+    phi_sigma(s))``, the blurred image of ``(1 + ramp s) H(s)``.
+
+    Returns
+    -------
+    (estimate px, alpha)
+        The estimate before the truncation gain, and ``alpha`` as the kernel
+        measures it.
+    """
+    P = 2 * S + 1
+    ds = L / S
+    inv_r2 = 1.0 / math.sqrt(2.0)
+    tot = 0.0
+    first = second = last = before_last = 0.0
+    for i in range(P):
+        x = (i - S) * ds
+        z = x / sigma
+        cdf = 0.5 * (1.0 + math.erf(z * inv_r2))
+        pdf = math.exp(-0.5 * z * z) / (sigma * math.sqrt(2.0 * math.pi))
+        v = cdf + ramp * (x * cdf + sigma * sigma * pdf)
+        tot += v
+        if i == 0:
+            first = v
+        elif i == 1:
+            second = v
+        if i == P - 2:
+            before_last = v
+        elif i == P - 1:
+            last = v
+    a = 0.5 * (first + second)
+    cn = 0.5 * (before_last + last) - a
+    tot = tot - 0.5 * (first + last) - (P - 1) * a
+    return L - ds * tot / cn, (second - first + last - before_last) * (S - 0.5) / cn
+
+
+@njit(cache=True, nogil=True)
+def ramp_gain_kernel(L, S, alpha):
+    """Shift of the corrected edge estimate per unit relative ramp of the step, px^2.
+
+    The blur is the one whose model profile (:func:`window_response_kernel`)
+    has the truncation factor ``alpha`` measured on the edge (bisection; a
+    profile long enough to show no truncation takes the sharpest blur, where
+    the shift hardly depends on it).
+    """
+    lo, hi = 0.05, 0.05 + 4.0 * L
+    if window_response_kernel(L, S, lo, 0.0)[1] < alpha:
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if window_response_kernel(L, S, mid, 0.0)[1] < alpha:
+                lo = mid
+            else:
+                hi = mid
+    eps = 1e-3
+    e1, _ = window_response_kernel(L, S, lo, eps)
+    return e1 / eps / (1.0 - min(max(alpha, 0.0), MAX_TRUNCATION))
+
+
+@njit(cache=True, nogil=True)
+def _ramp_correction_kernel(points, pcon, normal, window, groups, n_groups, out):
+    """:func:`correct_illumination_ramps` on the kernel's arrays; fills ``out`` (E, K, 2)."""
+    E, K = pcon.shape
+    grad = np.zeros((n_groups, 2))
+    mean_x = np.zeros((E, 3))  # per edge: mean u, mean v, mean |c|
+    keep = np.empty((E, K), dtype=np.bool_)
+    for e in range(E):
+        for k in range(K):
+            keep[e, k] = np.isfinite(pcon[e, k]) and np.isfinite(points[e, k, 0])
+    for rnd in range(2):
+        # per edge means, then the pooled within-edge regression per group
+        for e in range(E):
+            n = 0
+            su = sv = sc = 0.0
+            for k in range(K):
+                if keep[e, k]:
+                    n += 1
+                    su += points[e, k, 0]
+                    sv += points[e, k, 1]
+                    sc += abs(pcon[e, k])
+            mean_x[e, 0] = su / max(n, 1)
+            mean_x[e, 1] = sv / max(n, 1)
+            mean_x[e, 2] = sc / max(n, 1)
+        A = np.zeros((n_groups, 5))  # suu, suv, svv, suc, svc
+        for e in range(E):
+            g = groups[e]
+            if g < 0:
+                continue
+            for k in range(K):
+                if keep[e, k]:
+                    du = points[e, k, 0] - mean_x[e, 0]
+                    dv = points[e, k, 1] - mean_x[e, 1]
+                    dc = abs(pcon[e, k]) - mean_x[e, 2]
+                    A[g, 0] += du * du
+                    A[g, 1] += du * dv
+                    A[g, 2] += dv * dv
+                    A[g, 3] += du * dc
+                    A[g, 4] += dv * dc
+        for g in range(n_groups):
+            det = A[g, 0] * A[g, 2] - A[g, 1] * A[g, 1]
+            tr = A[g, 0] + A[g, 2]
+            # two directions of edges are needed: a well-conditioned spread
+            if tr > 0.0 and det > 0.01 * tr * tr:
+                grad[g, 0] = (A[g, 2] * A[g, 3] - A[g, 1] * A[g, 4]) / det
+                grad[g, 1] = (A[g, 0] * A[g, 4] - A[g, 1] * A[g, 3]) / det
+            else:
+                grad[g, 0] = grad[g, 1] = 0.0
+        if rnd == 0:
+            # one rejection round at 3 RMS (a specular blob, clutter in a profile)
+            for g in range(n_groups):
+                ss = 0.0
+                n = 0
+                for e in range(E):
+                    if groups[e] != g:
+                        continue
+                    for k in range(K):
+                        if keep[e, k]:
+                            r = (
+                                abs(pcon[e, k])
+                                - mean_x[e, 2]
+                                - grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
+                                - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
+                            )
+                            ss += r * r
+                            n += 1
+                lim = 3.0 * math.sqrt(ss / max(n, 1))
+                for e in range(E):
+                    if groups[e] != g:
+                        continue
+                    for k in range(K):
+                        if keep[e, k]:
+                            r = (
+                                abs(pcon[e, k])
+                                - mean_x[e, 2]
+                                - grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
+                                - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
+                            )
+                            keep[e, k] = abs(r) <= lim
+    for e in range(E):
+        g = groups[e]
+        beta = 0.0
+        slope = 0.0
+        if g >= 0 and window[e, 1] >= 1.0 and window[e, 0] > 0.0:
+            beta = ramp_gain_kernel(window[e, 0], int(window[e, 1]), window[e, 2])
+            slope = grad[g, 0] * normal[e, 0] + grad[g, 1] * normal[e, 1]
+        for k in range(K):
+            out[e, k, 0] = points[e, k, 0]
+            out[e, k, 1] = points[e, k, 1]
+            if g < 0 or not np.isfinite(points[e, k, 0]):
+                continue
+            c = mean_x[e, 2] + grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
+            c += grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
+            if c > 0.0:
+                shift = beta * slope / c
+                out[e, k, 0] -= shift * normal[e, 0]
+                out[e, k, 1] -= shift * normal[e, 1]
+
+
+def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
+    """Edge points and lines freed of the shift a smooth illumination field causes.
+
+    Where the step's height (bright minus dark level) changes across an edge,
+    the step-integral estimate moves towards the side where it grows: by
+    ``beta (grad c . n) / c``, with ``c`` the step and ``beta`` about
+    ``(L^2 + sigma^2) / 2`` for a profile of half length ``L`` reaching its
+    plateaus (:func:`ramp_gain_kernel` computes it for the edge's own profile
+    and blur).  Across the edge the field cannot be seen from the edge itself;
+    along it, it can: the edges of one group (a petal: sides in different
+    directions) share a planar field whose gradient is fitted to every
+    accepted point's step, each edge with its own level (different dark
+    backgrounds on either side of a bar), with one 3-sigma rejection round.
+    A common ramp of both levels does not move the estimate; only the step's
+    does.
+
+    Parameters
+    ----------
+    fit : EdgeFit
+        From :func:`refine_edge_lines`.
+    groups : array_like of int, shape (E,)
+        The edge's group (e.g. its petal); negative: not corrected.
+
+    Returns
+    -------
+    EdgeFit
+        Points moved and lines refitted (TLS on the moved points); the other
+        fields as in ``fit``.
+    """
+    g = np.ascontiguousarray(groups, dtype=np.int64).reshape(-1)
+    E = len(g)
+    if E == 0:
+        return fit
+    out = np.empty_like(fit.points_px)
+    _ramp_correction_kernel(
+        np.ascontiguousarray(fit.points_px, dtype=float),
+        np.ascontiguousarray(fit.point_contrast, dtype=float),
+        np.ascontiguousarray(fit.normal, dtype=float),
+        np.ascontiguousarray(fit.window, dtype=float),
+        g,
+        int(g.max()) + 1 if (g >= 0).any() else 0,
+        out,
+    )
+    w = np.isfinite(out).all(axis=2).astype(float)
+    normal, offset, resid = fit_lines_tls(np.nan_to_num(out), w)
+    flip = (normal * fit.normal).sum(axis=1) < 0
+    normal[flip] *= -1.0
+    offset[flip] *= -1.0
+    ok = fit.n_points > 0
+    rms = np.where(ok, np.sqrt((w * resid**2).sum(axis=1) / np.maximum(w.sum(axis=1), 1)), np.inf)
+    return replace(
+        fit,
+        normal=np.where(ok[:, None], normal, fit.normal),
+        offset_px=np.where(ok, offset, fit.offset_px),
+        rms_px=rms,
+        points_px=out,
+    )
 
 
 def _per_edge(value, E: int) -> np.ndarray:
