@@ -57,6 +57,7 @@ from dockpose.vision.correspond import (
 )
 from dockpose.vision.lines import (
     canny_thresholds,
+    correct_illumination_ramps,
     fit_lines_tls,
     hough_lines_in_range,
     median_filtered,
@@ -586,6 +587,7 @@ def refine_frame_edges(
             for pe in petal_edges
         ]
     seeded = [pe for pe in petal_edges if len(pe.offset_px)]
+    counts_seeded = [len(pe.offset_px) for pe in seeded]
     normal = np.concatenate([pe.normal for pe in seeded])
     offset = np.concatenate([pe.offset_px for pe in seeded])
     t_range = np.concatenate([pe.t_range_px for pe in seeded])
@@ -611,6 +613,8 @@ def refine_frame_edges(
         max_half_window_px=cap if params.adapt_to_blur else None,
         redo_shift_px=redo,
     )
+    # a smooth illumination field shifts the edges; each petal's edges share one
+    fit = correct_illumination_ramps(fit, np.repeat(np.arange(len(seeded)), counts_seeded))
     n_fit, c_fit = fit.normal, fit.offset_px
     if camera.has_distortion:
         flat = fit.points_px.reshape(-1, 2)
