@@ -403,7 +403,9 @@ def render_image(design, frame, deg, rng: np.random.Generator, params=None) -> n
 
             def level(yy, xx, g=g, base=base, axis=axis, L2=L2, lvl=lvl):
                 s = ((xx - base[0]) * axis[0] + (yy - base[1]) * axis[1]) / L2
-                return lvl * (1.0 + 0.5 * g * (2.0 * np.clip(s, 0, 1) - 1.0))
+                # a linear field (light falling off along the petal), not clipped
+                # at the outline: an illumination has no kink at a bar's centre line
+                return lvl * (1.0 + 0.5 * g * (2.0 * s - 1.0))
 
             got = _paint(img, [v.poly_px], level)
         else:
