@@ -14,9 +14,15 @@ second (first and last minute of the run compared).  CPU per pose is per
 *solved* pose (a ``late`` epoch costs nothing), so ``1000 / CPU ms`` is the
 number of poses one core could solve per second.
 
-Vision: frames rendered into a folder (Table 3 grid), measured by the live
-service as fast as possible (images read ahead in a thread), and again with
-the images already in memory (the measurement alone).
+Vision: an approach (Z = 110 to 40 mm, the range of Table 3, with lateral and
+angular motion) rendered as 36 frames, played forward and back for
+``--frames`` frames (a smooth motion, so each frame is tracked from the last,
+as from a camera), measured by the live service as fast as possible with the
+images read ahead in threads: from memory, and from folders of the same pixels
+as uncompressed PGM and TIFF and as the renderer's PNG (one and two decoding
+threads).  The batch ``measure_frames`` on the in-memory frames is the
+reference.  Latency is the message's own: from the image ready (decoded) to
+the pose published.
 
     .venv/bin/python benchmarks/bench_live.py [--seconds S] [--minutes M] [--frames N]
         [--skip-vision] [--skip-wmps]
@@ -228,64 +234,180 @@ def _batch_ms_per_node(net, bodies, events, engine, msgs, n_max: int = 60) -> fl
     return (time.process_time() - c0) / len(nodes) * 1e3
 
 
-def run_vision(n_frames: int):
+VISION_SOURCES = (
+    # label, image file suffix (None: in memory), decoding threads
+    ("images in memory", None, 1),
+    ("folder, PGM 8 bit (uncompressed)", ".pgm", 1),
+    ("folder, TIFF 8 bit (uncompressed)", ".tif", 1),
+    ("folder, PNG 8 bit (as rendered)", ".png", 1),
+    ("folder, PNG 8 bit, 2 decoders", ".png", 2),
+)
+VISION_BAR_FPS, VISION_BAR_P99_MS = 100.0, 15.0
+
+
+def approach_poses(path: Path, n: int, dt_s: float) -> None:
+    """A poses file of ``n`` frames closing in from Z = 110 to 40 mm (Table 3's range)."""
+    s = np.linspace(0.0, 1.0, n)
+    rows = np.column_stack(
+        [
+            8.0 * np.sin(2.0 * np.pi * s),
+            -6.0 * np.sin(np.pi * s),
+            110.0 - 70.0 * s,
+            1.5 * np.sin(2.0 * np.pi * s),
+            -1.0 * np.sin(np.pi * s),
+            2.0 * np.cos(np.pi * s),
+        ]
+    )
+    lines = ["frame,time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"]
+    lines += [
+        f"{k},{k * dt_s:.6f}," + ",".join(f"{v:.6f}" for v in row) for k, row in enumerate(rows)
+    ]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _ping_pong(n_unique: int, n_frames: int) -> list[int]:
+    """Image index of each of ``n_frames``: forward, backward, forward... (a smooth motion)."""
+    period = max(2 * n_unique - 2, 1)
+    return [k % period if k % period < n_unique else period - k % period for k in range(n_frames)]
+
+
+def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
+    """The vision live service on a rendered approach, per image source (see the docstring)."""
+    import shutil
+
+    import cv2
+
     from dockpose.cli.main import main as cli_main
-    from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
+    from dockpose.io.vision_files import (
+        read_camera,
+        read_frames,
+        read_image,
+        read_mechanism,
+        write_frames,
+        write_image,
+    )
     from dockpose.stream.sources import frames_from_table
     from dockpose.stream.transport import PosePublisher
     from dockpose.stream.vision_engine import VisionLiveEngine
     from dockpose.stream.vision_live import run_vision_live
+    from dockpose.vision.measure import FrameInput, measure_frames
 
-    out = Path(tempfile.mkdtemp(prefix="bench_live_frames_"))
+    cv2.setNumThreads(1)
+    root = Path(tempfile.mkdtemp(prefix="bench_live_frames_"))
     try:
-        cli_main(
-            ["vision", "render", "--grid", "table3", "--limit", str(n_frames), "--out", str(out)]
+        rendered = root / "rendered"
+        approach_poses(root / "approach.csv", n_unique, dt_s)
+        try:
+            cli_main(
+                ["vision", "render", "--poses", str(root / "approach.csv"), "--out", str(rendered)]
+            )
+        except SystemExit as exc:
+            if exc.code:
+                raise
+        cam = read_camera(rendered / "camera.yaml")
+        eng = VisionLiveEngine(
+            cam, read_mechanism(rendered / "active.yaml"), read_mechanism(rendered / "passive.yaml")
         )
-    except SystemExit as exc:
-        if exc.code:
-            raise
-    cam = read_camera(out / "camera.yaml")
-    eng = VisionLiveEngine(
-        cam, read_mechanism(out / "active.yaml"), read_mechanism(out / "passive.yaml")
-    )
-    table = read_frames(out / "frames.csv")
-    res = {}
-    from dockpose.vision.measure import measure_frames
-
-    in_memory = [
-        f.__class__(f.frame, f.time_s, read_image(f.image), f.A2A_home, f.P2A_expected)
-        for f in frames_from_table(table)
-    ]
-    measure_frames(in_memory[:1], eng.camera, eng.active, eng.passive)  # kernels loaded
-    t0 = time.perf_counter()
-    measure_frames(in_memory, eng.camera, eng.active, eng.passive)
-    res["batch"] = {"fps": len(in_memory) / (time.perf_counter() - t0)}
-    pub = PosePublisher("tcp://127.0.0.1:*")
-    try:
-        for label, frames, load in (
-            ("folder (PNG read ahead)", list(frames_from_table(table)), read_image),
-            ("images in memory", in_memory, None),
-        ):
-            got = []
-            s = run_vision_live(eng, frames, load, pub, on_message=got.append)
-            lat = np.array([m.latency_s for m in got if m.kind == "pose"]) * 1e3
-            res[label] = {
-                "frames": s["frames"],
-                "fps": s["frames"] / s["seconds"],
-                "p50": float(np.percentile(lat, 50)),
-                "p99": float(np.percentile(lat, 99)),
-                "ok": s["poses"].get("ok", 0),
-            }
+        base = read_frames(rendered / "frames.csv")
+        order = _ping_pong(len(base.frames), n_frames)
+        pngs = [rendered / im for im in base.images]
+        # the same pixels in each file format, and one frames file per format listing the
+        # sequence (the same files are read again on the way back, as a camera's would be)
+        tables = {}
+        for _, suffix, _ in VISION_SOURCES:
+            if suffix is None or suffix in tables:
+                continue
+            images = []
+            for png in pngs:
+                if suffix == ".png":
+                    images.append(png)
+                    continue
+                dst = root / suffix[1:] / png.with_suffix(suffix).name
+                dst.parent.mkdir(exist_ok=True)
+                write_image(dst, cv2.imread(str(png), cv2.IMREAD_UNCHANGED))
+                images.append(dst)
+            frames_csv = root / f"frames_{suffix[1:]}.csv"
+            write_frames(
+                frames_csv,
+                list(range(n_frames)),
+                [k * dt_s for k in range(n_frames)],
+                [images[i].resolve() for i in order],
+                [base.A2A_home[i] for i in order],
+                [base.P2A[i] for i in order],
+            )
+            tables[suffix] = read_frames(frames_csv)
+        arrays = [read_image(p) for p in pngs]
+        in_memory = [
+            FrameInput(k, k * dt_s, arrays[i], base.A2A_home[i], base.P2A[i])
+            for k, i in enumerate(order)
+        ]
+        res = {}
+        measure_frames(in_memory[:2], eng.camera, eng.active, eng.passive)  # kernels loaded
+        c0, t0 = time.process_time(), time.perf_counter()
+        batch = measure_frames(in_memory, eng.camera, eng.active, eng.passive)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        res["batch measure_frames, in memory"] = {
+            "frames": len(batch),
+            "ok": sum(m.status == "ok" for _, m in batch),
+            "fps": len(batch) / wall,
+            "cpu_ms": cpu / len(batch) * 1e3,
+        }
+        pub = PosePublisher("tcp://127.0.0.1:*")
+        try:
+            for label, suffix, decoders in VISION_SOURCES:
+                if suffix is None:
+                    frames, load = in_memory, None
+                else:
+                    frames, load = list(frames_from_table(tables[suffix])), read_image
+                got = []
+                s = run_vision_live(
+                    eng, frames, load, pub, on_message=got.append, decoders=decoders
+                )
+                lat = np.array([m.latency_s for m in got if m.kind == "pose"]) * 1e3
+                res[label] = {
+                    "frames": s["frames"],
+                    "ok": s["poses"].get("ok", 0),
+                    "fps": s["frames"] / s["seconds"],
+                    "cpu_ms": s["cpu_s"] / s["frames"] * 1e3,
+                    "p50": float(np.percentile(lat, 50)),
+                    "p99": float(np.percentile(lat, 99)),
+                    "max": float(lat.max()),
+                }
+        finally:
+            pub.close()
     finally:
-        pub.close()
+        shutil.rmtree(root, ignore_errors=True)
     return res
+
+
+def print_vision(res: dict) -> None:
+    """The vision table (markdown) and the bar's verdict per source."""
+    print(
+        f"\nVision live ({VISION_BAR_FPS:.0f} frames/s and p99 <= {VISION_BAR_P99_MS:.0f} ms "
+        "asked); latency from the image ready to the pose published; CPU per frame is the "
+        "whole process (decoding threads included)"
+    )
+    print("| source | frames (ok) | frames/s | CPU ms/frame | latency p50 / p99 / max ms | bar |")
+    print("|---|---|---|---|---|---|")
+    for label, v in res.items():
+        if "p99" in v:
+            lat = f"{v['p50']:.1f} / {v['p99']:.1f} / {v['max']:.1f}"
+            met = v["fps"] >= VISION_BAR_FPS and v["p99"] <= VISION_BAR_P99_MS
+            bar = "met" if met else "NOT met"
+        else:
+            lat, bar = "-", "-"
+        print(
+            f"| {label} | {v['frames']} ({v['ok']}) | {v['fps']:.0f} | {v['cpu_ms']:.1f} | "
+            f"{lat} | {bar} |",
+            flush=True,
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=12.0, help="data per wMPS configuration")
     ap.add_argument("--minutes", type=float, default=3.0, help="the long (memory) run, 20 Hz x 1")
-    ap.add_argument("--frames", type=int, default=24)
+    ap.add_argument("--frames", type=int, default=300, help="vision frames per source")
     ap.add_argument("--skip-vision", action="store_true")
     ap.add_argument("--skip-wmps", action="store_true")
     a = ap.parse_args()
@@ -318,11 +440,7 @@ def main() -> None:
                 f"({c['n']} solved)"
             )
     if not a.skip_vision:
-        for label, v in run_vision(a.frames).items():
-            print(
-                f"vision live, {label}: {v['frames']} frames ({v['ok']} ok), "
-                f"{v['fps']:.1f} frames/s, latency p50 {v['p50']:.1f} ms, p99 {v['p99']:.1f} ms"
-            )
+        print_vision(run_vision(a.frames))
 
 
 def _row(r) -> None:

@@ -208,3 +208,66 @@ def test_vision_live_from_a_video_file(frames_dir, tmp_path, capsys):
         capsys,
     )
     assert code == 1 and "needs --commands" in err
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_prefetched_yields_frames_in_order_and_raises_a_loader_error_in_place(workers):
+    import time
+    from types import SimpleNamespace
+
+    from dockpose.stream.sources import prefetched
+
+    rng = np.random.default_rng(workers)
+    delays = rng.uniform(0.0, 0.004, 12)  # later frames may decode first
+
+    def load(k):
+        time.sleep(delays[k])
+        if k == 9:
+            raise ValueError("frame 9 is unreadable")
+        return np.full(2, k)
+
+    frames = [SimpleNamespace(image=k) for k in range(12)]
+    got = []
+    with pytest.raises(ValueError, match="frame 9"):
+        for fr, img, t_ready in prefetched(frames, load, depth=4, workers=workers):
+            assert img[0] == fr.image and t_ready <= time.time()
+            got.append(fr.image)
+    assert got == list(range(9))
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+@pytest.mark.parametrize("suffix", [".pgm", ".tif", ".bmp"])
+def test_uncompressed_frames_read_as_the_same_pixels_as_png(tmp_path, dtype, suffix):
+    from dockpose.errors import InputError
+    from dockpose.io.vision_files import read_image, write_image
+
+    top = np.iinfo(dtype).max
+    img = np.random.default_rng(5).integers(0, top + 1, size=(37, 53)).astype(dtype)
+    img[0, :3] = (0, top, 1)
+    write_image(tmp_path / "f.png", img)
+    if suffix == ".bmp" and dtype == np.uint16:
+        with pytest.raises(InputError, match="8 bit only"):
+            write_image(tmp_path / f"f{suffix}", img)
+        return
+    write_image(tmp_path / f"f{suffix}", img)
+    png, bits = read_image(tmp_path / "f.png", return_bits=True)
+    other, bits2 = read_image(tmp_path / f"f{suffix}", return_bits=True)
+    assert bits == bits2 == (8 if dtype == np.uint8 else 16)
+    np.testing.assert_array_equal(other, png)  # bit for bit
+    np.testing.assert_array_equal(png, img.astype(np.float32) / np.float32(top))
+
+
+def test_pgm_reader_header_comments_and_truncation(tmp_path):
+    from dockpose.errors import InputError
+    from dockpose.io.vision_files import read_image
+
+    pix = np.arange(12, dtype=np.uint8).reshape(3, 4) * 20
+    (tmp_path / "c.pgm").write_bytes(b"P5\n# a camera's note\n4 3\n255\n" + pix.tobytes())
+    np.testing.assert_array_equal(read_image(tmp_path / "c.pgm"), pix / np.float32(255))
+    (tmp_path / "short.pgm").write_bytes(b"P5\n4 3\n255\n" + pix.tobytes()[:7])
+    with pytest.raises(InputError, match="short.pgm"):
+        read_image(tmp_path / "short.pgm")
+    with pytest.raises(InputError, match="cannot write"):
+        from dockpose.io.vision_files import write_image
+
+        write_image(tmp_path / "f.jpg", pix)

@@ -14,6 +14,7 @@ line or key (YAML keys with their line).
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -396,7 +397,10 @@ def read_image(path, return_bits: bool = False):
     """Read a grey-level PNG (8 or 16 bit) as float32 in [0, 1].
 
     8-bit images are divided by 255, 16-bit images by 65535, so both give the
-    same scale (1.0 = full scale of the file).
+    same scale (1.0 = full scale of the file).  Any single-channel 8- or 16-bit
+    file OpenCV reads is accepted the same way, e.g. the uncompressed PGM, TIFF
+    or BMP a camera's stand-in may write: they decode about ten times faster
+    than a compressed PNG (``docs/live.md``).
 
     Parameters
     ----------
@@ -412,10 +416,12 @@ def read_image(path, return_bits: bool = False):
     path = Path(path)
     if not path.is_file():
         raise InputError("image file not found", source=str(path))
-    try:
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    except cv2.error:
-        img = None
+    img = _read_pgm(path) if path.suffix.lower() == ".pgm" else None
+    if img is None:
+        try:
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            img = None
     if img is None:
         raise InputError("not a readable image", source=str(path))
     if img.ndim != 2 and not (img.ndim == 3 and img.shape[2] == 1):
@@ -431,18 +437,64 @@ def read_image(path, return_bits: bool = False):
             f"unsupported bit depth ({img.dtype}); expected 8 or 16 bit", source=str(path)
         )
     img = img.reshape(img.shape[0], img.shape[1])
-    out = img.astype(np.float32) / np.float32(scale)
+    # one pass, the same float32 values as astype(float32) / scale (exact cast, then
+    # one float32 division), in half the time
+    out = np.divide(img, np.float32(scale), dtype=np.float32)
     return (out, bits) if return_bits else out
 
 
+_PGM_SEP = rb"(?:\s+|#[^\n]*\n)+"  # white space and comment lines between header fields
+_PGM_HEADER = re.compile(rb"P5" + (_PGM_SEP + rb"(\d+)") * 3 + rb"\s")
+
+
+def _read_pgm(path: Path) -> np.ndarray | None:
+    """A binary PGM (``P5``, maxval 255 or 65535) read straight into an array, or None.
+
+    The pixels as OpenCV gives them (16 bit: big-endian in the file), several
+    times faster than ``cv2.imread`` for a large frame.  None for anything else
+    (other maxval, a truncated file, not a PGM): the caller asks OpenCV.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+        m = _PGM_HEADER.match(head)
+        if m is None:
+            return None
+        w, h, maxval = (int(g) for g in m.groups())
+        if maxval not in (255, 65535) or w < 1 or h < 1:
+            return None
+        dtype = np.dtype(np.uint8) if maxval == 255 else np.dtype(">u2")
+        fh.seek(m.end())
+        data = np.fromfile(fh, dtype=dtype, count=w * h)
+    if data.size != w * h:
+        return None
+    return data.reshape(h, w).astype(np.uint16) if maxval == 65535 else data.reshape(h, w)
+
+
+IMAGE_SUFFIXES = (".png", ".pgm", ".tif", ".tiff", ".bmp")
+"""Image files :func:`write_image` writes: PNG (the spec's), or uncompressed PGM, TIFF, BMP."""
+
+
 def write_image(path, image) -> None:
-    """Write a grey image as PNG; ``image`` must be uint8 or uint16, shape (H, W)."""
+    """Write a grey image; ``image`` must be uint8 or uint16, shape (H, W).
+
+    The file's suffix picks the format (:data:`IMAGE_SUFFIXES`): PNG (OpenCV's
+    default compression), or, as a camera's stand-in that decodes fast, PGM,
+    TIFF (written uncompressed) or BMP (8 bit only).
+    """
     img = np.asarray(image)
     if img.ndim != 2 or img.dtype not in (np.uint8, np.uint16):
         raise ValueError(f"expected a 2-D uint8 or uint16 image, got {img.dtype} {img.shape}")
+    suffix = Path(path).suffix.lower()
+    if suffix not in IMAGE_SUFFIXES or (suffix == ".bmp" and img.dtype != np.uint8):
+        raise InputError(
+            f"cannot write a {img.dtype} image as '{suffix}' (use one of "
+            f"{', '.join(IMAGE_SUFFIXES)}; BMP is 8 bit only)",
+            source=str(path),
+        )
+    flags = [cv2.IMWRITE_TIFF_COMPRESSION, 1] if suffix in (".tif", ".tiff") else []
     with writing(path) as path:
         try:
-            ok = cv2.imwrite(str(path), img)
+            ok = cv2.imwrite(str(path), img, flags)
         except cv2.error:
             ok = False
         if not ok:

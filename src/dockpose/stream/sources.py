@@ -239,26 +239,37 @@ def frames_from_video(path, commands_table, rate_hz: float | None = None) -> Ite
         cap.release()
 
 
-def prefetched(frames, load_image, depth: int = 4) -> Iterator:
-    """``(frame, image, available_wall_s)`` with images read ahead in a thread.
+def prefetched(frames, load_image, depth: int = 4, workers: int = 1) -> Iterator:
+    """``(frame, image, available_wall_s)`` in frame order, images read ahead in threads.
 
-    Reading and decoding an image (OpenCV releases the GIL) then overlaps the
-    measurement of the previous frame; at most ``depth`` images wait in memory.
+    Reading and decoding an image (OpenCV and NumPy release the GIL) then
+    overlaps the measurement of the previous frames; at most ``depth`` images
+    are read ahead.  ``workers`` threads decode at the same time (a compressed
+    PNG of 4 Mpixel costs about 40 ms of one core, more than a frame at the
+    target rate; on a machine with a free core, two decoders nearly double the
+    rate).  ``available_wall_s`` is when the frame's image was ready.
     ``load_image`` None: the frames' ``image`` are arrays already.
     """
     import queue
+    from concurrent.futures import ThreadPoolExecutor
 
+    workers = max(int(workers), 1)
     q: queue.Queue = queue.Queue(maxsize=max(int(depth), 1))
     done = object()
     stop = threading.Event()
+
+    def load(fr):
+        img = load_image(fr.image) if load_image is not None else fr.image
+        return fr, img, time.time()
+
+    pool = ThreadPoolExecutor(max_workers=workers) if workers > 1 else None
 
     def reader():
         try:
             for fr in frames:
                 if stop.is_set():
                     return
-                img = load_image(fr.image) if load_image is not None else fr.image
-                q.put((fr, img, time.time()))
+                q.put(pool.submit(load, fr) if pool is not None else load(fr))
         except BaseException as exc:  # handed to the consumer, raised there
             q.put(exc)
             return
@@ -273,7 +284,7 @@ def prefetched(frames, load_image, depth: int = 4) -> Iterator:
                 return
             if isinstance(item, BaseException):
                 raise item
-            yield item
+            yield item.result() if pool is not None else item
     finally:
         stop.set()
         while th.is_alive():  # unblock a reader waiting on a full queue
@@ -281,3 +292,5 @@ def prefetched(frames, load_image, depth: int = 4) -> Iterator:
                 q.get_nowait()
             except queue.Empty:
                 th.join(timeout=0.05)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)

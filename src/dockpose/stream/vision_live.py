@@ -55,6 +55,7 @@ def run_vision_live(
     summary_out: dict | None = None,
     warm_up: bool = True,
     prefetch: int = 4,
+    decoders: int = 1,
 ) -> dict:
     """Measure and publish every frame; returns the summary (also in the end message).
 
@@ -78,12 +79,24 @@ def run_vision_live(
         Measure the first frame once, unpublished, before the clock starts, so
         that loading the compiled kernels does not count as latency.
     prefetch : int
-        Images read ahead in a thread (:func:`dockpose.stream.sources.prefetched`).
+        Images read ahead (:func:`dockpose.stream.sources.prefetched`).
+    decoders : int
+        Threads reading and decoding images at the same time.
+
+    Returns
+    -------
+    dict
+        ``poses`` (count by status), ``frames``, ``seconds`` (wall, from the
+        first published frame), ``cpu_s`` (this process's CPU time over those
+        seconds, the decoding threads included), ``latency_p50_ms``,
+        ``latency_p99_ms``, ``latency_max_ms`` (from the image ready to the
+        pose published).
     """
     counts: Counter = Counter()
     latencies = []
     seq = 0
     t0 = time.monotonic()
+    c0 = time.process_time()
     last_t = -math.inf
 
     def publish(msg):
@@ -93,13 +106,13 @@ def run_vision_live(
         if on_message is not None:
             on_message(msg)
 
-    stream_in = prefetched(frames, load_image, depth=prefetch)
+    stream_in = prefetched(frames, load_image, depth=prefetch, workers=decoders)
     try:
         for k, (fr, image, available) in enumerate(stream_in):
             if k == 0 and warm_up and commands is None:
                 engine.measure(fr, image, available)  # loads the compiled kernels
                 engine.prior = None  # the warm-up is not part of the sequence
-                t0 = time.monotonic()
+                t0, c0 = time.monotonic(), time.process_time()
             if stop is not None and stop.is_set():
                 break
             if rate_hz:
@@ -133,8 +146,10 @@ def run_vision_live(
             "poses": dict(counts),
             "frames": int(sum(counts.values())),
             "seconds": time.monotonic() - t0,
+            "cpu_s": time.process_time() - c0,
             "latency_p50_ms": float(np.nanpercentile(lat, 50) * 1e3),
             "latency_p99_ms": float(np.nanpercentile(lat, 99) * 1e3),
+            "latency_max_ms": float(np.max(lat) * 1e3),
         }
         end = PoseMessage(
             "end", stream, seq, last_t, time.time(), Status.NO_DATA, frame="P2A", summary=summary
