@@ -271,3 +271,30 @@ def test_pgm_reader_header_comments_and_truncation(tmp_path):
         from dockpose.io.vision_files import write_image
 
         write_image(tmp_path / "f.jpg", pix)
+
+
+def test_one_conversion_gives_the_quaternion_and_euler_angles_of_the_two_calls():
+    import warnings
+
+    from scipy.spatial.transform import Rotation
+
+    from dockpose.geometry.rotations import (
+        euler_zyx_from_R,
+        quat_wxyz_and_euler_zyx_from_R,
+        quat_wxyz_from_R,
+    )
+
+    rng = np.random.default_rng(8)
+    Rs = list(Rotation.random(300, rng=rng).as_matrix())
+    Rs += list(Rotation.from_euler("ZYX", [[0, 90, 0], [0, -90, 0], [180, 0, 0]], True).as_matrix())
+    Rs += [R @ Rs[i - 1] @ Rs[i - 2].T for i, R in enumerate(Rs[:100])]  # composed
+    noise = np.repeat([1e-14, 1e-12, 1e-11, 1e-6], 25)  # near, at and beyond scipy's test
+    Rs += [R + rng.normal(0.0, s, (3, 3)) for R, s in zip(Rs[:100], noise, strict=True)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # gimbal lock, alike in both
+        for R in Rs:
+            q, e = quat_wxyz_and_euler_zyx_from_R(R)
+            np.testing.assert_array_equal(q, quat_wxyz_from_R(R))
+            np.testing.assert_array_equal(e, euler_zyx_from_R(R))
+    with pytest.raises(ValueError, match="determinant"):
+        quat_wxyz_and_euler_zyx_from_R(np.diag([1.0, 1.0, -1.0]))

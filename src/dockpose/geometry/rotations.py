@@ -52,6 +52,30 @@ def quat_wxyz_from_R(R) -> np.ndarray:
     return q
 
 
+_EYE3 = np.eye(3)
+
+
+def quat_wxyz_and_euler_zyx_from_R(R) -> tuple[np.ndarray, np.ndarray]:
+    """Both :func:`quat_wxyz_from_R` and :func:`euler_zyx_from_R` from one conversion.
+
+    The same values as the two calls, from one ``Rotation.from_matrix`` (the
+    costly step) instead of two: a stream message carries both per pose.  A
+    matrix that passes scipy's own test (determinant > 0, ``R R^T`` within
+    ``isclose(atol=1e-12)`` of the identity: our solvers' rotations) skips that
+    test's array machinery, about ten times faster for one matrix; scipy would
+    use it unchanged.  Any other matrix goes through scipy's orthogonalisation.
+    """
+    M = np.asarray(R, dtype=float)
+    valid = False
+    if M.shape == (3, 3):
+        gram = M @ M.T
+        valid = bool(
+            np.linalg.det(M) > 0.0 and np.all(np.abs(gram - _EYE3) <= 1e-12 + 1e-5 * _EYE3)
+        )
+    rot = Rotation.from_matrix(M, assume_valid=valid)
+    return rot.as_quat(canonical=True, scalar_first=True), rot.as_euler("ZYX")[..., ::-1].copy()
+
+
 def R_from_quat_wxyz(quat_wxyz) -> np.ndarray:
     """Rotation matrix from a quaternion written (w, x, y, z); shape (3, 3) or (N, 3, 3)."""
     return Rotation.from_quat(np.asarray(quat_wxyz, dtype=float), scalar_first=True).as_matrix()

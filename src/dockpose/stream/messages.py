@@ -164,13 +164,13 @@ def pose_fields(R, t_mm, cov_user=None) -> dict:
     cov_user : ndarray, shape (6, 6), optional
         Covariance of ``(x, y, z mm, rx, ry, rz deg)``; left out unless finite.
     """
-    from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
+    from dockpose.geometry.rotations import quat_wxyz_and_euler_zyx_from_R
 
-    R = np.asarray(R, dtype=float)
+    quat, rxryrz = quat_wxyz_and_euler_zyx_from_R(R)
     out = {
         "t_mm": tuple(float(v) for v in np.asarray(t_mm, dtype=float)),
-        "quat_wxyz": tuple(float(v) for v in quat_wxyz_from_R(R).reshape(4)),
-        "euler_deg": tuple(float(v) for v in np.rad2deg(euler_zyx_from_R(R)).reshape(3)),
+        "quat_wxyz": tuple(float(v) for v in quat.reshape(4)),
+        "euler_deg": tuple(float(v) for v in np.rad2deg(rxryrz).reshape(3)),
     }
     if cov_user is not None and np.all(np.isfinite(cov_user)):
         out["cov"] = tuple(float(v) for v in np.asarray(cov_user, dtype=float).reshape(36))
