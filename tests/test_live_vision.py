@@ -298,3 +298,26 @@ def test_one_conversion_gives_the_quaternion_and_euler_angles_of_the_two_calls()
             np.testing.assert_array_equal(e, euler_zyx_from_R(R))
     with pytest.raises(ValueError, match="determinant"):
         quat_wxyz_and_euler_zyx_from_R(np.diag([1.0, 1.0, -1.0]))
+
+
+def test_pgm_render_gives_the_png_pixels_and_vision_live_reads_it(frames_dir, tmp_path, capsys):
+    from dockpose.io.vision_files import read_frames, read_image
+
+    out = tmp_path / "pgm"
+    code, _, err = run_cli(
+        ["vision", "render", "--grid", "table3", "--limit", "2", "--image-format", "pgm"]
+        + ["--out", str(out)],
+        capsys,
+    )
+    assert code == 0, err
+    png, pgm = read_frames(frames_dir / "frames.csv"), read_frames(out / "frames.csv")
+    assert all(str(p).endswith(".pgm") for p in pgm.images)
+    for a, b in zip(png.images[:2], pgm.images, strict=True):  # same seeds, same pixels
+        np.testing.assert_array_equal(read_image(b), read_image(a))
+    code, text, err = run_cli(
+        [*_live_args(out), "--source", str(out), "--publish", "tcp://127.0.0.1:*"]
+        + ["--decoders", "2"],
+        capsys,
+    )
+    assert code == 0, err
+    assert "frames 2 (ok 2)" in text

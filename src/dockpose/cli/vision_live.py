@@ -42,7 +42,17 @@ def _frames_file(source: Path) -> Path:
 @click.option("--publish", required=True, help="ZeroMQ endpoint to publish poses on (tcp://...).")
 @click.option("--stream-id", default="P2A", show_default=True, help="Stream id of the poses.")
 @click.option("--hwm", type=int, default=1000, show_default=True, help="Send high-water mark.")
-def live(camera_path, active_path, passive_path, source, rate, commands, publish, stream_id, hwm):
+@click.option(
+    "--decoders",
+    type=click.IntRange(1, 16),
+    default=1,
+    show_default=True,
+    help="Threads reading and decoding frames ahead (more help compressed PNGs on free cores).",
+)
+def live(
+    camera_path, active_path, passive_path, source, rate, commands, publish, stream_id, hwm,
+    decoders,
+):  # fmt: skip
     """Measure P2A frame by frame and publish one pose message per frame.
 
     Ctrl-C ends it cleanly with one summary line.
@@ -104,6 +114,7 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
                 stop=stop,
                 on_message=lambda msg: advance(1) if msg.kind == "pose" else None,
                 summary_out=summary,
+                decoders=decoders,
             )
     finally:
         publisher.close()

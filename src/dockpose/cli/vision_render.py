@@ -73,6 +73,14 @@ def _parse_groups(text):
     help="Sensor noise (shot + read) or none.",
 )
 @click.option("--bits", type=click.Choice(["8", "16"]), default="8", help="PNG bit depth.")
+@click.option(
+    "--image-format",
+    type=click.Choice(["png", "pgm", "tiff"]),
+    default="png",
+    show_default=True,
+    help="Image files: PNG (the spec), or uncompressed PGM / TIFF (fast to decode, for vision "
+    "live).",
+)
 @click.option("--blur-px", type=float, default=None, help="Gaussian PSF sigma, px (default 0.8).")
 @click.option(
     "--platform-error-mm",
@@ -103,6 +111,7 @@ def render(
     limit,
     noise,
     bits,
+    image_format,
     blur_px,
     platform_error_mm,
     platform_error_deg,
@@ -152,6 +161,7 @@ def render(
         out = render_dataset(
             out_dir, plan, camera, active, passive, params, platform_error_mm,
             platform_error_deg, seed, inputs, progress=advance,
+            image_suffix={"png": ".png", "pgm": ".pgm", "tiff": ".tif"}[image_format],
         )  # fmt: skip
     click.echo(
         f"done: {len(plan)} frames rendered in {time.perf_counter() - t0:.1f} s; "
