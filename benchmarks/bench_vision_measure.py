@@ -3,14 +3,17 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_vision_measure.py [--frames N] [--repeats R]
+        [--throughput-only]
 
 1. Throughput of ``measure_frame`` (ROI prediction to relative pose), with the
    default tracking seeds and with the paper's Hough path (``seed="hough"``), on
    in-memory 2048 x 2048 frames of the Table 3 grid (default sensor noise,
-   commanded poses with platform errors), on one core (``cv2.setNumThreads(1)``):
-   CPU time (``time.process_time``, robust to other jobs on a shared machine) and
-   wall time, each also as a ratio to a baseline run in the same process (a 3x3
-   median filter + Canny over the whole frame, what the paper's ROIs avoid).
+   commanded poses with platform errors), on one core (``cv2.setNumThreads(1)``),
+   as uint8 arrays and as the float32 arrays a frames folder gives: CPU time
+   (``time.process_time``) per round, the median and the best of ``--repeats``
+   rounds (other jobs on a shared machine slow a round down, never speed it up),
+   each also as a ratio to a baseline timed in the same round (a 3x3 median
+   filter + Canny over the whole frame, what the paper's ROIs avoid).
 2. The share of each step (timings as ratios in one process) for both seeds, and
    the frames where tracking fell back to Hough.
 3. The noise model (``docs/vision-uncertainty.md``): on ``--calib-frames``
@@ -58,8 +61,11 @@ def _timed(fn, repeats):
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=16, help="frames (spread over the 8 groups)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5, help="timing rounds")
     ap.add_argument("--calib-frames", type=int, default=32, help="frames of the calibration")
+    ap.add_argument(
+        "--throughput-only", action="store_true", help="item 1 only (no shares, noise, accuracy)"
+    )
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     cam = Camera.paper_default()
@@ -78,8 +84,8 @@ def main(argv=None):
     params = MeasureParams()
 
     # ---- throughput: default (tracking seeds) and the paper's Hough path
-    def run_all(prm):
-        for f, img in zip(frames, noisy, strict=True):
+    def run_all(prm, images=noisy):
+        for f, img in zip(frames, images, strict=True):
             measure_frame(img, cam, act, pas, f.A2A_home_cmd, f.P2A_cmd, prm)
 
     def baseline():
@@ -87,23 +93,51 @@ def main(argv=None):
             cv2.Canny(cv2.medianBlur(img, 3), 40, 100)
 
     n = len(frames)
-    print(f"{n} frames 2048x2048, {args.repeats} repeats, one OpenCV thread")
-    bcpu, bwall = _timed(baseline, args.repeats)
-    print(f"baseline full-frame median 3x3 + Canny: {bcpu / n * 1e3:.2f} ms CPU/frame")
+    # what a frames folder gives the measurement (io.vision_files.read_image)
+    as_read = [np.divide(img, np.float32(255), dtype=np.float32) for img in noisy]
     hough = MeasureParams(seed="hough")
-    for label, prm in (("seed=track (default)", params), ("seed=hough (paper path)", hough)):
-        run_all(prm)  # warm-up (caches, imports)
-        cpu, wall = _timed(lambda prm=prm: run_all(prm), args.repeats)
+    cases = (
+        ("seed=track (default), uint8 in memory", params, noisy),
+        ("seed=track (default), float32 as read", params, as_read),
+        ("seed=hough (paper path), uint8", hough, noisy),
+    )
+    print(
+        f"{n} frames 2048x2048, {args.repeats} rounds, one OpenCV thread; CPU time per frame: "
+        "median and best round (the best is the least disturbed by other jobs); each round "
+        "times the baseline (full-frame median 3x3 + Canny) and every case back to back"
+    )
+    for _, prm, images in cases:
+        run_all(prm, images)  # warm-up (caches, imports)
+    per_round = {label: [] for label, _, _ in cases}
+    base_rounds = []
+    for _ in range(args.repeats):
+        base_rounds.append(_timed(baseline, 1)[0] / n)
+        for label, prm, images in cases:
+            per_round[label].append(_timed(lambda p=prm, im=images: run_all(p, im), 1)[0] / n)
+    bmed, bbest = float(np.median(base_rounds)), min(base_rounds)
+    print(f"baseline: {bmed * 1e3:.2f} ms CPU/frame (best {bbest * 1e3:.2f})")
+    for label, _, _ in cases:
+        cpu = np.array(per_round[label])
+        ratios = cpu / np.array(base_rounds)
         print(
-            f"measure_frame {label}: {cpu / n * 1e3:.2f} ms CPU/frame = {n / cpu:.0f} frames/s "
-            f"CPU; {wall / n * 1e3:.2f} ms wall/frame = {n / wall:.0f} frames/s wall; "
-            f"/ baseline = {cpu / bcpu:.2f} (CPU), {wall / bwall:.2f} (wall)"
+            f"measure_frame {label}: {np.median(cpu) * 1e3:.2f} ms CPU/frame = "
+            f"{1.0 / np.median(cpu):.0f} frames/s (best {1.0 / cpu.min():.0f}); "
+            f"/ baseline = {np.median(ratios):.3f} (range {ratios.min():.3f}-{ratios.max():.3f})"
         )
-        if prm is params:
-            fps_default = n / cpu
-    verdict = "met" if fps_default >= 200.0 else "NOT met"
-    print(f"paper: 13.5 Hz; bar: >= 200 frames/s on one core: {verdict} ({fps_default:.0f})")
+    track = np.array(per_round[cases[0][0]])
+    fps_med, fps_best = 1.0 / np.median(track), 1.0 / track.min()
+    verdict = (
+        "met"
+        if fps_med >= 300.0
+        else ("met in the best round only" if fps_best >= 300.0 else "NOT met")
+    )
+    print(
+        f"paper: 13.5 Hz; bar: >= 300 frames/s on one core (tracking, uint8 in memory): "
+        f"{verdict} (median {fps_med:.0f}, best {fps_best:.0f})"
+    )
 
+    if args.throughput_only:
+        return
     # ---- step shares, and how many frames needed the Hough fallback
     for label, prm in (("track", params), ("hough", hough)):
         t: dict = {}
