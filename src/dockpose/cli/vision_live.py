@@ -20,6 +20,13 @@ def _frames_file(source: Path) -> Path:
     return source
 
 
+def _on_message(msg, advance, viewer) -> None:
+    if msg.kind == "pose":
+        advance(1)
+    if viewer is not None:
+        viewer.message(msg)
+
+
 @click.command("live")
 @click.option("--camera", "camera_path", required=True, type=_FILE, help="Camera file (YAML).")
 @click.option("--active", "active_path", required=True, type=_FILE, help="Active mechanism file.")
@@ -49,9 +56,17 @@ def _frames_file(source: Path) -> Path:
     show_default=True,
     help="Threads reading and decoding frames ahead (more help compressed PNGs on free cores).",
 )
+@click.option(
+    "--rerun",
+    "rerun_target",
+    default=None,
+    metavar="spawn|FILE.rrd|rerun+http://...",
+    help="Also log each pose and its covariance ellipsoid to a rerun viewer (optional extra "
+    "dockpose[viewer]).",
+)
 def live(
     camera_path, active_path, passive_path, source, rate, commands, publish, stream_id, hwm,
-    decoders,
+    decoders, rerun_target,
 ):  # fmt: skip
     """Measure P2A frame by frame and publish one pose message per frame.
 
@@ -92,6 +107,12 @@ def live(
             )
         load = read_image  # the engine checks each image against the camera
 
+    viewer = None
+    if rerun_target:
+        from dockpose.viewer import RerunViewer, log_mechanisms
+
+        viewer = RerunViewer(rerun_target, "dockpose vision live")
+        log_mechanisms(viewer, engine.active, engine.passive, stream_id)
     publisher = PosePublisher(publish, hwm=hwm)
     click.echo(f"publishing on {publisher.address}; stream {stream_id}", err=True)
     summary: dict = {}
@@ -112,7 +133,7 @@ def live(
                 rate,
                 command_sub,
                 stop=stop,
-                on_message=lambda msg: advance(1) if msg.kind == "pose" else None,
+                on_message=lambda msg: _on_message(msg, advance, viewer),
                 summary_out=summary,
                 decoders=decoders,
             )
@@ -120,6 +141,8 @@ def live(
         publisher.close()
         if command_sub is not None:
             command_sub.sub.close()
+        if viewer is not None:
+            viewer.close()
     poses = ", ".join(f"{k} {v}" for k, v in sorted(summary["poses"].items())) or "none"
     fps = summary["frames"] / max(summary["seconds"], 1e-9)
     click.echo(

@@ -28,12 +28,14 @@ def _parse_docking(text):
 
 
 def run_measure(
-    camera_path, active_path, passive_path, frames_path, out_path, params, progress, docking=None
-):
+    camera_path, active_path, passive_path, frames_path, out_path, params, progress, docking=None,
+    rerun=None,
+):  # fmt: skip
     """Read the files, measure every frame, write the poses file; returns the results.
 
     ``docking`` (a :class:`~dockpose.vision.acquire.DockingConditions`) overrides
-    the passive mechanism file's ``docking_conditions`` key.
+    the passive mechanism file's ``docking_conditions`` key; ``rerun`` (a
+    target, :mod:`dockpose.viewer`) also logs the poses to a rerun viewer.
     """
     from dataclasses import replace
 
@@ -78,6 +80,11 @@ def run_measure(
     from dockpose.io.common import check_writable
 
     check_writable(out_path)
+    viewer = None
+    if rerun:
+        from dockpose.viewer import RerunViewer
+
+        viewer = RerunViewer(rerun, "dockpose vision measure")
 
     with stage(
         "measuring", len(frames), "frames", quiet=not progress, first_note=compile_note("vision")
@@ -93,6 +100,11 @@ def run_measure(
         extra=extra,
         frames=[fr.frame for fr in frames],
     )
+    if viewer is not None:
+        from dockpose.viewer import log_vision
+
+        log_vision(viewer, results, active, passive)
+        viewer.close()
     return meas
 
 
@@ -144,6 +156,14 @@ def run_measure(
     "--no-acquire", is_flag=True, help="Track from p* only (no search over the docking range)."
 )
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
+@click.option(
+    "--rerun",
+    "rerun_target",
+    default=None,
+    metavar="spawn|FILE.rrd|rerun+http://...",
+    help="Also log the poses and covariance ellipsoids to a rerun viewer (optional extra "
+    "dockpose[viewer]).",
+)
 def measure(
     camera_path,
     active_path,
@@ -157,6 +177,7 @@ def measure(
     docking_text,
     no_acquire,
     quiet,
+    rerun_target,
 ):
     """Measure P2A (passive mechanism in the active frame) in every frame.
 
@@ -180,8 +201,9 @@ def measure(
     )
     docking = _parse_docking(docking_text)
     meas = run_measure(
-        camera_path, active_path, passive_path, frames_path, out_path, params, not quiet, docking
-    )
+        camera_path, active_path, passive_path, frames_path, out_path, params, not quiet, docking,
+        rerun_target,
+    )  # fmt: skip
     if not quiet:
         from dockpose.cli.progress import summary_line
 

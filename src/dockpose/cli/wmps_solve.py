@@ -223,6 +223,14 @@ def _drop_text(hits, report) -> str:
     help="Also write the per receiver-transmitter account (hits removed, constraints "
     "rejected) as CSV.",
 )
+@click.option(
+    "--rerun",
+    "rerun_target",
+    default=None,
+    metavar="spawn|FILE.rrd|rerun+http://...",
+    help="Also log transmitters, receivers, poses and covariance ellipsoids to a rerun viewer "
+    "(optional extra dockpose[viewer]).",
+)
 def solve(
     network_path,
     body_path,
@@ -242,6 +250,7 @@ def solve(
     noise_scale,
     no_reject,
     diagnostics_path,
+    rerun_target,
 ):
     """Measure the body pose (BCS -> GCS) at time nodes from raw wMPS events.
 
@@ -293,6 +302,12 @@ def solve(
     write_wmps_poses(out_path, poses, tum_path)
     if diagnostics_path:
         write_pair_diagnostics(diagnostics_path, poses.pairs)
+    if rerun_target:
+        from dockpose.viewer import RerunViewer, log_wmps
+
+        viewer = RerunViewer(rerun_target, "dockpose wmps solve")
+        log_wmps(viewer, poses, network, body)
+        viewer.close()
     path = "smoothing" if not causal else f"causal latency {latency:g} s"
     extra = f", method {settings.method.value}" if sync != "motion" else ""
     click.echo(f"{poses.summary()}; {path}{extra}; {_drop_text(hits, report)}; wrote {out_path}")
