@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import resource
 import tempfile
 import threading
@@ -385,9 +386,13 @@ def print_vision(res: dict) -> None:
     print(
         f"\nVision live ({VISION_BAR_FPS:.0f} frames/s and p99 <= {VISION_BAR_P99_MS:.0f} ms "
         "asked); latency from the image ready to the pose published; CPU per frame is the "
-        "whole process (decoding threads included)"
+        "whole process (decoding threads included), and 1000 / it the rate one core of its "
+        f"own would sustain; load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
-    print("| source | frames (ok) | frames/s | CPU ms/frame | latency p50 / p99 / max ms | bar |")
+    print(
+        "| source | frames (ok) | frames/s | CPU ms/frame (one core: frames/s) "
+        "| latency p50 / p99 / max ms | bar |"
+    )
     print("|---|---|---|---|---|---|")
     for label, v in res.items():
         if "p99" in v:
@@ -397,8 +402,8 @@ def print_vision(res: dict) -> None:
         else:
             lat, bar = "-", "-"
         print(
-            f"| {label} | {v['frames']} ({v['ok']}) | {v['fps']:.0f} | {v['cpu_ms']:.1f} | "
-            f"{lat} | {bar} |",
+            f"| {label} | {v['frames']} ({v['ok']}) | {v['fps']:.0f} | {v['cpu_ms']:.1f} "
+            f"({1e3 / v['cpu_ms']:.0f}) | {lat} | {bar} |",
             flush=True,
         )
 
