@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import run_cli
+from tests.test_live_vision import _live_args, frames_dir  # noqa: F401 (the fixture)
 
 rr = pytest.importorskip("rerun")
 
@@ -47,25 +48,10 @@ def test_ellipsoid_axes_are_the_covariance_eigen_axes():
         np.testing.assert_allclose(V @ np.diag((half / 3.0) ** 2) @ V.T, C, atol=1e-12)
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    from dockpose.cli.main import main
-
-    out = tmp_path_factory.mktemp("frames")
-    with pytest.raises(SystemExit) as exc:
-        main(["vision", "render", "--grid", "table3", "--limit", "2", "--out", str(out)])
-    assert exc.value.code == 0
-    return out
-
-
-def _files(data):
-    return [a for n in ("camera", "active", "passive") for a in (f"--{n}", str(data / f"{n}.yaml"))]
-
-
-def test_vision_live_logs_each_published_pose(data, tmp_path, capsys):
+def test_vision_live_logs_each_published_pose(frames_dir, tmp_path, capsys):  # noqa: F811
     rrd = tmp_path / "live.rrd"
     code, out, err = run_cli(
-        ["vision", "live", *_files(data), "--source", str(data)]
+        [*_live_args(frames_dir), "--source", str(frames_dir)]
         + ["--publish", "tcp://127.0.0.1:*", "--rerun", str(rrd)],
         capsys,
     )
@@ -75,10 +61,11 @@ def test_vision_live_logs_each_published_pose(data, tmp_path, capsys):
     assert "Ellipsoids3D:half_sizes" in ent["/world/P2A_cov_3sd_x100"]
 
 
-def test_vision_measure_logs_poses_and_ellipsoids_to_an_rrd_file(data, tmp_path, capsys):
+def test_vision_measure_logs_poses_and_ellipsoids_to_an_rrd_file(frames_dir, tmp_path, capsys):  # noqa: F811
     rrd = tmp_path / "run.rrd"
-    args = ["vision", "measure", "--frames", str(data / "frames.csv"), "--out"]
-    args += [str(tmp_path / "poses.csv"), "--rerun", str(rrd), *_files(data)]
+    args = [*_live_args(frames_dir), "--frames", str(frames_dir / "frames.csv"), "--out"]
+    args[1] = "measure"
+    args += [str(tmp_path / "poses.csv"), "--rerun", str(rrd)]
     code, out, err = run_cli(args, capsys)
     assert code == 0, err
     ent = _entities(rrd)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from dockpose.cli.viewer_option import rerun_option
 from dockpose.errors import InputError
 
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -56,14 +57,7 @@ def _on_message(msg, advance, viewer) -> None:
     show_default=True,
     help="Threads reading and decoding frames ahead (more help compressed PNGs on free cores).",
 )
-@click.option(
-    "--rerun",
-    "rerun_target",
-    default=None,
-    metavar="spawn|FILE.rrd|rerun+http://...",
-    help="Also log each pose and its covariance ellipsoid to a rerun viewer (optional extra "
-    "dockpose[viewer]).",
-)
+@rerun_option("each pose and its covariance ellipsoid")
 def live(
     camera_path, active_path, passive_path, source, rate, commands, publish, stream_id, hwm,
     decoders, rerun_target,

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from dockpose.cli.viewer_option import rerun_option
+
 _PATH = click.Path(dir_okay=False, path_type=Path)
 
 
@@ -156,14 +158,7 @@ def run_measure(
     "--no-acquire", is_flag=True, help="Track from p* only (no search over the docking range)."
 )
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
-@click.option(
-    "--rerun",
-    "rerun_target",
-    default=None,
-    metavar="spawn|FILE.rrd|rerun+http://...",
-    help="Also log the poses and covariance ellipsoids to a rerun viewer (optional extra "
-    "dockpose[viewer]).",
-)
+@rerun_option("the poses and covariance ellipsoids")
 def measure(
     camera_path,
     active_path,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from dockpose.cli.viewer_option import rerun_option
 from dockpose.errors import InputError
 
 
@@ -223,14 +224,7 @@ def _drop_text(hits, report) -> str:
     help="Also write the per receiver-transmitter account (hits removed, constraints "
     "rejected) as CSV.",
 )
-@click.option(
-    "--rerun",
-    "rerun_target",
-    default=None,
-    metavar="spawn|FILE.rrd|rerun+http://...",
-    help="Also log transmitters, receivers, poses and covariance ellipsoids to a rerun viewer "
-    "(optional extra dockpose[viewer]).",
-)
+@rerun_option("transmitters, receivers, poses and covariance ellipsoids")
 def solve(
     network_path,
     body_path,
