@@ -294,11 +294,7 @@ def robust_solve(
     GateOutcome
     """
     out = _robust_solve(problem, start, gate, scale)
-    if (
-        out.status is Status.INCONSISTENT
-        and start is None
-        and gate.reject
-    ):
+    if out.status is Status.INCONSISTENT and start is None and gate.reject:
         cstart = consensus_start(problem, gate, scale)
         if cstart is not None:
             again = _robust_solve(problem, cstart, gate, scale)
