@@ -204,3 +204,45 @@ def test_ctrl_c_stops_the_live_service_cleanly_with_its_summary_line(tmp_path):
 
     rec = read_recording(tmp_path / "rec")  # closed properly: readable
     assert "end" in rec.messages.column("kind").to_pylist()
+
+
+def test_wmps_live_logs_transmitters_receivers_and_poses_to_rerun(tmp_path):
+    import pytest
+
+    pytest.importorskip("rerun")
+    from dockpose.cli.wmps_live import docking_events
+    from dockpose.io.wmps_files import write_events
+    from tests.test_viewer import _entities
+
+    write_events(tmp_path / "events.parquet", docking_events(START_M, seed=5))
+    udp, tcp = free_port(), free_port(socket.SOCK_STREAM)
+    rrd = tmp_path / "live.rrd"
+    py = [sys.executable, "-m", "dockpose"]
+    live = subprocess.Popen(
+        [*py, "wmps", "live", "--network", str(CONFIGS / "table1_roof_network.yaml")]
+        + ["--body", f"tracker={CONFIGS / 'table3_body.yaml'}", "--rate", "5"]
+        + ["--listen", f"udp://127.0.0.1:{udp}", "--publish", f"tcp://127.0.0.1:{tcp}"]
+        + ["--rerun", str(rrd), "--exit-on-end", "--duration", "60"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_for_line(live, "listening on", 60)
+        replay = subprocess.run(
+            [*py, "wmps", "replay", str(tmp_path / "events.parquet"), "--end", "2.0"]
+            + ["--to", f"udp://127.0.0.1:{udp}", "--speed", "max"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert replay.returncode == 0, replay.stderr
+        out, err = live.communicate(timeout=60)
+    finally:
+        _stop(live)
+    assert live.returncode == 0, err
+    assert "ok" in out  # some epochs solved (the summary line counts them)
+    ent = _entities(rrd)
+    assert "Points3D:labels" in ent["/world/transmitters"]
+    assert "Points3D:positions" in ent["/world/tracker/points"]
+    assert "Transform3D:translation" in ent["/world/tracker"]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from dockpose.cli.viewer_option import rerun_option
 from dockpose.errors import InputError
 
 DEFAULT_NETWORK = "wmps/table1_roof_network.yaml"
@@ -213,6 +214,7 @@ def _body_specs(body_paths) -> dict:
 @click.option("--hwm", type=int, default=1000, show_default=True, help="Send high-water mark.")
 @click.option("--exit-on-end", is_flag=True, help="Stop when the sender says END.")
 @click.option("--duration", type=float, default=None, help="Stop after this many seconds.")
+@rerun_option("the transmitters, each body's receivers, poses and covariance ellipsoids")
 def live(
     network_path,
     body_specs,
@@ -226,6 +228,7 @@ def live(
     hwm,
     exit_on_end,
     duration,
+    rerun_target,
 ):
     """Solve body poses live from UDP event datagrams; publish them on ZeroMQ.
 
@@ -263,8 +266,22 @@ def live(
         f"streams {', '.join(bodies)}; sync {sync}, latency {latency:g} s, {rate:g} Hz",
         err=True,
     )
+    viewer = None
+    if rerun_target:
+        from dockpose.viewer import RerunViewer
+
+        viewer = RerunViewer(rerun_target, "dockpose wmps live")
+        viewer.transmitters(network)
+        for name, body in bodies.items():
+            viewer.body_points(name, body.positions_bcs_mm, body.receiver_ids)
     service = WmpsLiveService(
-        engine, receiver, publisher, recorder, max_lag_s=max_lag, exit_on_end=exit_on_end
+        engine,
+        receiver,
+        publisher,
+        recorder,
+        max_lag_s=max_lag,
+        exit_on_end=exit_on_end,
+        on_message=None if viewer is None else viewer.message,
     )
     from dockpose.cli.live_signals import stop_on_signals
 
@@ -278,6 +295,8 @@ def live(
     finally:
         receiver.close()
         publisher.close()
+        if viewer is not None:
+            viewer.close()
     click.echo(summary_line(summary))
 
 
