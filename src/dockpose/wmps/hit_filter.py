@@ -200,6 +200,32 @@ def _series_test_kernel(t, theta, sigma, lo, hi, da, db, k, accel, rate, keep):
         keep[j] = _hit_in_series_kernel(t, theta, j, lo[j], hi[j], sigma[j], da, db, k, accel, rate)
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def series_stream_hit_kernel(
+    s, t_i, theta_i, sigma_i, hist_t, hist_th, hist_n, da, db, k, accel, rate, buf_t, buf_th
+):
+    """Causal series verdict of one new hit of series ``s`` against the carried last
+    hits of that series (``hist_*``, then updated with it); ``buf_*`` are scratch
+    arrays of ``CAUSAL_HISTORY + 1``.  Shared with :mod:`dockpose.wmps.hit_stream`."""
+    nh = hist_t.shape[1]
+    n = hist_n[s]
+    for q in range(n):
+        buf_t[q] = hist_t[s, q]
+        buf_th[q] = hist_th[s, q]
+    buf_t[n] = t_i
+    buf_th[n] = theta_i
+    ok = _hit_in_series_kernel(buf_t, buf_th, n, 0, n + 1, sigma_i, da, db, k, accel, rate)
+    if n == nh:  # drop the oldest
+        for q in range(nh - 1):
+            hist_t[s, q] = hist_t[s, q + 1]
+            hist_th[s, q] = hist_th[s, q + 1]
+        n -= 1
+    hist_t[s, n] = t_i
+    hist_th[s, n] = theta_i
+    hist_n[s] = n + 1
+    return ok
+
+
 @njit(cache=True, nogil=True)
 def _series_stream_kernel(
     series, t, theta, sigma, hist_t, hist_th, hist_n, da, db, k, accel, rate, keep
@@ -210,24 +236,10 @@ def _series_stream_kernel(
     buf_t = np.empty(nh + 1)
     buf_th = np.empty(nh + 1)
     for i in range(len(t)):
-        s = series[i]
-        n = hist_n[s]
-        for q in range(n):
-            buf_t[q] = hist_t[s, q]
-            buf_th[q] = hist_th[s, q]
-        buf_t[n] = t[i]
-        buf_th[n] = theta[i]
-        keep[i] = _hit_in_series_kernel(
-            buf_t, buf_th, n, 0, n + 1, sigma[i], da, db, k, accel, rate
-        )
-        if n == nh:  # drop the oldest
-            for q in range(nh - 1):
-                hist_t[s, q] = hist_t[s, q + 1]
-                hist_th[s, q] = hist_th[s, q + 1]
-            n -= 1
-        hist_t[s, n] = t[i]
-        hist_th[s, n] = theta[i]
-        hist_n[s] = n + 1
+        keep[i] = series_stream_hit_kernel(
+            series[i], t[i], theta[i], sigma[i], hist_t, hist_th, hist_n,
+            da, db, k, accel, rate, buf_t, buf_th,
+        )  # fmt: skip
 
 
 def series_keys(receiver_index, transmitter_index, plane_index, n_transmitters: int) -> np.ndarray:

@@ -40,6 +40,7 @@ from dockpose.wmps.hit_filter import (
     HitFilterSettings,
     HitRejection,
     SeriesState,
+    series_stream_hit_kernel,
 )
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
@@ -53,13 +54,14 @@ REF_INTERVALS = 16
 #: 5 % period limit): it is dropped (``sync_gap``).
 MAX_WAIT_PERIODS = MAX_BRIDGED_REVOLUTIONS + 2
 
-# per emitted hit: what the period checks said
-CODE_FIRST = 0  # closed, one whole revolution, period within limits: to the series test
-CODE_BRIDGED = 1
-CODE_PERIOD = 2
-# per dropped plane event (counted only)
-_DROP_NO_SYNC_BEFORE = 0
-_DROP_SYNC_GAP = 1
+# counters (``HitStream.counts``)
+_C_NO_SYNC_BEFORE = 0  # plane events without an angle
+_C_SYNC_GAP = 1
+_C_BRIDGED = 2  # hits removed by the filter
+_C_PERIOD = 3
+_C_OUT_OF_SERIES = 4
+_C_LATE = 5  # events older than the processed horizon when they arrived
+_N_COUNTS = 6
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
@@ -72,34 +74,81 @@ def _median_kernel(x, n):
 
 
 @njit(cache=True, nogil=True)
-def _angle_stream_kernel(
-    ev_t, ev_g, ev_plane, ev_seq, ev_sync, nominal, max_period_error,
+def _advance_kernel(
+    horizon, prev_horizon, N, nominal, max_period_error, series_on, sigma_tx,
+    q_t, q_rx, q_tx, q_kind, q_arr, nq,
+    e_t, e_arr, ne, seq_next,
     last_sync, n_sync, ref_ring, ref_n, ref_pos,
     p_t, p_g, p_plane, p_seq, n_pend,
-    o_t, o_g, o_plane, o_seq, o_theta, o_sync, o_period, o_bridged, o_code, drops,
+    hist_t, hist_th, hist_n, da, db, k, accel, rate,
+    h_t, h_rx, h_tx, h_plane, h_seq, h_theta, h_sync, h_period, h_bridged, h_kept, nh,
+    counts, pair_hits, pair_removed,
 ):  # fmt: skip
-    """Process time-ordered events of one body (module docstring); returns hits emitted.
+    """Process the queued events up to ``horizon`` (module docstring); returns the hits
+    that became available.
 
-    State (updated): ``last_sync, n_sync`` per group (receiver x transmitter),
-    the ring of recent near-nominal sync intervals, the pending hits
-    ``p_*[:n_pend[0]]`` (waiting for their closing sync).  Output: ``o_*``
-    (capacity >= pending + plane events), ``drops`` counts by reason.
+    Queue ``q_*[:nq[0]]`` (compacted to what is later than ``horizon``); events
+    store ``e_*[:ne[0]]`` (time order); per group (receiver x transmitter,
+    ``g = rx N + tx``) the last sync and the ring of near-nominal sync intervals;
+    pending hits ``p_*[:n_pend[0]]`` waiting for their closing sync; the series
+    history ``hist_*``; the hit store ``h_*[:nh[0]]`` in event order (so in time
+    order); counters.  The caller sizes every array for ``nq[0]`` more rows.
     """
-    n_out = 0
+    # 1. the queued events now due, in time order, syncs before plane hits of the same time
+    n_q = nq[0]
+    now = np.empty(n_q, np.int64)
+    n_now = 0
+    w = 0
+    t_now = np.empty(n_q)
+    for i in range(n_q):
+        t = q_t[i]
+        if t <= prev_horizon:
+            counts[_C_LATE] += 1
+        elif t <= horizon:
+            now[n_now] = i
+            t_now[n_now] = t
+            n_now += 1
+    order = np.argsort(t_now[:n_now], kind="mergesort")
+    ev = np.empty(n_now, np.int64)
+    a = 0
+    while a < n_now:  # runs of equal time: syncs first, both stable
+        b = a + 1
+        while b < n_now and t_now[order[b]] == t_now[order[a]]:
+            b += 1
+        m = a
+        for j in range(a, b):
+            if q_kind[now[order[j]]] == KIND_SYNC:
+                ev[m] = now[order[j]]
+                m += 1
+        for j in range(a, b):
+            if q_kind[now[order[j]]] != KIND_SYNC:
+                ev[m] = now[order[j]]
+                m += 1
+        a = b
+    # 2. each event: store it; a plane hit waits, a sync closes its group's pending hits
     R = ref_ring.shape[1]
-    for e in range(len(ev_t)):
-        g = ev_g[e]
-        t = ev_t[e]
-        if not ev_sync[e]:
+    buf_t = np.empty(hist_t.shape[1] + 1)
+    buf_th = np.empty(hist_t.shape[1] + 1)
+    n_out = 0
+    for j in range(n_now):
+        i = ev[j]
+        t = q_t[i]
+        g = q_rx[i] * N + q_tx[i]
+        seq = seq_next[0]
+        seq_next[0] = seq + 1
+        e_t[ne[0]] = t
+        e_arr[ne[0]] = q_arr[i]
+        ne[0] += 1
+        if q_kind[i] != KIND_SYNC:
             if n_sync[g] == 0:
-                drops[_DROP_NO_SYNC_BEFORE] += 1
+                counts[_C_NO_SYNC_BEFORE] += 1
                 continue
-            k = n_pend[0]
-            p_t[k] = t
-            p_g[k] = g
-            p_plane[k] = ev_plane[e]
-            p_seq[k] = ev_seq[e]
-            n_pend[0] = k + 1
+            c = n_pend[0]
+            p_t[c] = t
+            p_g[c] = g
+            p_plane[c] = q_kind[i] - KIND_PLANE1
+            p_seq[c] = seq
+            n_pend[0] = c + 1
             continue
         if n_sync[g] > 0:
             s0 = last_sync[g]
@@ -129,7 +178,7 @@ def _angle_stream_kernel(
                     keep += 1
                     continue
                 if gap:
-                    drops[_DROP_SYNC_GAP] += 1
+                    counts[_C_SYNC_GAP] += 1
                     continue
                 th_t = p_t[q]
                 phase = (th_t - s0) / period
@@ -139,35 +188,71 @@ def _angle_stream_kernel(
                 theta = TWO_PI * phase
                 if theta >= TWO_PI:
                     theta -= TWO_PI
-                o_t[n_out] = th_t
-                o_g[n_out] = g
-                o_plane[n_out] = p_plane[q]
-                o_seq[n_out] = p_seq[q]
-                o_theta[n_out] = theta
-                o_sync[n_out] = s0 + n_skip * period
-                o_period[n_out] = period
-                o_bridged[n_out] = bridged
+                rx = g // N
+                tx = g % N
+                kept = False
                 if bridged:
-                    o_code[n_out] = CODE_BRIDGED
+                    counts[_C_BRIDGED] += 1
                 elif not abs(period / nom - 1.0) <= max_period_error:
-                    o_code[n_out] = CODE_PERIOD
+                    counts[_C_PERIOD] += 1
+                elif series_on:
+                    s = (rx * N + tx) * 2 + p_plane[q]
+                    kept = series_stream_hit_kernel(
+                        s, th_t, theta, sigma_tx[tx], hist_t, hist_th, hist_n,
+                        da, db, k, accel, rate, buf_t, buf_th,
+                    )  # fmt: skip
+                    if not kept:
+                        counts[_C_OUT_OF_SERIES] += 1
                 else:
-                    o_code[n_out] = CODE_FIRST
+                    kept = True
+                pair_hits[g] += 1
+                if not kept:
+                    pair_removed[g] += 1
+                # into the store, kept in event order (a hit waits at most for its sync)
+                pos = nh[0]
+                while pos > 0 and h_seq[pos - 1] > p_seq[q]:
+                    pos -= 1
+                for r in range(nh[0], pos, -1):
+                    h_t[r] = h_t[r - 1]
+                    h_rx[r] = h_rx[r - 1]
+                    h_tx[r] = h_tx[r - 1]
+                    h_plane[r] = h_plane[r - 1]
+                    h_seq[r] = h_seq[r - 1]
+                    h_theta[r] = h_theta[r - 1]
+                    h_sync[r] = h_sync[r - 1]
+                    h_period[r] = h_period[r - 1]
+                    h_bridged[r] = h_bridged[r - 1]
+                    h_kept[r] = h_kept[r - 1]
+                h_t[pos] = th_t
+                h_rx[pos] = rx
+                h_tx[pos] = tx
+                h_plane[pos] = p_plane[q]
+                h_seq[pos] = p_seq[q]
+                h_theta[pos] = theta
+                h_sync[pos] = s0 + n_skip * period
+                h_period[pos] = period
+                h_bridged[pos] = bridged
+                h_kept[pos] = kept
+                nh[0] += 1
                 n_out += 1
             n_pend[0] = keep
         last_sync[g] = t
         n_sync[g] += 1
-    return n_out
-
-
-@njit(cache=True, nogil=True)
-def _drop_stale_kernel(horizon, nominal, last_sync, p_t, p_g, p_plane, p_seq, n_pend, drops):
-    """Drop pending hits whose revolution opened over ``MAX_WAIT_PERIODS`` ago."""
+    # 3. the queue keeps what is later than the horizon; stale pending hits go
+    for i in range(n_q):
+        if q_t[i] > horizon:
+            q_t[w] = q_t[i]
+            q_rx[w] = q_rx[i]
+            q_tx[w] = q_tx[i]
+            q_kind[w] = q_kind[i]
+            q_arr[w] = q_arr[i]
+            w += 1
+    nq[0] = w
     keep = 0
     for q in range(n_pend[0]):
         g = p_g[q]
         if horizon - last_sync[g] > MAX_WAIT_PERIODS * nominal[g]:
-            drops[_DROP_SYNC_GAP] += 1
+            counts[_C_SYNC_GAP] += 1
             continue
         if keep != q:
             p_t[keep] = p_t[q]
@@ -176,42 +261,27 @@ def _drop_stale_kernel(horizon, nominal, last_sync, p_t, p_g, p_plane, p_seq, n_
             p_seq[keep] = p_seq[q]
         keep += 1
     n_pend[0] = keep
+    return n_out
 
 
-class _Columns:
-    """Columns of equal length in preallocated arrays (append in place, grow by doubling)."""
+def _grown(a: np.ndarray, need: int, n: int) -> np.ndarray:
+    """``a`` with room for ``need`` rows (its first ``n`` kept), doubling."""
+    if need <= len(a):
+        return a
+    out = np.empty((max(2 * len(a), need), *a.shape[1:]), a.dtype)
+    out[:n] = a[:n]
+    return out
 
-    def __init__(self, dtypes: dict, capacity: int = 1024):
-        self.dtypes = dtypes
-        self.n = 0
-        self.data = {k: np.empty(capacity, dt) for k, dt in dtypes.items()}
 
-    def __len__(self):
-        return self.n
-
-    def col(self, name: str) -> np.ndarray:
-        return self.data[name][: self.n]
-
-    def append(self, **parts):
-        m = len(next(iter(parts.values())))
-        need = self.n + m
-        cap = len(next(iter(self.data.values())))
-        if need > cap:
-            cap = max(2 * cap, need)
-            for k, v in self.data.items():
-                grown = np.empty(cap, self.dtypes[k])
-                grown[: self.n] = v[: self.n]
-                self.data[k] = grown
-        for k, v in parts.items():
-            self.data[k][self.n : need] = v
-        self.n = need
-
-    def keep(self, mask: np.ndarray):
-        """Keep the rows where ``mask`` (bool, shape (n,)), in order."""
-        m = int(np.count_nonzero(mask))
-        for v in self.data.values():
-            v[:m] = v[: self.n][mask]
-        self.n = m
+_HIT_COLUMNS = (
+    ("t", np.float64), ("rx", np.int64), ("tx", np.int64), ("plane", np.int64),
+    ("seq", np.int64), ("theta", np.float64), ("sync", np.float64),
+    ("period", np.float64), ("bridged", np.bool_), ("kept", np.bool_),
+)  # fmt: skip
+_QUEUE_COLUMNS = (
+    ("t", np.float64), ("rx", np.int64), ("tx", np.int64), ("kind", np.int8),
+    ("arrival", np.float64),
+)  # fmt: skip
 
 
 class HitStream:
@@ -252,49 +322,43 @@ class HitStream:
         self.ref_n = np.zeros(G, np.int64)
         self.ref_pos = np.zeros(G, np.int64)
         self.n_pend = np.zeros(1, np.int64)
-        self._alloc_pending(256)
-        self.drops = np.zeros(2, np.int64)
+        self.p_t = np.zeros(256)
+        self.p_g, self.p_plane, self.p_seq = (np.zeros(256, np.int64) for _ in range(3))
+        self.counts = np.zeros(_N_COUNTS, np.int64)
+        self.pair_hits_g = np.zeros(G, np.int64)
+        self.pair_removed_g = np.zeros(G, np.int64)
         self.horizon_s = -np.inf
-        self.n_late_events = 0
-        self._seq = 0
-        self._queue: list[tuple] = []
-        self.hits = _Columns(
-            {
-                "t": np.float64, "rx": np.int64, "tx": np.int64, "plane": np.int64,
-                "seq": np.int64, "theta": np.float64, "sync": np.float64,
-                "period": np.float64, "bridged": np.bool_, "kept": np.bool_,
-            }
-        )  # fmt: skip
-        self.events = _Columns({"t": np.float64, "arrival": np.float64})
-        self.removed = dict.fromkeys(HitRejection, 0)
-        self.pair_hits = np.zeros((M, N), np.int64)
-        self.pair_removed = np.zeros((M, N), np.int64)
+        self.seq_next = np.zeros(1, np.int64)
+        self.q = {k: np.empty(1024, dt) for k, dt in _QUEUE_COLUMNS}
+        self.nq = np.zeros(1, np.int64)
+        self.e_t, self.e_arr = np.empty(4096), np.empty(4096)
+        self.ne = np.zeros(1, np.int64)
+        self.h = {k: np.empty(4096, dt) for k, dt in _HIT_COLUMNS}
+        self.nh = np.zeros(1, np.int64)
 
-    def _alloc_pending(self, cap: int):
-        n = int(self.n_pend[0])
-        new = (np.zeros(cap), *(np.zeros(cap, np.int64) for _ in range(3)))
-        if n:
-            for dst, src in zip(new, (self.p_t, self.p_g, self.p_plane, self.p_seq), strict=True):
-                dst[:n] = src[:n]
-        self.p_t, self.p_g, self.p_plane, self.p_seq = new
+    @property
+    def n_late_events(self) -> int:
+        """Events that arrived after their time had been processed (dropped)."""
+        return int(self.counts[_C_LATE])
 
     # ------------------------------------------------------------------ input
     def push(self, times_s, receiver_index, transmitter_index, kind, arrival_s: float = 0.0):
         """Queue events (any order; processed by :meth:`advance`)."""
-        t = np.asarray(times_s, dtype=np.float64)
-        if len(t):
-            self._queue.append(
-                (
-                    t,
-                    np.asarray(receiver_index, np.int64),
-                    np.asarray(transmitter_index, np.int64),
-                    np.asarray(kind, np.int8),
-                    np.full(len(t), float(arrival_s)),
-                )
-            )
+        m = len(times_s)
+        if not m:
+            return
+        n = int(self.nq[0])
+        for key, _ in _QUEUE_COLUMNS:
+            self.q[key] = _grown(self.q[key], n + m, n)
+        self.q["t"][n : n + m] = times_s
+        self.q["rx"][n : n + m] = receiver_index
+        self.q["tx"][n : n + m] = transmitter_index
+        self.q["kind"][n : n + m] = kind
+        self.q["arrival"][n : n + m] = arrival_s
+        self.nq[0] = n + m
 
     def queued(self) -> int:
-        return sum(len(q[0]) for q in self._queue)
+        return int(self.nq[0])
 
     def advance(self, horizon_s: float) -> int:
         """Process the queued events up to ``horizon_s`` (inclusive) in time order.
@@ -303,81 +367,53 @@ class HitStream:
         belongs to the revolution that sync opens, as in the spec rule).
         Returns the number of hits that became available.
         """
-        if horizon_s <= self.horizon_s or not self._queue:
-            self.horizon_s = max(self.horizon_s, horizon_s)
+        if horizon_s <= self.horizon_s:
             return 0
-        t, rx, tx, kind, arr = (np.concatenate([q[i] for q in self._queue]) for i in range(5))
-        late = t <= self.horizon_s
-        if late.any():
-            self.n_late_events += int(np.count_nonzero(late))
-            t, rx, tx, kind, arr = (a[~late] for a in (t, rx, tx, kind, arr))
-        now = t <= horizon_s
-        later = ~now
-        self._queue = [tuple(a[later] for a in (t, rx, tx, kind, arr))] if later.any() else []
-        self.horizon_s = horizon_s
-        if not now.any():
+        prev, self.horizon_s = self.horizon_s, float(horizon_s)
+        nq = int(self.nq[0])
+        if nq == 0:
             return 0
-        t, rx, tx, kind, arr = (a[now] for a in (t, rx, tx, kind, arr))
-        is_sync = kind == KIND_SYNC
-        order = np.lexsort((~is_sync, t))
-        t, rx, tx, kind, arr, is_sync = (a[order] for a in (t, rx, tx, kind, arr, is_sync))
-        seq = self._seq + np.arange(len(t), dtype=np.int64)
-        self._seq += len(t)
-        self.events.append(t=t, arrival=arr)
-        n_plane = int(np.count_nonzero(~is_sync))
-        need = int(self.n_pend[0]) + n_plane
-        if need > len(self.p_t):
-            self._alloc_pending(max(2 * len(self.p_t), need))
-        cap = need
-        o_t, o_theta, o_sync, o_period = (np.empty(cap) for _ in range(4))
-        o_g, o_plane, o_seq = (np.empty(cap, np.int64) for _ in range(3))
-        o_bridged = np.empty(cap, np.bool_)
-        o_code = np.empty(cap, np.int8)
-        n = _angle_stream_kernel(
-            t, rx * self.N + tx, (kind.astype(np.int64) - KIND_PLANE1), seq, is_sync,
-            self.nominal, float(self.settings.max_period_error),
+        ne, npend, nh = int(self.ne[0]), int(self.n_pend[0]), int(self.nh[0])
+        self.e_t = _grown(self.e_t, ne + nq, ne)
+        self.e_arr = _grown(self.e_arr, ne + nq, ne)
+        self.p_t = _grown(self.p_t, npend + nq, npend)
+        self.p_g = _grown(self.p_g, npend + nq, npend)
+        self.p_plane = _grown(self.p_plane, npend + nq, npend)
+        self.p_seq = _grown(self.p_seq, npend + nq, npend)
+        for key, _ in _HIT_COLUMNS:
+            self.h[key] = _grown(self.h[key], nh + npend + nq, nh)
+        st, ser, q, h = self.settings, self.series, self.q, self.h
+        return _advance_kernel(
+            self.horizon_s, prev, self.N, self.nominal, float(st.max_period_error),
+            bool(st.series), ser.sigma,
+            q["t"], q["rx"], q["tx"], q["kind"], q["arrival"], self.nq,
+            self.e_t, self.e_arr, self.ne, self.seq_next,
             self.last_sync, self.n_sync, self.ref_ring, self.ref_n, self.ref_pos,
             self.p_t, self.p_g, self.p_plane, self.p_seq, self.n_pend,
-            o_t, o_g, o_plane, o_seq, o_theta, o_sync, o_period, o_bridged, o_code, self.drops,
+            ser.hist_t, ser.hist_th, ser.hist_n, ser.da, ser.db, float(st.series_k),
+            float(st.max_angular_accel_rad_s2), float(st.max_angular_rate_rad_s),
+            h["t"], h["rx"], h["tx"], h["plane"], h["seq"], h["theta"], h["sync"],
+            h["period"], h["bridged"], h["kept"], self.nh,
+            self.counts, self.pair_hits_g, self.pair_removed_g,
         )  # fmt: skip
-        _drop_stale_kernel(
-            horizon_s, self.nominal, self.last_sync, self.p_t, self.p_g, self.p_plane,
-            self.p_seq, self.n_pend, self.drops,
-        )  # fmt: skip
-        if n == 0:
-            return 0
-        o_t, o_g, o_plane, o_seq, o_theta, o_sync, o_period, o_bridged, o_code = (
-            a[:n] for a in (o_t, o_g, o_plane, o_seq, o_theta, o_sync, o_period, o_bridged, o_code)
-        )
-        o_rx, o_tx = o_g // self.N, o_g % self.N
-        first = o_code == CODE_FIRST
-        kept = first.copy()
-        if first.any():
-            kept[first] = self.series.judge(
-                o_rx[first], o_tx[first], o_plane[first], o_t[first], o_theta[first]
-            )
-        self.removed[HitRejection.BRIDGED] += int(np.count_nonzero(o_code == CODE_BRIDGED))
-        self.removed[HitRejection.PERIOD] += int(np.count_nonzero(o_code == CODE_PERIOD))
-        self.removed[HitRejection.OUT_OF_SERIES] += int(np.count_nonzero(first & ~kept))
-        G = self.M * self.N
-        self.pair_hits += np.bincount(o_g, minlength=G).reshape(self.M, self.N)
-        self.pair_removed += np.bincount(o_g[~kept], minlength=G).reshape(self.M, self.N)
-        self.hits.append(
-            t=o_t, rx=o_rx, tx=o_tx, plane=o_plane, seq=o_seq, theta=o_theta, sync=o_sync,
-            period=o_period, bridged=o_bridged, kept=kept,
-        )  # fmt: skip
-        return n
 
     # ----------------------------------------------------------------- output
     def trim_before(self, t_s: float, slack_s: float = 0.0) -> None:
         """Forget hits and events before ``t_s`` (nothing later will ask for them);
         with ``slack_s``, only once the oldest is that much older (amortised)."""
-        et = self.events.col("t")
-        if not len(et) or et[0] >= t_s - slack_s:
+        ne = int(self.ne[0])
+        if not ne or self.e_t[0] >= t_s - slack_s:
             return
-        self.events.keep(et >= t_s)
-        ht = self.hits.col("t")  # in the order hits closed: not sorted by time
-        self.hits.keep(ht >= t_s)
+        a = int(np.searchsorted(self.e_t[:ne], t_s, side="left"))
+        self.e_t[: ne - a] = self.e_t[a:ne]
+        self.e_arr[: ne - a] = self.e_arr[a:ne]
+        self.ne[0] = ne - a
+        nh = int(self.nh[0])
+        a = int(np.searchsorted(self.h["t"][:nh], t_s, side="left"))
+        if a:
+            for v in self.h.values():
+                v[: nh - a] = v[a:nh]
+            self.nh[0] = nh - a
 
     def window(self, lo_s: float, hi_s: float) -> tuple[Hits, int]:
         """The kept hits with ``lo_s < t <= hi_s`` in event order, and how many hits
@@ -389,53 +425,58 @@ class HitStream:
             Every row closed (its closing sync processed), not bridged.
         n_removed : int
         """
-        c = {k: self.hits.col(k) for k in ("t", "rx", "tx", "plane", "seq", "theta", "sync")}
-        c.update(period=self.hits.col("period"), bridged=self.hits.col("bridged"))
-        c["kept"] = self.hits.col("kept")
-        span = (c["t"] > lo_s) & (c["t"] <= hi_s)
-        sel = np.flatnonzero(span & c["kept"])
-        sel = sel[np.argsort(c["seq"][sel], kind="stable")]
-        n_removed = int(np.count_nonzero(span & ~c["kept"]))
+        h, nh = self.h, int(self.nh[0])
+        a = int(np.searchsorted(h["t"][:nh], lo_s, side="right"))
+        b = int(np.searchsorted(h["t"][:nh], hi_s, side="right"))
+        sel = a + np.flatnonzero(h["kept"][a:b])
         hits = Hits(
-            times_s=c["t"][sel],
-            receiver_index=c["rx"][sel],
-            transmitter_index=c["tx"][sel],
-            plane_index=c["plane"][sel],
-            theta_rad=c["theta"][sel],
-            sync_s=c["sync"][sel],
-            period_s=c["period"][sel],
+            times_s=h["t"][sel],
+            receiver_index=h["rx"][sel],
+            transmitter_index=h["tx"][sel],
+            plane_index=h["plane"][sel],
+            theta_rad=h["theta"][sel],
+            sync_s=h["sync"][sel],
+            period_s=h["period"][sel],
             receiver_ids=self.receiver_ids,
             transmitter_ids=self.transmitter_ids,
             period_closed=np.ones(len(sel), bool),
-            bridged=c["bridged"][sel],
+            bridged=h["bridged"][sel],
         )
-        return hits, n_removed
+        return hits, (b - a) - len(sel)
 
     def events_between(self, lo_s: float, hi_s: float) -> tuple[int, float]:
         """Processed events with ``lo_s < t <= hi_s``: their number and latest arrival."""
-        et = self.events.col("t")
+        et = self.e_t[: int(self.ne[0])]
         a = int(np.searchsorted(et, lo_s, side="right"))
         b = int(np.searchsorted(et, hi_s, side="right"))
         if b <= a:
             return 0, float("nan")
-        return b - a, float(self.events.col("arrival")[a:b].max())
+        return b - a, float(self.e_arr[a:b].max())
 
     def report(self) -> HitFilterReport:
         """What the filter removed so far (``kept`` is not recorded: empty)."""
-        removed = {k: int(v) for k, v in self.removed.items()}
-        n = int(self.pair_hits.sum())
+        c = self.counts
+        removed = dict.fromkeys(HitRejection, 0)
+        removed[HitRejection.BRIDGED] = int(c[_C_BRIDGED])
+        removed[HitRejection.PERIOD] = int(c[_C_PERIOD])
+        removed[HitRejection.OUT_OF_SERIES] = int(c[_C_OUT_OF_SERIES])
+        shape = (self.M, self.N)
         return HitFilterReport(
-            n, removed, self.pair_hits.copy(), self.pair_removed.copy(), np.zeros(0, bool)
+            int(self.pair_hits_g.sum()),
+            removed,
+            self.pair_hits_g.reshape(shape).copy(),
+            self.pair_removed_g.reshape(shape).copy(),
+            np.zeros(0, bool),
         )
 
     def dropped(self) -> dict:
         """Plane events that got no angle, by reason (:class:`AngleDrop`)."""
         return {
-            AngleDrop.NO_SYNC_BEFORE: int(self.drops[_DROP_NO_SYNC_BEFORE]),
-            AngleDrop.SYNC_GAP: int(self.drops[_DROP_SYNC_GAP]),
+            AngleDrop.NO_SYNC_BEFORE: int(self.counts[_C_NO_SYNC_BEFORE]),
+            AngleDrop.SYNC_GAP: int(self.counts[_C_SYNC_GAP]),
         }
 
     def buffered(self) -> int:
         """Events held now, queued or processed (bounded by the trim; the hits held
         are fewer than the processed events)."""
-        return self.queued() + len(self.events)
+        return int(self.nq[0]) + int(self.ne[0])
