@@ -16,9 +16,11 @@ number of poses one core could solve per second.  On a shared machine the
 wall-clock latency is mostly waiting for the CPU, so the table also gives the
 *free-core latency* of each ok pose: the wall time from the last datagram it
 needed to the datagram that made it ready (the 2 ms guard and the datagram
-spacing, set by the data) plus the CPU time the service thread spent from
-handling that datagram to the publication (the solves of the bodies before
-it): the latency it would have had with a core to itself.
+spacing, set by the data and the replaying process) plus the CPU time the
+service thread spent from the start of that node's solves to the publication
+(the bodies solved before it included): the latency it would have had with a
+core to itself.  Nodes solved cold after the service fell behind (late
+epochs) are costlier, so the figure errs high under load.
 
 Vision: an approach (Z = 110 to 40 mm, the range of Table 3, with lateral and
 angular motion) rendered as 36 frames, played forward and back for
@@ -61,6 +63,8 @@ START_DISTANCES_M = (20.0, 15.0, 10.0, 5.0)  # four trackers on the approach lin
 #: the revision before the incremental hit stream: its live engine and batch pipeline
 #: (hit filter in numpy, every live node redoing angles and filter) are the speed baseline
 BASELINE_REV = "822e2d9"
+#: names of today's modules that the baseline's code calls under an older spelling
+RENAMED_SINCE_BASELINE = ((".cov6", ".cov_6x6"), (".std6", ".std_tangent"))
 
 
 def load_baseline(rev: str = BASELINE_REV):
@@ -95,6 +99,8 @@ def load_baseline(rev: str = BASELINE_REV):
             return None
         for old, new in renames.items():
             text = text.replace(f"from {old} import", f"from {new} import")
+        for old, new in RENAMED_SINCE_BASELINE:
+            text = text.replace(old, new)
         mod_name = f"dockpose_baseline_{name}"
         renames[f"dockpose.{path[:-3].replace('/', '.')}"] = mod_name
         file = folder / f"{mod_name}.py"
@@ -167,6 +173,7 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     msgs = []
     free_core_ms = []  # latency if this process had had its core to itself (see below)
     trigger = {"arrival": np.nan, "cpu": 0.0}
+    first_body = engine.names[0]
 
     def on_message(m):
         msgs.append(m)
@@ -176,12 +183,18 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
             free_core_ms.append((wait + time.thread_time() - trigger["cpu"]) * 1e3)
 
     service = WmpsLiveService(engine, receiver, publisher, on_message=on_message)
-    handle = service.handle
+    handle, solve = service.handle, engine.solve
 
     def timed_handle(dg, t_arr, tag):
-        trigger["arrival"], trigger["cpu"] = t_arr, time.thread_time()
+        trigger["arrival"] = t_arr
         handle(dg, t_arr, tag)
 
+    def timed_solve(body, t_node):
+        if body == first_body:  # the node's solves start here (not the earlier nodes')
+            trigger["cpu"] = time.thread_time()
+        return solve(body, t_node)
+
+    engine.solve = timed_solve
     service.handle = timed_handle
     ready = mp.Event()
     proc = mp.get_context("fork").Process(

@@ -208,7 +208,7 @@ class WmpsLiveEngine:
         n = len(times_s)
         if n == 0:
             return 0
-        body_t, rx_t, tx_t = self._routes(tuple(ids))
+        body_t, rx_t, tx_t = self._routes(ids if isinstance(ids, tuple) else tuple(ids))
         rc = np.asarray(receiver_code, dtype=np.int64)
         body_of = body_t[rc]
         tx = tx_t[np.asarray(transmitter_code, dtype=np.int64)]
@@ -221,13 +221,17 @@ class WmpsLiveEngine:
         t = np.asarray(times_s, dtype=float)
         rx = rx_t[rc]
         kd = np.asarray(kind, dtype=np.int8)
-        for b in range(len(self.streams)):
-            sel = ok & (body_of == b)
-            if sel.any():
-                self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
+        if bad:
+            t, rx, tx, kd, body_of = t[ok], rx[ok], tx[ok], kd[ok], body_of[ok]
+        if len(self.streams) == 1:
+            self.streams[0].push(t, rx, tx, kd, arrival_s)
+        else:
+            for b in range(len(self.streams)):
+                sel = body_of == b
+                if sel.any():
+                    self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
         self.n_events += n_ok
-        t_ok = t[ok]
-        self.data_clock_s = max(self.data_clock_s, float(t_ok.max()))
+        self.data_clock_s = max(self.data_clock_s, float(t.max()))
         self._adds += 1
         if self._adds % 256 == 0 and self.next_node_k is not None:
             # no node still to come looks further back than this (nodes are handed
@@ -236,7 +240,7 @@ class WmpsLiveEngine:
             for stream in self.streams:
                 stream.trim_before(floor)
         if self.next_node_k is None:
-            self.next_node_k = math.ceil((float(t_ok.min()) + self.warmup_s) * self.rate_hz)
+            self.next_node_k = math.ceil((float(t.min()) + self.warmup_s) * self.rate_hz)
         return bad
 
     def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:

@@ -348,8 +348,9 @@ class HitStream:
         if not m:
             return
         n = int(self.nq[0])
-        for key, _ in _QUEUE_COLUMNS:
-            self.q[key] = _grown(self.q[key], n + m, n)
+        if n + m > len(self.q["t"]):
+            for key, _ in _QUEUE_COLUMNS:
+                self.q[key] = _grown(self.q[key], n + m, n)
         self.q["t"][n : n + m] = times_s
         self.q["rx"][n : n + m] = receiver_index
         self.q["tx"][n : n + m] = transmitter_index

@@ -30,10 +30,13 @@ position of the body origin in the GCS, then the paper's Euler angles
 (``R = Rz(rz) Ry(ry) Rx(rx)``); the poses file writes it in degrees.
 
 Incremental use (the live service): a :class:`PoseMeasurer` keeps the
-tracking state and the run's variance factor between calls; feeding it the
-recent hits and one node at a time with causal settings gives the same poses
-as a batch run (the causal builders never use a hit that was not available at
-``t_node + latency_s``).
+tracking state and the run's variance factor between calls.  The live
+engine filters each hit once as it becomes available
+(:class:`dockpose.wmps.hit_stream.HitStream`: the hits and verdicts of step 1
+on the whole run, causal) and hands the recent kept hits to
+:meth:`PoseMeasurer.measure_one` node by node: steps 2-5 as in a batch run,
+so the poses are the batch's (the causal builders never use a hit that was
+not available at ``t_node + latency_s``).
 """
 
 from __future__ import annotations
