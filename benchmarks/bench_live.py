@@ -319,8 +319,9 @@ def capacity(rate_hz: float, n_bodies: int, seconds: float, baseline=None) -> di
 
 
 def batch_rate(seconds: float, rate_hz: float, baseline=None) -> dict:
-    """Nodes/s of the batch pipeline (``wmps solve --sync motion --latency 0``) on one
-    Table 3 body, today's and (``baseline``) the baseline revision's, same hits."""
+    """Nodes/s of the batch pipeline (``wmps solve --sync motion --latency 0``, the live
+    setting) on one Table 3 body, today's and (``baseline``) the baseline revision's,
+    same hits."""
     from dockpose.stream.wmps_engine import live_settings
     from dockpose.wmps.angles import hits_from_events
     from dockpose.wmps.pipeline import measure_poses
@@ -343,7 +344,8 @@ def batch_rate(seconds: float, rate_hz: float, baseline=None) -> dict:
         out[label + "_t"] = poses.t_mm
     if baseline is not None:
         same = np.isfinite(out["now_t"]) & np.isfinite(out["baseline_t"])
-        out["max_diff_mm"] = float(np.max(np.abs(out["now_t"] - out["baseline_t"])[same]))
+        diff = np.abs(out["now_t"] - out["baseline_t"])[same]
+        out["max_diff_mm"] = float(diff.max()) if len(diff) else float("nan")
     return out
 
 
