@@ -20,7 +20,10 @@ spacing, set by the data and the replaying process) plus the CPU time the
 service thread spent from the start of that node's solves to the publication
 (the bodies solved before it included): the latency it would have had with a
 core to itself.  Nodes solved cold after the service fell behind (late
-epochs) are costlier, so the figure errs high under load.
+epochs) are costlier, so the figure errs high under load.  The *steady
+sender* column replaces the wait by its data time (from the last event the
+node needed to the latest event in when it became ready): a sender without
+the replaying process's scheduling jitter.
 
 Vision: an approach (Z = 110 to 40 mm, the range of Table 3, with lateral and
 angular motion) rendered as 36 frames, played forward and back for
@@ -172,15 +175,27 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     publisher = PosePublisher("tcp://127.0.0.1:*")
     msgs = []
     free_core_ms = []  # latency if this process had had its core to itself (see below)
+    steady_ms = []  # ... and the sender no jitter
     trigger = {"arrival": np.nan, "cpu": 0.0}
     first_body = engine.names[0]
+    ids = list(events.receiver_ids)
+    body_times = {}
+    for name, body in bodies.items():
+        mine = np.isin(events.receiver_index, [ids.index(r) for r in body.receiver_ids])
+        body_times[name] = events.times_s[mine]
 
     def on_message(m):
         msgs.append(m)
         if m.kind == "pose" and m.ok:
             last_needed = m.t_published_s - m.latency_s
             wait = trigger["arrival"] - last_needed  # data-driven: guard and datagram spacing
-            free_core_ms.append((wait + time.thread_time() - trigger["cpu"]) * 1e3)
+            cpu = time.thread_time() - trigger["cpu"]
+            free_core_ms.append((wait + cpu) * 1e3)
+            # a real-time sender without jitter: the data time from the last event the
+            # node needed to the latest event in (the trigger datagram's)
+            bt = body_times[m.stream]
+            t_need = bt[np.searchsorted(bt, m.t_valid_s + engine.settings.latency_s, "right") - 1]
+            steady_ms.append((engine.data_clock_s - t_need + cpu) * 1e3)
 
     service = WmpsLiveService(engine, receiver, publisher, on_message=on_message)
     handle, solve = service.handle, engine.solve
@@ -236,6 +251,7 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     ok = [m for m in poses if m.ok]
     lat = np.array([m.latency_s for m in ok]) * 1e3
     free = np.array(free_core_ms)
+    steady = np.array(steady_ms)
     n_late = sum(str(m.status) == "late" for m in poses)
     # every node from the first published to the last event, for every body
     t_first = min((m.t_valid_s for m in poses), default=np.nan)
@@ -255,6 +271,9 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         "p50": float(np.percentile(lat, 50)) if len(lat) else np.nan,
         "p99": float(np.percentile(lat, 99)) if len(lat) else np.nan,
         "max": float(lat.max()) if len(lat) else np.nan,
+        "steady": [float(np.percentile(steady, q)) for q in (50, 99, 100)]
+        if len(steady)
+        else [np.nan] * 3,
         "free": [float(np.percentile(free, q)) for q in (50, 99, 100)]
         if len(free)
         else [np.nan] * 3,
@@ -585,10 +604,11 @@ def wmps_main(a) -> None:
     if not a.skip_live:
         print(
             "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
-            "| free-core latency p50 / p99 / max ms | CPU ms/solved pose (batch ms/node) "
+            "| free-core latency p50 / p99 / max ms | free core, steady sender ms "
+            "| CPU ms/solved pose (batch ms/node) "
             "| CPU share | RSS first / last min MB | dropped |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for rate in rates:
             for nb in counts:
                 _row(run_wmps(rate, nb, a.seconds))
@@ -636,6 +656,7 @@ def _row(r) -> None:
         f"| {r['rate']:g} | {r['bodies']} | {r['seconds']:g} | {r['poses']} | {r['ok']} | "
         f"{r['missed']} ({r['late']}) | {r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
         f"{' / '.join(f'{v:.1f}' for v in r['free'])} | "
+        f"{' / '.join(f'{v:.1f}' for v in r['steady'])} | "
         f"{r['cpu_ms_per_pose']:.1f} ({r['batch_cpu_ms_per_node']:.1f}) | {r['cpu_share']:.2f} | "
         f"{r['rss_first_mb']:.0f} / {r['rss_last_mb']:.0f} | {r['dropped'] or '-'} |",
         flush=True,
