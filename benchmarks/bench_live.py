@@ -53,6 +53,7 @@ import resource
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -185,7 +186,8 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         body_times[name] = events.times_s[mine]
 
     def on_message(m):
-        msgs.append(m)
+        # only what the figures need: keeping every message would grow this process
+        msgs.append(_Msg(m.kind, m.stream, m.t_valid_s, str(m.status), m.ok, m.latency_s))
         if m.kind == "pose" and m.ok:
             last_needed = m.t_published_s - m.latency_s
             wait = trigger["arrival"] - last_needed  # data-driven: guard and datagram spacing
@@ -240,9 +242,9 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
             service.handle(dg, t_arr, tag)
     cpu = time.process_time() - cpu0
     wall = time.monotonic() - wall0
-    batch_ms = _batch_ms_per_node(net, bodies, events, engine, msgs)
-    stop.set()
+    stop.set()  # the memory samples end with the live run (not the baseline below)
     sampler.join(timeout=5)
+    batch_ms = _batch_ms_per_node(net, bodies, events, engine, msgs)
     proc.join(timeout=10)
     summary = service.finish()
     receiver.close()
@@ -252,7 +254,7 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     lat = np.array([m.latency_s for m in ok]) * 1e3
     free = np.array(free_core_ms)
     steady = np.array(steady_ms)
-    n_late = sum(str(m.status) == "late" for m in poses)
+    n_late = sum(m.status == "late" for m in poses)
     # every node from the first published to the last event, for every body
     t_first = min((m.t_valid_s for m in poses), default=np.nan)
     t_last = events.times_s[-1] - 0.01
@@ -283,6 +285,10 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         "rss_first_mb": float(np.mean(first_min)) if first_min else np.nan,
         "rss_last_mb": float(np.mean(last_min)) if last_min else np.nan,
         "rss_max_mb": max((r for _, r, _ in rss), default=np.nan),
+        "rss_per_min": [
+            float(np.mean([r for t, r, _ in rss if k * 60.0 <= t - wall0 < (k + 1) * 60.0]))
+            for k in range(int(wall // 60.0))
+        ],
         "buffered_max": max((b for _, _, b in rss), default=0),
         "dropped": summary.get("dropped", {}),
     }
@@ -368,6 +374,18 @@ def batch_rate(seconds: float, rate_hz: float, baseline=None) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class _Msg:
+    """The fields of a published message the live figures use."""
+
+    kind: str
+    stream: str
+    t_valid_s: float
+    status: str
+    ok: bool
+    latency_s: float
+
+
 class _Node:
     kind = "pose"
 
@@ -387,7 +405,7 @@ def _batch_ms_per_node(net, bodies, events, engine, msgs, n_max: int = 60) -> fl
     if len(nodes) == 0:
         return float("nan")
     mine = np.isin(events.receiver_index, [events.receiver_ids.index(r) for r in body.receiver_ids])
-    ev = events.select(mine)
+    ev = events.select(mine & (events.times_s <= nodes[-1] + 1.0))  # what these nodes use
     ev = EventTable(
         ev.times_s,
         ev.receiver_index - int(ev.receiver_index.min()),
@@ -617,7 +635,9 @@ def wmps_main(a) -> None:
             _row(r)
             print(
                 f"# long run: buffered events max {r['buffered_max']}, RSS max "
-                f"{r['rss_max_mb']:.1f} MB"
+                f"{r['rss_max_mb']:.1f} MB, per minute "
+                + " ".join(f"{v:.0f}" for v in r["rss_per_min"])
+                + " MB"
             )
     if a.skip_capacity:
         return

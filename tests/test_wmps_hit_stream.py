@@ -12,6 +12,7 @@ from dockpose.wmps.angles import hits_from_events
 from dockpose.wmps.hit_filter import HitFilterSettings, filter_hits
 from dockpose.wmps.hit_stream import HitStream
 from dockpose.wmps.noise import MeasurementNoise
+from dockpose.wmps.observations import KIND_SYNC
 
 NET = read_network(config_path("wmps/table1_roof_network.yaml"))
 BODY = read_body(config_path("wmps/table3_body.yaml"))
@@ -44,6 +45,10 @@ def _faulted(seed: int):
     return ev, rng
 
 
+def _push(stream, ev, a, b):
+    stream.push(ev.times_s[a:b], ev.receiver_index[a:b], ev.transmitter_index[a:b], ev.kind[a:b])
+
+
 def _batch(ev):
     hits = hits_from_events(ev, NET)
     kept, report = filter_hits(hits, NET, NOISE, HitFilterSettings(causal=True), len(BODY))
@@ -57,9 +62,7 @@ def _feed(ev, rng, horizons):
     bounds = np.unique(np.r_[0, cuts, len(ev)])
     h = 0
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        stream.push(
-            ev.times_s[a:b], ev.receiver_index[a:b], ev.transmitter_index[a:b], ev.kind[a:b]
-        )
+        _push(stream, ev, a, b)
         clock = ev.times_s[b - 1]
         while h < len(horizons) and horizons[h] < clock:
             stream.advance(horizons[h])
@@ -103,12 +106,7 @@ def test_every_window_holds_the_hits_available_by_its_horizon(seed):
     ev = ev.select(order)
     t = 0.3
     for a in range(0, len(ev), 97):
-        stream.push(
-            ev.times_s[a : a + 97],
-            ev.receiver_index[a : a + 97],
-            ev.transmitter_index[a : a + 97],
-            ev.kind[a : a + 97],
-        )
+        _push(stream, ev, a, a + 97)
         while t + 0.003 < ev.times_s[min(a + 96, len(ev) - 1)]:
             stream.advance(t)
             got, _ = stream.window(t - 0.3, t)
@@ -125,12 +123,7 @@ def test_late_events_are_dropped_and_counted_and_memory_stays_bounded():
     stream = HitStream(NET, BODY.receiver_ids, NOISE)
     sizes = []
     for a in range(0, len(ev), 200):
-        stream.push(
-            ev.times_s[a : a + 200],
-            ev.receiver_index[a : a + 200],
-            ev.transmitter_index[a : a + 200],
-            ev.kind[a : a + 200],
-        )
+        _push(stream, ev, a, a + 200)
         h = ev.times_s[min(a + 199, len(ev) - 1)] - 0.002
         stream.advance(h)
         stream.trim_before(h - 0.5)
@@ -143,7 +136,7 @@ def test_late_events_are_dropped_and_counted_and_memory_stays_bounded():
 
 def test_a_silent_sync_leaves_no_hit_waiting_forever():
     ev = _events(4, 2.0, 3.0)
-    tx = int(np.argmax(np.bincount(ev.transmitter_index[ev.kind != 0])))
+    tx = int(np.argmax(np.bincount(ev.transmitter_index[ev.kind != KIND_SYNC])))
     ev = faults.drop_syncs(ev, 0.5, 2.0, tx).events  # a seen transmitter loses its syncs for good
     stream = HitStream(NET, BODY.receiver_ids, NOISE)
     stream.push(ev.times_s, ev.receiver_index, ev.transmitter_index, ev.kind)

@@ -73,6 +73,16 @@ def _median_kernel(x, n):
     return 0.5 * (y[h - 1] + y[h])
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _move_pending_kernel(p_t, p_g, p_plane, p_seq, dst, src):
+    """Pending hit ``src`` to row ``dst`` (compaction, ``dst <= src``)."""
+    if dst != src:
+        p_t[dst] = p_t[src]
+        p_g[dst] = p_g[src]
+        p_plane[dst] = p_plane[src]
+        p_seq[dst] = p_seq[src]
+
+
 @njit(cache=True, nogil=True)
 def _advance_kernel(
     horizon, prev_horizon, N, nominal, max_period_error, series_on, sigma_tx,
@@ -170,11 +180,7 @@ def _advance_kernel(
             keep = 0
             for q in range(n_pend[0]):
                 if p_g[q] != g:
-                    if keep != q:
-                        p_t[keep] = p_t[q]
-                        p_g[keep] = p_g[q]
-                        p_plane[keep] = p_plane[q]
-                        p_seq[keep] = p_seq[q]
+                    _move_pending_kernel(p_t, p_g, p_plane, p_seq, keep, q)
                     keep += 1
                     continue
                 if gap:
@@ -254,11 +260,7 @@ def _advance_kernel(
         if horizon - last_sync[g] > MAX_WAIT_PERIODS * nominal[g]:
             counts[_C_SYNC_GAP] += 1
             continue
-        if keep != q:
-            p_t[keep] = p_t[q]
-            p_g[keep] = p_g[q]
-            p_plane[keep] = p_plane[q]
-            p_seq[keep] = p_seq[q]
+        _move_pending_kernel(p_t, p_g, p_plane, p_seq, keep, q)
         keep += 1
     n_pend[0] = keep
     return n_out
