@@ -16,6 +16,9 @@ recent window at every node (that costs more than the pose itself); a
 * a hit that passes them is judged by the causal series test against the
   carried last hits of its series (:class:`dockpose.wmps.hit_filter.SeriesState`).
 
+Each :meth:`HitStream.advance` is one compiled pass (:func:`_advance_kernel`);
+the hits are stored in event order, so a node's window is a slice.
+
 For every hit that the filter keeps this gives exactly what the whole-file
 functions give with a causal filter (same angle, sync, period, verdict, to
 the bit): those hits lie in a revolution of about one nominal period, where
