@@ -12,11 +12,28 @@ max).  ``missed`` counts the epochs published ``late`` (not solved within
 CPU time over the poses published; memory is its resident set, sampled every
 second (first and last minute of the run compared).  CPU per pose is per
 *solved* pose (a ``late`` epoch costs nothing), so ``1000 / CPU ms`` is the
-number of poses one core could solve per second.
+number of poses one core could solve per second.  On a shared machine the
+wall-clock latency is mostly waiting for the CPU, so the table also gives the
+*free-core latency* of each ok pose: the wall time from the last datagram it
+needed to the datagram that made it ready (the 2 ms guard and the datagram
+spacing, set by the data and the replaying process) plus the CPU time the
+service thread spent from the start of that node's solves to the publication
+(the bodies solved before it included): the latency it would have had with a
+core to itself.  Nodes solved cold after the service fell behind (late
+epochs) are costlier, so the figure errs high under load.  The *steady
+sender* column replaces the wait by its data time (from the last event the
+node needed to the latest event in when it became ready): a sender without
+the replaying process's scheduling jitter.
 
-Vision: frames rendered into a folder (Table 3 grid), measured by the live
-service as fast as possible (images read ahead in a thread), and again with
-the images already in memory (the measurement alone).
+Vision: an approach (Z = 110 to 40 mm, the range of Table 3, with lateral and
+angular motion) rendered as 36 frames, played forward and back for
+``--frames`` frames (a smooth motion, so each frame is tracked from the last,
+as from a camera), measured by the live service as fast as possible with the
+images read ahead in threads: from memory, and from folders of the same pixels
+as uncompressed PGM and TIFF and as the renderer's PNG (one and two decoding
+threads).  The batch ``measure_frames`` on the in-memory frames is the
+reference.  Latency is the message's own: from the image ready (decoded) to
+the pose published.
 
     .venv/bin/python benchmarks/bench_live.py [--seconds S] [--minutes M] [--frames N]
         [--skip-vision] [--skip-wmps] [--rates 20,100,200] [--bodies 1,4]
@@ -31,10 +48,12 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import resource
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +67,8 @@ START_DISTANCES_M = (20.0, 15.0, 10.0, 5.0)  # four trackers on the approach lin
 #: the revision before the incremental hit stream: its live engine and batch pipeline
 #: (hit filter in numpy, every live node redoing angles and filter) are the speed baseline
 BASELINE_REV = "822e2d9"
+#: names of today's modules that the baseline's code calls under an older spelling
+RENAMED_SINCE_BASELINE = ((".cov6", ".cov_6x6"), (".std6", ".std_tangent"))
 
 
 def load_baseline(rev: str = BASELINE_REV):
@@ -82,6 +103,8 @@ def load_baseline(rev: str = BASELINE_REV):
             return None
         for old, new in renames.items():
             text = text.replace(f"from {old} import", f"from {new} import")
+        for old, new in RENAMED_SINCE_BASELINE:
+            text = text.replace(old, new)
         mod_name = f"dockpose_baseline_{name}"
         renames[f"dockpose.{path[:-3].replace('/', '.')}"] = mod_name
         file = folder / f"{mod_name}.py"
@@ -152,7 +175,44 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     receiver = UdpEventReceiver("udp://127.0.0.1:0")
     publisher = PosePublisher("tcp://127.0.0.1:*")
     msgs = []
-    service = WmpsLiveService(engine, receiver, publisher, on_message=msgs.append)
+    free_core_ms = []  # latency if this process had had its core to itself (see below)
+    steady_ms = []  # ... and the sender no jitter
+    trigger = {"arrival": np.nan, "cpu": 0.0}
+    first_body = engine.names[0]
+    ids = list(events.receiver_ids)
+    body_times = {}
+    for name, body in bodies.items():
+        mine = np.isin(events.receiver_index, [ids.index(r) for r in body.receiver_ids])
+        body_times[name] = events.times_s[mine]
+
+    def on_message(m):
+        # only what the figures need: keeping every message would grow this process
+        msgs.append(_Msg(m.kind, m.stream, m.t_valid_s, str(m.status), m.ok, m.latency_s))
+        if m.kind == "pose" and m.ok:
+            last_needed = m.t_published_s - m.latency_s
+            wait = trigger["arrival"] - last_needed  # data-driven: guard and datagram spacing
+            cpu = time.thread_time() - trigger["cpu"]
+            free_core_ms.append((wait + cpu) * 1e3)
+            # a real-time sender without jitter: the data time from the last event the
+            # node needed to the latest event in (the trigger datagram's)
+            bt = body_times[m.stream]
+            t_need = bt[np.searchsorted(bt, m.t_valid_s + engine.settings.latency_s, "right") - 1]
+            steady_ms.append((engine.data_clock_s - t_need + cpu) * 1e3)
+
+    service = WmpsLiveService(engine, receiver, publisher, on_message=on_message)
+    handle, solve = service.handle, engine.solve
+
+    def timed_handle(dg, t_arr, tag):
+        trigger["arrival"] = t_arr
+        handle(dg, t_arr, tag)
+
+    def timed_solve(body, t_node):
+        if body == first_body:  # the node's solves start here (not the earlier nodes')
+            trigger["cpu"] = time.thread_time()
+        return solve(body, t_node)
+
+    engine.solve = timed_solve
+    service.handle = timed_handle
     ready = mp.Event()
     proc = mp.get_context("fork").Process(
         target=_replayer, args=(events, receiver.address, ready), daemon=True
@@ -182,9 +242,9 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
             service.handle(dg, t_arr, tag)
     cpu = time.process_time() - cpu0
     wall = time.monotonic() - wall0
-    batch_ms = _batch_ms_per_node(net, bodies, events, engine, msgs)
-    stop.set()
+    stop.set()  # the memory samples end with the live run (not the baseline below)
     sampler.join(timeout=5)
+    batch_ms = _batch_ms_per_node(net, bodies, events, engine, msgs)
     proc.join(timeout=10)
     summary = service.finish()
     receiver.close()
@@ -192,7 +252,9 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     poses = [m for m in msgs if m.kind == "pose"]
     ok = [m for m in poses if m.ok]
     lat = np.array([m.latency_s for m in ok]) * 1e3
-    n_late = sum(str(m.status) == "late" for m in poses)
+    free = np.array(free_core_ms)
+    steady = np.array(steady_ms)
+    n_late = sum(m.status == "late" for m in poses)
     # every node from the first published to the last event, for every body
     t_first = min((m.t_valid_s for m in poses), default=np.nan)
     t_last = events.times_s[-1] - 0.01
@@ -211,12 +273,22 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         "p50": float(np.percentile(lat, 50)) if len(lat) else np.nan,
         "p99": float(np.percentile(lat, 99)) if len(lat) else np.nan,
         "max": float(lat.max()) if len(lat) else np.nan,
+        "steady": [float(np.percentile(steady, q)) for q in (50, 99, 100)]
+        if len(steady)
+        else [np.nan] * 3,
+        "free": [float(np.percentile(free, q)) for q in (50, 99, 100)]
+        if len(free)
+        else [np.nan] * 3,
         "cpu_ms_per_pose": cpu / max(len(poses) - n_late, 1) * 1e3,
         "batch_cpu_ms_per_node": batch_ms,
         "cpu_share": cpu / wall,
         "rss_first_mb": float(np.mean(first_min)) if first_min else np.nan,
         "rss_last_mb": float(np.mean(last_min)) if last_min else np.nan,
         "rss_max_mb": max((r for _, r, _ in rss), default=np.nan),
+        "rss_per_min": [
+            float(np.mean([r for t, r, _ in rss if k * 60.0 <= t - wall0 < (k + 1) * 60.0]))
+            for k in range(int(wall // 60.0))
+        ],
         "buffered_max": max((b for _, _, b in rss), default=0),
         "dropped": summary.get("dropped", {}),
     }
@@ -272,8 +344,9 @@ def capacity(rate_hz: float, n_bodies: int, seconds: float, baseline=None) -> di
 
 
 def batch_rate(seconds: float, rate_hz: float, baseline=None) -> dict:
-    """Nodes/s of the batch pipeline (``wmps solve --sync motion --latency 0``) on one
-    Table 3 body, today's and (``baseline``) the baseline revision's, same hits."""
+    """Nodes/s of the batch pipeline (``wmps solve --sync motion --latency 0``, the live
+    setting) on one Table 3 body, today's and (``baseline``) the baseline revision's,
+    same hits."""
     from dockpose.stream.wmps_engine import live_settings
     from dockpose.wmps.angles import hits_from_events
     from dockpose.wmps.pipeline import measure_poses
@@ -296,8 +369,21 @@ def batch_rate(seconds: float, rate_hz: float, baseline=None) -> dict:
         out[label + "_t"] = poses.t_mm
     if baseline is not None:
         same = np.isfinite(out["now_t"]) & np.isfinite(out["baseline_t"])
-        out["max_diff_mm"] = float(np.max(np.abs(out["now_t"] - out["baseline_t"])[same]))
+        diff = np.abs(out["now_t"] - out["baseline_t"])[same]
+        out["max_diff_mm"] = float(diff.max()) if len(diff) else float("nan")
     return out
+
+
+@dataclass(frozen=True)
+class _Msg:
+    """The fields of a published message the live figures use."""
+
+    kind: str
+    stream: str
+    t_valid_s: float
+    status: str
+    ok: bool
+    latency_s: float
 
 
 class _Node:
@@ -319,7 +405,7 @@ def _batch_ms_per_node(net, bodies, events, engine, msgs, n_max: int = 60) -> fl
     if len(nodes) == 0:
         return float("nan")
     mine = np.isin(events.receiver_index, [events.receiver_ids.index(r) for r in body.receiver_ids])
-    ev = events.select(mine)
+    ev = events.select(mine & (events.times_s <= nodes[-1] + 1.0))  # what these nodes use
     ev = EventTable(
         ev.times_s,
         ev.receiver_index - int(ev.receiver_index.min()),
@@ -333,64 +419,184 @@ def _batch_ms_per_node(net, bodies, events, engine, msgs, n_max: int = 60) -> fl
     return (time.process_time() - c0) / len(nodes) * 1e3
 
 
-def run_vision(n_frames: int):
+VISION_SOURCES = (
+    # label, image file suffix (None: in memory), decoding threads
+    ("images in memory", None, 1),
+    ("folder, PGM 8 bit (uncompressed)", ".pgm", 1),
+    ("folder, TIFF 8 bit (uncompressed)", ".tif", 1),
+    ("folder, PNG 8 bit (as rendered)", ".png", 1),
+    ("folder, PNG 8 bit, 2 decoders", ".png", 2),
+)
+VISION_BAR_FPS, VISION_BAR_P99_MS = 100.0, 15.0
+
+
+def approach_poses(path: Path, n: int, dt_s: float) -> None:
+    """A poses file of ``n`` frames closing in from Z = 110 to 40 mm (Table 3's range)."""
+    s = np.linspace(0.0, 1.0, n)
+    rows = np.column_stack(
+        [
+            8.0 * np.sin(2.0 * np.pi * s),
+            -6.0 * np.sin(np.pi * s),
+            110.0 - 70.0 * s,
+            1.5 * np.sin(2.0 * np.pi * s),
+            -1.0 * np.sin(np.pi * s),
+            2.0 * np.cos(np.pi * s),
+        ]
+    )
+    lines = ["frame,time_s,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"]
+    lines += [
+        f"{k},{k * dt_s:.6f}," + ",".join(f"{v:.6f}" for v in row) for k, row in enumerate(rows)
+    ]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _ping_pong(n_unique: int, n_frames: int) -> list[int]:
+    """Image index of each of ``n_frames``: forward, backward, forward... (a smooth motion)."""
+    period = max(2 * n_unique - 2, 1)
+    return [k % period if k % period < n_unique else period - k % period for k in range(n_frames)]
+
+
+def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
+    """The vision live service on a rendered approach, per image source (see the docstring)."""
+    import shutil
+
+    import cv2
+
     from dockpose.cli.main import main as cli_main
-    from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
+    from dockpose.io.vision_files import (
+        read_camera,
+        read_frames,
+        read_image,
+        read_mechanism,
+        write_frames,
+        write_image,
+    )
     from dockpose.stream.sources import frames_from_table
     from dockpose.stream.transport import PosePublisher
     from dockpose.stream.vision_engine import VisionLiveEngine
     from dockpose.stream.vision_live import run_vision_live
+    from dockpose.vision.measure import FrameInput, measure_frames
 
-    out = Path(tempfile.mkdtemp(prefix="bench_live_frames_"))
+    cv2.setNumThreads(1)
+    root = Path(tempfile.mkdtemp(prefix="bench_live_frames_"))
     try:
-        cli_main(
-            ["vision", "render", "--grid", "table3", "--limit", str(n_frames), "--out", str(out)]
+        rendered = root / "rendered"
+        approach_poses(root / "approach.csv", n_unique, dt_s)
+        try:
+            cli_main(
+                ["vision", "render", "--poses", str(root / "approach.csv"), "--out", str(rendered)]
+            )
+        except SystemExit as exc:
+            if exc.code:
+                raise
+        cam = read_camera(rendered / "camera.yaml")
+        eng = VisionLiveEngine(
+            cam, read_mechanism(rendered / "active.yaml"), read_mechanism(rendered / "passive.yaml")
         )
-    except SystemExit as exc:
-        if exc.code:
-            raise
-    cam = read_camera(out / "camera.yaml")
-    eng = VisionLiveEngine(
-        cam, read_mechanism(out / "active.yaml"), read_mechanism(out / "passive.yaml")
-    )
-    table = read_frames(out / "frames.csv")
-    res = {}
-    from dockpose.vision.measure import measure_frames
-
-    in_memory = [
-        f.__class__(f.frame, f.time_s, read_image(f.image), f.A2A_home, f.P2A_expected)
-        for f in frames_from_table(table)
-    ]
-    measure_frames(in_memory[:1], eng.camera, eng.active, eng.passive)  # kernels loaded
-    t0 = time.perf_counter()
-    measure_frames(in_memory, eng.camera, eng.active, eng.passive)
-    res["batch"] = {"fps": len(in_memory) / (time.perf_counter() - t0)}
-    pub = PosePublisher("tcp://127.0.0.1:*")
-    try:
-        for label, frames, load in (
-            ("folder (PNG read ahead)", list(frames_from_table(table)), read_image),
-            ("images in memory", in_memory, None),
-        ):
-            got = []
-            s = run_vision_live(eng, frames, load, pub, on_message=got.append)
-            lat = np.array([m.latency_s for m in got if m.kind == "pose"]) * 1e3
-            res[label] = {
-                "frames": s["frames"],
-                "fps": s["frames"] / s["seconds"],
-                "p50": float(np.percentile(lat, 50)),
-                "p99": float(np.percentile(lat, 99)),
-                "ok": s["poses"].get("ok", 0),
-            }
+        base = read_frames(rendered / "frames.csv")
+        order = _ping_pong(len(base.frames), n_frames)
+        pngs = [rendered / im for im in base.images]
+        # the same pixels in each file format, and one frames file per format listing the
+        # sequence (the same files are read again on the way back, as a camera's would be)
+        tables = {}
+        for _, suffix, _ in VISION_SOURCES:
+            if suffix is None or suffix in tables:
+                continue
+            images = []
+            for png in pngs:
+                if suffix == ".png":
+                    images.append(png)
+                    continue
+                dst = root / suffix[1:] / png.with_suffix(suffix).name
+                dst.parent.mkdir(exist_ok=True)
+                write_image(dst, cv2.imread(str(png), cv2.IMREAD_UNCHANGED))
+                images.append(dst)
+            frames_csv = root / f"frames_{suffix[1:]}.csv"
+            write_frames(
+                frames_csv,
+                list(range(n_frames)),
+                [k * dt_s for k in range(n_frames)],
+                [images[i].resolve() for i in order],
+                [base.A2A_home[i] for i in order],
+                [base.P2A[i] for i in order],
+            )
+            tables[suffix] = read_frames(frames_csv)
+        arrays = [read_image(p) for p in pngs]
+        in_memory = [
+            FrameInput(k, k * dt_s, arrays[i], base.A2A_home[i], base.P2A[i])
+            for k, i in enumerate(order)
+        ]
+        res = {}
+        measure_frames(in_memory[:2], eng.camera, eng.active, eng.passive)  # kernels loaded
+        c0, t0 = time.process_time(), time.perf_counter()
+        batch = measure_frames(in_memory, eng.camera, eng.active, eng.passive)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+        res["batch measure_frames, in memory"] = {
+            "frames": len(batch),
+            "ok": sum(m.status == "ok" for _, m in batch),
+            "fps": len(batch) / wall,
+            "cpu_ms": cpu / len(batch) * 1e3,
+        }
+        pub = PosePublisher("tcp://127.0.0.1:*")
+        try:
+            for label, suffix, decoders in VISION_SOURCES:
+                if suffix is None:
+                    frames, load = in_memory, None
+                else:
+                    frames, load = list(frames_from_table(tables[suffix])), read_image
+                got = []
+                s = run_vision_live(
+                    eng, frames, load, pub, on_message=got.append, decoders=decoders
+                )
+                lat = np.array([m.latency_s for m in got if m.kind == "pose"]) * 1e3
+                res[label] = {
+                    "frames": s["frames"],
+                    "ok": s["poses"].get("ok", 0),
+                    "fps": s["frames"] / s["seconds"],
+                    "cpu_ms": s["cpu_s"] / s["frames"] * 1e3,
+                    "p50": float(np.percentile(lat, 50)),
+                    "p99": float(np.percentile(lat, 99)),
+                    "max": float(lat.max()),
+                }
+        finally:
+            pub.close()
     finally:
-        pub.close()
+        shutil.rmtree(root, ignore_errors=True)
     return res
+
+
+def print_vision(res: dict) -> None:
+    """The vision table (markdown) and the bar's verdict per source."""
+    print(
+        f"\nVision live ({VISION_BAR_FPS:.0f} frames/s and p99 <= {VISION_BAR_P99_MS:.0f} ms "
+        "asked); latency from the image ready to the pose published; CPU per frame is the "
+        "whole process (decoding threads included), and 1000 / it the rate one core of its "
+        f"own would sustain; load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    print(
+        "| source | frames (ok) | frames/s | CPU ms/frame (one core: frames/s) "
+        "| latency p50 / p99 / max ms | bar |"
+    )
+    print("|---|---|---|---|---|---|")
+    for label, v in res.items():
+        if "p99" in v:
+            lat = f"{v['p50']:.1f} / {v['p99']:.1f} / {v['max']:.1f}"
+            met = v["fps"] >= VISION_BAR_FPS and v["p99"] <= VISION_BAR_P99_MS
+            bar = "met" if met else "NOT met"
+        else:
+            lat, bar = "-", "-"
+        print(
+            f"| {label} | {v['frames']} ({v['ok']}) | {v['fps']:.0f} | {v['cpu_ms']:.1f} "
+            f"({1e3 / v['cpu_ms']:.0f}) | {lat} | {bar} |",
+            flush=True,
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=12.0, help="data per wMPS configuration")
     ap.add_argument("--minutes", type=float, default=3.0, help="the long (memory) run, 20 Hz x 1")
-    ap.add_argument("--frames", type=int, default=24)
+    ap.add_argument("--frames", type=int, default=300, help="vision frames per source")
     ap.add_argument("--skip-vision", action="store_true")
     ap.add_argument("--skip-wmps", action="store_true")
     ap.add_argument("--rates", default="20,100,200", help="wMPS node rates, Hz")
@@ -406,11 +612,7 @@ def main() -> None:
     if not a.skip_wmps:
         wmps_main(a)
     if not a.skip_vision:
-        for label, v in run_vision(a.frames).items():
-            print(
-                f"vision live, {label}: {v['frames']} frames ({v['ok']} ok), "
-                f"{v['fps']:.1f} frames/s, latency p50 {v['p50']:.1f} ms, p99 {v['p99']:.1f} ms"
-            )
+        print_vision(run_vision(a.frames))
 
 
 def wmps_main(a) -> None:
@@ -420,9 +622,11 @@ def wmps_main(a) -> None:
     if not a.skip_live:
         print(
             "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
-            "| CPU ms/solved pose (batch ms/node) | CPU share | RSS first / last min MB | dropped |"
+            "| free-core latency p50 / p99 / max ms | free core, steady sender ms "
+            "| CPU ms/solved pose (batch ms/node) "
+            "| CPU share | RSS first / last min MB | dropped |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for rate in rates:
             for nb in counts:
                 _row(run_wmps(rate, nb, a.seconds))
@@ -431,7 +635,9 @@ def wmps_main(a) -> None:
             _row(r)
             print(
                 f"# long run: buffered events max {r['buffered_max']}, RSS max "
-                f"{r['rss_max_mb']:.1f} MB"
+                f"{r['rss_max_mb']:.1f} MB, per minute "
+                + " ".join(f"{v:.0f}" for v in r["rss_per_min"])
+                + " MB"
             )
     if a.skip_capacity:
         return
@@ -469,6 +675,8 @@ def _row(r) -> None:
     print(
         f"| {r['rate']:g} | {r['bodies']} | {r['seconds']:g} | {r['poses']} | {r['ok']} | "
         f"{r['missed']} ({r['late']}) | {r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
+        f"{' / '.join(f'{v:.1f}' for v in r['free'])} | "
+        f"{' / '.join(f'{v:.1f}' for v in r['steady'])} | "
         f"{r['cpu_ms_per_pose']:.1f} ({r['batch_cpu_ms_per_node']:.1f}) | {r['cpu_share']:.2f} | "
         f"{r['rss_first_mb']:.0f} / {r['rss_last_mb']:.0f} | {r['dropped'] or '-'} |",
         flush=True,

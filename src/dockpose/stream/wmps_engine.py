@@ -151,6 +151,7 @@ class WmpsLiveEngine:
     # ------------------------------------------------------------------ input
     def reset(self) -> None:
         """Forget all data (a sender restart): buffers, data clock, node schedule."""
+        self._late_before = self.late_events() if hasattr(self, "streams") else 0
         self.measurers = [
             PoseMeasurer(self.network, self.bodies[n], self.settings) for n in self.names
         ]
@@ -207,7 +208,7 @@ class WmpsLiveEngine:
         n = len(times_s)
         if n == 0:
             return 0
-        body_t, rx_t, tx_t = self._routes(tuple(ids))
+        body_t, rx_t, tx_t = self._routes(ids if isinstance(ids, tuple) else tuple(ids))
         rc = np.asarray(receiver_code, dtype=np.int64)
         body_of = body_t[rc]
         tx = tx_t[np.asarray(transmitter_code, dtype=np.int64)]
@@ -220,13 +221,17 @@ class WmpsLiveEngine:
         t = np.asarray(times_s, dtype=float)
         rx = rx_t[rc]
         kd = np.asarray(kind, dtype=np.int8)
-        for b in range(len(self.streams)):
-            sel = ok & (body_of == b)
-            if sel.any():
-                self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
+        if bad:
+            t, rx, tx, kd, body_of = t[ok], rx[ok], tx[ok], kd[ok], body_of[ok]
+        if len(self.streams) == 1:
+            self.streams[0].push(t, rx, tx, kd, arrival_s)
+        else:
+            for b in range(len(self.streams)):
+                sel = body_of == b
+                if sel.any():
+                    self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
         self.n_events += n_ok
-        t_ok = t[ok]
-        self.data_clock_s = max(self.data_clock_s, float(t_ok.max()))
+        self.data_clock_s = max(self.data_clock_s, float(t.max()))
         self._adds += 1
         if self._adds % 256 == 0 and self.next_node_k is not None:
             # no node still to come looks further back than this (nodes are handed
@@ -235,7 +240,7 @@ class WmpsLiveEngine:
             for stream in self.streams:
                 stream.trim_before(floor)
         if self.next_node_k is None:
-            self.next_node_k = math.ceil((float(t_ok.min()) + self.warmup_s) * self.rate_hz)
+            self.next_node_k = math.ceil((float(t.min()) + self.warmup_s) * self.rate_hz)
         return bad
 
     def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:
@@ -269,38 +274,35 @@ class WmpsLiveEngine:
         stream = self.streams[b]
         lo = t_node_s - self.lookback_s
         hi = t_node_s + self.settings.latency_s
-        stream.advance(hi)
-        stream.trim_before(lo - self.max_period_s, slack_s=0.1)
+        self._advance(stream, t_node_s)
         n_events, last_arrival = stream.events_between(lo, hi)
         if n_events == 0:
             return NodeResult(body, t_node_s, Status.NO_DATA)
         hits, n_removed = stream.window(lo, hi)
-        m = self.measurers[b].measure_kept(hits, np.array([t_node_s]), stream.report())
-        n_rejected = n_removed + int(m.n_rejected[0])
-        status = Status(m.status[0])
-        n_used = int(m.n_used[0])
-        if status is not Status.OK:
+        o = self.measurers[b].measure_one(hits, t_node_s)
+        n_rejected = n_removed + o.n_rejected
+        if not o.ok:
             return NodeResult(
                 body,
                 t_node_s,
-                status,
-                n_used=n_used,
+                o.status,
+                n_used=o.n_used,
                 n_rejected=n_rejected,
                 last_arrival_s=last_arrival,
             )
-        cov = m.cov[0].copy()  # [x, y, z mm, rx, ry, rz rad] -> degrees
+        cov = o.cov()  # [x, y, z mm, rx, ry, rz rad] -> degrees
         cov[3:, :] = np.rad2deg(cov[3:, :])
         cov[:, 3:] = np.rad2deg(cov[:, 3:])
         return NodeResult(
             body,
             t_node_s,
-            status,
-            R_body2gcs=m.R_body2gcs[0].copy(),
-            t_mm=m.t_mm[0].copy(),
+            o.status,
+            R_body2gcs=o.R_body2gcs.copy(),
+            t_mm=o.t_mm.copy(),
             cov_user=cov,
-            n_used=n_used,
+            n_used=o.n_used,
             n_rejected=n_rejected,
-            rms_mm=float(m.residual_rms_mm[0]),
+            rms_mm=o.residual_rms_mm,
             last_arrival_s=last_arrival,
         )
 
@@ -309,5 +311,17 @@ class WmpsLiveEngine:
         return sum(s.buffered() for s in self.streams)
 
     def late_events(self) -> int:
-        """Events that arrived after their time had been processed (dropped)."""
-        return sum(s.n_late_events for s in self.streams)
+        """Events that arrived after their time had been processed (dropped), this run."""
+        return getattr(self, "_late_before", 0) + sum(s.n_late_events for s in self.streams)
+
+    def skip(self, body: str, t_node_s: float) -> None:
+        """Pass node ``t_node_s`` of ``body`` without solving it (published ``late``): its
+        events are processed all the same, so the input queue stays bounded and the
+        hits of later nodes are those of a run that solved it."""
+        self._advance(self.streams[self.names.index(body)], t_node_s)
+
+    def _advance(self, stream: HitStream, t_node_s: float) -> None:
+        """Process ``stream``'s events up to node ``t_node_s`` (plus the latency) and forget
+        what no later node looks at."""
+        stream.advance(t_node_s + self.settings.latency_s)
+        stream.trim_before(t_node_s - self.lookback_s - self.max_period_s, slack_s=0.1)

@@ -32,12 +32,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
+from enum import StrEnum
 
 import cv2
 import numpy as np
 from numba import njit
 
 from dockpose.geometry.transforms import Pose
+from dockpose.status import Status, for_mechanism
 from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
 from dockpose.vision.consistency import (
     chi2_quantile,
@@ -57,13 +59,14 @@ from dockpose.vision.correspond import (
 )
 from dockpose.vision.lines import (
     canny_thresholds,
+    correct_illumination_ramps,
     fit_lines_tls,
     hough_lines_in_range,
     median_filtered,
     refine_edge_lines,
     to_uint8,
 )
-from dockpose.vision.pnp import GLSResult, solve_pnp
+from dockpose.vision.pnp import GLSResult, PnPRefine, solve_pnp
 from dockpose.vision.relative import relative_pose
 from dockpose.vision.roi import (
     DEFAULT_MARGIN_MM,
@@ -82,19 +85,20 @@ from dockpose.vision.vertices import (
 )
 
 STATUSES = (
-    "ok",
-    "roi_outside_image",
-    "too_few_vertices_active",
-    "too_few_vertices_passive",
-    "pnp_failed_active",
-    "pnp_failed_passive",
-    "inconsistent_vertices_active",
-    "inconsistent_vertices_passive",
-    "relative_failed",
-    "inconsistent",
-    "outside_docking_conditions",
-    "imprecise",
+    Status.OK,
+    Status.ROI_OUTSIDE_IMAGE,
+    Status.TOO_FEW_VERTICES_ACTIVE,
+    Status.TOO_FEW_VERTICES_PASSIVE,
+    Status.PNP_FAILED_ACTIVE,
+    Status.PNP_FAILED_PASSIVE,
+    Status.INCONSISTENT_VERTICES_ACTIVE,
+    Status.INCONSISTENT_VERTICES_PASSIVE,
+    Status.RELATIVE_FAILED,
+    Status.INCONSISTENT,
+    Status.OUTSIDE_DOCKING_CONDITIONS,
+    Status.IMPRECISE,
 )
+"""The statuses a frame can have (members of the one vocabulary, :class:`Status`)."""
 
 STEPS = (
     "roi",
@@ -110,7 +114,38 @@ STEPS = (
     "relative",
 )
 
-SEEDS = ("track", "hough")
+
+class MechanismStatus(StrEnum):
+    """One mechanism's outcome in a frame; a failure names the frame status ``<value>_<mechanism>``
+    (:func:`dockpose.status.for_mechanism`), except ``ROI_OUTSIDE_IMAGE``, which is the frame's."""
+
+    OK = "ok"
+    ROI_OUTSIDE_IMAGE = "roi_outside_image"
+    TOO_FEW_VERTICES = "too_few_vertices"
+    PNP_FAILED = "pnp_failed"
+    INCONSISTENT_VERTICES = "inconsistent_vertices"
+
+
+_TRACKING_FAILED = (MechanismStatus.TOO_FEW_VERTICES, MechanismStatus.INCONSISTENT_VERTICES)
+_FIT_FAILED = (MechanismStatus.INCONSISTENT_VERTICES, MechanismStatus.PNP_FAILED)
+
+
+class SeedSource(StrEnum):
+    """Where the sub-pixel edge fit takes its seed lines from (``MeasureParams.seed``)."""
+
+    TRACK = "track"  #: tracked from the predicted poses; Hough where that fails
+    HOUGH = "hough"  #: the paper's median / Canny / Hough in every ROI
+
+
+class BiasCorrection(StrEnum):
+    """How the perspective centre-line bias is removed (``MeasureParams.bias_correction``)."""
+
+    COMMANDED = "commanded"  #: predicted from the commanded pose, one PnP
+    ESTIMATE = "estimate"  #: predicted from a first PnP estimate, then solved again
+    NONE = "none"  #: not removed
+
+
+SEEDS = tuple(SeedSource)
 """Sources of the sub-pixel fit's seed lines (``MeasureParams.seed``)."""
 
 
@@ -149,10 +184,12 @@ class MeasureParams:
         always ``refine_passes``.  Hough seeds always get all passes.
     min_support : float
         Smallest share of an edge's profiles that must give an accepted edge point.
-    bias_correction : {"commanded", "estimate", False}
+    bias_correction : BiasCorrection
         Perspective centre-line bias: subtract it as predicted from the commanded
-        pose before the PnP (``"commanded"``, one PnP), or from a first PnP
-        estimate and solve again (``"estimate"`` or True, two PnPs), or not at all.
+        pose before the PnP (``COMMANDED``, one PnP), or from a first PnP
+        estimate and solve again (``ESTIMATE``, two PnPs), or not at all
+        (``NONE``).  The strings, and True (``ESTIMATE``) / False (``NONE``),
+        are accepted and converted.
     hough_max_lines : int
         Strongest Hough lines kept per side.
     adapt_to_blur : bool
@@ -162,8 +199,8 @@ class MeasureParams:
     reduce_by_area : bool
         Reduce the ROI by pixel-area averaging (``cv2.INTER_AREA``) instead of
         taking every s-th pixel (same accuracy, slower).
-    pnp_refine : str
-        ``"lm"``, ``"gn"`` or None, passed to ``solve_pnp``.
+    pnp_refine : PnPRefine
+        Passed to ``solve_pnp`` (its string or None is accepted and converted).
     vertex_sigma_scale : float
         The scalar vertex sigma: the median of the per-vertex estimates from the
         edge fits (line residual RMS over the root of the profile count,
@@ -193,7 +230,8 @@ class MeasureParams:
         vertices after the sub-pixel fit, falls back to the Hough path, and so
         does a whole mechanism whose tracked vertices end as
         ``too_few_vertices`` or ``inconsistent_vertices``.  Same
-        accuracy (the sub-pixel fit decides it), about four times faster (1.8 vs 7.3 ms per frame).
+        accuracy as ``HOUGH`` (the sub-pixel fit decides it), at a fraction of its cost
+        (no median filter, Canny or Hough transform over the ROIs).
     track_profiles : int
         Profiles per side for ``seed="track"`` (over the middle 60 % of the side).
     track_min_support : float
@@ -255,12 +293,12 @@ class MeasureParams:
     hough_max_lines: int = 16
     adapt_to_blur: bool = True
     reduce_by_area: bool = False
-    bias_correction: bool | str = "commanded"
-    pnp_refine: str | None = "gn"
+    bias_correction: BiasCorrection = BiasCorrection.COMMANDED
+    pnp_refine: PnPRefine = PnPRefine.GN
     vertex_sigma_scale: float = 3.0
     min_sigma_px: float = 0.002
     max_rms_hard_px: float = 1.0
-    seed: str = "track"
+    seed: SeedSource = SeedSource.TRACK
     track_profiles: int = 16
     track_min_support: float = 0.6
     warm_start: bool = True
@@ -278,6 +316,27 @@ class MeasureParams:
     max_std_deg: float = 0.5
     docking_slack: float | None = 1.5
 
+    def __post_init__(self):
+        # the options arrive as strings from files and the CLI: one conversion, one message
+        bias = self.bias_correction
+        if isinstance(bias, bool):
+            bias = BiasCorrection.ESTIMATE if bias else BiasCorrection.NONE
+        object.__setattr__(
+            self, "bias_correction", _option(BiasCorrection, bias, "bias_correction")
+        )
+        refine = PnPRefine.NONE if self.pnp_refine is None else self.pnp_refine
+        object.__setattr__(self, "pnp_refine", _option(PnPRefine, refine, "pnp_refine"))
+        object.__setattr__(self, "seed", _option(SeedSource, self.seed, "seed"))
+
+
+def _option(enum_type, value, name):
+    """``value`` as a member of ``enum_type``; a ValueError naming the field otherwise."""
+    try:
+        return enum_type(value)
+    except ValueError:
+        choices = ", ".join(m.value for m in enum_type)
+        raise ValueError(f"MeasureParams.{name}: {value!r} is not one of {choices}") from None
+
 
 @dataclass
 class MechanismMeasurement:
@@ -286,8 +345,7 @@ class MechanismMeasurement:
     Attributes
     ----------
     status : str
-        ``"ok"``, ``"roi_outside_image"``, ``"too_few_vertices"``, ``"pnp_failed"``
-        or ``"inconsistent_vertices"``.
+        A :class:`MechanismStatus`.
     vertices_px : ndarray, shape (2 * n_petals, 2)
         Measured vertices in ideal (undistorted) px, rows as
         ``Mechanism.vertices_mm()``; NaN where not found.
@@ -349,7 +407,7 @@ class FrameMeasurement:
     std_user: np.ndarray | None = None
     variance_factor: float = float("nan")
 
-    def std_xyz_mm_rxyz_deg(self) -> np.ndarray:
+    def std_user_or_nan(self) -> np.ndarray:
         """Standard deviations of ``(x, y, z mm, rx, ry, rz deg)`` of ``P2A``; NaN without."""
         if self.std_user is None:
             return np.full(6, np.nan)
@@ -586,6 +644,7 @@ def refine_frame_edges(
             for pe in petal_edges
         ]
     seeded = [pe for pe in petal_edges if len(pe.offset_px)]
+    counts_seeded = [len(pe.offset_px) for pe in seeded]
     normal = np.concatenate([pe.normal for pe in seeded])
     offset = np.concatenate([pe.offset_px for pe in seeded])
     t_range = np.concatenate([pe.t_range_px for pe in seeded])
@@ -611,6 +670,8 @@ def refine_frame_edges(
         max_half_window_px=cap if params.adapt_to_blur else None,
         redo_shift_px=redo,
     )
+    # a smooth illumination field shifts the edges; each petal's edges share one
+    fit = correct_illumination_ramps(fit, np.repeat(np.arange(len(seeded)), counts_seeded))
     n_fit, c_fit = fit.normal, fit.offset_px
     if camera.has_distortion:
         flat = fit.points_px.reshape(-1, 2)
@@ -690,14 +751,12 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
             if roi.inside
         )
     timer.lap("roi")
-    if params.seed == "track":
+    if params.seed is SeedSource.TRACK:
         tracked = track_petal_edges(
             image, camera, [j[3] for j in todo], [j[2] for j in todo], params
         )
-    elif params.seed == "hough":
-        tracked = [None] * len(todo)
     else:
-        raise ValueError(f"MeasureParams.seed: {params.seed!r} is not one of {SEEDS}")
+        tracked = [None] * len(todo)
     timer.lap("track")
     edges = [
         pe if pe is not None else detect_petal_edges(image, camera, roi, pred, params, timer)
@@ -937,7 +996,7 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         C4 = np.full((len(ok) // 2, 4, 4), np.nan)
     bias_mode = params.bias_correction
     uv = verts
-    if bias_mode == "commanded":
+    if bias_mode is BiasCorrection.COMMANDED:
         # the bias varies slowly with the pose: the commanded pose predicts it well
         uv = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
     res = solve_pnp(
@@ -954,8 +1013,8 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     if fit is None or not fit.ok:
         return None, uv, ok, C4, sigma
     # the bias again from the measured pose where it is far from the predicted one
-    refresh = bias_mode in ("estimate", True)
-    if bias_mode == "commanded":
+    refresh = bias_mode is BiasCorrection.ESTIMATE
+    if bias_mode is BiasCorrection.COMMANDED:
         # (trace form of the angle: exact enough at the threshold, and no scipy call)
         est = fit.pose_obj2C
         cos_ang = 0.5 * (float(np.sum(est.R * M2C_pred.R)) - 1.0)
@@ -996,18 +1055,18 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
     test with margin (99 %), leaving out explains the failure (the statistic
     drops by more than the 99.9 % quantile of the removed degrees of freedom),
     and the position sd grows by at most ``params.max_sd_growth_after_drop``;
-    otherwise ``"inconsistent_vertices"`` (a refusal, not a confident error).
+    otherwise ``INCONSISTENT_VERTICES`` (a refusal, not a confident error).
 
     Returns ``(fit, vertices used (2 n, 2; NaN rows unused), sigma_px, status)``
-    with status ``"ok"``, ``"pnp_failed"`` or ``"inconsistent_vertices"``.
+    with a :class:`MechanismStatus` (``OK``, ``PNP_FAILED`` or ``INCONSISTENT_VERTICES``).
     """
     fit, uv, ok, C4, sigma = _solve_mechanism(
         mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     )
     if fit is None:
-        return None, np.where(ok[:, None], uv, np.nan), sigma, "pnp_failed"
+        return None, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.PNP_FAILED
     if chi2_test(fit.chi2, fit.dof):
-        return fit, np.where(ok[:, None], uv, np.nan), sigma, "ok"
+        return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
     best, best_ok = None, None
     P_all = mechanism_geometry(mechanism).vertices_mm
     pos_var = float(np.trace(fit.cov_6x6[3:, 3:]))
@@ -1026,8 +1085,8 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
         ):
             best, best_ok = g, keep
     if best is not None:
-        return best, np.where(best_ok[:, None], uv, np.nan), sigma, "ok"
-    return fit, np.where(ok[:, None], uv, np.nan), sigma, "inconsistent_vertices"
+        return best, np.where(best_ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
+    return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.INCONSISTENT_VERTICES
 
 
 def _measure_mechanism(
@@ -1037,9 +1096,9 @@ def _measure_mechanism(
     n_found = int(np.isfinite(verts).all(axis=1).sum())
     n_inside = sum(r.inside for r in rois)
     if 2 * n_inside < 4:
-        return MechanismMeasurement("roi_outside_image", verts, n_found, rois=rois)
+        return MechanismMeasurement(MechanismStatus.ROI_OUTSIDE_IMAGE, verts, n_found, rois=rois)
     if n_found < 4:
-        return MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
+        return MechanismMeasurement(MechanismStatus.TOO_FEW_VERTICES, verts, n_found, rois=rois)
     fit, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois, cov4)
     timer.lap("pnp")
     n_used = int(np.isfinite(used).all(axis=1).sum())
@@ -1051,14 +1110,23 @@ def _measure_mechanism(
             st, used, n_used, rms_px=rms, sigma_px=sigma, rois=rois, chi2=fit.chi2, dof=fit.dof
         )
     return MechanismMeasurement(
-        "ok", used, n_used, fit.pose_obj2C, fit.cov_6x6, rms, sigma, rois, fit.chi2, fit.dof
+        MechanismStatus.OK,
+        used,
+        n_used,
+        fit.pose_obj2C,
+        fit.cov_6x6,
+        rms,
+        sigma,
+        rois,
+        fit.chi2,
+        fit.dof,
     )
 
 
 def _mechanism_tracked(img, camera, mech, M2C, vertices, params, timer) -> MechanismMeasurement:
     """A mechanism's PnP and test from its vertices, with the Hough path as fallback."""
     m = _measure_mechanism(mech, M2C, *vertices[:3], camera, params, timer, *vertices[3:])
-    if params.seed == "track" and m.status in ("too_few_vertices", "inconsistent_vertices"):
+    if params.seed is SeedSource.TRACK and m.status in _TRACKING_FAILED:
         # a tracked seed may have locked onto the wrong edge (large
         # commanded-pose errors): the whole mechanism again by the Hough path
         hough = replace(params, seed="hough")
@@ -1092,7 +1160,7 @@ def _passive_tracked_from(img, camera, passive, P2C, params, timer) -> Mechanism
     """
     (v,) = measure_vertices(img, camera, (passive,), (P2C,), params, timer)
     m = _measure_mechanism(passive, P2C, *v[:3], camera, params, timer, *v[3:])
-    if m.status in ("inconsistent_vertices", "pnp_failed") and m.n_vertices >= 4:
+    if m.status in _FIT_FAILED and m.n_vertices >= 4:
         P2C_v = _pose_from_vertices(camera, passive, m.vertices_px, P2C)
         if P2C_v is not None:
             (v,) = measure_vertices(img, camera, (passive,), (P2C_v,), params, timer)
@@ -1218,11 +1286,13 @@ def measure_frame(
     p = _completed(img, camera, passive, p, params, timer)
     results = {"active": a, "passive": p}
     a, p = results["active"], results["passive"]
-    status = "ok"
+    status = Status.OK
     for m, name in ((a, "active"), (p, "passive")):
         if m.status != "ok" and status == "ok":
             status = (
-                "roi_outside_image" if m.status == "roi_outside_image" else f"{m.status}_{name}"
+                Status.ROI_OUTSIDE_IMAGE
+                if m.status == MechanismStatus.ROI_OUTSIDE_IMAGE
+                else for_mechanism(m.status, name)
             )
     if status != "ok":
         return FrameMeasurement(status, None, None, a, p)
@@ -1230,24 +1300,24 @@ def measure_frame(
     # power against noise above the model), and the frame's a-posteriori variance
     # factor (pooled over the two, never below the floor) scales the covariances
     if not frame_test((a.chi2, p.chi2), (a.dof, p.dof)):
-        return FrameMeasurement("inconsistent", None, None, a, p)
+        return FrameMeasurement(Status.INCONSISTENT, None, None, a, p)
     f = 1.0
     if params.variance_factor_floor is not None:
         f = variance_factor((a.chi2, p.chi2), (a.dof, p.dof), params.variance_factor_floor)
     rel = relative_pose(a.pose_M2C, p.pose_M2C, f * a.cov_6x6, f * p.cov_6x6)
     timer.lap("relative")
     if rel.status != "ok" or rel.pose_P2A is None or not np.isfinite(rel.std_user).all():
-        return FrameMeasurement("relative_failed", None, None, a, p)
+        return FrameMeasurement(Status.RELATIVE_FAILED, None, None, a, p)
     std = rel.std_user
     if max(std[0], std[1], std[2]) > params.max_std_mm or max(std[3], std[4], std[5]) > (
         params.max_std_deg
     ):
-        return FrameMeasurement("imprecise", None, None, a, p)
+        return FrameMeasurement(Status.IMPRECISE, None, None, a, p)
     if params.docking_slack is not None and not params.docking.contains(
         rel.pose_P2A, P2A_expected, slack=params.docking_slack
     ):
-        return FrameMeasurement("outside_docking_conditions", None, None, a, p)
-    return FrameMeasurement("ok", rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user, f)
+        return FrameMeasurement(Status.OUTSIDE_DOCKING_CONDITIONS, None, None, a, p)
+    return FrameMeasurement(Status.OK, rel.pose_P2A, rel.cov_6x6, a, p, rel.std_user, f)
 
 
 @dataclass(frozen=True)
@@ -1353,7 +1423,7 @@ def measurement_columns(results: list[FrameMeasurement]) -> tuple[list, list[str
         extra["n_vertices_passive"].append(int(r.passive.n_vertices))
         extra["rms_px_active"].append(float(r.active.rms_px))
         extra["rms_px_passive"].append(float(r.passive.rms_px))
-        std = r.std_xyz_mm_rxyz_deg()
+        std = r.std_user_or_nan()
         for c, v in zip(EXTRA_COLUMNS[4:], std, strict=True):
             extra[c].append(float(v))
     return poses, status, extra
