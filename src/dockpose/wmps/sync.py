@@ -232,15 +232,37 @@ def planes_gcs_from_angles(
     ti = np.asarray(transmitter_index, dtype=int)
     pi = np.asarray(plane_index, dtype=int)
     th = np.asarray(theta_rad, dtype=float)
-    planes = np.stack([t.planes_lcs for t in network.transmitters])  # (T, 2, 4)
-    Rk = np.stack([t.R_lcs2gcs for t in network.transmitters])  # (T, 3, 3)
-    pk = np.stack([t.p_lcs_in_gcs_mm for t in network.transmitters])  # (T, 3)
+    planes, Rk, pk = _stacked(network)
     pl = planes[ti, pi]  # (C, 4)
     c, s = np.cos(th), np.sin(th)
     n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s, pl[:, 0] * s + pl[:, 1] * c, pl[:, 2]], axis=1)
     n_g = np.einsum("cij,cj->ci", Rk[ti], n_l)
     d_g = pl[:, 3] - np.einsum("ci,ci->c", n_g, pk[ti])
     return np.concatenate([n_g, d_g[:, None]], axis=1)
+
+
+#: The last networks' stacked transmitter arrays (:func:`_stacked`), by ``id``.
+_STACKED: dict[int, tuple] = {}
+
+
+def _stacked(network: Network) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``planes_lcs`` (T, 2, 4), ``R_lcs2gcs`` (T, 3, 3), ``p_lcs_in_gcs_mm`` (T, 3) stacked.
+
+    Kept for the last few networks (the live path builds one node at a time);
+    an entry holds its network, so its ``id`` cannot be reused while cached.
+    """
+    hit = _STACKED.get(id(network))
+    if hit is not None and hit[0] is network:
+        return hit[1]
+    arrays = (
+        np.stack([t.planes_lcs for t in network.transmitters]),
+        np.stack([t.R_lcs2gcs for t in network.transmitters]),
+        np.stack([t.p_lcs_in_gcs_mm for t in network.transmitters]),
+    )
+    if len(_STACKED) >= 8:
+        _STACKED.pop(next(iter(_STACKED)))
+    _STACKED[id(network)] = (network, arrays)
+    return arrays
 
 
 @dataclass(frozen=True)
@@ -301,7 +323,9 @@ def hit_series(hits: Hits) -> list[_Series]:
 
 
 def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
-    if parts:
+    if len(parts) == 1:
+        cat = parts[0]
+    elif parts:
         cat = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     else:
         cat = {
@@ -323,12 +347,8 @@ def _assemble(network, node_times_s, parts, mode, latency_s) -> Constraints:
         plane_index=cat["pl"].astype(int),
         theta_rad=cat["theta"],
         plane_gcs=planes,
-        axis_gcs=np.stack([t.R_lcs2gcs[:, 2] for t in network.transmitters])[cat["tx"]]
-        if len(order)
-        else np.zeros((0, 3)),
-        centre_gcs_mm=np.stack([t.p_lcs_in_gcs_mm for t in network.transmitters])[cat["tx"]]
-        if len(order)
-        else np.zeros((0, 3)),
+        axis_gcs=_stacked(network)[1][:, :, 2][cat["tx"]] if len(order) else np.zeros((0, 3)),
+        centre_gcs_mm=_stacked(network)[2][cat["tx"]] if len(order) else np.zeros((0, 3)),
         dt_s=cat["dt"],
         latest_used_s=cat["latest"],
         source_time_s=cat["src"],
