@@ -364,8 +364,10 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
                 s = run_vision_live(
                     eng, frames, load, pub, on_message=got.append, decoders=decoders
                 )
-                lat = np.array([m.latency_s for m in got if m.kind == "pose"]) * 1e3
+                poses = [m for m in got if m.kind == "pose"]
+                lat = np.array([m.latency_s for m in poses]) * 1e3
                 res[label] = {
+                    "same": _same_as_batch(poses, batch),
                     "frames": s["frames"],
                     "ok": s["poses"].get("ok", 0),
                     "fps": s["frames"] / s["seconds"],
@@ -381,6 +383,18 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
     return res
 
 
+def _same_as_batch(poses, batch) -> bool:
+    """Every live pose message has the batch frame's status and exactly its position."""
+    if len(poses) != len(batch):
+        return False
+    for msg, (_, m) in zip(poses, batch, strict=True):
+        if str(msg.status) != str(m.status):
+            return False
+        if m.P2A is not None and tuple(float(v) for v in m.P2A.t_mm) != tuple(msg.t_mm):
+            return False
+    return True
+
+
 def print_vision(res: dict) -> None:
     """The vision table (markdown) and the bar's verdict per source."""
     print(
@@ -391,9 +405,9 @@ def print_vision(res: dict) -> None:
     )
     print(
         "| source | frames (ok) | frames/s | CPU ms/frame (one core: frames/s) "
-        "| latency p50 / p99 / max ms | bar |"
+        "| latency p50 / p99 / max ms | = batch | bar |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for label, v in res.items():
         if "p99" in v:
             lat = f"{v['p50']:.1f} / {v['p99']:.1f} / {v['max']:.1f}"
@@ -401,9 +415,10 @@ def print_vision(res: dict) -> None:
             bar = "met" if met else "NOT met"
         else:
             lat, bar = "-", "-"
+        same = {True: "yes", False: "NO"}.get(v.get("same"), "-")
         print(
             f"| {label} | {v['frames']} ({v['ok']}) | {v['fps']:.0f} | {v['cpu_ms']:.1f} "
-            f"({1e3 / v['cpu_ms']:.0f}) | {lat} | {bar} |",
+            f"({1e3 / v['cpu_ms']:.0f}) | {lat} | {same} | {bar} |",
             flush=True,
         )
 
