@@ -321,3 +321,16 @@ def test_pgm_render_gives_the_png_pixels_and_vision_live_reads_it(frames_dir, tm
     )
     assert code == 0, err
     assert "frames 2 (ok 2)" in text
+
+
+def test_image_format_choices_are_the_enum_values():
+    import click
+
+    from dockpose.cli.main import cli
+    from dockpose.io.vision_files import ImageFormat
+
+    ctx = click.Context(cli)
+    render = cli.get_command(ctx, "vision").get_command(ctx, "render")
+    (opt,) = [p for p in render.params if p.name == "image_format"]
+    assert set(opt.type.choices) == {m.value for m in ImageFormat}
+    assert [m.suffix for m in ImageFormat] == [".png", ".pgm", ".tif"]

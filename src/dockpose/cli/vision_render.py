@@ -75,7 +75,7 @@ def _parse_groups(text):
 @click.option("--bits", type=click.Choice(["8", "16"]), default="8", help="PNG bit depth.")
 @click.option(
     "--image-format",
-    type=click.Choice(["png", "pgm", "tiff"]),
+    type=click.Choice(["png", "pgm", "tiff"]),  # dockpose.io.vision_files.ImageFormat
     default="png",
     show_default=True,
     help="Image files: PNG (the spec), or uncompressed PGM / TIFF (fast to decode, for vision "
@@ -161,7 +161,7 @@ def render(
         out = render_dataset(
             out_dir, plan, camera, active, passive, params, platform_error_mm,
             platform_error_deg, seed, inputs, progress=advance,
-            image_suffix={"png": ".png", "pgm": ".pgm", "tiff": ".tif"}[image_format],
+            image_format=image_format,
         )  # fmt: skip
     click.echo(
         f"done: {len(plan)} frames rendered in {time.perf_counter() - t0:.1f} s; "

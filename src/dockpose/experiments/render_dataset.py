@@ -120,14 +120,14 @@ def render_dataset(
     seed: int,
     inputs: dict[str, Path],
     progress=None,
-    image_suffix: str = ".png",
+    image_format: str = "png",
 ) -> Path:
     """Render every frame of ``plan`` into ``out_dir`` as a vision data set.
 
     Parameters
     ----------
     out_dir : path-like
-        Gets ``images/frame_NNNNNN.png`` (or ``image_suffix``), ``frames.csv``, ``truth.csv``, byte
+        Gets ``images/frame_NNNNNN.png`` (or ``image_format``), ``frames.csv``, ``truth.csv``, byte
         copies of the input files and ``render.yaml`` (the settings used).
     plan : RenderPlan
     camera, active, passive
@@ -141,9 +141,8 @@ def render_dataset(
         ``{"camera.yaml": path, "active.yaml": path, "passive.yaml": path}``: copied.
     progress : callable, optional
         ``progress(1)`` after each frame.
-    image_suffix : str
-        Image file type (:data:`dockpose.io.vision_files.IMAGE_SUFFIXES`): the
-        spec's ``.png``, or an uncompressed ``.pgm`` / ``.tif`` that a live
+    image_format : dockpose.io.vision_files.ImageFormat or str
+        The spec's ``png``, or an uncompressed ``pgm`` / ``tiff`` that a live
         folder source decodes several times faster (``docs/live.md``).
 
     Returns
@@ -153,6 +152,7 @@ def render_dataset(
     """
     if not len(plan):
         raise InputError("no poses to render", source=plan.source)
+    suffix = vf.ImageFormat(image_format).suffix
     out = Path(out_dir)
     output_dir(out / "images")
     err_rng = np.random.default_rng([seed, 1])
@@ -166,7 +166,7 @@ def render_dataset(
         A_true = A2A_home_from_P2A(P2A_true)
         rng = np.random.default_rng([seed, 2, fid])
         img = render_frame(camera, active, passive, A_true, P2A_true, params, rng)
-        name = f"images/frame_{fid:06d}{image_suffix}"
+        name = f"images/frame_{fid:06d}{suffix}"
         vf.write_image(out / name, img)
         A2C, P2C = scene_poses(camera, A_true, P2A_true)
         images.append(name)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
 
 import cv2
@@ -472,6 +473,19 @@ def _read_pgm(path: Path) -> np.ndarray | None:
 
 IMAGE_SUFFIXES = (".png", ".pgm", ".tif", ".tiff", ".bmp")
 """Image files :func:`write_image` writes: PNG (the spec's), or uncompressed PGM, TIFF, BMP."""
+
+
+class ImageFormat(StrEnum):
+    """The frame file types a writer of frames folders offers (``vision render --image-format``)."""
+
+    PNG = "png"  #: the spec's format (compressed; about 40 ms to decode 4 Mpixel)
+    PGM = "pgm"  #: binary PGM, uncompressed (the fastest to read)
+    TIFF = "tiff"  #: uncompressed TIFF
+
+    @property
+    def suffix(self) -> str:
+        """The file name suffix, e.g. ``".tif"``."""
+        return ".tif" if self is ImageFormat.TIFF else f".{self.value}"
 
 
 def write_image(path, image) -> None:
