@@ -66,7 +66,7 @@ def test_measure_params_convert_strings_and_booleans_to_members():
     [({"seed": "canny"}, "seed"), ({"bias_correction": "yes"}, "bias_correction")],
 )
 def test_an_unknown_measure_option_names_its_field(kw, field):
-    with pytest.raises(ValueError, match=f"MeasureParams.{field}: .* is not one of"):
+    with pytest.raises(ValueError, match=f"MeasureParams.{field} must be one of"):
         MeasureParams(**kw)
 
 
@@ -85,3 +85,10 @@ def test_mount_kind_and_objective_are_checked_where_they_enter():
         LayoutProblem((0, 1, 0, 1), (0,), 2, kind="wall")
     with pytest.raises(ValueError, match="objective must be one of worst, percentile"):
         layout_objective_from("mean")
+
+
+def test_wmps_settings_name_a_wrong_option():
+    from dockpose.wmps.pipeline import MeasureSettings
+
+    with pytest.raises(ValueError, match="sync mode must be one of none, lagrange1, lagrange2"):
+        MeasureSettings(mode="lagrange3")

@@ -80,7 +80,7 @@ def test_node_fit_equals_recorded_python(j):
     ref = DATA[p + "params"]
     np.testing.assert_allclose(par, ref, rtol=1e-7, atol=1e-9 * max(np.abs(ref).max(), 1.0))
     np.testing.assert_allclose(fit.residual_rms_mm, DATA[p + "rms"], rtol=1e-9)
-    np.testing.assert_allclose(fit.cov6, DATA[p + "cov6"], rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(fit.cov_6x6, DATA[p + "cov6"], rtol=1e-7, atol=1e-12)
 
 
 @pytest.fixture
@@ -157,7 +157,7 @@ def test_node_zero_weight_equals_removing_rows(rng):
     assert a.n_constraints == b.n_constraints == keep.sum()
     np.testing.assert_allclose(a.pose.t_mm, b.pose.t_mm, atol=1e-7)
     np.testing.assert_allclose(a.residual_rms_mm, b.residual_rms_mm, rtol=1e-9)
-    np.testing.assert_allclose(a.cov6, b.cov6, rtol=1e-6, atol=1e-15)
+    np.testing.assert_allclose(a.cov_6x6, b.cov_6x6, rtol=1e-6, atol=1e-15)
     few = np.zeros(len(dt))
     few[:10] = 1.0
     assert fit_node(x_b, planes, dt, init, "accel", weights=few).status == "too_few_constraints"

@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+from dockpose.choices import member_of
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status, for_mechanism
 from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
@@ -321,21 +322,13 @@ class MeasureParams:
         bias = self.bias_correction
         if isinstance(bias, bool):
             bias = BiasCorrection.ESTIMATE if bias else BiasCorrection.NONE
-        object.__setattr__(
-            self, "bias_correction", _option(BiasCorrection, bias, "bias_correction")
-        )
         refine = PnPRefine.NONE if self.pnp_refine is None else self.pnp_refine
-        object.__setattr__(self, "pnp_refine", _option(PnPRefine, refine, "pnp_refine"))
-        object.__setattr__(self, "seed", _option(SeedSource, self.seed, "seed"))
-
-
-def _option(enum_type, value, name):
-    """``value`` as a member of ``enum_type``; a ValueError naming the field otherwise."""
-    try:
-        return enum_type(value)
-    except ValueError:
-        choices = ", ".join(m.value for m in enum_type)
-        raise ValueError(f"MeasureParams.{name}: {value!r} is not one of {choices}") from None
+        for name, enum_type, value in (
+            ("bias_correction", BiasCorrection, bias),
+            ("pnp_refine", PnPRefine, refine),
+            ("seed", SeedSource, self.seed),
+        ):
+            object.__setattr__(self, name, member_of(enum_type, value, f"MeasureParams.{name}"))
 
 
 @dataclass

@@ -68,6 +68,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
+from dockpose.choices import member_of
 from dockpose.geometry.linalg_kernels import (
     cholesky_kernel,
     cholesky_solve_kernel,
@@ -899,12 +900,7 @@ def solve_pnp(
         raise ValueError(
             f"solve_pnp: need points (N, 3) and xy (N, 2), got {P.shape} and {xy.shape}"
         )
-    try:
-        refine = PnPRefine.NONE if refine is None else PnPRefine(refine)
-    except ValueError:
-        choices = ", ".join(repr(m.value) for m in PnPRefine)
-        msg = f"solve_pnp: refine must be one of {choices} or None, got {refine!r}"
-        raise ValueError(msg) from None
+    refine = PnPRefine.NONE if refine is None else member_of(PnPRefine, refine, "solve_pnp: refine")
     n = len(P)
     if n < _MIN_POINTS:  # (for N >= 4 the kernel checks finiteness: status 3)
         if not (np.isfinite(P).all() and np.isfinite(xy).all()):

@@ -38,6 +38,7 @@ from enum import StrEnum
 import numpy as np
 from scipy.optimize import differential_evolution
 
+from dockpose.choices import member_of
 from dockpose.wmps.body import Body
 from dockpose.wmps.bounds import (
     POSITION_BLOCK,
@@ -426,11 +427,7 @@ class LayoutObjective(StrEnum):
 
 def layout_objective_from(value) -> LayoutObjective:
     """``value`` (a member or its string) as a :class:`LayoutObjective`; ValueError otherwise."""
-    try:
-        return LayoutObjective(value)
-    except ValueError:
-        choices = ", ".join(m.value for m in LayoutObjective)
-        raise ValueError(f"objective must be one of {choices}, not {value!r}") from None
+    return member_of(LayoutObjective, value, "objective")
 
 
 # the planes of the built-in configs' first transmitters (Table 1 roof T1, 8x8 m floor T1):

@@ -47,6 +47,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
+from dockpose.choices import member_of
 from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
 from dockpose.geometry.so3 import (
     cov_user_from_tangent,
@@ -126,15 +127,6 @@ class NoiseScale(StrEnum):
     RUN = "run"
 
 
-def _as_enum(enum, value, what):
-    try:
-        return enum(value)
-    except ValueError:
-        raise ValueError(
-            f"unknown {what} {value!r} (use one of {[m.value for m in enum]})"
-        ) from None
-
-
 @dataclass(frozen=True)
 class MeasureSettings:
     """Everything that chooses how poses are measured.
@@ -181,11 +173,11 @@ class MeasureSettings:
     max_prior_gap_s: float = 0.5
 
     def __post_init__(self):
-        object.__setattr__(self, "mode", _as_enum(SyncMode, self.mode, "sync mode"))
-        object.__setattr__(self, "model", _as_enum(MotionModel, self.model, "motion model"))
-        object.__setattr__(self, "method", _as_enum(RefineMethod, self.method, "method"))
+        object.__setattr__(self, "mode", member_of(SyncMode, self.mode, "sync mode"))
+        object.__setattr__(self, "model", member_of(MotionModel, self.model, "motion model"))
+        object.__setattr__(self, "method", member_of(RefineMethod, self.method, "method"))
         object.__setattr__(
-            self, "noise_scale", _as_enum(NoiseScale, self.noise_scale, "noise scale")
+            self, "noise_scale", member_of(NoiseScale, self.noise_scale, "noise scale")
         )
         if self.mode is SyncMode.MOTION and self.model is MotionModel.STATIC:
             raise ValueError("sync mode 'motion' needs the 'velocity' or 'accel' motion model")

@@ -24,6 +24,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from dockpose.choices import member_of
 from dockpose.geometry.planes import plane_in_b_from_plane_in_a, plane_rotated_about_z
 
 TWO_PI = 2.0 * np.pi
@@ -38,11 +39,7 @@ class MountKind(StrEnum):
 
 def mount_kind(value) -> MountKind:
     """``value`` (a :class:`MountKind` or its string) as a member; ValueError naming the choices."""
-    try:
-        return MountKind(value)
-    except ValueError:
-        choices = ", ".join(m.value for m in MountKind)
-        raise ValueError(f"mount kind must be one of {choices}, not {value!r}") from None
+    return member_of(MountKind, value, "mount kind")
 
 
 @dataclass(frozen=True)
