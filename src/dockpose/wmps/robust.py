@@ -69,6 +69,16 @@ class GateSettings:
     max_rejected_share : float
         An estimate that passes after rejecting more than this share of its
         constraints is refused.
+    max_model_bias_sd : float
+        A problem that predicts its rows' systematic error (``model_bias``:
+        the lag or interpolation remainder of the static sync modes) is
+        refused as :attr:`~dockpose.status.Status.DYNAMIC_ERROR` when that
+        error would shift the estimate by more than this many standard
+        deviations (Mahalanobis, ``m``) of the noise model as given (with a
+        variance factor applied, the shift is not refused); otherwise a shift
+        beyond one sd is added to the covariance as ``(1 - 1 / m^2) delta
+        delta^T``, so the reported sds cover it (the ``1 / m^2`` part is about
+        what the noise of the predicted error alone gives).
     gross_factor : float
         Every constraint rejected from a passing estimate must lie beyond
         this multiple of the rejection limit at that estimate: gross errors
@@ -84,6 +94,7 @@ class GateSettings:
     max_rounds: int = 6
     max_rejected_share: float = 0.5
     gross_factor: float = 3.0
+    max_model_bias_sd: float = 2.0
 
 
 @lru_cache(maxsize=4096)
@@ -112,6 +123,9 @@ class NodeProblem(Protocol):
 
     def sigma_mm(self, estimate) -> np.ndarray:
         """Noise-model standard deviation of every row at ``estimate``, mm, (n_rows,)."""
+
+    # optional: model_bias(estimate, use) -> (delta, mahalanobis2) or None, the shift
+    # of the estimate that the rows' predicted systematic error would cause
 
 
 @dataclass
@@ -197,10 +211,73 @@ def _not_gross(z: np.ndarray, use: np.ndarray, zl: float, gate: GateSettings) ->
     return ""
 
 
+def _accepted(problem, est, use, c2, dof, z, robust_vf, rounds, scale, gate) -> GateOutcome:
+    """An estimate that passed the gate: checked against its predicted systematic shift."""
+    bias = getattr(problem, "model_bias", None)
+    got = bias(est, use) if bias is not None else None
+    if got is not None:
+        delta, m2 = got
+        m2 /= scale
+        # with the noise model as given the mode must explain the data; with a variance
+        # factor applied (``scale != 1``, e.g. the paper's "without synchronisation" run)
+        # the shift only widens the covariance
+        if m2 > gate.max_model_bias_sd**2 and scale == 1.0:
+            why = (
+                f"the mode's approximation of motion shifts the pose by {np.sqrt(m2):.3g} sd "
+                f"(> {gate.max_model_bias_sd:g})"
+            )
+            return GateOutcome(None, Status.DYNAMIC_ERROR, why, use, c2, dof, z, robust_vf, rounds)
+        if m2 > 1.0:  # beyond one sd: into the covariance, less a noise-level part
+            est.cov_tangent = est.cov_tangent + (1.0 - 1.0 / m2) * np.outer(delta, delta) / scale
+    return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+
+
+def consensus_start(problem: NodeProblem, gate: GateSettings, scale: float = 1.0):
+    """A cold start outvoted by subsets: the best estimate leaving one transmitter or receiver out.
+
+    For each grouping of the rows the problem offers (``problem.tx`` and
+    ``problem.rx``, when they have at least 3 distinct values), the estimate
+    is made without each group in turn, and scored on *every* row: the count
+    of rows within the rejection limit, then the smaller chi-square over
+    them.  A transmitter or receiver whose rows are all off (a biased head, a
+    misaligned receiver) pulls the all-rows estimate so that the rejection
+    cannot tell good rows from bad; the subset without it explains the rest.
+
+    Returns
+    -------
+    estimate or None
+    """
+    zl = z_limit(problem.n_rows, gate.row_alpha) * np.sqrt(scale)
+    best_key, best = None, None
+    for groups in (getattr(problem, "tx", None), getattr(problem, "rx", None)):
+        if groups is None:
+            continue
+        labels = np.unique(groups)
+        if len(labels) < 3:
+            continue
+        for lab in labels:
+            use = groups != lab
+            if np.count_nonzero(use) <= problem.n_params:
+                continue
+            est, _, _ = problem.solve(use, None)
+            if est is None:
+                continue
+            z = np.abs(problem.residuals_mm(est) / problem.sigma_mm(est))
+            inl = z <= zl
+            key = (int(np.count_nonzero(inl)), -float(np.sum(z[inl] ** 2)))
+            if best_key is None or key > best_key:
+                best_key, best = key, est
+    return best
+
+
 def robust_solve(
     problem: NodeProblem, start, gate: GateSettings = GateSettings(), scale: float = 1.0
 ) -> GateOutcome:
     """Solve, gate, reject and re-solve (module docstring).
+
+    A cold start (``start`` None) of a single-epoch problem (6 parameters)
+    that fails the gate is tried once more from :func:`consensus_start`; the
+    clean case costs nothing extra.
 
     Parameters
     ----------
@@ -216,6 +293,17 @@ def robust_solve(
     -------
     GateOutcome
     """
+    out = _robust_solve(problem, start, gate, scale)
+    if out.status is Status.INCONSISTENT and start is None and gate.reject:
+        cstart = consensus_start(problem, gate, scale)
+        if cstart is not None:
+            again = _robust_solve(problem, cstart, gate, scale)
+            if again.status is Status.OK:
+                return again
+    return out
+
+
+def _robust_solve(problem: NodeProblem, start, gate: GateSettings, scale: float) -> GateOutcome:
     C = problem.n_rows
     zl = z_limit(C, gate.row_alpha)
     use = np.ones(C, dtype=bool)
@@ -250,12 +338,13 @@ def robust_solve(
             rounds += 1
             continue
         if c2 <= limit:
+            accept = (problem, est, use, c2, dof, z, robust_vf, rounds, scale, gate)
             if rounds == 0 and use.all():
-                return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+                return _accepted(*accept)
             # after rejection: the rejected constraints must be a minority of gross errors
             why = _not_gross(z / np.sqrt(scale), use, zl, gate)
             if not why:
-                return GateOutcome(est, Status.OK, "", use, c2, dof, z, robust_vf, rounds)
+                return _accepted(*accept)
             return GateOutcome(None, Status.INCONSISTENT, why, use, c2, dof, z, robust_vf, rounds)
         text = f"chi-square {c2:.3g} > {limit:.3g} ({dof} dof)"
         if not gate.reject:
