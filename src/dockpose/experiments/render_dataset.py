@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dockpose.choices import member_of
 from dockpose.errors import InputError
 from dockpose.geometry.transforms import Pose
 from dockpose.io import vision_files as vf
@@ -152,7 +153,7 @@ def render_dataset(
     """
     if not len(plan):
         raise InputError("no poses to render", source=plan.source)
-    suffix = vf.ImageFormat(image_format).suffix
+    suffix = member_of(vf.ImageFormat, image_format, "image_format").suffix
     out = Path(out_dir)
     output_dir(out / "images")
     err_rng = np.random.default_rng([seed, 1])
