@@ -942,6 +942,27 @@ def window_response_kernel(L, S, sigma, ramp):
     return L - ds * tot / cn, (second - first + last - before_last) * (S - 0.5) / cn
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _window_alpha_kernel(L, S, sigma):
+    """``window_response_kernel(L, S, sigma, 0.0)[1]`` from the four samples it depends on.
+
+    Without a ramp the truncation factor needs only the two end samples at each
+    end of the profile; the same arithmetic on them gives the same value to the
+    last bit (the ramp term adds an exact zero), at a fraction of the cost, in
+    the bisection of :func:`ramp_gain_kernel`.
+    """
+    P = 2 * S + 1
+    ds = L / S
+    inv_r2 = 1.0 / math.sqrt(2.0)
+    first = 0.5 * (1.0 + math.erf(((0 - S) * ds / sigma) * inv_r2))
+    second = 0.5 * (1.0 + math.erf(((1 - S) * ds / sigma) * inv_r2))
+    before_last = 0.5 * (1.0 + math.erf(((P - 2 - S) * ds / sigma) * inv_r2))
+    last = 0.5 * (1.0 + math.erf(((P - 1 - S) * ds / sigma) * inv_r2))
+    a = 0.5 * (first + second)
+    cn = 0.5 * (before_last + last) - a
+    return (second - first + last - before_last) * (S - 0.5) / cn
+
+
 @njit(cache=True, nogil=True)
 def ramp_gain_kernel(L, S, alpha):
     """Shift of the corrected edge estimate per unit relative ramp of the step, px^2.
@@ -952,10 +973,10 @@ def ramp_gain_kernel(L, S, alpha):
     the shift hardly depends on it).
     """
     lo, hi = 0.05, 0.05 + 4.0 * L
-    if window_response_kernel(L, S, lo, 0.0)[1] < alpha:
+    if _window_alpha_kernel(L, S, lo) < alpha:
         for _ in range(40):
             mid = 0.5 * (lo + hi)
-            if window_response_kernel(L, S, mid, 0.0)[1] < alpha:
+            if _window_alpha_kernel(L, S, mid) < alpha:
                 lo = mid
             else:
                 hi = mid
