@@ -404,6 +404,11 @@ def format_accuracy(result: AccuracyResult, width: int | None = 100) -> str:
     return "\n".join(L)
 
 
+def _chunks(labels, first, each, width):
+    """Groups of mode labels whose table fits ``width`` columns (all in one: ``width`` None)."""
+    return [labels] if width is None else _label_chunks(labels, first, each, width)
+
+
 def _latency_lines(m, width) -> list[str]:
     """The latency of each mode, one line each (two where wider than ``width``)."""
     wide = width is None
@@ -428,11 +433,10 @@ def _latency_lines(m, width) -> list[str]:
 
 def _table2_lines(m, width) -> list[str]:
     """Table 2 per mode beside the paper's, in chunks of modes that fit ``width``."""
-    wide = width is None
     L = []
     L.append("Table 2 (max / min / mean of estimate - reference instrument; paper: vs T-mac)")
     labels = list(m)
-    for chunk in [labels] if wide else _label_chunks(labels, 71, 27, width):
+    for chunk in _chunks(labels, 71, 27, width):
         hdr = f"{'':<23}{'paper without':>24}{'paper with':>24}"
         for lab in chunk:
             hdr += f"{lab:>27}"
@@ -452,11 +456,10 @@ def _table2_lines(m, width) -> list[str]:
 
 def _rmse_lines(m, width) -> list[str]:
     """RMSE per axis against truth and the reference instrument, beside the paper's."""
-    wide = width is None
     L = []
     labels = list(m)
     L.append("RMSE per axis: T = against the true pose, R = against the reference instrument")
-    for chunk in [labels] if wide else _label_chunks(labels, 44, 28, width):
+    for chunk in _chunks(labels, 44, 28, width):
         hdr = f"{'':<23}{'paper w/o':>10}{'paper with':>11}"
         for lab in chunk:
             hdr += f"{lab + ' T':>19}{'R':>9}"
@@ -479,12 +482,11 @@ def _rmse_lines(m, width) -> list[str]:
 
 def _sweep_lines(sw, width) -> list[str]:
     """The speed sweep: position and orientation RMSE per speed and mode."""
-    wide = width is None
     L = []
     L.append("")
     L.append("Speed sweep: total position RMSE (mm) / orientation RMSE (deg) against truth,")
     L.append("4 segments along the path")
-    for chunk in [sw.labels] if wide else _label_chunks(sw.labels, 12, 22, width):
+    for chunk in _chunks(sw.labels, 12, 22, width):
         hdr = f"{'speed m/s':<12}"
         for lab in chunk:
             hdr += f"{lab:>22}"

@@ -119,14 +119,9 @@ def _read_transmitter(raw, k: int, source: str) -> tuple[Transmitter, np.ndarray
             source=source,
             key=f"{prefix}.speed_rev_s",
         )
-    planes = as_float_array(
-        get_key(raw, "planes", source, prefix, who),
-        (2, 4),
-        source,
-        f"{prefix}.planes",
-        who,
-        max_abs=MAX_ABS_MM,  # (a, b, c) any scale, d in mm: both within a lab's range
-    )
+    # (a, b, c) any scale, d in mm: both within a lab's range
+    raw_planes = get_key(raw, "planes", source, prefix, who)
+    planes = as_float_array(raw_planes, (2, 4), source, f"{prefix}.planes", who, max_abs=MAX_ABS_MM)
     norms = np.linalg.norm(planes[:, :3], axis=1)
     for i in range(2):
         if norms[i] < 1e-12:
