@@ -9,16 +9,18 @@ coverage, RMSE by phase, unsolved nodes, the largest jump, the docking command.
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 
 from dockpose.experiments.docking import format_docking, run_docking
 
 
 def main() -> None:
-    dist_m = 39.5
-    if "--start-distance" in sys.argv:
-        dist_m = float(sys.argv[sys.argv.index("--start-distance") + 1])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--start-distance", type=float, default=39.5, help="approach start, m (paper: 39.5)"
+    )
+    dist_m = ap.parse_args().start_distance
     t0 = time.perf_counter()
     r = run_docking(seed=1, start_distance_mm=dist_m * 1000.0, causal=True)
     wall = time.perf_counter() - t0

@@ -10,7 +10,7 @@ lengths and both motion models, smoothing and causal (latency 0).
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 
 import numpy as np
@@ -57,4 +57,6 @@ def main(quick: bool = False) -> None:
 
 
 if __name__ == "__main__":
-    main(quick="--quick" in sys.argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one window per model, fewer speeds")
+    main(quick=ap.parse_args().quick)

@@ -31,6 +31,7 @@ QUICK: dict[str, list[str]] = {
     "bench_live.py": ["--seconds", "2", "--minutes", "0.2", "--frames", "4"],
     "bench_network_calibration.py": ["--quick"],
     "bench_pnp.py": ["--trials", "200", "--timing-trials", "50"],
+    "bench_vision_acquire.py": ["--frames", "2"],
     "bench_vision_family.py": ["--designs", "2"],
     "bench_vision_experiment.py": ["--limit", "2", "--sweep-frames", "2", "--out", "{tmp}/vexp"],
     "bench_vision_measure.py": ["--frames", "8", "--repeats", "1", "--calib-frames", "8"],
