@@ -258,3 +258,32 @@ def test_slow_subscriber_never_blocks_the_publisher_and_sees_its_gaps():
     seqs = [i.seq for i in got if not isinstance(i, Gap)]
     assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False))
     assert sum(b - a - 1 for a, b in zip(seqs, seqs[1:], strict=False)) <= slow.counts["missing"]
+
+
+def test_a_faulted_live_run_solves_again_offline_bit_for_bit(scene, tmp_path):
+    """Loss, bursts, duplicates and reordering: the recording re-solves to every ok pose."""
+    from dockpose.io.live_record import LiveRecorder, read_recording
+    from dockpose.stream.wmps_engine import DEFAULT_GUARD_S
+    from dockpose.stream.wmps_live import resolve_recording
+
+    net, body, traj, events = scene
+    with Run(net, body) as run:
+        run.service.recorder = LiveRecorder(
+            tmp_path / "rec",
+            config_path("wmps/table1_roof_network.yaml"),
+            {"tracker": config_path("wmps/table3_body.yaml")},
+            {"rate_hz": RATE_HZ, "mode": "motion", "latency_s": 0.0, "guard_s": DEFAULT_GUARD_S},
+        )
+        faults = Faults(loss=0.02, burst_ms=30, bursts_per_s=1, duplicate=0.02, reorder=0.05)
+        counts = run.replay(events, faults=faults, seed=11)
+        run.settle(events.times_s[-1] - 0.1)
+    assert counts["lost"] > 0 and counts["reordered"] > 0
+    again = {round(r.t_node_s, 9): r for r in resolve_recording(read_recording(tmp_path / "rec"))}
+    n_ok = 0
+    for m in run.poses():
+        r = again[round(m.t_valid_s, 9)]
+        assert str(r.status) == str(m.status)
+        if m.ok:
+            assert r.t_mm.tolist() == list(m.t_mm)
+            n_ok += 1
+    assert n_ok >= 0.7 * len(run.poses())
