@@ -36,10 +36,13 @@ def _feed(engine, events, chunk=23):
     return out
 
 
-@pytest.mark.parametrize(("start_m", "seed", "mode"), [(1.0, 1, "motion"), (6.0, 2, "lagrange1")])
-def test_live_nodes_equal_the_batch_pipeline_bit_for_bit(start_m, seed, mode):
+@pytest.mark.parametrize(
+    ("start_m", "seed", "mode", "latency_s"),
+    [(1.0, 1, "motion", 0.0), (6.0, 2, "lagrange1", 0.0), (3.0, 7, "motion", 0.06)],
+)
+def test_live_nodes_equal_the_batch_pipeline_bit_for_bit(start_m, seed, mode, latency_s):
     ev = _events(start_m, seed)
-    st = live_settings(mode)
+    st = live_settings(mode, latency_s)
     eng = WmpsLiveEngine(NET, {"tracker": BODY}, 10.0, st)
     live = _feed(eng, ev)
     nodes = np.array([r.t_node_s for r in live])
