@@ -189,10 +189,9 @@ def main(argv=None):
                     e = m.P2A.xyz_euler_deg() - f.P2A_true.xyz_euler_deg()
                     pe.append(np.abs(e))
             pe = np.array(pe).reshape(-1, 6)
-            print(
-                f"  {name:30s} {label:10s} {np.mean(ve):9.4f} {np.max(ve):9.4f} "
-                f"{pe[:, :3].max():8.4f} {pe[:, 3:].max():8.4f} {ok:>2}/{n}"
-            )
+            v_txt = f"{np.mean(ve):9.4f} {np.max(ve):9.4f}" if ve else f"{'-':>9s} {'-':>9s}"
+            p_txt = f"{pe[:, :3].max():8.4f} {pe[:, 3:].max():8.4f}" if ok else f"{'-':>8s} {'-':>8s}"
+            print(f"  {name:30s} {label:10s} {v_txt} {p_txt} {ok:>2}/{n}")
 
 
 def calibrate(cam, act, pas, n_frames):
