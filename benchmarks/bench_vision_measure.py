@@ -190,7 +190,9 @@ def main(argv=None):
                     pe.append(np.abs(e))
             pe = np.array(pe).reshape(-1, 6)
             v_txt = f"{np.mean(ve):9.4f} {np.max(ve):9.4f}" if ve else f"{'-':>9s} {'-':>9s}"
-            p_txt = f"{pe[:, :3].max():8.4f} {pe[:, 3:].max():8.4f}" if ok else f"{'-':>8s} {'-':>8s}"
+            p_txt = f"{'-':>8s} {'-':>8s}"
+            if ok:
+                p_txt = f"{pe[:, :3].max():8.4f} {pe[:, 3:].max():8.4f}"
             print(f"  {name:30s} {label:10s} {v_txt} {p_txt} {ok:>2}/{n}")
 
 
