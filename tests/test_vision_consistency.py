@@ -18,6 +18,8 @@ from dockpose.vision.consistency import (
     edge_line_covariances,
     frame_test,
     information_matrix,
+    mechanism_gls_lines_kernel,
+    obs_covs_of_full_petals,
     petal_vertex_covariances,
     variance_factor,
     vertex_cov_from_sigma,
@@ -267,3 +269,118 @@ def test_full_petals_take_the_sides_from_the_vertices_found(rng):
     one = vertex_covs_of_full_petals([normal], [offset], [lc], v2, [origin])
     ref = petal_vertex_covariances(normal, offset, lc, [[True, True, False]], origin)
     np.testing.assert_array_equal(one, ref)
+
+
+# --------------------------------------------------------------------------- side lines
+
+
+def test_side_line_distances_covariance_matches_monte_carlo(rng):
+    """The 6x6 covariance of the two vertices and the side-0/2 distances at the base ends."""
+    sigma = 0.25
+    origin = OUTLINE_PX.mean(axis=0)
+    base = OUTLINE_PX[[0, 3]] + [[4.0, -3.0], [-2.0, 5.0]]  # near the base ends
+    obs, preds = [], []
+    for _ in range(3000):
+        pts = _edge_points(rng, sigma)
+        normal, offset, v = _petal_from_points(pts, origin)
+        lc = edge_line_covariances(pts, normal)
+        theta = np.arctan2(normal[:, 1], normal[:, 0])
+        d = []
+        for k, B in ((0, base[0]), (2, base[1])):
+            th, rho = centre_line(
+                (theta[2 * k], offset[2 * k]), (theta[2 * k + 1], offset[2 * k + 1]), origin
+            )
+            d.append(np.cos(th) * B[0] + np.sin(th) * B[1] - rho)
+        obs.append(np.r_[v, d])
+        c6 = obs_covs_of_full_petals([normal], [offset], [lc], v.reshape(1, 2, 2), [origin], [base])
+        preds.append(c6[0])
+    mc = np.cov(np.array(obs).T)
+    pred = np.mean(preds, axis=0)
+    sd_mc, sd_pred = np.sqrt(np.diag(mc)), np.sqrt(np.diag(pred))
+    assert np.all((sd_pred / sd_mc > 0.95) & (sd_pred / sd_mc < 1.15)), sd_pred / sd_mc
+    corr_mc = mc / np.outer(sd_mc, sd_mc)
+    np.testing.assert_allclose(pred / np.outer(sd_pred, sd_pred), corr_mc, atol=0.06)
+    # a side's distance is strongly tied to the vertex it bounds
+    assert abs(corr_mc[4, :2]).max() > 0.3 and abs(corr_mc[5, 2:4]).max() > 0.3
+    # the vertex block is the vertices' own covariance
+    ref = petal_vertex_covariances(normal, offset, lc, [[True] * 3], origin)[0]
+    np.testing.assert_allclose(preds[-1][:4, :4], ref, rtol=1e-12)
+
+
+def _petal_outlines_mm():
+    """Three leaning petals' outlines (base, tip, tip, base), mm."""
+    out = []
+    for c in (90.0, 210.0, 330.0):
+        o = []
+        for s, r, z in (
+            (-1.0, 170.0, 0.0),
+            (-1.0, 130.0, -60.0),
+            (1.0, 130.0, -60.0),
+            (1.0, 170.0, 0.0),
+        ):
+            a = np.deg2rad(c + s * (14.0 if z == 0.0 else 8.0))
+            o.append([r * np.cos(a), r * np.sin(a), z])
+        out.append(o)
+    return np.array(out)
+
+
+def test_gls_with_side_lines_is_consistent_and_more_precise(rng):
+    """Noise drawn from the 6x6 model of each petal: chi2 follows its distribution,
+    the pose error follows the reported covariance, and the side lines shrink it."""
+    outline = _petal_outlines_mm()
+    P_all = outline[:, 1:3].reshape(-1, 3)
+    B_all = np.ascontiguousarray(outline[:, [0, 3]].reshape(-1, 3))
+    truth = Pose(R_from_euler_zyx(*np.deg2rad([3.0, -2.0, 20.0])), [5.0, -8.0, 900.0])
+    C6 = []
+    for _ in range(3):
+        B = rng.normal(size=(6, 6))
+        C = B @ B.T + 0.5 * np.eye(6)
+        C6.append(C / np.mean(np.diag(C)) * 0.02**2)
+    C6 = np.array(C6)
+
+    def px(X):
+        q = truth.apply(X)
+        return q[:, :2] / q[:, 2:3] * F_PX + K[:2, 2]
+
+    V, Bp = px(P_all), px(B_all)
+    # the true side lines' normals at the base ends (image of the 3D side lines)
+    n = np.empty((6, 2))
+    for m in range(3):
+        for j, (a, b) in enumerate(
+            ((B_all[2 * m], P_all[2 * m]), (B_all[2 * m + 1], P_all[2 * m + 1]))
+        ):
+            t = px(np.array([b]))[0] - px(np.array([a]))[0]
+            n[2 * m + j] = [-t[1], t[0]]
+            n[2 * m + j] /= np.linalg.norm(t)
+    found = np.ones(6, dtype=bool)
+    chi2s, errs, covs, errs_v, covs_v = [], [], [], [], []
+    for _ in range(600):
+        uv, foot = V.copy(), Bp.copy()
+        for m in range(3):
+            e = np.linalg.cholesky(C6[m]) @ rng.normal(size=6)
+            uv[2 * m : 2 * m + 2] += e[:4].reshape(2, 2)
+            foot[2 * m : 2 * m + 2] -= e[4:, None] * n[2 * m : 2 * m + 2]
+        st, R, t, chi2, cov, it, rms, n_obs = mechanism_gls_lines_kernel(
+            P_all, B_all, uv, foot, n, found, found, C6, 0.02, 0.0, 1.0, K,
+            truth.R.copy(), truth.t_mm.copy(), 10,
+        )  # fmt: skip
+        assert st == 0 and n_obs == 18
+        chi2s.append(chi2)
+        errs.append(np.r_[rotvec_from_R(R @ truth.R.T), t - truth.t_mm])
+        covs.append(cov)
+        st, R, t, chi2, cov, it, rms, n_obs = mechanism_gls_lines_kernel(
+            P_all, B_all, uv, foot, n, found, ~found, C6, 0.02, 0.0, 1.0, K,
+            truth.R.copy(), truth.t_mm.copy(), 10,
+        )  # fmt: skip
+        assert n_obs == 12
+        errs_v.append(np.r_[rotvec_from_R(R @ truth.R.T), t - truth.t_mm])
+        covs_v.append(cov)
+    # chi2 with 18 - 6 = 12 degrees of freedom
+    assert np.mean(chi2s) == pytest.approx(12.0, rel=0.1)
+    assert stats.kstest(chi2s, "chi2", args=(12,)).pvalue > 1e-3
+    sd_mc = np.std(errs, axis=0)
+    sd_model = np.sqrt(np.mean([np.diag(c) for c in covs], axis=0))
+    np.testing.assert_allclose(sd_model / sd_mc, 1.0, atol=0.12)
+    # without the side lines the same frames are less precise
+    assert np.all(np.std(errs_v, axis=0) >= sd_mc)
+    assert np.all(np.sqrt(np.mean([np.diag(c) for c in covs_v], axis=0)) > sd_model)

@@ -59,6 +59,10 @@ __all__ = [
     "info_matrix_kernel",
     "information_matrix",
     "mechanism_gls_kernel",
+    "mechanism_gls_lines_kernel",
+    "obs_cov_of_petal",
+    "obs_covs_of_full_petals",
+    "petal_obs_cov_kernel",
     "petal_vertex_cov_kernel",
     "petal_vertex_covariances",
     "variance_factor",
@@ -173,8 +177,14 @@ def edge_line_covariances(points_px, normal) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def petal_vertex_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, out):
-    """Covariance of a petal's two vertices from its six edge lines (eq. 13, 15-16).
+def petal_obs_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, base_px, out):
+    """Covariance of a petal's two vertices and two side lines from its six edge lines.
+
+    The observations are the two vertices (eq. 13, 15-16) and, for the side
+    lines 0 and 2, the signed distance ``d = n . B - rho`` of the side's centre
+    line from a point ``B`` near the side's base end (``base_px``): with the
+    vertices alone the direction of those sides is lost, and on a petal whose
+    tip bar is short it is the best measured quantity of the petal.
 
     Parameters
     ----------
@@ -188,10 +198,14 @@ def petal_vertex_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, out):
         Sides whose centre line exists.
     ou, ov : float
         Origin about which the centre lines are averaged (eq. 13), px.
-    out : ndarray, shape (4, 4)
-        Covariance of ``(u0, v0, u1, v1)``: vertex ``outline[1]`` (sides 0 x 1)
-        then ``outline[2]`` (sides 1 x 2), px^2.  Rows and columns of a vertex
-        that cannot be formed are NaN.
+    base_px : ndarray, shape (2, 2)
+        The points ``B`` of sides 0 and 2 (e.g. the predicted images of
+        ``outline[0]`` and ``outline[3]``), px.
+    out : ndarray, shape (6, 6)
+        Covariance of ``(u0, v0, u1, v1, d0, d2)``: vertex ``outline[1]`` (sides
+        0 x 1), then ``outline[2]`` (sides 1 x 2), px^2, then the distances of
+        sides 0 and 2, px.  Rows and columns of an observation that cannot be
+        formed are NaN.
     """
     th = np.empty(3)
     rh = np.empty(3)
@@ -219,9 +233,9 @@ def petal_vertex_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, out):
             C[k, 0, 1] += j00 * (j10 * vt + j11 * ctr)
             C[k, 1, 1] += j10 * j10 * vt + 2.0 * j10 * j11 * ctr + j11 * j11 * vr
         C[k, 1, 0] = C[k, 0, 1]
-    # G (4, 6): d(u0, v0, u1, v1) / d(theta_0, rho_0, theta_1, rho_1, theta_2, rho_2)
-    G = np.zeros((4, 6))
-    good = np.zeros(2, dtype=np.bool_)
+    # G (6, 6): d(u0, v0, u1, v1, d0, d2) / d(theta_0, rho_0, .., theta_2, rho_2)
+    G = np.zeros((6, 6))
+    good = np.zeros(4, dtype=np.bool_)
     for j in range(2):
         k1, k2 = j, j + 1
         if not (side_ok[k1] and side_ok[k2]):
@@ -243,9 +257,16 @@ def petal_vertex_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, out):
         G[2 * j + 1, 2 * k1 + 1] = -c2 / det
         G[2 * j + 1, 2 * k2] = -c1 * t2 / det
         G[2 * j + 1, 2 * k2 + 1] = c1 / det
-    for r in range(4):
-        for c in range(4):
-            if not (good[r // 2] and good[c // 2]):
+    # d = n(theta) . B - rho: dd/dtheta = t(B) (along-line coordinate), dd/drho = -1
+    for j, k in ((0, 0), (1, 2)):
+        if side_ok[k] and np.isfinite(base_px[j, 0]) and np.isfinite(base_px[j, 1]):
+            good[2 + j] = True
+            G[4 + j, 2 * k] = -np.sin(th[k]) * base_px[j, 0] + np.cos(th[k]) * base_px[j, 1]
+            G[4 + j, 2 * k + 1] = -1.0
+    slot = np.array([0, 0, 1, 1, 2, 3])
+    for r in range(6):
+        for c in range(6):
+            if not (good[slot[r]] and good[slot[c]]):
                 out[r, c] = np.nan
                 continue
             acc = 0.0
@@ -256,6 +277,17 @@ def petal_vertex_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, out):
                     for q in range(2):
                         acc += G[r, 2 * k + p] * C[k, p, q] * G[c, 2 * k + q]
             out[r, c] = acc
+
+
+@njit(cache=True, nogil=True)
+def petal_vertex_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, out):
+    """The vertices' 4x4 block of :func:`petal_obs_cov_kernel` (no side-line distances)."""
+    base = np.full((2, 2), np.nan)
+    full = np.empty((6, 6))
+    petal_obs_cov_kernel(normal, offset, line_cov, side_ok, ou, ov, base, full)
+    for r in range(4):
+        for c in range(4):
+            out[r, c] = full[r, c]
 
 
 @njit(cache=True, nogil=True)
@@ -390,7 +422,28 @@ def vertex_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins
     ndarray, shape (M, 4, 4)
     """
     M = len(normals)
-    out = np.empty((M, 4, 4))
+    base = np.full((M, 2, 2), np.nan)
+    return obs_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins_px, base)[
+        :, :4, :4
+    ]
+
+
+def obs_covs_of_full_petals(
+    normals, offsets, line_covs, vertices_px, origins_px, base_px
+) -> np.ndarray:
+    """:func:`petal_obs_cov_kernel` of petals with all three sides seeded.
+
+    As :func:`vertex_covs_of_full_petals`, with ``base_px`` (M, 2, 2) the points
+    of sides 0 and 2 whose distances from the side lines are observed (NaN:
+    not); a side's distance needs the vertex it bounds.
+
+    Returns
+    -------
+    ndarray, shape (M, 6, 6)
+        ``(u0, v0, u1, v1, d0, d2)`` per petal, px^2.
+    """
+    M = len(normals)
+    out = np.empty((M, 6, 6))
     if M == 0:
         return out
     _full_petal_covs_kernel(
@@ -399,26 +452,28 @@ def vertex_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins
         np.concatenate(line_covs),
         np.ascontiguousarray(vertices_px, dtype=float),
         np.ascontiguousarray(origins_px, dtype=float),
+        np.ascontiguousarray(base_px, dtype=float).reshape(M, 2, 2),
         out,
     )
     return out
 
 
 @njit(cache=True, nogil=True)
-def _full_petal_covs_kernel(normal, offset, line_cov, verts, origins, out):
-    """:func:`vertex_covs_of_full_petals` on stacked arrays (the sides used from the vertices)."""
+def _full_petal_covs_kernel(normal, offset, line_cov, verts, origins, base, out):
+    """:func:`obs_covs_of_full_petals` on stacked arrays (the sides used from the vertices)."""
     side_ok = np.empty(3, dtype=np.bool_)
     for m in range(origins.shape[0]):
         f0 = np.isfinite(verts[m, 0, 0]) and np.isfinite(verts[m, 0, 1])
         f1 = np.isfinite(verts[m, 1, 0]) and np.isfinite(verts[m, 1, 1])
         side_ok[0], side_ok[1], side_ok[2] = f0, f0 or f1, f1
-        petal_vertex_cov_kernel(
+        petal_obs_cov_kernel(
             normal[6 * m : 6 * m + 6],
             offset[6 * m : 6 * m + 6],
             line_cov[6 * m : 6 * m + 6],
             side_ok,
             origins[m, 0],
             origins[m, 1],
+            base[m],
             out[m],
         )
 
@@ -439,6 +494,16 @@ def vertex_cov_of_petal(sides, normal, offset, line_cov, centre_lines, origin_px
     -------
     ndarray, shape (4, 4)
     """
+    base = np.full((2, 2), np.nan)
+    return obs_cov_of_petal(sides, normal, offset, line_cov, centre_lines, origin_px, base)[:4, :4]
+
+
+def obs_cov_of_petal(sides, normal, offset, line_cov, centre_lines, origin_px, base_px):
+    """:func:`petal_obs_cov_kernel` for a petal with some sides seeded, (6, 6).
+
+    As :func:`vertex_cov_of_petal`, with ``base_px`` (2, 2) the points of sides
+    0 and 2 whose distances from the side lines are observed (NaN: not).
+    """
     n6 = np.zeros((6, 2))
     n6[:, 0] = 1.0
     o6, c6 = np.zeros(6), np.zeros((6, 3))
@@ -447,8 +512,9 @@ def vertex_cov_of_petal(sides, normal, offset, line_cov, centre_lines, origin_px
         o6[2 * k : 2 * k + 2] = offset[2 * j : 2 * j + 2]
         c6[2 * k : 2 * k + 2] = line_cov[2 * j : 2 * j + 2]
     ok = np.array([line is not None for line in centre_lines], dtype=np.bool_)
-    out = np.empty((4, 4))
-    petal_vertex_cov_kernel(n6, o6, c6, ok, float(origin_px[0]), float(origin_px[1]), out)
+    out = np.empty((6, 6))
+    b = np.ascontiguousarray(base_px, dtype=float).reshape(2, 2)
+    petal_obs_cov_kernel(n6, o6, c6, ok, float(origin_px[0]), float(origin_px[1]), b, out)
     return out
 
 
@@ -630,3 +696,176 @@ def mechanism_gls_kernel(
         dv = fy * (py - xy[k, 1])
         ss += du * du + dv * dv
     return status, R, t, chi2, cov, it, (ss / max(n, 1)) ** 0.5
+
+
+@njit(cache=True, nogil=True)
+def mechanism_gls_lines_kernel(
+    P_all, B_all, uv, foot, base_n, found, base_use, cov6, sigma_px, floor_var_px, scale, K, R0,
+    t0, max_iter,
+):  # fmt: skip
+    """GLS pose of one mechanism from its vertices and its side lines, in one compiled call.
+
+    The observations of each petal are its found vertices and, for sides 0 and
+    2, the distance of the side's centre line from the image of its base end
+    (:func:`petal_obs_cov_kernel`).  A distance enters the fit as a point
+    (``B_all``, the base end in 3D) measured at ``foot``, a point of the side
+    line, whose residual counts only along the line's normal ``base_n``: its
+    information is ``n n^T / var(d)``, coupled to the petal's vertices by the
+    6x6 covariance.
+
+    Parameters
+    ----------
+    P_all, B_all : ndarray, shape (2 M, 3)
+        Vertices (``outline[1]``, ``outline[2]``) and base ends (``outline[0]``,
+        ``outline[3]``) of each petal, mm.
+    uv, foot : ndarray, shape (2 M, 2)
+        Measured (bias-corrected) vertices and side-line points, ideal px.
+    base_n : ndarray, shape (2 M, 2)
+        Unit normals of the side lines 0 and 2, ideal px.
+    found, base_use : ndarray of bool, shape (2 M,)
+        The vertices and the side distances used.
+    cov6 : ndarray, shape (M, 6, 6)
+        ``(u0, v0, u1, v1, d0, d2)`` per petal, px^2; a petal whose used block
+        is not finite uses ``sigma_px^2`` per vertex coordinate and no distance.
+    sigma_px, floor_var_px, scale : float
+        Fallback sigma (px), variance floor (px^2, on every observation) and
+        scale of ``cov6``.
+    K : ndarray, shape (3, 3)
+    R0, t0 : ndarray, shapes (3, 3), (3,)
+    max_iter : int
+
+    Returns
+    -------
+    status : int
+        0 converged, 1 not converged, 2 degenerate (a block not positive definite).
+    R, t, chi2, cov_6x6, iterations, rms_px (of the vertices), n_obs : int
+    """
+    M = cov6.shape[0]
+    fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    n_pts = 0
+    for i in range(2 * M):
+        if found[i]:
+            n_pts += 1
+        if found[i] and base_use[i]:
+            n_pts += 1
+    P = np.empty((n_pts, 3))
+    xy = np.empty((n_pts, 2))
+    info = np.zeros((2 * n_pts, 2 * n_pts))
+    is_vertex = np.zeros(n_pts, dtype=np.bool_)
+    obs = np.empty(6, dtype=np.int64)  # observation indices into the petal's 6
+    pt_of = np.empty(6, dtype=np.int64)  # local point of each observation
+    nrm = np.zeros((4, 2))
+    row = 0
+    n_obs = 0
+    for m in range(M):
+        # the petal's points: v0, v1, then B0, B1 (as used)
+        n_loc = 0
+        use_b = np.zeros(2, dtype=np.bool_)
+        for j in range(2):
+            if found[2 * m + j]:
+                n_loc += 1
+        for j in range(2):
+            use_b[j] = found[2 * m + j] and base_use[2 * m + j]
+        good = True
+        for a in range(6):
+            for b in range(6):
+                ia = (a < 4 and found[2 * m + a // 2]) or (a >= 4 and use_b[a - 4])
+                ib = (b < 4 and found[2 * m + b // 2]) or (b >= 4 and use_b[b - 4])
+                if ia and ib and not np.isfinite(cov6[m, a, b]):
+                    good = False
+        if not good:
+            use_b[0] = use_b[1] = False
+        nv = 0
+        no = 0
+        for j in range(2):
+            if found[2 * m + j]:
+                k = row + nv
+                for c in range(3):
+                    P[k, c] = P_all[2 * m + j, c]
+                y = (uv[2 * m + j, 1] - cy) / fy
+                xy[k, 0], xy[k, 1] = (uv[2 * m + j, 0] - cx - skew * y) / fx, y
+                is_vertex[k] = True
+                obs[no], pt_of[no] = 2 * j, nv
+                obs[no + 1], pt_of[no + 1] = 2 * j + 1, nv
+                no += 2
+                nv += 1
+        npt = nv
+        for j in range(2):
+            if use_b[j]:
+                k = row + npt
+                for c in range(3):
+                    P[k, c] = B_all[2 * m + j, c]
+                y = (foot[2 * m + j, 1] - cy) / fy
+                xy[k, 0], xy[k, 1] = (foot[2 * m + j, 0] - cx - skew * y) / fx, y
+                nrm[npt, 0], nrm[npt, 1] = base_n[2 * m + j, 0], base_n[2 * m + j, 1]
+                obs[no], pt_of[no] = 4 + j, npt
+                no += 1
+                npt += 1
+        if npt == 0:
+            continue
+        # covariance of the observations, px^2 (floored), and its inverse
+        C = np.empty((no, no))
+        for a in range(no):
+            for b in range(no):
+                if good:
+                    C[a, b] = scale * cov6[m, obs[a], obs[b]]
+                else:
+                    C[a, b] = sigma_px * sigma_px if a == b else 0.0
+            C[a, a] += floor_var_px
+        L = np.zeros((no, no))
+        if not cholesky_kernel(C, L):
+            return 2, R0, t0, np.inf, np.zeros((6, 6)), 0, np.nan, 0
+        Wo = scaled_inverse_spd_kernel(C, 1.0)
+        # T (no, 2 npt): px residuals of the points -> observations; then the
+        # normalised coordinates: r_px = Ai r_norm with Ai = [[fx, skew], [0, fy]]
+        T = np.zeros((no, 2 * npt))
+        for a in range(no):
+            q = pt_of[a]
+            if obs[a] < 4:
+                T[a, 2 * q + obs[a] % 2] = 1.0
+            else:
+                # the point's residual (prediction - line) along the normal is
+                # minus the error of the measured distance (line - the truth)
+                T[a, 2 * q] = -nrm[q, 0]
+                T[a, 2 * q + 1] = -nrm[q, 1]
+        Ai = np.zeros((2 * npt, 2 * npt))
+        for q in range(npt):
+            Ai[2 * q, 2 * q], Ai[2 * q, 2 * q + 1], Ai[2 * q + 1, 2 * q + 1] = fx, skew, fy
+        # info of the normalised coordinates: (T Ai)^T Wo (T Ai)
+        TA = np.zeros((no, 2 * npt))
+        for a in range(no):
+            for b in range(2 * npt):
+                acc = 0.0
+                for c in range(2 * npt):
+                    acc += T[a, c] * Ai[c, b]
+                TA[a, b] = acc
+        WTA = np.zeros((no, 2 * npt))
+        for a in range(no):
+            for b in range(2 * npt):
+                acc = 0.0
+                for c in range(no):
+                    acc += Wo[a, c] * TA[c, b]
+                WTA[a, b] = acc
+        for a in range(2 * npt):
+            for b in range(2 * npt):
+                acc = 0.0
+                for c in range(no):
+                    acc += TA[c, a] * WTA[c, b]
+                info[2 * row + a, 2 * row + b] = acc
+        row += npt
+        n_obs += no
+    status, R, t, chi2, cov, it = gls_refine_kernel(R0, t0, P, xy, info, max_iter)
+    ss = 0.0
+    nvt = 0
+    for k in range(n_pts):
+        if not is_vertex[k]:
+            continue
+        q0 = R[0, 0] * P[k, 0] + R[0, 1] * P[k, 1] + R[0, 2] * P[k, 2] + t[0]
+        q1 = R[1, 0] * P[k, 0] + R[1, 1] * P[k, 1] + R[1, 2] * P[k, 2] + t[1]
+        q2 = R[2, 0] * P[k, 0] + R[2, 1] * P[k, 1] + R[2, 2] * P[k, 2] + t[2]
+        px, py = q0 / q2, q1 / q2
+        du = fx * (px - xy[k, 0]) + skew * (py - xy[k, 1])
+        dv = fy * (py - xy[k, 1])
+        ss += du * du + dv * dv
+        nvt += 1
+    return status, R, t, chi2, cov, it, (ss / max(nvt, 1)) ** 0.5, n_obs

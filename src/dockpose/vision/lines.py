@@ -211,6 +211,9 @@ class EdgeFit:
         The final pass's profile per edge: half length (px), samples per half
         ``S`` (the profile has ``2 S + 1``) and the truncation factor ``alpha``
         that was divided out (see the module docstring).
+    ramp_shift_px : ndarray, shape (E,), or None
+        RMS shift of each edge's points by :func:`correct_illumination_ramps`
+        (None: not corrected).
     """
 
     normal: np.ndarray
@@ -222,6 +225,7 @@ class EdgeFit:
     n_profiles: np.ndarray
     point_contrast: np.ndarray
     window: np.ndarray
+    ramp_shift_px: np.ndarray | None = None
 
 
 MAX_TRUNCATION = 0.9
@@ -1043,6 +1047,46 @@ def _ramp_correction_kernel(points, pcon, normal, window, groups, n_groups, out)
                                 - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
                             )
                             keep[e, k] = abs(r) <= lim
+    # the planar field must explain each edge's own slope along it (a field that
+    # is not one, e.g. a level ramp per bar, would shift the edges wrongly): the
+    # edges' slopes against the plane's, a chi-square test at 99.9 %
+    chi2 = np.zeros(n_groups)
+    dof = np.zeros(n_groups)
+    for e in range(E):
+        g = groups[e]
+        if g < 0:
+            continue
+        dx, dy = -normal[e, 1], normal[e, 0]
+        n = 0
+        stt = stc = 0.0
+        for k in range(K):
+            if keep[e, k]:
+                t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
+                stt += t * t
+                stc += t * (abs(pcon[e, k]) - mean_x[e, 2])
+                n += 1
+        if n < 5 or not stt > 0.0:
+            continue
+        slope_e = stc / stt
+        ss = 0.0
+        for k in range(K):
+            if keep[e, k]:
+                t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
+                r = abs(pcon[e, k]) - mean_x[e, 2] - slope_e * t
+                ss += r * r
+        var_slope = ss / (n - 2) / stt
+        pred = grad[g, 0] * dx + grad[g, 1] * dy
+        if var_slope > 0.0:
+            chi2[g] += (slope_e - pred) ** 2 / var_slope
+            dof[g] += 1.0
+    for g in range(n_groups):
+        f = dof[g] - 2.0
+        if f >= 1.0:
+            # 99.9 % quantile (Wilson-Hilferty)
+            c = 2.0 / (9.0 * f)
+            q = f * (1.0 - c + 3.09 * math.sqrt(c)) ** 3
+            if chi2[g] > q:
+                grad[g, 0] = grad[g, 1] = 0.0
     for e in range(E):
         g = groups[e]
         beta = 0.0
@@ -1076,8 +1120,10 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
     directions) share a planar field whose gradient is fitted to every
     accepted point's step, each edge with its own level (different dark
     backgrounds on either side of a bar), with one 3-sigma rejection round.
-    A common ramp of both levels does not move the estimate; only the step's
-    does.
+    The plane must explain each edge's own slope along it (chi-square test of
+    the edges' slopes at 99.9 %); a group whose field is not planar (say a
+    level ramp of its own on each bar) is left uncorrected.  A common ramp of
+    both levels does not move the estimate; only the step's does.
 
     Parameters
     ----------
@@ -1089,8 +1135,12 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
     Returns
     -------
     EdgeFit
-        Points moved and lines refitted (TLS on the moved points); the other
-        fields as in ``fit``.
+        Points moved and lines refitted (TLS on the moved points), and
+        ``ramp_shift_px`` the RMS shift per edge; the other fields as in ``fit``.
+        The shift is a model's correction: where the field is not the model
+        (non-planar light the test does not catch under noise) it is an error
+        up to its own size: :func:`dockpose.vision.measure.refine_frame_edges`
+        adds ``shift^2 / 3`` to each line's offset variance.
     """
     g = np.ascontiguousarray(groups, dtype=np.int64).reshape(-1)
     E = len(g)
@@ -1107,6 +1157,8 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
         out,
     )
     w = np.isfinite(out).all(axis=2).astype(float)
+    moved = np.where(w > 0, np.hypot(*np.moveaxis(np.nan_to_num(out - fit.points_px), 2, 0)), 0.0)
+    shift = np.sqrt((moved**2).sum(axis=1) / np.maximum(w.sum(axis=1), 1))
     normal, offset, resid = fit_lines_tls(np.nan_to_num(out), w)
     flip = (normal * fit.normal).sum(axis=1) < 0
     normal[flip] *= -1.0
@@ -1119,6 +1171,7 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
         offset_px=np.where(ok, offset, fit.offset_px),
         rms_px=rms,
         points_px=out,
+        ramp_shift_px=shift,
     )
 
 

@@ -155,13 +155,17 @@ def intersect_many(t1, r1, t2, r2) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _centre_line_bias_kernel(edges_mm, vertices_mm, R, t_mm, K, origins_px, dist, out):
+def _centre_line_bias_kernel(
+    edges_mm, vertices_mm, base_mm, R, t_mm, K, origins_px, dist, out, out_base
+):
     """Bias of every petal: ``edges_mm`` (n, 3, 2, 2, 3), ``vertices_mm`` (2 n, 3) -> ``out``.
 
     Ideal projection (``dist`` all zero) of the edge ends and vertices by the pose
     ``(R, t_mm)``; per side the two edge lines, their centre line about the
     petal's origin (eq. 13), the intersections (eq. 15-16) minus the projected
-    vertices.
+    vertices.  ``out_base`` (2 n, 2): for sides 0 and 2, the projected base end
+    ``base_mm`` (2 n, 3) minus its foot on the side's centre line (a vector
+    along the line's normal).
     """
     tc = np.empty(3)
     rc = np.empty(3)
@@ -184,6 +188,12 @@ def _centre_line_bias_kernel(edges_mm, vertices_mm, R, t_mm, K, origins_px, dist
             tu, tv, _ = project_point_kernel(R, t_mm, K, dist, x[0], x[1], x[2], False)
             out[2 * i + j, 0] = u - tu
             out[2 * i + j, 1] = v - tv
+            k = 2 * j  # sides 0 and 2
+            x = base_mm[2 * i + j]
+            bu, bv, _ = project_point_kernel(R, t_mm, K, dist, x[0], x[1], x[2], False)
+            d = np.cos(tc[k]) * bu + np.sin(tc[k]) * bv - rc[k]
+            out_base[2 * i + j, 0] = d * np.cos(tc[k])
+            out_base[2 * i + j, 1] = d * np.sin(tc[k])
 
 
 def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose, origins_px=None) -> np.ndarray:
@@ -204,20 +214,45 @@ def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose, origins_px=None) -> 
     ndarray, shape (2 n, 2)
         Rows as ``geom.vertices_mm``, ideal px.
     """
+    return centre_line_biases_px(K, geom, M2C, origins_px)[0]
+
+
+def base_ends_mm(geom) -> np.ndarray:
+    """The base ends of sides 0 and 2 of every petal (``outline[0]``, ``outline[3]``), (2 n, 3)."""
+    return np.ascontiguousarray(geom.outline_mm[:, [0, 3]].reshape(-1, 3), dtype=float)
+
+
+def centre_line_biases_px(K: np.ndarray, geom, M2C: Pose, origins_px=None):
+    """Perspective bias of the vertices and of the side lines 0 and 2 at their base ends.
+
+    As :func:`centre_line_bias_all_px`; also, for the centre lines of sides 0
+    and 2 (the average of the projected edges), the projected base end
+    (:func:`base_ends_mm`) minus its foot on that line: the offset of the
+    projected 3D centre line from the measured one at the base, a vector along
+    the line's normal (ideal px).
+
+    Returns
+    -------
+    vertex_bias : ndarray, shape (2 n, 2)
+    base_bias : ndarray, shape (2 n, 2)
+    """
     n = geom.n_petals
     if origins_px is None:
         o = np.zeros((n, 2))
     else:
         o = np.ascontiguousarray(origins_px, dtype=float).reshape(n, 2)
     out = np.empty((2 * n, 2))
+    out_base = np.empty((2 * n, 2))
     _centre_line_bias_kernel(
         np.ascontiguousarray(geom.edges_mm, dtype=float).reshape(n, 3, 2, 2, 3),
         np.ascontiguousarray(geom.vertices_mm, dtype=float).reshape(2 * n, 3),
+        base_ends_mm(geom).reshape(2 * n, 3),
         np.ascontiguousarray(M2C.R),
         np.ascontiguousarray(M2C.t_mm),
         np.ascontiguousarray(K, dtype=float),
         o,
         NO_DISTORTION,
         out,
+        out_base,
     )
-    return out
+    return out, out_base
