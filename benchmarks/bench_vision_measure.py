@@ -183,7 +183,7 @@ def calibrate(cam, act, pas, n_frames):
             A2Cp, P2Cp = camera_poses_from_commanded(cam.A_home2C, f.A2A_home_cmd, f.P2A_cmd)
             per_mech = measure_vertices(img, cam, (act, pas), (A2Cp, P2Cp), params)
             pairs = zip(per_mech, (act, pas), (A2C, P2C), strict=True)
-            for (verts, _, rois, cov4), mech, M2C in pairs:
+            for (verts, _, rois, cov4, *_), mech, M2C in pairs:
                 origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
                 bias = centre_line_bias_all_px(cam.K, mechanism_geometry(mech), M2C, origins)
                 tv = ideal_px_from_camera_mm(cam.K, M2C.apply(mech.vertices_mm())) + bias

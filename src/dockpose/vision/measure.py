@@ -45,13 +45,15 @@ from dockpose.vision.consistency import (
     edge_line_covariances,
     frame_test,
     mechanism_gls_kernel,
+    mechanism_gls_lines_kernel,
+    obs_cov_of_petal,
+    obs_covs_of_full_petals,
     variance_factor,
-    vertex_cov_of_petal,
-    vertex_covs_of_full_petals,
 )
 from dockpose.vision.correspond import (
     DEFAULT_ANGLE_TOL_RAD,
     PredictedPetal,
+    ideal_px_from_camera_mm,
     match_side_edges,
     mechanism_geometry,
 )
@@ -74,8 +76,10 @@ from dockpose.vision.roi import (
 )
 from dockpose.vision.track import PetalEdges, side_end_trims_kernel, track_petal_edges
 from dockpose.vision.vertices import (
+    base_ends_mm,
     centre_line,
     centre_line_bias_all_px,
+    centre_line_biases_px,
     centre_line_kernel,
     intersect,
     intersect_kernel,
@@ -234,6 +238,13 @@ class MeasureParams:
         A measured ``P2A`` outside ``docking`` (scaled by this) around ``p*`` is
         ``outside_docking_conditions``: by the spec the truth lies inside, so it
         is a wrong lock.  None: no check.
+    side_lines : bool
+        Besides the vertices, fit the side lines 0 and 2 of each petal (their
+        distance from the image of the base end,
+        :func:`~dockpose.vision.consistency.petal_obs_cov_kernel`): the
+        vertices alone lose those sides' directions, the best measured part of
+        a petal whose tip bar is short, and the base ends lie off the tips'
+        plane.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -278,6 +289,7 @@ class MeasureParams:
     max_std_mm: float = 2.0
     max_std_deg: float = 0.5
     docking_slack: float | None = 1.5
+    side_lines: bool = True
 
 
 @dataclass
@@ -633,6 +645,12 @@ def refine_frame_edges(
     if line_covs is not None:
         pts = ideal if camera.has_distortion else fit.points_px
         lcov = edge_line_covariances(pts, n_fit)
+        if fit.ramp_shift_px is not None:
+            # the illumination correction's own uncertainty, on the offset: the
+            # truth lies between the corrected and the uncorrected edge (a
+            # rectangular distribution of the correction's validity, variance
+            # shift^2 / 3 about the corrected one)
+            lcov[:, 2] += fit.ramp_shift_px**2 / 3.0
         lcov[~good] = np.nan
     out = []
     i = 0
@@ -670,12 +688,17 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
 
     Returns
     -------
-    list of (vertices_px (2 n, 2), sigma_px (2 n,), rois, cov_4x4 (n, 4, 4))
+    list of (vertices_px (2 n, 2), sigma_px (2 n,), rois, cov_4x4 (n, 4, 4), obs)
         Per mechanism: vertices in ideal px, rows as ``Mechanism.vertices_mm()``
         (NaN where not found), their standard deviation estimates, the ROIs, and
         per petal the covariance of its two vertices ``(u0, v0, u1, v1)``
         propagated from the edge fits, px^2 (NaN where not found or without
-        sub-pixel edges; :mod:`dockpose.vision.consistency`).
+        sub-pixel edges; :mod:`dockpose.vision.consistency`); ``obs`` is
+        ``(base_px (2 n, 2), base_lines (2 n, 2), cov_6x6 (n, 6, 6))``: the
+        predicted base ends of sides 0 and 2 (ideal px), the measured centre
+        lines of those sides ``(theta, rho)`` (NaN where not found) and per
+        petal the covariance of its vertices and side-line distances
+        (:func:`dockpose.vision.consistency.petal_obs_cov_kernel`).
     """
     timer = timer or _Timer(None)
     todo = []  # (mechanism index, petal index, pred, roi)
@@ -685,8 +708,21 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
         # (with distortion), where the edges are seen
         rois, preds = predict_rois_and_petals(camera, mech, M2C, params.margin_mm, mech.id)
         n = len(rois)
+        # the side lines 0 and 2 at their base ends (ideal px), for the side-line
+        # observations: where they are predicted, their line parameters, and the
+        # petal's 6x6 covariance of vertices and side-line distances
+        base_px = ideal_px_from_camera_mm(
+            camera.K, M2C.apply(base_ends_mm(mechanism_geometry(mech)))
+        )
+        obs = (base_px, np.full((2 * n, 2), np.nan), np.full((n, 6, 6), np.nan))
         per_mech.append(
-            (np.full((2 * n, 2), np.nan), np.full(2 * n, np.nan), rois, np.full((n, 4, 4), np.nan))
+            (
+                np.full((2 * n, 2), np.nan),
+                np.full(2 * n, np.nan),
+                rois,
+                np.full((n, 4, 4), np.nan),
+                obs,
+            )
         )
         todo.extend(
             (mi, i, pred, roi)
@@ -734,40 +770,56 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
         (full if pe.sides == [0, 1, 2] else rest).append(j)
     missing = []
     if full:
+        lines_all = np.empty((len(full), 3, 2))
         v_all, s_all = vertices_of_petals(
             [edges[j] for j in full],
             [refined[j] for j in full],
             [todo[j][2] for j in full],
             np.array([todo[j][3].centre_uv_px for j in full]),  # the ROI centres
+            lines_out=lines_all,
         )
         found = np.isfinite(v_all).all(axis=(1, 2))
         if lcov is not None:
-            c_all = vertex_covs_of_full_petals(
+            base = np.array(
+                [per_mech[todo[j][0]][4][0][2 * todo[j][1] : 2 * todo[j][1] + 2] for j in full]
+            )
+            c_all = obs_covs_of_full_petals(
                 [refined[j][0] for j in full],
                 [refined[j][1] for j in full],
                 [lcov[j] for j in full],
                 v_all,
                 np.array([todo[j][3].centre_uv_px for j in full]),
+                base,
             )
         for q, j in enumerate(full):
             mi, i = todo[j][0], todo[j][1]
-            verts, sig, _, cov4 = per_mech[mi]
+            verts, sig, _, cov4, (_, base_lines, cov6) = per_mech[mi]
             verts[2 * i : 2 * i + 2] = v_all[q]
             sig[2 * i : 2 * i + 2] = s_all[q]
+            base_lines[2 * i] = lines_all[q, 0] if np.isfinite(v_all[q, 0]).all() else np.nan
+            base_lines[2 * i + 1] = lines_all[q, 2] if np.isfinite(v_all[q, 1]).all() else np.nan
             if lcov is not None:
-                cov4[i] = c_all[q]
+                cov6[i] = c_all[q]
+                cov4[i] = c_all[q, :4, :4]
             if not found[q]:
                 missing.append(j)
     for j in rest:
         (mi, i, pred, _roi), pe, (nrm, off, sig_e, con) = todo[j], edges[j], refined[j]
         origin = per_mech[mi][2][i].centre_uv_px
         lines, sl = _centre_lines(pe, nrm, off, sig_e, con, pred, origin)
-        verts, sig, _, cov4 = per_mech[mi]
+        verts, sig, _, cov4, (base_px, base_lines, cov6) = per_mech[mi]
         v = vertices_from_centre_lines(lines)
         verts[2 * i : 2 * i + 2] = v
         sig[2 * i : 2 * i + 2] = _vertex_sigma(lines, sl)
+        for jj, k in ((0, 0), (1, 2)):
+            ok_k = lines[k] is not None and np.isfinite(v[jj]).all()
+            base_lines[2 * i + jj] = lines[k] if ok_k else np.nan
         if lcov is not None:
-            cov4[i] = vertex_cov_of_petal(pe.sides, nrm, off, lcov[j], lines, origin)
+            c6 = obs_cov_of_petal(
+                pe.sides, nrm, off, lcov[j], lines, origin, base_px[2 * i : 2 * i + 2]
+            )
+            cov6[i] = c6
+            cov4[i] = c6[:4, :4]
         if not np.isfinite(v).all():
             missing.append(j)
     timer.lap("vertices")
@@ -776,12 +828,13 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
 
 @njit(cache=True, nogil=True)
 def _petal_vertices_kernel(
-    normal, offset, sigma, contrast, has_contrast, t_range, half_width, origins, verts, sig
+    normal, offset, sigma, contrast, has_contrast, t_range, half_width, origins, verts, sig, lines
 ):
     """:func:`vertices_of_petals` on stacked arrays: six edges per petal (rows ``6 m .. 6 m + 5``).
 
     ``normal`` (6 M, 2), ``offset``/``sigma``/``contrast`` (6 M,), ``t_range`` (6 M, 2),
-    ``half_width`` (M, 3), ``origins`` (M, 2) -> ``verts`` (M, 2, 2), ``sig`` (M, 2).
+    ``half_width`` (M, 3), ``origins`` (M, 2) -> ``verts`` (M, 2, 2), ``sig`` (M, 2) and the
+    sides' centre lines ``lines`` (M, 3, 2) ``(theta, rho)`` (NaN where a side fails).
     """
     tm = np.empty(3)
     rm = np.empty(3)
@@ -810,6 +863,8 @@ def _petal_vertices_kernel(
             tb = np.arctan2(normal[b, 1], normal[b, 0])
             tm[k], rm[k] = centre_line_kernel(ta, offset[a], tb, offset[b], ou, ov)
             sl[k] = 0.5 * np.hypot(sigma[a], sigma[b])
+            lines[m, k, 0] = tm[k] if good else np.nan
+            lines[m, k, 1] = rm[k] if good else np.nan
         for j in range(2):  # vertex j between sides j and j + 1 (eq. 15-16)
             if ok[j] and ok[j + 1]:
                 verts[m, j, 0], verts[m, j, 1] = intersect_kernel(
@@ -821,7 +876,9 @@ def _petal_vertices_kernel(
                 verts[m, j, 0] = verts[m, j, 1] = sig[m, j] = np.nan
 
 
-def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, np.ndarray]:
+def vertices_of_petals(
+    edges, refined, preds, origins_px, lines_out=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Centre lines (eq. 13) and vertices (eq. 15-16) of petals with all three sides seeded.
 
     The batched form of the per-petal checks and eq. 13-16 (one kernel): a side
@@ -837,6 +894,9 @@ def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, n
     preds : sequence of PredictedPetal
     origins_px : ndarray, shape (M, 2)
         Averaging origin of each petal's centre lines (its ROI centre), px.
+    lines_out : ndarray, shape (M, 3, 2), optional
+        Filled with the sides' centre lines ``(theta, rho)`` (NaN where a side
+        fails its checks).
 
     Returns
     -------
@@ -846,6 +906,7 @@ def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, n
     """
     M = len(edges)
     verts, sig = np.empty((M, 2, 2)), np.empty((M, 2))
+    lines = np.empty((M, 3, 2)) if lines_out is None else lines_out
     if M == 0:
         return verts, sig
     n_con = sum(r[3] is not None for r in refined)
@@ -863,6 +924,7 @@ def vertices_of_petals(edges, refined, preds, origins_px) -> tuple[np.ndarray, n
         np.ascontiguousarray(origins_px, dtype=float),
         verts,
         sig,
+        lines,
     )
     return verts, sig
 
@@ -885,14 +947,41 @@ def _median_sigma(sig, ok, params) -> float:
     return max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
 
 
-def _gls_fit(P_all, uv, found, cov4, sigma, camera, params, start) -> GLSResult | None:
+def _gls_fit(P_all, uv, found, cov4, sigma, camera, params, start, sides=None) -> GLSResult | None:
     """The GLS PnP of the ``found`` vertices, whitened by ``cov4`` (one compiled call).
 
     ``cov4`` (n, 4, 4) is the edge-fit propagation times ``params.vertex_cov_scale``;
     a petal without it (no sub-pixel edges) gets independent coordinates of the
-    scalar ``sigma``; ``params.min_sigma_px`` floors every coordinate.  None when
-    the fit is degenerate.
+    scalar ``sigma``; ``params.min_sigma_px`` floors every coordinate.  With
+    ``sides = (B_all, foot, base_n, base_ok, cov6)`` the side lines 0 and 2 of
+    each petal whose vertex is used enter too, as distances from their base
+    ends (:func:`~dockpose.vision.consistency.mechanism_gls_lines_kernel`).
+    None when the fit is degenerate.
     """
+    if sides is not None:
+        B_all, foot, base_n, base_ok, cov6 = sides
+        st, R, t, chi2, cov, it, rms, n_obs = mechanism_gls_lines_kernel(
+            P_all,
+            B_all,
+            uv,
+            foot,
+            base_n,
+            found,
+            found & base_ok,
+            cov6,
+            sigma,
+            params.min_sigma_px**2,
+            params.vertex_cov_scale,
+            camera.K,
+            np.ascontiguousarray(start.R),
+            np.ascontiguousarray(start.t_mm),
+            10,
+        )
+        if st == 2:
+            return None
+        return GLSResult(
+            "ok" if st == 0 else "not_converged", Pose(R, t), cov, chi2, n_obs - 6, it, rms
+        )
     n = int(found.sum())
     st, R, t, chi2, cov, it, rms = mechanism_gls_kernel(
         P_all,
@@ -915,7 +1004,25 @@ def _gls_fit(P_all, uv, found, cov4, sigma, camera, params, start) -> GLSResult 
     )
 
 
-def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None):
+def _side_observations(camera, geom, M2C, origins, verts, obs):
+    """Bias-corrected vertices and the side-line inputs of :func:`_gls_fit` at a pose.
+
+    ``obs`` is ``(base_px, base_lines, cov6)`` of :func:`measure_vertices`; the
+    perspective biases of the vertices and of the side lines at their base ends
+    are predicted from ``M2C``.  Returns ``(uv, sides)``.
+    """
+    vb, bb = centre_line_biases_px(camera.K, geom, M2C, origins)
+    base_px, base_lines, cov6 = obs
+    th, rho = base_lines[:, 0], base_lines[:, 1]
+    n = np.stack([np.cos(th), np.sin(th)], axis=1)
+    # a point of the measured line near the base end, moved by the line's bias
+    foot = base_px - ((n * base_px).sum(axis=1) - rho - (n * bb).sum(axis=1))[:, None] * n
+    ok = np.isfinite(foot).all(axis=1)
+    B_all = base_ends_mm(geom)
+    return verts - vb, (B_all, np.nan_to_num(foot), np.nan_to_num(n), ok, cov6)
+
+
+def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None, obs=None):
     """PnP on the found vertices, with the bias correction, whitened by the vertex covariance.
 
     The closed-form / warm-started PnP (:func:`~dockpose.vision.pnp.solve_pnp`)
@@ -926,9 +1033,13 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     passive mechanism can be 5 deg / 25 mm from ``p*``), from the measured pose
     and solved again.
 
-    Returns ``(fit, uv, found, C4, sigma)``: the :class:`~dockpose.vision.pnp.GLSResult`
-    (None when the PnP failed), the bias-corrected vertices (2 n, 2), the mask
-    of those used, the vertex covariances (n, 4, 4) and the scalar sigma.
+    With ``obs`` (:func:`measure_vertices`) and ``params.side_lines``, the side
+    lines 0 and 2 enter the GLS too (:func:`_gls_fit`).
+
+    Returns ``(fit, uv, found, C4, sigma, sides)``: the
+    :class:`~dockpose.vision.pnp.GLSResult` (None when the PnP failed), the
+    bias-corrected vertices (2 n, 2), the mask of those used, the vertex
+    covariances (n, 4, 4), the scalar sigma and the side-line inputs (or None).
     """
     geom = mechanism_geometry(mechanism)
     origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
@@ -941,9 +1052,14 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         C4 = np.full((len(ok) // 2, 4, 4), np.nan)
     bias_mode = params.bias_correction
     uv = verts
+    use_sides = obs is not None and params.side_lines and params.subpixel and cov4 is not None
+    sides = None
     if bias_mode == "commanded":
         # the bias varies slowly with the pose: the commanded pose predicts it well
-        uv = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
+        if use_sides:
+            uv, sides = _side_observations(camera, geom, M2C_pred, origins, verts, obs)
+        else:
+            uv = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
     res = solve_pnp(
         P_all[ok],
         _normalised(camera, uv[ok]),
@@ -953,10 +1069,10 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         initial_pose_obj2C=M2C_pred if params.warm_start else None,
     )
     if res.status != "ok":
-        return None, uv, ok, C4, sigma
-    fit = _gls_fit(P_all, uv, ok, C4, sigma, camera, params, res.pose_obj2C)
+        return None, uv, ok, C4, sigma, sides
+    fit = _gls_fit(P_all, uv, ok, C4, sigma, camera, params, res.pose_obj2C, sides)
     if fit is None or not fit.ok:
-        return None, uv, ok, C4, sigma
+        return None, uv, ok, C4, sigma, sides
     # the bias again from the measured pose where it is far from the predicted one
     refresh = bias_mode in ("estimate", True)
     if bias_mode == "commanded":
@@ -966,11 +1082,15 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         dt_mm = float(np.linalg.norm(est.t_mm - M2C_pred.t_mm))
         refresh = dt_mm > params.bias_refresh_mm or cos_ang < np.cos(params.bias_refresh_rad)
     if refresh:
-        uv2 = verts - centre_line_bias_all_px(camera.K, geom, fit.pose_obj2C, origins)
-        fit2 = _gls_fit(P_all, uv2, ok, C4, sigma, camera, params, fit.pose_obj2C)
+        if use_sides:
+            uv2, sides2 = _side_observations(camera, geom, fit.pose_obj2C, origins, verts, obs)
+        else:
+            uv2 = verts - centre_line_bias_all_px(camera.K, geom, fit.pose_obj2C, origins)
+            sides2 = None
+        fit2 = _gls_fit(P_all, uv2, ok, C4, sigma, camera, params, fit.pose_obj2C, sides2)
         if fit2 is not None and fit2.ok:
-            return fit2, uv2, ok, C4, sigma
-    return fit, uv, ok, C4, sigma
+            return fit2, uv2, ok, C4, sigma, sides2
+    return fit, uv, ok, C4, sigma, sides
 
 
 def _drop_candidates(ok):
@@ -989,7 +1109,7 @@ def _drop_candidates(ok):
     return out
 
 
-def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None):
+def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None, obs=None):
     """PnP and the chi-square test of its whitened residuals; gross-error removal.
 
     The test (:func:`dockpose.vision.consistency.chi2_test`): the GLS statistic
@@ -1005,8 +1125,8 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
     Returns ``(fit, vertices used (2 n, 2; NaN rows unused), sigma_px, status)``
     with status ``"ok"``, ``"pnp_failed"`` or ``"inconsistent_vertices"``.
     """
-    fit, uv, ok, C4, sigma = _solve_mechanism(
-        mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
+    fit, uv, ok, C4, sigma, sides = _solve_mechanism(
+        mechanism, verts, sig, camera, params, M2C_pred, rois, cov4, obs
     )
     if fit is None:
         return None, np.where(ok[:, None], uv, np.nan), sigma, "pnp_failed"
@@ -1019,10 +1139,10 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
         keep = ok & ~drop
         if keep.sum() < params.min_vertices_after_drop:
             continue
-        g = _gls_fit(P_all, uv, keep, C4, sigma, camera, params, fit.pose_obj2C)
+        g = _gls_fit(P_all, uv, keep, C4, sigma, camera, params, fit.pose_obj2C, sides)
         if g is None or not g.ok or (best is not None and g.chi2 >= best.chi2):
             continue
-        removed = 2 * int(drop.sum())
+        removed = fit.dof - g.dof  # (a side line goes with the vertex it bounds)
         if (
             chi2_test(g.chi2, g.dof, level=0.99)
             and fit.chi2 - g.chi2 > chi2_quantile(removed)
@@ -1035,7 +1155,7 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
 
 
 def _measure_mechanism(
-    mech, M2C, verts, sig, rois, camera, params, timer, cov4=None
+    mech, M2C, verts, sig, rois, camera, params, timer, cov4=None, obs=None
 ) -> MechanismMeasurement:
     """Status, PnP and consistency test of one mechanism from its vertices."""
     n_found = int(np.isfinite(verts).all(axis=1).sum())
@@ -1044,7 +1164,7 @@ def _measure_mechanism(
         return MechanismMeasurement("roi_outside_image", verts, n_found, rois=rois)
     if n_found < 4:
         return MechanismMeasurement("too_few_vertices", verts, n_found, rois=rois)
-    fit, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois, cov4)
+    fit, used, sigma, st = _consistent_solve(mech, verts, sig, camera, params, M2C, rois, cov4, obs)
     timer.lap("pnp")
     n_used = int(np.isfinite(used).all(axis=1).sum())
     if fit is None:
