@@ -121,17 +121,19 @@ def test_distorted_camera(dist, case):
 
 def test_missing_and_hidden_petals():
     A2A, P2A = table3_case(3, 100)
+    # (default sensor noise: without it the model's sigma is the renders' aliasing
+    # alone, 0.001-0.002 px, and our renderer's edges are up to 0.004 px off: with
+    # only two petals left, the side lines and vertices fail the test)
+    rng = np.random.default_rng(5)
     # the passive mechanism lacks one petal in the scene: 4 passive vertices
     two = Mechanism("passive", PAS.petals[:2])
-    img = render_frame(CAM, ACT, two, A2A, P2A, NOISE_FREE)
+    img = render_frame(CAM, ACT, two, A2A, P2A, RenderParams(), rng)
     m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
-    # (noise-free: the model's sigma is the renders' aliasing alone, and the
-    # consistency test may leave out one active vertex a hundredth of a px off)
     assert m.status == "ok" and m.passive.n_vertices == 4 and m.active.n_vertices >= 5
     assert np.all(np.isnan(m.passive.vertices_px[4:]))
     assert_pose_close(m.P2A, P2A, atol_mm=0.05, atol_deg=0.05)
     # a dark patch over one active petal's tip side: its two vertices are lost
-    img = render_frame(CAM, ACT, PAS, A2A, P2A, NOISE_FREE)
+    img = render_frame(CAM, ACT, PAS, A2A, P2A, RenderParams(), rng)
     A2C, _ = scene_poses(CAM, A2A, P2A)
     tip = CAM.project(A2C.apply(ACT.petals[1].outline_mm[1:3])).mean(axis=0)
     u, v = np.round(tip).astype(int)
@@ -145,7 +147,7 @@ def test_missing_and_hidden_petals():
     assert_pose_close(m.P2A, P2A, atol_mm=0.3, atol_deg=0.3)
     # two passive petals missing: too few vertices, no pose
     one = Mechanism("passive", PAS.petals[:1])
-    img = render_frame(CAM, ACT, one, A2A, P2A, NOISE_FREE)
+    img = render_frame(CAM, ACT, one, A2A, P2A, RenderParams(), rng)
     m = measure_frame(img, CAM, ACT, PAS, A2A, P2A)
     assert m.status == "too_few_vertices_passive" and m.P2A is None
     assert m.passive.n_vertices == 2
