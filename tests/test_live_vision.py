@@ -63,7 +63,7 @@ def test_vision_live_publishes_the_batch_measurement_frame_by_frame(frames_dir):
             assert np.allclose(m.t_mm, b.P2A.t_mm, atol=1e-9)
             assert m.cov is not None and m.quality.residual_unit == "px"
             sd = np.sqrt(np.diag(m.cov_6x6()))  # x, y, z mm, rx, ry, rz deg
-            assert np.allclose(sd, b.std_xyz_mm_rxyz_deg(), rtol=1e-9)
+            assert np.allclose(sd, b.std_user_or_nan(), rtol=1e-9)
             assert 0 <= m.quality.n_used <= engine.n_vertices_max
         else:
             assert m.t_mm is None
@@ -208,3 +208,116 @@ def test_vision_live_from_a_video_file(frames_dir, tmp_path, capsys):
         capsys,
     )
     assert code == 1 and "needs --commands" in err
+
+
+@pytest.mark.parametrize("workers", [1, 3])
+def test_prefetched_yields_frames_in_order_and_raises_a_loader_error_in_place(workers):
+    import time
+    from types import SimpleNamespace
+
+    from dockpose.stream.sources import prefetched
+
+    rng = np.random.default_rng(workers)
+    delays = rng.uniform(0.0, 0.004, 12)  # later frames may decode first
+
+    def load(k):
+        time.sleep(delays[k])
+        if k == 9:
+            raise ValueError("frame 9 is unreadable")
+        return np.full(2, k)
+
+    frames = [SimpleNamespace(image=k) for k in range(12)]
+    got = []
+    with pytest.raises(ValueError, match="frame 9"):
+        for fr, img, t_ready in prefetched(frames, load, depth=4, workers=workers):
+            assert img[0] == fr.image and t_ready <= time.time()
+            got.append(fr.image)
+    assert got == list(range(9))
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+@pytest.mark.parametrize("suffix", [".pgm", ".tif", ".bmp"])
+def test_uncompressed_frames_read_as_the_same_pixels_as_png(tmp_path, dtype, suffix):
+    from dockpose.errors import InputError
+    from dockpose.io.vision_files import read_image, write_image
+
+    top = np.iinfo(dtype).max
+    img = np.random.default_rng(5).integers(0, top + 1, size=(37, 53)).astype(dtype)
+    img[0, :3] = (0, top, 1)
+    write_image(tmp_path / "f.png", img)
+    if suffix == ".bmp" and dtype == np.uint16:
+        with pytest.raises(InputError, match="8 bit only"):
+            write_image(tmp_path / f"f{suffix}", img)
+        return
+    write_image(tmp_path / f"f{suffix}", img)
+    png, bits = read_image(tmp_path / "f.png", return_bits=True)
+    other, bits2 = read_image(tmp_path / f"f{suffix}", return_bits=True)
+    assert bits == bits2 == (8 if dtype == np.uint8 else 16)
+    np.testing.assert_array_equal(other, png)  # bit for bit
+    np.testing.assert_array_equal(png, img.astype(np.float32) / np.float32(top))
+
+
+def test_pgm_reader_header_comments_and_truncation(tmp_path):
+    from dockpose.errors import InputError
+    from dockpose.io.vision_files import read_image
+
+    pix = np.arange(12, dtype=np.uint8).reshape(3, 4) * 20
+    (tmp_path / "c.pgm").write_bytes(b"P5\n# a camera's note\n4 3\n255\n" + pix.tobytes())
+    np.testing.assert_array_equal(read_image(tmp_path / "c.pgm"), pix / np.float32(255))
+    (tmp_path / "short.pgm").write_bytes(b"P5\n4 3\n255\n" + pix.tobytes()[:7])
+    with pytest.raises(InputError, match="short.pgm"):
+        read_image(tmp_path / "short.pgm")
+    with pytest.raises(InputError, match="cannot write"):
+        from dockpose.io.vision_files import write_image
+
+        write_image(tmp_path / "f.jpg", pix)
+
+
+def test_one_conversion_gives_the_quaternion_and_euler_angles_of_the_two_calls():
+    import warnings
+
+    from scipy.spatial.transform import Rotation
+
+    from dockpose.geometry.rotations import (
+        euler_zyx_from_R,
+        quat_wxyz_and_euler_zyx_from_R,
+        quat_wxyz_from_R,
+    )
+
+    rng = np.random.default_rng(8)
+    Rs = list(Rotation.random(300, rng=rng).as_matrix())
+    Rs += list(Rotation.from_euler("ZYX", [[0, 90, 0], [0, -90, 0], [180, 0, 0]], True).as_matrix())
+    Rs += [R @ Rs[i - 1] @ Rs[i - 2].T for i, R in enumerate(Rs[:100])]  # composed
+    noise = np.repeat([1e-14, 1e-12, 1e-11, 1e-6], 25)  # near, at and beyond scipy's test
+    Rs += [R + rng.normal(0.0, s, (3, 3)) for R, s in zip(Rs[:100], noise, strict=True)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # gimbal lock, alike in both
+        for R in Rs:
+            q, e = quat_wxyz_and_euler_zyx_from_R(R)
+            np.testing.assert_array_equal(q, quat_wxyz_from_R(R))
+            np.testing.assert_array_equal(e, euler_zyx_from_R(R))
+    with pytest.raises(ValueError, match="determinant"):
+        quat_wxyz_and_euler_zyx_from_R(np.diag([1.0, 1.0, -1.0]))
+
+
+def test_pgm_render_gives_the_png_pixels_and_vision_live_reads_it(frames_dir, tmp_path, capsys):
+    from dockpose.io.vision_files import read_frames, read_image
+
+    out = tmp_path / "pgm"
+    code, _, err = run_cli(
+        ["vision", "render", "--grid", "table3", "--limit", "2", "--image-format", "pgm"]
+        + ["--out", str(out)],
+        capsys,
+    )
+    assert code == 0, err
+    png, pgm = read_frames(frames_dir / "frames.csv"), read_frames(out / "frames.csv")
+    assert all(str(p).endswith(".pgm") for p in pgm.images)
+    for a, b in zip(png.images[:2], pgm.images, strict=True):  # same seeds, same pixels
+        np.testing.assert_array_equal(read_image(b), read_image(a))
+    code, text, err = run_cli(
+        [*_live_args(out), "--source", str(out), "--publish", "tcp://127.0.0.1:*"]
+        + ["--decoders", "2"],
+        capsys,
+    )
+    assert code == 0, err
+    assert "frames 2 (ok 2)" in text

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from dockpose.cli.viewer_option import rerun_option
 from dockpose.errors import InputError
 
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -18,6 +19,13 @@ def _frames_file(source: Path) -> Path:
             raise InputError("a frames folder needs its frames.csv", source=str(source))
         return path
     return source
+
+
+def _on_message(msg, advance, viewer) -> None:
+    if msg.kind == "pose":
+        advance(1)
+    if viewer is not None:
+        viewer.message(msg)
 
 
 @click.command("live")
@@ -42,7 +50,18 @@ def _frames_file(source: Path) -> Path:
 @click.option("--publish", required=True, help="ZeroMQ endpoint to publish poses on (tcp://...).")
 @click.option("--stream-id", default="P2A", show_default=True, help="Stream id of the poses.")
 @click.option("--hwm", type=int, default=1000, show_default=True, help="Send high-water mark.")
-def live(camera_path, active_path, passive_path, source, rate, commands, publish, stream_id, hwm):
+@click.option(
+    "--decoders",
+    type=click.IntRange(1, 16),
+    default=1,
+    show_default=True,
+    help="Threads reading and decoding frames ahead (more help compressed PNGs on free cores).",
+)
+@rerun_option("each pose and its covariance ellipsoid")
+def live(
+    camera_path, active_path, passive_path, source, rate, commands, publish, stream_id, hwm,
+    decoders, rerun_target,
+):  # fmt: skip
     """Measure P2A frame by frame and publish one pose message per frame.
 
     Ctrl-C ends it cleanly with one summary line.
@@ -82,6 +101,12 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
             )
         load = read_image  # the engine checks each image against the camera
 
+    viewer = None
+    if rerun_target:
+        from dockpose.viewer import RerunViewer, log_mechanisms
+
+        viewer = RerunViewer(rerun_target, "dockpose vision live")
+        log_mechanisms(viewer, engine.active, engine.passive, stream_id)
     publisher = PosePublisher(publish, hwm=hwm)
     click.echo(f"publishing on {publisher.address}; stream {stream_id}", err=True)
     summary: dict = {}
@@ -102,13 +127,16 @@ def live(camera_path, active_path, passive_path, source, rate, commands, publish
                 rate,
                 command_sub,
                 stop=stop,
-                on_message=lambda msg: advance(1) if msg.kind == "pose" else None,
+                on_message=lambda msg: _on_message(msg, advance, viewer),
                 summary_out=summary,
+                decoders=decoders,
             )
     finally:
         publisher.close()
         if command_sub is not None:
             command_sub.sub.close()
+        if viewer is not None:
+            viewer.close()
     poses = ", ".join(f"{k} {v}" for k, v in sorted(summary["poses"].items())) or "none"
     fps = summary["frames"] / max(summary["seconds"], 1e-9)
     click.echo(

@@ -12,7 +12,15 @@ advanced by a short-window motion model.  With ``dt = t_hit - t_node``::
 ``model="static"`` keeps only ``(R_node, p_node)`` (the cold start's
 multi-start scan), ``"velocity"`` adds the
 twist ``(omega, v)`` (constant over the window), ``"accel"`` adds
-``(alpha, a)``.  The fit is Gauss-Newton with Levenberg damping on a left
+``(alpha, a)``.  ``"screw"`` has the parameters of ``"accel"``, but the
+velocity turns with the body::
+
+    p(dt)  = p_node + dt J(omega dt) v + 1/2 a dt^2    (J: the SO(3) left Jacobian)
+
+which is exact for a constant twist (a vehicle driving a circle: the
+translation of the polynomial model is off by ``|omega|^2 |v| dt^3 / 6``, 11 mm
+at the ends of a 0.5 s window at 3 m/s and 69 deg/s), and equal to
+``"accel"`` without rotation.  The fit is Gauss-Newton with Levenberg damping on a left
 perturbation of ``R_node``; residuals are exact, the Jacobian is the
 first-order one in ``u`` (|u| is milliradians over a window), so the fixed
 point is the exact least-squares solution.
@@ -35,7 +43,7 @@ from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
 from dockpose.wmps.kernels import node_fit_kernel
 
-MODELS = {"static": 6, "velocity": 12, "accel": 18}
+MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18}
 
 STATUS_OK = Status.OK
 STATUS_TOO_FEW = Status.TOO_FEW_CONSTRAINTS
@@ -56,13 +64,13 @@ class NodeFit:
     alpha_rad_s2, a_mm_s2 : ndarray, shape (3,)
     residual_rms_mm : float
     n_constraints : int
-    std6 : ndarray, shape (6,)
+    std_tangent : ndarray, shape (6,)
         1-sigma of (rotation vector of the left perturbation, rad; position, mm),
         from the residual scatter and the Jacobian.
     status : str
     iterations : int
-    cov6 : ndarray, shape (6, 6)
-        Covariance of the node pose, same parameters as ``std6`` (the twist
+    cov_6x6 : ndarray, shape (6, 6)
+        Covariance of the node pose, same parameters as ``std_tangent`` (the twist
         marginalised out); NaN when it cannot be computed.
     """
 
@@ -73,10 +81,10 @@ class NodeFit:
     a_mm_s2: np.ndarray
     residual_rms_mm: float
     n_constraints: int
-    std6: np.ndarray
+    std_tangent: np.ndarray
     status: str
     iterations: int = 0
-    cov6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    cov_6x6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
 
 
 def fit_node(
@@ -106,7 +114,7 @@ def fit_node(
         Row time minus node time, s.
     init : Pose
         Initial BCS -> GCS pose at the node.
-    model : {"static", "velocity", "accel"}
+    model : {"static", "velocity", "accel", "screw"}
     init_twist : ndarray, shape (6,), optional
         Initial ``(omega_rad_s, v_mm_s)``.
     max_iter : int
@@ -124,7 +132,7 @@ def fit_node(
     Returns
     -------
     NodeFit
-        ``cov6`` is ``inv(J^T J) * cost / dof`` over the rows used (the
+        ``cov_6x6`` is ``inv(J^T J) * cost / dof`` over the rows used (the
         residual scatter, not a noise model); ``residual_rms_mm`` the RMS of
         the unweighted distances of the rows used.
     """
@@ -157,11 +165,11 @@ def fit_node(
     d_g = np.ascontiguousarray(planes[:, 3] * w)
     cov = np.empty((6, 6))
     R, p, par, r, cost, it, converged = node_fit_kernel(
-        x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov
+        x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov, model == "screw"
     )
     dof = max(n_used - npar, 1)
-    cov6 = cov * (cost / dof)
-    std6 = np.sqrt(np.clip(np.diag(cov6), 0, None))
+    cov_6x6 = cov * (cost / dof)
+    std_tangent = np.sqrt(np.clip(np.diag(cov_6x6), 0, None))
     rms = float(np.sqrt(np.mean((r[active] / w[active]) ** 2)))  # unweighted, mm
     status = STATUS_OK if converged else STATUS_NOT_CONVERGED
     return NodeFit(
@@ -172,10 +180,10 @@ def fit_node(
         par[15:18].copy(),
         rms,
         n_used,
-        std6,
+        std_tangent,
         status,
         int(it),
-        cov6,
+        cov_6x6,
     )
 
 

@@ -44,14 +44,22 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
+from dockpose.choices import member_of
 from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
-from dockpose.geometry.so3 import cov_user_from_tangent
+from dockpose.geometry.so3 import (
+    cov_user_from_tangent,
+    matrix_from_rotvec_kernel,
+    rodrigues_coefficients_kernel,
+    rotate_by_rotvec_kernel,
+)
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
 from dockpose.wmps.body import Body
 from dockpose.wmps.hit_filter import HitFilterReport, HitFilterSettings, filter_hits
+from dockpose.wmps.kernels import left_jacobian_coefficients_kernel
 from dockpose.wmps.motion import MODELS, NodeFit, fit_node, fresh_fit
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
@@ -61,6 +69,7 @@ from dockpose.wmps.solve import (
     MIN_RATE_MM_PER_RAD,
     EpochConstraints,
     solve_pose,
+    systematic_shift,
 )
 from dockpose.wmps.sync import (
     Constraints,
@@ -86,6 +95,14 @@ class MotionModel(StrEnum):
     STATIC = "static"
     VELOCITY = "velocity"
     ACCEL = "accel"
+    SCREW = "screw"
+    #: ``accel`` or ``screw``, whichever the gate accepts on the longer window (the
+    #: last one that passed is tried first)
+    AUTO = "auto"
+
+
+#: ``MotionModel.AUTO``: the models it chooses from, in the order first tried.
+AUTO_MODELS = (MotionModel.ACCEL, MotionModel.SCREW)
 
 
 class RefineMethod(StrEnum):
@@ -110,15 +127,6 @@ class NoiseScale(StrEnum):
     RUN = "run"
 
 
-def _as_enum(enum, value, what):
-    try:
-        return enum(value)
-    except ValueError:
-        raise ValueError(
-            f"unknown {what} {value!r} (use one of {[m.value for m in enum]})"
-        ) from None
-
-
 @dataclass(frozen=True)
 class MeasureSettings:
     """Everything that chooses how poses are measured.
@@ -135,7 +143,8 @@ class MeasureSettings:
     window_s : float
         ``motion``: window length, s (causal: ``[t - window + latency, t + latency]``).
     model : MotionModel
-        ``motion``: the motion model (``velocity`` or ``accel``); the static
+        ``motion``: the motion model (``velocity``, ``accel``, ``screw`` or
+        ``auto``: accel or screw, chosen node by node by the gate); the static
         modes always use ``static``.
     method : RefineMethod
         Static modes: refinement of the single-epoch solver.
@@ -155,7 +164,7 @@ class MeasureSettings:
     causal: bool = False
     latency_s: float = 0.0
     window_s: float = 0.5
-    model: MotionModel = MotionModel.ACCEL
+    model: MotionModel = MotionModel.AUTO
     method: RefineMethod = RefineMethod.MANIFOLD
     max_age_rev: float = 1.25
     gate: GateSettings = field(default_factory=GateSettings)
@@ -164,11 +173,11 @@ class MeasureSettings:
     max_prior_gap_s: float = 0.5
 
     def __post_init__(self):
-        object.__setattr__(self, "mode", _as_enum(SyncMode, self.mode, "sync mode"))
-        object.__setattr__(self, "model", _as_enum(MotionModel, self.model, "motion model"))
-        object.__setattr__(self, "method", _as_enum(RefineMethod, self.method, "method"))
+        object.__setattr__(self, "mode", member_of(SyncMode, self.mode, "sync mode"))
+        object.__setattr__(self, "model", member_of(MotionModel, self.model, "motion model"))
+        object.__setattr__(self, "method", member_of(RefineMethod, self.method, "method"))
         object.__setattr__(
-            self, "noise_scale", _as_enum(NoiseScale, self.noise_scale, "noise scale")
+            self, "noise_scale", member_of(NoiseScale, self.noise_scale, "noise scale")
         )
         if self.mode is SyncMode.MOTION and self.model is MotionModel.STATIC:
             raise ValueError("sync mode 'motion' needs the 'velocity' or 'accel' motion model")
@@ -253,10 +262,33 @@ class NodeEstimate:
         )
 
     def advanced(self, h_s: float) -> NodeEstimate:
-        """The prediction ``h_s`` later under constant twist."""
-        R = Rotation.from_rotvec(self.omega_rad_s * h_s).as_matrix() @ self.pose.R
-        t = self.pose.t_mm + self.v_mm_s * h_s
-        return NodeEstimate.at_rest(Pose(R, t), self.omega_rad_s, self.v_mm_s)
+        """The prediction ``h_s`` later under the estimate's own motion (constant twist
+        rate; the models without one have it zero), so that every row of the next
+        window is predicted as the last fit explained it."""
+        u = self.omega_rad_s * h_s + 0.5 * self.alpha_rad_s2 * h_s**2
+        R = _advance_rotation_kernel(
+            np.ascontiguousarray(self.pose.R, dtype=np.float64),
+            np.ascontiguousarray(u, dtype=np.float64),
+            1.0,
+        )
+        t = self.pose.t_mm + self.v_mm_s * h_s + 0.5 * self.a_mm_s2 * h_s**2
+        omega = self.omega_rad_s + self.alpha_rad_s2 * h_s
+        v = self.v_mm_s + self.a_mm_s2 * h_s
+        return NodeEstimate(Pose(R, t), omega, v, self.alpha_rad_s2, self.a_mm_s2)
+
+
+@njit(cache=True, nogil=True)
+def _advance_rotation_kernel(R, omega, h):
+    """``Exp(omega h) R``: the tracking prediction's rotation (every node of a run)."""
+    u = np.empty(3)
+    for i in range(3):
+        u[i] = omega[i] * h
+    E = matrix_from_rotvec_kernel(u)
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = E[i, 0] * R[0, j] + E[i, 1] * R[1, j] + E[i, 2] * R[2, j]
+    return out
 
 
 class _NodeRows:
@@ -268,30 +300,111 @@ class _NodeRows:
         self.pl = cons.plane_index[sl]
         self.planes = cons.plane_gcs[sl]
         self.dt = cons.dt_s[sl]
-        self.x_b = body.positions_bcs_mm[self.rx]
-        self.sweep = np.cross(cons.axis_gcs[sl], self.planes[:, :3])
-        self.offset = np.einsum("ci,ci->c", self.sweep, cons.centre_gcs_mm[sl])
-        self.angle_sigma_rad = angle_sigma_rad
+        self.x_b = np.ascontiguousarray(body.positions_bcs_mm[self.rx], dtype=np.float64)
+        self.angle_sigma_rad = np.ascontiguousarray(angle_sigma_rad, dtype=np.float64)
+        self.planes = np.ascontiguousarray(self.planes, dtype=np.float64)
+        self.dt = np.ascontiguousarray(self.dt, dtype=np.float64)
         self.n_rows = len(self.rx)
+        # the head's sweep direction at the plane (axis x normal) and its offset
+        self.sweep = np.empty((self.n_rows, 3))
+        self.offset = np.empty(self.n_rows)
+        _sweep_kernel(
+            np.ascontiguousarray(cons.axis_gcs[sl], dtype=np.float64),
+            self.planes,
+            np.ascontiguousarray(cons.centre_gcs_mm[sl], dtype=np.float64),
+            self.sweep,
+            self.offset,
+        )
+        self._cached = None
+        self.screw = False
+        err, gain = cons.model_error_rad, cons.model_error_gain
+        self.model_error_rad = None if err is None else err[sl]
+        self.model_error_sd = None if gain is None else gain[sl] * angle_sigma_rad
 
-    def points_gcs(self, est: NodeEstimate) -> np.ndarray:
-        """Receiver positions at each row's own time under the estimate's motion, (C, 3)."""
-        y0 = self.x_b @ est.pose.R.T
-        dt = self.dt[:, None]
-        if not np.any(self.dt):
-            return y0 + est.pose.t_mm
-        u = est.omega_rad_s * dt + 0.5 * est.alpha_rad_s2 * dt**2
-        y = Rotation.from_rotvec(u).apply(y0)
-        return y + est.pose.t_mm + est.v_mm_s * dt + 0.5 * est.a_mm_s2 * dt**2
+    def _at(self, est: NodeEstimate) -> tuple[np.ndarray, np.ndarray]:
+        """Residuals and sigmas of every row at ``est`` (one compiled pass, kept for ``est``)."""
+        if self._cached is not None and self._cached[0] is est:
+            return self._cached[1], self._cached[2]
+        r = np.empty(self.n_rows)
+        sig = np.empty(self.n_rows)
+        _rows_at_kernel(
+            self.x_b, self.planes, self.sweep, self.offset, self.angle_sigma_rad, self.dt,
+            np.ascontiguousarray(est.pose.R, dtype=np.float64),
+            np.asarray(est.pose.t_mm, dtype=np.float64),
+            np.asarray(est.omega_rad_s, dtype=np.float64),
+            np.asarray(est.v_mm_s, dtype=np.float64),
+            np.asarray(est.alpha_rad_s2, dtype=np.float64),
+            np.asarray(est.a_mm_s2, dtype=np.float64),
+            MIN_RATE_MM_PER_RAD, r, sig, self.screw,
+        )  # fmt: skip
+        self._cached = (est, r, sig)
+        return r, sig
 
     def residuals_mm(self, est: NodeEstimate) -> np.ndarray:
-        x = self.points_gcs(est)
-        return np.einsum("ci,ci->c", self.planes[:, :3], x) + self.planes[:, 3]
+        """Signed plane distance of every row's receiver at its own time, mm, (C,)."""
+        return self._at(est)[0]
 
     def sigma_mm(self, est: NodeEstimate) -> np.ndarray:
-        x = self.points_gcs(est)
-        rate = np.abs(np.einsum("ci,ci->c", self.sweep, x) - self.offset)
-        return self.angle_sigma_rad * np.maximum(rate, MIN_RATE_MM_PER_RAD)
+        """Noise-model sigma of every row's distance at ``est``, mm, (C,)."""
+        return self._at(est)[1]
+
+
+@njit(cache=True, nogil=True)
+def _sweep_kernel(axis, planes, centre, sweep, offset):
+    """``sweep = axis x n`` and ``offset = sweep . centre`` of each row."""
+    for c in range(len(offset)):
+        ax, ay, az = axis[c, 0], axis[c, 1], axis[c, 2]
+        nx, ny, nz = planes[c, 0], planes[c, 1], planes[c, 2]
+        sx = ay * nz - az * ny
+        sy = az * nx - ax * nz
+        sz = ax * ny - ay * nx
+        sweep[c, 0], sweep[c, 1], sweep[c, 2] = sx, sy, sz
+        offset[c] = sx * centre[c, 0] + sy * centre[c, 1] + sz * centre[c, 2]
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array, without its per-call overhead."""
+    n = len(x)
+    h = n // 2
+    if n % 2:
+        return float(np.partition(x, h)[h])
+    p = np.partition(x, (h - 1, h))
+    return 0.5 * (float(p[h - 1]) + float(p[h]))
+
+
+@njit(cache=True, nogil=True)
+def _rows_at_kernel(
+    x_b, planes, sweep, offset, angle_sigma, dt, R, t, w, v, al, a, min_rate, r, sig, screw
+):
+    """Residual and sigma of each row (:class:`_NodeRows`).
+
+    Row ``c``'s receiver at its own time under the motion: ``y = Exp(u) R x_b +
+    t + v dt + a dt^2 / 2`` with ``u = w dt + al dt^2 / 2`` (GCS, mm);
+    ``r = n . y + d``; ``sig = angle_sigma max(|sweep . y - offset|, min_rate)``.
+    ``screw``: ``v dt`` is ``dt J(w dt) v`` (:mod:`dockpose.wmps.motion`).
+    """
+    for c in range(len(dt)):
+        h = dt[c]
+        q = 0.5 * h * h
+        y0x = R[0, 0] * x_b[c, 0] + R[0, 1] * x_b[c, 1] + R[0, 2] * x_b[c, 2]
+        y0y = R[1, 0] * x_b[c, 0] + R[1, 1] * x_b[c, 1] + R[1, 2] * x_b[c, 2]
+        y0z = R[2, 0] * x_b[c, 0] + R[2, 1] * x_b[c, 1] + R[2, 2] * x_b[c, 2]
+        ux = w[0] * h + al[0] * q
+        uy = w[1] * h + al[1] * q
+        uz = w[2] * h + al[2] * q
+        ca, cb = rodrigues_coefficients_kernel(ux * ux + uy * uy + uz * uz)
+        yx, yy, yz = rotate_by_rotvec_kernel(ca, cb, ux, uy, uz, y0x, y0y, y0z)
+        vx, vy, vz = v[0], v[1], v[2]
+        if screw:
+            wx, wy, wz = w[0] * h, w[1] * h, w[2] * h
+            c1, c2 = left_jacobian_coefficients_kernel(wx * wx + wy * wy + wz * wz)
+            vx, vy, vz = rotate_by_rotvec_kernel(c1, c2, wx, wy, wz, vx, vy, vz)
+        yx += t[0] + vx * h + a[0] * q
+        yy += t[1] + vy * h + a[1] * q
+        yz += t[2] + vz * h + a[2] * q
+        r[c] = planes[c, 0] * yx + planes[c, 1] * yy + planes[c, 2] * yz + planes[c, 3]
+        rate = abs(sweep[c, 0] * yx + sweep[c, 1] * yy + sweep[c, 2] * yz - offset[c])
+        sig[c] = angle_sigma[c] * max(rate, min_rate)
 
 
 class _StaticProblem(_NodeRows):
@@ -313,6 +426,16 @@ class _StaticProblem(_NodeRows):
             return None, sol.status, sol.message
         return _with_cov(sol), Status.OK, ""
 
+    def model_bias(self, est: NodeEstimate, use):
+        """Pose shift from the rows' predicted lag / remainder (``robust.NodeProblem``)."""
+        err = self.model_error_rad
+        if err is None or not np.any(err[use]):
+            return None
+        cons = self.epoch if use.all() else self.epoch.select(use)
+        sd = None if self.model_error_sd is None else self.model_error_sd[use]
+        sig = self.sigma_mm(est)[use]
+        return systematic_shift(cons, est.pose, est.cov_tangent, err[use], sig, sd)
+
 
 def _with_cov(sol) -> NodeEstimate:
     est = NodeEstimate.at_rest(sol.pose)
@@ -326,24 +449,25 @@ class _MotionProblem(_NodeRows):
     def __init__(self, cons, sl, body, angle_sigma_rad, model: MotionModel, gate: GateSettings):
         super().__init__(cons, sl, body, angle_sigma_rad)
         self.model = model
+        self.screw = model is MotionModel.SCREW
         self.n_params = MODELS[model.value]
         self.gate = gate
         self.x_all = body.positions_bcs_mm
         # fit_node weights each row by 1 / (its rate); the rate scaled by the row's angle
         # noise (relative to the node's median) makes that 1 / sigma_mm
-        g = angle_sigma_rad / np.median(angle_sigma_rad) if self.n_rows else angle_sigma_rad
+        g = angle_sigma_rad / _median(angle_sigma_rad) if self.n_rows else angle_sigma_rad
         self.sweep_w = self.sweep * g[:, None]
         self.offset_w = self.offset * g
 
     def _estimate(self, fit: NodeFit, use) -> NodeEstimate | None:
-        if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov6)):
+        if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov_6x6)):
             return None
         est = NodeEstimate(fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2)
         z = self.residuals_mm(est)[use] / self.sigma_mm(est)[use]
         dof = max(int(np.count_nonzero(use)) - self.n_params, 1)
         vf = float(z @ z) / dof
         # fit_node's covariance is scaled by its own variance factor: undo it
-        est.cov_tangent = fit.cov6 / vf if vf > 0 else None
+        est.cov_tangent = fit.cov_6x6 / vf if vf > 0 else None
         return est if est.cov_tangent is not None else None
 
     def _acceptable(self, use):
@@ -628,6 +752,8 @@ class PoseMeasurer:
         self._robust_vf: deque = deque(maxlen=400)
         self._window_step = 0
         self._window_age = 0
+        model = self.settings.solver_model
+        self._model = AUTO_MODELS[0] if model is MotionModel.AUTO else model
 
     # -- state -------------------------------------------------------------------------
 
@@ -674,15 +800,21 @@ class PoseMeasurer:
 
     # -- one node ----------------------------------------------------------------------
 
-    def _problem(self, cons: Constraints, rows, angle_sigma):
+    def _problem(self, cons: Constraints, rows, angle_sigma, model: MotionModel):
         st = self.settings
-        if st.solver_model is MotionModel.STATIC:
+        if model is MotionModel.STATIC:
             return _StaticProblem(cons, rows, self.body, angle_sigma, st.method)
-        return _MotionProblem(cons, rows, self.body, angle_sigma, st.solver_model, st.gate)
+        return _MotionProblem(cons, rows, self.body, angle_sigma, model, st.gate)
 
-    def _solve_rows(self, t_node: float, cons: Constraints, rows, angle_sigma):
+    def _models(self) -> list[MotionModel]:
+        """Motion models to try on a window: the current one, then (``auto``) the other."""
+        if self.settings.solver_model is not MotionModel.AUTO:
+            return [self._model]
+        return [self._model] + [m for m in AUTO_MODELS if m is not self._model]
+
+    def _solve_rows(self, t_node: float, cons: Constraints, rows, angle_sigma, model=None):
         """Robust estimate from the given rows: tracked start, then a cold start if that fails."""
-        problem = self._problem(cons, rows, angle_sigma)
+        problem = self._problem(cons, rows, angle_sigma, self._model if model is None else model)
         if problem.n_rows == 0:
             out = GateOutcome(
                 None, Status.NO_DATA, "no constraints at this node", np.zeros(0, bool)
@@ -725,7 +857,11 @@ class PoseMeasurer:
         ``angle_sigma`` are the head-angle sigmas of those rows.  In the
         ``motion`` mode a window that the motion model cannot explain (the
         gate fails) is shortened step by step (``WINDOW_FRACTIONS``): high
-        dynamics get a shorter window, a smooth motion the full one.
+        dynamics get a shorter window, a smooth motion the full one.  With
+        the ``auto`` model each window is tried with the model that passed
+        last, then with the other (``AUTO_MODELS``): the polynomial ``accel``
+        or the ``screw`` whose velocity turns with the body (a vehicle on a
+        curve), so the model as well as the window comes from the data.
 
         Returns the gate's outcome and the node problem (rows, residual model).
         """
@@ -737,8 +873,12 @@ class PoseMeasurer:
             dt = cons.dt_s[idx]
             for step in self._window_steps():
                 m = self._window_rows(dt, WINDOW_FRACTIONS[step])
-                out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m])
+                for model in self._models():
+                    out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m], model)
+                    if out.status not in _WINDOW_RETRY:
+                        break
                 if out.status is Status.OK:
+                    self._model = model
                     if step != self._window_step:
                         self._window_step, self._window_age = step, 0
                     break
@@ -774,15 +914,44 @@ class PoseMeasurer:
         -------
         MeasuredPoses
         """
-        st = self.settings
-        nodes = np.asarray(node_times_s, dtype=float).reshape(-1)
         kept, report = filter_hits(
             hits,
             self.network,
             self.noise,
-            HitFilterSettings(causal=st.causal, series=st.series_filter),
+            self.hit_filter_settings(),
             n_receivers=len(self.body),
         )
+        return self.measure_kept(kept, node_times_s, report, progress)
+
+    def hit_filter_settings(self) -> HitFilterSettings:
+        """The hit filter this measurer applies (causal when the settings are)."""
+        st = self.settings
+        return HitFilterSettings(causal=st.causal, series=st.series_filter)
+
+    def measure_one(self, kept: Hits, t_node_s: float) -> NodeOutcome:
+        """One node from hits the filter kept: :meth:`measure_kept` for a single node
+        without the run's arrays (the live path; the same per-node steps)."""
+        nodes = np.array([float(t_node_s)])
+        cons = build_constraints(kept, self.network, nodes, self.settings)
+        sigma = self.row_angle_sigma_rad(cons)
+        out, problem = self.measure_node(cons, 0, slice(0, len(cons)), sigma)
+        return node_outcome(float(t_node_s), out, problem, self._scale())
+
+    def measure_kept(
+        self,
+        kept: Hits,
+        node_times_s,
+        report: HitFilterReport,
+        progress: Callable[[int], None] | None = None,
+    ) -> MeasuredPoses:
+        """:meth:`measure` on hits the filter already kept, with its report.
+
+        The live path: a :class:`dockpose.wmps.hit_stream.HitStream` filters
+        each hit once as it becomes available and hands the recent kept hits
+        here, node by node.
+        """
+        st = self.settings
+        nodes = np.asarray(node_times_s, dtype=float).reshape(-1)
         cons = build_constraints(kept, self.network, nodes, st)
         sigma = self.row_angle_sigma_rad(cons)
         acc = _Accumulator(len(nodes), len(self.body), len(self.network))
@@ -794,6 +963,85 @@ class PoseMeasurer:
             if progress is not None:
                 progress(k + 1)
         return acc.result(nodes, cons, st, self, report)
+
+
+@dataclass
+class NodeOutcome:
+    """One node's result, as :class:`MeasuredPoses` holds it in row ``k`` (the live path).
+
+    Attributes
+    ----------
+    t_node_s : float
+    status : Status
+    message : str
+    n_used, n_rejected, n_receivers, n_transmitters : int
+        Constraints used and rejected; receivers and transmitters among the used.
+    chi2 : float
+    dof : int
+    scale : float
+        Variance factor applied to the noise model.
+    R_body2gcs : ndarray, shape (3, 3), or None
+        None unless ok (as every pose field below).
+    t_mm : ndarray, shape (3,), or None
+    cov_tangent : ndarray, shape (6, 6), or None
+        Covariance of ``[dphi (rad, left, GCS), t (mm)]`` with ``scale`` applied.
+    residual_rms_mm : float
+    omega_rad_s, v_mm_s : ndarray, shape (3,), or None
+        The twist (``motion`` only).
+    """
+
+    t_node_s: float
+    status: Status
+    message: str
+    n_used: int
+    n_rejected: int
+    n_receivers: int = 0
+    n_transmitters: int = 0
+    chi2: float = float("nan")
+    dof: int = 0
+    scale: float = 1.0
+    R_body2gcs: np.ndarray | None = None
+    t_mm: np.ndarray | None = None
+    cov_tangent: np.ndarray | None = None
+    residual_rms_mm: float = float("nan")
+    omega_rad_s: np.ndarray | None = None
+    v_mm_s: np.ndarray | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status is Status.OK
+
+    def cov(self) -> np.ndarray | None:
+        """Covariance of ``[x, y, z (mm), rx, ry, rz (rad)]`` (POSE_VECTOR), or None."""
+        if self.cov_tangent is None:
+            return None
+        return cov_xyz_euler_from_tangent(self.cov_tangent, self.R_body2gcs)
+
+
+def node_outcome(t_node_s: float, out: GateOutcome, problem, scale: float) -> NodeOutcome:
+    """The :class:`NodeOutcome` of a gate outcome on a node problem."""
+    use = out.use
+    n_used = int(np.count_nonzero(use))
+    o = NodeOutcome(t_node_s, out.status, out.message, n_used, len(use) - n_used, scale=scale)
+    if len(use):
+        o.n_receivers = int(np.count_nonzero(np.bincount(problem.rx[use], minlength=1)))
+        o.n_transmitters = int(np.count_nonzero(np.bincount(problem.tx[use], minlength=1)))
+    if out.z is not None:
+        o.chi2, o.dof = out.chi2, out.dof
+    est = out.estimate
+    if out.status is not Status.OK or est is None:
+        if out.status is Status.OK:
+            o.status = Status.NO_DATA  # never an ok row without a pose
+        return o
+    o.R_body2gcs = est.pose.R
+    o.t_mm = est.pose.t_mm
+    o.cov_tangent = est.cov_tangent * scale
+    r = problem.residuals_mm(est)[use]
+    o.residual_rms_mm = float(np.sqrt(np.mean(r**2)))
+    if isinstance(problem, _MotionProblem):
+        o.omega_rad_s = est.omega_rad_s
+        o.v_mm_s = est.v_mm_s
+    return o
 
 
 class _Accumulator:
@@ -822,35 +1070,33 @@ class _Accumulator:
         self.pair_z2 = np.zeros(M * N)
 
     def add(self, k: int, out: GateOutcome, problem, scale: float) -> None:
-        self.status[k] = out.status
-        self.message[k] = out.message
-        use = out.use
-        self.n_used[k] = int(np.count_nonzero(use))
-        self.n_rej[k] = len(use) - self.n_used[k]
+        o = node_outcome(float("nan"), out, problem, scale)
+        self.status[k] = o.status
+        self.message[k] = o.message
+        self.n_used[k] = o.n_used
+        self.n_rej[k] = o.n_rejected
         self.scale[k] = scale
-        if len(use):
-            self.n_rx[k] = len(np.unique(problem.rx[use]))
-            self.n_tx[k] = len(np.unique(problem.tx[use]))
+        self.n_rx[k] = o.n_receivers
+        self.n_tx[k] = o.n_transmitters
         if out.z is not None:
-            self.chi2[k] = out.chi2
-            self.dof[k] = out.dof
+            use = out.use
+            self.chi2[k] = o.chi2
+            self.dof[k] = o.dof
             pair = problem.rx * self.N + problem.tx
             self.pair_used += np.bincount(pair[use], minlength=self.M * self.N)
             self.pair_rej += np.bincount(pair[~use], minlength=self.M * self.N)
             self.pair_z2 += np.bincount(
                 pair[use], weights=out.z[use] ** 2, minlength=self.M * self.N
             )
-        est = out.estimate
-        if out.status is not Status.OK or est is None:
+        if o.status is not Status.OK:
             return
-        self.R[k] = est.pose.R
-        self.t[k] = est.pose.t_mm
-        self.cov_t[k] = est.cov_tangent * scale
-        r = problem.residuals_mm(est)[use]
-        self.rms[k] = float(np.sqrt(np.mean(r**2)))
-        if isinstance(problem, _MotionProblem):
-            self.omega[k] = est.omega_rad_s
-            self.v[k] = est.v_mm_s
+        self.R[k] = o.R_body2gcs
+        self.t[k] = o.t_mm
+        self.cov_t[k] = o.cov_tangent
+        self.rms[k] = o.residual_rms_mm
+        if o.omega_rad_s is not None:
+            self.omega[k] = o.omega_rad_s
+            self.v[k] = o.v_mm_s
 
     def result(self, nodes, cons: Constraints, st, measurer: PoseMeasurer, report):
         ok = np.array([s is Status.OK for s in self.status], bool)
