@@ -269,9 +269,12 @@ class MeasureParams:
     max_sd_growth_after_drop : float
         Gross-error removal: the largest growth of the position sd accepted.
     max_std_mm, max_std_deg : float
-        A frame whose ``P2A`` sd exceeds these on a position / angle axis is
-        ``imprecise``, not ``ok`` (a first-order covariance that large is not
-        trusted).
+        The precision a frame must reach: one whose ``P2A`` sd exceeds these on
+        a position / angle axis is ``imprecise``, not ``ok``.  The defaults,
+        0.4 mm and 0.1 deg, are twice the chain's accuracy target (0.2 mm,
+        0.05 deg RMS on clean images): a degraded frame (blur, low contrast,
+        noise) that its own covariance says is several times less precise than
+        a clean one is refused with that reason instead of reported.
     docking_slack : float or None
         A measured ``P2A`` outside ``docking`` (scaled by this) around ``p*`` is
         ``outside_docking_conditions``: by the spec the truth lies inside, so it
@@ -324,8 +327,8 @@ class MeasureParams:
     bias_refresh_rad: float = float(np.deg2rad(0.2))
     min_vertices_after_drop: int = 5
     max_sd_growth_after_drop: float = 2.0
-    max_std_mm: float = 2.0
-    max_std_deg: float = 0.5
+    max_std_mm: float = 0.4
+    max_std_deg: float = 0.1
     docking_slack: float | None = 1.5
     side_lines: bool = True
 
