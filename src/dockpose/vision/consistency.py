@@ -686,8 +686,23 @@ def mechanism_gls_kernel(
     if not info_matrix_kernel(C, found, A, floor_var_px, 1.0, info):
         return 2, R0, t0, np.inf, np.zeros((6, 6)), 0, np.nan
     status, R, t, chi2, cov, it = gls_refine_kernel(R0, t0, P, xy, info, max_iter)
+    every = np.ones(n, dtype=np.bool_)
+    return status, R, t, chi2, cov, it, reprojection_rms_kernel(R, t, P, xy, K, every)
+
+
+@njit(cache=True, nogil=True)
+def reprojection_rms_kernel(R, t, P, xy, K, use):
+    """RMS reprojection error (px) of the points ``use`` (N,) of ``P`` (N, 3) at ``(R, t)``.
+
+    ``xy`` (N, 2) are their measured normalised coordinates; the error is mapped
+    to pixels by ``K`` (focal lengths and skew).
+    """
+    fx, skew, fy = K[0, 0], K[0, 1], K[1, 1]
     ss = 0.0
-    for k in range(n):
+    n = 0
+    for k in range(P.shape[0]):
+        if not use[k]:
+            continue
         q0 = R[0, 0] * P[k, 0] + R[0, 1] * P[k, 1] + R[0, 2] * P[k, 2] + t[0]
         q1 = R[1, 0] * P[k, 0] + R[1, 1] * P[k, 1] + R[1, 2] * P[k, 2] + t[1]
         q2 = R[2, 0] * P[k, 0] + R[2, 1] * P[k, 1] + R[2, 2] * P[k, 2] + t[2]
@@ -695,7 +710,8 @@ def mechanism_gls_kernel(
         du = fx * (px - xy[k, 0]) + skew * (py - xy[k, 1])
         dv = fy * (py - xy[k, 1])
         ss += du * du + dv * dv
-    return status, R, t, chi2, cov, it, (ss / max(n, 1)) ** 0.5
+        n += 1
+    return (ss / max(n, 1)) ** 0.5
 
 
 @njit(cache=True, nogil=True)
@@ -855,17 +871,4 @@ def mechanism_gls_lines_kernel(
         row += npt
         n_obs += no
     status, R, t, chi2, cov, it = gls_refine_kernel(R0, t0, P, xy, info, max_iter)
-    ss = 0.0
-    nvt = 0
-    for k in range(n_pts):
-        if not is_vertex[k]:
-            continue
-        q0 = R[0, 0] * P[k, 0] + R[0, 1] * P[k, 1] + R[0, 2] * P[k, 2] + t[0]
-        q1 = R[1, 0] * P[k, 0] + R[1, 1] * P[k, 1] + R[1, 2] * P[k, 2] + t[1]
-        q2 = R[2, 0] * P[k, 0] + R[2, 1] * P[k, 1] + R[2, 2] * P[k, 2] + t[2]
-        px, py = q0 / q2, q1 / q2
-        du = fx * (px - xy[k, 0]) + skew * (py - xy[k, 1])
-        dv = fy * (py - xy[k, 1])
-        ss += du * du + dv * dv
-        nvt += 1
-    return status, R, t, chi2, cov, it, (ss / max(nvt, 1)) ** 0.5, n_obs
+    return status, R, t, chi2, cov, it, reprojection_rms_kernel(R, t, P, xy, K, is_vertex), n_obs

@@ -1009,49 +1009,23 @@ def _gls_fit(P_all, uv, found, cov4, sigma, camera, params, start, sides=None) -
     ends (:func:`~dockpose.vision.consistency.mechanism_gls_lines_kernel`).
     None when the fit is degenerate.
     """
+    noise = (sigma, params.min_sigma_px**2, params.vertex_cov_scale, camera.K)
+    start_rt = (np.ascontiguousarray(start.R), np.ascontiguousarray(start.t_mm), 10)
     if sides is not None:
         B_all, foot, base_n, base_ok, cov6 = sides
         st, R, t, chi2, cov, it, rms, n_obs = mechanism_gls_lines_kernel(
-            P_all,
-            B_all,
-            uv,
-            foot,
-            base_n,
-            found,
-            found & base_ok,
-            cov6,
-            sigma,
-            params.min_sigma_px**2,
-            params.vertex_cov_scale,
-            camera.K,
-            np.ascontiguousarray(start.R),
-            np.ascontiguousarray(start.t_mm),
-            10,
+            P_all, B_all, uv, foot, base_n, found, found & base_ok, cov6, *noise, *start_rt
         )
-        if st == 2:
-            return None
-        return GLSResult(
-            "ok" if st == 0 else "not_converged", Pose(R, t), cov, chi2, n_obs - 6, it, rms
+    else:
+        n = int(found.sum())
+        n_obs = 2 * n
+        st, R, t, chi2, cov, it, rms = mechanism_gls_kernel(
+            P_all, uv, found, cov4, *noise, *start_rt, np.empty((2 * n, 2 * n))
         )
-    n = int(found.sum())
-    st, R, t, chi2, cov, it, rms = mechanism_gls_kernel(
-        P_all,
-        uv,
-        found,
-        cov4,
-        sigma,
-        params.min_sigma_px**2,
-        params.vertex_cov_scale,
-        camera.K,
-        np.ascontiguousarray(start.R),
-        np.ascontiguousarray(start.t_mm),
-        10,
-        np.empty((2 * n, 2 * n)),
-    )
     if st == 2:
         return None
     return GLSResult(
-        "ok" if st == 0 else "not_converged", Pose(R, t), cov, chi2, 2 * n - 6, it, rms
+        "ok" if st == 0 else "not_converged", Pose(R, t), cov, chi2, n_obs - 6, it, rms
     )
 
 
