@@ -957,7 +957,7 @@ def ramp_gain_kernel(L, S, alpha):
     """
     lo, hi = 0.05, 0.05 + 4.0 * L
     if window_response_kernel(L, S, lo, 0.0)[1] < alpha:
-        for _ in range(40):
+        for _ in range(24):  # (the blur to 4 L / 2^24)
             mid = 0.5 * (lo + hi)
             if window_response_kernel(L, S, mid, 0.0)[1] < alpha:
                 lo = mid
@@ -969,8 +969,15 @@ def ramp_gain_kernel(L, S, alpha):
 
 
 @njit(cache=True, nogil=True)
-def _ramp_correction_kernel(points, pcon, normal, window, groups, n_groups, out):
-    """:func:`correct_illumination_ramps` on the kernel's arrays; fills ``out`` (E, K, 2)."""
+def _ramp_correction_kernel(
+    points, pcon, normal, window, groups, n_groups, out, shift, normal_out, offset_out, rms_out
+):
+    """:func:`correct_illumination_ramps` on the kernel's arrays.
+
+    Fills ``out`` (E, K, 2) with the moved points, ``shift`` (E,) with their RMS
+    shift, and ``normal_out``, ``offset_out``, ``rms_out`` with the TLS lines
+    refitted to them (oriented as ``normal``; edges without points keep theirs).
+    """
     E, K = pcon.shape
     grad = np.zeros((n_groups, 2))
     mean_x = np.zeros((E, 3))  # per edge: mean u, mean v, mean |c|
@@ -1092,19 +1099,58 @@ def _ramp_correction_kernel(points, pcon, normal, window, groups, n_groups, out)
         beta = 0.0
         slope = 0.0
         if g >= 0 and window[e, 1] >= 1.0 and window[e, 0] > 0.0:
-            beta = ramp_gain_kernel(window[e, 0], int(window[e, 1]), window[e, 2])
             slope = grad[g, 0] * normal[e, 0] + grad[g, 1] * normal[e, 1]
+            # (beta <= (L^2 + (4 L)^2) / 2: skip the gain where no shift can reach 1e-5 px)
+            L = window[e, 0]
+            if abs(slope) * 8.5 * L * L > 1e-5 * max(mean_x[e, 2], 1e-12):
+                beta = ramp_gain_kernel(L, int(window[e, 1]), window[e, 2])
+        ss = 0.0
+        n_pts = 0
         for k in range(K):
             out[e, k, 0] = points[e, k, 0]
             out[e, k, 1] = points[e, k, 1]
-            if g < 0 or not np.isfinite(points[e, k, 0]):
+            if not (np.isfinite(points[e, k, 0]) and np.isfinite(points[e, k, 1])):
+                continue
+            n_pts += 1
+            if g < 0:
                 continue
             c = mean_x[e, 2] + grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
             c += grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
             if c > 0.0:
-                shift = beta * slope / c
-                out[e, k, 0] -= shift * normal[e, 0]
-                out[e, k, 1] -= shift * normal[e, 1]
+                d = beta * slope / c
+                out[e, k, 0] -= d * normal[e, 0]
+                out[e, k, 1] -= d * normal[e, 1]
+                ss += d * d
+        shift[e] = math.sqrt(ss / max(n_pts, 1))
+    # the lines refitted to the moved points
+    w = np.zeros((E, K))
+    for e in range(E):
+        for k in range(K):
+            if np.isfinite(out[e, k, 0]) and np.isfinite(out[e, k, 1]):
+                w[e, k] = 1.0
+    pts = out.copy()
+    for e in range(E):
+        for k in range(K):
+            if w[e, k] == 0.0:
+                pts[e, k, 0] = pts[e, k, 1] = 0.0
+    resid = np.empty((E, K))
+    _fit_lines_tls_kernel(pts, w, normal_out, offset_out, resid)
+    for e in range(E):
+        n = 0
+        ss = 0.0
+        for k in range(K):
+            if w[e, k] > 0.0:
+                n += 1
+                ss += resid[e, k] * resid[e, k]
+        if n == 0:
+            normal_out[e, 0], normal_out[e, 1] = normal[e, 0], normal[e, 1]
+            offset_out[e] = np.nan
+            rms_out[e] = np.inf
+            continue
+        if normal_out[e, 0] * normal[e, 0] + normal_out[e, 1] * normal[e, 1] < 0.0:
+            normal_out[e, 0], normal_out[e, 1] = -normal_out[e, 0], -normal_out[e, 1]
+            offset_out[e] = -offset_out[e]
+        rms_out[e] = math.sqrt(ss / n)
 
 
 def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
@@ -1147,24 +1193,23 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
     if E == 0:
         return fit
     out = np.empty_like(fit.points_px)
+    shift, offset, rms = np.empty(E), np.empty(E), np.empty(E)
+    normal = np.empty((E, 2))
     _ramp_correction_kernel(
-        np.ascontiguousarray(fit.points_px, dtype=float),
-        np.ascontiguousarray(fit.point_contrast, dtype=float),
-        np.ascontiguousarray(fit.normal, dtype=float),
-        np.ascontiguousarray(fit.window, dtype=float),
+        fit.points_px,
+        fit.point_contrast,
+        fit.normal,
+        fit.window,
         g,
         int(g.max()) + 1 if (g >= 0).any() else 0,
         out,
+        shift,
+        normal,
+        offset,
+        rms,
     )
-    w = np.isfinite(out).all(axis=2).astype(float)
-    moved = np.where(w > 0, np.hypot(*np.moveaxis(np.nan_to_num(out - fit.points_px), 2, 0)), 0.0)
-    shift = np.sqrt((moved**2).sum(axis=1) / np.maximum(w.sum(axis=1), 1))
-    normal, offset, resid = fit_lines_tls(np.nan_to_num(out), w)
-    flip = (normal * fit.normal).sum(axis=1) < 0
-    normal[flip] *= -1.0
-    offset[flip] *= -1.0
     ok = fit.n_points > 0
-    rms = np.where(ok, np.sqrt((w * resid**2).sum(axis=1) / np.maximum(w.sum(axis=1), 1)), np.inf)
+    rms = np.where(ok, rms, np.inf)
     return replace(
         fit,
         normal=np.where(ok[:, None], normal, fit.normal),
