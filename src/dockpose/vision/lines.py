@@ -211,6 +211,9 @@ class EdgeFit:
         The final pass's profile per edge: half length (px), samples per half
         ``S`` (the profile has ``2 S + 1``) and the truncation factor ``alpha``
         that was divided out (see the module docstring).
+    ramp_shift_px : ndarray, shape (E,), or None
+        RMS shift of each edge's points by :func:`correct_illumination_ramps`
+        (None: not corrected).
     """
 
     normal: np.ndarray
@@ -222,6 +225,7 @@ class EdgeFit:
     n_profiles: np.ndarray
     point_contrast: np.ndarray
     window: np.ndarray
+    ramp_shift_px: np.ndarray | None = None
 
 
 MAX_TRUNCATION = 0.9
@@ -942,6 +946,27 @@ def window_response_kernel(L, S, sigma, ramp):
     return L - ds * tot / cn, (second - first + last - before_last) * (S - 0.5) / cn
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _window_alpha_kernel(L, S, sigma):
+    """``window_response_kernel(L, S, sigma, 0.0)[1]`` from the four samples it depends on.
+
+    Without a ramp the truncation factor needs only the two end samples at each
+    end of the profile; the same arithmetic on them gives the same value to the
+    last bit (the ramp term adds an exact zero), at a fraction of the cost, in
+    the bisection of :func:`ramp_gain_kernel`.
+    """
+    P = 2 * S + 1
+    ds = L / S
+    inv_r2 = 1.0 / math.sqrt(2.0)
+    first = 0.5 * (1.0 + math.erf(((0 - S) * ds / sigma) * inv_r2))
+    second = 0.5 * (1.0 + math.erf(((1 - S) * ds / sigma) * inv_r2))
+    before_last = 0.5 * (1.0 + math.erf(((P - 2 - S) * ds / sigma) * inv_r2))
+    last = 0.5 * (1.0 + math.erf(((P - 1 - S) * ds / sigma) * inv_r2))
+    a = 0.5 * (first + second)
+    cn = 0.5 * (before_last + last) - a
+    return (second - first + last - before_last) * (S - 0.5) / cn
+
+
 @njit(cache=True, nogil=True)
 def ramp_gain_kernel(L, S, alpha):
     """Shift of the corrected edge estimate per unit relative ramp of the step, px^2.
@@ -952,10 +977,10 @@ def ramp_gain_kernel(L, S, alpha):
     the shift hardly depends on it).
     """
     lo, hi = 0.05, 0.05 + 4.0 * L
-    if window_response_kernel(L, S, lo, 0.0)[1] < alpha:
-        for _ in range(40):
+    if _window_alpha_kernel(L, S, lo) < alpha:
+        for _ in range(24):  # (the blur to 4 L / 2^24)
             mid = 0.5 * (lo + hi)
-            if window_response_kernel(L, S, mid, 0.0)[1] < alpha:
+            if _window_alpha_kernel(L, S, mid) < alpha:
                 lo = mid
             else:
                 hi = mid
@@ -965,8 +990,15 @@ def ramp_gain_kernel(L, S, alpha):
 
 
 @njit(cache=True, nogil=True)
-def _ramp_correction_kernel(points, pcon, normal, window, groups, n_groups, out):
-    """:func:`correct_illumination_ramps` on the kernel's arrays; fills ``out`` (E, K, 2)."""
+def _ramp_correction_kernel(
+    points, pcon, normal, window, groups, n_groups, out, shift, normal_out, offset_out, rms_out
+):
+    """:func:`correct_illumination_ramps` on the kernel's arrays.
+
+    Fills ``out`` (E, K, 2) with the moved points, ``shift`` (E,) with their RMS
+    shift, and ``normal_out``, ``offset_out``, ``rms_out`` with the TLS lines
+    refitted to them (oriented as ``normal``; edges without points keep theirs).
+    """
     E, K = pcon.shape
     grad = np.zeros((n_groups, 2))
     mean_x = np.zeros((E, 3))  # per edge: mean u, mean v, mean |c|
@@ -1043,24 +1075,103 @@ def _ramp_correction_kernel(points, pcon, normal, window, groups, n_groups, out)
                                 - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
                             )
                             keep[e, k] = abs(r) <= lim
+    # the planar field must explain each edge's own slope along it (a field that
+    # is not one, e.g. a level ramp per bar, would shift the edges wrongly): the
+    # edges' slopes against the plane's, a chi-square test at 99.9 %
+    chi2 = np.zeros(n_groups)
+    dof = np.zeros(n_groups)
+    for e in range(E):
+        g = groups[e]
+        if g < 0:
+            continue
+        dx, dy = -normal[e, 1], normal[e, 0]
+        n = 0
+        stt = stc = 0.0
+        for k in range(K):
+            if keep[e, k]:
+                t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
+                stt += t * t
+                stc += t * (abs(pcon[e, k]) - mean_x[e, 2])
+                n += 1
+        if n < 5 or not stt > 0.0:
+            continue
+        slope_e = stc / stt
+        ss = 0.0
+        for k in range(K):
+            if keep[e, k]:
+                t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
+                r = abs(pcon[e, k]) - mean_x[e, 2] - slope_e * t
+                ss += r * r
+        var_slope = ss / (n - 2) / stt
+        pred = grad[g, 0] * dx + grad[g, 1] * dy
+        if var_slope > 0.0:
+            chi2[g] += (slope_e - pred) ** 2 / var_slope
+            dof[g] += 1.0
+    for g in range(n_groups):
+        f = dof[g] - 2.0
+        if f >= 1.0:
+            # 99.9 % quantile (Wilson-Hilferty)
+            c = 2.0 / (9.0 * f)
+            q = f * (1.0 - c + 3.09 * math.sqrt(c)) ** 3
+            if chi2[g] > q:
+                grad[g, 0] = grad[g, 1] = 0.0
     for e in range(E):
         g = groups[e]
         beta = 0.0
         slope = 0.0
         if g >= 0 and window[e, 1] >= 1.0 and window[e, 0] > 0.0:
-            beta = ramp_gain_kernel(window[e, 0], int(window[e, 1]), window[e, 2])
             slope = grad[g, 0] * normal[e, 0] + grad[g, 1] * normal[e, 1]
+            # (beta <= (L^2 + (4 L)^2) / 2: skip the gain where no shift can reach 1e-5 px)
+            L = window[e, 0]
+            if abs(slope) * 8.5 * L * L > 1e-5 * max(mean_x[e, 2], 1e-12):
+                beta = ramp_gain_kernel(L, int(window[e, 1]), window[e, 2])
+        ss = 0.0
+        n_pts = 0
         for k in range(K):
             out[e, k, 0] = points[e, k, 0]
             out[e, k, 1] = points[e, k, 1]
-            if g < 0 or not np.isfinite(points[e, k, 0]):
+            if not (np.isfinite(points[e, k, 0]) and np.isfinite(points[e, k, 1])):
+                continue
+            n_pts += 1
+            if g < 0:
                 continue
             c = mean_x[e, 2] + grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
             c += grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
             if c > 0.0:
-                shift = beta * slope / c
-                out[e, k, 0] -= shift * normal[e, 0]
-                out[e, k, 1] -= shift * normal[e, 1]
+                d = beta * slope / c
+                out[e, k, 0] -= d * normal[e, 0]
+                out[e, k, 1] -= d * normal[e, 1]
+                ss += d * d
+        shift[e] = math.sqrt(ss / max(n_pts, 1))
+    # the lines refitted to the moved points
+    w = np.zeros((E, K))
+    for e in range(E):
+        for k in range(K):
+            if np.isfinite(out[e, k, 0]) and np.isfinite(out[e, k, 1]):
+                w[e, k] = 1.0
+    pts = out.copy()
+    for e in range(E):
+        for k in range(K):
+            if w[e, k] == 0.0:
+                pts[e, k, 0] = pts[e, k, 1] = 0.0
+    resid = np.empty((E, K))
+    _fit_lines_tls_kernel(pts, w, normal_out, offset_out, resid)
+    for e in range(E):
+        n = 0
+        ss = 0.0
+        for k in range(K):
+            if w[e, k] > 0.0:
+                n += 1
+                ss += resid[e, k] * resid[e, k]
+        if n == 0:
+            normal_out[e, 0], normal_out[e, 1] = normal[e, 0], normal[e, 1]
+            offset_out[e] = np.nan
+            rms_out[e] = np.inf
+            continue
+        if normal_out[e, 0] * normal[e, 0] + normal_out[e, 1] * normal[e, 1] < 0.0:
+            normal_out[e, 0], normal_out[e, 1] = -normal_out[e, 0], -normal_out[e, 1]
+            offset_out[e] = -offset_out[e]
+        rms_out[e] = math.sqrt(ss / n)
 
 
 def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
@@ -1076,8 +1187,10 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
     directions) share a planar field whose gradient is fitted to every
     accepted point's step, each edge with its own level (different dark
     backgrounds on either side of a bar), with one 3-sigma rejection round.
-    A common ramp of both levels does not move the estimate; only the step's
-    does.
+    The plane must explain each edge's own slope along it (chi-square test of
+    the edges' slopes at 99.9 %); a group whose field is not planar (say a
+    level ramp of its own on each bar) is left uncorrected.  A common ramp of
+    both levels does not move the estimate; only the step's does.
 
     Parameters
     ----------
@@ -1089,36 +1202,42 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
     Returns
     -------
     EdgeFit
-        Points moved and lines refitted (TLS on the moved points); the other
-        fields as in ``fit``.
+        Points moved and lines refitted (TLS on the moved points), and
+        ``ramp_shift_px`` the RMS shift per edge; the other fields as in ``fit``.
+        The shift is a model's correction: where the field is not the model
+        (non-planar light the test does not catch under noise) it is an error
+        up to its own size: :func:`dockpose.vision.measure.refine_frame_edges`
+        adds ``shift^2 / 3`` to each line's offset variance.
     """
     g = np.ascontiguousarray(groups, dtype=np.int64).reshape(-1)
     E = len(g)
     if E == 0:
         return fit
     out = np.empty_like(fit.points_px)
+    shift, offset, rms = np.empty(E), np.empty(E), np.empty(E)
+    normal = np.empty((E, 2))
     _ramp_correction_kernel(
-        np.ascontiguousarray(fit.points_px, dtype=float),
-        np.ascontiguousarray(fit.point_contrast, dtype=float),
-        np.ascontiguousarray(fit.normal, dtype=float),
-        np.ascontiguousarray(fit.window, dtype=float),
+        fit.points_px,
+        fit.point_contrast,
+        fit.normal,
+        fit.window,
         g,
         int(g.max()) + 1 if (g >= 0).any() else 0,
         out,
+        shift,
+        normal,
+        offset,
+        rms,
     )
-    w = np.isfinite(out).all(axis=2).astype(float)
-    normal, offset, resid = fit_lines_tls(np.nan_to_num(out), w)
-    flip = (normal * fit.normal).sum(axis=1) < 0
-    normal[flip] *= -1.0
-    offset[flip] *= -1.0
     ok = fit.n_points > 0
-    rms = np.where(ok, np.sqrt((w * resid**2).sum(axis=1) / np.maximum(w.sum(axis=1), 1)), np.inf)
+    rms = np.where(ok, rms, np.inf)
     return replace(
         fit,
         normal=np.where(ok[:, None], normal, fit.normal),
         offset_px=np.where(ok, offset, fit.offset_px),
         rms_px=rms,
         points_px=out,
+        ramp_shift_px=shift,
     )
 
 
