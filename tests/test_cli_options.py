@@ -92,3 +92,15 @@ def test_wmps_settings_name_a_wrong_option():
 
     with pytest.raises(ValueError, match="sync mode must be one of none, lagrange1, lagrange2"):
         MeasureSettings(mode="lagrange3")
+
+
+def test_vision_precision_limits_and_ramp_switch_from_the_command_line():
+    from dockpose.cli.vision_measure import _parse_max_sd
+
+    assert _parse_max_sd("1.0,0.25") == (1.0, 0.25)
+    for bad in ("0,0.1", "1", "a,b", "1,2,3"):
+        with pytest.raises(click.BadParameter, match="--max-sd|MM,DEG"):
+            _parse_max_sd(bad)
+    opt = _option("vision measure", "no_ramp_correction")
+    assert opt.is_flag
+    assert MeasureParams(illumination_ramps=False).illumination_ramps is False

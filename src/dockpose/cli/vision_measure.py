@@ -29,6 +29,19 @@ def _parse_docking(text):
         ) from None
 
 
+def _parse_max_sd(text):
+    """``"0.4,0.1"`` -> (mm, deg), both > 0."""
+    try:
+        mm, deg = (float(v) for v in str(text).split(","))
+        if not (mm > 0 and deg > 0):
+            raise ValueError("both must be > 0")
+    except ValueError as exc:
+        raise click.BadParameter(
+            f"expected MM,DEG (two numbers > 0), got '{text}' ({exc})", param_hint="--max-sd"
+        ) from None
+    return mm, deg
+
+
 def run_measure(
     camera_path, active_path, passive_path, frames_path, out_path, params, progress, docking=None,
     rerun=None,
@@ -157,6 +170,19 @@ def run_measure(
 @click.option(
     "--no-acquire", is_flag=True, help="Track from p* only (no search over the docking range)."
 )
+@click.option(
+    "--max-sd",
+    "max_sd_text",
+    default=None,
+    metavar="MM,DEG",
+    help="Largest P2A sd (position, angle) reported as ok; a less precise frame is "
+    "'imprecise' (default 0.4,0.1).",
+)
+@click.option(
+    "--no-ramp-correction",
+    is_flag=True,
+    help="Do not correct the edges for a smooth illumination field across each petal.",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
 @rerun_option("the poses and covariance ellipsoids")
 def measure(
@@ -171,6 +197,8 @@ def measure(
     bias_correction,
     docking_text,
     no_acquire,
+    max_sd_text,
+    no_ramp_correction,
     quiet,
     rerun_target,
 ):
@@ -187,11 +215,14 @@ def measure(
         if not margin_mm >= 0:
             raise click.BadParameter("must be >= 0", param_hint="--margin-mm")
         kw["margin_mm"] = margin_mm
+    if max_sd_text is not None:
+        kw["max_std_mm"], kw["max_std_deg"] = _parse_max_sd(max_sd_text)
     params = MeasureParams(
         subpixel=not no_subpixel,
         bias_correction=bias_correction,
         seed=seed,
         acquire=not no_acquire,
+        illumination_ramps=not no_ramp_correction,
         **kw,
     )
     docking = _parse_docking(docking_text)

@@ -279,6 +279,11 @@ class MeasureParams:
         A measured ``P2A`` outside ``docking`` (scaled by this) around ``p*`` is
         ``outside_docking_conditions``: by the spec the truth lies inside, so it
         is a wrong lock.  None: no check.
+    illumination_ramps : bool
+        Correct each petal's edges for one planar illumination field fitted to
+        their brightness slopes, where that field explains them
+        (:func:`~dockpose.vision.lines.correct_illumination_ramps`).  Off: the
+        edges as fitted (for lighting that is far from planar over a petal).
     side_lines : bool
         Besides the vertices, fit the side lines 0 and 2 of each petal (their
         distance from the image of the base end,
@@ -330,6 +335,7 @@ class MeasureParams:
     max_std_mm: float = 0.4
     max_std_deg: float = 0.1
     docking_slack: float | None = 1.5
+    illumination_ramps: bool = True
     side_lines: bool = True
 
     def __post_init__(self):
@@ -679,7 +685,8 @@ def refine_frame_edges(
         redo_shift_px=redo,
     )
     # a smooth illumination field shifts the edges; each petal's edges share one
-    fit = correct_illumination_ramps(fit, np.repeat(np.arange(len(seeded)), counts_seeded))
+    if params.illumination_ramps:
+        fit = correct_illumination_ramps(fit, np.repeat(np.arange(len(seeded)), counts_seeded))
     n_fit, c_fit = fit.normal, fit.offset_px
     if camera.has_distortion:
         flat = fit.points_px.reshape(-1, 2)
