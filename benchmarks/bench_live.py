@@ -72,48 +72,24 @@ RENAMED_SINCE_BASELINE = ((".cov6", ".cov_6x6"), (".std6", ".std_tangent"))
 
 
 def load_baseline(rev: str = BASELINE_REV):
-    """``rev``'s wMPS hit filter, pipeline and live engine, imported from a temp folder
-    beside today's modules (so both run in this process).
+    """``rev``'s wMPS hit filter, pipeline and live engine, imported beside today's
+    modules (so both run in this process).
 
     Returns a namespace with ``WmpsLiveEngine``, ``live_settings`` and
     ``measure_poses`` (None when git or the revision is not available).
     """
-    import importlib.util
-    import subprocess
-    import sys
     import types
 
-    root = Path(__file__).resolve().parents[1]
-    folder = Path(tempfile.mkdtemp(prefix="dockpose_baseline_"))
-    mods = {}
-    renames = {}
-    for name, path in (
+    from _baseline import modules_at
+
+    files = (
         ("hit_filter", "wmps/hit_filter.py"),
         ("pipeline", "wmps/pipeline.py"),
         ("wmps_engine", "stream/wmps_engine.py"),
-    ):
-        try:
-            text = subprocess.run(
-                ["git", "-C", str(root), "show", f"{rev}:src/dockpose/{path}"],
-                capture_output=True,
-                text=True,
-                check=True,
-            ).stdout
-        except (OSError, subprocess.CalledProcessError):
-            return None
-        for old, new in renames.items():
-            text = text.replace(f"from {old} import", f"from {new} import")
-        for old, new in RENAMED_SINCE_BASELINE:
-            text = text.replace(old, new)
-        mod_name = f"dockpose_baseline_{name}"
-        renames[f"dockpose.{path[:-3].replace('/', '.')}"] = mod_name
-        file = folder / f"{mod_name}.py"
-        file.write_text(text)
-        spec = importlib.util.spec_from_file_location(mod_name, file)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[mod_name] = mod
-        spec.loader.exec_module(mod)
-        mods[name] = mod
+    )
+    mods = modules_at(rev, files, RENAMED_SINCE_BASELINE)
+    if mods is None:
+        return None
     return types.SimpleNamespace(
         WmpsLiveEngine=mods["wmps_engine"].WmpsLiveEngine,
         live_settings=mods["wmps_engine"].live_settings,

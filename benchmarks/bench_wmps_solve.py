@@ -34,9 +34,7 @@ Run: ``.venv/bin/python benchmarks/bench_wmps_solve.py`` (about a minute;
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -61,36 +59,18 @@ BASELINE_REV = "ce1f046"
 
 
 def load_baseline(rev: str = BASELINE_REV):
-    """The numpy ``solve`` and ``motion`` modules of ``rev``, imported from a temp folder.
+    """The numpy ``solve`` and ``motion`` modules of ``rev``, imported beside today's.
 
     Returns a namespace with ``_lm_manifold`` and ``fit_node`` (None when git or
     the revision is not available: the comparison is then skipped).
     """
-    import importlib.util
-    import subprocess
-    import tempfile
     import types
 
-    root = Path(__file__).resolve().parents[1]
-    folder = Path(tempfile.mkdtemp(prefix="dockpose_baseline_"))
-    mods = {}
-    for name in ("solve", "motion"):
-        try:
-            text = subprocess.run(
-                ["git", "-C", str(root), "show", f"{rev}:src/dockpose/wmps/{name}.py"],
-                capture_output=True,
-                text=True,
-                check=True,
-            ).stdout
-        except (OSError, subprocess.CalledProcessError):
-            return None
-        path = folder / f"baseline_{name}.py"
-        path.write_text(text)
-        spec = importlib.util.spec_from_file_location(f"dockpose_baseline_{name}", path)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = mod
-        spec.loader.exec_module(mod)
-        mods[name] = mod
+    from _baseline import modules_at
+
+    mods = modules_at(rev, (("solve", "wmps/solve.py"), ("motion", "wmps/motion.py")))
+    if mods is None:
+        return None
     return types.SimpleNamespace(
         _lm_manifold=mods["solve"]._lm_manifold, fit_node=mods["motion"].fit_node
     )
@@ -132,7 +112,7 @@ def _stats(series, truth_row, crb):
     err = X[ok] - truth_row
     err[:, 3:] = (err[:, 3:] + 180.0) % 360.0 - 180.0
     rmse = np.sqrt(np.mean(err**2, axis=0))
-    std_user = series.sd()[ok]
+    std_user = series.std_xyz_mm_euler_rad()[ok]
     std_user[:, 3:] = np.rad2deg(std_user[:, 3:])
     sd = np.nanmean(std_user, axis=0)
     crb_sd = np.sqrt(np.diag(crb))

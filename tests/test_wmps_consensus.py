@@ -40,7 +40,8 @@ def test_a_biased_transmitter_is_outvoted_from_a_cold_start(field, seed):
         est = measure_poses(hits, net, body, nodes, MeasureSettings(mode=mode))
         assert est.ok.mean() >= 0.9, (mode, est.status_counts())
         ok = est.ok
-        assert np.all(np.abs(est.t_mm[ok] - pose.t_mm) <= 5 * est.sd()[ok, :3]), mode
+        sd = est.std_xyz_mm_euler_rad()[ok, :3]
+        assert np.all(np.abs(est.t_mm[ok] - pose.t_mm) <= 5 * sd), mode
         # the biased transmitter's constraints are the rejected ones
         rej = est.pairs.rows_rejected
         assert rej[:, tx].sum() > 0.9 * rej.sum(), mode

@@ -60,7 +60,7 @@ def _z(est, traj):
     ok = est.ok
     err = pose_errors(t, est.xyz_euler_deg(), ok, truth)
     e = np.concatenate([err.d_xyz_mm, err.d_rxryrz_deg], axis=1)
-    sd = est.sd()[err.index]
+    sd = est.std_xyz_mm_euler_rad()[err.index]
     sd[:, 3:] = np.rad2deg(sd[:, 3:])  # the errors are in degrees
     return np.abs(e) / sd
 

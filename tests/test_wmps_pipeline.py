@@ -71,7 +71,7 @@ def test_spurious_hits_are_removed_and_poses_stay_honest(field, seed):
         assert est.hit_filter.removed["out_of_series"] >= 0.8 * bad.n_added
         ok = est.ok
         err = est.t_mm[ok] - pose.t_mm
-        assert np.all(np.abs(err) < 5 * est.sd()[ok, :3]), mode
+        assert np.all(np.abs(err) < 5 * est.std_xyz_mm_euler_rad()[ok, :3]), mode
 
 
 def test_a_biased_pair_is_rejected_and_named(field):
@@ -90,7 +90,7 @@ def test_a_biased_pair_is_rejected_and_named(field):
         assert len(est.pairs.suspects()) == 1
         assert f"{rx}-{tx}" in est.summary()
         ok = est.ok
-        assert np.all(np.abs(est.t_mm[ok] - pose.t_mm) < 5 * est.sd()[ok, :3])
+        assert np.all(np.abs(est.t_mm[ok] - pose.t_mm) < 5 * est.std_xyz_mm_euler_rad()[ok, :3])
 
 
 def test_inconsistent_data_is_not_ok_without_and_with_rejection(field):
@@ -110,7 +110,7 @@ def test_inconsistent_data_is_not_ok_without_and_with_rejection(field):
     est = measure_poses(hits, net, body, nodes, st, noise=tight)
     assert est.ok.all()
     assert 1500 < est.variance_factor_run < 4000  # (2 / 0.04)^2 = 2500
-    assert np.all(np.abs(est.t_mm - pose.t_mm) < 5 * est.sd()[:, :3])
+    assert np.all(np.abs(est.t_mm - pose.t_mm) < 5 * est.std_xyz_mm_euler_rad()[:, :3])
 
 
 def test_noise_model_keys_of_the_network_file(field, tmp_path):

@@ -43,7 +43,7 @@ NONE = MeasureSettings(mode="none")
 
 def _sd_user(series):
     """sds of ``[x, y, z (mm), rx, ry, rz (deg)]`` of a MeasuredPoses."""
-    sd = series.sd()
+    sd = series.std_xyz_mm_euler_rad()
     sd[:, 3:] = np.rad2deg(sd[:, 3:])
     return sd
 

@@ -274,12 +274,13 @@ def format_docking(r: DockingResult, width: int | None = 100) -> str:
                 continue
             rm = np.sqrt(np.mean(d_xyz[sel] ** 2, axis=0))
             ra = np.sqrt(np.mean(d_deg[sel] ** 2, axis=0))
+            sd_pos = s.std_xyz_mm_euler_rad()[sel, :3]
             L.append(
                 f"  {name:<18}{int(sel.sum()):>6}"
                 + "".join(f"{v:>9.4f}" for v in rm)
                 + f"{np.sqrt(np.sum(rm**2)):>9.4f}"
                 + "".join(f"{v:>9.5f}" for v in ra)
-                + f"{np.sqrt(np.mean(np.sum(s.sd()[sel, :3] ** 2, axis=1))):>11.4f}"
+                + f"{np.sqrt(np.mean(np.sum(sd_pos**2, axis=1))):>11.4f}"
             )
         both = ok[1:] & ok[:-1]
         jump_meas = np.linalg.norm(np.diff(r.rel_meas_xyz_mm[lab], axis=0), axis=1)

@@ -49,7 +49,7 @@ def wmps_pose_columns(poses) -> dict[str, np.ndarray]:
     """The columns ``WMPS_POSE_COLUMNS`` of a :class:`~dockpose.wmps.pipeline.MeasuredPoses`."""
     ok = poses.ok
     q = poses.quat_wxyz()
-    sd = poses.sd()
+    sd = poses.std_xyz_mm_euler_rad()
     sd[:, 3:] = np.rad2deg(sd[:, 3:])
     sd[~ok] = np.nan
     cols = {name: q[:, j] for j, name in enumerate(("qw", "qx", "qy", "qz"))}

@@ -684,7 +684,7 @@ class MeasuredPoses:
         """Quaternions (w, x, y, z), shape (K, 4); NaN where not ok."""
         return self._of_rotations(quat_wxyz_from_R, 4)
 
-    def sd(self) -> np.ndarray:
+    def std_xyz_mm_euler_rad(self) -> np.ndarray:
         """Standard deviations of ``[x, y, z (mm), rx, ry, rz (rad)]``, shape (K, 6)."""
         return np.sqrt(np.maximum(np.diagonal(self.cov, axis1=1, axis2=2), 0.0))
 
