@@ -437,10 +437,10 @@ def _table2_lines(m, width) -> list[str]:
     L.append("Table 2 (max / min / mean of estimate - reference instrument; paper: vs T-mac)")
     labels = list(m)
     for chunk in _chunks(labels, 71, 27, width):
-        hdr = f"{'':<23}{'paper without':>24}{'paper with':>24}"
-        for lab in chunk:
-            hdr += f"{lab:>27}"
-        L.append(hdr)
+        L.append(
+            f"{'':<23}{'paper without':>24}{'paper with':>24}"
+            + "".join(f"{lab:>27}" for lab in chunk)
+        )
         for ax in AXES:
             row = f"{AXIS_LABELS[ax]:<23}"
             for key in ("without", "with"):
@@ -460,10 +460,10 @@ def _rmse_lines(m, width) -> list[str]:
     labels = list(m)
     L.append("RMSE per axis: T = against the true pose, R = against the reference instrument")
     for chunk in _chunks(labels, 44, 28, width):
-        hdr = f"{'':<23}{'paper w/o':>10}{'paper with':>11}"
-        for lab in chunk:
-            hdr += f"{lab + ' T':>19}{'R':>9}"
-        L.append(hdr)
+        L.append(
+            f"{'':<23}{'paper w/o':>10}{'paper with':>11}"
+            + "".join(f"{lab + ' T':>19}{'R':>9}" for lab in chunk)
+        )
         for ax in AXES:
             row = f"{AXIS_LABELS[ax]:<23}{PAPER_RMSE['without'][ax]:>10.3f}"
             row += f"{PAPER_RMSE['with'][ax]:>11.3f}"

@@ -990,6 +990,17 @@ def ramp_gain_kernel(L, S, alpha):
 
 
 @njit(cache=True, nogil=True)
+def _ramp_residual(pcon, mean_x, grad, points, e, k, g):
+    """Point ``k`` of edge ``e``: its step height less the planar field ``g`` predicts there."""
+    return (
+        abs(pcon[e, k])
+        - mean_x[e, 2]
+        - grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
+        - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
+    )
+
+
+@njit(cache=True, nogil=True)
 def _ramp_correction_kernel(
     points, pcon, normal, window, groups, n_groups, out, shift, normal_out, offset_out, rms_out
 ):
@@ -1054,12 +1065,7 @@ def _ramp_correction_kernel(
                         continue
                     for k in range(K):
                         if keep[e, k]:
-                            r = (
-                                abs(pcon[e, k])
-                                - mean_x[e, 2]
-                                - grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
-                                - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
-                            )
+                            r = _ramp_residual(pcon, mean_x, grad, points, e, k, g)
                             ss += r * r
                             n += 1
                 lim = 3.0 * math.sqrt(ss / max(n, 1))
@@ -1068,12 +1074,7 @@ def _ramp_correction_kernel(
                         continue
                     for k in range(K):
                         if keep[e, k]:
-                            r = (
-                                abs(pcon[e, k])
-                                - mean_x[e, 2]
-                                - grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
-                                - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
-                            )
+                            r = _ramp_residual(pcon, mean_x, grad, points, e, k, g)
                             keep[e, k] = abs(r) <= lim
     # the planar field must explain each edge's own slope along it (a field that
     # is not one, e.g. a level ramp per bar, would shift the edges wrongly): the
