@@ -1056,26 +1056,26 @@ def _ramp_correction_kernel(
             else:
                 grad[g, 0] = grad[g, 1] = 0.0
         if rnd == 0:
-            # one rejection round at 3 RMS (a specular blob, clutter in a profile)
-            for g in range(n_groups):
-                ss = 0.0
-                n = 0
-                for e in range(E):
-                    if groups[e] != g:
-                        continue
-                    for k in range(K):
-                        if keep[e, k]:
-                            r = _ramp_residual(pcon, mean_x, grad, points, e, k, g)
-                            ss += r * r
-                            n += 1
-                lim = 3.0 * math.sqrt(ss / max(n, 1))
-                for e in range(E):
-                    if groups[e] != g:
-                        continue
-                    for k in range(K):
-                        if keep[e, k]:
-                            r = _ramp_residual(pcon, mean_x, grad, points, e, k, g)
-                            keep[e, k] = abs(r) <= lim
+            # one rejection round at 3 RMS per group (a specular blob, clutter in a profile)
+            ss = np.zeros(n_groups)
+            cnt = np.zeros(n_groups, dtype=np.int64)
+            for e in range(E):
+                g = groups[e]
+                if g < 0 or g >= n_groups:
+                    continue
+                for k in range(K):
+                    if keep[e, k]:
+                        r = _ramp_residual(pcon, mean_x, grad, points, e, k, g)
+                        ss[g] += r * r
+                        cnt[g] += 1
+            for e in range(E):
+                g = groups[e]
+                if g < 0 or g >= n_groups:
+                    continue
+                lim = 3.0 * math.sqrt(ss[g] / max(cnt[g], 1))
+                for k in range(K):
+                    if keep[e, k]:
+                        keep[e, k] = abs(_ramp_residual(pcon, mean_x, grad, points, e, k, g)) <= lim
     # the planar field must explain each edge's own slope along it (a field that
     # is not one, e.g. a level ramp per bar, would shift the edges wrongly): the
     # edges' slopes against the plane's, a chi-square test at 99.9 %
