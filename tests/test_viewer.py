@@ -96,6 +96,12 @@ def test_wmps_solve_logs_transmitters_receivers_and_poses(tmp_path, capsys):
     assert "Points3D:positions" in ent["/world/body/points"]
     assert "Transform3D:mat3x3" in ent["/world/body"]
     assert "Ellipsoids3D:half_sizes" in ent["/world/body_cov_3sd_x100"]
+    # the recording's own layout: the viewport, a 3-D view and the plot views
+    assert "ViewportBlueprint:root_container" in ent["/viewport"]
+    views = [p for p in ent if p.startswith("/view/")]
+    # scene, log, position and angle plots of the one body, in the active and the
+    # default blueprint
+    assert len(views) == 8
 
 
 def test_bad_rerun_target_is_one_line():

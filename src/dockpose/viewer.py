@@ -110,7 +110,38 @@ class RerunViewer:
             )
         self.ellipsoid_sd = float(ellipsoid_sd)
         self.magnify = float(magnify)
+        self._streams: list[str] = []
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    def _lay_out(self, stream: str) -> None:
+        """Send the viewer layout once per new stream.
+
+        The 3-D scene takes most of the window, each stream gets one plot of its
+        position (mm) and one of its angles (deg) beside it (the two units on
+        one axis would flatten the angles), and the epochs that are not ok are
+        listed under the scene. Without it rerun's own layout gives the six
+        coordinates a plot each and leaves the scene a small tile.
+        """
+        if stream in self._streams:
+            return
+        self._streams.append(stream)
+        rrb = self.rr.blueprint
+        plots = []
+        for s in self._streams:
+            for unit, names in (("mm", POSE_PLOTS[:3]), ("deg", POSE_PLOTS[3:])):
+                plots.append(
+                    rrb.TimeSeriesView(
+                        name=f"{s} {'position' if unit == 'mm' else 'angles'}, {unit}",
+                        contents=[f"/plots/{s}/{n}" for n in names],
+                    )
+                )
+        scene = rrb.Vertical(
+            rrb.Spatial3DView(origin="/world", name="world (mm)"),
+            rrb.TextLogView(origin="/log", name="epochs not ok"),
+            row_shares=[4, 1],
+        )
+        layout = rrb.Horizontal(scene, rrb.Vertical(*plots), column_shares=[3, 2])
+        self.rec.send_blueprint(rrb.Blueprint(layout, collapse_panels=True))
 
     # ------------------------------------------------------------ static scene
 
@@ -169,6 +200,7 @@ class RerunViewer:
             The epoch's status; anything but ``ok`` is logged as text, no pose.
         """
         rr = self.rr
+        self._lay_out(stream)
         self.rec.set_time("time", duration=float(t_s))
         if str(status) != "ok" or R is None or t_mm is None:
             self.rec.log(f"log/{stream}", rr.TextLog(str(status), level=rr.TextLogLevel.WARN))
