@@ -498,11 +498,10 @@ def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, params, screw, JtJ, g):
             ja = jrow[a]
             g[a] += ja * rc
             fro += ja * ja
-            for b in range(a + 1):
+            # the whole row (not the triangle): a loop the compiler vectorises, and
+            # ja jb == jb ja, so the matrix is symmetric to the bit
+            for b in range(npar):
                 JtJ[a, b] += ja * jrow[b]
-    for a in range(npar):
-        for b in range(a):
-            JtJ[b, a] = JtJ[a, b]
     return fro
 
 
@@ -609,12 +608,11 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
         for i in range(18):
             par[i] = par_try[i]
         gain = cost - cost_try
-        for c in range(C):
-            r[c] = r_try[c]
-            for i in range(3):
-                y[c, i] = y_try[c, i]
-                nb[c, i] = nb_try[c, i]
-                y0[c, i] = y0_try[c, i]
+        # the trial's rows become the current ones (buffers swapped, not copied)
+        r, r_try = r_try, r
+        y, y_try = y_try, y
+        nb, nb_try = nb_try, nb
+        y0, y0_try = y0_try, y0
         cost = cost_try
         mu = max(mu / 10.0, 1e-12)
         sr = (step[0] ** 2 + step[1] ** 2 + step[2] ** 2) ** 0.5
@@ -640,6 +638,66 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
             for b in range(6):
                 cov6[a, b] = np.nan
     return R, p, par, r, cost, it, converged
+
+
+@njit(cache=True, nogil=True)
+def node_fit_weighted_kernel(
+    x_b, planes, dt, sweep, offset, use_sweep, weights, R0, p0, params0, npar, max_iter, cov6,
+    screw,
+):  # fmt: skip
+    """:func:`node_fit_kernel` on unweighted planes, with the row weights of ``fit_node``.
+
+    Each row's weight is ``1 / max(|sweep . (R0 x_b + p0) - offset|, 1)`` (with
+    ``use_sweep``; else 1), scaled to an RMS of 1 over the active rows
+    (``weights > 0``), times ``weights``.
+
+    Parameters
+    ----------
+    x_b : (C, 3); planes : (C, 4) unit normals; dt : (C,)
+    sweep : (C, 3), offset : (C,) (read only with ``use_sweep``)
+    weights : (C,) >= 0 (0 removes the row)
+    R0, p0, params0, npar, max_iter, cov6, screw : as :func:`node_fit_kernel`
+
+    Returns
+    -------
+    R : (3, 3); p : (3,); params : (18,); cost : float; iterations : int;
+    converged : bool; rms : float, the RMS of the unweighted distances of the
+    active rows, mm
+    """
+    C = len(dt)
+    w = np.empty(C)
+    n_act = 0
+    ss = 0.0
+    for c in range(C):
+        if use_sweep:
+            yx = R0[0, 0] * x_b[c, 0] + R0[0, 1] * x_b[c, 1] + R0[0, 2] * x_b[c, 2] + p0[0]
+            yy = R0[1, 0] * x_b[c, 0] + R0[1, 1] * x_b[c, 1] + R0[1, 2] * x_b[c, 2] + p0[1]
+            yz = R0[2, 0] * x_b[c, 0] + R0[2, 1] * x_b[c, 1] + R0[2, 2] * x_b[c, 2] + p0[2]
+            lever = abs(sweep[c, 0] * yx + sweep[c, 1] * yy + sweep[c, 2] * yz - offset[c])
+            w[c] = 1.0 / max(lever, 1.0)
+        else:
+            w[c] = 1.0
+        if weights[c] > 0:
+            n_act += 1
+            ss += w[c] * w[c]
+    scale = 1.0 / (ss / max(n_act, 1)) ** 0.5 if use_sweep and ss > 0 else 1.0
+    n_g = np.empty((C, 3))
+    d_g = np.empty(C)
+    for c in range(C):
+        w[c] = w[c] * scale * weights[c]
+        for i in range(3):
+            n_g[c, i] = planes[c, i] * w[c]
+        d_g[c] = planes[c, 3] * w[c]
+    R, p, par, r, cost, it, converged = node_fit_kernel(
+        x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, screw
+    )
+    s2 = 0.0
+    for c in range(C):
+        if weights[c] > 0:
+            e = r[c] / w[c]
+            s2 += e * e
+    rms = (s2 / n_act) ** 0.5 if n_act > 0 else np.nan
+    return R, p, par, cost, it, converged, rms
 
 
 @njit(cache=True, nogil=True)

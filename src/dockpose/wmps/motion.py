@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
-from dockpose.wmps.kernels import node_fit_kernel
+from dockpose.wmps.kernels import node_fit_weighted_kernel
 
 MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18}
 
@@ -101,8 +101,9 @@ def fit_node(
 ) -> NodeFit:
     """Fit pose (and twist) at one node to its plane constraints.
 
-    The compiled :func:`dockpose.wmps.kernels.node_fit_kernel`: Gauss-Newton
-    with Levenberg damping on the model of the module docstring.
+    The compiled :func:`dockpose.wmps.kernels.node_fit_weighted_kernel` (row
+    weights, then :func:`~dockpose.wmps.kernels.node_fit_kernel`: Gauss-Newton
+    with Levenberg damping on the model of the module docstring).
 
     Parameters
     ----------
@@ -115,8 +116,10 @@ def fit_node(
     init : Pose
         Initial BCS -> GCS pose at the node.
     model : {"static", "velocity", "accel", "screw"}
-    init_twist : ndarray, shape (6,), optional
-        Initial ``(omega_rad_s, v_mm_s)``.
+    init_twist : ndarray, shape (6,) or (12,), optional
+        Initial ``(omega_rad_s, v_mm_s)``, optionally followed by ``(alpha_rad_s2,
+        a_mm_s2)`` (used by the models that have them: a tracked node starts
+        from the last fit's whole motion).
     max_iter : int
     sweep_gcs, sweep_offset_mm : ndarray, shapes (C, 3) and (C,), optional
         ``axis x n`` and ``(axis x n) . centre`` of each row: when given, each
@@ -138,53 +141,58 @@ def fit_node(
     """
     npar = MODELS[model]
     x_b = np.ascontiguousarray(x_b_mm, dtype=np.float64).reshape(-1, 3)
-    planes = np.asarray(plane_gcs, dtype=np.float64).reshape(-1, 4)
+    planes = np.ascontiguousarray(plane_gcs, dtype=np.float64).reshape(-1, 4)
     dt = np.ascontiguousarray(dt_s, dtype=np.float64).reshape(-1)
     C = len(dt)
-    active = np.ones(C, dtype=bool) if weights is None else np.asarray(weights, float) > 0
-    if weights is not None and (len(weights) != C or np.any(np.asarray(weights) < 0)):
-        raise ValueError(f"fit_node: {C} weights >= 0 expected")
-    n_used = int(active.sum())
+    if weights is None:
+        w_rows = np.ones(C)
+        n_used = C
+    else:
+        w_rows = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
+        if len(w_rows) != C or np.any(w_rows < 0):
+            raise ValueError(f"fit_node: {C} weights >= 0 expected")
+        n_used = int(np.count_nonzero(w_rows > 0))
     if n_used < npar + 1:
         return _failed_fit(STATUS_TOO_FEW, n_used)
     R_node = np.ascontiguousarray(init.R, dtype=np.float64)
     p_node = np.ascontiguousarray(init.t_mm, dtype=np.float64)
     params = np.zeros(18)
     if init_twist is not None and model != "static":
-        params[6:12] = np.asarray(init_twist, float)
-    if sweep_gcs is not None:
-        xg0 = x_b @ R_node.T + p_node
-        lever = np.abs(np.einsum("ci,ci->c", sweep_gcs, xg0) - sweep_offset_mm)
-        w = 1.0 / np.maximum(lever, 1.0)
-        w = w / np.sqrt(np.mean(w[active] ** 2))  # keep the residual scale in mm on average
+        twist = np.asarray(init_twist, float).reshape(-1)
+        k = min(len(twist), npar - 6)
+        params[6 : 6 + k] = twist[:k]
+    use_sweep = sweep_gcs is not None
+    if use_sweep:
+        sweep = np.ascontiguousarray(sweep_gcs, dtype=np.float64).reshape(-1, 3)
+        offset = np.ascontiguousarray(sweep_offset_mm, dtype=np.float64).reshape(-1)
     else:
-        w = np.ones(C)
-    if weights is not None:
-        w = w * np.asarray(weights, dtype=float)
-    n_g = np.ascontiguousarray(planes[:, :3] * w[:, None])
-    d_g = np.ascontiguousarray(planes[:, 3] * w)
+        sweep, offset = _NO_SWEEP, _NO_OFFSET
     cov = np.empty((6, 6))
-    R, p, par, r, cost, it, converged = node_fit_kernel(
-        x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov, model == "screw"
-    )
+    R, p, par, cost, it, converged, rms = node_fit_weighted_kernel(
+        x_b, planes, dt, sweep, offset, use_sweep, w_rows, R_node, p_node, params, npar,
+        int(max_iter), cov, model == "screw",
+    )  # fmt: skip
     dof = max(n_used - npar, 1)
     cov_6x6 = cov * (cost / dof)
     std_tangent = np.sqrt(np.clip(np.diag(cov_6x6), 0, None))
-    rms = float(np.sqrt(np.mean((r[active] / w[active]) ** 2)))  # unweighted, mm
     status = STATUS_OK if converged else STATUS_NOT_CONVERGED
     return NodeFit(
         Pose(R, p),
-        par[6:9].copy(),
-        par[9:12].copy(),
-        par[12:15].copy(),
-        par[15:18].copy(),
-        rms,
+        par[6:9],
+        par[9:12],
+        par[12:15],
+        par[15:18],
+        float(rms),
         n_used,
         std_tangent,
         status,
         int(it),
         cov_6x6,
     )
+
+
+_NO_SWEEP = np.zeros((0, 3))
+_NO_OFFSET = np.zeros(0)
 
 
 def init_from_point_fixes(x_b_mm, plane_gcs, receiver_index) -> Pose | None:
