@@ -39,7 +39,8 @@ from dockpose.status import Status
 from dockpose.wmps.hit_stream import HitStream
 from dockpose.wmps.network import Network
 from dockpose.wmps.observations import EventTable
-from dockpose.wmps.pipeline import MeasureSettings, PoseMeasurer
+from dockpose.wmps.pipeline import MeasureSettings, PoseMeasurer, causal_window_s
+from dockpose.wmps.sync import SyncMode
 
 LIVE_MODES = ("motion", "lagrange1")
 DEFAULT_GUARD_S = 0.002  # the spec: a logger may reorder rows by up to a couple of ms
@@ -145,6 +146,7 @@ class WmpsLiveEngine:
         self.max_period_s = max(periods) if periods else 0.0
         span = settings.window_s if settings.mode == "motion" else 0.25
         self.lookback_s = span + 3.0 * self.max_period_s
+        self._window_rows = settings.mode is SyncMode.MOTION
         self.warmup_s = span + 2.0 * self.max_period_s
         self.reset()
 
@@ -278,8 +280,16 @@ class WmpsLiveEngine:
         n_events, last_arrival = stream.events_between(lo, hi)
         if n_events == 0:
             return NodeResult(body, t_node_s, Status.NO_DATA)
-        hits, n_removed = stream.window(lo, hi)
-        o = self.measurers[b].measure_one(hits, t_node_s)
+        if self._window_rows:
+            # causal motion: the window's rows straight from the stream, each hit's
+            # plane computed once as it entered it
+            first, last, avail = causal_window_s(self.settings, t_node_s)
+            rows = stream.window_rows(first, last, avail)
+            n_removed = stream.removed_between(lo, hi)
+            o = self.measurers[b].measure_window(rows, t_node_s)
+        else:
+            hits, n_removed = stream.window(lo, hi)
+            o = self.measurers[b].measure_one(hits, t_node_s)
         n_rejected = n_removed + o.n_rejected
         if not o.ok:
             return NodeResult(

@@ -48,6 +48,7 @@ from dockpose.wmps.hit_filter import (
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
 from dockpose.wmps.observations import KIND_PLANE1, KIND_SYNC, Hits
+from dockpose.wmps.sync import planes_gcs_from_angles
 from dockpose.wmps.transmitter import TWO_PI
 
 #: Sync intervals per receiver-transmitter group kept for the revolution period.
@@ -95,7 +96,7 @@ def _advance_kernel(
     p_t, p_g, p_plane, p_seq, n_pend,
     hist_t, hist_th, hist_n, da, db, k, accel, rate,
     h_t, h_rx, h_tx, h_plane, h_seq, h_theta, h_sync, h_period, h_bridged, h_kept, nh,
-    counts, pair_hits, pair_removed,
+    counts, pair_hits, pair_removed, changed,
 ):  # fmt: skip
     """Process the queued events up to ``horizon`` (module docstring); returns the hits
     that became available.
@@ -105,7 +106,8 @@ def _advance_kernel(
     ``g = rx N + tx``) the last sync and the ring of near-nominal sync intervals;
     pending hits ``p_*[:n_pend[0]]`` waiting for their closing sync; the series
     history ``hist_*``; the hit store ``h_*[:nh[0]]`` in event order (so in time
-    order); counters.  The caller sizes every array for ``nq[0]`` more rows.
+    order); counters; ``changed[0]`` is lowered to the first store row that moved
+    or is new.  The caller sizes every array for ``nq[0]`` more rows.
     """
     # 1. the queued events now due, in time order, syncs before plane hits of the same time
     n_q = nq[0]
@@ -232,6 +234,8 @@ def _advance_kernel(
                     h_period[r] = h_period[r - 1]
                     h_bridged[r] = h_bridged[r - 1]
                     h_kept[r] = h_kept[r - 1]
+                if pos < changed[0]:
+                    changed[0] = pos
                 h_t[pos] = th_t
                 h_rx[pos] = rx
                 h_tx[pos] = tx
@@ -269,6 +273,31 @@ def _advance_kernel(
     return n_out
 
 
+@njit(cache=True, nogil=True)
+def _window_rows_kernel(h_t, h_rx, h_tx, h_plane, h_sync, h_period, h_kept, a, b, avail_s, N, G2,
+                        idx, avail):  # fmt: skip
+    """Store rows ``a:b`` that are kept and final by ``avail_s``, stably sorted by
+    ``(rx N + tx) 2 + plane`` (a counting sort), into ``idx`` with their ``available``;
+    returns their number (:meth:`HitStream.window_rows`)."""
+    count = np.zeros(G2 + 1, np.int64)
+    n = 0
+    for i in range(a, b):
+        if h_kept[i] and max(h_t[i], h_sync[i] + h_period[i]) <= avail_s:
+            count[(h_rx[i] * N + h_tx[i]) * 2 + h_plane[i] + 1] += 1
+            n += 1
+    for k in range(G2):
+        count[k + 1] += count[k]
+    for i in range(a, b):
+        if h_kept[i]:
+            av = max(h_t[i], h_sync[i] + h_period[i])
+            if av <= avail_s:
+                k = (h_rx[i] * N + h_tx[i]) * 2 + h_plane[i]
+                idx[count[k]] = i
+                avail[count[k]] = av
+                count[k] += 1
+    return n
+
+
 def _grown(a: np.ndarray, need: int, n: int) -> np.ndarray:
     """``a`` with room for ``need`` rows (its first ``n`` kept), doubling."""
     if need <= len(a):
@@ -283,6 +312,8 @@ _HIT_COLUMNS = (
     ("seq", np.int64), ("theta", np.float64), ("sync", np.float64),
     ("period", np.float64), ("bridged", np.bool_), ("kept", np.bool_),
 )  # fmt: skip
+#: per hit, computed once as it enters the store: its GCS plane (``planes_gcs_from_angles``)
+_PLANE_COLUMN = "plane_gcs"
 _QUEUE_COLUMNS = (
     ("t", np.float64), ("rx", np.int64), ("tx", np.int64), ("kind", np.int8),
     ("arrival", np.float64),
@@ -339,6 +370,8 @@ class HitStream:
         self.e_t, self.e_arr = np.empty(4096), np.empty(4096)
         self.ne = np.zeros(1, np.int64)
         self.h = {k: np.empty(4096, dt) for k, dt in _HIT_COLUMNS}
+        self.h[_PLANE_COLUMN] = np.empty((4096, 4))
+        self._changed = np.zeros(1, np.int64)
         self.nh = np.zeros(1, np.int64)
 
     @property
@@ -386,10 +419,11 @@ class HitStream:
         self.p_g = _grown(self.p_g, npend + nq, npend)
         self.p_plane = _grown(self.p_plane, npend + nq, npend)
         self.p_seq = _grown(self.p_seq, npend + nq, npend)
-        for key, _ in _HIT_COLUMNS:
+        for key in self.h:
             self.h[key] = _grown(self.h[key], nh + npend + nq, nh)
         st, ser, q, h = self.settings, self.series, self.q, self.h
-        return _advance_kernel(
+        self._changed[0] = nh
+        n_out = _advance_kernel(
             self.horizon_s, prev, self.N, self.nominal, float(st.max_period_error),
             bool(st.series), ser.sigma,
             q["t"], q["rx"], q["tx"], q["kind"], q["arrival"], self.nq,
@@ -400,8 +434,14 @@ class HitStream:
             float(st.max_angular_accel_rad_s2), float(st.max_angular_rate_rad_s),
             h["t"], h["rx"], h["tx"], h["plane"], h["seq"], h["theta"], h["sync"],
             h["period"], h["bridged"], h["kept"], self.nh,
-            self.counts, self.pair_hits_g, self.pair_removed_g,
+            self.counts, self.pair_hits_g, self.pair_removed_g, self._changed,
         )  # fmt: skip
+        a, b = int(self._changed[0]), int(self.nh[0])
+        if b > a:  # the planes of the rows that are new or moved
+            h[_PLANE_COLUMN][a:b] = planes_gcs_from_angles(
+                self.network, h["tx"][a:b], h["plane"][a:b], np.mod(h["theta"][a:b], TWO_PI)
+            )
+        return n_out
 
     # ----------------------------------------------------------------- output
     def trim_before(self, t_s: float, slack_s: float = 0.0) -> None:
@@ -449,6 +489,43 @@ class HitStream:
             bridged=h["bridged"][sel],
         )
         return hits, (b - a) - len(sel)
+
+    def removed_between(self, lo_s: float, hi_s: float) -> int:
+        """Hits with ``lo_s < t <= hi_s`` that the filter removed."""
+        h, nh = self.h, int(self.nh[0])
+        a = int(np.searchsorted(h["t"][:nh], lo_s, side="right"))
+        b = int(np.searchsorted(h["t"][:nh], hi_s, side="right"))
+        return (b - a) - int(np.count_nonzero(h["kept"][a:b]))
+
+    def window_rows(self, first_s: float, last_s: float, available_s: float) -> dict:
+        """The kept hits a node's time window holds, in constraint order.
+
+        Those with ``first_s <= t <= last_s`` whose angle was final
+        (``max(t, sync + period) <= available_s``), ordered by receiver,
+        transmitter and plane, by time within: the rows
+        :func:`dockpose.wmps.sync.constraints_window` makes of them, found in one
+        compiled pass over the store.
+
+        Returns
+        -------
+        dict of str -> ndarray
+            ``t``, ``rx``, ``tx``, ``plane``, ``theta``, ``period``, ``available``
+            (s) and ``plane_gcs`` (H, 4): the hit's GCS plane, computed once as it
+            entered the store (:func:`~dockpose.wmps.sync.planes_gcs_from_angles`).
+        """
+        h, nh = self.h, int(self.nh[0])
+        a = int(np.searchsorted(h["t"][:nh], first_s, side="left"))
+        b = int(np.searchsorted(h["t"][:nh], last_s, side="right"))
+        idx = np.empty(max(b - a, 0), np.int64)
+        avail = np.empty(max(b - a, 0))
+        n = _window_rows_kernel(
+            h["t"], h["rx"], h["tx"], h["plane"], h["sync"], h["period"], h["kept"], a, b,
+            available_s, self.N, 2 * self.M * self.N, idx, avail,
+        )  # fmt: skip
+        idx, avail = idx[:n], avail[:n]
+        out = {k: h[k][idx] for k in ("t", "rx", "tx", "plane", "theta", "period", _PLANE_COLUMN)}
+        out["available"] = avail
+        return out
 
     def events_between(self, lo_s: float, hi_s: float) -> tuple[int, float]:
         """Processed events with ``lo_s < t <= hi_s``: their number and latest arrival."""

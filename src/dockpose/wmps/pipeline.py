@@ -68,6 +68,7 @@ from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
 from dockpose.wmps.observations import Hits
 from dockpose.wmps.robust import GateOutcome, GateSettings, chi2_limit, robust_solve
+from dockpose.wmps.robust import median_of as _median
 from dockpose.wmps.solve import (
     MIN_RATE_MM_PER_RAD,
     EpochConstraints,
@@ -81,6 +82,7 @@ from dockpose.wmps.sync import (
     constraints_latest,
     constraints_window,
 )
+from dockpose.wmps.sync import _stacked as _stacked_network
 
 #: ``motion``: window lengths tried, as fractions of ``MeasureSettings.window_s``.
 WINDOW_FRACTIONS = (1.0, 0.6, 0.4, 0.25, 0.15, 0.1)
@@ -228,6 +230,56 @@ def build_constraints(
     return constraints_window(hits, network, node_times_s, before_s=half, after_s=half)
 
 
+def causal_window_s(settings: MeasureSettings, t_node_s: float) -> tuple[float, float, float]:
+    """The hits a causal ``motion`` node uses (:func:`build_constraints`): those with
+    ``first <= t <= last`` whose angle is final by ``available``; ``(first, last,
+    available)``, s, computed as the builder computes them."""
+    lat = settings.effective_latency_s
+    node = np.array([float(t_node_s)])
+    first = node - (settings.window_s - lat)
+    last = node + lat
+    return float(first[0]), float(last[0]), float(last[0])
+
+
+def node_window_constraints(
+    rows: dict, network: Network, t_node_s: float, settings: MeasureSettings
+) -> Constraints:
+    """:func:`build_constraints` of one causal ``motion`` node from its window's hits.
+
+    ``rows`` are the hits :func:`causal_window_s` selects, already in
+    constraint order, with each hit's GCS plane
+    (:meth:`dockpose.wmps.hit_stream.HitStream.window_rows`): the same rows
+    with the same values as :func:`dockpose.wmps.sync.constraints_window`
+    gives, without recomputing the planes (the live path: consecutive nodes
+    share almost all their hits).  ``hit_index`` numbers the rows.
+    """
+    nodes = np.array([float(t_node_s)])
+    tx = rows["tx"]
+    n = len(tx)
+    _, Rk, pk = _stacked_network(network)
+    return Constraints(
+        node_times_s=nodes,
+        node_index=np.zeros(n, dtype=int),
+        receiver_index=rows["rx"],
+        transmitter_index=tx,
+        plane_index=rows["plane"],
+        theta_rad=rows["theta"],
+        plane_gcs=rows["plane_gcs"],
+        axis_gcs=Rk[:, :, 2][tx],
+        centre_gcs_mm=pk[tx],
+        dt_s=rows["t"] - nodes[0],
+        latest_used_s=rows["available"],
+        source_time_s=rows["t"],
+        period_s=rows["period"],
+        angle_noise_gain=np.ones(n),
+        hit_index=np.arange(n),
+        model_error_rad=np.zeros(n),
+        model_error_gain=np.zeros(n),
+        mode="motion",
+        latency_s=float(settings.effective_latency_s),
+    )
+
+
 # --------------------------------------------------------------------------- node problems
 
 
@@ -365,16 +417,6 @@ def _sweep_kernel(axis, planes, centre, sweep, offset):
         offset[c] = sx * centre[c, 0] + sy * centre[c, 1] + sz * centre[c, 2]
 
 
-def _median(x: np.ndarray) -> float:
-    """``np.median`` of a non-empty 1-D array, without its per-call overhead."""
-    n = len(x)
-    h = n // 2
-    if n % 2:
-        return float(np.partition(x, h)[h])
-    p = np.partition(x, (h - 1, h))
-    return 0.5 * (float(p[h - 1]) + float(p[h]))
-
-
 @njit(cache=True, nogil=True)
 def _rows_at_kernel(
     x_b, planes, sweep, offset, angle_sigma, dt, R, t, w, v, al, a, min_rate, r, sig, screw
@@ -490,8 +532,8 @@ class _MotionProblem(_NodeRows):
         n = int(np.count_nonzero(use))
         if n < self.n_params + 1:
             return None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints (< {self.n_params + 1})"
-        wkw = {"sweep_gcs": self.sweep_w[use], "sweep_offset_mm": self.offset_w[use]}
         if start is None:
+            wkw = {"sweep_gcs": self.sweep_w[use], "sweep_offset_mm": self.offset_w[use]}
             fit = fresh_fit(
                 self.x_all,
                 self.x_b[use],
@@ -505,15 +547,20 @@ class _MotionProblem(_NodeRows):
                 self._acceptable(use),
             )
         else:
-            twist = np.concatenate([start.omega_rad_s, start.v_mm_s])
+            # the whole tracked motion (twist and its rate) starts the fit
+            twist = np.concatenate(
+                [start.omega_rad_s, start.v_mm_s, start.alpha_rad_s2, start.a_mm_s2]
+            )
+            every = n == self.n_rows  # all rows: no copies
             fit = fit_node(
-                self.x_b[use],
-                self.planes[use],
-                self.dt[use],
+                self.x_b if every else self.x_b[use],
+                self.planes if every else self.planes[use],
+                self.dt if every else self.dt[use],
                 start.pose,
                 self.model.value,
                 init_twist=twist,
-                **wkw,
+                sweep_gcs=self.sweep_w if every else self.sweep_w[use],
+                sweep_offset_mm=self.offset_w if every else self.offset_w[use],
             )
         est = self._estimate(fit, use)
         if est is None:
@@ -936,6 +983,19 @@ class PoseMeasurer:
         without the run's arrays (the live path; the same per-node steps)."""
         nodes = np.array([float(t_node_s)])
         cons = build_constraints(kept, self.network, nodes, self.settings)
+        return self._measure_single(cons, t_node_s)
+
+    def measure_window(self, rows: dict, t_node_s: float) -> NodeOutcome:
+        """:meth:`measure_one` of a causal ``motion`` node from its window's hits in
+        constraint order (:func:`node_window_constraints`; the live hit stream's
+        :meth:`~dockpose.wmps.hit_stream.HitStream.window_rows`)."""
+        st = self.settings
+        if not (st.mode is SyncMode.MOTION and st.causal):
+            raise ValueError("measure_window is the causal motion mode's")
+        cons = node_window_constraints(rows, self.network, t_node_s, st)
+        return self._measure_single(cons, t_node_s)
+
+    def _measure_single(self, cons: Constraints, t_node_s: float) -> NodeOutcome:
         sigma = self.row_angle_sigma_rad(cons)
         out, problem = self.measure_node(cons, 0, slice(0, len(cons)), sigma)
         return node_outcome(float(t_node_s), out, problem, self._scale())

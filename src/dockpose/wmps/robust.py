@@ -97,6 +97,20 @@ class GateSettings:
     max_model_bias_sd: float = 2.0
 
 
+def median_of(x: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array (NaN if any value is), without its
+    per-call overhead (the gate takes several medians per node)."""
+    n = len(x)
+    h = n // 2
+    if n % 2:
+        p = np.partition(x, (h, n - 1))
+        m = float(p[h])
+    else:
+        p = np.partition(x, (h - 1, h, n - 1))
+        m = 0.5 * (float(p[h - 1]) + float(p[h]))
+    return float("nan") if np.isnan(p[n - 1]) else m
+
+
 @lru_cache(maxsize=4096)
 def chi2_limit(dof: int, alpha: float) -> float:
     """The ``1 - alpha`` quantile of the chi-square law with ``dof`` degrees of freedom."""
@@ -177,7 +191,7 @@ class GateOutcome:
 
 def _initial_inliers(problem: NodeProblem, start, scale: float, zl: float) -> np.ndarray:
     z0 = np.abs(problem.residuals_mm(start)) / (problem.sigma_mm(start) * np.sqrt(scale))
-    s = MAD_TO_SIGMA * float(np.median(z0))
+    s = MAD_TO_SIGMA * median_of(z0)
     use = z0 <= max(zl, 5.0 * s)
     if np.count_nonzero(use) <= problem.n_params:
         use[:] = True
@@ -188,7 +202,7 @@ def _next_inliers(z: np.ndarray, use: np.ndarray, zl: float) -> np.ndarray:
     # beyond the limit, and beyond 3 robust scales of the used rows: an estimate pulled
     # by gross errors spreads their residual over every row, so the rows far beyond the
     # typical one go first, and the limit itself applies once the estimate is clean
-    s = MAD_TO_SIGMA * float(np.median(np.abs(z[use])))
+    s = MAD_TO_SIGMA * median_of(np.abs(z[use]))
     new = np.abs(z) <= max(zl, 3.0 * s)
     if not np.any(use & ~new):  # nothing used is beyond the limit: drop the worst used row
         new = use.copy()
@@ -335,7 +349,7 @@ def _robust_solve(
                 None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints, no redundancy", use,
                 c2, dof, z, rounds=rounds,
             )  # fmt: skip
-        robust_vf = (MAD_TO_SIGMA * float(np.median(np.abs(z[use])))) ** 2
+        robust_vf = (MAD_TO_SIGMA * median_of(np.abs(z[use]))) ** 2
         limit = scale * chi2_limit(dof, gate.alpha)
         back = ~use & (np.abs(z) <= zl * np.sqrt(scale))
         if c2 <= limit and back.any() and rounds < gate.max_rounds:

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+from numba import njit
 
 from dockpose.wmps.network import Network
 from dockpose.wmps.observations import Hits
@@ -229,16 +230,39 @@ def planes_gcs_from_angles(
     -------
     ndarray, shape (C, 4)
     """
-    ti = np.asarray(transmitter_index, dtype=int)
-    pi = np.asarray(plane_index, dtype=int)
-    th = np.asarray(theta_rad, dtype=float)
+    ti = np.ascontiguousarray(transmitter_index, dtype=np.int64).reshape(-1)
+    pi = np.ascontiguousarray(plane_index, dtype=np.int64).reshape(-1)
+    th = np.ascontiguousarray(theta_rad, dtype=np.float64).reshape(-1)
     planes, Rk, pk = _stacked(network)
-    pl = planes[ti, pi]  # (C, 4)
-    c, s = np.cos(th), np.sin(th)
-    n_l = np.stack([pl[:, 0] * c - pl[:, 1] * s, pl[:, 0] * s + pl[:, 1] * c, pl[:, 2]], axis=1)
-    n_g = np.einsum("cij,cj->ci", Rk[ti], n_l)
-    d_g = pl[:, 3] - np.einsum("ci,ci->c", n_g, pk[ti])
-    return np.concatenate([n_g, d_g[:, None]], axis=1)
+    out = np.empty((len(th), 4))
+    planes_gcs_kernel(planes, Rk, pk, ti, pi, th, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def planes_gcs_kernel(planes_lcs, R_lcs2gcs, p_gcs_mm, tx, pl, theta, out):
+    """:func:`planes_gcs_from_angles` row by row into ``out`` (C, 4): scalar code, so a
+    hit's plane is the same to the bit whichever rows it is computed with (the live
+    hit stream computes each hit's once, the batch builders per constraint row)."""
+    for c in range(len(theta)):
+        k = tx[c]
+        j = pl[c]
+        co = np.cos(theta[c])
+        si = np.sin(theta[c])
+        a = planes_lcs[k, j, 0]
+        b = planes_lcs[k, j, 1]
+        l0 = a * co - b * si
+        l1 = a * si + b * co
+        l2 = planes_lcs[k, j, 2]
+        n0 = R_lcs2gcs[k, 0, 0] * l0 + R_lcs2gcs[k, 0, 1] * l1 + R_lcs2gcs[k, 0, 2] * l2
+        n1 = R_lcs2gcs[k, 1, 0] * l0 + R_lcs2gcs[k, 1, 1] * l1 + R_lcs2gcs[k, 1, 2] * l2
+        n2 = R_lcs2gcs[k, 2, 0] * l0 + R_lcs2gcs[k, 2, 1] * l1 + R_lcs2gcs[k, 2, 2] * l2
+        out[c, 0] = n0
+        out[c, 1] = n1
+        out[c, 2] = n2
+        out[c, 3] = planes_lcs[k, j, 3] - (
+            n0 * p_gcs_mm[k, 0] + n1 * p_gcs_mm[k, 1] + n2 * p_gcs_mm[k, 2]
+        )
 
 
 #: The last networks' stacked transmitter arrays (:func:`_stacked`), by ``id``.
@@ -254,10 +278,9 @@ def _stacked(network: Network) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     hit = _STACKED.get(id(network))
     if hit is not None and hit[0] is network:
         return hit[1]
-    arrays = (
-        np.stack([t.planes_lcs for t in network.transmitters]),
-        np.stack([t.R_lcs2gcs for t in network.transmitters]),
-        np.stack([t.p_lcs_in_gcs_mm for t in network.transmitters]),
+    arrays = tuple(
+        np.ascontiguousarray(np.stack([getattr(t, a) for t in network.transmitters]), np.float64)
+        for a in ("planes_lcs", "R_lcs2gcs", "p_lcs_in_gcs_mm")
     )
     if len(_STACKED) >= 8:
         _STACKED.pop(next(iter(_STACKED)))
