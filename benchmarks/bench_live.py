@@ -64,11 +64,22 @@ from dockpose.wmps.body import Body
 from dockpose.wmps.observations import EventTable
 
 START_DISTANCES_M = (20.0, 15.0, 10.0, 5.0)  # four trackers on the approach line
-#: the revision before the incremental hit stream: its live engine and batch pipeline
-#: (hit filter in numpy, every live node redoing angles and filter) are the speed baseline
-BASELINE_REV = "822e2d9"
+#: the end of session 4 (the incremental hit stream, each node's constraints, planes and
+#: gating rebuilt in Python around the compiled fit): its live engine and batch pipeline
+#: are the speed baseline
+BASELINE_REV = "b5c326f"
 #: names of today's modules that the baseline's code calls under an older spelling
-RENAMED_SINCE_BASELINE = ((".cov6", ".cov_6x6"), (".std6", ".std_tangent"))
+RENAMED_SINCE_BASELINE = ()
+#: the modules of the motion path taken from the baseline revision (in import order)
+BASELINE_FILES = (
+    ("sync", "wmps/sync.py"),
+    ("kernels", "wmps/kernels.py"),
+    ("motion", "wmps/motion.py"),
+    ("robust", "wmps/robust.py"),
+    ("hit_stream", "wmps/hit_stream.py"),
+    ("pipeline", "wmps/pipeline.py"),
+    ("wmps_engine", "stream/wmps_engine.py"),
+)
 
 
 def load_baseline(rev: str = BASELINE_REV):
@@ -82,12 +93,7 @@ def load_baseline(rev: str = BASELINE_REV):
 
     from _baseline import modules_at
 
-    files = (
-        ("hit_filter", "wmps/hit_filter.py"),
-        ("pipeline", "wmps/pipeline.py"),
-        ("wmps_engine", "stream/wmps_engine.py"),
-    )
-    mods = modules_at(rev, files, RENAMED_SINCE_BASELINE)
+    mods = modules_at(rev, BASELINE_FILES, RENAMED_SINCE_BASELINE)
     if mods is None:
         return None
     return types.SimpleNamespace(
