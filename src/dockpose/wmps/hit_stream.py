@@ -413,14 +413,17 @@ class HitStream:
         if nq == 0:
             return 0
         ne, npend, nh = int(self.ne[0]), int(self.n_pend[0]), int(self.nh[0])
-        self.e_t = _grown(self.e_t, ne + nq, ne)
-        self.e_arr = _grown(self.e_arr, ne + nq, ne)
-        self.p_t = _grown(self.p_t, npend + nq, npend)
-        self.p_g = _grown(self.p_g, npend + nq, npend)
-        self.p_plane = _grown(self.p_plane, npend + nq, npend)
-        self.p_seq = _grown(self.p_seq, npend + nq, npend)
-        for key in self.h:
-            self.h[key] = _grown(self.h[key], nh + npend + nq, nh)
+        if ne + nq > len(self.e_t):
+            self.e_t = _grown(self.e_t, ne + nq, ne)
+            self.e_arr = _grown(self.e_arr, ne + nq, ne)
+        if npend + nq > len(self.p_t):
+            self.p_t = _grown(self.p_t, npend + nq, npend)
+            self.p_g = _grown(self.p_g, npend + nq, npend)
+            self.p_plane = _grown(self.p_plane, npend + nq, npend)
+            self.p_seq = _grown(self.p_seq, npend + nq, npend)
+        if nh + npend + nq > len(self.h["t"]):
+            for key in self.h:
+                self.h[key] = _grown(self.h[key], nh + npend + nq, nh)
         st, ser, q, h = self.settings, self.series, self.q, self.h
         self._changed[0] = nh
         n_out = _advance_kernel(

@@ -923,8 +923,12 @@ class PoseMeasurer:
             dt = cons.dt_s[idx]
             for step in self._window_steps():
                 m = self._window_rows(dt, WINDOW_FRACTIONS[step])
+                if m.all() and isinstance(rows, slice):  # the whole span: views, no copies
+                    sel, sig = rows, angle_sigma
+                else:
+                    sel, sig = idx[m], angle_sigma[m]
                 for model in self._models():
-                    out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m], model)
+                    out, problem = self._solve_rows(t_node, cons, sel, sig, model)
                     if out.status not in _WINDOW_RETRY:
                         break
                 if out.status is Status.OK:
