@@ -62,7 +62,7 @@ from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
 from dockpose.wmps.body import Body
 from dockpose.wmps.hit_filter import HitFilterReport, HitFilterSettings, filter_hits
-from dockpose.wmps.kernels import left_jacobian_coefficients_kernel
+from dockpose.wmps.kernels import left_jacobian_coefficients_kernel, node_fit_weighted_kernel
 from dockpose.wmps.motion import MODELS, NodeFit, fit_node, fresh_fit
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
@@ -452,6 +452,78 @@ def _rows_at_kernel(
         sig[c] = angle_sigma[c] * max(rate, min_rate)
 
 
+@njit(cache=True, nogil=True)
+def _sorted_median_kernel(x):
+    y = np.sort(x)
+    n = len(y)
+    h = n // 2
+    if n % 2:
+        return y[h]
+    return 0.5 * (y[h - 1] + y[h])
+
+
+@njit(cache=True, nogil=True)
+def _tracked_round_kernel(
+    x_b, planes, sweep, offset, angle_sigma, dt, sweep_w, offset_w, R0, p0, motion0, params0,
+    npar, screw, min_rate, sq_scale, zl, r, sig, R, p, par, cov,
+):  # fmt: skip
+    """:meth:`_MotionProblem.tracked_first_round`: the rows at the start, the initial
+    inlier test of :mod:`dockpose.wmps.robust` (``|z| <= max(zl, 5 s)``), the fit on
+    every row (``fit_node`` with the lever weights ``sweep_w``, ``offset_w``) and the
+    rows at the estimate (``r``, ``sig``).
+
+    ``motion0`` (18,): the start's whole motion (``[., omega, v, alpha, a]``) for
+    its rows; ``params0``: the fit's start (the entries the model has).
+
+    Returns ``(code, vf)``: code -1 some row is not an initial inlier (nothing else
+    done), 1 the fit did not converge, 2 its covariance is not finite, 0 solved
+    (``R``, ``p``, ``par`` and ``cov``, the covariance ``fit_node`` reports, filled;
+    ``vf`` the variance factor of the rows against their noise model).
+    """
+    C = len(dt)
+    z0 = np.empty(C)
+    _rows_at_kernel(
+        x_b, planes, sweep, offset, angle_sigma, dt, R0, p0, motion0[6:9], motion0[9:12],
+        motion0[12:15], motion0[15:18], min_rate, r, sig, screw,
+    )  # fmt: skip
+    for c in range(C):
+        z0[c] = abs(r[c]) / (sig[c] * sq_scale)
+    s5 = 5.0 * (1.4826 * _sorted_median_kernel(z0))
+    lim = s5 if s5 > zl else zl  # Python's max(zl, 5 s)
+    for c in range(C):
+        if not z0[c] <= lim:
+            return -1, 0.0
+    ones = np.ones(C)
+    cov6 = np.empty((6, 6))
+    R1, p1, par1, cost, it, converged, rms = node_fit_weighted_kernel(
+        x_b, planes, dt, sweep_w, offset_w, True, ones, R0, p0, params0, npar, 30, cov6, screw
+    )
+    if not converged:
+        return 1, 0.0
+    dof = max(C - npar, 1)
+    f = cost / dof
+    for i in range(6):
+        for j in range(6):
+            cov[i, j] = cov6[i, j] * f
+            if not np.isfinite(cov[i, j]):
+                return 2, 0.0
+    for i in range(3):
+        p[i] = p1[i]
+        for j in range(3):
+            R[i, j] = R1[i, j]
+    for i in range(18):
+        par[i] = par1[i]
+    _rows_at_kernel(
+        x_b, planes, sweep, offset, angle_sigma, dt, R, p, par[6:9], par[9:12], par[12:15],
+        par[15:18], min_rate, r, sig, screw,
+    )  # fmt: skip
+    zz = 0.0
+    for c in range(C):
+        z = r[c] / sig[c]
+        zz += z * z
+    return 0, zz / dof
+
+
 class _StaticProblem(_NodeRows):
     """Simultaneous constraints: the single-epoch solver (paper 000, section 3)."""
 
@@ -503,6 +575,44 @@ class _MotionProblem(_NodeRows):
         g = angle_sigma_rad / _median(angle_sigma_rad) if self.n_rows else angle_sigma_rad
         self.sweep_w = self.sweep * g[:, None]
         self.offset_w = self.offset * g
+
+    def tracked_first_round(self, start: NodeEstimate, scale: float, zl: float):
+        """The rejection loop's start and first solve from a tracked start, in one
+        compiled call (:func:`_tracked_round_kernel`), for the usual case that every
+        row is an initial inlier (``robust._initial_inliers``).
+
+        Returns None when some row is not (the general loop then), else what
+        :meth:`solve` on every row returns, ``(estimate or None, status,
+        message)``, with the residuals at the estimate kept for it.
+        """
+        C = self.n_rows
+        if C < self.n_params + 1:
+            return None
+        R0 = np.ascontiguousarray(start.pose.R, dtype=np.float64)
+        p0 = np.ascontiguousarray(start.pose.t_mm, dtype=np.float64)
+        motion = np.zeros(18)
+        motion[6:] = np.concatenate(
+            [start.omega_rad_s, start.v_mm_s, start.alpha_rad_s2, start.a_mm_s2]
+        )
+        twist = np.zeros(18)  # the fit's start: the parameters its model has
+        twist[6 : self.n_params] = motion[6 : self.n_params]
+        r, sig = np.empty(C), np.empty(C)
+        R, p, cov = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
+        par = np.empty(18)
+        code, vf = _tracked_round_kernel(
+            self.x_b, self.planes, self.sweep, self.offset, self.angle_sigma_rad, self.dt,
+            self.sweep_w, self.offset_w, R0, p0, motion, twist, self.n_params, self.screw,
+            MIN_RATE_MM_PER_RAD, float(np.sqrt(scale)), float(zl), r, sig, R, p, par, cov,
+        )  # fmt: skip
+        if code < 0:
+            return None
+        if code > 0 or not vf > 0:
+            status = Status.NOT_CONVERGED if code == 1 else Status.DEGENERATE_GEOMETRY
+            return None, status, f"motion fit: {status.value}"
+        est = NodeEstimate(Pose(R, p), par[6:9], par[9:12], par[12:15], par[15:18])
+        est.cov_tangent = cov / vf  # fit_node's covariance is scaled by its own factor
+        self._cached = (est, r, sig)
+        return est, Status.OK, ""
 
     def _estimate(self, fit: NodeFit, use) -> NodeEstimate | None:
         if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov_6x6)):

@@ -327,12 +327,21 @@ def _robust_solve(
     C = problem.n_rows
     zl = z_limit(C, gate.row_alpha)
     use = np.ones(C, dtype=bool)
+    first = None
     if start is not None and gate.reject and C > problem.n_params:
-        use = _initial_inliers(problem, start, scale, zl * np.sqrt(1.0))
+        # a problem may do the start's inlier test and the first solve in one go when
+        # every row passes (None: it does not, the steps below then)
+        quick = getattr(problem, "tracked_first_round", None)
+        first = None if quick is None else quick(start, scale, zl)
+        if first is None:
+            use = _initial_inliers(problem, start, scale, zl * np.sqrt(1.0))
     rounds = 0
     retried_all = False
     while True:
-        est, status, message = problem.solve(use, start)
+        if first is not None:
+            (est, status, message), first = first, None
+        else:
+            est, status, message = problem.solve(use, start)
         if est is None:
             if not use.all() and not retried_all:  # the start's inliers did not solve
                 use[:] = True
