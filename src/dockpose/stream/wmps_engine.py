@@ -146,6 +146,7 @@ class WmpsLiveEngine:
         self.max_period_s = max(periods) if periods else 0.0
         span = settings.window_s if settings.mode == "motion" else 0.25
         self.lookback_s = span + 3.0 * self.max_period_s
+        # causal motion nodes take their rows (planes, sigmas) straight from the streams
         self._window_rows = settings.mode is SyncMode.MOTION
         self.warmup_s = span + 2.0 * self.max_period_s
         self.reset()
@@ -282,7 +283,8 @@ class WmpsLiveEngine:
             return NodeResult(body, t_node_s, Status.NO_DATA)
         if self._window_rows:
             # causal motion: the window's rows straight from the stream, each hit's
-            # plane computed once as it entered it
+            # plane and sigma computed once as it entered it (the stream has the
+            # measurer's noise model: reset)
             first, last, avail = causal_window_s(self.settings, t_node_s)
             rows = stream.window_rows(first, last, avail)
             n_removed = stream.removed_between(lo, hi)

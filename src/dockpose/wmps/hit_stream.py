@@ -314,6 +314,8 @@ _HIT_COLUMNS = (
 )  # fmt: skip
 #: per hit, computed once as it enters the store: its GCS plane (``planes_gcs_from_angles``)
 _PLANE_COLUMN = "plane_gcs"
+#: and its head-angle sigma (``MeasurementNoise.head_angle_sigma_rad``)
+_SIGMA_COLUMN = "angle_sigma"
 _QUEUE_COLUMNS = (
     ("t", np.float64), ("rx", np.int64), ("tx", np.int64), ("kind", np.int8),
     ("arrival", np.float64),
@@ -348,6 +350,7 @@ class HitStream:
         self.M, self.N = M, N
         self.settings = settings or HitFilterSettings(causal=True)
         noise = noise or MeasurementNoise.from_network(network)
+        self.noise = noise
         self.series = SeriesState(M, N, noise, self.settings)
         G = M * N
         periods = np.array([tx.period_s for tx in network.transmitters], dtype=np.float64)
@@ -371,6 +374,7 @@ class HitStream:
         self.ne = np.zeros(1, np.int64)
         self.h = {k: np.empty(4096, dt) for k, dt in _HIT_COLUMNS}
         self.h[_PLANE_COLUMN] = np.empty((4096, 4))
+        self.h[_SIGMA_COLUMN] = np.empty(4096)
         self._changed = np.zeros(1, np.int64)
         self.nh = np.zeros(1, np.int64)
 
@@ -440,10 +444,12 @@ class HitStream:
             self.counts, self.pair_hits_g, self.pair_removed_g, self._changed,
         )  # fmt: skip
         a, b = int(self._changed[0]), int(self.nh[0])
-        if b > a:  # the planes of the rows that are new or moved
+        if b > a:  # the planes and sigmas of the rows that are new or moved
+            tx, theta = h["tx"][a:b], h["theta"][a:b]
             h[_PLANE_COLUMN][a:b] = planes_gcs_from_angles(
-                self.network, h["tx"][a:b], h["plane"][a:b], np.mod(h["theta"][a:b], TWO_PI)
+                self.network, tx, h["plane"][a:b], np.mod(theta, TWO_PI)
             )
+            h[_SIGMA_COLUMN][a:b] = self.noise.head_angle_sigma_rad(tx, theta, h["period"][a:b])
         return n_out
 
     # ----------------------------------------------------------------- output
@@ -513,8 +519,10 @@ class HitStream:
         -------
         dict of str -> ndarray
             ``t``, ``rx``, ``tx``, ``plane``, ``theta``, ``period``, ``available``
-            (s) and ``plane_gcs`` (H, 4): the hit's GCS plane, computed once as it
-            entered the store (:func:`~dockpose.wmps.sync.planes_gcs_from_angles`).
+            (s), and computed once per hit as it entered the store: ``plane_gcs``
+            (H, 4), its GCS plane (:func:`~dockpose.wmps.sync.planes_gcs_from_angles`)
+            and ``angle_sigma`` (rad), its head-angle sigma under the stream's noise
+            (:meth:`~dockpose.wmps.noise.MeasurementNoise.head_angle_sigma_rad`).
         """
         h, nh = self.h, int(self.nh[0])
         a = int(np.searchsorted(h["t"][:nh], first_s, side="left"))
@@ -526,7 +534,8 @@ class HitStream:
             available_s, self.N, 2 * self.M * self.N, idx, avail,
         )  # fmt: skip
         idx, avail = idx[:n], avail[:n]
-        out = {k: h[k][idx] for k in ("t", "rx", "tx", "plane", "theta", "period", _PLANE_COLUMN)}
+        keys = ("t", "rx", "tx", "plane", "theta", "period", _PLANE_COLUMN, _SIGMA_COLUMN)
+        out = {k: h[k][idx] for k in keys}
         out["available"] = avail
         return out
 

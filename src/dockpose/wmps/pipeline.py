@@ -1102,15 +1102,18 @@ class PoseMeasurer:
     def measure_window(self, rows: dict, t_node_s: float) -> NodeOutcome:
         """:meth:`measure_one` of a causal ``motion`` node from its window's hits in
         constraint order (:func:`node_window_constraints`; the live hit stream's
-        :meth:`~dockpose.wmps.hit_stream.HitStream.window_rows`)."""
+        :meth:`~dockpose.wmps.hit_stream.HitStream.window_rows`).  ``rows["angle_sigma"]``,
+        when given, must be this measurer's noise model's sigma of each hit (the
+        rows' :meth:`row_angle_sigma_rad`: each row is one hit, gain 1)."""
         st = self.settings
         if not (st.mode is SyncMode.MOTION and st.causal):
             raise ValueError("measure_window is the causal motion mode's")
         cons = node_window_constraints(rows, self.network, t_node_s, st)
-        return self._measure_single(cons, t_node_s)
+        return self._measure_single(cons, t_node_s, rows.get("angle_sigma"))
 
-    def _measure_single(self, cons: Constraints, t_node_s: float) -> NodeOutcome:
-        sigma = self.row_angle_sigma_rad(cons)
+    def _measure_single(self, cons: Constraints, t_node_s: float, sigma=None) -> NodeOutcome:
+        if sigma is None:
+            sigma = self.row_angle_sigma_rad(cons)
         out, problem = self.measure_node(cons, 0, slice(0, len(cons)), sigma)
         return node_outcome(float(t_node_s), out, problem, self._scale())
 
