@@ -318,6 +318,8 @@ def capacity(rate_hz: float, n_bodies: int, seconds: float, baseline=None) -> di
         "n": n,
     }
     if baseline is not None:
+        old_warm = baseline.WmpsLiveEngine(net, bodies, rate_hz, baseline.live_settings())
+        _feed_engine(old_warm, events.select(events.times_s < 1.0))  # its kernels compiled
         old = baseline.WmpsLiveEngine(net, bodies, rate_hz, baseline.live_settings())
         _, old_cpu, n_old, _ = _feed_engine(old, events, n_max=min(n, 120 * n_bodies))
         out["baseline_solve_ms"] = old_cpu / max(n_old, 1) * 1e3
