@@ -234,11 +234,10 @@ def causal_window_s(settings: MeasureSettings, t_node_s: float) -> tuple[float, 
     """The hits a causal ``motion`` node uses (:func:`build_constraints`): those with
     ``first <= t <= last`` whose angle is final by ``available``; ``(first, last,
     available)``, s, computed as the builder computes them."""
-    lat = settings.effective_latency_s
-    node = np.array([float(t_node_s)])
-    first = node - (settings.window_s - lat)
-    last = node + lat
-    return float(first[0]), float(last[0]), float(last[0])
+    lat = float(settings.effective_latency_s)
+    t = float(t_node_s)
+    last = t + lat  # float64 arithmetic, as the builder's on its node array
+    return t - (float(settings.window_s) - lat), last, last
 
 
 def node_window_constraints(
