@@ -143,3 +143,45 @@ def test_a_silent_sync_leaves_no_hit_waiting_forever():
     stream.advance(2.0)
     waiting = stream.p_g[: int(stream.n_pend[0])] % len(NET) == tx
     assert waiting.sum() <= 2 * len(BODY) * 2 * 7 and stream.dropped()["sync_gap"] > 0
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_window_rows_give_the_builders_constraints_bit_for_bit(seed):
+    """The live motion node's rows (each hit's plane and sigma kept since it entered the
+    store, the window found by one compiled pass) equal build_constraints and the
+    measurer's row sigmas on the same hits, row for row, at every node."""
+    from dockpose.wmps.pipeline import (
+        MeasureSettings,
+        PoseMeasurer,
+        build_constraints,
+        causal_window_s,
+        node_window_constraints,
+    )
+
+    ev, rng = _faulted(20 + seed)
+    st = MeasureSettings.default(causal=True)
+    measurer = PoseMeasurer(NET, BODY, st, NOISE)
+    stream = HitStream(NET, BODY.receiver_ids, NOISE)
+    order = np.argsort(ev.times_s, kind="stable")
+    ev = ev.select(order)
+    t, n_rows = 0.4, 0
+    for a in range(0, len(ev), 113):
+        _push(stream, ev, a, a + 113)
+        while t + 0.003 < ev.times_s[min(a + 112, len(ev) - 1)]:
+            stream.advance(t)
+            hits, _ = stream.window(t - 0.6, t)
+            ref = build_constraints(hits, NET, np.array([t]), st)
+            rows = stream.window_rows(*causal_window_s(st, t))
+            got = node_window_constraints(rows, NET, t, st)
+            assert len(got) == len(ref)
+            n_rows += len(ref)
+            for name in (
+                "receiver_index", "transmitter_index", "plane_index", "theta_rad",
+                "plane_gcs", "axis_gcs", "centre_gcs_mm", "dt_s", "latest_used_s",
+                "source_time_s", "period_s", "angle_noise_gain", "node_times_s",
+            ):  # fmt: skip
+                assert np.array_equal(getattr(got, name), getattr(ref, name)), name
+            assert np.array_equal(rows["angle_sigma"], measurer.row_angle_sigma_rad(ref))
+            stream.trim_before(t - 1.0)
+            t += float(rng.uniform(0.005, 0.05))
+    assert n_rows > 2000

@@ -165,3 +165,32 @@ def test_incremental_measurer_equals_the_batch(field):
         one = m.measure(hits, [t])
         assert one.status[0] == batch.status[k]
         np.testing.assert_allclose(one.t_mm[0], batch.t_mm[k], atol=1e-9)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.1])
+def test_compiled_first_round_equals_the_python_loop(field, fraction, monkeypatch):
+    """A tracked motion node's inlier test, first fit and residuals in one compiled call
+    (_MotionProblem.tracked_first_round) give what the rejection loop's own steps give:
+    the same statuses, counts and chi-square (to rounding), the same poses."""
+    from dockpose.wmps import pipeline
+
+    net, body = field
+    rng = np.random.default_rng(17)
+    pose = _pose(rng)
+    events = _static_events(net, body, pose, 2.0, 17)
+    if fraction:
+        events = faults.add_spurious_hits(events, net, fraction, rng).events
+    hits = hits_from_events(events, net)
+    nodes = node_times(0.5, 1.5, 20.0)
+    st = MeasureSettings.default(causal=True)
+    quick = measure_poses(hits, net, body, nodes, st)
+    monkeypatch.setattr(pipeline._MotionProblem, "tracked_first_round", None)
+    loop = measure_poses(hits, net, body, nodes, st)
+    assert quick.ok.mean() > 0.9
+    assert [str(s) for s in quick.status] == [str(s) for s in loop.status]
+    assert np.array_equal(quick.n_used, loop.n_used)
+    assert np.array_equal(quick.n_rejected, loop.n_rejected)
+    ok = quick.ok
+    np.testing.assert_allclose(quick.chi2[ok], loop.chi2[ok], rtol=1e-9)
+    np.testing.assert_allclose(quick.t_mm[ok], loop.t_mm[ok], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(quick.cov[ok], loop.cov[ok], rtol=1e-9, atol=1e-15)
