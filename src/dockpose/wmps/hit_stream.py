@@ -17,7 +17,11 @@ recent window at every node (that costs more than the pose itself); a
   carried last hits of its series (:class:`dockpose.wmps.hit_filter.SeriesState`).
 
 Each :meth:`HitStream.advance` is one compiled pass (:func:`_advance_kernel`);
-the hits are stored in event order, so a node's window is a slice.
+the hits are stored in event order, so a node's window is a slice.  As a hit
+enters the store its GCS plane and head-angle sigma are computed once and kept
+with it (consecutive nodes share almost all their hits), and
+:meth:`HitStream.window_rows` hands a ``motion`` node its rows in the
+constraint builder's order in one compiled pass.
 
 For every hit that the filter keeps this gives exactly what the whole-file
 functions give with a causal filter (same angle, sync, period, verdict, to

@@ -140,6 +140,9 @@ class NodeProblem(Protocol):
 
     # optional: model_bias(estimate, use) -> (delta, mahalanobis2) or None, the shift
     # of the estimate that the rows' predicted systematic error would cause
+    # optional: tracked_first_round(start, scale, z_limit) -> None when some row is not
+    # an initial inlier at ``start``, else solve(all rows, start)'s result, the
+    # residuals at it kept (step 1 and the first solve in one go)
 
 
 @dataclass
