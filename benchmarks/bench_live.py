@@ -39,9 +39,9 @@ the pose published.
         [--skip-vision] [--skip-wmps] [--rates 20,100,200] [--bodies 1,4]
         [--long-rate HZ] [--long-bodies N] [--skip-live] [--skip-capacity] [--baseline REV]
 
-The capacity runs also time the baseline revision's live engine (every node
-redoing the head angles and the hit filter) and batch pipeline in the same
-process (``--baseline ''`` skips them).
+The capacity runs also time the baseline revision's live engine and batch
+pipeline (``BASELINE_FILES`` of ``BASELINE_REV``: the motion path at the end
+of session 4) in the same process (``--baseline ''`` skips them).
 """
 
 from __future__ import annotations
