@@ -39,9 +39,9 @@ the pose published.
         [--skip-vision] [--skip-wmps] [--rates 20,100,200] [--bodies 1,4]
         [--long-rate HZ] [--long-bodies N] [--skip-live] [--skip-capacity] [--baseline REV]
 
-The capacity runs also time the baseline revision's live engine (every node
-redoing the head angles and the hit filter) and batch pipeline in the same
-process (``--baseline ''`` skips them).
+The capacity runs also time the baseline revision's live engine and batch
+pipeline (``BASELINE_FILES`` of ``BASELINE_REV``: the motion path at the end
+of session 4) in the same process (``--baseline ''`` skips them).
 """
 
 from __future__ import annotations
@@ -64,11 +64,22 @@ from dockpose.wmps.body import Body
 from dockpose.wmps.observations import EventTable
 
 START_DISTANCES_M = (20.0, 15.0, 10.0, 5.0)  # four trackers on the approach line
-#: the revision before the incremental hit stream: its live engine and batch pipeline
-#: (hit filter in numpy, every live node redoing angles and filter) are the speed baseline
-BASELINE_REV = "822e2d9"
+#: the end of session 4 (the incremental hit stream, each node's constraints, planes and
+#: gating rebuilt in Python around the compiled fit): its live engine and batch pipeline
+#: are the speed baseline
+BASELINE_REV = "b5c326f"
 #: names of today's modules that the baseline's code calls under an older spelling
-RENAMED_SINCE_BASELINE = ((".cov6", ".cov_6x6"), (".std6", ".std_tangent"))
+RENAMED_SINCE_BASELINE = ()
+#: the modules of the motion path taken from the baseline revision (in import order)
+BASELINE_FILES = (
+    ("sync", "wmps/sync.py"),
+    ("kernels", "wmps/kernels.py"),
+    ("motion", "wmps/motion.py"),
+    ("robust", "wmps/robust.py"),
+    ("hit_stream", "wmps/hit_stream.py"),
+    ("pipeline", "wmps/pipeline.py"),
+    ("wmps_engine", "stream/wmps_engine.py"),
+)
 
 
 def load_baseline(rev: str = BASELINE_REV):
@@ -82,12 +93,7 @@ def load_baseline(rev: str = BASELINE_REV):
 
     from _baseline import modules_at
 
-    files = (
-        ("hit_filter", "wmps/hit_filter.py"),
-        ("pipeline", "wmps/pipeline.py"),
-        ("wmps_engine", "stream/wmps_engine.py"),
-    )
-    mods = modules_at(rev, files, RENAMED_SINCE_BASELINE)
+    mods = modules_at(rev, BASELINE_FILES, RENAMED_SINCE_BASELINE)
     if mods is None:
         return None
     return types.SimpleNamespace(
@@ -312,6 +318,8 @@ def capacity(rate_hz: float, n_bodies: int, seconds: float, baseline=None) -> di
         "n": n,
     }
     if baseline is not None:
+        old_warm = baseline.WmpsLiveEngine(net, bodies, rate_hz, baseline.live_settings())
+        _feed_engine(old_warm, events.select(events.times_s < 1.0))  # its kernels compiled
         old = baseline.WmpsLiveEngine(net, bodies, rate_hz, baseline.live_settings())
         _, old_cpu, n_old, _ = _feed_engine(old, events, n_max=min(n, 120 * n_bodies))
         out["baseline_solve_ms"] = old_cpu / max(n_old, 1) * 1e3

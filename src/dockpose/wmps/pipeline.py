@@ -62,12 +62,13 @@ from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
 from dockpose.wmps.body import Body
 from dockpose.wmps.hit_filter import HitFilterReport, HitFilterSettings, filter_hits
-from dockpose.wmps.kernels import left_jacobian_coefficients_kernel
+from dockpose.wmps.kernels import left_jacobian_coefficients_kernel, node_fit_weighted_kernel
 from dockpose.wmps.motion import MODELS, NodeFit, fit_node, fresh_fit
 from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
 from dockpose.wmps.observations import Hits
 from dockpose.wmps.robust import GateOutcome, GateSettings, chi2_limit, robust_solve
+from dockpose.wmps.robust import median_of as _median
 from dockpose.wmps.solve import (
     MIN_RATE_MM_PER_RAD,
     EpochConstraints,
@@ -81,6 +82,7 @@ from dockpose.wmps.sync import (
     constraints_latest,
     constraints_window,
 )
+from dockpose.wmps.sync import _stacked as _stacked_network
 
 #: ``motion``: window lengths tried, as fractions of ``MeasureSettings.window_s``.
 WINDOW_FRACTIONS = (1.0, 0.6, 0.4, 0.25, 0.15, 0.1)
@@ -228,6 +230,55 @@ def build_constraints(
     return constraints_window(hits, network, node_times_s, before_s=half, after_s=half)
 
 
+def causal_window_s(settings: MeasureSettings, t_node_s: float) -> tuple[float, float, float]:
+    """The hits a causal ``motion`` node uses (:func:`build_constraints`): those with
+    ``first <= t <= last`` whose angle is final by ``available``; ``(first, last,
+    available)``, s, computed as the builder computes them."""
+    lat = float(settings.effective_latency_s)
+    t = float(t_node_s)
+    last = t + lat  # float64 arithmetic, as the builder's on its node array
+    return t - (float(settings.window_s) - lat), last, last
+
+
+def node_window_constraints(
+    rows: dict, network: Network, t_node_s: float, settings: MeasureSettings
+) -> Constraints:
+    """:func:`build_constraints` of one causal ``motion`` node from its window's hits.
+
+    ``rows`` are the hits :func:`causal_window_s` selects, already in
+    constraint order, with each hit's GCS plane
+    (:meth:`dockpose.wmps.hit_stream.HitStream.window_rows`): the same rows
+    with the same values as :func:`dockpose.wmps.sync.constraints_window`
+    gives, without recomputing the planes (the live path: consecutive nodes
+    share almost all their hits).  ``hit_index`` numbers the rows.
+    """
+    nodes = np.array([float(t_node_s)])
+    tx = rows["tx"]
+    n = len(tx)
+    _, Rk, pk = _stacked_network(network)
+    return Constraints(
+        node_times_s=nodes,
+        node_index=np.zeros(n, dtype=int),
+        receiver_index=rows["rx"],
+        transmitter_index=tx,
+        plane_index=rows["plane"],
+        theta_rad=rows["theta"],
+        plane_gcs=rows["plane_gcs"],
+        axis_gcs=Rk[:, :, 2][tx],
+        centre_gcs_mm=pk[tx],
+        dt_s=rows["t"] - nodes[0],
+        latest_used_s=rows["available"],
+        source_time_s=rows["t"],
+        period_s=rows["period"],
+        angle_noise_gain=np.ones(n),
+        hit_index=np.arange(n),
+        model_error_rad=np.zeros(n),
+        model_error_gain=np.zeros(n),
+        mode="motion",
+        latency_s=float(settings.effective_latency_s),
+    )
+
+
 # --------------------------------------------------------------------------- node problems
 
 
@@ -365,16 +416,6 @@ def _sweep_kernel(axis, planes, centre, sweep, offset):
         offset[c] = sx * centre[c, 0] + sy * centre[c, 1] + sz * centre[c, 2]
 
 
-def _median(x: np.ndarray) -> float:
-    """``np.median`` of a non-empty 1-D array, without its per-call overhead."""
-    n = len(x)
-    h = n // 2
-    if n % 2:
-        return float(np.partition(x, h)[h])
-    p = np.partition(x, (h - 1, h))
-    return 0.5 * (float(p[h - 1]) + float(p[h]))
-
-
 @njit(cache=True, nogil=True)
 def _rows_at_kernel(
     x_b, planes, sweep, offset, angle_sigma, dt, R, t, w, v, al, a, min_rate, r, sig, screw
@@ -408,6 +449,78 @@ def _rows_at_kernel(
         r[c] = planes[c, 0] * yx + planes[c, 1] * yy + planes[c, 2] * yz + planes[c, 3]
         rate = abs(sweep[c, 0] * yx + sweep[c, 1] * yy + sweep[c, 2] * yz - offset[c])
         sig[c] = angle_sigma[c] * max(rate, min_rate)
+
+
+@njit(cache=True, nogil=True)
+def _sorted_median_kernel(x):
+    y = np.sort(x)
+    n = len(y)
+    h = n // 2
+    if n % 2:
+        return y[h]
+    return 0.5 * (y[h - 1] + y[h])
+
+
+@njit(cache=True, nogil=True)
+def _tracked_round_kernel(
+    x_b, planes, sweep, offset, angle_sigma, dt, sweep_w, offset_w, R0, p0, motion0, params0,
+    npar, screw, min_rate, sq_scale, zl, r, sig, R, p, par, cov,
+):  # fmt: skip
+    """:meth:`_MotionProblem.tracked_first_round`: the rows at the start, the initial
+    inlier test of :mod:`dockpose.wmps.robust` (``|z| <= max(zl, 5 s)``), the fit on
+    every row (``fit_node`` with the lever weights ``sweep_w``, ``offset_w``) and the
+    rows at the estimate (``r``, ``sig``).
+
+    ``motion0`` (18,): the start's whole motion (``[., omega, v, alpha, a]``) for
+    its rows; ``params0``: the fit's start (the entries the model has).
+
+    Returns ``(code, vf)``: code -1 some row is not an initial inlier (nothing else
+    done), 1 the fit did not converge, 2 its covariance is not finite, 0 solved
+    (``R``, ``p``, ``par`` and ``cov``, the covariance ``fit_node`` reports, filled;
+    ``vf`` the variance factor of the rows against their noise model).
+    """
+    C = len(dt)
+    z0 = np.empty(C)
+    _rows_at_kernel(
+        x_b, planes, sweep, offset, angle_sigma, dt, R0, p0, motion0[6:9], motion0[9:12],
+        motion0[12:15], motion0[15:18], min_rate, r, sig, screw,
+    )  # fmt: skip
+    for c in range(C):
+        z0[c] = abs(r[c]) / (sig[c] * sq_scale)
+    s5 = 5.0 * (1.4826 * _sorted_median_kernel(z0))
+    lim = s5 if s5 > zl else zl  # Python's max(zl, 5 s)
+    for c in range(C):
+        if not z0[c] <= lim:
+            return -1, 0.0
+    ones = np.ones(C)
+    cov6 = np.empty((6, 6))
+    R1, p1, par1, cost, it, converged, rms = node_fit_weighted_kernel(
+        x_b, planes, dt, sweep_w, offset_w, True, ones, R0, p0, params0, npar, 30, cov6, screw
+    )
+    if not converged:
+        return 1, 0.0
+    dof = max(C - npar, 1)
+    f = cost / dof
+    for i in range(6):
+        for j in range(6):
+            cov[i, j] = cov6[i, j] * f
+            if not np.isfinite(cov[i, j]):
+                return 2, 0.0
+    for i in range(3):
+        p[i] = p1[i]
+        for j in range(3):
+            R[i, j] = R1[i, j]
+    for i in range(18):
+        par[i] = par1[i]
+    _rows_at_kernel(
+        x_b, planes, sweep, offset, angle_sigma, dt, R, p, par[6:9], par[9:12], par[12:15],
+        par[15:18], min_rate, r, sig, screw,
+    )  # fmt: skip
+    zz = 0.0
+    for c in range(C):
+        z = r[c] / sig[c]
+        zz += z * z
+    return 0, zz / dof
 
 
 class _StaticProblem(_NodeRows):
@@ -462,6 +575,44 @@ class _MotionProblem(_NodeRows):
         self.sweep_w = self.sweep * g[:, None]
         self.offset_w = self.offset * g
 
+    def tracked_first_round(self, start: NodeEstimate, scale: float, zl: float):
+        """The rejection loop's start and first solve from a tracked start, in one
+        compiled call (:func:`_tracked_round_kernel`), for the usual case that every
+        row is an initial inlier (``robust._initial_inliers``).
+
+        Returns None when some row is not (the general loop then), else what
+        :meth:`solve` on every row returns, ``(estimate or None, status,
+        message)``, with the residuals at the estimate kept for it.
+        """
+        C = self.n_rows
+        if C < self.n_params + 1:
+            return None
+        R0 = np.ascontiguousarray(start.pose.R, dtype=np.float64)
+        p0 = np.ascontiguousarray(start.pose.t_mm, dtype=np.float64)
+        motion = np.zeros(18)
+        motion[6:] = np.concatenate(
+            [start.omega_rad_s, start.v_mm_s, start.alpha_rad_s2, start.a_mm_s2]
+        )
+        twist = np.zeros(18)  # the fit's start: the parameters its model has
+        twist[6 : self.n_params] = motion[6 : self.n_params]
+        r, sig = np.empty(C), np.empty(C)
+        R, p, cov = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
+        par = np.empty(18)
+        code, vf = _tracked_round_kernel(
+            self.x_b, self.planes, self.sweep, self.offset, self.angle_sigma_rad, self.dt,
+            self.sweep_w, self.offset_w, R0, p0, motion, twist, self.n_params, self.screw,
+            MIN_RATE_MM_PER_RAD, float(np.sqrt(scale)), float(zl), r, sig, R, p, par, cov,
+        )  # fmt: skip
+        if code < 0:
+            return None
+        if code > 0 or not vf > 0:
+            status = Status.NOT_CONVERGED if code == 1 else Status.DEGENERATE_GEOMETRY
+            return None, status, f"motion fit: {status.value}"
+        est = NodeEstimate(Pose(R, p), par[6:9], par[9:12], par[12:15], par[15:18])
+        est.cov_tangent = cov / vf  # fit_node's covariance is scaled by its own factor
+        self._cached = (est, r, sig)
+        return est, Status.OK, ""
+
     def _estimate(self, fit: NodeFit, use) -> NodeEstimate | None:
         if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov_6x6)):
             return None
@@ -490,8 +641,8 @@ class _MotionProblem(_NodeRows):
         n = int(np.count_nonzero(use))
         if n < self.n_params + 1:
             return None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints (< {self.n_params + 1})"
-        wkw = {"sweep_gcs": self.sweep_w[use], "sweep_offset_mm": self.offset_w[use]}
         if start is None:
+            wkw = {"sweep_gcs": self.sweep_w[use], "sweep_offset_mm": self.offset_w[use]}
             fit = fresh_fit(
                 self.x_all,
                 self.x_b[use],
@@ -505,15 +656,20 @@ class _MotionProblem(_NodeRows):
                 self._acceptable(use),
             )
         else:
-            twist = np.concatenate([start.omega_rad_s, start.v_mm_s])
+            # the whole tracked motion (twist and its rate) starts the fit
+            twist = np.concatenate(
+                [start.omega_rad_s, start.v_mm_s, start.alpha_rad_s2, start.a_mm_s2]
+            )
+            every = n == self.n_rows  # all rows: no copies
             fit = fit_node(
-                self.x_b[use],
-                self.planes[use],
-                self.dt[use],
+                self.x_b if every else self.x_b[use],
+                self.planes if every else self.planes[use],
+                self.dt if every else self.dt[use],
                 start.pose,
                 self.model.value,
                 init_twist=twist,
-                **wkw,
+                sweep_gcs=self.sweep_w if every else self.sweep_w[use],
+                sweep_offset_mm=self.offset_w if every else self.offset_w[use],
             )
         est = self._estimate(fit, use)
         if est is None:
@@ -876,8 +1032,12 @@ class PoseMeasurer:
             dt = cons.dt_s[idx]
             for step in self._window_steps():
                 m = self._window_rows(dt, WINDOW_FRACTIONS[step])
+                if m.all() and isinstance(rows, slice):  # the whole span: views, no copies
+                    sel, sig = rows, angle_sigma
+                else:
+                    sel, sig = idx[m], angle_sigma[m]
                 for model in self._models():
-                    out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m], model)
+                    out, problem = self._solve_rows(t_node, cons, sel, sig, model)
                     if out.status not in _WINDOW_RETRY:
                         break
                 if out.status is Status.OK:
@@ -936,7 +1096,23 @@ class PoseMeasurer:
         without the run's arrays (the live path; the same per-node steps)."""
         nodes = np.array([float(t_node_s)])
         cons = build_constraints(kept, self.network, nodes, self.settings)
-        sigma = self.row_angle_sigma_rad(cons)
+        return self._measure_single(cons, t_node_s)
+
+    def measure_window(self, rows: dict, t_node_s: float) -> NodeOutcome:
+        """:meth:`measure_one` of a causal ``motion`` node from its window's hits in
+        constraint order (:func:`node_window_constraints`; the live hit stream's
+        :meth:`~dockpose.wmps.hit_stream.HitStream.window_rows`).  ``rows["angle_sigma"]``,
+        when given, must be this measurer's noise model's sigma of each hit (the
+        rows' :meth:`row_angle_sigma_rad`: each row is one hit, gain 1)."""
+        st = self.settings
+        if not (st.mode is SyncMode.MOTION and st.causal):
+            raise ValueError("measure_window is the causal motion mode's")
+        cons = node_window_constraints(rows, self.network, t_node_s, st)
+        return self._measure_single(cons, t_node_s, rows.get("angle_sigma"))
+
+    def _measure_single(self, cons: Constraints, t_node_s: float, sigma=None) -> NodeOutcome:
+        if sigma is None:
+            sigma = self.row_angle_sigma_rad(cons)
         out, problem = self.measure_node(cons, 0, slice(0, len(cons)), sigma)
         return node_outcome(float(t_node_s), out, problem, self._scale())
 

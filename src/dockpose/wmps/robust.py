@@ -97,6 +97,20 @@ class GateSettings:
     max_model_bias_sd: float = 2.0
 
 
+def median_of(x: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D array (NaN if any value is), without its
+    per-call overhead (the gate takes several medians per node)."""
+    n = len(x)
+    h = n // 2
+    if n % 2:
+        p = np.partition(x, (h, n - 1))
+        m = float(p[h])
+    else:
+        p = np.partition(x, (h - 1, h, n - 1))
+        m = 0.5 * (float(p[h - 1]) + float(p[h]))
+    return float("nan") if np.isnan(p[n - 1]) else m
+
+
 @lru_cache(maxsize=4096)
 def chi2_limit(dof: int, alpha: float) -> float:
     """The ``1 - alpha`` quantile of the chi-square law with ``dof`` degrees of freedom."""
@@ -126,6 +140,9 @@ class NodeProblem(Protocol):
 
     # optional: model_bias(estimate, use) -> (delta, mahalanobis2) or None, the shift
     # of the estimate that the rows' predicted systematic error would cause
+    # optional: tracked_first_round(start, scale, z_limit) -> None when some row is not
+    # an initial inlier at ``start``, else solve(all rows, start)'s result, the
+    # residuals at it kept (step 1 and the first solve in one go)
 
 
 @dataclass
@@ -177,7 +194,7 @@ class GateOutcome:
 
 def _initial_inliers(problem: NodeProblem, start, scale: float, zl: float) -> np.ndarray:
     z0 = np.abs(problem.residuals_mm(start)) / (problem.sigma_mm(start) * np.sqrt(scale))
-    s = MAD_TO_SIGMA * float(np.median(z0))
+    s = MAD_TO_SIGMA * median_of(z0)
     use = z0 <= max(zl, 5.0 * s)
     if np.count_nonzero(use) <= problem.n_params:
         use[:] = True
@@ -188,7 +205,7 @@ def _next_inliers(z: np.ndarray, use: np.ndarray, zl: float) -> np.ndarray:
     # beyond the limit, and beyond 3 robust scales of the used rows: an estimate pulled
     # by gross errors spreads their residual over every row, so the rows far beyond the
     # typical one go first, and the limit itself applies once the estimate is clean
-    s = MAD_TO_SIGMA * float(np.median(np.abs(z[use])))
+    s = MAD_TO_SIGMA * median_of(np.abs(z[use]))
     new = np.abs(z) <= max(zl, 3.0 * s)
     if not np.any(use & ~new):  # nothing used is beyond the limit: drop the worst used row
         new = use.copy()
@@ -313,12 +330,21 @@ def _robust_solve(
     C = problem.n_rows
     zl = z_limit(C, gate.row_alpha)
     use = np.ones(C, dtype=bool)
+    first = None
     if start is not None and gate.reject and C > problem.n_params:
-        use = _initial_inliers(problem, start, scale, zl * np.sqrt(1.0))
+        # a problem may do the start's inlier test and the first solve in one go when
+        # every row passes (None: it does not, the steps below then)
+        quick = getattr(problem, "tracked_first_round", None)
+        first = None if quick is None else quick(start, scale, zl)
+        if first is None:
+            use = _initial_inliers(problem, start, scale, zl * np.sqrt(1.0))
     rounds = 0
     retried_all = False
     while True:
-        est, status, message = problem.solve(use, start)
+        if first is not None:
+            (est, status, message), first = first, None
+        else:
+            est, status, message = problem.solve(use, start)
         if est is None:
             if not use.all() and not retried_all:  # the start's inliers did not solve
                 use[:] = True
@@ -335,7 +361,7 @@ def _robust_solve(
                 None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints, no redundancy", use,
                 c2, dof, z, rounds=rounds,
             )  # fmt: skip
-        robust_vf = (MAD_TO_SIGMA * float(np.median(np.abs(z[use])))) ** 2
+        robust_vf = (MAD_TO_SIGMA * median_of(np.abs(z[use]))) ** 2
         limit = scale * chi2_limit(dof, gate.alpha)
         back = ~use & (np.abs(z) <= zl * np.sqrt(scale))
         if c2 <= limit and back.any() and rounds < gate.max_rounds:
