@@ -151,6 +151,11 @@ class MechanismGeometry:
         Derived, C-contiguous: every point the predictions project, in one
         array: ``centre_mm`` (n rows), then ``outline_mm`` (4 n), then
         ``edges_mm`` (12 n), each in petal order.
+    base_mm : ndarray, shape (2 n, 3)
+        Derived, C-contiguous: ``outline[0], outline[3]`` of each petal (the
+        base ends of sides 0 and 2, :func:`dockpose.vision.vertices.base_ends_mm`),
+        computed once instead of per frame; not to be written to (a writeable
+        array keeps the kernels taking it to one compiled specialisation).
     """
 
     outline_mm: np.ndarray
@@ -161,6 +166,7 @@ class MechanismGeometry:
     vertices_mm: np.ndarray
     petal_ids: tuple = ()
     points_mm: np.ndarray = field(init=False, repr=False, compare=False)
+    base_mm: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         pts = np.concatenate(
@@ -171,6 +177,9 @@ class MechanismGeometry:
             ]
         )
         object.__setattr__(self, "points_mm", np.ascontiguousarray(pts, dtype=float))
+        outline = np.asarray(self.outline_mm, dtype=float).reshape(-1, 4, 3)
+        base = np.ascontiguousarray(outline[:, [0, 3]].reshape(-1, 3))
+        object.__setattr__(self, "base_mm", base)
 
     @property
     def n_petals(self) -> int:

@@ -29,6 +29,7 @@ iterable and an image loader (the CLI passes :mod:`dockpose.io.vision_files`).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
@@ -641,7 +642,12 @@ def _centre_lines(
 
 
 def refine_frame_edges(
-    image, camera, petal_edges: list[PetalEdges], params: MeasureParams, line_covs=None
+    image,
+    camera,
+    petal_edges: list[PetalEdges],
+    params: MeasureParams,
+    line_covs=None,
+    stacked: dict | None = None,
 ):
     """Sub-pixel refinement of every seed of a frame in one vectorised pass.
 
@@ -649,7 +655,11 @@ def refine_frame_edges(
     in full-image ideal px.  When ``line_covs`` is a list (and the edges are
     sub-pixel), each petal's edge-line covariances (E, 3) are appended to it
     (:func:`dockpose.vision.consistency.edge_line_covariances`, NaN rows for
-    failed fits).
+    failed fits).  When ``stacked`` is a dict (and the edges are sub-pixel), it
+    receives the same results for all petals' edges in one array each, in
+    petal order (``normal``, ``offset``, ``sigma``, ``contrast``, ``t_range``,
+    ``lcov`` or None, and ``counts``, the edges per petal), so that the
+    per-frame kernels after it need not stack the per-petal views again.
     """
     counts = [len(pe.offset_px) for pe in petal_edges]
     if not params.subpixel or sum(counts) == 0:
@@ -668,10 +678,13 @@ def refine_frame_edges(
     redo = None
     if params.refine_redo_shift_px is not None:
         # Hough seeds (half a Hough cell) always get every pass
-        redo = np.repeat(
-            [params.refine_redo_shift_px if pe.tracked else -1.0 for pe in seeded],
-            [len(pe.offset_px) for pe in seeded],
-        )
+        if all(pe.tracked for pe in seeded):
+            redo = np.full(len(offset), float(params.refine_redo_shift_px))
+        else:
+            redo = np.repeat(
+                [params.refine_redo_shift_px if pe.tracked else -1.0 for pe in seeded],
+                counts_seeded,
+            )
     fit = refine_edge_lines(
         src,
         normal,
@@ -712,6 +725,16 @@ def refine_frame_edges(
             # shift^2 / 3 about the corrected one)
             lcov[:, 2] += fit.ramp_shift_px**2 / 3.0
         lcov[~good] = np.nan
+    if stacked is not None:
+        stacked.update(
+            normal=n_fit,
+            offset=c_fit,
+            sigma=sigma,
+            contrast=fit.contrast,
+            t_range=t_range,
+            lcov=lcov if line_covs is not None else None,
+            counts=counts,
+        )
     out = []
     i = 0
     for c in counts:
@@ -819,7 +842,8 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
     Returns the indices (into ``todo``) of the petals without both vertices.
     """
     lcov = [] if params.subpixel else None  # edge-line covariances, for the vertex covariance
-    refined = refine_frame_edges(image, camera, edges, params, line_covs=lcov)
+    stk: dict = {}
+    refined = refine_frame_edges(image, camera, edges, params, line_covs=lcov, stacked=stk)
     if lcov is not None and len(lcov) != len(edges):
         lcov = None  # (no edge was refined)
     timer.lap("refine")
@@ -828,39 +852,80 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
         (full if pe.sides == [0, 1, 2] else rest).append(j)
     missing = []
     if full:
-        lines_all = np.empty((len(full), 3, 2))
-        v_all, s_all = vertices_of_petals(
-            [edges[j] for j in full],
-            [refined[j] for j in full],
-            [todo[j][2] for j in full],
-            np.array([todo[j][3].centre_uv_px for j in full]),  # the ROI centres
-            lines_out=lines_all,
-        )
+        M = len(full)
+        lines_all = np.empty((M, 3, 2))
+        origins = np.array([todo[j][3].centre_uv_px for j in full])  # the ROI centres
+        half_width = np.array([todo[j][2].half_width_px for j in full], dtype=float)
+        if stk:
+            # the full petals' six rows each of the frame's stacked fit (all of
+            # them, in order, when every petal is full)
+            counts = np.asarray(stk["counts"])
+            if M == len(edges):
+                rows = slice(None)
+            else:
+                rows = ((np.cumsum(counts) - counts)[full][:, None] + np.arange(6)).ravel()
+            normal, offset = stk["normal"][rows], stk["offset"][rows]
+            v_all, s_all = _vertices_of_stacked(
+                normal,
+                offset,
+                stk["sigma"][rows],
+                stk["contrast"][rows],
+                True,
+                stk["t_range"][rows],
+                half_width,
+                origins,
+                lines_all,
+            )
+            lcov_full = None if stk["lcov"] is None else stk["lcov"][rows]
+        else:
+            v_all, s_all = vertices_of_petals(
+                [edges[j] for j in full],
+                [refined[j] for j in full],
+                [todo[j][2] for j in full],
+                origins,
+                lines_out=lines_all,
+            )
         found = np.isfinite(v_all).all(axis=(1, 2))
         if lcov is not None:
             base = np.array(
                 [per_mech[todo[j][0]][4][0][2 * todo[j][1] : 2 * todo[j][1] + 2] for j in full]
             )
-            c_all = obs_covs_of_full_petals(
-                [refined[j][0] for j in full],
-                [refined[j][1] for j in full],
-                [lcov[j] for j in full],
-                v_all,
-                np.array([todo[j][3].centre_uv_px for j in full]),
-                base,
-            )
-        for q, j in enumerate(full):
-            mi, i = todo[j][0], todo[j][1]
+            if stk and lcov_full is not None:
+                # (M, 6, ...) arrays: the function stacks its per-petal inputs
+                c_all = obs_covs_of_full_petals(
+                    normal.reshape(M, 6, 2),
+                    offset.reshape(M, 6),
+                    lcov_full.reshape(M, 6, 3),
+                    v_all,
+                    origins,
+                    base,
+                )
+            else:
+                c_all = obs_covs_of_full_petals(
+                    [refined[j][0] for j in full],
+                    [refined[j][1] for j in full],
+                    [lcov[j] for j in full],
+                    v_all,
+                    origins,
+                    base,
+                )
+        # into each mechanism's arrays with one indexed assignment per array
+        # (a petal's rows 2 i, 2 i + 1; a side line where its vertex was found)
+        v_ok = np.isfinite(v_all).all(axis=2)  # (M, 2)
+        b_all = np.where(v_ok[:, :, None], lines_all[:, 0::2], np.nan)  # sides 0 and 2
+        mech_of = np.array([todo[j][0] for j in full])
+        petal_of = np.array([todo[j][1] for j in full])
+        for mi in np.unique(mech_of):
+            q = np.flatnonzero(mech_of == mi)
+            i = petal_of[q]
             verts, sig, _, cov4, (_, base_lines, cov6) = per_mech[mi]
-            verts[2 * i : 2 * i + 2] = v_all[q]
-            sig[2 * i : 2 * i + 2] = s_all[q]
-            base_lines[2 * i] = lines_all[q, 0] if np.isfinite(v_all[q, 0]).all() else np.nan
-            base_lines[2 * i + 1] = lines_all[q, 2] if np.isfinite(v_all[q, 1]).all() else np.nan
+            verts.reshape(-1, 2, 2)[i] = v_all[q]
+            sig.reshape(-1, 2)[i] = s_all[q]
+            base_lines.reshape(-1, 2, 2)[i] = b_all[q]
             if lcov is not None:
                 cov6[i] = c_all[q]
                 cov4[i] = c_all[q, :4, :4]
-            if not found[q]:
-                missing.append(j)
+        missing.extend(j for q, j in enumerate(full) if not found[q])
     for j in rest:
         (mi, i, pred, _roi), pe, (nrm, off, sig_e, con) = todo[j], edges[j], refined[j]
         origin = per_mech[mi][2][i].centre_uv_px
@@ -971,7 +1036,7 @@ def vertices_of_petals(
     if 0 < n_con < M:
         raise ValueError("vertices_of_petals: contrasts for some petals only")
     offset = np.concatenate([r[1] for r in refined], dtype=float)
-    _petal_vertices_kernel(
+    return _vertices_of_stacked(
         np.concatenate([r[0] for r in refined], dtype=float),
         offset,
         np.concatenate([r[2] for r in refined], dtype=float),
@@ -979,7 +1044,31 @@ def vertices_of_petals(
         n_con > 0,
         np.concatenate([pe.t_range_px for pe in edges], dtype=float),
         np.array([p.half_width_px for p in preds], dtype=float),
-        np.ascontiguousarray(origins_px, dtype=float),
+        origins_px,
+        lines,
+        verts,
+        sig,
+    )
+
+
+def _vertices_of_stacked(
+    normal, offset, sigma, contrast, has_contrast, t_range, half_width, origins, lines, verts=None,
+    sig=None,
+):  # fmt: skip
+    """:func:`vertices_of_petals` on the M petals' stacked rows (6 M, ...): ``(verts, sig)``."""
+    M = len(half_width)
+    verts = np.empty((M, 2, 2)) if verts is None else verts
+    sig = np.empty((M, 2)) if sig is None else sig
+    c = np.ascontiguousarray
+    _petal_vertices_kernel(
+        c(normal, dtype=float),
+        c(offset, dtype=float),
+        c(sigma, dtype=float),
+        c(contrast, dtype=float),
+        bool(has_contrast),
+        c(t_range, dtype=float),
+        c(half_width, dtype=float),
+        c(origins, dtype=float),
         verts,
         sig,
         lines,
@@ -989,9 +1078,12 @@ def vertices_of_petals(
 
 def _normalised(camera, uv):
     """``K^-1 (u, v, 1)`` of ideal px (N, 2) for ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``."""
-    (fx, skew, cx), (_, fy, cy) = camera.K[0], camera.K[1]
-    y = (uv[:, 1] - cy) / fy
-    return np.stack([(uv[:, 0] - cx - skew * y) / fx, y], axis=1)
+    (fx, skew, cx), (_, fy, cy) = camera.K[:2].tolist()
+    out = np.empty((len(uv), 2))
+    y = out[:, 1]
+    np.divide(uv[:, 1] - cy, fy, out=y)
+    np.divide(uv[:, 0] - cx - skew * y, fx, out=out[:, 0])
+    return out
 
 
 def _median_sigma(sig, ok, params) -> float:
@@ -1036,6 +1128,44 @@ def _gls_fit(P_all, uv, found, cov4, sigma, camera, params, start, sides=None) -
     )
 
 
+_NAN_TO_NUM_MAX = float(np.finfo(float).max)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _nan_to_num(x):
+    """``np.nan_to_num`` of one float (NaN 0, infinities the largest finite floats)."""
+    if math.isnan(x):
+        return 0.0
+    if math.isinf(x):
+        return _NAN_TO_NUM_MAX if x > 0.0 else -_NAN_TO_NUM_MAX
+    return x
+
+
+@njit(cache=True, nogil=True)
+def _side_observations_kernel(verts, vb, base_px, base_lines, bb, uv, foot, n, ok):
+    """The arithmetic of :func:`_side_observations` on its (2 n, 2) arrays, into ``uv`` .. ``ok``.
+
+    Per row: ``uv = verts - vb``; the measured side line's normal ``n`` and the
+    point ``foot`` of it near the base end, moved by the line's bias ``bb``
+    (both NaN-free as ``np.nan_to_num`` leaves them; ``ok`` where ``foot`` was
+    finite).  One loop instead of a dozen small array operations per fit.
+    """
+    for r in range(verts.shape[0]):
+        uv[r, 0] = verts[r, 0] - vb[r, 0]
+        uv[r, 1] = verts[r, 1] - vb[r, 1]
+        nx = np.cos(base_lines[r, 0])
+        ny = np.sin(base_lines[r, 0])
+        d = (nx * base_px[r, 0] + ny * base_px[r, 1]) - base_lines[r, 1]
+        d = d - (nx * bb[r, 0] + ny * bb[r, 1])
+        fx = base_px[r, 0] - d * nx
+        fy = base_px[r, 1] - d * ny
+        ok[r] = np.isfinite(fx) and np.isfinite(fy)
+        foot[r, 0] = _nan_to_num(fx)
+        foot[r, 1] = _nan_to_num(fy)
+        n[r, 0] = _nan_to_num(nx)
+        n[r, 1] = _nan_to_num(ny)
+
+
 def _side_observations(camera, geom, M2C, origins, verts, obs):
     """Bias-corrected vertices and the side-line inputs of :func:`_gls_fit` at a pose.
 
@@ -1045,13 +1175,20 @@ def _side_observations(camera, geom, M2C, origins, verts, obs):
     """
     vb, bb = centre_line_biases_px(camera.K, geom, M2C, origins)
     base_px, base_lines, cov6 = obs
-    th, rho = base_lines[:, 0], base_lines[:, 1]
-    n = np.stack([np.cos(th), np.sin(th)], axis=1)
-    # a point of the measured line near the base end, moved by the line's bias
-    foot = base_px - ((n * base_px).sum(axis=1) - rho - (n * bb).sum(axis=1))[:, None] * n
-    ok = np.isfinite(foot).all(axis=1)
-    B_all = base_ends_mm(geom)
-    return verts - vb, (B_all, np.nan_to_num(foot), np.nan_to_num(n), ok, cov6)
+    m = len(verts)
+    uv, foot, n, ok = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2)), np.empty(m, bool)
+    _side_observations_kernel(
+        np.ascontiguousarray(verts, dtype=float),
+        vb,
+        np.ascontiguousarray(base_px, dtype=float),
+        np.ascontiguousarray(base_lines, dtype=float),
+        bb,
+        uv,
+        foot,
+        n,
+        ok,
+    )
+    return uv, (base_ends_mm(geom), foot, n, ok, cov6)
 
 
 def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None, obs=None):
@@ -1111,7 +1248,8 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         # (trace form of the angle: exact enough at the threshold, and no scipy call)
         est = fit.pose_obj2C
         cos_ang = 0.5 * (float(np.sum(est.R * M2C_pred.R)) - 1.0)
-        dt_mm = float(np.linalg.norm(est.t_mm - M2C_pred.t_mm))
+        d = est.t_mm - M2C_pred.t_mm
+        dt_mm = math.sqrt(float(d @ d))  # (np.linalg.norm's arithmetic)
         refresh = dt_mm > params.bias_refresh_mm or cos_ang < np.cos(params.bias_refresh_rad)
     if refresh:
         if use_sides:

@@ -218,8 +218,12 @@ def centre_line_bias_all_px(K: np.ndarray, geom, M2C: Pose, origins_px=None) -> 
 
 
 def base_ends_mm(geom) -> np.ndarray:
-    """The base ends of sides 0 and 2 of every petal (``outline[0]``, ``outline[3]``), (2 n, 3)."""
-    return np.ascontiguousarray(geom.outline_mm[:, [0, 3]].reshape(-1, 3), dtype=float)
+    """The base ends of sides 0 and 2 of every petal (``outline[0]``, ``outline[3]``), (2 n, 3).
+
+    The geometry's own array (``MechanismGeometry.base_mm``, computed once): not
+    to be written to.
+    """
+    return geom.base_mm
 
 
 def centre_line_biases_px(K: np.ndarray, geom, M2C: Pose, origins_px=None):
