@@ -34,6 +34,7 @@ fit and the PnP residuals, not the coarse score.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -83,16 +84,21 @@ class DockingConditions:
     def contains(self, P2A: Pose, P2A_nominal: Pose, slack: float = 1.0) -> bool:
         """Whether ``P2A`` lies within the range around ``P2A_nominal`` (scaled by ``slack``)."""
         # offset = inverse(nominal) @ P2A, from the matrices (called per frame)
+        # (the scalar tests on Python floats: numpy's per-call overhead on 3-vectors
+        # was most of this function's cost)
         R0 = P2A_nominal.R
         R = R0.T @ P2A.R
         t = R0.T @ (np.asarray(P2A.t_mm) - np.asarray(P2A_nominal.t_mm))
-        lim_t = slack * np.array([self.lateral_mm, self.lateral_mm, self.axial_mm]) + 1e-9
-        if np.any(np.abs(t) > lim_t):
+        lim_lat = slack * self.lateral_mm + 1e-9
+        lim_ax = slack * self.axial_mm + 1e-9
+        tx, ty, tz = t.tolist()
+        if abs(tx) > lim_lat or abs(ty) > lim_lat or abs(tz) > lim_ax:
             return False
         lim_a = slack * self.angle_deg + 1e-9
         # each Euler angle is at most the rotation angle (plus a third-order term):
         # well inside, no Euler decomposition is needed
-        angle = np.degrees(np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)))
+        tr = float(R[0, 0]) + float(R[1, 1]) + float(R[2, 2])
+        angle = math.degrees(math.acos(min(max(0.5 * (tr - 1.0), -1.0), 1.0)))
         if angle <= 0.9 * lim_a:
             return True
         row = Pose(R, t).xyz_euler_deg()

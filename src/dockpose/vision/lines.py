@@ -953,15 +953,19 @@ def _window_alpha_kernel(L, S, sigma):
     Without a ramp the truncation factor needs only the two end samples at each
     end of the profile; the same arithmetic on them gives the same value to the
     last bit (the ramp term adds an exact zero), at a fraction of the cost, in
-    the bisection of :func:`ramp_gain_kernel`.
+    the bisection of :func:`ramp_gain_kernel`; the profile's symmetry halves
+    the ``erf`` calls again.
     """
-    P = 2 * S + 1
     ds = L / S
     inv_r2 = 1.0 / math.sqrt(2.0)
-    first = 0.5 * (1.0 + math.erf(((0 - S) * ds / sigma) * inv_r2))
-    second = 0.5 * (1.0 + math.erf(((1 - S) * ds / sigma) * inv_r2))
-    before_last = 0.5 * (1.0 + math.erf(((P - 2 - S) * ds / sigma) * inv_r2))
-    last = 0.5 * (1.0 + math.erf(((P - 1 - S) * ds / sigma) * inv_r2))
+    # the samples at -x and +x (x = S ds, (S - 1) ds): erf is odd to the last
+    # bit and so is each rounding of its argument, so two calls give all four
+    e_end = math.erf((S * ds / sigma) * inv_r2)
+    e_next = math.erf(((S - 1) * ds / sigma) * inv_r2)
+    first = 0.5 * (1.0 - e_end)
+    second = 0.5 * (1.0 - e_next)
+    before_last = 0.5 * (1.0 + e_next)
+    last = 0.5 * (1.0 + e_end)
     a = 0.5 * (first + second)
     cn = 0.5 * (before_last + last) - a
     return (second - first + last - before_last) * (S - 0.5) / cn

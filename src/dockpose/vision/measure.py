@@ -1088,10 +1088,11 @@ def _normalised(camera, uv):
 
 def _median_sigma(sig, ok, params) -> float:
     """The mechanism's scalar vertex sigma: median of the edge-fit estimates, scaled, floored."""
-    s_ok = np.sort(sig[ok])
-    s_ok = s_ok[np.isfinite(s_ok)]
-    n = len(s_ok)  # the median, without nanmedian's overhead
-    sigma = 0.5 * float(s_ok[(n - 1) // 2] + s_ok[n // 2]) if n else float("nan")
+    # the median of the finite values, on Python floats (a dozen values: numpy's
+    # per-call overhead would dominate)
+    s_ok = sorted(x for x in sig[ok].tolist() if math.isfinite(x))
+    n = len(s_ok)
+    sigma = 0.5 * (s_ok[(n - 1) // 2] + s_ok[n // 2]) if n else float("nan")
     if params.subpixel:
         sigma *= params.vertex_sigma_scale
     return max(sigma, params.min_sigma_px) if np.isfinite(sigma) else params.min_sigma_px
