@@ -885,7 +885,8 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
                 origins,
                 lines_out=lines_all,
             )
-        found = np.isfinite(v_all).all(axis=(1, 2))
+        v_ok = np.isfinite(v_all).all(axis=2)  # (M, 2)
+        found = v_ok.all(axis=1)
         if lcov is not None:
             base = np.array(
                 [per_mech[todo[j][0]][4][0][2 * todo[j][1] : 2 * todo[j][1] + 2] for j in full]
@@ -909,22 +910,26 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
                     origins,
                     base,
                 )
-        # into each mechanism's arrays with one indexed assignment per array
-        # (a petal's rows 2 i, 2 i + 1; a side line where its vertex was found)
-        v_ok = np.isfinite(v_all).all(axis=2)  # (M, 2)
+        # into each mechanism's arrays: one slice assignment per array for each
+        # run of consecutive petals of one mechanism (todo is in mechanism and
+        # petal order: usually one run per mechanism); a petal's rows are 2 i,
+        # 2 i + 1, a side line kept where its vertex was found
         b_all = np.where(v_ok[:, :, None], lines_all[:, 0::2], np.nan)  # sides 0 and 2
-        mech_of = np.array([todo[j][0] for j in full])
-        petal_of = np.array([todo[j][1] for j in full])
-        for mi in np.unique(mech_of):
-            q = np.flatnonzero(mech_of == mi)
-            i = petal_of[q]
+        q0 = 0
+        while q0 < M:
+            mi, i0 = todo[full[q0]][0], todo[full[q0]][1]
+            q1 = q0 + 1
+            while q1 < M and todo[full[q1]][0] == mi and todo[full[q1]][1] == i0 + (q1 - q0):
+                q1 += 1
+            i1 = i0 + (q1 - q0)
             verts, sig, _, cov4, (_, base_lines, cov6) = per_mech[mi]
-            verts.reshape(-1, 2, 2)[i] = v_all[q]
-            sig.reshape(-1, 2)[i] = s_all[q]
-            base_lines.reshape(-1, 2, 2)[i] = b_all[q]
+            verts[2 * i0 : 2 * i1] = v_all[q0:q1].reshape(-1, 2)
+            sig[2 * i0 : 2 * i1] = s_all[q0:q1].reshape(-1)
+            base_lines[2 * i0 : 2 * i1] = b_all[q0:q1].reshape(-1, 2)
             if lcov is not None:
-                cov6[i] = c_all[q]
-                cov4[i] = c_all[q, :4, :4]
+                cov6[i0:i1] = c_all[q0:q1]
+                cov4[i0:i1] = c_all[q0:q1, :4, :4]
+            q0 = q1
         missing.extend(j for q, j in enumerate(full) if not found[q])
     for j in rest:
         (mi, i, pred, _roi), pe, (nrm, off, sig_e, con) = todo[j], edges[j], refined[j]
