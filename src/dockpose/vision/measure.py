@@ -1137,7 +1137,7 @@ def _gls_fit(P_all, uv, found, cov4, sigma, camera, params, start, sides=None) -
 _NAN_TO_NUM_MAX = float(np.finfo(float).max)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _nan_to_num(x):
     """``np.nan_to_num`` of one float (NaN 0, infinities the largest finite floats)."""
     if math.isnan(x):
