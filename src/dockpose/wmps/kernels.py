@@ -642,6 +642,218 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
     return R, p, par, r, cost, it, converged
 
 
+# --------------------------------------------------------------------------- node problem, jerk
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _poly_residuals_kernel(R_node, p_node, params, npar, x_b, n_g, d_g, dt, r, y, nb, y0):
+    """:func:`node_fit_poly_kernel`'s residuals ``r``, ``y = Exp(u) R x_b``,
+    ``nb = Exp(u)^T n``, ``y0 = R x_b``; returns the cost."""
+    u = np.empty(3)
+    cost = 0.0
+    for c in range(len(dt)):
+        h = dt[c]
+        b1, b2, b3 = h, 0.5 * h * h, h * h * h / 6.0
+        for i in range(3):
+            y0[c, i] = (
+                R_node[i, 0] * x_b[c, 0] + R_node[i, 1] * x_b[c, 1] + R_node[i, 2] * x_b[c, 2]
+            )
+        p0, p1, p2 = p_node[0], p_node[1], p_node[2]
+        for i in range(3):
+            u[i] = 0.0
+        if npar > 6:
+            for i in range(3):
+                u[i] += params[6 + i] * b1
+            p0 += params[9] * b1
+            p1 += params[10] * b1
+            p2 += params[11] * b1
+        if npar > 12:
+            for i in range(3):
+                u[i] += params[12 + i] * b2
+            p0 += params[15] * b2
+            p1 += params[16] * b2
+            p2 += params[17] * b2
+        if npar > 18:
+            for i in range(3):
+                u[i] += params[18 + i] * b3
+            p0 += params[21] * b3
+            p1 += params[22] * b3
+            p2 += params[23] * b3
+        ca, cb = rodrigues_coefficients_kernel(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+        y[c, 0], y[c, 1], y[c, 2] = rotate_by_rotvec_kernel(
+            ca, cb, u[0], u[1], u[2], y0[c, 0], y0[c, 1], y0[c, 2]
+        )
+        nb[c, 0], nb[c, 1], nb[c, 2] = rotate_by_rotvec_kernel(
+            ca, cb, -u[0], -u[1], -u[2], n_g[c, 0], n_g[c, 1], n_g[c, 2]
+        )
+        rc = n_g[c, 0] * (y[c, 0] + p0) + n_g[c, 1] * (y[c, 1] + p1) + n_g[c, 2] * (y[c, 2] + p2)
+        rc += d_g[c]
+        r[c] = rc
+        cost += rc * rc
+    return cost
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g):
+    """``J^T J`` and ``J^T r`` of :func:`node_fit_poly_kernel`; returns ``|J|_F^2``."""
+    jrow = np.empty(24)
+    for a in range(npar):
+        g[a] = 0.0
+        for b in range(npar):
+            JtJ[a, b] = 0.0
+    fro = 0.0
+    for c in range(len(dt)):
+        jrow[0] = y0[c, 1] * nb[c, 2] - y0[c, 2] * nb[c, 1]
+        jrow[1] = y0[c, 2] * nb[c, 0] - y0[c, 0] * nb[c, 2]
+        jrow[2] = y0[c, 0] * nb[c, 1] - y0[c, 1] * nb[c, 0]
+        jrow[3], jrow[4], jrow[5] = n_g[c, 0], n_g[c, 1], n_g[c, 2]
+        h = dt[c]
+        yx0 = y[c, 1] * n_g[c, 2] - y[c, 2] * n_g[c, 1]
+        yx1 = y[c, 2] * n_g[c, 0] - y[c, 0] * n_g[c, 2]
+        yx2 = y[c, 0] * n_g[c, 1] - y[c, 1] * n_g[c, 0]
+        b = h
+        for k in range(6, npar, 6):
+            jrow[k], jrow[k + 1], jrow[k + 2] = yx0 * b, yx1 * b, yx2 * b
+            jrow[k + 3], jrow[k + 4], jrow[k + 5] = n_g[c, 0] * b, n_g[c, 1] * b, n_g[c, 2] * b
+            b *= h / (k // 6 + 1)
+        rc = r[c]
+        for a in range(npar):
+            ja = jrow[a]
+            g[a] += ja * rc
+            fro += ja * ja
+            for bb in range(a + 1):
+                JtJ[a, bb] += ja * jrow[bb]
+    for a in range(npar):
+        for bb in range(a):
+            JtJ[bb, a] = JtJ[a, bb]
+    return fro
+
+
+@njit(cache=True, nogil=True)
+def node_fit_poly_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6):
+    """Gauss-Newton with Levenberg damping for one node, polynomial motion up to jerk.
+
+    The model of :func:`node_fit_kernel` without the screw option, one order
+    higher: ``u = omega dt + alpha dt^2 / 2 + zeta dt^3 / 6`` and ``p += v dt
+    + a dt^2 / 2 + j dt^3 / 6`` (``npar`` 24; 6, 12 and 18 are the static,
+    velocity and accel models, equal to :func:`node_fit_kernel`'s).  A separate
+    kernel so that the accel and screw fit of every live node keeps its code.
+
+    Parameters and returns as :func:`node_fit_kernel`, with ``params0`` and the
+    returned ``params`` of length 24 (entries 18..23: ``zeta``, ``j``).
+    """
+    C = len(dt)
+    r = np.empty(C)
+    y = np.empty((C, 3))
+    nb = np.empty((C, 3))
+    y0 = np.empty((C, 3))
+    r_try = np.empty(C)
+    y_try = np.empty((C, 3))
+    nb_try = np.empty((C, 3))
+    y0_try = np.empty((C, 3))
+    R = np.empty((3, 3))
+    R_try = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = R0[i, j]
+    p = np.empty(3)
+    p_try = np.empty(3)
+    for i in range(3):
+        p[i] = p0[i]
+    par = np.empty(24)
+    par_try = np.empty(24)
+    for i in range(24):
+        par[i] = params0[i]
+    JtJ = np.empty((npar, npar))
+    Hd = np.empty((npar, npar))
+    L = np.empty((npar, npar))
+    g = np.empty(npar)
+    step = np.empty(npar)
+    diag = np.empty(npar)
+    w3 = np.empty(3)
+    cost = _poly_residuals_kernel(R, p, par, npar, x_b, n_g, d_g, dt, r, y, nb, y0)
+    mu = 1e-9
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
+        _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+        for a in range(npar):
+            diag[a] = JtJ[a, a] if JtJ[a, a] > 0 else 1.0
+        accepted = False
+        cost_try = cost
+        for _ in range(12):
+            for a in range(npar):
+                for b in range(npar):
+                    Hd[a, b] = JtJ[a, b]
+                Hd[a, a] += mu * diag[a]
+            if not cholesky_kernel(Hd, L):
+                mu *= 100.0
+                continue
+            cholesky_solve_kernel(L, g, step)
+            for a in range(npar):
+                step[a] = -step[a]
+            for i in range(3):
+                w3[i] = step[i]
+            E = matrix_from_rotvec_kernel(w3)
+            _matmul_kernel(E, R, R_try, 3, 3, 3, False)
+            for i in range(3):
+                p_try[i] = p[i] + step[3 + i]
+            for i in range(24):
+                par_try[i] = par[i]
+            for a in range(6, npar):
+                par_try[a] += step[a]
+            cost_try = _poly_residuals_kernel(
+                R_try, p_try, par_try, npar, x_b, n_g, d_g, dt, r_try, y_try, nb_try, y0_try
+            )
+            if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
+                accepted = True
+                break
+            sp = (step[3] ** 2 + step[4] ** 2 + step[5] ** 2) ** 0.5
+            if cost_try <= cost * (1 + 1e-9) and sp < 1e-5:
+                converged = True  # no decrease left at the optimum (first-order twist Jacobian)
+                break
+            mu = max(mu * 10.0, 1e-6)
+        if not accepted:
+            break
+        for i in range(3):
+            p[i] = p_try[i]
+            for j in range(3):
+                R[i, j] = R_try[i, j]
+        for i in range(24):
+            par[i] = par_try[i]
+        gain = cost - cost_try
+        for c in range(C):
+            r[c] = r_try[c]
+            for i in range(3):
+                y[c, i] = y_try[c, i]
+                nb[c, i] = nb_try[c, i]
+                y0[c, i] = y0_try[c, i]
+        cost = cost_try
+        mu = max(mu / 10.0, 1e-12)
+        sr = (step[0] ** 2 + step[1] ** 2 + step[2] ** 2) ** 0.5
+        sp = (step[3] ** 2 + step[4] ** 2 + step[5] ** 2) ** 0.5
+        if (sr < 1e-10 and sp < 1e-7) or gain <= 1e-10 * cost:
+            converged = True
+            break
+    fro = _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+    if not converged:
+        gn = 0.0
+        for a in range(npar):
+            gn += g[a] * g[a]
+        converged = gn**0.5 <= 1e-9 * max(1.0, fro)
+    if cholesky_kernel(JtJ, L):
+        inv = np.empty((npar, npar))
+        cholesky_inverse_kernel(L, inv)
+        for a in range(6):
+            for b in range(6):
+                cov6[a, b] = inv[a, b]
+    else:
+        for a in range(6):
+            for b in range(6):
+                cov6[a, b] = np.nan
+    return R, p, par, r, cost, it, converged
+
+
 @njit(cache=True, nogil=True)
 def epoch_covariance_kernel(H, M, cov):
     """Rank check and covariance of a solved epoch from its normal matrix.

@@ -41,9 +41,9 @@ from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
-from dockpose.wmps.kernels import node_fit_kernel
+from dockpose.wmps.kernels import node_fit_kernel, node_fit_poly_kernel
 
-MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18}
+MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18, "jerk": 24}
 
 STATUS_OK = Status.OK
 STATUS_TOO_FEW = Status.TOO_FEW_CONSTRAINTS
@@ -85,6 +85,8 @@ class NodeFit:
     status: str
     iterations: int = 0
     cov_6x6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    zeta_rad_s3: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    j_mm_s3: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def fit_node(
@@ -149,7 +151,7 @@ def fit_node(
         return _failed_fit(STATUS_TOO_FEW, n_used)
     R_node = np.ascontiguousarray(init.R, dtype=np.float64)
     p_node = np.ascontiguousarray(init.t_mm, dtype=np.float64)
-    params = np.zeros(18)
+    params = np.zeros(24 if model == "jerk" else 18)
     if init_twist is not None and model != "static":
         params[6:12] = np.asarray(init_twist, float)
     if sweep_gcs is not None:
@@ -164,9 +166,14 @@ def fit_node(
     n_g = np.ascontiguousarray(planes[:, :3] * w[:, None])
     d_g = np.ascontiguousarray(planes[:, 3] * w)
     cov = np.empty((6, 6))
-    R, p, par, r, cost, it, converged = node_fit_kernel(
-        x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov, model == "screw"
-    )
+    if model == "jerk":
+        R, p, par, r, cost, it, converged = node_fit_poly_kernel(
+            x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov
+        )
+    else:
+        R, p, par, r, cost, it, converged = node_fit_kernel(
+            x_b, n_g, d_g, dt, R_node, p_node, params, npar, int(max_iter), cov, model == "screw"
+        )
     dof = max(n_used - npar, 1)
     cov_6x6 = cov * (cost / dof)
     std_tangent = np.sqrt(np.clip(np.diag(cov_6x6), 0, None))
@@ -184,6 +191,8 @@ def fit_node(
         status,
         int(it),
         cov_6x6,
+        par[18:21].copy() if npar > 18 else np.zeros(3),
+        par[21:24].copy() if npar > 18 else np.zeros(3),
     )
 
 
