@@ -99,13 +99,19 @@ class MotionModel(StrEnum):
     VELOCITY = "velocity"
     ACCEL = "accel"
     SCREW = "screw"
-    #: ``accel`` or ``screw``, whichever the gate accepts on the longer window (the
-    #: last one that passed is tried first)
+    #: ``accel`` plus the rates of the acceleration and angular acceleration (cubic
+    #: polynomials in time): a speed or yaw rate that swings within the window
+    JERK = "jerk"
+    #: ``accel``, ``screw`` or (smoothing) ``jerk``, whichever the gate accepts on the
+    #: longest window (the last one that passed is tried first)
     AUTO = "auto"
 
 
 #: ``MotionModel.AUTO``: the models it chooses from, in the order first tried.
-AUTO_MODELS = (MotionModel.ACCEL, MotionModel.SCREW)
+AUTO_MODELS = (MotionModel.ACCEL, MotionModel.SCREW, MotionModel.JERK)
+#: ``MotionModel.AUTO`` in a causal run: without ``jerk``, whose cubic terms cost
+#: precision at the end of a one-sided window (where a causal node lies)
+AUTO_MODELS_CAUSAL = (MotionModel.ACCEL, MotionModel.SCREW)
 
 
 class RefineMethod(StrEnum):
@@ -462,10 +468,14 @@ class _MotionProblem(_NodeRows):
         self.sweep_w = self.sweep * g[:, None]
         self.offset_w = self.offset * g
 
+    @staticmethod
+    def _estimate_of(fit: NodeFit) -> NodeEstimate:
+        return NodeEstimate(fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2)
+
     def _estimate(self, fit: NodeFit, use) -> NodeEstimate | None:
         if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov_6x6)):
             return None
-        est = NodeEstimate(fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2)
+        est = self._estimate_of(fit)
         z = self.residuals_mm(est)[use] / self.sigma_mm(est)[use]
         dof = max(int(np.count_nonzero(use)) - self.n_params, 1)
         vf = float(z @ z) / dof
@@ -480,7 +490,7 @@ class _MotionProblem(_NodeRows):
         def ok(fit: NodeFit) -> bool:
             if fit.pose is None or fit.status != Status.OK:
                 return False
-            est = NodeEstimate(fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2)
+            est = self._estimate_of(fit)
             z = self.residuals_mm(est)[use] / self.sigma_mm(est)[use]
             return float(z @ z) <= limit
 
@@ -520,6 +530,77 @@ class _MotionProblem(_NodeRows):
             status = Status(fit.status) if fit.status != Status.OK else Status.DEGENERATE_GEOMETRY
             return None, status, f"motion fit: {status.value}"
         return est, Status.OK, ""
+
+
+@dataclass
+class _JerkEstimate(NodeEstimate):
+    """A node estimate of the ``jerk`` model: also the rates of ``alpha`` and ``a``."""
+
+    zeta_rad_s3: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    j_mm_s3: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+class _JerkProblem(_MotionProblem):
+    """:class:`_MotionProblem` with the cubic model (``MotionModel.JERK``).
+
+    The rows at an estimate add ``zeta dt^3 / 6`` to the rotation vector and
+    ``j dt^3 / 6`` to the position (:func:`_jerk_rows_at_kernel`); a start
+    without them (the tracked prediction) has them zero.
+    """
+
+    @staticmethod
+    def _estimate_of(fit: NodeFit) -> NodeEstimate:
+        return _JerkEstimate(
+            fit.pose, fit.omega_rad_s, fit.v_mm_s, fit.alpha_rad_s2, fit.a_mm_s2,
+            None, fit.zeta_rad_s3, fit.j_mm_s3,
+        )  # fmt: skip
+
+    def _at(self, est: NodeEstimate) -> tuple[np.ndarray, np.ndarray]:
+        if self._cached is not None and self._cached[0] is est:
+            return self._cached[1], self._cached[2]
+        z3 = np.zeros(3)
+        zeta = getattr(est, "zeta_rad_s3", z3)
+        jerk = getattr(est, "j_mm_s3", z3)
+        r = np.empty(self.n_rows)
+        sig = np.empty(self.n_rows)
+        par = np.concatenate(
+            [est.omega_rad_s, est.v_mm_s, est.alpha_rad_s2, est.a_mm_s2, zeta, jerk]
+        ).astype(np.float64)
+        _jerk_rows_at_kernel(
+            self.x_b, self.planes, self.sweep, self.offset, self.angle_sigma_rad, self.dt,
+            np.ascontiguousarray(est.pose.R, dtype=np.float64),
+            np.asarray(est.pose.t_mm, dtype=np.float64), par, MIN_RATE_MM_PER_RAD, r, sig,
+        )  # fmt: skip
+        self._cached = (est, r, sig)
+        return r, sig
+
+
+@njit(cache=True, nogil=True)
+def _jerk_rows_at_kernel(x_b, planes, sweep, offset, angle_sigma, dt, R, t, par, min_rate, r, sig):
+    """Residual and sigma of each row under the cubic model (:class:`_JerkProblem`).
+
+    ``par = [omega, v, alpha, a, zeta, j]`` (18,); ``y = Exp(u) R x_b + t + v dt
+    + a dt^2 / 2 + j dt^3 / 6`` with ``u = omega dt + alpha dt^2 / 2 + zeta
+    dt^3 / 6``; ``r`` and ``sig`` as :func:`_rows_at_kernel`.
+    """
+    for c in range(len(dt)):
+        h = dt[c]
+        q = 0.5 * h * h
+        k = h * h * h / 6.0
+        y0x = R[0, 0] * x_b[c, 0] + R[0, 1] * x_b[c, 1] + R[0, 2] * x_b[c, 2]
+        y0y = R[1, 0] * x_b[c, 0] + R[1, 1] * x_b[c, 1] + R[1, 2] * x_b[c, 2]
+        y0z = R[2, 0] * x_b[c, 0] + R[2, 1] * x_b[c, 1] + R[2, 2] * x_b[c, 2]
+        ux = par[0] * h + par[6] * q + par[12] * k
+        uy = par[1] * h + par[7] * q + par[13] * k
+        uz = par[2] * h + par[8] * q + par[14] * k
+        ca, cb = rodrigues_coefficients_kernel(ux * ux + uy * uy + uz * uz)
+        yx, yy, yz = rotate_by_rotvec_kernel(ca, cb, ux, uy, uz, y0x, y0y, y0z)
+        yx += t[0] + par[3] * h + par[9] * q + par[15] * k
+        yy += t[1] + par[4] * h + par[10] * q + par[16] * k
+        yz += t[2] + par[5] * h + par[11] * q + par[17] * k
+        r[c] = planes[c, 0] * yx + planes[c, 1] * yy + planes[c, 2] * yz + planes[c, 3]
+        rate = abs(sweep[c, 0] * yx + sweep[c, 1] * yy + sweep[c, 2] * yz - offset[c])
+        sig[c] = angle_sigma[c] * max(rate, min_rate)
 
 
 # --------------------------------------------------------------------------- results
@@ -728,6 +809,34 @@ def cov_xyz_euler_from_tangent(cov_tangent, R) -> np.ndarray:
 _RAD_PER_DEG = np.pi / 180.0
 
 
+#: ``motion``: false-alarm probability of the nested-window test (``PoseMeasurer._nested_check``).
+NESTED_ALPHA = 1e-3
+
+
+def _nested_differ(long: NodeEstimate, short: NodeEstimate) -> bool:
+    """Whether the long window's pose differs from the short one's beyond their noise.
+
+    ``d = [rotvec(R_long R_short^T), t_long - t_short]`` against ``C_short - C_long``
+    (tangent covariances; the nested windows' difference, Hausman), as a
+    chi-square with as many degrees of freedom as that matrix has clearly
+    positive eigenvalues, at ``NESTED_ALPHA``.
+    """
+    if long.cov_tangent is None or short.cov_tangent is None:
+        return False
+    dphi = Rotation.from_matrix(long.pose.R @ short.pose.R.T).as_rotvec()
+    d = np.concatenate([dphi, long.pose.t_mm - short.pose.t_mm])
+    D = short.cov_tangent - long.cov_tangent
+    # rotation (rad) and position (mm) scaled alike before the eigen-decomposition
+    s = np.sqrt(np.maximum(np.diag(short.cov_tangent), 1e-300))
+    w, V = np.linalg.eigh(D / np.outer(s, s))
+    keep = w > 1e-3 * max(float(w.max()), 0.0)
+    if not keep.any():
+        return False
+    proj = V[:, keep].T @ (d / s)
+    m2 = float(np.sum(proj**2 / w[keep]))
+    return m2 > chi2_limit(int(keep.sum()), NESTED_ALPHA)
+
+
 class PoseMeasurer:
     """The pipeline with its state: tracking and the run's variance factor.
 
@@ -755,6 +864,7 @@ class PoseMeasurer:
         self._robust_vf: deque = deque(maxlen=400)
         self._window_step = 0
         self._window_age = 0
+        self._window_checked = False
         model = self.settings.solver_model
         self._model = AUTO_MODELS[0] if model is MotionModel.AUTO else model
 
@@ -807,28 +917,36 @@ class PoseMeasurer:
         st = self.settings
         if model is MotionModel.STATIC:
             return _StaticProblem(cons, rows, self.body, angle_sigma, st.method)
-        return _MotionProblem(cons, rows, self.body, angle_sigma, model, st.gate)
+        cls = _JerkProblem if model is MotionModel.JERK else _MotionProblem
+        return cls(cons, rows, self.body, angle_sigma, model, st.gate)
 
     def _models(self) -> list[MotionModel]:
         """Motion models to try on a window: the current one, then (``auto``) the other."""
         if self.settings.solver_model is not MotionModel.AUTO:
             return [self._model]
-        return [self._model] + [m for m in AUTO_MODELS if m is not self._model]
+        auto = AUTO_MODELS_CAUSAL if self.settings.causal else AUTO_MODELS
+        return [self._model] + [m for m in auto if m is not self._model]
 
-    def _solve_rows(self, t_node: float, cons: Constraints, rows, angle_sigma, model=None):
-        """Robust estimate from the given rows: tracked start, then a cold start if that fails."""
+    def _solve_rows(
+        self, t_node: float, cons: Constraints, rows, angle_sigma, model=None, starts="both"
+    ):
+        """Robust estimate from the given rows: tracked start, then a cold start if that fails.
+
+        ``starts``: ``"both"`` (that), ``"tracked"`` (no cold retry; cold if there is
+        no track) or ``"cold"`` (the cold start only).
+        """
         problem = self._problem(cons, rows, angle_sigma, self._model if model is None else model)
         if problem.n_rows == 0:
             out = GateOutcome(
                 None, Status.NO_DATA, "no constraints at this node", np.zeros(0, bool)
             )
             return out, problem
-        start = self._start(t_node)
+        start = None if starts == "cold" else self._start(t_node)
         scale = self._scale()
         if self.settings.noise_scale is NoiseScale.RUN and not self._robust_vf:
             scale = self._first_scale(problem, start)
         out = robust_solve(problem, start, self.settings.gate, scale)
-        if out.status is not Status.OK and start is not None:
+        if out.status is not Status.OK and start is not None and starts == "both":
             # the track may have been lost (a jump, a bad prediction): start cold once
             cold = robust_solve(problem, None, self.settings.gate, scale)
             if cold.status is Status.OK:
@@ -844,6 +962,31 @@ class PoseMeasurer:
         if last > 0 and self._window_age >= WINDOW_REGROW_NODES:
             first, self._window_age = last - 1, 0
         return list(range(first, len(WINDOW_FRACTIONS)))
+
+    def _nested_check(self, t_node, cons, idx, dt, angle_sigma, step, model, out, problem):
+        """A longer window that passed the gate, tested against the next shorter one.
+
+        A motion model that is one order short leaves an even-order error (the
+        change of the acceleration's rate) that biases the node pose but spreads
+        over hundreds of rows, which the chi-square gate barely sees.  The bias
+        grows with the window as its fourth power, so the estimate of the next
+        shorter window (the same model) has much less of it: the difference of
+        the two, against its covariance ``C_short - C_long`` (nested data,
+        Hausman), is tested at ``NESTED_ALPHA``.  If it fails, the shorter
+        window's estimate is taken (and tested against the one below it).
+        Checked when the window grows and after a reset, so a steady run pays
+        one extra fit every ``WINDOW_REGROW_NODES`` nodes at most.
+        """
+        while step + 1 < len(WINDOW_FRACTIONS):
+            m = self._window_rows(dt, WINDOW_FRACTIONS[step + 1])
+            short, sprob = self._solve_rows(t_node, cons, idx[m], angle_sigma[m], model, "tracked")
+            if short.status is not Status.OK:
+                break  # nothing to test against
+            if not _nested_differ(out.estimate, short.estimate):
+                break
+            step, out, problem = step + 1, short, sprob
+        self._window_checked = True
+        return step, model, out, problem
 
     def _window_rows(self, dt: np.ndarray, fraction: float) -> np.ndarray:
         st = self.settings
@@ -874,17 +1017,30 @@ class PoseMeasurer:
         else:
             idx = np.arange(len(cons))[rows]
             dt = cons.dt_s[idx]
-            for step in self._window_steps():
-                m = self._window_rows(dt, WINDOW_FRACTIONS[step])
-                for model in self._models():
-                    out, problem = self._solve_rows(t_node, cons, idx[m], angle_sigma[m], model)
+            steps = self._window_steps()
+            # the tracked start on every window and model first: a node that one of them
+            # explains has not lost its track, and the cold start's scan is the costly part
+            passes = ("tracked", "cold") if self._start(t_node) is not None else ("both",)
+            for starts in passes:
+                for step in steps:
+                    m = self._window_rows(dt, WINDOW_FRACTIONS[step])
+                    for model in self._models():
+                        out, problem = self._solve_rows(
+                            t_node, cons, idx[m], angle_sigma[m], model, starts
+                        )
+                        if out.status not in _WINDOW_RETRY:
+                            break
+                    if out.status is Status.OK:
+                        if step < self._window_step or not self._window_checked:
+                            step, model, out, problem = self._nested_check(
+                                t_node, cons, idx, dt, angle_sigma, step, model, out, problem
+                            )
+                        self._model = model
+                        if step != self._window_step:
+                            self._window_step, self._window_age = step, 0
+                        break
                     if out.status not in _WINDOW_RETRY:
                         break
-                if out.status is Status.OK:
-                    self._model = model
-                    if step != self._window_step:
-                        self._window_step, self._window_age = step, 0
-                    break
                 if out.status not in _WINDOW_RETRY:
                     break
         if out.status is Status.OK:
