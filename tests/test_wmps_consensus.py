@@ -46,3 +46,52 @@ def test_a_biased_transmitter_is_outvoted_from_a_cold_start(field, seed):
         rej = est.pairs.rows_rejected
         assert rej[:, tx].sum() > 0.9 * rej.sum(), mode
         assert est.pairs.rows_used[:, tx].sum() < 0.05 * est.pairs.rows_used.sum(), mode
+
+
+def _counting_solves(monkeypatch):
+    from dockpose.wmps import pipeline
+
+    calls = [0]
+    orig = pipeline._StaticProblem.solve
+
+    def counted(self, use, start):
+        calls[0] += 1
+        return orig(self, use, start)
+
+    monkeypatch.setattr(pipeline._StaticProblem, "solve", counted)
+    return calls
+
+
+def test_none_on_a_moving_body_is_refused_without_rejection_rounds(field, monkeypatch):
+    # the latest hits of the four transmitters are up to a revolution apart: on a body
+    # moving at 0.3 m/s every node fails the gate by the lag the mode predicts itself, so
+    # it is refused after one solve, not after the rejection rounds and the consensus
+    from dockpose.wmps.trajectory import CircularTrajectory
+
+    net, body = field
+    traj = CircularTrajectory((4000.0, 4000.0), 2500.0, 300.0)
+    rng = np.random.default_rng(4)
+    hits = hits_from_events(simulate_events(net, body, traj, 0.0, 1.5, rng=rng).events, net)
+    nodes = node_times(0.5, 1.0, 20.0)
+    calls = _counting_solves(monkeypatch)
+    est = measure_poses(hits, net, body, nodes, MeasureSettings(mode="none"))
+    assert not est.ok.any()
+    assert all("a moving body, not gross errors" in m for m in est.message), est.message[:2]
+    assert calls[0] <= len(nodes) + 1, calls[0]
+
+
+def test_a_biased_transmitter_still_gets_the_consensus_in_none(field, monkeypatch):
+    # a parked body predicts no lag: the early refusal does not apply and the consensus
+    # outvotes the biased transmitter as before
+    net, body = field
+    rng = np.random.default_rng(2)
+    pose = Pose.from_xyz_euler_deg([3000.0, 4500.0, 400.0, 1.0, -1.0, 30.0])
+    events = simulate_events(net, body, StaticTrajectory(pose), 0.0, 1.5, rng=rng).events
+    hits = hits_from_events(faults.bias_transmitter(events, net, 1, 5e-3).events, net)
+    nodes = node_times(0.5, 1.0, 20.0)
+    calls = _counting_solves(monkeypatch)
+    est = measure_poses(hits, net, body, nodes, MeasureSettings(mode="none"))
+    assert est.ok.mean() >= 0.9, est.status_counts()
+    # the first node's cold start ran its rejection rounds and the subsets (the later ones
+    # start from the track, whose inliers leave the biased rows out)
+    assert calls[0] >= len(nodes) + 4, calls[0]

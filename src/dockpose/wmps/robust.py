@@ -38,7 +38,7 @@ The estimators plug in through :class:`NodeProblem`: ``solve(use, start)``,
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Protocol
 
@@ -281,6 +281,16 @@ def robust_solve(
     that fails the gate is tried once more from :func:`consensus_start`; the
     clean case costs nothing extra.
 
+    A cold start of a problem that predicts its rows' systematic error
+    (``model_bias``: the lag or re-timing remainder of the static sync
+    modes) is first solved once on every row; if that fails the gate and
+    the predicted error shifts the pose by more than ``max_model_bias_sd``
+    (with the noise model as given), the node is refused as inconsistent at
+    once: the misfit is the mode's approximation of a moving body, which no
+    rejection of gross errors and no consensus can remove (and any pose they
+    reached would be refused as a dynamic error).  A node that passes is the
+    same as without this step.
+
     Parameters
     ----------
     problem : NodeProblem
@@ -296,6 +306,23 @@ def robust_solve(
     GateOutcome
     """
     last = [None]
+    bias = getattr(problem, "model_bias", None)
+    if bias is not None and start is None and gate.reject and scale == 1.0 and gate.max_rounds:
+        first = _robust_solve(problem, None, replace(gate, max_rounds=0), scale, last)
+        if first.status is not Status.INCONSISTENT:
+            return first  # as the full loop's first round would end
+        got = bias(last[0], first.use) if last[0] is not None else None
+        if got is not None and got[1] > gate.max_model_bias_sd**2:
+            why = (
+                f"chi-square {first.chi2:.3g} > {chi2_limit(first.dof, gate.alpha):.3g} "
+                f"({first.dof} dof), and the mode's approximation of motion shifts the pose by "
+                f"{np.sqrt(got[1]):.3g} sd (> {gate.max_model_bias_sd:g}): a moving body, not "
+                "gross errors"
+            )
+            return GateOutcome(
+                None, Status.INCONSISTENT, why, first.use, first.chi2, first.dof, first.z,
+                first.robust_variance_factor,
+            )  # fmt: skip
     out = _robust_solve(problem, start, gate, scale, last)
     if out.status is Status.INCONSISTENT and start is None and gate.reject:
         cstart = consensus_start(problem, gate, scale, last[0])
