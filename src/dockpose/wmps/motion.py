@@ -20,7 +20,10 @@ velocity turns with the body::
 which is exact for a constant twist (a vehicle driving a circle: the
 translation of the polynomial model is off by ``|omega|^2 |v| dt^3 / 6``, 11 mm
 at the ends of a 0.5 s window at 3 m/s and 69 deg/s), and equal to
-``"accel"`` without rotation.  The fit is Gauss-Newton with Levenberg damping on a left
+``"accel"`` without rotation.  ``"jerk"`` adds the rates of the
+acceleration and the angular acceleration (``u += zeta dt^3 / 6``, ``p += j
+dt^3 / 6``; 24 parameters), fitted by its own kernel
+(:func:`dockpose.wmps.kernels.node_fit_poly_kernel`).  The fit is Gauss-Newton with Levenberg damping on a left
 perturbation of ``R_node``; residuals are exact, the Jacobian is the
 first-order one in ``u`` (|u| is milliradians over a window), so the fixed
 point is the exact least-squares solution.
@@ -116,7 +119,7 @@ def fit_node(
         Row time minus node time, s.
     init : Pose
         Initial BCS -> GCS pose at the node.
-    model : {"static", "velocity", "accel", "screw"}
+    model : {"static", "velocity", "accel", "screw", "jerk"}
     init_twist : ndarray, shape (6,), optional
         Initial ``(omega_rad_s, v_mm_s)``.
     max_iter : int

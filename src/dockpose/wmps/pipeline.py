@@ -152,9 +152,9 @@ class MeasureSettings:
     window_s : float
         ``motion``: window length, s (causal: ``[t - window + latency, t + latency]``).
     model : MotionModel
-        ``motion``: the motion model (``velocity``, ``accel``, ``screw`` or
-        ``auto``: accel or screw, chosen node by node by the gate); the static
-        modes always use ``static``.
+        ``motion``: the motion model (``velocity``, ``accel``, ``screw``, ``jerk``
+        or ``auto``: accel, screw or (smoothing) jerk, chosen node by node by the
+        gate and the nested-window test); the static modes always use ``static``.
     method : RefineMethod
         Static modes: refinement of the single-epoch solver.
     max_age_rev : float
