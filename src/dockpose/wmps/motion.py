@@ -25,7 +25,8 @@ acceleration and the angular acceleration (``u += zeta dt^3 / 6``, ``p += j
 dt^3 / 6``; 24 parameters), fitted by its own kernel
 (:func:`dockpose.wmps.kernels.node_fit_poly_kernel`).  The fit is
 Gauss-Newton with Levenberg damping on a left perturbation of ``R_node``;
-residuals are exact, the Jacobian is the first-order one in ``u`` (|u| is milliradians over a window), so the fixed
+residuals are exact, the Jacobian is the first-order one in ``u`` (|u| is
+milliradians over a window), so the fixed
 point is the exact least-squares solution.
 
 Initial values: the previous node's estimate advanced by its twist (tracking,
