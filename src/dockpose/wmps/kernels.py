@@ -19,7 +19,8 @@ applied on the left, ``R <- Exp(dphi) R`` (GCS axes), about the centroid.
 Node problem (:mod:`dockpose.wmps.motion`): parameters ``[dphi, p, omega, v,
 alpha, a]`` (6, 12 or 18 of them), residual ``n . (Exp(u) R x_b + p + v dt +
 a dt^2 / 2) + d`` with ``u = omega dt + alpha dt^2 / 2``, each row multiplied
-by its weight.
+by its weight.  :func:`node_fit_poly_kernel` (the ``jerk`` model): the same
+polynomials one order higher, ``[..., zeta, j]`` (24), without the screw option.
 
 The 6 x 6 and 18 x 18 Cholesky solves use the shared compiled factor and
 solve of :mod:`dockpose.geometry.linalg_kernels` (numba's LAPACK wrappers
