@@ -34,6 +34,8 @@ def main(quick: bool = False) -> None:
         settings[f"vel w={w}"] = MeasureSettings(mode="motion", window_s=w, model="velocity")
     for w in (0.2, 0.3, 0.5, 0.8) if not quick else (0.3,):
         settings[f"acc w={w}"] = MeasureSettings(mode="motion", window_s=w, model="accel")
+    settings["jerk w=0.5"] = MeasureSettings(mode="motion", window_s=0.5, model="jerk")
+    settings["auto w=0.5 (default)"] = MeasureSettings(mode="motion", window_s=0.5)
     for w in (0.3, 0.5) if not quick else (0.3,):
         settings[f"acc w={w} causal"] = MeasureSettings(
             mode="motion", window_s=w, model="accel", causal=True, latency_s=0.0
