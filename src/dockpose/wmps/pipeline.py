@@ -70,6 +70,7 @@ from dockpose.wmps.observations import Hits
 from dockpose.wmps.robust import GateOutcome, GateSettings, chi2_limit, robust_solve
 from dockpose.wmps.solve import (
     MIN_RATE_MM_PER_RAD,
+    SIGNIFICANT_ERROR_Z,
     EpochConstraints,
     solve_pose,
     systematic_shift,
@@ -434,6 +435,18 @@ class _StaticProblem(_NodeRows):
         if not sol.ok:
             return None, sol.status, sol.message
         return _with_cov(sol), Status.OK, ""
+
+    def model_error_chi2(self, use) -> float:
+        """``sum (e / sigma)^2`` of the rows' predicted errors (the established ones, as
+        :func:`~dockpose.wmps.solve.systematic_shift` counts them): the chi-square
+        they alone would add before the pose absorbs any of them."""
+        err = self.model_error_rad
+        if err is None:
+            return 0.0
+        e = err[use]
+        if self.model_error_sd is not None:
+            e = np.where(np.abs(e) > SIGNIFICANT_ERROR_Z * self.model_error_sd[use], e, 0.0)
+        return float(np.sum((e / self.angle_sigma_rad[use]) ** 2))
 
     def model_bias(self, est: NodeEstimate, use):
         """Pose shift from the rows' predicted lag / remainder (``robust.NodeProblem``)."""

@@ -285,8 +285,10 @@ def robust_solve(
     (``model_bias``: the lag or re-timing remainder of the static sync
     modes) is first solved once on every row; if that fails the gate and
     the predicted error shifts the pose by more than ``max_model_bias_sd``
-    (with the noise model as given), the node is refused as inconsistent at
-    once: the misfit is the mode's approximation of a moving body, which no
+    (with the noise model as given) and accounts for the whole misfit (the
+    chi-square is at most that of the predicted errors, ``model_error_chi2``,
+    plus the gate's limit: gross errors would add more), the node is refused
+    as inconsistent at once: the misfit is the mode's approximation of a moving body, which no
     rejection of gross errors and no consensus can remove (and any pose they
     reached would be refused as a dynamic error).  A node that passes is the
     same as without this step.
@@ -307,14 +309,25 @@ def robust_solve(
     """
     last = [None]
     bias = getattr(problem, "model_bias", None)
-    if bias is not None and start is None and gate.reject and scale == 1.0 and gate.max_rounds:
+    predicted_chi2 = getattr(problem, "model_error_chi2", None)
+    if (
+        bias is not None
+        and predicted_chi2 is not None
+        and start is None
+        and gate.reject
+        and scale == 1.0
+        and gate.max_rounds
+    ):
         first = _robust_solve(problem, None, replace(gate, max_rounds=0), scale, last)
         if first.status is not Status.INCONSISTENT:
             return first  # as the full loop's first round would end
         got = bias(last[0], first.use) if last[0] is not None else None
-        if got is not None and got[1] > gate.max_model_bias_sd**2:
+        limit = chi2_limit(max(first.dof, 1), gate.alpha)
+        # the predicted errors account for the whole misfit (gross errors would add more)
+        explained = first.chi2 <= predicted_chi2(first.use) + limit
+        if got is not None and got[1] > gate.max_model_bias_sd**2 and explained:
             why = (
-                f"chi-square {first.chi2:.3g} > {chi2_limit(first.dof, gate.alpha):.3g} "
+                f"chi-square {first.chi2:.3g} > {limit:.3g} "
                 f"({first.dof} dof), and the mode's approximation of motion shifts the pose by "
                 f"{np.sqrt(got[1]):.3g} sd (> {gate.max_model_bias_sd:g}): a moving body, not "
                 "gross errors"
