@@ -77,9 +77,9 @@ def _z(est, traj):
             0.6,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="lagrange2 across missing revolutions at 2 m/s: the remainder (2-15 "
-                "sigma) is below the noise of its own 4-point estimate, so it is not "
-                "established and one node lands 5.6 sd off",
+                reason="lagrange2 across missing revolutions at 2 m/s: bridged hits (closing "
+                "sync missing) carry the head-speed wander between revolutions, 3-7 sigma, "
+                "which the noise model lacks; one node lands 5.6 sd off",
             ),
         ),
         (5, 50.0, 1.0),
