@@ -436,17 +436,17 @@ class _StaticProblem(_NodeRows):
             return None, sol.status, sol.message
         return _with_cov(sol), Status.OK, ""
 
-    def model_error_chi2(self, use) -> float:
-        """``sum (e / sigma)^2`` of the rows' predicted errors (the established ones, as
-        :func:`~dockpose.wmps.solve.systematic_shift` counts them): the chi-square
-        they alone would add before the pose absorbs any of them."""
+    def model_error_z(self, use) -> np.ndarray:
+        """``|e| / sigma`` of the rows' predicted errors (the established ones, as
+        :func:`~dockpose.wmps.solve.systematic_shift` counts them; zero elsewhere):
+        the normalised residuals they alone would cause before the pose absorbs any."""
         err = self.model_error_rad
         if err is None:
-            return 0.0
+            return np.zeros(int(np.count_nonzero(use)))
         e = err[use]
         if self.model_error_sd is not None:
             e = np.where(np.abs(e) > SIGNIFICANT_ERROR_Z * self.model_error_sd[use], e, 0.0)
-        return float(np.sum((e / self.angle_sigma_rad[use]) ** 2))
+        return np.abs(e / self.angle_sigma_rad[use])
 
     def model_bias(self, est: NodeEstimate, use):
         """Pose shift from the rows' predicted lag / remainder (``robust.NodeProblem``)."""

@@ -285,13 +285,16 @@ def robust_solve(
     (``model_bias``: the lag or re-timing remainder of the static sync
     modes) is first solved once on every row; if that fails the gate and
     the predicted error shifts the pose by more than ``max_model_bias_sd``
-    (with the noise model as given) and accounts for the whole misfit (the
-    chi-square is at most that of the predicted errors, ``model_error_chi2``,
-    plus the gate's limit: gross errors would add more), the node is refused
-    as inconsistent at once: the misfit is the mode's approximation of a moving body, which no
-    rejection of gross errors and no consensus can remove (and any pose they
-    reached would be refused as a dynamic error).  A node that passes is the
-    same as without this step.
+    (with the noise model as given) and accounts for the misfit (the
+    chi-square is at most that of the predicted errors, ``model_error_z``,
+    plus the gate's limit; or, with a minority of gross errors among the
+    lagged rows, the median ``|z|`` is at most the median predicted one plus
+    the rejection limit: a cold start pulled by gross errors is off far more
+    than that), the node is refused as inconsistent at once: the misfit is
+    the mode's approximation of a moving body, which no rejection of gross
+    errors and no consensus can remove (and any pose they reached would be
+    refused as a dynamic error).  A node that passes is the same as without
+    this step.
 
     Parameters
     ----------
@@ -309,10 +312,10 @@ def robust_solve(
     """
     last = [None]
     bias = getattr(problem, "model_bias", None)
-    predicted_chi2 = getattr(problem, "model_error_chi2", None)
+    predicted_z = getattr(problem, "model_error_z", None)
     if (
         bias is not None
-        and predicted_chi2 is not None
+        and predicted_z is not None
         and start is None
         and gate.reject
         and scale == 1.0
@@ -323,8 +326,16 @@ def robust_solve(
             return first  # as the full loop's first round would end
         got = bias(last[0], first.use) if last[0] is not None else None
         limit = chi2_limit(max(first.dof, 1), gate.alpha)
-        # the predicted errors account for the whole misfit (gross errors would add more)
-        explained = first.chi2 <= predicted_chi2(first.use) + limit
+        # the predicted errors account for the misfit: for all of it, or (a minority of
+        # gross errors among lagged rows) for the typical row; a cold start pulled by gross
+        # errors is off far more than its rows' predicted errors
+        ez = predicted_z(first.use)
+        zu = np.abs(first.z[first.use])
+        zl = z_limit(len(zu), gate.row_alpha)
+        explained = (
+            first.chi2 <= float(ez @ ez) + limit
+            or float(np.median(zu)) <= float(np.median(ez)) + zl
+        )
         if got is not None and got[1] > gate.max_model_bias_sd**2 and explained:
             why = (
                 f"chi-square {first.chi2:.3g} > {limit:.3g} "
