@@ -95,3 +95,22 @@ def test_a_biased_transmitter_still_gets_the_consensus_in_none(field, monkeypatc
     # the first node's cold start ran its rejection rounds and the subsets (the later ones
     # start from the track, whose inliers leave the biased rows out)
     assert calls[0] >= len(nodes) + 4, calls[0]
+
+
+def test_none_on_a_moving_body_with_reflections_is_refused_cheaply(field, monkeypatch):
+    # 10 % spurious hits on top of the lag: the typical row is still off by its predicted
+    # lag, so most nodes are refused after one solve; none is reported ok
+    from dockpose.wmps.trajectory import CircularTrajectory
+
+    net, body = field
+    traj = CircularTrajectory((4000.0, 4000.0), 2500.0, 300.0)
+    rng = np.random.default_rng(8)
+    events = simulate_events(net, body, traj, 0.0, 1.5, rng=rng).events
+    hits = hits_from_events(faults.add_spurious_hits(events, net, 0.1, rng).events, net)
+    nodes = node_times(0.5, 1.0, 20.0)
+    calls = _counting_solves(monkeypatch)
+    est = measure_poses(hits, net, body, nodes, MeasureSettings(mode="none"))
+    assert not est.ok.any()
+    early = sum("a moving body, not gross errors" in m for m in est.message)
+    assert early >= 0.7 * len(nodes), est.message
+    assert calls[0] <= 4 * len(nodes), calls[0]
