@@ -987,7 +987,7 @@ class PoseMeasurer:
         the two, against its covariance ``C_short - C_long`` (nested data,
         Hausman), is tested at ``NESTED_ALPHA``.  If it fails, the shorter
         window's estimate is taken (and tested against the one below it).
-        Checked when the window grows and after a reset, so a steady run pays
+        Checked when the window grows and at the first node, so a steady run pays
         one extra fit every ``WINDOW_REGROW_NODES`` nodes at most.
         """
         while step + 1 < len(WINDOW_FRACTIONS):
