@@ -20,9 +20,13 @@ velocity turns with the body::
 which is exact for a constant twist (a vehicle driving a circle: the
 translation of the polynomial model is off by ``|omega|^2 |v| dt^3 / 6``, 11 mm
 at the ends of a 0.5 s window at 3 m/s and 69 deg/s), and equal to
-``"accel"`` without rotation.  The fit is Gauss-Newton with Levenberg damping on a left
-perturbation of ``R_node``; residuals are exact, the Jacobian is the
-first-order one in ``u`` (|u| is milliradians over a window), so the fixed
+``"accel"`` without rotation.  ``"jerk"`` adds the rates of the
+acceleration and the angular acceleration (``u += zeta dt^3 / 6``, ``p += j
+dt^3 / 6``; 24 parameters), fitted by its own kernel
+(:func:`dockpose.wmps.kernels.node_fit_poly_kernel`).  The fit is
+Gauss-Newton with Levenberg damping on a left perturbation of ``R_node``;
+residuals are exact, the Jacobian is the first-order one in ``u`` (|u| is
+milliradians over a window), so the fixed
 point is the exact least-squares solution.
 
 Initial values: the previous node's estimate advanced by its twist (tracking,
@@ -41,9 +45,9 @@ from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
-from dockpose.wmps.kernels import node_fit_weighted_kernel
+from dockpose.wmps.kernels import node_fit_poly_kernel, node_fit_weighted_kernel
 
-MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18}
+MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18, "jerk": 24}
 
 STATUS_OK = Status.OK
 STATUS_TOO_FEW = Status.TOO_FEW_CONSTRAINTS
@@ -85,6 +89,8 @@ class NodeFit:
     status: str
     iterations: int = 0
     cov_6x6: np.ndarray = field(default_factory=lambda: np.full((6, 6), np.nan))
+    zeta_rad_s3: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    j_mm_s3: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def fit_node(
@@ -115,7 +121,7 @@ def fit_node(
         Row time minus node time, s.
     init : Pose
         Initial BCS -> GCS pose at the node.
-    model : {"static", "velocity", "accel", "screw"}
+    model : {"static", "velocity", "accel", "screw", "jerk"}
     init_twist : ndarray, shape (6,) or (12,), optional
         Initial ``(omega_rad_s, v_mm_s)``, optionally followed by ``(alpha_rad_s2,
         a_mm_s2)`` (used by the models that have them: a tracked node starts
@@ -156,7 +162,7 @@ def fit_node(
         return _failed_fit(STATUS_TOO_FEW, n_used)
     R_node = np.ascontiguousarray(init.R, dtype=np.float64)
     p_node = np.ascontiguousarray(init.t_mm, dtype=np.float64)
-    params = np.zeros(18)
+    params = np.zeros(24 if model == "jerk" else 18)
     if init_twist is not None and model != "static":
         twist = np.asarray(init_twist, float).reshape(-1)
         k = min(len(twist), npar - 6)
@@ -168,10 +174,16 @@ def fit_node(
     else:
         sweep, offset = _NO_SWEEP, _NO_OFFSET
     cov = np.empty((6, 6))
-    R, p, par, cost, it, converged, rms = node_fit_weighted_kernel(
-        x_b, planes, dt, sweep, offset, use_sweep, w_rows, R_node, p_node, params, npar,
-        int(max_iter), cov, model == "screw",
-    )  # fmt: skip
+    if model == "jerk":
+        R, p, par, cost, it, converged, rms = _fit_jerk(
+            x_b, planes, dt, sweep_gcs, sweep_offset_mm, w_rows, R_node, p_node, params,
+            int(max_iter), cov,
+        )  # fmt: skip
+    else:
+        R, p, par, cost, it, converged, rms = node_fit_weighted_kernel(
+            x_b, planes, dt, sweep, offset, use_sweep, w_rows, R_node, p_node, params, npar,
+            int(max_iter), cov, model == "screw",
+        )  # fmt: skip
     dof = max(n_used - npar, 1)
     cov_6x6 = cov * (cost / dof)
     std_tangent = np.sqrt(np.clip(np.diag(cov_6x6), 0, None))
@@ -188,11 +200,39 @@ def fit_node(
         status,
         int(it),
         cov_6x6,
+        par[18:21].copy() if npar > 18 else np.zeros(3),
+        par[21:24].copy() if npar > 18 else np.zeros(3),
     )
 
 
 _NO_SWEEP = np.zeros((0, 3))
 _NO_OFFSET = np.zeros(0)
+
+
+def _fit_jerk(x_b, planes, dt, sweep_gcs, sweep_offset_mm, w_rows, R_node, p_node, params, it, cov):
+    """The jerk model's fit: the row weights of :func:`fit_node`, then the compiled
+    :func:`~dockpose.wmps.kernels.node_fit_poly_kernel` (the other models have the
+    weights inside :func:`~dockpose.wmps.kernels.node_fit_weighted_kernel`).
+
+    Returns ``(R, p, params, cost, iterations, converged, rms_mm)`` as that kernel,
+    with the RMS of the unweighted distances of the rows used.
+    """
+    active = w_rows > 0
+    if sweep_gcs is not None:
+        xg0 = x_b @ R_node.T + p_node
+        lever = np.abs(np.einsum("ci,ci->c", sweep_gcs, xg0) - sweep_offset_mm)
+        w = 1.0 / np.maximum(lever, 1.0)
+        w = w / np.sqrt(np.mean(w[active] ** 2))  # keep the residual scale in mm on average
+    else:
+        w = np.ones(len(dt))
+    w = w * w_rows
+    n_g = np.ascontiguousarray(planes[:, :3] * w[:, None])
+    d_g = np.ascontiguousarray(planes[:, 3] * w)
+    R, p, par, r, cost, n_it, converged = node_fit_poly_kernel(
+        x_b, n_g, d_g, dt, R_node, p_node, params, 24, it, cov
+    )
+    rms = float(np.sqrt(np.mean((r[active] / w[active]) ** 2)))
+    return R, p, par, cost, n_it, converged, rms
 
 
 def init_from_point_fixes(x_b_mm, plane_gcs, receiver_index) -> Pose | None:
