@@ -214,6 +214,18 @@ def test_image_round_trip(tmp_path, rng, dtype, scale):
     np.testing.assert_allclose(back * scale, img, atol=1e-2)
 
 
+@pytest.mark.parametrize("dtype, scale", [(np.uint8, 255), (np.uint16, 65535)])
+def test_image_grey_levels_are_the_float32_quotient_of_every_value(tmp_path, dtype, scale):
+    # every grey level the file can hold, in a PGM (our reader) and a PNG (OpenCV's)
+    img = np.arange(scale + 1, dtype=dtype).reshape(-1, 256)
+    want = img.astype(np.float32) / np.float32(scale)
+    for name in ("all.pgm", "all.png"):
+        vf.write_image(tmp_path / name, img)
+        back = vf.read_image(tmp_path / name)
+        assert back.dtype == np.float32 and back.flags.c_contiguous
+        np.testing.assert_array_equal(back, want)
+
+
 def test_image_bad_input(tmp_path):
     import cv2
 
