@@ -4,7 +4,7 @@ Usage::
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_vision_family.py \
         [--designs 12] [--frames-per-design 2] [--seed 1] [--cases clean,blur] [--full]
-        [--keep DIR [--reuse]]
+        [--keep DIR [--reuse]] [--intervals] [--poses-name NAME] [--save-scores FILE]
 
 For each of ``--designs`` random designs of the family
 (:mod:`dockpose.vision.family`: mechanisms, camera with distortion, mounting,
@@ -22,6 +22,12 @@ position error RMS and worst (mm), angle error RMS and worst (deg), RMS(error) /
 RMS(reported sd) per axis, the share of frames whose 95 % interval holds the
 truth per axis, the worst sd-normalised error, and the confident-wrong frames
 (``ok`` with an axis more than 5 of its sd off); then the statuses by count.
+
+``--intervals`` adds, per case, the 90 % sampling intervals of RMS(error) /
+RMS(sd) and of the coverage from resampling the designs (frames of one design
+are not independent), the effective number of frames behind RMS(error) /
+RMS(sd) (a frame whose sd is several times the others' carries that ratio
+almost alone) and RMS(error / sd).
 
 Default: 12 designs x 2 frames per case on image sizes up to 1600 x 1200 (a few
 minutes).  ``--full``: 30 designs x 3 frames on every family image size up to
@@ -41,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from dockpose.testing.stranger_vision import write_case
-from dockpose.testing.vision_scores import FrameScores, score_files, summarise
+from dockpose.testing.vision_scores import Z95, FrameScores, score_files, summarise
 from dockpose.vision.family import CASES, FamilyRanges, degradation, draw_design, draw_frame
 
 SMALL_SIZES = ((1024, 1024), (1280, 1024), (1600, 1200))
@@ -98,9 +104,9 @@ def _argv(paths, out):
     ]
 
 
-def measure_case(paths, in_process: bool) -> Path:
-    """Run ``dockpose vision measure`` on one folder; returns the poses file."""
-    out = paths["frames"].parent / "poses.csv"
+def measure_case(paths, in_process: bool, name: str = "poses.csv") -> Path:
+    """Run ``dockpose vision measure`` on one folder; returns the poses file (``name`` there)."""
+    out = paths["frames"].parent / name
     if in_process:
         from dockpose.cli.main import cli
 
@@ -211,6 +217,74 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
     return lines
 
 
+def design_intervals(parts, n_boot: int = 2000, seed: int = 0, level: float = 0.90):
+    """Sampling intervals of a case's RMS(error)/RMS(sd) and 95 % coverage per axis.
+
+    ``parts`` holds one :class:`FrameScores` per design.  Frames of one design
+    share its camera, mechanisms and image sizes, so they are not independent:
+    the designs are resampled with replacement (a cluster bootstrap) and the
+    statistics recomputed over their ``ok`` frames.
+
+    Returns
+    -------
+    (ratio_lo, ratio_hi, cover_lo, cover_hi) : ndarrays, shape (6,)
+        The central ``level`` interval of each statistic (NaN without ok frames).
+    """
+    rng = np.random.default_rng(seed)
+    sums = []  # per design: n ok, sum e^2, sum sd^2, covered (6,) each
+    for r in parts:
+        ok = r.ok
+        e, sd = r.error[ok], r.sd[ok]
+        sums.append((ok.sum(), (e**2).sum(0), (sd**2).sum(0), (np.abs(e) <= Z95 * sd).sum(0)))
+    n = np.array([x[0] for x in sums], dtype=float)
+    e2, s2, cov = (np.array([x[i] for x in sums]).reshape(-1, 6) for i in (1, 2, 3))
+    if len(parts) == 0 or n.sum() == 0:
+        nan = np.full(6, np.nan)
+        return nan, nan, nan, nan
+    idx = rng.integers(0, len(parts), size=(n_boot, len(parts)))
+    w = np.zeros((n_boot, len(parts)))
+    np.add.at(w, (np.arange(n_boot)[:, None], idx), 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.sqrt((w @ e2) / (w @ s2))
+        cover = (w @ cov) / (w @ n)[:, None]
+    q = (0.5 - level / 2, 0.5 + level / 2)
+    r_lo, r_hi = np.nanquantile(ratio, q, axis=0)
+    c_lo, c_hi = np.nanquantile(cover, q, axis=0)
+    return r_lo, r_hi, c_lo, c_hi
+
+
+def print_intervals(rows, cases):
+    """Per case, the 90 % design-bootstrap intervals of the honesty figures (one line each).
+
+    Then per case and axis the effective number of frames behind RMS(e)/RMS(sd),
+    ``n_eff = (sum sd^2)^2 / sum sd^4`` (frames whose sd is several times the
+    others' carry that ratio almost alone), and RMS(e / sd), the same question
+    asked of every frame with equal weight.
+    """
+    print(
+        "\nsampling intervals (90 %, designs resampled): RMS(e)/RMS(sd) lo-hi x y z rx ry rz"
+        " | 95 % coverage lo-hi x y z rx ry rz"
+    )
+    for case in cases:
+        r_lo, r_hi, c_lo, c_hi = design_intervals(rows[case])
+        ratio = " ".join(f"{a:.2f}-{b:.2f}" for a, b in zip(r_lo, r_hi, strict=True))
+        cover = " ".join(f"{a:.2f}-{b:.2f}" for a, b in zip(c_lo, c_hi, strict=True))
+        print(f"  {case:14s} {ratio} | {cover}")
+    print("\nframes behind RMS(e)/RMS(sd) (n_eff) x y z rx ry rz | RMS(e/sd) x y z rx ry rz")
+    for case in cases:
+        s = FrameScores.concat(rows[case])
+        ok = s.ok
+        if not ok.any():
+            continue
+        s2 = s.sd[ok] ** 2
+        n_eff = s2.sum(0) ** 2 / (s2**2).sum(0)
+        rz = np.sqrt(np.mean((s.error[ok] / s.sd[ok]) ** 2, axis=0))
+        print(
+            f"  {case:14s} {' '.join(f'{v:.0f}' for v in n_eff)} | "
+            f"{' '.join(f'{v:.2f}' for v in rz)}"
+        )
+
+
 def print_table(stats, cases):
     head = (
         f"| {'case':14s} | ok | pos RMS mm | pos max mm | ang RMS deg | ang max deg "
@@ -258,6 +332,19 @@ def main(argv=None):
         "--diagnose", action="store_true", help="say which step failed for each failing frame"
     )
     ap.add_argument("--crops", type=Path, default=None, help="with --diagnose: save ROI crops here")
+    ap.add_argument(
+        "--intervals",
+        action="store_true",
+        help="also print each case's 90 %% sampling intervals (designs resampled)",
+    )
+    ap.add_argument(
+        "--poses-name",
+        default="poses.csv",
+        help="name of the poses file written in each case folder (runs of several versions)",
+    )
+    ap.add_argument(
+        "--save-scores", type=Path, default=None, help="write every frame's scores here (.npz)"
+    )
     args = ap.parse_args(argv)
     cases = [c for c in args.cases.split(",") if c]
     unknown = set(cases) - set(CASES)
@@ -278,7 +365,7 @@ def main(argv=None):
         per_design: dict = {}
         diag = []
         for k, (i, case, paths) in enumerate(folders):
-            poses = measure_case(paths, in_process=k > 0)
+            poses = measure_case(paths, in_process=k > 0, name=args.poses_name)
             r = score_files(poses, paths["truth"])
             rows[case].append(r)
             per_design[(i, case)] = r
@@ -294,6 +381,19 @@ def main(argv=None):
     )
     stats = {c: summarise(FrameScores.concat(rows[c])) for c in cases}
     print_table(stats, cases)
+    if args.intervals:
+        print_intervals(rows, cases)
+    if args.save_scores:
+        keys = sorted(per_design)
+        allr = FrameScores.concat([per_design[k] for k in keys])
+        np.savez(
+            args.save_scores,
+            design=np.concatenate([[i] * len(per_design[(i, c)].status) for i, c in keys]),
+            case=np.concatenate([[c] * len(per_design[(i, c)].status) for i, c in keys]),
+            status=np.array(allr.status),
+            error=allr.error,
+            sd=allr.sd,
+        )
     if args.per_design:
         print("\nper design (ok / frames, worst position error mm):")
         for (i, case), r in sorted(per_design.items()):
