@@ -19,6 +19,7 @@ from dockpose.vision.consistency import (
     frame_test,
     information_matrix,
     mechanism_gls_lines_kernel,
+    mechanism_variance_factors,
     obs_covs_of_full_petals,
     petal_vertex_covariances,
     variance_factor,
@@ -233,6 +234,12 @@ def test_variance_factor_and_quantiles():
     assert variance_factor([30.0, 6.0], [6, 6]) == pytest.approx(3.0)
     assert variance_factor([1.0], [6], floor=0.0) == pytest.approx(1 / 6)
     assert not chi2_test(0.0, 0) and not chi2_test(np.nan, 6) and chi2_test(5.0, 6)
+    # each mechanism: its own factor where it exceeds the pooled one (a passive at
+    # 1.8 beside an active at 0.54 pooled to 1.05 and hid its own excess)
+    fa, fp = mechanism_variance_factors([9.8, 21.6], [18, 12])
+    assert fa == pytest.approx(31.4 / 30) and fp == pytest.approx(1.8)
+    assert mechanism_variance_factors([3.0, 4.0], [12, 12]) == (1.0, 1.0)
+    assert mechanism_variance_factors([30.0, 6.0], [6, 6]) == pytest.approx((5.0, 3.0))
     assert frame_test([20.0, 12.0], [6, 6]) and not frame_test([20.0, 20.0], [6, 6])
     assert not frame_test([30.0, 1.0], [6, 6])
 

@@ -58,6 +58,7 @@ __all__ = [
     "frame_test",
     "info_matrix_kernel",
     "information_matrix",
+    "mechanism_variance_factors",
     "mechanism_gls_kernel",
     "mechanism_gls_lines_kernel",
     "obs_cov_of_petal",
@@ -403,6 +404,26 @@ def variance_factor(chi2s, dofs, floor: float = 1.0) -> float:
     if dof <= 0:
         return float("nan")
     return max(floor, float(sum(chi2s)) / dof)
+
+
+def mechanism_variance_factors(chi2s, dofs, floor: float = 1.0) -> tuple[float, ...]:
+    """Each fit's a-posteriori variance factor: ``max(floor, pooled, chi2_m / dof_m)``.
+
+    The pooled factor (:func:`variance_factor`) scatters less, but it lets one
+    mechanism's excess hide behind the other's good fit: the two are at
+    different distances, with different bar widths in px, and blur, low
+    contrast or noise can take one beyond the model and not the other (a
+    passive mechanism at chi2/dof 1.8 beside an active one at 0.5 pooled to
+    1.05, and its pose was reported 6.5 sd off).  With the side lines each
+    mechanism has 12 or more degrees of freedom, so its own factor scatters by
+    about +-40 % (95 %), and it only ever raises the pooled one.
+    """
+    pooled = variance_factor(chi2s, dofs, floor)
+    out = []
+    for c, d in zip(chi2s, dofs, strict=True):
+        own = float(c) / float(d) if d > 0 else float("nan")
+        out.append(max(pooled, own) if math.isfinite(own) else pooled)
+    return tuple(out)
 
 
 def vertex_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins_px) -> np.ndarray:
