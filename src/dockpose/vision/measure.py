@@ -50,9 +50,9 @@ from dockpose.vision.consistency import (
     frame_test,
     mechanism_gls_kernel,
     mechanism_gls_lines_kernel,
+    mechanism_variance_factors,
     obs_cov_of_petal,
     obs_covs_of_full_petals,
-    variance_factor,
 )
 from dockpose.vision.correspond import (
     DEFAULT_ANGLE_TOL_RAD,
@@ -1542,10 +1542,14 @@ def measure_frame(
     # factor (pooled over the two, never below the floor) scales the covariances
     if not frame_test((a.chi2, p.chi2), (a.dof, p.dof)):
         return FrameMeasurement(Status.INCONSISTENT, None, None, a, p)
-    f = 1.0
+    f_a = f_p = 1.0
     if params.variance_factor_floor is not None:
-        f = variance_factor((a.chi2, p.chi2), (a.dof, p.dof), params.variance_factor_floor)
-    rel = relative_pose(a.pose_M2C, p.pose_M2C, f * a.cov_6x6, f * p.cov_6x6)
+        # each mechanism's own, never below the frame's pooled factor
+        f_a, f_p = mechanism_variance_factors(
+            (a.chi2, p.chi2), (a.dof, p.dof), params.variance_factor_floor
+        )
+    f = max(f_a, f_p)
+    rel = relative_pose(a.pose_M2C, p.pose_M2C, f_a * a.cov_6x6, f_p * p.cov_6x6)
     timer.lap("relative")
     if rel.status != "ok" or rel.pose_P2A is None or not np.isfinite(rel.std_user).all():
         return FrameMeasurement(Status.RELATIVE_FAILED, None, None, a, p)
