@@ -302,6 +302,24 @@ def _window_rows_kernel(h_t, h_rx, h_tx, h_plane, h_sync, h_period, h_kept, a, b
     return n
 
 
+@njit(cache=True, nogil=True)
+def _gather_rows_kernel(idx, h_t, h_rx, h_tx, h_plane, h_theta, h_period, h_pg, h_sig,
+                        t, rx, tx, plane, theta, period, pg, sig):  # fmt: skip
+    """Store rows ``idx`` of each column into the window's arrays (one pass instead of
+    a fancy index per column; the values are copied, not computed)."""
+    for j in range(len(idx)):
+        i = idx[j]
+        t[j] = h_t[i]
+        rx[j] = h_rx[i]
+        tx[j] = h_tx[i]
+        plane[j] = h_plane[i]
+        theta[j] = h_theta[i]
+        period[j] = h_period[i]
+        for k in range(4):
+            pg[j, k] = h_pg[i, k]
+        sig[j] = h_sig[i]
+
+
 def _grown(a: np.ndarray, need: int, n: int) -> np.ndarray:
     """``a`` with room for ``need`` rows (its first ``n`` kept), doubling."""
     if need <= len(a):
@@ -537,10 +555,15 @@ class HitStream:
             h["t"], h["rx"], h["tx"], h["plane"], h["sync"], h["period"], h["kept"], a, b,
             available_s, self.N, 2 * self.M * self.N, idx, avail,
         )  # fmt: skip
-        idx, avail = idx[:n], avail[:n]
-        keys = ("t", "rx", "tx", "plane", "theta", "period", _PLANE_COLUMN, _SIGMA_COLUMN)
-        out = {k: h[k][idx] for k in keys}
-        out["available"] = avail
+        out = {k: np.empty(n, h[k].dtype) for k in ("t", "rx", "tx", "plane", "theta", "period")}
+        out[_PLANE_COLUMN] = np.empty((n, 4))
+        out[_SIGMA_COLUMN] = np.empty(n)
+        _gather_rows_kernel(
+            idx[:n], h["t"], h["rx"], h["tx"], h["plane"], h["theta"], h["period"],
+            h[_PLANE_COLUMN], h[_SIGMA_COLUMN], out["t"], out["rx"], out["tx"], out["plane"],
+            out["theta"], out["period"], out[_PLANE_COLUMN], out[_SIGMA_COLUMN],
+        )  # fmt: skip
+        out["available"] = avail[:n]
         return out
 
     def events_between(self, lo_s: float, hi_s: float) -> tuple[int, float]:

@@ -1029,6 +1029,7 @@ class PoseMeasurer:
         self.settings = settings or MeasureSettings()
         self.noise = noise or MeasurementNoise.from_network(network)
         self._track: tuple[float, NodeEstimate] | None = None
+        self._start_memo: tuple | None = None  # (track, t_node, its prediction)
         self._prev_static: tuple[float, Pose] | None = None
         self._robust_vf: deque = deque(maxlen=400)
         self._window_step = 0
@@ -1055,13 +1056,20 @@ class PoseMeasurer:
         return 1.0
 
     def _start(self, t_node: float) -> NodeEstimate | None:
-        if self._track is None:
+        """The tracked prediction at ``t_node`` (None without a usable track); made once
+        per track and node (a node asks for it on every window and model it tries; the
+        solvers only read it)."""
+        track = self._track
+        if track is None:
             return None
-        t_prev, est = self._track
+        memo = self._start_memo
+        if memo is not None and memo[0] is track and memo[1] == t_node:
+            return memo[2]
+        t_prev, est = track
         h = t_node - t_prev
-        if not 0.0 <= h <= self.settings.max_prior_gap_s:
-            return None
-        return est.advanced(h)
+        start = est.advanced(h) if 0.0 <= h <= self.settings.max_prior_gap_s else None
+        self._start_memo = (track, t_node, start)
+        return start
 
     def _remember(self, t_node: float, est: NodeEstimate) -> None:
         if self.settings.solver_model is MotionModel.STATIC:
