@@ -247,6 +247,17 @@ def causal_window_s(settings: MeasureSettings, t_node_s: float) -> tuple[float, 
     return t - (float(settings.window_s) - lat), last, last
 
 
+@njit(cache=True, nogil=True)
+def _gather_rows3_kernel(table, index, out):
+    """``out[j] = table[index[j]]`` for a (K, 3) table: the per-row copies of a node's
+    transmitter or receiver values (a fancy index costs several microseconds a call)."""
+    for j in range(len(index)):
+        i = index[j]
+        out[j, 0] = table[i, 0]
+        out[j, 1] = table[i, 1]
+        out[j, 2] = table[i, 2]
+
+
 def node_window_constraints(
     rows: dict, network: Network, t_node_s: float, settings: MeasureSettings
 ) -> Constraints:
@@ -263,6 +274,9 @@ def node_window_constraints(
     tx = rows["tx"]
     n = len(tx)
     _, Rk, pk = _stacked_network(network)
+    axis, centre = np.empty((n, 3)), np.empty((n, 3))
+    _gather_rows3_kernel(np.ascontiguousarray(Rk[:, :, 2]), tx, axis)
+    _gather_rows3_kernel(pk, tx, centre)
     return Constraints(
         node_times_s=nodes,
         node_index=np.zeros(n, dtype=int),
@@ -271,8 +285,8 @@ def node_window_constraints(
         plane_index=rows["plane"],
         theta_rad=rows["theta"],
         plane_gcs=rows["plane_gcs"],
-        axis_gcs=Rk[:, :, 2][tx],
-        centre_gcs_mm=pk[tx],
+        axis_gcs=axis,
+        centre_gcs_mm=centre,
         dt_s=rows["t"] - nodes[0],
         latest_used_s=rows["available"],
         source_time_s=rows["t"],
@@ -361,7 +375,12 @@ class _NodeRows:
         self.pl = cons.plane_index[sl]
         self.planes = cons.plane_gcs[sl]
         self.dt = cons.dt_s[sl]
-        self.x_b = np.ascontiguousarray(body.positions_bcs_mm[self.rx], dtype=np.float64)
+        self.x_b = np.empty((len(self.rx), 3))
+        _gather_rows3_kernel(
+            np.ascontiguousarray(body.positions_bcs_mm, dtype=np.float64),
+            np.ascontiguousarray(self.rx, dtype=np.int64),
+            self.x_b,
+        )
         self.angle_sigma_rad = np.ascontiguousarray(angle_sigma_rad, dtype=np.float64)
         self.planes = np.ascontiguousarray(self.planes, dtype=np.float64)
         self.dt = np.ascontiguousarray(self.dt, dtype=np.float64)
@@ -1372,14 +1391,31 @@ class NodeOutcome:
         return cov_xyz_euler_from_tangent(self.cov_tangent, self.R_body2gcs)
 
 
+@njit(cache=True, nogil=True)
+def _n_distinct_kernel(index, use):
+    """How many distinct values (ints >= 0) ``index`` has where ``use``."""
+    top = -1
+    for c in range(len(index)):
+        if use[c] and index[c] > top:
+            top = index[c]
+    seen = np.zeros(top + 1, np.bool_)
+    n = 0
+    for c in range(len(index)):
+        if use[c] and not seen[index[c]]:
+            seen[index[c]] = True
+            n += 1
+    return n
+
+
 def node_outcome(t_node_s: float, out: GateOutcome, problem, scale: float) -> NodeOutcome:
     """The :class:`NodeOutcome` of a gate outcome on a node problem."""
     use = out.use
     n_used = int(np.count_nonzero(use))
     o = NodeOutcome(t_node_s, out.status, out.message, n_used, len(use) - n_used, scale=scale)
     if len(use):
-        o.n_receivers = int(np.count_nonzero(np.bincount(problem.rx[use], minlength=1)))
-        o.n_transmitters = int(np.count_nonzero(np.bincount(problem.tx[use], minlength=1)))
+        use_c = np.ascontiguousarray(use, dtype=np.bool_)
+        o.n_receivers = _n_distinct_kernel(np.ascontiguousarray(problem.rx, np.int64), use_c)
+        o.n_transmitters = _n_distinct_kernel(np.ascontiguousarray(problem.tx, np.int64), use_c)
     if out.z is not None:
         o.chi2, o.dof = out.chi2, out.dof
     est = out.estimate

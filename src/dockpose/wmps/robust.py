@@ -405,17 +405,19 @@ def _robust_solve(
         last[0] = est
         z = problem.residuals_mm(est) / problem.sigma_mm(est)
         n = int(np.count_nonzero(use))
+        every = n == C  # every row in use (the usual case): z itself, nothing left out
+        zu = z if every else z[use]
         dof = n - problem.n_params
-        c2 = float(np.sum(z[use] ** 2))
+        c2 = float(np.sum(zu**2))
         if dof <= 0:
             return GateOutcome(
                 None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints, no redundancy", use,
                 c2, dof, z, rounds=rounds,
             )  # fmt: skip
-        robust_vf = (MAD_TO_SIGMA * median_of(np.abs(z[use]))) ** 2
+        robust_vf = (MAD_TO_SIGMA * median_of(np.abs(zu))) ** 2
         limit = scale * chi2_limit(dof, gate.alpha)
-        back = ~use & (np.abs(z) <= zl * np.sqrt(scale))
-        if c2 <= limit and back.any() and rounds < gate.max_rounds:
+        back = None if every else ~use & (np.abs(z) <= zl * np.sqrt(scale))
+        if c2 <= limit and back is not None and back.any() and rounds < gate.max_rounds:
             # rows left out by the start (or an earlier round) that the estimate explains
             use = use | back
             start = est
@@ -423,7 +425,7 @@ def _robust_solve(
             continue
         if c2 <= limit:
             accept = (problem, est, use, c2, dof, z, robust_vf, rounds, scale, gate)
-            if rounds == 0 and use.all():
+            if rounds == 0 and every:
                 return _accepted(*accept)
             # after rejection: the rejected constraints must be a minority of gross errors
             why = _not_gross(z / np.sqrt(scale), use, zl, gate)
