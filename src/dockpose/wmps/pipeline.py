@@ -340,16 +340,35 @@ class NodeEstimate:
         """The prediction ``h_s`` later under the estimate's own motion (constant twist
         rate; the models without one have it zero), so that every row of the next
         window is predicted as the last fit explained it."""
-        u = self.omega_rad_s * h_s + 0.5 * self.alpha_rad_s2 * h_s**2
-        R = _advance_rotation_kernel(
-            np.ascontiguousarray(self.pose.R, dtype=np.float64),
-            np.ascontiguousarray(u, dtype=np.float64),
-            1.0,
+        f8 = np.float64
+        R, t, omega, v = _advanced_kernel(
+            np.ascontiguousarray(self.pose.R, dtype=f8),
+            np.ascontiguousarray(self.pose.t_mm, dtype=f8),
+            np.ascontiguousarray(self.omega_rad_s, dtype=f8),
+            np.ascontiguousarray(self.v_mm_s, dtype=f8),
+            np.ascontiguousarray(self.alpha_rad_s2, dtype=f8),
+            np.ascontiguousarray(self.a_mm_s2, dtype=f8),
+            float(h_s),
+            float(h_s) ** 2,  # Python's power, as before
         )
-        t = self.pose.t_mm + self.v_mm_s * h_s + 0.5 * self.a_mm_s2 * h_s**2
-        omega = self.omega_rad_s + self.alpha_rad_s2 * h_s
-        v = self.v_mm_s + self.a_mm_s2 * h_s
         return NodeEstimate(Pose(R, t), omega, v, self.alpha_rad_s2, self.a_mm_s2)
+
+
+@njit(cache=True, nogil=True)
+def _advanced_kernel(R, t, w, v, al, a, h, h2):
+    """:meth:`NodeEstimate.advanced` in one call (``h2 = h**2``): the same operations in
+    the same order as its numpy form, ``u = w h + (al / 2) h2``, ``Exp(u) R``,
+    ``t + v h + (a / 2) h2``, ``w + al h``, ``v + a h``."""
+    u = np.empty(3)
+    t1 = np.empty(3)
+    w1 = np.empty(3)
+    v1 = np.empty(3)
+    for i in range(3):
+        u[i] = w[i] * h + (0.5 * al[i]) * h2
+        t1[i] = (t[i] + v[i] * h) + (0.5 * a[i]) * h2
+        w1[i] = w[i] + al[i] * h
+        v1[i] = v[i] + a[i] * h
+    return _advance_rotation_kernel(R, u, 1.0), t1, w1, v1
 
 
 @njit(cache=True, nogil=True)
