@@ -247,6 +247,17 @@ def causal_window_s(settings: MeasureSettings, t_node_s: float) -> tuple[float, 
     return t - (float(settings.window_s) - lat), last, last
 
 
+@njit(cache=True, nogil=True)
+def _gather_rows3_kernel(table, index, out):
+    """``out[j] = table[index[j]]`` for a (K, 3) table: the per-row copies of a node's
+    transmitter or receiver values (a fancy index costs several microseconds a call)."""
+    for j in range(len(index)):
+        i = index[j]
+        out[j, 0] = table[i, 0]
+        out[j, 1] = table[i, 1]
+        out[j, 2] = table[i, 2]
+
+
 def node_window_constraints(
     rows: dict, network: Network, t_node_s: float, settings: MeasureSettings
 ) -> Constraints:
@@ -263,6 +274,9 @@ def node_window_constraints(
     tx = rows["tx"]
     n = len(tx)
     _, Rk, pk = _stacked_network(network)
+    axis, centre = np.empty((n, 3)), np.empty((n, 3))
+    _gather_rows3_kernel(np.ascontiguousarray(Rk[:, :, 2]), tx, axis)
+    _gather_rows3_kernel(pk, tx, centre)
     return Constraints(
         node_times_s=nodes,
         node_index=np.zeros(n, dtype=int),
@@ -271,8 +285,8 @@ def node_window_constraints(
         plane_index=rows["plane"],
         theta_rad=rows["theta"],
         plane_gcs=rows["plane_gcs"],
-        axis_gcs=Rk[:, :, 2][tx],
-        centre_gcs_mm=pk[tx],
+        axis_gcs=axis,
+        centre_gcs_mm=centre,
         dt_s=rows["t"] - nodes[0],
         latest_used_s=rows["available"],
         source_time_s=rows["t"],
@@ -326,16 +340,35 @@ class NodeEstimate:
         """The prediction ``h_s`` later under the estimate's own motion (constant twist
         rate; the models without one have it zero), so that every row of the next
         window is predicted as the last fit explained it."""
-        u = self.omega_rad_s * h_s + 0.5 * self.alpha_rad_s2 * h_s**2
-        R = _advance_rotation_kernel(
-            np.ascontiguousarray(self.pose.R, dtype=np.float64),
-            np.ascontiguousarray(u, dtype=np.float64),
-            1.0,
+        f8 = np.float64
+        R, t, omega, v = _advanced_kernel(
+            np.ascontiguousarray(self.pose.R, dtype=f8),
+            np.ascontiguousarray(self.pose.t_mm, dtype=f8),
+            np.ascontiguousarray(self.omega_rad_s, dtype=f8),
+            np.ascontiguousarray(self.v_mm_s, dtype=f8),
+            np.ascontiguousarray(self.alpha_rad_s2, dtype=f8),
+            np.ascontiguousarray(self.a_mm_s2, dtype=f8),
+            float(h_s),
+            float(h_s) ** 2,  # Python's power, as before
         )
-        t = self.pose.t_mm + self.v_mm_s * h_s + 0.5 * self.a_mm_s2 * h_s**2
-        omega = self.omega_rad_s + self.alpha_rad_s2 * h_s
-        v = self.v_mm_s + self.a_mm_s2 * h_s
         return NodeEstimate(Pose(R, t), omega, v, self.alpha_rad_s2, self.a_mm_s2)
+
+
+@njit(cache=True, nogil=True)
+def _advanced_kernel(R, t, w, v, al, a, h, h2):
+    """:meth:`NodeEstimate.advanced` in one call (``h2 = h**2``): the same operations in
+    the same order as its numpy form, ``u = w h + (al / 2) h2``, ``Exp(u) R``,
+    ``t + v h + (a / 2) h2``, ``w + al h``, ``v + a h``."""
+    u = np.empty(3)
+    t1 = np.empty(3)
+    w1 = np.empty(3)
+    v1 = np.empty(3)
+    for i in range(3):
+        u[i] = w[i] * h + (0.5 * al[i]) * h2
+        t1[i] = (t[i] + v[i] * h) + (0.5 * a[i]) * h2
+        w1[i] = w[i] + al[i] * h
+        v1[i] = v[i] + a[i] * h
+    return _advance_rotation_kernel(R, u, 1.0), t1, w1, v1
 
 
 @njit(cache=True, nogil=True)
@@ -361,7 +394,12 @@ class _NodeRows:
         self.pl = cons.plane_index[sl]
         self.planes = cons.plane_gcs[sl]
         self.dt = cons.dt_s[sl]
-        self.x_b = np.ascontiguousarray(body.positions_bcs_mm[self.rx], dtype=np.float64)
+        self.x_b = np.empty((len(self.rx), 3))
+        _gather_rows3_kernel(
+            np.ascontiguousarray(body.positions_bcs_mm, dtype=np.float64),
+            np.ascontiguousarray(self.rx, dtype=np.int64),
+            self.x_b,
+        )
         self.angle_sigma_rad = np.ascontiguousarray(angle_sigma_rad, dtype=np.float64)
         self.planes = np.ascontiguousarray(self.planes, dtype=np.float64)
         self.dt = np.ascontiguousarray(self.dt, dtype=np.float64)
@@ -1029,6 +1067,7 @@ class PoseMeasurer:
         self.settings = settings or MeasureSettings()
         self.noise = noise or MeasurementNoise.from_network(network)
         self._track: tuple[float, NodeEstimate] | None = None
+        self._start_memo: tuple | None = None  # (track, t_node, its prediction)
         self._prev_static: tuple[float, Pose] | None = None
         self._robust_vf: deque = deque(maxlen=400)
         self._window_step = 0
@@ -1055,13 +1094,20 @@ class PoseMeasurer:
         return 1.0
 
     def _start(self, t_node: float) -> NodeEstimate | None:
-        if self._track is None:
+        """The tracked prediction at ``t_node`` (None without a usable track); made once
+        per track and node (a node asks for it on every window and model it tries; the
+        solvers only read it)."""
+        track = self._track
+        if track is None:
             return None
-        t_prev, est = self._track
+        memo = self._start_memo
+        if memo is not None and memo[0] is track and memo[1] == t_node:
+            return memo[2]
+        t_prev, est = track
         h = t_node - t_prev
-        if not 0.0 <= h <= self.settings.max_prior_gap_s:
-            return None
-        return est.advanced(h)
+        start = est.advanced(h) if 0.0 <= h <= self.settings.max_prior_gap_s else None
+        self._start_memo = (track, t_node, start)
+        return start
 
     def _remember(self, t_node: float, est: NodeEstimate) -> None:
         if self.settings.solver_model is MotionModel.STATIC:
@@ -1364,14 +1410,31 @@ class NodeOutcome:
         return cov_xyz_euler_from_tangent(self.cov_tangent, self.R_body2gcs)
 
 
+@njit(cache=True, nogil=True)
+def _n_distinct_kernel(index, use):
+    """How many distinct values (ints >= 0) ``index`` has where ``use``."""
+    top = -1
+    for c in range(len(index)):
+        if use[c] and index[c] > top:
+            top = index[c]
+    seen = np.zeros(top + 1, np.bool_)
+    n = 0
+    for c in range(len(index)):
+        if use[c] and not seen[index[c]]:
+            seen[index[c]] = True
+            n += 1
+    return n
+
+
 def node_outcome(t_node_s: float, out: GateOutcome, problem, scale: float) -> NodeOutcome:
     """The :class:`NodeOutcome` of a gate outcome on a node problem."""
     use = out.use
     n_used = int(np.count_nonzero(use))
     o = NodeOutcome(t_node_s, out.status, out.message, n_used, len(use) - n_used, scale=scale)
     if len(use):
-        o.n_receivers = int(np.count_nonzero(np.bincount(problem.rx[use], minlength=1)))
-        o.n_transmitters = int(np.count_nonzero(np.bincount(problem.tx[use], minlength=1)))
+        use_c = np.ascontiguousarray(use, dtype=np.bool_)
+        o.n_receivers = _n_distinct_kernel(np.ascontiguousarray(problem.rx, np.int64), use_c)
+        o.n_transmitters = _n_distinct_kernel(np.ascontiguousarray(problem.tx, np.int64), use_c)
     if out.z is not None:
         o.chi2, o.dof = out.chi2, out.dof
     est = out.estimate
