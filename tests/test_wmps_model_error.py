@@ -71,17 +71,7 @@ def _z(est, traj):
         (1, 3000.0, 1.0),
         (2, 1000.0, 0.4),
         (3, 300.0, 0.4),
-        pytest.param(
-            4,
-            2000.0,
-            0.6,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="lagrange2 across missing revolutions at 2 m/s: bridged hits (closing "
-                "sync missing) carry the head-speed wander between revolutions, 3-7 sigma, "
-                "which the noise model lacks; one node lands 5.6 sd off",
-            ),
-        ),
+        (4, 2000.0, 0.6),
         (5, 50.0, 1.0),
     ],
 )

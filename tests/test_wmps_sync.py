@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from dockpose.configs import config_path
 from dockpose.wmps.observations import Hits
 from dockpose.wmps.sync import (
+    MAX_EXTRAPOLATION_REV,
     constraints_lagrange,
     constraints_latest,
     constraints_window,
@@ -164,6 +165,25 @@ def test_lagrange_order2_beats_order1_on_quadratic():
     e1 = constraints_lagrange(hits, net, nodes, order=1).theta_rad - f(nodes)
     e2 = constraints_lagrange(hits, net, nodes, order=2).theta_rad - f(nodes)
     assert np.max(np.abs(e2)) < 1e-9 < np.max(np.abs(e1))
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_lagrange_does_not_extrapolate_far_past_a_series_end(order):
+    # a series that starts after the node (a receiver entering coverage): the stencil
+    # would reach back several revolutions, its remainder the same for every receiver
+    # of the transmitter; a node within MAX_EXTRAPOLATION_REV of the end is still served
+    net = _network()
+    period = 1 / 30
+    times = 0.5 + np.arange(12) * period
+    hits = _synthetic_hits(times, 1.0 + 2.0 * times)
+    reach = np.array([0.5, 2.0, 2.4, 2.6, 4.0, 6.0])
+    nodes = np.concatenate([times[0] - reach[::-1] * period, times[-1] + reach * period])
+    c = constraints_lagrange(hits, net, nodes, order=order)
+    served = np.zeros(len(nodes), bool)
+    served[c.node_index] = True
+    near = np.abs(np.concatenate([reach[::-1], reach])) <= MAX_EXTRAPOLATION_REV
+    np.testing.assert_array_equal(served, near)
+    assert near.any() and not near.all()
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.01, 0.03])

@@ -557,6 +557,16 @@ def _part(node_idx, s: _Series, theta, dt, latest, src, period, gain, hit, err=N
     }
 
 
+#: Farthest a Lagrange stencil may extrapolate, in revolutions of its latest hit.  The
+#: causal path needs under two (a hit's angle is final one revolution after it, and the
+#: node may lie up to one more revolution later); a series that starts after the node or
+#: ends before it by more (a receiver entering or leaving a transmitter's coverage, or
+#: its revolutions missing) would be extrapolated over several revolutions: its
+#: remainder, the same for every receiver of that transmitter on a rigid body, grows as
+#: the cube of the reach, and its estimate from the series is then noise.
+MAX_EXTRAPOLATION_REV = 2.5
+
+
 def constraints_lagrange(
     hits: Hits,
     network: Network,
@@ -565,6 +575,7 @@ def constraints_lagrange(
     latency_s: float = np.inf,
     max_span_s: float = 0.25,
     max_missing_rev: float = 2.0,
+    max_extrapolation_rev: float = MAX_EXTRAPOLATION_REV,
 ) -> Constraints:
     """Lagrange re-timing (paper eq. 4.1-4.7): every series' angle at the node time.
 
@@ -590,6 +601,10 @@ def constraints_lagrange(
         A stencil spanning more than ``order + max_missing_rev`` revolutions
         (hits of several revolutions missing) is not used: its interpolation
         error grows with the square of the span and is not in the noise model.
+    max_extrapolation_rev : float
+        A stencil whose nearest end lies more than this many revolutions from
+        the node (the series starts after the node or ends before it) is not
+        used (:data:`MAX_EXTRAPOLATION_REV`).
 
     Returns
     -------
@@ -621,6 +636,9 @@ def constraints_lagrange(
         ok &= (nodes - ts[:, 0] <= max_span_s) & (ts[:, -1] - nodes <= max_span_s)
         period = s.period_s[idx[:, -1]]
         ok &= ts[:, -1] - ts[:, 0] <= (order + max_missing_rev) * period
+        # extrapolation past a series' end: the remainder grows as the cube of the reach
+        reach = np.maximum(ts[:, 0] - nodes, nodes - ts[:, -1])
+        ok &= reach <= max_extrapolation_rev * period
         if not ok.any():
             continue
         sel = np.flatnonzero(ok)
