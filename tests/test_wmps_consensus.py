@@ -114,3 +114,23 @@ def test_none_on_a_moving_body_with_reflections_is_refused_cheaply(field, monkey
     early = sum("a moving body, not gross errors" in m for m in est.message)
     assert early >= 0.7 * len(nodes), est.message
     assert calls[0] <= 4 * len(nodes), calls[0]
+
+
+def test_none_on_a_moving_body_with_a_biased_transmitter_is_refused_cheaply(field, monkeypatch):
+    # 5 mrad on every hit of one transmitter of four pulls the first solve so far that its
+    # lag no longer accounts for the misfit; without that transmitter it does: refused
+    # after a few solves without one transmitter each, not after the rejection rounds
+    from dockpose.wmps.trajectory import CircularTrajectory
+
+    net, body = field
+    traj = CircularTrajectory((4000.0, 4000.0), 2500.0, 300.0)
+    rng = np.random.default_rng(4)
+    events = simulate_events(net, body, traj, 0.0, 1.5, rng=rng).events
+    hits = hits_from_events(faults.bias_transmitter(events, net, 1, 5e-3).events, net)
+    nodes = node_times(0.5, 1.0, 20.0)
+    calls = _counting_solves(monkeypatch)
+    est = measure_poses(hits, net, body, nodes, MeasureSettings(mode="none"))
+    assert not est.ok.any()
+    early = sum("a moving body, not gross errors" in m for m in est.message)
+    assert early >= 0.9 * len(nodes), est.message
+    assert calls[0] <= 4 * len(nodes), calls[0]

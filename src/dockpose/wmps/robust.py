@@ -310,8 +310,11 @@ def robust_solve(
     than that), the node is refused as inconsistent at once: the misfit is
     the mode's approximation of a moving body, which no rejection of gross
     errors and no consensus can remove (and any pose they reached would be
-    refused as a dynamic error).  A node that passes is the same as without
-    this step.
+    refused as a dynamic error).  When the shift is that large but the
+    misfit is not accounted for (a transmitter whose every row is off pulls
+    the first solve), the same test is made without each transmitter's rows in
+    turn, the worst first (:func:`_lagged_without_one_transmitter`).  A node
+    that passes is the same as without this step.
 
     Parameters
     ----------
@@ -364,6 +367,12 @@ def robust_solve(
                 None, Status.INCONSISTENT, why, first.use, first.chi2, first.dof, first.z,
                 first.robust_variance_factor,
             )  # fmt: skip
+        if got is not None and got[1] > gate.max_model_bias_sd**2:
+            lagged = _lagged_without_one_transmitter(
+                problem, gate, first, last[0], bias, predicted_z
+            )
+            if lagged is not None:
+                return lagged
     out = _robust_solve(problem, start, gate, scale, last)
     if out.status is Status.INCONSISTENT and start is None and gate.reject:
         cstart = consensus_start(problem, gate, scale, last[0])
@@ -372,6 +381,58 @@ def robust_solve(
             if again.status is Status.OK:
                 return again
     return out
+
+
+def _lagged_without_one_transmitter(problem, gate, first, est0, bias, predicted_z):
+    """The early refusal on the rows of all but one transmitter, or None.
+
+    A transmitter whose every row is off (a misaligned head) pulls the first
+    solve ``est0`` of a moving body so far that the predicted lag no longer
+    accounts for its misfit.  Each transmitter is left out in turn, the worst
+    at ``est0`` first (largest mean ``z^2`` of its rows), and the estimate
+    made once more (warm); when such an estimate fails the gate on its rows,
+    and the predicted lag accounts for the misfit and shifts it by more than
+    ``max_model_bias_sd``, the node is refused as inconsistent: the other
+    transmitters alone see a moving body the mode cannot measure.  Otherwise
+    None (the full loop follows, unchanged).
+    """
+    tx = getattr(problem, "tx", None)
+    if tx is None or first.z is None:
+        return None
+    labels, inv = np.unique(tx, return_inverse=True)
+    if len(labels) < 3:
+        return None
+    mean_z2 = np.bincount(inv, first.z**2) / np.bincount(inv)
+    for k in np.argsort(-mean_z2, kind="stable"):
+        use = inv != k
+        if np.count_nonzero(use) <= problem.n_params:
+            continue
+        est, _, _ = problem.solve(use, est0)
+        if est is None:
+            continue
+        z = problem.residuals_mm(est) / problem.sigma_mm(est)
+        dof = int(np.count_nonzero(use)) - problem.n_params
+        c2 = float(np.sum(z[use] ** 2))
+        limit = chi2_limit(max(dof, 1), gate.alpha)
+        if c2 <= limit:
+            continue
+        got = bias(est, use)
+        if got is None or got[1] <= gate.max_model_bias_sd**2:
+            continue
+        ez = predicted_z(use)
+        zu = np.abs(z[use])
+        zl = z_limit(len(zu), gate.row_alpha)
+        if c2 > float(ez @ ez) + limit and float(np.median(zu)) > float(np.median(ez)) + zl:
+            continue
+        why = (
+            f"without transmitter {labels[k]}'s rows: chi-square {c2:.3g} > {limit:.3g} "
+            f"({dof} dof), and the mode's approximation of motion shifts the pose by "
+            f"{np.sqrt(got[1]):.3g} sd (> {gate.max_model_bias_sd:g}): a moving body, not "
+            "gross errors"
+        )
+        robust_vf = (MAD_TO_SIGMA * median_of(zu)) ** 2
+        return GateOutcome(None, Status.INCONSISTENT, why, use, c2, dof, z, robust_vf)
+    return None
 
 
 def _robust_solve(
