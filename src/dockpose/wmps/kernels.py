@@ -527,6 +527,16 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
     R : (3, 3); p : (3,); params : (18,); r : (C,) weighted residuals at the solution
     cost : float; iterations : int; converged : bool
     """
+    return _node_lm_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, screw, False)
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _node_lm_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, screw, jerk):
+    """The Levenberg-Marquardt loop of :func:`node_fit_kernel` and
+    :func:`node_fit_poly_kernel`: the residuals and normal equations of the
+    accel/screw model (``_node_residuals_kernel``) or, with ``jerk``, of the
+    cubic one (``_poly_residuals_kernel``); ``params0`` of length 18 or 24.
+    """
     C = len(dt)
     r = np.empty(C)
     y = np.empty((C, 3))
@@ -545,9 +555,10 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
     p_try = np.empty(3)
     for i in range(3):
         p[i] = p0[i]
-    par = np.empty(18)
-    par_try = np.empty(18)
-    for i in range(18):
+    NP = len(params0)  # 18, or 24 for the jerk model
+    par = np.empty(NP)
+    par_try = np.empty(NP)
+    for i in range(NP):
         par[i] = params0[i]
     JtJ = np.empty((npar, npar))
     Hd = np.empty((npar, npar))
@@ -556,12 +567,18 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
     step = np.empty(npar)
     diag = np.empty(npar)
     w3 = np.empty(3)
-    cost = _node_residuals_kernel(R, p, par, npar, screw, x_b, n_g, d_g, dt, r, y, nb, y0)
+    if jerk:
+        cost = _poly_residuals_kernel(R, p, par, npar, x_b, n_g, d_g, dt, r, y, nb, y0)
+    else:
+        cost = _node_residuals_kernel(R, p, par, npar, screw, x_b, n_g, d_g, dt, r, y, nb, y0)
     mu = 1e-9
     converged = False
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007
-        _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
+        if jerk:
+            _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+        else:
+            _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
         for a in range(npar):
             diag[a] = JtJ[a, a] if JtJ[a, a] > 0 else 1.0
         accepted = False
@@ -583,14 +600,19 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
             _matmul_kernel(E, R, R_try, 3, 3, 3, False)
             for i in range(3):
                 p_try[i] = p[i] + step[3 + i]
-            for i in range(18):
+            for i in range(NP):
                 par_try[i] = par[i]
             for a in range(6, npar):
                 par_try[a] += step[a]
-            cost_try = _node_residuals_kernel(
-                R_try, p_try, par_try, npar, screw, x_b, n_g, d_g, dt, r_try, y_try, nb_try,
-                y0_try,
-            )  # fmt: skip
+            if jerk:
+                cost_try = _poly_residuals_kernel(
+                    R_try, p_try, par_try, npar, x_b, n_g, d_g, dt, r_try, y_try, nb_try, y0_try
+                )
+            else:
+                cost_try = _node_residuals_kernel(
+                    R_try, p_try, par_try, npar, screw, x_b, n_g, d_g, dt, r_try, y_try, nb_try,
+                    y0_try,
+                )  # fmt: skip
             if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
                 accepted = True
                 break
@@ -606,7 +628,7 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
             p[i] = p_try[i]
             for j in range(3):
                 R[i, j] = R_try[i, j]
-        for i in range(18):
+        for i in range(NP):
             par[i] = par_try[i]
         gain = cost - cost_try
         # the trial's rows become the current ones (buffers swapped, not copied)
@@ -621,7 +643,10 @@ def node_fit_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
         if (sr < 1e-10 and sp < 1e-7) or gain <= 1e-10 * cost:
             converged = True
             break
-    fro = _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
+    if jerk:
+        fro = _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
+    else:
+        fro = _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
     if not converged:
         # a stalled step at the exact optimum is convergence too
         gn = 0.0
@@ -735,122 +760,14 @@ def node_fit_poly_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov
     The model of :func:`node_fit_kernel` without the screw option, one order
     higher: ``u = omega dt + alpha dt^2 / 2 + zeta dt^3 / 6`` and ``p += v dt
     + a dt^2 / 2 + j dt^3 / 6`` (``npar`` 24; 6, 12 and 18 are the static,
-    velocity and accel models, equal to :func:`node_fit_kernel`'s).  A separate
-    kernel so that the accel and screw fit of every live node keeps its code.
+    velocity and accel models, equal to :func:`node_fit_kernel`'s). The same
+    Levenberg-Marquardt loop as :func:`node_fit_kernel` (``_node_lm_kernel``),
+    with this model's residuals and normal equations.
 
     Parameters and returns as :func:`node_fit_kernel`, with ``params0`` and the
     returned ``params`` of length 24 (entries 18..23: ``zeta``, ``j``).
     """
-    C = len(dt)
-    r = np.empty(C)
-    y = np.empty((C, 3))
-    nb = np.empty((C, 3))
-    y0 = np.empty((C, 3))
-    r_try = np.empty(C)
-    y_try = np.empty((C, 3))
-    nb_try = np.empty((C, 3))
-    y0_try = np.empty((C, 3))
-    R = np.empty((3, 3))
-    R_try = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            R[i, j] = R0[i, j]
-    p = np.empty(3)
-    p_try = np.empty(3)
-    for i in range(3):
-        p[i] = p0[i]
-    par = np.empty(24)
-    par_try = np.empty(24)
-    for i in range(24):
-        par[i] = params0[i]
-    JtJ = np.empty((npar, npar))
-    Hd = np.empty((npar, npar))
-    L = np.empty((npar, npar))
-    g = np.empty(npar)
-    step = np.empty(npar)
-    diag = np.empty(npar)
-    w3 = np.empty(3)
-    cost = _poly_residuals_kernel(R, p, par, npar, x_b, n_g, d_g, dt, r, y, nb, y0)
-    mu = 1e-9
-    converged = False
-    it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007
-        _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
-        for a in range(npar):
-            diag[a] = JtJ[a, a] if JtJ[a, a] > 0 else 1.0
-        accepted = False
-        cost_try = cost
-        for _ in range(12):
-            for a in range(npar):
-                for b in range(npar):
-                    Hd[a, b] = JtJ[a, b]
-                Hd[a, a] += mu * diag[a]
-            if not cholesky_kernel(Hd, L):
-                mu *= 100.0
-                continue
-            cholesky_solve_kernel(L, g, step)
-            for a in range(npar):
-                step[a] = -step[a]
-            for i in range(3):
-                w3[i] = step[i]
-            E = matrix_from_rotvec_kernel(w3)
-            _matmul_kernel(E, R, R_try, 3, 3, 3, False)
-            for i in range(3):
-                p_try[i] = p[i] + step[3 + i]
-            for i in range(24):
-                par_try[i] = par[i]
-            for a in range(6, npar):
-                par_try[a] += step[a]
-            cost_try = _poly_residuals_kernel(
-                R_try, p_try, par_try, npar, x_b, n_g, d_g, dt, r_try, y_try, nb_try, y0_try
-            )
-            if cost_try <= cost * (1 + 1e-12) or cost < 1e-18:
-                accepted = True
-                break
-            sp = (step[3] ** 2 + step[4] ** 2 + step[5] ** 2) ** 0.5
-            if cost_try <= cost * (1 + 1e-9) and sp < 1e-5:
-                converged = True  # no decrease left at the optimum (first-order twist Jacobian)
-                break
-            mu = max(mu * 10.0, 1e-6)
-        if not accepted:
-            break
-        for i in range(3):
-            p[i] = p_try[i]
-            for j in range(3):
-                R[i, j] = R_try[i, j]
-        for i in range(24):
-            par[i] = par_try[i]
-        gain = cost - cost_try
-        for c in range(C):
-            r[c] = r_try[c]
-            for i in range(3):
-                y[c, i] = y_try[c, i]
-                nb[c, i] = nb_try[c, i]
-                y0[c, i] = y0_try[c, i]
-        cost = cost_try
-        mu = max(mu / 10.0, 1e-12)
-        sr = (step[0] ** 2 + step[1] ** 2 + step[2] ** 2) ** 0.5
-        sp = (step[3] ** 2 + step[4] ** 2 + step[5] ** 2) ** 0.5
-        if (sr < 1e-10 and sp < 1e-7) or gain <= 1e-10 * cost:
-            converged = True
-            break
-    fro = _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
-    if not converged:
-        gn = 0.0
-        for a in range(npar):
-            gn += g[a] * g[a]
-        converged = gn**0.5 <= 1e-9 * max(1.0, fro)
-    if cholesky_kernel(JtJ, L):
-        inv = np.empty((npar, npar))
-        cholesky_inverse_kernel(L, inv)
-        for a in range(6):
-            for b in range(6):
-                cov6[a, b] = inv[a, b]
-    else:
-        for a in range(6):
-            for b in range(6):
-                cov6[a, b] = np.nan
-    return R, p, par, r, cost, it, converged
+    return _node_lm_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, False, True)
 
 
 @njit(cache=True, nogil=True)
