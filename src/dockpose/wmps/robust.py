@@ -346,23 +346,9 @@ def robust_solve(
             return first  # as the full loop's first round would end
         got = bias(last[0], first.use) if last[0] is not None else None
         limit = chi2_limit(max(first.dof, 1), gate.alpha)
-        # the predicted errors account for the misfit: for all of it, or (a minority of
-        # gross errors among lagged rows) for the typical row; a cold start pulled by gross
-        # errors is off far more than its rows' predicted errors
-        ez = predicted_z(first.use)
-        zu = np.abs(first.z[first.use])
-        zl = z_limit(len(zu), gate.row_alpha)
-        explained = (
-            first.chi2 <= float(ez @ ez) + limit
-            or float(np.median(zu)) <= float(np.median(ez)) + zl
-        )
+        explained = _lag_explains(first.z, first.use, first.chi2, limit, predicted_z, gate)
         if got is not None and got[1] > gate.max_model_bias_sd**2 and explained:
-            why = (
-                f"chi-square {first.chi2:.3g} > {limit:.3g} "
-                f"({first.dof} dof), and the mode's approximation of motion shifts the pose by "
-                f"{np.sqrt(got[1]):.3g} sd (> {gate.max_model_bias_sd:g}): a moving body, not "
-                "gross errors"
-            )
+            why = _moving_body_why(first.chi2, limit, first.dof, got[1], gate)
             return GateOutcome(
                 None, Status.INCONSISTENT, why, first.use, first.chi2, first.dof, first.z,
                 first.robust_variance_factor,
@@ -381,6 +367,30 @@ def robust_solve(
             if again.status is Status.OK:
                 return again
     return out
+
+
+def _lag_explains(z, use, chi2, limit, predicted_z, gate) -> bool:
+    """Whether the rows' predicted systematic errors account for the misfit of an estimate.
+
+    For all of it (``chi2`` at most that of the predicted errors,
+    ``predicted_z(use)``, plus the gate's ``limit``), or, with a minority of
+    gross errors among lagged rows, for the typical row (median ``|z|`` at most
+    the median predicted one plus the rejection limit): a cold start pulled by
+    gross errors is off far more than its rows' predicted errors.
+    """
+    ez = predicted_z(use)
+    zu = np.abs(z[use])
+    zl = z_limit(len(zu), gate.row_alpha)
+    return chi2 <= float(ez @ ez) + limit or float(np.median(zu)) <= float(np.median(ez)) + zl
+
+
+def _moving_body_why(chi2, limit, dof, shift_sd2, gate, rows: str = "") -> str:
+    """The status message of a node refused because the mode's lag explains its misfit."""
+    return (
+        f"{rows}chi-square {chi2:.3g} > {limit:.3g} ({dof} dof), and the mode's approximation "
+        f"of motion shifts the pose by {np.sqrt(shift_sd2):.3g} sd "
+        f"(> {gate.max_model_bias_sd:g}): a moving body, not gross errors"
+    )
 
 
 def _lagged_without_one_transmitter(problem, gate, first, est0, bias, predicted_z):
@@ -419,18 +429,12 @@ def _lagged_without_one_transmitter(problem, gate, first, est0, bias, predicted_
         got = bias(est, use)
         if got is None or got[1] <= gate.max_model_bias_sd**2:
             continue
-        ez = predicted_z(use)
-        zu = np.abs(z[use])
-        zl = z_limit(len(zu), gate.row_alpha)
-        if c2 > float(ez @ ez) + limit and float(np.median(zu)) > float(np.median(ez)) + zl:
+        if not _lag_explains(z, use, c2, limit, predicted_z, gate):
             continue
-        why = (
-            f"without transmitter {labels[k]}'s rows: chi-square {c2:.3g} > {limit:.3g} "
-            f"({dof} dof), and the mode's approximation of motion shifts the pose by "
-            f"{np.sqrt(got[1]):.3g} sd (> {gate.max_model_bias_sd:g}): a moving body, not "
-            "gross errors"
+        why = _moving_body_why(
+            c2, limit, dof, got[1], gate, f"without transmitter {labels[k]}'s rows: "
         )
-        robust_vf = (MAD_TO_SIGMA * median_of(zu)) ** 2
+        robust_vf = (MAD_TO_SIGMA * median_of(np.abs(z[use]))) ** 2
         return GateOutcome(None, Status.INCONSISTENT, why, use, c2, dof, z, robust_vf)
     return None
 
