@@ -773,7 +773,7 @@ def node_fit_poly_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov
 @njit(cache=True, nogil=True)
 def node_fit_weighted_kernel(
     x_b, planes, dt, sweep, offset, use_sweep, weights, R0, p0, params0, npar, max_iter, cov6,
-    screw,
+    screw, jerk,
 ):  # fmt: skip
     """:func:`node_fit_kernel` on unweighted planes, with the row weights of ``fit_node``.
 
@@ -787,10 +787,12 @@ def node_fit_weighted_kernel(
     sweep : (C, 3), offset : (C,) (read only with ``use_sweep``)
     weights : (C,) >= 0 (0 removes the row)
     R0, p0, params0, npar, max_iter, cov6, screw : as :func:`node_fit_kernel`
+    jerk : bool
+        The cubic model of :func:`node_fit_poly_kernel` (``params0`` of length 24).
 
     Returns
     -------
-    R : (3, 3); p : (3,); params : (18,); cost : float; iterations : int;
+    R : (3, 3); p : (3,); params : (18,) or (24,); cost : float; iterations : int;
     converged : bool; rms : float, the RMS of the unweighted distances of the
     active rows, mm
     """
@@ -818,8 +820,8 @@ def node_fit_weighted_kernel(
         for i in range(3):
             n_g[c, i] = planes[c, i] * w[c]
         d_g[c] = planes[c, 3] * w[c]
-    R, p, par, r, cost, it, converged = node_fit_kernel(
-        x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, screw
+    R, p, par, r, cost, it, converged = _node_lm_kernel(
+        x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, screw, jerk
     )
     s2 = 0.0
     for c in range(C):

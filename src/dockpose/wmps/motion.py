@@ -45,7 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status
-from dockpose.wmps.kernels import node_fit_poly_kernel, node_fit_weighted_kernel
+from dockpose.wmps.kernels import node_fit_weighted_kernel
 
 MODELS = {"static": 6, "velocity": 12, "accel": 18, "screw": 18, "jerk": 24}
 
@@ -174,16 +174,10 @@ def fit_node(
     else:
         sweep, offset = _NO_SWEEP, _NO_OFFSET
     cov = np.empty((6, 6))
-    if model == "jerk":
-        R, p, par, cost, it, converged, rms = _fit_jerk(
-            x_b, planes, dt, sweep_gcs, sweep_offset_mm, w_rows, R_node, p_node, params,
-            int(max_iter), cov,
-        )  # fmt: skip
-    else:
-        R, p, par, cost, it, converged, rms = node_fit_weighted_kernel(
-            x_b, planes, dt, sweep, offset, use_sweep, w_rows, R_node, p_node, params, npar,
-            int(max_iter), cov, model == "screw",
-        )  # fmt: skip
+    R, p, par, cost, it, converged, rms = node_fit_weighted_kernel(
+        x_b, planes, dt, sweep, offset, use_sweep, w_rows, R_node, p_node, params, npar,
+        int(max_iter), cov, model == "screw", model == "jerk",
+    )  # fmt: skip
     dof = max(n_used - npar, 1)
     cov_6x6 = cov * (cost / dof)
     std_tangent = np.sqrt(np.clip(np.diag(cov_6x6), 0, None))
@@ -207,32 +201,6 @@ def fit_node(
 
 _NO_SWEEP = np.zeros((0, 3))
 _NO_OFFSET = np.zeros(0)
-
-
-def _fit_jerk(x_b, planes, dt, sweep_gcs, sweep_offset_mm, w_rows, R_node, p_node, params, it, cov):
-    """The jerk model's fit: the row weights of :func:`fit_node`, then the compiled
-    :func:`~dockpose.wmps.kernels.node_fit_poly_kernel` (the other models have the
-    weights inside :func:`~dockpose.wmps.kernels.node_fit_weighted_kernel`).
-
-    Returns ``(R, p, params, cost, iterations, converged, rms_mm)`` as that kernel,
-    with the RMS of the unweighted distances of the rows used.
-    """
-    active = w_rows > 0
-    if sweep_gcs is not None:
-        xg0 = x_b @ R_node.T + p_node
-        lever = np.abs(np.einsum("ci,ci->c", sweep_gcs, xg0) - sweep_offset_mm)
-        w = 1.0 / np.maximum(lever, 1.0)
-        w = w / np.sqrt(np.mean(w[active] ** 2))  # keep the residual scale in mm on average
-    else:
-        w = np.ones(len(dt))
-    w = w * w_rows
-    n_g = np.ascontiguousarray(planes[:, :3] * w[:, None])
-    d_g = np.ascontiguousarray(planes[:, 3] * w)
-    R, p, par, r, cost, n_it, converged = node_fit_poly_kernel(
-        x_b, n_g, d_g, dt, R_node, p_node, params, 24, it, cov
-    )
-    rms = float(np.sqrt(np.mean((r[active] / w[active]) ** 2)))
-    return R, p, par, cost, n_it, converged, rms
 
 
 def init_from_point_fixes(x_b_mm, plane_gcs, receiver_index) -> Pose | None:

@@ -540,7 +540,21 @@ def _tracked_round_kernel(
     ones = np.ones(C)
     cov6 = np.empty((6, 6))
     R1, p1, par1, cost, it, converged, rms = node_fit_weighted_kernel(
-        x_b, planes, dt, sweep_w, offset_w, True, ones, R0, p0, params0, npar, 30, cov6, screw
+        x_b,
+        planes,
+        dt,
+        sweep_w,
+        offset_w,
+        True,
+        ones,
+        R0,
+        p0,
+        params0,
+        npar,
+        30,
+        cov6,
+        screw,
+        False,
     )
     if not converged:
         return 1, 0.0
