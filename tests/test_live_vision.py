@@ -296,6 +296,12 @@ def test_one_conversion_gives_the_quaternion_and_euler_angles_of_the_two_calls()
             q, e = quat_wxyz_and_euler_zyx_from_R(R)
             np.testing.assert_array_equal(q, quat_wxyz_from_R(R))
             np.testing.assert_array_equal(e, euler_zyx_from_R(R))
+        # a stack (all valid, all beyond scipy's test, mixed) gives each matrix its own values
+        singles = [quat_wxyz_and_euler_zyx_from_R(R) for R in Rs]
+        for sel in (slice(0, 300), slice(len(Rs) - 25, len(Rs)), slice(len(Rs) - 60, len(Rs))):
+            q, e = quat_wxyz_and_euler_zyx_from_R(np.array(Rs[sel]))
+            np.testing.assert_array_equal(q, [s[0] for s in singles[sel]])
+            np.testing.assert_array_equal(e, [s[1] for s in singles[sel]])
     with pytest.raises(ValueError, match="determinant"):
         quat_wxyz_and_euler_zyx_from_R(np.diag([1.0, 1.0, -1.0]))
 

@@ -11,7 +11,13 @@ from hypothesis import strategies as st
 
 from dockpose.status import Status
 from dockpose.stream import datagrams
-from dockpose.stream.messages import MessageError, PoseMessage, Quality, pose_fields
+from dockpose.stream.messages import (
+    MessageError,
+    PoseMessage,
+    Quality,
+    pose_fields,
+    pose_fields_many,
+)
 from dockpose.stream.transport import SequenceTracker
 
 IDS = st.text(
@@ -84,6 +90,20 @@ def test_encode_refuses_what_the_format_cannot_hold():
         datagrams.encode(1, 1, 0, np.zeros(101), ["R"] * 101, ["T"] * 101, np.zeros(101))
     with pytest.raises(ValueError):
         datagrams.encode(1, 1, 0, [0.0], ["x" * 256], ["T"], [0])
+
+
+def test_fields_of_several_poses_are_those_of_each_pose(rng):
+    from scipy.spatial.transform import Rotation
+
+    Rs = list(Rotation.random(5, rng=rng).as_matrix())
+    Rs[3] = Rs[3] + 1e-7  # beyond scipy's orthonormality test: orthogonalised, alike
+    ts = rng.normal(0.0, 1000.0, (5, 3))
+    covs = [np.eye(6) * 0.01, None, np.full((6, 6), np.nan), rng.normal(size=(6, 6)), None]
+    many = pose_fields_many(Rs, ts, covs)
+    assert many == [pose_fields(R, t, c) for R, t, c in zip(Rs, ts, covs, strict=True)]
+    assert [("cov" in f) for f in many] == [True, False, False, True, False]
+    assert all(type(v) is float for f in many for vals in f.values() for v in vals)
+    assert pose_fields_many([], []) == []
 
 
 def test_pose_message_round_trip_and_rules():

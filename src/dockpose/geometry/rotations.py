@@ -64,14 +64,41 @@ def quat_wxyz_and_euler_zyx_from_R(R) -> tuple[np.ndarray, np.ndarray]:
     ``isclose(atol=1e-12)`` of the identity: our solvers' rotations) skips that
     test's array machinery, about ten times faster for one matrix; scipy would
     use it unchanged.  Any other matrix goes through scipy's orthogonalisation.
+    A stack (N, 3, 3) is tested matrix by matrix and converted in one call per
+    kind (scipy's cost is mostly per call, not per matrix: the live service
+    converts the poses of all bodies of a node at once); each matrix gets the
+    values it gets alone, to the bit.
+
+    Parameters
+    ----------
+    R : array_like, shape (3, 3) or (N, 3, 3)
+
+    Returns
+    -------
+    quat_wxyz : ndarray, shape (4,) or (N, 4)
+    rxryrz_rad : ndarray, shape (3,) or (N, 3)
     """
     M = np.asarray(R, dtype=float)
-    valid = False
-    if M.shape == (3, 3):
-        gram = M @ M.T
-        valid = bool(
-            np.linalg.det(M) > 0.0 and np.all(np.abs(gram - _EYE3) <= 1e-12 + 1e-5 * _EYE3)
-        )
+    if M.ndim != 3 or M.shape[1:] != (3, 3) or len(M) == 0:
+        return _quat_and_euler(M, M.shape == (3, 3) and bool(_passes_scipy_test(M[None])[0]))
+    valid = _passes_scipy_test(M)
+    if valid.all() or not valid.any():
+        return _quat_and_euler(M, bool(valid[0]))
+    quat, euler = np.empty((len(M), 4)), np.empty((len(M), 3))
+    quat[valid], euler[valid] = _quat_and_euler(M[valid], True)
+    quat[~valid], euler[~valid] = _quat_and_euler(M[~valid], False)
+    return quat, euler
+
+
+def _passes_scipy_test(M: np.ndarray) -> np.ndarray:
+    """Per matrix of a stack (N, 3, 3): determinant > 0 and ``M M^T`` within scipy's
+    ``isclose(atol=1e-12)`` of the identity; shape (N,) of bool."""
+    gram = M @ np.swapaxes(M, -1, -2)
+    close = np.abs(gram - _EYE3) <= 1e-12 + 1e-5 * _EYE3
+    return (np.linalg.det(M) > 0.0) & close.reshape(len(M), 9).all(axis=1)
+
+
+def _quat_and_euler(M: np.ndarray, valid: bool) -> tuple[np.ndarray, np.ndarray]:
     rot = Rotation.from_matrix(M, assume_valid=valid)
     return rot.as_quat(canonical=True, scalar_first=True), rot.as_euler("ZYX")[..., ::-1].copy()
 

@@ -164,14 +164,35 @@ def pose_fields(R, t_mm, cov_user=None) -> dict:
     cov_user : ndarray, shape (6, 6), optional
         Covariance of ``(x, y, z mm, rx, ry, rz deg)``; left out unless finite.
     """
+    return pose_fields_many([R], [t_mm], [cov_user])[0]
+
+
+def pose_fields_many(Rs, ts_mm, covs_user=None) -> list[dict]:
+    """:func:`pose_fields` of several poses (the bodies of one wMPS node), the rotations
+    converted in one scipy call; each dict equals :func:`pose_fields` of its pose.
+
+    Parameters
+    ----------
+    Rs : sequence of ndarray, shape (3, 3) each, length N
+    ts_mm : sequence of ndarray, shape (3,) each, length N
+    covs_user : sequence of (ndarray, shape (6, 6), or None), length N, optional
+    """
     from dockpose.geometry.rotations import quat_wxyz_and_euler_zyx_from_R
 
-    quat, rxryrz = quat_wxyz_and_euler_zyx_from_R(R)
-    out = {
-        "t_mm": tuple(float(v) for v in np.asarray(t_mm, dtype=float)),
-        "quat_wxyz": tuple(float(v) for v in quat.reshape(4)),
-        "euler_deg": tuple(float(v) for v in np.rad2deg(rxryrz).reshape(3)),
-    }
-    if cov_user is not None and np.all(np.isfinite(cov_user)):
-        out["cov"] = tuple(float(v) for v in np.asarray(cov_user, dtype=float).reshape(36))
+    n = len(Rs)
+    if n == 0:
+        return []
+    quat, rxryrz = quat_wxyz_and_euler_zyx_from_R(np.asarray(Rs, dtype=float).reshape(n, 3, 3))
+    quats, eulers = quat.tolist(), np.rad2deg(rxryrz).tolist()
+    ts = np.asarray(ts_mm, dtype=float).reshape(n, 3).tolist()
+    covs = [None] * n if covs_user is None else covs_user
+    out = []
+    for k in range(n):
+        f = {"t_mm": tuple(ts[k]), "quat_wxyz": tuple(quats[k]), "euler_deg": tuple(eulers[k])}
+        c = covs[k]
+        if c is not None:
+            c = np.asarray(c, dtype=float).reshape(36)
+            if np.isfinite(c).all():
+                f["cov"] = tuple(c.tolist())
+        out.append(f)
     return out

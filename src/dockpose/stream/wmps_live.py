@@ -26,28 +26,41 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dockpose.status import Status
-from dockpose.stream.messages import PoseMessage, Quality, pose_fields
+from dockpose.stream.messages import PoseMessage, Quality, pose_fields_many
 from dockpose.stream.wmps_engine import NodeResult, WmpsLiveEngine
 
 
-def node_message(r: NodeResult, seq: int, t_pub: float, n_gaps: int) -> PoseMessage:
-    """The pose message of one node result."""
-    fields = {}
-    if r.status is Status.OK:
-        fields = pose_fields(r.R_body2gcs, r.t_mm, r.cov_user)
-    lat = t_pub - r.last_arrival_s if math.isfinite(r.last_arrival_s) else math.nan
-    return PoseMessage(
-        kind="pose",
-        stream=r.body,
-        seq=seq,
-        t_valid_s=r.t_node_s,
-        t_published_s=t_pub,
-        status=r.status,
-        frame="BCS2GCS",
-        quality=Quality(r.n_used, r.n_rejected, r.rms_mm, "mm", n_gaps),
-        latency_s=lat,
-        **fields,
-    )
+def node_messages(results, seqs, t_pub: float, n_gaps) -> list[PoseMessage]:
+    """The pose messages of one node's results (one per body), published at ``t_pub``:
+    the rotations of the ok ones converted in one call (:func:`pose_fields_many`)."""
+    ok = [k for k, r in enumerate(results) if r.status is Status.OK]
+    fields = [{}] * len(results)
+    if ok:
+        many = pose_fields_many(
+            [results[k].R_body2gcs for k in ok],
+            [results[k].t_mm for k in ok],
+            [results[k].cov_user for k in ok],
+        )
+        for k, f in zip(ok, many, strict=True):
+            fields[k] = f
+    out = []
+    for r, seq, gaps, f in zip(results, seqs, n_gaps, fields, strict=True):
+        lat = t_pub - r.last_arrival_s if math.isfinite(r.last_arrival_s) else math.nan
+        out.append(
+            PoseMessage(
+                kind="pose",
+                stream=r.body,
+                seq=seq,
+                t_valid_s=r.t_node_s,
+                t_published_s=t_pub,
+                status=r.status,
+                frame="BCS2GCS",
+                quality=Quality(r.n_used, r.n_rejected, r.rms_mm, "mm", gaps),
+                latency_s=lat,
+                **f,
+            )
+        )
+    return out
 
 
 @dataclass
@@ -158,14 +171,22 @@ class WmpsLiveService:
         return max(new, 0)
 
     def _solve_ready(self, trigger_arrival_s: float) -> None:
+        names = self.engine.names
         for t_node in self.engine.ready_nodes():
-            for body in self.engine.names:
+            results = []
+            for body in names:
                 if time.time() - trigger_arrival_s > self.max_lag_s:
                     self.engine.skip(body, t_node)
-                    r = NodeResult(body, t_node, Status.LATE)
+                    results.append(NodeResult(body, t_node, Status.LATE))
                 else:
-                    r = self.engine.solve(body, t_node)
-                msg = node_message(r, self.seq[body], time.time(), self._gaps(body))
+                    results.append(self.engine.solve(body, t_node))
+            # the node's messages go out together once its last body is solved: one
+            # rotation conversion for all of them (the last body's pose, the latest,
+            # is not delayed by it)
+            msgs = node_messages(
+                results, [self.seq[b] for b in names], time.time(), [self._gaps(b) for b in names]
+            )
+            for r, msg in zip(results, msgs, strict=True):
                 self.counts.poses[str(r.status)] += 1
                 self._publish(msg)
 
