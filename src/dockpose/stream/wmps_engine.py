@@ -168,6 +168,8 @@ class WmpsLiveEngine:
         self.n_events = 0
         self._adds = 0
         self._route_cache: dict = {}
+        self._pending: list = []  # datagrams added, not yet pushed to the streams (_flush)
+        self._body_edges = np.arange(len(self.names) + 1)
 
     def add_events(self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float) -> int:
         """Buffer one datagram's events; returns how many had unknown ids (dropped).
@@ -226,13 +228,10 @@ class WmpsLiveEngine:
         kd = np.asarray(kind, dtype=np.int8)
         if bad:
             t, rx, tx, kd, body_of = t[ok], rx[ok], tx[ok], kd[ok], body_of[ok]
-        if len(self.streams) == 1:
-            self.streams[0].push(t, rx, tx, kd, arrival_s)
-        else:
-            for b in range(len(self.streams)):
-                sel = body_of == b
-                if sel.any():
-                    self.streams[b].push(t[sel], rx[sel], tx[sel], kd[sel], arrival_s)
+        # queued here and handed to the bodies' streams in one go before a stream is
+        # next used (_flush): a node comes every few datagrams, and splitting each
+        # datagram by body cost more than the datagram's other work
+        self._pending.append((t, rx, tx, kd, body_of, float(arrival_s)))
         self.n_events += n_ok
         self.data_clock_s = max(self.data_clock_s, float(t.max()))
         self._adds += 1
@@ -240,11 +239,36 @@ class WmpsLiveEngine:
             # no node still to come looks further back than this (nodes are handed
             # out in order and solved before the next datagram is added)
             floor = self.node_time(self.next_node_k) - self.lookback_s - self.max_period_s
+            self._flush()
             for stream in self.streams:
                 stream.trim_before(floor)
         if self.next_node_k is None:
             self.next_node_k = math.ceil((float(t.min()) + self.warmup_s) * self.rate_hz)
         return bad
+
+    def _flush(self) -> None:
+        """Push the events of the datagrams added since the last flush into their bodies'
+        hit streams, in arrival order (each event with its datagram's arrival time)."""
+        pending = self._pending
+        if not pending:
+            return
+        self._pending = []
+        if len(pending) == 1:
+            t, rx, tx, kd, body_of, arrival = pending[0]
+        else:
+            t, rx, tx, kd, body_of = (np.concatenate([p[k] for p in pending]) for k in range(5))
+            arrival = np.repeat([p[5] for p in pending], [len(p[0]) for p in pending])
+        if len(self.streams) == 1:
+            self.streams[0].push(t, rx, tx, kd, arrival)
+            return
+        order = np.argsort(body_of, kind="stable")  # by body, arrival order kept within
+        cuts = np.searchsorted(body_of[order], self._body_edges).tolist()
+        t, rx, tx, kd = t[order], rx[order], tx[order], kd[order]
+        arrival = np.broadcast_to(arrival, order.shape)[order]
+        for b, stream in enumerate(self.streams):
+            a, e = cuts[b], cuts[b + 1]
+            if e > a:
+                stream.push(t[a:e], rx[a:e], tx[a:e], kd[a:e], arrival[a:e])
 
     def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:
         """Buffer the rows of an :class:`EventTable` (ids taken from the table) as one datagram."""
@@ -320,6 +344,7 @@ class WmpsLiveEngine:
 
     def buffered_events(self) -> int:
         """Events and hits held in the hit streams now (bounded by the lookback)."""
+        self._flush()
         return sum(s.buffered() for s in self.streams)
 
     def late_events(self) -> int:
@@ -335,5 +360,6 @@ class WmpsLiveEngine:
     def _advance(self, stream: HitStream, t_node_s: float) -> None:
         """Process ``stream``'s events up to node ``t_node_s`` (plus the latency) and forget
         what no later node looks at."""
+        self._flush()
         stream.advance(t_node_s + self.settings.latency_s)
         stream.trim_before(t_node_s - self.lookback_s - self.max_period_s, slack_s=0.1)
