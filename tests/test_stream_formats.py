@@ -152,3 +152,34 @@ def test_sequence_tracker_classifies_loss_duplicates_reordering_restarts():
     for s in range(1, 300):
         tr.accept(1, 11, s)
     assert tr.accept(1, 11, 10) == "too_old"
+
+
+def test_a_known_id_table_decodes_as_a_new_one(rng):
+    """decode looks up id tables it decoded before: with the table known or not, every
+    valid, truncated or corrupted datagram (CRC intact or not) gives the same events or
+    the same reason and message."""
+    import zlib
+
+    def outcome(data):
+        try:
+            d = datagrams.decode(data)
+        except datagrams.DatagramError as exc:
+            return exc.reason, str(exc)
+        return d.ids, d.times_s.tobytes(), d.receiver_code.tolist(), d.transmitter_code.tolist()
+
+    variants = []
+    for _ in range(200):
+        data = _valid_datagram(rng)
+        body = bytearray(data[:-4])
+        body[24 + int(rng.integers(0, 8))] = int(rng.integers(0, 256))  # in the id table
+        variants += [data, data[: int(rng.integers(0, len(data)))], bytes(body) + data[-4:]]
+        variants.append(bytes(body) + zlib.crc32(bytes(body)).to_bytes(4, "little"))
+    datagrams._ID_TABLES.clear()
+    cold = []
+    for v in variants:
+        cold.append(outcome(v))
+        datagrams._ID_TABLES.clear()
+    warm = [outcome(v) for v in variants]  # the tables of the valid ones now known
+    assert len(datagrams._ID_TABLES) > 0
+    assert warm == cold
+    assert {o[0] for o in cold if isinstance(o[0], str)} >= {"truncated", "bad_crc"}

@@ -172,44 +172,81 @@ def decode(data: bytes) -> EventDatagram:
     if version != VERSION:
         raise DatagramError("bad_version", f"version {version} (this reader knows {VERSION})")
     (crc,) = CRC.unpack_from(data, len(data) - CRC.size)
-    pos = HEADER.size
-    ids = []
-    for _ in range(n_ids):
-        if pos >= len(data) - CRC.size:
-            raise DatagramError("truncated", "id table runs past the end")
-        k = data[pos]
-        if k == 0 or pos + 1 + k > len(data) - CRC.size:
-            raise DatagramError("truncated", "id runs past the end")
-        try:
-            ids.append(data[pos + 1 : pos + 1 + k].decode("utf-8"))
-        except UnicodeDecodeError:
-            raise DatagramError("bad_id", "id is not UTF-8") from None
-        pos += 1 + k
+    ids, pos = _id_table(data, n_ids)
     expected = pos + count * EVENT_DTYPE.itemsize + CRC.size
     if len(data) != expected:
         reason = "truncated" if len(data) < expected else "bad_length"
         raise DatagramError(reason, f"{len(data)} bytes, header says {expected}")
-    if zlib.crc32(data[: len(data) - CRC.size]) != crc:
+    if zlib.crc32(memoryview(data)[: len(data) - CRC.size]) != crc:
         raise DatagramError("bad_crc", "CRC-32 mismatch")
     ev = np.frombuffer(data, EVENT_DTYPE, count=count, offset=pos)
-    if count and (int(ev["receiver"].max()) >= n_ids or int(ev["transmitter"].max()) >= n_ids):
-        raise DatagramError("bad_id", "event refers past the id table")
-    if count and int(ev["kind"].max()) > 2:
-        raise DatagramError("bad_kind", "kind is not 0, 1 or 2")
     t = ev["time_s"].astype(np.float64)
-    if count and not np.all(np.isfinite(t)):
-        raise DatagramError("bad_time", "non-finite time")
+    if count:
+        # receiver, transmitter and kind bytes of every event: their largest values in
+        # one reduction (the checks and their order as one test each)
+        raw = np.frombuffer(data, np.uint8, count=count * EVENT_DTYPE.itemsize, offset=pos)
+        rx_max, tx_max, kind_max = raw.reshape(count, EVENT_DTYPE.itemsize)[:, 8:].max(0).tolist()
+        if rx_max >= n_ids or tx_max >= n_ids:
+            raise DatagramError("bad_id", "event refers past the id table")
+        if kind_max > 2:
+            raise DatagramError("bad_kind", "kind is not 0, 1 or 2")
+        if not np.isfinite(t).all():
+            raise DatagramError("bad_time", "non-finite time")
     return EventDatagram(
         sender_id=sender,
         session=session,
         seq=seq,
         end=bool(flags & FLAG_END),
         times_s=t,
-        ids=tuple(ids),
+        ids=ids,
         receiver_code=ev["receiver"].astype(np.int64),
         transmitter_code=ev["transmitter"].astype(np.int64),
         kind=ev["kind"].astype(np.int8),
     )
+
+
+_ID_TABLES: dict[bytes, tuple] = {}  # id tables decoded before, by their bytes
+
+
+def _id_table(data: bytes, n_ids: int) -> tuple[tuple, int]:
+    """The datagram's ids and the offset after its id table; DatagramError if bad.
+
+    A sender repeats a few tables, so a table whose bytes were decoded before is
+    looked up once its length bytes are checked; any other (or a bad one) is
+    decoded id by id with the checks in their order.
+    """
+    end = len(data) - CRC.size
+    pos = HEADER.size
+    for _ in range(n_ids):
+        if pos >= end:
+            break
+        k = data[pos]
+        if k == 0 or pos + 1 + k > end:
+            break
+        pos += 1 + k
+    else:
+        key = bytes(data[HEADER.size : pos])
+        ids = _ID_TABLES.get(key)
+        if ids is not None:
+            return ids, pos
+    pos = HEADER.size
+    out = []
+    for _ in range(n_ids):
+        if pos >= end:
+            raise DatagramError("truncated", "id table runs past the end")
+        k = data[pos]
+        if k == 0 or pos + 1 + k > end:
+            raise DatagramError("truncated", "id runs past the end")
+        try:
+            out.append(data[pos + 1 : pos + 1 + k].decode("utf-8"))
+        except UnicodeDecodeError:
+            raise DatagramError("bad_id", "id is not UTF-8") from None
+        pos += 1 + k
+    ids = tuple(out)
+    if len(_ID_TABLES) >= 4096:
+        _ID_TABLES.clear()
+    _ID_TABLES[bytes(data[HEADER.size : pos])] = ids
+    return ids, pos
 
 
 def max_events_for(ids_bytes: int) -> int:
