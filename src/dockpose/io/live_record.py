@@ -40,20 +40,23 @@ POSE_COLUMNS = ("x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg", "qw", "qx"
 
 
 class _TableWriter:
-    def __init__(self, path: Path, schema, flush_rows: int = 20000, flush_s: float = 1.0):
+    """Rows kept as the items they come from and turned into columns once per row group
+    (``build(items) -> {column: values}``): per datagram or message only an append."""
+
+    def __init__(self, path: Path, schema, build, flush_rows: int = 20000, flush_s: float = 1.0):
         import pyarrow.parquet as pq
 
         self.schema = schema
         self.writer = pq.ParquetWriter(path, schema)
-        self.rows: dict[str, list] = {f.name: [] for f in schema}
+        self.build = build
+        self.items: list = []
         self.n = 0
         self.flush_rows, self.flush_s = flush_rows, flush_s
         self.last_flush = time.monotonic()
 
-    def extend(self, **cols) -> None:
-        for k, v in cols.items():
-            self.rows[k].extend(v)
-        self.n += len(next(iter(cols.values())))
+    def add(self, item, n_rows: int) -> None:
+        self.items.append(item)
+        self.n += n_rows
         if self.n >= self.flush_rows or time.monotonic() - self.last_flush > self.flush_s:
             self.flush()
 
@@ -61,14 +64,68 @@ class _TableWriter:
         import pyarrow as pa
 
         if self.n:
-            self.writer.write_table(pa.Table.from_pydict(self.rows, schema=self.schema))
-            self.rows = {k: [] for k in self.rows}
+            cols = self.build(self.items)
+            self.writer.write_table(pa.Table.from_pydict(cols, schema=self.schema))
+            self.items = []
             self.n = 0
         self.last_flush = time.monotonic()
 
     def close(self) -> None:
         self.flush()
         self.writer.close()
+
+
+def _input_columns(items) -> dict:
+    """Columns of ``input.parquet`` from ``(index, arrival_s, tag, datagram)`` items."""
+    from dockpose.wmps.observations import KIND_NAMES
+
+    counts = [len(dg) for *_, dg in items]
+    dgs = [dg for *_, dg in items]
+    kinds = np.concatenate([dg.kind for dg in dgs]).astype(np.int64)
+    return {
+        "input_index": np.repeat(np.array([it[0] for it in items], np.int64), counts),
+        "arrival_s": np.repeat(np.array([it[1] for it in items], float), counts),
+        "sender": np.repeat(np.array([dg.sender_id for dg in dgs], np.int64), counts),
+        "session": np.repeat(np.array([dg.session for dg in dgs], np.int64), counts),
+        "seq": np.repeat(np.array([dg.seq for dg in dgs], np.int64), counts),
+        "tag": np.repeat(np.array([it[2] for it in items], object), counts),
+        "time_s": np.concatenate([dg.times_s for dg in dgs]),
+        "receiver": np.concatenate([_ids(dg)[dg.receiver_code] for dg in dgs]),
+        "transmitter": np.concatenate([_ids(dg)[dg.transmitter_code] for dg in dgs]),
+        "kind": np.array(KIND_NAMES, object)[kinds],
+    }
+
+
+def _ids(dg) -> np.ndarray:
+    out = np.empty(len(dg.ids), object)
+    out[:] = dg.ids
+    return out
+
+
+def _message_columns(items) -> dict:
+    """Columns of ``messages.parquet`` from ``(message, input_index)`` items."""
+    msgs = [m for m, _ in items]
+    pose = np.full((len(msgs), len(POSE_COLUMNS)), np.nan)
+    for k, m in enumerate(msgs):
+        if m.t_mm is not None:
+            pose[k] = [*m.t_mm, *m.euler_deg, *m.quat_wxyz]
+    cols = {
+        "stream": [m.stream for m in msgs],
+        "seq": [m.seq for m in msgs],
+        "kind": [m.kind for m in msgs],
+        "t_valid_s": [m.t_valid_s for m in msgs],
+        "t_published_s": [m.t_published_s for m in msgs],
+        "status": [str(m.status) for m in msgs],
+    }
+    cols.update({c: pose[:, j] for j, c in enumerate(POSE_COLUMNS)})
+    cols["cov"] = [list(m.cov) if m.cov is not None else None for m in msgs]
+    cols["n_used"] = [m.quality.n_used for m in msgs]
+    cols["n_rejected"] = [m.quality.n_rejected for m in msgs]
+    cols["residual"] = [m.quality.residual for m in msgs]
+    cols["n_input_gaps"] = [m.quality.n_input_gaps for m in msgs]
+    cols["latency_s"] = [m.latency_s for m in msgs]
+    cols["input_index"] = [i for _, i in items]
+    return cols
 
 
 class LiveRecorder:
@@ -118,56 +175,25 @@ class LiveRecorder:
                     ("kind", s),
                 ]
             ),
+            _input_columns,
         )
         fields = [("stream", s), ("seq", i8), ("kind", s), ("t_valid_s", f8)]
         fields += [("t_published_s", f8), ("status", s)]
         fields += [(c, f8) for c in POSE_COLUMNS] + [("cov", pa.list_(f8))]
         fields += [("n_used", i8), ("n_rejected", i8), ("residual", f8), ("n_input_gaps", i8)]
         fields += [("latency_s", f8), ("input_index", i8)]
-        self.messages = _TableWriter(self.folder / MESSAGES_FILE, pa.schema(fields))
+        self.messages = _TableWriter(
+            self.folder / MESSAGES_FILE, pa.schema(fields), _message_columns
+        )
 
     def datagram(self, index: int, arrival_s: float, dg, tag: str) -> None:
         """Record one accepted datagram (:class:`~dockpose.stream.datagrams.EventDatagram`)."""
-        from dockpose.wmps.observations import KIND_NAMES
-
-        n = len(dg)
-        if n == 0:
-            return
-        self.inputs.extend(
-            input_index=[index] * n,
-            arrival_s=[arrival_s] * n,
-            sender=[dg.sender_id] * n,
-            session=[dg.session] * n,
-            seq=[dg.seq] * n,
-            tag=[tag] * n,
-            time_s=dg.times_s.tolist(),
-            receiver=list(dg.receiver),
-            transmitter=list(dg.transmitter),
-            kind=[KIND_NAMES[k] for k in dg.kind],
-        )
+        if len(dg):
+            self.inputs.add((index, float(arrival_s), tag, dg), len(dg))
 
     def message(self, msg, input_index: int) -> None:
         """Record one published :class:`~dockpose.stream.messages.PoseMessage`."""
-        vals = [np.nan] * 10
-        if msg.t_mm is not None:
-            vals = [*msg.t_mm, *msg.euler_deg, *msg.quat_wxyz]
-        q = msg.quality
-        self.messages.extend(
-            stream=[msg.stream],
-            seq=[msg.seq],
-            kind=[msg.kind],
-            t_valid_s=[msg.t_valid_s],
-            t_published_s=[msg.t_published_s],
-            status=[str(msg.status)],
-            **{c: [float(v)] for c, v in zip(POSE_COLUMNS, vals, strict=True)},
-            cov=[list(msg.cov) if msg.cov is not None else None],
-            n_used=[q.n_used],
-            n_rejected=[q.n_rejected],
-            residual=[q.residual],
-            n_input_gaps=[q.n_input_gaps],
-            latency_s=[msg.latency_s],
-            input_index=[input_index],
-        )
+        self.messages.add((msg, input_index), 1)
 
     def close(self) -> None:
         self.inputs.close()
