@@ -47,6 +47,7 @@ of session 4) in the same process (``--baseline ''`` skips them).
 from __future__ import annotations
 
 import argparse
+import math
 import multiprocessing as mp
 import os
 import resource
@@ -274,6 +275,153 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         "buffered_max": max((b for _, _, b in rss), default=0),
         "dropped": summary.get("dropped", {}),
     }
+
+
+#: main before the service's cost was cut (session 6): its live service modules are the
+#: baseline of the service-cost figures
+SERVICE_BASELINE_REV = "eeda55e"
+#: the modules of the service path taken from the baseline revision (in import order)
+SERVICE_FILES = (
+    ("rotations", "geometry/rotations.py"),
+    ("datagrams", "stream/datagrams.py"),
+    ("messages", "stream/messages.py"),
+    ("wmps_engine", "stream/wmps_engine.py"),
+    ("wmps_live", "stream/wmps_live.py"),
+    ("live_record", "io/live_record.py"),
+)
+
+
+def load_service_baseline(rev: str = SERVICE_BASELINE_REV):
+    """``rev``'s datagram decoder, live engine, service and recorder beside today's (None
+    when git or the revision is not available)."""
+    import types
+
+    from _baseline import modules_at
+
+    mods = modules_at(rev, SERVICE_FILES)
+    if mods is None:
+        return None
+    return types.SimpleNamespace(
+        decode=mods["datagrams"].decode,
+        DatagramError=mods["datagrams"].DatagramError,
+        WmpsLiveEngine=mods["wmps_engine"].WmpsLiveEngine,
+        WmpsLiveService=mods["wmps_live"].WmpsLiveService,
+        LiveRecorder=mods["live_record"].LiveRecorder,
+    )
+
+
+def _today_service():
+    import types
+
+    from dockpose.io.live_record import LiveRecorder
+    from dockpose.stream.datagrams import DatagramError, decode
+    from dockpose.stream.wmps_engine import WmpsLiveEngine
+    from dockpose.stream.wmps_live import WmpsLiveService
+
+    return types.SimpleNamespace(
+        decode=decode,
+        DatagramError=DatagramError,
+        WmpsLiveEngine=WmpsLiveEngine,
+        WmpsLiveService=WmpsLiveService,
+        LiveRecorder=LiveRecorder,
+    )
+
+
+class _NoSocket:
+    """The receiver's bookkeeping without its socket: the service-cost feed decodes the
+    datagrams itself, as ``UdpEventReceiver.receive`` does."""
+
+    def __init__(self):
+        from collections import Counter
+
+        from dockpose.stream.transport import SequenceTracker
+
+        self.tracker = SequenceTracker()
+        self.dropped = Counter()
+
+
+def _service_feed(impl, net, bodies, rate_hz, payloads, publisher, record_dir=None):
+    """CPU s of one implementation's live service fed ``payloads`` in order (decoded and
+    sequence-checked as the receiver does, every node solved: no wall-clock lag limit),
+    and the poses it published."""
+    from dockpose.configs import config_path
+    from dockpose.stream.wmps_engine import live_settings
+
+    engine = impl.WmpsLiveEngine(net, bodies, rate_hz, live_settings())
+    recorder = None
+    if record_dir is not None:
+        recorder = impl.LiveRecorder(
+            record_dir,
+            config_path("wmps/table1_roof_network.yaml"),
+            dict.fromkeys(bodies, config_path("wmps/table3_body.yaml")),
+            {"rate_hz": rate_hz, "mode": "motion", "latency_s": 0.0, "guard_s": 0.002},
+        )
+    rx = _NoSocket()
+    service = impl.WmpsLiveService(engine, rx, publisher, recorder, max_lag_s=math.inf)
+    c0 = time.process_time()
+    for p in payloads:
+        try:
+            dg = impl.decode(p)
+        except impl.DatagramError as exc:
+            rx.dropped[exc.reason] += 1
+            continue
+        tag = rx.tracker.accept(dg.sender_id, dg.session, dg.seq)
+        if tag in ("duplicate", "too_old"):
+            rx.dropped[tag] += 1
+            continue
+        service.handle(dg, time.time(), tag)
+    if recorder is not None:
+        recorder.close()
+        service.recorder = None
+    cpu = time.process_time() - c0
+    return cpu, sum(service.counts.poses.values())
+
+
+def service_cost(rate_hz, n_bodies, seconds, baseline=None, repeats: int = 3) -> dict:
+    """CPU ms per pose of the whole live service (decoding, sequence checks, engine,
+    messages, publishing; and with the recorder), against the engine's solve alone and,
+    with ``baseline``, the baseline revision's service on the same datagrams, alternated
+    in this process (best of ``repeats``)."""
+    import shutil
+
+    from dockpose.stream import datagrams
+    from dockpose.stream.sources import datagram_slices
+    from dockpose.stream.transport import PosePublisher
+    from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
+
+    net, bodies, events = bodies_and_events(n_bodies, seconds)
+    rx_ids = np.asarray(events.receiver_ids, dtype=object)
+    tx_ids = np.asarray(events.transmitter_ids, dtype=object)
+    payloads = [
+        datagrams.encode(
+            1, 7, i, events.times_s[a:b], rx_ids[events.receiver_index[a:b]],
+            tx_ids[events.transmitter_index[a:b]], events.kind[a:b],
+        )
+        for i, (a, b) in enumerate(datagram_slices(events.times_s))
+    ]  # fmt: skip
+    warm = WmpsLiveEngine(net, bodies, rate_hz, live_settings())  # kernels loaded
+    _feed_engine(warm, events.select(events.times_s < 1.0))
+    impls = {"now": _today_service()}
+    if baseline is not None:
+        impls["baseline"] = baseline
+    publisher = PosePublisher("tcp://127.0.0.1:*")
+    root = Path(tempfile.mkdtemp(prefix="bench_live_service_"))
+    best: dict = {}
+    try:
+        for r in range(repeats):
+            for label, impl in impls.items():
+                for rec in (False, True):
+                    folder = root / f"{label}{r}" if rec else None
+                    cpu, n = _service_feed(impl, net, bodies, rate_hz, payloads, publisher, folder)
+                    key = (label, rec)
+                    best[key] = min(best.get(key, math.inf), cpu / max(n, 1) * 1e3)
+            engine = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
+            _, solve_cpu, n, _ = _feed_engine(engine, events)
+            best["solve"] = min(best.get("solve", math.inf), solve_cpu / max(n, 1) * 1e3)
+    finally:
+        publisher.close()
+        shutil.rmtree(root, ignore_errors=True)
+    return best
 
 
 def _feed_engine(engine, events, n_max: int | None = None):
@@ -607,6 +755,12 @@ def main() -> None:
     ap.add_argument(
         "--baseline", default=BASELINE_REV, help="git revision of the speed baseline ('' : none)"
     )
+    ap.add_argument("--skip-service", action="store_true", help="wMPS: no service-cost runs")
+    ap.add_argument(
+        "--service-baseline",
+        default=SERVICE_BASELINE_REV,
+        help="git revision of the service-cost baseline ('' : none)",
+    )
     a = ap.parse_args()
     if not a.skip_wmps:
         wmps_main(a)
@@ -638,6 +792,8 @@ def wmps_main(a) -> None:
                 + " ".join(f"{v:.0f}" for v in r["rss_per_min"])
                 + " MB"
             )
+    if not a.skip_service:
+        service_main(a, rates, counts)
     if a.skip_capacity:
         return
     baseline = load_baseline(a.baseline) if a.baseline else None
@@ -668,6 +824,36 @@ def wmps_main(a) -> None:
             f"{r['max_diff_mm']:.1e} mm"
         )
     print(line, flush=True)
+
+
+def service_main(a, rates, counts) -> None:
+    """The service-cost table: CPU per pose of the whole service, today's and the
+    baseline's, against the engine's solve (same process, same datagrams)."""
+    rev = a.service_baseline
+    baseline = load_service_baseline(rev) if rev else None
+    print(
+        "\nService cost (datagrams decoded and fed in order, every node solved, CPU ms per "
+        f"pose, best of 3, same process; load average {os.getloadavg()[0]:.1f}):"
+    )
+    head = "| rate Hz x bodies | engine solve | service | service + recorder |"
+    if baseline is not None:
+        head += f" {rev} service | {rev} service + recorder | ratio |"
+    print(head)
+    print("|---" * (head.count("|") - 1) + "|")
+    for rate in rates:
+        for nb in counts:
+            c = service_cost(rate, nb, min(a.seconds, 6.0), baseline)
+            row = (
+                f"| {rate:g} x {nb} | {c['solve']:.3f} | {c[('now', False)]:.3f} | "
+                f"{c[('now', True)]:.3f} |"
+            )
+            if baseline is not None:
+                old, old_rec = c[("baseline", False)], c[("baseline", True)]
+                row += (
+                    f" {old:.3f} | {old_rec:.3f} | x{old / c[('now', False)]:.2f} "
+                    f"(x{old_rec / c[('now', True)]:.2f} recording) |"
+                )
+            print(row, flush=True)
 
 
 def _row(r) -> None:
