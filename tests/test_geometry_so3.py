@@ -93,3 +93,27 @@ def test_rotate_by_rotvec_kernel_matches_scipy(rng):
             )
             back = np.array(rotate_by_rotvec_kernel(a, b, *(-w), *got))
             np.testing.assert_allclose(back, v, rtol=1e-14, atol=1e-12)
+
+
+def test_rotation_test_kernel_is_scipys_test(rng):
+    """passes_rotation_test decides as numpy's form of scipy's test (det > 0 and
+    M M^T within isclose(atol=1e-12) of I) on rotations, noisy ones near and beyond the
+    tolerance, reflections, scaled and non-finite matrices."""
+    from scipy.spatial.transform import Rotation
+
+    from dockpose.geometry.so3 import passes_rotation_test
+
+    R = Rotation.random(400, rng=rng).as_matrix()
+    noise = np.repeat([0.0, 1e-15, 1e-13, 3e-13, 1e-12, 1e-11, 1e-6, 1e-3], 50)
+    M = R + rng.normal(size=R.shape) * noise[:, None, None]
+    M[::37] *= -1.0  # reflections
+    M[5::41] *= 1.0 + 4e-6  # the diagonal's 1e-5 tolerance
+    M[7] = np.nan
+    M[11, 1, 2] = np.inf
+    gram = M @ np.swapaxes(M, -1, -2)
+    eye = np.eye(3)
+    close = (np.abs(gram - eye) <= 1e-12 + 1e-5 * eye).reshape(len(M), 9).all(axis=1)
+    expected = (np.linalg.det(M) > 0.0) & close
+    got = passes_rotation_test(M)
+    np.testing.assert_array_equal(got, expected)
+    assert 0 < got.sum() < len(M)

@@ -52,9 +52,6 @@ def quat_wxyz_from_R(R) -> np.ndarray:
     return q
 
 
-_EYE3 = np.eye(3)
-
-
 def quat_wxyz_and_euler_zyx_from_R(R) -> tuple[np.ndarray, np.ndarray]:
     """Both :func:`quat_wxyz_from_R` and :func:`euler_zyx_from_R` from one conversion.
 
@@ -92,10 +89,11 @@ def quat_wxyz_and_euler_zyx_from_R(R) -> tuple[np.ndarray, np.ndarray]:
 
 def _passes_scipy_test(M: np.ndarray) -> np.ndarray:
     """Per matrix of a stack (N, 3, 3): determinant > 0 and ``M M^T`` within scipy's
-    ``isclose(atol=1e-12)`` of the identity; shape (N,) of bool."""
-    gram = M @ np.swapaxes(M, -1, -2)
-    close = np.abs(gram - _EYE3) <= 1e-12 + 1e-5 * _EYE3
-    return (np.linalg.det(M) > 0.0) & close.reshape(len(M), 9).all(axis=1)
+    ``isclose(atol=1e-12)`` of the identity; shape (N,) of bool (one compiled pass:
+    the numpy form cost five array calls per node in the live service)."""
+    from dockpose.geometry.so3 import passes_rotation_test
+
+    return passes_rotation_test(M)
 
 
 def _quat_and_euler(M: np.ndarray, valid: bool) -> tuple[np.ndarray, np.ndarray]:

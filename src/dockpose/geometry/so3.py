@@ -191,6 +191,46 @@ def _euler_jacobian_batch_kernel(R, out):
                 out[k, i, j] = W[i, j]
 
 
+@njit(cache=True, nogil=True)
+def _passes_rotation_test_kernel(M, out):
+    """Per matrix of a stack (N, 3, 3): determinant > 0 and every entry of ``M M^T``
+    within ``1e-12 + 1e-5 * I`` of the identity's (scipy's ``isclose`` test of a
+    rotation matrix); ``out`` (N,) bool.  NaN fails."""
+    for k in range(M.shape[0]):
+        ok = True
+        for i in range(3):
+            for j in range(3):
+                g = M[k, i, 0] * M[k, j, 0] + M[k, i, 1] * M[k, j, 1] + M[k, i, 2] * M[k, j, 2]
+                if i == j:
+                    ok = ok and abs(g - 1.0) <= 1e-12 + 1e-5
+                else:
+                    ok = ok and abs(g) <= 1e-12
+        det = (
+            M[k, 0, 0] * (M[k, 1, 1] * M[k, 2, 2] - M[k, 1, 2] * M[k, 2, 1])
+            - M[k, 0, 1] * (M[k, 1, 0] * M[k, 2, 2] - M[k, 1, 2] * M[k, 2, 0])
+            + M[k, 0, 2] * (M[k, 1, 0] * M[k, 2, 1] - M[k, 1, 1] * M[k, 2, 0])
+        )
+        out[k] = ok and det > 0.0
+
+
+def passes_rotation_test(M) -> np.ndarray:
+    """Whether each matrix of a stack passes scipy's test of a rotation matrix
+    (:func:`_passes_rotation_test_kernel`), in one compiled pass.
+
+    Parameters
+    ----------
+    M : ndarray, shape (N, 3, 3)
+
+    Returns
+    -------
+    ndarray, shape (N,), bool
+    """
+    M = np.ascontiguousarray(M, dtype=np.float64)
+    out = np.empty(len(M), dtype=np.bool_)
+    _passes_rotation_test_kernel(M, out)
+    return out
+
+
 def _stack(a, tail: tuple[int, ...]) -> tuple[np.ndarray, bool]:
     x = np.ascontiguousarray(a, dtype=np.float64)
     single = x.ndim == len(tail)

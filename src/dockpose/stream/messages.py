@@ -185,14 +185,18 @@ def pose_fields_many(Rs, ts_mm, covs_user=None) -> list[dict]:
     quat, rxryrz = quat_wxyz_and_euler_zyx_from_R(np.asarray(Rs, dtype=float).reshape(n, 3, 3))
     quats, eulers = quat.tolist(), np.rad2deg(rxryrz).tolist()
     ts = np.asarray(ts_mm, dtype=float).reshape(n, 3).tolist()
-    covs = [None] * n if covs_user is None else covs_user
+    covs = [None] * n
+    given = [k for k in range(n) if covs_user is not None and covs_user[k] is not None]
+    if given:  # one array for all of them (a node's bodies)
+        C = np.asarray([covs_user[k] for k in given], dtype=float).reshape(len(given), 36)
+        finite = np.isfinite(C).all(axis=1).tolist()
+        for k, ok, row in zip(given, finite, C.tolist(), strict=True):
+            if ok:
+                covs[k] = tuple(row)
     out = []
     for k in range(n):
         f = {"t_mm": tuple(ts[k]), "quat_wxyz": tuple(quats[k]), "euler_deg": tuple(eulers[k])}
-        c = covs[k]
-        if c is not None:
-            c = np.asarray(c, dtype=float).reshape(36)
-            if np.isfinite(c).all():
-                f["cov"] = tuple(c.tolist())
+        if covs[k] is not None:
+            f["cov"] = covs[k]
         out.append(f)
     return out
