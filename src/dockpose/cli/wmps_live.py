@@ -307,15 +307,27 @@ def _warm_up() -> None:
     built-in Table 1 network and Table 3 body: the kernels depend on the types,
     not on the network, so the first live node costs no compile time.
     """
+    import numpy as np
+
     from dockpose.configs import config_path
     from dockpose.io.wmps_files import read_body, read_network
+    from dockpose.stream import datagrams
     from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
+    from dockpose.stream.wmps_live import node_messages
 
     events = docking_events(1.0, seed=1)
     events = events.select(events.times_s < 1.0)
     net = read_network(config_path(DEFAULT_NETWORK))
     body = read_body(config_path(DEFAULT_BODY))
     engine = WmpsLiveEngine(net, {"warm-up": body}, 20.0, live_settings())
+    # the datagram decoder's kernel as well, and the pose messages' rotation test
+    first = events.select(np.arange(min(len(events.times_s), datagrams.MAX_EVENTS)))
+    rx_ids, tx_ids = np.asarray(first.receiver_ids), np.asarray(first.transmitter_ids)
+    payload = datagrams.encode(
+        0, 0, 0, first.times_s, rx_ids[first.receiver_index],
+        tx_ids[first.transmitter_index], first.kind,
+    )  # fmt: skip
+    datagrams.decode(payload)
     engine.add_event_table(events)
-    for t in engine.ready_nodes()[:4]:
-        engine.solve("warm-up", t)
+    results = [engine.solve("warm-up", t) for t in engine.ready_nodes()[:4]]
+    node_messages(results, [0] * len(results), 0.0, [0] * len(results))

@@ -27,7 +27,10 @@ ids are the files' ids.  ``kind``: 0 sync, 1 plane1, 2 plane2 (as
 clock, as in the events file.
 
 Decoding checks everything and raises :class:`DatagramError` with a short
-``reason`` (one of :data:`DROP_REASONS`) that the receiver counts.
+``reason`` (one of :data:`DROP_REASONS`) that the receiver counts.  The events'
+checks and codes are one compiled pass (:func:`_event_codes_kernel`): the live
+service decodes hundreds of datagrams a second, and their numpy form was a
+dozen small array calls per datagram.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import zlib
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 MAGIC = b"DPWE"
 VERSION = 1
@@ -179,19 +183,13 @@ def decode(data: bytes) -> EventDatagram:
         raise DatagramError(reason, f"{len(data)} bytes, header says {expected}")
     if zlib.crc32(memoryview(data)[: len(data) - CRC.size]) != crc:
         raise DatagramError("bad_crc", "CRC-32 mismatch")
-    ev = np.frombuffer(data, EVENT_DTYPE, count=count, offset=pos)
-    t = ev["time_s"].astype(np.float64)
+    t = np.frombuffer(data, EVENT_DTYPE, count=count, offset=pos)["time_s"].astype(np.float64)
+    rc, tc, kind = np.empty(count, np.int64), np.empty(count, np.int64), np.empty(count, np.int8)
     if count:
-        # receiver, transmitter and kind bytes of every event: their largest values in
-        # one reduction (the checks and their order as one test each)
         raw = np.frombuffer(data, np.uint8, count=count * EVENT_DTYPE.itemsize, offset=pos)
-        rx_max, tx_max, kind_max = raw.reshape(count, EVENT_DTYPE.itemsize)[:, 8:].max(0).tolist()
-        if rx_max >= n_ids or tx_max >= n_ids:
-            raise DatagramError("bad_id", "event refers past the id table")
-        if kind_max > 2:
-            raise DatagramError("bad_kind", "kind is not 0, 1 or 2")
-        if not np.isfinite(t).all():
-            raise DatagramError("bad_time", "non-finite time")
+        bad = _event_codes_kernel(raw, n_ids, t, rc, tc, kind)
+        if bad:
+            raise DatagramError(*_EVENT_ERRORS[bad - 1])
     return EventDatagram(
         sender_id=sender,
         session=session,
@@ -199,10 +197,52 @@ def decode(data: bytes) -> EventDatagram:
         end=bool(flags & FLAG_END),
         times_s=t,
         ids=ids,
-        receiver_code=ev["receiver"].astype(np.int64),
-        transmitter_code=ev["transmitter"].astype(np.int64),
-        kind=ev["kind"].astype(np.int8),
+        receiver_code=rc,
+        transmitter_code=tc,
+        kind=kind,
     )
+
+
+_EVENT_ERRORS = (
+    ("bad_id", "event refers past the id table"),
+    ("bad_kind", "kind is not 0, 1 or 2"),
+    ("bad_time", "non-finite time"),
+)
+
+
+@njit(cache=True, nogil=True)
+def _event_codes_kernel(raw, n_ids, times_s, receiver_code, transmitter_code, kind):
+    """Check a datagram's events and copy out their codes.
+
+    ``raw`` holds the events' bytes (N x 11, uint8), ``times_s`` their times.  Returns
+    0 when every event is valid, else the first failed check over the whole datagram
+    in the order 1 an id past the table, 2 a kind not 0, 1 or 2, 3 a non-finite time
+    (an index into :data:`_EVENT_ERRORS`, plus one).  Fills ``receiver_code``,
+    ``transmitter_code`` (int64) and ``kind`` (int8), shape (N,) each.
+    """
+    bad_id = False
+    bad_kind = False
+    bad_time = False
+    for i in range(times_s.shape[0]):
+        r = raw[11 * i + 8]
+        x = raw[11 * i + 9]
+        k = raw[11 * i + 10]
+        if r >= n_ids or x >= n_ids:
+            bad_id = True
+        if k > 2:
+            bad_kind = True
+        if not np.isfinite(times_s[i]):
+            bad_time = True
+        receiver_code[i] = r
+        transmitter_code[i] = x
+        kind[i] = k
+    if bad_id:
+        return 1
+    if bad_kind:
+        return 2
+    if bad_time:
+        return 3
+    return 0
 
 
 _ID_TABLES: dict[bytes, tuple] = {}  # id tables decoded before, by their bytes

@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from dockpose.errors import InputError
 from dockpose.status import Status
@@ -56,6 +57,45 @@ def live_settings(mode: str = "motion", latency_s: float = 0.0) -> MeasureSettin
     if mode == "motion":
         return MeasureSettings.default(causal=True, latency_s=latency_s)
     return MeasureSettings(mode=mode, causal=True, latency_s=latency_s)
+
+
+@njit(cache=True, nogil=True)
+def _route_kernel(
+    times_s, receiver_code, transmitter_code, kind, body_of_id, rx_of_id, tx_of_id,
+    t_out, rx_out, tx_out, kind_out, body_out, t_range,
+):  # fmt: skip
+    """Route a datagram's events by their id codes; returns how many have known ids.
+
+    ``body_of_id``, ``rx_of_id``, ``tx_of_id`` map a code of the datagram's id table
+    to the body, the receiver's index in it and the transmitter's index (-1: not
+    one).  The events with a known receiver and transmitter are copied, in order, to
+    the first entries of the outputs (time, receiver index, transmitter index, kind,
+    body); ``t_range`` gets their earliest and latest time.  -1 (nothing copied)
+    if a code lies outside the id table.
+    """
+    n_ids = body_of_id.shape[0]
+    for i in range(times_s.shape[0]):
+        if not (0 <= receiver_code[i] < n_ids and 0 <= transmitter_code[i] < n_ids):
+            return -1
+    m = 0
+    lo, hi = np.inf, -np.inf
+    for i in range(times_s.shape[0]):
+        b = body_of_id[receiver_code[i]]
+        x = tx_of_id[transmitter_code[i]]
+        if b < 0 or x < 0:
+            continue
+        t = times_s[i]
+        t_out[m] = t
+        rx_out[m] = rx_of_id[receiver_code[i]]
+        tx_out[m] = x
+        kind_out[m] = kind[i]
+        body_out[m] = b
+        lo = min(lo, t)
+        hi = max(hi, t)
+        m += 1
+    t_range[0] = lo
+    t_range[1] = hi
+    return m
 
 
 @dataclass(frozen=True)
@@ -214,26 +254,30 @@ class WmpsLiveEngine:
         if n == 0:
             return 0
         body_t, rx_t, tx_t = self._routes(ids if isinstance(ids, tuple) else tuple(ids))
-        rc = np.asarray(receiver_code, dtype=np.int64)
-        body_of = body_t[rc]
-        tx = tx_t[np.asarray(transmitter_code, dtype=np.int64)]
-        ok = (body_of >= 0) & (tx >= 0)
-        n_ok = int(np.count_nonzero(ok))
+        t = np.empty(n)
+        rx, tx, body_of = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+        kd = np.empty(n, np.int8)
+        t_range = np.empty(2)
+        n_ok = _route_kernel(
+            np.asarray(times_s, dtype=float), np.asarray(receiver_code, dtype=np.int64),
+            np.asarray(transmitter_code, dtype=np.int64), np.asarray(kind, dtype=np.int8),
+            body_t, rx_t, tx_t, t, rx, tx, kd, body_of, t_range,
+        )  # fmt: skip
+        if n_ok < 0:
+            raise IndexError("an event's receiver or transmitter code lies outside its id table")
         bad = n - n_ok
         self.n_unknown_ids += bad
         if not n_ok:
             return bad
-        t = np.asarray(times_s, dtype=float)
-        rx = rx_t[rc]
-        kd = np.asarray(kind, dtype=np.int8)
         if bad:
-            t, rx, tx, kd, body_of = t[ok], rx[ok], tx[ok], kd[ok], body_of[ok]
+            t, rx, tx, kd, body_of = t[:n_ok], rx[:n_ok], tx[:n_ok], kd[:n_ok], body_of[:n_ok]
         # queued here and handed to the bodies' streams in one go before a stream is
         # next used (_flush): a node comes every few datagrams, and splitting each
         # datagram by body cost more than the datagram's other work
         self._pending.append((t, rx, tx, kd, body_of, float(arrival_s)))
         self.n_events += n_ok
-        self.data_clock_s = max(self.data_clock_s, float(t.max()))
+        t_min, t_max = t_range.tolist()
+        self.data_clock_s = max(self.data_clock_s, t_max)
         self._adds += 1
         if self._adds % 256 == 0 and self.next_node_k is not None:
             # no node still to come looks further back than this (nodes are handed
@@ -243,7 +287,7 @@ class WmpsLiveEngine:
             for stream in self.streams:
                 stream.trim_before(floor)
         if self.next_node_k is None:
-            self.next_node_k = math.ceil((float(t.min()) + self.warmup_s) * self.rate_hz)
+            self.next_node_k = math.ceil((t_min + self.warmup_s) * self.rate_hz)
         return bad
 
     def _flush(self) -> None:
