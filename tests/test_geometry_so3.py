@@ -113,7 +113,8 @@ def test_rotation_test_kernel_is_scipys_test(rng):
     gram = M @ np.swapaxes(M, -1, -2)
     eye = np.eye(3)
     close = (np.abs(gram - eye) <= 1e-12 + 1e-5 * eye).reshape(len(M), 9).all(axis=1)
-    expected = (np.linalg.det(M) > 0.0) & close
+    with np.errstate(invalid="ignore"):  # the non-finite ones
+        expected = (np.linalg.det(M) > 0.0) & close
     got = passes_rotation_test(M)
     np.testing.assert_array_equal(got, expected)
     assert 0 < got.sum() < len(M)
