@@ -153,8 +153,8 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     warm = WmpsLiveEngine(net, bodies, rate_hz, live_settings())
     e1 = events.select(events.times_s < 1.5)
     warm.add_event_table(e1)
-    for t in warm.ready_nodes()[:10]:
-        warm.solve(next(iter(bodies)), t)
+    results = [warm.solve(next(iter(bodies)), t) for t in warm.ready_nodes()[:10]]
+    _warm_service(results, e1)
     receiver = UdpEventReceiver("udp://127.0.0.1:0")
     publisher = PosePublisher("tcp://127.0.0.1:*")
     msgs = []
@@ -422,6 +422,27 @@ def service_cost(rate_hz, n_bodies, seconds, baseline=None, repeats: int = 3) ->
         publisher.close()
         shutil.rmtree(root, ignore_errors=True)
     return best
+
+
+def _warm_service(results, events) -> None:
+    """Load what the service compiles besides the solver (the datagram decoder's kernel,
+    the messages' rotation test) outside the measurement, as ``wmps live`` does."""
+    from dockpose.stream import datagrams
+
+    try:
+        from dockpose.stream.wmps_live import node_messages
+    except ImportError:  # an older service (--baseline runs of this file)
+        node_messages = None
+    k = np.arange(min(len(events.times_s), datagrams.MAX_EVENTS))
+    rx_ids, tx_ids = np.asarray(events.receiver_ids), np.asarray(events.transmitter_ids)
+    datagrams.decode(
+        datagrams.encode(
+            0, 0, 0, events.times_s[k], rx_ids[events.receiver_index[k]],
+            tx_ids[events.transmitter_index[k]], events.kind[k],
+        )
+    )  # fmt: skip
+    if node_messages is not None:
+        node_messages(results, [0] * len(results), 0.0, [0] * len(results))
 
 
 def _feed_engine(engine, events, n_max: int | None = None):
