@@ -44,6 +44,7 @@ from dockpose.geometry.transforms import Pose
 from dockpose.status import Status, for_mechanism
 from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
 from dockpose.vision.consistency import (
+    CHI2_LEVEL,
     chi2_quantile,
     chi2_test,
     edge_line_covariances,
@@ -269,6 +270,12 @@ class MeasureParams:
         Gross-error removal: the fewest vertices that may remain.
     max_sd_growth_after_drop : float
         Gross-error removal: the largest growth of the position sd accepted.
+    petal_outlier_test : bool
+        Also where a mechanism's statistic passes, test each petal against the
+        pose of the others (leave one petal out, :func:`_disagreeing_petal`):
+        a petal that disagrees is left out on the terms of the gross-error
+        removal, otherwise the mechanism is ``inconsistent_vertices``.  Off:
+        the sum's test only (the chain before session 6).
     max_std_mm, max_std_deg : float
         The precision a frame must reach: one whose ``P2A`` sd exceeds these on
         a position / angle axis is ``imprecise``, not ``ok``.  The defaults,
@@ -333,6 +340,7 @@ class MeasureParams:
     bias_refresh_rad: float = float(np.deg2rad(0.2))
     min_vertices_after_drop: int = 5
     max_sd_growth_after_drop: float = 2.0
+    petal_outlier_test: bool = True
     max_std_mm: float = 0.4
     max_std_deg: float = 0.1
     docking_slack: float | None = 1.5
@@ -1285,6 +1293,49 @@ def _drop_candidates(ok):
     return out
 
 
+def _disagreeing_petal(fit, P_all, uv, ok, C4, sigma, camera, params, sides):
+    """The petal that disagrees most with the pose of the others, or None (leave one petal out).
+
+    For each petal with a used vertex, the fit without it (``g``) and the drop
+    of the statistic ``D = chi2 - chi2_g`` on the ``r = dof - dof_g`` degrees of
+    freedom it removes: with the model right, ``D`` is chi-square with ``r``
+    degrees of freedom (the petal's residual against the others' prediction of
+    it, whitened by its own and the prediction's covariance: its studentised
+    residual).  It is judged against the others' own scatter,
+    ``D / max(1, chi2_g / dof_g)`` (noise above the model in every petal is the
+    variance factor's business, not an outlier), at the 99.9 % level shared by
+    the ``n`` petals tested (Bonferroni, ``1 - 0.001 / n`` each).  ``D <= chi2``,
+    so a fit whose whole statistic is below every petal's threshold needs no
+    refit (most frames).
+
+    Returns ``(g, keep)`` of the most significant disagreeing petal (its fit
+    without it and the mask of the vertices kept), or None when none disagrees
+    or fewer than two petals can be tested.
+    """
+    n = len(ok) // 2
+    cand = [i for i in range(n) if ok[2 * i] or ok[2 * i + 1]]
+    cand = [i for i in cand if ok.sum() - ok[2 * i] - ok[2 * i + 1] >= 4]
+    if len(cand) < 2:
+        return None
+    level = 1.0 - (1.0 - CHI2_LEVEL) / len(cand)
+    # a petal removes at least 2 degrees of freedom per vertex
+    if all(fit.chi2 <= chi2_quantile(2 * int(ok[2 * i] + ok[2 * i + 1]), level) for i in cand):
+        return None
+    worst, worst_excess = None, 0.0
+    for i in cand:
+        keep = ok.copy()
+        keep[2 * i : 2 * i + 2] = False
+        g = _gls_fit(P_all, uv, keep, C4, sigma, camera, params, fit.pose_obj2C, sides)
+        if g is None or not g.ok or g.dof <= 0:
+            continue
+        removed = fit.dof - g.dof
+        drop = (fit.chi2 - g.chi2) / max(1.0, g.chi2 / g.dof)
+        excess = drop / chi2_quantile(removed, level)
+        if excess > 1.0 and excess > worst_excess:
+            worst, worst_excess = (g, keep), excess
+    return worst
+
+
 def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None, obs=None):
     """PnP and the chi-square test of its whitened residuals; gross-error removal.
 
@@ -1306,11 +1357,26 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
     )
     if fit is None:
         return None, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.PNP_FAILED
-    if chi2_test(fit.chi2, fit.dof):
-        return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
-    best, best_ok = None, None
     P_all = mechanism_geometry(mechanism).vertices_mm
     pos_var = float(np.trace(fit.cov_6x6[3:, 3:]))
+    if chi2_test(fit.chi2, fit.dof):
+        if not params.petal_outlier_test:
+            return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
+        # the sum can pass while one petal disagrees with the others (a wrong
+        # side line under blur, an edge biased by the light): each petal
+        # against the pose of the others
+        worst = _disagreeing_petal(fit, P_all, uv, ok, C4, sigma, camera, params, sides)
+        if worst is None:
+            return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
+        g, keep = worst
+        if (
+            keep.sum() >= params.min_vertices_after_drop
+            and chi2_test(g.chi2, g.dof, level=0.99)
+            and np.trace(g.cov_6x6[3:, 3:]) <= params.max_sd_growth_after_drop**2 * pos_var
+        ):
+            return g, np.where(keep[:, None], uv, np.nan), sigma, MechanismStatus.OK
+        return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.INCONSISTENT_VERTICES
+    best, best_ok = None, None
     for drop in _drop_candidates(ok):
         keep = ok & ~drop
         if keep.sum() < params.min_vertices_after_drop:

@@ -1,0 +1,145 @@
+"""Right or silent where the chi-square sum is not enough (issue 9, session 6).
+
+Two kinds of error passed the mechanism's chi-square test (99.9 %) and gave
+``ok`` frames 5-6 of their own sd off on the random family (BENCHMARKS.md,
+"Vision: the confident-wrong frames"):
+
+- one petal disagreeing with the others (a side line wrong under blur) while
+  the sum of all petals' whitened residuals stays inside the test: each petal
+  is now tested against the pose of the others (leave one petal out);
+- the illumination bias of petals whose light field failed the planarity test,
+  left uncorrected and without any uncertainty: the shift the refused field
+  would give is now the edge's possible bias (``shift^2 / 3`` on its offset),
+  as for a corrected edge.
+
+The frames are regenerated from the family's seeded generator as the family
+benchmark draws them (design, then each case's frames and renders in order).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dockpose.testing.stranger_vision import render_image
+from dockpose.testing.vision_scores import WRONG_SD
+from dockpose.vision.consistency import chi2_quantile
+from dockpose.vision.correspond import ideal_px_from_camera_mm
+from dockpose.vision.family import (
+    CASES,
+    FamilyRanges,
+    _scene,
+    degradation,
+    draw_design,
+    draw_frame,
+)
+from dockpose.vision.measure import (
+    FrameInput,
+    MeasureParams,
+    _consistent_solve,
+    _solve_mechanism,
+    measure_frames,
+)
+from dockpose.vision.roi import predict_rois
+
+from .conftest import assert_pose_close
+
+#: the family benchmark's default image sizes (benchmarks/bench_vision_family.py)
+BENCH_RANGES = replace(FamilyRanges(), image_sizes=((1024, 1024), (1280, 1024), (1600, 1200)))
+
+
+def _bench_case(design_index: int, case: str, seed: int = 1):
+    """Design ``design_index`` of the family benchmark and its two frames of ``case``.
+
+    Draws and renders in the benchmark's order (every earlier case's frames are
+    rendered too: the renders draw from the same generator).  Returns
+    ``(design, frames, images)``, the images as ``read_image`` gives them.
+    """
+    rng = np.random.default_rng([seed, design_index])
+    design = draw_design(rng, BENCH_RANGES)
+    for c in CASES:
+        edge = c == "prior_edge"
+        frames = [draw_frame(rng, design, BENCH_RANGES, at_edge=edge) for _ in range(2)]
+        degs = [degradation(rng, c, design) for _ in frames]
+        images = [render_image(design, fr, deg, rng) for fr, deg in zip(frames, degs, strict=True)]
+        if c == case:
+            full = 255.0 if design.bits == 8 else 65535.0
+            return design, frames, [(img / full).astype(np.float32) for img in images]
+    raise ValueError(case)
+
+
+@pytest.mark.parametrize(
+    ("design_index", "case", "frame"),
+    [
+        (29, "blur", 0),  # a passive petal's side line off by 6 of its sd, the sum inside the test
+    ],
+)
+def test_family_frames_once_confident_wrong_are_right_or_silent(design_index, case, frame):
+    """Measured within 5 sd or refused: both frames were ``ok`` 6.0 and 5.1 sd off."""
+    design, frames, images = _bench_case(design_index, case)
+    inputs = [
+        FrameInput(k, float(k), img, fr.A2A_home_cmd, fr.P2A_prior)
+        for k, (fr, img) in enumerate(zip(frames, images, strict=True))
+    ]
+    # as the command measures them: the sequence, the command's bias mode
+    params = MeasureParams(bias_correction="estimate")
+    results = measure_frames(inputs, design.camera, design.active, design.passive, params=params)
+    m = results[frame][1]
+    if m.status != "ok":
+        assert m.P2A is None
+        return
+    err = m.P2A.xyz_euler_deg() - frames[frame].P2A_true.xyz_euler_deg()
+    z = np.abs(err) / m.std_user
+    assert z.max() <= WRONG_SD, f"ok but {z.max():.1f} sd off"
+
+
+def _mechanism_with_petals(n_min: int):
+    """A seeded family design's mechanism of at least ``n_min`` petals, its camera and pose."""
+    for seed in range(100):
+        rng = np.random.default_rng([3, seed])
+        design = draw_design(rng, BENCH_RANGES)
+        fr = draw_frame(rng, design, BENCH_RANGES)
+        A2C, P2C = _scene(design.camera, design.P_fixed2A_home, fr.P2A_true)
+        for mech, M2C in ((design.active, A2C), (design.passive, P2C)):
+            if len(mech.petals) >= n_min:
+                return mech, design.camera, M2C
+    raise AssertionError("no design with enough petals")
+
+
+def test_one_petal_that_disagrees_inside_the_sum_is_left_out():
+    """The whole mechanism's statistic passes, one petal's does not: it is left out.
+
+    Exact vertices of a family mechanism with 4 or more petals, one petal's two
+    vertices moved together so that the fit's chi-square lies at 80 % of the
+    99.9 % quantile (the sum's test passes) while that petal against the pose
+    of the others is far beyond the 99.9 % level shared by the petals.
+    """
+    mech, cam, M2C = _mechanism_with_petals(4)
+    rois = predict_rois(cam, mech, M2C)
+    truth = ideal_px_from_camera_mm(cam.K, M2C.apply(mech.vertices_mm()))
+    sig = np.full(len(truth), 0.02)
+    params = MeasureParams(bias_correction=False)
+    direction = np.array([[0.6, -0.8], [0.6, -0.8]])
+    bad = truth.copy()
+    bad[:2] += 0.1 * direction
+    fit = _solve_mechanism(mech, bad, sig, cam, params, M2C, rois)[0]
+    scale = np.sqrt(0.8 * chi2_quantile(fit.dof) / fit.chi2)  # chi2 ~ bias^2 (no noise)
+    bad = truth.copy()
+    bad[:2] += 0.1 * scale * direction
+    fit = _solve_mechanism(mech, bad, sig, cam, params, M2C, rois)[0]
+    assert fit.chi2 < chi2_quantile(fit.dof)  # the sum alone lets it through
+    res, used, _, st = _consistent_solve(mech, bad, sig, cam, params, M2C, rois)
+    assert st == "ok"
+    assert np.isnan(used[:2]).all() and np.isfinite(used[2:]).all()
+    assert_pose_close(res.pose_obj2C, M2C, atol_mm=1e-6, atol_deg=1e-6)
+    # switched off, the chain before: the petal is used and the pose moved
+    old, used_old, _, st_old = _consistent_solve(
+        mech, bad, sig, cam, replace(params, petal_outlier_test=False), M2C, rois
+    )
+    assert st_old == "ok" and np.isfinite(used_old).all()
+    assert np.abs(old.pose_obj2C.t_mm - M2C.t_mm).max() > 1e-3
+    # exact vertices: no petal disagrees, nothing is left out
+    res, used, _, st = _consistent_solve(mech, truth, sig, cam, params, M2C, rois)
+    assert st == "ok" and np.isfinite(used).all()
