@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -35,6 +36,7 @@ from dockpose.vision.family import (
     draw_design,
     draw_frame,
 )
+from dockpose.vision.lines import correct_illumination_ramps, refine_edge_lines
 from dockpose.vision.measure import (
     FrameInput,
     MeasureParams,
@@ -74,6 +76,7 @@ def _bench_case(design_index: int, case: str, seed: int = 1):
     ("design_index", "case", "frame"),
     [
         (29, "blur", 0),  # a passive petal's side line off by 6 of its sd, the sum inside the test
+        (45, "gradient", 1),  # two passive petals whose light field was refused, uncorrected
     ],
 )
 def test_family_frames_once_confident_wrong_are_right_or_silent(design_index, case, frame):
@@ -143,3 +146,48 @@ def test_one_petal_that_disagrees_inside_the_sum_is_left_out():
     # exact vertices: no petal disagrees, nothing is left out
     res, used, _, st = _consistent_solve(mech, truth, sig, cam, params, M2C, rois)
     assert st == "ok" and np.isfinite(used).all()
+
+
+def _lit_bars(bars, field, size=160, bg=20.0, fg=200.0, ss=8, blur=0.8):
+    """Bright bars ``(theta, c_lo, c_hi)`` on a dark ground, both lit by ``field(u, v)``."""
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    g = np.arange(size)
+    u = (g[None, :, None, None] + off[None, None, None, :]).repeat(size, 0)
+    v = (g[:, None, None, None] + off[None, None, :, None]).repeat(size, 1)
+    cover = np.zeros((size, size))
+    for theta, c_lo, c_hi in bars:
+        d = np.cos(theta) * u + np.sin(theta) * v
+        cover = np.maximum(cover, ((d > c_lo) & (d < c_hi)).mean(axis=(2, 3)))
+    uc, vc = np.meshgrid(g.astype(float), g.astype(float))
+    img = (field(uc, vc) * (bg + (fg - bg) * cover)).astype(np.float32)
+    return cv2.GaussianBlur(img, (0, 0), blur)
+
+
+def test_a_refused_light_field_still_reports_the_bias_it_would_correct():
+    """Three bars of one group under light curved across them: the plane is refused.
+
+    The edges are left where they were fitted (biased by the light), and each
+    edge's ``ramp_shift_px`` is the shift the fitted field would give, the
+    size of the bias the line may carry (so its offset variance gets
+    ``shift^2 / 3`` as a corrected edge's does), not zero.
+    """
+    bars = [(0.3, 60.0, 67.0), (0.3 + np.pi / 2, 40.0, 47.0), (2.5, -60.0, -53.0)]
+    normals, offsets, ranges = [], [], []
+    for theta, c_lo, c_hi in bars:
+        n = np.array([np.cos(theta), np.sin(theta)])
+        tc = np.array([80.0, 80.0]) @ np.array([-n[1], n[0]])
+        for c in (c_lo, c_hi):
+            normals.append(n)
+            offsets.append(c + 0.1)
+            ranges.append([tc - 30.0, tc + 30.0])
+    args = (np.array(normals), np.array(offsets), np.array(ranges), [2.5] * 6)
+    flat = refine_edge_lines(_lit_bars(bars, lambda u, v: np.ones_like(u)), *args)
+    curved = refine_edge_lines(
+        _lit_bars(bars, lambda u, v: 1.0 + 1.5e-4 * ((u - 80.0) ** 2 - (v - 80.0) ** 2)), *args
+    )
+    bias = np.abs(curved.offset_px - flat.offset_px)
+    assert bias.max() > 0.03  # the light moved the edges
+    out = correct_illumination_ramps(curved, [0] * 6)
+    np.testing.assert_allclose(out.offset_px, curved.offset_px, atol=1e-9)  # refused: not moved
+    assert np.all(out.ramp_shift_px > 0.002)
+    assert out.ramp_shift_px.max() > 0.01

@@ -212,8 +212,10 @@ class EdgeFit:
         ``S`` (the profile has ``2 S + 1``) and the truncation factor ``alpha``
         that was divided out (see the module docstring).
     ramp_shift_px : ndarray, shape (E,), or None
-        RMS shift of each edge's points by :func:`correct_illumination_ramps`
-        (None: not corrected).
+        RMS shift of each edge's points by :func:`correct_illumination_ramps`;
+        for an edge whose petal's field failed the planarity test (points not
+        moved), the shift that field would give: the size of the illumination
+        bias the edge may carry either way (None: not corrected).
     """
 
     normal: np.ndarray
@@ -1011,8 +1013,10 @@ def _ramp_correction_kernel(
     """:func:`correct_illumination_ramps` on the kernel's arrays.
 
     Fills ``out`` (E, K, 2) with the moved points, ``shift`` (E,) with their RMS
-    shift, and ``normal_out``, ``offset_out``, ``rms_out`` with the TLS lines
-    refitted to them (oriented as ``normal``; edges without points keep theirs).
+    shift (for a group whose field fails the planarity test, the shift it would
+    give; its points are not moved), and ``normal_out``, ``offset_out``,
+    ``rms_out`` with the TLS lines refitted to them (oriented as ``normal``;
+    edges without points keep theirs).
     """
     E, K = pcon.shape
     grad = np.zeros((n_groups, 2))
@@ -1112,6 +1116,10 @@ def _ramp_correction_kernel(
         if var_slope > 0.0:
             chi2[g] += (slope_e - pred) ** 2 / var_slope
             dof[g] += 1.0
+    # a refused field is not applied, but the edges still carry a bias of about
+    # the shift it would give (the light varies across them, just not as a
+    # plane): that shift is returned as the edge's possible bias all the same
+    applied = np.ones(n_groups, dtype=np.bool_)
     for g in range(n_groups):
         f = dof[g] - 2.0
         if f >= 1.0:
@@ -1119,7 +1127,7 @@ def _ramp_correction_kernel(
             c = 2.0 / (9.0 * f)
             q = f * (1.0 - c + 3.09 * math.sqrt(c)) ** 3
             if chi2[g] > q:
-                grad[g, 0] = grad[g, 1] = 0.0
+                applied[g] = False
     for e in range(E):
         g = groups[e]
         beta = 0.0
@@ -1144,8 +1152,9 @@ def _ramp_correction_kernel(
             c += grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
             if c > 0.0:
                 d = beta * slope / c
-                out[e, k, 0] -= d * normal[e, 0]
-                out[e, k, 1] -= d * normal[e, 1]
+                if applied[g]:
+                    out[e, k, 0] -= d * normal[e, 0]
+                    out[e, k, 1] -= d * normal[e, 1]
                 ss += d * d
         shift[e] = math.sqrt(ss / max(n_pts, 1))
     # the lines refitted to the moved points
@@ -1212,7 +1221,11 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
         The shift is a model's correction: where the field is not the model
         (non-planar light the test does not catch under noise) it is an error
         up to its own size: :func:`dockpose.vision.measure.refine_frame_edges`
-        adds ``shift^2 / 3`` to each line's offset variance.
+        adds ``shift^2 / 3`` to each line's offset variance.  A group whose
+        field fails the test keeps its points, and its ``ramp_shift_px`` is the
+        shift the fitted field would give: the light does vary across its
+        edges (uncorrected, they carry a bias of about that size), so the same
+        variance is added there too.
     """
     g = np.ascontiguousarray(groups, dtype=np.int64).reshape(-1)
     E = len(g)
