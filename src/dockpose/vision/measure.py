@@ -1348,6 +1348,10 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
     drops by more than the 99.9 % quantile of the removed degrees of freedom),
     and the position sd grows by at most ``params.max_sd_growth_after_drop``;
     otherwise ``INCONSISTENT_VERTICES`` (a refusal, not a confident error).
+    A mechanism that passes is also tested petal by petal against the pose of
+    the others (:func:`_disagreeing_petal`, ``params.petal_outlier_test``): a
+    petal that disagrees is left out on the same terms, or the mechanism is
+    ``INCONSISTENT_VERTICES``.
 
     Returns ``(fit, vertices used (2 n, 2; NaN rows unused), sigma_px, status)``
     with a :class:`MechanismStatus` (``OK``, ``PNP_FAILED`` or ``INCONSISTENT_VERTICES``).
