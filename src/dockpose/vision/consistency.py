@@ -55,7 +55,6 @@ __all__ = [
     "chi2_test",
     "edge_line_cov_kernel",
     "edge_line_covariances",
-    "edge_residual_lag1_kernel",
     "frame_test",
     "info_matrix_kernel",
     "information_matrix",
@@ -77,64 +76,13 @@ AR1_INFLATION = True
 """Inflate each edge line's variance for the lag-1 correlation of its residuals (see the module)."""
 AR1_MAX_RHO = 0.9
 """Largest lag-1 correlation used (a factor of 19 on the variance)."""
-AR1_MIN_RHO = -0.5
-"""Smallest lag-1 correlation used (a factor of 1/3).  Not 0: the estimate of
-independent residuals scatters about 0 by ``1 / sqrt(K)``, and a clip at 0 took
-only its positive half, which inflated every edge's variance by 10-25 % on
-average (20-40 points) where the points are independent."""
 
 CHI2_LEVEL = 0.999
 """Confidence level of the consistency test (a consistent pose fails it 0.1 % of the time)."""
 
 
 @njit(cache=True, nogil=True)
-def edge_residual_lag1_kernel(pts, w, nx, ny, out):
-    """Sums of one TLS edge line's residuals: ``out = (sum r_k r_(k-1), sum r_k^2, K)``.
-
-    ``pts`` (K, 2), ``w`` (K,) and ``(nx, ny)`` as :func:`edge_line_cov_kernel`;
-    the lag-1 products are of consecutive accepted points (a rejected point
-    breaks the chain).  ``K`` is the number of accepted points.
-    """
-    n = 0
-    su = sv = 0.0
-    for k in range(w.shape[0]):
-        if w[k] > 0.0:
-            n += 1
-            su += pts[k, 0]
-            sv += pts[k, 1]
-    out[0] = out[1] = 0.0
-    out[2] = n
-    if n < 1:
-        return
-    mu, mv = su / n, sv / n
-    r_prev = 0.0
-    have_prev = False
-    for k in range(w.shape[0]):
-        if w[k] > 0.0:
-            r = nx * (pts[k, 0] - mu) + ny * (pts[k, 1] - mv)
-            out[1] += r * r
-            if have_prev:
-                out[0] += r * r_prev
-            r_prev, have_prev = r, True
-        else:
-            have_prev = False
-
-
-@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _lag1_unbiased(r1, rr, n):
-    """The lag-1 correlation of a fitted line's ``n`` residuals, freed of its bias.
-
-    An offset and a slope fitted to the points leave their residuals'
-    lag-1 correlation biased by about ``-(2 + 4 rho) / n`` (Kendall's
-    ``(1 + 3 rho) / n`` is for an offset alone and leaves ``-1 / n`` for a
-    line); corrected, within 0.01 of the truth from 30 points.
-    """
-    rho = r1 / rr
-    return rho + (2.0 + 4.0 * rho) / n
-
-
-@njit(cache=True, nogil=True)
-def edge_line_cov_kernel(pts, w, nx, ny, out, rho_group=np.nan):
+def edge_line_cov_kernel(pts, w, nx, ny, out):
     """Covariance of one TLS edge line from its points.
 
     Parameters
@@ -148,11 +96,6 @@ def edge_line_cov_kernel(pts, w, nx, ny, out, rho_group=np.nan):
     out : ndarray, shape (3,)
         Filled with ``(var_theta rad^2, cov_theta_rho rad px, var_rho px^2)`` of the
         line ``u cos(theta) + v sin(theta) = rho``; NaN with fewer than 3 points.
-    rho_group : float
-        The lag-1 correlation of the residuals pooled over the edge's group
-        (its petal, :func:`edge_line_covariances`); NaN: the edge's own alone.
-        The edge's own is used where it exceeds the group's by more than
-        twice its sampling scatter ``1 / sqrt(K)``.
     """
     n = 0
     su = sv = 0.0
@@ -168,22 +111,29 @@ def edge_line_cov_kernel(pts, w, nx, ny, out, rho_group=np.nan):
     # along-line coordinate t = d . p with d = (-ny, nx); residual r = n . (p - m)
     tc = -ny * mu + nx * mv
     S = 0.0
+    rr = 0.0
+    r1 = 0.0  # lag-1 products of consecutive points' residuals
+    r_prev = 0.0
+    have_prev = False
     for k in range(w.shape[0]):
         if w[k] > 0.0:
-            t = -ny * (pts[k, 0] - mu) + nx * (pts[k, 1] - mv)
+            du, dv = pts[k, 0] - mu, pts[k, 1] - mv
+            t = -ny * du + nx * dv
+            r = nx * du + ny * dv
             S += t * t
-    sums = np.empty(3)
-    edge_residual_lag1_kernel(pts, w, nx, ny, sums)
-    rr = sums[1]
+            rr += r * r
+            if have_prev:
+                r1 += r * r_prev
+            r_prev, have_prev = r, True
+        else:
+            have_prev = False
     s2 = rr / (n - 2)
     # residuals correlated along the edge (a wiggle, a bend, smoothed noise) carry
     # less information than independent ones: the AR(1) variance inflation
     if rr > 0.0 and AR1_INFLATION:
-        own = _lag1_unbiased(sums[0], rr, n)
-        rho = own
-        if np.isfinite(rho_group) and own <= rho_group + 2.0 / np.sqrt(n):
-            rho = rho_group
-        rho = min(max(rho, AR1_MIN_RHO), AR1_MAX_RHO)
+        rho = r1 / rr
+        rho += (1.0 + 3.0 * rho) / n  # (the estimate's bias for n points, Kendall 1954)
+        rho = min(max(rho, 0.0), AR1_MAX_RHO)
         s2 *= (1.0 + rho) / (1.0 - rho)
     if not S > 0.0:
         out[0] = out[1] = out[2] = np.nan
@@ -194,36 +144,15 @@ def edge_line_cov_kernel(pts, w, nx, ny, out, rho_group=np.nan):
 
 
 @njit(cache=True, nogil=True)
-def _edge_line_covs_kernel(pts, normal, groups, n_groups, out):
-    E = pts.shape[0]
-    w = np.empty((E, pts.shape[1]))
-    for e in range(E):
+def _edge_line_covs_kernel(pts, normal, out):
+    w = np.empty(pts.shape[1])
+    for e in range(pts.shape[0]):
         for k in range(pts.shape[1]):  # NaN points are rejected ones
-            w[e, k] = 1.0 if np.isfinite(pts[e, k, 0]) and np.isfinite(pts[e, k, 1]) else 0.0
-    # per group: the pooled lag-1 sums and the pooled bias of the estimate
-    r1g = np.zeros(max(n_groups, 1))
-    rrg = np.zeros(max(n_groups, 1))
-    bg = np.zeros(max(n_groups, 1))
-    sums = np.empty(3)
-    for e in range(E):
-        g = groups[e]
-        if g < 0:
-            continue
-        edge_residual_lag1_kernel(pts[e], w[e], normal[e, 0], normal[e, 1], sums)
-        if sums[2] >= 3 and sums[1] > 0.0:
-            r1g[g] += sums[0]
-            rrg[g] += sums[1]
-            bg[g] += sums[1] / sums[2]  # (each edge's bias weighted by its share of rr)
-    for e in range(E):
-        g = groups[e]
-        rho_g = np.nan
-        if g >= 0 and rrg[g] > 0.0:
-            raw = r1g[g] / rrg[g]
-            rho_g = raw + (2.0 + 4.0 * raw) * bg[g] / rrg[g]
-        edge_line_cov_kernel(pts[e], w[e], normal[e, 0], normal[e, 1], out[e], rho_g)
+            w[k] = 1.0 if np.isfinite(pts[e, k, 0]) and np.isfinite(pts[e, k, 1]) else 0.0
+        edge_line_cov_kernel(pts[e], w, normal[e, 0], normal[e, 1], out[e])
 
 
-def edge_line_covariances(points_px, normal, groups=None) -> np.ndarray:
+def edge_line_covariances(points_px, normal) -> np.ndarray:
     """Line covariances of several TLS edge fits (:func:`edge_line_cov_kernel`).
 
     Parameters
@@ -232,15 +161,6 @@ def edge_line_covariances(points_px, normal, groups=None) -> np.ndarray:
         Edge points of each line, ideal px; NaN for rejected points.
     normal : array_like, shape (E, 2)
         Unit normals of the fitted lines.
-    groups : array_like of int, shape (E,), optional
-        The edge's group (its petal): the lag-1 correlation of the residuals,
-        which sets the AR(1) inflation, is pooled over a group's edges (a
-        negative group or None: each edge alone).  One edge's estimate
-        scatters by ``1 / sqrt(K)`` (0.2 for 25 points), enough to change its
-        variance by +-40 % where the points are independent; pooled over a
-        petal's six edges it scatters 2.4x less.  An edge whose own
-        correlation is clearly larger (a wiggle, a clutter edge beside it)
-        keeps its own.
 
     Returns
     -------
@@ -251,16 +171,8 @@ def edge_line_covariances(points_px, normal, groups=None) -> np.ndarray:
     pts = np.ascontiguousarray(points_px, dtype=float)
     E = pts.shape[0]
     out = np.empty((E, 3))
-    if groups is None:
-        g = np.full(E, -1, dtype=np.int64)
-    else:
-        g = np.ascontiguousarray(groups, dtype=np.int64).reshape(E)
     _edge_line_covs_kernel(
-        pts.reshape(E, -1, 2),
-        np.ascontiguousarray(normal, dtype=float).reshape(E, 2),
-        g,
-        int(g.max()) + 1 if E and g.max() >= 0 else 0,
-        out,
+        pts.reshape(E, -1, 2), np.ascontiguousarray(normal, dtype=float).reshape(E, 2), out
     )
     return out
 

@@ -717,7 +717,7 @@ def refine_frame_edges(
     sigma = np.maximum(sigma, 1e-3)
     if line_covs is not None:
         pts = ideal if camera.has_distortion else fit.points_px
-        lcov = edge_line_covariances(pts, n_fit, np.repeat(np.arange(len(seeded)), counts_seeded))
+        lcov = edge_line_covariances(pts, n_fit)
         if fit.ramp_shift_px is not None:
             # the illumination correction's own uncertainty, on the offset: the
             # truth lies between the corrected and the uncorrected edge (a
