@@ -4,7 +4,8 @@ Usage::
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_vision_family.py \
         [--designs 12] [--frames-per-design 2] [--seed 1] [--cases clean,blur] [--full]
-        [--keep DIR [--reuse]] [--intervals] [--poses-name NAME] [--save-scores FILE]
+        [--keep DIR [--reuse [--score-only]]] [--intervals] [--poses-name NAME]
+        [--save-scores FILE] [--by-mechanism]
 
 For each of ``--designs`` random designs of the family
 (:mod:`dockpose.vision.family`: mechanisms, camera with distortion, mounting,
@@ -28,6 +29,13 @@ RMS(sd) and of the coverage from resampling the designs (frames of one design
 are not independent), the effective number of frames behind RMS(error) /
 RMS(sd) (a frame whose sd is several times the others' carries that ratio
 almost alone) and RMS(error / sd).
+
+``--score-only`` scores the poses files an earlier run left in the ``--keep``
+folders (``--poses-name``) without measuring again (several versions of the
+chain compared on the same renders).  ``--by-mechanism`` re-measures each frame
+in this process and splits its ``P2A`` error and sd into the active's and the
+passive's parts (each alone, the other at its true pose): which mechanism a
+case's miscalibration comes from.
 
 Default: 12 designs x 2 frames per case on image sizes up to 1600 x 1200 (a few
 minutes).  ``--full``: 30 designs x 3 frames on every family image size up to
@@ -217,6 +225,85 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
     return lines
 
 
+def by_mechanism(paths) -> dict:
+    """Each mechanism's part of a case folder's ``P2A`` errors and sds (``--by-mechanism``).
+
+    Re-measures every frame with ``measure_frame`` (one frame at a time, as
+    :func:`diagnose`, not tracked from the previous frame) and, for the ``ok``
+    ones, gives the error and sd ``P2A = inverse(A2C) P2C`` (eq. 21) would have
+    with only the active (or only the passive) mechanism as measured and the
+    other at its true pose, each covariance scaled by the mechanism's own
+    variance factor as the chain scales it.
+
+    Returns
+    -------
+    dict of ndarray, shape (n_ok, 6)
+        ``e_active``, ``sd_active``, ``e_passive``, ``sd_passive``, in
+        ``(x, y, z mm, rx, ry, rz deg)``.
+    """
+    from dockpose.experiments.vision_experiment import pose_errors
+    from dockpose.geometry.transforms import Pose
+    from dockpose.io.poses_csv import read_truth
+    from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
+    from dockpose.vision.consistency import mechanism_variance_factors
+    from dockpose.vision.measure import MeasureParams, measure_frame
+    from dockpose.vision.relative import relative_pose
+
+    cam = read_camera(paths["camera"])
+    act, pas = read_mechanism(paths["active"]), read_mechanism(paths["passive"])
+    table = read_frames(paths["frames"])
+    truth = read_truth(paths["truth"])
+    params = MeasureParams()
+    out = {k: [] for k in ("e_active", "sd_active", "e_passive", "sd_passive")}
+    none = np.zeros((6, 6))
+    for k in range(len(table.images)):
+        m = measure_frame(
+            read_image(table.images[k]), cam, act, pas, table.A2A_home[k], table.P2A[k], params
+        )
+        if m.status != "ok":
+            continue
+        A_true = Pose.from_xyz_euler_deg(truth.columns6("a2c_")[k])
+        P_true = Pose.from_xyz_euler_deg(truth.columns6("p2c_")[k])
+        P2A_true = A_true.inverse() @ P_true
+        f_a, f_p = mechanism_variance_factors(
+            (m.active.chi2, m.passive.chi2),
+            (m.active.dof, m.passive.dof),
+            params.variance_factor_floor,
+        )
+        A, P = m.active.pose_M2C, m.passive.pose_M2C
+        out["e_active"].append(pose_errors(A.inverse() @ P_true, P2A_true))
+        out["sd_active"].append(relative_pose(A, P, f_a * m.active.cov_6x6, none).std_user)
+        out["e_passive"].append(pose_errors(A_true.inverse() @ P, P2A_true))
+        out["sd_passive"].append(relative_pose(A, P, none, f_p * m.passive.cov_6x6).std_user)
+    return {k: np.array(v, dtype=float).reshape(-1, 6) for k, v in out.items()}
+
+
+def print_by_mechanism(parts, cases):
+    """Per case: RMS(e)/RMS(sd) and RMS(e/sd) of the active's and the passive's parts of P2A."""
+    print(
+        "\nby mechanism (each alone, the other at its true pose): RMS(e)/RMS(sd) x y z rx ry rz"
+        " active | passive | the active's share of the variance"
+    )
+    rows = {}
+    for case in cases:
+        d = {k: np.concatenate([p[k] for p in parts[case]]) for k in parts[case][0]}
+        rows[case] = d
+        ra = np.sqrt((d["e_active"] ** 2).sum(0) / (d["sd_active"] ** 2).sum(0))
+        rp = np.sqrt((d["e_passive"] ** 2).sum(0) / (d["sd_passive"] ** 2).sum(0))
+        va, vp = (d["sd_active"] ** 2).sum(0), (d["sd_passive"] ** 2).sum(0)
+        print(
+            f"  {case:14s} {' '.join(f'{v:.2f}' for v in ra)} | {' '.join(f'{v:.2f}' for v in rp)}"
+            f" | {' '.join(f'{v:.2f}' for v in va / (va + vp))}"
+        )
+    print("by mechanism, every frame weighted equally: RMS(e/sd) active | passive")
+    for case in cases:
+        d = rows[case]
+        za = np.sqrt(np.mean((d["e_active"] / d["sd_active"]) ** 2, axis=0))
+        zp = np.sqrt(np.mean((d["e_passive"] / d["sd_passive"]) ** 2, axis=0))
+        a, b = (" ".join(f"{v:.2f}" for v in z) for z in (za, zp))
+        print(f"  {case:14s} {a} | {b}")
+
+
 def design_intervals(parts, n_boot: int = 2000, seed: int = 0, level: float = 0.90):
     """Sampling intervals of a case's RMS(error)/RMS(sd) and 95 % coverage per axis.
 
@@ -345,7 +432,20 @@ def main(argv=None):
     ap.add_argument(
         "--save-scores", type=Path, default=None, help="write every frame's scores here (.npz)"
     )
+    ap.add_argument(
+        "--score-only",
+        action="store_true",
+        help="with --keep --reuse: score the poses files there (--poses-name), measure nothing",
+    )
+    ap.add_argument(
+        "--by-mechanism",
+        action="store_true",
+        help="also split each case's P2A errors and sds into the two mechanisms' parts"
+        " (re-measures every frame in this process)",
+    )
     args = ap.parse_args(argv)
+    if args.score_only and not (args.keep and args.reuse):
+        ap.error("--score-only needs --keep DIR --reuse (the poses files written before)")
     cases = [c for c in args.cases.split(",") if c]
     unknown = set(cases) - set(CASES)
     if unknown:
@@ -364,8 +464,14 @@ def main(argv=None):
         rows: dict = {c: [] for c in cases}
         per_design: dict = {}
         diag = []
+        mech_parts: dict = {c: [] for c in cases}
         for k, (i, case, paths) in enumerate(folders):
-            poses = measure_case(paths, in_process=k > 0, name=args.poses_name)
+            if args.score_only:
+                poses = paths["frames"].parent / args.poses_name
+            else:
+                poses = measure_case(paths, in_process=k > 0, name=args.poses_name)
+            if args.by_mechanism:
+                mech_parts[case].append(by_mechanism(paths))
             r = score_files(poses, paths["truth"])
             rows[case].append(r)
             per_design[(i, case)] = r
@@ -383,6 +489,8 @@ def main(argv=None):
     print_table(stats, cases)
     if args.intervals:
         print_intervals(rows, cases)
+    if args.by_mechanism:
+        print_by_mechanism(mech_parts, cases)
     if args.save_scores:
         keys = sorted(per_design)
         allr = FrameScores.concat([per_design[k] for k in keys])
