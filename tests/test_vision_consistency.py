@@ -73,8 +73,9 @@ def _petal_from_points(pts, origin):
 
 @pytest.mark.parametrize("rho, lo, hi", [(0.0, 1.0, 1.3), (0.6, 0.8, 1.3)])
 def test_edge_line_covariance_matches_monte_carlo(rng, rho, lo, hi):
-    """Independent noise: the model, up to the clip of the AR(1) factor (conservative);
-    noise correlated along the edge: the inflation follows it."""
+    """Independent noise: the model, up to the AR(1) factor's scatter (about 10 %
+    conservative: (1 + rho) / (1 - rho) is convex in the estimate); noise correlated
+    along the edge: the inflation follows it."""
     sigma = 0.3
     lines, preds = [], []
     for _ in range(3000):
@@ -110,7 +111,7 @@ def test_correlated_vertex_covariance_matches_monte_carlo(rng):
     mc = np.cov(np.array(vs).T)
     pred = np.mean(preds, axis=0)
     sd_mc, sd_pred = np.sqrt(np.diag(mc)), np.sqrt(np.diag(pred))
-    # (conservative by the clip of the AR(1) factor at 0, a few %)
+    # (a few % conservative by the AR(1) factor's scatter)
     assert np.all((sd_pred / sd_mc > 0.97) & (sd_pred / sd_mc < 1.15)), sd_pred / sd_mc
     corr_mc = mc / np.outer(sd_mc, sd_mc)
     corr_pred = pred / np.outer(sd_pred, sd_pred)

@@ -18,9 +18,10 @@ Edge lines
     left by a lens model, noise smoothed before sampling) carry less
     information than independent ones: ``s^2`` is inflated by the AR(1) factor
     ``(1 + rho_1) / (1 - rho_1)`` of the residuals' lag-1 correlation ``rho_1``
-    (corrected for its small-sample bias and clipped to [0, 0.9]; with
-    independent residuals the clip makes this 10-20 % conservative for 30
-    points, less for more).
+    (corrected for its small-sample bias for a fitted line and clipped to
+    [-0.5, 0.9]: a clip at 0 made every edge's variance 13-19 % too large for
+    20-40 independent points; now 5-11 %, the factor being convex in the
+    estimate).
 Centre lines and vertices
     A side's centre line is the average of its two edge lines (eq. 13), a vertex
     the intersection of two centre lines (eq. 15-16); both are propagated to
@@ -76,6 +77,12 @@ AR1_INFLATION = True
 """Inflate each edge line's variance for the lag-1 correlation of its residuals (see the module)."""
 AR1_MAX_RHO = 0.9
 """Largest lag-1 correlation used (a factor of 19 on the variance)."""
+AR1_MIN_RHO = -0.5
+"""Smallest lag-1 correlation used (a factor of 1/3).  Not 0: the estimate for
+independent residuals scatters about 0 by ``1 / sqrt(K)``, and a clip at 0 kept
+only its positive half, which made every edge's variance 13-19 % too large on
+average for 20-40 independent points (5-11 % without the clip: the factor is
+convex in the estimate)."""
 
 CHI2_LEVEL = 0.999
 """Confidence level of the consistency test (a consistent pose fails it 0.1 % of the time)."""
@@ -132,8 +139,11 @@ def edge_line_cov_kernel(pts, w, nx, ny, out):
     # less information than independent ones: the AR(1) variance inflation
     if rr > 0.0 and AR1_INFLATION:
         rho = r1 / rr
-        rho += (1.0 + 3.0 * rho) / n  # (the estimate's bias for n points, Kendall 1954)
-        rho = min(max(rho, 0.0), AR1_MAX_RHO)
+        # the estimate's bias for n residuals of a fitted line (an offset and a
+        # slope removed; Kendall's (1 + 3 rho) / n is for an offset alone and
+        # leaves -1/n for a line): unbiased within 0.01 from 30 points
+        rho += (2.0 + 4.0 * rho) / n
+        rho = min(max(rho, AR1_MIN_RHO), AR1_MAX_RHO)
         s2 *= (1.0 + rho) / (1.0 - rho)
     if not S > 0.0:
         out[0] = out[1] = out[2] = np.nan
