@@ -281,6 +281,18 @@ def test_profile_sampler_is_bilinear_with_replicated_border(rng):
         assert tot == pytest.approx(out.sum())
 
 
+def test_profile_sampler_reads_uint8_as_its_float_values_to_the_bit(rng):
+    # uint8 pixels go through a table instead of a conversion: the same samples
+    img = rng.integers(0, 256, (60, 70)).astype(np.uint8)
+    as_float = img.astype(np.float64)
+    s = np.arange(-40, 41) * 0.37
+    for bx, by, nx, ny in [(30.0, 25.0, 0.6, 0.8), (2.0, 50.0, -0.8, 0.6), (69.5, -3.0, 0.0, 1.0)]:
+        out8, out64 = np.empty(len(s)), np.empty(len(s))
+        t8 = sample_profile_kernel(img, img.ravel(), bx, by, nx, ny, s, out8)
+        t64 = sample_profile_kernel(as_float, as_float.ravel(), bx, by, nx, ny, s, out64)
+        assert np.array_equal(out8, out64) and t8 == t64
+
+
 def test_centre_line_eq13_and_wrap():
     assert centre_line((0.5, 10.0), (0.52, 20.0)) == pytest.approx((0.51, 15.0))
     # the same line written as (theta + pi, -rho) averages to the same centre line

@@ -80,6 +80,18 @@ def test_track_bar_lines_is_the_same_for_every_image_dtype():
     np.testing.assert_allclose((th, c), ref[:2], atol=1e-9)
 
 
+def test_track_bar_lines_with_profiles_off_the_image_or_nan_ends():
+    # the prefetch of each next profile clamps to the image and skips NaN ends:
+    # a side partly off the frame is still found, NaN and far-off sides are not
+    img = _bar_image(1.2, 150.0, 5.0, blur=1.5)
+    ends = np.array([_ends_on(1.2, 153.0, -100.0, 100.0), _ends_on(1.2, 153.0, -100.0, 100.0)])
+    ends[1, 0] = np.nan
+    far = _ends_on(1.2, 153.0, -1e5, 1e5)[None]
+    th, c, ok = track_bar_lines(img, np.concatenate([ends, far]), [5.0] * 3, [1.2] * 3, [10.0] * 3)
+    assert ok[0] and abs(c[0] - 150.0) < 0.2
+    assert not ok[1] and not ok[2]
+
+
 def test_wrap_kernel_equals_the_numpy_form(rng):
     a = rng.uniform(-10, 10, 200)
     np.testing.assert_allclose([_wrap_half_pi(x) for x in a], wrap_half_pi(a), atol=1e-12)

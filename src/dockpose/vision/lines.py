@@ -41,7 +41,10 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic, overload
 
 
 def median_filtered(roi: np.ndarray, ksize: int = 3) -> np.ndarray:
@@ -365,6 +368,83 @@ def fit_lines_tls(pts: np.ndarray, w: np.ndarray):
     return normal, offset, resid
 
 
+@intrinsic
+def _prefetch(typingctx, flat, index):
+    """Hint the CPU to bring ``flat[index]``'s cache line in (``llvm.prefetch``; no result).
+
+    A prefetch never faults and changes no value: it only lets the memory
+    system fetch the lines the next profile will read while this one is
+    computed (a frame arrives cold: its lines come from DRAM, one miss at a time
+    when the loads themselves ask for them).
+    """
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(
+            context, builder, aryty, ary, [args[1]], wraparound=False, boundscheck=False
+        )
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+        # read, high temporal locality (all cache levels), data cache
+        builder.call(fn, [builder.bitcast(ptr, i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.void(flat, index), codegen
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def prefetch_segment_kernel(flat, w, h, x0, y0, x1, y1):
+    """Prefetch the pixels a bilinear sampler reads along the segment ``(x0, y0)-(x1, y1)``.
+
+    ``flat`` is the C-contiguous (h, w) image raveled, h, w >= 2.  Both rows of
+    the bilinear neighbourhood at points at most 2 px apart: every cache line a
+    profile on the segment reads.  Positions are clamped as in
+    :func:`sample_profile_kernel`; a segment with a NaN end is skipped.  No
+    value is read or changed (a speed hint only).
+    """
+    span = max(abs(x1 - x0), abs(y1 - y0))
+    if not span < 1e6:  # (NaN, or absurd)
+        return
+    n = int(0.5 * span) + 1
+    dx = (x1 - x0) / n
+    dy = (y1 - y0) / n
+    x_lim = w - 1.0
+    y_lim = h - 2.0
+    w_u = np.uint64(w)
+    x, y = x0, y0
+    for _ in range(n + 1):
+        xc = x if x > 0.0 else 0.0
+        xc = xc if xc < x_lim else x_lim
+        yc = y if y > 0.0 else 0.0
+        yc = yc if yc < y_lim else y_lim
+        o = np.uint64(int(yc) * w + int(xc))
+        _prefetch(flat, o)
+        _prefetch(flat, o + w_u)
+        x += dx
+        y += dy
+
+
+_U8_LEVELS = np.arange(256, dtype=np.float64)
+_U8_LEVELS.setflags(write=False)
+
+
+def _grey_level(flat, o):
+    """``float(flat[o])`` (compiled only: see the overload below)."""
+    raise NotImplementedError("compiled only")
+
+
+@overload(_grey_level, inline="always")
+def _grey_level_overload(flat, o):
+    # a uint8 pixel as float64 by a 2 KB table (a load, L1-resident) instead of
+    # an integer-to-float conversion: the same value, a fifth less time per
+    # bilinear sample; other dtypes convert
+    if flat.dtype == types.uint8:
+        return lambda flat, o: _U8_LEVELS[flat[o]]
+    return lambda flat, o: np.float64(flat[o])
+
+
 @njit(cache=True, nogil=True)
 def sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
     """Bilinear samples of ``image`` at ``(bx, by) + s[i] (nx, ny)`` into ``out``; their sum.
@@ -398,10 +478,10 @@ def sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
         fx = xc - ix
         fy = yc - iy
         o = np.uint64(iy * w + ix)
-        v00 = np.float64(flat[o])
-        v01 = np.float64(flat[o + one])
-        v10 = np.float64(flat[o + w_u])
-        v11 = np.float64(flat[o + w_u + one])
+        v00 = _grey_level(flat, o)
+        v01 = _grey_level(flat, o + one)
+        v10 = _grey_level(flat, o + w_u)
+        v11 = _grey_level(flat, o + w_u + one)
         top = v00 + fx * (v01 - v00)
         v = top + fy * (v10 + fx * (v11 - v10) - top)
         out[i] = v
@@ -474,6 +554,23 @@ def median_kernel(a, n):
     for k in range(m + 2, n):
         upper = min(upper, a[k])
     return 0.5 * (lower + upper)
+
+
+PREFETCH_AHEAD = 3
+"""Profiles of an edge prefetched ahead of the one sampled (:func:`prefetch_segment_kernel`)."""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _prefetch_profile(flat, w, h, ax, ay, nx, ny, length, j, s, P):
+    """Prefetch the profile at ``j`` px along an edge of ``length`` px about ``(ax, ay)``."""
+    if j > length:
+        return
+    t = -0.5 * length + j
+    bx = ax - t * ny
+    by = ay + t * nx
+    prefetch_segment_kernel(
+        flat, w, h, bx + s[0] * nx, by + s[0] * ny, bx + s[P - 1] * nx, by + s[P - 1] * ny
+    )
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
@@ -581,6 +678,10 @@ def _refine_batch_kernel(
             # would compile a specialisation for a literal first count)
             nv = np.int64(0)
             k_coarse = 0
+            # the first profiles' pixels on their way in (then each profile asks
+            # for the one PREFETCH_AHEAD further while it is sampled)
+            for k in range(min(PREFETCH_AHEAD, K)):
+                _prefetch_profile(flat, w_img, h, ax, ay, nx, ny, length[b], k * spacing, s, P)
             for k in range(K):
                 j = k * spacing
                 if j > length[b]:
@@ -588,6 +689,9 @@ def _refine_batch_kernel(
                 t = -0.5 * length[b] + j
                 bx = ax - t * ny
                 by = ay + t * nx
+                if k + PREFETCH_AHEAD < K:
+                    ja = (k + PREFETCH_AHEAD) * spacing
+                    _prefetch_profile(flat, w_img, h, ax, ay, nx, ny, length[b], ja, s, P)
                 tot = sample_profile_kernel(image, flat, bx, by, nx, ny, s, prof)
                 # a profile is a straight segment: inside when both its ends are
                 xa = bx + s[0] * nx

@@ -34,7 +34,12 @@ import numpy as np
 from numba import njit
 
 from dockpose.vision.correspond import DEFAULT_ANGLE_TOL_RAD
-from dockpose.vision.lines import median_kernel, sample_profile_kernel, tls_line_kernel
+from dockpose.vision.lines import (
+    median_kernel,
+    prefetch_segment_kernel,
+    sample_profile_kernel,
+    tls_line_kernel,
+)
 
 
 @dataclass
@@ -89,6 +94,17 @@ def _sign(x):
     return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _prefetch_bar_profile(flat, w_img, h, centre_ends, half_width, theta, margin, K, e, k):
+    """Prefetch the pixels of profile ``k`` of side ``e`` of :func:`_track_bars_kernel`."""
+    nx, ny = math.cos(theta[e]), math.sin(theta[e])
+    f = 0.2 + 0.6 * k / (K - 1)
+    ox = centre_ends[e, 0, 0] + f * (centre_ends[e, 1, 0] - centre_ends[e, 0, 0])
+    oy = centre_ends[e, 0, 1] + f * (centre_ends[e, 1, 1] - centre_ends[e, 0, 1])
+    r = int(math.floor(margin[e] + 1.0)) + max(int(np.rint(half_width[e])), 1) + 2
+    prefetch_segment_kernel(flat, w_img, h, ox - r * nx, oy - r * ny, ox + r * nx, oy + r * ny)
+
+
 @njit(cache=True, nogil=True)
 def _track_bars_kernel(
     img, centre_ends, half_width, theta, margin, n_profiles, min_support, tol, th_out, c_out, ok_out
@@ -113,12 +129,17 @@ def _track_bars_kernel(
     h, w_img = img.shape
     flat = img.reshape(h * w_img)
     resp = np.zeros(2 * r_max + 1)
+    prof = np.empty(2 * r_max + 1)
     r_best = np.empty(K)
     strength = np.empty(K)
     qx = np.empty(K)
     qy = np.empty(K)
     wts = np.empty(K)
     scratch = np.empty(K)  # the medians reorder it
+    # a frame arrives cold (its lines in DRAM): each profile's pixels are asked
+    # for while the one before it is sampled, not one miss at a time
+    if E > 0:
+        _prefetch_bar_profile(flat, w_img, h, centre_ends, half_width, theta, margin, K, 0, 0)
     for e in range(E):
         nx, ny = math.cos(theta[e]), math.sin(theta[e])
         ax, ay = centre_ends[e, 0, 0], centre_ends[e, 0, 1]
@@ -127,12 +148,20 @@ def _track_bars_kernel(
         L = int(math.floor(margin[e] + 1.0))
         R = L + w + 2  # samples s = -R..R at index s + R
         for k in range(K):
+            if k + 1 < K:
+                _prefetch_bar_profile(
+                    flat, w_img, h, centre_ends, half_width, theta, margin, K, e, k + 1
+                )
+            elif e + 1 < E:
+                _prefetch_bar_profile(
+                    flat, w_img, h, centre_ends, half_width, theta, margin, K, e + 1, 0
+                )
             f = 0.2 + 0.6 * k / (K - 1)
             ox = ax + f * (bx - ax)
             oy = ay + f * (by - ay)
             # samples s = -R..R by the sub-pixel fit's bilinear sampler (exact
             # float bilinear, border replicated)
-            prof = np.empty(2 * R + 1)
+            # (into the first 2 R + 1 of one buffer: no allocation per profile)
             sample_profile_kernel(
                 img, flat, ox, oy, nx, ny, s_grid[r_max - R : r_max + R + 1], prof
             )
