@@ -293,6 +293,18 @@ def test_profile_sampler_reads_uint8_as_its_float_values_to_the_bit(rng):
         assert np.array_equal(out8, out64) and t8 == t64
 
 
+def test_profile_sampler_inside_the_image_equals_the_clamped_loop_to_the_bit(rng):
+    # a profile a pixel inside the image skips the clamps: its samples are those of
+    # a longer profile from the same start (same positions) that leaves the image
+    img = rng.uniform(0, 255, (40, 50)).astype(np.float32)
+    for bx, by, nx, ny in [(20.3, 17.1, 0.6, 0.8), (30.7, 5.2, -0.8, 0.6), (3.5, 2.5, 1.0, 0.0)]:
+        long_s, short_s = np.arange(80.0), np.arange(12.0)
+        out_long, out_short = np.empty(80), np.empty(12)
+        sample_profile_kernel(img, img.ravel(), bx, by, nx, ny, long_s, out_long)
+        tot = sample_profile_kernel(img, img.ravel(), bx, by, nx, ny, short_s, out_short)
+        assert np.array_equal(out_short, out_long[:12]) and tot == sum(out_short.tolist())
+
+
 def test_centre_line_eq13_and_wrap():
     assert centre_line((0.5, 10.0), (0.52, 20.0)) == pytest.approx((0.51, 15.0))
     # the same line written as (theta + pi, -rho) averages to the same centre line

@@ -445,6 +445,23 @@ def _grey_level_overload(flat, o):
     return lambda flat, o: np.float64(flat[o])
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _bilinear(flat, w, w_u, xc, yc):
+    """The bilinear sample at ``(xc, yc)``, both within ``[0, w - 1) x [0, h - 1)``."""
+    one = np.uint64(1)
+    ix = int(xc)  # = floor: xc >= 0
+    iy = int(yc)
+    fx = xc - ix
+    fy = yc - iy
+    o = np.uint64(iy * w + ix)
+    v00 = _grey_level(flat, o)
+    v01 = _grey_level(flat, o + one)
+    v10 = _grey_level(flat, o + w_u)
+    v11 = _grey_level(flat, o + w_u + one)
+    top = v00 + fx * (v01 - v00)
+    return top + fy * (v10 + fx * (v11 - v10) - top)
+
+
 @njit(cache=True, nogil=True)
 def sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
     """Bilinear samples of ``image`` at ``(bx, by) + s[i] (nx, ny)`` into ``out``; their sum.
@@ -454,7 +471,8 @@ def sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
     ``[0, w - 1 - 1e-9] x [0, h - 1 - 1e-9]`` (the same as OpenCV's
     ``BORDER_REPLICATE`` up to a weight of 1e-9 on the last row or column's
     neighbour), so that one branch-free loop serves every profile; NaN positions
-    give the pixel (0, 0).
+    give the pixel (0, 0).  A profile whose ends lie a pixel inside the image
+    (nearly all) skips the clamps, which would change none of its positions.
     """
     h, w = image.shape
     P = s.shape[0]
@@ -466,24 +484,28 @@ def sample_profile_kernel(image, flat, bx, by, nx, ny, s, out):
     dy = (s[P - 1] - s[0]) / max(P - 1, 1) * ny
     # unsigned offsets: no negative-index wraparound in the compiled loads
     w_u = np.uint64(w)
-    one = np.uint64(1)
     tot = 0.0
+    x_end = x + (P - 1) * dx  # (the accumulated positions stay within 1e-9 px of the line)
+    y_end = y + (P - 1) * dy
+    if (
+        min(x, x_end) >= 1.0
+        and max(x, x_end) <= w - 2.0
+        and min(y, y_end) >= 1.0
+        and max(y, y_end) <= h - 2.0
+    ):  # (False for NaN)
+        for i in range(P):
+            v = _bilinear(flat, w, w_u, x, y)
+            out[i] = v
+            tot += v
+            x += dx
+            y += dy
+        return tot
     for i in range(P):
         xc = x if x > 0.0 else 0.0  # (NaN -> 0)
         xc = xc if xc < x_lim else x_lim
         yc = y if y > 0.0 else 0.0
         yc = yc if yc < y_lim else y_lim
-        ix = int(xc)  # = floor: xc >= 0
-        iy = int(yc)
-        fx = xc - ix
-        fy = yc - iy
-        o = np.uint64(iy * w + ix)
-        v00 = _grey_level(flat, o)
-        v01 = _grey_level(flat, o + one)
-        v10 = _grey_level(flat, o + w_u)
-        v11 = _grey_level(flat, o + w_u + one)
-        top = v00 + fx * (v01 - v00)
-        v = top + fy * (v10 + fx * (v11 - v10) - top)
+        v = _bilinear(flat, w, w_u, xc, yc)
         out[i] = v
         tot += v
         x += dx
