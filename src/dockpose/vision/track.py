@@ -95,9 +95,8 @@ def _sign(x):
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _prefetch_bar_profile(flat, w_img, h, centre_ends, half_width, theta, margin, K, e, k):
-    """Prefetch the pixels of profile ``k`` of side ``e`` of :func:`_track_bars_kernel`."""
-    nx, ny = math.cos(theta[e]), math.sin(theta[e])
+def _prefetch_bar_profile(flat, w_img, h, centre_ends, half_width, nx, ny, margin, K, e, k):
+    """Prefetch the pixels of profile ``k`` of side ``e`` (normal ``(nx, ny)``) of the tracker."""
     f = 0.2 + 0.6 * k / (K - 1)
     ox = centre_ends[e, 0, 0] + f * (centre_ends[e, 1, 0] - centre_ends[e, 0, 0])
     oy = centre_ends[e, 0, 1] + f * (centre_ends[e, 1, 1] - centre_ends[e, 0, 1])
@@ -139,7 +138,8 @@ def _track_bars_kernel(
     # a frame arrives cold (its lines in DRAM): each profile's pixels are asked
     # for while the one before it is sampled, not one miss at a time
     if E > 0:
-        _prefetch_bar_profile(flat, w_img, h, centre_ends, half_width, theta, margin, K, 0, 0)
+        c0, s0 = math.cos(theta[0]), math.sin(theta[0])
+        _prefetch_bar_profile(flat, w_img, h, centre_ends, half_width, c0, s0, margin, K, 0, 0)
     for e in range(E):
         nx, ny = math.cos(theta[e]), math.sin(theta[e])
         ax, ay = centre_ends[e, 0, 0], centre_ends[e, 0, 1]
@@ -150,11 +150,12 @@ def _track_bars_kernel(
         for k in range(K):
             if k + 1 < K:
                 _prefetch_bar_profile(
-                    flat, w_img, h, centre_ends, half_width, theta, margin, K, e, k + 1
+                    flat, w_img, h, centre_ends, half_width, nx, ny, margin, K, e, k + 1
                 )
             elif e + 1 < E:
+                c1, s1 = math.cos(theta[e + 1]), math.sin(theta[e + 1])
                 _prefetch_bar_profile(
-                    flat, w_img, h, centre_ends, half_width, theta, margin, K, e + 1, 0
+                    flat, w_img, h, centre_ends, half_width, c1, s1, margin, K, e + 1, 0
                 )
             f = 0.2 + 0.6 * k / (K - 1)
             ox = ax + f * (bx - ax)
