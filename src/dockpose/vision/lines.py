@@ -394,6 +394,18 @@ def _prefetch(typingctx, flat, index):
     return types.void(flat, index), codegen
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _prefetch_rows(flat, w, h, w_u, x, y):
+    """Prefetch both rows of the bilinear neighbourhood of ``(x, y)`` (clamped as the sampler)."""
+    xc = x if x > 0.0 else 0.0  # (NaN -> 0)
+    xc = xc if xc < w - 1.0 else w - 1.0
+    yc = y if y > 0.0 else 0.0
+    yc = yc if yc < h - 2.0 else h - 2.0
+    o = np.uint64(int(yc) * w + int(xc))
+    _prefetch(flat, o)
+    _prefetch(flat, o + w_u)
+
+
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def prefetch_segment_kernel(flat, w, h, x0, y0, x1, y1):
     """Prefetch the pixels a bilinear sampler reads along the segment ``(x0, y0)-(x1, y1)``.
@@ -410,18 +422,10 @@ def prefetch_segment_kernel(flat, w, h, x0, y0, x1, y1):
     n = int(0.5 * span) + 1
     dx = (x1 - x0) / n
     dy = (y1 - y0) / n
-    x_lim = w - 1.0
-    y_lim = h - 2.0
     w_u = np.uint64(w)
     x, y = x0, y0
     for _ in range(n + 1):
-        xc = x if x > 0.0 else 0.0
-        xc = xc if xc < x_lim else x_lim
-        yc = y if y > 0.0 else 0.0
-        yc = yc if yc < y_lim else y_lim
-        o = np.uint64(int(yc) * w + int(xc))
-        _prefetch(flat, o)
-        _prefetch(flat, o + w_u)
+        _prefetch_rows(flat, w, h, w_u, x, y)
         x += dx
         y += dy
 
@@ -590,9 +594,13 @@ def _prefetch_profile(flat, w, h, ax, ay, nx, ny, length, j, s, P):
     t = -0.5 * length + j
     bx = ax - t * ny
     by = ay + t * nx
-    prefetch_segment_kernel(
-        flat, w, h, bx + s[0] * nx, by + s[0] * ny, bx + s[P - 1] * nx, by + s[P - 1] * ny
-    )
+    # the ends and the middle only: the profiles 2 px apart along the edge share
+    # most of their lines, and the rows between these points were asked for by
+    # the profiles before
+    w_u = np.uint64(w)
+    _prefetch_rows(flat, w, h, w_u, bx + s[0] * nx, by + s[0] * ny)
+    _prefetch_rows(flat, w, h, w_u, bx, by)
+    _prefetch_rows(flat, w, h, w_u, bx + s[P - 1] * nx, by + s[P - 1] * ny)
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
