@@ -583,7 +583,7 @@ def median_kernel(a, n):
 
 
 PREFETCH_AHEAD = 3
-"""Profiles of an edge prefetched ahead of the one sampled (:func:`prefetch_segment_kernel`)."""
+"""Profiles of an edge the sub-pixel fit prefetches ahead of the one it samples."""
 
 
 @njit(cache=True, nogil=True, inline="always")
