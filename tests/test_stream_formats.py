@@ -11,7 +11,13 @@ from hypothesis import strategies as st
 
 from dockpose.status import Status
 from dockpose.stream import datagrams
-from dockpose.stream.messages import MessageError, PoseMessage, Quality, pose_fields
+from dockpose.stream.messages import (
+    MessageError,
+    PoseMessage,
+    Quality,
+    pose_fields,
+    pose_fields_many,
+)
 from dockpose.stream.transport import SequenceTracker
 
 IDS = st.text(
@@ -86,6 +92,20 @@ def test_encode_refuses_what_the_format_cannot_hold():
         datagrams.encode(1, 1, 0, [0.0], ["x" * 256], ["T"], [0])
 
 
+def test_fields_of_several_poses_are_those_of_each_pose(rng):
+    from scipy.spatial.transform import Rotation
+
+    Rs = list(Rotation.random(5, rng=rng).as_matrix())
+    Rs[3] = Rs[3] + 1e-7  # beyond scipy's orthonormality test: orthogonalised, alike
+    ts = rng.normal(0.0, 1000.0, (5, 3))
+    covs = [np.eye(6) * 0.01, None, np.full((6, 6), np.nan), rng.normal(size=(6, 6)), None]
+    many = pose_fields_many(Rs, ts, covs)
+    assert many == [pose_fields(R, t, c) for R, t, c in zip(Rs, ts, covs, strict=True)]
+    assert [("cov" in f) for f in many] == [True, False, False, True, False]
+    assert all(type(v) is float for f in many for vals in f.values() for v in vals)
+    assert pose_fields_many([], []) == []
+
+
 def test_pose_message_round_trip_and_rules():
     R = np.eye(3)
     f = pose_fields(R, [1.0, 2.0, 3.0], np.eye(6) * 0.01)
@@ -132,3 +152,34 @@ def test_sequence_tracker_classifies_loss_duplicates_reordering_restarts():
     for s in range(1, 300):
         tr.accept(1, 11, s)
     assert tr.accept(1, 11, 10) == "too_old"
+
+
+def test_a_known_id_table_decodes_as_a_new_one(rng):
+    """decode looks up id tables it decoded before: with the table known or not, every
+    valid, truncated or corrupted datagram (CRC intact or not) gives the same events or
+    the same reason and message."""
+    import zlib
+
+    def outcome(data):
+        try:
+            d = datagrams.decode(data)
+        except datagrams.DatagramError as exc:
+            return exc.reason, str(exc)
+        return d.ids, d.times_s.tobytes(), d.receiver_code.tolist(), d.transmitter_code.tolist()
+
+    variants = []
+    for _ in range(200):
+        data = _valid_datagram(rng)
+        body = bytearray(data[:-4])
+        body[24 + int(rng.integers(0, 8))] = int(rng.integers(0, 256))  # in the id table
+        variants += [data, data[: int(rng.integers(0, len(data)))], bytes(body) + data[-4:]]
+        variants.append(bytes(body) + zlib.crc32(bytes(body)).to_bytes(4, "little"))
+    datagrams._ID_TABLES.clear()
+    cold = []
+    for v in variants:
+        cold.append(outcome(v))
+        datagrams._ID_TABLES.clear()
+    warm = [outcome(v) for v in variants]  # the tables of the valid ones now known
+    assert len(datagrams._ID_TABLES) > 0
+    assert warm == cold
+    assert {o[0] for o in cold if isinstance(o[0], str)} >= {"truncated", "bad_crc"}
