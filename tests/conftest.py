@@ -58,3 +58,50 @@ def table3_case(group=1, i=7):
 
     P2A = table3_grid([group])[i][1]
     return A2A_home_from_P2A(P2A), P2A
+
+
+def lit_bars(bars, field, size=160, bg=20.0, fg=200.0, ss=8, blur=0.8):
+    """A float32 image (size, size) of bright bars on a dark ground, both lit by ``field``.
+
+    Parameters
+    ----------
+    bars : sequence of (theta_rad, c_lo_px, c_hi_px)
+        Each bar is the strip ``c_lo < u cos(theta) + v sin(theta) < c_hi`` (pixel
+        centres at integers), its cover integrated over ``ss x ss`` sub-pixels.
+    field : callable (u_px, v_px) -> ndarray
+        The relative light at each pixel (1: the nominal levels ``bg`` and ``fg``).
+    blur : float
+        Gaussian blur sigma of the optics, px.
+    """
+    import cv2
+
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    g = np.arange(size)
+    u = (g[None, :, None, None] + off[None, None, None, :]).repeat(size, 0)
+    v = (g[:, None, None, None] + off[None, None, :, None]).repeat(size, 1)
+    cover = np.zeros((size, size))
+    for theta, c_lo, c_hi in bars:
+        d = np.cos(theta) * u + np.sin(theta) * v
+        cover = np.maximum(cover, ((d > c_lo) & (d < c_hi)).mean(axis=(2, 3)))
+    uc, vc = np.meshgrid(g.astype(float), g.astype(float))
+    img = (field(uc, vc) * (bg + (fg - bg) * cover)).astype(np.float32)
+    return cv2.GaussianBlur(img, (0, 0), blur)
+
+
+def bar_edge_guesses(bars, centre_px=(80.0, 80.0), half_length_px=30.0, error_px=0.1):
+    """Each bar's two edges as the edge fit's first guess, and their true offsets.
+
+    Returns ``(normals (E, 2), offsets_px (E,), ranges_px (E, 2), truth_px (E,))``,
+    ``E = 2 len(bars)``: each edge's unit normal, its offset guessed ``error_px``
+    off, the range along it centred on ``centre_px``.
+    """
+    normals, offsets, ranges, truth = [], [], [], []
+    for theta, c_lo, c_hi in bars:
+        n = np.array([np.cos(theta), np.sin(theta)])
+        tc = np.asarray(centre_px) @ np.array([-n[1], n[0]])
+        for c in (c_lo, c_hi):
+            normals.append(n)
+            offsets.append(c + error_px)
+            ranges.append([tc - half_length_px, tc + half_length_px])
+            truth.append(c)
+    return np.array(normals), np.array(offsets), np.array(ranges), np.array(truth)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import cv2
 import numpy as np
 import pytest
 
@@ -46,7 +45,7 @@ from dockpose.vision.measure import (
 )
 from dockpose.vision.roi import predict_rois
 
-from .conftest import assert_pose_close
+from .conftest import assert_pose_close, bar_edge_guesses, lit_bars
 
 #: the family benchmark's default image sizes (benchmarks/bench_vision_family.py)
 BENCH_RANGES = replace(FamilyRanges(), image_sizes=((1024, 1024), (1280, 1024), (1600, 1200)))
@@ -148,21 +147,6 @@ def test_one_petal_that_disagrees_inside_the_sum_is_left_out():
     assert st == "ok" and np.isfinite(used).all()
 
 
-def _lit_bars(bars, field, size=160, bg=20.0, fg=200.0, ss=8, blur=0.8):
-    """Bright bars ``(theta, c_lo, c_hi)`` on a dark ground, both lit by ``field(u, v)``."""
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    g = np.arange(size)
-    u = (g[None, :, None, None] + off[None, None, None, :]).repeat(size, 0)
-    v = (g[:, None, None, None] + off[None, None, :, None]).repeat(size, 1)
-    cover = np.zeros((size, size))
-    for theta, c_lo, c_hi in bars:
-        d = np.cos(theta) * u + np.sin(theta) * v
-        cover = np.maximum(cover, ((d > c_lo) & (d < c_hi)).mean(axis=(2, 3)))
-    uc, vc = np.meshgrid(g.astype(float), g.astype(float))
-    img = (field(uc, vc) * (bg + (fg - bg) * cover)).astype(np.float32)
-    return cv2.GaussianBlur(img, (0, 0), blur)
-
-
 def test_a_refused_light_field_still_reports_the_bias_it_would_correct():
     """Three bars of one group under light curved across them: the plane is refused.
 
@@ -172,18 +156,11 @@ def test_a_refused_light_field_still_reports_the_bias_it_would_correct():
     ``shift^2 / 3`` as a corrected edge's does), not zero.
     """
     bars = [(0.3, 60.0, 67.0), (0.3 + np.pi / 2, 40.0, 47.0), (2.5, -60.0, -53.0)]
-    normals, offsets, ranges = [], [], []
-    for theta, c_lo, c_hi in bars:
-        n = np.array([np.cos(theta), np.sin(theta)])
-        tc = np.array([80.0, 80.0]) @ np.array([-n[1], n[0]])
-        for c in (c_lo, c_hi):
-            normals.append(n)
-            offsets.append(c + 0.1)
-            ranges.append([tc - 30.0, tc + 30.0])
-    args = (np.array(normals), np.array(offsets), np.array(ranges), [2.5] * 6)
-    flat = refine_edge_lines(_lit_bars(bars, lambda u, v: np.ones_like(u)), *args)
+    normals, offsets, ranges, _ = bar_edge_guesses(bars)
+    args = (normals, offsets, ranges, [2.5] * 6)
+    flat = refine_edge_lines(lit_bars(bars, lambda u, v: np.ones_like(u)), *args)
     curved = refine_edge_lines(
-        _lit_bars(bars, lambda u, v: 1.0 + 1.5e-4 * ((u - 80.0) ** 2 - (v - 80.0) ** 2)), *args
+        lit_bars(bars, lambda u, v: 1.0 + 1.5e-4 * ((u - 80.0) ** 2 - (v - 80.0) ** 2)), *args
     )
     bias = np.abs(curved.offset_px - flat.offset_px)
     assert bias.max() > 0.03  # the light moved the edges

@@ -29,6 +29,7 @@ from dockpose.vision.vertices import (
     intersect,
     vertices_from_centre_lines,
 )
+from tests.conftest import bar_edge_guesses, lit_bars
 
 K = np.array([[1000.0, 0, 320], [0, 1000.0, 240], [0, 0, 1]])
 
@@ -360,24 +361,10 @@ def test_perspective_bias_zero_when_fronto_parallel_and_corrects_tilt():
     np.testing.assert_allclose(v, truth, atol=1e-9)
 
 
-def _lit_bars(bars, light_dir, ramp, size=160, bg=20.0, fg=200.0, ss=8, blur=0.8):
-    """Bright bars ``(theta, c_lo, c_hi)`` on a dark ground, both lit by one linear field.
-
-    The field is ``1 + ramp (x . light_dir - size / 2)`` (relative per px): the
-    step at every edge grows along ``light_dir``.
-    """
-    off = (np.arange(ss) + 0.5) / ss - 0.5
-    g = np.arange(size)
-    u = (g[None, :, None, None] + off[None, None, None, :]).repeat(size, 0)
-    v = (g[:, None, None, None] + off[None, None, :, None]).repeat(size, 1)
-    cover = np.zeros((size, size))
-    for theta, c_lo, c_hi in bars:
-        d = np.cos(theta) * u + np.sin(theta) * v
-        cover = np.maximum(cover, ((d > c_lo) & (d < c_hi)).mean(axis=(2, 3)))
-    uc, vc = np.meshgrid(g.astype(float), g.astype(float))
-    field = 1.0 + ramp * (light_dir[0] * uc + light_dir[1] * vc - size / 2)
-    img = (field * (bg + (fg - bg) * cover)).astype(np.float32)
-    return cv2.GaussianBlur(img, (0, 0), blur)
+def _lit_bars(bars, light_dir, ramp):
+    """:func:`lit_bars` under one linear field ``1 + ramp (x . light_dir - 80)`` (relative
+    per px): the step at every edge grows along ``light_dir``."""
+    return lit_bars(bars, lambda u, v: 1.0 + ramp * (light_dir[0] * u + light_dir[1] * v - 80.0))
 
 
 def test_illumination_ramp_correction_removes_the_shift():
@@ -391,17 +378,8 @@ def test_illumination_ramp_correction_removes_the_shift():
     bars = [(0.3, 60.0, 67.0), (0.3 + np.pi / 2, 40.0, 47.0)]
     light = np.array([np.cos(0.3), np.sin(0.3)])  # across bar 0, along bar 1
     img = _lit_bars(bars, light, ramp=0.004)
-    normals, offsets, ranges, truth = [], [], [], []
-    for theta, c_lo, c_hi in bars:
-        n = np.array([np.cos(theta), np.sin(theta)])
-        d = np.array([-n[1], n[0]])
-        tc = np.array([80.0, 80.0]) @ d
-        for c in (c_lo, c_hi):
-            normals.append(n)
-            offsets.append(c + 0.1)
-            ranges.append([tc - 30.0, tc + 30.0])
-            truth.append(c)
-    args = (np.array(normals), np.array(offsets), np.array(ranges), [2.5] * 4)
+    normals, offsets, ranges, truth = bar_edge_guesses(bars)
+    args = (normals, offsets, ranges, [2.5] * 4)
     # the same bars without the field: what the fit gives without the shift
     flat = refine_edge_lines(_lit_bars(bars, light, ramp=0.0), *args)
     np.testing.assert_allclose(flat.offset_px, truth, atol=0.006)
