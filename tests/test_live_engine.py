@@ -155,3 +155,71 @@ def test_skipped_nodes_keep_the_input_bounded_and_late_events_are_counted():
     assert eng.late_events() == 1
     eng.reset()
     assert eng.late_events() == 1
+
+
+def _feed_slices(engine, events, complete, rate_hz):
+    """Feed 1 ms datagrams (as replay sends them); per node the datagram that made it
+    ready and every body's result."""
+    from dockpose.stream.sources import datagram_slices
+
+    out = {}
+    for i, (a, b) in enumerate(datagram_slices(events.times_s)):
+        part = events.select(slice(a, b))
+        ids = (*part.receiver_ids, *part.transmitter_ids)
+        engine.add_coded(
+            part.times_s, ids, part.receiver_index, part.transmitter_index + len(part.receiver_ids),
+            part.kind, 0.0, complete=complete(i),
+        )  # fmt: skip
+        for t in engine.ready_nodes():
+            out[round(t * rate_hz)] = (i, [engine.solve(n, t) for n in engine.names])
+    return out
+
+
+def _same_results(x, y):
+    assert x.keys() == y.keys()
+    for k in x:
+        for r, s in zip(x[k][1], y[k][1], strict=True):
+            assert str(r.status) == str(s.status)
+            if r.status is Status.OK:
+                assert np.array_equal(r.t_mm, s.t_mm) and np.array_equal(r.cov_user, s.cov_user)
+                assert np.array_equal(r.R_body2gcs, s.R_body2gcs)
+
+
+def test_complete_input_makes_nodes_ready_without_the_guard_and_gives_the_same_poses():
+    ev = _events(1.0, 3, seconds=1.2)
+    st = live_settings()
+    guard = _feed_slices(WmpsLiveEngine(NET, {"t": BODY}, 200.0, st), ev, lambda i: False, 200.0)
+    fast = _feed_slices(WmpsLiveEngine(NET, {"t": BODY}, 200.0, st), ev, lambda i: True, 200.0)
+    _same_results(guard, fast)
+    ok = sum(r.status is Status.OK for _, rs in fast.values() for r in rs)
+    assert ok > 0.9 * len(fast) > 100
+    sooner = np.array([guard[k][0] - fast[k][0] for k in fast])
+    # never later; sooner wherever an event fell within the guard after the node
+    # (the events come in bunches: a datagram holds up to 1 ms of them, some ms apart)
+    print("nodes ready sooner:", (sooner > 0).mean())
+    assert sooner.min() >= 0 and (sooner > 0).mean() >= 0.3
+    # input not complete from datagram 300 on (a sequence gap): the guard again
+    part = _feed_slices(WmpsLiveEngine(NET, {"t": BODY}, 200.0, st), ev, lambda i: i < 300, 200.0)
+    _same_results(guard, part)
+    late = [k for k in part if part[k][0] > 300]
+    assert late and all(part[k][0] == guard[k][0] for k in late)
+
+
+def test_input_out_of_time_order_turns_the_guard_back_on():
+    from dockpose.stream.wmps_engine import InputOrder
+
+    ev = _events(1.0, 3, seconds=1.0)
+    eng = WmpsLiveEngine(NET, {"t": BODY}, 200.0, live_settings())
+    early, late = ev.select(ev.times_s < 0.8), ev.select(ev.times_s >= 0.8)
+    eng.add_event_table(late.select(slice(0, 40)))  # ... and the sender goes back in time:
+    eng.add_coded(
+        early.times_s[-5:], (*ev.receiver_ids, *ev.transmitter_ids), early.receiver_index[-5:],
+        early.transmitter_index[-5:] + len(ev.receiver_ids), early.kind[-5:], 0.0, complete=True,
+    )  # fmt: skip
+    assert eng.complete_clock_s == -np.inf  # no guard-free readiness from here on
+    order = InputOrder()
+    assert order.accept(1, 7, 0) and order.accept(1, 7, 1)
+    assert not order.accept(1, 7, 3)  # 2 missing
+    assert order.accept(1, 7, 2)  # filled in (reordered)
+    assert order.accept(1, 9, 0)  # a restart: a new session, complete
+    assert not order.accept(2, 1, 0)  # a second sender: their relative order is unknown

@@ -17,7 +17,10 @@ bookkeeping of a stream:
   ``k / rate``) is ready once the data clock has passed ``t + latency +
   guard``: then every event the causal estimate may use (hits whose revolution
   closed by ``t + latency``) has arrived, unless it was lost or is reordered by
-  more than ``guard``;
+  more than ``guard``.  While the input is complete (one sender, no sequence
+  number missing) and in time order across datagrams, the node is ready as soon
+  as an event later than ``t + latency`` has arrived: nothing it may use can
+  still come, so it gets the events it would have had after the guard;
 * before node ``t`` is solved its hit stream processes the queued events up
   to ``t + latency`` (an event that arrives later than that is dropped and
   counted), and the node is solved from the kept hits in ``(t - lookback, t +
@@ -96,6 +99,23 @@ def _route_kernel(
     t_range[0] = lo
     t_range[1] = hi
     return m
+
+
+class InputOrder:
+    """Whether every datagram sent before the current one has arrived (``complete``
+    of :meth:`WmpsLiveEngine.add_coded`): one sender so far and no sequence number
+    missing in its session.  Fed the accepted datagrams in the order they are
+    handed to the engine (the live service, and a recording solved again), so both
+    make the same decision for every datagram."""
+
+    def __init__(self):
+        from dockpose.stream.transport import SequenceTracker
+
+        self.tracker = SequenceTracker()
+
+    def accept(self, sender: int, session: int, seq: int) -> bool:
+        self.tracker.accept(sender, session, seq)
+        return len(self.tracker.senders) == 1 and self.tracker.n_missing() == 0
 
 
 @dataclass(frozen=True)
@@ -203,6 +223,11 @@ class WmpsLiveEngine:
             for n, m in zip(self.names, self.measurers, strict=True)
         ]
         self.data_clock_s = -math.inf
+        # data time before which every event has arrived, as far as the input tells
+        # (complete, time-ordered input from one sender: add_coded's ``complete``)
+        self.complete_clock_s = -math.inf
+        self._time_ordered = True  # no datagram so far began before the last one ended
+        self._last_t_max = -math.inf
         self.next_node_k: int | None = None
         self.n_unknown_ids = 0
         self.n_events = 0
@@ -211,7 +236,9 @@ class WmpsLiveEngine:
         self._pending: list = []  # datagrams added, not yet pushed to the streams (_flush)
         self._body_edges = np.arange(len(self.names) + 1)
 
-    def add_events(self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float) -> int:
+    def add_events(
+        self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float, complete=False
+    ) -> int:
         """Buffer one datagram's events; returns how many had unknown ids (dropped).
 
         Parameters
@@ -221,19 +248,27 @@ class WmpsLiveEngine:
         kind : ndarray of int, shape (N,)
         arrival_s : float
             Wall-clock arrival of the datagram.
+        complete : bool
+            Every datagram the input sent before this one has arrived (one sender, no
+            sequence number missing; :class:`InputOrder`).  While such datagrams are
+            also in time order, a node is ready as soon as an event later than ``t +
+            latency`` has arrived, without the guard (:meth:`ready_nodes`).
         """
         n = len(times_s)
         ids, code = np.unique(
             np.asarray([*receiver_ids, *transmitter_ids], dtype=object).astype(str),
             return_inverse=True,
         )
-        return self.add_coded(times_s, tuple(ids), code[:n], code[n:], kind, arrival_s)
+        return self.add_coded(
+            times_s, tuple(ids), code[:n], code[n:], kind, arrival_s, complete=complete
+        )
 
-    def add_datagram(self, dg, arrival_s: float) -> int:
+    def add_datagram(self, dg, arrival_s: float, complete: bool = False) -> int:
         """:meth:`add_events` of a decoded :class:`~dockpose.stream.datagrams.EventDatagram`."""
         return self.add_coded(
-            dg.times_s, dg.ids, dg.receiver_code, dg.transmitter_code, dg.kind, arrival_s
-        )
+            dg.times_s, dg.ids, dg.receiver_code, dg.transmitter_code, dg.kind, arrival_s,
+            complete=complete,
+        )  # fmt: skip
 
     def _routes(self, ids: tuple):
         """Per id of a table: body, receiver index in it, transmitter index (-1: none)."""
@@ -248,7 +283,9 @@ class WmpsLiveEngine:
             got = self._route_cache[ids] = (body, rx, tx)
         return got
 
-    def add_coded(self, times_s, ids, receiver_code, transmitter_code, kind, arrival_s) -> int:
+    def add_coded(
+        self, times_s, ids, receiver_code, transmitter_code, kind, arrival_s, complete=False
+    ) -> int:
         """:meth:`add_events` with the ids given as an id table and codes into it."""
         n = len(times_s)
         if n == 0:
@@ -278,6 +315,13 @@ class WmpsLiveEngine:
         self.n_events += n_ok
         t_min, t_max = t_range.tolist()
         self.data_clock_s = max(self.data_clock_s, t_max)
+        if t_min < self._last_t_max:
+            # the input is not in time order across datagrams (the spec allows a
+            # logger's rows a couple of ms of disorder): the guard alone, from now on
+            self._time_ordered = False
+        self._last_t_max = max(self._last_t_max, t_max)
+        if complete and self._time_ordered:
+            self.complete_clock_s = self.data_clock_s
         self._adds += 1
         if self._adds % 256 == 0 and self.next_node_k is not None:
             # no node still to come looks further back than this (nodes are handed
@@ -328,11 +372,20 @@ class WmpsLiveEngine:
         return k / self.rate_hz
 
     def ready_nodes(self) -> list[float]:
-        """Node times now ready (in order); each is handed out once."""
+        """Node times now ready (in order); each is handed out once.
+
+        Node ``t`` is ready once the data clock has passed ``t + latency + guard``, or,
+        while the input is complete and in time order (``complete`` datagrams), once
+        an event later than ``t + latency`` has arrived: then no event the node may
+        use can still come, and it is solved from the events it would have had after
+        the guard (the same pose, up to 2 ms sooner)."""
         out = []
         if self.next_node_k is None:
             return out
-        horizon = self.data_clock_s - self.settings.latency_s - self.guard_s
+        horizon = max(
+            self.data_clock_s - self.settings.latency_s - self.guard_s,
+            self.complete_clock_s - self.settings.latency_s,
+        )
         while self.node_time(self.next_node_k) < horizon:
             out.append(self.node_time(self.next_node_k))
             self.next_node_k += 1

@@ -27,7 +27,7 @@ import numpy as np
 
 from dockpose.status import Status
 from dockpose.stream.messages import PoseMessage, Quality, pose_fields_many
-from dockpose.stream.wmps_engine import NodeResult, WmpsLiveEngine
+from dockpose.stream.wmps_engine import InputOrder, NodeResult, WmpsLiveEngine
 
 
 def node_messages(results, seqs, t_pub: float, n_gaps) -> list[PoseMessage]:
@@ -154,6 +154,7 @@ class WmpsLiveService:
         self.last_pub = dict.fromkeys(engine.names, -math.inf)
         self.gaps_seen = dict.fromkeys(engine.names, 0)
         self.input_index = 0
+        self.order = InputOrder()
 
     def _publish(self, msg: PoseMessage) -> None:
         self.publisher.publish(msg)
@@ -217,7 +218,8 @@ class WmpsLiveService:
             self.counts.events += len(dg)
             if self.recorder is not None:
                 self.recorder.datagram(self.input_index, arrival_s, dg, tag)
-            self.counts.unknown_ids += self.engine.add_datagram(dg, arrival_s)
+            complete = self.order.accept(dg.sender_id, dg.session, dg.seq)
+            self.counts.unknown_ids += self.engine.add_datagram(dg, arrival_s, complete)
             self.input_index += 1
             self._solve_ready(arrival_s)
             self.counts.late_events = self.engine.late_events()
@@ -319,6 +321,8 @@ def resolve_recording(recording) -> list[NodeResult]:
     }
     tab = recording.inputs
     idx = np.asarray(tab.column("input_index").to_numpy())
+    header = [tab.column(k).to_pylist() for k in ("sender", "session", "seq")]
+    order = InputOrder()
     times = np.asarray(tab.column("time_s").to_numpy(), dtype=float)
     rx = tab.column("receiver").to_pylist()
     tx = tab.column("transmitter").to_pylist()
@@ -332,7 +336,10 @@ def resolve_recording(recording) -> list[NodeResult]:
     for a, b in zip(starts, ends, strict=True):
         if tags[a] == "restart":
             engine.reset()
-        engine.add_events(times[a:b], rx[a:b], tx[a:b], kinds[a:b], float(arrival[a]))
+        complete = order.accept(header[0][a], header[1][a], header[2][a])
+        engine.add_events(
+            times[a:b], rx[a:b], tx[a:b], kinds[a:b], float(arrival[a]), complete=complete
+        )
         for t_node in engine.ready_nodes():
             for body in engine.names:
                 if (body, round(t_node, 9)) in late:
