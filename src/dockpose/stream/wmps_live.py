@@ -17,6 +17,7 @@ ok poses are those the live run published, bit for bit.
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 import time
@@ -61,6 +62,51 @@ def node_messages(results, seqs, t_pub: float, n_gaps) -> list[PoseMessage]:
             )
         )
     return out
+
+
+class EpochCollector:
+    """Python's cyclic garbage collector run between epochs instead of inside them.
+
+    The collector's automatic passes (every 700 net allocations of container
+    objects) fall wherever the count runs out, often inside a node's solve: a
+    pause of 0.3-6 ms on the latency of the poses waiting for it.  While the
+    service runs (:meth:`start` ... :meth:`stop`), what the warm-up left is moved
+    to the permanent generation (``gc.freeze``: never scanned again), the automatic
+    thresholds are raised to a backstop, and :meth:`after_epoch`, called once a
+    node's messages are out, runs the collection the default thresholds would
+    have run by then (the same generations, as often): the pause then falls in
+    the wait for the next node's data.
+    """
+
+    BACKSTOP = (50_000, 50, 50)
+
+    def __init__(self):
+        self._saved = None
+
+    def start(self) -> None:
+        if self._saved is not None:
+            return
+        self._saved = gc.get_threshold()
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(*self.BACKSTOP)
+
+    def after_epoch(self) -> None:
+        saved = self._saved
+        if saved is None or not saved[0]:
+            return
+        c0, c1, c2 = gc.get_count()
+        if c0 < saved[0]:
+            return
+        gen = 2 if c2 >= saved[2] and c1 >= saved[1] else 1 if c1 >= saved[1] else 0
+        gc.collect(gen)
+
+    def stop(self) -> None:
+        if self._saved is None:
+            return
+        gc.set_threshold(*self._saved)
+        gc.unfreeze()
+        self._saved = None
 
 
 @dataclass
@@ -155,6 +201,11 @@ class WmpsLiveService:
         self.gaps_seen = dict.fromkeys(engine.names, 0)
         self.input_index = 0
         self.order = InputOrder()
+        self.collector = EpochCollector()
+        # now, not at the first datagram: the full collection before the freeze takes
+        # a few hundred ms in a process that has loaded the solver
+        self.collector.start()
+        self._published_node = False
 
     def _publish(self, msg: PoseMessage) -> None:
         self.publisher.publish(msg)
@@ -190,6 +241,7 @@ class WmpsLiveService:
             for r, msg in zip(results, msgs, strict=True):
                 self.counts.poses[str(r.status)] += 1
                 self._publish(msg)
+            self._published_node = True
 
     def _heartbeats(self) -> None:
         now = time.monotonic()
@@ -248,18 +300,31 @@ class WmpsLiveService:
                 if status is not None and time.monotonic() >= next_status:
                     status(self.counts.summary(self.receiver, self.publisher))
                     next_status = time.monotonic() + status_every_s
-                for dg, t_arr, tag in self.receiver.receive(timeout_s=0.01):
-                    self.handle(dg, t_arr, tag)
-                    if dg.end and self.exit_on_end:
-                        ended = True
-                        break
-                self._heartbeats()
+                ended = self.serve(timeout_s=0.01)
         finally:
             summary = self.finish()
         return summary
 
+    def serve(self, timeout_s: float) -> bool:
+        """One pass of the loop: the datagrams that arrive within ``timeout_s`` (and those
+        already queued) handled, heartbeats, and the garbage collector's turn once a node
+        is out (:class:`EpochCollector`).  True once the sender's END datagram was
+        handled with ``exit_on_end``."""
+        ended = False
+        for dg, t_arr, tag in self.receiver.receive(timeout_s=timeout_s):
+            self.handle(dg, t_arr, tag)
+            if dg.end and self.exit_on_end:
+                ended = True
+                break
+        self._heartbeats()
+        if self._published_node:
+            self._published_node = False
+            self.collector.after_epoch()
+        return ended
+
     def finish(self) -> dict:
         """Send end-of-stream on every stream, close the recording; returns the summary."""
+        self.collector.stop()
         summary = self.counts.summary(self.receiver, self.publisher)
         for body in self.engine.names:
             clock = self.engine.data_clock_s
