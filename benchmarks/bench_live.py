@@ -142,7 +142,14 @@ def _replayer(events, address, ready):
     replay_events(events, address, speed=1.0)
 
 
-def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: float = 0.0):
+def run_wmps(
+    rate_hz: float,
+    n_bodies: int,
+    seconds: float,
+    progress_every_s: float = 0.0,
+    breakdown: bool = False,
+):
+    from dockpose.stream import wmps_live
     from dockpose.stream.transport import PosePublisher, UdpEventReceiver
     from dockpose.stream.wmps_engine import WmpsLiveEngine, live_settings
     from dockpose.stream.wmps_live import WmpsLiveService
@@ -196,6 +203,9 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
 
     engine.solve = timed_solve
     service.handle = timed_handle
+    trace = _EpochTrace(engine, body_times) if breakdown else None
+    if trace is not None:
+        trace.install(service, wmps_live)
     ready = mp.Event()
     proc = mp.get_context("fork").Process(
         target=_replayer, args=(events, receiver.address, ready), daemon=True
@@ -213,19 +223,26 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
     cpu0, wall0 = time.process_time(), time.monotonic()
     ready.set()
     t_limit = seconds + 10.0
+    serve = getattr(service, "serve", None)  # the service's own loop (an older one: none)
+    if serve is None:
+
+        def serve(timeout_s):
+            for dg, t_arr, tag in receiver.receive(timeout_s=timeout_s):
+                service.handle(dg, t_arr, tag)
+            service._heartbeats()
+
     while proc.is_alive() and time.monotonic() - wall0 < t_limit:
-        for dg, t_arr, tag in receiver.receive(timeout_s=0.01):
-            service.handle(dg, t_arr, tag)
-        service._heartbeats()
+        serve(0.01)
     for _ in range(50):  # what is still queued
-        items = receiver.receive(timeout_s=0.02)
-        if not items:
+        n_before = receiver.n_received
+        serve(0.02)
+        if receiver.n_received == n_before:
             break
-        for dg, t_arr, tag in items:
-            service.handle(dg, t_arr, tag)
     cpu = time.process_time() - cpu0
     wall = time.monotonic() - wall0
     stop.set()  # the memory samples end with the live run (not the baseline below)
+    if trace is not None:
+        trace.uninstall(wmps_live)
     sampler.join(timeout=5)
     batch_ms = _batch_ms_per_node(net, bodies, events, engine, msgs)
     proc.join(timeout=10)
@@ -274,7 +291,131 @@ def run_wmps(rate_hz: float, n_bodies: int, seconds: float, progress_every_s: fl
         ],
         "buffered_max": max((b for _, _, b in rss), default=0),
         "dropped": summary.get("dropped", {}),
+        "trace": trace,
     }
+
+
+class _EpochTrace:
+    """Per-epoch breakdown of the loopback run's latency (``--breakdown``): wall-clock
+    stamps (``time.time()``, the clock of the kernel's arrival stamps) taken around the
+    service's steps by wrapping them, and the pauses of Python's cyclic garbage collector
+    (``gc.callbacks``).
+
+    For each ok pose: ``data`` the wait for the datagram that made its node ready (from
+    the last datagram it needed: the guard and the datagram spacing in data time, the
+    sender's jitter), ``wake`` from that datagram's arrival to the service handling it
+    (the loop's wake-up, the datagrams handled before it, waiting for the CPU), ``queue``
+    from there to the node's first solve (adding the datagram, earlier nodes), ``solve``
+    the node's solves up to the last (``wait_bodies``: the solves of the other bodies in
+    it), ``messages`` building the node's messages, ``publish`` to this message sent;
+    ``gc`` the collector's pauses inside the whole span.
+    """
+
+    STEPS = ("data", "wake", "queue", "solve", "messages", "publish")
+
+    def __init__(self, engine, body_times):
+        self.engine = engine
+        self.body_times = body_times
+        self.rows = []  # per ok pose: latency, the steps, gc, data-time wait, solve of own body
+        self.gc_pauses = []  # (start, end, generation)
+        self._gc_t0 = 0.0
+        self._dg = None  # the datagram being handled: (arrival, handle start, data clock)
+        self._node = None
+
+    def _gc(self, phase, info):
+        if phase == "start":
+            self._gc_t0 = time.time()
+        else:
+            self.gc_pauses.append((self._gc_t0, time.time(), info["generation"]))
+
+    def install(self, service, wmps_live):
+        import gc
+
+        handle, solve, on_message = service.handle, self.engine.solve, service.on_message
+        self._node_messages = build = wmps_live.node_messages
+
+        def handle_traced(dg, t_arr, tag):
+            self._dg = (t_arr, time.time())
+            handle(dg, t_arr, tag)
+
+        def solve_traced(body, t_node):
+            t0 = time.time()
+            if self._node is None or self._node["t"] != t_node:
+                self._node = {"t": t_node, "dg": self._dg, "clock": self.engine.data_clock_s,
+                              "s0": t0, "solves": {}}  # fmt: skip
+            r = solve(body, t_node)
+            self._node["solves"][body] = (t0, time.time())
+            return r
+
+        def build_traced(*args, **kw):
+            t0 = time.time()
+            out = build(*args, **kw)
+            if self._node is not None:
+                self._node["messages"] = (t0, time.time())
+            return out
+
+        def on_message_traced(m):
+            on_message(m)
+            node = self._node
+            if m.kind != "pose" or not m.ok or node is None or node["t"] != m.t_valid_s:
+                return
+            now = time.time()
+            arr, h0 = node["dg"]
+            last_needed = m.t_published_s - m.latency_s
+            s_first = node["s0"]
+            s_last_end = max(e for _, e in node["solves"].values())
+            own = node["solves"][m.stream]
+            m0, m1 = node.get("messages", (s_last_end, s_last_end))
+            steps = (arr - last_needed, h0 - arr, s_first - h0, s_last_end - s_first,
+                     m1 - m0, now - m1)  # fmt: skip
+            gc_ms = sum(
+                max(0.0, min(e, now) - max(b, last_needed)) for b, e, _ in self.gc_pauses[-8:]
+            )
+            bt = self.body_times[m.stream]
+            t_need = bt[np.searchsorted(bt, m.t_valid_s + self.engine.settings.latency_s,
+                                        "right") - 1]  # fmt: skip
+            self.rows.append(
+                ((now - last_needed) * 1e3, *(x * 1e3 for x in steps), gc_ms * 1e3,
+                 (node["clock"] - t_need) * 1e3, (own[1] - own[0]) * 1e3)
+            )  # fmt: skip
+
+        service.handle, self.engine.solve = handle_traced, solve_traced
+        service.on_message = on_message_traced
+        wmps_live.node_messages = build_traced
+        gc.callbacks.append(self._gc)
+
+    def uninstall(self, wmps_live):
+        import gc
+
+        gc.callbacks.remove(self._gc)
+        wmps_live.node_messages = self._node_messages
+
+    def table(self) -> str:
+        """Mean ms of each step over all ok poses, those at or above the p99 latency, and
+        each step's own p99; the collector's pauses."""
+        if not self.rows:
+            return "(no ok pose)"
+        a = np.array(self.rows)
+        lat = a[:, 0]
+        tail = a[lat >= np.percentile(lat, 99)]
+        names = ("latency", *self.STEPS, "gc", "data time", "own solve")
+        lines = ["| ms | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+        for label, x in (("mean, all", a.mean(0)), (f"mean, tail (>= p99, {len(tail)})",
+                         tail.mean(0)), ("p99 of each", np.percentile(a, 99, axis=0)),
+                         ("max of each", a.max(0))):  # fmt: skip
+            lines.append(f"| {label} | " + " | ".join(f"{v:.2f}" for v in x) + " |")
+        g = np.array([(e - b) * 1e3 for b, e, _ in self.gc_pauses])
+        gens = np.array([k for _, _, k in self.gc_pauses], dtype=int)
+        if len(g):
+            lines.append(
+                f"gc pauses: {len(g)} (gen0 {int((gens == 0).sum())}, gen1 "
+                f"{int((gens == 1).sum())}, gen2 {int((gens == 2).sum())}), p50 / p99 / max "
+                f"{np.percentile(g, 50):.2f} / {np.percentile(g, 99):.2f} / {g.max():.2f} ms, "
+                f"gen2 max {g[gens == 2].max() if (gens == 2).any() else 0:.2f} ms"
+            )
+        else:
+            lines.append("gc pauses: none")
+        return "\n".join(lines)
 
 
 #: main before the service's cost was cut (session 6): its live service modules are the
@@ -778,6 +919,9 @@ def main() -> None:
     )
     ap.add_argument("--skip-service", action="store_true", help="wMPS: no service-cost runs")
     ap.add_argument(
+        "--breakdown", action="store_true", help="wMPS live runs: each epoch's latency by step"
+    )
+    ap.add_argument(
         "--service-baseline",
         default=SERVICE_BASELINE_REV,
         help="git revision of the service-cost baseline ('' : none)",
@@ -803,7 +947,10 @@ def wmps_main(a) -> None:
         print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for rate in rates:
             for nb in counts:
-                _row(run_wmps(rate, nb, a.seconds))
+                r = run_wmps(rate, nb, a.seconds, breakdown=a.breakdown)
+                _row(r)
+                if r["trace"] is not None:
+                    print(r["trace"].table(), flush=True)
         if a.minutes > 0:
             r = run_wmps(a.long_rate, a.long_bodies, a.minutes * 60.0)
             _row(r)
