@@ -223,8 +223,15 @@ class WmpsLiveService:
         return max(new, 0)
 
     def _solve_ready(self, trigger_arrival_s: float) -> None:
+        nodes = self.engine.ready_nodes()
+        # Keeping up (one node ready), each body's message goes out as soon as it is
+        # solved: the bodies after it do not delay it (at 200 Hz x 4, 1-3 solves of
+        # about 1 ms).  Behind (several ready at once), a node's messages go out
+        # together after its last body, their rotations in one conversion (scipy's
+        # cost is per call, about 0.1 ms).  The messages are the same either way.
+        together = len(nodes) > 1
         names = self.engine.names
-        for t_node in self.engine.ready_nodes():
+        for t_node in nodes:
             results = []
             for body in names:
                 if time.time() - trigger_arrival_s > self.max_lag_s:
@@ -232,16 +239,20 @@ class WmpsLiveService:
                     results.append(NodeResult(body, t_node, Status.LATE))
                 else:
                     results.append(self.engine.solve(body, t_node))
-            # the node's messages go out together once its last body is solved: one
-            # rotation conversion for all of them (the last body's pose, the latest,
-            # is not delayed by it)
-            msgs = node_messages(
-                results, [self.seq[b] for b in names], time.time(), [self._gaps(b) for b in names]
-            )
-            for r, msg in zip(results, msgs, strict=True):
-                self.counts.poses[str(r.status)] += 1
-                self._publish(msg)
+                if not together:
+                    self._publish_results(results[-1:])
+            if together:
+                self._publish_results(results)
             self._published_node = True
+
+    def _publish_results(self, results) -> None:
+        names = [r.body for r in results]
+        msgs = node_messages(
+            results, [self.seq[b] for b in names], time.time(), [self._gaps(b) for b in names]
+        )
+        for r, msg in zip(results, msgs, strict=True):
+            self.counts.poses[str(r.status)] += 1
+            self._publish(msg)
 
     def _heartbeats(self) -> None:
         now = time.monotonic()
