@@ -261,11 +261,6 @@ def live(
         )
     receiver = UdpEventReceiver(listen)
     publisher = PosePublisher(publish, hwm=hwm)
-    click.echo(
-        f"listening on {receiver.address}, publishing on {publisher.address}; "
-        f"streams {', '.join(bodies)}; sync {sync}, latency {latency:g} s, {rate:g} Hz",
-        err=True,
-    )
     viewer = None
     if rerun_target:
         from dockpose.viewer import RerunViewer
@@ -282,6 +277,13 @@ def live(
         max_lag_s=max_lag,
         exit_on_end=exit_on_end,
         on_message=None if viewer is None else viewer.message,
+    )
+    # after the service's set-up (its garbage collection before the freeze): a sender
+    # that starts on this line finds the loop ready
+    click.echo(
+        f"listening on {receiver.address}, publishing on {publisher.address}; "
+        f"streams {', '.join(bodies)}; sync {sync}, latency {latency:g} s, {rate:g} Hz",
+        err=True,
     )
     from dockpose.cli.live_signals import stop_on_signals
 
