@@ -38,6 +38,11 @@ the pose published.
     .venv/bin/python benchmarks/bench_live.py [--seconds S] [--minutes M] [--frames N]
         [--skip-vision] [--skip-wmps] [--rates 20,100,200] [--bodies 1,4]
         [--long-rate HZ] [--long-bodies N] [--skip-live] [--skip-capacity] [--baseline REV]
+        [--breakdown]
+
+``--breakdown`` adds to each loopback run a table of its ok poses' latency by step
+(``_EpochTrace``: the data wait, the wake-up, queueing, solves, messages, publishing,
+the garbage collector's pauses).
 
 The capacity runs also time the baseline revision's live engine and batch
 pipeline (``BASELINE_FILES`` of ``BASELINE_REV``: the motion path at the end
