@@ -32,3 +32,15 @@ def test_the_collector_runs_between_epochs_what_the_thresholds_would_run():
     finally:
         col.stop()
     assert gc.get_threshold() == saved and gc.get_freeze_count() == 0
+
+
+def test_services_in_one_process_share_the_collector_until_the_last_stops():
+    saved = gc.get_threshold()
+    first, second = EpochCollector(), EpochCollector()
+    first.start()
+    second.start()
+    first.stop()
+    assert gc.get_threshold() == EpochCollector.BACKSTOP  # the second still runs
+    second.stop()
+    second.stop()  # twice: no effect
+    assert gc.get_threshold() == saved and gc.get_freeze_count() == 0

@@ -79,6 +79,10 @@ class EpochCollector:
     """
 
     BACKSTOP = (50_000, 50, 50)
+    # the collector is the process's: the first service started saves and sets it, the
+    # last one stopped restores it (tests run several services in one process)
+    _running = 0
+    _defaults = None
 
     def __init__(self):
         self._saved = None
@@ -86,10 +90,14 @@ class EpochCollector:
     def start(self) -> None:
         if self._saved is not None:
             return
-        self._saved = gc.get_threshold()
-        gc.collect()
-        gc.freeze()
-        gc.set_threshold(*self.BACKSTOP)
+        cls = EpochCollector
+        if cls._running == 0:
+            cls._defaults = gc.get_threshold()
+            gc.collect()
+            gc.freeze()
+            gc.set_threshold(*self.BACKSTOP)
+        cls._running += 1
+        self._saved = cls._defaults
 
     def after_epoch(self) -> None:
         saved = self._saved
@@ -104,9 +112,12 @@ class EpochCollector:
     def stop(self) -> None:
         if self._saved is None:
             return
-        gc.set_threshold(*self._saved)
-        gc.unfreeze()
         self._saved = None
+        cls = EpochCollector
+        cls._running -= 1
+        if cls._running == 0:
+            gc.set_threshold(*cls._defaults)
+            gc.unfreeze()
 
 
 @dataclass
