@@ -17,6 +17,7 @@ ok poses are those the live run published, bit for bit.
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 import time
@@ -27,7 +28,7 @@ import numpy as np
 
 from dockpose.status import Status
 from dockpose.stream.messages import PoseMessage, Quality, pose_fields_many
-from dockpose.stream.wmps_engine import NodeResult, WmpsLiveEngine
+from dockpose.stream.wmps_engine import InputOrder, NodeResult, WmpsLiveEngine
 
 
 def node_messages(results, seqs, t_pub: float, n_gaps) -> list[PoseMessage]:
@@ -61,6 +62,62 @@ def node_messages(results, seqs, t_pub: float, n_gaps) -> list[PoseMessage]:
             )
         )
     return out
+
+
+class EpochCollector:
+    """Python's cyclic garbage collector run between epochs instead of inside them.
+
+    The collector's automatic passes (every 700 net allocations of container
+    objects) fall wherever the count runs out, often inside a node's solve: a
+    pause of 0.3-6 ms on the latency of the poses waiting for it.  While the
+    service runs (:meth:`start` ... :meth:`stop`), what the warm-up left is moved
+    to the permanent generation (``gc.freeze``: never scanned again), the automatic
+    thresholds are raised to a backstop, and :meth:`after_epoch`, called once a
+    node's messages are out, runs the collection the default thresholds would
+    have run by then (the same generations, as often): the pause then falls in
+    the wait for the next node's data.
+    """
+
+    BACKSTOP = (50_000, 50, 50)
+    # the collector is the process's: the first service started saves and sets it, the
+    # last one stopped restores it (tests run several services in one process)
+    _running = 0
+    _defaults = None
+
+    def __init__(self):
+        self._saved = None
+
+    def start(self) -> None:
+        if self._saved is not None:
+            return
+        cls = EpochCollector
+        if cls._running == 0:
+            cls._defaults = gc.get_threshold()
+            gc.collect()
+            gc.freeze()
+            gc.set_threshold(*self.BACKSTOP)
+        cls._running += 1
+        self._saved = cls._defaults
+
+    def after_epoch(self) -> None:
+        saved = self._saved
+        if saved is None or not saved[0]:
+            return
+        c0, c1, c2 = gc.get_count()
+        if c0 < saved[0]:
+            return
+        gen = 2 if c2 >= saved[2] and c1 >= saved[1] else 1 if c1 >= saved[1] else 0
+        gc.collect(gen)
+
+    def stop(self) -> None:
+        if self._saved is None:
+            return
+        self._saved = None
+        cls = EpochCollector
+        cls._running -= 1
+        if cls._running == 0:
+            gc.set_threshold(*cls._defaults)
+            gc.unfreeze()
 
 
 @dataclass
@@ -154,6 +211,12 @@ class WmpsLiveService:
         self.last_pub = dict.fromkeys(engine.names, -math.inf)
         self.gaps_seen = dict.fromkeys(engine.names, 0)
         self.input_index = 0
+        self.order = InputOrder()
+        self.collector = EpochCollector()
+        # now, not at the first datagram: the full collection before the freeze takes
+        # a few hundred ms in a process that has loaded the solver
+        self.collector.start()
+        self._published_node = False
 
     def _publish(self, msg: PoseMessage) -> None:
         self.publisher.publish(msg)
@@ -171,8 +234,15 @@ class WmpsLiveService:
         return max(new, 0)
 
     def _solve_ready(self, trigger_arrival_s: float) -> None:
+        nodes = self.engine.ready_nodes()
+        # Keeping up (one node ready), each body's message goes out as soon as it is
+        # solved: the bodies after it do not delay it (at 200 Hz x 4, 1-3 solves of
+        # about 1 ms).  Behind (several ready at once), a node's messages go out
+        # together after its last body, their rotations in one conversion (scipy's
+        # cost is per call, about 0.1 ms).  The messages are the same either way.
+        together = len(nodes) > 1
         names = self.engine.names
-        for t_node in self.engine.ready_nodes():
+        for t_node in nodes:
             results = []
             for body in names:
                 if time.time() - trigger_arrival_s > self.max_lag_s:
@@ -180,15 +250,20 @@ class WmpsLiveService:
                     results.append(NodeResult(body, t_node, Status.LATE))
                 else:
                     results.append(self.engine.solve(body, t_node))
-            # the node's messages go out together once its last body is solved: one
-            # rotation conversion for all of them (the last body's pose, the latest,
-            # is not delayed by it)
-            msgs = node_messages(
-                results, [self.seq[b] for b in names], time.time(), [self._gaps(b) for b in names]
-            )
-            for r, msg in zip(results, msgs, strict=True):
-                self.counts.poses[str(r.status)] += 1
-                self._publish(msg)
+                if not together:
+                    self._publish_results(results[-1:])
+            if together:
+                self._publish_results(results)
+            self._published_node = True
+
+    def _publish_results(self, results) -> None:
+        names = [r.body for r in results]
+        msgs = node_messages(
+            results, [self.seq[b] for b in names], time.time(), [self._gaps(b) for b in names]
+        )
+        for r, msg in zip(results, msgs, strict=True):
+            self.counts.poses[str(r.status)] += 1
+            self._publish(msg)
 
     def _heartbeats(self) -> None:
         now = time.monotonic()
@@ -217,7 +292,8 @@ class WmpsLiveService:
             self.counts.events += len(dg)
             if self.recorder is not None:
                 self.recorder.datagram(self.input_index, arrival_s, dg, tag)
-            self.counts.unknown_ids += self.engine.add_datagram(dg, arrival_s)
+            complete = self.order.accept(dg.sender_id, dg.session, dg.seq)
+            self.counts.unknown_ids += self.engine.add_datagram(dg, arrival_s, complete)
             self.input_index += 1
             self._solve_ready(arrival_s)
             self.counts.late_events = self.engine.late_events()
@@ -246,18 +322,31 @@ class WmpsLiveService:
                 if status is not None and time.monotonic() >= next_status:
                     status(self.counts.summary(self.receiver, self.publisher))
                     next_status = time.monotonic() + status_every_s
-                for dg, t_arr, tag in self.receiver.receive(timeout_s=0.01):
-                    self.handle(dg, t_arr, tag)
-                    if dg.end and self.exit_on_end:
-                        ended = True
-                        break
-                self._heartbeats()
+                ended = self.serve(timeout_s=0.01)
         finally:
             summary = self.finish()
         return summary
 
+    def serve(self, timeout_s: float) -> bool:
+        """One pass of the loop: the datagrams that arrive within ``timeout_s`` (and those
+        already queued) handled, heartbeats, and the garbage collector's turn once a node
+        is out (:class:`EpochCollector`).  True once the sender's END datagram was
+        handled with ``exit_on_end``."""
+        ended = False
+        for dg, t_arr, tag in self.receiver.receive(timeout_s=timeout_s):
+            self.handle(dg, t_arr, tag)
+            if dg.end and self.exit_on_end:
+                ended = True
+                break
+        self._heartbeats()
+        if self._published_node:
+            self._published_node = False
+            self.collector.after_epoch()
+        return ended
+
     def finish(self) -> dict:
         """Send end-of-stream on every stream, close the recording; returns the summary."""
+        self.collector.stop()
         summary = self.counts.summary(self.receiver, self.publisher)
         for body in self.engine.names:
             clock = self.engine.data_clock_s
@@ -319,6 +408,8 @@ def resolve_recording(recording) -> list[NodeResult]:
     }
     tab = recording.inputs
     idx = np.asarray(tab.column("input_index").to_numpy())
+    header = [tab.column(k).to_pylist() for k in ("sender", "session", "seq")]
+    order = InputOrder()
     times = np.asarray(tab.column("time_s").to_numpy(), dtype=float)
     rx = tab.column("receiver").to_pylist()
     tx = tab.column("transmitter").to_pylist()
@@ -332,7 +423,10 @@ def resolve_recording(recording) -> list[NodeResult]:
     for a, b in zip(starts, ends, strict=True):
         if tags[a] == "restart":
             engine.reset()
-        engine.add_events(times[a:b], rx[a:b], tx[a:b], kinds[a:b], float(arrival[a]))
+        complete = order.accept(header[0][a], header[1][a], header[2][a])
+        engine.add_events(
+            times[a:b], rx[a:b], tx[a:b], kinds[a:b], float(arrival[a]), complete=complete
+        )
         for t_node in engine.ready_nodes():
             for body in engine.names:
                 if (body, round(t_node, 9)) in late:
