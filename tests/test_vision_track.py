@@ -169,3 +169,51 @@ def test_tracked_petal_edges_follow_the_predicted_edges():
         for name in ("normal", "offset_px", "half_window_px", "max_half_window_px"):
             np.testing.assert_allclose(getattr(pe, name), getattr(ref, name), atol=1e-9)
         np.testing.assert_allclose(pe.t_range_px, ref.t_range_px, atol=0.5)
+
+
+def test_each_edge_range_stops_short_of_its_own_base_end():
+    """A bar seen obliquely: its two edges' square base ends lie px apart along it.
+
+    Each edge's sampled range must end inside its *own* end (by at least its
+    profile half length), on the tracked path and on the Hough path alike; an
+    edge given its neighbour's end sampled past the bar's end (on the random
+    family: a point 1.3 px off the line, 0.4 px at the vertex).
+    """
+    from dataclasses import replace
+
+    A2A, P2A = table3_case(2, 11)
+    A2C, _ = scene_poses(CAM, A2A, P2A)
+    rois = predict_rois(CAM, ACT, A2C)
+    prm = MeasureParams()
+    margin = 10.0
+    for pred, roi in zip(predict_petals(CAM.K, mechanism_geometry(ACT), A2C), rois, strict=True):
+        ends = pred.edge_ends_px.copy()  # [side, edge, end, uv]
+        # shorten edge 0 of the side bars at their base ends by 8 px (more than the trims)
+        for k, end in ((0, 0), (2, 1)):
+            a, b = ends[k, 0, end], ends[k, 0, 1 - end]
+            ends[k, 0, end] = a + 8.0 * (b - a) / np.linalg.norm(b - a)
+        oblique = replace(pred, edge_ends_px=ends)
+        th0, cc0 = pred.theta_rad[None], pred.rho_px[None]
+        (tracked,) = tracked_petal_edges(th0, cc0, [oblique], np.array([margin]), prm)
+        sel = np.stack(
+            [np.arctan2(tracked.normal[:, 1], tracked.normal[:, 0]), tracked.offset_px], 1
+        )
+        hough = petal_edges_from_lines([0, 1, 2], sel, roi, oblique, prm, margin, 1.0)
+        for pe in (tracked, hough):
+            for k, end in ((0, 0), (2, 1)):
+                for q in range(2):
+                    r = 2 * k + q
+                    n = pe.normal[r]
+                    d = np.array([-n[1], n[0]])
+                    # this row's own predicted edge: the one on its line
+                    e = int(
+                        np.argmin(
+                            [abs(ends[k, i].mean(axis=0) @ n - pe.offset_px[r]) for i in range(2)]
+                        )
+                    )
+                    t_own = ends[k, e] @ d  # (start, end) along the row's line
+                    t_base, t_tip = t_own[end], t_own[1 - end]
+                    lim = pe.t_range_px[r]
+                    inward = np.sign(t_tip - t_base)
+                    base_limit = lim[0] if inward > 0 else lim[1]
+                    assert (base_limit - t_base) * inward >= pe.half_window_px[r] - 1e-9
