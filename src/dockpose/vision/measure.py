@@ -578,18 +578,7 @@ def petal_edges_from_lines(
     normal = np.stack([np.cos(sel[:, 0]), np.sin(sel[:, 0])], axis=1)
     # extent along each line: the predicted side, trimmed at both ends (below)
     d = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
-    # each row's own predicted edge: sel's rows are the - then the + edge along the
-    # predicted centre line's normal, the prediction's edges -/+ across the petal
-    # plane; seen obliquely a bar's two square base ends lie several px apart
-    # along it, and the other edge's end let the inner edge's profiles run past
-    # its own (as track._edges_of_petal)
-    ends = np.empty((2 * len(found), 2, 2))
-    for j, k in enumerate(found):
-        n_c = np.array([np.cos(pred.theta_rad[k]), np.sin(pred.theta_rad[k])])
-        h = pred.edge_ends_px[k].mean(axis=1) @ n_c  # (2 edges,)
-        rows = slice(2 * j, 2 * j + 2)
-        swap = h[1] < h[0]
-        ends[rows] = pred.edge_ends_px[k, ::-1] if swap else pred.edge_ends_px[k]
+    ends = np.array([pred.edge_ends_px[k, e] for k in found for e in range(2)])  # (E, 2, 2)
     # tip ends from the detected lines where both sides of a vertex were found
     # (the commanded pose can be off by more than the trims allow)
     seeds = {
