@@ -474,8 +474,8 @@ def _today_service():
 
 
 class _NoSocket:
-    """The receiver's bookkeeping without its socket: the service-cost feed decodes the
-    datagrams itself, as ``UdpEventReceiver.receive`` does."""
+    """The receiver's bookkeeping without its socket: the service-cost feed passes the
+    datagrams to ``transport.accept_datagram`` itself, as ``UdpEventReceiver.receive`` does."""
 
     def __init__(self):
         from collections import Counter
@@ -491,6 +491,7 @@ def _service_feed(impl, net, bodies, rate_hz, payloads, publisher, record_dir=No
     sequence-checked as the receiver does, every node solved: no wall-clock lag limit),
     and the poses it published."""
     from dockpose.configs import config_path
+    from dockpose.stream.transport import accept_datagram
     from dockpose.stream.wmps_engine import live_settings
 
     engine = impl.WmpsLiveEngine(net, bodies, rate_hz, live_settings())
@@ -506,16 +507,9 @@ def _service_feed(impl, net, bodies, rate_hz, payloads, publisher, record_dir=No
     service = impl.WmpsLiveService(engine, rx, publisher, recorder, max_lag_s=math.inf)
     c0 = time.process_time()
     for p in payloads:
-        try:
-            dg = impl.decode(p)
-        except impl.DatagramError as exc:
-            rx.dropped[exc.reason] += 1
-            continue
-        tag = rx.tracker.accept(dg.sender_id, dg.session, dg.seq)
-        if tag in ("duplicate", "too_old"):
-            rx.dropped[tag] += 1
-            continue
-        service.handle(dg, time.time(), tag)
+        got = accept_datagram(p, rx.tracker, rx.dropped, impl.decode, impl.DatagramError)
+        if got is not None:
+            service.handle(got[0], time.time(), got[1])
     if recorder is not None:
         recorder.close()
         service.recorder = None

@@ -188,20 +188,45 @@ class UdpEventReceiver:
                 raise
             self.sock.settimeout(0.0)
             self.n_received += 1
-            try:
-                dg = decode(data)
-            except DatagramError as exc:
-                self.dropped[exc.reason] += 1
-                continue
-            tag = self.tracker.accept(dg.sender_id, dg.session, dg.seq)
-            if tag in ("duplicate", "too_old"):
-                self.dropped[tag] += 1
-                continue
-            out.append((dg, t_arr, tag))
+            got = accept_datagram(data, self.tracker, self.dropped)
+            if got is not None:
+                out.append((got[0], t_arr, got[1]))
         return out
 
     def close(self) -> None:
         self.sock.close()
+
+
+def accept_datagram(data: bytes, tracker, dropped, decode_fn=decode, error=DatagramError):
+    """Decode one datagram and check its sequence number.
+
+    Parameters
+    ----------
+    data : bytes
+        The datagram as received.
+    tracker : SequenceTracker
+    dropped : collections.Counter
+        A dropped datagram is counted here by its reason (the decoder's, or
+        ``duplicate`` / ``too_old``).
+    decode_fn, error : callable, exception type
+        The decoder and the error it raises (benchmarks pass another revision's).
+
+    Returns
+    -------
+    (Datagram, str) or None
+        The datagram and its tag from :meth:`SequenceTracker.accept`, or None when
+        it is dropped.
+    """
+    try:
+        dg = decode_fn(data)
+    except error as exc:
+        dropped[exc.reason] += 1
+        return None
+    tag = tracker.accept(dg.sender_id, dg.session, dg.seq)
+    if tag in ("duplicate", "too_old"):
+        dropped[tag] += 1
+        return None
+    return dg, tag
 
 
 def _arrival(ancillary) -> float:
