@@ -214,3 +214,39 @@ def test_row_sigmas_equal_the_scalar_and_scale_the_weights(problem):
     _, _, rw3, w3 = normal_matrix(mixed, pose, SIG)
     np.testing.assert_allclose(w3, w1 * SIG / sig, rtol=1e-14)
     np.testing.assert_allclose(rw3, rw1 * SIG / sig, rtol=1e-12, atol=1e-15)
+
+
+def test_gram_kernel_sums_each_entry_row_by_row(rng):
+    """The normal matrix of four rows per pass: every entry the row-ordered sum of its
+    products (what one row per pass gave, to the bit), exactly symmetric, J^T J."""
+    from numba import njit
+
+    from dockpose.wmps.kernels import _gram_kernel
+
+    @njit
+    def gram(J, npar, out):
+        _gram_kernel(J, npar, out)
+
+    for C, npar in ((1, 6), (7, 12), (37, 18), (130, 18)):
+        J = rng.normal(size=(C, 18)) * 10.0 ** rng.uniform(-3, 3, size=(C, 18))
+        out = np.full((npar, npar), np.nan)
+        gram(J, npar, out)
+        ref = np.zeros((npar, npar))
+        for c in range(C):
+            for a in range(npar):
+                for b in range(npar):
+                    ref[a, b] += J[c, a] * J[c, b]
+        assert np.array_equal(out, ref)
+        assert np.array_equal(out, out.T)
+        Jn = J[:, :npar]
+        np.testing.assert_allclose(out, Jn.T @ Jn, rtol=1e-12, atol=1e-12 * np.abs(out).max())
+
+
+def test_pairwise_sum_kernel_is_numpys_sum(rng):
+    """The gate's chi-square from a kernel equals np.sum's to the bit (numpy's pairwise
+    order), for lengths around each of its block sizes."""
+    from dockpose.wmps.pipeline import pairwise_sum_kernel
+
+    for n in [*range(0, 140), 255, 256, 257, 496, 1000, 2049, 5003]:
+        x = rng.normal(size=n) ** 2 * 10.0 ** rng.uniform(-4, 4, size=n)
+        assert pairwise_sum_kernel(x) == np.sum(x)

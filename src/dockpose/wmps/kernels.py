@@ -451,18 +451,54 @@ def _node_residuals_kernel(R_node, p_node, params, npar, screw, x_b, n_g, d_g, d
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, params, screw, JtJ, g):
+def _gram_kernel(J, npar, JtJ):
+    """``JtJ = J[:, :npar]^T J[:, :npar]``, each entry summed over the rows in their order.
+
+    Row by row, ``JtJ[a, b] += J[c, a] J[c, b]`` in order of ``c``, the upper
+    triangle only, mirrored at the end (``ja jb == jb ja``: exactly symmetric, and
+    each entry the same sum as a loop over the whole matrix row by row).  Four rows
+    per pass over the triangle: one load and store of an entry per four products,
+    and a loop over ``b`` the compiler vectorises (four times faster than one row
+    per pass).
+    """
+    C = J.shape[0]
+    acc = np.zeros((npar, npar))  # not JtJ itself: a local array the compiler sees unaliased
+    c = 0
+    while c + 4 <= C:
+        for a in range(npar):
+            j0, j1, j2, j3 = J[c, a], J[c + 1, a], J[c + 2, a], J[c + 3, a]
+            for b in range(a, npar):
+                s = acc[a, b]
+                s += j0 * J[c, b]
+                s += j1 * J[c + 1, b]
+                s += j2 * J[c + 2, b]
+                s += j3 * J[c + 3, b]
+                acc[a, b] = s
+        c += 4
+    while c < C:
+        for a in range(npar):
+            ja = J[c, a]
+            for b in range(a, npar):
+                acc[a, b] += ja * J[c, b]
+        c += 1
+    for a in range(npar):
+        for b in range(a, npar):
+            JtJ[a, b] = acc[a, b]
+            JtJ[b, a] = acc[a, b]
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, params, screw, JtJ, g, J):
     """``J^T J`` and ``J^T r``; columns: node rotation (exact), position, twist (first order).
 
-    Returns the squared Frobenius norm of ``J``.
+    ``J`` (C, >= npar): work space, gets the Jacobian.  Returns the squared
+    Frobenius norm of ``J``.
     """
-    jrow = np.empty(18)
     for a in range(npar):
         g[a] = 0.0
-        for b in range(npar):
-            JtJ[a, b] = 0.0
     fro = 0.0
     for c in range(len(dt)):
+        jrow = J[c]
         # y0 x nb, n
         jrow[0] = y0[c, 1] * nb[c, 2] - y0[c, 2] * nb[c, 1]
         jrow[1] = y0[c, 2] * nb[c, 0] - y0[c, 0] * nb[c, 2]
@@ -499,10 +535,7 @@ def _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, params, screw, JtJ, g):
             ja = jrow[a]
             g[a] += ja * rc
             fro += ja * ja
-            # the whole row (not the triangle): a loop the compiler vectorises, and
-            # ja jb == jb ja, so the matrix is symmetric to the bit
-            for b in range(npar):
-                JtJ[a, b] += ja * jrow[b]
+    _gram_kernel(J, npar, JtJ)
     return fro
 
 
@@ -567,6 +600,7 @@ def _node_lm_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
     step = np.empty(npar)
     diag = np.empty(npar)
     w3 = np.empty(3)
+    Jw = np.empty((C, 18))  # the Jacobian (_node_normal_kernel's work space)
     if jerk:
         cost = _poly_residuals_kernel(R, p, par, npar, x_b, n_g, d_g, dt, r, y, nb, y0)
     else:
@@ -578,7 +612,7 @@ def _node_lm_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
         if jerk:
             _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
         else:
-            _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
+            _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g, Jw)
         for a in range(npar):
             diag[a] = JtJ[a, a] if JtJ[a, a] > 0 else 1.0
         accepted = False
@@ -646,7 +680,7 @@ def _node_lm_kernel(x_b, n_g, d_g, dt, R0, p0, params0, npar, max_iter, cov6, sc
     if jerk:
         fro = _poly_normal_kernel(y, nb, y0, n_g, dt, r, npar, JtJ, g)
     else:
-        fro = _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g)
+        fro = _node_normal_kernel(y, nb, y0, n_g, dt, r, npar, par, screw, JtJ, g, Jw)
     if not converged:
         # a stalled step at the exact optimum is convergence too
         gn = 0.0

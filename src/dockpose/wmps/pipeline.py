@@ -415,6 +415,7 @@ class _NodeRows:
             self.offset,
         )
         self._cached = None
+        self._all_rows = None
         self.screw = False
         err, gain = cons.model_error_rad, cons.model_error_gain
         self.model_error_rad = None if err is None else err[sl]
@@ -506,10 +507,78 @@ def _sorted_median_kernel(x):
     return 0.5 * (y[h - 1] + y[h])
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _pairwise_block_kernel(a, lo, n):
+    """numpy's sum of ``a[lo:lo + n]``, ``n <= 128``: eight running sums (fewer than
+    eight values: one)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, nogil=True)
+def pairwise_sum_kernel(a):
+    """``a.sum()`` of a contiguous float64 array summed as numpy sums it (pairwise:
+    blocks of at most 128 values in eight running sums; a longer span is the sum of
+    its halves, the first a multiple of 8 long), so a kernel's chi-square or mean
+    square equals the numpy one to the bit.  The halves are walked with a stack (a
+    cached recursive kernel crashes numba)."""
+    n = len(a)
+    if n <= 128:
+        return _pairwise_block_kernel(a, 0, n)
+    lo_s = np.empty(64, np.int64)
+    n_s = np.empty(64, np.int64)
+    state = np.empty(64, np.int64)  # 0: left half next, 1: right half next, 2: add them
+    vals = np.empty(64)
+    sp, nv = 0, 0
+    lo_s[0], n_s[0], state[0] = 0, n, 0
+    while sp >= 0:
+        lo, m = lo_s[sp], n_s[sp]
+        if m <= 128:
+            vals[nv] = _pairwise_block_kernel(a, lo, m)
+            nv += 1
+            sp -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if state[sp] == 2:
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            sp -= 1
+            continue
+        first = state[sp] == 0
+        state[sp] += 1
+        sp += 1
+        lo_s[sp] = lo if first else lo + half
+        n_s[sp] = half if first else m - half
+        state[sp] = 0
+    return vals[0]
+
+
 @njit(cache=True, nogil=True)
 def _tracked_round_kernel(
     x_b, planes, sweep, offset, angle_sigma, dt, sweep_w, offset_w, R0, p0, motion0, params0,
-    npar, screw, min_rate, sq_scale, zl, r, sig, R, p, par, cov,
+    npar, screw, min_rate, sq_scale, zl, r, sig, R, p, par, cov, z, stats,
 ):  # fmt: skip
     """:meth:`_MotionProblem.tracked_first_round`: the rows at the start, the initial
     inlier test of :mod:`dockpose.wmps.robust` (``|z| <= max(zl, 5 s)``), the fit on
@@ -522,7 +591,9 @@ def _tracked_round_kernel(
     Returns ``(code, vf)``: code -1 some row is not an initial inlier (nothing else
     done), 1 the fit did not converge, 2 its covariance is not finite, 0 solved
     (``R``, ``p``, ``par`` and ``cov``, the covariance ``fit_node`` reports, filled;
-    ``vf`` the variance factor of the rows against their noise model).
+    ``vf`` the variance factor of the rows against their noise model).  Solved, also
+    what the gate and the node's outcome take of the rows (as their numpy forms
+    compute it): ``z = r / sig`` and ``stats`` ``[sum z^2, median |z|, sum r^2]``.
     """
     C = len(dt)
     z0 = np.empty(C)
@@ -577,8 +648,21 @@ def _tracked_round_kernel(
     )  # fmt: skip
     zz = 0.0
     for c in range(C):
-        z = r[c] / sig[c]
-        zz += z * z
+        zc = r[c] / sig[c]
+        zz += zc * zc
+        z[c] = zc
+    w = np.empty(C)
+    nan = False
+    for c in range(C):
+        w[c] = z[c] * z[c]
+    stats[0] = pairwise_sum_kernel(w)
+    for c in range(C):
+        w[c] = abs(z[c])
+        nan = nan or np.isnan(w[c])
+    stats[1] = np.nan if nan else _sorted_median_kernel(w)
+    for c in range(C):
+        w[c] = r[c] * r[c]
+    stats[2] = pairwise_sum_kernel(w)
     return 0, zz / dof
 
 
@@ -673,10 +757,12 @@ class _MotionProblem(_NodeRows):
         r, sig = np.empty(C), np.empty(C)
         R, p, cov = np.empty((3, 3)), np.empty(3), np.empty((6, 6))
         par = np.empty(18)
+        z, stats = np.empty(C), np.empty(3)
         code, vf = _tracked_round_kernel(
             self.x_b, self.planes, self.sweep, self.offset, self.angle_sigma_rad, self.dt,
             self.sweep_w, self.offset_w, R0, p0, motion, twist, self.n_params, self.screw,
             MIN_RATE_MM_PER_RAD, float(np.sqrt(scale)), float(zl), r, sig, R, p, par, cov,
+            z, stats,
         )  # fmt: skip
         if code < 0:
             return None
@@ -686,7 +772,19 @@ class _MotionProblem(_NodeRows):
         est = NodeEstimate(Pose(R, p), par[6:9], par[9:12], par[12:15], par[15:18])
         est.cov_tangent = cov / vf  # fit_node's covariance is scaled by its own factor
         self._cached = (est, r, sig)
+        c2, med, rr = stats.tolist()
+        self._all_rows = (est, z, c2, med, rr)
         return est, Status.OK, ""
+
+    def all_rows_stats(self, est: NodeEstimate):
+        """What :meth:`tracked_first_round` computed of its estimate ``est`` on every row:
+        ``(z, sum z^2, median |z|, sum r^2)`` (``z = r / sigma``), or None for another
+        estimate (``robust_solve`` and :func:`node_outcome` take them instead of
+        computing them again)."""
+        got = self._all_rows
+        if got is None or got[0] is not est:
+            return None
+        return got[1:]
 
     def _estimate(self, fit: NodeFit, use) -> NodeEstimate | None:
         if fit.pose is None or fit.status != Status.OK or not np.all(np.isfinite(fit.cov_6x6)):
@@ -1459,8 +1557,13 @@ def node_outcome(t_node_s: float, out: GateOutcome, problem, scale: float) -> No
     o.R_body2gcs = est.pose.R
     o.t_mm = est.pose.t_mm
     o.cov_tangent = est.cov_tangent * scale
-    r = problem.residuals_mm(est)[use]
-    o.residual_rms_mm = float(np.sqrt(np.mean(r**2)))
+    stats = getattr(problem, "all_rows_stats", None)
+    got = stats(est) if stats is not None and n_used == len(use) else None
+    if got is not None:  # np.mean's sum and division
+        o.residual_rms_mm = float(np.sqrt(got[3] / n_used))
+    else:
+        r = problem.residuals_mm(est)[use]
+        o.residual_rms_mm = float(np.sqrt(np.mean(r**2)))
     if isinstance(problem, _MotionProblem):
         o.omega_rad_s = est.omega_rad_s
         o.v_mm_s = est.v_mm_s

@@ -142,7 +142,9 @@ class NodeProblem(Protocol):
     # of the estimate that the rows' predicted systematic error would cause
     # optional: tracked_first_round(start, scale, z_limit) -> None when some row is not
     # an initial inlier at ``start``, else solve(all rows, start)'s result, the
-    # residuals at it kept (step 1 and the first solve in one go)
+    # residuals at it kept (step 1 and the first solve in one go); a problem that has
+    # it also has all_rows_stats(estimate) -> (z, sum z^2, median |z|, sum r^2) of
+    # every row at that result (None for any other estimate)
 
 
 @dataclass
@@ -457,8 +459,11 @@ def _robust_solve(
     rounds = 0
     retried_all = False
     while True:
+        got = None
         if first is not None:
             (est, status, message), first = first, None
+            if est is not None:  # z and its sums over every row, made with the solve
+                got = problem.all_rows_stats(est)
         else:
             est, status, message = problem.solve(use, start)
         if est is None:
@@ -468,18 +473,25 @@ def _robust_solve(
                 continue
             return GateOutcome(None, Status(status), message, use, rounds=rounds)
         last[0] = est
-        z = problem.residuals_mm(est) / problem.sigma_mm(est)
-        n = int(np.count_nonzero(use))
-        every = n == C  # every row in use (the usual case): z itself, nothing left out
-        zu = z if every else z[use]
+        if got is not None:  # the quick first round's: every row in use
+            z, c2, med_abs_z, _ = got
+            n, every, zu = C, True, z
+        else:
+            z = problem.residuals_mm(est) / problem.sigma_mm(est)
+            n = int(np.count_nonzero(use))
+            every = n == C  # every row in use (the usual case): z itself, nothing left out
+            zu = z if every else z[use]
+            c2 = float(np.sum(zu**2))
+            med_abs_z = None
         dof = n - problem.n_params
-        c2 = float(np.sum(zu**2))
         if dof <= 0:
             return GateOutcome(
                 None, Status.TOO_FEW_CONSTRAINTS, f"{n} constraints, no redundancy", use,
                 c2, dof, z, rounds=rounds,
             )  # fmt: skip
-        robust_vf = (MAD_TO_SIGMA * median_of(np.abs(zu))) ** 2
+        if med_abs_z is None:
+            med_abs_z = median_of(np.abs(zu))
+        robust_vf = (MAD_TO_SIGMA * med_abs_z) ** 2
         limit = scale * chi2_limit(dof, gate.alpha)
         back = None if every else ~use & (np.abs(z) <= zl * np.sqrt(scale))
         if c2 <= limit and back is not None and back.any() and rounds < gate.max_rounds:
