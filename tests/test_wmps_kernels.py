@@ -250,3 +250,13 @@ def test_pairwise_sum_kernel_is_numpys_sum(rng):
     for n in [*range(0, 140), 255, 256, 257, 496, 1000, 2049, 5003]:
         x = rng.normal(size=n) ** 2 * 10.0 ** rng.uniform(-4, 4, size=n)
         assert pairwise_sum_kernel(x) == np.sum(x)
+
+
+def test_node_median_kernel_is_numpys_median(rng):
+    """The gate's medians inside kernels (selection, or the sort with a NaN) are
+    np.median's values, ties and odd and even counts alike."""
+    from dockpose.wmps.pipeline import _sorted_median_kernel
+
+    for n in range(1, 300):
+        x = np.round(rng.normal(size=n), 1 if n % 3 == 0 else 12)  # ties for every 3rd n
+        assert _sorted_median_kernel(x) == np.median(x)

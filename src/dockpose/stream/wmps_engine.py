@@ -423,9 +423,7 @@ class WmpsLiveEngine:
                 n_rejected=n_rejected,
                 last_arrival_s=last_arrival,
             )
-        cov = o.cov()  # [x, y, z mm, rx, ry, rz rad] -> degrees
-        cov[3:, :] = np.rad2deg(cov[3:, :])
-        cov[:, 3:] = np.rad2deg(cov[:, 3:])
+        cov = o.cov_deg()  # [x, y, z mm, rx, ry, rz deg]
         return NodeResult(
             body,
             t_node_s,

@@ -54,6 +54,7 @@ from dockpose.choices import member_of
 from dockpose.geometry.rotations import euler_zyx_from_R, quat_wxyz_from_R
 from dockpose.geometry.so3 import (
     cov_user_from_tangent,
+    cov_user_kernel,
     matrix_from_rotvec_kernel,
     rodrigues_coefficients_kernel,
     rotate_by_rotvec_kernel,
@@ -68,7 +69,6 @@ from dockpose.wmps.network import Network
 from dockpose.wmps.noise import MeasurementNoise
 from dockpose.wmps.observations import Hits
 from dockpose.wmps.robust import GateOutcome, GateSettings, chi2_limit, robust_solve
-from dockpose.wmps.robust import median_of as _median
 from dockpose.wmps.solve import (
     MIN_RATE_MM_PER_RAD,
     SIGNIFICANT_ERROR_Z,
@@ -258,6 +258,10 @@ def _gather_rows3_kernel(table, index, out):
         out[j, 2] = table[i, 2]
 
 
+#: the heads' axes of a stacked network (``R_lcs2gcs[:, :, 2]``), by the stack's id
+_AXES: dict = {}
+
+
 def node_window_constraints(
     rows: dict, network: Network, t_node_s: float, settings: MeasureSettings
 ) -> Constraints:
@@ -274,8 +278,13 @@ def node_window_constraints(
     tx = rows["tx"]
     n = len(tx)
     _, Rk, pk = _stacked_network(network)
+    axes = _AXES.get(id(Rk))
+    if axes is None or axes[0] is not Rk:  # the heads' axes (GCS), once per network
+        if len(_AXES) >= 8:
+            _AXES.pop(next(iter(_AXES)))
+        axes = _AXES[id(Rk)] = (Rk, np.ascontiguousarray(Rk[:, :, 2]))
     axis, centre = np.empty((n, 3)), np.empty((n, 3))
-    _gather_rows3_kernel(np.ascontiguousarray(Rk[:, :, 2]), tx, axis)
+    _gather_rows3_kernel(axes[1], tx, axis)
     _gather_rows3_kernel(pk, tx, centre)
     return Constraints(
         node_times_s=nodes,
@@ -394,23 +403,20 @@ class _NodeRows:
         self.pl = cons.plane_index[sl]
         self.planes = cons.plane_gcs[sl]
         self.dt = cons.dt_s[sl]
-        self.x_b = np.empty((len(self.rx), 3))
-        _gather_rows3_kernel(
-            np.ascontiguousarray(body.positions_bcs_mm, dtype=np.float64),
-            np.ascontiguousarray(self.rx, dtype=np.int64),
-            self.x_b,
-        )
+        self.n_rows = n = len(self.rx)
         self.angle_sigma_rad = np.ascontiguousarray(angle_sigma_rad, dtype=np.float64)
         self.planes = np.ascontiguousarray(self.planes, dtype=np.float64)
         self.dt = np.ascontiguousarray(self.dt, dtype=np.float64)
-        self.n_rows = len(self.rx)
-        # the head's sweep direction at the plane (axis x normal) and its offset
-        self.sweep = np.empty((self.n_rows, 3))
-        self.offset = np.empty(self.n_rows)
-        _sweep_kernel(
+        # the receivers in the BCS, the head's sweep direction at the plane (axis x
+        # normal) and its offset, in one compiled pass
+        self.x_b, self.sweep, self.offset = np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+        _node_rows_kernel(
+            np.ascontiguousarray(body.positions_bcs_mm, dtype=np.float64),
+            np.ascontiguousarray(self.rx, dtype=np.int64),
             np.ascontiguousarray(cons.axis_gcs[sl], dtype=np.float64),
             self.planes,
             np.ascontiguousarray(cons.centre_gcs_mm[sl], dtype=np.float64),
+            self.x_b,
             self.sweep,
             self.offset,
         )
@@ -447,6 +453,32 @@ class _NodeRows:
     def sigma_mm(self, est: NodeEstimate) -> np.ndarray:
         """Noise-model sigma of every row's distance at ``est``, mm, (C,)."""
         return self._at(est)[1]
+
+
+@njit(cache=True, nogil=True)
+def _node_rows_kernel(positions, rx, axis, planes, centre, x_b, sweep, offset):
+    """:class:`_NodeRows`' per-row arrays: ``x_b = positions[rx]`` and
+    :func:`_sweep_kernel`'s ``sweep``, ``offset``."""
+    _gather_rows3_kernel(positions, rx, x_b)
+    _sweep_kernel(axis, planes, centre, sweep, offset)
+
+
+@njit(cache=True, nogil=True)
+def _lever_weights_kernel(angle_sigma, sweep, offset, sweep_w, offset_w):
+    """:class:`_MotionProblem`'s lever weights: ``g = sigma / median(sigma)`` (NaN if
+    any sigma is), ``sweep_w = sweep g``, ``offset_w = offset g`` row by row."""
+    n = len(angle_sigma)
+    if n == 0:
+        return
+    nan = False
+    for c in range(n):
+        nan = nan or np.isnan(angle_sigma[c])
+    med = np.nan if nan else _sorted_median_kernel(angle_sigma)
+    for c in range(n):
+        g = angle_sigma[c] / med
+        for i in range(3):
+            sweep_w[c, i] = sweep[c, i] * g
+        offset_w[c] = offset[c] * g
 
 
 @njit(cache=True, nogil=True)
@@ -499,12 +531,24 @@ def _rows_at_kernel(
 
 @njit(cache=True, nogil=True)
 def _sorted_median_kernel(x):
-    y = np.sort(x)
-    n = len(y)
+    """The median of the sorted values (NaN sorted last); without a NaN by selection
+    (``np.partition``, twice as fast as the sort for a node's rows; the same value)."""
+    n = len(x)
     h = n // 2
+    for c in range(n):
+        if np.isnan(x[c]):
+            y = np.sort(x)
+            if n % 2:
+                return y[h]
+            return 0.5 * (y[h - 1] + y[h])
+    y = np.partition(x, h)
     if n % 2:
         return y[h]
-    return 0.5 * (y[h - 1] + y[h])
+    below = y[0]  # the largest of the h smallest
+    for c in range(1, h):
+        if y[c] > below:
+            below = y[c]
+    return 0.5 * (below + y[h])
 
 
 @njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
@@ -726,9 +770,11 @@ class _MotionProblem(_NodeRows):
         self.x_all = body.positions_bcs_mm
         # fit_node weights each row by 1 / (its rate); the rate scaled by the row's angle
         # noise (relative to the node's median) makes that 1 / sigma_mm
-        g = angle_sigma_rad / _median(angle_sigma_rad) if self.n_rows else angle_sigma_rad
-        self.sweep_w = self.sweep * g[:, None]
-        self.offset_w = self.offset * g
+        n = self.n_rows
+        self.sweep_w, self.offset_w = np.empty((n, 3)), np.empty(n)
+        _lever_weights_kernel(
+            self.angle_sigma_rad, self.sweep, self.offset, self.sweep_w, self.offset_w
+        )
 
     @staticmethod
     def _estimate_of(fit: NodeFit) -> NodeEstimate:
@@ -1126,6 +1172,24 @@ def cov_xyz_euler_from_tangent(cov_tangent, R) -> np.ndarray:
 
 
 _RAD_PER_DEG = np.pi / 180.0
+_DEG_PER_RAD = 180.0 / np.pi  # np.rad2deg's factor
+
+
+@njit(cache=True, nogil=True)
+def _cov_deg_kernel(cov_tangent, R, out):
+    """:meth:`NodeOutcome.cov_deg` in one pass: the same operations, in the same order,
+    as ``np.rad2deg`` of the angle rows, then columns, of ``cov_xyz_euler_from_tangent
+    (cov_tangent, R)``."""
+    cu, _ = cov_user_kernel(R, cov_tangent)
+    for i in range(6):
+        for j in range(6):
+            x = cu[i, j] * (_RAD_PER_DEG if i >= 3 else 1.0)
+            x = x * (_RAD_PER_DEG if j >= 3 else 1.0)
+            if i >= 3:
+                x = x * _DEG_PER_RAD
+            if j >= 3:
+                x = x * _DEG_PER_RAD
+            out[i, j] = x
 
 
 #: ``motion``: false-alarm probability of the nested-window test (``PoseMeasurer._nested_check``).
@@ -1520,6 +1584,19 @@ class NodeOutcome:
         if self.cov_tangent is None:
             return None
         return cov_xyz_euler_from_tangent(self.cov_tangent, self.R_body2gcs)
+
+    def cov_deg(self) -> np.ndarray | None:
+        """:meth:`cov` with its angle rows and columns converted to degrees (``np.rad2deg``
+        of the rows, then of the columns: the live messages' covariance), or None."""
+        if self.cov_tangent is None:
+            return None
+        out = np.empty((6, 6))
+        _cov_deg_kernel(
+            np.ascontiguousarray(self.cov_tangent, dtype=np.float64),
+            np.ascontiguousarray(self.R_body2gcs, dtype=np.float64),
+            out,
+        )
+        return out
 
 
 @njit(cache=True, nogil=True)
