@@ -40,7 +40,7 @@ from numba import njit
 
 from dockpose.errors import InputError
 from dockpose.status import Status
-from dockpose.wmps.hit_stream import HitStream
+from dockpose.wmps.hit_stream import HitStream, _grown
 from dockpose.wmps.network import Network
 from dockpose.wmps.observations import EventTable
 from dockpose.wmps.pipeline import MeasureSettings, PoseMeasurer, causal_window_s
@@ -99,6 +99,12 @@ def _route_kernel(
     t_range[0] = lo
     t_range[1] = hi
     return m
+
+
+_PENDING_COLUMNS = (
+    ("t", np.float64), ("rx", np.int64), ("tx", np.int64), ("kind", np.int8),
+    ("body", np.int64), ("arrival", np.float64),
+)  # fmt: skip
 
 
 class InputOrder:
@@ -233,8 +239,9 @@ class WmpsLiveEngine:
         self.n_events = 0
         self._adds = 0
         self._route_cache: dict = {}
-        self._pending: list = []  # datagrams added, not yet pushed to the streams (_flush)
-        self._body_edges = np.arange(len(self.names) + 1)
+        # events added, not yet pushed to the streams (_flush), and their body
+        self._pending = {k: np.empty(1024, dt) for k, dt in _PENDING_COLUMNS}
+        self._n_pending = 0
 
     def add_events(
         self, times_s, receiver_ids, transmitter_ids, kind, arrival_s: float, complete=False
@@ -291,14 +298,20 @@ class WmpsLiveEngine:
         if n == 0:
             return 0
         body_t, rx_t, tx_t = self._routes(ids if isinstance(ids, tuple) else tuple(ids))
-        t = np.empty(n)
-        rx, tx, body_of = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
-        kd = np.empty(n, np.int8)
+        # routed straight into the pending queue, handed to the bodies' streams in one go
+        # before a stream is next used (_flush): a node comes every few datagrams, and
+        # splitting each datagram by body cost more than the datagram's other work
+        m = self._n_pending
+        q = self._pending
+        if m + n > len(q["t"]):
+            for key in q:
+                q[key] = _grown(q[key], m + n, m)
         t_range = np.empty(2)
         n_ok = _route_kernel(
             np.asarray(times_s, dtype=float), np.asarray(receiver_code, dtype=np.int64),
             np.asarray(transmitter_code, dtype=np.int64), np.asarray(kind, dtype=np.int8),
-            body_t, rx_t, tx_t, t, rx, tx, kd, body_of, t_range,
+            body_t, rx_t, tx_t, q["t"][m:], q["rx"][m:], q["tx"][m:], q["kind"][m:],
+            q["body"][m:], t_range,
         )  # fmt: skip
         if n_ok < 0:
             raise IndexError("an event's receiver or transmitter code lies outside its id table")
@@ -306,12 +319,8 @@ class WmpsLiveEngine:
         self.n_unknown_ids += bad
         if not n_ok:
             return bad
-        if bad:
-            t, rx, tx, kd, body_of = t[:n_ok], rx[:n_ok], tx[:n_ok], kd[:n_ok], body_of[:n_ok]
-        # queued here and handed to the bodies' streams in one go before a stream is
-        # next used (_flush): a node comes every few datagrams, and splitting each
-        # datagram by body cost more than the datagram's other work
-        self._pending.append((t, rx, tx, kd, body_of, float(arrival_s)))
+        q["arrival"][m : m + n_ok] = float(arrival_s)
+        self._n_pending = m + n_ok
         self.n_events += n_ok
         t_min, t_max = t_range.tolist()
         self.data_clock_s = max(self.data_clock_s, t_max)
@@ -337,26 +346,20 @@ class WmpsLiveEngine:
     def _flush(self) -> None:
         """Push the events of the datagrams added since the last flush into their bodies'
         hit streams, in arrival order (each event with its datagram's arrival time)."""
-        pending = self._pending
-        if not pending:
+        m = self._n_pending
+        if not m:
             return
-        self._pending = []
-        if len(pending) == 1:
-            t, rx, tx, kd, body_of, arrival = pending[0]
-        else:
-            t, rx, tx, kd, body_of = (np.concatenate([p[k] for p in pending]) for k in range(5))
-            arrival = np.repeat([p[5] for p in pending], [len(p[0]) for p in pending])
+        self._n_pending = 0
+        q = self._pending
+        t, rx, tx, kd, arrival = (q[k][:m] for k in ("t", "rx", "tx", "kind", "arrival"))
         if len(self.streams) == 1:
             self.streams[0].push(t, rx, tx, kd, arrival)
             return
-        order = np.argsort(body_of, kind="stable")  # by body, arrival order kept within
-        cuts = np.searchsorted(body_of[order], self._body_edges).tolist()
-        t, rx, tx, kd = t[order], rx[order], tx[order], kd[order]
-        arrival = np.broadcast_to(arrival, order.shape)[order]
+        body_of = q["body"][:m]
+        counts = np.bincount(body_of, minlength=len(self.streams)).tolist()
         for b, stream in enumerate(self.streams):
-            a, e = cuts[b], cuts[b + 1]
-            if e > a:
-                stream.push(t[a:e], rx[a:e], tx[a:e], kd[a:e], arrival[a:e])
+            if counts[b]:  # body b's events, in arrival order
+                stream.push_routed(t, rx, tx, kd, arrival, body_of, b, counts[b])
 
     def add_event_table(self, events: EventTable, arrival_s: float = 0.0) -> int:
         """Buffer the rows of an :class:`EventTable` (ids taken from the table) as one datagram."""
@@ -399,18 +402,19 @@ class WmpsLiveEngine:
         lo = t_node_s - self.lookback_s
         hi = t_node_s + self.settings.latency_s
         self._advance(stream, t_node_s)
-        n_events, last_arrival = stream.events_between(lo, hi)
-        if n_events == 0:
-            return NodeResult(body, t_node_s, Status.NO_DATA)
         if self._window_rows:
             # causal motion: the window's rows straight from the stream, each hit's
             # plane and sigma computed once as it entered it (the stream has the
             # measurer's noise model: reset)
             first, last, avail = causal_window_s(self.settings, t_node_s)
-            rows = stream.window_rows(first, last, avail)
-            n_removed = stream.removed_between(lo, hi)
+            n_events, last_arrival, rows, n_removed = stream.node_window(lo, hi, first, last, avail)
+            if n_events == 0:
+                return NodeResult(body, t_node_s, Status.NO_DATA)
             o = self.measurers[b].measure_window(rows, t_node_s)
         else:
+            n_events, last_arrival = stream.events_between(lo, hi)
+            if n_events == 0:
+                return NodeResult(body, t_node_s, Status.NO_DATA)
             hits, n_removed = stream.window(lo, hi)
             o = self.measurers[b].measure_one(hits, t_node_s)
         n_rejected = n_removed + o.n_rejected

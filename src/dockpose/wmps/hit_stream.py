@@ -303,6 +303,38 @@ def _window_rows_kernel(h_t, h_rx, h_tx, h_plane, h_sync, h_period, h_kept, a, b
 
 
 @njit(cache=True, nogil=True)
+def _node_span_kernel(e_t, e_arr, h_t, h_kept, lo_s, hi_s, first_s, last_s, out):
+    """:meth:`HitStream.node_window`'s spans: ``out`` gets the processed events with
+    ``lo < t <= hi`` (their number and, as a float, the latest arrival, NaN without
+    one), the hits of that span the filter removed, and the store's rows ``first <= t
+    <= last`` (start and end) as ``[n, arrival, removed, a, b]``; the searches and
+    counts of :meth:`~HitStream.events_between`, :meth:`~HitStream.removed_between`
+    and :meth:`~HitStream.window_rows`."""
+    a = np.searchsorted(e_t, lo_s, side="right")
+    b = np.searchsorted(e_t, hi_s, side="right")
+    arrival = np.nan
+    if b > a:
+        arrival = e_arr[a]
+        for i in range(a + 1, b):
+            x = e_arr[i]
+            if np.isnan(x) or x > arrival:  # np.max: NaN wins
+                arrival = x
+                if np.isnan(x):
+                    break
+    out[0] = max(b - a, 0)
+    out[1] = arrival
+    a = np.searchsorted(h_t, lo_s, side="right")
+    b = np.searchsorted(h_t, hi_s, side="right")
+    kept = 0
+    for i in range(a, b):
+        if h_kept[i]:
+            kept += 1
+    out[2] = (b - a) - kept
+    out[3] = np.searchsorted(h_t, first_s, side="left")
+    out[4] = np.searchsorted(h_t, last_s, side="right")
+
+
+@njit(cache=True, nogil=True)
 def _gather_rows_kernel(idx, h_t, h_rx, h_tx, h_plane, h_theta, h_period, h_pg, h_sig,
                         t, rx, tx, plane, theta, period, pg, sig):  # fmt: skip
     """Store rows ``idx`` of each column into the window's arrays (one pass instead of
@@ -318,6 +350,20 @@ def _gather_rows_kernel(idx, h_t, h_rx, h_tx, h_plane, h_theta, h_period, h_pg, 
         for k in range(4):
             pg[j, k] = h_pg[i, k]
         sig[j] = h_sig[i]
+
+
+@njit(cache=True, nogil=True)
+def _push_routed_kernel(t, rx, tx, kind, arrival, body, b, q_t, q_rx, q_tx, q_kind, q_arr, n):
+    """Append the events with ``body == b``, in order, to the queue from row ``n``."""
+    w = n
+    for i in range(len(t)):
+        if body[i] == b:
+            q_t[w] = t[i]
+            q_rx[w] = rx[i]
+            q_tx[w] = tx[i]
+            q_kind[w] = kind[i]
+            q_arr[w] = arrival[i]
+            w += 1
 
 
 def _grown(a: np.ndarray, need: int, n: int) -> np.ndarray:
@@ -420,6 +466,21 @@ class HitStream:
         self.q["tx"][n : n + m] = transmitter_index
         self.q["kind"][n : n + m] = kind
         self.q["arrival"][n : n + m] = arrival_s
+        self.nq[0] = n + m
+
+    def push_routed(self, times_s, receiver_index, transmitter_index, kind, arrival_s, body,
+                    b: int, m: int):  # fmt: skip
+        """:meth:`push` of the ``m`` events with ``body == b`` (arrays of one length), in
+        their order: one body's share of several bodies' events."""
+        n = int(self.nq[0])
+        if n + m > len(self.q["t"]):
+            for key, _ in _QUEUE_COLUMNS:
+                self.q[key] = _grown(self.q[key], n + m, n)
+        q = self.q
+        _push_routed_kernel(
+            times_s, receiver_index, transmitter_index, kind, arrival_s, body, b,
+            q["t"], q["rx"], q["tx"], q["kind"], q["arrival"], n,
+        )  # fmt: skip
         self.nq[0] = n + m
 
     def queued(self) -> int:
@@ -549,6 +610,32 @@ class HitStream:
         h, nh = self.h, int(self.nh[0])
         a = int(np.searchsorted(h["t"][:nh], first_s, side="left"))
         b = int(np.searchsorted(h["t"][:nh], last_s, side="right"))
+        return self._window_rows(a, b, available_s)
+
+    def node_window(self, lo_s, hi_s, first_s, last_s, available_s):
+        """A node's data in one call: :meth:`events_between` ``(lo_s, hi_s)``,
+        :meth:`window_rows` ``(first_s, last_s, available_s)`` and
+        :meth:`removed_between` ``(lo_s, hi_s)``.
+
+        Returns
+        -------
+        (n_events, last_arrival_s, rows or None, n_removed)
+            ``rows`` None (not gathered) without an event in the span.
+        """
+        ne, nh = int(self.ne[0]), int(self.nh[0])
+        out = np.empty(5)
+        h = self.h
+        _node_span_kernel(
+            self.e_t[:ne], self.e_arr[:ne], h["t"][:nh], h["kept"][:nh], float(lo_s),
+            float(hi_s), float(first_s), float(last_s), out,
+        )  # fmt: skip
+        n_events, arrival, removed, a, b = out.tolist()
+        if n_events == 0:
+            return 0, float("nan"), None, int(removed)
+        return int(n_events), arrival, self._window_rows(int(a), int(b), available_s), int(removed)
+
+    def _window_rows(self, a: int, b: int, available_s: float) -> dict:
+        h = self.h
         idx = np.empty(max(b - a, 0), np.int64)
         avail = np.empty(max(b - a, 0))
         n = _window_rows_kernel(
