@@ -413,15 +413,18 @@ def prefetch_segment_kernel(flat, w, h, x0, y0, x1, y1):
     """Prefetch the pixels a bilinear sampler reads along the segment ``(x0, y0)-(x1, y1)``.
 
     ``flat`` is the C-contiguous (h, w) image raveled, h, w >= 2.  Both rows of
-    the bilinear neighbourhood at points at most 2 px apart: every cache line a
-    profile on the segment reads.  Positions are clamped as in
+    the bilinear neighbourhood at points at most 2 rows apart and at most half a
+    64-byte cache line apart along the rows: every cache line a profile on the
+    segment reads (a segment along the rows crosses few lines: one point every
+    2 px there asked for each line many times).  Positions are clamped as in
     :func:`sample_profile_kernel`; a segment with a NaN end is skipped.  No
     value is read or changed (a speed hint only).
     """
     span = max(abs(x1 - x0), abs(y1 - y0))
     if not span < 1e6:  # (NaN, or absurd)
         return
-    n = int(0.5 * span) + 1
+    px_per_half_line = 32.0 / flat.itemsize
+    n = int(max(0.5 * abs(y1 - y0), abs(x1 - x0) / px_per_half_line)) + 1
     dx = (x1 - x0) / n
     dy = (y1 - y0) / n
     w_u = np.uint64(w)
@@ -1059,14 +1062,22 @@ def window_response_kernel(L, S, sigma, ramp):
     P = 2 * S + 1
     ds = L / S
     inv_r2 = 1.0 / math.sqrt(2.0)
+    # the samples at -x and +x share |z|: erf is odd and exp(-z^2 / 2) even to the
+    # last bit, and so is each rounding of x = (i - S) ds and of z (as in
+    # _window_alpha_kernel), so one erf and one exp serve both
+    erfs = np.empty(S + 1)
+    pdfs = np.empty(S + 1)
+    for j in range(S + 1):
+        z = (j * ds) / sigma
+        erfs[j] = math.erf(z * inv_r2)
+        pdfs[j] = math.exp(-0.5 * z * z) / (sigma * math.sqrt(2.0 * math.pi))
     tot = 0.0
     first = second = last = before_last = 0.0
     for i in range(P):
         x = (i - S) * ds
-        z = x / sigma
-        cdf = 0.5 * (1.0 + math.erf(z * inv_r2))
-        pdf = math.exp(-0.5 * z * z) / (sigma * math.sqrt(2.0 * math.pi))
-        v = cdf + ramp * (x * cdf + sigma * sigma * pdf)
+        j = i - S if i >= S else S - i
+        cdf = 0.5 * (1.0 + (erfs[j] if i >= S else -erfs[j]))
+        v = cdf + ramp * (x * cdf + sigma * sigma * pdfs[j])
         tot += v
         if i == 0:
             first = v
@@ -1107,6 +1118,72 @@ def _window_alpha_kernel(L, S, sigma):
     return (second - first + last - before_last) * (S - 0.5) / cn
 
 
+RAMP_BISECTION_STEPS = 24
+"""Bisection steps of the blur in :func:`ramp_gain_kernel` (the blur to ``4 L / 2^24``)."""
+
+_ALPHA_MARGIN = 1e-12
+"""How far a truncation factor must lie from the target to decide a bisection step unseen.
+
+The computed factor (:func:`_window_alpha_kernel`) is within about 1e-14 of the
+model's, which rises monotonically with the blur."""
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _alpha_bracket_kernel(L, S, alpha, lo, hi):
+    """A narrow interval ``(a, b)`` of blurs around the one whose truncation factor is ``alpha``.
+
+    Regula falsi (Illinois) on ``_window_alpha_kernel(L, S, .) - alpha`` over
+    ``[lo, hi]`` (the factor at ``lo`` is below ``alpha``) until the root is known to
+    ``1e-9`` of the range, then ``(a, b)`` that far either side of it.  Returned
+    only when certified: the factor at
+    ``a`` lies below ``alpha`` and the one at ``b`` above it, both by more than
+    :data:`_ALPHA_MARGIN`, so that every blur at or below ``a`` has a factor below
+    ``alpha`` and every blur at or above ``b`` one that is not (monotonic model,
+    computed to about 1e-14); ``b`` is infinite when even ``hi``'s factor is
+    below.  Otherwise ``(-inf, inf)``: nothing is certified.
+    """
+    none = (-np.inf, np.inf)
+    a, b = lo, hi
+    fa = _window_alpha_kernel(L, S, a) - alpha
+    fb = _window_alpha_kernel(L, S, b) - alpha
+    if not (fa < -_ALPHA_MARGIN):
+        return none
+    if fb < -_ALPHA_MARGIN:
+        return hi, np.inf  # (every blur of the range is below)
+    if not (fb > _ALPHA_MARGIN):
+        return none
+    width = 1e-9 * (hi - lo)
+    side = 0
+    for _ in range(60):
+        if b - a <= width:
+            break
+        c = b - fb * (b - a) / (fb - fa)
+        if not (a < c < b):
+            c = 0.5 * (a + b)
+        fc = _window_alpha_kernel(L, S, c) - alpha
+        if fc < 0.0:
+            a, fa = c, fc
+            if side == -1:
+                fb *= 0.5  # (Illinois: the stale end's value halved)
+            side = -1
+        elif fc > 0.0:
+            b, fb = c, fc
+            if side == 1:
+                fa *= 0.5
+            side = 1
+        else:
+            a = b = c
+            break
+    # a bracket of +-width about the root (regula falsi leaves one end at it)
+    c = 0.5 * (a + b)
+    a, b = max(c - width, lo), min(c + width, hi)
+    if _window_alpha_kernel(L, S, a) - alpha < -_ALPHA_MARGIN and (
+        _window_alpha_kernel(L, S, b) - alpha > _ALPHA_MARGIN
+    ):
+        return a, b
+    return none
+
+
 @njit(cache=True, nogil=True)
 def ramp_gain_kernel(L, S, alpha):
     """Shift of the corrected edge estimate per unit relative ramp of the step, px^2.
@@ -1114,13 +1191,23 @@ def ramp_gain_kernel(L, S, alpha):
     The blur is the one whose model profile (:func:`window_response_kernel`)
     has the truncation factor ``alpha`` measured on the edge (bisection; a
     profile long enough to show no truncation takes the sharpest blur, where
-    the shift hardly depends on it).
+    the shift hardly depends on it).  The bisection's steps are decided without
+    evaluating the model where a certified bracket of the root
+    (:func:`_alpha_bracket_kernel`, a dozen evaluations instead of 24) puts the
+    mid point clearly on one side: the same blur to the last bit.
     """
     lo, hi = 0.05, 0.05 + 4.0 * L
     if _window_alpha_kernel(L, S, lo) < alpha:
-        for _ in range(24):  # (the blur to 4 L / 2^24)
+        r_lo, r_hi = _alpha_bracket_kernel(L, S, alpha, lo, hi)
+        for _ in range(RAMP_BISECTION_STEPS):  # (the blur to 4 L / 2^24)
             mid = 0.5 * (lo + hi)
-            if _window_alpha_kernel(L, S, mid) < alpha:
+            if mid <= r_lo:
+                below = True
+            elif mid >= r_hi:
+                below = False
+            else:
+                below = _window_alpha_kernel(L, S, mid) < alpha
+            if below:
                 lo = mid
             else:
                 hi = mid
