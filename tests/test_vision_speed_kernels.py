@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from dockpose.vision.lines import _window_alpha_kernel, window_response_kernel
+from dockpose.vision.lines import (
+    _alpha_bracket_kernel,
+    _window_alpha_kernel,
+    ramp_gain_kernel,
+    window_response_kernel,
+)
 
 
 @njit(cache=False)
@@ -39,22 +46,43 @@ def _side_observations_numpy(vb, bb, base_px, base_lines, verts):
 
 
 def test_side_observations_kernel_equals_the_array_form():
-    from dockpose.vision.measure import _side_observations_kernel
+    from dockpose.geometry.transforms import Pose
+    from dockpose.vision.camera import NO_DISTORTION, Camera
+    from dockpose.vision.correspond import mechanism_geometry
+    from dockpose.vision.measure import _normalised, _side_observations_kernel
+    from dockpose.vision.mechanism import default_passive
+    from dockpose.vision.vertices import base_ends_mm, centre_line_biases_px
 
     rng = np.random.default_rng(5)
-    m = 400
-    verts = rng.uniform(0, 2048, (m, 2))
-    vb = rng.normal(0, 0.3, (m, 2))
-    base_px = rng.uniform(0, 2048, (m, 2))
-    bb = rng.normal(0, 0.3, (m, 2))
-    lines = np.column_stack([rng.uniform(-np.pi, np.pi, m), rng.uniform(-3000, 3000, m)])
-    lines[::7] = np.nan  # sides not found
-    base_px[3::11, 0] = np.inf  # and a base end at infinity (nan_to_num's other branch)
-    want = _side_observations_numpy(vb, bb, base_px, lines, verts)
-    got = (np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2)), np.empty(m, bool))
-    _side_observations_kernel(verts, vb, base_px, lines, bb, *got)
-    for w, g in zip(want, got, strict=True):
-        assert np.array_equal(w, g)
+    camera = Camera.paper_default()
+    geom = mechanism_geometry(default_passive())
+    n = geom.n_petals
+    m = 2 * n
+    for trial in range(50):
+        M2C = Pose.from_xyz_euler_deg(
+            np.concatenate([rng.normal(0, 30, 2), [rng.uniform(600, 1200)], rng.normal(0, 8, 3)])
+        )
+        origins = rng.uniform(0, 2048, (n, 2))
+        verts = rng.uniform(0, 2048, (m, 2))
+        base_px = rng.uniform(0, 2048, (m, 2))
+        lines = np.column_stack([rng.uniform(-np.pi, np.pi, m), rng.uniform(-3000, 3000, m)])
+        lines[rng.random(m) < 0.15] = np.nan  # sides not found
+        if trial % 5 == 0:
+            base_px[trial % m, 0] = np.inf  # a base end at infinity (nan_to_num's other branch)
+        found = rng.random(m) < 0.8
+        vb, bb = centre_line_biases_px(camera.K, geom, M2C, origins)
+        want = _side_observations_numpy(vb, bb, base_px, lines, verts)
+        got = (np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2)), np.empty(m, bool))
+        P_used, xy_used = np.empty((found.sum(), 3)), np.empty((found.sum(), 2))
+        _side_observations_kernel(
+            geom.edges_mm, geom.vertices_mm, base_ends_mm(geom), M2C.R, M2C.t_mm, camera.K,
+            origins, NO_DISTORTION, verts, base_px, lines, found, *got, P_used, xy_used,
+        )  # fmt: skip
+        for w, g in zip(want, got, strict=True):
+            assert np.array_equal(w, g)
+        # solve_pnp's inputs: the used rows' object points and normalised image points
+        assert np.array_equal(P_used, geom.vertices_mm[found])
+        assert np.array_equal(xy_used, _normalised(camera, want[0][found]))
 
 
 def test_median_sigma_and_docking_test_equal_their_array_forms():
@@ -92,3 +120,121 @@ def test_median_sigma_and_docking_test_equal_their_array_forms():
             row = Pose(R, t).xyz_euler_deg()
             want = bool(angle <= 0.9 * (5.0 + 1e-9) or np.all(np.abs(row[3:]) <= 5.0 + 1e-9))
         assert cond.contains(P2A, nominal) is want
+
+
+@njit(cache=False)
+def _window_response_all_samples(L, S, sigma, ramp):
+    """The form ``lines.window_response_kernel`` replaced: an erf and an exp per sample."""
+    P = 2 * S + 1
+    ds = L / S
+    inv_r2 = 1.0 / math.sqrt(2.0)
+    tot = 0.0
+    first = second = last = before_last = 0.0
+    for i in range(P):
+        x = (i - S) * ds
+        z = x / sigma
+        cdf = 0.5 * (1.0 + math.erf(z * inv_r2))
+        pdf = math.exp(-0.5 * z * z) / (sigma * math.sqrt(2.0 * math.pi))
+        v = cdf + ramp * (x * cdf + sigma * sigma * pdf)
+        tot += v
+        if i == 0:
+            first = v
+        elif i == 1:
+            second = v
+        if i == P - 2:
+            before_last = v
+        elif i == P - 1:
+            last = v
+    a = 0.5 * (first + second)
+    cn = 0.5 * (before_last + last) - a
+    tot = tot - 0.5 * (first + last) - (P - 1) * a
+    return L - ds * tot / cn, (second - first + last - before_last) * (S - 0.5) / cn
+
+
+@njit(cache=False)
+def _ramp_gain_every_step(L, S, alpha):
+    """The form ``lines.ramp_gain_kernel`` replaced: the model evaluated at every bisection step."""
+    lo, hi = 0.05, 0.05 + 4.0 * L
+    if _window_alpha_kernel(L, S, lo) < alpha:
+        for _ in range(24):
+            mid = 0.5 * (lo + hi)
+            if _window_alpha_kernel(L, S, mid) < alpha:
+                lo = mid
+            else:
+                hi = mid
+    e1, _ = _window_response_all_samples(L, S, lo, 1e-3)
+    return e1 / 1e-3 / (1.0 - min(max(alpha, 0.0), 0.9))
+
+
+@njit(cache=False)
+def _n_gains_differ(Ls, Ss, alphas, sigmas, ramps):
+    n = 0
+    for i in range(Ls.shape[0]):
+        a = ramp_gain_kernel(Ls[i], Ss[i], alphas[i])
+        b = _ramp_gain_every_step(Ls[i], Ss[i], alphas[i])
+        e1, a1 = window_response_kernel(Ls[i], Ss[i], sigmas[i], ramps[i])
+        e2, a2 = _window_response_all_samples(Ls[i], Ss[i], sigmas[i], ramps[i])
+        for x, y in ((a, b), (e1, e2), (a1, a2)):
+            if not (x == y or (x != x and y != y)):
+                n += 1
+    return n
+
+
+def test_ramp_gain_with_a_certified_bracket_equals_the_plain_bisection():
+    rng = np.random.default_rng(13)
+    n = 20000
+    Ls = rng.uniform(0.5, 20.0, n)
+    Ss = rng.integers(1, 60, n)
+    # truncation factors over the model's whole range, and beyond it at both ends
+    alphas = np.concatenate([rng.uniform(-0.05, 1.05, n - 200), rng.uniform(0.0, 1e-6, 200)])
+    alphas[::97] = np.nan
+    sigmas = np.exp(rng.uniform(np.log(0.05), np.log(100.0), n))
+    ramps = rng.normal(0.0, 0.01, n)
+    assert _n_gains_differ(Ls, Ss, alphas, sigmas, ramps) == 0
+    # the certified bracket is found (the shortcut is taken) in nearly every case
+    assert _n_bracketed(Ls[:500], Ss[:500], alphas[:500]) >= 400
+
+
+@njit(cache=False)
+def _n_bracketed(Ls, Ss, alphas):
+    n = 0
+    for i in range(Ls.shape[0]):
+        if _window_alpha_kernel(Ls[i], Ss[i], 0.05) < alphas[i]:
+            lo, hi = _alpha_bracket_kernel(Ls[i], Ss[i], alphas[i], 0.05, 0.05 + 4.0 * Ls[i])
+            n += np.isfinite(lo) or np.isfinite(hi)
+    return n
+
+
+@njit(cache=False)
+def _alphas(L, S, sigmas):
+    out = np.empty(sigmas.shape[0])
+    for i in range(sigmas.shape[0]):
+        out[i] = _window_alpha_kernel(L, S, sigmas[i])
+    return out
+
+
+def test_truncation_factor_rises_with_the_blur():
+    """The bracket's certificate rests on the model's factor rising monotonically with blur."""
+    for L in (0.6, 1.5, 2.0, 4.0, 11.0):
+        for S in (1, 3, 4, 8, 30):
+            sig = np.exp(np.linspace(np.log(0.05), np.log(0.05 + 4.0 * L), 4000))
+            assert np.all(np.diff(_alphas(L, S, sig)) >= -1e-14)
+
+
+def test_edge_sigmas_kernel_equals_the_array_form():
+    from dockpose.vision.measure import _edge_sigmas_kernel
+
+    rng = np.random.default_rng(8)
+    E = 5000
+    n_points = rng.integers(0, 40, E)
+    n_profiles = n_points + rng.integers(0, 30, E)
+    rms = rng.exponential(0.05, E)
+    rms[n_points == 0] = np.inf
+    rms[::13] *= 1e-4  # below the floor
+    good = (n_points >= 3) & (n_points >= 0.6 * n_profiles)
+    sigma = np.where(good, rms / np.sqrt(np.maximum(n_points, 1)), np.nan)
+    want = np.maximum(sigma, 1e-3)
+    g, s = np.empty(E, dtype=bool), np.empty(E)
+    _edge_sigmas_kernel(n_points, n_profiles, rms, 0.6, g, s)
+    assert np.array_equal(g, good)
+    assert np.array_equal(s, want, equal_nan=True)

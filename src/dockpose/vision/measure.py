@@ -43,6 +43,7 @@ from dockpose.choices import member_of
 from dockpose.geometry.transforms import Pose
 from dockpose.status import Status, for_mechanism
 from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
+from dockpose.vision.camera import NO_DISTORTION
 from dockpose.vision.consistency import (
     CHI2_LEVEL,
     chi2_quantile,
@@ -84,7 +85,7 @@ from dockpose.vision.vertices import (
     base_ends_mm,
     centre_line,
     centre_line_bias_all_px,
-    centre_line_biases_px,
+    centre_line_bias_kernel,
     centre_line_kernel,
     intersect,
     intersect_kernel,
@@ -649,6 +650,22 @@ def _centre_lines(
     return out, sig
 
 
+@njit(cache=True, nogil=True)
+def _edge_sigmas_kernel(n_points, n_profiles, rms, min_support, good, sigma):
+    """Per refined edge: the support test and the line's sigma, into ``good`` and ``sigma``.
+
+    ``good`` where the fit has at least 3 points and ``min_support`` of its
+    profiles; ``sigma = max(rms / sqrt(max(n, 1)), 1e-3)`` there, NaN elsewhere
+    (the arithmetic of the array form it replaced, to the bit: one loop instead
+    of seven array operations).
+    """
+    for e in range(n_points.shape[0]):
+        g = n_points[e] >= 3 and n_points[e] >= min_support * n_profiles[e]
+        good[e] = g
+        s = rms[e] / np.sqrt(max(n_points[e], 1)) if g else np.nan
+        sigma[e] = s if not s < 1e-3 else 1e-3  # (NaN stays NaN, as np.maximum)
+
+
 def refine_frame_edges(
     image,
     camera,
@@ -656,6 +673,7 @@ def refine_frame_edges(
     params: MeasureParams,
     line_covs=None,
     stacked: dict | None = None,
+    per_petal: bool = True,
 ):
     """Sub-pixel refinement of every seed of a frame in one vectorised pass.
 
@@ -668,6 +686,9 @@ def refine_frame_edges(
     petal order (``normal``, ``offset``, ``sigma``, ``contrast``, ``t_range``,
     ``lcov`` or None, and ``counts``, the edges per petal), so that the
     per-frame kernels after it need not stack the per-petal views again.
+    With ``per_petal`` False (and ``stacked`` filled) the per-petal list and
+    ``line_covs`` are left empty: a caller that uses the stacked arrays only
+    need not pay for a dozen views per petal.
     """
     counts = [len(pe.offset_px) for pe in petal_edges]
     if not params.subpixel or sum(counts) == 0:
@@ -720,9 +741,10 @@ def refine_frame_edges(
         flip = (n_fit * fit.normal).sum(axis=1) < 0
         n_fit[flip] *= -1.0
         c_fit[flip] *= -1.0
-    good = (fit.n_points >= 3) & (fit.n_points >= params.min_support * fit.n_profiles)
-    sigma = np.where(good, fit.rms_px / np.sqrt(np.maximum(fit.n_points, 1)), np.nan)
-    sigma = np.maximum(sigma, 1e-3)
+    good, sigma = np.empty(len(offset), dtype=bool), np.empty(len(offset))
+    _edge_sigmas_kernel(
+        fit.n_points, fit.n_profiles, fit.rms_px, float(params.min_support), good, sigma
+    )
     if line_covs is not None:
         pts = ideal if camera.has_distortion else fit.points_px
         lcov = edge_line_covariances(pts, n_fit)
@@ -744,6 +766,8 @@ def refine_frame_edges(
             counts=counts,
         )
     out = []
+    if stacked is not None and not per_petal:
+        return out
     i = 0
     for c in counts:
         sl = slice(i, i + c)
@@ -849,15 +873,17 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
 
     Returns the indices (into ``todo``) of the petals without both vertices.
     """
-    lcov = [] if params.subpixel else None  # edge-line covariances, for the vertex covariance
-    stk: dict = {}
-    refined = refine_frame_edges(image, camera, edges, params, line_covs=lcov, stacked=stk)
-    if lcov is not None and len(lcov) != len(edges):
-        lcov = None  # (no edge was refined)
-    timer.lap("refine")
     full, rest = [], []
     for j, pe in enumerate(edges):
         (full if pe.sides == [0, 1, 2] else rest).append(j)
+    lcov = [] if params.subpixel else None  # edge-line covariances, for the vertex covariance
+    stk: dict = {}
+    refined = refine_frame_edges(
+        image, camera, edges, params, line_covs=lcov, stacked=stk, per_petal=bool(rest)
+    )
+    if lcov is not None and not stk and len(lcov) != len(edges):
+        lcov = None  # (no edge was refined)
+    timer.lap("refine")
     missing = []
     if full:
         M = len(full)
@@ -1156,15 +1182,28 @@ def _nan_to_num(x):
 
 
 @njit(cache=True, nogil=True)
-def _side_observations_kernel(verts, vb, base_px, base_lines, bb, uv, foot, n, ok):
-    """The arithmetic of :func:`_side_observations` on its (2 n, 2) arrays, into ``uv`` .. ``ok``.
+def _side_observations_kernel(
+    edges_mm, vertices_mm, base_mm, R, t_mm, K, origins, dist, verts, base_px, base_lines, found,
+    uv, foot, n, ok, P_used, xy_used,
+):  # fmt: skip
+    """:func:`_side_observations` on its arrays: the biases at ``(R, t_mm)``, then per row.
 
-    Per row: ``uv = verts - vb``; the measured side line's normal ``n`` and the
-    point ``foot`` of it near the base end, moved by the line's bias ``bb``
-    (both NaN-free as ``np.nan_to_num`` leaves them; ``ok`` where ``foot`` was
-    finite).  One loop instead of a dozen small array operations per fit.
+    The perspective biases of the vertices and side lines (``centre_line_bias_kernel``
+    with the geometry's ``edges_mm``, ``vertices_mm``, ``base_mm``); per row of
+    ``verts`` (2 n, 2): ``uv = verts - vertex bias``; the measured side line's
+    normal ``n`` and the point ``foot`` of it near the base end, moved by the
+    line's bias (both NaN-free as ``np.nan_to_num`` leaves them; ``ok`` where
+    ``foot`` was finite).  The ``found`` rows, in order, also give
+    :func:`~dockpose.vision.pnp.solve_pnp`'s inputs: their object points
+    ``P_used`` and ``uv`` normalised by ``K^-1`` (``xy_used``; the arithmetic of
+    :func:`_normalised`).  One call instead of a few dozen small array operations
+    per fit.
     """
-    for r in range(verts.shape[0]):
+    m = verts.shape[0]
+    vb = np.empty((m, 2))
+    bb = np.empty((m, 2))
+    centre_line_bias_kernel(edges_mm, vertices_mm, base_mm, R, t_mm, K, origins, dist, vb, bb)
+    for r in range(m):
         uv[r, 0] = verts[r, 0] - vb[r, 0]
         uv[r, 1] = verts[r, 1] - vb[r, 1]
         nx = np.cos(base_lines[r, 0])
@@ -1178,31 +1217,55 @@ def _side_observations_kernel(verts, vb, base_px, base_lines, bb, uv, foot, n, o
         foot[r, 1] = _nan_to_num(fy)
         n[r, 0] = _nan_to_num(nx)
         n[r, 1] = _nan_to_num(ny)
+    f_x, skew, c_x = K[0, 0], K[0, 1], K[0, 2]
+    f_y, c_y = K[1, 1], K[1, 2]
+    j = 0
+    for r in range(m):
+        if found[r]:
+            for c in range(3):
+                P_used[j, c] = vertices_mm[r, c]
+            y = (uv[r, 1] - c_y) / f_y
+            xy_used[j, 0] = (uv[r, 0] - c_x - skew * y) / f_x
+            xy_used[j, 1] = y
+            j += 1
 
 
-def _side_observations(camera, geom, M2C, origins, verts, obs):
+def _side_observations(camera, geom, M2C, origins, verts, obs, found):
     """Bias-corrected vertices and the side-line inputs of :func:`_gls_fit` at a pose.
 
     ``obs`` is ``(base_px, base_lines, cov6)`` of :func:`measure_vertices`; the
     perspective biases of the vertices and of the side lines at their base ends
-    are predicted from ``M2C``.  Returns ``(uv, sides)``.
+    are predicted from ``M2C`` (:func:`~dockpose.vision.vertices.centre_line_biases_px`).
+    Returns ``(uv, sides, P_used, xy_used)``, the last two the ``found`` vertices'
+    object points and normalised image points (the PnP's inputs).
     """
-    vb, bb = centre_line_biases_px(camera.K, geom, M2C, origins)
     base_px, base_lines, cov6 = obs
     m = len(verts)
     uv, foot, n, ok = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2)), np.empty(m, bool)
+    n_used = int(found.sum())
+    P_used, xy_used = np.empty((n_used, 3)), np.empty((n_used, 2))
+    c = np.ascontiguousarray
     _side_observations_kernel(
-        np.ascontiguousarray(verts, dtype=float),
-        vb,
-        np.ascontiguousarray(base_px, dtype=float),
-        np.ascontiguousarray(base_lines, dtype=float),
-        bb,
+        c(geom.edges_mm, dtype=float).reshape(geom.n_petals, 3, 2, 2, 3),
+        c(geom.vertices_mm, dtype=float),
+        base_ends_mm(geom),
+        c(M2C.R),
+        c(M2C.t_mm),
+        c(camera.K, dtype=float),
+        c(origins, dtype=float),
+        NO_DISTORTION,
+        c(verts, dtype=float),
+        c(base_px, dtype=float),
+        c(base_lines, dtype=float),
+        found,
         uv,
         foot,
         n,
         ok,
+        P_used,
+        xy_used,
     )
-    return uv, (base_ends_mm(geom), foot, n, ok, cov6)
+    return uv, (base_ends_mm(geom), foot, n, ok, cov6), P_used, xy_used
 
 
 def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4=None, obs=None):
@@ -1237,15 +1300,20 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     uv = verts
     use_sides = obs is not None and params.side_lines and params.subpixel and cov4 is not None
     sides = None
+    P_used = xy_used = None
     if bias_mode is BiasCorrection.COMMANDED:
         # the bias varies slowly with the pose: the commanded pose predicts it well
         if use_sides:
-            uv, sides = _side_observations(camera, geom, M2C_pred, origins, verts, obs)
+            uv, sides, P_used, xy_used = _side_observations(
+                camera, geom, M2C_pred, origins, verts, obs, ok
+            )
         else:
             uv = verts - centre_line_bias_all_px(camera.K, geom, M2C_pred, origins)
+    if P_used is None:
+        P_used, xy_used = P_all[ok], _normalised(camera, uv[ok])
     res = solve_pnp(
-        P_all[ok],
-        _normalised(camera, uv[ok]),
+        P_used,
+        xy_used,
         refine=params.pnp_refine,
         sigma_px=sigma,
         focal_px=camera.focal_px,
@@ -1267,7 +1335,9 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         refresh = dt_mm > params.bias_refresh_mm or cos_ang < np.cos(params.bias_refresh_rad)
     if refresh:
         if use_sides:
-            uv2, sides2 = _side_observations(camera, geom, fit.pose_obj2C, origins, verts, obs)
+            uv2, sides2, _, _ = _side_observations(
+                camera, geom, fit.pose_obj2C, origins, verts, obs, ok
+            )
         else:
             uv2 = verts - centre_line_bias_all_px(camera.K, geom, fit.pose_obj2C, origins)
             sides2 = None
@@ -1313,13 +1383,17 @@ def _disagreeing_petal(fit, P_all, uv, ok, C4, sigma, camera, params, sides):
     or fewer than two petals can be tested.
     """
     n = len(ok) // 2
-    cand = [i for i in range(n) if ok[2 * i] or ok[2 * i + 1]]
-    cand = [i for i in cand if ok.sum() - ok[2 * i] - ok[2 * i + 1] >= 4]
+    # (on Python ints: a dozen numpy scalar operations per petal cost more than the test)
+    okl = ok.tolist()
+    used = [int(okl[2 * i]) + int(okl[2 * i + 1]) for i in range(n)]
+    n_used = sum(used)
+    cand = [i for i in range(n) if used[i] and n_used - used[i] >= 4]
     if len(cand) < 2:
         return None
     level = 1.0 - (1.0 - CHI2_LEVEL) / len(cand)
-    # a petal removes at least 2 degrees of freedom per vertex
-    if all(fit.chi2 <= chi2_quantile(2 * int(ok[2 * i] + ok[2 * i + 1]), level) for i in cand):
+    # a petal removes at least 2 degrees of freedom per vertex it has (the
+    # count, not numpy's logical sum of two bools, which gave 2 for both)
+    if all(fit.chi2 <= chi2_quantile(2 * used[i], level) for i in cand):
         return None
     worst, worst_excess = None, 0.0
     for i in cand:

@@ -155,7 +155,7 @@ def intersect_many(t1, r1, t2, r2) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
-def _centre_line_bias_kernel(
+def centre_line_bias_kernel(
     edges_mm, vertices_mm, base_mm, R, t_mm, K, origins_px, dist, out, out_base
 ):
     """Bias of every petal: ``edges_mm`` (n, 3, 2, 2, 3), ``vertices_mm`` (2 n, 3) -> ``out``.
@@ -247,7 +247,7 @@ def centre_line_biases_px(K: np.ndarray, geom, M2C: Pose, origins_px=None):
         o = np.ascontiguousarray(origins_px, dtype=float).reshape(n, 2)
     out = np.empty((2 * n, 2))
     out_base = np.empty((2 * n, 2))
-    _centre_line_bias_kernel(
+    centre_line_bias_kernel(
         np.ascontiguousarray(geom.edges_mm, dtype=float).reshape(n, 3, 2, 2, 3),
         np.ascontiguousarray(geom.vertices_mm, dtype=float).reshape(2 * n, 3),
         base_ends_mm(geom).reshape(2 * n, 3),
