@@ -30,6 +30,8 @@ def member_of(enum_type: type[E], value, name: str) -> E:
     ValueError
         ``"<name> must be one of <values>, not <value>"``.
     """
+    if type(value) is enum_type:  # (a member already: the call is most of a solver's checks)
+        return value
     try:
         return enum_type(value)
     except ValueError:
