@@ -1062,22 +1062,14 @@ def window_response_kernel(L, S, sigma, ramp):
     P = 2 * S + 1
     ds = L / S
     inv_r2 = 1.0 / math.sqrt(2.0)
-    # the samples at -x and +x share |z|: erf is odd and exp(-z^2 / 2) even to the
-    # last bit, and so is each rounding of x = (i - S) ds and of z (as in
-    # _window_alpha_kernel), so one erf and one exp serve both
-    erfs = np.empty(S + 1)
-    pdfs = np.empty(S + 1)
-    for j in range(S + 1):
-        z = (j * ds) / sigma
-        erfs[j] = math.erf(z * inv_r2)
-        pdfs[j] = math.exp(-0.5 * z * z) / (sigma * math.sqrt(2.0 * math.pi))
     tot = 0.0
     first = second = last = before_last = 0.0
     for i in range(P):
         x = (i - S) * ds
-        j = i - S if i >= S else S - i
-        cdf = 0.5 * (1.0 + (erfs[j] if i >= S else -erfs[j]))
-        v = cdf + ramp * (x * cdf + sigma * sigma * pdfs[j])
+        z = x / sigma
+        cdf = 0.5 * (1.0 + math.erf(z * inv_r2))
+        pdf = math.exp(-0.5 * z * z) / (sigma * math.sqrt(2.0 * math.pi))
+        v = cdf + ramp * (x * cdf + sigma * sigma * pdf)
         tot += v
         if i == 0:
             first = v

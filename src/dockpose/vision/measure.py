@@ -1183,26 +1183,20 @@ def _nan_to_num(x):
 
 @njit(cache=True, nogil=True)
 def _side_observations_kernel(
-    edges_mm, vertices_mm, base_mm, R, t_mm, K, origins, dist, verts, base_px, base_lines, found,
-    uv, foot, n, ok, P_used, xy_used,
-):  # fmt: skip
-    """:func:`_side_observations` on its arrays: the biases at ``(R, t_mm)``, then per row.
+    verts, vb, base_px, base_lines, bb, found, K, P_all, uv, foot, n, ok, P_used, xy_used
+):
+    """The arithmetic of :func:`_side_observations` on its (2 n, 2) arrays, into ``uv`` ..
 
-    The perspective biases of the vertices and side lines (``centre_line_bias_kernel``
-    with the geometry's ``edges_mm``, ``vertices_mm``, ``base_mm``); per row of
-    ``verts`` (2 n, 2): ``uv = verts - vertex bias``; the measured side line's
-    normal ``n`` and the point ``foot`` of it near the base end, moved by the
-    line's bias (both NaN-free as ``np.nan_to_num`` leaves them; ``ok`` where
-    ``foot`` was finite).  The ``found`` rows, in order, also give
+    Per row: ``uv = verts - vb``; the measured side line's normal ``n`` and the
+    point ``foot`` of it near the base end, moved by the line's bias ``bb``
+    (both NaN-free as ``np.nan_to_num`` leaves them; ``ok`` where ``foot`` was
+    finite).  The ``found`` rows, in order, also give
     :func:`~dockpose.vision.pnp.solve_pnp`'s inputs: their object points
-    ``P_used`` and ``uv`` normalised by ``K^-1`` (``xy_used``; the arithmetic of
-    :func:`_normalised`).  One call instead of a few dozen small array operations
-    per fit.
+    ``P_used`` (rows of ``P_all``) and ``uv`` normalised by ``K^-1``
+    (``xy_used``; the arithmetic of :func:`_normalised`).  One loop instead of a
+    few dozen small array operations per fit.
     """
     m = verts.shape[0]
-    vb = np.empty((m, 2))
-    bb = np.empty((m, 2))
-    centre_line_bias_kernel(edges_mm, vertices_mm, base_mm, R, t_mm, K, origins, dist, vb, bb)
     for r in range(m):
         uv[r, 0] = verts[r, 0] - vb[r, 0]
         uv[r, 1] = verts[r, 1] - vb[r, 1]
@@ -1223,7 +1217,7 @@ def _side_observations_kernel(
     for r in range(m):
         if found[r]:
             for c in range(3):
-                P_used[j, c] = vertices_mm[r, c]
+                P_used[j, c] = P_all[r, c]
             y = (uv[r, 1] - c_y) / f_y
             xy_used[j, 0] = (uv[r, 0] - c_x - skew * y) / f_x
             xy_used[j, 1] = y
@@ -1235,29 +1229,41 @@ def _side_observations(camera, geom, M2C, origins, verts, obs, found):
 
     ``obs`` is ``(base_px, base_lines, cov6)`` of :func:`measure_vertices`; the
     perspective biases of the vertices and of the side lines at their base ends
-    are predicted from ``M2C`` (:func:`~dockpose.vision.vertices.centre_line_biases_px`).
-    Returns ``(uv, sides, P_used, xy_used)``, the last two the ``found`` vertices'
-    object points and normalised image points (the PnP's inputs).
+    are predicted from ``M2C`` (``centre_line_bias_kernel``, the kernel of
+    :func:`~dockpose.vision.vertices.centre_line_biases_px`, called directly).
+    Returns ``(uv, sides, P_used, xy_used)``, the last two the ``found``
+    vertices' object points and normalised image points (the PnP's inputs).
     """
     base_px, base_lines, cov6 = obs
     m = len(verts)
-    uv, foot, n, ok = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2)), np.empty(m, bool)
-    n_used = int(found.sum())
-    P_used, xy_used = np.empty((n_used, 3)), np.empty((n_used, 2))
     c = np.ascontiguousarray
-    _side_observations_kernel(
+    vb, bb = np.empty((m, 2)), np.empty((m, 2))
+    P_all = c(geom.vertices_mm, dtype=float)
+    K = c(camera.K, dtype=float)
+    centre_line_bias_kernel(
         c(geom.edges_mm, dtype=float).reshape(geom.n_petals, 3, 2, 2, 3),
-        c(geom.vertices_mm, dtype=float),
+        P_all,
         base_ends_mm(geom),
         c(M2C.R),
         c(M2C.t_mm),
-        c(camera.K, dtype=float),
+        K,
         c(origins, dtype=float),
         NO_DISTORTION,
+        vb,
+        bb,
+    )
+    uv, foot, n, ok = np.empty((m, 2)), np.empty((m, 2)), np.empty((m, 2)), np.empty(m, bool)
+    n_used = int(found.sum())
+    P_used, xy_used = np.empty((n_used, 3)), np.empty((n_used, 2))
+    _side_observations_kernel(
         c(verts, dtype=float),
+        vb,
         c(base_px, dtype=float),
         c(base_lines, dtype=float),
+        bb,
         found,
+        K,
+        P_all,
         uv,
         foot,
         n,
