@@ -26,7 +26,7 @@ import pytest
 from dockpose.testing.stranger_vision import render_image
 from dockpose.testing.vision_scores import WRONG_SD
 from dockpose.vision.consistency import chi2_quantile
-from dockpose.vision.correspond import ideal_px_from_camera_mm
+from dockpose.vision.correspond import ideal_px_from_camera_mm, mechanism_geometry
 from dockpose.vision.family import (
     CASES,
     FamilyRanges,
@@ -40,10 +40,12 @@ from dockpose.vision.measure import (
     FrameInput,
     MeasureParams,
     _consistent_solve,
+    _gls_fit,
     _solve_mechanism,
     measure_frames,
 )
 from dockpose.vision.roi import predict_rois
+from dockpose.vision.vertices import centre_line_bias_all_px
 
 from .conftest import assert_pose_close, bar_edge_guesses, lit_bars
 
@@ -76,10 +78,14 @@ def _bench_case(design_index: int, case: str, seed: int = 1):
     [
         (29, "blur", 0),  # a passive petal's side line off by 6 of its sd, the sum inside the test
         (45, "gradient", 1),  # two passive petals whose light field was refused, uncorrected
+        # (session 7) an active vertex 65 px off, left out; the other vertices' biases
+        # still those of the pose it had pulled: 0.1 mm deeper, 5.6 and 8.4 sd
+        (129, "gradient", 0),
+        (129, "bar_occluded", 0),
     ],
 )
 def test_family_frames_once_confident_wrong_are_right_or_silent(design_index, case, frame):
-    """Measured within 5 sd or refused: both frames were ``ok`` 6.0 and 5.1 sd off."""
+    """Measured within 5 sd or refused: the frames were ``ok`` 6.0, 5.1, 5.6 and 8.4 sd off."""
     design, frames, images = _bench_case(design_index, case)
     inputs = [
         FrameInput(k, float(k), img, fr.A2A_home_cmd, fr.P2A_prior)
@@ -168,3 +174,34 @@ def test_a_refused_light_field_still_reports_the_bias_it_would_correct():
     np.testing.assert_allclose(out.offset_px, curved.offset_px, atol=1e-9)  # refused: not moved
     assert np.all(out.ramp_shift_px > 0.002)
     assert out.ramp_shift_px.max() > 0.01
+
+
+def test_a_left_out_gross_error_leaves_no_bias_of_the_pose_it_pulled():
+    """Exact vertices with their perspective bias, one of them 63 px off (estimated bias).
+
+    The first fit, pulled mm away by the wrong vertex, predicts every vertex's
+    perspective bias wrongly; the vertex is left out, and the rest must be
+    solved again with the biases at their own pose: the truth to 1e-5 mm, where
+    the biases of the pulled pose leave an error hundreds of times larger.
+    """
+    mech, cam, M2C = _mechanism_with_petals(5)
+    rois = predict_rois(cam, mech, M2C)
+    geom = mechanism_geometry(mech)
+    origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
+    truth = ideal_px_from_camera_mm(cam.K, M2C.apply(mech.vertices_mm()))
+    raw = truth + centre_line_bias_all_px(cam.K, geom, M2C, origins)
+    sig = np.full(len(truth), 0.02)
+    params = MeasureParams(bias_correction="estimate")
+    bad = raw.copy()
+    bad[4] += (-60.0, 20.0)
+    res, used, _, st = _consistent_solve(mech, bad, sig, cam, params, M2C, rois)
+    assert st == "ok"
+    keep = np.isfinite(used).all(axis=1)
+    assert not keep[4] and keep.sum() >= len(keep) - 2
+    err = np.abs(res.pose_obj2C.t_mm - M2C.t_mm).max()
+    assert err < 1e-5
+    # the kept vertices with the biases of the first (pulled) fit
+    fit, uv, ok, C4, sigma, sides = _solve_mechanism(mech, bad, sig, cam, params, M2C, rois)
+    assert np.abs(fit.pose_obj2C.t_mm - M2C.t_mm).max() > 1.0
+    old = _gls_fit(geom.vertices_mm, uv, keep, C4, sigma, cam, params, fit.pose_obj2C, sides)
+    assert np.abs(old.pose_obj2C.t_mm - M2C.t_mm).max() > 100 * err

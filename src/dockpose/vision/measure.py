@@ -1266,15 +1266,44 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         dt_mm = math.sqrt(float(d @ d))  # (np.linalg.norm's arithmetic)
         refresh = dt_mm > params.bias_refresh_mm or cos_ang < np.cos(params.bias_refresh_rad)
     if refresh:
-        if use_sides:
-            uv2, sides2 = _side_observations(camera, geom, fit.pose_obj2C, origins, verts, obs)
-        else:
-            uv2 = verts - centre_line_bias_all_px(camera.K, geom, fit.pose_obj2C, origins)
-            sides2 = None
+        uv2, sides2 = _biased_observations(
+            camera, geom, fit.pose_obj2C, origins, verts, obs, use_sides
+        )
         fit2 = _gls_fit(P_all, uv2, ok, C4, sigma, camera, params, fit.pose_obj2C, sides2)
         if fit2 is not None and fit2.ok:
             return fit2, uv2, ok, C4, sigma, sides2
     return fit, uv, ok, C4, sigma, sides
+
+
+def _biased_observations(camera, geom, M2C, origins, verts, obs, use_sides):
+    """The vertices less their perspective bias predicted at ``M2C``, and the side-line
+    inputs of :func:`_gls_fit` (None without ``use_sides``): ``(uv, sides)``."""
+    if use_sides:
+        return _side_observations(camera, geom, M2C, origins, verts, obs)
+    return verts - centre_line_bias_all_px(camera.K, geom, M2C, origins), None
+
+
+def _rebiased_fit(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, sigma, g):
+    """The fit ``g`` of the ``keep`` vertices again, with the perspective biases predicted
+    at its own pose (None when that fit fails, or without bias correction).
+
+    A fit that left out a gross error started from observations whose biases were
+    predicted at the pose that error had pulled (mm off, with the estimated
+    correction): every kept vertex then carries a shared error of some 0.05 px,
+    which the pose absorbs as a depth shift of several sd while the test passes.
+    Returns ``(fit, uv, sides)``.
+    """
+    if params.bias_correction is BiasCorrection.NONE:
+        return None
+    geom = mechanism_geometry(mechanism)
+    origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
+    use_sides = obs is not None and params.side_lines and params.subpixel and cov4 is not None
+    uv, sides = _biased_observations(camera, geom, g.pose_obj2C, origins, verts, obs, use_sides)
+    P_all = geom.vertices_mm
+    g2 = _gls_fit(P_all, uv, keep, C4, sigma, camera, params, g.pose_obj2C, sides)
+    if g2 is None or not g2.ok:
+        return None
+    return g2, uv, sides
 
 
 def _drop_candidates(ok):
@@ -1378,7 +1407,9 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
             and chi2_test(g.chi2, g.dof, level=0.99)
             and np.trace(g.cov_6x6[3:, 3:]) <= params.max_sd_growth_after_drop**2 * pos_var
         ):
-            return g, np.where(keep[:, None], uv, np.nan), sigma, MechanismStatus.OK
+            return _left_out(
+                mechanism, verts, camera, params, rois, obs, cov4, keep, C4, sigma, g, uv, fit
+            )
         return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.INCONSISTENT_VERTICES
     best, best_ok = None, None
     for drop in _drop_candidates(ok):
@@ -1396,8 +1427,35 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
         ):
             best, best_ok = g, keep
     if best is not None:
-        return best, np.where(best_ok[:, None], uv, np.nan), sigma, MechanismStatus.OK
+        return _left_out(
+            mechanism, verts, camera, params, rois, obs, cov4, best_ok, C4, sigma, best, uv, fit
+        )
     return fit, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.INCONSISTENT_VERTICES
+
+
+def _left_out(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, sigma, g, uv, fit):
+    """:func:`_consistent_solve`'s result once a petal or vertex is left out: the fit of
+    the rest with the biases at its own pose (:func:`_rebiased_fit`), tested again
+    (99.9 %); ``INCONSISTENT_VERTICES`` when that fit fails or does not pass."""
+    again = _rebiased_fit(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, sigma, g)
+    if again is None:
+        if params.bias_correction is BiasCorrection.NONE:
+            return g, np.where(keep[:, None], uv, np.nan), sigma, MechanismStatus.OK
+        return (
+            fit,
+            np.where(keep[:, None], uv, np.nan),
+            sigma,
+            MechanismStatus.INCONSISTENT_VERTICES,
+        )
+    g2, uv2, _ = again
+    if not chi2_test(g2.chi2, g2.dof):
+        return (
+            g2,
+            np.where(keep[:, None], uv2, np.nan),
+            sigma,
+            MechanismStatus.INCONSISTENT_VERTICES,
+        )
+    return g2, np.where(keep[:, None], uv2, np.nan), sigma, MechanismStatus.OK
 
 
 def _measure_mechanism(
