@@ -1601,20 +1601,32 @@ def _pose_from_vertices(camera, mech, verts_px, M2C_guess: Pose) -> Pose | None:
     return Pose(cv2.Rodrigues(rvec)[0], tvec.ravel())
 
 
-def _passive_tracked_from(img, camera, passive, P2C, params, timer) -> MechanismMeasurement:
+def _passive_tracked_from(
+    img, camera, passive, P2C, params, timer, refit_params=None
+) -> MechanismMeasurement:
     """The passive mechanism tracked from one predicted pose (no Hough fallback).
 
     A coarse pose (an acquisition hypothesis) can give the right vertices but a
     poor prediction of their perspective bias and a poor PnP start: when the
-    test fails with enough vertices, they fix a better pose to track from once more.
+    test fails with enough vertices, they fix a better pose to track from once
+    more.  If that fails too, once more with ``refit_params`` (the ordinary
+    tracking margins, when ``params`` has an acquisition's wide ones): wide
+    margins let a side lock onto a neighbouring petal's parallel bar (a 6-petal
+    mechanism at a corner of the docking conditions), which the pose from the
+    vertices, good to a few px, does not need.
     """
     (v,) = measure_vertices(img, camera, (passive,), (P2C,), params, timer)
     m = _measure_mechanism(passive, P2C, *v[:3], camera, params, timer, *v[3:])
     if m.status in _FIT_FAILED and m.n_vertices >= 4:
         P2C_v = _pose_from_vertices(camera, passive, m.vertices_px, P2C)
         if P2C_v is not None:
-            (v,) = measure_vertices(img, camera, (passive,), (P2C_v,), params, timer)
-            m = _measure_mechanism(passive, P2C_v, *v[:3], camera, params, timer, *v[3:])
+            for prm in (params, refit_params):
+                if prm is None:
+                    break
+                (v,) = measure_vertices(img, camera, (passive,), (P2C_v,), prm, timer)
+                m = _measure_mechanism(passive, P2C_v, *v[:3], camera, prm, timer, *v[3:])
+                if m.status not in _FIT_FAILED:
+                    break
     return m
 
 
@@ -1642,7 +1654,7 @@ def _passive_from_priors(
     A2C_inv = A2C.inverse()
     for P2A in hyps:
         timer.lap("acquire")
-        m = _passive_tracked_from(img, camera, passive, A2C @ P2A, wide, timer)
+        m = _passive_tracked_from(img, camera, passive, A2C @ P2A, wide, timer, params)
         # a hypothesis that passes the test but lies outside the docking
         # conditions is a wrong lock (the frame would refuse it): try the next
         if m.status == "ok" and (
