@@ -6,8 +6,9 @@ transmitter, kind)`` of the spec's events file, as hardware (or
 
     header, 24 bytes
       0  4s   magic        b"DPWE"
-      4  u8   version      1
+      4  u8   version      1, or 2 with the CLOCK flag
       5  u8   flags        bit 0: END (the sender's last datagram of this session)
+                           bit 1: CLOCK (version 2: the clock field follows)
       6  u8   n_ids        entries of the id table
       7  u8   reserved     0
       8  u32  sender_id    the sender (a receiver hub, a replay)
@@ -15,6 +16,8 @@ transmitter, kind)`` of the spec's events file, as hardware (or
      16  u32  seq          0, 1, 2, ... within a session
      20  u16  count        events in this datagram
      22  u16  reserved     0
+    clock, 8 bytes (CLOCK only): f64 clock_s, every event of this sender earlier
+      than clock_s is in this datagram or an earlier one of the session
     id table, n_ids entries: u8 length (1..255), then that many UTF-8 bytes
     events, count x 11 bytes: f64 time_s, u8 receiver, u8 transmitter, u8 kind
     trailer: u32 CRC-32 (zlib) of every byte before it
@@ -25,6 +28,11 @@ thus decodable on its own (no dictionary to lose with a lost datagram) and the
 ids are the files' ids.  ``kind``: 0 sync, 1 plane1, 2 plane2 (as
 :data:`dockpose.wmps.observations.KIND_NAMES`).  ``time_s`` is the receiver
 clock, as in the events file.
+
+A sender that knows its own clock reports it (``CLOCK``), in its event
+datagrams and, while it has no event to send, in datagrams of none: a receiver
+that has every datagram up to one of them knows no event before ``clock_s`` is
+still to come, without waiting for a later event (``docs/stream-format.md``).
 
 Decoding checks everything and raises :class:`DatagramError` with a short
 ``reason`` (one of :data:`DROP_REASONS`) that the receiver counts.  The events'
@@ -43,8 +51,11 @@ import numpy as np
 from numba import njit
 
 MAGIC = b"DPWE"
-VERSION = 1
+VERSION = 2
+VERSIONS = (1, 2)  # read; written: 1 without a clock, 2 with one
 FLAG_END = 0x01
+FLAG_CLOCK = 0x02
+CLOCK = struct.Struct("<d")
 HEADER = struct.Struct("<4sBBBBIIIHH")
 EVENT_DTYPE = np.dtype(
     [("time_s", "<f8"), ("receiver", "u1"), ("transmitter", "u1"), ("kind", "u1")]
@@ -81,6 +92,9 @@ class EventDatagram:
     sender_id, session, seq : int
     end : bool
         The sender's last datagram of this session.
+    clock_s : float
+        The sender's clock (``CLOCK``): every event of the session earlier than it
+        is in this datagram or an earlier one; NaN when not reported.
     times_s : ndarray, shape (N,), float64
     ids : tuple of str
         The datagram's id table (the spec's string ids).
@@ -98,6 +112,7 @@ class EventDatagram:
     receiver_code: np.ndarray
     transmitter_code: np.ndarray
     kind: np.ndarray
+    clock_s: float = float("nan")
 
     def __len__(self) -> int:
         return len(self.times_s)
@@ -122,6 +137,7 @@ def encode(
     transmitter,
     kind,
     end: bool = False,
+    clock_s: float | None = None,
 ) -> bytes:
     """One datagram of events (at most :data:`MAX_EVENTS`, at most 255 distinct ids).
 
@@ -135,6 +151,10 @@ def encode(
         0 sync, 1 plane1, 2 plane2.
     end : bool
         Mark the sender's last datagram.
+    clock_s : float, optional
+        The sender's clock, s (finite): no event of the session earlier than it is
+        still to be sent.  Given, the datagram is version 2 with ``CLOCK``; else
+        version 1 (readable by every reader).
     """
     t = np.asarray(times_s, dtype=np.float64).reshape(-1)
     n = len(t)
@@ -152,10 +172,16 @@ def encode(
     ev = np.empty(n, EVENT_DTYPE)
     ev["time_s"], ev["receiver"], ev["transmitter"] = t, r_idx, x_idx
     ev["kind"] = np.asarray(kind, dtype=np.uint8).reshape(-1)
-    head = HEADER.pack(
-        MAGIC, VERSION, FLAG_END if end else 0, len(table), 0, sender_id, session, seq, n, 0
-    )
-    body = head + ids + ev.tobytes()
+    flags = FLAG_END if end else 0
+    clock = b""
+    if clock_s is not None:
+        if not np.isfinite(clock_s):
+            raise ValueError(f"clock_s must be finite, got {clock_s!r}")
+        flags |= FLAG_CLOCK
+        clock = CLOCK.pack(float(clock_s))
+    version = 2 if clock else 1
+    head = HEADER.pack(MAGIC, version, flags, len(table), 0, sender_id, session, seq, n, 0)
+    body = head + clock + ids + ev.tobytes()
     return body + CRC.pack(zlib.crc32(body))
 
 
@@ -173,16 +199,28 @@ def decode(data: bytes) -> EventDatagram:
     magic, version, flags, n_ids, _, sender, session, seq, count, _ = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise DatagramError("bad_magic", f"magic {magic!r}")
-    if version != VERSION:
-        raise DatagramError("bad_version", f"version {version} (this reader knows {VERSION})")
+    if version not in VERSIONS or (flags & FLAG_CLOCK and version < 2):
+        raise DatagramError(
+            "bad_version", f"version {version} flags {flags:#x} (this reader knows {VERSIONS})"
+        )
     (crc,) = CRC.unpack_from(data, len(data) - CRC.size)
-    ids, pos = _id_table(data, n_ids)
+    start = HEADER.size
+    clock_s = float("nan")
+    if flags & FLAG_CLOCK:
+        start += CLOCK.size
+        if len(data) < start + CRC.size:
+            raise DatagramError("truncated", f"{len(data)} bytes, shorter than a clock header")
+    ids, pos = _id_table(data, n_ids, start)
     expected = pos + count * EVENT_DTYPE.itemsize + CRC.size
     if len(data) != expected:
         reason = "truncated" if len(data) < expected else "bad_length"
         raise DatagramError(reason, f"{len(data)} bytes, header says {expected}")
     if zlib.crc32(memoryview(data)[: len(data) - CRC.size]) != crc:
         raise DatagramError("bad_crc", "CRC-32 mismatch")
+    if flags & FLAG_CLOCK:
+        (clock_s,) = CLOCK.unpack_from(data, HEADER.size)
+        if not np.isfinite(clock_s):
+            raise DatagramError("bad_time", "non-finite clock")
     t = np.frombuffer(data, EVENT_DTYPE, count=count, offset=pos)["time_s"].astype(np.float64)
     rc, tc, kind = np.empty(count, np.int64), np.empty(count, np.int64), np.empty(count, np.int8)
     if count:
@@ -200,6 +238,7 @@ def decode(data: bytes) -> EventDatagram:
         receiver_code=rc,
         transmitter_code=tc,
         kind=kind,
+        clock_s=clock_s,
     )
 
 
@@ -248,15 +287,16 @@ def _event_codes_kernel(raw, n_ids, times_s, receiver_code, transmitter_code, ki
 _ID_TABLES: dict[bytes, tuple] = {}  # id tables decoded before, by their bytes
 
 
-def _id_table(data: bytes, n_ids: int) -> tuple[tuple, int]:
-    """The datagram's ids and the offset after its id table; DatagramError if bad.
+def _id_table(data: bytes, n_ids: int, start: int = HEADER.size) -> tuple[tuple, int]:
+    """The datagram's ids and the offset after its id table (which begins at ``start``);
+    DatagramError if bad.
 
     A sender repeats a few tables, so a table whose bytes were decoded before is
     looked up once its length bytes are checked; any other (or a bad one) is
     decoded id by id with the checks in their order.
     """
     end = len(data) - CRC.size
-    pos = HEADER.size
+    pos = start
     for _ in range(n_ids):
         if pos >= end:
             break
@@ -265,11 +305,11 @@ def _id_table(data: bytes, n_ids: int) -> tuple[tuple, int]:
             break
         pos += 1 + k
     else:
-        key = bytes(data[HEADER.size : pos])
+        key = bytes(data[start:pos])
         ids = _ID_TABLES.get(key)
         if ids is not None:
             return ids, pos
-    pos = HEADER.size
+    pos = start
     out = []
     for _ in range(n_ids):
         if pos >= end:
@@ -285,11 +325,11 @@ def _id_table(data: bytes, n_ids: int) -> tuple[tuple, int]:
     ids = tuple(out)
     if len(_ID_TABLES) >= 4096:
         _ID_TABLES.clear()
-    _ID_TABLES[bytes(data[HEADER.size : pos])] = ids
+    _ID_TABLES[bytes(data[start:pos])] = ids
     return ids, pos
 
 
 def max_events_for(ids_bytes: int) -> int:
-    """Events that fit one datagram beside an id table of ``ids_bytes`` bytes."""
-    room = MAX_DATAGRAM_BYTES - HEADER.size - CRC.size - ids_bytes
+    """Events that fit one datagram beside an id table of ``ids_bytes`` bytes (and a clock)."""
+    room = MAX_DATAGRAM_BYTES - HEADER.size - CLOCK.size - CRC.size - ids_bytes
     return max(1, min(MAX_EVENTS, room // EVENT_DTYPE.itemsize))

@@ -89,6 +89,41 @@ def _burst_mask(t_send: np.ndarray, faults: Faults, rng) -> np.ndarray:
     return lost
 
 
+@dataclass(frozen=True)
+class ClockReports:
+    """The sender's clock in a replay (:func:`replay_events`).
+
+    ``after[i]``: sent with slice ``i``'s datagram, the earliest event time not yet
+    sent (the slice's last time, or less where the file's rows are out of order);
+    ``idle[i]``: the clocks of the event-free datagrams sent before slice ``i``,
+    one per ``batch_s`` of data time with no event.
+    """
+
+    after: list
+    idle: list
+
+
+def _clock_reports(times_s, slices, t_send, batch_s: float) -> ClockReports:
+    t = np.asarray(times_s, dtype=float)
+    n = len(t)
+    # the earliest time at or after each row: nothing earlier is still to come
+    later = np.minimum.accumulate(t[::-1])[::-1] if n else t
+    after, idle = [], []
+    prev = None
+    for i, (_, b) in enumerate(slices):
+        nxt = later[b] if b < n else math.inf
+        after.append(float(min(t_send[i], nxt)))
+        gaps = []
+        if prev is not None:
+            k = 1
+            while prev + k * batch_s < min(t_send[i], later[slices[i][0]]):
+                gaps.append(float(prev + k * batch_s))
+                k += 1
+        idle.append(gaps)
+        prev = after[-1]
+    return ClockReports(after, idle)
+
+
 def replay_events(
     events: EventTable,
     address: str,
@@ -142,26 +177,46 @@ def replay_events(
     hold = rng.random(len(slices)) < faults.reorder
     hold_for = rng.integers(1, 3, size=len(slices))
     held: list[tuple[int, bytes]] = []  # (release after this many more datagrams, payload)
+    clocks = _clock_reports(events.times_s, slices, t_send, batch_s)
+    clock_rng = np.random.default_rng([seed, 1])  # (the data datagrams' draws unchanged)
+    seq = 0
 
-    def header(seq):
-        return sender.sender_id, sender.session, seq
+    def header():
+        nonlocal seq
+        seq += 1
+        return sender.sender_id, sender.session, seq - 1
 
     wall0 = time.monotonic()
     data0 = float(t_send[0]) if len(t_send) else 0.0
+
+    def wait_for(t_data):
+        if math.isfinite(speed):
+            wait = wall0 + (t_data - data0) / speed - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+
     try:
         for i, (a, b) in enumerate(slices):
             if stop is not None and stop.is_set():
                 break
-            if math.isfinite(speed):
-                wait = wall0 + (t_send[i] - data0) / speed - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
+            for t_clock in clocks.idle[i]:
+                # nothing to send for a while: the clock alone, as a hub does when idle
+                wait_for(t_clock)
+                payload = datagrams.encode(*header(), [], [], [], [], clock_s=t_clock)
+                counts["clock_datagrams"] += 1
+                if clock_rng.random() < faults.loss:
+                    counts["lost"] += 1
+                else:
+                    sender.send(payload)
+                    counts["sent"] += 1
+            wait_for(t_send[i])
             payload = datagrams.encode(
-                *header(i),
+                *header(),
                 events.times_s[a:b],
                 rx_ids[events.receiver_index[a:b]],
                 tx_ids[events.transmitter_index[a:b]],
                 events.kind[a:b],
+                clock_s=clocks.after[i],
             )
             counts["datagrams"] += 1
             counts["events"] += b - a
@@ -189,8 +244,8 @@ def replay_events(
         for _, p in held:
             sender.send(p)
             counts["sent"] += 1
-        for r in range(3):  # the END marker, three times against loss
-            sender.send(datagrams.encode(*header(len(slices) + r), [], [], [], [], True))
+        for _ in range(3):  # the END marker, three times against loss
+            sender.send(datagrams.encode(*header(), [], [], [], [], True))
     finally:
         sender.close()
     return counts

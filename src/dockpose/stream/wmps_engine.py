@@ -271,11 +271,27 @@ class WmpsLiveEngine:
         )
 
     def add_datagram(self, dg, arrival_s: float, complete: bool = False) -> int:
-        """:meth:`add_events` of a decoded :class:`~dockpose.stream.datagrams.EventDatagram`."""
-        return self.add_coded(
+        """:meth:`add_events` of a decoded :class:`~dockpose.stream.datagrams.EventDatagram`
+        (its sender's clock, if reported, with it: :meth:`add_clock`)."""
+        bad = self.add_coded(
             dg.times_s, dg.ids, dg.receiver_code, dg.transmitter_code, dg.kind, arrival_s,
             complete=complete,
         )  # fmt: skip
+        if complete:
+            self.add_clock(dg.clock_s)
+        return bad
+
+    def add_clock(self, clock_s: float) -> None:
+        """The input's sender reports that no event earlier than ``clock_s`` is still to
+        come, and every datagram it sent so far has arrived (the caller's
+        :class:`InputOrder`): nodes up to ``clock_s - latency`` are ready without
+        waiting for a later event or the guard (:meth:`ready_nodes`).  NaN: nothing.
+
+        The nodes' events are the same either way (those up to ``t + latency``, all
+        in), so a node solved on the clock is the node solved after the guard.
+        """
+        if clock_s > self.complete_clock_s:
+            self.complete_clock_s = float(clock_s)
 
     def _routes(self, ids: tuple):
         """Per id of a table: body, receiver index in it, transmitter index (-1: none)."""
@@ -330,7 +346,7 @@ class WmpsLiveEngine:
             self._time_ordered = False
         self._last_t_max = max(self._last_t_max, t_max)
         if complete and self._time_ordered:
-            self.complete_clock_s = self.data_clock_s
+            self.complete_clock_s = max(self.complete_clock_s, self.data_clock_s)
         self._adds += 1
         if self._adds % 256 == 0 and self.next_node_k is not None:
             # no node still to come looks further back than this (nodes are handed

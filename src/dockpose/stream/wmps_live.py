@@ -131,6 +131,7 @@ class LiveCounts:
     unknown_ids: int = 0
     restarts: int = 0
     late_events: int = 0  # arrived after their time had been processed (dropped)
+    clocks: int = 0  # datagrams of no event that reported the sender's clock
 
     def summary(self, receiver=None, publisher=None) -> dict:
         out = {
@@ -141,6 +142,7 @@ class LiveCounts:
             "unknown_id_events": self.unknown_ids,
             "late_events": self.late_events,
             "restarts": self.restarts,
+            "clock_datagrams": self.clocks,
         }
         if receiver is not None:
             dropped = dict(receiver.dropped)
@@ -297,6 +299,11 @@ class WmpsLiveService:
             self.input_index += 1
             self._solve_ready(arrival_s)
             self.counts.late_events = self.engine.late_events()
+        elif dg.clock_s == dg.clock_s:  # no events, the sender's clock (not NaN)
+            self.counts.clocks += 1
+            if self.order.accept(dg.sender_id, dg.session, dg.seq):
+                self.engine.add_clock(dg.clock_s)
+                self._solve_ready(arrival_s)
 
     def run(
         self,
