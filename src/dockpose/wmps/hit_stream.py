@@ -91,6 +91,16 @@ def _move_pending_kernel(p_t, p_g, p_plane, p_seq, dst, src):
         p_seq[dst] = p_seq[src]
 
 
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _queue_row_kernel(t, rx, tx, kind, arr, i, q_t, q_rx, q_tx, q_kind, q_arr, w):
+    """Event ``i`` of the columns ``t .. arr`` to row ``w`` of the queue's columns."""
+    q_t[w] = t[i]
+    q_rx[w] = rx[i]
+    q_tx[w] = tx[i]
+    q_kind[w] = kind[i]
+    q_arr[w] = arr[i]
+
+
 @njit(cache=True, nogil=True)
 def _advance_kernel(
     horizon, prev_horizon, N, nominal, max_period_error, series_on, sigma_tx,
@@ -258,11 +268,7 @@ def _advance_kernel(
     # 3. the queue keeps what is later than the horizon; stale pending hits go
     for i in range(n_q):
         if q_t[i] > horizon:
-            q_t[w] = q_t[i]
-            q_rx[w] = q_rx[i]
-            q_tx[w] = q_tx[i]
-            q_kind[w] = q_kind[i]
-            q_arr[w] = q_arr[i]
+            _queue_row_kernel(q_t, q_rx, q_tx, q_kind, q_arr, i, q_t, q_rx, q_tx, q_kind, q_arr, w)
             w += 1
     nq[0] = w
     keep = 0
@@ -358,11 +364,7 @@ def _push_routed_kernel(t, rx, tx, kind, arrival, body, b, q_t, q_rx, q_tx, q_ki
     w = n
     for i in range(len(t)):
         if body[i] == b:
-            q_t[w] = t[i]
-            q_rx[w] = rx[i]
-            q_tx[w] = tx[i]
-            q_kind[w] = kind[i]
-            q_arr[w] = arrival[i]
+            _queue_row_kernel(t, rx, tx, kind, arrival, i, q_t, q_rx, q_tx, q_kind, q_arr, w)
             w += 1
 
 
