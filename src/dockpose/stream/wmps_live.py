@@ -237,12 +237,12 @@ class WmpsLiveService:
 
     def _solve_ready(self, trigger_arrival_s: float) -> None:
         nodes = self.engine.ready_nodes()
-        # Keeping up (one node ready), each body's message goes out as soon as it is
-        # solved: the bodies after it do not delay it (at 200 Hz x 4, 1-3 solves of
-        # about 1 ms).  Behind (several ready at once), a node's messages go out
-        # together after its last body, their rotations in one conversion (scipy's
-        # cost is per call, about 0.1 ms).  The messages are the same either way.
-        together = len(nodes) > 1
+        # A node's messages go out together after its last body, their rotations in
+        # one conversion: scipy's cost is per call (about 0.2 ms with the message),
+        # and at 200 Hz x 4 one call per body cost more of the core than waiting for
+        # the other bodies' solves (0.5 ms each) saved in latency: with the core 70-80 %
+        # busy the service then took longer to catch up after a stall (BENCHMARKS.md,
+        # "Session 7 merged: checks on the final code").
         names = self.engine.names
         for t_node in nodes:
             results = []
@@ -252,10 +252,7 @@ class WmpsLiveService:
                     results.append(NodeResult(body, t_node, Status.LATE))
                 else:
                     results.append(self.engine.solve(body, t_node))
-                if not together:
-                    self._publish_results(results[-1:])
-            if together:
-                self._publish_results(results)
+            self._publish_results(results)
             self._published_node = True
 
     def _publish_results(self, results) -> None:
