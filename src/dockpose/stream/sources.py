@@ -104,6 +104,8 @@ class ClockReports:
 
 
 def _clock_reports(times_s, slices, t_send, batch_s: float) -> ClockReports:
+    """The :class:`ClockReports` of ``slices`` (:func:`datagram_slices`) of ``times_s``,
+    ``t_send`` each slice's send time (its last event's), s."""
     t = np.asarray(times_s, dtype=float)
     n = len(t)
     # the earliest time at or after each row: nothing earlier is still to come
@@ -160,8 +162,9 @@ def replay_events(
     Returns
     -------
     Counter
-        ``datagrams`` (built), ``sent``, ``lost``, ``burst_lost``, ``duplicated``,
-        ``reordered``, ``events``.
+        ``datagrams`` (of events, built), ``clock_datagrams`` (of no event, the
+        clock alone while idle: :class:`ClockReports`), ``sent``, ``lost`` (either
+        kind), ``burst_lost``, ``duplicated``, ``reordered``, ``events``.
     """
     faults = faults or Faults()
     rng = np.random.default_rng(seed)

@@ -111,8 +111,10 @@ class InputOrder:
     """Whether every datagram sent before the current one has arrived (``complete``
     of :meth:`WmpsLiveEngine.add_coded`): one sender so far and no sequence number
     missing in its session.  Fed the accepted datagrams in the order they are
-    handed to the engine (the live service, and a recording solved again), so both
-    make the same decision for every datagram."""
+    handed to the engine (the live service, and a recording solved again).  A
+    recording holds the datagrams of events only: where the sender also sent its
+    clock alone, the recording sees those sequence numbers missing and solves with
+    the guard, which gives the same nodes (:meth:`WmpsLiveEngine.add_clock`)."""
 
     def __init__(self):
         from dockpose.stream.transport import SequenceTracker
