@@ -1304,7 +1304,7 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
         C4 = np.full((len(ok) // 2, 4, 4), np.nan)
     bias_mode = params.bias_correction
     uv = verts
-    use_sides = obs is not None and params.side_lines and params.subpixel and cov4 is not None
+    use_sides = _uses_side_lines(params, obs, cov4)
     sides = None
     P_used = xy_used = None
     if bias_mode is BiasCorrection.COMMANDED:
@@ -1349,6 +1349,12 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     return fit, uv, ok, C4, sigma, sides
 
 
+def _uses_side_lines(params, obs, cov4) -> bool:
+    """Whether the GLS takes the side lines too (``params.side_lines``, and the edge fits'
+    observations and covariances there to give them)."""
+    return obs is not None and params.side_lines and params.subpixel and cov4 is not None
+
+
 def _biased_observations(camera, geom, M2C, origins, verts, obs, use_sides, found):
     """The vertices less their perspective bias predicted at ``M2C``, and the side-line
     inputs of :func:`_gls_fit` (None without ``use_sides``): ``(uv, sides)``."""
@@ -1372,7 +1378,7 @@ def _rebiased_fit(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, s
         return None
     geom = mechanism_geometry(mechanism)
     origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
-    use_sides = obs is not None and params.side_lines and params.subpixel and cov4 is not None
+    use_sides = _uses_side_lines(params, obs, cov4)
     uv, sides = _biased_observations(
         camera, geom, g.pose_obj2C, origins, verts, obs, use_sides, keep
     )
