@@ -82,10 +82,13 @@ def _bench_case(design_index: int, case: str, seed: int = 1):
         # still those of the pose it had pulled: 0.1 mm deeper, 5.6 and 8.4 sd
         (129, "gradient", 0),
         (129, "bar_occluded", 0),
+        # tracked from frame 0's pose (mm off): two passive side lines sampled over the
+        # ranges that prior predicted, biased at their base ends: 6.0 sd
+        (156, "petal_occluded", 1),
     ],
 )
 def test_family_frames_once_confident_wrong_are_right_or_silent(design_index, case, frame):
-    """Measured within 5 sd or refused: the frames were ``ok`` 6.0, 5.1, 5.6 and 8.4 sd off."""
+    """Measured within 5 sd or refused: the frames were ``ok`` 6.0, 5.1, 5.6, 8.4 and 6.0 sd off."""
     design, frames, images = _bench_case(design_index, case)
     inputs = [
         FrameInput(k, float(k), img, fr.A2A_home_cmd, fr.P2A_prior)

@@ -267,6 +267,13 @@ class MeasureParams:
         Where a mechanism's measured pose is this far from the one the
         commanded poses predict, the perspective bias is predicted again from
         the measured pose and the PnP solved again.
+    retrack_shift_px : float or None
+        A passive mechanism whose measured pose moves its vertices by more than
+        this from where the pose it was tracked from put them (a prior mm or
+        degrees off: the previous frame's pose, ``p*``) is tracked
+        once more from its measured pose, so that no edge is sampled over the
+        range the wrong prior predicted; the second measurement is kept if it
+        passes with at least as many vertices.  None: no second pass.
     min_vertices_after_drop : int
         Gross-error removal: the fewest vertices that may remain.
     max_sd_growth_after_drop : float
@@ -339,6 +346,7 @@ class MeasureParams:
     variance_factor_floor: float | None = 1.0
     bias_refresh_mm: float = 1.0
     bias_refresh_rad: float = float(np.deg2rad(0.2))
+    retrack_shift_px: float | None = 3.0
     min_vertices_after_drop: int = 5
     max_sd_growth_after_drop: float = 2.0
     petal_outlier_test: bool = True
@@ -1671,18 +1679,40 @@ def _passive_from_priors(
     return failed
 
 
-def _completed(img, camera, mech, m: MechanismMeasurement, params, timer) -> MechanismMeasurement:
-    """Track a measured mechanism once more from its measured pose when vertices are missing.
+def _completed(
+    img, camera, mech, m: MechanismMeasurement, params, timer, M2C_pred: Pose | None = None
+) -> MechanismMeasurement:
+    """Track a measured mechanism once more from its measured pose when vertices are
+    missing, or when that pose is far from ``M2C_pred``, the one it was tracked from.
 
     A prior that is off (a coarse acquisition hypothesis, the previous frame's
     pose) may leave some petals outside their tracking margins while the others
-    give a consistent pose; from that pose all visible petals are in reach.
+    give a consistent pose; from that pose all visible petals are in reach.  And
+    edges sampled over the ranges a prior several px off predicted can carry a bias
+    the test does not see (a side line's base end); from the measured pose they are
+    sampled where they are (``params.retrack_shift_px``).
     """
-    if m.status != "ok" or m.n_vertices >= 2 * sum(r.inside for r in m.rois):
+    if m.status != "ok":
+        return m
+    far = (
+        M2C_pred is not None
+        and params.retrack_shift_px is not None
+        and _vertex_shift_px(camera, mech, M2C_pred, m.pose_M2C) > params.retrack_shift_px
+    )
+    if not far and m.n_vertices >= 2 * sum(r.inside for r in m.rois):
         return m
     (v,) = measure_vertices(img, camera, (mech,), (m.pose_M2C,), params, timer)
     m2 = _measure_mechanism(mech, m.pose_M2C, *v[:3], camera, params, timer, *v[3:])
+    if far:
+        return m2 if m2.status == "ok" and m2.n_vertices >= m.n_vertices else m
     return m2 if m2.status == "ok" and m2.n_vertices > m.n_vertices else m
+
+
+def _vertex_shift_px(camera, mech, M2C_a: Pose, M2C_b: Pose) -> float:
+    """The largest image distance between the vertices at two poses, px."""
+    P = mechanism_geometry(mech).vertices_mm
+    d = camera.project_from(M2C_a, P) - camera.project_from(M2C_b, P)
+    return float(np.sqrt((d * d).sum(axis=1)).max())
 
 
 def measure_frame(
@@ -1751,7 +1781,9 @@ def measure_frame(
             img, camera, active, passive, A2C, P2A_expected, P2A_prior, p, params, timer
         )
     a = _completed(img, camera, active, a, params, timer)
-    p = _completed(img, camera, passive, p, params, timer)
+    # (the passive mechanism only: its prior, p* or the previous frame's pose, may be
+    # 25 mm / 5 deg off, the active's commanded pose 2 mm / 0.5 deg)
+    p = _completed(img, camera, passive, p, params, timer, P2C_pred)
     results = {"active": a, "passive": p}
     a, p = results["active"], results["passive"]
     status = Status.OK
