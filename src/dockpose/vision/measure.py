@@ -1302,7 +1302,7 @@ def _solve_mechanism(mechanism, verts, sig, camera, params, M2C_pred, rois, cov4
     covariances (n, 4, 4), the scalar sigma and the side-line inputs (or None).
     """
     geom = mechanism_geometry(mechanism)
-    origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
+    origins = _roi_origins(rois)
     ok = np.isfinite(verts).all(axis=1)
     P_all = geom.vertices_mm
     sigma = _median_sigma(sig, ok, params)
@@ -1372,20 +1372,24 @@ def _biased_observations(camera, geom, M2C, origins, verts, obs, use_sides, foun
     return verts - centre_line_bias_all_px(camera.K, geom, M2C, origins), None
 
 
+def _roi_origins(rois) -> np.ndarray:
+    """Each petal's averaging origin of its centre lines (its ROI's centre, or (0, 0)
+    outside the image), (n, 2) px."""
+    return np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
+
+
 def _rebiased_fit(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, sigma, g):
     """The fit ``g`` of the ``keep`` vertices again, with the perspective biases predicted
-    at its own pose (None when that fit fails, or without bias correction).
+    at its own pose (None when that fit fails).
 
     A fit that left out a gross error started from observations whose biases were
     predicted at the pose that error had pulled (mm off, with the estimated
     correction): every kept vertex then carries a shared error of some 0.05 px,
     which the pose absorbs as a depth shift of several sd while the test passes.
-    Returns ``(fit, uv, sides)``.
+    Returns ``(fit, uv)``.
     """
-    if params.bias_correction is BiasCorrection.NONE:
-        return None
     geom = mechanism_geometry(mechanism)
-    origins = np.array([r.centre_uv_px if r.inside else (0.0, 0.0) for r in rois])
+    origins = _roi_origins(rois)
     use_sides = _uses_side_lines(params, obs, cov4)
     uv, sides = _biased_observations(
         camera, geom, g.pose_obj2C, origins, verts, obs, use_sides, keep
@@ -1394,7 +1398,7 @@ def _rebiased_fit(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, s
     g2 = _gls_fit(P_all, uv, keep, C4, sigma, camera, params, g.pose_obj2C, sides)
     if g2 is None or not g2.ok:
         return None
-    return g2, uv, sides
+    return g2, uv
 
 
 def _drop_candidates(ok):
@@ -1532,17 +1536,17 @@ def _left_out(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, sigma
     """:func:`_consistent_solve`'s result once a petal or vertex is left out: the fit of
     the rest with the biases at its own pose (:func:`_rebiased_fit`), tested again
     (99.9 %); ``INCONSISTENT_VERTICES`` when that fit fails or does not pass."""
+    if params.bias_correction is BiasCorrection.NONE:  # no biases to predict again
+        return g, np.where(keep[:, None], uv, np.nan), sigma, MechanismStatus.OK
     again = _rebiased_fit(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, sigma, g)
     if again is None:
-        if params.bias_correction is BiasCorrection.NONE:
-            return g, np.where(keep[:, None], uv, np.nan), sigma, MechanismStatus.OK
         return (
             fit,
             np.where(keep[:, None], uv, np.nan),
             sigma,
             MechanismStatus.INCONSISTENT_VERTICES,
         )
-    g2, uv2, _ = again
+    g2, uv2 = again
     if not chi2_test(g2.chi2, g2.dof):
         return (
             g2,
