@@ -52,6 +52,8 @@ from dockpose.vision.vertices import centre_line_kernel, intersect_kernel
 
 __all__ = [
     "CHI2_LEVEL",
+    "bar_width_residuals",
+    "bar_width_residuals_kernel",
     "chi2_quantile",
     "chi2_test",
     "edge_line_cov_kernel",
@@ -71,6 +73,7 @@ __all__ = [
     "vertex_cov_from_sigma",
     "vertex_cov_of_petal",
     "vertex_covs_of_full_petals",
+    "widened_obs_covs",
 ]
 
 AR1_INFLATION = True
@@ -434,6 +437,214 @@ def mechanism_variance_factors(chi2s, dofs, floor: float = 1.0) -> tuple[float, 
         own = float(c) / float(d) if d > 0 else float("nan")
         out.append(max(pooled, own) if math.isfinite(own) else pooled)
     return tuple(out)
+
+
+@njit(cache=True, nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+def _ideal_px_kernel(X, R, t, K):
+    """Pinhole image (no distortion) of one point ``X`` (mm, object frame) at ``R, t``."""
+    x = R[0, 0] * X[0] + R[0, 1] * X[1] + R[0, 2] * X[2] + t[0]
+    y = R[1, 0] * X[0] + R[1, 1] * X[1] + R[1, 2] * X[2] + t[1]
+    z = R[2, 0] * X[0] + R[2, 1] * X[1] + R[2, 2] * X[2] + t[2]
+    return K[0, 0] * x / z + K[0, 1] * y / z + K[0, 2], K[1, 1] * y / z + K[1, 2]
+
+
+@njit(cache=True, nogil=True)
+def bar_width_residuals_kernel(normal, offset, line_cov, edges_mm, R, t, K, used, r_out, var_out):
+    """Each bar's measured width minus its width at a pose, and the variance of that residual.
+
+    For side ``k`` of petal ``m`` (edges ``6 m + 2 k`` and ``6 m + 2 k + 1``):
+    at the point ``p`` of the first edge line at the centroid of its points
+    (``t_c = cov(theta, rho) / var(theta)``, :func:`edge_line_cov_kernel`), the
+    distance to the second line along the first's normal, against the same
+    distance between the images of the bar's two 3-D edges (``edges_mm``,
+    straight lines in ideal px).  Its variance is the two lines' offset
+    variances at ``p`` (the first's is ``s^2 / K`` there).  A side not ``used``,
+    without both lines, or whose lines cross at more than 60 deg, gets NaN.
+
+    Parameters
+    ----------
+    normal, offset, line_cov : ndarray, shapes (6 M, 2), (6 M,), (6 M, 3)
+        The measured edge lines (ideal px) in side order, NaN where not fitted.
+    edges_mm : ndarray, shape (M, 3, 2, 2, 3)
+        The bars' edges, ``[petal, side, edge, end, xyz]`` (``MechanismGeometry.edges_mm``).
+    R, t : ndarray, shapes (3, 3), (3,)
+        Object to camera, mm.
+    K : ndarray, shape (3, 3)
+    used : ndarray of bool, shape (M, 3)
+        The sides to test.
+    r_out, var_out : ndarray, shape (M, 3)
+        Filled with the residual (px) and its variance (px^2).
+
+    Returns
+    -------
+    (n_tested, largest r^2 / var) : (int, float)
+    """
+    M = edges_mm.shape[0]
+    n_tested = 0
+    z2_max = 0.0
+    for m in range(M):
+        for k in range(3):
+            r_out[m, k] = np.nan
+            var_out[m, k] = np.nan
+            if not used[m, k]:
+                continue
+            a = 6 * m + 2 * k
+            b = a + 1
+            good = True
+            for e in (a, b):
+                for c in range(3):
+                    if not np.isfinite(line_cov[e, c]):
+                        good = False
+                if not (np.isfinite(offset[e]) and np.isfinite(normal[e, 0])):
+                    good = False
+            if not good or not line_cov[a, 0] > 0.0:
+                continue
+            nax, nay = normal[a, 0], normal[a, 1]
+            tc = line_cov[a, 1] / line_cov[a, 0]
+            px = offset[a] * nax - tc * nay
+            py = offset[a] * nay + tc * nax
+            nbx, nby = normal[b, 0], normal[b, 1]
+            den = nbx * nax + nby * nay
+            if abs(den) < 0.5:
+                continue
+            s_b = (offset[b] - (nbx * px + nby * py)) / den
+            va = line_cov[a, 2] - 2.0 * tc * line_cov[a, 1] + tc * tc * line_cov[a, 0]
+            tb = -nby * px + nbx * py
+            vb = line_cov[b, 2] - 2.0 * tb * line_cov[b, 1] + tb * tb * line_cov[b, 0]
+            s_pred = np.empty(2)
+            for e in range(2):
+                u0, v0 = _ideal_px_kernel(edges_mm[m, k, e, 0], R, t, K)
+                u1, v1 = _ideal_px_kernel(edges_mm[m, k, e, 1], R, t, K)
+                length = math.hypot(u1 - u0, v1 - v0)
+                qx, qy = -(v1 - v0) / length, (u1 - u0) / length
+                d = qx * nax + qy * nay
+                if not abs(d) >= 0.5:
+                    good = False
+                    break
+                s_pred[e] = (qx * u0 + qy * v0 - (qx * px + qy * py)) / d
+            if not good:
+                continue
+            r = abs(s_b) - abs(s_pred[1] - s_pred[0])
+            v = va + vb / (den * den)
+            if not (v > 0.0 and np.isfinite(r)):
+                continue
+            r_out[m, k] = r
+            var_out[m, k] = v
+            n_tested += 1
+            z2_max = max(z2_max, r * r / v)
+    return n_tested, z2_max
+
+
+def bar_width_residuals(normal, offset, line_cov, edges_mm, M2C, K, used=None):
+    """:func:`bar_width_residuals_kernel` of M petals at the pose ``M2C``.
+
+    Parameters
+    ----------
+    normal, offset, line_cov : array_like, shapes (M, 6, 2), (M, 6), (M, 6, 3)
+        Each petal's six edge lines in side order (ideal px; NaN where not fitted).
+    edges_mm : array_like, shape (M, 3, 2, 2, 3)
+    M2C : Pose
+    K : array_like, shape (3, 3)
+    used : array_like of bool, shape (M, 3), optional
+        The sides to test (default all).
+
+    Returns
+    -------
+    r, var : ndarray, shape (M, 3)
+        Width residuals (px) and their variances (px^2); NaN where not tested.
+    n_tested : int
+    z2_max : float
+        The largest ``r^2 / var`` (0 when none is tested).
+    """
+    e = np.ascontiguousarray(edges_mm, dtype=float)
+    M = e.shape[0]
+    u = np.ones((M, 3), dtype=np.bool_) if used is None else np.ascontiguousarray(used, bool)
+    r, var = np.empty((M, 3)), np.empty((M, 3))
+    n, z2_max = bar_width_residuals_kernel(
+        np.ascontiguousarray(normal, dtype=float).reshape(6 * M, 2),
+        np.ascontiguousarray(offset, dtype=float).reshape(6 * M),
+        np.ascontiguousarray(line_cov, dtype=float).reshape(6 * M, 3),
+        e.reshape(M, 3, 2, 2, 3),
+        np.ascontiguousarray(M2C.R, dtype=float),
+        np.ascontiguousarray(M2C.t_mm, dtype=float),
+        np.ascontiguousarray(K, dtype=float),
+        u.reshape(M, 3),
+        r,
+        var,
+    )
+    return r, var, int(n), float(z2_max)
+
+
+@njit(cache=True, nogil=True)
+def _widened_obs_covs_kernel(normal, offset, extra, origins, base, cov6):
+    """Add to ``cov6`` (in place) what ``extra`` (M, 3) px^2 on each side's centre-line
+    offset gives the petal's observations (:func:`petal_obs_cov_kernel`, linear in it)."""
+    M = origins.shape[0]
+    dl = np.zeros((6, 3))
+    side_ok = np.empty(3, dtype=np.bool_)
+    inc = np.empty((6, 6))
+    for m in range(M):
+        any_extra = False
+        for k in range(3):
+            # each edge of the side an offset variance 2 x: the centre line's is x
+            # (the centre line is the two edges' mean)
+            dl[2 * k, 2] = dl[2 * k + 1, 2] = 2.0 * extra[m, k] if extra[m, k] > 0.0 else 0.0
+            any_extra = any_extra or extra[m, k] > 0.0
+            side_ok[k] = (
+                np.isfinite(offset[6 * m + 2 * k])
+                and np.isfinite(offset[6 * m + 2 * k + 1])
+                and np.isfinite(normal[6 * m + 2 * k, 0])
+                and np.isfinite(normal[6 * m + 2 * k + 1, 0])
+            )
+        if not any_extra:
+            continue
+        petal_obs_cov_kernel(
+            normal[6 * m : 6 * m + 6],
+            offset[6 * m : 6 * m + 6],
+            dl,
+            side_ok,
+            origins[m, 0],
+            origins[m, 1],
+            base[m],
+            inc,
+        )
+        for r in range(6):
+            for c in range(6):
+                if np.isfinite(inc[r, c]):
+                    cov6[m, r, c] += inc[r, c]
+
+
+def widened_obs_covs(normal, offset, extra_var_px2, origins_px, base_px, cov6) -> np.ndarray:
+    """Each petal's observation covariance with more variance on some centre lines' offsets.
+
+    Parameters
+    ----------
+    normal, offset : array_like, shapes (M, 6, 2), (M, 6)
+        The petals' edge lines in side order (ideal px; NaN where not fitted).
+    extra_var_px2 : array_like, shape (M, 3)
+        Variance added to each side's centre-line offset, px^2 (0: none).
+    origins_px : array_like, shape (M, 2)
+        The centre lines' averaging origins (as the covariances were formed).
+    base_px : array_like, shape (2 M, 2)
+        The base-end points of sides 0 and 2 (:func:`petal_obs_cov_kernel`).
+    cov6 : ndarray, shape (M, 6, 6)
+
+    Returns
+    -------
+    ndarray, shape (M, 6, 6)
+        A copy of ``cov6`` with the increments (NaN entries stay NaN).
+    """
+    out = np.array(cov6, dtype=float, copy=True)
+    M = out.shape[0]
+    _widened_obs_covs_kernel(
+        np.ascontiguousarray(normal, dtype=float).reshape(6 * M, 2),
+        np.ascontiguousarray(offset, dtype=float).reshape(6 * M),
+        np.ascontiguousarray(extra_var_px2, dtype=float).reshape(M, 3),
+        np.ascontiguousarray(origins_px, dtype=float).reshape(M, 2),
+        np.ascontiguousarray(base_px, dtype=float).reshape(M, 2, 2),
+        out,
+    )
+    return out
 
 
 def vertex_covs_of_full_petals(normals, offsets, line_covs, vertices_px, origins_px) -> np.ndarray:
