@@ -46,6 +46,7 @@ from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
 from dockpose.vision.camera import NO_DISTORTION
 from dockpose.vision.consistency import (
     CHI2_LEVEL,
+    bar_width_residuals,
     chi2_quantile,
     chi2_test,
     edge_line_covariances,
@@ -55,6 +56,7 @@ from dockpose.vision.consistency import (
     mechanism_variance_factors,
     obs_cov_of_petal,
     obs_covs_of_full_petals,
+    widened_obs_covs,
 )
 from dockpose.vision.correspond import (
     DEFAULT_ANGLE_TOL_RAD,
@@ -307,6 +309,17 @@ class MeasureParams:
         vertices alone lose those sides' directions, the best measured part of
         a petal whose tip bar is short, and the base ends lie off the tips'
         plane.
+    bar_width_test : bool
+        Test each bar's measured width (its two edge lines' distance) against
+        its image at the fitted pose; a bar whose width disagrees (99.9 %,
+        shared by the bars tested) has an edge off by about the difference,
+        which its own residuals cannot show (a shift common to a short edge's
+        points leaves none), so its centre line, the edges' mean, gets
+        ``difference^2 / 4`` more offset variance and the mechanism is solved
+        again (:func:`_widened_for_bar_widths`).  Skipped where the widths
+        disagree as a whole (blur thins a narrow bar's image symmetrically:
+        every width off, no centre line moved).  Off: the chain before
+        session 8.
     """
 
     margin_mm: float = DEFAULT_MARGIN_MM
@@ -355,6 +368,7 @@ class MeasureParams:
     docking_slack: float | None = 1.5
     illumination_ramps: bool = True
     side_lines: bool = True
+    bar_width_test: bool = True
 
     def __post_init__(self):
         # the options arrive as strings from files and the CLI: one conversion, one message
@@ -817,11 +831,15 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
         per petal the covariance of its two vertices ``(u0, v0, u1, v1)``
         propagated from the edge fits, px^2 (NaN where not found or without
         sub-pixel edges; :mod:`dockpose.vision.consistency`); ``obs`` is
-        ``(base_px (2 n, 2), base_lines (2 n, 2), cov_6x6 (n, 6, 6))``: the
-        predicted base ends of sides 0 and 2 (ideal px), the measured centre
-        lines of those sides ``(theta, rho)`` (NaN where not found) and per
+        ``(base_px (2 n, 2), base_lines (2 n, 2), cov_6x6 (n, 6, 6), edges)``:
+        the predicted base ends of sides 0 and 2 (ideal px), the measured centre
+        lines of those sides ``(theta, rho)`` (NaN where not found), per
         petal the covariance of its vertices and side-line distances
-        (:func:`dockpose.vision.consistency.petal_obs_cov_kernel`).
+        (:func:`dockpose.vision.consistency.petal_obs_cov_kernel`), and
+        ``edges = (normal (n, 6, 2), offset (n, 6), line_cov (n, 6, 3))`` each
+        petal's edge lines in side order (ideal px; NaN where a side was not
+        fitted or failed its checks), for the bars' width test
+        (:func:`_widened_for_bar_widths`).
     """
     timer = timer or _Timer(None)
     todo = []  # (mechanism index, petal index, pred, roi)
@@ -837,7 +855,8 @@ def measure_vertices(image, camera, mechanisms, M2C_preds, params: MeasureParams
         base_px = ideal_px_from_camera_mm(
             camera.K, M2C.apply(base_ends_mm(mechanism_geometry(mech)))
         )
-        obs = (base_px, np.full((2 * n, 2), np.nan), np.full((n, 6, 6), np.nan))
+        edges6 = (np.full((n, 6, 2), np.nan), np.full((n, 6), np.nan), np.full((n, 6, 3), np.nan))
+        obs = (base_px, np.full((2 * n, 2), np.nan), np.full((n, 6, 6), np.nan), edges6)
         per_mech.append(
             (
                 np.full((2 * n, 2), np.nan),
@@ -964,20 +983,30 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
             while q1 < M and todo[full[q1]][0] == mi and todo[full[q1]][1] == i0 + (q1 - q0):
                 q1 += 1
             i1 = i0 + (q1 - q0)
-            verts, sig, _, cov4, (_, base_lines, cov6) = per_mech[mi]
+            verts, sig, _, cov4, (_, base_lines, cov6, edges6) = per_mech[mi]
             verts[2 * i0 : 2 * i1] = v_all[q0:q1].reshape(-1, 2)
             sig[2 * i0 : 2 * i1] = s_all[q0:q1].reshape(-1)
             base_lines[2 * i0 : 2 * i1] = b_all[q0:q1].reshape(-1, 2)
             if lcov is not None:
                 cov6[i0:i1] = c_all[q0:q1]
                 cov4[i0:i1] = c_all[q0:q1, :4, :4]
+                if stk and lcov_full is not None:
+                    edges6[0][i0:i1] = normal.reshape(M, 6, 2)[q0:q1]
+                    edges6[1][i0:i1] = offset.reshape(M, 6)[q0:q1]
+                    edges6[2][i0:i1] = lcov_full.reshape(M, 6, 3)[q0:q1]
+                else:
+                    for q in range(q0, q1):
+                        j = full[q]
+                        edges6[0][i0 + q - q0] = refined[j][0]
+                        edges6[1][i0 + q - q0] = refined[j][1]
+                        edges6[2][i0 + q - q0] = lcov[j]
             q0 = q1
         missing.extend(j for q, j in enumerate(full) if not found[q])
     for j in rest:
         (mi, i, pred, _roi), pe, (nrm, off, sig_e, con) = todo[j], edges[j], refined[j]
         origin = per_mech[mi][2][i].centre_uv_px
         lines, sl = _centre_lines(pe, nrm, off, sig_e, con, pred, origin)
-        verts, sig, _, cov4, (base_px, base_lines, cov6) = per_mech[mi]
+        verts, sig, _, cov4, (base_px, base_lines, cov6, edges6) = per_mech[mi]
         v = vertices_from_centre_lines(lines)
         verts[2 * i : 2 * i + 2] = v
         sig[2 * i : 2 * i + 2] = _vertex_sigma(lines, sl)
@@ -990,6 +1019,11 @@ def _petal_vertices(image, camera, todo, edges, per_mech, params, timer) -> list
             )
             cov6[i] = c6
             cov4[i] = c6[:4, :4]
+            for jj, k in enumerate(pe.sides):
+                if lines[k] is not None:  # (a side that failed its checks is not tested)
+                    edges6[0][i, 2 * k : 2 * k + 2] = nrm[2 * jj : 2 * jj + 2]
+                    edges6[1][i, 2 * k : 2 * k + 2] = off[2 * jj : 2 * jj + 2]
+                    edges6[2][i, 2 * k : 2 * k + 2] = lcov[j][2 * jj : 2 * jj + 2]
         if not np.isfinite(v).all():
             missing.append(j)
     timer.lap("vertices")
@@ -1242,7 +1276,7 @@ def _side_observations(camera, geom, M2C, origins, verts, obs, found):
     Returns ``(uv, sides, P_used, xy_used)``, the last two the ``found``
     vertices' object points and normalised image points (the PnP's inputs).
     """
-    base_px, base_lines, cov6 = obs
+    base_px, base_lines, cov6 = obs[:3]
     m = len(verts)
     c = np.ascontiguousarray
     vb, bb = np.empty((m, 2)), np.empty((m, 2))
@@ -1401,6 +1435,53 @@ def _rebiased_fit(mechanism, verts, camera, params, rois, obs, cov4, keep, C4, s
     return g2, uv
 
 
+#: the widths as a whole disagree (blur, a wrong width in the file) when the median
+#: squared whitened width residual exceeds this: 4, a median |z| of 2 (a consistent
+#: mechanism's median is 0.45, the chi-square median of one degree of freedom)
+_WIDTHS_COMMON_MEDIAN = 4.0
+
+
+def _widened_for_bar_widths(mechanism, camera, params, M2C, rois, cov4, obs, found):
+    """``(cov4, obs)`` with the centre lines of the bars whose width disagrees widened, or None.
+
+    Each used side's width residual at ``M2C`` against its modelled variance
+    (:func:`~dockpose.vision.consistency.bar_width_residuals`): a side whose
+    squared whitened residual exceeds the chi-square quantile of one degree of
+    freedom at the 99.9 % level shared by the sides tested (Bonferroni) has an
+    edge off by about the residual ``r``, so its centre line may be off by
+    ``r / 2`` (which edge is unknown): ``r^2 / 4`` on the centre line's offset
+    variance (:func:`~dockpose.vision.consistency.widened_obs_covs`).  None when
+    no side disagrees, when the widths disagree as a whole (median whitened
+    square above :data:`_WIDTHS_COMMON_MEDIAN`: a common cause such as blur,
+    which moves both edges of a bar alike), or without the edge lines.
+    """
+    if not (params.bar_width_test and _uses_side_lines(params, obs, cov4)) or len(obs) < 4:
+        return None
+    normal6, offset6, lcov6 = obs[3]
+    geom = mechanism_geometry(mechanism)
+    # the sides the vertices used: 0 with vertex 0, 2 with vertex 1, 1 with either
+    f = found.reshape(-1, 2)
+    used = np.stack([f[:, 0], f[:, 0] | f[:, 1], f[:, 1]], axis=1)
+    r, var, n, z2_max = bar_width_residuals(
+        normal6, offset6, lcov6, geom.edges_mm, M2C, camera.K, used
+    )
+    if n == 0 or z2_max <= chi2_quantile(1):  # (most mechanisms: nothing to test further)
+        return None
+    tested = np.isfinite(r)
+    z2 = np.where(tested, r * r / np.where(tested, var, 1.0), 0.0)
+    if float(np.median(z2[tested])) > _WIDTHS_COMMON_MEDIAN:
+        return None
+    bad = tested & (z2 > chi2_quantile(1, 1.0 - (1.0 - CHI2_LEVEL) / n))
+    if int(bad.sum()) != 1:
+        # none, or several bars at once: a common cause (blur thins every narrow
+        # bar alike), not one edge
+        return None
+    extra = np.where(bad, 0.25 * r * r, 0.0)
+    base_px, base_lines, cov6 = obs[:3]
+    cov6_w = widened_obs_covs(normal6, offset6, extra, _roi_origins(rois), base_px, cov6)
+    return np.ascontiguousarray(cov6_w[:, :4, :4]), (base_px, base_lines, cov6_w, obs[3])
+
+
 def _drop_candidates(ok):
     """Masks of the vertices to drop in the gross-error search: each petal, then each vertex."""
     n = len(ok) // 2
@@ -1489,6 +1570,19 @@ def _consistent_solve(mechanism, verts, sig, camera, params, M2C_pred, rois, cov
     )
     if fit is None:
         return None, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.PNP_FAILED
+    # a bar whose width disagrees at the fitted pose has an edge off that the
+    # tests below may lack the redundancy to see (three petals for six pose
+    # parameters): its centre line widened, the mechanism solved again
+    widened = _widened_for_bar_widths(
+        mechanism, camera, params, fit.pose_obj2C, rois, cov4, obs, ok
+    )
+    if widened is not None:
+        cov4, obs = widened
+        fit, uv, ok, C4, sigma, sides = _solve_mechanism(
+            mechanism, verts, sig, camera, params, M2C_pred, rois, cov4, obs
+        )
+        if fit is None:
+            return None, np.where(ok[:, None], uv, np.nan), sigma, MechanismStatus.PNP_FAILED
     P_all = mechanism_geometry(mechanism).vertices_mm
     pos_var = float(np.trace(fit.cov_6x6[3:, 3:]))
     if chi2_test(fit.chi2, fit.dof):
