@@ -449,7 +449,7 @@ def _ideal_px_kernel(X, R, t, K):
 
 
 @njit(cache=True, nogil=True)
-def bar_width_residuals_kernel(normal, offset, line_cov, edges_mm, R, t, K, used, r_out, var_out):
+def bar_width_residuals_kernel(normal, offset, line_cov, edges_mm, R, t, K, found, r_out, var_out):
     """Each bar's measured width minus its width at a pose, and the variance of that residual.
 
     For side ``k`` of petal ``m`` (edges ``6 m + 2 k`` and ``6 m + 2 k + 1``):
@@ -458,8 +458,10 @@ def bar_width_residuals_kernel(normal, offset, line_cov, edges_mm, R, t, K, used
     distance to the second line along the first's normal, against the same
     distance between the images of the bar's two 3-D edges (``edges_mm``,
     straight lines in ideal px).  Its variance is the two lines' offset
-    variances at ``p`` (the first's is ``s^2 / K`` there).  A side not ``used``,
-    without both lines, or whose lines cross at more than 60 deg, gets NaN.
+    variances at ``p`` (the first's is ``s^2 / K`` there).  Only the sides the
+    found vertices use are tested (side 0 with vertex ``2 m``, side 2 with
+    ``2 m + 1``, side 1 with either); one without both lines, or whose lines
+    cross at more than 60 deg, gets NaN too.
 
     Parameters
     ----------
@@ -470,8 +472,8 @@ def bar_width_residuals_kernel(normal, offset, line_cov, edges_mm, R, t, K, used
     R, t : ndarray, shapes (3, 3), (3,)
         Object to camera, mm.
     K : ndarray, shape (3, 3)
-    used : ndarray of bool, shape (M, 3)
-        The sides to test.
+    found : ndarray of bool, shape (2 M,)
+        The vertices used.
     r_out, var_out : ndarray, shape (M, 3)
         Filled with the residual (px) and its variance (px^2).
 
@@ -486,7 +488,8 @@ def bar_width_residuals_kernel(normal, offset, line_cov, edges_mm, R, t, K, used
         for k in range(3):
             r_out[m, k] = np.nan
             var_out[m, k] = np.nan
-            if not used[m, k]:
+            f0, f1 = found[2 * m], found[2 * m + 1]
+            if not ((k == 0 and f0) or (k == 1 and (f0 or f1)) or (k == 2 and f1)):
                 continue
             a = 6 * m + 2 * k
             b = a + 1
@@ -535,7 +538,7 @@ def bar_width_residuals_kernel(normal, offset, line_cov, edges_mm, R, t, K, used
     return n_tested, z2_max
 
 
-def bar_width_residuals(normal, offset, line_cov, edges_mm, M2C, K, used=None):
+def bar_width_residuals(normal, offset, line_cov, edges_mm, M2C, K, found=None):
     """:func:`bar_width_residuals_kernel` of M petals at the pose ``M2C``.
 
     Parameters
@@ -545,8 +548,8 @@ def bar_width_residuals(normal, offset, line_cov, edges_mm, M2C, K, used=None):
     edges_mm : array_like, shape (M, 3, 2, 2, 3)
     M2C : Pose
     K : array_like, shape (3, 3)
-    used : array_like of bool, shape (M, 3), optional
-        The sides to test (default all).
+    found : array_like of bool, shape (2 M,), optional
+        The vertices used (default all): the sides they use are tested.
 
     Returns
     -------
@@ -558,7 +561,7 @@ def bar_width_residuals(normal, offset, line_cov, edges_mm, M2C, K, used=None):
     """
     e = np.ascontiguousarray(edges_mm, dtype=float)
     M = e.shape[0]
-    u = np.ones((M, 3), dtype=np.bool_) if used is None else np.ascontiguousarray(used, bool)
+    f = np.ones(2 * M, dtype=np.bool_) if found is None else np.ascontiguousarray(found, bool)
     r, var = np.empty((M, 3)), np.empty((M, 3))
     n, z2_max = bar_width_residuals_kernel(
         np.ascontiguousarray(normal, dtype=float).reshape(6 * M, 2),
@@ -568,7 +571,7 @@ def bar_width_residuals(normal, offset, line_cov, edges_mm, M2C, K, used=None):
         np.ascontiguousarray(M2C.R, dtype=float),
         np.ascontiguousarray(M2C.t_mm, dtype=float),
         np.ascontiguousarray(K, dtype=float),
-        u.reshape(M, 3),
+        f.reshape(2 * M),
         r,
         var,
     )

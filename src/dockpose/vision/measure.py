@@ -46,7 +46,7 @@ from dockpose.vision.acquire import DockingConditions, iter_passive_hypotheses
 from dockpose.vision.camera import NO_DISTORTION
 from dockpose.vision.consistency import (
     CHI2_LEVEL,
-    bar_width_residuals,
+    bar_width_residuals_kernel,
     chi2_quantile,
     chi2_test,
     edge_line_covariances,
@@ -1458,20 +1458,32 @@ def _widened_for_bar_widths(mechanism, camera, params, M2C, rois, cov4, obs, fou
     if not (params.bar_width_test and _uses_side_lines(params, obs, cov4)) or len(obs) < 4:
         return None
     normal6, offset6, lcov6 = obs[3]
-    geom = mechanism_geometry(mechanism)
-    # the sides the vertices used: 0 with vertex 0, 2 with vertex 1, 1 with either
-    f = found.reshape(-1, 2)
-    used = np.stack([f[:, 0], f[:, 0] | f[:, 1], f[:, 1]], axis=1)
-    r, var, n, z2_max = bar_width_residuals(
-        normal6, offset6, lcov6, geom.edges_mm, M2C, camera.K, used
+    M = len(offset6)
+    r, var = np.empty((M, 3)), np.empty((M, 3))
+    c = np.ascontiguousarray
+    # (the kernel itself: it runs on every mechanism of every frame)
+    n, z2_max = bar_width_residuals_kernel(
+        normal6.reshape(6 * M, 2),
+        offset6.reshape(6 * M),
+        lcov6.reshape(6 * M, 3),
+        mechanism_geometry(mechanism).edges_mm,
+        c(M2C.R, dtype=float),
+        c(M2C.t_mm, dtype=float),
+        c(camera.K, dtype=float),
+        found,
+        r,
+        var,
     )
-    if n == 0 or z2_max <= chi2_quantile(1):  # (most mechanisms: nothing to test further)
+    if n == 0:
+        return None
+    limit = chi2_quantile(1, 1.0 - (1.0 - CHI2_LEVEL) / n)
+    if z2_max <= limit:  # (most mechanisms: no side disagrees)
         return None
     tested = np.isfinite(r)
     z2 = np.where(tested, r * r / np.where(tested, var, 1.0), 0.0)
     if float(np.median(z2[tested])) > _WIDTHS_COMMON_MEDIAN:
         return None
-    bad = tested & (z2 > chi2_quantile(1, 1.0 - (1.0 - CHI2_LEVEL) / n))
+    bad = tested & (z2 > limit)
     if int(bad.sum()) != 1:
         # none, or several bars at once: a common cause (blur thins every narrow
         # bar alike), not one edge
