@@ -1319,12 +1319,20 @@ class PoseMeasurer:
         return [self._model] + [m for m in auto if m is not self._model]
 
     def _solve_rows(
-        self, t_node: float, cons: Constraints, rows, angle_sigma, model=None, starts="both"
+        self,
+        t_node: float,
+        cons: Constraints,
+        rows,
+        angle_sigma,
+        model=None,
+        starts="both",
+        start=None,
     ):
         """Robust estimate from the given rows: tracked start, then a cold start if that fails.
 
         ``starts``: ``"both"`` (that), ``"tracked"`` (no cold retry; cold if there is
-        no track) or ``"cold"`` (the cold start only).
+        no track and no ``start``) or ``"cold"`` (the cold start only).  ``start``, if
+        given, is the estimate at ``t_node`` started from instead of the track's.
         """
         problem = self._problem(cons, rows, angle_sigma, self._model if model is None else model)
         if problem.n_rows == 0:
@@ -1332,7 +1340,10 @@ class PoseMeasurer:
                 None, Status.NO_DATA, "no constraints at this node", np.zeros(0, bool)
             )
             return out, problem
-        start = None if starts == "cold" else self._start(t_node)
+        if starts == "cold":
+            start = None
+        elif start is None:
+            start = self._start(t_node)
         scale = self._scale()
         if self.settings.noise_scale is NoiseScale.RUN and not self._robust_vf:
             scale = self._first_scale(problem, start)
@@ -1370,7 +1381,14 @@ class PoseMeasurer:
         """
         while step + 1 < len(WINDOW_FRACTIONS):
             m = self._window_rows(dt, WINDOW_FRACTIONS[step + 1])
-            short, sprob = self._solve_rows(t_node, cons, idx[m], angle_sigma[m], model, "tracked")
+            # without a track (the first node, a lost track) the shorter window starts from
+            # the longer one's estimate, not from a second cold start (the costly part)
+            start = self._start(t_node)
+            if start is None:
+                start = out.estimate
+            short, sprob = self._solve_rows(
+                t_node, cons, idx[m], angle_sigma[m], model, "tracked", start
+            )
             if short.status is not Status.OK:
                 break  # nothing to test against
             if not _nested_differ(out.estimate, short.estimate):
