@@ -4,13 +4,20 @@ wMPS: the Table 1 network (10 roof transmitters) and Table 3 bodies (6
 receivers each) on experiment 2's approach line; the raw events are simulated,
 then replayed in real time as UDP datagrams by a separate process into the
 live service (this process), which solves causally (motion, latency 0) at
-20, 100 and 200 Hz for 1 and 4 bodies.  Latency per pose is the message's own
-``latency_s``: from the kernel's arrival time of the last datagram holding an
-event the epoch could use to the publication (ASTM E3124 style p50 / p99 /
-max).  ``missed`` counts the epochs published ``late`` (not solved within
-0.5 s of their data) or not published at all.  CPU per pose is this process's
-CPU time over the poses published; memory is its resident set, sampled every
-second (first and last minute of the run compared).  CPU per pose is per
+20, 100 and 200 Hz for 1 and 4 bodies.  The *added latency* of a pose (the
+bar's figure, ASTM E3124 style p50 / p99 / max) runs from the kernel's arrival
+time of the last datagram its epoch needs to the publication: the later of the
+last datagram holding an event the epoch could use and the first datagram whose
+sender's clock reached the epoch's time (plus the setting's latency), since
+until then an event of the epoch may still come and no service could publish
+it.  The message's own ``latency_s`` (from the last event datagram only) is
+given beside it: it also holds the epoch's own data time, the span from the
+body's last hit before the node to the node (up to 9 ms at 200 Hz on the
+Table 1 network), which is the sweeps', not the service's.  ``missed`` counts
+the epochs published ``late`` (not solved within 0.5 s of their data) or not
+published at all.  CPU per pose is this process's CPU time over the poses
+published; memory is its resident set, sampled every second (first and last
+minute of the run compared).  CPU per pose is per
 *solved* pose (a ``late`` epoch costs nothing), so ``1000 / CPU ms`` is the
 number of poses one core could solve per second.  On a shared machine the
 wall-clock latency is mostly waiting for the CPU, so the table also gives the
@@ -182,7 +189,9 @@ def run_wmps(
 
     def on_message(m):
         # only what the figures need: keeping every message would grow this process
-        msgs.append(_Msg(m.kind, m.stream, m.t_valid_s, str(m.status), m.ok, m.latency_s))
+        msgs.append(
+            _Msg(m.kind, m.stream, m.t_valid_s, str(m.status), m.ok, m.latency_s, m.t_published_s)
+        )
         if m.kind == "pose" and m.ok:
             last_needed = m.t_published_s - m.latency_s
             wait = trigger["arrival"] - last_needed  # data-driven: guard and datagram spacing
@@ -197,8 +206,12 @@ def run_wmps(
     service = WmpsLiveService(engine, receiver, publisher, on_message=on_message)
     handle, solve = service.handle, engine.solve
 
+    clocks = []  # per datagram handled: the sender's clock it reported, its arrival
+
     def timed_handle(dg, t_arr, tag):
         trigger["arrival"] = t_arr
+        clock = dg.clock_s if dg.clock_s == dg.clock_s else _last_time(dg)
+        clocks.append((clock, t_arr))
         handle(dg, t_arr, tag)
 
     def timed_solve(body, t_node):
@@ -257,6 +270,7 @@ def run_wmps(
     poses = [m for m in msgs if m.kind == "pose"]
     ok = [m for m in poses if m.ok]
     lat = np.array([m.latency_s for m in ok]) * 1e3
+    added = _added_latency_ms(ok, clocks, engine.settings.latency_s)
     free = np.array(free_core_ms)
     steady = np.array(steady_ms)
     n_late = sum(m.status == "late" for m in poses)
@@ -278,6 +292,9 @@ def run_wmps(
         "p50": float(np.percentile(lat, 50)) if len(lat) else np.nan,
         "p99": float(np.percentile(lat, 99)) if len(lat) else np.nan,
         "max": float(lat.max()) if len(lat) else np.nan,
+        "added": [float(np.percentile(added, q)) for q in (50, 99, 100)]
+        if len(added)
+        else [np.nan] * 3,
         "steady": [float(np.percentile(steady, q)) for q in (50, 99, 100)]
         if len(steady)
         else [np.nan] * 3,
@@ -677,6 +694,30 @@ class _Msg:
     status: str
     ok: bool
     latency_s: float
+    t_published_s: float = math.nan
+
+
+def _last_time(dg) -> float:
+    """The latest event time of a datagram without a sender's clock (version 1)."""
+    return float(np.max(dg.times_s)) if len(dg) else math.nan
+
+
+def _added_latency_ms(ok, clocks, latency_s: float) -> np.ndarray:
+    """Added latency of each ok pose, ms (module docstring): from the later of its last
+    event datagram and the first datagram whose clock reached ``t_valid + latency_s``
+    (``clocks``: (clock, arrival) of every datagram handled, in order) to publication."""
+    if not ok:
+        return np.zeros(0)
+    c = np.array([x for x, _ in clocks], dtype=float) if clocks else np.zeros(0)
+    arr = np.array([a for _, a in clocks], dtype=float) if clocks else np.zeros(0)
+    reach = np.maximum.accumulate(np.where(np.isfinite(c), c, -np.inf)) if len(c) else c
+    out = np.empty(len(ok))
+    for i, m in enumerate(ok):
+        last_event = m.t_published_s - m.latency_s
+        k = np.searchsorted(reach, m.t_valid_s + latency_s, "right")  # clock > t: ready
+        done = arr[k] if k < len(arr) else math.inf
+        out[i] = (m.t_published_s - max(last_event, done)) * 1e3
+    return out
 
 
 class _Node:
@@ -938,12 +979,13 @@ def wmps_main(a) -> None:
     counts = [int(x) for x in a.bodies.split(",") if x]
     if not a.skip_live:
         print(
-            "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
+            "| rate Hz | bodies | data s | poses | ok | missed (late) "
+            "| added latency p50 / p99 / max ms | from the last event datagram ms "
             "| free-core latency p50 / p99 / max ms | free core, steady sender ms "
             "| CPU ms/solved pose (batch ms/node) "
             "| CPU share | RSS first / last min MB | dropped |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for rate in rates:
             for nb in counts:
                 r = run_wmps(rate, nb, a.seconds, breakdown=a.breakdown)
@@ -1026,7 +1068,8 @@ def service_main(a, rates, counts) -> None:
 def _row(r) -> None:
     print(
         f"| {r['rate']:g} | {r['bodies']} | {r['seconds']:g} | {r['poses']} | {r['ok']} | "
-        f"{r['missed']} ({r['late']}) | {r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
+        f"{r['missed']} ({r['late']}) | {' / '.join(f'{v:.1f}' for v in r['added'])} | "
+        f"{r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
         f"{' / '.join(f'{v:.1f}' for v in r['free'])} | "
         f"{' / '.join(f'{v:.1f}' for v in r['steady'])} | "
         f"{r['cpu_ms_per_pose']:.1f} ({r['batch_cpu_ms_per_node']:.1f}) | {r['cpu_share']:.2f} | "
