@@ -340,3 +340,56 @@ def test_image_format_choices_are_the_enum_values():
     (opt,) = [p for p in render.params if p.name == "image_format"]
     assert set(opt.type.choices) == {m.value for m in ImageFormat}
     assert [m.suffix for m in ImageFormat] == [".png", ".pgm", ".tif"]
+
+
+def test_vision_live_measures_with_the_options_and_defaults_of_vision_measure(
+    frames_dir, tmp_path, capsys, monkeypatch
+):
+    """The same frames give the same poses live and in files: one option set, one
+    builder of the measurement's parameters, the passive file's docking conditions."""
+    from dataclasses import replace
+
+    import yaml
+
+    from dockpose.cli.vision_live import live
+    from dockpose.cli.vision_measure import measure
+    from dockpose.stream import vision_engine
+    from dockpose.vision.acquire import DockingConditions
+    from dockpose.vision.measure import BiasCorrection
+
+    def options(cmd):
+        return {p.name: p.default for p in cmd.params if p.name not in ("out_path", "quiet")}
+
+    measure_opts = options(measure)
+    live_opts = options(live)
+    for name, default in measure_opts.items():
+        if name != "frames_path":
+            assert name in live_opts and live_opts[name] == default, name
+
+    seen = []
+    real_init = vision_engine.VisionLiveEngine.__init__
+
+    def spy(self, camera, active, passive, params=None):
+        seen.append(params)
+        real_init(self, camera, active, passive, params)
+
+    monkeypatch.setattr(vision_engine.VisionLiveEngine, "__init__", spy)
+    folder = tmp_path / "f"
+    folder.mkdir()
+    for name in ("camera.yaml", "active.yaml", "frames.csv"):
+        (folder / name).write_bytes((frames_dir / name).read_bytes())
+    (folder / "images").symlink_to(frames_dir / "images")
+    doc = yaml.safe_load((frames_dir / "passive.yaml").read_text())
+    doc["docking_conditions"] = {"lateral_mm": 11.0, "axial_mm": 4.0, "angle_deg": 2.0}
+    (folder / "passive.yaml").write_text(yaml.safe_dump(doc))
+    base = [*_live_args(folder), "--source", str(folder), "--publish", "tcp://127.0.0.1:*"]
+    code, _, err = run_cli(base, capsys)
+    assert code == 0, err
+    code, _, err = run_cli([*base, "--bias-correction", "none", "--max-sd", "1,0.2"], capsys)
+    assert code == 0, err
+    default, chosen = seen
+    assert default.bias_correction is BiasCorrection.ESTIMATE  # the CLI's default
+    assert default.docking == DockingConditions(11.0, 4.0, 2.0)
+    assert chosen == replace(
+        default, bias_correction=BiasCorrection.NONE, max_std_mm=1.0, max_std_deg=0.2
+    )

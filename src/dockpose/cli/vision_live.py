@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from dockpose.cli.viewer_option import rerun_option
+from dockpose.cli.vision_measure import measure_options, measure_params
 from dockpose.errors import InputError
 
 _FILE = click.Path(dir_okay=False, path_type=Path)
@@ -57,14 +58,16 @@ def _on_message(msg, advance, viewer) -> None:
     show_default=True,
     help="Threads reading and decoding frames ahead (more help compressed PNGs on free cores).",
 )
+@measure_options
 @rerun_option("each pose and its covariance ellipsoid")
 def live(
     camera_path, active_path, passive_path, source, rate, commands, publish, stream_id, hwm,
-    decoders, rerun_target,
+    decoders, rerun_target, **measure_opts,
 ):  # fmt: skip
     """Measure P2A frame by frame and publish one pose message per frame.
 
-    Ctrl-C ends it cleanly with one summary line.
+    The measurement's options and defaults are those of ``vision measure``: the
+    same frames give the same poses.  Ctrl-C ends it cleanly with one summary line.
     """
     from dockpose.cli.live_signals import stop_on_signals
     from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
@@ -76,8 +79,11 @@ def live(
     check_zmq_address(publish)
     if rate is not None and not rate > 0:
         raise InputError("must be > 0", key="--rate")
+    params = measure_params(passive_path, **measure_opts)
     camera = read_camera(camera_path)
-    engine = VisionLiveEngine(camera, read_mechanism(active_path), read_mechanism(passive_path))
+    engine = VisionLiveEngine(
+        camera, read_mechanism(active_path), read_mechanism(passive_path), params
+    )
     is_video = source.is_file() and source.suffix.lower() not in (".csv",)
     command_sub = None
     table = None

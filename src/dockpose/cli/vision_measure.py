@@ -42,35 +42,120 @@ def _parse_max_sd(text):
     return mm, deg
 
 
-def run_measure(
-    camera_path, active_path, passive_path, frames_path, out_path, params, progress, docking=None,
-    rerun=None,
-):  # fmt: skip
-    """Read the files, measure every frame, write the poses file; returns the results.
+_MEASURE_OPTIONS = (
+    click.option(
+        "--margin-mm",
+        type=float,
+        default=None,
+        help="ROI margin per side for the error of the commanded poses (default 12 mm).",
+    ),
+    click.option(
+        "--seed",
+        type=click.Choice(["track", "hough"]),  # dockpose.vision.measure.SeedSource
+        default="track",
+        show_default=True,
+        help="Seed lines of the sub-pixel fit: tracked from the commanded poses (falls back "
+        "to Hough where that fails), or the paper's median/Canny/Hough in every ROI.",
+    ),
+    click.option(
+        "--no-subpixel",
+        is_flag=True,
+        help="Use the seed lines as they are (with --seed hough: the paper's method).",
+    ),
+    click.option(
+        "--bias-correction",
+        type=click.Choice(
+            ["commanded", "estimate", "none"]
+        ),  # dockpose.vision.measure.BiasCorrection
+        default="estimate",
+        show_default=True,
+        help="Perspective centre-line correction: predicted from the commanded pose (one PnP), "
+        "from a first PnP estimate (two PnPs), or none.",
+    ),
+    click.option(
+        "--docking-conditions",
+        "docking_text",
+        default=None,
+        metavar="LATERAL_MM,AXIAL_MM,ANGLE_DEG",
+        help="How far the true P2A may lie from the frames file's p* (half ranges; default: the "
+        "passive file's docking_conditions key, else 25,10,5); the passive petals are searched "
+        "for over that range when they cannot be tracked.",
+    ),
+    click.option(
+        "--no-acquire", is_flag=True, help="Track from p* only (no search over the docking range)."
+    ),
+    click.option(
+        "--max-sd",
+        "max_sd_text",
+        default=None,
+        metavar="MM,DEG",
+        help="Largest P2A sd (position, angle) reported as ok; a less precise frame is "
+        "'imprecise' (default 0.4,0.1).",
+    ),
+    click.option(
+        "--no-ramp-correction",
+        is_flag=True,
+        help="Do not correct the edges for a smooth illumination field across each petal.",
+    ),
+)
 
-    ``docking`` (a :class:`~dockpose.vision.acquire.DockingConditions`) overrides
-    the passive mechanism file's ``docking_conditions`` key; ``rerun`` (a
-    target, :mod:`dockpose.viewer`) also logs the poses to a rerun viewer.
-    """
+
+def measure_options(command):
+    """The measurement's options, the same (with the same defaults) on ``vision
+    measure`` and ``vision live``; :func:`measure_params` turns their values into
+    the :class:`~dockpose.vision.measure.MeasureParams` both measure with."""
+    for option in reversed(_MEASURE_OPTIONS):
+        command = option(command)
+    return command
+
+
+def measure_params(passive_path, **options):
+    """The :class:`~dockpose.vision.measure.MeasureParams` of :func:`measure_options`'
+    values (keywords: the commands' parameter names), with the docking conditions
+    of ``--docking-conditions``, else of the passive mechanism file's key, else the
+    defaults."""
     from dataclasses import replace
 
-    from dockpose.io.poses_csv import write_poses
-    from dockpose.io.vision_files import (
-        read_camera,
-        read_docking_conditions,
-        read_frames,
-        read_image,
-        read_mechanism,
+    from dockpose.io.vision_files import read_docking_conditions
+    from dockpose.vision.measure import MeasureParams
+
+    kw = {}
+    margin_mm = options["margin_mm"]
+    if margin_mm is not None:
+        if not margin_mm >= 0:
+            raise click.BadParameter("must be >= 0", param_hint="--margin-mm")
+        kw["margin_mm"] = margin_mm
+    if options["max_sd_text"] is not None:
+        kw["max_std_mm"], kw["max_std_deg"] = _parse_max_sd(options["max_sd_text"])
+    params = MeasureParams(
+        subpixel=not options["no_subpixel"],
+        bias_correction=options["bias_correction"],
+        seed=options["seed"],
+        acquire=not options["no_acquire"],
+        illumination_ramps=not options["no_ramp_correction"],
+        **kw,
     )
+    docking = _parse_docking(options["docking_text"])
+    if docking is None:
+        docking = read_docking_conditions(passive_path)
+    return params if docking is None else replace(params, docking=docking)
+
+
+def run_measure(
+    camera_path, active_path, passive_path, frames_path, out_path, params, progress, rerun=None
+):  # fmt: skip
+    """Read the files, measure every frame with ``params`` (:func:`measure_params`:
+    the docking conditions in them), write the poses file; returns the results.
+
+    ``rerun`` (a target, :mod:`dockpose.viewer`) also logs the poses to a rerun viewer.
+    """
+    from dockpose.io.poses_csv import write_poses
+    from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
     from dockpose.vision.measure import FrameInput, measure_frames, measurement_columns
 
     camera = read_camera(camera_path)
     active = read_mechanism(active_path)
     passive = read_mechanism(passive_path)
-    if docking is None:
-        docking = read_docking_conditions(passive_path)
-    if docking is not None:
-        params = replace(params, docking=docking)
     table = read_frames(frames_path)
     frames = [
         FrameInput(int(f), float(t), img, a, p)
@@ -131,58 +216,7 @@ def run_measure(
 )
 @click.option("--frames", "frames_path", required=True, type=_PATH, help="Frames file (CSV).")
 @click.option("--out", "out_path", required=True, type=_PATH, help="Poses file to write (CSV).")
-@click.option(
-    "--margin-mm",
-    type=float,
-    default=None,
-    help="ROI margin per side for the error of the commanded poses (default 12 mm).",
-)
-@click.option(
-    "--seed",
-    type=click.Choice(["track", "hough"]),  # dockpose.vision.measure.SeedSource
-    default="track",
-    show_default=True,
-    help="Seed lines of the sub-pixel fit: tracked from the commanded poses (falls back "
-    "to Hough where that fails), or the paper's median/Canny/Hough in every ROI.",
-)
-@click.option(
-    "--no-subpixel",
-    is_flag=True,
-    help="Use the seed lines as they are (with --seed hough: the paper's method).",
-)
-@click.option(
-    "--bias-correction",
-    type=click.Choice(["commanded", "estimate", "none"]),  # dockpose.vision.measure.BiasCorrection
-    default="estimate",
-    show_default=True,
-    help="Perspective centre-line correction: predicted from the commanded pose (one PnP), "
-    "from a first PnP estimate (two PnPs), or none.",
-)
-@click.option(
-    "--docking-conditions",
-    "docking_text",
-    default=None,
-    metavar="LATERAL_MM,AXIAL_MM,ANGLE_DEG",
-    help="How far the true P2A may lie from the frames file's p* (half ranges; default: the "
-    "passive file's docking_conditions key, else 25,10,5); the passive petals are searched "
-    "for over that range when they cannot be tracked.",
-)
-@click.option(
-    "--no-acquire", is_flag=True, help="Track from p* only (no search over the docking range)."
-)
-@click.option(
-    "--max-sd",
-    "max_sd_text",
-    default=None,
-    metavar="MM,DEG",
-    help="Largest P2A sd (position, angle) reported as ok; a less precise frame is "
-    "'imprecise' (default 0.4,0.1).",
-)
-@click.option(
-    "--no-ramp-correction",
-    is_flag=True,
-    help="Do not correct the edges for a smooth illumination field across each petal.",
-)
+@measure_options
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
 @rerun_option("the poses and covariance ellipsoids")
 def measure(
@@ -208,27 +242,20 @@ def measure(
     per mechanism, reprojection RMS (px) and standard deviations.  A frame that
     cannot be measured keeps its row with its status and empty pose fields.
     """
-    from dockpose.vision.measure import MeasureParams
-
-    kw = {}
-    if margin_mm is not None:
-        if not margin_mm >= 0:
-            raise click.BadParameter("must be >= 0", param_hint="--margin-mm")
-        kw["margin_mm"] = margin_mm
-    if max_sd_text is not None:
-        kw["max_std_mm"], kw["max_std_deg"] = _parse_max_sd(max_sd_text)
-    params = MeasureParams(
-        subpixel=not no_subpixel,
-        bias_correction=bias_correction,
+    params = measure_params(
+        passive_path,
+        margin_mm=margin_mm,
         seed=seed,
-        acquire=not no_acquire,
-        illumination_ramps=not no_ramp_correction,
-        **kw,
+        no_subpixel=no_subpixel,
+        bias_correction=bias_correction,
+        docking_text=docking_text,
+        no_acquire=no_acquire,
+        max_sd_text=max_sd_text,
+        no_ramp_correction=no_ramp_correction,
     )
-    docking = _parse_docking(docking_text)
     meas = run_measure(
-        camera_path, active_path, passive_path, frames_path, out_path, params, not quiet, docking,
-        rerun_target,
+        camera_path, active_path, passive_path, frames_path, out_path, params, not quiet,
+        rerun=rerun_target,
     )  # fmt: skip
     if not quiet:
         from dockpose.cli.progress import summary_line
