@@ -797,6 +797,7 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
     import cv2
 
     from dockpose.cli.main import main as cli_main
+    from dockpose.cli.vision_measure import default_measure_params
     from dockpose.io.vision_files import (
         read_camera,
         read_frames,
@@ -824,8 +825,12 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
             if exc.code:
                 raise
         cam = read_camera(rendered / "camera.yaml")
+        params = default_measure_params(rendered / "passive.yaml")  # the command's
         eng = VisionLiveEngine(
-            cam, read_mechanism(rendered / "active.yaml"), read_mechanism(rendered / "passive.yaml")
+            cam,
+            read_mechanism(rendered / "active.yaml"),
+            read_mechanism(rendered / "passive.yaml"),
+            params,
         )
         base = read_frames(rendered / "frames.csv")
         order = _ping_pong(len(base.frames), n_frames)
@@ -861,9 +866,9 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
             for k, i in enumerate(order)
         ]
         res = {}
-        measure_frames(in_memory[:2], eng.camera, eng.active, eng.passive)  # kernels loaded
-        c0, t0 = time.process_time(), time.perf_counter()
-        batch = measure_frames(in_memory, eng.camera, eng.active, eng.passive)
+        measure_frames(in_memory[:2], eng.camera, eng.active, eng.passive, params=params)
+        c0, t0 = time.process_time(), time.perf_counter()  # the kernels loaded
+        batch = measure_frames(in_memory, eng.camera, eng.active, eng.passive, params=params)
         cpu, wall = time.process_time() - c0, time.perf_counter() - t0
         res["batch measure_frames, in memory"] = {
             "frames": len(batch),

@@ -151,13 +151,15 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
     and the petals with a true vertex outside their ROI.  With
     ``crops``, saves the ROI of the first failing petal of each failing mechanism.
     """
+    from dockpose.cli.vision_measure import default_measure_params
     from dockpose.geometry.transforms import Pose
     from dockpose.io.poses_csv import read_truth
     from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
     from dockpose.vision.correspond import ideal_px_from_camera_mm
-    from dockpose.vision.measure import MeasureParams, measure_frame
+    from dockpose.vision.measure import measure_frame
 
     cam = read_camera(paths["camera"])
+    params = default_measure_params(paths["passive"])  # what the bench measured with
     mechs = {"active": read_mechanism(paths["active"]), "passive": read_mechanism(paths["passive"])}
     table = read_frames(paths["frames"])
     truth = read_truth(paths["truth"])
@@ -166,8 +168,7 @@ def diagnose(paths, scores: FrameScores, crops: Path | None = None) -> list[str]
     for k in np.nonzero(bad)[0]:
         img = read_image(table.images[k])
         m = measure_frame(
-            img, cam, mechs["active"], mechs["passive"], table.A2A_home[k], table.P2A[k],
-            MeasureParams(),
+            img, cam, mechs["active"], mechs["passive"], table.A2A_home[k], table.P2A[k], params,
         )  # fmt: skip
         parts = []
         A2C_pred = cam.A_home2C @ table.A2A_home[k]
@@ -241,19 +242,20 @@ def by_mechanism(paths) -> dict:
         ``e_active``, ``sd_active``, ``e_passive``, ``sd_passive``, in
         ``(x, y, z mm, rx, ry, rz deg)``.
     """
+    from dockpose.cli.vision_measure import default_measure_params
     from dockpose.experiments.vision_experiment import pose_errors
     from dockpose.geometry.transforms import Pose
     from dockpose.io.poses_csv import read_truth
     from dockpose.io.vision_files import read_camera, read_frames, read_image, read_mechanism
     from dockpose.vision.consistency import mechanism_variance_factors
-    from dockpose.vision.measure import MeasureParams, measure_frame
+    from dockpose.vision.measure import measure_frame
     from dockpose.vision.relative import relative_pose
 
     cam = read_camera(paths["camera"])
     act, pas = read_mechanism(paths["active"]), read_mechanism(paths["passive"])
     table = read_frames(paths["frames"])
     truth = read_truth(paths["truth"])
-    params = MeasureParams()
+    params = default_measure_params(paths["passive"])  # what the bench measured with
     out = {k: [] for k in ("e_active", "sd_active", "e_passive", "sd_passive")}
     none = np.zeros((6, 6))
     for k in range(len(table.images)):

@@ -352,7 +352,7 @@ def test_vision_live_measures_with_the_options_and_defaults_of_vision_measure(
     import yaml
 
     from dockpose.cli.vision_live import live
-    from dockpose.cli.vision_measure import measure
+    from dockpose.cli.vision_measure import default_measure_params, measure
     from dockpose.stream import vision_engine
     from dockpose.vision.acquire import DockingConditions
     from dockpose.vision.measure import BiasCorrection
@@ -388,6 +388,7 @@ def test_vision_live_measures_with_the_options_and_defaults_of_vision_measure(
     code, _, err = run_cli([*base, "--bias-correction", "none", "--max-sd", "1,0.2"], capsys)
     assert code == 0, err
     default, chosen = seen
+    assert default == default_measure_params(folder / "passive.yaml")
     assert default.bias_correction is BiasCorrection.ESTIMATE  # the CLI's default
     assert default.docking == DockingConditions(11.0, 4.0, 2.0)
     assert chosen == replace(

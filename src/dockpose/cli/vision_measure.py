@@ -136,9 +136,18 @@ def measure_params(passive_path, **options):
         **kw,
     )
     docking = _parse_docking(options["docking_text"])
-    if docking is None:
+    if docking is None and passive_path is not None:
         docking = read_docking_conditions(passive_path)
     return params if docking is None else replace(params, docking=docking)
+
+
+def default_measure_params(passive_path=None):
+    """What ``vision measure`` and ``vision live`` measure with when given no option
+    (the library's ``MeasureParams()`` differs: the commanded-pose bias correction);
+    ``passive_path``: the passive mechanism file whose docking conditions to take."""
+    command = click.command()(measure_options(lambda **_: None))
+    with command.make_context("defaults", []) as ctx:  # the values of no option given
+        return measure_params(passive_path, **ctx.params)
 
 
 def run_measure(
