@@ -177,6 +177,11 @@ def run_wmps(
     receiver = UdpEventReceiver("udp://127.0.0.1:0")
     publisher = PosePublisher("tcp://127.0.0.1:*")
     msgs = []
+    added_ms = []  # the added latency of each ok pose (module docstring)
+    # node k -> arrival of the first datagram whose clock passed it (k / rate + latency);
+    # recent nodes only, so that the bench's bookkeeping does not grow the process
+    completed: dict[int, float] = {}
+    clock_at = {"next_k": None}
     free_core_ms = []  # latency if this process had had its core to itself (see below)
     steady_ms = []  # ... and the sender no jitter
     trigger = {"arrival": np.nan, "cpu": 0.0}
@@ -189,11 +194,11 @@ def run_wmps(
 
     def on_message(m):
         # only what the figures need: keeping every message would grow this process
-        msgs.append(
-            _Msg(m.kind, m.stream, m.t_valid_s, str(m.status), m.ok, m.latency_s, m.t_published_s)
-        )
+        msgs.append(_Msg(m.kind, m.stream, m.t_valid_s, str(m.status), m.ok, m.latency_s))
         if m.kind == "pose" and m.ok:
             last_needed = m.t_published_s - m.latency_s
+            done = completed.get(round(m.t_valid_s * rate_hz), math.inf)
+            added_ms.append((m.t_published_s - max(last_needed, done)) * 1e3)
             wait = trigger["arrival"] - last_needed  # data-driven: guard and datagram spacing
             cpu = time.thread_time() - trigger["cpu"]
             free_core_ms.append((wait + cpu) * 1e3)
@@ -206,12 +211,22 @@ def run_wmps(
     service = WmpsLiveService(engine, receiver, publisher, on_message=on_message)
     handle, solve = service.handle, engine.solve
 
-    clocks = []  # per datagram handled: the sender's clock it reported, its arrival
+    lat_s = engine.settings.latency_s
 
     def timed_handle(dg, t_arr, tag):
         trigger["arrival"] = t_arr
         clock = dg.clock_s if dg.clock_s == dg.clock_s else _last_time(dg)
-        clocks.append((clock, t_arr))
+        if clock == clock:  # the nodes this datagram's clock passes first
+            k = clock_at["next_k"]
+            if k is None:
+                k = math.floor((clock - lat_s) * rate_hz)
+            while k / rate_hz + lat_s < clock:
+                completed[k] = t_arr
+                k += 1
+            if len(completed) > 4096:  # forget nodes published long ago
+                for old in [j for j in completed if j < k - 2048]:
+                    del completed[old]
+            clock_at["next_k"] = k
         handle(dg, t_arr, tag)
 
     def timed_solve(body, t_node):
@@ -270,7 +285,7 @@ def run_wmps(
     poses = [m for m in msgs if m.kind == "pose"]
     ok = [m for m in poses if m.ok]
     lat = np.array([m.latency_s for m in ok]) * 1e3
-    added = _added_latency_ms(ok, clocks, engine.settings.latency_s)
+    added = np.array(added_ms)
     free = np.array(free_core_ms)
     steady = np.array(steady_ms)
     n_late = sum(m.status == "late" for m in poses)
@@ -694,30 +709,11 @@ class _Msg:
     status: str
     ok: bool
     latency_s: float
-    t_published_s: float = math.nan
 
 
 def _last_time(dg) -> float:
     """The latest event time of a datagram without a sender's clock (version 1)."""
     return float(np.max(dg.times_s)) if len(dg) else math.nan
-
-
-def _added_latency_ms(ok, clocks, latency_s: float) -> np.ndarray:
-    """Added latency of each ok pose, ms (module docstring): from the later of its last
-    event datagram and the first datagram whose clock reached ``t_valid + latency_s``
-    (``clocks``: (clock, arrival) of every datagram handled, in order) to publication."""
-    if not ok:
-        return np.zeros(0)
-    c = np.array([x for x, _ in clocks], dtype=float) if clocks else np.zeros(0)
-    arr = np.array([a for _, a in clocks], dtype=float) if clocks else np.zeros(0)
-    reach = np.maximum.accumulate(np.where(np.isfinite(c), c, -np.inf)) if len(c) else c
-    out = np.empty(len(ok))
-    for i, m in enumerate(ok):
-        last_event = m.t_published_s - m.latency_s
-        k = np.searchsorted(reach, m.t_valid_s + latency_s, "right")  # clock > t: ready
-        done = arr[k] if k < len(arr) else math.inf
-        out[i] = (m.t_published_s - max(last_event, done)) * 1e3
-    return out
 
 
 class _Node:
