@@ -229,39 +229,16 @@ def run_measure(
 @click.option("--quiet", is_flag=True, help="No progress bar or summary.")
 @rerun_option("the poses and covariance ellipsoids")
 def measure(
-    camera_path,
-    active_path,
-    passive_path,
-    frames_path,
-    out_path,
-    margin_mm,
-    seed,
-    no_subpixel,
-    bias_correction,
-    docking_text,
-    no_acquire,
-    max_sd_text,
-    no_ramp_correction,
-    quiet,
-    rerun_target,
-):
+    camera_path, active_path, passive_path, frames_path, out_path, quiet, rerun_target,
+    **measure_opts,
+):  # fmt: skip
     """Measure P2A (passive mechanism in the active frame) in every frame.
 
     One output row per frame: the spec's pose columns, then status, vertices used
     per mechanism, reprojection RMS (px) and standard deviations.  A frame that
     cannot be measured keeps its row with its status and empty pose fields.
     """
-    params = measure_params(
-        passive_path,
-        margin_mm=margin_mm,
-        seed=seed,
-        no_subpixel=no_subpixel,
-        bias_correction=bias_correction,
-        docking_text=docking_text,
-        no_acquire=no_acquire,
-        max_sd_text=max_sd_text,
-        no_ramp_correction=no_ramp_correction,
-    )
+    params = measure_params(passive_path, **measure_opts)
     meas = run_measure(
         camera_path, active_path, passive_path, frames_path, out_path, params, not quiet,
         rerun=rerun_target,
