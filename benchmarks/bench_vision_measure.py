@@ -96,9 +96,11 @@ def main(argv=None):
     # what a frames folder gives the measurement (io.vision_files.read_image)
     as_read = [np.divide(img, np.float32(255), dtype=np.float32) for img in noisy]
     hough = MeasureParams(seed="hough")
+    estimate = MeasureParams(bias_correction="estimate")  # the commands' default: two PnPs
     cases = (
         ("seed=track (default), uint8 in memory", params, noisy),
         ("seed=track (default), float32 as read", params, as_read),
+        ("seed=track, bias from a first estimate (the CLI's), uint8", estimate, noisy),
         ("seed=hough (paper path), uint8", hough, noisy),
     )
     print(
