@@ -22,6 +22,7 @@ from dockpose.vision.consistency import (
     mechanism_variance_factors,
     obs_covs_of_full_petals,
     petal_vertex_covariances,
+    pool_few_point_edges,
     variance_factor,
     vertex_cov_from_sigma,
     vertex_covs_of_full_petals,
@@ -392,3 +393,67 @@ def test_gls_with_side_lines_is_consistent_and_more_precise(rng):
     # without the side lines the same frames are less precise
     assert np.all(np.std(errs_v, axis=0) >= sd_mc)
     assert np.all(np.sqrt(np.mean([np.diag(c) for c in covs_v], axis=0)) > sd_model)
+
+
+def _short_tip_petal(rng, sigma_px, tip_sigma_px, tip_points=4):
+    """A petal's six edges as :func:`_edge_points`, its tip bar (side 1) with only
+    ``tip_points`` points (the others NaN) of noise ``tip_sigma_px``; with the lines
+    fitted to them and their covariances."""
+    pts = _edge_points(rng, sigma_px)
+    tip = _edge_points(rng, tip_sigma_px)[2:4]
+    pts[2:4] = tip
+    pts[2:4, tip_points:] = np.nan
+    w = np.isfinite(pts).all(axis=2).astype(float)
+    normal, offset, _ = fit_lines_tls(np.nan_to_num(pts), w)
+    return pts, normal, offset, edge_line_covariances(pts, normal)
+
+
+def _inflated_scatter(pts, normal, lcov):
+    """Each edge's ``s^2`` as its covariance holds it (``var_theta`` times its spread)."""
+    out = np.empty(len(pts))
+    for e, (p, n) in enumerate(zip(pts, normal, strict=True)):
+        q = p[np.isfinite(p).all(axis=1)]
+        t = (q - q.mean(axis=0)) @ np.array([-n[1], n[0]])
+        out[e] = lcov[e, 0] * (t @ t)
+    return out
+
+
+def test_a_few_point_edge_takes_its_petals_scatter_where_its_own_is_smaller(rng):
+    pts, normal, _, lcov = _short_tip_petal(rng, 0.3, 0.01)
+    floored = pool_few_point_edges(pts, normal, np.zeros(6, dtype=int), lcov.copy())
+    # the long edges are left as they are
+    np.testing.assert_array_equal(floored[[0, 1, 4, 5]], lcov[[0, 1, 4, 5]])
+    s2 = _inflated_scatter(pts, normal, lcov)
+    nu = np.isfinite(pts).all(axis=2).sum(axis=1) - 2.0
+    for e in (2, 3):
+        others = [i for i in range(6) if i != e]
+        pooled = (s2[others] * nu[others]).sum() / nu[others].sum()
+        # every entry scaled by one factor, up to the petal's pooled scatter
+        np.testing.assert_allclose(floored[e], lcov[e] * pooled / s2[e], rtol=1e-9)
+        assert pooled / s2[e] > 100.0
+    # not pooled: another petal each, no petal, or more points than the limit
+    for groups in ([0, 0, 1, 2, 3, 3], [-1] * 6):
+        got = pool_few_point_edges(pts, normal, np.array(groups), lcov.copy())
+        np.testing.assert_array_equal(got, lcov)
+    got = pool_few_point_edges(pts, normal, np.zeros(6, dtype=int), lcov.copy(), max_dof=1)
+    np.testing.assert_array_equal(got, lcov)
+    # a few-point edge that scatters more than its petal keeps its own
+    pts, normal, _, lcov = _short_tip_petal(rng, 0.05, 1.0)
+    got = pool_few_point_edges(pts, normal, np.zeros(6, dtype=int), lcov.copy())
+    np.testing.assert_array_equal(got, lcov)
+
+
+def test_pooled_few_point_edges_get_no_more_weight_than_their_noise_supports(rng):
+    """A 4-point edge's own ``s^2`` has 2 degrees of freedom: the weight it gives is
+    on average many times the true one (infinite in expectation).  Floored by its
+    petal's scatter, the same edge is honest on average (Monte Carlo of its offset)."""
+    offsets, own, pooled = [], [], []
+    for _ in range(2000):
+        pts, normal, offset, lcov = _short_tip_petal(rng, 0.3, 0.3)
+        s = 1.0 if normal[2, 1] >= 0 else -1.0
+        offsets.append(s * offset[2])
+        own.append(lcov[2, 2])
+        pooled.append(pool_few_point_edges(pts, normal, np.zeros(6, dtype=int), lcov)[2, 2])
+    var_mc = np.var(offsets)
+    assert np.mean(var_mc / np.array(own)) > 3.0
+    assert 0.7 < np.mean(var_mc / np.array(pooled)) < 1.15

@@ -67,6 +67,7 @@ __all__ = [
     "petal_obs_cov_kernel",
     "petal_vertex_cov_kernel",
     "petal_vertex_covariances",
+    "pool_few_point_edges",
     "variance_factor",
     "vertex_cov_from_sigma",
     "vertex_cov_of_petal",
@@ -86,6 +87,16 @@ convex in the estimate)."""
 
 CHI2_LEVEL = 0.999
 """Confidence level of the consistency test (a consistent pose fails it 0.1 % of the time)."""
+
+FEW_POINTS_DOF = 4
+"""Degrees of freedom (points less 2) up to which an edge's own scatter is not trusted alone.
+
+An edge's ``s^2`` with ``nu`` degrees of freedom scatters as ``sigma^2 chi2_nu /
+nu``, and the weight ``1 / s^2`` it gives is on average ``nu / (nu - 2)`` times
+the true one: infinite for ``nu <= 2``, twice for ``nu = 4`` (a short tip bar
+under blur has 3-6 points, and one with a scatter of 0.002 px took a petal's
+weight).  Such an edge's scatter is floored by its petal's pooled one
+(:func:`pool_few_point_edges`)."""
 
 
 @njit(cache=True, nogil=True)
@@ -185,6 +196,96 @@ def edge_line_covariances(points_px, normal) -> np.ndarray:
         pts.reshape(E, -1, 2), np.ascontiguousarray(normal, dtype=float).reshape(E, 2), out
     )
     return out
+
+
+@njit(cache=True, nogil=True)
+def _few_point_floor_kernel(pts, normal, groups, max_dof, line_cov):
+    """:func:`pool_few_point_edges` on its arrays (``line_cov`` scaled in place)."""
+    E, K = pts.shape[0], pts.shape[1]
+    n_groups = 0
+    for e in range(E):
+        n_groups = max(n_groups, groups[e] + 1)
+    s2 = np.zeros(E)  # each edge's scatter as its covariance holds it (inflated)
+    nu = np.zeros(E)
+    g_ss = np.zeros(n_groups)
+    g_nu = np.zeros(n_groups)
+    for e in range(E):
+        n = 0
+        su = sv = 0.0
+        for k in range(K):
+            if np.isfinite(pts[e, k, 0]) and np.isfinite(pts[e, k, 1]):
+                n += 1
+                su += pts[e, k, 0]
+                sv += pts[e, k, 1]
+        if n < 3 or not (np.isfinite(line_cov[e, 0]) and line_cov[e, 0] > 0.0):
+            continue
+        mu, mv = su / n, sv / n
+        S = 0.0  # spread along the line (var_theta = s^2 / S)
+        for k in range(K):
+            if np.isfinite(pts[e, k, 0]) and np.isfinite(pts[e, k, 1]):
+                t = -normal[e, 1] * (pts[e, k, 0] - mu) + normal[e, 0] * (pts[e, k, 1] - mv)
+                S += t * t
+        s2[e] = line_cov[e, 0] * S
+        nu[e] = n - 2.0
+        g = groups[e]
+        if g >= 0:
+            g_ss[g] += s2[e] * nu[e]
+            g_nu[g] += nu[e]
+    for e in range(E):
+        g = groups[e]
+        if g < 0 or nu[e] <= 0.0 or nu[e] > max_dof or not s2[e] > 0.0:
+            continue
+        others = g_nu[g] - nu[e]
+        if others <= 0.0:
+            continue
+        pooled = (g_ss[g] - s2[e] * nu[e]) / others  # the petal's other edges
+        if pooled > s2[e]:
+            f = pooled / s2[e]
+            for c in range(line_cov.shape[1]):
+                line_cov[e, c] *= f
+
+
+def pool_few_point_edges(points_px, normal, groups, line_cov, max_dof: int = FEW_POINTS_DOF):
+    """Floor the line covariance of each few-point edge by its petal's pooled scatter.
+
+    An edge with ``n - 2 <= max_dof`` degrees of freedom (:data:`FEW_POINTS_DOF`)
+    whose scatter ``s^2`` (as its covariance holds it, with its lag-1
+    inflation) is below that of the petal's other edges (pooled, weighted by
+    their degrees of freedom) has its covariance scaled up to it: the same
+    blur, contrast and noise make all of a petal's edges, and the longer ones
+    measure them better.  Every entry of an edge's covariance is proportional
+    to its ``s^2`` (:func:`edge_line_cov_kernel`).  Edges with more points, or
+    more scatter than their petal's, are left as they are.
+
+    Parameters
+    ----------
+    points_px : array_like, shape (E, K, 2)
+        The points the lines were fitted to, NaN where rejected.
+    normal : array_like, shape (E, 2)
+        The fitted lines' unit normals.
+    groups : array_like of int, shape (E,)
+        Each edge's petal (negative: not pooled).
+    line_cov : ndarray, shape (E, C)
+        The edges' line covariances (:func:`edge_line_covariances`), scaled in place.
+    max_dof : int
+
+    Returns
+    -------
+    ndarray
+        ``line_cov``.
+    """
+    pts = np.ascontiguousarray(points_px, dtype=float)
+    E = pts.shape[0]
+    if E == 0:
+        return line_cov
+    _few_point_floor_kernel(
+        pts.reshape(E, -1, 2),
+        np.ascontiguousarray(normal, dtype=float).reshape(E, 2),
+        np.ascontiguousarray(groups, dtype=np.int64).reshape(E),
+        float(max_dof),
+        line_cov,
+    )
+    return line_cov
 
 
 @njit(cache=True, nogil=True)

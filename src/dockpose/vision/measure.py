@@ -55,6 +55,7 @@ from dockpose.vision.consistency import (
     mechanism_variance_factors,
     obs_cov_of_petal,
     obs_covs_of_full_petals,
+    pool_few_point_edges,
 )
 from dockpose.vision.correspond import (
     DEFAULT_ANGLE_TOL_RAD,
@@ -756,6 +757,8 @@ def refine_frame_edges(
     if line_covs is not None:
         pts = ideal if camera.has_distortion else fit.points_px
         lcov = edge_line_covariances(pts, n_fit)
+        # a short edge's own scatter is a poor estimate: floored by its petal's
+        pool_few_point_edges(pts, n_fit, np.repeat(np.arange(len(seeded)), counts_seeded), lcov)
         if fit.ramp_shift_px is not None:
             # the illumination correction's own uncertainty, on the offset: the
             # truth lies between the corrected and the uncorrected edge (a
