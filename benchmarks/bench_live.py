@@ -4,13 +4,20 @@ wMPS: the Table 1 network (10 roof transmitters) and Table 3 bodies (6
 receivers each) on experiment 2's approach line; the raw events are simulated,
 then replayed in real time as UDP datagrams by a separate process into the
 live service (this process), which solves causally (motion, latency 0) at
-20, 100 and 200 Hz for 1 and 4 bodies.  Latency per pose is the message's own
-``latency_s``: from the kernel's arrival time of the last datagram holding an
-event the epoch could use to the publication (ASTM E3124 style p50 / p99 /
-max).  ``missed`` counts the epochs published ``late`` (not solved within
-0.5 s of their data) or not published at all.  CPU per pose is this process's
-CPU time over the poses published; memory is its resident set, sampled every
-second (first and last minute of the run compared).  CPU per pose is per
+20, 100 and 200 Hz for 1 and 4 bodies.  The *added latency* of a pose (the
+bar's figure, ASTM E3124 style p50 / p99 / max) runs from the kernel's arrival
+time of the last datagram its epoch needs to the publication: the later of the
+last datagram holding an event the epoch could use and the first datagram whose
+sender's clock reached the epoch's time (plus the setting's latency), since
+until then an event of the epoch may still come and no service could publish
+it.  The message's own ``latency_s`` (from the last event datagram only) is
+given beside it: it also holds the epoch's own data time, the span from the
+body's last hit before the node to the node (up to 9 ms at 200 Hz on the
+Table 1 network), which is the sweeps', not the service's.  ``missed`` counts
+the epochs published ``late`` (not solved within 0.5 s of their data) or not
+published at all.  CPU per pose is this process's CPU time over the poses
+published; memory is its resident set, sampled every second (first and last
+minute of the run compared).  CPU per pose is per
 *solved* pose (a ``late`` epoch costs nothing), so ``1000 / CPU ms`` is the
 number of poses one core could solve per second.  On a shared machine the
 wall-clock latency is mostly waiting for the CPU, so the table also gives the
@@ -170,6 +177,11 @@ def run_wmps(
     receiver = UdpEventReceiver("udp://127.0.0.1:0")
     publisher = PosePublisher("tcp://127.0.0.1:*")
     msgs = []
+    added_ms = []  # the added latency of each ok pose (module docstring)
+    # node k -> arrival of the first datagram whose clock passed it (k / rate + latency);
+    # recent nodes only, so that the bench's bookkeeping does not grow the process
+    completed: dict[int, float] = {}
+    clock_at = {"next_k": None}
     free_core_ms = []  # latency if this process had had its core to itself (see below)
     steady_ms = []  # ... and the sender no jitter
     trigger = {"arrival": np.nan, "cpu": 0.0}
@@ -185,6 +197,8 @@ def run_wmps(
         msgs.append(_Msg(m.kind, m.stream, m.t_valid_s, str(m.status), m.ok, m.latency_s))
         if m.kind == "pose" and m.ok:
             last_needed = m.t_published_s - m.latency_s
+            done = completed.get(round(m.t_valid_s * rate_hz), math.inf)
+            added_ms.append((m.t_published_s - max(last_needed, done)) * 1e3)
             wait = trigger["arrival"] - last_needed  # data-driven: guard and datagram spacing
             cpu = time.thread_time() - trigger["cpu"]
             free_core_ms.append((wait + cpu) * 1e3)
@@ -197,8 +211,22 @@ def run_wmps(
     service = WmpsLiveService(engine, receiver, publisher, on_message=on_message)
     handle, solve = service.handle, engine.solve
 
+    lat_s = engine.settings.latency_s
+
     def timed_handle(dg, t_arr, tag):
         trigger["arrival"] = t_arr
+        clock = dg.clock_s if dg.clock_s == dg.clock_s else _last_time(dg)
+        if clock == clock:  # the nodes this datagram's clock passes first
+            k = clock_at["next_k"]
+            if k is None:
+                k = math.floor((clock - lat_s) * rate_hz)
+            while k / rate_hz + lat_s < clock:
+                completed[k] = t_arr
+                k += 1
+            if len(completed) > 4096:  # forget nodes published long ago
+                for old in [j for j in completed if j < k - 2048]:
+                    del completed[old]
+            clock_at["next_k"] = k
         handle(dg, t_arr, tag)
 
     def timed_solve(body, t_node):
@@ -257,6 +285,7 @@ def run_wmps(
     poses = [m for m in msgs if m.kind == "pose"]
     ok = [m for m in poses if m.ok]
     lat = np.array([m.latency_s for m in ok]) * 1e3
+    added = np.array(added_ms)
     free = np.array(free_core_ms)
     steady = np.array(steady_ms)
     n_late = sum(m.status == "late" for m in poses)
@@ -278,6 +307,9 @@ def run_wmps(
         "p50": float(np.percentile(lat, 50)) if len(lat) else np.nan,
         "p99": float(np.percentile(lat, 99)) if len(lat) else np.nan,
         "max": float(lat.max()) if len(lat) else np.nan,
+        "added": [float(np.percentile(added, q)) for q in (50, 99, 100)]
+        if len(added)
+        else [np.nan] * 3,
         "steady": [float(np.percentile(steady, q)) for q in (50, 99, 100)]
         if len(steady)
         else [np.nan] * 3,
@@ -679,6 +711,11 @@ class _Msg:
     latency_s: float
 
 
+def _last_time(dg) -> float:
+    """The latest event time of a datagram without a sender's clock (version 1)."""
+    return float(np.max(dg.times_s)) if len(dg) else math.nan
+
+
 class _Node:
     kind = "pose"
 
@@ -756,6 +793,7 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
     import cv2
 
     from dockpose.cli.main import main as cli_main
+    from dockpose.cli.vision_measure import default_measure_params
     from dockpose.io.vision_files import (
         read_camera,
         read_frames,
@@ -783,8 +821,12 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
             if exc.code:
                 raise
         cam = read_camera(rendered / "camera.yaml")
+        params = default_measure_params(rendered / "passive.yaml")  # the command's
         eng = VisionLiveEngine(
-            cam, read_mechanism(rendered / "active.yaml"), read_mechanism(rendered / "passive.yaml")
+            cam,
+            read_mechanism(rendered / "active.yaml"),
+            read_mechanism(rendered / "passive.yaml"),
+            params,
         )
         base = read_frames(rendered / "frames.csv")
         order = _ping_pong(len(base.frames), n_frames)
@@ -820,9 +862,9 @@ def run_vision(n_frames: int, n_unique: int = 36, dt_s: float = 0.01) -> dict:
             for k, i in enumerate(order)
         ]
         res = {}
-        measure_frames(in_memory[:2], eng.camera, eng.active, eng.passive)  # kernels loaded
-        c0, t0 = time.process_time(), time.perf_counter()
-        batch = measure_frames(in_memory, eng.camera, eng.active, eng.passive)
+        measure_frames(in_memory[:2], eng.camera, eng.active, eng.passive, params=params)
+        c0, t0 = time.process_time(), time.perf_counter()  # the kernels loaded
+        batch = measure_frames(in_memory, eng.camera, eng.active, eng.passive, params=params)
         cpu, wall = time.process_time() - c0, time.perf_counter() - t0
         res["batch measure_frames, in memory"] = {
             "frames": len(batch),
@@ -938,12 +980,13 @@ def wmps_main(a) -> None:
     counts = [int(x) for x in a.bodies.split(",") if x]
     if not a.skip_live:
         print(
-            "| rate Hz | bodies | data s | poses | ok | missed (late) | latency p50 / p99 / max ms "
+            "| rate Hz | bodies | data s | poses | ok | missed (late) "
+            "| added latency p50 / p99 / max ms | from the last event datagram ms "
             "| free-core latency p50 / p99 / max ms | free core, steady sender ms "
             "| CPU ms/solved pose (batch ms/node) "
             "| CPU share | RSS first / last min MB | dropped |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for rate in rates:
             for nb in counts:
                 r = run_wmps(rate, nb, a.seconds, breakdown=a.breakdown)
@@ -1026,7 +1069,8 @@ def service_main(a, rates, counts) -> None:
 def _row(r) -> None:
     print(
         f"| {r['rate']:g} | {r['bodies']} | {r['seconds']:g} | {r['poses']} | {r['ok']} | "
-        f"{r['missed']} ({r['late']}) | {r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
+        f"{r['missed']} ({r['late']}) | {' / '.join(f'{v:.1f}' for v in r['added'])} | "
+        f"{r['p50']:.1f} / {r['p99']:.1f} / {r['max']:.1f} | "
         f"{' / '.join(f'{v:.1f}' for v in r['free'])} | "
         f"{' / '.join(f'{v:.1f}' for v in r['steady'])} | "
         f"{r['cpu_ms_per_pose']:.1f} ({r['batch_cpu_ms_per_node']:.1f}) | {r['cpu_share']:.2f} | "
