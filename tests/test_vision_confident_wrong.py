@@ -273,6 +273,23 @@ def _petal_observations(normal6, offset6, origin, base2, shift_side=None, shift_
     return np.array([*v0, *v1, *d])
 
 
+def _four_petal_case(seed):
+    """A four-petal mechanism, its camera and pose, its geometry and ROIs, and its edge
+    lines with 0.02 px noise (``_edge_lines_with_noise``), from ``seed``."""
+    mech, cam, M2C = _mechanism_with_petals(4)
+    normal, offset, lcov = _edge_lines_with_noise(mech, cam, M2C, np.random.default_rng(seed))
+    return (
+        mech,
+        cam,
+        M2C,
+        mechanism_geometry(mech),
+        predict_rois(cam, mech, M2C),
+        normal,
+        offset,
+        lcov,
+    )
+
+
 def test_one_bar_off_its_width_widens_its_centre_line_only():
     """One edge of one tip bar moved 0.15 px (its width then 0.15 px off, 20 sd):
     that side's centre line, and only that petal's observations, get the variance
@@ -283,11 +300,7 @@ def test_one_bar_off_its_width_widens_its_centre_line_only():
     increment on the petal's observations is ``(r / 2)^2 J J^T``, ``J`` their
     derivative with respect to a shift of that side's centre line (numerically).
     """
-    rng = np.random.default_rng(11)
-    mech, cam, M2C = _mechanism_with_petals(4)
-    geom = mechanism_geometry(mech)
-    rois = predict_rois(cam, mech, M2C)
-    normal, offset, lcov = _edge_lines_with_noise(mech, cam, M2C, rng)
+    mech, cam, M2C, geom, rois, normal, offset, lcov = _four_petal_case(11)
     r0, var0, n0, _ = bar_width_residuals(normal, offset, lcov, geom.edges_mm, M2C, cam.K)
     assert n0 == 3 * geom.n_petals
     assert np.all(np.abs(r0) < 4.5 * np.sqrt(var0))
@@ -327,11 +340,7 @@ def test_widths_off_on_several_bars_widen_nothing():
     """Every tip bar 0.3 px narrower (both edges inwards, as blur thins a narrow
     bar's image): a cause common to the bars, which moves no centre line: none is
     widened."""
-    rng = np.random.default_rng(12)
-    mech, cam, M2C = _mechanism_with_petals(4)
-    geom = mechanism_geometry(mech)
-    rois = predict_rois(cam, mech, M2C)
-    normal, offset, lcov = _edge_lines_with_noise(mech, cam, M2C, rng)
+    mech, cam, M2C, geom, rois, normal, offset, lcov = _four_petal_case(12)
     r0, _, _, _ = bar_width_residuals(normal, offset, lcov, geom.edges_mm, M2C, cam.K)
     thin = offset.copy()
     for i in range(geom.n_petals):
