@@ -64,9 +64,8 @@ _MEASURE_OPTIONS = (
     ),
     click.option(
         "--bias-correction",
-        type=click.Choice(
-            ["commanded", "estimate", "none"]
-        ),  # dockpose.vision.measure.BiasCorrection
+        # the values of dockpose.vision.measure.BiasCorrection
+        type=click.Choice(["commanded", "estimate", "none"]),
         default="estimate",
         show_default=True,
         help="Perspective centre-line correction: predicted from the commanded pose (one PnP), "
