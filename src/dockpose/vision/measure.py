@@ -83,7 +83,12 @@ from dockpose.vision.roi import (
     camera_poses_from_commanded,
     predict_rois_and_petals,
 )
-from dockpose.vision.track import PetalEdges, side_end_trims_kernel, track_petal_edges
+from dockpose.vision.track import (
+    PROFILE_HALF_OF_BAR,
+    PetalEdges,
+    side_end_trims_kernel,
+    track_petal_edges,
+)
 from dockpose.vision.vertices import (
     base_ends_mm,
     centre_line,
@@ -619,7 +624,7 @@ def petal_edges_from_lines(
                         ends[2 * j : 2 * j + 2, 0] = v  # start of side vtx
     t_ends = np.einsum("ekj,ej->ek", ends, d)
     hw = np.repeat([pred.half_width_px[k] for k in found], 2)
-    half_window = np.clip(0.6 * hw, 1.5, params.profile_half_px)
+    half_window = np.clip(PROFILE_HALF_OF_BAR * hw, 1.5, params.profile_half_px)
     # clear of the neighbouring bar at a tip vertex and of the square base ends,
     # with some slack for the commanded-pose error (per edge: the inner edge of
     # a corner stops at the neighbouring bar, the outer one runs on)
@@ -630,7 +635,7 @@ def petal_edges_from_lines(
         np.ascontiguousarray(pred.centre_ends_px, dtype=float),
         np.ascontiguousarray(pred.theta_rad, dtype=float),
         hw3,
-        np.clip(0.6 * hw3, 1.5, params.profile_half_px),
+        np.clip(PROFILE_HALF_OF_BAR * hw3, 1.5, params.profile_half_px),
         float(slack),
         side_trims,
     )

@@ -41,6 +41,11 @@ from dockpose.vision.lines import (
     tls_line_kernel,
 )
 
+#: Half length of an edge's profile across it, as a share of the bar's half
+#: width (before the blur adapts it; at least 1.5 px, at most
+#: ``MeasureParams.profile_half_px``).
+PROFILE_HALF_OF_BAR = 0.6
+
 
 @dataclass
 class PetalEdges:
@@ -282,7 +287,7 @@ def _edges_of_petal(
     slack = 2.0 + 0.1 * margin
     hwin3 = np.empty(3)
     for k in range(3):
-        hwin3[k] = min(max(0.6 * hw3[k], 1.5), profile_half)
+        hwin3[k] = min(max(PROFILE_HALF_OF_BAR * hw3[k], 1.5), profile_half)
     trims = np.empty((3, 2, 2))
     side_end_trims_kernel(centre_ends, ptheta, hw3, hwin3, slack, trims)
     px = np.empty((2, 2))
