@@ -37,6 +37,11 @@ in this process and splits its ``P2A`` error and sd into the active's and the
 passive's parts (each alone, the other at its true pose): which mechanism a
 case's miscalibration comes from.
 
+A change tuned on one ``--seed`` is only checked on the frames it was tuned on:
+score every change on a second seed too (a fresh sample of the same family).
+Sessions 1-8 tuned the chain on seed 1, and seed 2 showed frames and misses that
+seed 1 had not (BENCHMARKS.md, "Vision: a second, fresh family sample").
+
 Default: 12 designs x 2 frames per case on image sizes up to 1600 x 1200 (a few
 minutes).  ``--full``: 30 designs x 3 frames on every family image size up to
 2048 x 2048.
