@@ -59,8 +59,12 @@ def edge_errors(folder: Path, mech_key: str, frames=None, points=False) -> list[
     seen: dict = {}
     orig_frame, orig_lines = measure.refine_frame_edges, measure.refine_edge_lines
 
-    def frame_spy(image, camera, petal_edges, params, line_covs=None, stacked=None):
-        out = orig_frame(image, camera, petal_edges, params, line_covs=line_covs, stacked=stacked)
+    def frame_spy(image, camera, petal_edges, params, line_covs=None, stacked=None, **kwargs):
+        # the per-petal results are what this tool reads, whatever the caller asked for
+        kwargs["per_petal"] = True
+        out = orig_frame(
+            image, camera, petal_edges, params, line_covs=line_covs, stacked=stacked, **kwargs
+        )
         seen.setdefault("calls", []).append((petal_edges, out, seen.pop("fit", None)))
         return out
 
