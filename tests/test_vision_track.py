@@ -181,3 +181,56 @@ def test_tracked_petal_edges_follow_the_predicted_edges():
         for name in ("normal", "offset_px", "half_window_px", "max_half_window_px"):
             np.testing.assert_allclose(getattr(pe, name), getattr(ref, name), atol=1e-9)
         np.testing.assert_allclose(pe.t_range_px, ref.t_range_px, atol=0.5)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 50.0, 65.0])
+def test_sampled_ranges_stay_clear_of_each_edges_own_base_end(tilt_deg):
+    """Each edge stops a profile half length short of *its own* square base end.
+
+    Seen obliquely, the two edges of a bar end up to a bar width apart along the
+    side; a range taken from the other edge's ends ran the profiles off the bar's
+    end (a 0.26 px point at the end of a 20 px edge, a 3-petal mechanism 5 sd off).
+    Both the tracking path and the per-petal path from the same lines.
+    """
+    A2A, P2A = table3_case(2, 11)
+    A2C, _ = scene_poses(CAM, A2A, P2A)
+    tilt = Pose.from_euler_deg(np.zeros(3), [tilt_deg, 0.0, 0.0])
+    c = A2C.apply(np.zeros((1, 3)))[0]
+    # tilt the mechanism about its own centre (the camera sees its petals foreshortened)
+    A2C = Pose(np.eye(3), c) @ tilt @ Pose(np.eye(3), -c) @ A2C
+    geom = mechanism_geometry(ACT)
+    rois = predict_rois(CAM, ACT, A2C)
+    preds = predict_petals(CAM.K, geom, A2C)
+    prm = MeasureParams()
+    margin = np.full(len(preds), 10.0)
+    th0 = np.stack([p.theta_rad for p in preds])
+    cc0 = np.stack([p.rho_px for p in preds])
+    worst_apart = 0.0
+    for i, pe in enumerate(tracked_petal_edges(th0, cc0, preds, margin, prm)):
+        pred = preds[i]
+        ang = np.arctan2(pe.normal[:, 1], pe.normal[:, 0])
+        ref = petal_edges_from_lines(
+            [0, 1, 2], np.stack([ang, pe.offset_px], 1), rois[i], pred, prm, margin[i], 1.0
+        )
+        for got in (pe, ref):
+            for row in range(6):
+                k = row // 2
+                n = got.normal[row]
+                d = np.array([-n[1], n[0]])
+                # the row's own predicted edge: the one on its line
+                own = min(
+                    range(2), key=lambda e: abs(n @ pred.edge_ends_px[k, e, 0] - got.offset_px[row])
+                )
+                assert own == row % 2  # edge 0 is the -normal one, as the rows
+                for base_end, side in ((0, 0), (1, 2)):
+                    if k != side:
+                        continue
+                    t_base = d @ pred.edge_ends_px[k, own, base_end]
+                    t_tip = d @ pred.edge_ends_px[k, own, 1 - base_end]
+                    lo, hi = got.t_range_px[row]
+                    near = lo if abs(lo - t_base) < abs(hi - t_base) else hi
+                    assert (near - t_base) * np.sign(t_tip - t_base) >= got.half_window_px[row]
+                    other = d @ pred.edge_ends_px[k, 1 - own, base_end]
+                    worst_apart = max(worst_apart, abs(other - t_base))
+    if tilt_deg >= 50.0:
+        assert worst_apart > 3.0  # the case that matters was drawn

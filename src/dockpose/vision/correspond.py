@@ -254,6 +254,18 @@ def predict_sides_kernel(pts, edge_px, ends_out, theta_out, rho_out, half_out, l
             dv -= (edge_px[i, k, 0, 0, 1] + edge_px[i, k, 0, 1, 1]) / 2.0
             th = theta_out[i, k]
             half_out[i, k] = 0.5 * abs(np.cos(th) * du + np.sin(th) * dv)
+            # edge 0 is the one on the -normal side of the centre line (the order
+            # the seeds and ROI pairs use); bar_edges_mm orders by the petal's own
+            # in-plane direction, which the image may flip.  Under foreshortening
+            # the two edges' square ends lie up to a bar width apart along the
+            # side, so an edge sampled between its neighbour's ends runs its
+            # profiles off the bar's end.
+            if np.cos(th) * du + np.sin(th) * dv < 0.0:
+                for j in range(2):
+                    for c in range(2):
+                        tmp = edge_px[i, k, 0, j, c]
+                        edge_px[i, k, 0, j, c] = edge_px[i, k, 1, j, c]
+                        edge_px[i, k, 1, j, c] = tmp
 
 
 def predicted_petals_from_px(uv_px: np.ndarray, n_petals: int) -> list[PredictedPetal]:

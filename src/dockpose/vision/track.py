@@ -331,8 +331,8 @@ def _edges_of_petal(
             normal[row, 0], normal[row, 1] = nx, ny
             off[row] = nx * px[e, 0] + ny * py[e, 0]
             # extent along the seed: the (unordered) edge's ends, tip ends moved
-            t0 = -ends[k, q, 0, 0] * ny + ends[k, q, 0, 1] * nx
-            t1 = -ends[k, q, 1, 0] * ny + ends[k, q, 1, 1] * nx
+            t0 = -ends[k, e, 0, 0] * ny + ends[k, e, 0, 1] * nx
+            t1 = -ends[k, e, 1, 0] * ny + ends[k, e, 1, 1] * nx
             if t1 >= t0:
                 t_range[row, 0], t_range[row, 1] = t0 + trim0, t1 - trim1
             else:
