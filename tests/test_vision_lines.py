@@ -425,3 +425,34 @@ def test_ramp_gain_matches_a_blurred_ramp_profile(L, sigma):
     e0, alpha0 = estimate(0.0)
     assert abs(e0 - 0.0005) < 1e-4  # (the step lies between two fine samples)
     assert ramp_gain_kernel(L, S, alpha0) == pytest.approx((e - e0) / g, rel=0.03)
+
+
+@pytest.mark.parametrize("blur", [0.5, 0.7])
+def test_an_edge_along_a_pixel_axis_is_found_whatever_its_sub_pixel_phase(blur):
+    """A sharp bar along a pixel column, at 16 sub-pixel offsets: every edge within 0.003 px.
+
+    The profile's samples keep the profile step exactly (each half window in whole
+    steps), so every pixel centre's kink of the bilinear profile sits at the same
+    offset from the samples and their trapezoid sum is the exact integral.  With
+    samples spaced to fit the half window (3.1 / 7 px here) the same edges were
+    0.008-0.011 px off at some phases, the same for every point of the edge (in a
+    family frame 0.05 px, its pose 4 sd off).
+    """
+    from scipy import ndimage
+
+    v, u = np.mgrid[:120, :160].astype(float)
+    hw = 3.5
+    n0 = np.array([[1.0, 0.0], [1.0, 0.0]])
+    t_range = np.array([[20.0, 100.0], [20.0, 100.0]])
+    worst = 0.0
+    for phase in np.arange(16) / 16.0:
+        centre = 80.0 + phase
+        # exact pixel areas of a vertical bar, then a Gaussian blur (both keep an
+        # edge's step-integral position)
+        area = np.clip(hw + 0.5 - np.abs(u - centre), 0.0, 1.0)
+        img = (30.0 + 180.0 * ndimage.gaussian_filter(area, blur)).astype(np.float32)
+        c0 = np.array([centre - hw + 0.2, centre + hw - 0.2])
+        fit = refine_edge_lines(img, n0, c0, t_range, [3.1, 3.1], step_px=2.0)
+        err = fit.offset_px - np.array([centre - hw, centre + hw])
+        worst = max(worst, float(np.abs(err).max()))
+    assert worst < 0.003

@@ -637,10 +637,11 @@ def _refine_batch_kernel(
 ):
     """``passes`` refinement passes of the edges ``idx`` from their seeds, into the outputs.
 
-    The edges of one batch share the number of samples per profile in each pass,
-    ``2 S + 1`` with ``S = ceil(max hw / profile_step)`` (each edge's profile spans
-    its own half window).  Writes row ``idx[b]`` of every output; ``grow`` (with
-    ``want_growth``): the edge's profile would grow for blur after the last pass.
+    Each edge's profile has ``2 S_b + 1`` samples exactly ``profile_step`` apart,
+    ``S_b`` its half window in whole steps (rounded); the batch's arrays hold
+    ``2 S + 1``, ``S = ceil(max hw / profile_step)``.  Writes row ``idx[b]`` of
+    every output; ``grow`` (with ``want_growth``): the edge's profile would grow
+    for blur after the last pass.
     """
     B = idx.shape[0]
     h, w_img = image.shape
@@ -699,11 +700,22 @@ def _refine_batch_kernel(
             # the edge's spread (blur) is measured in a re-centring pass, or (in a
             # full-density pass) from every coarse_factor-th profile only
             measure_blur = (not final or want_growth) and cap[b] > hw_b
-            # each edge's profile spans its own half window: scaled unit offsets
-            for i in range(P):
-                s[i] = (i - S) * profile_step_px * (hw_b / (S * profile_step_px))
-            ds = s[1] - s[0]
-            s_end = s[P - 1]
+            # each edge's profile spans its own half window, rounded to whole
+            # profile steps: the samples keep the step exactly (a divisor of the
+            # pixel pitch), so along an edge near a pixel axis every pixel
+            # centre's kink of the bilinear profile sits at the same offset from
+            # the samples, and their trapezoid sum is the profile's exact
+            # integral; spacings scaled to the window (hw / S) made the estimate
+            # depend on the edge's sub-pixel phase by up to 0.05 px on sharp
+            # edges (a bias the whole edge shares)
+            S_b = min(max(int(np.floor(hw_b / profile_step_px + 0.5)), 1), S)
+            P_b = 2 * S_b + 1
+            for i in range(P_b):
+                s[i] = (i - S_b) * profile_step_px
+            ds = profile_step_px
+            s_end = s[P_b - 1]
+            s_b = s[:P_b]
+            prof_b = prof[:P_b]
             dist = anchor[b, 0] * nx + anchor[b, 1] * ny - c[b]  # onto the line
             ax = anchor[b, 0] - dist * nx
             ay = anchor[b, 1] - dist * ny
@@ -716,7 +728,7 @@ def _refine_batch_kernel(
             # the first profiles' pixels on their way in (then each profile asks
             # for the one PREFETCH_AHEAD further while it is sampled)
             for k in range(min(PREFETCH_AHEAD, K)):
-                _prefetch_profile(flat, w_img, h, ax, ay, nx, ny, length[b], k * spacing, s, P)
+                _prefetch_profile(flat, w_img, h, ax, ay, nx, ny, length[b], k * spacing, s, P_b)
             for k in range(K):
                 j = k * spacing
                 if j > length[b]:
@@ -726,8 +738,8 @@ def _refine_batch_kernel(
                 by = ay + t * nx
                 if k + PREFETCH_AHEAD < K:
                     ja = (k + PREFETCH_AHEAD) * spacing
-                    _prefetch_profile(flat, w_img, h, ax, ay, nx, ny, length[b], ja, s, P)
-                tot = sample_profile_kernel(image, flat, bx, by, nx, ny, s, prof)
+                    _prefetch_profile(flat, w_img, h, ax, ay, nx, ny, length[b], ja, s, P_b)
+                tot = sample_profile_kernel(image, flat, bx, by, nx, ny, s_b, prof_b)
                 # a profile is a straight segment: inside when both its ends are
                 xa = bx + s[0] * nx
                 xb = bx + s_end * nx
@@ -742,25 +754,25 @@ def _refine_batch_kernel(
                 # plateaus from two end samples each; the trapezoid integral of
                 # (I - a) / (b - a) over the profile gives the edge position
                 a = 0.5 * (prof[0] + prof[1])
-                cn = 0.5 * (prof[P - 2] + prof[P - 1]) - a
-                tot = tot - 0.5 * (prof[0] + prof[P - 1]) - (P - 1) * a
+                cn = 0.5 * (prof[P_b - 2] + prof[P_b - 1]) - a
+                tot = tot - 0.5 * (prof[0] + prof[P_b - 1]) - (P_b - 1) * a
                 inv = 1.0 / cn if abs(cn) > 1e-9 else 1.0
                 se = s_end - ds * tot * inv
                 s_e[k] = se
                 con[k] = cn
                 absc[k] = abs(cn)
-                good[k] = inside and abs(se) < hw_b  # and the contrast test below
+                good[k] = inside and abs(se) < s_end  # and the contrast test below
                 # the window's truncation: plateaus read inside the transition
                 # pull the estimate towards the window's centre by the factor
                 # 1 - alpha (see the module docstring)
-                trunc[k] = (prof[1] - prof[0] + prof[P - 1] - prof[P - 2]) * (S - 0.5) * inv
+                trunc[k] = (prof[1] - prof[0] + prof[P_b - 1] - prof[P_b - 2]) * (S_b - 0.5) * inv
                 foot_x[k] = bx
                 foot_y[k] = by
                 px[k] = bx + se * nx
                 py[k] = by + se * ny
                 # (a counter, not k % coarse_factor: integer division is slow)
                 if measure_blur and (not final or k_coarse == 0):
-                    spread[k] = _edge_spread_kernel(prof, s, se, cn, deriv)
+                    spread[k] = _edge_spread_kernel(prof_b, s_b, se, cn, deriv)
                 else:
                     spread[k] = -1.0  # not measured
                 k_coarse = k_coarse + 1 if k_coarse + 1 < coarse_factor else 0
@@ -847,8 +859,8 @@ def _refine_batch_kernel(
                         point_contrast[e, k] = np.nan
                 contrast[e] = sc / cnt if cnt > 0.0 else np.nan
                 n_profiles[e] = nv
-                window[e, 0] = hw_b
-                window[e, 1] = S
+                window[e, 0] = s_end
+                window[e, 1] = S_b
                 window[e, 2] = alpha
                 grow[e] = grown
 
@@ -981,8 +993,10 @@ def refine_edge_lines(
     step_px : float
         Spacing of the profiles along the line.
     profile_step_px : float
-        Sample spacing along each profile (at most: the edges refined together
-        share the number of samples of the longest profile).
+        Sample spacing along each profile, exactly (each profile's half length
+        is ``half_window_px`` rounded to whole steps).  A divisor of the pixel
+        pitch (0.5, 0.25) keeps the estimate free of the edge's sub-pixel phase
+        along a pixel axis.
     passes : int
         Passes; all but the last re-centre the profiles on a fit from every
         ``coarse_factor``-th profile.

@@ -190,8 +190,9 @@ class MeasureParams:
         Refine the edges to sub-pixel accuracy (False: the paper's Hough lines).
     profile_half_px, profile_step_px, profile_spacing_px, refine_passes
         Sub-pixel fit: half-length of each profile across the edge (at most), its
-        sample step, the spacing of the profiles along the edge, and the
-        re-centring passes (:func:`~dockpose.vision.lines.refine_edge_lines`).
+        sample step (keep it a divisor of 1 px), the spacing of the profiles along
+        the edge, and the re-centring passes
+        (:func:`~dockpose.vision.lines.refine_edge_lines`).
     refine_redo_shift_px : float or None
         Adaptive sub-pixel passes for tracked seeds
         (``refine_edge_lines(redo_shift_px=...)``): one full-density pass from the
