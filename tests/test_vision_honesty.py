@@ -59,8 +59,9 @@ def test_reported_sd_matches_monte_carlo_of_the_whole_chain(monte_carlo):
     # no frame far outside its own sds; rz (about the optical axis) carries the
     # bias of the renderer's per-bar level ramps (below): its mean is about 3 sd,
     # so a draw at 2 sd beyond it reaches 5 (4.8 before the edges' own base ends
-    # bounded their ranges, 5.1 after, on these draws); 5.5 there until the
-    # ramp correction tells the two apart
+    # bounded their ranges, 5.1 after, 4.6 with the profile samples one step
+    # apart, on these draws); 5.5 there until the ramp correction tells the two
+    # apart
     z = np.abs(errs / sds)
     assert np.max(z[:, :5]) < 5.0
     assert np.max(z[:, 5]) < 5.5
