@@ -73,6 +73,18 @@ def _existing_case(folder: Path) -> dict | None:
     return paths if all(p.is_file() for p in paths.values()) else None
 
 
+def draw_case(rng, design, ranges, case: str, per_design: int):
+    """One case's frames and their degradations, ``(frames, degradations)``, from ``rng``.
+
+    The bench's draw order (``write_case`` then renders from the same stream);
+    ``prior_edge`` frames put the prior at the edge of the docking conditions.
+    """
+    frames = [
+        draw_frame(rng, design, ranges, at_edge=case == "prior_edge") for _ in range(per_design)
+    ]
+    return frames, [degradation(rng, case, design) for _ in frames]
+
+
 def make_cases(root: Path, n_designs: int, per_design: int, seed: int, cases, ranges, reuse=False):
     """Render every (design, case) folder; returns ``[(design index, case, paths)]``.
 
@@ -88,12 +100,7 @@ def make_cases(root: Path, n_designs: int, per_design: int, seed: int, cases, ra
             if old is not None:
                 out.append((i, case, old))
                 continue
-            frames = [draw_frame(rng, design, ranges, at_edge=case == "prior_edge")]
-            frames += [
-                draw_frame(rng, design, ranges, at_edge=case == "prior_edge")
-                for _ in range(per_design - 1)
-            ]
-            degs = [degradation(rng, case, design) for _ in frames]
+            frames, degs = draw_case(rng, design, ranges, case, per_design)
             paths = write_case(root / f"d{i:02d}" / case, design, frames, degs, rng)
             out.append((i, case, paths))
     return out

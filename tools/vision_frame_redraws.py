@@ -34,7 +34,7 @@ import numpy as np
 
 import dockpose.testing.stranger_vision as stranger
 from dockpose.testing.vision_scores import score_files
-from dockpose.vision.family import CASES, FamilyRanges, degradation, draw_design, draw_frame
+from dockpose.vision.family import CASES, FamilyRanges, draw_design
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -54,8 +54,7 @@ def family_frame(seed: int, design_index: int, case: str, frame: int, scratch: P
     rng = np.random.default_rng([seed, design_index])
     design = draw_design(rng, ranges)
     for c in CASES:
-        frames = [draw_frame(rng, design, ranges, at_edge=c == "prior_edge") for _ in range(2)]
-        degs = [degradation(rng, c, design) for _ in frames]
+        frames, degs = bench.draw_case(rng, design, ranges, c, 2)
         if c == case:
             return design, frames[frame], degs[frame]
         # the renderer draws its noise from the same stream

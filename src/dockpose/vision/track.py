@@ -330,7 +330,7 @@ def _edges_of_petal(
             nx, ny = enx[e], eny[e]
             normal[row, 0], normal[row, 1] = nx, ny
             off[row] = nx * px[e, 0] + ny * py[e, 0]
-            # extent along the seed: the (unordered) edge's ends, tip ends moved
+            # extent along the seed: its own edge's ends (edge e), tip ends moved
             t0 = -ends[k, e, 0, 0] * ny + ends[k, e, 0, 1] * nx
             t1 = -ends[k, e, 1, 0] * ny + ends[k, e, 1, 1] * nx
             if t1 >= t0:
