@@ -3,7 +3,7 @@
 Usage::
 
     PYTHONPATH=$PWD/src .venv/bin/python benchmarks/bench_vision_family.py \
-        [--designs 12] [--frames-per-design 2] [--seed 1] [--cases clean,blur] [--full]
+        [--designs 12] [--frames-per-design 2] [--seed 1[,2,...]] [--cases clean,blur] [--full]
         [--keep DIR [--reuse [--score-only]]] [--intervals] [--poses-name NAME]
         [--save-scores FILE] [--by-mechanism]
 
@@ -41,6 +41,12 @@ A change tuned on one ``--seed`` is only checked on the frames it was tuned on:
 score every change on a second seed too (a fresh sample of the same family).
 Sessions 1-8 tuned the chain on seed 1, and seed 2 showed frames and misses that
 seed 1 had not (BENCHMARKS.md, "Vision: a second, fresh family sample").
+
+``--seed 1,2,3,4`` pools several samples into one table (``--designs`` designs
+of each; with ``--keep``, seed N's folders go to ``DIR/seedN/``).  The per-axis
+RMS(error) / RMS(sd) of one sample of 192 designs rests on 10-180 frames
+(``--intervals``' n_eff) and its 90 % interval is often +-0.1 wide: a pooled
+sample tells a miscalibration from a sampling excursion.
 
 Default: 12 designs x 2 frames per case on image sizes up to 1600 x 1200 (a few
 minutes).  ``--full``: 30 designs x 3 frames on every family image size up to
@@ -89,7 +95,9 @@ def make_cases(root: Path, n_designs: int, per_design: int, seed: int, cases, ra
     """Render every (design, case) folder; returns ``[(design index, case, paths)]``.
 
     With ``reuse``, a folder that already holds a complete case is measured as it
-    is (not rendered again).
+    is (not rendered again).  Design ``i`` of ``seed`` is drawn from
+    ``default_rng([seed, i])``: the first designs of a larger sample are a
+    smaller sample's.
     """
     out = []
     for i in range(n_designs):
@@ -419,7 +427,11 @@ def main(argv=None):
     ap.add_argument(
         "--frames-per-design", type=int, default=None, help="frames per design and case (2; 3)"
     )
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--seed",
+        default="1",
+        help="the family sample; a comma-separated list pools several (DIR/seedN with --keep)",
+    )
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of cases")
     ap.add_argument("--full", action="store_true", help="30 designs x 3 frames, all image sizes")
     ap.add_argument("--keep", type=Path, default=None, help="write the case folders here")
@@ -464,16 +476,31 @@ def main(argv=None):
     unknown = set(cases) - set(CASES)
     if unknown:
         ap.error(f"unknown case(s) {sorted(unknown)}; cases are {', '.join(CASES)}")
+    try:
+        seeds = [int(v) for v in str(args.seed).split(",") if v.strip()]
+    except ValueError:
+        ap.error(f"--seed: expected integers separated by commas, got {args.seed!r}")
+    if not seeds or len(set(seeds)) != len(seeds):
+        ap.error(f"--seed: expected distinct integers separated by commas, got {args.seed!r}")
     n_designs = args.designs or (30 if args.full else 12)
     per = args.frames_per_design or (3 if args.full else 2)
     ranges = FamilyRanges() if args.full else replace(FamilyRanges(), image_sizes=SMALL_SIZES)
 
+    def label(key):
+        seed, i = key
+        return f"d{i:02d}" if len(seeds) == 1 else f"s{seed}/d{i:02d}"
+
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
         t0 = time.perf_counter()
-        folders = make_cases(
-            root, n_designs, per, args.seed, cases, ranges, reuse=args.reuse and bool(args.keep)
-        )
+        folders = []
+        for seed in seeds:
+            sub = root if len(seeds) == 1 else root / f"seed{seed}"
+            made = make_cases(
+                sub, n_designs, per, seed, cases, ranges, reuse=args.reuse and bool(args.keep)
+            )
+            folders += [((seed, i), case, paths) for i, case, paths in made]
+
         t1 = time.perf_counter()
         rows: dict = {c: [] for c in cases}
         per_design: dict = {}
@@ -492,12 +519,13 @@ def main(argv=None):
             if args.diagnose:
                 if args.crops:
                     args.crops.mkdir(parents=True, exist_ok=True)
-                diag += [f"d{i:02d} {case}: {line}" for line in diagnose(paths, r, args.crops)]
+                diag += [f"{label(i)} {case}: {line}" for line in diagnose(paths, r, args.crops)]
         t2 = time.perf_counter()
     n_frames = sum(len(r.status) for rr in rows.values() for r in rr)
     print(
-        f"{n_designs} designs x {per} frames x {len(cases)} cases = {n_frames} frames "
-        f"(seed {args.seed}); render {t1 - t0:.0f} s, measure {t2 - t1:.0f} s"
+        f"{n_designs * len(seeds)} designs x {per} frames x {len(cases)} cases = {n_frames} "
+        f"frames (seed {','.join(map(str, seeds))}); render {t1 - t0:.0f} s, "
+        f"measure {t2 - t1:.0f} s"
     )
     stats = {c: summarise(FrameScores.concat(rows[c])) for c in cases}
     print_table(stats, cases)
@@ -510,7 +538,8 @@ def main(argv=None):
         allr = FrameScores.concat([per_design[k] for k in keys])
         np.savez(
             args.save_scores,
-            design=np.concatenate([[i] * len(per_design[(i, c)].status) for i, c in keys]),
+            seed=np.concatenate([[i[0]] * len(per_design[(i, c)].status) for i, c in keys]),
+            design=np.concatenate([[i[1]] * len(per_design[(i, c)].status) for i, c in keys]),
             case=np.concatenate([[c] * len(per_design[(i, c)].status) for i, c in keys]),
             status=np.array(allr.status),
             error=allr.error,
@@ -521,7 +550,7 @@ def main(argv=None):
         for (i, case), r in sorted(per_design.items()):
             ok = r.ok
             worst = f"{np.nanmax(r.position_mm[ok]):.2f}" if ok.any() else "-"
-            print(f"  d{i:02d} {case:14s} {ok.sum()}/{len(ok)} {worst} {', '.join(r.status)}")
+            print(f"  {label(i)} {case:14s} {ok.sum()}/{len(ok)} {worst} {', '.join(r.status)}")
     if diag:
         print("\nfailing frames (not ok, or ok beyond 5 sd):")
         for line in diag:
