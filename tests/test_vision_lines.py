@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -393,6 +395,30 @@ def test_illumination_ramp_correction_removes_the_shift():
     # no field: the correction moves nothing beyond a clean fit's noise
     none = correct_illumination_ramps(flat, [0] * 4)
     np.testing.assert_allclose(none.offset_px, flat.offset_px, atol=1e-3)
+
+
+def test_a_group_of_parallel_edges_is_not_corrected_whatever_its_points_scatter():
+    """One bar's two edges alone say nothing of the light across them.
+
+    Points scattered across their edges (a failed profile, a Hough seed's wide
+    window) with step heights that happen to follow the scatter must not be read
+    as a field across the bar: the session-11 regression saw 1-16 px "corrections"
+    of such single-side groups.
+    """
+    bars = [(0.3, 60.0, 67.0), (0.3 + np.pi / 2, 40.0, 47.0)]
+    light = np.array([np.cos(0.3), np.sin(0.3)])
+    normals, offsets, ranges, _ = bar_edge_guesses(bars)
+    fit = refine_edge_lines(_lit_bars(bars, light, ramp=0.004), normals, offsets, ranges, [2.5] * 4)
+    pts, con = fit.points_px.copy(), fit.point_contrast.copy()
+    sign = np.where(np.arange(pts.shape[1]) % 2 == 0, 1.0, -1.0)
+    for e in (0, 1):
+        pts[e] += 2.0 * sign[:, None] * fit.normal[e]
+        con[e] *= 1.0 + 0.05 * sign
+    scattered = dataclasses.replace(fit, points_px=pts, point_contrast=con)
+    alone = correct_illumination_ramps(scattered, [0, 0, 1, 1])
+    ok = np.isfinite(pts[:2]).all(axis=2)
+    np.testing.assert_allclose(alone.points_px[:2][ok], pts[:2][ok], atol=1e-12)
+    np.testing.assert_allclose(alone.ramp_shift_px[:2], 0.0, atol=1e-12)
 
 
 @pytest.mark.parametrize(("L", "sigma"), [(1.7, 0.8), (2.5, 0.8), (4.0, 1.0), (6.0, 2.0)])

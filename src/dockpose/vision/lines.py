@@ -1223,14 +1223,24 @@ def ramp_gain_kernel(L, S, alpha):
 
 
 @njit(cache=True, nogil=True)
-def _ramp_residual(pcon, mean_x, grad, points, e, k, g):
+def _along_edge(points, mean_x, normal, e, k):
+    """Point ``k`` of edge ``e`` from the edge's mean point, projected on the edge's direction.
+
+    An edge's points carry the field's slope along it; their scatter across it
+    (noise, a failed profile) says nothing of the field across it, and kept in
+    the regression it would make one straight edge (or two parallel ones) look
+    like two directions.
+    """
+    dx, dy = -normal[e, 1], normal[e, 0]
+    t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
+    return t * dx, t * dy
+
+
+@njit(cache=True, nogil=True)
+def _ramp_residual(pcon, mean_x, grad, points, normal, e, k, g):
     """Point ``k`` of edge ``e``: its step height less the planar field ``g`` predicts there."""
-    return (
-        abs(pcon[e, k])
-        - mean_x[e, 2]
-        - grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
-        - grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
-    )
+    du, dv = _along_edge(points, mean_x, normal, e, k)
+    return abs(pcon[e, k]) - mean_x[e, 2] - grad[g, 0] * du - grad[g, 1] * dv
 
 
 @njit(cache=True, nogil=True)
@@ -1273,8 +1283,7 @@ def _ramp_correction_kernel(
                 continue
             for k in range(K):
                 if keep[e, k]:
-                    du = points[e, k, 0] - mean_x[e, 0]
-                    dv = points[e, k, 1] - mean_x[e, 1]
+                    du, dv = _along_edge(points, mean_x, normal, e, k)
                     dc = abs(pcon[e, k]) - mean_x[e, 2]
                     A[g, 0] += du * du
                     A[g, 1] += du * dv
@@ -1284,7 +1293,8 @@ def _ramp_correction_kernel(
         for g in range(n_groups):
             det = A[g, 0] * A[g, 2] - A[g, 1] * A[g, 1]
             tr = A[g, 0] + A[g, 2]
-            # two directions of edges are needed: a well-conditioned spread
+            # two directions of edges are needed: a well-conditioned spread (of the
+            # points along their edges: parallel edges alone give a singular one)
             if tr > 0.0 and det > 0.01 * tr * tr:
                 grad[g, 0] = (A[g, 2] * A[g, 3] - A[g, 1] * A[g, 4]) / det
                 grad[g, 1] = (A[g, 0] * A[g, 4] - A[g, 1] * A[g, 3]) / det
@@ -1300,7 +1310,7 @@ def _ramp_correction_kernel(
                     continue
                 for k in range(K):
                     if keep[e, k]:
-                        r = _ramp_residual(pcon, mean_x, grad, points, e, k, g)
+                        r = _ramp_residual(pcon, mean_x, grad, points, normal, e, k, g)
                         ss[g] += r * r
                         cnt[g] += 1
             for e in range(E):
@@ -1310,7 +1320,8 @@ def _ramp_correction_kernel(
                 lim = 3.0 * math.sqrt(ss[g] / max(cnt[g], 1))
                 for k in range(K):
                     if keep[e, k]:
-                        keep[e, k] = abs(_ramp_residual(pcon, mean_x, grad, points, e, k, g)) <= lim
+                        r = _ramp_residual(pcon, mean_x, grad, points, normal, e, k, g)
+                        keep[e, k] = abs(r) <= lim
     # the planar field must explain each edge's own slope along it (a field that
     # is not one, e.g. a level ramp per bar, would shift the edges wrongly): the
     # edges' slopes against the plane's, a chi-square test at 99.9 %
@@ -1375,8 +1386,8 @@ def _ramp_correction_kernel(
             n_pts += 1
             if g < 0:
                 continue
-            c = mean_x[e, 2] + grad[g, 0] * (points[e, k, 0] - mean_x[e, 0])
-            c += grad[g, 1] * (points[e, k, 1] - mean_x[e, 1])
+            du, dv = _along_edge(points, mean_x, normal, e, k)
+            c = mean_x[e, 2] + grad[g, 0] * du + grad[g, 1] * dv
             if c > 0.0:
                 d = beta * slope / c
                 if applied[g]:
