@@ -173,26 +173,31 @@ def test_one_petal_that_disagrees_inside_the_sum_is_left_out():
 
 
 def test_a_refused_light_field_still_reports_the_bias_it_would_correct():
-    """Three bars of one group under light curved across them: the plane is refused.
+    """Three bars of one group under light rippled across them: the plane is refused.
 
     The edges are left where they were fitted (biased by the light), and each
     edge's ``ramp_shift_px`` is the shift the fitted field would give, the
     size of the bias the line may carry (so its offset variance gets
-    ``shift^2 / 3`` as a corrected edge's does), not zero.
+    ``shift^2 / 3`` as a corrected edge's does), not zero.  (A saddle,
+    ``1 + c (u^2 - v^2)``, was refused here until session 11; the plane explains
+    most of its slopes along these edges, so it is now corrected, which lowers
+    the edges' RMS bias there by a third.)
     """
     bars = [(0.3, 60.0, 67.0), (0.3 + np.pi / 2, 40.0, 47.0), (2.5, -60.0, -53.0)]
     normals, offsets, ranges, _ = bar_edge_guesses(bars)
     args = (normals, offsets, ranges, [2.5] * 6)
     flat = refine_edge_lines(lit_bars(bars, lambda u, v: np.ones_like(u)), *args)
-    curved = refine_edge_lines(
-        lit_bars(bars, lambda u, v: 1.0 + 1.5e-4 * ((u - 80.0) ** 2 - (v - 80.0) ** 2)), *args
-    )
+
+    def ripple(u, v):
+        return 1.0 + 0.3 * np.sin(2 * np.pi * u / 40.0) * np.sin(2 * np.pi * v / 40.0)
+
+    curved = refine_edge_lines(lit_bars(bars, ripple), *args)
     bias = np.abs(curved.offset_px - flat.offset_px)
     assert bias.max() > 0.03  # the light moved the edges
     out = correct_illumination_ramps(curved, [0] * 6)
     np.testing.assert_allclose(out.offset_px, curved.offset_px, atol=1e-9)  # refused: not moved
-    assert np.all(out.ramp_shift_px > 0.002)
-    assert out.ramp_shift_px.max() > 0.01
+    assert np.all(out.ramp_shift_px > 0.001)
+    assert out.ramp_shift_px.max() > 0.005
 
 
 def test_a_left_out_gross_error_leaves_no_bias_of_the_pose_it_pulled():

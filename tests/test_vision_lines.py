@@ -397,6 +397,35 @@ def test_illumination_ramp_correction_removes_the_shift():
     np.testing.assert_allclose(none.offset_px, flat.offset_px, atol=1e-3)
 
 
+def test_a_nearly_planar_field_is_corrected_though_its_slopes_are_significantly_off():
+    """Light falling off across one bar times a ramp along it: a plane to a few per cent.
+
+    Noise-free, the planarity test sees the field's curvature at once; refused,
+    the edges would keep their whole shift (about 0.01 px here, and one shift for
+    all of a mechanism's petals under one light: a pose bias in depth).  What the
+    plane misses of the edges' slopes is small beside them (``RAMP_NONPLANAR_MAX``),
+    so it is applied.
+    """
+    bars = [(0.3, 60.0, 67.0), (0.3 + np.pi / 2, 40.0, 47.0)]
+    light = np.array([np.cos(0.3), np.sin(0.3)])
+    other = np.array([-light[1], light[0]])
+
+    def field(u, v):
+        a = light[0] * u + light[1] * v - 80.0
+        b = other[0] * u + other[1] * v - 80.0
+        # the product of the two ramps, and a little more curvature
+        return (1.0 + 0.004 * a) * (1.0 + 0.004 * b) + 1e-5 * a * b
+
+    normals, offsets, ranges, _ = bar_edge_guesses(bars)
+    args = (normals, offsets, ranges, [2.5] * 4)
+    flat = refine_edge_lines(lit_bars(bars, lambda u, v: np.ones_like(u)), *args)
+    fit = refine_edge_lines(lit_bars(bars, field), *args)
+    assert np.all(np.abs(fit.offset_px - flat.offset_px) > 0.007)
+    out = correct_illumination_ramps(fit, [0, 0, 0, 0])
+    # (refused, every edge would keep its 0.008-0.010 px)
+    np.testing.assert_allclose(out.offset_px, flat.offset_px, atol=0.004)
+
+
 def test_a_group_of_parallel_edges_is_not_corrected_whatever_its_points_scatter():
     """One bar's two edges alone say nothing of the light across them.
 

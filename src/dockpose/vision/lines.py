@@ -1124,6 +1124,16 @@ def _window_alpha_kernel(L, S, sigma):
     return (second - first + last - before_last) * (S - 0.5) / cn
 
 
+RAMP_NONPLANAR_MAX = 0.5
+"""A group's light field is refused only if it fails the planarity test *and*
+the part of the edges' along-slopes the plane misses (beyond their noise) is
+more than this fraction of the slopes the plane predicts.  At high signal the
+test refuses fields that are planar to a few per cent (a fall-off across the
+image times a ramp along each petal), whose edges would then keep the whole
+shift, shared by the petals; the allowance for an applied correction
+(``shift^2 / 3``, an error up to its size) covers a field wrong by less than
+about ``1 / sqrt(3)`` of it."""
+
 RAMP_BISECTION_STEPS = 24
 """Bisection steps of the blur in :func:`ramp_gain_kernel` (the blur to ``4 L / 2^24``)."""
 
@@ -1327,6 +1337,8 @@ def _ramp_correction_kernel(
     # edges' slopes against the plane's, a chi-square test at 99.9 %
     chi2 = np.zeros(n_groups)
     dof = np.zeros(n_groups)
+    miss2 = np.zeros(n_groups)  # per group: sum (slope - pred)^2 - var, sum pred^2
+    pred2 = np.zeros(n_groups)
     for e in range(E):
         g = groups[e]
         if g < 0:
@@ -1354,6 +1366,8 @@ def _ramp_correction_kernel(
         if var_slope > 0.0:
             chi2[g] += (slope_e - pred) ** 2 / var_slope
             dof[g] += 1.0
+            miss2[g] += (slope_e - pred) ** 2 - var_slope
+            pred2[g] += pred * pred
     # a refused field is not applied, but the edges still carry a bias of about
     # the shift it would give (the light varies across them, just not as a
     # plane): that shift is returned as the edge's possible bias all the same
@@ -1364,7 +1378,9 @@ def _ramp_correction_kernel(
             # 99.9 % quantile (Wilson-Hilferty)
             c = 2.0 / (9.0 * f)
             q = f * (1.0 - c + 3.09 * math.sqrt(c)) ** 3
-            if chi2[g] > q:
+            # significant and large: a field the plane is not (RAMP_NONPLANAR_MAX)
+            big = not (max(miss2[g], 0.0) <= RAMP_NONPLANAR_MAX**2 * pred2[g])
+            if chi2[g] > q and big:
                 applied[g] = False
     for e in range(E):
         g = groups[e]
@@ -1441,7 +1457,8 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
     backgrounds on either side of a bar), with one 3-sigma rejection round.
     The plane must explain each edge's own slope along it (chi-square test of
     the edges' slopes at 99.9 %); a group whose field is not planar (say a
-    level ramp of its own on each bar) is left uncorrected.  A common ramp of
+    level ramp of its own on each bar) is left uncorrected, unless what the
+    plane misses of the slopes is small beside them (``RAMP_NONPLANAR_MAX``).  A common ramp of
     both levels does not move the estimate; only the step's does.
 
     Parameters
