@@ -1233,6 +1233,14 @@ def ramp_gain_kernel(L, S, alpha):
 
 
 @njit(cache=True, nogil=True)
+def _along_t(points, mean_x, normal, e, k):
+    """Point ``k`` of edge ``e``: its coordinate along the edge from the edge's mean point, px."""
+    return (points[e, k, 0] - mean_x[e, 0]) * -normal[e, 1] + (
+        points[e, k, 1] - mean_x[e, 1]
+    ) * normal[e, 0]
+
+
+@njit(cache=True, nogil=True)
 def _along_edge(points, mean_x, normal, e, k):
     """Point ``k`` of edge ``e`` from the edge's mean point, projected on the edge's direction.
 
@@ -1241,9 +1249,8 @@ def _along_edge(points, mean_x, normal, e, k):
     the regression it would make one straight edge (or two parallel ones) look
     like two directions.
     """
-    dx, dy = -normal[e, 1], normal[e, 0]
-    t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
-    return t * dx, t * dy
+    t = _along_t(points, mean_x, normal, e, k)
+    return -t * normal[e, 1], t * normal[e, 0]
 
 
 @njit(cache=True, nogil=True)
@@ -1348,7 +1355,7 @@ def _ramp_correction_kernel(
         stt = stc = 0.0
         for k in range(K):
             if keep[e, k]:
-                t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
+                t = _along_t(points, mean_x, normal, e, k)
                 stt += t * t
                 stc += t * (abs(pcon[e, k]) - mean_x[e, 2])
                 n += 1
@@ -1358,7 +1365,7 @@ def _ramp_correction_kernel(
         ss = 0.0
         for k in range(K):
             if keep[e, k]:
-                t = (points[e, k, 0] - mean_x[e, 0]) * dx + (points[e, k, 1] - mean_x[e, 1]) * dy
+                t = _along_t(points, mean_x, normal, e, k)
                 r = abs(pcon[e, k]) - mean_x[e, 2] - slope_e * t
                 ss += r * r
         var_slope = ss / (n - 2) / stt
@@ -1378,7 +1385,7 @@ def _ramp_correction_kernel(
             # 99.9 % quantile (Wilson-Hilferty)
             c = 2.0 / (9.0 * f)
             q = f * (1.0 - c + 3.09 * math.sqrt(c)) ** 3
-            # significant and large: a field the plane is not (RAMP_NONPLANAR_MAX)
+            # significant and large: a field the plane is not (RAMP_NONPLANAR_MAX; NaN: refused)
             big = not (max(miss2[g], 0.0) <= RAMP_NONPLANAR_MAX**2 * pred2[g])
             if chi2[g] > q and big:
                 applied[g] = False
@@ -1458,8 +1465,9 @@ def correct_illumination_ramps(fit: EdgeFit, groups) -> EdgeFit:
     The plane must explain each edge's own slope along it (chi-square test of
     the edges' slopes at 99.9 %); a group whose field is not planar (say a
     level ramp of its own on each bar) is left uncorrected, unless what the
-    plane misses of the slopes is small beside them (``RAMP_NONPLANAR_MAX``).  A common ramp of
-    both levels does not move the estimate; only the step's does.
+    plane misses of the slopes is small beside them (``RAMP_NONPLANAR_MAX``).
+    A common ramp of both levels does not move the estimate; only the step's
+    does.
 
     Parameters
     ----------
